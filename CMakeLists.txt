@@ -1,0 +1,50 @@
+# The ERZ fleet service: simulator, edge agent, ingest, pipeline, registry, fleet control plane.
+cmake_minimum_required(VERSION 3.25)
+project(erz_fleet LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo)
+endif()
+
+option(ERZ_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(ERZ_WITH_TORCH "Find libtorch (needed by the learning targets)" ON)
+
+# Every binary lands in build/bin (or <builddir>/bin for other build trees).
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake /usr/share/cmake/geographiclib)
+include(ErzWarnings)
+
+find_package(CycloneDDS REQUIRED)
+find_package(OpenCV REQUIRED core imgproc imgcodecs videoio)
+find_package(Eigen3 REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(Boost 1.74 REQUIRED COMPONENTS system)
+find_package(nlohmann_json REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(GeographicLib REQUIRED)
+find_package(Threads REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+if(ERZ_WITH_TORCH)
+  # Only the learning targets link it; finding it here keeps one place that says where it is.
+  find_package(Torch QUIET)
+endif()
+
+if(ERZ_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+enable_testing()
+include(GoogleTest)
+
+add_subdirectory(proto)
+add_subdirectory(services)
+add_subdirectory(tests)
+add_subdirectory(bench)

@@ -1,0 +1,43 @@
+// Renders camera frames of the world from a rover's pose: pinhole perspective with a wide
+// horizontal field of view, the ground plane texture-mapped by homography, and vertical
+// obstacles (buildings, trees, poles, benches, pedestrians) drawn column by column with a depth
+// test. Also produces the matching metric depth image, which is simulator-only ground truth.
+#pragma once
+
+#include <opencv2/core.hpp>
+
+#include "common/se2.h"
+#include "sim/world.h"
+
+namespace erz::sim {
+
+struct CameraOptions {
+  int width_px = 320;
+  int height_px = 180;
+  double hfov_deg = 110.0;     // ERZ front camera is wide-angle
+  double height_m = 0.30;      // lens height above ground
+  double forward_m = 0.12;     // lens ahead of the rover's centre
+  double yaw_offset_rad = 0;   // 0 front, pi rear
+  double horizon_frac = 0.42;  // image row of the horizon as a fraction of the height
+  double max_range_m = 80.0;   // beyond this, haze
+};
+
+struct CameraFrame {
+  cv::Mat bgr;      // CV_8UC3
+  cv::Mat depth_m;  // CV_32F, metres along the optical axis; +inf for sky. Simulator-only truth.
+};
+
+class Camera {
+ public:
+  Camera(const World& world, CameraOptions options);
+  // Renders the view from `rover_pose` at simulated time t_s (for pedestrians). Thread-safe.
+  // With want_depth false the depth image is left empty (faster).
+  CameraFrame Render(const Pose2& rover_pose, double t_s, bool want_depth = true) const;
+  const CameraOptions& options() const { return options_; }
+
+ private:
+  const World& world_;
+  CameraOptions options_;
+};
+
+}  // namespace erz::sim

@@ -1,0 +1,103 @@
+// The fleet engine: N rovers in one world on one simulated clock, their cameras, and the
+// simulator-only ground-truth log. Two ways to run it: Step() for batch generation (as fast as
+// the CPU goes), or StartRealtime() for serving, where a thread advances the clock at
+// realtime_factor x wall time. All public methods are thread-safe.
+#pragma once
+
+#include <atomic>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "sim/camera.h"
+#include "sim/rover.h"
+#include "sim/world.h"
+
+namespace erz::sim {
+
+struct FleetOptions {
+  int rovers = 1;
+  uint64_t seed = 1;
+  double realtime_factor = 1.0;
+  double physics_dt_s = 0.02;
+  CameraOptions front{};               // defaults to 1024x576 in erz-sim serve
+  CameraOptions rear{};                // yaw_offset_rad = pi
+  double camera_fps = 10.0;            // a frame older than 1/fps is re-rendered on request
+  int jpeg_quality = 80;
+  std::filesystem::path truth_dir;     // when set, truth_rover-<i>.csv at 10 Hz (sim-only)
+  double epoch_unix_s = 0;             // unix time of t = 0; 0 means "now"
+};
+
+struct JpegFrame {
+  std::string jpeg;            // encoded bytes
+  double timestamp_unix_s = 0; // capture time
+};
+
+class Fleet {
+ public:
+  Fleet(const World& world, FleetOptions options);
+  ~Fleet();  // stops the realtime thread and flushes the truth log
+
+  const World& world() const { return world_; }
+  const FleetOptions& options() const { return options_; }
+  int size() const { return static_cast<int>(rovers_.size()); }
+  double now_s() const;
+  double epoch_unix_s() const { return epoch_unix_s_; }
+  double UnixTime() const { return epoch_unix_s_ + now_s(); }
+
+  // Runs f(rover) under that rover's lock. Throws std::out_of_range for a bad index.
+  template <class F>
+  auto WithRover(int i, F&& f) {
+    auto& slot = *rovers_.at(static_cast<std::size_t>(i));
+    std::lock_guard lock(slot.mutex);
+    return f(slot.rover);
+  }
+
+  // Batch mode: advances every rover by dt_s (in physics_dt_s steps) and logs truth.
+  void Step(double dt_s);
+  // Serving mode: starts/stops the clock thread. Hooks run after each physics step with the
+  // current simulated time (the scripted gamers use one).
+  void StartRealtime();
+  void StopRealtime();
+  void AddTickHook(std::function<void(double now_s)> hook);
+
+  // Camera frames of rover i, rendered on demand and cached for 1/camera_fps simulated seconds.
+  JpegFrame Front(int i);
+  JpegFrame Rear(int i);
+  // Raw render of the front camera with depth (simulator-only truth), not cached.
+  CameraFrame RenderFront(int i, const CameraOptions& options);
+
+  TruthSample Truth(int i);
+
+ private:
+  struct Slot {
+    explicit Slot(Rover r) : rover(std::move(r)) {}
+    std::mutex mutex;
+    Rover rover;
+    std::mutex camera_mutex;
+    JpegFrame front, rear;
+    double front_t_s = -1e9, rear_t_s = -1e9;
+  };
+  JpegFrame CachedFrame(int i, bool rear);
+  void LogTruth();
+
+  const World& world_;
+  FleetOptions options_;
+  double epoch_unix_s_ = 0;
+  std::vector<std::unique_ptr<Slot>> rovers_;
+  Camera front_camera_, rear_camera_;
+  mutable std::mutex clock_mutex_;
+  double now_s_ = 0;
+  double next_truth_s_ = 0;
+  std::vector<std::function<void(double)>> hooks_;
+  std::atomic<bool> running_{false};
+  std::thread clock_thread_;
+  struct TruthLog;
+  std::unique_ptr<TruthLog> truth_log_;
+};
+
+}  // namespace erz::sim

@@ -1,0 +1,143 @@
+// One simulated Earth Rover Zero: true dynamics with the real robot's faults, and its sensors as
+// the SDK reports them.
+//
+// Dynamics (true state, ENU): normalized commands in [-1, 1] are delayed by the per-rover command
+// latency (0.3-1.3 s), pass a deadband, are scaled by the per-rover motor gain and steering bias
+// and the max speeds, filtered by a first-order motor lag, and lose part of the yaw rate to slip
+// in turns (the wheel rpm still reports the commanded differential, so rpm over-reports turning).
+// A pose that would overlap an obstacle is not taken: the rover stops and a collision is recorded.
+// With no command for 3 s (dead-man), the rover stops. The battery drains with time and motion.
+//
+// Sensors: GPS about 1 Hz (slowly drifting bias of a few metres, white noise, occasional 10-50 m
+// jumps, no-fix dropouts reported as lat = lon = 1000), compass about 1 Hz with a per-rover bias,
+// IMU (accelerometer in g, gyroscope in deg/s) about 100 Hz, wheel rpm about 10 Hz.
+//
+// Not thread-safe; the fleet engine serializes access.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <deque>
+#include <optional>
+#include <random>
+#include <vector>
+
+#include "common/se2.h"
+#include "sim/world.h"
+
+namespace erz::sim {
+
+// Per-rover constants, drawn from (seed, rover index). None of these is visible through the SDK.
+struct RoverParams {
+  double max_linear_mps = 0.9;
+  double max_angular_rps = 1.6;
+  double motor_gain = 1.0;      // multiplies commanded speeds, 0.8-1.15
+  double steering_bias = 0.0;   // added to the normalized angular command, +-0.06
+  double deadband = 0.08;       // |command| below this does not move the motors
+  double latency_s = 0.6;       // command latency, 0.3-1.3 s
+  double latency_jitter_s = 0.05;
+  double motor_tau_s = 0.15;    // first-order motor lag
+  double slip_at_full_turn = 0.25;  // fraction of yaw rate lost at |w| = max
+  double radius_m = 0.22;       // collision radius
+  double wheel_radius_m = 0.05;
+  double track_m = 0.30;
+  double compass_bias_deg = 0;  // -25..25
+  double compass_noise_deg = 3;
+  double gps_noise_m = 1.2;
+  double gps_bias_sigma_m = 3.0;    // stationary std of the drifting bias
+  double gps_bias_tau_s = 120.0;    // correlation time of the bias
+  double gps_jump_per_s = 1.0 / 240;  // rate of 10-50 m jumps (each lasts 2-8 s)
+  double gps_dropout_per_s = 1.0 / 400;  // rate of no-fix dropouts (each lasts 3-15 s)
+  double battery_drain_pct_per_s = 100.0 / (5 * 3600);  // 5 h on a charge at full use
+
+  static RoverParams Draw(uint64_t seed, int rover_index);
+};
+
+// Everything GET /data returns, in the SDK's own units (see shared/reference/earth-rovers-sdk.md).
+struct Telemetry {
+  double battery_pct = 100;
+  int signal_level = 5;
+  double orientation_deg = 0;  // compass, clockwise from north, 0-360
+  int lamp = 0;
+  double speed = 0;            // |v| in m/s as the rover estimates it from rpm
+  double gps_signal = 100;     // 0 when there is no fix
+  double latitude = 0, longitude = 0;  // 1000, 1000 when there is no fix
+  double vibration = 0;
+  double timestamp_s = 0;      // unix seconds of the latest update
+  std::vector<std::array<double, 4>> accels;  // [x, y, z, t] g
+  std::vector<std::array<double, 4>> gyros;   // [x, y, z, t] deg/s
+  std::vector<std::array<double, 4>> mags;    // [x, y, z, t] raw counts
+  std::vector<std::array<double, 5>> rpms;    // [fl, fr, rl, rr, t]
+};
+
+// Simulator-only ground truth; never served through the SDK API.
+struct TruthSample {
+  double t_s = 0;  // simulated seconds
+  Pose2 pose;
+  double v_mps = 0, w_rps = 0;
+  bool in_collision = false;
+  int collisions = 0;  // count so far
+};
+
+struct CollisionEvent {
+  double t_s = 0;
+  Pose2 pose;
+  Contact contact;
+};
+
+class Rover {
+ public:
+  // `epoch_unix_s` is the unix time of simulated t = 0 (for SDK timestamps).
+  Rover(const World& world, int index, uint64_t seed, Pose2 start, double epoch_unix_s);
+
+  // A new normalized command at simulated time now_s; values are clipped to [-1, 1]. It takes
+  // effect after the rover's latency.
+  void SetCommand(double linear, double angular, int lamp, double now_s);
+  // Advances physics and sensors from the current time to now_s + dt_s.
+  void Step(double dt_s);
+
+  double now_s() const { return now_s_; }
+  int index() const { return index_; }
+  const RoverParams& params() const { return params_; }
+  const Telemetry& telemetry() const { return telemetry_; }
+  TruthSample truth() const;
+  const std::vector<CollisionEvent>& collisions() const { return collisions_; }
+  // The GPS position the rover reports now (for the 15 m checkpoint rule), nullopt without fix.
+  std::optional<geo::LatLon> ReportedPosition() const;
+  double last_command_s() const { return last_command_s_; }
+
+ private:
+  // Implementation state is the implementer's choice; keep it private.
+  struct PendingCommand {
+    double apply_at_s;
+    double linear, angular;
+    int lamp;
+  };
+  void StepPhysics(double dt_s);
+  void StepSensors();
+
+  const World& world_;
+  int index_;
+  RoverParams params_;
+  std::mt19937_64 rng_;
+  double epoch_unix_s_;
+  double now_s_ = 0;
+  Pose2 pose_;
+  double v_mps_ = 0, w_rps_ = 0;          // actual body velocities
+  double wheel_v_mps_ = 0, wheel_w_rps_ = 0;  // what the wheels do (before slip)
+  double cmd_linear_ = 0, cmd_angular_ = 0;   // applied (after latency)
+  int lamp_ = 0;
+  double last_command_s_ = -1e9;
+  std::deque<PendingCommand> pending_;
+  bool in_collision_ = false;
+  std::vector<CollisionEvent> collisions_;
+  Telemetry telemetry_;
+  // Sensor state.
+  Eigen::Vector2d gps_bias_{0, 0};
+  Eigen::Vector2d gps_jump_{0, 0};
+  double gps_jump_until_s_ = -1, gps_dropout_until_s_ = -1;
+  double next_gps_s_ = 0, next_compass_s_ = 0, next_imu_s_ = 0, next_rpm_s_ = 0;
+  double battery_pct_ = 100;
+};
+
+}  // namespace erz::sim
