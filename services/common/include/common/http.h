@@ -92,12 +92,17 @@ class Server {
   Server(const Server&) = delete;
   Server& operator=(const Server&) = delete;
 
-  // Register before Start(). `path` is matched exactly.
+  // Register before Start(). `path` is matched exactly. For a HEAD route the handler answers
+  // as for GET: the server sends the Content-Length and drops the body.
   void Route(const std::string& method, const std::string& path, Handler handler);
   // Binds and starts accepting. Throws std::runtime_error naming the address on bind failure.
   void Start();
+  // Stops accepting, closes open connections and waits for handlers already running to return
+  // (unless called from a loop thread). Idempotent; the destructor calls it.
   void Stop();
   uint16_t port() const;  // the bound port, valid after Start()
+  // Connections accepted since Start(), for tests and metrics (keep-alive reuse shows as 1).
+  uint64_t connections_accepted() const;
 
  private:
   struct Impl;

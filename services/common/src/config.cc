@@ -1,0 +1,93 @@
+// Config file + flags parsing of config.h.
+#include "common/config.h"
+
+#include <memory>
+#include <string_view>
+
+#include "common/log.h"
+
+namespace erz::config {
+
+namespace {
+
+// The --config value as written on the command line, found before CLI11 parses so that the
+// right file format can be chosen up front.
+std::string FindConfigArgument(int argc, const char* const* argv) {
+  constexpr std::string_view kFlag = "--config";
+  std::string file;
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view arg = argv[i];
+    if (arg == "--") break;
+    if (arg == kFlag && i + 1 < argc) {
+      file = argv[i + 1];
+    } else if (arg.size() > kFlag.size() && arg.substr(0, kFlag.size() + 1) == "--config=") {
+      file = std::string(arg.substr(kFlag.size() + 1));
+    }
+  }
+  return file;
+}
+
+bool EndsWith(std::string_view s, std::string_view suffix) {
+  return s.size() >= suffix.size() && s.substr(s.size() - suffix.size()) == suffix;
+}
+
+}  // namespace
+
+void AddCommonOptions(CLI::App& app, CommonOptions& options) {
+  CLI::Option* config =
+      app.set_config("--config", "", "Read option values from FILE (TOML, or INI if *.ini)");
+  config->type_name("FILE");
+  config->each([&options](const std::string& file) { options.config_file = file; });
+
+  const CLI::Validator level_check(
+      [](std::string& value) -> std::string {
+        try {
+          log::ParseLevel(value);
+          return {};
+        } catch (const std::invalid_argument& e) {
+          return e.what();
+        }
+      },
+      "LEVEL", "log level");
+  app.add_option("--log-level", options.log_level,
+                 "trace, debug, info, warn, error, critical or off")
+      ->check(level_check)
+      ->capture_default_str();
+
+  app.allow_config_extras(CLI::config_extras_mode::error);
+}
+
+bool ParseCommandLine(CLI::App& app, int argc, const char* const* argv, std::ostream& out) {
+  const std::string file = FindConfigArgument(argc, argv);
+  if (EndsWith(file, ".ini")) {
+    app.config_formatter(std::make_shared<CLI::ConfigINI>());
+  } else {
+    app.config_formatter(std::make_shared<CLI::ConfigTOML>());
+  }
+  try {
+    app.parse(argc, argv);
+    return true;
+  } catch (const CLI::CallForHelp&) {
+    out << app.help();
+    return false;
+  } catch (const CLI::CallForAllHelp&) {
+    out << app.help("", CLI::AppFormatMode::All);
+    return false;
+  } catch (const CLI::ConfigError& e) {
+    // CLI11 words an unknown key as "INI was not able to parse KEY", even for TOML.
+    std::string message = e.what();
+    constexpr std::string_view kUnknown = "INI was not able to parse ";
+    if (message.rfind(kUnknown, 0) == 0) {
+      message = "unknown option '" + message.substr(kUnknown.size()) + "'";
+    }
+    throw ConfigError("config file '" + file + "': " + message);
+  } catch (const CLI::FileError& e) {
+    throw ConfigError(std::string("config file: ") + e.what());
+  } catch (const CLI::ParseError& e) {
+    std::string message = e.what();
+    if (!file.empty()) message += " (command line or config file '" + file + "')";
+    throw ConfigError(message);
+  }
+}
+
+}  // namespace erz::config

@@ -1,0 +1,228 @@
+// The HTTP client of http.h: blocking calls over one kept-alive Beast connection.
+//
+// Beast's timeouts (tcp_stream::expires_after) only apply to asynchronous operations, so each
+// blocking call starts an async operation on the client's private io_context and runs it to
+// completion on the calling thread.
+#include <boost/asio/connect.hpp>
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <charconv>
+#include <optional>
+
+#include "common/http.h"
+
+namespace erz::http {
+
+namespace beast = boost::beast;
+namespace bhttp = boost::beast::http;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+
+namespace {
+
+// Errors that mean the server closed a kept-alive connection while it sat idle; the request
+// never reached a handler, so sending it again on a fresh connection is safe.
+bool IsStaleConnection(const beast::error_code& ec) {
+  return ec == bhttp::error::end_of_stream || ec == net::error::eof ||
+         ec == net::error::connection_reset || ec == net::error::broken_pipe ||
+         ec == net::error::connection_aborted || ec == net::error::bad_descriptor;
+}
+
+std::string Lower(std::string s) {
+  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+}  // namespace
+
+struct Client::Impl {
+  std::string host;
+  std::string port;
+  std::string base_path;  // prefix for every target, without a trailing '/'
+  ClientOptions options;
+
+  net::io_context io;
+  std::optional<beast::tcp_stream> stream;  // engaged while a connection is kept
+  beast::flat_buffer buffer;
+
+  std::string Url(const std::string& target) const {
+    return "http://" + host + ":" + port + target;
+  }
+
+  // Runs the async operation started just before to completion on this thread.
+  void RunIo() {
+    io.restart();
+    io.run();
+  }
+
+  void Disconnect() {
+    if (stream) {
+      beast::error_code ec;
+      stream->socket().shutdown(tcp::socket::shutdown_both, ec);
+      stream->close();
+      stream.reset();
+    }
+    buffer.clear();
+  }
+
+  std::string Describe(const beast::error_code& ec, std::chrono::milliseconds timeout) const {
+    if (ec == beast::error::timeout)
+      return "timed out after " + std::to_string(timeout.count()) + " ms";
+    return ec.message();
+  }
+
+  void Connect(const std::string& what) {
+    Disconnect();
+    beast::error_code ec;
+    tcp::resolver resolver(io);
+    const auto endpoints = resolver.resolve(host, port, ec);
+    if (ec) throw std::runtime_error(what + ": cannot resolve " + host + ": " + ec.message());
+    stream.emplace(io);
+    stream->expires_after(options.connect_timeout);
+    stream->async_connect(endpoints, [&ec](beast::error_code e, const tcp::endpoint&) { ec = e; });
+    RunIo();
+    if (ec) {
+      stream.reset();
+      throw std::runtime_error(what + ": cannot connect: " + Describe(ec, options.connect_timeout));
+    }
+    stream->socket().set_option(tcp::no_delay(true), ec);
+  }
+
+  // One write + read on the current connection, both within request_timeout.
+  beast::error_code Exchange(bhttp::request<bhttp::string_body>& req,
+                             std::optional<bhttp::response_parser<bhttp::string_body>>& parser) {
+    const bool head = req.method() == bhttp::verb::head;
+    beast::error_code ec;
+    stream->expires_after(options.request_timeout);
+    bhttp::async_write(*stream, req, [&ec](beast::error_code e, std::size_t) { ec = e; });
+    RunIo();
+    if (ec) return ec;
+    parser.emplace();
+    parser->body_limit(options.max_body_bytes);
+    if (head) parser->skip(true);  // a HEAD answer has Content-Length but no body
+    // Header first: Beast 1.74's eager async_read loses the body_limit error when the header
+    // and the body arrive together.
+    bhttp::async_read_header(*stream, buffer, *parser,
+                             [&ec](beast::error_code e, std::size_t) { ec = e; });
+    RunIo();
+    if (ec || parser->is_done()) return ec;
+    bhttp::async_read(*stream, buffer, *parser,
+                      [&ec](beast::error_code e, std::size_t) { ec = e; });
+    RunIo();
+    return ec;
+  }
+};
+
+Client::Client(const std::string& base_url, ClientOptions options)
+    : impl_(std::make_unique<Impl>()) {
+  impl_->options = std::move(options);
+  const std::string scheme = "http://";
+  if (base_url.rfind(scheme, 0) != 0) {
+    throw std::invalid_argument("http::Client: base URL must start with http:// (got '" + base_url +
+                                "')");
+  }
+  std::string rest = base_url.substr(scheme.size());
+  const std::size_t slash = rest.find('/');
+  std::string authority = rest.substr(0, slash);
+  if (slash != std::string::npos) {
+    impl_->base_path = rest.substr(slash);
+    while (!impl_->base_path.empty() && impl_->base_path.back() == '/') impl_->base_path.pop_back();
+  }
+  std::string port = "80";
+  if (!authority.empty() && authority.front() == '[') {  // IPv6 literal, [::1]:8000
+    const std::size_t close = authority.find(']');
+    if (close == std::string::npos) {
+      throw std::invalid_argument("http::Client: unterminated IPv6 host in '" + base_url + "'");
+    }
+    impl_->host = authority.substr(1, close - 1);
+    if (close + 1 < authority.size()) {
+      if (authority[close + 1] != ':') {
+        throw std::invalid_argument("http::Client: bad authority in '" + base_url + "'");
+      }
+      port = authority.substr(close + 2);
+    }
+  } else {
+    const std::size_t colon = authority.rfind(':');
+    impl_->host = authority.substr(0, colon);
+    if (colon != std::string::npos) port = authority.substr(colon + 1);
+  }
+  int port_number = 0;
+  const auto [end, err] = std::from_chars(port.data(), port.data() + port.size(), port_number);
+  if (impl_->host.empty() || err != std::errc() || end != port.data() + port.size() ||
+      port_number < 1 || port_number > 65535) {
+    throw std::invalid_argument(
+        "http::Client: base URL needs a host and a port in 1..65535 (got '" + base_url + "')");
+  }
+  impl_->port = port;
+}
+
+Client::~Client() = default;
+Client::Client(Client&&) noexcept = default;
+Client& Client::operator=(Client&&) noexcept = default;
+
+ClientResponse Client::Get(const std::string& target,
+                           const std::map<std::string, std::string>& headers) {
+  return Send("GET", target, "", "", headers);
+}
+
+ClientResponse Client::Post(const std::string& target, const Json& body,
+                            const std::map<std::string, std::string>& headers) {
+  return Send("POST", target, body.dump(), "application/json", headers);
+}
+
+ClientResponse Client::Send(const std::string& method, const std::string& target, std::string body,
+                            const std::string& content_type,
+                            const std::map<std::string, std::string>& headers) {
+  Impl& d = *impl_;
+  const std::string full_target = d.base_path + (target.empty() ? "/" : target);
+  const std::string what = method + " " + d.Url(full_target);
+
+  bhttp::request<bhttp::string_body> req;
+  const bhttp::verb verb = bhttp::string_to_verb(method);
+  if (verb == bhttp::verb::unknown) {
+    req.method_string(method);
+  } else {
+    req.method(verb);
+  }
+  req.target(full_target);
+  req.version(11);
+  req.set(bhttp::field::host, d.host + ":" + d.port);
+  req.set(bhttp::field::user_agent, "erz-http");
+  for (const auto& [k, v] : d.options.default_headers) req.set(k, v);
+  for (const auto& [k, v] : headers) req.set(k, v);
+  if (!content_type.empty()) req.set(bhttp::field::content_type, content_type);
+  req.body() = std::move(body);
+  req.keep_alive(true);
+  req.prepare_payload();
+
+  std::optional<bhttp::response_parser<bhttp::string_body>> parser;
+  for (int attempt = 0;; ++attempt) {
+    const bool reused = d.stream.has_value();
+    if (!reused) d.Connect(what);
+    const beast::error_code ec = d.Exchange(req, parser);
+    if (!ec) break;
+    d.Disconnect();
+    if (reused && attempt == 0 && IsStaleConnection(ec)) continue;
+    if (ec == bhttp::error::body_limit) {
+      throw std::runtime_error(what + ": response body exceeds " +
+                               std::to_string(d.options.max_body_bytes) + " bytes");
+    }
+    throw std::runtime_error(what + ": " + d.Describe(ec, d.options.request_timeout));
+  }
+
+  auto& msg = parser->get();
+  ClientResponse out;
+  out.status = static_cast<int>(msg.result_int());
+  for (const auto& field : msg) {
+    auto [it, inserted] =
+        out.headers.emplace(Lower(std::string(field.name_string())), std::string(field.value()));
+    if (!inserted) it->second += ", " + std::string(field.value());
+  }
+  out.body = std::move(msg.body());
+  if (!msg.keep_alive()) d.Disconnect();
+  return out;
+}
+
+}  // namespace erz::http

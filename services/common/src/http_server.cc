@@ -1,0 +1,452 @@
+// The HTTP server of http.h: an Asio accept loop and one Beast session per connection.
+//
+// Lifetime: every connection runs on its own strand and holds a shared_ptr to the server state,
+// so the state outlives any completion handler still queued when Server is destroyed. Stop()
+// closes the acceptor and each socket on its own strand (Asio sockets are not thread-safe) and
+// then waits for handlers already running, so that user state captured by handlers may be
+// destroyed as soon as Server is.
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <array>
+#include <atomic>
+#include <boost/asio/dispatch.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/post.hpp>
+#include <boost/asio/strand.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <chrono>
+#include <condition_variable>
+#include <mutex>
+#include <unordered_map>
+#include <vector>
+
+#include "common/http.h"
+
+namespace erz::http {
+
+namespace beast = boost::beast;
+namespace bhttp = boost::beast::http;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+
+namespace {
+
+using BeastRequest = bhttp::request<bhttp::string_body>;
+
+// How long a connection closed by the server (413, 400) keeps reading what the client still
+// sends, so the kernel does not answer unread data with a reset that destroys our response.
+constexpr std::chrono::milliseconds kMaxDrain{1'000};
+
+int HexValue(char c) {
+  if (c >= '0' && c <= '9') return c - '0';
+  if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+  if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+  return -1;
+}
+
+// Percent-decodes `s`; in a query '+' also stands for a space (HTML form encoding).
+std::string PercentDecode(std::string_view s, bool plus_is_space) {
+  std::string out;
+  out.reserve(s.size());
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    const char c = s[i];
+    if (c == '%') {
+      const int hi = i + 2 < s.size() ? HexValue(s[i + 1]) : -1;
+      const int lo = hi >= 0 ? HexValue(s[i + 2]) : -1;
+      if (hi < 0 || lo < 0) {
+        throw BadRequest("invalid percent-encoding in request target near '" +
+                         std::string(s.substr(i, 3)) + "'");
+      }
+      out.push_back(static_cast<char>(hi * 16 + lo));
+      i += 2;
+    } else if (c == '+' && plus_is_space) {
+      out.push_back(' ');
+    } else {
+      out.push_back(c);
+    }
+  }
+  return out;
+}
+
+std::map<std::string, std::string> ParseQuery(std::string_view q) {
+  std::map<std::string, std::string> out;
+  while (!q.empty()) {
+    const std::size_t amp = q.find('&');
+    const std::string_view pair = q.substr(0, amp);
+    q = amp == std::string_view::npos ? std::string_view() : q.substr(amp + 1);
+    if (pair.empty()) continue;
+    const std::size_t eq = pair.find('=');
+    std::string key = PercentDecode(pair.substr(0, eq), true);
+    std::string value =
+        eq == std::string_view::npos ? std::string() : PercentDecode(pair.substr(eq + 1), true);
+    out[std::move(key)] = std::move(value);  // a repeated key keeps its last value
+  }
+  return out;
+}
+
+Request ToRequest(BeastRequest& msg) {
+  Request r;
+  r.method = std::string(msg.method_string());
+  r.target = std::string(msg.target());
+  const std::size_t qpos = r.target.find('?');
+  r.path = PercentDecode(std::string_view(r.target).substr(0, qpos), false);
+  if (qpos != std::string::npos) r.query = ParseQuery(std::string_view(r.target).substr(qpos + 1));
+  for (const auto& field : msg) {
+    std::string key(field.name_string());
+    for (char& c : key) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    auto [it, inserted] = r.headers.emplace(std::move(key), std::string(field.value()));
+    if (!inserted) it->second += ", " + std::string(field.value());  // RFC 9110 field combining
+  }
+  r.body = std::move(msg.body());
+  return r;
+}
+
+bool IsParseError(const beast::error_code& ec) {
+  return ec.category() == bhttp::make_error_code(bhttp::error::bad_target).category() &&
+         ec != bhttp::error::partial_message && ec != bhttp::error::end_of_stream;
+}
+
+}  // namespace
+
+struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
+  class Session;
+
+  Impl(net::io_context& io_in, ServerOptions options_in)
+      : io(io_in), options(std::move(options_in)), acceptor(net::make_strand(io_in)) {}
+
+  // Runs the `before` hook and the route for one request; nullopt once the server is stopped.
+  std::optional<Response> Handle(BeastRequest& msg) {
+    {
+      std::lock_guard lock(mu);
+      if (stopped) return std::nullopt;
+      ++in_flight;
+    }
+    struct Done {
+      Impl* self;
+      ~Done() {
+        std::lock_guard lock(self->mu);
+        if (--self->in_flight == 0) self->idle_cv.notify_all();
+      }
+    } done{this};
+    try {
+      const Request req = ToRequest(msg);
+      if (options.before) {
+        if (auto early = options.before(req)) return early;
+      }
+      auto path_it = routes.find(req.path);
+      if (path_it == routes.end()) return Response::Error(404, "Not Found");
+      auto method_it = path_it->second.find(req.method);
+      if (method_it == path_it->second.end()) {
+        Response r = Response::Error(405, "Method Not Allowed");
+        std::string allow;
+        for (const auto& [m, h] : path_it->second) allow += (allow.empty() ? "" : ", ") + m;
+        r.headers["Allow"] = allow;
+        return r;
+      }
+      return method_it->second(req);
+    } catch (const BadRequest& e) {
+      return Response::Error(400, e.what());
+    } catch (const std::exception& e) {
+      spdlog::error("http: handler for {} {} threw: {}", std::string(msg.method_string()),
+                    std::string(msg.target()), e.what());
+      return Response::Error(500, "internal error");
+    } catch (...) {
+      spdlog::error("http: handler for {} {} threw a non-exception",
+                    std::string(msg.method_string()), std::string(msg.target()));
+      return Response::Error(500, "internal error");
+    }
+  }
+
+  void DoAccept() {
+    acceptor.async_accept(net::make_strand(io),
+                          beast::bind_front_handler(&Impl::OnAccept, shared_from_this()));
+  }
+
+  void OnAccept(beast::error_code ec, tcp::socket socket);
+  void Stop();
+
+  net::io_context& io;
+  const ServerOptions options;
+  std::map<std::string, std::map<std::string, Handler>> routes;  // path -> method -> handler
+  tcp::acceptor acceptor;                                        // on its own strand
+  std::atomic<uint16_t> port{0};
+  std::atomic<uint64_t> accepted{0};
+
+  std::mutex mu;  // guards the members below
+  std::condition_variable idle_cv;
+  bool started = false;
+  bool stopped = false;
+  int in_flight = 0;  // handlers running now
+  std::unordered_map<Session*, std::weak_ptr<Session>> sessions;
+};
+
+class Server::Impl::Session : public std::enable_shared_from_this<Session> {
+ public:
+  Session(tcp::socket socket, std::shared_ptr<Impl> server)
+      : stream_(std::move(socket)), server_(std::move(server)) {}
+
+  ~Session() {
+    std::lock_guard lock(server_->mu);
+    server_->sessions.erase(this);
+  }
+
+  void Run() {
+    net::dispatch(stream_.get_executor(),
+                  beast::bind_front_handler(&Session::DoRead, shared_from_this()));
+  }
+
+  // Must run on the session's strand (or with no loop thread running).
+  void Close() {
+    if (closed_) return;
+    closed_ = true;
+    beast::error_code ec;
+    stream_.socket().shutdown(tcp::socket::shutdown_both, ec);
+    stream_.close();
+  }
+
+  beast::tcp_stream& stream() { return stream_; }
+
+ private:
+  void DoRead() {
+    if (closed_) return;
+    parser_.emplace();
+    parser_->body_limit(server_->options.max_body_bytes);
+    // One deadline covers the idle wait, the header and the body.
+    stream_.expires_after(server_->options.read_timeout);
+    // The header is read on its own because Beast 1.74's eager parsing in async_read drops the
+    // body_limit error when header and body arrive in one segment.
+    bhttp::async_read_header(stream_, buffer_, *parser_,
+                             beast::bind_front_handler(&Session::OnHeader, shared_from_this()));
+  }
+
+  void OnHeader(beast::error_code ec, std::size_t /*bytes*/) {
+    if (closed_) return;
+    if (!ec) {
+      const auto length = parser_->content_length();
+      if (length && *length > server_->options.max_body_bytes) ec = bhttp::error::body_limit;
+    }
+    if (ec || parser_->is_done()) return OnRead(ec, 0);
+    // curl and others wait (about a second) for this interim answer before sending a large body.
+    if (beast::iequals(parser_->get()[bhttp::field::expect], "100-continue")) {
+      continue_ = {bhttp::status::continue_, 11};
+      return bhttp::async_write(stream_, continue_,
+                                [self = shared_from_this()](beast::error_code wec, std::size_t) {
+                                  if (wec || self->closed_) return self->Close();
+                                  self->ReadBody();
+                                });
+    }
+    ReadBody();
+  }
+
+  void ReadBody() {
+    bhttp::async_read(stream_, buffer_, *parser_,
+                      beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+  }
+
+  void OnRead(beast::error_code ec, std::size_t /*bytes*/) {
+    if (closed_) return;
+    if (ec == bhttp::error::body_limit) {
+      return Reply(
+          Response::Error(413, "request body exceeds " +
+                                   std::to_string(server_->options.max_body_bytes) + " bytes"),
+          false);
+    }
+    if (IsParseError(ec)) {
+      return Reply(Response::Error(400, "malformed HTTP request: " + ec.message()), false);
+    }
+    // end_of_stream: the client closed; timeout: idle too long (the stream closed the socket).
+    if (ec) return Close();
+
+    const bool keep_alive = parser_->get().keep_alive();
+    const bool head = parser_->get().method() == bhttp::verb::head;
+    std::optional<Response> r = server_->Handle(parser_->get());
+    if (!r) return Close();  // stopped while reading
+    Reply(std::move(*r), keep_alive, head);
+  }
+
+  // `head`: answer to a HEAD request, which carries the Content-Length of the body but not the
+  // body itself.
+  void Reply(Response r, bool keep_alive, bool head = false) {
+    if (r.status < 100 || r.status > 999) {
+      spdlog::error("http: handler answered invalid status {}", r.status);
+      r = Response::Error(500, "internal error");
+    }
+    res_ = {};
+    res_.version(11);
+    res_.result(static_cast<unsigned>(r.status));
+    res_.set(bhttp::field::server, "erz");
+    res_.set(bhttp::field::content_type, r.content_type);
+    for (const auto& [k, v] : r.headers) res_.set(k, v);
+    res_.body() = std::move(r.body);
+    res_.keep_alive(keep_alive);
+    res_.prepare_payload();
+    if (head) res_.body().clear();
+    stream_.expires_after(server_->options.read_timeout);
+    bhttp::async_write(
+        stream_, res_,
+        beast::bind_front_handler(&Session::OnWrite, shared_from_this(), keep_alive));
+  }
+
+  void OnWrite(bool keep_alive, beast::error_code ec, std::size_t /*bytes*/) {
+    if (closed_) return;
+    if (ec) return Close();
+    if (keep_alive) return DoRead();
+    // Half-close, then read and discard until the client closes too (see kMaxDrain).
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
+    stream_.expires_after(
+        std::min<std::chrono::milliseconds>(kMaxDrain, server_->options.read_timeout));
+    DoDrain();
+  }
+
+  void DoDrain() {
+    stream_.async_read_some(net::buffer(scratch_),
+                            [self = shared_from_this()](beast::error_code ec, std::size_t) {
+                              if (ec || self->closed_) return self->Close();
+                              self->DoDrain();
+                            });
+  }
+
+  beast::tcp_stream stream_;
+  beast::flat_buffer buffer_;
+  std::optional<bhttp::request_parser<bhttp::string_body>> parser_;
+  bhttp::response<bhttp::string_body> res_;
+  bhttp::response<bhttp::empty_body> continue_;  // the interim 100 Continue
+  std::array<char, 4096> scratch_{};
+  std::shared_ptr<Impl> server_;
+  bool closed_ = false;
+};
+
+void Server::Impl::OnAccept(beast::error_code ec, tcp::socket socket) {
+  if (ec) {
+    if (ec == net::error::operation_aborted || !acceptor.is_open()) return;
+    spdlog::warn("http: accept on port {} failed: {}", port.load(), ec.message());
+  } else {
+    auto session = std::make_shared<Session>(std::move(socket), shared_from_this());
+    bool accepted_now = false;
+    {
+      std::lock_guard lock(mu);
+      if (!stopped) {
+        sessions.emplace(session.get(), session);
+        accepted_now = true;
+      }
+    }
+    if (!accepted_now) return;  // `session` closes its socket as it goes (mu not held)
+    accepted.fetch_add(1);
+    session->Run();
+  }
+  {
+    std::lock_guard lock(mu);
+    if (stopped) return;
+  }
+  DoAccept();
+}
+
+void Server::Impl::Stop() {
+  std::vector<std::shared_ptr<Session>> live;
+  {
+    std::lock_guard lock(mu);
+    if (stopped) return;
+    stopped = true;
+    for (auto& [ptr, weak] : sessions) {
+      if (auto s = weak.lock()) live.push_back(std::move(s));
+    }
+  }
+  const bool on_loop_thread = io.get_executor().running_in_this_thread();
+  if (io.stopped()) {
+    // No loop thread runs, so nothing else touches the sockets.
+    beast::error_code ec;
+    acceptor.close(ec);
+    for (auto& s : live) s->Close();
+  } else {
+    struct Pending {
+      std::mutex mu;
+      std::condition_variable cv;
+      std::size_t left;
+    };
+    auto pending = std::make_shared<Pending>();
+    pending->left = live.size() + 1;
+    auto finish_one = [pending] {
+      std::lock_guard lock(pending->mu);
+      if (--pending->left == 0) pending->cv.notify_all();
+    };
+    net::post(acceptor.get_executor(), [self = shared_from_this(), finish_one] {
+      beast::error_code ec;
+      self->acceptor.close(ec);
+      finish_one();
+    });
+    for (auto& s : live) {
+      net::post(s->stream().get_executor(), [s, finish_one] {
+        s->Close();
+        finish_one();
+      });
+    }
+    if (!on_loop_thread) {
+      // Bounded in case the loop is being stopped concurrently and the posts never run.
+      std::unique_lock lock(pending->mu);
+      pending->cv.wait_for(lock, std::chrono::seconds(5), [&] { return pending->left == 0; });
+    }
+  }
+  live.clear();  // drop our references without holding mu (Session's destructor takes it)
+  if (!on_loop_thread) {
+    std::unique_lock lock(mu);
+    idle_cv.wait(lock, [&] { return in_flight == 0; });
+  }
+}
+
+Server::Server(EventLoop& loop, ServerOptions options)
+    : impl_(std::make_shared<Impl>(*static_cast<net::io_context*>(loop.native()),
+                                   std::move(options))) {}
+
+Server::~Server() { Stop(); }
+
+void Server::Route(const std::string& method, const std::string& path, Handler handler) {
+  std::lock_guard lock(impl_->mu);
+  if (impl_->started) {
+    throw std::logic_error("Server::Route(" + method + " " + path + ") called after Start()");
+  }
+  if (!handler)
+    throw std::invalid_argument("Server::Route(" + method + " " + path + "): empty handler");
+  impl_->routes[path][method] = std::move(handler);
+}
+
+void Server::Start() {
+  {
+    std::lock_guard lock(impl_->mu);
+    if (impl_->started || impl_->stopped) {
+      throw std::logic_error("Server::Start() called twice or after Stop()");
+    }
+    impl_->started = true;
+  }
+  const std::string where = impl_->options.address + ":" + std::to_string(impl_->options.port);
+  beast::error_code ec;
+  const net::ip::address address = net::ip::make_address(impl_->options.address, ec);
+  if (ec) throw std::runtime_error("HTTP server: invalid address '" + impl_->options.address + "'");
+  const tcp::endpoint endpoint(address, impl_->options.port);
+  auto fail = [&](const char* step) {
+    beast::error_code ignored;
+    impl_->acceptor.close(ignored);
+    throw std::runtime_error(std::string("HTTP server: cannot ") + step + " " + where + ": " +
+                             ec.message());
+  };
+  impl_->acceptor.open(endpoint.protocol(), ec);
+  if (ec) fail("open a socket for");
+  impl_->acceptor.set_option(net::socket_base::reuse_address(true), ec);
+  if (ec) fail("set SO_REUSEADDR on");
+  impl_->acceptor.bind(endpoint, ec);
+  if (ec) fail("bind to");
+  impl_->acceptor.listen(net::socket_base::max_listen_connections, ec);
+  if (ec) fail("listen on");
+  impl_->port = impl_->acceptor.local_endpoint().port();
+  // The first accept is started on the acceptor's strand like every later one.
+  net::post(impl_->acceptor.get_executor(), [impl = impl_] { impl->DoAccept(); });
+}
+
+void Server::Stop() { impl_->Stop(); }
+
+uint16_t Server::port() const { return impl_->port.load(); }
+
+uint64_t Server::connections_accepted() const { return impl_->accepted.load(); }
+
+}  // namespace erz::http
