@@ -1,0 +1,434 @@
+// A thin C++ layer over the Cyclone DDS C API for the fleet's topics (proto/fleet.idl).
+//
+// What it gives:
+//   - RAII entities: Participant (a domain, optionally with its own Cyclone configuration),
+//     Topic<T>, Writer<T>, Reader<T>, templated on an idlc-generated C struct T.
+//   - One QoS preset per topic, all defined in one table (QosPreset, Spec, MakeQos in dds.cc).
+//   - Owned<T>: a heap sample whose strings and sequences are freed with it, and Assign helpers
+//     that fill those fields from std::string / std::vector without leaking the old contents.
+//   - Reader<T>::Take returns owning Sample<T>s; WaitFor(reader, timeout) blocks on a waitset.
+//   - CycloneUri: a CYCLONEDDS_URI value from a config file plus a discovery Tag.
+//
+// Errors: a failing Cyclone call throws DdsError naming the call and dds_strretcode(rc);
+// a sample or argument that breaks a documented limit throws std::invalid_argument naming the
+// field. Thread safety: Cyclone entities are thread-safe, so one Writer or Reader may be used
+// from several threads; Owned<T> and Sample<T> are plain values (one thread at a time).
+// Lifetime: a Participant must outlive the Topics, Writers and Readers made from it.
+#pragma once
+
+#include <dds/dds.h>
+
+#include <chrono>
+#include <cstdint>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <new>
+#include <optional>
+#include <span>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include "fleet.h"  // idlc output of proto/fleet.idl: erz_fleet_* structs and descriptors
+
+namespace erz::dds {
+
+// ---------------------------------------------------------------------------------------------
+// Errors
+
+// A Cyclone call failed. what() reads like "dds_create_writer(erz/fleet/robot_state):
+// DDS_RETCODE_INCONSISTENT_POLICY"; code() is the raw dds_return_t.
+class DdsError : public std::runtime_error {
+ public:
+  DdsError(std::string_view call, dds_return_t code);
+  dds_return_t code() const { return code_; }
+
+ private:
+  dds_return_t code_;
+};
+
+// Returns rc when it is >= 0 (a count or an entity handle); throws DdsError(call, rc) otherwise.
+dds_return_t Check(dds_return_t rc, std::string_view call);
+
+// ---------------------------------------------------------------------------------------------
+// Limits of the data model (enforced by Writer<T>::Write through Validate below)
+
+inline constexpr std::size_t kMaxChunkPayloadBytes = std::size_t{1} << 20;  // 1 MiB
+inline constexpr std::size_t kSha256HexChars = 64;
+
+// ---------------------------------------------------------------------------------------------
+// QoS presets: one per topic. The table lives in dds.cc (Spec); nothing else picks QoS.
+
+enum class QosPreset {
+  // Reliable although the architecture says best effort: Cyclone replays transient-local
+  // history to late joiners of other processes only over the reliable protocol (see dds.cc).
+  kRobotState,     // reliable, keep last 1, transient local: a late joiner sees the latest
+  kCameraFrame,    // best effort, keep last 1: stale frames are worthless
+  kTeleopCommand,  // best effort, keep last 1, deadline kTeleopDeadline: the agent stops on silence
+  kEpisodeChunk,   // reliable, keep all, bounded: the spool deletes a chunk only after its ack
+  kChunkAck,       // reliable, keep all
+  kMissionCommand,  // reliable, keep last 8, transient local: an agent that restarts catches up
+  kMissionStatus,   // reliable, keep last 8, transient local
+  kModelRelease,    // reliable, keep last 8, transient local
+};
+
+inline constexpr QosPreset kAllQosPresets[] = {
+    QosPreset::kRobotState,    QosPreset::kCameraFrame,  QosPreset::kTeleopCommand,
+    QosPreset::kEpisodeChunk,  QosPreset::kChunkAck,     QosPreset::kMissionCommand,
+    QosPreset::kMissionStatus, QosPreset::kModelRelease,
+};
+
+// Teleop writers should publish well inside this period; readers see a missed deadline after it.
+inline constexpr std::chrono::milliseconds kTeleopDeadline{250};
+
+// The policies of a preset, as plain values (what MakeQos turns into a dds_qos_t).
+struct QosSpec {
+  bool reliable = false;
+  bool keep_all = false;         // false: keep last `depth` samples per instance
+  int32_t depth = 1;             // history depth when !keep_all
+  bool transient_local = false;  // writers keep `depth` samples per instance for late joiners
+  std::optional<std::chrono::milliseconds> deadline;  // per instance, writer and reader
+  // Resource limits (DDS_LENGTH_UNLIMITED = -1). Bounded for keep-all topics so that a slow
+  // reader applies back-pressure instead of growing without limit (1 MiB per chunk sample).
+  int32_t max_samples = DDS_LENGTH_UNLIMITED;
+  int32_t max_instances = DDS_LENGTH_UNLIMITED;
+  int32_t max_samples_per_instance = DDS_LENGTH_UNLIMITED;
+  // How long a reliable Write may block when the writer's history is full before it throws.
+  std::chrono::milliseconds max_blocking_time{100};
+};
+
+// The table. Never throws for a valid enumerator.
+const QosSpec& Spec(QosPreset preset);
+
+// "robot_state", "camera_frame", "teleop_command", "episode_chunk", "chunk_ack",
+// "mission_command", "mission_status", "model_release".
+std::string_view Name(QosPreset preset);
+// The inverse of Name; also accepts the enumerator spelling ("kRobotState").
+// Throws std::invalid_argument listing the valid names.
+QosPreset ParseQosPreset(std::string_view name);
+// The DDS topic name of the preset's topic: "erz/fleet/" + Name(preset).
+std::string TopicName(QosPreset preset);
+
+struct QosDeleter {
+  void operator()(dds_qos_t* qos) const { dds_delete_qos(qos); }
+};
+using QosPtr = std::unique_ptr<dds_qos_t, QosDeleter>;
+QosPtr MakeQos(const QosSpec& spec);
+inline QosPtr MakeQos(QosPreset preset) { return MakeQos(Spec(preset)); }
+
+// ---------------------------------------------------------------------------------------------
+// Configuration
+
+// The discovery tag from the environment variable ERZ_DDS_TAG, or "" when unset.
+std::string DiscoveryTagFromEnv();
+
+// A value for CYCLONEDDS_URI (or ParticipantOptions::config): "file://<absolute path>" and,
+// when `tag` is non-empty, an inline fragment
+// ",<CycloneDDS><Domain><Discovery><Tag>TAG</Tag></Discovery></Domain></CycloneDDS>" that Cyclone
+// merges over the file, so that participants with different tags ignore each other.
+// `tag` defaults to DiscoveryTagFromEnv(). Throws std::invalid_argument when the file does not
+// exist, its path contains a comma (Cyclone splits the list on commas), or the tag has
+// characters other than [A-Za-z0-9_.-].
+std::string CycloneUri(const std::filesystem::path& config_file,
+                       std::optional<std::string> tag = std::nullopt);
+
+// ---------------------------------------------------------------------------------------------
+// Entities
+
+struct ParticipantOptions {
+  dds_domainid_t domain_id = 0;
+  // A Cyclone configuration in CYCLONEDDS_URI syntax (file URIs and/or XML, comma-separated).
+  // Empty: the domain is configured the way Cyclone always does it, from CYCLONEDDS_URI in the
+  // environment (or built-in defaults), or an existing domain of this process is joined.
+  std::string config;
+};
+
+// A domain participant. With a config it also creates (and on destruction deletes) the domain
+// itself; that throws DdsError(dds_create_domain: DDS_RETCODE_PRECONDITION_NOT_MET) when this
+// process already has that domain: make the other participants of the domain without a config.
+// Deleting the participant deletes everything made from it.
+class Participant {
+ public:
+  explicit Participant(const ParticipantOptions& options = {});
+  ~Participant();
+  Participant(const Participant&) = delete;
+  Participant& operator=(const Participant&) = delete;
+
+  dds_entity_t handle() const { return participant_; }
+  dds_domainid_t domain_id() const { return domain_id_; }
+
+ private:
+  dds_domainid_t domain_id_;
+  dds_entity_t domain_ = 0;  // > 0 only when this participant created the domain
+  dds_entity_t participant_ = 0;
+};
+
+// Maps an idlc type to its descriptor, its topic's preset and its input checks. Specialized
+// once per type, below, with ERZ_DDS_TOPIC; using an unmapped type fails to compile.
+template <typename T>
+struct TopicTraits;
+
+// Input checks run by Writer<T>::Write. Each throws std::invalid_argument naming the type and
+// field: empty robot_id (and other ids), a sequence with _length > 0 but no buffer, an
+// enumerator out of range, a non-finite number where one is required, a chunk payload over
+// kMaxChunkPayloadBytes, a sha256 that is not 64 lower-case hex characters, progress outside
+// 0..1, rollout_percent outside 0..100, a mission start without waypoints, chunk seq/last
+// inconsistent with total_chunks.
+void Validate(const erz_fleet_RobotState& s);
+void Validate(const erz_fleet_CameraFrame& s);
+void Validate(const erz_fleet_TeleopCommand& s);
+void Validate(const erz_fleet_EpisodeChunk& s);
+void Validate(const erz_fleet_ChunkAck& s);
+void Validate(const erz_fleet_MissionCommand& s);
+void Validate(const erz_fleet_MissionStatus& s);
+void Validate(const erz_fleet_ModelRelease& s);
+
+#define ERZ_DDS_TOPIC(CType, preset)                                            \
+  template <>                                                                   \
+  struct TopicTraits<CType> {                                                   \
+    static const dds_topic_descriptor_t* descriptor() { return &CType##_desc; } \
+    static constexpr QosPreset kPreset = QosPreset::preset;                     \
+    static void Validate(const CType& sample) { ::erz::dds::Validate(sample); } \
+  };
+
+// The single place that ties each type to its topic.
+ERZ_DDS_TOPIC(erz_fleet_RobotState, kRobotState)
+ERZ_DDS_TOPIC(erz_fleet_CameraFrame, kCameraFrame)
+ERZ_DDS_TOPIC(erz_fleet_TeleopCommand, kTeleopCommand)
+ERZ_DDS_TOPIC(erz_fleet_EpisodeChunk, kEpisodeChunk)
+ERZ_DDS_TOPIC(erz_fleet_ChunkAck, kChunkAck)
+ERZ_DDS_TOPIC(erz_fleet_MissionCommand, kMissionCommand)
+ERZ_DDS_TOPIC(erz_fleet_MissionStatus, kMissionStatus)
+ERZ_DDS_TOPIC(erz_fleet_ModelRelease, kModelRelease)
+#undef ERZ_DDS_TOPIC
+
+namespace internal {
+// Deletes a Cyclone entity, ignoring the error of an already deleted one (the participant
+// deletes its children first when it goes out of scope before them).
+void DeleteEntity(dds_entity_t entity) noexcept;
+// Blocks until `count` of the status (PUBLICATION_/SUBSCRIPTION_MATCHED) reaches `at_least`.
+bool WaitForMatched(dds_entity_t entity, bool writer, uint32_t at_least,
+                    std::chrono::nanoseconds timeout);
+uint32_t MatchedCount(dds_entity_t entity, bool writer);
+dds_duration_t ToDuration(std::chrono::nanoseconds d);
+}  // namespace internal
+
+// A topic of type T, by default named TopicName(TopicTraits<T>::kPreset).
+template <typename T>
+class Topic {
+ public:
+  explicit Topic(const Participant& participant, std::string name = {})
+      : name_(name.empty() ? TopicName(TopicTraits<T>::kPreset) : std::move(name)) {
+    QosPtr qos = MakeQos(TopicTraits<T>::kPreset);
+    topic_ = Check(dds_create_topic(participant.handle(), TopicTraits<T>::descriptor(),
+                                    name_.c_str(), qos.get(), nullptr),
+                   "dds_create_topic(" + name_ + ")");
+  }
+  ~Topic() { internal::DeleteEntity(topic_); }
+  Topic(const Topic&) = delete;
+  Topic& operator=(const Topic&) = delete;
+
+  dds_entity_t handle() const { return topic_; }
+  const std::string& name() const { return name_; }
+
+ private:
+  std::string name_;
+  dds_entity_t topic_ = 0;
+};
+
+// A heap-allocated, zero-initialized sample that owns its strings and sequences: they are freed
+// with dds_sample_free(DDS_FREE_ALL), so fill them only with Cyclone's allocator (dds_alloc,
+// dds_string_dup), which is what the Assign helpers below do. Move-only; a moved-from Owned is
+// empty (get() == nullptr).
+template <typename T>
+class Owned {
+ public:
+  Owned() : p_(static_cast<T*>(dds_alloc(sizeof(T)))) {
+    if (p_ == nullptr) throw std::bad_alloc();
+    std::memset(static_cast<void*>(p_), 0, sizeof(T));
+  }
+  ~Owned() { reset(); }
+  Owned(Owned&& other) noexcept : p_(std::exchange(other.p_, nullptr)) {}
+  Owned& operator=(Owned&& other) noexcept {
+    if (this != &other) {
+      reset();
+      p_ = std::exchange(other.p_, nullptr);
+    }
+    return *this;
+  }
+  Owned(const Owned&) = delete;
+  Owned& operator=(const Owned&) = delete;
+
+  T* get() const { return p_; }
+  T& operator*() const { return *p_; }
+  T* operator->() const { return p_; }
+
+ private:
+  void reset() noexcept {
+    if (p_ != nullptr) dds_sample_free(p_, TopicTraits<T>::descriptor(), DDS_FREE_ALL);
+    p_ = nullptr;
+  }
+  T* p_;
+};
+
+// One sample taken from a reader, with its metadata (source timestamp, instance state, ...).
+template <typename T>
+struct Sample {
+  Owned<T> data;
+  dds_sample_info_t info;
+
+  const T& operator*() const { return *data; }
+  const T* operator->() const { return data.get(); }
+};
+
+template <typename T>
+class Writer {
+ public:
+  // QoS from `preset` (default: the type's own); topic name as in Topic<T>.
+  explicit Writer(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
+                  std::string topic_name = {})
+      : topic_(participant, std::move(topic_name)) {
+    QosPtr qos = MakeQos(preset);
+    writer_ = Check(dds_create_writer(participant.handle(), topic_.handle(), qos.get(), nullptr),
+                    "dds_create_writer(" + topic_.name() + ")");
+  }
+  ~Writer() { internal::DeleteEntity(writer_); }
+  Writer(const Writer&) = delete;
+  Writer& operator=(const Writer&) = delete;
+
+  // Checks the sample (Validate; std::invalid_argument) and publishes it. A reliable writer
+  // whose history is full blocks up to the preset's max_blocking_time, then throws DdsError
+  // (DDS_RETCODE_TIMEOUT). The sample stays owned by the caller.
+  void Write(const T& sample) {
+    TopicTraits<T>::Validate(sample);
+    Check(dds_write(writer_, &sample), "dds_write(" + topic_.name() + ")");
+  }
+
+  // Readers currently matched (discovered, QoS compatible).
+  uint32_t MatchedReaders() const { return internal::MatchedCount(writer_, true); }
+  // True once at least `n` readers are matched; false after `timeout`.
+  bool WaitForReaders(uint32_t n, std::chrono::nanoseconds timeout) {
+    return internal::WaitForMatched(writer_, true, n, timeout);
+  }
+  // True when every matched reliable reader acknowledged everything written; false on timeout.
+  bool WaitForAcks(std::chrono::nanoseconds timeout) {
+    dds_return_t rc = dds_wait_for_acks(writer_, internal::ToDuration(timeout));
+    if (rc == DDS_RETCODE_TIMEOUT) return false;
+    Check(rc, "dds_wait_for_acks(" + topic_.name() + ")");
+    return true;
+  }
+
+  dds_entity_t handle() const { return writer_; }
+  const std::string& topic_name() const { return topic_.name(); }
+
+ private:
+  Topic<T> topic_;
+  dds_entity_t writer_ = 0;
+};
+
+template <typename T>
+class Reader {
+ public:
+  explicit Reader(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
+                  std::string topic_name = {})
+      : topic_(participant, std::move(topic_name)) {
+    QosPtr qos = MakeQos(preset);
+    reader_ = Check(dds_create_reader(participant.handle(), topic_.handle(), qos.get(), nullptr),
+                    "dds_create_reader(" + topic_.name() + ")");
+    condition_ =
+        Check(dds_create_readcondition(reader_, DDS_ANY_STATE), "dds_create_readcondition");
+    waitset_ = Check(dds_create_waitset(participant.handle()), "dds_create_waitset");
+    Check(dds_waitset_attach(waitset_, condition_, 0), "dds_waitset_attach");
+  }
+  ~Reader() {
+    internal::DeleteEntity(waitset_);
+    internal::DeleteEntity(reader_);  // also deletes the read condition
+  }
+  Reader(const Reader&) = delete;
+  Reader& operator=(const Reader&) = delete;
+
+  // Removes and returns up to `max_samples` samples with data, oldest first per instance.
+  // Dispose/unregister notifications (no data) are consumed and skipped. Each returned Sample
+  // owns its memory: Cyclone deserializes into a buffer we allocated (no loan is held), and the
+  // buffer is freed with the Sample. Throws DdsError if dds_take fails.
+  std::vector<Sample<T>> Take(std::size_t max_samples = 64) {
+    std::vector<Sample<T>> out;
+    while (out.size() < max_samples) {
+      Owned<T> buffer;
+      void* ptr = buffer.get();
+      dds_sample_info_t info;
+      dds_return_t n =
+          Check(dds_take(reader_, &ptr, &info, 1, 1), "dds_take(" + topic_.name() + ")");
+      if (n == 0) break;
+      if (!info.valid_data) continue;  // `buffer` frees whatever key fields were filled in
+      out.push_back(Sample<T>{std::move(buffer), info});
+    }
+    return out;
+  }
+
+  // True as soon as the reader holds a sample (possibly one taken already by another thread);
+  // false after `timeout`. Throws DdsError if the wait fails.
+  bool WaitForData(std::chrono::nanoseconds timeout) {
+    dds_return_t n = dds_waitset_wait(waitset_, nullptr, 0, internal::ToDuration(timeout));
+    return Check(n, "dds_waitset_wait(" + topic_.name() + ")") > 0;
+  }
+
+  uint32_t MatchedWriters() const { return internal::MatchedCount(reader_, false); }
+  bool WaitForWriters(uint32_t n, std::chrono::nanoseconds timeout) {
+    return internal::WaitForMatched(reader_, false, n, timeout);
+  }
+  // Total number of deadline periods in which an instance received no sample (teleop watchdog).
+  uint32_t DeadlineMissedTotal() const {
+    dds_requested_deadline_missed_status_t status;
+    Check(dds_get_requested_deadline_missed_status(reader_, &status),
+          "dds_get_requested_deadline_missed_status");
+    return status.total_count;
+  }
+
+  dds_entity_t handle() const { return reader_; }
+  const std::string& topic_name() const { return topic_.name(); }
+
+ private:
+  Topic<T> topic_;
+  dds_entity_t reader_ = 0;
+  dds_entity_t condition_ = 0;
+  dds_entity_t waitset_ = 0;
+};
+
+// Blocks until `reader` has data or `timeout` passes; returns whether it has data.
+template <typename T>
+bool WaitFor(Reader<T>& reader, std::chrono::nanoseconds timeout) {
+  return reader.WaitForData(timeout);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Field helpers. Assign replaces a field's contents, freeing the old ones; the new memory comes
+// from Cyclone's allocator, so Owned<T> (or dds_sample_free) releases it. Each throws
+// std::bad_alloc when allocation fails and std::length_error beyond 2^32-1 elements.
+
+void Assign(char*& field, std::string_view value);
+void Assign(dds_sequence_octet& field, std::span<const uint8_t> bytes);
+void Assign(dds_sequence_octet& field, std::string_view bytes);
+void Assign(dds_sequence_string& field, const std::vector<std::string>& values);
+void Assign(dds_sequence_erz_fleet_Waypoint& field, std::span<const erz_fleet_Waypoint> waypoints);
+
+// Read-side views and copies; a null string reads as "".
+inline std::string_view View(const char* s) { return s == nullptr ? std::string_view{} : s; }
+std::span<const uint8_t> View(const dds_sequence_octet& seq);
+std::vector<uint8_t> ToBytes(const dds_sequence_octet& seq);
+std::vector<std::string> ToStrings(const dds_sequence_string& seq);
+std::span<const erz_fleet_Waypoint> View(const dds_sequence_erz_fleet_Waypoint& seq);
+
+// Operator-readable enumerator names ("idle", "rtk_fixed", "front", "accepted", "underway"...);
+// "unknown(N)" for a value outside the enum.
+std::string ToString(erz_fleet_FixQuality v);
+std::string ToString(erz_fleet_RobotMode v);
+std::string ToString(erz_fleet_CameraId v);
+std::string ToString(erz_fleet_ChunkStatus v);
+std::string ToString(erz_fleet_MissionOp v);
+std::string ToString(erz_fleet_MissionState v);
+
+}  // namespace erz::dds
