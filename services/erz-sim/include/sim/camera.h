@@ -4,6 +4,8 @@
 // test. Also produces the matching metric depth image, which is simulator-only ground truth.
 #pragma once
 
+#include <vector>
+
 #include <opencv2/core.hpp>
 
 #include "common/se2.h"
@@ -22,6 +24,10 @@ struct CameraOptions {
   double max_range_m = 80.0;   // beyond this, haze
 };
 
+// Geometry: focal length f = (width / 2) / tan(hfov / 2) pixels, principal point
+// (width / 2, horizon_frac * height); pixel (u, v) has its centre at (u + 0.5, v + 0.5). The
+// optical axis is horizontal, so the horizon is the row through the principal point, vertical
+// edges stay vertical, and the ground seen at row v lies at depth height_m * f / (v + 0.5 - cy).
 struct CameraFrame {
   cv::Mat bgr;      // CV_8UC3
   cv::Mat depth_m;  // CV_32F, metres along the optical axis; +inf for sky. Simulator-only truth.
@@ -38,6 +44,7 @@ class Camera {
  private:
   const World& world_;
   CameraOptions options_;
+  std::vector<cv::Mat> detail_levels_;  // periodic fine-grain tile (CV_32F) for near ground
 };
 
 }  // namespace erz::sim

@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <memory>
 #include <optional>
 #include <random>
 #include <string>
@@ -33,6 +34,12 @@ struct PathEdge {
   int a = 0;  // node indices
   int b = 0;
   double width_m = 2.5;
+};
+
+// An open paved area around a path junction (drawn as Surface::kPlaza).
+struct Plaza {
+  Eigen::Vector2d center;
+  double radius_m = 8.0;
 };
 
 struct Building {
@@ -103,6 +110,7 @@ class World {
   const geo::LocalFrame& frame() const { return frame_; }
   const std::vector<PathNode>& nodes() const { return nodes_; }
   const std::vector<PathEdge>& edges() const { return edges_; }
+  const std::vector<Plaza>& plazas() const { return plazas_; }
   const std::vector<Building>& buildings() const { return buildings_; }
   const std::vector<Prop>& props() const { return props_; }
   const std::vector<Pedestrian>& pedestrians() const { return pedestrians_; }
@@ -114,9 +122,19 @@ class World {
   // the world's boundary), or nullopt when free.
   std::optional<Contact> Collision(const Eigen::Vector2d& p, double radius_m, double t_s) const;
   // Distance from p to the nearest static obstacle surface (for gamers' and tests' clearance).
+  // Includes the world's boundary; negative inside an obstacle (penetration depth).
   double StaticClearance(const Eigen::Vector2d& p) const;
+  // Indices of the buildings and props whose bounding boxes overlap the axis-aligned box
+  // [lo, hi], each listed once (uniform grid index; cost grows with the box's area). Either
+  // output may be null. Thread-safe.
+  void StaticObstaclesInBox(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi,
+                            std::vector<int>* building_indices,
+                            std::vector<int>* prop_indices) const;
 
-  // Start pose of rover i: on a path, heading along it, clear of obstacles; deterministic.
+  // Start pose of rover i: on a path, heading along it, clear of obstacles (0.8 m static
+  // clearance, no pedestrian within 2 m at t = 0), at least 4 m from the poses of rovers
+  // 0..i-1; deterministic. A world without paths gives the origin; throws std::runtime_error
+  // when no clear spot exists.
   Pose2 StartPose(int rover_index) const;
   // A walk along path edges from the node nearest `from`, about `length_m` long, as a dense
   // polyline (points about 1 m apart), never turning straight back unless at a dead end.
@@ -127,20 +145,29 @@ class World {
   // texture so that motion is visible in camera frames. Pixel (0,0) is the north-west corner.
   const cv::Mat& ground_texture() const { return ground_; }
   double ground_m_per_px() const { return options_.raster_m_per_px; }
+  // The ground texture's image pyramid (cv::pyrDown): level k has 2^k * ground_m_per_px()
+  // metres per pixel and its pixel 0 is centred where level 0's pixel 0 is; level 0 is
+  // ground_texture(). Used by the camera to filter distant ground.
+  const std::vector<cv::Mat>& ground_pyramid() const { return ground_levels_; }
   // A top-down map image (paths, buildings, props) at `m_per_px`, with its geo-reference.
   cv::Mat MapImage(double m_per_px, MapGeoRef* georef) const;
 
  private:
   void Rasterize();
+  void BuildIndex();  // the spatial grid and pedestrian loop polylines (world_index.cc)
+  struct Index;
   uint64_t seed_ = 0;
   WorldOptions options_;
   geo::LocalFrame frame_{geo::LatLon{37.8719, -122.2585, 0}};
   std::vector<PathNode> nodes_;
   std::vector<PathEdge> edges_;
+  std::vector<Plaza> plazas_;
   std::vector<Building> buildings_;
   std::vector<Prop> props_;
   std::vector<Pedestrian> pedestrians_;
   cv::Mat ground_;
+  std::vector<cv::Mat> ground_levels_;
+  std::shared_ptr<const Index> index_;  // immutable once built; shared by copies
   cv::Mat surface_;  // CV_8U Surface per ground pixel
 };
 
