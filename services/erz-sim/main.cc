@@ -1,1 +1,283 @@
-int main() { return 0; }
+// erz-sim: a simulated fleet of Earth Rover Zero rovers, each serving the real Earth Rovers SDK
+// HTTP API on its own port, plus a simulator-only API (truth, collisions, world, map).
+//
+//   erz-sim [serve] --rovers N --http-port-base P --seed S [--gamers K] [--world FILE]
+//           [--realtime-factor F] [--api-key KEY] [--sim-port Q] [--truth-dir DIR]
+//           [--front-size 1024x576] [--camera-fps 10] [--config FILE] [--log-level info]
+//   erz-sim generate ...   batch rides in the FrodoBots-2K layout (sim/generate.h)
+//   erz-sim route ...      GPS waypoints along the paths of a world (sim/route.h)
+//   erz-sim world ...      writes a generated world (and optionally its map) to files
+//
+// Rover i is named rover-i and served on 127.0.0.1:P+i; the simulator API is on Q (default P-1),
+// never on a rover's port. Runs until SIGINT or SIGTERM.
+#include <signal.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <opencv2/imgcodecs.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "common/http.h"
+#include "sim/fleet.h"
+#include "sim/gamer.h"
+#include "sim/generate.h"
+#include "sim/route.h"
+#include "sim/sdk.h"
+#include "sim/sim_server.h"
+#include "sim/world.h"
+
+namespace {
+
+using namespace erz;
+using namespace erz::sim;
+
+struct ServeArgs {
+  int rovers = 1;
+  int http_port_base = 8000;
+  uint64_t seed = 1;
+  int gamers = 0;
+  std::string world_file;
+  double realtime_factor = 1.0;
+  std::string api_key;
+  int sim_port = -1;  // -1: http_port_base - 1
+  std::string truth_dir;
+  std::string front_size = "1024x576";
+  std::string rear_size = "540x360";
+  double camera_fps = 10.0;
+};
+
+// "WxH" -> (W, H); throws CLI::ValidationError naming the flag.
+std::pair<int, int> ParseSize(const std::string& flag, const std::string& s) {
+  int w = 0, h = 0;
+  char x = 0, extra = 0;
+  if (std::sscanf(s.c_str(), "%d%c%d%c", &w, &x, &h, &extra) != 3 || (x != 'x' && x != 'X') ||
+      w < 16 || h < 16 || w > 4096 || h > 4096) {
+    throw CLI::ValidationError(flag,
+                               "expected WIDTHxHEIGHT (16..4096), e.g. 1024x576, got '" + s + "'");
+  }
+  return {w, h};
+}
+
+sigset_t StopSignals() {
+  sigset_t set;
+  sigemptyset(&set);
+  sigaddset(&set, SIGINT);
+  sigaddset(&set, SIGTERM);
+  return set;
+}
+
+int Serve(const ServeArgs& a) {
+  if (a.rovers < 1 || a.rovers > 1000) {
+    throw std::invalid_argument("--rovers must be in [1, 1000], got " + std::to_string(a.rovers));
+  }
+  if (a.http_port_base < 1 || a.http_port_base + a.rovers - 1 > 65535) {
+    throw std::invalid_argument("--http-port-base " + std::to_string(a.http_port_base) +
+                                " leaves no room for " + std::to_string(a.rovers) + " ports");
+  }
+  if (a.gamers < 0 || a.gamers > a.rovers) {
+    throw std::invalid_argument("--gamers must be in [0, --rovers], got " +
+                                std::to_string(a.gamers));
+  }
+  if (!a.api_key.empty() && a.api_key.size() < 32) {
+    // The SDK itself refuses to start with a short key.
+    throw std::invalid_argument("--api-key must be at least 32 characters");
+  }
+  const int sim_port = a.sim_port >= 0 ? a.sim_port : a.http_port_base - 1;
+  if (sim_port < 1 || sim_port > 65535 ||
+      (sim_port >= a.http_port_base && sim_port < a.http_port_base + a.rovers)) {
+    throw std::invalid_argument("--sim-port " + std::to_string(sim_port) +
+                                " must be a valid port outside the rovers' SDK ports");
+  }
+  const auto [front_w, front_h] = ParseSize("--front-size", a.front_size);
+  const auto [rear_w, rear_h] = ParseSize("--rear-size", a.rear_size);
+
+  // Block the stop signals before any thread starts, so that only sigwait below sees them.
+  const sigset_t stop = StopSignals();
+  pthread_sigmask(SIG_BLOCK, &stop, nullptr);
+
+  const World world = a.world_file.empty() ? World::Generate(a.seed) : World::Load(a.world_file);
+  FleetOptions fo;
+  fo.rovers = a.rovers;
+  fo.seed = a.seed;
+  fo.realtime_factor = a.realtime_factor;
+  fo.front.width_px = front_w;
+  fo.front.height_px = front_h;
+  fo.rear.width_px = rear_w;
+  fo.rear.height_px = rear_h;
+  fo.camera_fps = a.camera_fps;
+  fo.truth_dir = a.truth_dir;
+  Fleet fleet(world, fo);
+
+  http::EventLoop loop(2);
+  std::vector<std::unique_ptr<SdkService>> services;
+  std::vector<std::unique_ptr<http::Server>> servers;
+  std::vector<SimRoverEndpoint> endpoints;
+  for (int i = 0; i < a.rovers; ++i) {
+    auto sdk = std::make_unique<SdkService>(fleet, i, SdkOptions{a.api_key});
+    http::ServerOptions so;
+    so.address = "127.0.0.1";
+    so.port = static_cast<uint16_t>(a.http_port_base + i);
+    so.before = [svc = *sdk](const http::Request& r) { return svc.Authorize(r); };
+    auto server = std::make_unique<http::Server>(loop, so);
+    sdk->RegisterRoutes(*server);
+    server->Start();
+    endpoints.push_back({i, "rover-" + std::to_string(i), server->port()});
+    services.push_back(std::move(sdk));
+    servers.push_back(std::move(server));
+  }
+  http::ServerOptions sim_options;
+  sim_options.address = "127.0.0.1";
+  sim_options.port = static_cast<uint16_t>(sim_port);
+  SimServer sim(loop, fleet, endpoints, sim_options);
+  sim.Start();
+
+  fleet.StartRealtime();
+  std::unique_ptr<GamerPool> gamers;
+  if (a.gamers > 0) {
+    std::vector<SdkService*> sdks;
+    for (auto& s : services) sdks.push_back(s.get());
+    GamerPoolOptions gamer_options;
+    gamer_options.api_key = a.api_key;  // in-process links still pass the SDK's key check
+    gamers = std::make_unique<GamerPool>(fleet, sdks, a.gamers, a.seed, gamer_options);
+    gamers->Start();
+  }
+
+  for (const auto& e : endpoints) {
+    std::printf("%s http://127.0.0.1:%u%s\n", e.id.c_str(), e.port,
+                e.index < a.gamers ? " (scripted gamer)" : "");
+  }
+  std::printf("sim http://127.0.0.1:%u\n", sim.port());
+  std::printf("erz-sim ready: %d rovers, world seed %llu, realtime factor %g\n", a.rovers,
+              static_cast<unsigned long long>(world.seed()), a.realtime_factor);
+  std::fflush(stdout);
+  spdlog::info("serving {} rovers on ports {}-{}, sim API on {}", a.rovers, a.http_port_base,
+               a.http_port_base + a.rovers - 1, sim.port());
+
+  int signal_number = 0;
+  sigwait(&stop, &signal_number);
+  spdlog::info("signal {}: shutting down", signal_number);
+
+  if (gamers) gamers->Stop();
+  for (auto& s : servers) s->Stop();
+  sim.Stop();
+  fleet.StopRealtime();
+  loop.Stop();
+  spdlog::info("stopped cleanly (sim time {:.1f} s, max clock lag {:.3f} s, dropped {:.3f} s)",
+               fleet.now_s(), fleet.max_lag_s(), fleet.dropped_s());
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"erz-sim: a simulated Earth Rover Zero fleet serving the Earth Rovers SDK API"};
+  app.set_config("--config", "", "read options from a TOML/INI file");
+  std::string log_level = "info";
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error, critical, off")
+      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error", "critical", "off"}));
+
+  ServeArgs serve;
+  app.add_option("--rovers", serve.rovers, "number of rovers");
+  app.add_option("--http-port-base", serve.http_port_base, "rover i serves on port P+i");
+  app.add_option("--seed", serve.seed, "world and fleet seed");
+  app.add_option("--gamers", serve.gamers, "the first K rovers are driven by scripted gamers");
+  app.add_option("--world", serve.world_file, "world JSON file (default: generated from --seed)")
+      ->check(CLI::ExistingFile);
+  app.add_option("--realtime-factor", serve.realtime_factor, "simulated seconds per wall second")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--api-key", serve.api_key, "require 'Authorization: Bearer KEY' (>= 32 chars)");
+  app.add_option("--sim-port", serve.sim_port, "simulator-only API port (default P-1)");
+  app.add_option("--truth-dir", serve.truth_dir, "write 10 Hz ground truth CSVs here");
+  app.add_option("--front-size", serve.front_size, "front camera WxH");
+  app.add_option("--rear-size", serve.rear_size, "rear camera WxH");
+  app.add_option("--camera-fps", serve.camera_fps, "frames are re-rendered at most this often")
+      ->check(CLI::PositiveNumber);
+  app.add_subcommand("serve", "serve the fleet (the default)")->fallthrough();
+
+  GenerateOptions gen;
+  std::string gen_front = "1024x576", gen_rear = "540x360", gen_out;
+  bool no_faults = false, no_video = false, quiet = false;
+  CLI::App* generate = app.add_subcommand("generate", "batch rides in the FrodoBots-2K layout");
+  generate->add_option("--rides", gen.rides, "number of rides")->check(CLI::PositiveNumber);
+  generate->add_option("--seconds", gen.seconds, "simulated seconds per ride")
+      ->check(CLI::PositiveNumber);
+  generate->add_option("--seed", gen.seed, "base seed");
+  generate->add_option("--worlds", gen.worlds, "ride i runs in world seed + i % worlds")
+      ->check(CLI::PositiveNumber);
+  generate->add_option("--out", gen_out, "output folder")->required();
+  generate->add_option("--front-size", gen_front, "front video WxH");
+  generate->add_option("--front-fps", gen.front_fps, "front video fps");
+  generate->add_option("--rear-size", gen_rear, "rear video WxH");
+  generate->add_option("--rear-fps", gen.rear_fps, "nominal rear video fps");
+  generate->add_flag("--no-faults", no_faults, "do not inject the dataset's known faults");
+  generate->add_flag("--no-video", no_video, "skip rendering and ffmpeg");
+  generate->add_flag("--quiet", quiet, "no progress lines");
+  generate->add_option("--ffmpeg", gen.ffmpeg, "ffmpeg executable");
+
+  uint64_t route_seed = 1;
+  int route_rover = 0, route_waypoints = 4;
+  double route_length_m = 300;
+  CLI::App* route = app.add_subcommand("route", "GPS waypoints along a world's paths (JSON)");
+  route->add_option("--seed", route_seed, "world seed");
+  route->add_option("--rover", route_rover, "start at this rover's start pose");
+  route->add_option("--length", route_length_m, "walk length, metres")->check(CLI::PositiveNumber);
+  bool route_json = true;  // JSON is the only output format; the flag is accepted for scripts
+  route->add_flag("--json", route_json, "print the route as JSON (the default)");
+  route->add_option("--waypoints", route_waypoints, "number of waypoints")
+      ->check(CLI::PositiveNumber);
+
+  uint64_t world_seed = 1;
+  std::string world_out, world_map;
+  double world_map_m_per_px = 0.5;
+  CLI::App* world_cmd = app.add_subcommand("world", "write a generated world to a JSON file");
+  world_cmd->add_option("--seed", world_seed, "world seed");
+  world_cmd->add_option("--out", world_out, "world JSON file")->required();
+  world_cmd->add_option("--map", world_map, "also write a top-down map PNG (+ .json georef)");
+  world_cmd->add_option("--map-m-per-px", world_map_m_per_px, "map resolution")
+      ->check(CLI::PositiveNumber);
+
+  app.require_subcommand(0, 1);
+  CLI11_PARSE(app, argc, argv);
+  spdlog::set_default_logger(spdlog::stderr_color_mt("erz-sim"));
+  spdlog::set_level(spdlog::level::from_str(log_level));
+
+  try {
+    if (generate->parsed()) {
+      std::tie(gen.front_width_px, gen.front_height_px) = ParseSize("--front-size", gen_front);
+      std::tie(gen.rear_width_px, gen.rear_height_px) = ParseSize("--rear-size", gen_rear);
+      gen.out_dir = gen_out;
+      gen.faults = !no_faults;
+      gen.video = !no_video;
+      gen.progress = !quiet;
+      return RunGenerate(gen);
+    }
+    if (route->parsed()) {
+      std::cout << MakeRoute(route_seed, route_rover, route_length_m, route_waypoints).dump(2)
+                << "\n";
+      return 0;
+    }
+    if (world_cmd->parsed()) {
+      const World world = World::Generate(world_seed);
+      world.Save(world_out);
+      if (!world_map.empty()) {
+        MapGeoRef georef;
+        const cv::Mat img = world.MapImage(world_map_m_per_px, &georef);
+        if (!cv::imwrite(world_map, img)) throw std::runtime_error("cannot write " + world_map);
+        std::ofstream(world_map + ".json") << georef.ToJson().dump(2) << "\n";
+      }
+      std::cout << world_out << "\n";
+      return 0;
+    }
+    return Serve(serve);
+  } catch (const std::exception& e) {
+    std::cerr << "erz-sim: " << e.what() << "\n";
+    return 1;
+  }
+}

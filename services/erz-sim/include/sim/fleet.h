@@ -30,6 +30,7 @@ struct FleetOptions {
   int jpeg_quality = 80;
   std::filesystem::path truth_dir;     // when set, truth_rover-<i>.csv at 10 Hz (sim-only)
   double epoch_unix_s = 0;             // unix time of t = 0; 0 means "now"
+  double max_backlog_s = 0.5;          // realtime: wall-time backlog dropped instead of chased
 };
 
 struct JpegFrame {
@@ -72,6 +73,20 @@ class Fleet {
   CameraFrame RenderFront(int i, const CameraOptions& options);
 
   TruthSample Truth(int i);
+  // Collision events of rover i so far (a copy).
+  std::vector<CollisionEvent> Collisions(int i);
+  // Seconds since the cached front/rear frame of rover i was captured, or a negative value
+  // when none has been rendered yet (for GET /status).
+  double FrameAge_s(int i, bool rear);
+
+  // Realtime clock health, for benchmarks and /sim/rovers. lag_s: how far (wall seconds) the
+  // simulated clock was behind its wall-clock target after the last catch-up; dropped_s:
+  // simulated time skipped because the engine fell too far behind (it never spirals: a backlog
+  // beyond FleetOptions::max_backlog_s of wall time is dropped rather than chased).
+  double lag_s() const { return lag_s_.load(); }
+  double max_lag_s() const { return max_lag_s_.load(); }
+  double dropped_s() const { return dropped_s_.load(); }
+  bool realtime_running() const { return running_.load(); }
 
  private:
   struct Slot {
@@ -83,7 +98,9 @@ class Fleet {
     double front_t_s = -1e9, rear_t_s = -1e9;
   };
   JpegFrame CachedFrame(int i, bool rear);
+  void StepOnce(double dt_s);  // one physics step; caller holds step_mutex_
   void LogTruth();
+  void ClockLoop();
 
   const World& world_;
   FleetOptions options_;
@@ -93,7 +110,10 @@ class Fleet {
   mutable std::mutex clock_mutex_;
   double now_s_ = 0;
   double next_truth_s_ = 0;
+  std::mutex step_mutex_;   // serializes Step() and the clock thread
+  std::mutex hooks_mutex_;
   std::vector<std::function<void(double)>> hooks_;
+  std::atomic<double> lag_s_{0}, max_lag_s_{0}, dropped_s_{0};
   std::atomic<bool> running_{false};
   std::thread clock_thread_;
   struct TruthLog;

@@ -137,7 +137,13 @@ class Rover {
   Eigen::Vector2d gps_jump_{0, 0};
   double gps_jump_until_s_ = -1, gps_dropout_until_s_ = -1;
   double next_gps_s_ = 0, next_compass_s_ = 0, next_imu_s_ = 0, next_rpm_s_ = 0;
+  double last_gps_s_ = 0;            // time of the previous GPS fix attempt (bias update)
   double battery_pct_ = 100;
+  bool deadman_fired_ = true;        // no motion command yet, so nothing to stop
+  double prev_v_mps_ = 0;            // for the longitudinal acceleration
+  Eigen::Vector3d mag_hard_iron_counts_{0, 0, 0};  // uncalibrated magnetometer offset
+  double gyro_bias_dps_ = 0;
+  double signal_level_until_s_ = 0;
 };
 
 }  // namespace erz::sim

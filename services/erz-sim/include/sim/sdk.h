@@ -5,6 +5,7 @@
 #pragma once
 
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "common/http.h"
@@ -27,6 +28,10 @@ class SdkService {
   http::Response Handle(const http::Request& request);
   // Registers every endpoint on `server` (which then calls Handle).
   void RegisterRoutes(http::Server& server);
+  // The API-key check alone: nullopt when the request may proceed, else the 401 answer. Use it
+  // as ServerOptions::before so that unknown paths, too, answer 401 without the key.
+  std::optional<http::Response> Authorize(const http::Request& request) const;
+  int rover_index() const;
 
  private:
   struct Impl;

@@ -1,0 +1,57 @@
+// The simulator-only HTTP API (never on a rover's SDK port): the fleet's rovers and their ports,
+// ground truth, collision records, the world and a geo-referenced top-down map. Benchmarks,
+// evaluation and tests use it to score what the rovers' own API can never tell them.
+//
+// GET /sim/rovers: {"rovers": [{"index", "id", "port", "url"}], "now_s", "unix_s", "lag_s",
+//   "max_lag_s", "dropped_s", "realtime_factor", "world_seed"}
+// GET /sim/truth?rover=i: {"rover", "t_s", "unix_s", "x_m", "y_m", "theta_rad",
+//   "heading_compass_deg", "lat", "lon", "v_mps", "w_rps", "in_collision", "collisions"}
+// GET /sim/collisions?rover=i: {"rover", "collisions": [{"t_s", "x_m", "y_m", "theta_rad",
+//   "kind", "index", "point": [x, y]}]}
+// GET /sim/world: World::ToJson(). GET /sim/map.png, /sim/map.json: top-down map at 0.5 m/px
+//   and its MapGeoRef.
+// A missing or bad ?rover= answers 400; unknown paths 404.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "common/http.h"
+#include "sim/fleet.h"
+
+namespace erz::sim {
+
+struct SimRoverEndpoint {
+  int index = 0;
+  std::string id;  // "rover-<i>"
+  uint16_t port = 0;
+};
+
+// Serializations shared with tests and tools.
+nlohmann::json TruthJson(const World& world, const TruthSample& t, double epoch_unix_s);
+nlohmann::json CollisionJson(const CollisionEvent& e);
+
+class SimServer {
+ public:
+  // `loop` and `fleet` must outlive the server. Nothing listens until Start().
+  SimServer(http::EventLoop& loop, Fleet& fleet, std::vector<SimRoverEndpoint> rovers,
+            http::ServerOptions options);
+  ~SimServer();
+  SimServer(const SimServer&) = delete;
+  SimServer& operator=(const SimServer&) = delete;
+
+  // Answers one request without the network (tests call it directly).
+  http::Response Handle(const http::Request& request);
+  // Binds and starts; throws std::runtime_error naming the address on failure.
+  void Start();
+  void Stop();
+  uint16_t port() const;
+
+ private:
+  struct Impl;
+  std::shared_ptr<Impl> impl_;
+};
+
+}  // namespace erz::sim

@@ -1,0 +1,146 @@
+// The simulator-only HTTP API: ground truth, collisions, world and map (see sim_server.h).
+#include "sim/sim_server.h"
+
+#include <mutex>
+#include <opencv2/imgcodecs.hpp>
+
+namespace erz::sim {
+
+using http::Json;
+using http::Request;
+using http::Response;
+
+nlohmann::json TruthJson(const World& world, const TruthSample& t, double epoch_unix_s) {
+  const geo::LatLon ll = world.frame().ToLatLon({t.pose.x_m, t.pose.y_m, 0.0});
+  return {{"t_s", t.t_s},
+          {"unix_s", epoch_unix_s + t.t_s},
+          {"x_m", t.pose.x_m},
+          {"y_m", t.pose.y_m},
+          {"theta_rad", t.pose.theta_rad},
+          {"heading_compass_deg", geo::EnuRadToCompassDeg(t.pose.theta_rad)},
+          {"lat", ll.lat_deg},
+          {"lon", ll.lon_deg},
+          {"v_mps", t.v_mps},
+          {"w_rps", t.w_rps},
+          {"in_collision", t.in_collision},
+          {"collisions", t.collisions}};
+}
+
+nlohmann::json CollisionJson(const CollisionEvent& e) {
+  return {{"t_s", e.t_s},
+          {"x_m", e.pose.x_m},
+          {"y_m", e.pose.y_m},
+          {"theta_rad", e.pose.theta_rad},
+          {"kind", e.contact.kind},
+          {"index", e.contact.index},
+          {"point", {e.contact.point.x(), e.contact.point.y()}}};
+}
+
+struct SimServer::Impl {
+  Fleet& fleet;
+  std::vector<SimRoverEndpoint> rovers;
+  http::Server server;
+  std::mutex map_mutex;  // the map is rendered once, on first request
+  std::string map_png;
+  Json map_georef;
+
+  Impl(http::EventLoop& loop, Fleet& f, std::vector<SimRoverEndpoint> r, http::ServerOptions o)
+      : fleet(f), rovers(std::move(r)), server(loop, std::move(o)) {}
+
+  int RoverParam(const Request& req) const {
+    auto it = req.query.find("rover");
+    if (it == req.query.end()) throw http::BadRequest("missing query parameter ?rover=<index>");
+    int i = -1;
+    try {
+      std::size_t used = 0;
+      i = std::stoi(it->second, &used);
+      if (used != it->second.size()) i = -1;
+    } catch (const std::exception&) {
+      i = -1;
+    }
+    if (i < 0 || i >= fleet.size()) {
+      throw http::BadRequest("rover must be an index in [0, " + std::to_string(fleet.size()) +
+                             "), got '" + it->second + "'");
+    }
+    return i;
+  }
+
+  void EnsureMap() {
+    std::lock_guard lock(map_mutex);
+    if (!map_png.empty()) return;
+    MapGeoRef georef;
+    const cv::Mat img = fleet.world().MapImage(0.5, &georef);
+    std::vector<uchar> buf;
+    if (!cv::imencode(".png", img, buf)) throw std::runtime_error("PNG encoding of the map failed");
+    map_png.assign(buf.begin(), buf.end());
+    map_georef = georef.ToJson();
+  }
+};
+
+SimServer::SimServer(http::EventLoop& loop, Fleet& fleet, std::vector<SimRoverEndpoint> rovers,
+                     http::ServerOptions options)
+    : impl_(std::make_shared<Impl>(loop, fleet, std::move(rovers), std::move(options))) {
+  for (const char* path : {"/sim/rovers", "/sim/truth", "/sim/collisions", "/sim/world",
+                           "/sim/map.png", "/sim/map.json"}) {
+    impl_->server.Route("GET", path, [this](const Request& r) { return Handle(r); });
+  }
+}
+
+SimServer::~SimServer() { impl_->server.Stop(); }
+
+void SimServer::Start() { impl_->server.Start(); }
+void SimServer::Stop() { impl_->server.Stop(); }
+uint16_t SimServer::port() const { return impl_->server.port(); }
+
+Response SimServer::Handle(const Request& req) {
+  Impl& s = *impl_;
+  try {
+    if (req.method != "GET") return Response::Error(405, "Method Not Allowed");
+    const std::string& p = req.path;
+    if (p == "/sim/rovers") {
+      Json list = Json::array();
+      for (const auto& r : s.rovers) {
+        list.push_back({{"index", r.index},
+                        {"id", r.id},
+                        {"port", r.port},
+                        {"url", "http://127.0.0.1:" + std::to_string(r.port)}});
+      }
+      return Response::MakeJson({{"rovers", list},
+                                 {"now_s", s.fleet.now_s()},
+                                 {"unix_s", s.fleet.UnixTime()},
+                                 {"realtime_factor", s.fleet.options().realtime_factor},
+                                 {"lag_s", s.fleet.lag_s()},
+                                 {"max_lag_s", s.fleet.max_lag_s()},
+                                 {"dropped_s", s.fleet.dropped_s()},
+                                 {"world_seed", s.fleet.world().seed()}});
+    }
+    if (p == "/sim/truth") {
+      const int i = s.RoverParam(req);
+      Json j = TruthJson(s.fleet.world(), s.fleet.Truth(i), s.fleet.epoch_unix_s());
+      j["rover"] = i;
+      return Response::MakeJson(j);
+    }
+    if (p == "/sim/collisions") {
+      const int i = s.RoverParam(req);
+      Json list = Json::array();
+      for (const auto& e : s.fleet.Collisions(i)) list.push_back(CollisionJson(e));
+      return Response::MakeJson({{"rover", i}, {"collisions", list}});
+    }
+    if (p == "/sim/world") return Response::MakeJson(s.fleet.world().ToJson());
+    if (p == "/sim/map.png") {
+      s.EnsureMap();
+      return Response::Bytes(s.map_png, "image/png");
+    }
+    if (p == "/sim/map.json") {
+      s.EnsureMap();
+      return Response::MakeJson(s.map_georef);
+    }
+    return Response::Error(404, "Not Found");
+  } catch (const http::BadRequest& e) {
+    return Response::Error(400, e.what());
+  } catch (const std::exception& e) {
+    return Response::Error(500, e.what());
+  }
+}
+
+}  // namespace erz::sim

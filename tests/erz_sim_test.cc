@@ -1,0 +1,238 @@
+// Integration test of the erz-sim binary: starts build/bin/erz-sim on loopback with a random port
+// base, talks to every SDK endpoint with the common HTTP client, checks the simulator-only API on
+// its own port, and stops the process with SIGTERM expecting a clean exit.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <poll.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <opencv2/imgcodecs.hpp>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "common/http.h"
+
+extern char** environ;
+
+namespace {
+
+using Json = erz::http::Json;
+using Clock = std::chrono::steady_clock;
+
+std::string Base64Decode(const std::string& in) {
+  auto value = [](char c) -> int {
+    if (c >= 'A' && c <= 'Z') return c - 'A';
+    if (c >= 'a' && c <= 'z') return c - 'a' + 26;
+    if (c >= '0' && c <= '9') return c - '0' + 52;
+    if (c == '+') return 62;
+    if (c == '/') return 63;
+    return -1;
+  };
+  std::string out;
+  int bits = 0;
+  uint32_t acc = 0;
+  for (char c : in) {
+    const int v = value(c);
+    if (v < 0) continue;
+    acc = (acc << 6) | static_cast<uint32_t>(v);
+    bits += 6;
+    if (bits >= 8) {
+      bits -= 8;
+      out.push_back(static_cast<char>((acc >> bits) & 0xff));
+    }
+  }
+  return out;
+}
+
+// A running erz-sim child process with its stdout on a pipe.
+class SimProcess {
+ public:
+  SimProcess(const std::vector<std::string>& args) {
+    int fds[2];
+    if (pipe(fds) != 0) throw std::runtime_error("pipe failed");
+    posix_spawn_file_actions_t actions;
+    posix_spawn_file_actions_init(&actions);
+    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
+    posix_spawn_file_actions_addclose(&actions, fds[0]);
+    std::vector<std::string> all = {std::string(ERZ_BIN_DIR) + "/erz-sim"};
+    all.insert(all.end(), args.begin(), args.end());
+    std::vector<char*> argv;
+    for (auto& a : all) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    const int rc = posix_spawn(&pid_, argv[0], &actions, nullptr, argv.data(), environ);
+    posix_spawn_file_actions_destroy(&actions);
+    close(fds[1]);
+    out_ = fds[0];
+    if (rc != 0) throw std::runtime_error(std::string("cannot start ") + argv[0]);
+  }
+  ~SimProcess() {
+    if (pid_ > 0) {
+      kill(pid_, SIGKILL);
+      waitpid(pid_, nullptr, 0);
+    }
+    if (out_ >= 0) close(out_);
+  }
+
+  // Reads stdout until a line starting with `prefix` or the timeout; returns all output read.
+  bool WaitForLine(const std::string& prefix, double timeout_s, std::string* output) {
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    while (Clock::now() < deadline) {
+      pollfd p{out_, POLLIN, 0};
+      if (poll(&p, 1, 100) > 0) {
+        char buf[4096];
+        const ssize_t n = read(out_, buf, sizeof buf);
+        if (n <= 0) return false;  // exited
+        output->append(buf, static_cast<std::size_t>(n));
+        std::size_t start = 0, end = 0;
+        while ((end = output->find('\n', start)) != std::string::npos) {
+          if (output->compare(start, prefix.size(), prefix) == 0) return true;
+          start = end + 1;
+        }
+      }
+    }
+    return false;
+  }
+
+  // Waits for the process to exit by itself; its exit status, or -1 (signal) / -2 (still running).
+  int Wait(double timeout_s) {
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    while (Clock::now() < deadline) {
+      int status = 0;
+      if (waitpid(pid_, &status, WNOHANG) == pid_) {
+        pid_ = -1;
+        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    return -2;
+  }
+
+  // Sends SIGTERM and waits; returns the exit status, or -1 when it had to be killed.
+  int Terminate(double timeout_s) {
+    kill(pid_, SIGTERM);
+    return Wait(timeout_s);
+  }
+
+ private:
+  pid_t pid_ = -1;
+  int out_ = -1;
+};
+
+TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
+  std::mt19937 rng(std::random_device{}());
+  const int base = 21000 + static_cast<int>(rng() % 30000);
+  const int sim_port = base - 1;
+  const std::string key = "integration-test-key-0123456789abcdef";
+  SimProcess sim({"serve", "--rovers", "2", "--http-port-base", std::to_string(base), "--seed", "3",
+                  "--front-size", "320x180", "--api-key", key, "--realtime-factor", "2",
+                  "--log-level", "warn"});
+  std::string out;
+  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30, &out)) << out;
+  EXPECT_NE(out.find("rover-0 http://127.0.0.1:" + std::to_string(base)), std::string::npos) << out;
+  EXPECT_NE(out.find("rover-1 http://127.0.0.1:" + std::to_string(base + 1)), std::string::npos);
+
+  erz::http::ClientOptions co;
+  co.default_headers["Authorization"] = "Bearer " + key;
+  erz::http::Client rover("http://127.0.0.1:" + std::to_string(base), co);
+  erz::http::Client anonymous("http://127.0.0.1:" + std::to_string(base));
+  EXPECT_EQ(anonymous.Get("/data").status, 401);
+  EXPECT_EQ(rover.Get("/no-such-endpoint").status, 404);
+
+  // /data
+  auto data = rover.Get("/data");
+  ASSERT_EQ(data.status, 200) << data.body;
+  const Json d = data.JsonBody();
+  for (const char* f : {"battery", "signal_level", "orientation", "lamp", "speed", "gps_signal",
+                        "latitude", "longitude", "vibration", "timestamp"}) {
+    EXPECT_TRUE(d.contains(f) && d[f].is_number()) << f;
+  }
+  for (const char* f : {"accels", "gyros", "mags", "rpms"}) {
+    ASSERT_TRUE(d[f].is_array()) << f;
+    ASSERT_FALSE(d[f].empty()) << f;
+    EXPECT_TRUE(d[f][0].is_array()) << f;
+  }
+
+  // /control, then the rover moves (sim truth on the sim port only).
+  erz::http::Client simapi("http://127.0.0.1:" + std::to_string(sim_port));
+  const Json t0 = simapi.Get("/sim/truth?rover=0").JsonBody();
+  for (int k = 0; k < 15; ++k) {
+    auto c =
+        rover.Post("/control", Json{{"command", {{"linear", 0.5}, {"angular", 0.0}, {"lamp", 0}}}});
+    ASSERT_EQ(c.status, 200) << c.body;
+    EXPECT_EQ(c.JsonBody()["message"], "Command sent successfully");
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_EQ(rover.Post("/control", Json{{"command", {{"linear", "fast"}}}}).status, 400);
+  const Json t1 = simapi.Get("/sim/truth?rover=0").JsonBody();
+  for (const char* f : {"t_s", "x_m", "y_m", "theta_rad", "v_mps", "w_rps", "collisions"}) {
+    EXPECT_TRUE(t1[f].is_number()) << f;
+  }
+  EXPECT_TRUE(t1["in_collision"].is_boolean());
+  EXPECT_GT(t1["t_s"].get<double>(), t0["t_s"].get<double>() + 2.0) << "2x realtime for 1.5 s";
+  EXPECT_GT(std::hypot(t1["x_m"].get<double>() - t0["x_m"].get<double>(),
+                       t1["y_m"].get<double>() - t0["y_m"].get<double>()),
+            0.1)
+      << "rover 0 drove";
+  EXPECT_EQ(rover.Get("/sim/truth?rover=0").status, 404) << "no truth on the SDK port";
+  EXPECT_EQ(simapi.Get("/sim/truth?rover=9").status, 400);
+  EXPECT_TRUE(simapi.Get("/sim/collisions?rover=1").JsonBody()["collisions"].is_array());
+  const Json rovers = simapi.Get("/sim/rovers").JsonBody();
+  ASSERT_EQ(rovers["rovers"].size(), 2u);
+  EXPECT_EQ(rovers["rovers"][1]["port"], base + 1);
+  EXPECT_EQ(simapi.Get("/sim/map.png").headers["content-type"], "image/png");
+  EXPECT_TRUE(simapi.Get("/sim/map.json").JsonBody().is_object());
+
+  // Frames.
+  const Json front = rover.Get("/v2/front").JsonBody();
+  ASSERT_TRUE(front["front_frame"].is_string());
+  EXPECT_TRUE(front["timestamp"].is_number());
+  const std::string jpeg = Base64Decode(front["front_frame"].get<std::string>());
+  const cv::Mat img = cv::imdecode(std::vector<uchar>(jpeg.begin(), jpeg.end()), cv::IMREAD_COLOR);
+  ASSERT_FALSE(img.empty());
+  EXPECT_EQ(img.cols, 320);
+  EXPECT_EQ(img.rows, 180);
+  const Json rear = rover.Get("/v2/rear").JsonBody();
+  EXPECT_TRUE(rear["rear_frame"].is_string());
+  EXPECT_TRUE(rear["timestamp"].is_number());
+  const Json shot = rover.Get("/v2/screenshot").JsonBody();
+  for (const char* f : {"front_frame", "rear_frame"}) EXPECT_TRUE(shot[f].is_string()) << f;
+  for (const char* f : {"front_timestamp", "rear_timestamp", "timestamp"}) {
+    EXPECT_TRUE(shot[f].is_number()) << f;
+  }
+
+  // /status and missions.
+  const Json status = rover.Get("/status").JsonBody();
+  for (const char* f : {"browser_ready", "mission_started", "rtm", "video", "telemetry_age_s"}) {
+    EXPECT_TRUE(status.contains(f)) << f;
+  }
+  EXPECT_TRUE(status["video"]["front"].contains("latest_frame_age_s"));
+  auto started = rover.Post("/start-mission", Json::object());
+  ASSERT_EQ(started.status, 200) << started.body;
+  const Json list = rover.Get("/checkpoints-list").JsonBody();
+  ASSERT_GE(list["checkpoints_list"].size(), 4u);
+  EXPECT_TRUE(list["checkpoints_list"][0]["latitude"].is_string());
+  const auto claim = rover.Post("/checkpoint-reached", Json::object());
+  if (claim.status == 400) {
+    EXPECT_TRUE(claim.JsonBody()["detail"].contains("proximate_distance_to_checkpoint"));
+  } else {
+    EXPECT_EQ(claim.status, 200);
+  }
+  EXPECT_EQ(rover.Post("/end-mission", Json::object()).status, 200);
+
+  EXPECT_EQ(sim.Terminate(10), 0) << "clean exit on SIGTERM";
+}
+
+TEST(ErzSim, RejectsBadFlags) {
+  SimProcess zero({"--rovers", "0", "--http-port-base", "23456"});
+  EXPECT_EQ(zero.Wait(10), 1) << "--rovers 0 is refused";
+  SimProcess size({"--front-size", "wide", "--http-port-base", "23456"});
+  EXPECT_EQ(size.Wait(10), 1) << "a bad --front-size is refused";
+}
+
+}  // namespace
