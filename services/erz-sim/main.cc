@@ -24,7 +24,9 @@
 #include <string>
 #include <vector>
 
+#include "common/config.h"
 #include "common/http.h"
+#include "common/log.h"
 #include "sim/fleet.h"
 #include "sim/gamer.h"
 #include "sim/generate.h"
@@ -143,8 +145,10 @@ int Serve(const ServeArgs& a) {
   if (a.gamers > 0) {
     std::vector<SdkService*> sdks;
     for (auto& s : services) sdks.push_back(s.get());
+    // Gamers play through the rovers' real HTTP SDK API, as a FrodoBots player's client does.
     GamerPoolOptions gamer_options;
-    gamer_options.api_key = a.api_key;  // in-process links still pass the SDK's key check
+    for (const auto& e : endpoints) gamer_options.http_ports.push_back(e.port);
+    gamer_options.api_key = a.api_key;
     gamers = std::make_unique<GamerPool>(fleet, sdks, a.gamers, a.seed, gamer_options);
     gamers->Start();
   }
@@ -178,10 +182,7 @@ int Serve(const ServeArgs& a) {
 
 int main(int argc, char** argv) {
   CLI::App app{"erz-sim: a simulated Earth Rover Zero fleet serving the Earth Rovers SDK API"};
-  app.set_config("--config", "", "read options from a TOML/INI file");
-  std::string log_level = "info";
-  app.add_option("--log-level", log_level, "trace, debug, info, warn, error, critical, off")
-      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error", "critical", "off"}));
+  config::CommonOptions common;
 
   ServeArgs serve;
   app.add_option("--rovers", serve.rovers, "number of rovers");
@@ -209,7 +210,7 @@ int main(int argc, char** argv) {
   generate->add_option("--seconds", gen.seconds, "simulated seconds per ride")
       ->check(CLI::PositiveNumber);
   generate->add_option("--seed", gen.seed, "base seed");
-  generate->add_option("--worlds", gen.worlds, "ride i runs in world seed + i % worlds")
+  generate->add_option("--worlds", gen.worlds, "rides are spread over worlds seed .. seed+W-1, in blocks")
       ->check(CLI::PositiveNumber);
   generate->add_option("--out", gen_out, "output folder")->required();
   generate->add_option("--front-size", gen_front, "front video WxH");
@@ -220,6 +221,7 @@ int main(int argc, char** argv) {
   generate->add_flag("--no-video", no_video, "skip rendering and ffmpeg");
   generate->add_flag("--quiet", quiet, "no progress lines");
   generate->add_option("--ffmpeg", gen.ffmpeg, "ffmpeg executable");
+  generate->add_option("--render-threads", gen.render_threads, "camera threads (0: cores - 1)");
 
   uint64_t route_seed = 1;
   int route_rover = 0, route_waypoints = 4;
@@ -244,11 +246,11 @@ int main(int argc, char** argv) {
       ->check(CLI::PositiveNumber);
 
   app.require_subcommand(0, 1);
-  CLI11_PARSE(app, argc, argv);
-  spdlog::set_default_logger(spdlog::stderr_color_mt("erz-sim"));
-  spdlog::set_level(spdlog::level::from_str(log_level));
+  config::AddCommonOptions(app, common);
 
   try {
+    if (!config::ParseCommandLine(app, argc, argv)) return 0;
+    log::SetupLogging("erz-sim", common.log_level);
     if (generate->parsed()) {
       std::tie(gen.front_width_px, gen.front_height_px) = ParseSize("--front-size", gen_front);
       std::tie(gen.rear_width_px, gen.rear_height_px) = ParseSize("--rear-size", gen_rear);
