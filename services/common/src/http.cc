@@ -38,7 +38,9 @@ Json Request::JsonBody() const {
 Response Response::MakeJson(const Json& j, int status) {
   Response r;
   r.status = status;
-  r.body = j.dump();
+  // Strings from the network may hold invalid UTF-8 (echoed in error messages); replace such
+  // bytes rather than throw, so building a reply can never fail.
+  r.body = j.dump(-1, ' ', false, Json::error_handler_t::replace);
   return r;
 }
 

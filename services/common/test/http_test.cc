@@ -154,6 +154,20 @@ TEST_F(HttpTest, BrokenPercentEncodingIs400) {
   EXPECT_THAT(r.JsonBody().at("detail").get<std::string>(), HasSubstr("percent-encoding"));
 }
 
+TEST_F(HttpTest, NonUtf8BytesInABadTargetAre400AndTheServerLives) {
+  // The error message echoes the raw bytes; building its JSON must not throw (that would take
+  // the whole event loop down).
+  StartServer();
+  {
+    RawSocket raw(server_->port());
+    ASSERT_TRUE(raw.connected());
+    raw.Send("GET /query?name=%\xff\xfe HTTP/1.1\r\nHost: x\r\n\r\n");
+    EXPECT_THAT(raw.ReadUntil("}", 2s), HasSubstr("HTTP/1.1 400"));
+  }
+  Client client(BaseUrl(*server_));
+  EXPECT_EQ(client.Get("/query?name=ok").status, 200);
+}
+
 TEST_F(HttpTest, KeepAliveUsesOneConnection) {
   StartServer();
   Client client(BaseUrl(*server_));
