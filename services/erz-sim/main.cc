@@ -3,7 +3,8 @@
 //
 //   erz-sim [serve] --rovers N --http-port-base P --seed S [--gamers K] [--world FILE]
 //           [--realtime-factor F] [--api-key KEY] [--sim-port Q] [--truth-dir DIR]
-//           [--front-size 1024x576] [--camera-fps 10] [--config FILE] [--log-level info]
+//           [--front-size 1024x576] [--camera-fps 10] [--http-threads T] [--config FILE]
+//           [--log-level info]
 //   erz-sim generate ...   batch rides in the FrodoBots-2K layout (sim/generate.h)
 //   erz-sim route ...      GPS waypoints along the paths of a world (sim/route.h)
 //   erz-sim world ...      writes a generated world (and optionally its map) to files
@@ -15,13 +16,16 @@
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "common/config.h"
@@ -53,6 +57,10 @@ struct ServeArgs {
   std::string front_size = "1024x576";
   std::string rear_size = "540x360";
   double camera_fps = 10.0;
+  // Threads of the one event loop behind every rover's SDK server and the sim API. Handlers
+  // such as GET /v2/front render on these threads, so a few rovers' clients must not queue
+  // behind one render.
+  int http_threads = std::max(4, static_cast<int>(std::thread::hardware_concurrency()));
 };
 
 // "WxH" -> (W, H); throws CLI::ValidationError naming the flag.
@@ -97,6 +105,10 @@ int Serve(const ServeArgs& a) {
     throw std::invalid_argument("--sim-port " + std::to_string(sim_port) +
                                 " must be a valid port outside the rovers' SDK ports");
   }
+  if (a.http_threads < 1 || a.http_threads > 256) {
+    throw std::invalid_argument("--http-threads must be in [1, 256], got " +
+                                std::to_string(a.http_threads));
+  }
   const auto [front_w, front_h] = ParseSize("--front-size", a.front_size);
   const auto [rear_w, rear_h] = ParseSize("--rear-size", a.rear_size);
 
@@ -117,7 +129,7 @@ int Serve(const ServeArgs& a) {
   fo.truth_dir = a.truth_dir;
   Fleet fleet(world, fo);
 
-  http::EventLoop loop(2);
+  http::EventLoop loop(a.http_threads);
   std::vector<std::unique_ptr<SdkService>> services;
   std::vector<std::unique_ptr<http::Server>> servers;
   std::vector<SimRoverEndpoint> endpoints;
@@ -200,6 +212,9 @@ int main(int argc, char** argv) {
   app.add_option("--rear-size", serve.rear_size, "rear camera WxH");
   app.add_option("--camera-fps", serve.camera_fps, "frames are re-rendered at most this often")
       ->check(CLI::PositiveNumber);
+  app.add_option("--http-threads", serve.http_threads,
+                 "threads serving every rover's SDK API and the sim API (frames render on them)")
+      ->capture_default_str();
   app.add_subcommand("serve", "serve the fleet (the default)")->fallthrough();
 
   GenerateOptions gen;
@@ -210,7 +225,10 @@ int main(int argc, char** argv) {
   generate->add_option("--seconds", gen.seconds, "simulated seconds per ride")
       ->check(CLI::PositiveNumber);
   generate->add_option("--seed", gen.seed, "base seed");
-  generate->add_option("--worlds", gen.worlds, "rides are spread over worlds seed .. seed+W-1, in blocks")
+  generate
+      ->add_option("--worlds", gen.worlds,
+                   "worlds seed .. seed+W-1, in consecutive blocks: ride i of N runs in "
+                   "world seed + floor(i*W/N)")
       ->check(CLI::PositiveNumber);
   generate->add_option("--out", gen_out, "output folder")->required();
   generate->add_option("--front-size", gen_front, "front video WxH");
@@ -226,8 +244,13 @@ int main(int argc, char** argv) {
   uint64_t route_seed = 1;
   int route_rover = 0, route_waypoints = 4;
   double route_length_m = 300;
+  std::string route_world;
   CLI::App* route = app.add_subcommand("route", "GPS waypoints along a world's paths (JSON)");
-  route->add_option("--seed", route_seed, "world seed");
+  route->add_option("--seed", route_seed, "world seed (ignored with --world)");
+  route
+      ->add_option("--world", route_world,
+                   "world JSON file, as given to the fleet's --world (default: from --seed)")
+      ->check(CLI::ExistingFile);
   route->add_option("--rover", route_rover, "start at this rover's start pose");
   route->add_option("--length", route_length_m, "walk length, metres")->check(CLI::PositiveNumber);
   bool route_json = true;  // JSON is the only output format; the flag is accepted for scripts
@@ -261,8 +284,12 @@ int main(int argc, char** argv) {
       return RunGenerate(gen);
     }
     if (route->parsed()) {
-      std::cout << MakeRoute(route_seed, route_rover, route_length_m, route_waypoints).dump(2)
-                << "\n";
+      // With --world, the route runs in the very world a fleet served with that file uses.
+      const nlohmann::json r =
+          route_world.empty()
+              ? MakeRoute(route_seed, route_rover, route_length_m, route_waypoints)
+              : MakeRoute(World::Load(route_world), route_rover, route_length_m, route_waypoints);
+      std::cout << r.dump(2) << "\n";
       return 0;
     }
     if (world_cmd->parsed()) {

@@ -276,13 +276,11 @@ std::optional<http::ClientResponse> Gamer::Call(const std::string& method,
   }
 }
 
-Pose2 Gamer::Perceive(double now_s) {
+Gamer::Perception Gamer::Perceive(double now_s, double dt_s) {
   const TruthSample truth = fleet_->Truth(rover_index_);
   seen_.push_back({now_s, truth.pose, truth.in_collision, truth.collisions});
-  const double dt = last_tick_s_ < 0 ? 0.1 : std::max(0.0, now_s - last_tick_s_);
-  last_tick_s_ = now_s;
   // Ornstein-Uhlenbeck drift of the perception error: slowly varying, bounded.
-  const double a = std::exp(-dt / skill_.perception_tau_s);
+  const double a = std::exp(-dt_s / skill_.perception_tau_s);
   const double b = std::sqrt(std::max(0.0, 1 - a * a));
   offset_m_ =
       a * offset_m_ + b * skill_.perception_offset_m * Eigen::Vector2d(Gauss(rng_), Gauss(rng_));
@@ -304,8 +302,9 @@ Pose2 Gamer::Perceive(double now_s) {
       ++stats_.recoveries;
     }
   }
-  return {s.pose.x_m + offset_m_.x(), s.pose.y_m + offset_m_.y(),
-          WrapAngle(s.pose.theta_rad + heading_offset_rad_)};
+  return {Pose2{s.pose.x_m + offset_m_.x(), s.pose.y_m + offset_m_.y(),
+                WrapAngle(s.pose.theta_rad + heading_offset_rad_)},
+          s.t_s};
 }
 
 void Gamer::ManageMission(double now_s) {
@@ -523,13 +522,13 @@ void Gamer::Replan(const Pose2& perceived) {
   path_.push_back(goal);
 }
 
-bool Gamer::ObstacleAhead(const Pose2& perceived, double now_s, double* turn_sign) const {
+bool Gamer::ObstacleAhead(const Pose2& perceived, double seen_s, double* turn_sign) const {
   // What the person sees in the front video: is the way ahead blocked within a couple of metres?
   auto blocked = [&](double bearing_rad, double max_m) {
     for (double d = 0.6; d <= max_m + 1e-9; d += 0.6) {
       const Eigen::Vector2d p =
           perceived.Apply({d * std::cos(bearing_rad), d * std::sin(bearing_rad)});
-      if (world_->Collision(p, kProbeRadiusM, now_s)) return true;
+      if (world_->Collision(p, kProbeRadiusM, seen_s)) return true;
     }
     return false;
   };
@@ -554,7 +553,8 @@ bool Gamer::ObstacleAhead(const Pose2& perceived, double now_s, double* turn_sig
   return true;
 }
 
-std::pair<double, double> Gamer::Steer(const Pose2& perceived, double now_s) {
+std::pair<double, double> Gamer::Steer(const Perception& seen, double now_s, double dt_s) {
+  const Pose2& perceived = seen.pose;
   if (next_index_ >= static_cast<int>(checkpoints_.size())) return {0, 0};
   const Eigen::Vector2d goal = checkpoints_[next_index_].p_m;
   const Eigen::Vector2d here = perceived.translation();
@@ -620,14 +620,14 @@ std::pair<double, double> Gamer::Steer(const Pose2& perceived, double now_s) {
 
   // Zig-zag: the person keeps correcting back and forth.
   if (skill_.zigzag_amp > 0 && linear > 0.05) {
-    zigzag_phase_ += 2 * kPi * 0.1 / skill_.zigzag_period_s * Uniform(rng_, 0.7, 1.3);
+    zigzag_phase_ += 2 * kPi * dt_s / skill_.zigzag_period_s * Uniform(rng_, 0.7, 1.3);
     angular += skill_.zigzag_amp * std::sin(zigzag_phase_);
   }
 
   const bool attentive = now_s >= inattentive_until_s_;
   if (attentive) {
     double turn_sign = 0;
-    if (ObstacleAhead(perceived, now_s, &turn_sign)) {
+    if (ObstacleAhead(perceived, seen.t_s, &turn_sign)) {
       angular = turn_sign * 0.8;
       linear = std::min(linear, 0.25);
     }
@@ -688,12 +688,14 @@ std::pair<double, double> Gamer::Quantize(double linear, double angular) {
 
 std::optional<SentCommand> Gamer::Tick(double now_s) {
   ++stats_.ticks;
-  const Pose2 perceived = Perceive(now_s);
+  // Simulated time since the previous decision (the nominal 0.1 s at the first one).
+  const double dt = last_tick_s_ < 0 ? 0.1 : std::max(0.0, now_s - last_tick_s_);
+  last_tick_s_ = now_s;
+  const Perception seen = Perceive(now_s, dt);
   ManageMission(now_s);
 
   double linear = 0, angular = 0;
   bool raw = false;  // pause idles bypass the input device: they are tiny stick/key noise
-  const double dt = 0.1;
   if (state_ == GamerState::kDriving && Chance(rng_, skill_.pause_per_s * dt)) {
     state_ = GamerState::kPaused;
     pause_until_s_ =
@@ -737,7 +739,7 @@ std::optional<SentCommand> Gamer::Tick(double now_s) {
     case GamerState::kDriving:
       break;
   }
-  if (state_ == GamerState::kDriving) std::tie(linear, angular) = Steer(perceived, now_s);
+  if (state_ == GamerState::kDriving) std::tie(linear, angular) = Steer(seen, now_s, dt);
   if (!raw) std::tie(linear, angular) = Quantize(linear, angular);
 
   nlohmann::json body = {{"command", {{"linear", linear}, {"angular", angular}, {"lamp", 0}}}};
@@ -802,19 +804,25 @@ void GamerPool::Stop() {
 }
 
 void GamerPool::Run() {
-  const auto period = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-      std::chrono::duration<double>(1.0 / options_.tick_hz));
-  auto next = std::chrono::steady_clock::now();
+  // Paced on the simulated clock: at realtime factor F a round is due every period_s / F wall
+  // seconds, so the gamers command at tick_hz of simulated time (a wall-clock pace would give
+  // tick_hz / F, and at large F the SDK's dead-man stop would fire between commands).
+  const double period_s = 1.0 / options_.tick_hz;
+  const double factor = fleet_.options().realtime_factor;
+  double next_s = fleet_.now_s();
   while (running_) {
-    Tick(fleet_.now_s());
-    next += period;
-    const auto now = std::chrono::steady_clock::now();
-    if (next < now) next = now;  // fell behind (slow HTTP): do not burst to catch up
-    // Sleep in short slices so that Stop() returns promptly.
-    while (running_ && std::chrono::steady_clock::now() < next) {
-      std::this_thread::sleep_for(std::min<std::chrono::steady_clock::duration>(
-          next - std::chrono::steady_clock::now(), std::chrono::milliseconds(20)));
+    const double now_s = fleet_.now_s();
+    if (now_s >= next_s) {
+      Tick(now_s);
+      next_s += period_s;
+      // Fell behind (slow HTTP, many gamers): go on from the current time, no burst.
+      if (next_s <= now_s) next_s = now_s + period_s;
+      continue;
     }
+    // Sleep until the clock should reach next_s, in short slices so that Stop() returns
+    // promptly; a clock that stands still (not started, or stopped) is polled.
+    const double wait_s = std::clamp((next_s - now_s) / factor, 0.0005, 0.02);
+    std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));
   }
 }
 

@@ -22,11 +22,13 @@
 #include <cstdio>
 #include <ctime>
 #include <deque>
+#include <fstream>
 #include <functional>
 #include <future>
 #include <iostream>
 #include <memory>
 #include <numbers>
+#include <numeric>
 #include <optional>
 #include <random>
 #include <stdexcept>
@@ -52,6 +54,13 @@ using internal::RideCsvs;
 constexpr double kTickS = 0.1;                    // gamer and SDK logging rate: 10 Hz
 constexpr double kBaseEpochUnixS = 1709280000.0;  // 2024-03-01 08:00:00 UTC
 constexpr int kStartRovers = 8;                   // start poses cycled through within one world
+constexpr int kRecordFormat = 1;                  // version of DIR/generate.json
+
+// Ride ids (see RideName in sim/generate.h): block(seed) * kRidesPerSeed + i.
+constexpr int64_t kRidesPerSeed = 1'000'000;
+constexpr uint64_t kSeedBlocks = 900'000'000;     // blocks 100'000'000 .. 999'999'999
+constexpr uint64_t kBlockScramble = 123'456'791;  // multiplier of a bijection mod kSeedBlocks
+static_assert(std::gcd(kBlockScramble, kSeedBlocks) == 1);
 
 uint64_t Mix(uint64_t a, uint64_t b) {
   uint64_t z = a * 0x9E3779B97F4A7C15ull ^ (b + 0xD1B54A32D192ED03ull + (a << 6) + (a >> 2));
@@ -78,13 +87,25 @@ struct RidePlan {
   double epoch_unix_s = 0;
 };
 
+// The 9-digit id block of a seed. Below kSeedBlocks the map is one-to-one (multiplication by a
+// number coprime with the modulus), so distinct seeds never share ids; a larger seed is hashed
+// into that range first (it shares a block with another seed with probability ~1e-9).
+uint64_t SeedBlock(uint64_t seed) {
+  const uint64_t s = seed < kSeedBlocks ? seed : Mix(seed, 0x1D5EEDull) % kSeedBlocks;
+  return 100'000'000 + (s * kBlockScramble) % kSeedBlocks;  // s * k < 2^57: no overflow
+}
+
+// Consecutive rides share a world (one world in memory at a time): ride i of `rides` runs in
+// world seed + WorldIndex(i, worlds, rides).
+int64_t WorldIndex(int i, int worlds, int rides) {
+  return static_cast<int64_t>(i) * worlds / std::max(1, rides);
+}
+
 RidePlan PlanRide(const GenerateOptions& o, int i) {
   RidePlan p;
   p.index = i;
-  p.id = static_cast<int64_t>(o.seed % 1000 + 1) * 100000 + i;
-  // Consecutive rides share a world (one world in memory at a time).
-  const int64_t world_index = static_cast<int64_t>(i) * o.worlds / std::max(1, o.rides);
-  p.world_seed = o.seed + static_cast<uint64_t>(world_index);
+  p.id = static_cast<int64_t>(SeedBlock(o.seed)) * kRidesPerSeed + i;
+  p.world_seed = o.seed + static_cast<uint64_t>(WorldIndex(i, o.worlds, o.rides));
   p.rover = i % kStartRovers;
   p.seed = Mix(o.seed, static_cast<uint64_t>(i));
   p.epoch_unix_s = kBaseEpochUnixS + static_cast<double>(o.seed % 365) * 86400.0 +
@@ -100,7 +121,10 @@ RidePlan PlanRide(const GenerateOptions& o, int i) {
 
 void Validate(const GenerateOptions& o) {
   auto fail = [](const std::string& m) { throw std::invalid_argument("generate: " + m); };
-  if (o.rides < 1) fail("rides must be >= 1");
+  if (o.rides < 1 || o.rides > kRidesPerSeed) {
+    fail("rides must be in [1, " + std::to_string(kRidesPerSeed) + "], got " +
+         std::to_string(o.rides));
+  }
   if (!(o.seconds > 0)) fail("seconds must be > 0");
   if (o.worlds < 1) fail("worlds must be >= 1");
   if (o.out_dir.empty()) fail("out dir must be given");
@@ -112,6 +136,89 @@ void Validate(const GenerateOptions& o) {
     }
   }
   if (!(o.front_fps > 0) || !(o.rear_fps > 0)) fail("fps must be > 0");
+}
+
+// The options that decide what a ride holds, as recorded in DIR/generate.json.
+nlohmann::json RecordOf(const GenerateOptions& o) {
+  return {
+      {"format", kRecordFormat},
+      {"seed", o.seed},
+      {"worlds", o.worlds},
+      {"seconds", o.seconds},
+      {"rides", o.rides},
+      {"front",
+       {{"width_px", o.front_width_px}, {"height_px", o.front_height_px}, {"fps", o.front_fps}}},
+      {"rear",
+       {{"width_px", o.rear_width_px}, {"height_px", o.rear_height_px}, {"fps", o.rear_fps}}},
+      {"faults", o.faults},
+      {"video", o.video}};
+}
+
+void WriteText(const fs::path& file, const std::string& text) {
+  std::FILE* f = std::fopen(file.c_str(), "w");
+  if (!f) throw std::runtime_error("cannot create " + file.string());
+  const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
+  if (std::fclose(f) != 0 || !ok) throw std::runtime_error("cannot write " + file.string());
+}
+
+// Records the options in DIR/generate.json on the first run, and on a rerun checks that they
+// match the recorded ones, so that a ride found finished is the ride these options would make.
+// Only the ride count may change, and only while every recorded ride keeps its world (always
+// with one world; with more, the blocks move with the count). Throws std::invalid_argument
+// naming what differs.
+void CheckOrRecordOptions(const GenerateOptions& o) {
+  const fs::path file = o.out_dir / "generate.json";
+  const nlohmann::json now = RecordOf(o);
+  const std::string dir = o.out_dir.string();
+  int was_rides = 0;
+  if (fs::exists(file)) {
+    nlohmann::json recorded;
+    std::ifstream in(file);
+    try {
+      recorded = nlohmann::json::parse(in);
+      if (!recorded.is_object()) throw std::runtime_error("not a JSON object");
+    } catch (const std::exception& e) {
+      throw std::runtime_error("cannot read " + file.string() + ": " + e.what());
+    }
+    std::string differences;
+    for (const char* key :
+         {"format", "seed", "worlds", "seconds", "front", "rear", "faults", "video"}) {
+      const nlohmann::json was = recorded.value(key, nlohmann::json());
+      if (was != now[key]) {
+        differences += std::string(differences.empty() ? "" : ", ") + key + " " + was.dump() +
+                       " (now " + now[key].dump() + ")";
+      }
+    }
+    if (!differences.empty()) {
+      throw std::invalid_argument("generate: " + dir + " holds rides made with other options: " +
+                                  differences + "; rerun with those options or use another --out");
+    }
+    was_rides = recorded.value("rides", 0);
+    for (int i = 0; i < std::min(was_rides, o.rides); ++i) {
+      if (WorldIndex(i, o.worlds, was_rides) != WorldIndex(i, o.worlds, o.rides)) {
+        throw std::invalid_argument(
+            "generate: " + dir + " holds " + std::to_string(was_rides) + " rides over " +
+            std::to_string(o.worlds) + " worlds; with --rides " + std::to_string(o.rides) +
+            " ride " + std::to_string(i) + " would move to another world; use --rides " +
+            std::to_string(was_rides) + " or another --out");
+      }
+    }
+    if (o.rides <= was_rides) return;
+  } else {
+    // Rides without a record (an older erz-sim, or files put there by hand) cannot be checked.
+    for (const auto& e : fs::directory_iterator(o.out_dir / "output_rides_0")) {
+      if (e.path().filename().string().starts_with("ride_")) {
+        throw std::invalid_argument("generate: " + dir +
+                                    " holds rides but no generate.json to tell which options "
+                                    "made them; use another --out");
+      }
+    }
+  }
+  nlohmann::json record = now;
+  record["rides"] = std::max(o.rides, was_rides);
+  const fs::path tmp = o.out_dir / ".tmp_generate.json";
+  WriteText(tmp, record.dump(2) + "\n");
+  fs::rename(tmp, file);
 }
 
 // Frame capture times (simulated seconds) of one camera stream over [0, duration).
@@ -431,15 +538,7 @@ class RideGenerator {
         {"cameras",
          {{"front", front.ToJson(o_.front_fps, o_.front_width_px, o_.front_height_px)},
           {"rear", rear.ToJson(o_.rear_fps, o_.rear_width_px, o_.rear_height_px)}}}};
-    {
-      std::FILE* f = std::fopen(gt_json_tmp.c_str(), "w");
-      if (!f) throw std::runtime_error("cannot create " + gt_json_tmp.string());
-      const std::string text = meta.dump(2) + "\n";
-      const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
-      if (std::fclose(f) != 0 || !ok) {
-        throw std::runtime_error("cannot write " + gt_json_tmp.string());
-      }
-    }
+    WriteText(gt_json_tmp, meta.dump(2) + "\n");
     fs::remove(rides_dir / (".tmp_" + plan_.name + ".front.log"));
     fs::remove(rides_dir / (".tmp_" + plan_.name + ".rear.log"));
     // Ground truth first, the ride folder last: the folder's presence marks a finished ride.
@@ -554,6 +653,7 @@ GenerateSummary GenerateRides(const GenerateOptions& options) {
   const fs::path rides_dir = options.out_dir / "output_rides_0";
   fs::create_directories(rides_dir);
   fs::create_directories(options.out_dir / "ground_truth");
+  CheckOrRecordOptions(options);
 
   int threads = options.render_threads;
   if (threads <= 0)

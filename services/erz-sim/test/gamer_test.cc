@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <memory>
@@ -195,6 +196,35 @@ TEST(GamerTest, PoolDrivesOverHttpInServingMode) {
     EXPECT_GT(fleet.WithRover(g, [](Rover& r) { return r.last_command_s(); }), -1.0);
   }
   EXPECT_EQ(pool.ToJson()["gamers"].size(), 2u);
+}
+
+TEST(GamerTest, PoolCommandsAtTenHertzOfSimulatedTimeWhenFasterThanRealTime) {
+  FleetOptions fo = BatchFleet(1, 6);
+  fo.realtime_factor = 8.0;
+  Fleet fleet(TestWorld(), fo);
+  SdkService sdk(fleet, 0, SdkOptions{});
+  GamerPool pool(fleet, {&sdk}, 1, 3);
+  fleet.StartRealtime();
+  const double t0_s = fleet.now_s();
+  pool.Start();
+  // Commands must come often enough in simulated time that the 3 s dead-man never stops the
+  // rover while the gamer drives: watch its last command age against the simulated clock.
+  double worst_gap_s = 0;
+  const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(1500);
+  while (std::chrono::steady_clock::now() < until) {
+    const double last_s = fleet.WithRover(0, [](Rover& r) { return r.last_command_s(); });
+    if (last_s >= 0) worst_gap_s = std::max(worst_gap_s, fleet.now_s() - last_s);
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  pool.Stop();
+  const double simulated_s = fleet.now_s() - t0_s;
+  fleet.StopRealtime();
+  ASSERT_GT(simulated_s, 4.0) << "the realtime clock hardly ran";
+  const GamerStats s = pool.Stats(0);
+  const double per_simulated_s = s.commands_sent / simulated_s;
+  EXPECT_NEAR(per_simulated_s, 10.0, 1.5) << s.ToJson().dump() << " over " << simulated_s << " s";
+  EXPECT_LT(worst_gap_s, 1.0);
+  EXPECT_EQ(s.sdk_errors, 0) << s.ToJson().dump();
 }
 
 TEST(GamerTest, PoolRejectsMissingLinks) {

@@ -7,9 +7,11 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/videoio.hpp>
 #include <random>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -258,6 +260,95 @@ TEST_F(GenerateTest, RerunSkipsTheFinishedRide) {
   EXPECT_EQ(again.skipped, 1);
   EXPECT_EQ(again.generated, 0);
   EXPECT_EQ(fs::last_write_time(RideDir() / ("control_data_" + Id() + ".csv")), before);
+}
+
+TEST_F(GenerateTest, RecordsItsOptionsAndRefusesOthersInTheSameDir) {
+  std::ifstream in(*dir_ / "generate.json");
+  const nlohmann::json record = nlohmann::json::parse(in);
+  EXPECT_EQ(record.at("seed").get<uint64_t>(), 5u);
+  EXPECT_EQ(record.at("rides").get<int>(), 1);
+  EXPECT_EQ(record.at("front").at("width_px").get<int>(), 160);
+  for (auto change : std::vector<std::function<void(GenerateOptions&)>>{
+           [](GenerateOptions& o) { o.seed = 6; }, [](GenerateOptions& o) { o.seconds = 30; },
+           [](GenerateOptions& o) { o.worlds = 2; }, [](GenerateOptions& o) { o.front_fps = 10; },
+           [](GenerateOptions& o) { o.rear_width_px = 128; },
+           [](GenerateOptions& o) { o.faults = false; }}) {
+    GenerateOptions other = *options_;
+    change(other);
+    EXPECT_THROW(GenerateRides(other), std::invalid_argument);
+    EXPECT_EQ(RunGenerate(other), 1);
+  }
+  int rides = 0;
+  for (const auto& e : fs::directory_iterator(*dir_ / "output_rides_0")) {
+    rides += e.path().filename().string().starts_with("ride_");
+  }
+  EXPECT_EQ(rides, 1);  // nothing was added by the refused runs
+}
+
+TEST(GenerateIdsTest, IdsAreUniquePerSeedAndRide) {
+  auto id = [](uint64_t seed, int i) {
+    GenerateOptions o;
+    o.seed = seed;
+    o.rides = 2000;
+    const std::string name = RideName(o, i);
+    EXPECT_EQ(name.size() - name.rfind('_') - 1, 14u);  // ..._YYYYMMDDhhmmss
+    return std::stoll(name.substr(5, name.rfind('_') - 5));
+  };
+  // The old scheme, (seed % 1000 + 1) * 100000 + i, gave seeds 5 and 1005 the same ids.
+  std::set<long long> ids;
+  for (uint64_t seed : {0ull, 1ull, 5ull, 6ull, 1005ull, 899'999'999ull, 900'000'005ull, ~0ull}) {
+    for (int i : {0, 1, 999, 1999}) {
+      EXPECT_TRUE(ids.insert(id(seed, i)).second) << "seed " << seed << " ride " << i;
+      EXPECT_LT(id(seed, i), 1ll << 53);
+    }
+  }
+  EXPECT_EQ(id(5, 7), id(5, 7));
+}
+
+TEST(GenerateRerunTest, RideCountMayChangeWhileRidesKeepTheirWorlds) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("erz_generate_rerun_" + std::to_string(std::random_device{}()));
+  GenerateOptions o;
+  o.rides = 1;
+  o.seconds = 2;
+  o.seed = 13;
+  o.out_dir = dir;
+  o.video = false;
+  o.progress = false;
+  EXPECT_EQ(GenerateRides(o).generated, 1);
+  o.rides = 3;
+  const GenerateSummary grown = GenerateRides(o);
+  EXPECT_EQ(grown.skipped, 1);
+  EXPECT_EQ(grown.generated, 2);
+  o.rides = 2;
+  EXPECT_EQ(GenerateRides(o).skipped, 2);
+  std::ifstream in(dir / "generate.json");
+  EXPECT_EQ(nlohmann::json::parse(in).at("rides").get<int>(), 3);
+
+  // With two worlds the blocks move with the count: ride 1 of 2 is in world 1, of 3 in world 0.
+  GenerateOptions two = o;
+  two.out_dir = dir / "two";
+  two.worlds = 2;
+  two.rides = 2;
+  EXPECT_EQ(GenerateRides(two).generated, 2);
+  two.rides = 3;
+  EXPECT_THROW(GenerateRides(two), std::invalid_argument);
+  two.rides = 4;  // ride 1 of 4 is in world 0 as well: refused
+  EXPECT_THROW(GenerateRides(two), std::invalid_argument);
+  fs::remove_all(dir);
+}
+
+TEST(GenerateRerunTest, RefusesRidesWithoutARecord) {
+  const fs::path dir = fs::temp_directory_path() /
+                       ("erz_generate_norecord_" + std::to_string(std::random_device{}()));
+  fs::create_directories(dir / "output_rides_0" / "ride_123_20240301080000");
+  GenerateOptions o;
+  o.seconds = 2;
+  o.out_dir = dir;
+  o.video = false;
+  o.progress = false;
+  EXPECT_THROW(GenerateRides(o), std::invalid_argument);
+  fs::remove_all(dir);
 }
 
 TEST(GenerateNoFaultsTest, ClocksAreCleanWithoutFaults) {

@@ -3,6 +3,10 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
+#include <random>
+#include <string>
+
 #include "common/geodesy.h"
 #include "sim/world.h"
 
@@ -61,6 +65,17 @@ TEST(RouteTest, SingleWaypointIsTheWalksEnd) {
   const nlohmann::json many = MakeRoute(TestWorld(), 0, 120.0, 6);
   ASSERT_EQ(one["waypoints"].size(), 1u);
   EXPECT_EQ(one["waypoints"][0], many["waypoints"].back());
+}
+
+TEST(RouteTest, LoadedWorldGivesTheSameRoute) {
+  // `erz-sim route --world FILE` must match a fleet served with `--world FILE`.
+  const std::filesystem::path file =
+      std::filesystem::temp_directory_path() /
+      ("erz_route_world_" + std::to_string(std::random_device{}()) + ".json");
+  TestWorld().Save(file);
+  const World loaded = World::Load(file);
+  std::filesystem::remove(file);
+  EXPECT_EQ(MakeRoute(loaded, 1, 150.0, 5), MakeRoute(TestWorld(), 1, 150.0, 5));
 }
 
 TEST(RouteTest, RejectsBadArguments) {

@@ -18,6 +18,10 @@
 // (overshoot), oscillating corrections (zig-zag), pauses (stopped, or idling with tiny commands
 // below 0.05), inattentive spells that ignore obstacles (bumps), and the input device (analog,
 // joystick steps, or keyboard -1/0/+1).
+//
+// Time is the fleet's simulated time throughout: a gamer decides every 0.1 simulated seconds
+// whatever the realtime factor, so the SDK's dead-man timeout (3 s) sees the same command rate
+// as in a real ride.
 #pragma once
 
 #include <Eigen/Core>
@@ -163,9 +167,12 @@ class Gamer {
   ~Gamer();
   Gamer(Gamer&&) noexcept;
 
-  // One decision at simulated time now_s (call at about 10 Hz): updates perception, may talk to
-  // the mission endpoints, and sends one POST /control. Returns the command sent, or nullopt
-  // when none went out (transport failure). SDK errors are counted, never thrown.
+  // One decision at simulated time now_s (call about every 0.1 simulated s): updates perception,
+  // may talk to the mission endpoints, and sends one POST /control. Timers and rates (pauses,
+  // inattention, zig-zag) advance by the simulated time since the previous Tick, so an uneven
+  // rate changes how often the gamer decides, not how it behaves per second. Returns the
+  // command sent, or nullopt when none went out (transport failure). SDK errors are counted,
+  // never thrown.
   std::optional<SentCommand> Tick(double now_s);
 
   int rover_index() const { return rover_index_; }
@@ -174,12 +181,19 @@ class Gamer {
   GamerState state() const { return state_; }
 
  private:
-  Pose2 Perceive(double now_s);
+  // The perceived pose and the simulated time it shows (now_s - reaction_s, or the oldest view).
+  struct Perception {
+    Pose2 pose;
+    double t_s = 0;
+  };
+  Perception Perceive(double now_s, double dt_s);
   void ManageMission(double now_s);
   void Replan(const Pose2& perceived);
-  std::pair<double, double> Steer(const Pose2& perceived, double now_s);
+  std::pair<double, double> Steer(const Perception& seen, double now_s, double dt_s);
   std::pair<double, double> Quantize(double linear, double angular);
-  bool ObstacleAhead(const Pose2& perceived, double now_s, double* turn_sign) const;
+  // Whether the way ahead of `perceived` is blocked, with pedestrians where they were at seen_s
+  // (the person reacts to the same delayed video for the rover and for the people in it).
+  bool ObstacleAhead(const Pose2& perceived, double seen_s, double* turn_sign) const;
   std::optional<http::ClientResponse> Call(const std::string& method, const std::string& target,
                                            const nlohmann::json& body = nullptr);
 
@@ -243,8 +257,10 @@ struct GamerPoolOptions {
   // Per gamer: when non-empty, gamer g talks HTTP to 127.0.0.1:http_ports[g]; otherwise each
   // gamer uses a DirectRoverLink to sdks[g].
   std::vector<uint16_t> http_ports;
-  std::string api_key;    // sent as a bearer token when set
-  double tick_hz = 10.0;  // serving mode: wall-clock rate of the gamer thread
+  std::string api_key;  // sent as a bearer token when set
+  // Serving mode: gamer decisions per *simulated* second. The thread paces itself on
+  // Fleet::now_s, sleeping about 1 / (tick_hz * realtime_factor) wall seconds between rounds.
+  double tick_hz = 10.0;
 };
 
 // The gamers of a simulator: gamer g drives rover g (g < count). Thread-safe.
@@ -257,8 +273,10 @@ class GamerPool {
             GamerPoolOptions options = {});
   ~GamerPool();  // Stop()
 
-  // Serving mode: a thread ticks every gamer at tick_hz wall time with the fleet's simulated
-  // clock (Fleet::now_s). Start twice is a no-op.
+  // Serving mode: a thread ticks every gamer each 1 / tick_hz simulated seconds of the fleet's
+  // clock (Fleet::now_s; nothing happens while that clock stands still). When a round takes
+  // longer than that (slow HTTP, many gamers), the next one starts at once with the current
+  // time, never in a burst to catch up. Start twice is a no-op.
   void Start();
   void Stop();
   // Batch mode: ticks every gamer once at simulated time now_s (do not mix with Start).

@@ -4,6 +4,8 @@
 // dataset's known faults, plus simulator-only ground truth beside it.
 //
 // Output under `out_dir`:
+//   generate.json   the options that decide what the rides hold (format, seed, worlds, seconds,
+//       rides, front/rear size and fps, faults, video), written on the first run
 //   output_rides_0/ride_<id>_<YYYYMMDDhhmmss>/   control_data_<id>.csv, gps_data_<id>.csv,
 //       imu_data_<id>.csv, front_camera_timestamps_<id>.csv, rear_camera_timestamps_<id>.csv,
 //       recordings/<session>_uid_s_1000__uid_e_video.m3u8 (+ .ts), ..._uid_s_1001_... (rear)
@@ -12,7 +14,9 @@
 //   ground_truth/ride_<id>_<YYYYMMDDhhmmss>.json world seed, start pose, rover params, gamer
 //       skill, collision events, injected fault counts, camera clock offsets
 // A ride is written into a hidden temporary folder and renamed when complete, so a rerun with
-// the same options and out_dir skips finished rides and redoes an interrupted one.
+// the same options and out_dir skips finished rides and redoes an interrupted one. A rerun with
+// other options is refused (it would skip rides those options would not make); only the ride
+// count may change, as long as every recorded ride keeps its world (always so with one world).
 #pragma once
 
 #include <cstdint>
@@ -24,7 +28,7 @@
 namespace erz::sim {
 
 struct GenerateOptions {
-  int rides = 1;                  // number of rides N
+  int rides = 1;                  // number of rides N, at most 1'000'000
   double seconds = 600.0;         // simulated length of each ride T
   uint64_t seed = 1;              // base seed S (worlds S..S+W-1, gamers, faults)
   int worlds = 1;                 // W: ride i runs in world S + floor(i * W / N)
@@ -51,8 +55,10 @@ struct GenerateSummary {
   nlohmann::json ToJson() const;  // {rides, generated, skipped, simulated_s, wall_s, speed_x}
 };
 
-// Generates the rides. Throws std::invalid_argument for bad options (naming the field) and
-// std::runtime_error when a file cannot be written or ffmpeg fails (naming the file/command).
+// Generates the rides. Throws std::invalid_argument for bad options (naming the field) or
+// options that differ from those recorded in out_dir/generate.json (naming each difference),
+// and std::runtime_error when a file cannot be read or written or ffmpeg fails (naming the
+// file/command).
 GenerateSummary GenerateRides(const GenerateOptions& options);
 
 // The CLI entry: runs GenerateRides, prints the summary JSON on stdout; returns 0 on success,
@@ -60,7 +66,9 @@ GenerateSummary GenerateRides(const GenerateOptions& options);
 int RunGenerate(const GenerateOptions& options);
 
 // Ride folder name for ride `index` of a run with `options`: "ride_<id>_<YYYYMMDDhhmmss>"
-// (deterministic, so that reruns find finished rides).
+// (deterministic, so that reruns find finished rides). The id is block(seed) * 1'000'000 +
+// index, where block is a 9-digit number scrambled from the seed: one-to-one for seeds below
+// 900'000'000 (so rides of distinct seeds never share an id), hashed above. Ids stay below 2^53.
 std::string RideName(const GenerateOptions& options, int index);
 
 }  // namespace erz::sim

@@ -1,5 +1,6 @@
 // Routes for navigation trials and the `erz-sim route` command: K GPS waypoints along the path
-// network of a generated world, starting at a rover's start pose.
+// network of a world (generated from a seed, or loaded from the file a fleet serves with
+// --world), starting at a rover's start pose.
 #pragma once
 
 #include <cstdint>
