@@ -211,21 +211,83 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
   for (const char* f : {"browser_ready", "mission_started", "rtm", "video", "telemetry_age_s"}) {
     EXPECT_TRUE(status.contains(f)) << f;
   }
-  EXPECT_TRUE(status["video"]["front"].contains("latest_frame_age_s"));
+  EXPECT_TRUE(status["video"]["front"]["latest_frame_age_s"].is_number());
+  const Json& rtm = status["rtm"];
+  for (const char* f : {"dispatched", "delivered", "failed"}) {
+    EXPECT_TRUE(rtm[f].is_number_integer()) << f;
+  }
+  EXPECT_GE(rtm["dispatched"].get<int>(), 15);
+  EXPECT_TRUE(rtm["last_error"].is_null() || rtm["last_error"].is_string());
+  EXPECT_TRUE(rtm["last_delivered_at"].is_number()) << "commands were delivered";
   auto started = rover.Post("/start-mission", Json::object());
   ASSERT_EQ(started.status, 200) << started.body;
   const Json list = rover.Get("/checkpoints-list").JsonBody();
   ASSERT_GE(list["checkpoints_list"].size(), 4u);
-  EXPECT_TRUE(list["checkpoints_list"][0]["latitude"].is_string());
+  EXPECT_TRUE(list["latest_scanned_checkpoint"].is_number());
+  for (const auto& c : list["checkpoints_list"]) {
+    EXPECT_TRUE(c["id"].is_number_integer()) << c;
+    EXPECT_TRUE(c["sequence"].is_number_integer()) << c;
+    EXPECT_TRUE(c["latitude"].is_string()) << c;
+    EXPECT_TRUE(c["longitude"].is_string()) << c;
+  }
+  // The first checkpoint is at least 25 m along the path from the rover: too far to claim.
   const auto claim = rover.Post("/checkpoint-reached", Json::object());
-  if (claim.status == 400) {
-    EXPECT_TRUE(claim.JsonBody()["detail"].contains("proximate_distance_to_checkpoint"));
+  ASSERT_EQ(claim.status, 400) << claim.body;
+  const Json detail = claim.JsonBody()["detail"];
+  ASSERT_TRUE(detail.is_object()) << claim.body;
+  EXPECT_TRUE(detail["error"].is_string());
+  const Json& distance = detail["proximate_distance_to_checkpoint"];
+  if (distance.is_string()) {
+    EXPECT_EQ(distance, "Unknown") << "only during a GPS dropout";
   } else {
-    EXPECT_EQ(claim.status, 200);
+    ASSERT_TRUE(distance.is_number()) << claim.body;
+    EXPECT_GT(distance.get<double>(), 15.0);
   }
   EXPECT_EQ(rover.Post("/end-mission", Json::object()).status, 200);
 
   EXPECT_EQ(sim.Terminate(10), 0) << "clean exit on SIGTERM";
+}
+
+TEST(ErzSim, DeadManStopsARoverThatHearsNothing) {
+  std::mt19937 rng(std::random_device{}());
+  const int base = 21000 + static_cast<int>(rng() % 30000);
+  // 4x realtime: the 3 s watchdog and the command latency pass in about 1.6 s of wall time.
+  SimProcess sim({"serve", "--rovers", "1", "--http-port-base", std::to_string(base), "--seed", "3",
+                  "--front-size", "160x90", "--realtime-factor", "4", "--log-level", "warn"});
+  std::string out;
+  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30, &out)) << out;
+  erz::http::Client rover("http://127.0.0.1:" + std::to_string(base));
+  erz::http::Client simapi("http://127.0.0.1:" + std::to_string(base - 1));
+  auto truth = [&] { return simapi.Get("/sim/truth?rover=0").JsonBody(); };
+  // Polls the truth until simulated time t_s; returns the highest speed seen on the way.
+  auto speed_until = [&](double t_s, Json* last) {
+    double max_v = 0;
+    const auto deadline = Clock::now() + std::chrono::seconds(10);
+    do {
+      *last = truth();
+      max_v = std::max(max_v, std::abs(last->at("v_mps").get<double>()));
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    } while (last->at("t_s").get<double>() < t_s && Clock::now() < deadline);
+    return max_v;
+  };
+
+  const double t0 = truth()["t_s"];
+  ASSERT_EQ(
+      rover.Post("/control", Json{{"command", {{"linear", 0.5}, {"angular", 0.0}, {"lamp", 0}}}})
+          .status,
+      200);
+  // One command keeps the rover going: after the latency (at most 1.3 s) it drives, and it
+  // still drives just before the watchdog fires at 3 s.
+  Json last;
+  EXPECT_GT(speed_until(t0 + 2.8, &last), 0.2) << "the command was applied";
+  EXPECT_GT(std::abs(last["v_mps"].get<double>()), 0.2) << "still driving at 2.8 s";
+  // The watchdog's stop travels the same delayed link (at most 1.3 s), then the motors spin
+  // down (well under 1 s); 1.2 s more of margin.
+  speed_until(t0 + 3.0 + 1.3 + 1.0 + 1.2, &last);
+  EXPECT_GE(last["t_s"].get<double>(), t0 + 6.5);
+  EXPECT_NEAR(last["v_mps"].get<double>(), 0.0, 0.01) << "stopped by the dead-man watchdog";
+  EXPECT_NEAR(last["w_rps"].get<double>(), 0.0, 0.01);
+  EXPECT_EQ(sim.Terminate(10), 0);
 }
 
 TEST(ErzSim, RejectsBadFlags) {

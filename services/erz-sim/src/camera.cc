@@ -316,6 +316,64 @@ void DrawPedestrian(View& view, const Pedestrian& ped, const Eigen::Vector2d& q,
   }
 }
 
+// Another rover: a box centred on its pose, long side along its heading. Its lid is lower than
+// a lens at the ERZ's own height, so the lid is drawn too: without it a rover seen from close by
+// would show as a bare front face with a hole above it.
+void DrawRover(View& view, const Pose2& pose) {
+  constexpr double kHalfL = 0.5 * kRoverBodyLengthM, kHalfW = 0.5 * kRoverBodyWidthM;
+  constexpr double kTopM = kRoverBodyHeightM, kWheelsM = 0.07;
+  const cv::Vec3f body(20, 110, 240), dark(32, 32, 34);  // BGR: FrodoBots orange, tyres
+  int u0, u1;
+  if (!view.ColumnSpan(pose.translation(), std::hypot(kHalfL, kHalfW), &u0, &u1)) return;
+  const double ch = std::cos(pose.theta_rad), sh = std::sin(pose.theta_rad);
+  const Eigen::Vector2d d0 = view.c - pose.translation();
+  const Eigen::Vector2d c_local(ch * d0.x() + sh * d0.y(), -sh * d0.x() + ch * d0.y());
+  const double half[2] = {kHalfL, kHalfW};
+  for (int u = u0; u <= u1; ++u) {
+    const Eigen::Vector2d dir = view.ColumnDir(u);
+    const Eigen::Vector2d d_local(ch * dir.x() + sh * dir.y(), -sh * dir.x() + ch * dir.y());
+    // Slab test in the box frame; the parameter stays depth along the optical axis.
+    double s_in = -std::numeric_limits<double>::infinity();
+    double s_out = std::numeric_limits<double>::infinity();
+    int face_axis = 0;
+    bool miss = false;
+    for (int k = 0; k < 2 && !miss; ++k) {
+      if (std::abs(d_local[k]) < 1e-12) {
+        miss = std::abs(c_local[k]) > half[k];
+        continue;
+      }
+      double a = (-half[k] - c_local[k]) / d_local[k], b = (half[k] - c_local[k]) / d_local[k];
+      if (a > b) std::swap(a, b);
+      if (a > s_in) s_in = a, face_axis = k;
+      s_out = std::min(s_out, b);
+      miss = s_in > s_out;
+    }
+    if (miss || s_in <= 1e-4 || s_in > view.max_range) continue;  // lens inside: not drawn
+    Eigen::Vector2d n_local = Eigen::Vector2d::Zero();
+    n_local[face_axis] = d_local[face_axis] > 0 ? -1.0 : 1.0;
+    const Eigen::Vector2d nrm(ch * n_local.x() - sh * n_local.y(),
+                              sh * n_local.x() + ch * n_local.y());
+    const float shade = static_cast<float>(Shade(nrm));
+    const double fog = view.Fog(s_in);
+    int v0, v1;
+    view.Rows(s_in, 0.0, kTopM, &v0, &v1);
+    for (int v = v0; v <= v1; ++v) {
+      const double z = view.HeightAt(v, s_in);
+      view.Put(v, u, static_cast<float>(s_in), (z < kWheelsM ? dark : body) * shade, fog);
+    }
+    // The lid: row v sees height kTopM at depth (lens_h - kTopM) * f / (v + 0.5 - cy).
+    const double drop = view.lens_h - kTopM;
+    if (drop <= 0) continue;
+    const int t0 = std::max(0, static_cast<int>(std::ceil(view.cy + drop * view.f / s_out - 0.5)));
+    const int t1 =
+        std::min(view.h - 1, static_cast<int>(std::floor(view.cy + drop * view.f / s_in - 0.5)));
+    for (int v = t0; v <= t1; ++v) {
+      const double s = drop * view.f / (v + 0.5 - view.cy);
+      view.Put(v, u, static_cast<float>(s), body * 1.08f, view.Fog(s));
+    }
+  }
+}
+
 // The world's edge is a hedge, so that the geofence is visible and nothing beyond it shows.
 void DrawHedge(View& view, double half_m) {
   constexpr double kHedgeM = 0.9;
@@ -416,7 +474,8 @@ Camera::Camera(const World& world, CameraOptions options) : world_(world), optio
   }
 }
 
-CameraFrame Camera::Render(const Pose2& rover_pose, double t_s, bool want_depth) const {
+CameraFrame Camera::Render(const Pose2& rover_pose, double t_s, bool want_depth,
+                           const std::vector<Pose2>* other_rovers) const {
   const CameraOptions& o = options_;
   View view;
   view.w = o.width_px;
@@ -512,6 +571,9 @@ CameraFrame Camera::Render(const Pose2& rover_pose, double t_s, bool want_depth)
   }
   for (int i = 0; i < static_cast<int>(world_.pedestrians().size()); ++i) {
     DrawPedestrian(view, world_.pedestrians()[i], world_.PedestrianPosition(i, t_s), i);
+  }
+  if (other_rovers) {
+    for (const Pose2& r : *other_rovers) DrawRover(view, r);
   }
   DrawHedge(view, half);
 

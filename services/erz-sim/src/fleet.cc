@@ -2,6 +2,7 @@
 // caches camera frames, and writes the simulator-only truth log.
 #include "sim/fleet.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <fstream>
@@ -17,6 +18,11 @@ double WallUnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
+// Key of the square cell (cx, cy) of the rovers' neighbour grid.
+uint64_t CellKey(int64_t cx, int64_t cy) {
+  return (static_cast<uint64_t>(cx) << 32) | static_cast<uint32_t>(cy);
+}
+
 CameraOptions RearDefaults(CameraOptions o) {
   // A rear camera looking forward would duplicate the front one; nobody means that.
   if (o.yaw_offset_rad == 0.0) o.yaw_offset_rad = std::numbers::pi;
@@ -27,6 +33,9 @@ CameraOptions RearDefaults(CameraOptions o) {
 
 struct Fleet::TruthLog {
   std::vector<std::ofstream> files;
+  // Flushed about once a simulated second, so that a crashed or killed run keeps its log and a
+  // live reader sees it grow; per-row flushing would cost a syscall per row.
+  double next_flush_s = 0;
 };
 
 Fleet::Fleet(const World& world, FleetOptions options)
@@ -57,6 +66,14 @@ Fleet::Fleet(const World& world, FleetOptions options)
     rovers_.push_back(std::make_unique<Slot>(
         Rover(world_, i, options_.seed, world_.StartPose(i), epoch_unix_s_)));
   }
+  // Two rovers farther apart than this cannot touch within one physics step: two bodies, the
+  // contact margin (5 cm), both rovers' travel in a step, and slack.
+  double radius_m = 0, speed_mps = 0;
+  for (const auto& slot : rovers_) {
+    radius_m = std::max(radius_m, slot->rover.params().radius_m);
+    speed_mps = std::max(speed_mps, slot->rover.params().max_linear_mps);
+  }
+  neighbour_reach_m_ = 2 * radius_m + 0.05 + 2 * speed_mps * options_.physics_dt_s + 0.1;
   if (!options_.truth_dir.empty()) {
     std::filesystem::create_directories(options_.truth_dir);
     truth_log_ = std::make_unique<TruthLog>();
@@ -93,10 +110,54 @@ void Fleet::Step(double dt_s) {
   }
 }
 
-void Fleet::StepOnce(double dt_s) {
+std::vector<Pose2> Fleet::Poses() {
+  std::vector<Pose2> poses;
+  poses.reserve(rovers_.size());
   for (auto& slot : rovers_) {
     std::lock_guard lock(slot->mutex);
-    slot->rover.Step(dt_s);
+    poses.push_back(slot->rover.truth().pose);
+  }
+  return poses;
+}
+
+void Fleet::StepOnce(double dt_s) {
+  // Rovers are locked one at a time, so each steps against a snapshot of the others. A rover's
+  // entry is updated as soon as it has moved: of two rovers driving at each other, the second
+  // sees where the first went and neither ends the step overlapping.
+  std::vector<Pose2> poses = Poses();
+  // A sorted grid of the snapshot with cells of neighbour_reach_m_, so that each rover is given
+  // only the rovers in its own and the 8 surrounding cells: the step stays O(N log N) in fleet
+  // size. Rovers move far less than a cell in a step, so the snapshot's cells stay good.
+  const double cell_m = neighbour_reach_m_;
+  auto cell_of = [cell_m](double v_m) { return static_cast<int64_t>(std::floor(v_m / cell_m)); };
+  std::vector<std::pair<uint64_t, int>> grid;
+  if (poses.size() > 1) {
+    grid.reserve(poses.size());
+    for (std::size_t k = 0; k < poses.size(); ++k) {
+      grid.push_back({CellKey(cell_of(poses[k].x_m), cell_of(poses[k].y_m)), static_cast<int>(k)});
+    }
+    std::sort(grid.begin(), grid.end());
+  }
+  std::vector<OtherRover> near;
+  for (std::size_t k = 0; k < rovers_.size(); ++k) {
+    near.clear();
+    if (!grid.empty()) {
+      const int64_t cx = cell_of(poses[k].x_m), cy = cell_of(poses[k].y_m);
+      for (int64_t gy = cy - 1; gy <= cy + 1; ++gy) {
+        for (int64_t gx = cx - 1; gx <= cx + 1; ++gx) {
+          const uint64_t key = CellKey(gx, gy);
+          auto it = std::lower_bound(grid.begin(), grid.end(), std::pair{key, -1});
+          for (; it != grid.end() && it->first == key; ++it) {
+            const auto j = static_cast<std::size_t>(it->second);
+            if (j != k) near.push_back({it->second, poses[j].translation()});
+          }
+        }
+      }
+    }
+    auto& slot = *rovers_[k];
+    std::lock_guard lock(slot.mutex);
+    slot.rover.Step(dt_s, near.empty() ? nullptr : &near);
+    poses[k] = slot.rover.truth().pose;
   }
   double now = 0;
   {
@@ -128,6 +189,10 @@ void Fleet::LogTruth() {
   }
   // Keep a fixed 10 Hz grid even if a step straddles it.
   next_truth_s_ = std::floor(now * 10.0 + 1e-6) / 10.0 + 0.1;
+  if (now >= truth_log_->next_flush_s - 1e-9) {
+    for (auto& f : truth_log_->files) f.flush();
+    truth_log_->next_flush_s = now + 1.0;
+  }
 }
 
 void Fleet::StartRealtime() {
@@ -193,9 +258,11 @@ JpegFrame Fleet::CachedFrame(int i, bool rear) {
   auto& slot = *rovers_.at(static_cast<std::size_t>(i));
   std::lock_guard camera_lock(slot.camera_mutex);
   const double now = now_s();
-  double& cached_t = rear ? slot.rear_t_s : slot.front_t_s;
+  std::atomic<double>& cached_t = rear ? slot.rear_t_s : slot.front_t_s;
   JpegFrame& cached = rear ? slot.rear : slot.front;
-  if (now - cached_t < 1.0 / options_.camera_fps && !cached.jpeg.empty()) return cached;
+  if (now - cached_t.load() < 1.0 / options_.camera_fps && !cached.jpeg.empty()) return cached;
+  std::vector<Pose2> others = Poses();
+  others.erase(others.begin() + i);
   Pose2 pose;
   double t_s = 0;
   {
@@ -204,7 +271,7 @@ JpegFrame Fleet::CachedFrame(int i, bool rear) {
     t_s = slot.rover.now_s();
   }
   const Camera& camera = rear ? rear_camera_ : front_camera_;
-  const CameraFrame frame = camera.Render(pose, t_s, /*want_depth=*/false);
+  const CameraFrame frame = camera.Render(pose, t_s, /*want_depth=*/false, &others);
   std::vector<uchar> buf;
   if (!cv::imencode(".jpg", frame.bgr, buf, {cv::IMWRITE_JPEG_QUALITY, options_.jpeg_quality})) {
     throw std::runtime_error("JPEG encoding of rover " + std::to_string(i) + " " +
@@ -217,21 +284,27 @@ JpegFrame Fleet::CachedFrame(int i, bool rear) {
 }
 
 double Fleet::FrameAge_s(int i, bool rear) {
-  auto& slot = *rovers_.at(static_cast<std::size_t>(i));
-  std::lock_guard camera_lock(slot.camera_mutex);
-  const JpegFrame& cached = rear ? slot.rear : slot.front;
-  if (cached.jpeg.empty()) return -1.0;
-  return std::max(0.0, UnixTime() - cached.timestamp_unix_s);
+  // Lock-free on purpose: /status must not wait behind a render holding the camera mutex.
+  const auto& slot = *rovers_.at(static_cast<std::size_t>(i));
+  const double period_s = 1.0 / options_.camera_fps;
+  const double now = now_s();
+  const double latest_age_s = now - (rear ? slot.rear_t_s : slot.front_t_s).load();
+  // The rover's clock may run a rounding error ahead of the fleet's: that frame is just new.
+  if (latest_age_s < period_s) return std::max(0.0, latest_age_s);
+  const double since_tick_s = now - period_s * std::floor(now / period_s);
+  return since_tick_s >= 0 && since_tick_s < period_s ? since_tick_s : 0.0;
 }
 
 CameraFrame Fleet::RenderFront(int i, const CameraOptions& options) {
+  std::vector<Pose2> others = Poses();
+  others.erase(others.begin() + i);
   Pose2 pose;
   double t_s = 0;
   WithRover(i, [&](Rover& r) {
     pose = r.truth().pose;
     t_s = r.now_s();
   });
-  return Camera(world_, options).Render(pose, t_s, /*want_depth=*/true);
+  return Camera(world_, options).Render(pose, t_s, /*want_depth=*/true, &others);
 }
 
 TruthSample Fleet::Truth(int i) {

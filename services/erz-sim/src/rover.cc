@@ -17,7 +17,10 @@ constexpr double kGravityMps2 = 9.80665;
 constexpr double kDeadmanS = 3.0;         // the SDK's default control watchdog
 constexpr double kSubstepS = 0.01;        // IMU rate; physics never steps coarser than this
 constexpr double kContactMarginM = 0.05;  // a contact lasts while within this of the obstacle
-constexpr std::size_t kImuKeep = 10;      // records kept in the accels/gyros arrays
+// The link's delay, jitter included, stays within what real ERZ rovers show.
+constexpr double kMinLatencyS = 0.3;
+constexpr double kMaxLatencyS = 1.3;
+constexpr std::size_t kImuKeep = 10;  // records kept in the accels/gyros arrays
 constexpr std::size_t kRpmKeep = 10;
 constexpr double kMagHorizontalGauss = 0.23;  // roughly Bay Area field strength
 constexpr double kMagVerticalGauss = 0.42;    // pointing down in the northern hemisphere
@@ -58,9 +61,12 @@ void PushBounded(std::vector<T>& v, const T& value, std::size_t keep) {
   if (v.size() > keep) v.erase(v.begin(), v.begin() + static_cast<long>(v.size() - keep));
 }
 
+// Into [0, 360): fmod of a tiny negative angle plus 360 rounds to exactly 360, which the SDK
+// never reports.
 double Wrap360(double deg) {
   deg = std::fmod(deg, 360.0);
-  return deg < 0 ? deg + 360.0 : deg;
+  if (deg < 0) deg += 360.0;
+  return deg >= 360.0 ? 0.0 : deg;
 }
 
 }  // namespace
@@ -113,7 +119,7 @@ void Rover::SetCommand(double linear, double angular, int lamp, double now_s) {
   linear = Clip(linear, -1.0, 1.0);
   angular = Clip(angular, -1.0, 1.0);
   const double jitter = Uniform(rng_, -params_.latency_jitter_s, params_.latency_jitter_s);
-  double apply_at = now_s + std::max(0.05, params_.latency_s + jitter);
+  double apply_at = now_s + std::clamp(params_.latency_s + jitter, kMinLatencyS, kMaxLatencyS);
   // The link delivers in order: a command never overtakes an earlier one.
   if (!pending_.empty()) apply_at = std::max(apply_at, pending_.back().apply_at_s);
   pending_.push_back({apply_at, linear, angular, lamp ? 1 : 0});
@@ -123,16 +129,34 @@ void Rover::SetCommand(double linear, double angular, int lamp, double now_s) {
   deadman_fired_ = false;
 }
 
-void Rover::Step(double dt_s) {
+void Rover::Step(double dt_s, const std::vector<OtherRover>* others) {
   while (dt_s > 1e-12) {
     const double h = std::min(kSubstepS, dt_s);
-    StepPhysics(h);
+    StepPhysics(h, others);
     StepSensors();
     dt_s -= h;
   }
 }
 
-void Rover::StepPhysics(double dt_s) {
+std::optional<Contact> Rover::Obstacle(const Eigen::Vector2d& p, double radius_m, double t_s,
+                                       const std::vector<OtherRover>* others) const {
+  if (auto hit = world_.Collision(p, radius_m, t_s)) return hit;
+  if (!others) return std::nullopt;
+  // Every ERZ has the same body, so another rover is a disc of this rover's radius.
+  const double other_r = params_.radius_m;
+  for (const OtherRover& o : *others) {
+    const Eigen::Vector2d d = p - o.center;
+    const double n = d.norm();
+    if (n < radius_m + other_r) {
+      const Eigen::Vector2d q =
+          n > 1e-12 ? Eigen::Vector2d(o.center + d * (other_r / n)) : o.center;
+      return Contact{"rover", o.index, q};
+    }
+  }
+  return std::nullopt;
+}
+
+void Rover::StepPhysics(double dt_s, const std::vector<OtherRover>* others) {
   // The SDK's dead-man watchdog: with no command for 3 s it sends a stop, which travels over
   // the same delayed link as any command.
   if (!deadman_fired_ && now_s_ - last_command_s_ >= kDeadmanS) {
@@ -171,9 +195,9 @@ void Rover::StepPhysics(double dt_s) {
 
   const Pose2 next = IntegrateUnicycle(pose_, v_mps_, w_rps_, dt_s);
   const double t_next = now_s_ + dt_s;
-  const bool moves = std::abs(v_mps_) > 1e-9 || std::abs(w_rps_) > 1e-9;
-  std::optional<Contact> hit;
-  if (moves || in_collision_) hit = world_.Collision(next.translation(), params_.radius_m, t_next);
+  // Checked every step, also when parked: pedestrians and other rovers move into a rover that
+  // stands still, and that contact is a collision too.
+  const std::optional<Contact> hit = Obstacle(next.translation(), params_.radius_m, t_next, others);
   if (hit) {
     // The overlapping pose is not taken; the bumper stops the motors.
     if (!in_collision_) collisions_.push_back({t_next, pose_, *hit});
@@ -183,7 +207,7 @@ void Rover::StepPhysics(double dt_s) {
     pose_ = next;
     if (in_collision_) {
       in_collision_ =
-          world_.Collision(pose_.translation(), params_.radius_m + kContactMarginM, t_next)
+          Obstacle(pose_.translation(), params_.radius_m + kContactMarginM, t_next, others)
               .has_value();
     }
   }

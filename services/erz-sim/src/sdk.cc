@@ -111,9 +111,14 @@ struct SdkService::Impl {
   int latest_scanned = 0;
   int missions_started = 0;
   long captures = 0;
+  struct CaptureHealth {
+    long failures = 0;
+    std::string last_error;  // empty: none yet
+  } front_health, rear_health;
 
   Impl(Fleet& f, int i, SdkOptions o) : fleet(f), index(i), options(std::move(o)) {}
 
+  Response CaptureFailed(bool rear, const std::exception& e);
   Response Control(const Request& req);
   Response Data();
   Response Frame(bool rear);
@@ -145,8 +150,6 @@ std::optional<Response> SdkService::Authorize(const Request& request) const {
       ConstantTimeEqual(auth.substr(prefix.size()), key)) {
     return std::nullopt;
   }
-  // The SDK also accepts the key in X-API-Key.
-  if (ConstantTimeEqual(request.Header("x-api-key"), key)) return std::nullopt;
   return Response::Error(401, "Invalid or missing API key: send 'Authorization: Bearer <key>'");
 }
 
@@ -264,8 +267,27 @@ Response SdkService::Impl::Data() {
   return Response::MakeJson(j);
 }
 
+// The SDK answers 503 when the browser cannot capture a frame; a failed render or encode here
+// is the same condition, and a client is meant to retry it rather than treat it as a bug.
+Response SdkService::Impl::CaptureFailed(bool rear, const std::exception& e) {
+  const std::string message =
+      std::string(rear ? "rear" : "front") + " frame capture failed: " + e.what();
+  {
+    std::lock_guard lock(mutex);
+    CaptureHealth& h = rear ? rear_health : front_health;
+    ++h.failures;
+    h.last_error = message;
+  }
+  return Response::Error(503, message);
+}
+
 Response SdkService::Impl::Frame(bool rear) {
-  const JpegFrame f = rear ? fleet.Rear(index) : fleet.Front(index);
+  JpegFrame f;
+  try {
+    f = rear ? fleet.Rear(index) : fleet.Front(index);
+  } catch (const std::exception& e) {
+    return CaptureFailed(rear, e);
+  }
   {
     std::lock_guard lock(mutex);
     ++captures;
@@ -275,8 +297,17 @@ Response SdkService::Impl::Frame(bool rear) {
 }
 
 Response SdkService::Impl::Screenshot() {
-  const JpegFrame front = fleet.Front(index);
-  const JpegFrame rear = fleet.Rear(index);
+  JpegFrame front, rear;
+  try {
+    front = fleet.Front(index);
+  } catch (const std::exception& e) {
+    return CaptureFailed(false, e);
+  }
+  try {
+    rear = fleet.Rear(index);
+  } catch (const std::exception& e) {
+    return CaptureFailed(true, e);
+  }
   {
     std::lock_guard lock(mutex);
     captures += 2;
@@ -293,21 +324,25 @@ Response SdkService::Impl::Status() {
   const double telemetry_s =
       fleet.WithRover(index, [](Rover& r) { return r.telemetry().timestamp_s; });
   const double now_unix = fleet.UnixTime();
+  // Read before taking the SDK mutex, which /control needs too: the fleet's camera state is the
+  // fleet's business and must never make a command wait.
   auto video = [&](bool rear) {
-    const double age = fleet.FrameAge_s(index, rear);
-    return Json{{"loop_running", age >= 0},
-                {"latest_frame_age_s", age >= 0 ? Json(age) : Json(nullptr)},
-                {"failures_total", 0},
-                {"last_error", nullptr}};
+    // Capture is conceptually continuous (see Fleet::FrameAge_s), so the loop always runs.
+    return Json{{"loop_running", true}, {"latest_frame_age_s", fleet.FrameAge_s(index, rear)}};
   };
+  Json v = {{"front", video(false)}, {"rear", video(true)}};
   std::lock_guard lock(mutex);
+  for (const auto& [name, h] :
+       {std::pair{"front", &front_health}, std::pair{"rear", &rear_health}}) {
+    v[name]["failures_total"] = h->failures;
+    v[name]["last_error"] = h->last_error.empty() ? Json(nullptr) : Json(h->last_error);
+  }
   Json rtm = {{"dispatched", dispatched},
               {"delivered", delivered},
               {"failed", failed},
               {"last_error", nullptr},
               {"last_delivered_at",
                last_delivered_unix_s >= 0 ? Json(last_delivered_unix_s) : Json(nullptr)}};
-  Json v = {{"front", video(false)}, {"rear", video(true)}};
   v["front"]["captures_total"] = captures;
   v["rear"]["captures_total"] = captures;
   return Response::MakeJson({{"browser_ready", true},

@@ -1,7 +1,10 @@
-// The simulator-only HTTP API: ground truth, collisions, world and map (see sim_server.h).
+// The simulator-only HTTP API: ground truth, collisions, world, map, depth and camera intrinsics
+// (see sim_server.h).
 #include "sim/sim_server.h"
 
+#include <cmath>
 #include <mutex>
+#include <numbers>
 #include <opencv2/imgcodecs.hpp>
 
 namespace erz::sim {
@@ -24,6 +27,46 @@ nlohmann::json TruthJson(const World& world, const TruthSample& t, double epoch_
           {"w_rps", t.w_rps},
           {"in_collision", t.in_collision},
           {"collisions", t.collisions}};
+}
+
+nlohmann::json CameraIntrinsicsJson(const CameraOptions& o) {
+  const double f = 0.5 * o.width_px / std::tan(0.5 * o.hfov_deg * std::numbers::pi / 180.0);
+  // The renderer puts pixel (u, v)'s centre at (u + 0.5, v + 0.5); consumers (OpenCV and most
+  // others) put it at (u, v), hence the half-pixel shift.
+  return {{"fx", f},
+          {"fy", f},
+          {"cx", 0.5 * o.width_px - 0.5},
+          {"cy", o.horizon_frac * o.height_px - 0.5},
+          {"width", o.width_px},
+          {"height", o.height_px},
+          {"height_m", o.height_m},
+          {"forward_m", o.forward_m},
+          {"yaw_offset_rad", o.yaw_offset_rad},
+          {"hfov_deg", o.hfov_deg},
+          {"max_range_m", o.max_range_m},
+          {"depth_unit_m", kDepthPngUnitM},
+          {"depth_max_m", DepthPngMaxM(o)}};
+}
+
+double DepthPngMaxM(const CameraOptions& o) {
+  return std::min(o.max_range_m, 65535 * kDepthPngUnitM);
+}
+
+cv::Mat DepthPng16(const cv::Mat& depth_m, const CameraOptions& o) {
+  const double max_m = DepthPngMaxM(o);
+  cv::Mat out(depth_m.size(), CV_16U);
+  for (int v = 0; v < depth_m.rows; ++v) {
+    const float* in = depth_m.ptr<float>(v);
+    uint16_t* row = out.ptr<uint16_t>(v);
+    for (int u = 0; u < depth_m.cols; ++u) {
+      const double d = in[u];
+      // Sky (+inf) and ground in the haze beyond range carry no usable depth.
+      row[u] = std::isfinite(d) && d > 0 && d < max_m
+                   ? static_cast<uint16_t>(std::lround(std::max(1.0, d / kDepthPngUnitM)))
+                   : 0;
+    }
+  }
+  return out;
 }
 
 nlohmann::json CollisionJson(const CollisionEvent& e) {
@@ -81,7 +124,7 @@ SimServer::SimServer(http::EventLoop& loop, Fleet& fleet, std::vector<SimRoverEn
                      http::ServerOptions options)
     : impl_(std::make_shared<Impl>(loop, fleet, std::move(rovers), std::move(options))) {
   for (const char* path : {"/sim/rovers", "/sim/truth", "/sim/collisions", "/sim/world",
-                           "/sim/map.png", "/sim/map.json"}) {
+                           "/sim/map.png", "/sim/map.json", "/sim/depth", "/sim/camera"}) {
     impl_->server.Route("GET", path, [this](const Request& r) { return Handle(r); });
   }
 }
@@ -125,6 +168,19 @@ Response SimServer::Handle(const Request& req) {
       Json list = Json::array();
       for (const auto& e : s.fleet.Collisions(i)) list.push_back(CollisionJson(e));
       return Response::MakeJson({{"rover", i}, {"collisions", list}});
+    }
+    if (p == "/sim/depth") {
+      const int i = s.RoverParam(req);
+      const CameraOptions& o = s.fleet.options().front;
+      const CameraFrame frame = s.fleet.RenderFront(i, o);
+      std::vector<uchar> buf;
+      if (!cv::imencode(".png", DepthPng16(frame.depth_m, o), buf)) {
+        return Response::Error(503, "PNG encoding of rover " + std::to_string(i) + " depth failed");
+      }
+      return Response::Bytes(std::string(buf.begin(), buf.end()), "image/png");
+    }
+    if (p == "/sim/camera") {
+      return Response::MakeJson(CameraIntrinsicsJson(s.fleet.options().front));
     }
     if (p == "/sim/world") return Response::MakeJson(s.fleet.world().ToJson());
     if (p == "/sim/map.png") {

@@ -163,6 +163,50 @@ TEST(CameraTest, PathGrassBuildingAndPedestrianLookDifferent) {
   cv::imwrite((std::filesystem::temp_directory_path() / "erz_camera_scene.png").string(), f.bgr);
 }
 
+TEST(CameraTest, OtherRoversAreOrangeBoxesWithDepth) {
+  const World w = World::FromJson(EmptyWorldJson());
+  CameraOptions o;
+  o.width_px = 640;
+  o.height_px = 360;
+  const Camera cam(w, o);
+  // Another rover 1 m ahead, broadside: its near face (half its width away) is 0.73 m from the
+  // lens, its far edge 1.03 m.
+  const std::vector<Pose2> others = {Pose2{1.0, 0.0, std::numbers::pi / 2}};
+  const CameraFrame f = cam.Render(Pose2{0, 0, 0}, 0, true, &others);
+  const CameraFrame bare = cam.Render(Pose2{0, 0, 0}, 0, true);
+  const double focal = FocalPx(o), cy = o.horizon_frac * o.height_px;
+  const double near_m = 1.0 - 0.5 * kRoverBodyWidthM - o.forward_m;
+  const double far_m = near_m + kRoverBodyWidthM;
+  const int u = o.width_px / 2;
+  int face_rows = 0, lid_rows = 0;
+  for (int v = 0; v < o.height_px; ++v) {
+    const float d = f.depth_m.at<float>(v, u);
+    if (!(d < bare.depth_m.at<float>(v, u) - 1e-4)) continue;  // not the rover
+    if (std::abs(d - near_m) < 0.01) ++face_rows;
+    if (d > near_m + 0.01 && d < far_m + 0.01) {
+      ++lid_rows;
+      // The lid is seen from above: its depth is where the row's ray falls to its height.
+      EXPECT_NEAR(d, (o.height_m - kRoverBodyHeightM) * focal / (v + 0.5 - cy), 0.01) << v;
+    }
+  }
+  EXPECT_NEAR(face_rows, kRoverBodyHeightM * focal / near_m, 2.0);
+  EXPECT_NEAR(lid_rows, (o.height_m - kRoverBodyHeightM) * focal * (1 / near_m - 1 / far_m), 1.5);
+  // Its columns at mid height span its length, centred.
+  const int v_mid = static_cast<int>(cy + (o.height_m - 0.15) * focal / near_m);
+  int lo = o.width_px, hi = -1;
+  for (int x = 0; x < o.width_px; ++x) {
+    if (std::abs(f.depth_m.at<float>(v_mid, x) - near_m) < 0.01)
+      lo = std::min(lo, x), hi = std::max(hi, x);
+  }
+  EXPECT_NEAR(hi - lo + 1, kRoverBodyLengthM * focal / near_m, 2.0);
+  EXPECT_NEAR(0.5 * (lo + hi + 1), 0.5 * o.width_px, 1.0);
+  const cv::Vec3b body = f.bgr.at<cv::Vec3b>(v_mid, u);
+  EXPECT_GT(body[2], 150) << "orange: strong red";
+  EXPECT_LT(body[0], 60) << "orange: little blue";
+  // Without other rovers that spot is ground, farther away.
+  EXPECT_GT(bare.depth_m.at<float>(v_mid, u), 1.3);
+}
+
 TEST(CameraTest, RendersBothSizesAndRearDiffers) {
   const World w = SceneWorld();
   for (auto [width, height] : {std::pair{1024, 576}, std::pair{160, 120}}) {

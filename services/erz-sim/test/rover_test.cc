@@ -250,5 +250,76 @@ TEST(Rover, MagnetometerAgreesWithCompass) {
   EXPECT_GT(checked, 20);
 }
 
+TEST(Rover, LatencyWithJitterStaysWithinBounds) {
+  // Rovers whose drawn latency lies within a jitter of 0.3 or 1.3 s: without the clamp some of
+  // their commands would arrive outside the bounds.
+  const World& w = OpenWorld();
+  int near_bound = 0;
+  for (int i = 0; i < 400 && near_bound < 40; ++i) {
+    const RoverParams p = RoverParams::Draw(3, i);
+    if (p.latency_s - p.latency_jitter_s > 0.3 && p.latency_s + p.latency_jitter_s < 1.3) continue;
+    ++near_bound;
+    Rover r(w, i, 3, Pose2{0, 0, 0}, kEpochUnixS);
+    r.SetCommand(1.0, 0.0, 0, 0.0);
+    while (r.truth().v_mps == 0.0 && r.now_s() < 2.0) r.Step(0.01);
+    // The motors start in the first 10 ms substep after the command is applied.
+    EXPECT_GE(r.now_s(), 0.3 + 0.01 - 1e-6) << "rover " << i << " latency " << p.latency_s;
+    EXPECT_LE(r.now_s(), 1.3 + 0.02 + 1e-6) << "rover " << i << " latency " << p.latency_s;
+  }
+  EXPECT_GE(near_bound, 10);
+}
+
+TEST(Rover, OtherRoversAreObstacles) {
+  const World& w = OpenWorld();
+  Rover r(w, 0, 3, Pose2{0, 0, 0}, kEpochUnixS);
+  const double radius = r.params().radius_m;
+  // Rover 1 is parked 2 m ahead.
+  const std::vector<OtherRover> others = {{1, {2.0, 0.0}}};
+  while (r.now_s() < 8.0 - 1e-9) {
+    r.SetCommand(0.6, 0.0, 0, r.now_s());
+    r.Step(0.1, &others);
+  }
+  ASSERT_EQ(r.collisions().size(), 1u);
+  EXPECT_EQ(r.collisions()[0].contact.kind, "rover");
+  EXPECT_EQ(r.collisions()[0].contact.index, 1);
+  EXPECT_NEAR(r.collisions()[0].contact.point.x(), 2.0 - radius, 0.02);
+  // Centre to centre: the steering bias drifts it sideways a little.
+  const double gap_m = std::hypot(2.0 - r.truth().pose.x_m, r.truth().pose.y_m);
+  EXPECT_GE(gap_m, 2 * radius) << "the overlapping pose is not taken";
+  EXPECT_LT(gap_m, 2 * radius + 0.05) << "it drove up to the other rover";
+  EXPECT_TRUE(r.truth().in_collision);
+  // Without the other rover, the same rover drives on.
+  Rover alone(w, 0, 3, Pose2{0, 0, 0}, kEpochUnixS);
+  DriveUntil(alone, 8.0, 0.6, 0.0);
+  EXPECT_GT(alone.truth().pose.x_m, 2.5);
+  EXPECT_TRUE(alone.collisions().empty());
+}
+
+TEST(Rover, ParkedRoverHitByAPedestrianRecordsIt) {
+  nlohmann::json j = {{"format", "erz-sim-world"},
+                      {"version", 1},
+                      {"seed", 1},
+                      {"options", {{"size_m", 120}, {"raster_m_per_px", 0.2}}},
+                      {"anchor", {{"lat_deg", 37.8719}, {"lon_deg", -122.2585}, {"alt_m", 90}}}};
+  j["nodes"] = {{-30, 0}, {30, 0}};
+  j["edges"] = {{{"a", 0}, {"b", 1}, {"width_m", 3.0}}};
+  j["pedestrians"] = {{{"loop", {0, 1}},
+                       {"speed_mps", 1.2},
+                       {"phase_m", 0.0},
+                       {"radius_m", 0.3},
+                       {"height_m", 1.7},
+                       {"color_bgr", {200, 80, 30}}}};
+  const World w = World::FromJson(j);
+  // Parked where the pedestrian will be at t = 10 s, far from where it is at t = 0.
+  const Eigen::Vector2d spot = w.PedestrianPosition(0, 10.0);
+  ASSERT_GT((w.PedestrianPosition(0, 0.0) - spot).norm(), 5.0);
+  Rover r(w, 0, 3, Pose2{spot.x(), spot.y(), 0.0}, kEpochUnixS);
+  r.Step(15.0);
+  ASSERT_GE(r.collisions().size(), 1u) << "no command was ever sent, yet it was hit";
+  EXPECT_EQ(r.collisions()[0].contact.kind, "pedestrian");
+  EXPECT_NEAR(r.collisions()[0].t_s, 10.0, 0.5);
+  EXPECT_EQ(r.truth().pose.x_m, spot.x()) << "a parked rover stays where it is";
+}
+
 }  // namespace
 }  // namespace erz::sim

@@ -177,6 +177,13 @@ TEST(Sdk, ApiKeyIsRequiredWhenSet) {
   EXPECT_EQ(sdk.Handle(req).status, 401);
   req.headers["authorization"] = "Bearer " + key;
   EXPECT_EQ(sdk.Handle(req).status, 200);
+  // Only the Authorization header carries the key: the SDK knows no other.
+  auto other_header = Req("GET", "/data");
+  other_header.headers["x-api-key"] = key;
+  EXPECT_EQ(sdk.Handle(other_header).status, 401);
+  auto bare_key = Req("GET", "/data");
+  bare_key.headers["authorization"] = key;
+  EXPECT_EQ(sdk.Handle(bare_key).status, 401);
   auto control = Req("POST", "/control", R"({"command":{"linear":1,"angular":0}})");
   EXPECT_EQ(sdk.Handle(control).status, 401);
   const Pose2 start = fleet.Truth(0).pose;
@@ -205,6 +212,19 @@ TEST(Sdk, FramesAndScreenshotAreBase64Jpeg) {
 TEST(Sdk, StatusReportsHealth) {
   Fleet fleet(TestWorld(), SmallFleet());
   SdkService sdk(fleet, 0, {});
+  // Before any frame was fetched, the capture loop already runs and its frames are fresh.
+  fleet.Step(1.23);
+  const Json before = Body(sdk.Handle(Req("GET", "/status")));
+  for (const char* cam : {"front", "rear"}) {
+    const Json& v = before["video"][cam];
+    EXPECT_EQ(v["loop_running"], true) << cam;
+    ASSERT_TRUE(v["latest_frame_age_s"].is_number()) << cam;
+    EXPECT_GE(v["latest_frame_age_s"].get<double>(), 0.0) << cam;
+    EXPECT_LT(v["latest_frame_age_s"].get<double>(), 1.0 / fleet.options().camera_fps) << cam;
+    EXPECT_EQ(v["failures_total"], 0) << cam;
+    EXPECT_TRUE(v["last_error"].is_null()) << cam;
+  }
+  EXPECT_TRUE(before["rtm"]["last_delivered_at"].is_null());
   sdk.Handle(Req("POST", "/control", R"({"command":{"linear":0,"angular":0}})"));
   sdk.Handle(Req("GET", "/v2/front"));
   const Json s = Body(sdk.Handle(Req("GET", "/status")));
@@ -215,7 +235,13 @@ TEST(Sdk, StatusReportsHealth) {
   }
   EXPECT_TRUE(s["rtm"].contains("last_error"));
   EXPECT_EQ(s["rtm"]["dispatched"], 1);
-  EXPECT_TRUE(s["video"]["front"]["latest_frame_age_s"].is_number());
+  EXPECT_TRUE(s["rtm"]["last_delivered_at"].is_number());
+  EXPECT_NEAR(s["video"]["front"]["latest_frame_age_s"].get<double>(), 0.0, 1e-9)
+      << "the frame just fetched";
+  // A long time without requests does not make the frames look stale.
+  fleet.Step(30.0);
+  const Json later = Body(sdk.Handle(Req("GET", "/status")));
+  EXPECT_LT(later["video"]["front"]["latest_frame_age_s"].get<double>(), 0.1);
   EXPECT_TRUE(s["telemetry_age_s"].is_number());
 }
 

@@ -1,7 +1,8 @@
 // Renders camera frames of the world from a rover's pose: pinhole perspective with a wide
 // horizontal field of view, the ground plane texture-mapped by homography, and vertical
-// obstacles (buildings, trees, poles, benches, pedestrians) drawn column by column with a depth
-// test. Also produces the matching metric depth image, which is simulator-only ground truth.
+// obstacles (buildings, trees, poles, benches, pedestrians, other rovers) drawn column by column
+// with a depth test. Also produces the matching metric depth image, which is simulator-only
+// ground truth.
 #pragma once
 
 #include <vector>
@@ -33,12 +34,20 @@ struct CameraFrame {
   cv::Mat depth_m;  // CV_32F, metres along the optical axis; +inf for sky. Simulator-only truth.
 };
 
+// Other rovers appear as boxes of the ERZ's size, centred on their poses, long side along their
+// heading, in a bright orange that nothing else in the world has.
+inline constexpr double kRoverBodyLengthM = 0.35;
+inline constexpr double kRoverBodyWidthM = 0.30;
+inline constexpr double kRoverBodyHeightM = 0.25;
+
 class Camera {
  public:
   Camera(const World& world, CameraOptions options);
   // Renders the view from `rover_pose` at simulated time t_s (for pedestrians). Thread-safe.
-  // With want_depth false the depth image is left empty (faster).
-  CameraFrame Render(const Pose2& rover_pose, double t_s, bool want_depth = true) const;
+  // With want_depth false the depth image is left empty (faster). `other_rovers`, when given,
+  // are drawn as rover boxes (with depth); the viewing rover itself must not be among them.
+  CameraFrame Render(const Pose2& rover_pose, double t_s, bool want_depth = true,
+                     const std::vector<Pose2>* other_rovers = nullptr) const;
   const CameraOptions& options() const { return options_; }
 
  private:

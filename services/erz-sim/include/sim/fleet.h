@@ -28,7 +28,8 @@ struct FleetOptions {
   CameraOptions rear{};                // yaw_offset_rad = pi
   double camera_fps = 10.0;            // a frame older than 1/fps is re-rendered on request
   int jpeg_quality = 80;
-  std::filesystem::path truth_dir;     // when set, truth_rover-<i>.csv at 10 Hz (sim-only)
+  std::filesystem::path truth_dir;     // when set, truth_rover-<i>.csv at 10 Hz (sim-only),
+                                       // flushed about once a simulated second
   double epoch_unix_s = 0;             // unix time of t = 0; 0 means "now"
   double max_backlog_s = 0.5;          // realtime: wall-time backlog dropped instead of chased
 };
@@ -58,7 +59,8 @@ class Fleet {
     return f(slot.rover);
   }
 
-  // Batch mode: advances every rover by dt_s (in physics_dt_s steps) and logs truth.
+  // Batch mode: advances every rover by dt_s (in physics_dt_s steps) and logs truth. Rovers
+  // collide with each other (see Rover::Step).
   void Step(double dt_s);
   // Serving mode: starts/stops the clock thread. Hooks run after each physics step with the
   // current simulated time (the scripted gamers use one).
@@ -66,17 +68,24 @@ class Fleet {
   void StopRealtime();
   void AddTickHook(std::function<void(double now_s)> hook);
 
-  // Camera frames of rover i, rendered on demand and cached for 1/camera_fps simulated seconds.
+  // Camera frames of rover i, rendered on demand and cached for 1/camera_fps simulated seconds;
+  // the fleet's other rovers are in the picture. Throw (std::runtime_error or cv::Exception)
+  // when rendering or JPEG encoding fails.
   JpegFrame Front(int i);
   JpegFrame Rear(int i);
-  // Raw render of the front camera with depth (simulator-only truth), not cached.
+  // Raw render of rover i's view with `options` and depth (simulator-only truth), not cached;
+  // the other rovers are in it.
   CameraFrame RenderFront(int i, const CameraOptions& options);
 
   TruthSample Truth(int i);
   // Collision events of rover i so far (a copy).
   std::vector<CollisionEvent> Collisions(int i);
-  // Seconds since the cached front/rear frame of rover i was captured, or a negative value
-  // when none has been rendered yet (for GET /status).
+  // Age in simulated seconds of the front/rear frame a request for rover i would get now, in
+  // [0, 1/camera_fps), for GET /status. Frames are rendered lazily, but the capture loop they
+  // stand for is continuous: a request always gets a frame at most 1/camera_fps old. So this
+  // is the age of the latest rendered frame when that is younger than 1/camera_fps, and
+  // otherwise the time since the last tick of the capture loop's 1/camera_fps grid (which is
+  // what the next request would see). Never blocks on a render in progress.
   double FrameAge_s(int i, bool rear);
 
   // Realtime clock health, for benchmarks and /sim/rovers. lag_s: how far (wall seconds) the
@@ -94,10 +103,13 @@ class Fleet {
     std::mutex mutex;
     Rover rover;
     std::mutex camera_mutex;
-    JpegFrame front, rear;
-    double front_t_s = -1e9, rear_t_s = -1e9;
+    JpegFrame front, rear;  // guarded by camera_mutex
+    // Simulated capture times of front and rear; written under camera_mutex, read without it.
+    std::atomic<double> front_t_s{-1e9}, rear_t_s{-1e9};
   };
   JpegFrame CachedFrame(int i, bool rear);
+  // Every rover's pose, indexed by rover; locks the rovers one at a time.
+  std::vector<Pose2> Poses();
   void StepOnce(double dt_s);  // one physics step; caller holds step_mutex_
   void LogTruth();
   void ClockLoop();
@@ -106,6 +118,7 @@ class Fleet {
   FleetOptions options_;
   double epoch_unix_s_ = 0;
   std::vector<std::unique_ptr<Slot>> rovers_;
+  double neighbour_reach_m_ = 1.0;  // rovers farther apart cannot touch within a step
   Camera front_camera_, rear_camera_;
   mutable std::mutex clock_mutex_;
   double now_s_ = 0;

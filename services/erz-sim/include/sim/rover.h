@@ -5,7 +5,10 @@
 // latency (0.3-1.3 s), pass a deadband, are scaled by the per-rover motor gain and steering bias
 // and the max speeds, filtered by a first-order motor lag, and lose part of the yaw rate to slip
 // in turns (the wheel rpm still reports the commanded differential, so rpm over-reports turning).
-// A pose that would overlap an obstacle is not taken: the rover stops and a collision is recorded.
+// A pose that would overlap an obstacle (world obstacles, pedestrians and the fleet's other
+// rovers) is not taken: the rover stops and a collision is recorded. Overlap is checked every
+// step, so a parked rover that a pedestrian walks into records a collision as well. The command
+// delay, jitter included, stays within 0.3-1.3 s.
 // With no command for 3 s (dead-man), the rover stops. The battery drains with time and motion.
 //
 // Sensors: GPS about 1 Hz (slowly drifting bias of a few metres, white noise, occasional 10-50 m
@@ -79,6 +82,12 @@ struct TruthSample {
   int collisions = 0;  // count so far
 };
 
+// Another rover of the same fleet, as an obstacle for this one.
+struct OtherRover {
+  int index = 0;           // its rover index
+  Eigen::Vector2d center;  // ENU metres
+};
+
 struct CollisionEvent {
   double t_s = 0;
   Pose2 pose;
@@ -93,8 +102,10 @@ class Rover {
   // A new normalized command at simulated time now_s; values are clipped to [-1, 1]. It takes
   // effect after the rover's latency.
   void SetCommand(double linear, double angular, int lamp, double now_s);
-  // Advances physics and sensors from the current time to now_s + dt_s.
-  void Step(double dt_s);
+  // Advances physics and sensors from the current time to now_s + dt_s. `others`, when given,
+  // are the fleet's other rovers near this one: discs of this rover's radius, held where they
+  // are for the step (Contact kind "rover", index = OtherRover::index).
+  void Step(double dt_s, const std::vector<OtherRover>* others = nullptr);
 
   double now_s() const { return now_s_; }
   int index() const { return index_; }
@@ -113,7 +124,10 @@ class Rover {
     double linear, angular;
     int lamp;
   };
-  void StepPhysics(double dt_s);
+  void StepPhysics(double dt_s, const std::vector<OtherRover>* others);
+  // First obstacle (world or another rover) a disc of radius_m at p overlaps at t_s.
+  std::optional<Contact> Obstacle(const Eigen::Vector2d& p, double radius_m, double t_s,
+                                  const std::vector<OtherRover>* others) const;
   void StepSensors();
 
   const World& world_;

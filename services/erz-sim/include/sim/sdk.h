@@ -24,7 +24,9 @@ class SdkService {
   SdkService(Fleet& fleet, int rover_index, SdkOptions options);
   // Answers one request: POST /control, GET /data, GET /v2/front, /v2/rear, /v2/screenshot,
   // GET /status, POST /start-mission, GET /checkpoints-list, POST /checkpoint-reached,
-  // POST /end-mission; 404 for anything else; 401 without the key when one is set.
+  // POST /end-mission; 404 for anything else; 401 without the key when one is set; 503
+  // {"detail": ...} when /v2/front, /v2/rear or /v2/screenshot cannot capture (render or
+  // encode) a frame, which /status then counts in video.<camera>.failures_total.
   http::Response Handle(const http::Request& request);
   // Registers every endpoint on `server` (which then calls Handle).
   void RegisterRoutes(http::Server& server);

@@ -10,6 +10,15 @@
 //   "kind", "index", "point": [x, y]}]}
 // GET /sim/world: World::ToJson(). GET /sim/map.png, /sim/map.json: top-down map at 0.5 m/px
 //   and its MapGeoRef.
+// GET /sim/depth?rover=i: the front camera's metric depth at the rover's current pose (other
+//   rovers included), rendered on request, as a 16-bit single-channel PNG of the front frame's
+//   size: depth along the optical axis in millimetres, 0 for sky and for anything at or beyond
+//   /sim/camera's depth_max_m (the haze range, at most 65.535 m).
+// GET /sim/camera: the front camera for back-projection: {"fx", "fy", "cx", "cy" (pixels, pixel
+//   centres at integer coordinates), "width", "height", "height_m" (lens above ground),
+//   "forward_m" (lens ahead of the rover's centre), "yaw_offset_rad", "hfov_deg", "max_range_m",
+//   "depth_unit_m" (0.001), "depth_max_m"}. The optical axis is horizontal: a pixel (u, v) with
+//   depth z is at z * (u - cx) / fx to the right and z * (v - cy) / fy below the lens.
 // A missing or bad ?rover= answers 400; unknown paths 404.
 #pragma once
 
@@ -32,6 +41,13 @@ struct SimRoverEndpoint {
 // Serializations shared with tests and tools.
 nlohmann::json TruthJson(const World& world, const TruthSample& t, double epoch_unix_s);
 nlohmann::json CollisionJson(const CollisionEvent& e);
+// GET /sim/camera's body for a camera.
+nlohmann::json CameraIntrinsicsJson(const CameraOptions& options);
+// The depth PNG's encoding: depth_m (CV_32F metres) to CV_16U units of kDepthPngUnitM, 0 where
+// infinite or at or beyond DepthPngMaxM(options).
+inline constexpr double kDepthPngUnitM = 0.001;
+double DepthPngMaxM(const CameraOptions& options);
+cv::Mat DepthPng16(const cv::Mat& depth_m, const CameraOptions& options);
 
 class SimServer {
  public:

@@ -81,8 +81,10 @@ struct WorldOptions {
 
 // The obstacle a disc hit, for collision records.
 struct Contact {
-  std::string kind;  // "building", "tree", "pole", "bench", "pedestrian", "boundary"
-  int index = -1;    // index into the matching vector
+  // "building", "tree", "pole", "bench", "pedestrian", "boundary"; "rover" (another rover of
+  // the fleet, found by Rover::Step, never by World::Collision).
+  std::string kind;
+  int index = -1;    // index into the matching vector; for "rover", the rover's index
   Eigen::Vector2d point;
 };
 
