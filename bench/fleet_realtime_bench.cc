@@ -5,10 +5,13 @@
 // client thread for a fixed wall time, and reports: frames/s delivered per rover, /data latency
 // p50/p99, and the simulator's clock lag (wall time elapsed minus simulated time elapsed, read
 // from the simulator-only truth endpoint). A fleet size counts as "real time" when frames arrive
-// at >= 2.85 Hz per rover and the clock lag stays under 0.5 s.
+// at >= 2.85 Hz per rover, the clock lag stays under 0.5 s, and /data answers within 100 ms at
+// the 99th percentile (slower telemetry would disturb a 10 Hz control loop).
 //
 // Usage: fleet_realtime_bench [--sim PATH] [--sizes 1,2,4,8] [--seconds 10] [--front-size WxH]
+#include <fcntl.h>
 #include <signal.h>
+#include <unistd.h>
 #include <spawn.h>
 #include <sys/wait.h>
 
@@ -51,10 +54,14 @@ pid_t StartSim(const std::string& sim, int rovers, int port_base, const std::str
   std::vector<char*> argv;
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);
+  // The simulator's "ready" lines would interleave with the table: send them to /dev/null.
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, STDOUT_FILENO, "/dev/null", O_WRONLY, 0);
   pid_t pid = 0;
-  if (posix_spawn(&pid, sim.c_str(), nullptr, nullptr, argv.data(), environ) != 0) {
-    throw std::runtime_error("cannot start " + sim);
-  }
+  const int rc = posix_spawn(&pid, sim.c_str(), &actions, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&actions);
+  if (rc != 0) throw std::runtime_error("cannot start " + sim);
   return pid;
 }
 
@@ -162,10 +169,11 @@ int main(int argc, char** argv) {
       errors += s.errors;
     }
     const double fps = frames / seconds / n;
-    const bool realtime = fps >= 2.85 && lag_s < 0.5 && errors == 0;
+    const double p99_s = Percentile(latency, 0.99);
+    const bool realtime = fps >= 2.85 && lag_s < 0.5 && p99_s < 0.1 && errors == 0;
     if (realtime) best = n;
     std::printf("%6d %12.2f %9.1fms %9.1fms %9.2fs %8d %s\n", n, fps, 1e3 * Percentile(latency, 0.5),
-                1e3 * Percentile(latency, 0.99), lag_s, errors, realtime ? "yes" : "no");
+                1e3 * p99_s, lag_s, errors, realtime ? "yes" : "no");
     std::fflush(stdout);
   }
   std::printf("largest fleet simulated in real time with 3 Hz frames at %s: %d rovers\n", front_size.c_str(), best);

@@ -194,6 +194,7 @@ int Serve(const ServeArgs& a) {
 
 int main(int argc, char** argv) {
   CLI::App app{"erz-sim: a simulated Earth Rover Zero fleet serving the Earth Rovers SDK API"};
+  app.option_defaults()->always_capture_default();  // show every default in --help
   config::CommonOptions common;
 
   ServeArgs serve;
