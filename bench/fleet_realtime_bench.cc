@@ -143,12 +143,20 @@ int main(int argc, char** argv) {
               "clock_lag", "errors", "realtime");
   int best = 0;
   for (int n : sizes) {
-    const int port_base = 20000 + static_cast<int>(std::random_device{}() % 20000);
-    const pid_t pid = StartSim(sim, n, port_base, front_size);
-    if (!WaitReady(port_base + n - 1, 20)) {
+    // A random port range can meet a port in use; try a few ranges.
+    int port_base = 0;
+    pid_t pid = -1;
+    for (int attempt = 0; attempt < 3 && pid < 0; ++attempt) {
+      port_base = 20000 + static_cast<int>(std::random_device{}() % 20000);
+      pid = StartSim(sim, n, port_base, front_size);
+      if (!WaitReady(port_base + n - 1, 20)) {
+        kill(pid, SIGKILL);
+        waitpid(pid, nullptr, 0);
+        pid = -1;
+      }
+    }
+    if (pid < 0) {
       std::printf("%6d simulator did not become ready\n", n);
-      kill(pid, SIGKILL);
-      waitpid(pid, nullptr, 0);
       continue;
     }
     std::vector<RoverStats> stats(static_cast<std::size_t>(n));
