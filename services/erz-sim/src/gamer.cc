@@ -10,6 +10,7 @@
 #include <queue>
 #include <stdexcept>
 
+#include "common/random.h"
 #include "common/geodesy.h"
 #include "sim/fleet.h"
 #include "sim/sdk.h"
@@ -24,22 +25,10 @@ constexpr double kNominalMaxLinearMps = 0.9;
 constexpr double kNominalMaxAngularRps = 1.6;
 constexpr double kProbeRadiusM = 0.3;
 
-uint64_t Mix(uint64_t a, uint64_t b) {
-  uint64_t z = a * 0x9E3779B97F4A7C15ull ^ (b + 0x632BE59BD9B4E019ull + (a << 6) + (a >> 2));
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-double Uniform(std::mt19937_64& rng, double lo, double hi) {
-  return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
-
-bool Chance(std::mt19937_64& rng, double p) {
-  return std::uniform_real_distribution<double>(0, 1)(rng) < p;
-}
-
-double Gauss(std::mt19937_64& rng) { return std::normal_distribution<double>(0, 1)(rng); }
+using rnd::Chance;
+using rnd::Gauss;
+using rnd::Uniform;
+uint64_t Mix(uint64_t a, uint64_t b) { return rnd::MixSeed(a, b); }
 
 double Clip(double v, double lo, double hi) { return std::clamp(v, lo, hi); }
 

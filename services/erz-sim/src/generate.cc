@@ -34,6 +34,7 @@
 #include <stdexcept>
 #include <thread>
 
+#include "common/random.h"
 #include "common/geodesy.h"
 #include "frodobots_writer.h"
 #include "hls_writer.h"
@@ -62,20 +63,10 @@ constexpr uint64_t kSeedBlocks = 900'000'000;     // blocks 100'000'000 .. 999'9
 constexpr uint64_t kBlockScramble = 123'456'791;  // multiplier of a bijection mod kSeedBlocks
 static_assert(std::gcd(kBlockScramble, kSeedBlocks) == 1);
 
-uint64_t Mix(uint64_t a, uint64_t b) {
-  uint64_t z = a * 0x9E3779B97F4A7C15ull ^ (b + 0xD1B54A32D192ED03ull + (a << 6) + (a >> 2));
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-double Uniform(std::mt19937_64& rng, double lo, double hi) {
-  return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
-bool Chance(std::mt19937_64& rng, double p) { return Uniform(rng, 0, 1) < p; }
-double Gauss(std::mt19937_64& rng, double sigma) {
-  return std::normal_distribution<double>(0, sigma)(rng);
-}
+using rnd::Chance;
+using rnd::Gauss;
+using rnd::Uniform;
+uint64_t Mix(uint64_t a, uint64_t b) { return rnd::MixSeed(a, b); }
 
 struct RidePlan {
   int index = 0;

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <numbers>
 
+#include "common/random.h"
 #include "common/geodesy.h"
 
 namespace erz::sim {
@@ -26,24 +27,11 @@ constexpr double kMagHorizontalGauss = 0.23;  // roughly Bay Area field strength
 constexpr double kMagVerticalGauss = 0.42;    // pointing down in the northern hemisphere
 constexpr double kCountsPerGauss = 3000.0;    // frodobots-2k-format.md
 
-uint64_t SplitMix64(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
+using rnd::Gauss;
+using rnd::Uniform;
 
 uint64_t MixSeed(uint64_t seed, int index, uint64_t stream) {
-  return SplitMix64(SplitMix64(seed) ^ SplitMix64(static_cast<uint64_t>(index) + 0x1000) ^
-                    SplitMix64(stream));
-}
-
-double Uniform(std::mt19937_64& rng, double lo, double hi) {
-  return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
-
-double Normal(std::mt19937_64& rng, double sigma = 1.0) {
-  return std::normal_distribution<double>(0.0, sigma)(rng);
+  return rnd::MixSeed(seed, static_cast<uint64_t>(index), stream);
 }
 
 // Probability that a Poisson process of `rate_per_s` fires within dt_s.
@@ -100,7 +88,7 @@ Rover::Rover(const World& world, int index, uint64_t seed, Pose2 start, double e
       pose_(start) {
   // Start the slow sensor errors in their stationary distributions, so that a short ride is as
   // biased as a long one.
-  gps_bias_ = {Normal(rng_, params_.gps_bias_sigma_m), Normal(rng_, params_.gps_bias_sigma_m)};
+  gps_bias_ = {Gauss(rng_, params_.gps_bias_sigma_m), Gauss(rng_, params_.gps_bias_sigma_m)};
   mag_hard_iron_counts_ = {Uniform(rng_, -200, 200), Uniform(rng_, -200, 200),
                            Uniform(rng_, -200, 200)};
   gyro_bias_dps_ = Uniform(rng_, -0.5, 0.5);
@@ -228,14 +216,14 @@ void Rover::StepSensors() {
     const double a_lat = v_mps_ * w_rps_;
     const double rough = std::abs(v_mps_) * 0.08 + 0.01;  // vibration grows with speed
     PushBounded(tel.accels,
-                {1.0 + Normal(rng_, rough), a_lat / kGravityMps2 + Normal(rng_, rough),
-                 -a_long / kGravityMps2 + Normal(rng_, rough), unix_s},
+                {1.0 + Gauss(rng_, rough), a_lat / kGravityMps2 + Gauss(rng_, rough),
+                 -a_long / kGravityMps2 + Gauss(rng_, rough), unix_s},
                 kImuKeep);
     PushBounded(tel.gyros,
-                {w_rps_ * 180.0 / kPi + gyro_bias_dps_ + Normal(rng_, 0.3), Normal(rng_, 0.5),
-                 Normal(rng_, 0.5), unix_s},
+                {w_rps_ * 180.0 / kPi + gyro_bias_dps_ + Gauss(rng_, 0.3), Gauss(rng_, 0.5),
+                 Gauss(rng_, 0.5), unix_s},
                 kImuKeep);
-    tel.vibration = std::abs(rough * 3.0 + Normal(rng_, 0.01));
+    tel.vibration = std::abs(rough * 3.0 + Gauss(rng_, 0.01));
     next_imu_s_ = std::max(next_imu_s_ + 0.01, now_s_ + 0.005);
   }
 
@@ -248,7 +236,7 @@ void Rover::StepSensors() {
     const double to_rpm = 60.0 / (2.0 * kPi * params_.wheel_radius_m);
     auto rpm = [&](double mps) {
       if (std::abs(mps) < 1e-4) return 0.0;  // a stopped motor reads exactly zero
-      return mps * to_rpm * (1.0 + Normal(rng_, 0.02)) + Normal(rng_, 0.5);
+      return mps * to_rpm * (1.0 + Gauss(rng_, 0.02)) + Gauss(rng_, 0.5);
     };
     const std::array<double, 5> rec = {rpm(left_mps), rpm(right_mps), rpm(left_mps), rpm(right_mps),
                                        unix_s};
@@ -265,7 +253,7 @@ void Rover::StepSensors() {
     last_gps_s_ = now_s_;
     const double decay = std::exp(-dt / params_.gps_bias_tau_s);
     const double kick = params_.gps_bias_sigma_m * std::sqrt(1.0 - decay * decay);
-    gps_bias_ = decay * gps_bias_ + Eigen::Vector2d(Normal(rng_, kick), Normal(rng_, kick));
+    gps_bias_ = decay * gps_bias_ + Eigen::Vector2d(Gauss(rng_, kick), Gauss(rng_, kick));
     if (now_s_ >= gps_jump_until_s_ && Fires(rng_, params_.gps_jump_per_s, dt)) {
       const double r = Uniform(rng_, 10.0, 50.0), a = Uniform(rng_, -kPi, kPi);
       gps_jump_ = {r * std::cos(a), r * std::sin(a)};
@@ -280,12 +268,12 @@ void Rover::StepSensors() {
     } else {
       Eigen::Vector2d p =
           pose_.translation() + gps_bias_ +
-          Eigen::Vector2d(Normal(rng_, params_.gps_noise_m), Normal(rng_, params_.gps_noise_m));
+          Eigen::Vector2d(Gauss(rng_, params_.gps_noise_m), Gauss(rng_, params_.gps_noise_m));
       if (now_s_ < gps_jump_until_s_) p += gps_jump_;
       const geo::LatLon ll = world_.frame().ToLatLon({p.x(), p.y(), 0.0});
       tel.latitude = ll.lat_deg;
       tel.longitude = ll.lon_deg;
-      tel.gps_signal = std::round(Clip(80.0 + Normal(rng_, 8.0), 30.0, 100.0));
+      tel.gps_signal = std::round(Clip(80.0 + Gauss(rng_, 8.0), 30.0, 100.0));
     }
     next_gps_s_ = now_s_ + 1.0 + Uniform(rng_, -0.05, 0.05);
   }
@@ -293,7 +281,7 @@ void Rover::StepSensors() {
   // Compass and magnetometer, about 1 Hz, both carrying the rover's uncalibrated bias.
   if (now_s_ >= next_compass_s_ - 1e-9) {
     const double heading_deg = geo::EnuRadToCompassDeg(pose_.theta_rad) + params_.compass_bias_deg +
-                               Normal(rng_, params_.compass_noise_deg);
+                               Gauss(rng_, params_.compass_noise_deg);
     tel.orientation_deg = Wrap360(heading_deg);
     // North expressed in the body: forward cos(psi), left sin(psi); axes x up, y left (west
     // when facing north), z backward (south when facing north).
@@ -301,9 +289,9 @@ void Rover::StepSensors() {
     const double h = kMagHorizontalGauss * kCountsPerGauss;
     const double noise = 8.0;
     tel.mags = {
-        {-kMagVerticalGauss * kCountsPerGauss + mag_hard_iron_counts_.x() + Normal(rng_, noise),
-         h * std::sin(psi) + mag_hard_iron_counts_.y() + Normal(rng_, noise),
-         -h * std::cos(psi) + mag_hard_iron_counts_.z() + Normal(rng_, noise), unix_s}};
+        {-kMagVerticalGauss * kCountsPerGauss + mag_hard_iron_counts_.x() + Gauss(rng_, noise),
+         h * std::sin(psi) + mag_hard_iron_counts_.y() + Gauss(rng_, noise),
+         -h * std::cos(psi) + mag_hard_iron_counts_.z() + Gauss(rng_, noise), unix_s}};
     next_compass_s_ = now_s_ + 1.0 + Uniform(rng_, -0.05, 0.05);
   }
 

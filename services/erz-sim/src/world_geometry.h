@@ -10,6 +10,7 @@
 #include <limits>
 #include <vector>
 
+#include "common/random.h"
 #include "sim/world.h"
 
 namespace erz::sim::internal {
@@ -145,13 +146,8 @@ inline double TreeCrownRadius(const Prop& tree) {
 }
 inline double TreeCrownBottom(const Prop& tree) { return 0.38 * tree.height_m; }
 
-// splitmix64: a fast, well-mixed 64-bit hash used for deterministic procedural noise.
-inline uint64_t Mix64(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
+// Deterministic procedural noise hashes on splitmix64.
+inline uint64_t Mix64(uint64_t x) { return rnd::SplitMix64(x); }
 inline uint64_t Hash2(int64_t a, int64_t b, uint64_t salt) {
   return Mix64(static_cast<uint64_t>(a) * 0x100000001b3ULL ^
                Mix64(static_cast<uint64_t>(b) ^ salt));

@@ -110,25 +110,28 @@ TEST(GamerTest, KeyboardPlayerSendsOnlyKeyValues) {
   EXPECT_GT(analog_values.size(), 100u);
 }
 
-double SignChangesPerCommand(const std::vector<SentCommand>& sent) {
-  int changes = 0;
-  double last = 0;
-  for (const auto& c : sent) {
-    if (c.angular * last < 0) ++changes;
-    if (c.angular != 0) last = c.angular;
-  }
-  return sent.empty() ? 0 : static_cast<double>(changes) / sent.size();
-}
-
 TEST(GamerTest, ZigZagAndPausesShowInCommandStatistics) {
   GamerSkill calm = SteadySkill();
   calm.zigzag_amp = 0;
   GamerSkill zigzag = calm;
   zigzag.zigzag_amp = 0.4;
   zigzag.zigzag_period_s = 2.0;
+  // Zig-zag shows as steering that keeps swinging: a larger mean |change| of the angular command
+  // from one command to the next (the closed loop partly cancels it, so sign changes alone are
+  // a weak signal). Averaged over a few rides, as one ride's path can be curvy.
+  auto swing = [](const std::vector<SentCommand>& s) {
+    double sum = 0;
+    for (std::size_t i = 1; i < s.size(); ++i) sum += std::abs(s[i].angular - s[i - 1].angular);
+    return sum / static_cast<double>(std::max<std::size_t>(1, s.size() - 1));
+  };
+  double calm_swing = 0, zigzag_swing = 0;
+  for (uint64_t seed : {9, 10, 11}) {
+    calm_swing += swing(Drive(calm, 90.0, seed)) / 3;
+    zigzag_swing += swing(Drive(zigzag, 90.0, seed)) / 3;
+  }
+  std::printf("mean |d angular| per command: calm %.4f, zig-zag %.4f\n", calm_swing, zigzag_swing);
+  EXPECT_GT(zigzag_swing, 1.5 * calm_swing);
   const auto a = Drive(calm, 90.0, 9);
-  const auto b = Drive(zigzag, 90.0, 9);
-  EXPECT_GT(SignChangesPerCommand(b), 2 * SignChangesPerCommand(a) + 0.02);
 
   GamerSkill pauser = calm;
   pauser.pause_per_s = 1.0 / 15;
