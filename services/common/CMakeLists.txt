@@ -15,7 +15,7 @@ erz_warnings(common_tests)
 gtest_discover_tests(common_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # dds-probe: publishes/subscribes one fleet topic (used by tests/dds_test.cc). SHA-256 via OpenSSL.
-find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+
 add_executable(dds-probe tools/dds_probe.cc)
 target_link_libraries(dds-probe PRIVATE erz_common OpenSSL::Crypto)
 erz_warnings(dds-probe)

@@ -1,0 +1,17 @@
+# storage/: the storage interface and its SQLite implementation, plus the content-addressed blob store.
+file(GLOB STORAGE_SOURCES CONFIGURE_DEPENDS src/*.cc)
+if(STORAGE_SOURCES)
+  add_library(erz_storage STATIC ${STORAGE_SOURCES})
+  target_include_directories(erz_storage PUBLIC include)
+  target_link_libraries(erz_storage PUBLIC erz_common nlohmann_json::nlohmann_json PRIVATE SQLite::SQLite3 OpenSSL::Crypto)
+  erz_warnings(erz_storage)
+
+  file(GLOB STORAGE_TESTS CONFIGURE_DEPENDS test/*_test.cc)
+  if(STORAGE_TESTS)
+    add_executable(storage_tests ${STORAGE_TESTS})
+    # Tests also open the database files directly (to corrupt or inspect them).
+    target_link_libraries(storage_tests PRIVATE erz_storage SQLite::SQLite3 GTest::gtest_main)
+    erz_warnings(storage_tests)
+    gtest_discover_tests(storage_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+  endif()
+endif()
