@@ -1,0 +1,60 @@
+// Evaluation-only ground truth from the simulator, kept apart from the fleet's data.
+//
+// The simulator knows where each rover really was; the evaluation compares labels against that.
+// The pipeline must never see it, so it lives in its own file (DIR/eval_truth.db) behind its
+// own class: code that only holds a Store cannot read it. Episodes are referred to by id only
+// (there is no foreign key across the two files).
+//
+// Thread safety: as Store (one lock per EvalTruthStore; several processes may open the file).
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "storage/errors.h"
+
+namespace erz::storage {
+
+// The true state of a rover at one time. Pose in the world's local ENU frame (x east, y north,
+// theta counter-clockwise from east).
+struct TruthSample {
+  double t_unix_s = 0;  // finite
+  double x_m = 0;
+  double y_m = 0;
+  double theta_rad = 0;
+  double lat_deg = 0;
+  double lon_deg = 0;
+  double v_mps = 0;  // forward speed
+  double w_rps = 0;  // yaw rate, counter-clockwise positive
+  bool in_collision = false;
+};
+
+class EvalTruthStore {
+ public:
+  // Opens (creating and migrating when needed) DIR/eval_truth.db under `data_dir`.
+  // Throws SchemaTooNewError or StorageError as OpenStore does.
+  explicit EvalTruthStore(const std::filesystem::path& data_dir);
+  ~EvalTruthStore();
+  EvalTruthStore(const EvalTruthStore&) = delete;
+  EvalTruthStore& operator=(const EvalTruthStore&) = delete;
+
+  // Appends samples for an episode in one transaction. Throws std::invalid_argument on an
+  // empty episode id or a non-finite t_unix_s (naming the row), StorageError on failure.
+  void AppendTruth(const std::string& episode_id, std::span<const TruthSample> samples);
+  // The episode's samples ordered by time (ties in append order); empty when none.
+  std::vector<TruthSample> ReadTruth(const std::string& episode_id);
+  // Deletes an episode's samples; returns how many were deleted.
+  std::int64_t DeleteTruth(const std::string& episode_id);
+  // Ids of the episodes that have truth, sorted.
+  std::vector<std::string> ListTruthEpisodes();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace erz::storage

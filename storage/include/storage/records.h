@@ -1,0 +1,130 @@
+// The rows the store keeps: robots, episodes, chunks, sensor streams, camera frames, pipeline work.
+//
+// Plain structs, units in the names. Times are Unix seconds (double, UTC wall clock; the
+// FrodoBots-2K millisecond columns are converted at import). Optional times are NaN when
+// unknown and come back NaN. String-valued kinds (source, status, camera, ...) must be one of
+// the values listed; the store throws std::invalid_argument naming the field otherwise.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+
+namespace erz::storage {
+
+inline constexpr double kUnknownTime = std::numeric_limits<double>::quiet_NaN();
+
+struct Robot {
+  std::string id;             // non-empty, e.g. "erz-0007" or a FrodoBots bot id
+  double created_unix_s = 0;  // set on first UpsertRobot; later upserts keep the first value
+  nlohmann::json meta = nlohmann::json::object();  // free-form (model, city, owner, ...)
+};
+
+// One recorded drive of one robot.
+struct Episode {
+  std::string id;        // non-empty, unique across the store (e.g. "ride_16446_20240115093000")
+  std::string robot_id;  // must name a robot already stored (UpsertRobot first)
+  std::string source;    // "teleop" (recorded by our edge agent), "frodobots" (imported), "sim"
+  std::string status;    // "receiving" (chunks/rows still arriving), "complete", "failed"
+  double started_unix_s = 0;           // finite
+  double ended_unix_s = kUnknownTime;  // NaN while unknown
+  // Summary fields, written by whoever fills the episode (importer, ingest); not recomputed by
+  // the store.
+  double duration_s = 0;
+  std::int64_t n_samples = 0;  // control samples
+  std::int64_t n_frames = 0;   // camera frames, all cameras
+  double distance_m = 0;
+  nlohmann::json meta = nlohmann::json::object();  // free-form: import report, fault counts, ...
+};
+
+// Changes UpdateEpisode applies; fields left empty are kept.
+struct EpisodeUpdate {
+  std::optional<std::string> status;
+  std::optional<double> ended_unix_s;  // NaN clears it
+  std::optional<double> duration_s;
+  std::optional<std::int64_t> n_samples;
+  std::optional<std::int64_t> n_frames;
+  std::optional<double> distance_m;
+  std::optional<nlohmann::json> meta;  // replaces the whole object
+};
+
+// Which episodes ListEpisodes returns; empty fields match everything.
+struct EpisodeFilter {
+  std::optional<std::string> robot_id;
+  std::optional<std::string> source;
+  std::optional<std::string> status;
+  std::int64_t limit = 0;  // at most this many (0: no limit)
+};
+
+// One received piece of an episode upload. The payload itself is a blob in the BlobStore,
+// named by sha256_hex.
+struct Chunk {
+  std::string episode_id;
+  std::int64_t seq = 0;         // >= 0, unique per episode
+  std::string sha256_hex;       // 64 lowercase hex digits
+  std::int64_t size_bytes = 0;  // >= 0
+  double received_unix_s = 0;   // finite
+};
+
+enum class PutChunkResult {
+  kStored,     // new (episode, seq): recorded
+  kDuplicate,  // the same (episode, seq, sha256) was recorded before: nothing changed; ack again
+  kConflict,   // (episode, seq) was recorded with a different sha256: nothing changed
+};
+
+// A teleop command and the wheel speeds at that time (FrodoBots control_data, ~10 Hz).
+struct ControlSample {
+  double t_unix_s = 0;                   // finite
+  double linear = 0;                     // normalized [-1, 1], +1 forward
+  double angular = 0;                    // normalized [-1, 1], +1 left (counter-clockwise)
+  std::array<double, 4> rpm{};           // front-left, front-right, rear-left, rear-right
+  double sent_unix_s = kUnknownTime;     // when the gamer sent it; NaN when unknown
+  double applied_unix_s = kUnknownTime;  // when the robot applied it; NaN when unknown
+};
+
+// A GPS fix (~1 Hz). Raw values are kept as recorded: no-fix rows (lat = lon = 1000) and NaN
+// coordinates are stored and come back unchanged; filtering is the pipeline's job.
+struct GpsSample {
+  double t_unix_s = 0;  // finite
+  double lat_deg = 0;
+  double lon_deg = 0;
+  double signal = kUnknownTime;  // the SDK's gps_signal; NaN when unknown
+};
+
+// One IMU record, at its own rate (accelerometer ~100 Hz, gyro and magnetometer ~1 Hz), in the
+// sensor's raw axes and units as documented in shared/reference/frodobots-2k-format.md.
+struct ImuSample {
+  double t_unix_s = 0;  // finite
+  std::string kind;     // "accel" (g), "gyro" (deg/s), "mag" (raw counts), "compass" (x = heading
+                        // in degrees clockwise from north as the SDK reports it; y, z NaN)
+  double x = 0;
+  double y = 0;
+  double z = 0;
+};
+
+// One camera frame. Its bytes live in the BlobStore: a JPEG blob of its own (media "jpeg",
+// index_in_blob 0), or the index_in_blob-th frame of an HLS segment blob (media "hls-segment").
+struct Frame {
+  std::string camera;              // "front" or "rear"
+  std::int64_t seq = 0;            // frame id, unique per (episode, camera)
+  double t_unix_s = 0;             // finite
+  std::string blob_sha256;         // 64 lowercase hex digits
+  std::string media;               // "jpeg" or "hls-segment"
+  std::int64_t index_in_blob = 0;  // >= 0
+  std::int32_t width = 0;          // pixels, 0 when unknown
+  std::int32_t height = 0;
+};
+
+// A record of pipeline work per episode (stage "filter", "smooth", ...). The real job queue
+// (leases, retries) comes later; this keeps what was asked for and where it stands.
+struct PipelineWork {
+  std::string episode_id;
+  std::string stage;          // non-empty
+  std::string state;          // "queued", "underway", "completed", "failed", "canceled"
+  double created_unix_s = 0;  // finite
+};
+
+}  // namespace erz::storage

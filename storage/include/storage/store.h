@@ -1,0 +1,153 @@
+// The storage interface every service and fleetctl uses, and how to open one.
+//
+// A Store keeps robots, episodes, chunks, sensor streams, frames and pipeline work (records.h),
+// and owns the BlobStore that holds the bytes of frames and chunks. The embedded default is a
+// data directory (`--data DIR`):
+//   DIR/fleet.db       SQLite (WAL journal, foreign keys on, schema migrated on open)
+//   DIR/blobs/         the content-addressed BlobStore
+//   DIR/eval_truth.db  simulator ground truth, only through EvalTruthStore (eval_truth.h)
+// Nothing in this header depends on SQLite: a PostgreSQL implementation can come behind the
+// same interface (OpenStore would then accept a "postgres://" URL).
+//
+//   auto store = erz::storage::OpenStore(data_dir);
+//   store->UpsertRobot({.id = "erz-1"});
+//   store->WithTransaction([&] {
+//     store->CreateEpisode(episode);
+//     store->AppendControl(episode.id, control);
+//     store->AppendFrames(episode.id, frames);
+//   });  // all of it, or (on an exception or a crash) none of it
+//
+// Errors: std::invalid_argument (naming the field) for bad arguments, before anything is
+// written; StorageError and its subclasses (errors.h) for everything else. A failed operation
+// changes nothing: each write is one transaction (or a savepoint inside WithTransaction).
+//
+// Thread safety: a Store may be shared by any number of threads; its operations are
+// serialized by one lock per Store. WithTransaction holds that lock until `fn` returns, so
+// other threads' calls on the same Store wait for the whole transaction. Several processes (or
+// several Stores) may open the same DIR: writers then take turns, waiting up to
+// StoreOptions::busy_timeout_ms for each other before a StorageError ("database is locked").
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "storage/blob_store.h"
+#include "storage/errors.h"
+#include "storage/records.h"
+
+namespace erz::storage {
+
+struct StoreOptions {
+  // How long a write waits for another process's write transaction before failing.
+  int busy_timeout_ms = 10000;
+};
+
+class Store {
+ public:
+  virtual ~Store() = default;
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  // The blob store for frame and chunk bytes (DIR/blobs). Lives as long as the Store.
+  virtual BlobStore& blobs() = 0;
+
+  // The schema version of the open database (the latest migration applied).
+  virtual int schema_version() = 0;
+
+  // ---- Transactions ----
+
+  // Runs `fn` in one transaction: every store call `fn` makes on this Store (from this thread)
+  // commits together when `fn` returns, or not at all when it throws (the exception is
+  // rethrown after the rollback) or the process dies. Nests: an inner WithTransaction is a
+  // savepoint that rolls back alone when its `fn` throws. Blobs written meanwhile are not
+  // rolled back (they are content-addressed and harmless). Throws StorageError when the
+  // transaction cannot begin or commit.
+  virtual void WithTransaction(const std::function<void()>& fn) = 0;
+
+  // ---- Robots ----
+
+  // Inserts the robot, or replaces the meta of an existing one (keeping its created_unix_s).
+  // created_unix_s 0 means "now". Throws std::invalid_argument on an empty id or a
+  // non-finite time.
+  virtual void UpsertRobot(const Robot& robot) = 0;
+  virtual std::optional<Robot> GetRobot(const std::string& id) = 0;
+  // All robots, ordered by id.
+  virtual std::vector<Robot> ListRobots() = 0;
+
+  // ---- Episodes ----
+
+  // Inserts a new episode. Throws AlreadyExistsError when the id is taken, NotFoundError when
+  // the robot does not exist, std::invalid_argument on an empty id or robot_id, an unknown
+  // source or status, a non-finite started_unix_s or negative counts.
+  virtual void CreateEpisode(const Episode& episode) = 0;
+  // The episode, or nullopt when there is none with this id.
+  virtual std::optional<Episode> GetEpisode(const std::string& id) = 0;
+  // Episodes matching `filter`, newest first (by started_unix_s, then id).
+  virtual std::vector<Episode> ListEpisodes(const EpisodeFilter& filter = {}) = 0;
+  // Applies `update`; returns false (changing nothing) when there is no such episode.
+  // Throws std::invalid_argument on an unknown status or a negative count.
+  virtual bool UpdateEpisode(const std::string& id, const EpisodeUpdate& update) = 0;
+  // Deletes the episode with its chunks, samples, frames and pipeline work (their blobs stay).
+  // Returns false when there was no such episode.
+  virtual bool DeleteEpisode(const std::string& id) = 0;
+
+  // ---- Chunks ----
+
+  // Records a received chunk, idempotently (see PutChunkResult). Outside WithTransaction the
+  // record is fsync'ed before this returns (synchronous=FULL), so a chunk can be acked to the
+  // robot, which then deletes it from its spool. Put the payload in blobs() first: a new
+  // chunk whose blob is missing is refused. Throws NotFoundError when the episode or (for a
+  // new chunk) the blob does not exist, std::invalid_argument on a bad field.
+  virtual PutChunkResult PutChunk(const Chunk& chunk) = 0;
+  // The episode's chunks ordered by seq (empty when the episode has none or does not exist).
+  virtual std::vector<Chunk> ListChunks(const std::string& episode_id) = 0;
+
+  // ---- Sensor streams and frames ----
+
+  // Appends rows to an episode, all in one transaction (none are stored when any is bad or
+  // the write fails). Rows need not be sorted; duplicates in time are kept (raw data).
+  // Frames' blobs must be in blobs() already. Throws NotFoundError when the episode (or a
+  // frame's blob) does not exist, std::invalid_argument naming the row
+  // index and field of the first bad row (a non-finite t_unix_s, an unknown kind/camera/media,
+  // a malformed blob hash), AlreadyExistsError for a frame whose (camera, seq) is stored.
+  virtual void AppendControl(const std::string& episode_id,
+                             std::span<const ControlSample> samples) = 0;
+  virtual void AppendGps(const std::string& episode_id, std::span<const GpsSample> samples) = 0;
+  virtual void AppendImu(const std::string& episode_id, std::span<const ImuSample> samples) = 0;
+  virtual void AppendFrames(const std::string& episode_id, std::span<const Frame> frames) = 0;
+
+  // An episode's rows ordered by t_unix_s (ties in the order they were appended; frames: ties
+  // by camera, then seq). Empty when the episode has none or does not exist.
+  virtual std::vector<ControlSample> ReadControl(const std::string& episode_id) = 0;
+  virtual std::vector<GpsSample> ReadGps(const std::string& episode_id) = 0;
+  virtual std::vector<ImuSample> ReadImu(const std::string& episode_id) = 0;
+  virtual std::vector<Frame> ReadFrames(const std::string& episode_id) = 0;
+
+  // ---- Pipeline work ----
+
+  // Records work for (episode, stage), or updates its state when it exists already (keeping
+  // its created_unix_s). Throws NotFoundError when the episode does not exist,
+  // std::invalid_argument on an empty stage, an unknown state or a non-finite time.
+  virtual void RecordPipelineWork(const PipelineWork& work) = 0;
+  // Work for one episode (or all, when episode_id is empty), ordered by created_unix_s, then
+  // episode id, then stage; only rows in `state` when it is given.
+  virtual std::vector<PipelineWork> ListPipelineWork(
+      const std::string& episode_id = "", const std::optional<std::string>& state = {}) = 0;
+
+ protected:
+  Store() = default;
+};
+
+// Opens the store in the data directory `data_dir`, creating it (and fleet.db, blobs/) when
+// missing and migrating the schema to the latest version. Throws SchemaTooNewError when the
+// database was written by a newer build, StorageError when it cannot be opened or migrated.
+std::unique_ptr<Store> OpenStore(const std::filesystem::path& data_dir,
+                                 const StoreOptions& options = {});
+
+}  // namespace erz::storage
