@@ -6,7 +6,7 @@ if(INTEGRATION_TESTS)
   target_compile_definitions(integration_tests PRIVATE
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-  add_dependencies(integration_tests dds-probe erz-sim)
+  add_dependencies(integration_tests dds-probe erz-sim fleetctl)
   erz_warnings(integration_tests)
   gtest_discover_tests(integration_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 endif()

@@ -30,12 +30,21 @@
 
 namespace erz::edge {
 
+// Record payloads (the contract between the edge agent and ingest):
+//   kChunkHeader  JSON {"episode_id", "seq", "meta"?}; meta (chunk 0 only) holds at least
+//                 {"robot_id", "session_id", "started_unix_s", "source": "teleop"}
+//   kEpisodeEnd   JSON summary, {"interrupted": true, "reason": ...} after a crash
+//   kControl      JSON {"session_id", "seq", "sent_unix_s", "applied_unix_s", "linear",
+//                 "angular", "lamp"}: a teleop command as relayed to POST /control (record time =
+//                 applied_unix_s, when the agent's POST returned)
+//   kTelemetry    the GET /data answer, verbatim JSON (record time = its "timestamp")
+//   kFrame        JPEG bytes of the front camera (record time = the frame's "timestamp")
 enum class RecordType : uint8_t {
   kChunkHeader = 1,
   kEpisodeEnd = 2,
-  kControl = 10,    // a teleop command relayed to the SDK (JSON)
-  kTelemetry = 11,  // a GET /data answer (JSON)
-  kFrame = 12,      // a front camera JPEG
+  kControl = 10,
+  kTelemetry = 11,
+  kFrame = 12,
 };
 
 struct SpoolOptions {
