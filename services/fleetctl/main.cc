@@ -1,0 +1,261 @@
+// fleetctl: the operator's command-line tool over a data directory (the store of storage/).
+//
+//   fleetctl --data DIR import frodobots RIDE_DIR... [--json] [--ground-truth DIR] [--replace]
+//   fleetctl --data DIR episodes list [--json]
+//   fleetctl --data DIR episodes show ID [--json]
+//   fleetctl --data DIR export ID OUT_DIR
+//
+// A RIDE_DIR may also be a folder of ride folders (ride_*) or of output_rides_* folders (as
+// erz-sim generate writes them). Progress goes to stderr, results to stdout. Exit status: 0 ok,
+// 1 an error (a ride that could not be imported, an unknown episode, a failed write), 2 a bad
+// command line.
+#include <chrono>
+#include <cmath>
+#include <ctime>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "common/config.h"
+#include "common/log.h"
+#include "frodobots/importer.h"
+#include "frodobots/ride_writer.h"
+#include "storage/eval_truth.h"
+#include "storage/store.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+using erz::storage::Episode;
+
+std::string IsoTime(double unix_s) {
+  if (!std::isfinite(unix_s)) return "";
+  const std::time_t t = static_cast<std::time_t>(std::floor(unix_s));
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[40];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%S", &tm);
+  char ms[8];
+  std::snprintf(ms, sizeof ms, ".%03dZ",
+                static_cast<int>(std::floor((unix_s - std::floor(unix_s)) * 1000)));
+  return std::string(buf) + ms;
+}
+
+nlohmann::json EpisodeJson(const Episode& e, bool with_meta) {
+  nlohmann::json j = {
+      {"id", e.id},
+      {"robot_id", e.robot_id},
+      {"source", e.source},
+      {"status", e.status},
+      {"started_at", IsoTime(e.started_unix_s)},
+      {"started_unix_s", e.started_unix_s},
+      {"ended_at", std::isfinite(e.ended_unix_s) ? nlohmann::json(IsoTime(e.ended_unix_s))
+                                                 : nlohmann::json(nullptr)},
+      {"duration_s", e.duration_s},
+      {"n_samples", e.n_samples},
+      {"n_frames", e.n_frames},
+      {"distance_m", e.distance_m}};
+  if (with_meta) j["meta"] = e.meta;
+  return j;
+}
+
+// Ride folders named on the command line, with folders of rides expanded.
+std::vector<fs::path> ExpandRides(const std::vector<std::string>& args) {
+  std::vector<fs::path> rides;
+  for (const std::string& a : args) {
+    const fs::path p(a);
+    std::error_code ec;
+    bool is_ride = false;
+    std::vector<fs::path> subs;
+    for (fs::directory_iterator it(p, ec), end; !ec && it != end; it.increment(ec)) {
+      const std::string n = it->path().filename().string();
+      if (n.rfind("control", 0) == 0) is_ride = true;
+      if (it->is_directory() && (n.rfind("ride_", 0) == 0 || n.rfind("output_rides_", 0) == 0)) {
+        subs.push_back(it->path());
+      }
+    }
+    if (is_ride || subs.empty()) {
+      rides.push_back(p);  // a ride (or something ReadRide will report as not one)
+      continue;
+    }
+    std::sort(subs.begin(), subs.end());
+    std::vector<std::string> names;
+    for (const auto& s : subs) names.push_back(s.string());
+    if (subs.front().filename().string().rfind("output_rides_", 0) == 0 ||
+        subs.back().filename().string().rfind("output_rides_", 0) == 0) {
+      for (const auto& r : ExpandRides(names)) rides.push_back(r);
+    } else {
+      rides.insert(rides.end(), subs.begin(), subs.end());
+    }
+  }
+  return rides;
+}
+
+void PrintCounts(const char* title, const std::map<std::string, int64_t>& m) {
+  if (m.empty()) return;
+  std::cout << title << ":\n";
+  for (const auto& [k, v] : m) std::cout << "  " << k << ": " << v << "\n";
+}
+
+int Import(const fs::path& data, const std::vector<std::string>& args, bool json,
+           const std::string& truth_dir, bool replace) {
+  auto store = erz::storage::OpenStore(data);
+  std::unique_ptr<erz::storage::EvalTruthStore> truth;
+  erz::frodobots::ImportOptions options;
+  if (!truth_dir.empty()) {
+    if (!fs::is_directory(truth_dir)) {
+      std::cerr << "fleetctl import: --ground-truth " << truth_dir << " is not a directory\n";
+      return 1;
+    }
+    truth = std::make_unique<erz::storage::EvalTruthStore>(data);
+    options.ground_truth_dir = truth_dir;
+  }
+  if (replace) options.on_existing = erz::frodobots::ImportOptions::OnExisting::kReplace;
+  const auto rides = ExpandRides(args);
+  options.progress = [](const erz::frodobots::ImportProgress& p) {
+    if (p.stage == "storing") return;
+    std::cerr << "[import] ride " << p.ride_index + 1 << "/" << p.rides << " " << p.ride << ": "
+              << p.stage << " (" << p.rows_read << " rows read)" << std::endl;
+  };
+  const auto s = erz::frodobots::ImportRides(*store, store->blobs(), truth.get(), rides, options);
+  if (json) {
+    std::cout << s.ToJson().dump() << std::endl;
+  } else {
+    std::cout << "imported " << s.imported.size() << " ride(s), skipped " << s.skipped.size()
+              << " already present, " << s.report.errors.size() << " failed\n";
+    for (const auto& id : s.episodes) std::cout << "  episode " << id << "\n";
+    std::cout << "rows read: " << s.report.rows_read << ", rejected: " << s.report.RejectedTotal()
+              << "\n";
+    PrintCounts("rejected by reason", s.report.rows_rejected);
+    PrintCounts("repaired / other events", s.report.rows_repaired);
+    if (s.truth_samples)
+      std::cout << "ground truth samples (eval only): " << s.truth_samples << "\n";
+    for (const auto& e : s.report.errors)
+      std::cout << "error: " << e.ride << ": " << e.message << "\n";
+    for (const auto& w : s.report.warnings) std::cout << "warning: " << w << "\n";
+    if (s.wall_s > 0) {
+      std::cout << "ride time " << s.ride_s << " s in " << s.wall_s << " s wall ("
+                << s.ride_s / 3600.0 / (s.wall_s / 60.0) << " ride-hours per minute)\n";
+    }
+  }
+  return s.report.errors.empty() ? 0 : 1;
+}
+
+int EpisodesList(const fs::path& data, bool json) {
+  auto store = erz::storage::OpenStore(data);
+  const auto episodes = store->ListEpisodes();
+  if (json) {
+    nlohmann::json arr = nlohmann::json::array();
+    for (const auto& e : episodes) arr.push_back(EpisodeJson(e, false));
+    std::cout << arr.dump() << std::endl;
+    return 0;
+  }
+  std::printf("%-34s %-22s %-10s %-9s %-24s %9s %8s %8s %10s\n", "ID", "ROBOT", "SOURCE", "STATUS",
+              "STARTED", "DURATION", "SAMPLES", "FRAMES", "DISTANCE");
+  for (const auto& e : episodes) {
+    std::printf("%-34s %-22s %-10s %-9s %-24s %8.1fs %8lld %8lld %9.1fm\n", e.id.c_str(),
+                e.robot_id.c_str(), e.source.c_str(), e.status.c_str(),
+                IsoTime(e.started_unix_s).c_str(), e.duration_s,
+                static_cast<long long>(e.n_samples), static_cast<long long>(e.n_frames),
+                e.distance_m);
+  }
+  std::printf("%zu episode(s)\n", episodes.size());
+  return 0;
+}
+
+int EpisodesShow(const fs::path& data, const std::string& id, bool json) {
+  auto store = erz::storage::OpenStore(data);
+  const auto e = store->GetEpisode(id);
+  if (!e) {
+    std::cerr << "fleetctl episodes show: no episode '" << id << "'\n";
+    return 1;
+  }
+  const nlohmann::json j = EpisodeJson(*e, true);
+  if (json) {
+    std::cout << j.dump() << std::endl;
+  } else {
+    for (const auto& [k, v] : j.items()) {
+      if (k != "meta")
+        std::cout << k << ": " << (v.is_string() ? v.get<std::string>() : v.dump()) << "\n";
+    }
+    std::cout << "meta: " << j["meta"].dump(2) << "\n";
+  }
+  return 0;
+}
+
+int Export(const fs::path& data, const std::string& id, const fs::path& out) {
+  auto store = erz::storage::OpenStore(data);
+  if (!store->GetEpisode(id)) {
+    std::cerr << "fleetctl export: no episode '" << id << "'\n";
+    return 1;
+  }
+  const auto r = erz::frodobots::ExportEpisode(*store, store->blobs(), id, out);
+  std::cout << "exported " << id << " to " << r.ride_dir.string() << ": " << r.control_rows
+            << " control rows, " << r.gps_rows << " GPS rows, " << r.imu_rows << " IMU rows, "
+            << r.frames << " frames in " << r.segments << " segments";
+  if (r.frames_not_exported)
+    std::cout << " (" << r.frames_not_exported << " frames not exportable)";
+  std::cout << "\n";
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"fleetctl: operate the ERZ fleet's data"};
+  erz::config::CommonOptions common;
+  std::string data = "var";
+  app.add_option("--data", data, "data directory (the store)")->capture_default_str();
+  erz::config::AddCommonOptions(app, common);
+  app.require_subcommand(1);
+
+  CLI::App* import = app.add_subcommand("import", "import recorded rides");
+  import->require_subcommand(1);
+  CLI::App* frodobots = import->add_subcommand("frodobots", "import FrodoBots-2K ride folders");
+  std::vector<std::string> ride_args;
+  bool import_json = false, replace = false;
+  std::string truth_dir;
+  frodobots->add_option("RIDE_DIR", ride_args, "ride folders (or folders of them)")->required();
+  frodobots->add_flag("--json", import_json, "print the report as JSON");
+  frodobots->add_option("--ground-truth", truth_dir,
+                        "erz-sim ground_truth folder: stored for evaluation only");
+  frodobots->add_flag("--replace", replace, "re-import rides already stored (default: skip them)");
+
+  CLI::App* episodes = app.add_subcommand("episodes", "list and inspect episodes");
+  episodes->require_subcommand(1);
+  CLI::App* list = episodes->add_subcommand("list", "list episodes, newest first");
+  bool list_json = false;
+  list->add_flag("--json", list_json, "print JSON");
+  CLI::App* show = episodes->add_subcommand("show", "show one episode");
+  std::string show_id;
+  bool show_json = false;
+  show->add_option("ID", show_id, "episode id")->required();
+  show->add_flag("--json", show_json, "print JSON");
+
+  CLI::App* exp =
+      app.add_subcommand("export", "write an episode out as a FrodoBots-2K ride folder");
+  std::string export_id, export_dir;
+  exp->add_option("ID", export_id, "episode id")->required();
+  exp->add_option("DIR", export_dir, "output folder (the ride goes to DIR/ID)")->required();
+
+  try {
+    if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+  } catch (const erz::config::ConfigError& e) {
+    std::cerr << "fleetctl: " << e.what() << "\n"
+              << "run 'fleetctl --help' for usage\n";
+    return 2;
+  }
+  try {
+    erz::log::SetupLogging("fleetctl", common.log_level);
+    if (*frodobots) return Import(data, ride_args, import_json, truth_dir, replace);
+    if (*list) return EpisodesList(data, list_json);
+    if (*show) return EpisodesShow(data, show_id, show_json);
+    if (*exp) return Export(data, export_id, export_dir);
+  } catch (const std::exception& e) {
+    std::cerr << "fleetctl: " << e.what() << "\n";
+    return 1;
+  }
+  return 2;
+}

@@ -1,0 +1,126 @@
+// Integration test of the fleetctl binary: imports two generated FrodoBots-2K rides with
+// `import frodobots --json`, lists and shows the episodes with --json, exports one, and checks
+// the exit codes of a bad command line and of an unknown episode.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <string>
+
+#include "sim/generate.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Result {
+  int rc = -1;
+  std::string out;
+};
+
+// Runs fleetctl with `args` (already shell-quoted), stdout captured, stderr discarded.
+Result Fleetctl(const std::string& args) {
+  const std::string cmd = std::string("'") + ERZ_BIN_DIR + "/fleetctl' " + args + " 2>/dev/null";
+  Result r;
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return r;
+  char buf[4096];
+  for (std::size_t n; (n = fread(buf, 1, sizeof buf, p)) > 0;) r.out.append(buf, n);
+  const int status = pclose(p);
+  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+class FleetctlTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    std::random_device rd;
+    dir_ = fs::temp_directory_path() /
+           ("fleetctl_test_" + std::to_string(getpid()) + "_" + std::to_string(rd()));
+    fs::create_directories(dir_);
+    erz::sim::GenerateOptions o;
+    o.rides = 2;
+    o.seconds = 15;
+    o.seed = 5;
+    o.out_dir = dir_ / "gen";
+    o.front_width_px = o.rear_width_px = 160;
+    o.front_height_px = o.rear_height_px = 120;
+    o.progress = false;
+    o.render_threads = 1;
+    rides_ = erz::sim::GenerateRides(o).ride_dirs;
+  }
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+  std::string Data() const { return "--data '" + (dir_ / "data").string() + "' "; }
+
+  fs::path dir_;
+  std::vector<fs::path> rides_;
+};
+
+TEST_F(FleetctlTest, ImportListShowExport) {
+  const Result imp =
+      Fleetctl(Data() + "import frodobots '" + rides_[0].string() + "' '" + rides_[1].string() +
+               "' --json --ground-truth '" + (dir_ / "gen" / "ground_truth").string() + "'");
+  ASSERT_EQ(imp.rc, 0) << imp.out;
+  const auto j = nlohmann::json::parse(imp.out);
+  ASSERT_EQ(j["episodes"].size(), 2u);
+  EXPECT_EQ(j["episodes"][0], rides_[0].filename().string());
+  EXPECT_GT(j["rows_read"].get<int64_t>(), 0);
+  ASSERT_TRUE(j["rows_rejected"].is_object());
+  for (const auto& [reason, n] : j["rows_rejected"].items())
+    EXPECT_GT(n.get<int64_t>(), 0) << reason;
+  EXPECT_GT(j["truth_samples"].get<int64_t>(), 0);
+
+  const Result list = Fleetctl(Data() + "episodes list --json");
+  ASSERT_EQ(list.rc, 0);
+  const auto l = nlohmann::json::parse(list.out);
+  ASSERT_EQ(l.size(), 2u);
+  for (const char* key : {"id", "robot_id", "source", "status", "started_at", "duration_s",
+                          "n_samples", "n_frames", "distance_m"}) {
+    EXPECT_TRUE(l[0].contains(key)) << key;
+  }
+
+  const std::string id = rides_[1].filename().string();
+  const Result show = Fleetctl(Data() + "episodes show " + id + " --json");
+  ASSERT_EQ(show.rc, 0);
+  const auto s = nlohmann::json::parse(show.out);
+  EXPECT_EQ(s["id"], id);
+  EXPECT_EQ(s["source"], "frodobots");
+  EXPECT_EQ(s["status"], "complete");
+  EXPECT_GT(s["n_samples"].get<int64_t>(), 100);
+  EXPECT_GT(s["n_frames"].get<int64_t>(), 100);
+  EXPECT_NEAR(s["duration_s"].get<double>(), 15.0, 1.0);
+
+  // Human-readable forms work too.
+  EXPECT_NE(Fleetctl(Data() + "episodes list").out.find(id), std::string::npos);
+
+  // Export, then import the exported folder into another store: the same sample count.
+  const Result exp = Fleetctl(Data() + "export " + id + " '" + (dir_ / "out").string() + "'");
+  ASSERT_EQ(exp.rc, 0) << exp.out;
+  const Result again = Fleetctl("--data '" + (dir_ / "data2").string() + "' import frodobots '" +
+                                (dir_ / "out" / id).string() + "' --json");
+  ASSERT_EQ(again.rc, 0);
+  const Result show2 =
+      Fleetctl("--data '" + (dir_ / "data2").string() + "' episodes show " + id + " --json");
+  EXPECT_EQ(nlohmann::json::parse(show2.out)["n_samples"], s["n_samples"]);
+
+  // Re-import: skipped, same episodes.
+  const Result re = Fleetctl(Data() + "import frodobots '" + rides_[0].string() + "' --json");
+  ASSERT_EQ(re.rc, 0);
+  EXPECT_EQ(nlohmann::json::parse(re.out)["skipped"].size(), 1u);
+}
+
+TEST_F(FleetctlTest, ExitCodes) {
+  EXPECT_EQ(Fleetctl(Data() + "episodes show no_such_episode --json").rc, 1);
+  EXPECT_EQ(Fleetctl(Data() + "import frodobots '" + (dir_ / "missing").string() + "'").rc, 1);
+  EXPECT_EQ(Fleetctl(Data() + "no-such-command").rc, 2);
+  EXPECT_EQ(Fleetctl(Data() + "import frodobots").rc, 2);
+}
+
+}  // namespace
