@@ -48,8 +48,10 @@
 
 namespace erz::frodobots {
 
-// The fixed limit of the format's doc: faster apparent motion between fixes is a GPS jump.
-constexpr double kGpsJumpSpeedMps = 30.0;
+// Faster apparent motion between fixes is a GPS jump. The format's doc quotes 30 m/s, but an ERZ
+// tops out near 1 m/s, so at 1 Hz a 10-30 m jump would pass that limit; 5 m/s leaves room for
+// noise between fixes and still catches those.
+constexpr double kGpsJumpSpeedMps = 5.0;
 
 enum class RideLayout { kNew, kOld };
 const char* LayoutName(RideLayout layout);  // "new" / "old"
