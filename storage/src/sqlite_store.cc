@@ -286,6 +286,7 @@ class SqliteStore final : public Store {
     if (u.distance_m) RequireFinite(op, "distance_m", *u.distance_m);
     if (u.n_samples) RequireNonNegative(op, "n_samples", *u.n_samples);
     if (u.n_frames) RequireNonNegative(op, "n_frames", *u.n_frames);
+    if (u.started_unix_s) RequireFinite(op, "started_unix_s", *u.started_unix_s);
     const std::string what = std::string(op) + "(" + id + ")";
     Lock lock(mu_);
     WriteScope tx(db_, what);
@@ -295,7 +296,8 @@ class SqliteStore final : public Store {
         "ended_unix_s = CASE WHEN ?3 THEN ?4 ELSE ended_unix_s END, "
         "duration_s = COALESCE(?5, duration_s), n_samples = COALESCE(?6, n_samples), "
         "n_frames = COALESCE(?7, n_frames), distance_m = COALESCE(?8, distance_m), "
-        "meta = COALESCE(?9, meta) WHERE id = ?1",
+        "meta = COALESCE(?9, meta), started_unix_s = COALESCE(?10, started_unix_s) "
+        "WHERE id = ?1",
         what);
     s->Bind(1, id);
     if (u.status) s->Bind(2, *u.status);
@@ -306,6 +308,7 @@ class SqliteStore final : public Store {
     if (u.n_frames) s->Bind(7, *u.n_frames);
     if (u.distance_m) s->Bind(8, *u.distance_m);
     if (u.meta) s->Bind(9, u.meta->dump());
+    if (u.started_unix_s) s->Bind(10, *u.started_unix_s);
     s->Run(what);
     bool changed = sqlite3_changes(db_.handle()) > 0;
     tx.Commit();

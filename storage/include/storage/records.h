@@ -49,6 +49,7 @@ struct EpisodeUpdate {
   std::optional<std::int64_t> n_frames;
   std::optional<double> distance_m;
   std::optional<nlohmann::json> meta;  // replaces the whole object
+  std::optional<double> started_unix_s;  // finite; ingest learns it late when chunk 0 comes last
 };
 
 // Which episodes ListEpisodes returns; empty fields match everything.

@@ -1,0 +1,106 @@
+// The ingest core: verifies one received episode chunk, stores it idempotently and durably, and
+// says what to acknowledge. Transport-free (the DDS loop is in server.h), so tests call it
+// directly.
+//
+// For each chunk, in this order (the first failing check decides; a rejected chunk changes
+// nothing stored):
+//   1. payload at most IngestOptions::max_payload_bytes        else rejected "oversized: ..."
+//   2. SHA-256 of the payload equals the declared sha256        else rejected "bad sha256: ..."
+//   3. the payload parses as spool records, starts with a header naming the same episode and
+//      seq, its JSON records parse, and `last` agrees with its kEpisodeEnd record
+//                                                               else rejected "corrupt: ..."
+//   4. (episode, seq) stored with the same sha256               -> duplicate (nothing changes)
+//      (episode, seq) stored with another sha256                -> rejected "conflict: ..."
+//   5. the episode is complete or failed already, belongs to another robot, the seq lies past
+//      the episode's last chunk, or a second last chunk arrives -> rejected (reason says which)
+//   6. otherwise, in one transaction: the robot is registered if unknown (meta from chunk 0),
+//      the episode created on its first chunk (whichever arrives first: source "teleop", status
+//      "receiving"), the payload stored as a blob, PutChunk, its records appended as rows
+//      (decode.h), frames stored as JPEG blobs; chunk 0's meta and the last chunk's summary go
+//      into the episode's meta. When the last chunk and every seq before it are stored, the
+//      episode becomes "complete" with duration_s, n_samples (control + telemetry rows),
+//      n_frames and distance_m (geodesic, over valid GPS fixes), and pipeline work
+//      ("filter", "queued") is recorded in the same transaction.  -> accepted
+// The commit is then forced to stable storage before Handle returns, so an ack may follow.
+// A failure of the store itself (disk full, database locked) is not the chunk's fault: Handle
+// returns kFailed and nothing should be acked, so the agent sends the chunk again later.
+//
+// Frames get seq = chunk seq * kFrameSeqPerChunk + their index in the chunk: unique and in time
+// order however chunks arrive. When chunks arrive before chunk 0, the episode's started_unix_s
+// is provisional (the first-seen chunk's earliest record) until chunk 0's meta replaces it.
+// Episode meta: "agent" (chunk 0's meta), "end" (the kEpisodeEnd summary), "ingest" (what this
+// class keeps: last_seq, first/last record times, chunks, completed_unix_s).
+//
+// Thread safety: none; one thread calls Handle. Several Ingestors must not share one store.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <string_view>
+#include <utility>
+
+#include "ingest/decode.h"
+#include "storage/store.h"
+
+namespace erz::ingest {
+
+inline constexpr std::int64_t kFrameSeqPerChunk = 100000;
+
+struct IngestOptions {
+  std::size_t max_payload_bytes = std::size_t{1} << 20;  // the DDS chunk limit
+  // Force each accepted chunk's commit to disk (fdatasync of the SQLite WAL) before the ack.
+  bool sync = true;
+  // Pipeline stage queued for a completed episode.
+  std::string first_stage = "filter";
+};
+
+// One chunk as it came off the wire (EpisodeChunk without the DDS types).
+struct IncomingChunk {
+  std::string robot_id;
+  std::string episode_id;
+  std::uint32_t seq = 0;
+  std::uint32_t total_chunks = 0;  // 0 when unknown
+  bool last = false;
+  std::string sha256;
+  std::string_view payload;
+};
+
+enum class IngestStatus {
+  kAccepted,   // stored now: ack CHUNK_ACCEPTED
+  kDuplicate,  // stored before: ack CHUNK_DUPLICATE
+  kRejected,   // not stored, never will be: ack CHUNK_REJECTED with the reason
+  kFailed,     // the store failed: do not ack; the agent resends
+};
+
+std::string ToString(IngestStatus status);
+
+struct IngestResult {
+  IngestStatus status = IngestStatus::kRejected;
+  std::string reason;              // why, for kRejected and kFailed; "" otherwise
+  bool episode_completed = false;  // this chunk completed its episode
+};
+
+class Ingestor {
+ public:
+  // `store` must outlive the Ingestor.
+  explicit Ingestor(storage::Store& store, IngestOptions options = {});
+
+  // Verifies and stores one chunk (see the file comment). Never throws for a bad chunk; throws
+  // only std::bad_alloc.
+  IngestResult Handle(const IncomingChunk& chunk);
+
+ private:
+  IngestResult HandleOrThrow(const IncomingChunk& chunk);
+  // The IMU extents of a stored chunk, from a cache or by re-reading its blob.
+  const ImuExtents* StoredExtents(const std::string& episode_id, std::int64_t seq,
+                                  const std::string& sha256);
+  void CompleteEpisode(const storage::Episode& episode, std::int64_t n_chunks);
+  void SyncToDisk();
+
+  storage::Store& store_;
+  IngestOptions options_;
+  std::map<std::string, ImuExtents> extents_by_sha_;  // bounded, see StoredExtents
+};
+
+}  // namespace erz::ingest

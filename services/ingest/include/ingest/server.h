@@ -1,0 +1,54 @@
+// The DDS side of ingest: takes EpisodeChunk samples, hands each to an Ingestor and publishes a
+// ChunkAck for every one that was accepted, a duplicate or rejected (none for kFailed: the store
+// failed and the agent will resend).
+//
+//   erz::dds::Participant participant({.config = erz::dds::CycloneUri(file, tag)});
+//   erz::ingest::Ingestor ingestor(*store);
+//   erz::ingest::Server server(participant, ingestor);
+//   server.Run(stop);  // until stop becomes true
+//
+// Thread safety: Run on one thread; `stop` may be set from any thread. The Participant and the
+// Ingestor must outlive the Server.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+
+#include "common/dds.h"
+#include "ingest/ingestor.h"
+
+namespace erz::ingest {
+
+struct ServerStats {
+  std::int64_t accepted = 0;
+  std::int64_t duplicate = 0;
+  std::int64_t rejected = 0;
+  std::int64_t failed = 0;
+  std::int64_t episodes_completed = 0;
+  std::int64_t payload_bytes = 0;  // of accepted chunks
+};
+
+class Server {
+ public:
+  // Creates the chunk reader and the ack writer on `participant`. Throws dds::DdsError.
+  Server(const dds::Participant& participant, Ingestor& ingestor);
+
+  // Serves until `stop` is true (checked at least every `poll`). Throws dds::DdsError when
+  // taking samples fails; an ack that cannot be written is logged and dropped (the agent
+  // resends the chunk and gets a duplicate ack).
+  void Run(const std::atomic<bool>& stop,
+           std::chrono::milliseconds poll = std::chrono::milliseconds(100));
+  // Handles what is waiting now, without blocking; returns how many chunks it handled.
+  int Poll();
+
+  const ServerStats& stats() const { return stats_; }
+
+ private:
+  Ingestor& ingestor_;
+  dds::Reader<erz_fleet_EpisodeChunk> chunks_;
+  dds::Writer<erz_fleet_ChunkAck> acks_;
+  ServerStats stats_;
+};
+
+}  // namespace erz::ingest

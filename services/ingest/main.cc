@@ -1,0 +1,82 @@
+// ingest: receives episode chunks from the edge agents over DDS, verifies and stores them, and
+// answers a ChunkAck for each (see include/ingest/ingestor.h for what is checked and stored).
+//
+//   ingest --data DIR [--config FILE] [--dds-config FILE] [--log-level LEVEL]
+//
+// --dds-config names a Cyclone XML file (e.g. deploy/dds/loopback.xml); the discovery Tag comes
+// from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
+// SIGINT/SIGTERM stop it cleanly; a kill -9 loses nothing that was acked.
+#include <pthread.h>
+#include <signal.h>
+
+#include <atomic>
+#include <filesystem>
+#include <iostream>
+#include <thread>
+
+#include "common/config.h"
+#include "common/dds.h"
+#include "common/log.h"
+#include "ingest/ingestor.h"
+#include "ingest/server.h"
+#include "storage/store.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"ingest: receives, verifies and stores episode chunks from the robots"};
+  erz::config::CommonOptions common;
+  std::string data_dir;
+  std::string dds_config;
+  app.add_option("--data", data_dir, "data directory (fleet.db, blobs/)")->required();
+  app.add_option("--dds-config", dds_config,
+                 "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "
+                 "(default: CYCLONEDDS_URI)");
+  erz::config::AddCommonOptions(app, common);
+  try {
+    if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    erz::log::SetupLogging("ingest", common.log_level);
+  } catch (const std::exception& e) {
+    std::cerr << "ingest: " << e.what() << "\n";
+    return 2;
+  }
+
+  // Signals go to the waiting thread below only (Cyclone's threads inherit this mask).
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  try {
+    auto store = erz::storage::OpenStore(data_dir);
+    erz::ingest::Ingestor ingestor(*store);
+    erz::dds::ParticipantOptions popts;
+    if (!dds_config.empty()) popts.config = erz::dds::CycloneUri(dds_config);
+    erz::dds::Participant participant(popts);
+    erz::ingest::Server server(participant, ingestor);
+
+    std::atomic<bool> stop{false};
+    std::thread waiter([&] {
+      int sig = 0;
+      sigwait(&signals, &sig);
+      spdlog::info("signal {}: stopping", sig);
+      stop = true;
+    });
+    spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
+    try {
+      server.Run(stop);
+    } catch (...) {
+      pthread_kill(waiter.native_handle(), SIGTERM);
+      waiter.join();
+      throw;
+    }
+    waiter.join();
+    const auto& s = server.stats();
+    spdlog::info(
+        "stopped: {} accepted, {} duplicate, {} rejected, {} failed, {} episodes completed",
+        s.accepted, s.duplicate, s.rejected, s.failed, s.episodes_completed);
+    return 0;
+  } catch (const std::exception& e) {
+    spdlog::critical("{}", e.what());
+    return 1;
+  }
+}

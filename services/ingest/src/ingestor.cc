@@ -1,0 +1,335 @@
+// The ingest core (see ingest/ingestor.h for the checks and what is stored).
+#include "ingest/ingestor.h"
+
+#include <fcntl.h>
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <optional>
+#include <set>
+
+#include "common/geodesy.h"
+
+namespace erz::ingest {
+namespace {
+
+using nlohmann::json;
+
+// A reason to reject the chunk; what() is the reason sent back in the ack.
+class Rejection : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// PutChunk found the chunk after all (another writer of the same store got there first).
+struct AlreadyStored {
+  storage::PutChunkResult result;
+};
+
+// Hops between GPS fixes that imply more than this are jumps, left out of distance_m.
+constexpr double kMaxPlausibleSpeedMps = 10.0;
+constexpr std::size_t kMaxCachedExtents = 4096;
+
+double NowUnixS() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+double MetaNumber(const json& obj, const char* key, double fallback) {
+  const auto it = obj.find(key);
+  return it != obj.end() && it->is_number() ? it->get<double>() : fallback;
+}
+
+// Sums the hops between distinct valid fixes. /data repeats a 1 Hz fix in every answer, so a
+// fix's time is when it first appeared; hops faster than kMaxPlausibleSpeedMps are GPS jumps.
+double DistanceOverValidFixesM(const std::vector<storage::GpsSample>& gps) {
+  double total = 0;
+  const storage::GpsSample* previous = nullptr;
+  for (const storage::GpsSample& g : gps) {
+    if (!geo::IsValidLatLon(g.lat_deg, g.lon_deg)) continue;
+    if (previous != nullptr && g.lat_deg == previous->lat_deg && g.lon_deg == previous->lon_deg) {
+      continue;
+    }
+    if (previous != nullptr) {
+      const double d = geo::GeodesicDistanceM({previous->lat_deg, previous->lon_deg, 0},
+                                              {g.lat_deg, g.lon_deg, 0});
+      if (d <= kMaxPlausibleSpeedMps * std::max(g.t_unix_s - previous->t_unix_s, 0.0)) total += d;
+    }
+    previous = &g;
+  }
+  return total;
+}
+
+}  // namespace
+
+std::string ToString(IngestStatus status) {
+  switch (status) {
+    case IngestStatus::kAccepted:
+      return "accepted";
+    case IngestStatus::kDuplicate:
+      return "duplicate";
+    case IngestStatus::kRejected:
+      return "rejected";
+    case IngestStatus::kFailed:
+      return "failed";
+  }
+  return "unknown";
+}
+
+Ingestor::Ingestor(storage::Store& store, IngestOptions options)
+    : store_(store), options_(std::move(options)) {}
+
+IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
+  try {
+    return HandleOrThrow(chunk);
+  } catch (const Rejection& e) {
+    return {IngestStatus::kRejected, e.what(), false};
+  } catch (const CorruptChunkError& e) {
+    return {IngestStatus::kRejected, e.what(), false};
+  } catch (const AlreadyStored& s) {
+    if (s.result == storage::PutChunkResult::kDuplicate)
+      return {IngestStatus::kDuplicate, "", false};
+    return {IngestStatus::kRejected,
+            "conflict: seq " + std::to_string(chunk.seq) + " is stored with another sha256", false};
+  } catch (const std::invalid_argument& e) {
+    // The store refused a value taken from the chunk (e.g. a non-finite started_unix_s).
+    return {IngestStatus::kRejected, std::string("invalid: ") + e.what(), false};
+  } catch (const std::bad_alloc&) {
+    throw;
+  } catch (const std::exception& e) {
+    return {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
+  }
+}
+
+IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
+  // 1-3: the chunk on its own.
+  if (c.payload.size() > options_.max_payload_bytes) {
+    throw Rejection("oversized: payload of " + std::to_string(c.payload.size()) +
+                    " bytes exceeds the limit of " + std::to_string(options_.max_payload_bytes));
+  }
+  if (c.robot_id.empty()) throw Rejection("invalid: empty robot_id");
+  if (c.episode_id.empty()) throw Rejection("invalid: empty episode_id");
+  const std::string sha = storage::Sha256Hex(c.payload);
+  if (sha != c.sha256) {
+    throw Rejection("bad sha256: the payload hashes to " + sha + ", the chunk says '" + c.sha256 +
+                    "'");
+  }
+  DecodedChunk d = DecodeChunk(c.payload);
+  if (d.episode_id != c.episode_id || d.seq != c.seq) {
+    throw Rejection("corrupt: the header says episode '" + d.episode_id + "' seq " +
+                    std::to_string(d.seq) + ", the chunk says '" + c.episode_id + "' seq " +
+                    std::to_string(c.seq));
+  }
+  if (d.last != c.last) {
+    throw Rejection(std::string("corrupt: the chunk is marked ") + (c.last ? "" : "not ") +
+                    "last but " + (d.last ? "has" : "has no") + " episode-end record");
+  }
+  if (!d.meta.is_null() && !d.meta.is_object())
+    throw Rejection("corrupt: header meta is not an object");
+  if (d.meta.is_object()) {
+    const auto rid = d.meta.find("robot_id");
+    if (rid != d.meta.end() && (!rid->is_string() || rid->get<std::string>() != c.robot_id)) {
+      throw Rejection("robot mismatch: chunk 0's meta names robot " + rid->dump() +
+                      ", the chunk was sent by '" + c.robot_id + "'");
+    }
+  }
+
+  // 4-5: against what is stored.
+  const std::optional<storage::Episode> existing = store_.GetEpisode(c.episode_id);
+  std::vector<storage::Chunk> stored;
+  json meta = json::object();
+  std::optional<std::int64_t> last_seq;
+  if (existing) {
+    stored = store_.ListChunks(c.episode_id);
+    for (const storage::Chunk& s : stored) {
+      if (s.seq != c.seq) continue;
+      if (s.sha256_hex == sha) return {IngestStatus::kDuplicate, "", false};
+      throw Rejection("conflict: seq " + std::to_string(c.seq) + " of episode '" + c.episode_id +
+                      "' is stored with sha256 " + s.sha256_hex);
+    }
+    if (existing->robot_id != c.robot_id) {
+      throw Rejection("robot mismatch: episode '" + c.episode_id + "' belongs to robot '" +
+                      existing->robot_id + "', not '" + c.robot_id + "'");
+    }
+    if (existing->status != "receiving") {
+      throw Rejection("episode '" + c.episode_id + "' is " + existing->status + " already; chunk " +
+                      std::to_string(c.seq) + " is not part of it");
+    }
+    meta = existing->meta.is_object() ? existing->meta : json::object();
+    const json& state = meta.contains("ingest") ? meta["ingest"] : json::object();
+    if (state.contains("last_seq")) last_seq = state["last_seq"].get<std::int64_t>();
+    if (last_seq && c.seq > *last_seq) {
+      throw Rejection("seq " + std::to_string(c.seq) + " lies past the last chunk (" +
+                      std::to_string(*last_seq) + ") of episode '" + c.episode_id + "'");
+    }
+    if (last_seq && d.last) {
+      throw Rejection("episode '" + c.episode_id + "' has its last chunk already (seq " +
+                      std::to_string(*last_seq) + ")");
+    }
+    if (d.last && !stored.empty() && stored.back().seq > c.seq) {
+      throw Rejection("corrupt: chunk " + std::to_string(c.seq) + " ends the episode but chunk " +
+                      std::to_string(stored.back().seq) + " is stored");
+    }
+  }
+
+  // Remove the IMU records the neighbouring chunks stored already.
+  const ImuExtents* previous = nullptr;
+  const ImuExtents* next = nullptr;
+  // The nearest stored chunks below and above (stored is ordered by seq).
+  const storage::Chunk* below = nullptr;
+  const storage::Chunk* above = nullptr;
+  for (const storage::Chunk& s : stored) {
+    if (s.seq < c.seq) below = &s;
+    if (s.seq > c.seq && above == nullptr) above = &s;
+  }
+  if (below != nullptr) previous = StoredExtents(c.episode_id, below->seq, below->sha256_hex);
+  if (above != nullptr) next = StoredExtents(c.episode_id, above->seq, above->sha256_hex);
+  TrimImuOverlap(d, previous, next);
+
+  // 6: store. Blobs first (content-addressed, harmless if the transaction fails).
+  store_.blobs().Put(c.payload);
+  std::vector<storage::Frame> frames;
+  frames.reserve(d.frames.size());
+  for (std::size_t i = 0; i < d.frames.size(); ++i) {
+    const DecodedFrame& f = d.frames[i];
+    frames.push_back({.camera = "front",
+                      .seq = std::int64_t{c.seq} * kFrameSeqPerChunk + static_cast<std::int64_t>(i),
+                      .t_unix_s = f.t_unix_s,
+                      .blob_sha256 = store_.blobs().Put(f.jpeg),
+                      .media = "jpeg",
+                      .index_in_blob = 0,
+                      .width = f.width,
+                      .height = f.height});
+  }
+
+  bool completed = false;
+  std::optional<storage::Episode> finished;
+  store_.WithTransaction([&] {
+    if (!store_.GetRobot(c.robot_id)) {
+      json robot_meta = {{"registered_by", "ingest"}, {"first_episode", c.episode_id}};
+      store_.UpsertRobot({.id = c.robot_id, .created_unix_s = 0, .meta = robot_meta});
+    }
+    if (!existing) {
+      std::string source = d.meta.is_object() ? d.meta.value("source", "teleop") : "teleop";
+      if (source != "teleop" && source != "sim") source = "teleop";
+      double started = std::isfinite(d.first_t_unix_s) ? d.first_t_unix_s : d.header_t_unix_s;
+      if (d.meta.is_object()) started = MetaNumber(d.meta, "started_unix_s", started);
+      storage::Episode e;
+      e.id = c.episode_id;
+      e.robot_id = c.robot_id;
+      e.source = source;
+      e.status = "receiving";
+      e.started_unix_s = started;
+      store_.CreateEpisode(e);
+    }
+    const auto put = store_.PutChunk({.episode_id = c.episode_id,
+                                      .seq = c.seq,
+                                      .sha256_hex = sha,
+                                      .size_bytes = static_cast<std::int64_t>(c.payload.size()),
+                                      .received_unix_s = NowUnixS()});
+    if (put != storage::PutChunkResult::kStored) throw AlreadyStored{put};
+    if (!d.control.empty()) store_.AppendControl(c.episode_id, d.control);
+    if (!d.gps.empty()) store_.AppendGps(c.episode_id, d.gps);
+    if (!d.imu.empty()) store_.AppendImu(c.episode_id, d.imu);
+    if (!frames.empty()) store_.AppendFrames(c.episode_id, frames);
+
+    json& state = meta["ingest"];
+    if (!state.is_object()) state = json::object();
+    if (std::isfinite(d.first_t_unix_s)) {
+      state["first_t_unix_s"] =
+          std::min(MetaNumber(state, "first_t_unix_s", INFINITY), d.first_t_unix_s);
+      state["last_t_unix_s"] =
+          std::max(MetaNumber(state, "last_t_unix_s", -INFINITY), d.last_t_unix_s);
+    }
+    if (d.n_skipped > 0) {
+      state["skipped_records"] = state.value("skipped_records", std::int64_t{0}) + d.n_skipped;
+    }
+    if (d.meta.is_object()) meta["agent"] = d.meta;
+    if (d.last) {
+      state["last_seq"] = c.seq;
+      meta["end"] = d.end_summary;
+      last_seq = c.seq;
+    }
+    storage::EpisodeUpdate update{.meta = meta};
+    // Chunk 0 came after others: its meta has the real start.
+    if (existing && d.meta.is_object() && d.meta.contains("started_unix_s")) {
+      update.started_unix_s = MetaNumber(d.meta, "started_unix_s", existing->started_unix_s);
+    }
+    store_.UpdateEpisode(c.episode_id, update);
+
+    const std::int64_t n_chunks = static_cast<std::int64_t>(stored.size()) + 1;
+    if (last_seq && n_chunks == *last_seq + 1) {
+      CompleteEpisode(*store_.GetEpisode(c.episode_id), n_chunks);
+      completed = true;
+    }
+  });
+  extents_by_sha_.emplace(sha, d.imu_extents);
+  if (extents_by_sha_.size() > kMaxCachedExtents) extents_by_sha_.clear();
+  if (options_.sync) SyncToDisk();
+  if (completed) {
+    const auto e = store_.GetEpisode(c.episode_id);
+    spdlog::info(
+        "episode '{}' of robot '{}' complete: {} chunks, {} samples, {} frames, {:.1f} s, {:.1f} m",
+        e->id, e->robot_id, *last_seq + 1, e->n_samples, e->n_frames, e->duration_s, e->distance_m);
+  }
+  return {IngestStatus::kAccepted, "", completed};
+}
+
+void Ingestor::CompleteEpisode(const storage::Episode& e, std::int64_t n_chunks) {
+  const std::int64_t n_control = static_cast<std::int64_t>(store_.ReadControl(e.id).size());
+  const std::vector<storage::GpsSample> gps = store_.ReadGps(e.id);
+  const std::int64_t n_frames = static_cast<std::int64_t>(store_.ReadFrames(e.id).size());
+  const json& state = e.meta.contains("ingest") ? e.meta["ingest"] : json::object();
+  const double ended = MetaNumber(state, "last_t_unix_s", e.started_unix_s);
+  json meta = e.meta;
+  meta["ingest"]["chunks"] = n_chunks;
+  meta["ingest"]["completed_unix_s"] = NowUnixS();
+  store_.UpdateEpisode(e.id, {.status = "complete",
+                              .ended_unix_s = ended,
+                              .duration_s = std::max(0.0, ended - e.started_unix_s),
+                              .n_samples = n_control + static_cast<std::int64_t>(gps.size()),
+                              .n_frames = n_frames,
+                              .distance_m = DistanceOverValidFixesM(gps),
+                              .meta = meta});
+  store_.RecordPipelineWork({.episode_id = e.id,
+                             .stage = options_.first_stage,
+                             .state = "queued",
+                             .created_unix_s = NowUnixS()});
+}
+
+const ImuExtents* Ingestor::StoredExtents(const std::string& episode_id, std::int64_t seq,
+                                          const std::string& sha256) {
+  auto it = extents_by_sha_.find(sha256);
+  if (it == extents_by_sha_.end()) {
+    const std::vector<std::uint8_t> bytes = store_.blobs().Get(sha256);
+    try {
+      it = extents_by_sha_
+               .emplace(sha256, ImuExtentsOf(std::string_view(
+                                    reinterpret_cast<const char*>(bytes.data()), bytes.size())))
+               .first;
+    } catch (const CorruptChunkError& e) {
+      throw storage::StorageError("stored chunk " + std::to_string(seq) + " of episode '" +
+                                  episode_id + "' no longer parses: " + e.what());
+    }
+  }
+  return &it->second;
+}
+
+void Ingestor::SyncToDisk() {
+  // The store commits with synchronous=NORMAL inside a transaction: safe against a crash of this
+  // process, not against power loss. Flushing the WAL makes the commit as durable as PutChunk's
+  // own (synchronous=FULL) before the robot is told it may delete the chunk.
+  const std::filesystem::path wal = store_.blobs().root().parent_path() / "fleet.db-wal";
+  const int fd = ::open(wal.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return;  // no WAL (another journal mode, or checkpointed away): nothing pending
+  const int rc = ::fdatasync(fd);
+  ::close(fd);
+  if (rc != 0) {
+    throw storage::StorageError("fdatasync(" + wal.string() + "): " + std::strerror(errno));
+  }
+}
+
+}  // namespace erz::ingest

@@ -1,0 +1,325 @@
+// Unit tests of the ingest core (ingest/ingestor.h): chunks recorded by a real edge Spool are
+// stored once, in any order, and complete their episode; bad chunks are rejected and change
+// nothing.
+#include "ingest/ingestor.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <random>
+
+#include "storage/store.h"
+#include "test_episode.h"
+
+namespace erz::ingest {
+namespace {
+
+using testing::EpisodeSpec;
+using testing::Expected;
+using testing::RecordEpisode;
+using testing::TempDir;
+using testing::ToIncoming;
+
+std::int64_t CountKind(const std::vector<storage::ImuSample>& imu, const std::string& kind) {
+  return std::count_if(imu.begin(), imu.end(), [&](const auto& s) { return s.kind == kind; });
+}
+
+// Everything the store holds for an episode, for before/after comparisons.
+struct Snapshot {
+  std::size_t chunks, control, gps, imu, frames;
+  std::string status;
+  bool operator==(const Snapshot&) const = default;
+};
+
+class IngestorTest : public ::testing::Test {
+ protected:
+  void SetUp() override { store_ = storage::OpenStore(dir_.path() / "data"); }
+
+  std::vector<std::pair<edge::SealedChunk, std::string>> Record(
+      const EpisodeSpec& spec, const std::string& spool = "spool") {
+    return RecordEpisode(dir_.path() / spool, spec, &expected_);
+  }
+
+  Snapshot Snap(const std::string& id) {
+    const auto e = store_->GetEpisode(id);
+    return {store_->ListChunks(id).size(), store_->ReadControl(id).size(),
+            store_->ReadGps(id).size(),    store_->ReadImu(id).size(),
+            store_->ReadFrames(id).size(), e ? e->status : "none"};
+  }
+
+  void ExpectComplete(const std::string& id, std::size_t n_chunks) {
+    const auto e = store_->GetEpisode(id);
+    ASSERT_TRUE(e);
+    EXPECT_EQ(e->status, "complete");
+    EXPECT_EQ(e->source, "teleop");
+    EXPECT_EQ(e->robot_id, "erz-1");
+    EXPECT_EQ(store_->ListChunks(id).size(), n_chunks);
+    EXPECT_EQ(e->n_samples, expected_.control + expected_.telemetry);
+    EXPECT_EQ(e->n_frames, expected_.frames);
+    EXPECT_DOUBLE_EQ(e->started_unix_s, 1.7e9);
+    EXPECT_NEAR(e->duration_s, 0.1 * (200 - 1) + 0.02, 1e-3);
+    // ~1.11 m per second of northward motion, over 19.9 s of valid fixes.
+    EXPECT_GT(e->distance_m, 18.0);
+    EXPECT_LT(e->distance_m, 24.0);
+    EXPECT_EQ(static_cast<std::int64_t>(store_->ReadControl(id).size()), expected_.control);
+    const auto gps = store_->ReadGps(id);
+    EXPECT_EQ(static_cast<std::int64_t>(gps.size()), expected_.telemetry);
+    EXPECT_EQ(
+        std::count_if(gps.begin(), gps.end(), [](const auto& g) { return g.lat_deg == 1000; }),
+        expected_.no_fix);
+    const auto imu = store_->ReadImu(id);
+    EXPECT_EQ(CountKind(imu, "accel"), expected_.accel);
+    EXPECT_EQ(CountKind(imu, "gyro"), expected_.gyro);
+    EXPECT_EQ(CountKind(imu, "mag"), expected_.mag);
+    EXPECT_EQ(CountKind(imu, "compass"), expected_.compass);
+    const auto frames = store_->ReadFrames(id);
+    ASSERT_EQ(static_cast<std::int64_t>(frames.size()), expected_.frames);
+    EXPECT_EQ(frames.front().width, 1024);
+    EXPECT_EQ(frames.front().height, 576);
+    EXPECT_EQ(frames.front().media, "jpeg");
+    EXPECT_TRUE(store_->blobs().Verify(frames.back().blob_sha256));
+    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_LT(frames[i - 1].seq, frames[i].seq);
+    const auto work = store_->ListPipelineWork(id);
+    ASSERT_EQ(work.size(), 1u);
+    EXPECT_EQ(work[0].stage, "filter");
+    EXPECT_EQ(work[0].state, "queued");
+  }
+
+  TempDir dir_;
+  std::unique_ptr<storage::Store> store_;
+  Expected expected_;
+};
+
+TEST_F(IngestorTest, AcceptsEveryChunkInOrderAndCompletesTheEpisode) {
+  const auto chunks = Record({});
+  ASSERT_GT(chunks.size(), 10u);
+  Ingestor ingestor(*store_);
+  for (std::size_t i = 0; i < chunks.size(); ++i) {
+    const IngestResult r = ingestor.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1"));
+    ASSERT_EQ(r.status, IngestStatus::kAccepted) << "chunk " << i << ": " << r.reason;
+    EXPECT_EQ(r.episode_completed, i + 1 == chunks.size());
+    if (i + 1 < chunks.size()) {
+      EXPECT_EQ(store_->GetEpisode("ep-1")->status, "receiving");
+    }
+  }
+  ExpectComplete("ep-1", chunks.size());
+  const auto robot = store_->GetRobot("erz-1");
+  ASSERT_TRUE(robot);
+  EXPECT_EQ(robot->meta["registered_by"], "ingest");
+  const auto e = store_->GetEpisode("ep-1");
+  EXPECT_EQ(e->meta["agent"]["session_id"], "s-1");
+  // Each control sample got the wheel speeds of the nearest /data rpm record.
+  for (const auto& c : store_->ReadControl("ep-1")) {
+    EXPECT_FALSE(std::isnan(c.rpm[0]));
+    EXPECT_NEAR(c.applied_unix_s - c.sent_unix_s, 0.02, 1e-6);
+  }
+  for (const auto& ch : store_->ListChunks("ep-1"))
+    EXPECT_TRUE(store_->blobs().Verify(ch.sha256_hex));
+}
+
+TEST_F(IngestorTest, DuplicatesAreAckedAndStoreNothingTwice) {
+  const auto chunks = Record({});
+  Ingestor ingestor(*store_);
+  for (std::size_t i = 0; i < chunks.size() / 2; ++i) {
+    ASSERT_EQ(ingestor.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1")).status,
+              IngestStatus::kAccepted);
+  }
+  const Snapshot before = Snap("ep-1");
+  for (std::size_t i = 0; i < chunks.size() / 2; ++i) {
+    const IngestResult r = ingestor.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1"));
+    EXPECT_EQ(r.status, IngestStatus::kDuplicate) << r.reason;
+    EXPECT_TRUE(r.reason.empty());
+  }
+  EXPECT_EQ(Snap("ep-1"), before);
+  // A fresh Ingestor (as after a restart) sees the same duplicates.
+  Ingestor restarted(*store_);
+  for (const auto& [c, bytes] : chunks) restarted.Handle(ToIncoming(c, bytes, "erz-1"));
+  ExpectComplete("ep-1", chunks.size());
+  EXPECT_EQ(restarted.Handle(ToIncoming(chunks[0].first, chunks[0].second, "erz-1")).status,
+            IngestStatus::kDuplicate);
+  EXPECT_EQ(store_->ListPipelineWork("ep-1").size(), 1u);
+}
+
+class OutOfOrderTest : public IngestorTest, public ::testing::WithParamInterface<int> {};
+
+TEST_P(OutOfOrderTest, ShuffledAndRepeatedArrivalCompletesWithTheSameRows) {
+  const auto chunks = Record({});
+  std::vector<std::size_t> order(chunks.size());
+  for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::mt19937 rng(static_cast<unsigned>(GetParam()));
+  std::shuffle(order.begin(), order.end(), rng);
+  // Also repeat a few, and make sure chunk 0 is not first and the last chunk is not last.
+  std::swap(order[0], *std::find(order.begin(), order.end(), chunks.size() - 1));
+  order.push_back(order[1]);
+  order.push_back(order[2]);
+  Ingestor ingestor(*store_);
+  int completed = 0;
+  std::set<std::size_t> seen;
+  for (std::size_t i : order) {
+    const IngestResult r = ingestor.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1"));
+    const bool again = !seen.insert(i).second;
+    EXPECT_EQ(r.status, again ? IngestStatus::kDuplicate : IngestStatus::kAccepted) << r.reason;
+    completed += r.episode_completed ? 1 : 0;
+  }
+  EXPECT_EQ(completed, 1);
+  ExpectComplete("ep-1", chunks.size());
+}
+
+INSTANTIATE_TEST_SUITE_P(Seeds, OutOfOrderTest, ::testing::Values(7, 11, 23, 42));
+
+TEST_F(IngestorTest, ReverseOrderAfterARestartStillDeduplicatesTheImuOverlap) {
+  const auto chunks = Record({});
+  for (std::size_t i = chunks.size(); i-- > 0;) {
+    Ingestor fresh(*store_);  // no cached extents: they come from the stored blobs
+    ASSERT_EQ(fresh.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1")).status,
+              IngestStatus::kAccepted);
+  }
+  ExpectComplete("ep-1", chunks.size());
+}
+
+TEST_F(IngestorTest, BadShaCorruptAndOversizedChunksAreRejectedAndChangeNothing) {
+  const auto chunks = Record({});
+  Ingestor ingestor(*store_, {.max_payload_bytes = 8192});
+  ASSERT_EQ(ingestor.Handle(ToIncoming(chunks[0].first, chunks[0].second, "erz-1")).status,
+            IngestStatus::kAccepted);
+  const Snapshot before = Snap("ep-1");
+  const auto blobs_before =
+      std::distance(std::filesystem::recursive_directory_iterator(store_->blobs().root()),
+                    std::filesystem::recursive_directory_iterator());
+
+  IncomingChunk bad_sha = ToIncoming(chunks[1].first, chunks[1].second, "erz-1");
+  bad_sha.sha256 = storage::Sha256Hex("something else");
+  IngestResult r = ingestor.Handle(bad_sha);
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("bad sha256"), std::string::npos) << r.reason;
+
+  // A flipped byte with a matching sha256 (corrupted before hashing): the record CRC catches it.
+  std::string flipped = chunks[1].second;
+  flipped[flipped.size() / 2] ^= 0x20;
+  r = ingestor.Handle(ToIncoming(chunks[1].first, flipped, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_EQ(r.reason.rfind("corrupt:", 0), 0u) << r.reason;
+
+  std::string truncated = chunks[1].second.substr(0, chunks[1].second.size() - 3);
+  r = ingestor.Handle(ToIncoming(chunks[1].first, truncated, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("corrupt"), std::string::npos) << r.reason;
+
+  std::string big = chunks[1].second + std::string(8192, 'x');
+  r = ingestor.Handle(ToIncoming(chunks[1].first, big, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("oversized"), std::string::npos) << r.reason;
+
+  // A whole chunk sent under another seq: the header disagrees.
+  IncomingChunk wrong_seq = ToIncoming(chunks[1].first, chunks[1].second, "erz-1");
+  wrong_seq.seq = 5;
+  r = ingestor.Handle(wrong_seq);
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("header says"), std::string::npos) << r.reason;
+
+  IncomingChunk wrong_last = ToIncoming(chunks[1].first, chunks[1].second, "erz-1");
+  wrong_last.last = true;
+  r = ingestor.Handle(wrong_last);
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("episode-end"), std::string::npos) << r.reason;
+
+  IncomingChunk other_robot = ToIncoming(chunks[1].first, chunks[1].second, "erz-2");
+  r = ingestor.Handle(other_robot);
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("robot mismatch"), std::string::npos) << r.reason;
+
+  EXPECT_EQ(Snap("ep-1"), before);
+  EXPECT_EQ(std::distance(std::filesystem::recursive_directory_iterator(store_->blobs().root()),
+                          std::filesystem::recursive_directory_iterator()),
+            blobs_before);
+  EXPECT_FALSE(store_->GetRobot("erz-2"));
+  // The good chunk is still welcome.
+  EXPECT_EQ(ingestor.Handle(ToIncoming(chunks[1].first, chunks[1].second, "erz-1")).status,
+            IngestStatus::kAccepted);
+}
+
+TEST_F(IngestorTest, SameSeqWithOtherBytesIsAConflict) {
+  const auto chunks = Record({});
+  EpisodeSpec other;
+  other.variant = 1;
+  Expected ignored;
+  const auto rival = RecordEpisode(dir_.path() / "spool-2", other, &ignored);
+  Ingestor ingestor(*store_);
+  for (std::size_t i = 0; i < 3; ++i)
+    ingestor.Handle(ToIncoming(chunks[i].first, chunks[i].second, "erz-1"));
+  const Snapshot before = Snap("ep-1");
+  ASSERT_NE(rival[2].second, chunks[2].second);
+  const IngestResult r = ingestor.Handle(ToIncoming(rival[2].first, rival[2].second, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_EQ(r.reason.rfind("conflict:", 0), 0u) << r.reason;
+  EXPECT_EQ(Snap("ep-1"), before);
+}
+
+TEST_F(IngestorTest, ChunksForACompleteEpisodeOrPastItsEndAreRejected) {
+  EpisodeSpec longer;
+  longer.ticks = 400;
+  Expected ignored;
+  const auto extra = RecordEpisode(dir_.path() / "spool-long", longer, &ignored);
+  const auto chunks = Record({});
+  ASSERT_GT(extra.size(), chunks.size());
+  Ingestor ingestor(*store_);
+  // The last chunk first: then a chunk past it is refused while the episode is still receiving.
+  ASSERT_EQ(ingestor.Handle(ToIncoming(chunks.back().first, chunks.back().second, "erz-1")).status,
+            IngestStatus::kAccepted);
+  const auto& past = extra[chunks.size() + 1];
+  IngestResult r = ingestor.Handle(ToIncoming(past.first, past.second, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("past the last chunk"), std::string::npos) << r.reason;
+  for (const auto& [c, bytes] : chunks) ingestor.Handle(ToIncoming(c, bytes, "erz-1"));
+  ExpectComplete("ep-1", chunks.size());
+  const Snapshot before = Snap("ep-1");
+  r = ingestor.Handle(ToIncoming(past.first, past.second, "erz-1"));
+  EXPECT_EQ(r.status, IngestStatus::kRejected);
+  EXPECT_NE(r.reason.find("complete already"), std::string::npos) << r.reason;
+  EXPECT_EQ(Snap("ep-1"), before);
+}
+
+TEST_F(IngestorTest, AnEpisodeInterruptedOnTheRobotCompletesAsRecorded) {
+  EpisodeSpec spec;
+  spec.end = false;
+  const auto chunks = Record(spec);
+  ASSERT_TRUE(chunks.back().first.last);
+  Ingestor ingestor(*store_);
+  for (const auto& [c, bytes] : chunks) {
+    ASSERT_EQ(ingestor.Handle(ToIncoming(c, bytes, "erz-1")).status, IngestStatus::kAccepted);
+  }
+  const auto e = store_->GetEpisode("ep-1");
+  EXPECT_EQ(e->status, "complete");
+  EXPECT_EQ(e->n_samples, expected_.control + expected_.telemetry);
+  EXPECT_EQ(e->meta["end"]["interrupted"], true);
+}
+
+TEST_F(IngestorTest, TwoEpisodesOfTwoRobotsInterleaved) {
+  const auto a = Record({});
+  EpisodeSpec spec_b;
+  spec_b.episode_id = "ep-2";
+  spec_b.robot_id = "erz-2";
+  spec_b.ticks = 120;
+  Expected ex_b;
+  const auto b = RecordEpisode(dir_.path() / "spool-b", spec_b, &ex_b);
+  Ingestor ingestor(*store_);
+  for (std::size_t i = 0; i < std::max(a.size(), b.size()); ++i) {
+    if (i < a.size()) {
+      EXPECT_EQ(ingestor.Handle(ToIncoming(a[i].first, a[i].second, "erz-1")).status,
+                IngestStatus::kAccepted);
+    }
+    if (i < b.size()) {
+      EXPECT_EQ(ingestor.Handle(ToIncoming(b[i].first, b[i].second, "erz-2")).status,
+                IngestStatus::kAccepted);
+    }
+  }
+  ExpectComplete("ep-1", a.size());
+  const auto e2 = store_->GetEpisode("ep-2");
+  EXPECT_EQ(e2->status, "complete");
+  EXPECT_EQ(e2->robot_id, "erz-2");
+  EXPECT_EQ(e2->n_samples, ex_b.control + ex_b.telemetry);
+  EXPECT_EQ(store_->ListRobots().size(), 2u);
+}
+
+}  // namespace
+}  // namespace erz::ingest
