@@ -31,6 +31,7 @@
 #include "common/http.h"
 #include "edge/spool.h"
 #include "storage/blob_store.h"
+#include "test_ports.h"
 
 extern char** environ;
 
@@ -151,7 +152,7 @@ class EdgeAgentIntegration : public ::testing::Test {
  protected:
   void SetUp() override {
     std::mt19937 rng(std::random_device{}());
-    base_ = 22000 + static_cast<int>(rng() % 30000);
+    base_ = erz::testing::PickPortBase(4);
     dir_ = fs::temp_directory_path() /
            ("edge-it-" + std::to_string(::getpid()) + "-" + std::to_string(rng()));
     fs::create_directories(dir_);

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "common/http.h"
+#include "test_ports.h"
 
 extern char** environ;
 
@@ -125,8 +126,7 @@ class SimProcess {
 };
 
 TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
-  std::mt19937 rng(std::random_device{}());
-  const int base = 21000 + static_cast<int>(rng() % 30000);
+  const int base = erz::testing::PickPortBase(4);
   const int sim_port = base - 1;
   const std::string key = "integration-test-key-0123456789abcdef";
   SimProcess sim({"serve", "--rovers", "2", "--http-port-base", std::to_string(base), "--seed", "3",
@@ -249,8 +249,7 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
 }
 
 TEST(ErzSim, DeadManStopsARoverThatHearsNothing) {
-  std::mt19937 rng(std::random_device{}());
-  const int base = 21000 + static_cast<int>(rng() % 30000);
+  const int base = erz::testing::PickPortBase(4);
   // 4x realtime: the 3 s watchdog and the command latency pass in about 1.6 s of wall time.
   SimProcess sim({"serve", "--rovers", "1", "--http-port-base", std::to_string(base), "--seed", "3",
                   "--front-size", "160x90", "--realtime-factor", "4", "--log-level", "warn"});
