@@ -4,13 +4,15 @@
 //   erz-sim [serve] --rovers N --http-port-base P --seed S [--gamers K] [--world FILE]
 //           [--realtime-factor F] [--api-key KEY] [--sim-port Q] [--truth-dir DIR]
 //           [--front-size 1024x576] [--camera-fps 10] [--http-threads T] [--config FILE]
-//           [--log-level info]
+//           [--teleop http|dds] [--dds-config FILE] [--log-level info]
 //   erz-sim generate ...   batch rides in the FrodoBots-2K layout (sim/generate.h)
 //   erz-sim route ...      GPS waypoints along the paths of a world (sim/route.h)
 //   erz-sim world ...      writes a generated world (and optionally its map) to files
 //
 // Rover i is named rover-i and served on 127.0.0.1:P+i; the simulator API is on Q (default P-1),
-// never on a rover's port. Runs until SIGINT or SIGTERM.
+// never on a rover's port. With --teleop dds the gamers' commands go out as DDS TeleopCommands
+// (robot id rover-i) that an edge agent per gamer rover must relay to the SDK; erz-sim starts no
+// agents and prints which robot ids expect one. Runs until SIGINT or SIGTERM.
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
@@ -29,6 +31,7 @@
 #include <vector>
 
 #include "common/config.h"
+#include "common/dds.h"
 #include "common/http.h"
 #include "common/log.h"
 #include "sim/fleet.h"
@@ -61,6 +64,8 @@ struct ServeArgs {
   // such as GET /v2/front render on these threads, so a few rovers' clients must not queue
   // behind one render.
   int http_threads = std::max(4, static_cast<int>(std::thread::hardware_concurrency()));
+  std::string teleop = "http";  // how gamers send /control: "http" (SDK) or "dds" (edge agent)
+  std::string dds_config;       // Cyclone XML file for --teleop dds ("" : CYCLONEDDS_URI)
 };
 
 // "WxH" -> (W, H); throws CLI::ValidationError naming the flag.
@@ -152,6 +157,18 @@ int Serve(const ServeArgs& a) {
   SimServer sim(loop, fleet, endpoints, sim_options);
   sim.Start();
 
+  // Teleop over DDS: one participant for the process (declared before the gamers, so it
+  // outlives their writer).
+  const bool teleop_dds = a.teleop == "dds";
+  std::unique_ptr<dds::Participant> participant;
+  std::shared_ptr<DdsTeleopLink::TeleopWriter> teleop_writer;
+  if (teleop_dds && a.gamers > 0) {
+    dds::ParticipantOptions po;
+    if (!a.dds_config.empty()) po.config = dds::CycloneUri(a.dds_config);
+    participant = std::make_unique<dds::Participant>(po);
+    teleop_writer = std::make_shared<DdsTeleopLink::TeleopWriter>(*participant);
+  }
+
   fleet.StartRealtime();
   std::unique_ptr<GamerPool> gamers;
   if (a.gamers > 0) {
@@ -161,13 +178,25 @@ int Serve(const ServeArgs& a) {
     GamerPoolOptions gamer_options;
     for (const auto& e : endpoints) gamer_options.http_ports.push_back(e.port);
     gamer_options.api_key = a.api_key;
+    gamer_options.teleop_writer = teleop_writer;
     gamers = std::make_unique<GamerPool>(fleet, sdks, a.gamers, a.seed, gamer_options);
     gamers->Start();
   }
 
   for (const auto& e : endpoints) {
     std::printf("%s http://127.0.0.1:%u%s\n", e.id.c_str(), e.port,
-                e.index < a.gamers ? " (scripted gamer)" : "");
+                e.index >= a.gamers ? ""
+                : teleop_dds        ? " (scripted gamer, teleop over DDS)"
+                                    : " (scripted gamer)");
+  }
+  if (teleop_dds) {
+    for (const auto& e : endpoints) {
+      if (e.index >= a.gamers) continue;
+      std::printf(
+          "%s expects an edge agent: edge-agent --robot-id %s --sdk-url "
+          "http://127.0.0.1:%u\n",
+          e.id.c_str(), e.id.c_str(), e.port);
+    }
   }
   std::printf("sim http://127.0.0.1:%u\n", sim.port());
   std::printf("erz-sim ready: %d rovers, world seed %llu, realtime factor %g\n", a.rovers,
@@ -181,6 +210,9 @@ int Serve(const ServeArgs& a) {
   spdlog::info("signal {}: shutting down", signal_number);
 
   if (gamers) gamers->Stop();
+  gamers.reset();
+  teleop_writer.reset();
+  participant.reset();
   for (auto& s : servers) s->Stop();
   sim.Stop();
   fleet.StopRealtime();
@@ -216,6 +248,14 @@ int main(int argc, char** argv) {
   app.add_option("--http-threads", serve.http_threads,
                  "threads serving every rover's SDK API and the sim API (frames render on them)")
       ->capture_default_str();
+  app.add_option("--teleop", serve.teleop,
+                 "how gamers send /control: http (to the SDK) or dds (TeleopCommands that an "
+                 "edge agent per gamer rover relays)")
+      ->check(CLI::IsMember({"http", "dds"}));
+  app.add_option("--dds-config", serve.dds_config,
+                 "Cyclone DDS XML file for --teleop dds (discovery Tag from ERZ_DDS_TAG); "
+                 "default: CYCLONEDDS_URI")
+      ->check(CLI::ExistingFile);
   app.add_subcommand("serve", "serve the fleet (the default)")->fallthrough();
 
   GenerateOptions gen;

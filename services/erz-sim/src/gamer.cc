@@ -10,8 +10,8 @@
 #include <queue>
 #include <stdexcept>
 
-#include "common/random.h"
 #include "common/geodesy.h"
+#include "common/random.h"
 #include "sim/fleet.h"
 #include "sim/sdk.h"
 #include "sim/world.h"
@@ -126,6 +126,86 @@ http::ClientResponse DirectRoverLink::Call(const std::string& method, const std:
   }
   out.headers["content-type"] = response.content_type;
   return out;
+}
+
+namespace {
+
+double UnixNowS() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+http::ClientResponse JsonAnswer(int status, const nlohmann::json& body) {
+  http::ClientResponse out;
+  out.status = status;
+  out.body = body.dump();
+  out.headers["content-type"] = "application/json";
+  return out;
+}
+
+}  // namespace
+
+DdsTeleopLink::DdsTeleopLink(std::shared_ptr<TeleopWriter> writer, std::string robot_id,
+                             std::string session_prefix, std::unique_ptr<RoverLink> sdk)
+    : writer_(std::move(writer)),
+      robot_id_(std::move(robot_id)),
+      session_prefix_(std::move(session_prefix)),
+      sdk_(std::move(sdk)) {
+  if (!writer_) throw std::invalid_argument("DdsTeleopLink: the teleop writer must not be null");
+  if (robot_id_.empty()) throw std::invalid_argument("DdsTeleopLink: robot_id must not be empty");
+  if (session_prefix_.empty()) {
+    throw std::invalid_argument("DdsTeleopLink: session_prefix must not be empty");
+  }
+  if (!sdk_) throw std::invalid_argument("DdsTeleopLink: the SDK link must not be null");
+}
+
+http::ClientResponse DdsTeleopLink::Call(const std::string& method, const std::string& target,
+                                         const nlohmann::json& body) {
+  const std::string path = target.substr(0, target.find('?'));
+  if (method != "POST" || path != "/control") {
+    http::ClientResponse answer = sdk_->Call(method, target, body);
+    if (method == "POST" && path == "/start-mission" && answer.status == 200) {
+      if (mission_in_session_ && session_used_) {
+        ++session_number_;  // a further mission: the agent records it as a new episode
+        session_used_ = false;
+      }
+      mission_in_session_ = true;
+    }
+    return answer;
+  }
+
+  const nlohmann::json none;
+  const nlohmann::json& command =
+      body.is_object() && body.contains("command") ? body.at("command") : none;
+  const nlohmann::json& linear =
+      command.is_object() && command.contains("linear") ? command.at("linear") : none;
+  const nlohmann::json& angular =
+      command.is_object() && command.contains("angular") ? command.at("angular") : none;
+  if (!linear.is_number() || !angular.is_number() || !std::isfinite(linear.get<double>()) ||
+      !std::isfinite(angular.get<double>())) {
+    return JsonAnswer(400,
+                      {{"detail", "command.linear and command.angular must be finite numbers"}});
+  }
+  const nlohmann::json& lamp = command.contains("lamp") ? command.at("lamp") : none;
+  if (!session_used_) {
+    session_id_ = session_prefix_ + "-" + std::to_string(session_number_);
+    seq_ = 0;
+    session_used_ = true;
+  }
+  dds::Owned<erz_fleet_TeleopCommand> c;
+  dds::Assign(c->robot_id, robot_id_);
+  dds::Assign(c->session_id, session_id_);
+  c->seq = ++seq_;
+  c->linear = std::clamp(linear.get<double>(), -1.0, 1.0);
+  c->angular = std::clamp(angular.get<double>(), -1.0, 1.0);
+  c->lamp = lamp.is_boolean() ? lamp.get<bool>() : (lamp.is_number() && lamp.get<double>() != 0);
+  c->sent_unix_s = UnixNowS();
+  try {
+    writer_->Write(*c);
+  } catch (const std::exception& e) {
+    throw std::runtime_error("teleop command for " + robot_id_ + " not written: " + e.what());
+  }
+  ++commands_written_;
+  return JsonAnswer(200, {{"message", "Command sent successfully"}});
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -764,11 +844,22 @@ GamerPool::GamerPool(Fleet& fleet, std::vector<SdkService*> sdks, int count, uin
     throw std::invalid_argument("GamerPool: " + std::to_string(count) + " gamers but only " +
                                 std::to_string(options_.http_ports.size()) + " http_ports");
   }
+  if (options_.teleop_writer && !http) {
+    throw std::invalid_argument(
+        "GamerPool: teleop over DDS needs http_ports (the rest of the SDK API goes over HTTP)");
+  }
+  const long long run_stamp = static_cast<long long>(UnixNowS());
   gamers_.reserve(static_cast<std::size_t>(count));
   for (int g = 0; g < count; ++g) {
     std::unique_ptr<RoverLink> link;
     if (http) {
       link = std::make_unique<HttpRoverLink>(options_.http_ports[g], options_.api_key);
+      if (options_.teleop_writer) {
+        const std::string robot = "rover-" + std::to_string(g);
+        link = std::make_unique<DdsTeleopLink>(
+            options_.teleop_writer, robot,
+            robot + "-" + std::to_string(seed) + "-" + std::to_string(run_stamp), std::move(link));
+      }
     } else {
       if (g >= static_cast<int>(sdks.size()) || sdks[g] == nullptr) {
         throw std::invalid_argument("GamerPool: gamer " + std::to_string(g) +

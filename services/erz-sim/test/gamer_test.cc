@@ -1,13 +1,19 @@
 // Tests for the scripted gamers: they play missions through the SDK API (direct and HTTP links),
-// the SDK confirms their checkpoints, and skills show in the commands they send.
+// the SDK confirms their checkpoints, and skills show in the commands they send; and, with
+// DdsTeleopLink, their commands go out as DDS TeleopCommands (on an isolated loopback domain)
+// while the rest of the SDK API still answers.
 #include "sim/gamer.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <memory>
+#include <random>
 #include <set>
 #include <thread>
 
@@ -234,6 +240,149 @@ TEST(GamerTest, PoolRejectsMissingLinks) {
   Fleet fleet(TestWorld(), BatchFleet(1, 4));
   EXPECT_THROW(GamerPool(fleet, {}, 1, 1), std::invalid_argument);
   EXPECT_THROW(GamerPool(fleet, {nullptr, nullptr}, 2, 1), std::invalid_argument);
+}
+
+// An isolated loopback DDS domain for one test (its own discovery Tag), with the teleop topic's
+// writer and a reader.
+class TeleopDomain {
+ public:
+  TeleopDomain() {
+    std::random_device rd;
+    const std::string tag =
+        "gamer-unit-" + std::to_string(::getpid()) + "-" + std::to_string(rd() % 1000000);
+    dir_ = std::filesystem::temp_directory_path() / tag;
+    std::filesystem::create_directories(dir_);
+    const auto file = dir_ / "loopback.xml";
+    std::ofstream(file) << R"(<CycloneDDS><Domain Id="any"><General>
+<Interfaces><NetworkInterface name="lo"/></Interfaces><AllowMulticast>false</AllowMulticast>
+</General><Discovery><ParticipantIndex>auto</ParticipantIndex>
+<MaxAutoParticipantIndex>100</MaxAutoParticipantIndex>
+<Peers><Peer Address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>)";
+    participant_ = std::make_unique<dds::Participant>(
+        dds::ParticipantOptions{.domain_id = 0, .config = dds::CycloneUri(file, tag)});
+    writer_ = std::make_shared<DdsTeleopLink::TeleopWriter>(*participant_);
+    reader_ = std::make_unique<dds::Reader<erz_fleet_TeleopCommand>>(*participant_);
+  }
+  ~TeleopDomain() {
+    reader_.reset();
+    writer_.reset();
+    participant_.reset();
+    std::error_code ec;
+    std::filesystem::remove_all(dir_, ec);
+  }
+  std::shared_ptr<DdsTeleopLink::TeleopWriter> writer() { return writer_; }
+  // Takes what arrived (the topic keeps the last sample per robot), waiting up to 2 s for one.
+  std::vector<dds::Sample<erz_fleet_TeleopCommand>> Take() {
+    reader_->WaitForData(std::chrono::seconds(2));
+    return reader_->Take();
+  }
+
+ private:
+  std::filesystem::path dir_;
+  std::unique_ptr<dds::Participant> participant_;
+  std::shared_ptr<DdsTeleopLink::TeleopWriter> writer_;
+  std::unique_ptr<dds::Reader<erz_fleet_TeleopCommand>> reader_;
+};
+
+double UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+TEST(GamerTest, DdsTeleopLinkPublishesControlAndPassesTheRestToTheSdk) {
+  TeleopDomain domain;
+  Fleet fleet(TestWorld(), BatchFleet(1, 3));
+  SdkService sdk(fleet, 0, SdkOptions{});
+  auto link = std::make_unique<DdsTeleopLink>(domain.writer(), "rover-0", "rover-0-42-7",
+                                              std::make_unique<DirectRoverLink>(sdk));
+  DdsTeleopLink* teleop = link.get();
+  ASSERT_TRUE(domain.writer()->WaitForReaders(1, std::chrono::seconds(5)));
+  Gamer gamer(fleet, 0, std::move(link), SteadySkill(), 42);
+
+  uint32_t last_seq = 0;
+  std::set<std::string> sessions;
+  int received = 0;
+  while (fleet.now_s() < 30.0) {
+    const double before_s = UnixNow();
+    const std::optional<SentCommand> sent = gamer.Tick(fleet.now_s());
+    ASSERT_TRUE(sent.has_value()) << gamer.stats().ToJson().dump();
+    const auto samples = domain.Take();
+    ASSERT_EQ(samples.size(), 1u) << "at t = " << fleet.now_s();
+    const erz_fleet_TeleopCommand& c = *samples[0];
+    EXPECT_EQ(dds::View(c.robot_id), "rover-0");
+    const std::string session(dds::View(c.session_id));
+    EXPECT_EQ(session.rfind("rover-0-42-7-", 0), 0u) << session;
+    if (sessions.insert(session).second) last_seq = 0;  // a new session starts its own seq
+    EXPECT_EQ(c.seq, last_seq + 1) << session;
+    last_seq = c.seq;
+    EXPECT_DOUBLE_EQ(c.linear, sent->linear);
+    EXPECT_DOUBLE_EQ(c.angular, sent->angular);
+    EXPECT_FALSE(c.lamp);
+    EXPECT_GE(c.sent_unix_s, before_s);
+    EXPECT_LE(c.sent_unix_s, UnixNow());
+    EXPECT_EQ(teleop->session_id(), session);
+    ++received;
+    fleet.Step(0.1);
+  }
+  EXPECT_EQ(received, teleop->commands_written());
+  // The mission calls went to the SDK (a mission started, /data answered) ...
+  EXPECT_GE(gamer.stats().missions_started, 1) << gamer.stats().ToJson().dump();
+  EXPECT_EQ(gamer.stats().sdk_errors, 0) << gamer.stats().ToJson().dump();
+  // ... but no command did: only an edge agent could have applied them.
+  EXPECT_LT(fleet.WithRover(0, [](Rover& r) { return r.last_command_s(); }), 0.0);
+}
+
+TEST(GamerTest, DdsTeleopLinkOpensASessionPerMission) {
+  TeleopDomain domain;
+  Fleet fleet(TestWorld(), BatchFleet(1, 3));
+  SdkService sdk(fleet, 0, SdkOptions{});
+  DdsTeleopLink link(domain.writer(), "rover-3", "rover-3-1-9",
+                     std::make_unique<DirectRoverLink>(sdk));
+  ASSERT_TRUE(domain.writer()->WaitForReaders(1, std::chrono::seconds(5)));
+  const nlohmann::json drive = {{"command", {{"linear", 0.5}, {"angular", -0.25}, {"lamp", 1}}}};
+  auto send = [&](const nlohmann::json& body) {
+    const http::ClientResponse r = link.Call("POST", "/control", body);
+    EXPECT_EQ(r.status, 200) << r.body;
+    const auto samples = domain.Take();
+    EXPECT_EQ(samples.size(), 1u);
+    return samples.empty() ? std::pair<std::string, uint32_t>{"", 0}
+                           : std::pair<std::string, uint32_t>{
+                                 std::string(dds::View(samples[0]->session_id)), samples[0]->seq};
+  };
+  EXPECT_EQ(link.session_id(), "");
+  EXPECT_EQ(send(drive), (std::pair<std::string, uint32_t>{"rover-3-1-9-0", 1}));
+  // The first mission keeps the idle commands before it.
+  EXPECT_EQ(link.Call("POST", "/start-mission").status, 200);
+  EXPECT_EQ(send(drive), (std::pair<std::string, uint32_t>{"rover-3-1-9-0", 2}));
+  // The next mission is a new session, whose seq starts again.
+  link.Call("POST", "/end-mission");
+  EXPECT_EQ(link.Call("POST", "/start-mission").status, 200);
+  EXPECT_EQ(send(drive), (std::pair<std::string, uint32_t>{"rover-3-1-9-1", 1}));
+  EXPECT_EQ(send({{"command", {{"linear", 0}, {"angular", 0}, {"lamp", false}}}}),
+            (std::pair<std::string, uint32_t>{"rover-3-1-9-1", 2}));
+  // Other calls are the SDK's own answers.
+  const http::ClientResponse data = link.Call("GET", "/data");
+  EXPECT_EQ(data.status, 200);
+  EXPECT_TRUE(data.JsonBody().contains("latitude")) << data.body;
+  // A malformed command is refused like the SDK does, and nothing is published.
+  const http::ClientResponse bad = link.Call("POST", "/control", {{"command", {{"linear", "x"}}}});
+  EXPECT_EQ(bad.status, 400);
+  EXPECT_TRUE(bad.JsonBody().contains("detail"));
+  EXPECT_EQ(link.seq(), 2u);
+  EXPECT_EQ(link.commands_written(), 4);
+  EXPECT_THROW(DdsTeleopLink(nullptr, "rover-0", "p", std::make_unique<DirectRoverLink>(sdk)),
+               std::invalid_argument);
+  EXPECT_THROW(DdsTeleopLink(domain.writer(), "", "p", std::make_unique<DirectRoverLink>(sdk)),
+               std::invalid_argument);
+  EXPECT_THROW(DdsTeleopLink(domain.writer(), "rover-0", "p", nullptr), std::invalid_argument);
+}
+
+TEST(GamerTest, PoolWithTeleopWriterNeedsHttpPorts) {
+  TeleopDomain domain;
+  Fleet fleet(TestWorld(), BatchFleet(1, 4));
+  SdkService sdk(fleet, 0, SdkOptions{});
+  GamerPoolOptions options;
+  options.teleop_writer = domain.writer();
+  EXPECT_THROW(GamerPool(fleet, {&sdk}, 1, 1, options), std::invalid_argument);
 }
 
 }  // namespace

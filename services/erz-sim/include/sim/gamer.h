@@ -22,6 +22,10 @@
 // Time is the fleet's simulated time throughout: a gamer decides every 0.1 simulated seconds
 // whatever the realtime factor, so the SDK's dead-man timeout (3 s) sees the same command rate
 // as in a real ride.
+//
+// Teleop over DDS (DdsTeleopLink, erz-sim --teleop dds): the gamer's POST /control goes out as a
+// TeleopCommand sample instead, which the rover's edge agent relays to the SDK (and records);
+// every other call still goes to the SDK over HTTP, as a FrodoBots player's game client does.
 #pragma once
 
 #include <Eigen/Core>
@@ -38,6 +42,7 @@
 #include <utility>
 #include <vector>
 
+#include "common/dds.h"
 #include "common/http.h"
 #include "common/se2.h"
 
@@ -83,6 +88,52 @@ class DirectRoverLink final : public RoverLink {
  private:
   SdkService& sdk_;
   std::string api_key_;
+};
+
+// Sends POST /control as a TeleopCommand sample on the teleop topic (QoS preset kTeleopCommand)
+// for `robot_id`, and every other call through `sdk` (the rover's SDK: /data, missions,
+// checkpoints). The answer to /control is the SDK's 200 {"message": "Command sent successfully"}
+// as soon as the sample is written: the command reaches the rover only through its edge agent,
+// with the agent's and the network's real latency.
+//
+// Sessions: the first command opens session "<session_prefix>-0"; each further successful POST
+// /start-mission (status 200) after commands were sent in the current session's mission opens
+// the next one ("-1", "-2", ...), so that the agent records one episode per mission (the idle
+// commands before the first mission belong to it, those between missions to the one before). seq
+// starts at 1 in each session and increases by one per command; sent_unix_s is the wall clock when
+// the sample is written; lamp is the body's command.lamp (0/1 or boolean).
+//
+// A /control body without numeric command.linear and command.angular is answered 400 with a
+// {"detail"} and nothing is written, as the SDK would answer. Call throws std::runtime_error
+// when the DDS write fails (a transport failure, counted by the gamer). Not thread-safe.
+class DdsTeleopLink final : public RoverLink {
+ public:
+  using TeleopWriter = dds::Writer<erz_fleet_TeleopCommand>;
+  // `writer` (shared by the links of one process; Cyclone writers are thread-safe) must be
+  // non-null, `robot_id` and `session_prefix` non-empty, `sdk` non-null; throws
+  // std::invalid_argument otherwise. The writer's Participant must outlive the link.
+  DdsTeleopLink(std::shared_ptr<TeleopWriter> writer, std::string robot_id,
+                std::string session_prefix, std::unique_ptr<RoverLink> sdk);
+  http::ClientResponse Call(const std::string& method, const std::string& target,
+                            const nlohmann::json& body = nullptr) override;
+
+  const std::string& robot_id() const { return robot_id_; }
+  // The session of the last command written ("" before the first), and its last seq.
+  const std::string& session_id() const { return session_id_; }
+  uint32_t seq() const { return seq_; }
+  int64_t commands_written() const { return commands_written_; }
+
+ private:
+  std::shared_ptr<TeleopWriter> writer_;
+  std::string robot_id_;
+  std::string session_prefix_;
+  std::unique_ptr<RoverLink> sdk_;
+  int session_number_ = 0;
+  bool session_used_ = false;        // a command went out in the current session
+  bool mission_in_session_ = false;  // the current session has started a mission
+  std::string session_id_;
+  uint32_t seq_ = 0;
+  int64_t commands_written_ = 0;
 };
 
 enum class InputDevice : uint8_t {
@@ -258,6 +309,11 @@ struct GamerPoolOptions {
   // gamer uses a DirectRoverLink to sdks[g].
   std::vector<uint16_t> http_ports;
   std::string api_key;  // sent as a bearer token when set
+  // Teleop over DDS: when set, gamer g's /control goes out on this writer as TeleopCommands for
+  // robot "rover-g" (a DdsTeleopLink over its HTTP link; http_ports is then required), with
+  // sessions "rover-g-<seed>-<run stamp>-<n>" (the run stamp, the pool's start in Unix seconds,
+  // keeps session ids of successive runs apart). Its Participant must outlive the pool.
+  std::shared_ptr<DdsTeleopLink::TeleopWriter> teleop_writer;
   // Serving mode: gamer decisions per *simulated* second. The thread paces itself on
   // Fleet::now_s, sleeping about 1 / (tick_hz * realtime_factor) wall seconds between rounds.
   double tick_hz = 10.0;
@@ -268,7 +324,8 @@ class GamerPool {
  public:
   // `sdks[g]` is the SdkService of rover g (may be null for gamers on HTTP links); sdks.size()
   // and fleet.size() must be >= count. Skills are GamerSkill::Draw(seed, g).
-  // Throws std::invalid_argument when count exceeds the rovers or a direct link has no SDK.
+  // Throws std::invalid_argument when count exceeds the rovers, a direct link has no SDK, or
+  // teleop_writer is set without http_ports.
   GamerPool(Fleet& fleet, std::vector<SdkService*> sdks, int count, uint64_t seed,
             GamerPoolOptions options = {});
   ~GamerPool();  // Stop()
