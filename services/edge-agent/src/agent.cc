@@ -63,21 +63,8 @@ std::string Base64Decode(std::string_view in) {
   return out;
 }
 
-// The SDK's "timestamp" (a number, or a string in old versions); `fallback` when missing.
-double SdkTimestamp(const Json& j, const char* key, double fallback) {
-  auto it = j.find(key);
-  if (it == j.end()) return fallback;
-  if (it->is_number()) return it->get<double>();
-  if (it->is_string()) {
-    try {
-      return std::stod(it->get<std::string>());
-    } catch (const std::exception&) {
-      return fallback;
-    }
-  }
-  return fallback;
-}
-
+// A number field of an SDK answer, which old SDK versions sent as a string (e.g. "timestamp");
+// `fallback` when missing or unreadable.
 double NumberOr(const Json& j, const char* key, double fallback) {
   auto it = j.find(key);
   if (it == j.end()) return fallback;
@@ -205,7 +192,7 @@ struct Agent::Impl {
         last = j;
         if (!last_error.empty()) spdlog::info("SDK /data is back");
         last_error.clear();
-        if (AppendIfRecording(RecordType::kTelemetry, SdkTimestamp(j, "timestamp", UnixNow()),
+        if (AppendIfRecording(RecordType::kTelemetry, NumberOr(j, "timestamp", UnixNow()),
                               r.body)) {
           Count(&AgentStats::telemetry_records);
         }
@@ -269,7 +256,7 @@ struct Agent::Impl {
         }
         const Json j = r.JsonBody();
         const std::string jpeg = Base64Decode(j.at("front_frame").get<std::string>());
-        const double t_unix_s = SdkTimestamp(j, "timestamp", UnixNow());
+        const double t_unix_s = NumberOr(j, "timestamp", UnixNow());
         const cv::Mat raw(1, static_cast<int>(jpeg.size()), CV_8UC1,
                           const_cast<char*>(jpeg.data()));
         cv::Mat image = cv::imdecode(raw, cv::IMREAD_COLOR);
