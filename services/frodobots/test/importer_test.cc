@@ -15,14 +15,10 @@ namespace {
 namespace fs = std::filesystem;
 
 using testing::CountDataLines;
+using testing::Get;
 using testing::Rides;
 using testing::TempDir;
 using testing::WriteFile;
-
-int64_t Get(const std::map<std::string, int64_t>& m, const std::string& k) {
-  const auto it = m.find(k);
-  return it == m.end() ? 0 : it->second;
-}
 
 TEST(Importer, GeneratedRidesBecomeEpisodes) {
   const auto& gen = Rides();

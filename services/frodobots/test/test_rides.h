@@ -91,4 +91,10 @@ inline int CountDataLines(const fs::path& csv) {
   return std::max(n, 0);
 }
 
+// A report counter by reason, 0 when the reason never occurred.
+inline int64_t Get(const std::map<std::string, int64_t>& m, const std::string& k) {
+  const auto it = m.find(k);
+  return it == m.end() ? 0 : it->second;
+}
+
 }  // namespace erz::frodobots::testing
