@@ -9,9 +9,17 @@
 // hold it across the calls `fn` makes. Writes take SQLite's write lock up front
 // (BEGIN IMMEDIATE), so two writers never deadlock upgrading read locks; busy_timeout makes
 // other processes wait for it.
+//
+// Job queue: every lease operation runs in one write transaction, so checking the lease and
+// acting on it cannot be split by another worker's claim. CompleteJob runs the caller's commit
+// inside that transaction; the calls it makes on this Store nest as savepoints (same thread,
+// recursive mutex). Fencing tokens come from the one-row job_tokens counter.
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <mutex>
 #include <set>
+#include <span>
 #include <stdexcept>
 #include <string>
 
@@ -100,6 +108,49 @@ CREATE TABLE pipeline_work(
 );
 CREATE INDEX pipeline_work_by_state ON pipeline_work(state, created_unix_s);
 )sql",
+    // 2: the job queue and stage outputs.
+    R"sql(
+CREATE TABLE jobs(
+  id INTEGER PRIMARY KEY,
+  kind TEXT NOT NULL CHECK(kind != ''),
+  payload TEXT NOT NULL DEFAULT '{}',
+  priority INTEGER NOT NULL DEFAULT 0,
+  dedupe_key TEXT NOT NULL DEFAULT '',
+  state TEXT NOT NULL CHECK(state IN ('queued', 'running', 'done', 'failed', 'dead')),
+  attempts INTEGER NOT NULL DEFAULT 0 CHECK(attempts >= 0),
+  max_attempts INTEGER NOT NULL CHECK(max_attempts >= 1),
+  backoff_s REAL NOT NULL CHECK(backoff_s >= 0),
+  created_unix_s REAL NOT NULL,
+  updated_unix_s REAL NOT NULL,
+  run_after_unix_s REAL NOT NULL,
+  worker TEXT NOT NULL DEFAULT '',
+  lease_token INTEGER NOT NULL DEFAULT 0,
+  lease_until_unix_s REAL,
+  heartbeat_unix_s REAL,
+  error TEXT NOT NULL DEFAULT '',
+  result TEXT
+);
+CREATE UNIQUE INDEX jobs_by_dedupe_key ON jobs(dedupe_key) WHERE dedupe_key != '';
+CREATE INDEX jobs_claimable ON jobs(state, priority, run_after_unix_s);
+-- The last fencing token handed out. A counter of its own (not MAX(lease_token)) so tokens
+-- keep increasing whatever happens to the jobs rows.
+CREATE TABLE job_tokens(
+  one INTEGER PRIMARY KEY CHECK(one = 1),
+  last INTEGER NOT NULL
+);
+INSERT INTO job_tokens(one, last) VALUES(1, 0);
+CREATE TABLE stage_outputs(
+  episode INTEGER NOT NULL REFERENCES episodes(pk) ON DELETE CASCADE,
+  stage TEXT NOT NULL CHECK(stage != ''),
+  version INTEGER NOT NULL CHECK(version >= 1),
+  params TEXT NOT NULL DEFAULT '{}',
+  summary TEXT NOT NULL DEFAULT '{}',
+  data BLOB NOT NULL,
+  created_unix_s REAL NOT NULL,
+  job_id INTEGER NOT NULL DEFAULT 0,
+  PRIMARY KEY(episode, stage, version)
+);
+)sql",
 };
 
 // ---- Validation at the boundary: std::invalid_argument naming the field. ----
@@ -143,6 +194,12 @@ const std::initializer_list<std::string_view> kStatuses = {"receiving", "complet
 const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway", "completed",
                                                              "failed", "canceled"};
 
+const std::initializer_list<std::string_view> kJobStates = {"queued", "running", "done", "failed",
+                                                            "dead"};
+
+// The longest a failed job waits before its next attempt, whatever its backoff_s.
+constexpr double kMaxBackoffS = 600;
+
 nlohmann::json ParseMeta(const std::string& text, std::string_view op) {
   try {
     return nlohmann::json::parse(text);
@@ -151,10 +208,54 @@ nlohmann::json ParseMeta(const std::string& text, std::string_view op) {
   }
 }
 
+// Serializes a caller's JSON; a value that cannot be written (invalid UTF-8 in a string) is a
+// bad argument, not a storage failure.
+std::string DumpJson(std::string_view op, std::string_view field, const nlohmann::json& j) {
+  try {
+    return j.dump();
+  } catch (const nlohmann::json::exception& e) {
+    throw std::invalid_argument(Where(op, field) + " cannot be serialized: " + e.what());
+  }
+}
+
+void RequireObject(std::string_view op, std::string_view field, const nlohmann::json& j) {
+  if (!j.is_object()) {
+    throw std::invalid_argument(Where(op, field) + " must be a JSON object, got " +
+                                std::string(j.type_name()));
+  }
+}
+
+std::string FormatSeconds(double s) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.3f s", s);
+  return buf;
+}
+
+// Binds bytes as a BLOB without copying them (the caller steps before `bytes` goes away). A
+// null pointer would bind NULL, so an empty blob gets a valid one.
+void BindBlob(internal::Stmt& s, int i, std::span<const std::uint8_t> bytes) {
+  static const std::uint8_t kNone = 0;
+  int rc = sqlite3_bind_blob64(s.raw(), i, bytes.empty() ? &kNone : bytes.data(), bytes.size(),
+                               SQLITE_STATIC);
+  if (rc != SQLITE_OK) internal::ThrowSqlite(sqlite3_db_handle(s.raw()), rc, "bind");
+}
+
+std::vector<std::uint8_t> BlobColumn(internal::Stmt& s, int col) {
+  const auto* p = static_cast<const std::uint8_t*>(sqlite3_column_blob(s.raw(), col));
+  const int n = sqlite3_column_bytes(s.raw(), col);
+  if (!p || n <= 0) return {};
+  return std::vector<std::uint8_t>(p, p + n);
+}
+
 class SqliteStore final : public Store {
  public:
   SqliteStore(const std::filesystem::path& dir, const StoreOptions& options)
       : blobs_(dir / "blobs"), db_(dir / "fleet.db", options.busy_timeout_ms) {
+    // The job queue claims with UPDATE ... RETURNING (SQLite 3.35).
+    if (sqlite3_libversion_number() < 3035000) {
+      throw StorageError("open " + (dir / "fleet.db").string() + ": SQLite " +
+                         sqlite3_libversion() + " is too old; 3.35 or newer is needed");
+    }
     version_ = db_.Migrate(kMigrations, "open " + (dir / "fleet.db").string());
   }
 
@@ -589,6 +690,378 @@ class SqliteStore final : public Store {
     return out;
   }
 
+  // ---- Job queue ----
+
+  EnqueueResult EnqueueJob(const JobSpec& spec) override {
+    constexpr std::string_view op = "EnqueueJob";
+    RequireNonEmpty(op, "kind", spec.kind);
+    RequireObject(op, "payload", spec.payload);
+    if (spec.max_attempts < 1) {
+      throw std::invalid_argument(Where(op, "max_attempts") + " must be >= 1, got " +
+                                  std::to_string(spec.max_attempts));
+    }
+    RequireFinite(op, "backoff_s", spec.backoff_s);
+    if (spec.backoff_s < 0) {
+      throw std::invalid_argument(Where(op, "backoff_s") + " must be >= 0, got " +
+                                  std::to_string(spec.backoff_s));
+    }
+    RequireFinite(op, "run_after_unix_s", spec.run_after_unix_s);
+    const std::string payload = DumpJson(op, "payload", spec.payload);
+    const std::string what = std::string(op) + "(" + spec.kind +
+                             (spec.dedupe_key.empty() ? "" : ", " + spec.dedupe_key) + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    if (!spec.dedupe_key.empty()) {
+      // Inside the write transaction, so no other writer can add the key between the check
+      // and the insert (the unique index backs this up).
+      auto s = db_.Prepare("SELECT id FROM jobs WHERE dedupe_key = ?1", what);
+      s->Bind(1, spec.dedupe_key);
+      if (s->Step(what)) return {s->Int64(0), false};
+    }
+    const double now = internal::NowUnixS();
+    auto s = db_.Prepare(
+        "INSERT INTO jobs(kind, payload, priority, dedupe_key, state, max_attempts, backoff_s, "
+        "created_unix_s, updated_unix_s, run_after_unix_s) "
+        "VALUES(?1, ?2, ?3, ?4, 'queued', ?5, ?6, ?7, ?7, ?8) RETURNING id",
+        what);
+    s->Bind(1, spec.kind);
+    s->Bind(2, payload);
+    s->Bind(3, spec.priority);
+    s->Bind(4, spec.dedupe_key);
+    s->Bind(5, spec.max_attempts);
+    s->Bind(6, spec.backoff_s);
+    s->Bind(7, now);
+    s->Bind(8, spec.run_after_unix_s == 0 ? now : spec.run_after_unix_s);
+    if (!s->Step(what)) throw StorageError(what + ": insert returned no id");
+    const std::int64_t id = s->Int64(0);
+    s->Reset();
+    tx.Commit();
+    return {id, true};
+  }
+
+  std::optional<Job> ClaimJob(const ClaimRequest& r) override {
+    constexpr std::string_view op = "ClaimJob";
+    RequireNonEmpty(op, "worker", r.worker);
+    RequirePositive(op, "lease_s", r.lease_s);
+    for (std::size_t i = 0; i < r.kinds.size(); ++i) {
+      RequireNonEmpty(op, "kinds[" + std::to_string(i) + "]", r.kinds[i]);
+    }
+    const std::string what = std::string(op) + "(" + r.worker + ")";
+    // One statement per number of kinds; workers use few distinct lists, so the cache stays small.
+    std::string kinds_sql;
+    for (std::size_t i = 0; i < r.kinds.size(); ++i) {
+      kinds_sql += (i == 0 ? " AND kind IN (?" : ", ?") + std::to_string(4 + i);
+    }
+    if (!kinds_sql.empty()) kinds_sql += ")";
+    const std::string claim_sql =
+        "UPDATE jobs SET state = 'running', attempts = attempts + 1, worker = ?1, "
+        "lease_token = (SELECT last + 1 FROM job_tokens), lease_until_unix_s = ?2 + ?3, "
+        "heartbeat_unix_s = ?2, updated_unix_s = ?2 "
+        "WHERE id = (SELECT id FROM jobs WHERE "
+        "((state IN ('queued', 'failed') AND run_after_unix_s <= ?2) "
+        "OR (state = 'running' AND lease_until_unix_s < ?2))" +
+        kinds_sql + " ORDER BY priority DESC, run_after_unix_s, id LIMIT 1) RETURNING " +
+        std::string(kJobColumns);
+
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const double now = internal::NowUnixS();
+    {
+      // Jobs whose last allowed attempt was abandoned (the worker died or hung) are not rerun.
+      auto s = db_.Prepare(
+          "UPDATE jobs SET state = 'dead', updated_unix_s = ?1, "
+          "error = 'lease expired after ' || attempts || ' attempts' "
+          "WHERE state = 'running' AND lease_until_unix_s < ?1 AND attempts >= max_attempts",
+          what);
+      s->Bind(1, now);
+      s->Run(what);
+    }
+    std::optional<Job> claimed;
+    // Each pass claims one job. A row that does not parse (written by something other than
+    // this store) is buried as dead, so it cannot block the queue, and the next one is tried.
+    while (!claimed) {
+      std::int64_t bad_id = 0;
+      std::string bad_why;
+      {
+        auto s = db_.Prepare(claim_sql, what);
+        s->Bind(1, r.worker);
+        s->Bind(2, now);
+        s->Bind(3, r.lease_s);
+        for (std::size_t i = 0; i < r.kinds.size(); ++i) {
+          s->Bind(4 + static_cast<int>(i), r.kinds[i]);
+        }
+        if (!s->Step(what)) break;
+        try {
+          claimed = JobRow(*s, what);
+        } catch (const StorageError& e) {
+          bad_id = s->Int64(0);
+          bad_why = e.what();
+        }
+      }
+      db_.Exec("UPDATE job_tokens SET last = last + 1", what);
+      if (!claimed) {
+        auto s = db_.Prepare(
+            "UPDATE jobs SET state = 'dead', error = ?2, updated_unix_s = ?3 WHERE id = ?1", what);
+        s->Bind(1, bad_id);
+        s->Bind(2, "unreadable row: " + bad_why);
+        s->Bind(3, now);
+        s->Run(what);
+      }
+    }
+    tx.Commit();
+    return claimed;
+  }
+
+  bool HeartbeatJob(const JobLease& lease, double lease_s) override {
+    const std::string what = LeaseWhat("HeartbeatJob", lease);
+    RequirePositive("HeartbeatJob", "lease_s", lease_s);
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const double now = internal::NowUnixS();
+    auto s = db_.Prepare(
+        "UPDATE jobs SET lease_until_unix_s = ?4 + ?3, heartbeat_unix_s = ?4, updated_unix_s = ?4 "
+        "WHERE " +
+            std::string(kLeaseHeld),
+        what);
+    s->Bind(1, lease.job_id);
+    s->Bind(2, lease.token);
+    s->Bind(3, lease_s);
+    s->Bind(4, now);
+    s->Run(what);
+    const bool held = sqlite3_changes(db_.handle()) > 0;
+    tx.Commit();
+    return held;
+  }
+
+  void CompleteJob(const JobLease& lease, const nlohmann::json& result,
+                   const std::function<void()>& commit) override {
+    const std::string what = LeaseWhat("CompleteJob", lease);
+    const std::string result_text = DumpJson("CompleteJob", "result", result);
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    // The write lock is held from here to the commit: no claim can come between the check and
+    // the "done", however long `commit` takes.
+    if (std::string why = LeaseProblem(lease, internal::NowUnixS(), what); !why.empty()) {
+      throw LeaseLostError(what + ": lease lost: " + why + "; the result is not stored");
+    }
+    if (commit) commit();
+    auto s = db_.Prepare(
+        "UPDATE jobs SET state = 'done', result = ?2, updated_unix_s = ?3 WHERE id = ?1", what);
+    s->Bind(1, lease.job_id);
+    s->Bind(2, result_text);
+    s->Bind(3, internal::NowUnixS());
+    s->Run(what);
+    tx.Commit();
+  }
+
+  std::optional<Job> FailJob(const JobLease& lease, const std::string& error,
+                             bool permanent) override {
+    const std::string what = LeaseWhat("FailJob", lease);
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const double now = internal::NowUnixS();
+    int attempts = 0;
+    int max_attempts = 0;
+    double backoff_s = 0;
+    {
+      auto s = db_.Prepare(
+          "SELECT attempts, max_attempts, backoff_s FROM jobs WHERE " + std::string(kLeaseHeld),
+          what);
+      s->Bind(1, lease.job_id);
+      s->Bind(2, lease.token);
+      s->Bind(4, now);
+      if (!s->Step(what)) return std::nullopt;
+      attempts = static_cast<int>(s->Int64(0));
+      max_attempts = static_cast<int>(s->Int64(1));
+      backoff_s = s->Double(2);
+    }
+    const bool retry = !permanent && attempts < max_attempts;
+    // Retry n (after the n-th failed attempt) waits backoff_s * 2^(n-1); ldexp saturates to
+    // inf for huge n, which the cap absorbs.
+    const double delay_s = std::min(kMaxBackoffS, std::ldexp(backoff_s, std::max(attempts, 1) - 1));
+    auto s = db_.Prepare(
+        "UPDATE jobs SET state = ?2, error = ?3, updated_unix_s = ?4, "
+        "run_after_unix_s = CASE WHEN ?2 = 'failed' THEN ?4 + ?5 ELSE run_after_unix_s END "
+        "WHERE id = ?1 RETURNING " +
+            std::string(kJobColumns),
+        what);
+    s->Bind(1, lease.job_id);
+    s->Bind(2, retry ? "failed" : "dead");
+    s->Bind(3, error);
+    s->Bind(4, now);
+    s->Bind(5, delay_s);
+    if (!s->Step(what)) throw StorageError(what + ": job vanished");
+    Job job = JobRow(*s, what);
+    s->Reset();
+    tx.Commit();
+    return job;
+  }
+
+  bool ReleaseJob(const JobLease& lease) override {
+    const std::string what = LeaseWhat("ReleaseJob", lease);
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const double now = internal::NowUnixS();
+    // run_after is kept, so the job keeps its place among the oldest.
+    auto s = db_.Prepare(
+        "UPDATE jobs SET state = 'queued', attempts = MAX(attempts - 1, 0), "
+        "lease_until_unix_s = NULL, heartbeat_unix_s = NULL, updated_unix_s = ?4 "
+        "WHERE " +
+            std::string(kLeaseHeld),
+        what);
+    s->Bind(1, lease.job_id);
+    s->Bind(2, lease.token);
+    s->Bind(4, now);
+    s->Run(what);
+    const bool held = sqlite3_changes(db_.handle()) > 0;
+    tx.Commit();
+    return held;
+  }
+
+  bool RetryJob(std::int64_t id) override {
+    const std::string what = "RetryJob(" + std::to_string(id) + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    {
+      auto s = db_.Prepare("SELECT state FROM jobs WHERE id = ?1", what);
+      s->Bind(1, id);
+      if (!s->Step(what)) return false;
+      const std::string state = s->Text(0);
+      if (state == "queued" || state == "running") {
+        throw std::invalid_argument(what + ": job is " + state +
+                                    "; only failed, dead or done jobs can be retried");
+      }
+    }
+    auto s = db_.Prepare(
+        "UPDATE jobs SET state = 'queued', attempts = 0, error = '', result = NULL, "
+        "lease_until_unix_s = NULL, heartbeat_unix_s = NULL, run_after_unix_s = ?2, "
+        "updated_unix_s = ?2 WHERE id = ?1",
+        what);
+    s->Bind(1, id);
+    s->Bind(2, internal::NowUnixS());
+    s->Run(what);
+    tx.Commit();
+    return true;
+  }
+
+  std::optional<Job> GetJob(std::int64_t id) override {
+    const std::string what = "GetJob(" + std::to_string(id) + ")";
+    Lock lock(mu_);
+    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) + " FROM jobs WHERE id = ?1", what);
+    s->Bind(1, id);
+    if (!s->Step(what)) return std::nullopt;
+    return JobRow(*s, what);
+  }
+
+  std::vector<Job> ListJobs(const JobFilter& f) override {
+    constexpr std::string_view op = "ListJobs";
+    if (f.state) RequireOneOf(op, "state", *f.state, kJobStates);
+    RequireNonNegative(op, "limit", f.limit);
+    Lock lock(mu_);
+    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) +
+                             " FROM jobs WHERE (?1 IS NULL OR state = ?1) "
+                             "AND (?2 IS NULL OR kind = ?2) ORDER BY id LIMIT ?3",
+                         op);
+    if (f.state) s->Bind(1, *f.state);
+    if (f.kind) s->Bind(2, *f.kind);
+    s->Bind(3, f.limit == 0 ? std::int64_t{-1} : f.limit);
+    std::vector<Job> out;
+    while (s->Step(op)) out.push_back(JobRow(*s, op));
+    return out;
+  }
+
+  JobCounts CountJobs() override {
+    constexpr std::string_view op = "CountJobs";
+    Lock lock(mu_);
+    auto s = db_.Prepare("SELECT state, COUNT(*) FROM jobs GROUP BY state", op);
+    JobCounts c;
+    while (s->Step(op)) {
+      const std::string state = s->Text(0);
+      const std::int64_t n = s->Int64(1);
+      if (state == "queued") c.queued = n;
+      if (state == "running") c.running = n;
+      if (state == "done") c.done = n;
+      if (state == "failed") c.failed = n;
+      if (state == "dead") c.dead = n;
+    }
+    return c;
+  }
+
+  // ---- Stage outputs ----
+
+  void PutStageOutput(const StageOutput& o) override {
+    constexpr std::string_view op = "PutStageOutput";
+    RequireNonEmpty(op, "episode_id", o.episode_id);
+    RequireNonEmpty(op, "stage", o.stage);
+    RequireVersion(op, o.version);
+    RequireObject(op, "params", o.params);
+    RequireObject(op, "summary", o.summary);
+    RequireFinite(op, "created_unix_s", o.created_unix_s);
+    RequireNonNegative(op, "job_id", o.job_id);
+    const std::string params = DumpJson(op, "params", o.params);
+    const std::string summary = DumpJson(op, "summary", o.summary);
+    const std::string what = std::string(op) + "(" + o.episode_id + ", " + o.stage + ", v" +
+                             std::to_string(o.version) + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const std::int64_t pk = RequireEpisode(o.episode_id, what);
+    auto s = db_.Prepare(
+        "INSERT INTO stage_outputs(episode, stage, version, params, summary, data, "
+        "created_unix_s, job_id) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8) "
+        "ON CONFLICT(episode, stage, version) DO UPDATE SET params = excluded.params, "
+        "summary = excluded.summary, data = excluded.data, "
+        "created_unix_s = excluded.created_unix_s, job_id = excluded.job_id",
+        what);
+    s->Bind(1, pk);
+    s->Bind(2, o.stage);
+    s->Bind(3, o.version);
+    s->Bind(4, params);
+    s->Bind(5, summary);
+    BindBlob(*s, 6, o.data);
+    s->Bind(7, o.created_unix_s == 0 ? internal::NowUnixS() : o.created_unix_s);
+    s->Bind(8, o.job_id);
+    s->Run(what);
+    tx.Commit();
+  }
+
+  std::optional<StageOutput> GetStageOutput(const std::string& episode_id, const std::string& stage,
+                                            std::optional<int> version) override {
+    constexpr std::string_view op = "GetStageOutput";
+    if (version) RequireVersion(op, *version);
+    const std::string what = std::string(op) + "(" + episode_id + ", " + stage + ")";
+    Lock lock(mu_);
+    auto pk = EpisodePk(episode_id);
+    if (!pk) return std::nullopt;
+    // ?3 NULL: the highest version.
+    auto s = db_.Prepare(
+        "SELECT stage, version, params, summary, created_unix_s, job_id, data "
+        "FROM stage_outputs WHERE episode = ?1 AND stage = ?2 AND (?3 IS NULL OR version = ?3) "
+        "ORDER BY version DESC LIMIT 1",
+        what);
+    s->Bind(1, *pk);
+    s->Bind(2, stage);
+    if (version) s->Bind(3, *version);
+    if (!s->Step(what)) return std::nullopt;
+    StageOutput out = StageOutputRow(*s, episode_id, what);
+    out.data = BlobColumn(*s, 6);
+    return out;
+  }
+
+  std::vector<StageOutput> ListStageOutputs(const std::string& episode_id) override {
+    const std::string what = "ListStageOutputs(" + episode_id + ")";
+    Lock lock(mu_);
+    std::vector<StageOutput> out;
+    auto pk = EpisodePk(episode_id);
+    if (!pk) return out;
+    auto s = db_.Prepare(
+        "SELECT stage, version, params, summary, created_unix_s, job_id "
+        "FROM stage_outputs WHERE episode = ?1 ORDER BY stage, version",
+        what);
+    s->Bind(1, *pk);
+    while (s->Step(what)) out.push_back(StageOutputRow(*s, episode_id, what));
+    return out;
+  }
+
  private:
   using Lock = std::lock_guard<std::recursive_mutex>;
 
@@ -614,6 +1087,99 @@ class SqliteStore final : public Store {
     e.distance_m = s.Double(9);
     e.meta = ParseMeta(s.Text(10), "episode meta");
     return e;
+  }
+
+  // The columns JobRow reads, in its order.
+  static constexpr std::string_view kJobColumns =
+      "id, kind, payload, priority, dedupe_key, state, attempts, max_attempts, backoff_s, "
+      "created_unix_s, updated_unix_s, run_after_unix_s, worker, lease_token, "
+      "lease_until_unix_s, heartbeat_unix_s, error, result";
+
+  // The lease (?1 job id, ?2 token) is held at time ?4.
+  static constexpr std::string_view kLeaseHeld =
+      "id = ?1 AND state = 'running' AND lease_token = ?2 AND lease_until_unix_s >= ?4";
+
+  static Job JobRow(internal::Stmt& s, std::string_view what) {
+    Job j;
+    j.id = s.Int64(0);
+    const std::string where = std::string(what) + ": job " + std::to_string(j.id);
+    j.kind = s.Text(1);
+    j.payload = ParseJson(s.Text(2), where, "payload");
+    j.priority = static_cast<int>(s.Int64(3));
+    j.dedupe_key = s.Text(4);
+    j.state = s.Text(5);
+    j.attempts = static_cast<int>(s.Int64(6));
+    j.max_attempts = static_cast<int>(s.Int64(7));
+    j.backoff_s = s.Double(8);
+    j.created_unix_s = s.Double(9);
+    j.updated_unix_s = s.Double(10);
+    j.run_after_unix_s = s.Double(11);
+    j.worker = s.Text(12);
+    j.lease_token = s.Int64(13);
+    j.lease_until_unix_s = s.Double(14);
+    j.heartbeat_unix_s = s.Double(15);
+    j.error = s.Text(16);
+    if (!s.IsNull(17)) j.result = ParseJson(s.Text(17), where, "result");
+    return j;
+  }
+
+  static StageOutput StageOutputRow(internal::Stmt& s, const std::string& episode_id,
+                                    std::string_view what) {
+    StageOutput o;
+    o.episode_id = episode_id;
+    o.stage = s.Text(0);
+    o.version = static_cast<int>(s.Int64(1));
+    o.params = ParseJson(s.Text(2), what, "params");
+    o.summary = ParseJson(s.Text(3), what, "summary");
+    o.created_unix_s = s.Double(4);
+    o.job_id = s.Int64(5);
+    return o;
+  }
+
+  static nlohmann::json ParseJson(const std::string& text, std::string_view where,
+                                  std::string_view field) {
+    try {
+      return nlohmann::json::parse(text);
+    } catch (const nlohmann::json::exception& e) {
+      throw StorageError(std::string(where) + ": stored " + std::string(field) +
+                         " is not JSON: " + e.what());
+    }
+  }
+
+  static void RequirePositive(std::string_view op, std::string_view field, double v) {
+    if (!(std::isfinite(v) && v > 0)) {
+      throw std::invalid_argument(Where(op, field) + " must be finite and > 0, got " +
+                                  std::to_string(v));
+    }
+  }
+
+  static void RequireVersion(std::string_view op, int version) {
+    if (version < 1) {
+      throw std::invalid_argument(Where(op, "version") + " must be >= 1, got " +
+                                  std::to_string(version));
+    }
+  }
+
+  static std::string LeaseWhat(std::string_view op, const JobLease& lease) {
+    return std::string(op) + "(job " + std::to_string(lease.job_id) + ", token " +
+           std::to_string(lease.token) + ")";
+  }
+
+  // Why `lease` is not held at `now`, or "" when it is. Caller holds the write transaction.
+  std::string LeaseProblem(const JobLease& lease, double now, const std::string& what) {
+    auto s =
+        db_.Prepare("SELECT state, lease_token, lease_until_unix_s FROM jobs WHERE id = ?1", what);
+    s->Bind(1, lease.job_id);
+    if (!s->Step(what)) return "no such job";
+    const std::string state = s->Text(0);
+    const std::int64_t token = s->Int64(1);
+    const double until = s->Double(2);
+    if (token != lease.token) {
+      return "claimed by another worker (token " + std::to_string(token) + ")";
+    }
+    if (state != "running") return "job is " + state;
+    if (!(until >= now)) return "expired " + FormatSeconds(now - until) + " ago";
+    return "";
   }
 
   bool RobotExists(const std::string& id) {

@@ -38,4 +38,11 @@ class SchemaTooNewError : public StorageError {
   using StorageError::StorageError;
 };
 
+// A job's lease was lost (it expired, or another worker claimed the job since): the holder's
+// result is refused. Carries nothing to retry; the job runs again under its new claim.
+class LeaseLostError : public StorageError {
+ public:
+  using StorageError::StorageError;
+};
+
 }  // namespace erz::storage

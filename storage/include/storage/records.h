@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <vector>
 
 namespace erz::storage {
 
@@ -119,13 +120,100 @@ struct Frame {
   std::int32_t height = 0;
 };
 
-// A record of pipeline work per episode (stage "filter", "smooth", ...). The real job queue
-// (leases, retries) comes later; this keeps what was asked for and where it stands.
+// Where each pipeline stage of an episode stands (stage "filter", "smooth", "labels"), for
+// display: the worker updates it in the same transaction as the job it runs. The work itself is
+// scheduled through the job queue below.
 struct PipelineWork {
   std::string episode_id;
   std::string stage;          // non-empty
   std::string state;          // "queued", "underway", "completed", "failed", "canceled"
   double created_unix_s = 0;  // finite
+};
+
+// ---- The job queue ----
+//
+// A job is one unit of background work (a pipeline stage for one episode, a training run, ...).
+// States: "queued" (waiting to be claimed), "running" (claimed by a worker holding a lease),
+// "done", "failed" (the last attempt failed; it is claimed again once run_after passes),
+// "dead" (attempts exhausted, or failed permanently: the dead-letter state; only RetryJob
+// brings it back).
+
+// What EnqueueJob is given.
+struct JobSpec {
+  std::string kind;                                   // non-empty, e.g. "filter"
+  nlohmann::json payload = nlohmann::json::object();  // kind-specific, e.g. {"episode": "ride_1"}
+  int priority = 0;          // higher is claimed first
+  std::string dedupe_key;    // optional; at most one job per non-empty key, whatever its state
+  int max_attempts = 3;      // >= 1; after this many failed or abandoned attempts: "dead"
+  double backoff_s = 5.0;    // >= 0; retry n waits backoff_s * 2^(n-1), at most 600 s
+  double run_after_unix_s = 0;  // not claimed before this time (0: now)
+};
+
+struct Job {
+  std::int64_t id = 0;
+  std::string kind;
+  nlohmann::json payload = nlohmann::json::object();
+  int priority = 0;
+  std::string dedupe_key;
+  std::string state;  // "queued", "running", "done", "failed", "dead"
+  int attempts = 0;   // claims so far (a released claim does not count)
+  int max_attempts = 3;
+  double backoff_s = 5.0;
+  double created_unix_s = 0;
+  double updated_unix_s = 0;
+  double run_after_unix_s = 0;
+  // The current or last lease.
+  std::string worker;             // who holds (or last held) it; empty when never claimed
+  std::int64_t lease_token = 0;   // fencing token: strictly increases with every claim
+  double lease_until_unix_s = kUnknownTime;
+  double heartbeat_unix_s = kUnknownTime;
+  std::string error;              // the last failure's message ("" when none)
+  nlohmann::json result;          // what CompleteJob stored (null until done)
+};
+
+struct EnqueueResult {
+  std::int64_t id = 0;
+  bool created = false;  // false: a job with the same dedupe_key existed; it is left unchanged
+};
+
+// What a claiming worker holds: the job and the fencing token of its claim.
+struct JobLease {
+  std::int64_t job_id = 0;
+  std::int64_t token = 0;
+};
+
+struct ClaimRequest {
+  std::string worker;               // non-empty, e.g. "host:pid:thread"
+  std::vector<std::string> kinds;   // claim only these kinds (empty: any kind)
+  double lease_s = 30;              // > 0; the lease ends this long after the claim/heartbeat
+};
+
+struct JobFilter {
+  std::optional<std::string> state;
+  std::optional<std::string> kind;
+  std::int64_t limit = 0;  // 0: no limit
+};
+
+// Jobs per state (all kinds).
+struct JobCounts {
+  std::int64_t queued = 0, running = 0, done = 0, failed = 0, dead = 0;
+};
+
+// ---- Stage outputs ----
+//
+// What a pipeline stage made for one episode, kept per (episode, stage, version): a rerun with
+// the same version replaces its own row; a new parameter version is stored beside the old one,
+// so results stay comparable. `data` is stage-defined bytes (the pipeline stores a columnar
+// table, pipeline/table.h).
+struct StageOutput {
+  std::string episode_id;
+  std::string stage;    // non-empty: "filter", "smooth", "labels", ...
+  int version = 1;      // >= 1: the stage's parameter version
+  nlohmann::json params = nlohmann::json::object();   // the parameters the stage ran with
+  nlohmann::json summary = nlohmann::json::object();  // counts and figures, shown by fleetctl
+  std::vector<std::uint8_t> data;
+  double created_unix_s = 0;  // 0: now
+  std::int64_t job_id = 0;    // the job that made it (0: none)
 };
 
 }  // namespace erz::storage

@@ -93,7 +93,8 @@ class Store {
   // Applies `update`; returns false (changing nothing) when there is no such episode.
   // Throws std::invalid_argument on an unknown status or a negative count.
   virtual bool UpdateEpisode(const std::string& id, const EpisodeUpdate& update) = 0;
-  // Deletes the episode with its chunks, samples, frames and pipeline work (their blobs stay).
+  // Deletes the episode with its chunks, samples, frames, pipeline work and stage outputs (their
+  // blobs stay).
   // Returns false when there was no such episode.
   virtual bool DeleteEpisode(const std::string& id) = 0;
 
@@ -139,6 +140,75 @@ class Store {
   // episode id, then stage; only rows in `state` when it is given.
   virtual std::vector<PipelineWork> ListPipelineWork(
       const std::string& episode_id = "", const std::optional<std::string>& state = {}) = 0;
+
+  // ---- Job queue (records.h) ----
+  //
+  // Claims are atomic across threads and processes: ClaimJob takes the database's write lock
+  // (BEGIN IMMEDIATE) and marks the job with one UPDATE ... RETURNING, so no job is held by two
+  // workers at once. A lease lasts lease_s from the claim or the last heartbeat; a running job
+  // whose lease has passed is claimed again by the next ClaimJob (a crashed worker's job is
+  // rerun), or goes "dead" when it has used max_attempts. Fencing: every claim gets a new,
+  // larger token, and HeartbeatJob, CompleteJob, FailJob and ReleaseJob act only while the job
+  // is "running" under that token with its lease not yet passed; otherwise the lease is lost:
+  // they change nothing (Complete throws LeaseLostError, so a worker that lost its lease cannot
+  // commit its result).
+
+  // Adds a job. With a non-empty dedupe_key already used by any job, adds nothing and returns
+  // that job's id (created = false). Throws std::invalid_argument on an empty kind, a payload
+  // that is not an object, max_attempts < 1, a negative or non-finite backoff_s.
+  virtual EnqueueResult EnqueueJob(const JobSpec& spec) = 0;
+  // Claims the highest-priority claimable job (queued, or failed with run_after passed, or
+  // running with its lease passed), oldest first among equals; nullopt when there is none.
+  // The returned Job is in state "running" with attempts counted and lease_token set.
+  // Running jobs whose lease passed on their last allowed attempt go "dead" first (error "lease
+  // expired after N attempts"); a job row this store cannot read (its payload is not JSON) is
+  // made "dead" rather than handed out, so it cannot block the queue. Throws
+  // std::invalid_argument on an empty worker or kind, or a lease_s that is not finite and > 0.
+  virtual std::optional<Job> ClaimJob(const ClaimRequest& request) = 0;
+  // Extends the lease to now + lease_s. False when the lease is lost (see above). Throws
+  // std::invalid_argument when lease_s is not finite and > 0.
+  virtual bool HeartbeatJob(const JobLease& lease, double lease_s) = 0;
+  // Marks the job done with `result`, after running `commit` (may be empty) in the same
+  // transaction: the stage's outputs and the follow-up jobs it enqueues land together with the
+  // "done", or not at all. Throws LeaseLostError (changing nothing, `commit` not run) when the
+  // lease is lost; rethrows what `commit` throws, after rolling everything back.
+  virtual void CompleteJob(const JobLease& lease, const nlohmann::json& result,
+                           const std::function<void()>& commit = {}) = 0;
+  // Records a failed attempt: "failed" with run_after = now + backoff when attempts remain and
+  // `permanent` is false, otherwise "dead". Returns the job as it is now, or nullopt (changing
+  // nothing) when the lease is lost.
+  virtual std::optional<Job> FailJob(const JobLease& lease, const std::string& error,
+                                     bool permanent = false) = 0;
+  // Gives the job back unfinished (a worker shutting down): "queued" again, this claim not
+  // counted as an attempt. False when the lease is lost.
+  virtual bool ReleaseJob(const JobLease& lease) = 0;
+  // An operator's retry: a "failed", "dead" or "done" job goes back to "queued" with attempts
+  // 0, no error and no result, claimable now. Returns false when there is no such job; throws
+  // std::invalid_argument when it is "queued" or "running".
+  virtual bool RetryJob(std::int64_t id) = 0;
+  // The job, or nullopt when there is none. GetJob and ListJobs throw StorageError on a row
+  // whose payload or result is not JSON.
+  virtual std::optional<Job> GetJob(std::int64_t id) = 0;
+  // Jobs matching `filter`, by id ascending. Throws std::invalid_argument on an unknown state or
+  // a negative limit.
+  virtual std::vector<Job> ListJobs(const JobFilter& filter = {}) = 0;
+  virtual JobCounts CountJobs() = 0;
+
+  // ---- Stage outputs (records.h) ----
+
+  // Stores the output, replacing the row of the same (episode, stage, version). Throws
+  // NotFoundError when the episode does not exist, std::invalid_argument on an empty stage,
+  // version < 1, params/summary not objects.
+  virtual void PutStageOutput(const StageOutput& output) = 0;
+  // The output of (episode, stage) at `version`, or at the highest version stored when version
+  // is empty; nullopt when there is none (or no such episode). Throws std::invalid_argument on
+  // a version < 1.
+  virtual std::optional<StageOutput> GetStageOutput(const std::string& episode_id,
+                                                    const std::string& stage,
+                                                    std::optional<int> version = {}) = 0;
+  // Every output of the episode without its data bytes (data left empty), by stage then
+  // version; empty when the episode has none or does not exist.
+  virtual std::vector<StageOutput> ListStageOutputs(const std::string& episode_id) = 0;
 
  protected:
   Store() = default;
