@@ -1,6 +1,8 @@
 add_subdirectory(common)
 add_subdirectory(erz-sim)
+add_subdirectory(pipeline)
 add_subdirectory(frodobots)
 add_subdirectory(fleetctl)
 add_subdirectory(edge-agent)
 add_subdirectory(ingest)
+add_subdirectory(worker)

@@ -2,11 +2,12 @@
 file(GLOB INTEGRATION_TESTS CONFIGURE_DEPENDS *_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
-  target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_ingest GTest::gtest_main)
+  target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_ingest erz_pipeline
+                        GTest::gtest_main)
   target_compile_definitions(integration_tests PRIVATE
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-  add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest)
+  add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker)
   erz_warnings(integration_tests)
   gtest_discover_tests(integration_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 endif()

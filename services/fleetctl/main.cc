@@ -2,9 +2,14 @@
 //
 //   fleetctl --data DIR import frodobots RIDE_DIR... [--json] [--ground-truth DIR] [--replace]
 //   fleetctl --data DIR episodes list [--json]
-//   fleetctl --data DIR episodes show ID [--json]
+//   fleetctl --data DIR episodes show ID [--json]      (with the status of its pipeline stages)
 //   fleetctl --data DIR export ID OUT_DIR
+//   fleetctl --data DIR jobs list|show|retry|wait|enqueue ...        (jobs.cc)
+//   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
+//   fleetctl --data DIR quality [ID...] [--json] [--plot DIR]        (pipeline_commands.cc)
 //
+// An import schedules the pipeline (filter -> smooth -> labels) of every episode it imported;
+// a worker (`worker --data DIR`) runs it.
 // A RIDE_DIR may also be a folder of ride folders (ride_*) or of output_rides_* folders (as
 // erz-sim generate writes them). Progress goes to stderr, results to stdout. Exit status: 0 ok,
 // 1 an error (a ride that could not be imported, an unknown episode, a failed write), 2 a bad
@@ -18,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "commands.h"
 #include "common/config.h"
 #include "common/log.h"
 #include "frodobots/importer.h"
@@ -25,10 +31,7 @@
 #include "storage/eval_truth.h"
 #include "storage/store.h"
 
-namespace {
-
-namespace fs = std::filesystem;
-using erz::storage::Episode;
+namespace erz::fleetctl {
 
 std::string IsoTime(double unix_s) {
   if (!std::isfinite(unix_s)) return "";
@@ -42,6 +45,14 @@ std::string IsoTime(double unix_s) {
                 static_cast<int>(std::floor((unix_s - std::floor(unix_s)) * 1000)));
   return std::string(buf) + ms;
 }
+
+}  // namespace erz::fleetctl
+
+namespace {
+
+namespace fs = std::filesystem;
+using erz::fleetctl::IsoTime;
+using erz::storage::Episode;
 
 nlohmann::json EpisodeJson(const Episode& e, bool with_meta) {
   nlohmann::json j = {
@@ -120,8 +131,16 @@ int Import(const fs::path& data, const std::vector<std::string>& args, bool json
               << p.stage << " (" << p.rows_read << " rows read)" << std::endl;
   };
   const auto s = erz::frodobots::ImportRides(*store, store->blobs(), truth.get(), rides, options);
+  // The worker picks these up (`worker --data DIR`).
+  const std::vector<std::string> scheduled = erz::fleetctl::SchedulePipeline(*store, s.imported);
+  if (!scheduled.empty()) {
+    std::cerr << "[import] pipeline scheduled for " << scheduled.size() << " episode(s)"
+              << std::endl;
+  }
   if (json) {
-    std::cout << s.ToJson().dump() << std::endl;
+    nlohmann::json j = s.ToJson();
+    j["scheduled"] = scheduled;
+    std::cout << j.dump() << std::endl;
   } else {
     std::cout << "imported " << s.imported.size() << " ride(s), skipped " << s.skipped.size()
               << " already present, " << s.report.errors.size() << " failed\n";
@@ -172,15 +191,24 @@ int EpisodesShow(const fs::path& data, const std::string& id, bool json) {
     std::cerr << "fleetctl episodes show: no episode '" << id << "'\n";
     return 1;
   }
-  const nlohmann::json j = EpisodeJson(*e, true);
+  nlohmann::json j = EpisodeJson(*e, true);
+  j["stages"] = erz::fleetctl::StagesJson(*store, id);
   if (json) {
     std::cout << j.dump() << std::endl;
   } else {
     for (const auto& [k, v] : j.items()) {
-      if (k != "meta")
+      if (k != "meta" && k != "stages")
         std::cout << k << ": " << (v.is_string() ? v.get<std::string>() : v.dump()) << "\n";
     }
     std::cout << "meta: " << j["meta"].dump(2) << "\n";
+    std::cout << "stages:\n";
+    for (const auto& st : j["stages"]) {
+      const std::string state = st["state"].is_string() ? st["state"].get<std::string>() : "-";
+      const std::string version =
+          st["version"].is_number() ? "v" + std::to_string(st["version"].get<int>()) : "-";
+      std::printf("  %-8s %-10s %-4s %s\n", st["stage"].get<std::string>().c_str(), state.c_str(),
+                  version.c_str(), st["summary"].is_null() ? "" : st["summary"].dump().c_str());
+    }
   }
   return 0;
 }
@@ -240,6 +268,9 @@ int main(int argc, char** argv) {
   exp->add_option("ID", export_id, "episode id")->required();
   exp->add_option("DIR", export_dir, "output folder (the ride goes to DIR/ID)")->required();
 
+  const erz::fleetctl::Runner jobs = erz::fleetctl::AddJobsCommands(app);
+  const erz::fleetctl::Runner pipeline = erz::fleetctl::AddPipelineCommands(app);
+
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
   } catch (const erz::config::ConfigError& e) {
@@ -253,6 +284,8 @@ int main(int argc, char** argv) {
     if (*list) return EpisodesList(data, list_json);
     if (*show) return EpisodesShow(data, show_id, show_json);
     if (*exp) return Export(data, export_id, export_dir);
+    if (const auto rc = jobs(data)) return *rc;
+    if (const auto rc = pipeline(data)) return *rc;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

@@ -2,7 +2,7 @@
 file(GLOB INGEST_SOURCES CONFIGURE_DEPENDS src/*.cc)
 add_library(erz_ingest STATIC ${INGEST_SOURCES})
 target_include_directories(erz_ingest PUBLIC include)
-target_link_libraries(erz_ingest PUBLIC erz_common erz_storage erz_edge nlohmann_json::nlohmann_json)
+target_link_libraries(erz_ingest PUBLIC erz_common erz_storage erz_edge erz_pipeline nlohmann_json::nlohmann_json)
 erz_warnings(erz_ingest)
 
 add_executable(ingest main.cc)

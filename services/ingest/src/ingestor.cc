@@ -13,6 +13,7 @@
 #include <set>
 
 #include "common/geodesy.h"
+#include "pipeline/stages.h"
 
 namespace erz::ingest {
 namespace {
@@ -294,10 +295,7 @@ void Ingestor::CompleteEpisode(const storage::Episode& e, std::int64_t n_chunks)
                               .n_frames = n_frames,
                               .distance_m = DistanceOverValidFixesM(gps),
                               .meta = meta});
-  store_.RecordPipelineWork({.episode_id = e.id,
-                             .stage = options_.first_stage,
-                             .state = "queued",
-                             .created_unix_s = NowUnixS()});
+  pipeline::ScheduleEpisode(store_, e.id);
 }
 
 const ImuExtents* Ingestor::StoredExtents(const std::string& episode_id, std::int64_t seq,

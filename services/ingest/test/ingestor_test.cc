@@ -83,6 +83,14 @@ class IngestorTest : public ::testing::Test {
     ASSERT_EQ(work.size(), 1u);
     EXPECT_EQ(work[0].stage, "filter");
     EXPECT_EQ(work[0].state, "queued");
+    // The first pipeline job is in the queue, once.
+    int filter_jobs = 0;
+    for (const auto& job : store_->ListJobs({.kind = "filter"})) {
+      if (job.payload.value("episode", "") != id) continue;
+      ++filter_jobs;
+      EXPECT_EQ(job.state, "queued");
+    }
+    EXPECT_EQ(filter_jobs, 1);
   }
 
   TempDir dir_;

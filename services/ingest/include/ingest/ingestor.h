@@ -19,8 +19,9 @@
 //      (decode.h), frames stored as JPEG blobs; chunk 0's meta and the last chunk's summary go
 //      into the episode's meta. When the last chunk and every seq before it are stored, the
 //      episode becomes "complete" with duration_s, n_samples (control + telemetry rows),
-//      n_frames and distance_m (geodesic, over valid GPS fixes), and pipeline work
-//      ("filter", "queued") is recorded in the same transaction.  -> accepted
+//      n_frames and distance_m (geodesic, over valid GPS fixes), and its first pipeline job
+//      (pipeline::ScheduleEpisode: "filter", with pipeline work "queued") is enqueued in the
+//      same transaction.  -> accepted
 // The commit is then forced to stable storage before Handle returns, so an ack may follow.
 // A failure of the store itself (disk full, database locked) is not the chunk's fault: Handle
 // returns kFailed and nothing should be acked, so the agent sends the chunk again later.
@@ -51,8 +52,6 @@ struct IngestOptions {
   std::size_t max_payload_bytes = std::size_t{1} << 20;  // the DDS chunk limit
   // Force each accepted chunk's commit to disk (fdatasync of the SQLite WAL) before the ack.
   bool sync = true;
-  // Pipeline stage queued for a completed episode.
-  std::string first_stage = "filter";
 };
 
 // One chunk as it came off the wire (EpisodeChunk without the DDS types).

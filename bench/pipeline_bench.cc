@@ -1,0 +1,95 @@
+// Pipeline smoother speed: grid samples per second of SmoothSegment (forward EKF + RTS pass) and
+// of ForwardFilter alone, on a synthetic 10-minute segment (6000 samples at 10 Hz, wheel speeds
+// at every sample, GPS and compass at 1 Hz). One thread.
+#include <benchmark/benchmark.h>
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <random>
+
+#include "common/random.h"
+#include "common/se2.h"
+#include "pipeline/smoother.h"
+
+namespace {
+
+using erz::pipeline::FilteredSegment;
+
+// A rover driven by smooth random commands (with a 0.6 s delay and a 0.9 gain the filter does
+// not know), its wheel speeds, a biased noisy GPS and a biased noisy compass.
+FilteredSegment MakeSegment(std::size_t samples, std::uint64_t seed) {
+  using erz::rnd::Gauss;
+  using erz::rnd::Uniform;
+  constexpr double kDt = 0.1, kT0 = 1.7e9, kPi = std::numbers::pi;
+  std::mt19937_64 rng(erz::rnd::MixSeed(seed, 0, 0));
+  FilteredSegment s;
+  erz::Pose2 pose{0, 0, Uniform(rng, -kPi, kPi)};
+  double lin = 0, ang = 0, target_lin = 0, target_ang = 0, until = 0, v = 0, w = 0;
+  const double compass_bias = 0.2, lag = 1 - std::exp(-kDt / 0.15);
+  const std::size_t delay = 6;
+  for (std::size_t k = 0; k < samples; ++k) {
+    const double t = kDt * static_cast<double>(k);
+    if (t >= until) {
+      target_lin = Uniform(rng, 0.3, 1.0);
+      target_ang = Uniform(rng, -0.7, 0.7);
+      until = t + Uniform(rng, 2, 6);
+    }
+    lin += std::clamp(target_lin - lin, -0.06, 0.06);
+    ang += std::clamp(target_ang - ang, -0.1, 0.1);
+    s.t_unix_s.push_back(kT0 + t);
+    s.linear.push_back(lin);
+    s.angular.push_back(ang);
+    s.wheel_v_mps.push_back(v + Gauss(rng, 0.01));
+    s.wheel_w_rps.push_back(w * 1.2 + Gauss(rng, 0.02));  // slip: wheels over-report turning
+    if (k % 10 == 0) {
+      s.gps.push_back(
+          {kT0 + t + 0.03, pose.x_m + 2 + Gauss(rng, 1.2), pose.y_m - 1 + Gauss(rng, 1.2)});
+    }
+    if (k % 10 == 4) {
+      s.heading.push_back(
+          {kT0 + t, erz::WrapAngle(pose.theta_rad + compass_bias + Gauss(rng, 0.05))});
+    }
+    const std::size_t j = k >= delay ? k - delay : 0;
+    const double cmd_lin = k >= delay ? s.linear[j] : 0.0,
+                 cmd_ang = k >= delay ? s.angular[j] : 0.0;
+    v += lag * (0.9 * 0.9 * cmd_lin - v);
+    w += lag * (0.9 * 1.6 * cmd_ang - w);
+    pose = erz::IntegrateUnicycle(pose, v, w, kDt);
+  }
+  return s;
+}
+
+const FilteredSegment& TenMinuteSegment() {
+  static const FilteredSegment segment = MakeSegment(6000, 1);
+  return segment;
+}
+
+void BM_SmoothSegment(benchmark::State& state) {
+  const FilteredSegment& segment = TenMinuteSegment();
+  for (auto _ : state) {
+    erz::pipeline::Track track = erz::pipeline::SmoothSegment(segment);
+    benchmark::DoNotOptimize(track.samples.data());
+  }
+  state.counters["samples_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations() * segment.t_unix_s.size()),
+                         benchmark::Counter::kIsRate);
+}
+
+void BM_ForwardFilter(benchmark::State& state) {
+  const FilteredSegment& segment = TenMinuteSegment();
+  for (auto _ : state) {
+    erz::pipeline::Track track = erz::pipeline::ForwardFilter(segment);
+    benchmark::DoNotOptimize(track.samples.data());
+  }
+  state.counters["samples_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations() * segment.t_unix_s.size()),
+                         benchmark::Counter::kIsRate);
+}
+
+}  // namespace
+
+BENCHMARK(BM_SmoothSegment)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ForwardFilter)->Unit(benchmark::kMillisecond);
+
+BENCHMARK_MAIN();

@@ -1,0 +1,43 @@
+// fleetctl's command groups, one file each: jobs.cc (the job queue), pipeline_commands.cc
+// (stage status, tracks, quality). main.cc wires them into the command line.
+//
+// Each group adds its subcommands to the app and returns a runner that, after parsing, runs the
+// subcommand that was given (returning its exit status: 0 ok, 1 an error) or returns nullopt
+// when none of the group's subcommands was given. Results go to stdout, progress and errors to
+// stderr.
+#pragma once
+
+#include <CLI/CLI.hpp>
+#include <filesystem>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+
+#include "storage/store.h"
+
+namespace erz::fleetctl {
+
+using Runner = std::function<std::optional<int>(const std::filesystem::path& data)>;
+
+// jobs list | show | retry | wait | enqueue
+Runner AddJobsCommands(CLI::App& app);
+// track, quality
+Runner AddPipelineCommands(CLI::App& app);
+
+// "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
+std::string IsoTime(double unix_s);
+
+// The episode's pipeline stages as `episodes show` prints them: for each stage (filter, smooth,
+// labels, then any other stored), {"stage", "state" (pipeline work, or null), "version" (of the
+// output at the current version, else the newest; null when none), "summary", "created_at",
+// "job"}.
+nlohmann::json StagesJson(storage::Store& store, const std::string& episode_id);
+
+// Schedules the pipeline of freshly imported episodes (pipeline::ScheduleEpisode); an episode
+// whose first job exists already and has finished (a re-import) has it run again. Returns the ids
+// whose first stage is now queued.
+std::vector<std::string> SchedulePipeline(storage::Store& store,
+                                          const std::vector<std::string>& episode_ids);
+
+}  // namespace erz::fleetctl

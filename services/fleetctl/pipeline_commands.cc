@@ -1,0 +1,336 @@
+// fleetctl's pipeline commands: stage status (for `episodes show`), scheduling after an import,
+// `track` (a stage's track as CSV or JSON) and `quality` (against simulator ground truth).
+//
+//   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
+//   fleetctl --data DIR quality [ID...] [--json] [--plot DIR] [--no-plot]
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+#include <map>
+#include <memory>
+#include <set>
+
+#include "commands.h"
+#include "pipeline/quality.h"
+#include "pipeline/stages.h"
+#include "storage/eval_truth.h"
+
+namespace erz::fleetctl {
+namespace {
+
+namespace fs = std::filesystem;
+
+double NowUnixS() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+// ---- track ----
+
+// The column order of `track`: time and position first (what a map or a spreadsheet wants),
+// then the table's own columns in their stored order.
+std::vector<std::string> ColumnOrder(const pipeline::Table& table,
+                                     const std::vector<std::string>& first) {
+  std::vector<std::string> order;
+  for (const std::string& c : first) {
+    if (table.Has(c)) order.push_back(c);
+  }
+  for (const std::string& c : table.columns()) {
+    if (std::find(order.begin(), order.end(), c) == order.end()) order.push_back(c);
+  }
+  return order;
+}
+
+std::string FormatValue(const std::string& column, double v) {
+  if (!std::isfinite(v)) return "";
+  char buf[48];
+  if (column == "t") {
+    std::snprintf(buf, sizeof buf, "%.3f", v);
+  } else if (column == "lat" || column == "lon") {
+    std::snprintf(buf, sizeof buf, "%.8f", v);
+  } else if (v == std::floor(v) && std::abs(v) < 1e15) {
+    std::snprintf(buf, sizeof buf, "%.0f", v);
+  } else {
+    std::snprintf(buf, sizeof buf, "%.7g", v);
+  }
+  return buf;
+}
+
+int Track(const fs::path& data, const std::string& id, const std::string& stage,
+          const std::string& format) {
+  auto store = storage::OpenStore(data);
+  if (!store->GetEpisode(id)) {
+    std::cerr << "fleetctl track: no episode '" << id << "'\n";
+    return 1;
+  }
+  const std::optional<pipeline::Tables> tables = pipeline::LoadTables(*store, id, stage);
+  if (!tables) {
+    std::cerr << "fleetctl track: episode '" << id << "' has no '" << stage
+              << "' output at version " << pipeline::StageVersion(stage)
+              << " (has a worker run its pipeline? see 'fleetctl jobs list')\n";
+    return 1;
+  }
+  // smooth: the 10 Hz smoothed track; filter: the 10 Hz resampled commands and wheel speeds.
+  const std::string name = stage == "smooth" ? "track" : "samples";
+  const auto it = tables->find(name);
+  if (it == tables->end()) {
+    std::cerr << "fleetctl track: the '" << stage << "' output of '" << id << "' has no table '"
+              << name << "'\n";
+    return 1;
+  }
+  const pipeline::Table& table = it->second;
+  const std::vector<std::string> columns =
+      ColumnOrder(table, {"t", "lat", "lon", "heading_cw_deg"});
+  std::vector<const std::vector<double>*> values;
+  for (const std::string& c : columns) values.push_back(&table.Col(c));
+  const std::size_t rows = table.rows();
+  if (format == "json") {
+    nlohmann::json samples = nlohmann::json::array();
+    for (std::size_t r = 0; r < rows; ++r) {
+      nlohmann::json row = nlohmann::json::object();
+      for (std::size_t c = 0; c < columns.size(); ++c) {
+        const double v = (*values[c])[r];
+        row[columns[c]] = std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+      }
+      samples.push_back(std::move(row));
+    }
+    const auto out = store->GetStageOutput(id, stage, pipeline::StageVersion(stage));
+    std::cout << nlohmann::json{{"episode", id},
+                                {"stage", stage},
+                                {"version", pipeline::StageVersion(stage)},
+                                {"job", out ? out->job_id : 0},
+                                {"columns", columns},
+                                {"rows", rows},
+                                {"samples", std::move(samples)}}
+                     .dump()
+              << std::endl;
+    return 0;
+  }
+  std::string line;
+  for (std::size_t c = 0; c < columns.size(); ++c) line += (c ? "," : "") + columns[c];
+  std::cout << line << "\n";
+  for (std::size_t r = 0; r < rows; ++r) {
+    line.clear();
+    for (std::size_t c = 0; c < columns.size(); ++c) {
+      if (c) line += ',';
+      line += FormatValue(columns[c], (*values[c])[r]);
+    }
+    std::cout << line << "\n";
+  }
+  std::cout.flush();
+  return 0;
+}
+
+// ---- quality ----
+
+std::string Fixed(double v, int digits) {
+  if (!std::isfinite(v)) return "-";
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.*f", digits, v);
+  return buf;
+}
+
+void PrintQualityRow(const pipeline::QualityReport& r) {
+  const auto label = [&](const char* name) {
+    const auto it = r.labels.find(name);
+    return it == r.labels.end() ? pipeline::LabelError{.n = 0,
+                                                       .endpoint_error_m = NAN,
+                                                       .ade_m = NAN,
+                                                       .heading_error_deg = NAN}
+                                : it->second;
+  };
+  const pipeline::LabelError raw = label("raw"), ekf = label("ekf");
+  std::printf("%-36s %6lld %9s %9s %6lld %9s %9s %7lld %8s %8s %8s %8s\n", r.episode_id.c_str(),
+              static_cast<long long>(r.n_gps), Fixed(r.gps_rmse_m, 2).c_str(),
+              Fixed(r.ekf_rmse_m, 2).c_str(), static_cast<long long>(r.n_heading),
+              Fixed(r.compass_rmse_deg, 1).c_str(), Fixed(r.ekf_heading_rmse_deg, 1).c_str(),
+              static_cast<long long>(ekf.n), Fixed(raw.endpoint_error_m, 3).c_str(),
+              Fixed(ekf.endpoint_error_m, 3).c_str(), Fixed(raw.ade_m, 3).c_str(),
+              Fixed(ekf.ade_m, 3).c_str());
+}
+
+int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json,
+            const std::string& plot_dir, bool plot) {
+  auto store = storage::OpenStore(data);
+  storage::EvalTruthStore truth_store(data);
+  const bool named = !ids.empty();
+  const std::vector<std::string> episodes = named ? ids : truth_store.ListTruthEpisodes();
+  const fs::path plots = plot_dir.empty() ? data / "plots" / "quality" : fs::path(plot_dir);
+  std::vector<pipeline::QualityReport> reports;
+  nlohmann::json per_episode = nlohmann::json::array();
+  std::vector<std::string> plot_paths;
+  int problems = 0;
+  for (const std::string& id : episodes) {
+    const auto skip = [&](const std::string& why) {
+      std::cerr << "fleetctl quality: " << id << ": " << why << "\n";
+      if (named) ++problems;
+    };
+    if (!store->GetEpisode(id)) {
+      skip("no such episode");
+      continue;
+    }
+    const std::vector<storage::TruthSample> truth = truth_store.ReadTruth(id);
+    if (truth.empty()) {
+      skip("no ground truth (only simulated rides imported with --ground-truth have it)");
+      continue;
+    }
+    const auto filtered = pipeline::LoadFiltered(*store, id);
+    const auto track = pipeline::LoadTrack(*store, id);
+    const auto labels = pipeline::LoadLabels(*store, id);
+    if (!filtered || !track || !labels) {
+      std::string missing;
+      if (!filtered) missing += " filter";
+      if (!track) missing += " smooth";
+      if (!labels) missing += " labels";
+      skip("no stage output yet for" + missing + " (run a worker; see 'fleetctl jobs list')");
+      continue;
+    }
+    const std::vector<storage::GpsSample> gps = store->ReadGps(id);
+    reports.push_back(pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth));
+    nlohmann::json j = reports.back().ToJson();
+    if (plot) {
+      const fs::path png = plots / (id + ".png");
+      pipeline::PlotTrajectories(png, *filtered, gps, *track, truth);
+      plot_paths.push_back(png.string());
+      j["plot"] = png.string();
+    }
+    per_episode.push_back(std::move(j));
+  }
+  if (reports.empty()) {
+    std::cerr << "fleetctl quality: no episode with ground truth and stage outputs"
+              << (named ? "" : " (import simulated rides with --ground-truth, run a worker)")
+              << "\n";
+    return 1;
+  }
+  const pipeline::QualityReport all = pipeline::CombineQuality(reports);
+  if (json) {
+    // The combined figures at the top level, so one episode or many read the same way.
+    nlohmann::json out = all.ToJson();
+    out["episodes"] = std::move(per_episode);
+    out["all"] = all.ToJson();
+    std::cout << out.dump() << std::endl;
+  } else {
+    std::printf("%-36s %6s %9s %9s %6s %9s %9s %7s %8s %8s %8s %8s\n", "EPISODE", "GPS_N",
+                "GPS_RMSE", "EKF_RMSE", "HDG_N", "CMP_DEG", "EKF_DEG", "LABELS", "RAW_END",
+                "EKF_END", "RAW_ADE", "EKF_ADE");
+    for (const auto& r : reports) PrintQualityRow(r);
+    if (reports.size() > 1) PrintQualityRow(all);
+    std::printf(
+        "(positions and label errors in metres, headings in degrees; RMSE over GPS fix "
+        "and compass times, label errors averaged over labeled frames)\n");
+    for (const std::string& p : plot_paths) std::printf("plot: %s\n", p.c_str());
+  }
+  if (json) {
+    for (const std::string& p : plot_paths) std::cerr << "plot: " << p << "\n";
+  }
+  return problems == 0 ? 0 : 1;
+}
+
+}  // namespace
+
+nlohmann::json StagesJson(storage::Store& store, const std::string& episode_id) {
+  std::vector<std::string> names = pipeline::StageNames();
+  std::map<std::string, std::string> states;
+  for (const auto& w : store.ListPipelineWork(episode_id)) {
+    states[w.stage] = w.state;
+    if (std::find(names.begin(), names.end(), w.stage) == names.end()) names.push_back(w.stage);
+  }
+  std::map<std::string, storage::StageOutput> outputs;  // the one shown per stage
+  for (auto& o : store.ListStageOutputs(episode_id)) {
+    if (std::find(names.begin(), names.end(), o.stage) == names.end()) names.push_back(o.stage);
+    int current = 0;
+    try {
+      current = pipeline::StageVersion(o.stage);
+    } catch (const std::invalid_argument&) {
+    }
+    auto it = outputs.find(o.stage);
+    // The current version wins; otherwise the newest.
+    if (it == outputs.end() || (it->second.version != current &&
+                                (o.version == current || o.version > it->second.version))) {
+      outputs[o.stage] = o;
+    }
+  }
+  nlohmann::json arr = nlohmann::json::array();
+  for (const std::string& stage : names) {
+    nlohmann::json j = {{"stage", stage}};
+    const auto s = states.find(stage);
+    j["state"] = s == states.end() ? nlohmann::json(nullptr) : nlohmann::json(s->second);
+    const auto o = outputs.find(stage);
+    if (o == outputs.end()) {
+      j["version"] = nullptr;
+      j["summary"] = nullptr;
+      j["created_at"] = nullptr;
+      j["job"] = nullptr;
+    } else {
+      j["version"] = o->second.version;
+      j["summary"] = o->second.summary;
+      j["created_at"] = IsoTime(o->second.created_unix_s);
+      j["job"] = o->second.job_id;
+    }
+    arr.push_back(std::move(j));
+  }
+  return arr;
+}
+
+std::vector<std::string> SchedulePipeline(storage::Store& store,
+                                          const std::vector<std::string>& episode_ids) {
+  std::vector<std::string> scheduled;
+  for (const std::string& id : episode_ids) {
+    const std::optional<storage::Episode> e = store.GetEpisode(id);
+    if (!e || e->status != "complete") continue;
+    const storage::EnqueueResult r = pipeline::ScheduleEpisode(store, id);
+    if (!r.created) {
+      // Re-imported: its data changed, so its pipeline runs again (CommitStage retries the
+      // stages after this one as each finishes).
+      const std::optional<storage::Job> job = store.GetJob(r.id);
+      if (!job || job->state == "queued" || job->state == "running") continue;
+      try {
+        store.RetryJob(r.id);
+      } catch (const std::invalid_argument&) {
+        continue;  // a worker claimed it meanwhile: it runs on the new data anyway
+      }
+      store.RecordPipelineWork(
+          {.episode_id = id, .stage = job->kind, .state = "queued", .created_unix_s = NowUnixS()});
+    }
+    scheduled.push_back(id);
+  }
+  return scheduled;
+}
+
+Runner AddPipelineCommands(CLI::App& app) {
+  struct Options {
+    std::string track_id, stage = "smooth", format = "csv";
+    std::vector<std::string> ids;
+    bool json = false, no_plot = false;
+    std::string plot_dir;
+  };
+  auto o = std::make_shared<Options>();
+  CLI::App* track = app.add_subcommand(
+      "track", "print an episode's 10 Hz track: smoothed poses (smooth) or filtered samples");
+  track->add_option("ID", o->track_id, "episode id")->required();
+  track->add_option("--stage", o->stage, "smooth: the EKF/RTS track; filter: the filtered samples")
+      ->check(CLI::IsMember({"smooth", "filter"}))
+      ->capture_default_str();
+  track->add_option("--format", o->format, "csv (with a header) or json")
+      ->check(CLI::IsMember({"csv", "json"}))
+      ->capture_default_str();
+
+  CLI::App* quality = app.add_subcommand(
+      "quality",
+      "track and label quality against simulator ground truth (GPS vs EKF position and heading "
+      "RMSE, raw vs EKF label errors), with a trajectory plot per episode");
+  quality->add_option("ID", o->ids, "episodes (default: every episode with ground truth)");
+  quality->add_flag("--json", o->json, "print JSON (the combined figures at the top level)");
+  quality->add_option("--plot", o->plot_dir,
+                      "folder for the PNG plots (default: DATA/plots/quality)");
+  quality->add_flag("--no-plot", o->no_plot, "do not write plots");
+
+  return [=](const fs::path& data) -> std::optional<int> {
+    if (*track) return Track(data, o->track_id, o->stage, o->format);
+    if (*quality) return Quality(data, o->ids, o->json, o->plot_dir, !o->no_plot);
+    return std::nullopt;
+  };
+}
+
+}  // namespace erz::fleetctl

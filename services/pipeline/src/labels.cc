@@ -1,0 +1,307 @@
+// Stage 3, "labels": raw and EKF action labels per front frame (see pipeline/labels.h).
+#include "pipeline/labels.h"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+#include <utility>
+
+namespace erz::pipeline {
+namespace {
+
+// Slack for comparing times computed along different paths (well below a microsecond).
+constexpr double kTimeEps = 1e-6;
+
+void CheckParams(const LabelParams& p) {
+  const auto need = [](bool ok, const char* what) {
+    if (!ok) throw std::invalid_argument(std::string("LabelParams: ") + what);
+  };
+  need(std::isfinite(p.dt_s) && p.dt_s > 0, "dt_s must be finite and > 0");
+  need(std::isfinite(p.max_linear_mps) && p.max_linear_mps > 0, "max_linear_mps must be > 0");
+  need(std::isfinite(p.max_angular_rps) && p.max_angular_rps > 0, "max_angular_rps must be > 0");
+  need(std::isfinite(p.stationary_v_mps) && p.stationary_v_mps >= 0,
+       "stationary_v_mps must be >= 0");
+  need(std::isfinite(p.stationary_w_rps) && p.stationary_w_rps >= 0,
+       "stationary_w_rps must be >= 0");
+  need(std::isfinite(p.stationary_motion_m) && p.stationary_motion_m >= 0,
+       "stationary_motion_m must be >= 0");
+  need(!p.camera.empty(), "camera must not be empty");
+}
+
+// The step of a segment's uniform grid (10 Hz when it has a single sample).
+double GridStep(const FilteredSegment& seg) {
+  const std::size_t n = seg.t_unix_s.size();
+  return n > 1 ? (seg.t_unix_s.back() - seg.t_unix_s.front()) / static_cast<double>(n - 1) : 0.1;
+}
+
+// The grid sample in force at t: the latest at or before it.
+std::size_t SampleAt(const FilteredSegment& seg, double t) {
+  const auto it = std::upper_bound(seg.t_unix_s.begin(), seg.t_unix_s.end(), t + kTimeEps * 1e-3);
+  return it == seg.t_unix_s.begin() ? 0 : static_cast<std::size_t>(it - seg.t_unix_s.begin()) - 1;
+}
+
+// The commands as the robot was told, each grid sample's command held until the next sample,
+// integrated exactly piece by piece. Times relative to t: Unix seconds carry only 0.24 us, while
+// a grid time minus t is exact.
+ActionLabel RawLabel(const FilteredSegment& seg, double t, const LabelParams& p) {
+  ActionLabel out;
+  const std::size_t n = seg.t_unix_s.size();
+  std::size_t i = SampleAt(seg, t);
+  Pose2 pose;
+  double tau = 0;
+  for (int k = 1; k <= kLabelSteps; ++k) {
+    const double t_end = k * p.dt_s;
+    double sum_v = 0, sum_w = 0;
+    while (tau < t_end) {
+      const double next = i + 1 < n ? std::min(seg.t_unix_s[i + 1] - t, t_end) : t_end;
+      const double h = next - tau;
+      const double v = seg.linear[i] * p.max_linear_mps;
+      const double w = seg.angular[i] * p.max_angular_rps;
+      pose = pose * UnicycleStep(v, w, h);
+      sum_v += v * h;
+      sum_w += w * h;
+      tau = next;
+      while (i + 1 < n && seg.t_unix_s[i + 1] - t <= tau) ++i;
+    }
+    out.poses[k - 1] = pose;
+    out.v_mps[k - 1] = sum_v / p.dt_s;
+    out.w_rps[k - 1] = sum_w / p.dt_s;
+  }
+  return out;
+}
+
+// The constant (v, w) whose exact unicycle step over dt carries a to b: w = dtheta / dt, and v
+// from the chord, |chord| = v dt sinc(dtheta / 2), signed by whether b lies ahead of a.
+std::pair<double, double> InvertStep(const Pose2& a, const Pose2& b, double dt) {
+  const Pose2 rel = a.Inverse() * b;
+  const double half = 0.5 * rel.theta_rad;
+  const double sinc = std::abs(half) < 1e-6 ? 1.0 - half * half / 6.0 : std::sin(half) / half;
+  const double chord = std::hypot(rel.x_m, rel.y_m);
+  const double ahead = rel.x_m * std::cos(half) + rel.y_m * std::sin(half);
+  const double v = chord / (dt * sinc);
+  return {ahead < 0 ? -v : v, rel.theta_rad / dt};
+}
+
+// Whether the robot stands still over the window of grid samples [i0, i1]: by the wheels where
+// any sample has wheel data, else by the smoothed poses (translation and rotation).
+bool Stationary(const FilteredSegment& seg, std::size_t i0, std::size_t i1,
+                const std::array<Pose2, kLabelSteps + 1>& world, const LabelParams& p) {
+  bool any_wheel = false;
+  for (std::size_t i = i0; i <= i1; ++i) {
+    const double v = seg.wheel_v_mps[i], w = seg.wheel_w_rps[i];
+    if (!std::isfinite(v) || !std::isfinite(w)) continue;
+    any_wheel = true;
+    if (std::abs(v) >= p.stationary_v_mps || std::abs(w) >= p.stationary_w_rps) return false;
+  }
+  if (any_wheel) return true;
+  const Pose2 inv0 = world[0].Inverse();
+  const double max_turn = p.stationary_w_rps * kLabelSteps * p.dt_s;
+  for (const Pose2& q : world) {
+    const Pose2 rel = inv0 * q;
+    if (std::hypot(rel.x_m, rel.y_m) >= p.stationary_motion_m ||
+        std::abs(rel.theta_rad) >= max_turn) {
+      return false;
+    }
+  }
+  return true;
+}
+
+[[noreturn]] void DecodeFail(const std::string& what) {
+  throw std::invalid_argument("DecodeLabels: " + what);
+}
+
+std::string Column(const char* set, const char* what, int k) {
+  return std::string(set) + "_" + what + std::to_string(k);
+}
+
+}  // namespace
+
+nlohmann::json LabelParams::ToJson() const {
+  return {{"version", kVersion},
+          {"dt_s", dt_s},
+          {"steps", kLabelSteps},
+          {"max_linear_mps", max_linear_mps},
+          {"max_angular_rps", max_angular_rps},
+          {"stationary_v_mps", stationary_v_mps},
+          {"stationary_w_rps", stationary_w_rps},
+          {"stationary_motion_m", stationary_motion_m},
+          {"camera", camera}};
+}
+
+std::optional<Pose2> InterpolatePose(const std::vector<TrackPoint>& track, double t_unix_s,
+                                     double max_gap_s) {
+  if (track.empty() || !std::isfinite(t_unix_s)) return std::nullopt;
+  const auto it = std::lower_bound(track.begin(), track.end(), t_unix_s,
+                                   [](const TrackPoint& p, double t) { return p.t_unix_s < t; });
+  if (it == track.end()) return std::nullopt;
+  if (it->t_unix_s == t_unix_s) return it->pose;
+  if (it == track.begin()) return std::nullopt;
+  const TrackPoint& a = *(it - 1);
+  const TrackPoint& b = *it;
+  const double gap = b.t_unix_s - a.t_unix_s;
+  if (a.segment != b.segment || gap > max_gap_s + kTimeEps) return std::nullopt;
+  const double f = (t_unix_s - a.t_unix_s) / gap;
+  return Pose2{a.pose.x_m + f * (b.pose.x_m - a.pose.x_m),
+               a.pose.y_m + f * (b.pose.y_m - a.pose.y_m),
+               WrapAngle(a.pose.theta_rad + f * WrapAngle(b.pose.theta_rad - a.pose.theta_rad))};
+}
+
+std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector<TrackPoint>& track,
+                              const std::vector<storage::Frame>& frames,
+                              const LabelParams& params) {
+  CheckParams(params);
+  const auto& segments = filtered.segments;
+  for (std::size_t s = 0; s < segments.size(); ++s) {
+    const auto& seg = segments[s];
+    const std::size_t n = seg.t_unix_s.size();
+    if (n == 0 || seg.linear.size() != n || seg.angular.size() != n ||
+        seg.wheel_v_mps.size() != n || seg.wheel_w_rps.size() != n) {
+      throw std::invalid_argument("MakeLabels: filtered segment " + std::to_string(s) +
+                                  " is empty or has grid columns of different lengths");
+    }
+  }
+  const double window = kLabelSteps * params.dt_s;
+
+  // When to label: every frame of the camera, else a dt grid over each segment.
+  std::vector<std::pair<double, std::int64_t>> when;
+  for (const auto& f : frames) {
+    if (f.camera == params.camera && std::isfinite(f.t_unix_s))
+      when.emplace_back(f.t_unix_s, f.seq);
+  }
+  std::sort(when.begin(), when.end());
+  when.erase(std::unique(when.begin(), when.end()), when.end());
+  if (when.empty()) {
+    for (const auto& seg : segments) {
+      const double t0 = seg.t_unix_s.front();
+      for (int j = 0; t0 + j * params.dt_s + window <= seg.t_unix_s.back() + kTimeEps; ++j) {
+        when.emplace_back(t0 + j * params.dt_s, -1);
+      }
+    }
+  }
+
+  std::vector<Label> out;
+  std::size_t s = 0;  // `when` is sorted and segments are in time order
+  for (const auto& [t, seq] : when) {
+    while (s < segments.size() && segments[s].t_unix_s.back() < t + window - kTimeEps) ++s;
+    if (s == segments.size()) break;
+    const FilteredSegment& seg = segments[s];
+    if (t < seg.t_unix_s.front()) continue;  // before the segment, or between two
+    // The smoothed poses at t, t + dt, ..., t + N dt.
+    const double max_gap = 2 * GridStep(seg);
+    std::array<Pose2, kLabelSteps + 1> world;
+    bool covered = true;
+    for (int k = 0; k <= kLabelSteps && covered; ++k) {
+      const auto pose = InterpolatePose(track, t + k * params.dt_s, max_gap);
+      if (pose) {
+        world[k] = *pose;
+      } else {
+        covered = false;
+      }
+    }
+    if (!covered) continue;
+    if (Stationary(seg, SampleAt(seg, t), SampleAt(seg, t + window), world, params)) continue;
+
+    Label label;
+    label.t_unix_s = t;
+    label.frame_seq = seq;
+    label.segment = static_cast<int>(s);
+    label.raw = RawLabel(seg, t, params);
+    const Pose2 inv0 = world[0].Inverse();
+    Pose2 prev;
+    for (int k = 0; k < kLabelSteps; ++k) {
+      const Pose2 p = inv0 * world[k + 1];
+      const auto [v, w] = InvertStep(prev, p, params.dt_s);
+      label.ekf.poses[k] = p;
+      label.ekf.v_mps[k] = v;
+      label.ekf.w_rps[k] = w;
+      prev = p;
+    }
+    out.push_back(label);
+  }
+  return out;
+}
+
+Tables EncodeLabels(const std::vector<Label>& labels) {
+  Tables out;
+  Table& t = out["labels"];
+  auto& c_t = t.Add("t");
+  auto& c_seq = t.Add("frame_seq");
+  auto& c_seg = t.Add("segment");
+  for (const Label& l : labels) {
+    c_t.push_back(l.t_unix_s);
+    c_seq.push_back(static_cast<double>(l.frame_seq));
+    c_seg.push_back(static_cast<double>(l.segment));
+  }
+  for (const char* set : {"raw", "ekf"}) {
+    const bool raw = set[0] == 'r';
+    for (int k = 1; k <= kLabelSteps; ++k) {
+      auto& x = t.Add(Column(set, "x", k));
+      auto& y = t.Add(Column(set, "y", k));
+      auto& th = t.Add(Column(set, "theta", k));
+      auto& v = t.Add(Column(set, "v", k));
+      auto& w = t.Add(Column(set, "w", k));
+      for (const Label& l : labels) {
+        const ActionLabel& a = raw ? l.raw : l.ekf;
+        x.push_back(a.poses[k - 1].x_m);
+        y.push_back(a.poses[k - 1].y_m);
+        th.push_back(a.poses[k - 1].theta_rad);
+        v.push_back(a.v_mps[k - 1]);
+        w.push_back(a.w_rps[k - 1]);
+      }
+    }
+  }
+  return out;
+}
+
+std::vector<Label> DecodeLabels(const Tables& tables) {
+  const auto it = tables.find("labels");
+  if (it == tables.end()) DecodeFail("no table 'labels'");
+  const Table& t = it->second;
+  try {
+    t.Validate();
+  } catch (const std::invalid_argument& e) {
+    DecodeFail(std::string("table 'labels': ") + e.what());
+  }
+  const auto col = [&](const std::string& name) -> const std::vector<double>& {
+    if (!t.Has(name)) DecodeFail("table 'labels' has no column '" + name + "'");
+    return t.Col(name);
+  };
+  const auto& c_t = col("t");
+  const auto& c_seq = col("frame_seq");
+  const auto& c_seg = col("segment");
+  const std::size_t n = t.rows();
+  std::vector<Label> out(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::string row = "row " + std::to_string(i);
+    if (!std::isfinite(c_t[i])) DecodeFail(row + ": t is not finite");
+    // Whole numbers that a double holds exactly.
+    if (!(c_seq[i] >= -1 && c_seq[i] <= 9.0e15) || c_seq[i] != std::floor(c_seq[i])) {
+      DecodeFail(row + ": frame_seq " + std::to_string(c_seq[i]) + " is not a whole number >= -1");
+    }
+    if (!(c_seg[i] >= 0 && c_seg[i] <= 2.0e9) || c_seg[i] != std::floor(c_seg[i])) {
+      DecodeFail(row + ": segment " + std::to_string(c_seg[i]) + " is not a whole number >= 0");
+    }
+    out[i].t_unix_s = c_t[i];
+    out[i].frame_seq = static_cast<std::int64_t>(c_seq[i]);
+    out[i].segment = static_cast<int>(c_seg[i]);
+  }
+  for (const char* set : {"raw", "ekf"}) {
+    const bool raw = set[0] == 'r';
+    for (int k = 1; k <= kLabelSteps; ++k) {
+      const auto& x = col(Column(set, "x", k));
+      const auto& y = col(Column(set, "y", k));
+      const auto& th = col(Column(set, "theta", k));
+      const auto& v = col(Column(set, "v", k));
+      const auto& w = col(Column(set, "w", k));
+      for (std::size_t i = 0; i < n; ++i) {
+        ActionLabel& a = raw ? out[i].raw : out[i].ekf;
+        a.poses[k - 1] = {x[i], y[i], th[i]};
+        a.v_mps[k - 1] = v[i];
+        a.w_rps[k - 1] = w[i];
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace erz::pipeline

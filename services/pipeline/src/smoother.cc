@@ -1,0 +1,810 @@
+// Stage 2, "smooth": the forward EKF, the RTS backward pass and the track table (model and
+// contracts in smoother.h).
+#include "pipeline/smoother.h"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace erz::pipeline {
+
+namespace {
+
+using Vec2 = Eigen::Vector2d;
+
+// Extra prior spread when the first fix or heading is carried back to the first sample by dead
+// reckoning: the fraction of the dead-reckoned turn and distance that slip, gain and latency
+// errors make uncertain.
+constexpr double kDeadReckonTurnFrac = 0.3;
+constexpr double kDeadReckonDistFrac = 0.3;
+
+// sinc(h) = sin(h) / h and its derivative; the series near 0 avoids the cancellation in
+// (h cos h - sin h) / h^2 (truncation error below 1e-13 for |h| < 1e-2).
+struct SincValue {
+  double value, derivative;
+};
+SincValue Sinc(double h) {
+  if (std::abs(h) < 1e-2) {
+    const double h2 = h * h;
+    return {1.0 - h2 / 6.0 + h2 * h2 / 120.0, h * (-1.0 / 3.0 + h2 / 30.0)};
+  }
+  const double s = std::sin(h), c = std::cos(h);
+  return {s / h, (h * c - s) / (h * h)};
+}
+
+double CleanCommand(double c) { return std::isfinite(c) ? std::clamp(c, -1.0, 1.0) : 0.0; }
+
+// Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Plain loops rather
+// than Eigen expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression
+// templates 5-50x slower than these loops; optimized builds run both about as fast.
+constexpr int kN = kStateDim;
+
+void Symmetrize(StateCov& P) {
+  double* p = P.data();
+  for (int j = 0; j < kN; ++j) {
+    for (int i = 0; i < j; ++i)
+      p[i + kN * j] = p[j + kN * i] = 0.5 * (p[i + kN * j] + p[j + kN * i]);
+  }
+}
+
+void TransposeInPlace(StateCov& A) {
+  double* a = A.data();
+  for (int j = 0; j < kN; ++j) {
+    for (int i = 0; i < j; ++i) std::swap(a[i + kN * j], a[j + kN * i]);
+  }
+}
+
+// The entries of a process Jacobian that differ from the identity (ProcessStep sets no others):
+// 11 numbers instead of 64, so the RTS pass keeps one per step cheaply.
+struct StepJacobian {
+  double x_th, x_v, x_w, y_th, y_v, y_w, th_w, v_v, w_w, be, bn;
+  explicit StepJacobian(const StateCov& F)
+      : x_th(F(kX, kTheta)),
+        x_v(F(kX, kV)),
+        x_w(F(kX, kOmega)),
+        y_th(F(kY, kTheta)),
+        y_v(F(kY, kV)),
+        y_w(F(kY, kOmega)),
+        th_w(F(kTheta, kOmega)),
+        v_v(F(kV, kV)),
+        w_w(F(kOmega, kOmega)),
+        be(F(kGpsBiasE, kGpsBiasE)),
+        bn(F(kGpsBiasN, kGpsBiasN)) {}
+};
+
+// A <- F A by row operations: a tenth of the work of a dense product.
+void LeftMultiplyJacobian(const StepJacobian& F, StateCov& A) {
+  double* a = A.data();
+  for (int j = 0; j < kN; ++j, a += kN) {
+    const double th = a[kTheta], v = a[kV], w = a[kOmega];  // before they change
+    a[kX] += F.x_th * th + F.x_v * v + F.x_w * w;
+    a[kY] += F.y_th * th + F.y_v * v + F.y_w * w;
+    a[kTheta] += F.th_w * w;
+    a[kV] *= F.v_v;
+    a[kOmega] *= F.w_w;
+    a[kGpsBiasE] *= F.be;
+    a[kGpsBiasN] *= F.bn;
+  }
+}
+
+// out = A B (out distinct from A and B). Column by column, out(:, j) = sum_k A(:, k) B(k, j):
+// the inner loop runs down contiguous columns.
+void Multiply(const StateCov& A, const StateCov& B, StateCov& out) {
+  const double* a = A.data();
+  const double* b = B.data();
+  double* o = out.data();
+  for (int j = 0; j < kN; ++j) {
+    double* oj = o + kN * j;
+    for (int i = 0; i < kN; ++i) oj[i] = 0;
+    for (int k = 0; k < kN; ++k) {
+      const double bkj = b[k + kN * j];
+      const double* ak = a + kN * k;
+      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bkj;
+    }
+  }
+}
+
+// out += A B' (out distinct from A and B): out(:, j) += sum_k A(:, k) B(j, k).
+void AddMultiplyTransposed(const StateCov& A, const StateCov& B, StateCov& out) {
+  const double* a = A.data();
+  const double* b = B.data();
+  double* o = out.data();
+  for (int j = 0; j < kN; ++j) {
+    double* oj = o + kN * j;
+    for (int k = 0; k < kN; ++k) {
+      const double bjk = b[j + kN * k];
+      const double* ak = a + kN * k;
+      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bjk;
+    }
+  }
+}
+
+// Solves A X = B (A symmetric positive definite) in place of B by Cholesky, A = L L'. Returns
+// false, with B unspecified, when A is not numerically positive definite.
+bool CholeskySolve(const StateCov& A, StateCov& B) {
+  double l[kN * kN] = {};  // lower triangle, column-major
+  double inv_diag[kN];
+  const double* a = A.data();
+  for (int j = 0; j < kN; ++j) {
+    double d = a[j + kN * j];
+    for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
+    if (!(d > 1e-300)) return false;
+    const double ljj = std::sqrt(d);
+    l[j + kN * j] = ljj;
+    inv_diag[j] = 1.0 / ljj;
+    for (int i = j + 1; i < kN; ++i) {
+      double v = a[i + kN * j];
+      for (int k = 0; k < j; ++k) v -= l[i + kN * k] * l[j + kN * k];
+      l[i + kN * j] = v * inv_diag[j];
+    }
+  }
+  double* b = B.data();
+  for (int c = 0; c < kN; ++c) {
+    double* col = b + kN * c;
+    for (int i = 0; i < kN; ++i) {  // L y = b
+      double v = col[i];
+      for (int k = 0; k < i; ++k) v -= l[i + kN * k] * col[k];
+      col[i] = v * inv_diag[i];
+    }
+    for (int i = kN - 1; i >= 0; --i) {  // L' x = y
+      double v = col[i];
+      for (int k = i + 1; k < kN; ++k) v -= l[k + kN * i] * col[k];
+      col[i] = v * inv_diag[i];
+    }
+  }
+  return true;
+}
+
+// A scalar measurement z = x[i] (+ x[j] when j >= 0) + noise of variance r, applied with
+// residual y = z - h(x). Joseph form, P <- (I - k h) P (I - k h)' + r k k', computed as two
+// rank-one corrections: P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k'. Sequential
+// scalar updates equal the joint update here: every measurement is linear in x and its noise
+// components are independent. Returns false (x, P untouched) when the innovation variance is
+// not positive.
+bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
+  double* p = P.data();
+  double hp[kN], k[kN], p1h[kN];
+  for (int c = 0; c < kN; ++c) hp[c] = p[i + kN * c] + (j >= 0 ? p[j + kN * c] : 0.0);
+  const double s = hp[i] + (j >= 0 ? hp[j] : 0.0) + r;
+  if (!(s > 0) || !std::isfinite(s)) return false;
+  for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;  // P h' = (h P)' for a symmetric P
+  for (int c = 0; c < kN; ++c) x[c] += k[c] * y;
+  x[kTheta] = WrapAngle(x[kTheta]);
+  for (int c = 0; c < kN; ++c) {
+    for (int row = 0; row < kN; ++row) p[row + kN * c] -= k[row] * hp[c];
+  }
+  for (int row = 0; row < kN; ++row) {
+    p1h[row] = p[row + kN * i] + (j >= 0 ? p[row + kN * j] : 0.0);
+  }
+  for (int c = 0; c < kN; ++c) {
+    for (int row = 0; row < kN; ++row) p[row + kN * c] += (r * k[row] - p1h[row]) * k[c];
+  }
+  Symmetrize(P);
+  return true;
+}
+
+// Innovation covariance of a measurement h x = x[i] + x[j] (j < 0: x[i] alone), row and column
+// alike: h P h' and h1 P h2'.
+double HPHt(const StateCov& P, int i1, int j1, int i2, int j2) {
+  double s = P(i1, i2);
+  if (j1 >= 0) s += P(j1, i2);
+  if (j2 >= 0) s += P(i1, j2);
+  if (j1 >= 0 && j2 >= 0) s += P(j1, j2);
+  return s;
+}
+
+// A fix or heading reading placed on the grid.
+struct Reading {
+  int sample;
+  double t_unix_s;
+  bool is_gps;
+  Vec2 value;  // GPS: east, north; heading: (heading_rad, unused)
+};
+
+// The grid sample nearest t, or -1 when none is within half a step.
+int NearestSample(const std::vector<double>& t, double t_query) {
+  if (!std::isfinite(t_query) || t.empty()) return -1;
+  const auto it = std::lower_bound(t.begin(), t.end(), t_query);
+  int best = -1;
+  double best_gap = std::numeric_limits<double>::infinity();
+  const auto consider = [&](std::ptrdiff_t i) {
+    if (i < 0 || i >= static_cast<std::ptrdiff_t>(t.size())) return;
+    const double gap = std::abs(t[static_cast<std::size_t>(i)] - t_query);
+    if (gap < best_gap) best_gap = gap, best = static_cast<int>(i);
+  };
+  consider(it - t.begin() - 1);
+  consider(it - t.begin());
+  if (best < 0) return -1;
+  // Within half of the grid step on either side of the sample (a one-sample grid: half of a
+  // nominal 10 Hz step).
+  const std::size_t b = static_cast<std::size_t>(best);
+  double step = t.size() > 1 ? 0.0 : 0.1;
+  if (b > 0) step = std::max(step, t[b] - t[b - 1]);
+  if (b + 1 < t.size()) step = std::max(step, t[b + 1] - t[b]);
+  return best_gap <= 0.5 * step + 1e-9 ? best : -1;
+}
+
+void ValidateSegment(const FilteredSegment& s) {
+  const std::size_t n = s.t_unix_s.size();
+  const auto check = [n](const std::vector<double>& v, const char* name) {
+    if (v.size() != n) {
+      throw std::invalid_argument(std::string("smoother: segment column '") + name + "' has " +
+                                  std::to_string(v.size()) + " values, t_unix_s has " +
+                                  std::to_string(n));
+    }
+  };
+  check(s.linear, "linear");
+  check(s.angular, "angular");
+  check(s.wheel_v_mps, "wheel_v_mps");
+  check(s.wheel_w_rps, "wheel_w_rps");
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!std::isfinite(s.t_unix_s[i])) {
+      throw std::invalid_argument("smoother: segment time " + std::to_string(i) + " is not finite");
+    }
+    if (i > 0 && !(s.t_unix_s[i] > s.t_unix_s[i - 1])) {
+      throw std::invalid_argument("smoother: segment times do not strictly increase at sample " +
+                                  std::to_string(i));
+    }
+  }
+}
+
+// Everything the forward pass produces: the filtered track, and for the RTS pass the predicted
+// means and covariances and the step Jacobians.
+struct ForwardPass {
+  Track track;                // filtered estimates
+  std::vector<State> x_pred;  // x_pred[k] = x_{k|k-1}; x_pred[0] is the prior
+  std::vector<StateCov> P_pred;
+  std::vector<StepJacobian> F;  // F[k]: Jacobian of the step k -> k+1
+};
+
+class Forward {
+ public:
+  Forward(const FilteredSegment& seg, const SmootherParams& p) : seg_(seg), p_(p) {}
+
+  ForwardPass Run(bool keep_for_smoother);
+
+ private:
+  double UV(std::size_t k) const { return CleanCommand(seg_.linear[k]) * p_.max_linear_mps; }
+  double UW(std::size_t k) const { return CleanCommand(seg_.angular[k]) * p_.max_angular_rps; }
+  // Wheel speed where known, else the command (for dead reckoning).
+  double DrV(std::size_t k) const {
+    return std::isfinite(seg_.wheel_v_mps[k]) ? seg_.wheel_v_mps[k] : UV(k);
+  }
+  double DrW(std::size_t k) const {
+    return std::isfinite(seg_.wheel_w_rps[k]) ? seg_.wheel_w_rps[k] : UW(k);
+  }
+  std::vector<Reading> PlaceReadings(SmootherStats& stats) const;
+  void Initialize(const Reading& gps, const Reading& heading, State& x, StateCov& P) const;
+  void ApplyWheel(std::size_t k, State& x, StateCov& P, SmootherStats& stats) const;
+  void ApplyGps(const Reading& r, State& x, StateCov& P, SmootherStats& stats);
+  void ApplyCompass(const Reading& r, State& x, StateCov& P, SmootherStats& stats);
+
+  const FilteredSegment& seg_;
+  const SmootherParams& p_;
+  int gps_gated_run_ = 0, compass_gated_run_ = 0;
+};
+
+std::vector<Reading> Forward::PlaceReadings(SmootherStats& stats) const {
+  std::vector<Reading> out;
+  out.reserve(seg_.gps.size() + seg_.heading.size());
+  for (const GpsFix& f : seg_.gps) {
+    const int k = NearestSample(seg_.t_unix_s, f.t_unix_s);
+    if (k < 0 || !std::isfinite(f.east_m) || !std::isfinite(f.north_m)) {
+      ++stats.skipped;
+      continue;
+    }
+    out.push_back({k, f.t_unix_s, true, {f.east_m, f.north_m}});
+  }
+  for (const HeadingReading& h : seg_.heading) {
+    const int k = NearestSample(seg_.t_unix_s, h.t_unix_s);
+    if (k < 0 || !std::isfinite(h.heading_rad)) {
+      ++stats.skipped;
+      continue;
+    }
+    out.push_back({k, h.t_unix_s, false, {WrapAngle(h.heading_rad), 0.0}});
+  }
+  // By sample, then time; stable so that equal times keep GPS before heading and input order.
+  std::stable_sort(out.begin(), out.end(), [](const Reading& a, const Reading& b) {
+    return a.sample != b.sample ? a.sample < b.sample : a.t_unix_s < b.t_unix_s;
+  });
+  return out;
+}
+
+void Forward::Initialize(const Reading& gps, const Reading& heading, State& x, StateCov& P) const {
+  // Dead reckoning from the first sample to the later of the two readings, in the frame of the
+  // first sample's pose (heading 0 there).
+  const int last = std::max(gps.sample, heading.sample);
+  double theta_rel = 0, turn = 0, path = 0;
+  Pose2 rel;  // pose at sample k in the frame of sample 0
+  double theta_at_heading = 0, turn_at_heading = 0;
+  Pose2 rel_at_gps;
+  double path_at_gps = 0;
+  for (int k = 0;; ++k) {
+    if (k == heading.sample) theta_at_heading = theta_rel, turn_at_heading = turn;
+    if (k == gps.sample) rel_at_gps = rel, path_at_gps = path;
+    if (k >= last) break;
+    const std::size_t i = static_cast<std::size_t>(k);
+    const double dt = seg_.t_unix_s[i + 1] - seg_.t_unix_s[i];
+    const double v = DrV(i), w = DrW(i);
+    rel = IntegrateUnicycle(rel, v, w, dt);
+    theta_rel += w * dt;
+    turn += std::abs(w) * dt;
+    path += std::abs(v) * dt;
+  }
+  const double theta0 = WrapAngle(heading.value.x() - theta_at_heading);
+  const Vec2 offset = Pose2{0, 0, theta0}.Apply(rel_at_gps.translation());
+  const Vec2 p0 = gps.value - offset;
+
+  x.setZero();
+  x[kX] = p0.x();
+  x[kY] = p0.y();
+  x[kTheta] = theta0;
+
+  P.setZero();
+  const double var_theta =
+      p_.prior_theta_rad * p_.prior_theta_rad + std::pow(kDeadReckonTurnFrac * turn_at_heading, 2);
+  const double var_pos = p_.prior_pos_m * p_.prior_pos_m +
+                         std::pow(kDeadReckonDistFrac * path_at_gps, 2) +
+                         var_theta * offset.squaredNorm();
+  const double var_cb = p_.prior_compass_bias_rad * p_.prior_compass_bias_rad;
+  const double var_gb = p_.gps_bias_sigma_m * p_.gps_bias_sigma_m;
+  P(kX, kX) = P(kY, kY) = var_pos;
+  P(kTheta, kTheta) = var_theta;
+  P(kV, kV) = p_.prior_v * p_.prior_v;
+  P(kOmega, kOmega) = p_.prior_omega * p_.prior_omega;
+  P(kCompassBias, kCompassBias) = var_cb;
+  P(kGpsBiasE, kGpsBiasE) = P(kGpsBiasN, kGpsBiasN) = var_gb;
+  // reading = state + bias: the state's error is minus the bias's (capped at the smaller
+  // variance, the most a PSD 2x2 allows).
+  P(kX, kGpsBiasE) = P(kGpsBiasE, kX) = -std::min(var_pos, var_gb);
+  P(kY, kGpsBiasN) = P(kGpsBiasN, kY) = -std::min(var_pos, var_gb);
+  P(kTheta, kCompassBias) = P(kCompassBias, kTheta) = -std::min(var_theta, var_cb);
+}
+
+void Forward::ApplyWheel(std::size_t k, State& x, StateCov& P, SmootherStats& stats) const {
+  const double zv = seg_.wheel_v_mps[k], zw = seg_.wheel_w_rps[k];
+  bool used = false;
+  if (std::isfinite(zv)) {
+    used |= ScalarUpdate(x, P, kV, -1, zv - x[kV], p_.sigma_wheel_v * p_.sigma_wheel_v);
+  }
+  if (std::isfinite(zw)) {
+    used |= ScalarUpdate(x, P, kOmega, -1, zw - x[kOmega], p_.sigma_wheel_w * p_.sigma_wheel_w);
+  }
+  if (used) ++stats.wheel_used;
+}
+
+void Forward::ApplyGps(const Reading& reading, State& x, StateCov& P, SmootherStats& stats) {
+  const double r = p_.sigma_gps_m * p_.sigma_gps_m;
+  const auto residual = [&] {
+    return Vec2(reading.value.x() - x[kX] - x[kGpsBiasE], reading.value.y() - x[kY] - x[kGpsBiasN]);
+  };
+  const Vec2 y = residual();
+  Eigen::Matrix2d S;
+  S(0, 0) = HPHt(P, kX, kGpsBiasE, kX, kGpsBiasE) + r;
+  S(1, 1) = HPHt(P, kY, kGpsBiasN, kY, kGpsBiasN) + r;
+  S(0, 1) = S(1, 0) = HPHt(P, kX, kGpsBiasE, kY, kGpsBiasN);
+  const Eigen::LLT<Eigen::Matrix2d> llt(S);
+  const double d2 =
+      llt.info() == Eigen::Success ? y.dot(llt.solve(y)) : std::numeric_limits<double>::quiet_NaN();
+  if (!std::isfinite(d2)) {
+    ++stats.skipped;
+    return;
+  }
+  if (d2 > p_.gate_chi2_gps) {
+    ++gps_gated_run_;
+    if (p_.gate_reset_after == 0 || gps_gated_run_ < p_.gate_reset_after) {
+      ++stats.gps_gated;
+      return;
+    }
+    // Lost track (or the world moved): make the position as uncertain as the residual says.
+    P(kX, kX) += y.squaredNorm();
+    P(kY, kY) += y.squaredNorm();
+    ++stats.gps_resets;
+  }
+  // East, then north with the residual after the east update.
+  ScalarUpdate(x, P, kX, kGpsBiasE, y.x(), r);
+  ScalarUpdate(x, P, kY, kGpsBiasN, residual().y(), r);
+  ++stats.gps_used;
+  gps_gated_run_ = 0;
+}
+
+void Forward::ApplyCompass(const Reading& reading, State& x, StateCov& P, SmootherStats& stats) {
+  const double r = p_.sigma_compass_rad * p_.sigma_compass_rad;
+  const double y = WrapAngle(reading.value.x() - x[kTheta] - x[kCompassBias]);
+  const double s = HPHt(P, kTheta, kCompassBias, kTheta, kCompassBias) + r;
+  const double d2 = y * y / s;
+  if (!std::isfinite(d2)) {
+    ++stats.skipped;
+    return;
+  }
+  if (d2 > p_.gate_chi2_compass) {
+    ++compass_gated_run_;
+    if (p_.gate_reset_after == 0 || compass_gated_run_ < p_.gate_reset_after) {
+      ++stats.compass_gated;
+      return;
+    }
+    P(kTheta, kTheta) += y * y;
+    ++stats.compass_resets;
+  }
+  ScalarUpdate(x, P, kTheta, kCompassBias, y, r);
+  ++stats.compass_used;
+  compass_gated_run_ = 0;
+}
+
+ForwardPass Forward::Run(bool keep_for_smoother) {
+  ForwardPass out;
+  SmootherStats& stats = out.track.stats;
+  const std::vector<Reading> readings = PlaceReadings(stats);
+  const auto first_gps =
+      std::find_if(readings.begin(), readings.end(), [](const Reading& r) { return r.is_gps; });
+  const auto first_heading =
+      std::find_if(readings.begin(), readings.end(), [](const Reading& r) { return !r.is_gps; });
+  if (first_gps == readings.end() || first_heading == readings.end()) return out;
+
+  const std::size_t n = seg_.t_unix_s.size();
+  std::vector<TrackSample>& samples = out.track.samples;
+  samples.resize(n);
+  if (keep_for_smoother) {
+    out.x_pred.resize(n);
+    out.P_pred.resize(n);
+    out.F.reserve(n > 0 ? n - 1 : 0);
+  }
+
+  State x;
+  StateCov P;
+  Initialize(*first_gps, *first_heading, x, P);
+  ++stats.gps_used;
+  ++stats.compass_used;
+
+  double Q_dt = 0.1;
+  StateCov Q = internal::ProcessNoise(Q_dt, p_);
+  std::size_t next = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    if (keep_for_smoother) {
+      out.x_pred[k] = x;
+      out.P_pred[k] = P;
+    }
+    ApplyWheel(k, x, P, stats);
+    for (; next < readings.size() && readings[next].sample == static_cast<int>(k); ++next) {
+      const auto it = readings.begin() + static_cast<std::ptrdiff_t>(next);
+      if (it == first_gps || it == first_heading) continue;  // consumed by the prior
+      if (readings[next].is_gps) {
+        ApplyGps(readings[next], x, P, stats);
+      } else {
+        ApplyCompass(readings[next], x, P, stats);
+      }
+    }
+    samples[k].t_unix_s = seg_.t_unix_s[k];
+    samples[k].x = x;
+    samples[k].P = P;
+    if (k + 1 == n) break;
+
+    const double dt = seg_.t_unix_s[k + 1] - seg_.t_unix_s[k];
+    if (dt != Q_dt) {
+      Q_dt = dt;
+      Q = internal::ProcessNoise(dt, p_);
+    }
+    StateCov F;
+    x = internal::ProcessStep(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), dt,
+                              p_, &F);
+    if (keep_for_smoother) out.F.emplace_back(F);
+    P = internal::PropagateCovariance(F, P);
+    for (int i = 0; i < kN; ++i) P(i, i) += Q(i, i);  // Q is diagonal
+    Symmetrize(P);
+  }
+  return out;
+}
+
+void RequirePositive(double v, const char* name) {
+  if (!(v > 0) || std::isnan(v)) {
+    throw std::invalid_argument(std::string("SmootherParams: ") + name + " must be > 0, got " +
+                                std::to_string(v));
+  }
+}
+void RequirePositiveFinite(double v, const char* name) {
+  if (!std::isfinite(v) || !(v > 0)) {
+    throw std::invalid_argument(std::string("SmootherParams: ") + name +
+                                " must be finite and > 0, got " + std::to_string(v));
+  }
+}
+void RequireNonNegativeFinite(double v, const char* name) {
+  if (!std::isfinite(v) || v < 0) {
+    throw std::invalid_argument(std::string("SmootherParams: ") + name +
+                                " must be finite and >= 0, got " + std::to_string(v));
+  }
+}
+
+}  // namespace
+
+namespace internal {
+
+State ProcessStep(const State& x, double linear, double angular, double dt_s,
+                  const SmootherParams& params, StateCov* F) {
+  const double v = x[kV], w = x[kOmega], theta = x[kTheta];
+  const double half = 0.5 * w * dt_s;
+  const SincValue sinc = Sinc(half);
+  const double d = v * dt_s * sinc.value;  // chord length
+  const double c = std::cos(theta + half), s = std::sin(theta + half);
+  const double lag = -std::expm1(-dt_s / params.tau_s);
+  const double decay = std::exp(-dt_s / params.gps_bias_tau_s);
+  const double u_v = linear * params.max_linear_mps, u_w = angular * params.max_angular_rps;
+
+  State next = x;
+  next[kX] += d * c;
+  next[kY] += d * s;
+  next[kTheta] = WrapAngle(theta + w * dt_s);
+  next[kV] += lag * (u_v - v);
+  next[kOmega] += lag * (u_w - w);
+  next[kGpsBiasE] *= decay;
+  next[kGpsBiasN] *= decay;
+
+  if (F) {
+    F->setIdentity();
+    (*F)(kX, kTheta) = -d * s;
+    (*F)(kY, kTheta) = d * c;
+    const double dd_dv = dt_s * sinc.value;
+    (*F)(kX, kV) = dd_dv * c;
+    (*F)(kY, kV) = dd_dv * s;
+    // d depends on omega through sinc(omega dt / 2), the direction through theta + omega dt / 2.
+    const double dd_dw = v * dt_s * sinc.derivative * 0.5 * dt_s;
+    (*F)(kX, kOmega) = dd_dw * c - d * s * 0.5 * dt_s;
+    (*F)(kY, kOmega) = dd_dw * s + d * c * 0.5 * dt_s;
+    (*F)(kTheta, kOmega) = dt_s;
+    (*F)(kV, kV) = 1.0 - lag;
+    (*F)(kOmega, kOmega) = 1.0 - lag;
+    (*F)(kGpsBiasE, kGpsBiasE) = decay;
+    (*F)(kGpsBiasN, kGpsBiasN) = decay;
+  }
+  return next;
+}
+
+StateCov PropagateCovariance(const StateCov& F, const StateCov& P) {
+  // F P F' = F (F P)' for a symmetric P.
+  const StepJacobian J(F);
+  StateCov A = P;
+  LeftMultiplyJacobian(J, A);
+  TransposeInPlace(A);
+  LeftMultiplyJacobian(J, A);
+  return A;
+}
+
+StateCov ProcessNoise(double dt_s, const SmootherParams& p) {
+  State q;
+  const double walk = p.sigma_pose_walk * p.sigma_pose_walk * dt_s;
+  q << walk, walk, 0.0, p.sigma_accel * p.sigma_accel * dt_s, p.sigma_alpha * p.sigma_alpha * dt_s,
+      p.sigma_compass_bias_walk * p.sigma_compass_bias_walk * dt_s,
+      p.gps_bias_sigma_m * p.gps_bias_sigma_m * -std::expm1(-2.0 * dt_s / p.gps_bias_tau_s),
+      p.gps_bias_sigma_m * p.gps_bias_sigma_m * -std::expm1(-2.0 * dt_s / p.gps_bias_tau_s);
+  return q.asDiagonal();
+}
+
+}  // namespace internal
+
+void SmootherParams::Validate() const {
+  RequirePositiveFinite(max_linear_mps, "max_linear_mps");
+  RequirePositiveFinite(max_angular_rps, "max_angular_rps");
+  RequirePositiveFinite(tau_s, "tau_s");
+  RequireNonNegativeFinite(sigma_accel, "sigma_accel");
+  RequireNonNegativeFinite(sigma_alpha, "sigma_alpha");
+  RequireNonNegativeFinite(sigma_pose_walk, "sigma_pose_walk");
+  RequireNonNegativeFinite(sigma_compass_bias_walk, "sigma_compass_bias_walk");
+  RequirePositiveFinite(gps_bias_sigma_m, "gps_bias_sigma_m");
+  RequirePositiveFinite(gps_bias_tau_s, "gps_bias_tau_s");
+  RequirePositiveFinite(sigma_wheel_v, "sigma_wheel_v");
+  RequirePositiveFinite(sigma_wheel_w, "sigma_wheel_w");
+  RequirePositiveFinite(sigma_gps_m, "sigma_gps_m");
+  RequirePositiveFinite(sigma_compass_rad, "sigma_compass_rad");
+  RequirePositive(gate_chi2_gps, "gate_chi2_gps");
+  RequirePositive(gate_chi2_compass, "gate_chi2_compass");
+  if (gate_reset_after < 0) {
+    throw std::invalid_argument("SmootherParams: gate_reset_after must be >= 0, got " +
+                                std::to_string(gate_reset_after));
+  }
+  RequirePositiveFinite(prior_pos_m, "prior_pos_m");
+  RequirePositiveFinite(prior_theta_rad, "prior_theta_rad");
+  RequirePositiveFinite(prior_v, "prior_v");
+  RequirePositiveFinite(prior_omega, "prior_omega");
+  RequirePositiveFinite(prior_compass_bias_rad, "prior_compass_bias_rad");
+}
+
+nlohmann::json SmootherParams::ToJson() const {
+  // JSON has no infinity: a disabled gate is written as null.
+  const auto gate = [](double g) {
+    return std::isfinite(g) ? nlohmann::json(g) : nlohmann::json(nullptr);
+  };
+  return {{"version", kVersion},
+          {"max_linear_mps", max_linear_mps},
+          {"max_angular_rps", max_angular_rps},
+          {"tau_s", tau_s},
+          {"sigma_accel", sigma_accel},
+          {"sigma_alpha", sigma_alpha},
+          {"sigma_pose_walk", sigma_pose_walk},
+          {"sigma_compass_bias_walk", sigma_compass_bias_walk},
+          {"gps_bias_sigma_m", gps_bias_sigma_m},
+          {"gps_bias_tau_s", gps_bias_tau_s},
+          {"sigma_wheel_v", sigma_wheel_v},
+          {"sigma_wheel_w", sigma_wheel_w},
+          {"sigma_gps_m", sigma_gps_m},
+          {"sigma_compass_rad", sigma_compass_rad},
+          {"gate_chi2_gps", gate(gate_chi2_gps)},
+          {"gate_chi2_compass", gate(gate_chi2_compass)},
+          {"gate_reset_after", gate_reset_after},
+          {"prior_pos_m", prior_pos_m},
+          {"prior_theta_rad", prior_theta_rad},
+          {"prior_v", prior_v},
+          {"prior_omega", prior_omega},
+          {"prior_compass_bias_rad", prior_compass_bias_rad}};
+}
+
+nlohmann::json SmootherStats::ToJson() const {
+  return {{"gps_used", gps_used},           {"gps_gated", gps_gated},
+          {"gps_resets", gps_resets},       {"compass_used", compass_used},
+          {"compass_gated", compass_gated}, {"compass_resets", compass_resets},
+          {"wheel_used", wheel_used},       {"skipped", skipped}};
+}
+
+Track ForwardFilter(const FilteredSegment& segment, const SmootherParams& params) {
+  params.Validate();
+  ValidateSegment(segment);
+  return Forward(segment, params).Run(false).track;
+}
+
+Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params) {
+  params.Validate();
+  ValidateSegment(segment);
+  ForwardPass pass = Forward(segment, params).Run(true);
+  std::vector<TrackSample>& s = pass.track.samples;
+  const std::size_t n = s.size();
+  if (n == 0) return std::move(pass.track);
+
+  // RTS, in place (sample k still holds the filtered estimate when step k reads it):
+  //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k' = P_k+1|k^-1 (F_k P_k|k);
+  //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
+  StateCov Ct, C, D, CD;
+  for (std::size_t k = n - 1; k-- > 0;) {
+    const StateCov& P_pred = pass.P_pred[k + 1];
+    Ct = s[k].P;
+    LeftMultiplyJacobian(pass.F[k], Ct);
+    if (!CholeskySolve(P_pred, Ct)) {
+      // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
+      const Eigen::LDLT<StateCov> ldlt(P_pred);
+      StateCov FP = s[k].P;
+      LeftMultiplyJacobian(pass.F[k], FP);
+      Ct = ldlt.solve(FP);
+      if (ldlt.info() != Eigen::Success || !Ct.allFinite()) Ct.setZero();  // keep the filtered
+    }
+    C = Ct;
+    TransposeInPlace(C);
+    State dx = s[k + 1].x - pass.x_pred[k + 1];
+    dx[kTheta] = WrapAngle(dx[kTheta]);
+    s[k].x += C * dx;
+    s[k].x[kTheta] = WrapAngle(s[k].x[kTheta]);
+    D = s[k + 1].P - P_pred;
+    Multiply(C, D, CD);
+    AddMultiplyTransposed(CD, C, s[k].P);
+    Symmetrize(s[k].P);
+  }
+  return std::move(pass.track);
+}
+
+Tables EncodeTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin) {
+  const geo::LocalFrame frame(origin);
+  std::size_t rows = 0;
+  for (const Track& t : per_segment) rows += t.samples.size();
+
+  static const char* const kColumns[] = {"t",
+                                         "segment",
+                                         "x_m",
+                                         "y_m",
+                                         "heading_rad",
+                                         "v_mps",
+                                         "w_rps",
+                                         "compass_bias_rad",
+                                         "gps_bias_e_m",
+                                         "gps_bias_n_m",
+                                         "lat",
+                                         "lon",
+                                         "heading_cw_deg",
+                                         "var_x",
+                                         "cov_xy",
+                                         "var_y",
+                                         "cov_x_heading",
+                                         "cov_y_heading",
+                                         "var_heading",
+                                         "var_v",
+                                         "var_w",
+                                         "var_compass_bias",
+                                         "var_gps_bias_e",
+                                         "var_gps_bias_n"};
+  constexpr std::size_t kNumColumns = std::size(kColumns);
+  std::vector<std::vector<double>> cols(kNumColumns);
+  for (auto& c : cols) c.reserve(rows);
+
+  for (std::size_t s = 0; s < per_segment.size(); ++s) {
+    for (const TrackSample& sample : per_segment[s].samples) {
+      const State& x = sample.x;
+      const StateCov& P = sample.P;
+      const geo::LatLon ll = frame.ToLatLon({x[kX], x[kY], 0.0});
+      const double values[kNumColumns] = {sample.t_unix_s,
+                                          static_cast<double>(s),
+                                          x[kX],
+                                          x[kY],
+                                          x[kTheta],
+                                          x[kV],
+                                          x[kOmega],
+                                          x[kCompassBias],
+                                          x[kGpsBiasE],
+                                          x[kGpsBiasN],
+                                          ll.lat_deg,
+                                          ll.lon_deg,
+                                          geo::EnuRadToCompassDeg(x[kTheta]),
+                                          P(kX, kX),
+                                          P(kX, kY),
+                                          P(kY, kY),
+                                          P(kX, kTheta),
+                                          P(kY, kTheta),
+                                          P(kTheta, kTheta),
+                                          P(kV, kV),
+                                          P(kOmega, kOmega),
+                                          P(kCompassBias, kCompassBias),
+                                          P(kGpsBiasE, kGpsBiasE),
+                                          P(kGpsBiasN, kGpsBiasN)};
+      for (std::size_t c = 0; c < kNumColumns; ++c) cols[c].push_back(values[c]);
+    }
+  }
+
+  Tables tables;
+  Table& track = tables["track"];
+  // Add() may move earlier columns, so each reference is used at once.
+  for (std::size_t c = 0; c < kNumColumns; ++c) track.Add(kColumns[c]) = std::move(cols[c]);
+  Table& origin_table = tables["origin"];
+  origin_table.Add("lat") = {origin.lat_deg};
+  origin_table.Add("lon") = {origin.lon_deg};
+  return tables;
+}
+
+std::vector<TrackPoint> DecodeTrackPoints(const Tables& tables) {
+  const auto it = tables.find("track");
+  if (it == tables.end()) throw std::invalid_argument("track: no table 'track'");
+  const Table& table = it->second;
+  table.Validate();
+  const std::vector<double>& t = table.Col("t");
+  const std::vector<double>& segment = table.Col("segment");
+  const std::vector<double>& x = table.Col("x_m");
+  const std::vector<double>& y = table.Col("y_m");
+  const std::vector<double>& heading = table.Col("heading_rad");
+  const std::vector<double>& v = table.Col("v_mps");
+  const std::vector<double>& w = table.Col("w_rps");
+  const std::size_t n = t.size();
+  std::vector<TrackPoint> points;
+  points.reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto bad = [i](const std::string& why) {
+      return std::invalid_argument("track: row " + std::to_string(i) + ": " + why);
+    };
+    for (const auto* col : {&t, &segment, &x, &y, &heading, &v, &w}) {
+      if (!std::isfinite((*col)[i])) throw bad("a value is not finite");
+    }
+    if (segment[i] < 0 || segment[i] != std::floor(segment[i]) || segment[i] > 1e9) {
+      throw bad("segment " + std::to_string(segment[i]) + " is not a non-negative integer");
+    }
+    TrackPoint p;
+    p.t_unix_s = t[i];
+    p.segment = static_cast<int>(segment[i]);
+    p.pose = {x[i], y[i], WrapAngle(heading[i])};
+    p.v_mps = v[i];
+    p.w_rps = w[i];
+    if (!points.empty() && points.back().segment == p.segment &&
+        !(p.t_unix_s > points.back().t_unix_s)) {
+      throw bad("time does not increase within segment " + std::to_string(p.segment));
+    }
+    points.push_back(p);
+  }
+  return points;
+}
+
+}  // namespace erz::pipeline

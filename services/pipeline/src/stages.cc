@@ -1,0 +1,206 @@
+// The pipeline stages as jobs (stages.h): versions, dedupe keys, scheduling, and RunStage.
+#include "pipeline/stages.h"
+
+#include <chrono>
+#include <stdexcept>
+
+namespace erz::pipeline {
+namespace {
+
+double NowUnixS() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+const std::string& NextStage(const std::string& stage) {
+  static const std::string none;
+  const auto& names = StageNames();
+  for (std::size_t i = 0; i + 1 < names.size(); ++i) {
+    if (names[i] == stage) return names[i + 1];
+  }
+  return none;
+}
+
+// The input stage's output at its current version, decoded; NotFoundError when missing.
+Tables RequireTables(storage::Store& store, const std::string& episode_id,
+                     const std::string& stage, const std::string& for_stage) {
+  std::optional<Tables> tables = LoadTables(store, episode_id, stage);
+  if (!tables) {
+    throw storage::NotFoundError(for_stage + "(" + episode_id + "): no '" + stage +
+                                 "' output at version " + std::to_string(StageVersion(stage)) +
+                                 " (run that stage first)");
+  }
+  return *std::move(tables);
+}
+
+std::vector<Track> SmoothAll(const FilteredEpisode& filtered, const SmootherParams& params,
+                             nlohmann::json* summary) {
+  std::vector<Track> tracks;
+  SmootherStats total;
+  std::int64_t samples = 0;
+  int empty = 0;
+  for (const FilteredSegment& segment : filtered.segments) {
+    tracks.push_back(SmoothSegment(segment, params));
+    const SmootherStats& s = tracks.back().stats;
+    total.gps_used += s.gps_used;
+    total.gps_gated += s.gps_gated;
+    total.compass_used += s.compass_used;
+    total.compass_gated += s.compass_gated;
+    total.wheel_used += s.wheel_used;
+    samples += static_cast<std::int64_t>(tracks.back().samples.size());
+    if (tracks.back().samples.empty()) ++empty;
+  }
+  *summary = total.ToJson();
+  (*summary)["samples"] = samples;
+  (*summary)["segments"] = filtered.segments.size();
+  (*summary)["segments_without_track"] = empty;
+  return tracks;
+}
+
+}  // namespace
+
+int StageVersion(const std::string& stage) {
+  if (stage == "filter") return FilterParams::kVersion;
+  if (stage == "smooth") return SmootherParams::kVersion;
+  if (stage == "labels") return LabelParams::kVersion;
+  throw std::invalid_argument("unknown pipeline stage '" + stage +
+                              "'; expected filter, smooth or labels");
+}
+
+std::string StageDedupeKey(const std::string& stage, const std::string& episode_id) {
+  return stage + ":" + episode_id + ":v" + std::to_string(StageVersion(stage));
+}
+
+storage::JobSpec StageJob(const std::string& stage, const std::string& episode_id, int priority) {
+  if (episode_id.empty()) throw std::invalid_argument("StageJob: episode id must not be empty");
+  return {.kind = stage,
+          .payload = {{"episode", episode_id}, {"version", StageVersion(stage)}},
+          .priority = priority,
+          .dedupe_key = StageDedupeKey(stage, episode_id)};
+}
+
+storage::EnqueueResult ScheduleEpisode(storage::Store& store, const std::string& episode_id,
+                                       int priority) {
+  const std::string& first = StageNames().front();
+  storage::EnqueueResult r;
+  store.WithTransaction([&] {
+    r = store.EnqueueJob(StageJob(first, episode_id, priority));
+    if (r.created) {
+      store.RecordPipelineWork({.episode_id = episode_id,
+                                .stage = first,
+                                .state = "queued",
+                                .created_unix_s = NowUnixS()});
+    }
+  });
+  return r;
+}
+
+StageResult RunStage(storage::Store& store, const std::string& stage,
+                     const std::string& episode_id) {
+  const int version = StageVersion(stage);  // throws for an unknown stage
+  if (!store.GetEpisode(episode_id)) {
+    throw storage::NotFoundError(stage + "(" + episode_id + "): no such episode");
+  }
+  StageResult r;
+  r.output.episode_id = episode_id;
+  r.output.stage = stage;
+  r.output.version = version;
+  if (stage == "filter") {
+    const FilterParams params;
+    RawEpisode raw{.control = store.ReadControl(episode_id),
+                   .gps = store.ReadGps(episode_id),
+                   .imu = store.ReadImu(episode_id)};
+    const FilteredEpisode filtered = FilterEpisode(raw, params);
+    r.output.params = params.ToJson();
+    r.output.summary = filtered.report.ToJson();
+    r.output.summary["segments"] = filtered.segments.size();
+    r.output.data = EncodeTables(EncodeFiltered(filtered));
+  } else if (stage == "smooth") {
+    const SmootherParams params;
+    const FilteredEpisode filtered =
+        DecodeFiltered(RequireTables(store, episode_id, "filter", stage));
+    nlohmann::json summary;
+    const std::vector<Track> tracks = SmoothAll(filtered, params, &summary);
+    r.output.params = params.ToJson();
+    r.output.params["input"] = {{"filter", StageVersion("filter")}};
+    r.output.summary = summary;
+    r.output.data = EncodeTables(EncodeTrack(tracks, filtered.origin));
+  } else {  // labels
+    const LabelParams params;
+    const FilteredEpisode filtered =
+        DecodeFiltered(RequireTables(store, episode_id, "filter", stage));
+    const std::vector<TrackPoint> track =
+        DecodeTrackPoints(RequireTables(store, episode_id, "smooth", stage));
+    const std::vector<Label> labels =
+        MakeLabels(filtered, track, store.ReadFrames(episode_id), params);
+    r.output.params = params.ToJson();
+    r.output.params["input"] = {{"filter", StageVersion("filter")},
+                                {"smooth", StageVersion("smooth")}};
+    r.output.summary = {{"labels", labels.size()}};
+    r.output.data = EncodeTables(EncodeLabels(labels));
+  }
+  r.result = r.output.summary;
+  r.result["stage"] = stage;
+  r.result["version"] = version;
+  if (const std::string& next = NextStage(stage); !next.empty()) {
+    r.next = StageJob(next, episode_id);
+  }
+  return r;
+}
+
+void CommitStage(storage::Store& store, const StageResult& result, std::int64_t job_id) {
+  storage::StageOutput output = result.output;
+  output.job_id = job_id;
+  store.PutStageOutput(output);
+  const double now = NowUnixS();
+  store.RecordPipelineWork({.episode_id = output.episode_id,
+                            .stage = output.stage,
+                            .state = "completed",
+                            .created_unix_s = now});
+  if (!result.next) return;
+  const storage::EnqueueResult next = store.EnqueueJob(*result.next);
+  if (!next.created) {
+    const std::optional<storage::Job> job = store.GetJob(next.id);
+    if (job && job->state != "queued" && job->state != "running") store.RetryJob(next.id);
+  }
+  store.RecordPipelineWork({.episode_id = output.episode_id,
+                            .stage = result.next->kind,
+                            .state = "queued",
+                            .created_unix_s = now});
+}
+
+std::optional<Tables> LoadTables(storage::Store& store, const std::string& episode_id,
+                                 const std::string& stage) {
+  std::optional<storage::StageOutput> out =
+      store.GetStageOutput(episode_id, stage, StageVersion(stage));
+  if (!out) return std::nullopt;
+  try {
+    return DecodeTables(out->data);
+  } catch (const std::invalid_argument& e) {
+    throw storage::StorageError("stored '" + stage + "' output of " + episode_id +
+                                " is malformed: " + e.what());
+  }
+}
+
+std::optional<FilteredEpisode> LoadFiltered(storage::Store& store,
+                                            const std::string& episode_id) {
+  std::optional<Tables> t = LoadTables(store, episode_id, "filter");
+  if (!t) return std::nullopt;
+  return DecodeFiltered(*t);
+}
+
+std::optional<std::vector<TrackPoint>> LoadTrack(storage::Store& store,
+                                                 const std::string& episode_id) {
+  std::optional<Tables> t = LoadTables(store, episode_id, "smooth");
+  if (!t) return std::nullopt;
+  return DecodeTrackPoints(*t);
+}
+
+std::optional<std::vector<Label>> LoadLabels(storage::Store& store,
+                                             const std::string& episode_id) {
+  std::optional<Tables> t = LoadTables(store, episode_id, "labels");
+  if (!t) return std::nullopt;
+  return DecodeLabels(*t);
+}
+
+}  // namespace erz::pipeline

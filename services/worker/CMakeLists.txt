@@ -1,0 +1,20 @@
+# worker: the pool of job runners over the store's queue (pipeline stages now; training later).
+file(GLOB WORKER_SOURCES CONFIGURE_DEPENDS src/*.cc)
+if(WORKER_SOURCES)
+  add_library(erz_worker STATIC ${WORKER_SOURCES})
+  target_include_directories(erz_worker PUBLIC include)
+  target_link_libraries(erz_worker PUBLIC erz_pipeline erz_storage erz_common)
+  erz_warnings(erz_worker)
+
+  add_executable(worker main.cc)
+  target_link_libraries(worker PRIVATE erz_worker)
+  erz_warnings(worker)
+
+  file(GLOB WORKER_TESTS CONFIGURE_DEPENDS test/*_test.cc)
+  if(WORKER_TESTS)
+    add_executable(worker_tests ${WORKER_TESTS})
+    target_link_libraries(worker_tests PRIVATE erz_worker GTest::gtest_main)
+    erz_warnings(worker_tests)
+    gtest_discover_tests(worker_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+  endif()
+endif()

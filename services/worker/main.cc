@@ -1,0 +1,137 @@
+// worker: runs the jobs of the store's queue (pipeline stages now) with a pool of threads.
+//
+//   worker --data DIR [--concurrency K] [--lease-s S] [--poll-s S] [--kinds filter,smooth]
+//          [--exit-when-idle] [--no-schedule] [--grace-s S] [--name NAME] [--log-level L]
+//
+// At startup it schedules every complete episode's pipeline (pipeline::ScheduleEpisode; jobs
+// that exist already are left alone) unless --no-schedule. SIGINT/SIGTERM: stop claiming, let
+// the running jobs finish for --grace-s, then give back (release) what is still held, and exit
+// 0. A kill -9 loses nothing either: the jobs it held are claimed again when their leases run
+// out. Exit status: 0 ok, 1 the store could not be opened or used, 2 a bad command line.
+#include <pthread.h>
+#include <signal.h>
+
+#include <atomic>
+#include <filesystem>
+#include <iostream>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "common/config.h"
+#include "common/log.h"
+#include "pipeline/stages.h"
+#include "storage/store.h"
+#include "worker/worker.h"
+
+namespace {
+
+std::vector<std::string> SplitCommas(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream in(s);
+  for (std::string item; std::getline(in, item, ',');) {
+    const auto b = item.find_first_not_of(" \t");
+    const auto e = item.find_last_not_of(" \t");
+    if (b != std::string::npos) out.push_back(item.substr(b, e - b + 1));
+  }
+  return out;
+}
+
+int ScheduleAll(erz::storage::Store& store) {
+  int created = 0;
+  for (const auto& e : store.ListEpisodes({.status = "complete"})) {
+    if (erz::pipeline::ScheduleEpisode(store, e.id).created) ++created;
+  }
+  return created;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "worker: runs queued jobs (pipeline stages filter -> smooth -> labels) with a pool of "
+      "threads.\nJob kinds: filter, smooth, labels (payload {\"episode\": ID}); sleep (payload "
+      "{\"seconds\": S}: a diagnostic that only sleeps, honouring cancellation, to exercise the "
+      "pool's leases, crashes and shutdown)"};
+  erz::config::CommonOptions common;
+  erz::worker::PoolOptions options;
+  std::string data_dir, kinds;
+  bool no_schedule = false;
+  app.add_option("--data", data_dir, "data directory (the store)")->required();
+  app.add_option("--concurrency", options.concurrency, "worker threads")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_option("--lease-s", options.lease_s,
+                 "lease of a claimed job, seconds (renewed every third of it)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_option("--poll-s", options.poll_s, "how often an idle thread looks for work, seconds")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_option("--kinds", kinds,
+                 "comma-separated job kinds to run (default: filter,labels,sleep,smooth)");
+  app.add_flag("--exit-when-idle", options.exit_when_idle,
+               "exit 0 once no job of these kinds is queued, running or awaiting a retry");
+  app.add_flag("--no-schedule", no_schedule,
+               "do not schedule the pipeline of the complete episodes at startup");
+  app.add_option("--grace-s", options.grace_s,
+                 "on SIGTERM/SIGINT: how long running jobs may finish before they are released")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  app.add_option("--name", options.name, "worker name in the jobs' records (default host:pid)");
+  erz::config::AddCommonOptions(app, common);
+  try {
+    if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    erz::log::SetupLogging("worker", common.log_level);
+  } catch (const std::exception& e) {
+    std::cerr << "worker: " << e.what() << "\n";
+    return 2;
+  }
+  options.data_dir = data_dir;
+  options.kinds = SplitCommas(kinds);
+
+  // Signals go to the waiting thread below only (the pool's threads inherit this mask).
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  std::unique_ptr<erz::worker::WorkerPool> pool;
+  try {
+    pool = std::make_unique<erz::worker::WorkerPool>(options, erz::worker::DefaultHandlers());
+  } catch (const std::invalid_argument& e) {
+    std::cerr << "worker: " << e.what() << "\n";
+    return 2;
+  }
+  try {
+    if (!no_schedule) {
+      auto store = erz::storage::OpenStore(data_dir);
+      const int created = ScheduleAll(*store);
+      if (created > 0) spdlog::info("scheduled the pipeline of {} episode(s)", created);
+    }
+    pool->Start();
+  } catch (const std::exception& e) {
+    spdlog::critical("{}", e.what());
+    return 1;
+  }
+
+  std::atomic<bool> done{false};
+  std::thread waiter([&] {
+    int sig = 0;
+    sigwait(&signals, &sig);
+    if (done) return;
+    spdlog::info("signal {}: stopping (grace {} s)", sig, options.grace_s);
+    pool->Stop();
+  });
+  pool->Wait();
+  done = true;
+  pthread_kill(waiter.native_handle(), SIGTERM);
+  waiter.join();
+  const erz::worker::PoolStats s = pool->stats();
+  spdlog::info("stopped{}: {} claimed, {} done, {} failed, {} dead, {} released, {} leases lost",
+               pool->stopped_idle() ? " (idle)" : "", s.claimed, s.completed, s.failed, s.dead,
+               s.released, s.lost);
+  return 0;
+}
