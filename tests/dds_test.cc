@@ -8,30 +8,25 @@
 //   - a subscriber with another tag hears nothing.
 #include "common/dds.h"
 
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <poll.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <chrono>
-#include <cstring>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <string>
-#include <thread>
 #include <vector>
 
-extern char** environ;
+#include "child_process.h"
 
 namespace {
 
 using namespace std::chrono_literals;
 using erz::dds::QosPreset;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
 using nlohmann::json;
 
 const std::string kProbe = std::string(ERZ_BIN_DIR) + "/dds-probe";
@@ -47,117 +42,35 @@ std::string UniqueTag() {
          std::to_string(rd() % 100000);
 }
 
-// A child process whose stdout we read through a pipe; stderr is inherited (shows in test logs).
-class Child {
- public:
-  Child(const std::vector<std::string>& args, const std::string& cyclone_uri) {
-    int fds[2];
-    if (::pipe2(fds, O_CLOEXEC) != 0) throw std::runtime_error("pipe2 failed");
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
-    std::vector<std::string> env_storage;
-    for (char** e = environ; *e != nullptr; ++e) {
-      if (std::strncmp(*e, "CYCLONEDDS_URI=", 15) != 0) env_storage.emplace_back(*e);
-    }
-    env_storage.push_back("CYCLONEDDS_URI=" + cyclone_uri);
-    std::vector<char*> argv, envp;
-    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    for (std::string& e : env_storage) envp.push_back(e.data());
-    envp.push_back(nullptr);
-    const int rc = posix_spawn(&pid_, args[0].c_str(), &actions, nullptr, argv.data(), envp.data());
-    posix_spawn_file_actions_destroy(&actions);
-    ::close(fds[1]);
-    if (rc != 0) {
-      ::close(fds[0]);
-      throw std::runtime_error("posix_spawn(" + args[0] + "): " + std::strerror(rc));
-    }
-    out_fd_ = fds[0];
-  }
-  ~Child() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      ::waitpid(pid_, nullptr, 0);
-    }
-    if (out_fd_ >= 0) ::close(out_fd_);
-  }
-  Child(const Child&) = delete;
-  Child& operator=(const Child&) = delete;
+// dds-probe on the domain `cyclone_uri` names; the test reads its stdout, its stderr shows in
+// the test log.
+ChildOptions ProbeOptions(const std::string& cyclone_uri) {
+  ChildOptions options;
+  options.env["CYCLONEDDS_URI"] = cyclone_uri;
+  options.capture_stdout = true;
+  return options;
+}
 
-  // Reads stdout until `needle` appears (true) or EOF / timeout (false).
-  bool ReadUntil(const std::string& needle, std::chrono::milliseconds timeout) {
-    const auto until = std::chrono::steady_clock::now() + timeout;
-    while (out_.find(needle) == std::string::npos) {
-      if (!ReadSome(until)) return false;
-    }
-    return true;
+// Waits for the probe to exit (reading its stdout); returns its exit code, or -1 if it had to be
+// killed after `timeout`.
+int Finish(ChildProcess& probe, ChildProcess::Timeout timeout) {
+  const int rc = probe.WaitExit(timeout);
+  probe.Kill9();
+  return rc;
+}
+
+// The JSON lines of a probe's stdout.
+std::vector<json> JsonLines(const std::string& out) {
+  std::vector<json> lines;
+  std::size_t start = 0;
+  while (start < out.size()) {
+    std::size_t end = out.find('\n', start);
+    if (end == std::string::npos) end = out.size();
+    if (end > start) lines.push_back(json::parse(out.substr(start, end - start)));
+    start = end + 1;
   }
-
-  // Reads stdout to EOF and reaps the process; returns its exit code, or -1 if it had to be
-  // killed after `timeout`.
-  int Finish(std::chrono::milliseconds timeout) {
-    const auto until = std::chrono::steady_clock::now() + timeout;
-    while (ReadSome(until)) {
-    }
-    int status = 0;
-    while (true) {
-      const pid_t r = ::waitpid(pid_, &status, WNOHANG);
-      if (r == pid_) break;
-      if (std::chrono::steady_clock::now() >= until) {
-        ::kill(pid_, SIGKILL);
-        ::waitpid(pid_, &status, 0);
-        pid_ = -1;
-        return -1;
-      }
-      std::this_thread::sleep_for(10ms);
-    }
-    pid_ = -1;
-    return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  }
-
-  void Terminate() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGTERM);
-      ::waitpid(pid_, nullptr, 0);
-      pid_ = -1;
-    }
-  }
-
-  const std::string& output() const { return out_; }
-
-  // The JSON lines of stdout.
-  std::vector<json> Lines() const {
-    std::vector<json> lines;
-    std::size_t start = 0;
-    while (start < out_.size()) {
-      std::size_t end = out_.find('\n', start);
-      if (end == std::string::npos) end = out_.size();
-      if (end > start) lines.push_back(json::parse(out_.substr(start, end - start)));
-      start = end + 1;
-    }
-    return lines;
-  }
-
- private:
-  // One read of stdout; false on EOF or when `until` has passed.
-  bool ReadSome(std::chrono::steady_clock::time_point until) {
-    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
-        until - std::chrono::steady_clock::now());
-    if (left.count() <= 0) return false;
-    pollfd p{out_fd_, POLLIN, 0};
-    if (::poll(&p, 1, static_cast<int>(left.count())) <= 0) return false;
-    char buf[4096];
-    const ssize_t n = ::read(out_fd_, buf, sizeof buf);
-    if (n <= 0) return false;
-    out_.append(buf, static_cast<std::size_t>(n));
-    return true;
-  }
-
-  pid_t pid_ = -1;
-  int out_fd_ = -1;
-  std::string out_;
-};
+  return lines;
+}
 
 std::vector<std::string> ProbeArgs(const std::string& mode, QosPreset preset, int count,
                                    const std::string& robot_id,
@@ -201,16 +114,17 @@ TEST_P(DdsPresetTest, LiveSubscriberReceives) {
                      {"--payload-bytes", std::to_string(erz::dds::kMaxChunkPayloadBytes)});
   }
 
-  Child sub(ProbeArgs("sub", preset, sub_count, "r-live", {"--timeout-s", "10"}), uri_);
-  Child pub(ProbeArgs("pub", preset, pub_count, "r-live", pub_extra), uri_);
-  const int sub_rc = sub.Finish(15s);
-  const int pub_rc = pub.Finish(15s);
-  ASSERT_EQ(sub_rc, 0) << "sub output:\n" << sub.output();
-  EXPECT_EQ(pub_rc, 0) << "pub output:\n" << pub.output();
-  EXPECT_NE(pub.output().find("\"event\":\"published\""), std::string::npos);
+  ChildProcess sub(ProbeArgs("sub", preset, sub_count, "r-live", {"--timeout-s", "10"}),
+                   ProbeOptions(uri_));
+  ChildProcess pub(ProbeArgs("pub", preset, pub_count, "r-live", pub_extra), ProbeOptions(uri_));
+  const int sub_rc = Finish(sub, 15s);
+  const int pub_rc = Finish(pub, 15s);
+  ASSERT_EQ(sub_rc, 0) << "sub output:\n" << sub.Output();
+  EXPECT_EQ(pub_rc, 0) << "pub output:\n" << pub.Output();
+  EXPECT_NE(pub.Output().find("\"event\":\"published\""), std::string::npos);
 
-  const std::vector<json> lines = sub.Lines();
-  ASSERT_EQ(static_cast<int>(lines.size()), sub_count) << sub.output();
+  const std::vector<json> lines = JsonLines(sub.Output());
+  ASSERT_EQ(static_cast<int>(lines.size()), sub_count) << sub.Output();
   for (const json& line : lines) EXPECT_EQ(line.at("robot_id"), "r-live");
   if (all) {
     for (int i = 0; i < kBurst; ++i) EXPECT_EQ(lines[i].at("index"), i + 1) << "in order";
@@ -231,23 +145,26 @@ TEST_P(DdsPresetTest, LateSubscriberGetsHistoryOnlyWhenTransientLocal) {
   const QosPreset preset = GetParam();
   const erz::dds::QosSpec& spec = erz::dds::Spec(preset);
   constexpr int kBurst = 3;
-  Child pub(ProbeArgs("pub", preset, kBurst, "r-late", {"--wait-readers", "0", "--linger-s", "20"}),
-            uri_);
-  ASSERT_TRUE(pub.ReadUntil("\"event\":\"published\"", 10s)) << pub.output();
+  ChildProcess pub(
+      ProbeArgs("pub", preset, kBurst, "r-late", {"--wait-readers", "0", "--linger-s", "20"}),
+      ProbeOptions(uri_));
+  ASSERT_TRUE(pub.WaitForText("\"event\":\"published\"", 10s)) << pub.Output();
 
   if (!spec.transient_local) {
     // Volatile: nothing written before the subscriber existed may reach it.
-    Child sub(ProbeArgs("sub", preset, 1, "r-late", {"--timeout-s", "1"}), uri_);
-    EXPECT_NE(sub.Finish(10s), 0) << "volatile topic replayed history:\n" << sub.output();
-    EXPECT_EQ(sub.output(), "");
-    pub.Terminate();
+    ChildProcess sub(ProbeArgs("sub", preset, 1, "r-late", {"--timeout-s", "1"}),
+                     ProbeOptions(uri_));
+    EXPECT_NE(Finish(sub, 10s), 0) << "volatile topic replayed history:\n" << sub.Output();
+    EXPECT_EQ(sub.Output(), "");
+    pub.Terminate(10s);
     return;
   }
   const int kept = HistoryKeeps(preset, kBurst);
-  Child sub(ProbeArgs("sub", preset, kept, "r-late", {"--timeout-s", "10"}), uri_);
-  ASSERT_EQ(sub.Finish(15s), 0) << "late subscriber output:\n" << sub.output();
-  pub.Terminate();
-  const std::vector<json> lines = sub.Lines();
+  ChildProcess sub(ProbeArgs("sub", preset, kept, "r-late", {"--timeout-s", "10"}),
+                   ProbeOptions(uri_));
+  ASSERT_EQ(Finish(sub, 15s), 0) << "late subscriber output:\n" << sub.Output();
+  pub.Terminate(10s);
+  const std::vector<json> lines = JsonLines(sub.Output());
   ASSERT_EQ(static_cast<int>(lines.size()), kept);
   for (int i = 0; i < kept; ++i) EXPECT_EQ(lines[i].at("index"), kBurst - kept + 1 + i);
   EXPECT_EQ(lines.back().at("index"), kBurst) << "the newest sample must be among them";
@@ -262,23 +179,23 @@ TEST(DdsTagTest, DifferentTagsDoNotHearEachOther) {
   ASSERT_TRUE(std::filesystem::exists(kProbe)) << kProbe;
   const std::string tag_a = UniqueTag();
   const std::string tag_b = UniqueTag();
-  Child pub(ProbeArgs("pub", QosPreset::kRobotState, 60, "r-tag",
-                      {"--wait-readers", "0", "--interval-ms", "25"}),
-            erz::dds::CycloneUri(kLoopback, tag_a));
-  Child other(ProbeArgs("sub", QosPreset::kRobotState, 1, "r-tag", {"--timeout-s", "1.5"}),
-              erz::dds::CycloneUri(kLoopback, tag_b));
-  Child same(ProbeArgs("sub", QosPreset::kRobotState, 1, "r-tag", {"--timeout-s", "10"}),
-             erz::dds::CycloneUri(kLoopback, tag_a));
-  EXPECT_EQ(same.Finish(15s), 0) << "same tag must hear the publisher:\n" << same.output();
-  EXPECT_EQ(other.Finish(15s), 3) << "another tag heard the publisher:\n" << other.output();
-  EXPECT_EQ(other.output(), "");
+  ChildProcess pub(ProbeArgs("pub", QosPreset::kRobotState, 60, "r-tag",
+                             {"--wait-readers", "0", "--interval-ms", "25"}),
+                   ProbeOptions(erz::dds::CycloneUri(kLoopback, tag_a)));
+  ChildProcess other(ProbeArgs("sub", QosPreset::kRobotState, 1, "r-tag", {"--timeout-s", "1.5"}),
+                     ProbeOptions(erz::dds::CycloneUri(kLoopback, tag_b)));
+  ChildProcess same(ProbeArgs("sub", QosPreset::kRobotState, 1, "r-tag", {"--timeout-s", "10"}),
+                    ProbeOptions(erz::dds::CycloneUri(kLoopback, tag_a)));
+  EXPECT_EQ(Finish(same, 15s), 0) << "same tag must hear the publisher:\n" << same.Output();
+  EXPECT_EQ(Finish(other, 15s), 3) << "another tag heard the publisher:\n" << other.Output();
+  EXPECT_EQ(other.Output(), "");
 }
 
 TEST(DdsProbeTest, RejectsUnknownTopic) {
   ASSERT_TRUE(std::filesystem::exists(kProbe)) << kProbe;
-  Child probe({kProbe, "sub", "--topic", "no_such_topic", "--count", "1"},
-              erz::dds::CycloneUri(kLoopback, UniqueTag()));
-  EXPECT_EQ(probe.Finish(10s), 2);
+  ChildProcess probe({kProbe, "sub", "--topic", "no_such_topic", "--count", "1"},
+                     ProbeOptions(erz::dds::CycloneUri(kLoopback, UniqueTag())));
+  EXPECT_EQ(Finish(probe, 10s), 2);
 }
 
 }  // namespace

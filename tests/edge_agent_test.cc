@@ -5,19 +5,13 @@
 // receives the episode's chunks and checks their records, acks them and reads the spool status
 // from `edge-agent status --json`; and it kills the agent with SIGKILL mid-session and checks
 // the restarted agent sends the interrupted episode.
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <poll.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <cstring>
 #include <filesystem>
 #include <map>
 #include <optional>
@@ -27,13 +21,12 @@
 #include <thread>
 #include <vector>
 
+#include "child_process.h"
 #include "common/dds.h"
 #include "common/http.h"
 #include "edge/spool.h"
 #include "storage/blob_store.h"
 #include "test_ports.h"
-
-extern char** environ;
 
 namespace {
 
@@ -44,6 +37,8 @@ namespace storage = erz::storage;
 using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 namespace fs = std::filesystem;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
 
 const fs::path kLoopback = fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
 
@@ -57,84 +52,15 @@ std::string UniqueTag() {
          std::to_string(std::random_device{}() % 100000);
 }
 
-// A child process with its stdout on a pipe and extra environment variables.
-class Proc {
- public:
-  Proc(std::vector<std::string> args, const std::map<std::string, std::string>& env = {}) {
-    int fds[2];
-    if (::pipe2(fds, O_CLOEXEC) != 0) throw std::runtime_error("pipe2 failed");
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
-    std::vector<std::string> env_storage;
-    for (char** e = environ; *e != nullptr; ++e) {
-      const std::string kv = *e;
-      const std::string key = kv.substr(0, kv.find('='));
-      if (env.count(key) == 0 && key != "CYCLONEDDS_URI") env_storage.push_back(kv);
-    }
-    for (const auto& [k, v] : env) env_storage.push_back(k + "=" + v);
-    std::vector<char*> argv, envp;
-    for (std::string& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    for (std::string& e : env_storage) envp.push_back(e.data());
-    envp.push_back(nullptr);
-    const int rc = posix_spawn(&pid_, argv[0], &actions, nullptr, argv.data(), envp.data());
-    posix_spawn_file_actions_destroy(&actions);
-    ::close(fds[1]);
-    if (rc != 0) {
-      ::close(fds[0]);
-      throw std::runtime_error("posix_spawn(" + args[0] + "): " + std::strerror(rc));
-    }
-    out_ = fds[0];
-  }
-  ~Proc() {
-    Kill(SIGKILL);
-    if (out_ >= 0) ::close(out_);
-  }
-  void Kill(int sig) {
-    if (pid_ > 0) {
-      ::kill(pid_, sig);
-      ::waitpid(pid_, nullptr, 0);
-      pid_ = -1;
-    }
-  }
-  // Sends SIGTERM and returns the exit status, or -1 when it did not exit in time.
-  int Terminate(double timeout_s) {
-    ::kill(pid_, SIGTERM);
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    while (Clock::now() < deadline) {
-      int status = 0;
-      if (::waitpid(pid_, &status, WNOHANG) == pid_) {
-        pid_ = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-      }
-      std::this_thread::sleep_for(20ms);
-    }
-    return -1;
-  }
-  bool WaitForLine(const std::string& prefix, double timeout_s, std::string* output) {
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    while (Clock::now() < deadline) {
-      pollfd p{out_, POLLIN, 0};
-      if (::poll(&p, 1, 100) > 0) {
-        char buf[4096];
-        const ssize_t n = ::read(out_, buf, sizeof buf);
-        if (n <= 0) return false;
-        output->append(buf, static_cast<std::size_t>(n));
-        std::size_t start = 0, end = 0;
-        while ((end = output->find('\n', start)) != std::string::npos) {
-          if (output->compare(start, prefix.size(), prefix) == 0) return true;
-          start = end + 1;
-        }
-      }
-    }
-    return false;
-  }
-
- private:
-  pid_t pid_ = -1;
-  int out_ = -1;
-};
+// The processes' stdout on a pipe (stderr shows in the test log), without the test's own
+// CYCLONEDDS_URI, and with `env` added.
+ChildOptions ProcOptions(std::map<std::string, std::string> env = {}) {
+  ChildOptions options;
+  options.env = std::move(env);
+  options.unset_env = {"CYCLONEDDS_URI"};
+  options.capture_stdout = true;
+  return options;
+}
 
 std::string RunCapture(const std::string& command) {
   std::string out;
@@ -158,9 +84,10 @@ class EdgeAgentIntegration : public ::testing::Test {
     fs::create_directories(dir_);
     sim_.emplace(std::vector<std::string>{std::string(ERZ_BIN_DIR) + "/erz-sim", "--rovers", "1",
                                           "--http-port-base", std::to_string(base_), "--seed", "5",
-                                          "--front-size", "640x360", "--log-level", "warn"});
+                                          "--front-size", "640x360", "--log-level", "warn"},
+                 ProcOptions());
     std::string out;
-    ASSERT_TRUE(sim_->WaitForLine("erz-sim ready", 30, &out)) << out;
+    ASSERT_TRUE(sim_->WaitForLine("erz-sim ready", 30s, &out)) << out;
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
     teleop_.emplace(*participant_);
     chunks_.emplace(*participant_);
@@ -178,9 +105,9 @@ class EdgeAgentIntegration : public ::testing::Test {
                                  "--sdk-url", "http://127.0.0.1:" + std::to_string(base_),
                                  "--spool", (dir_ / "spool").string(), "--dds-config",
                                  kLoopback.string(), "--session-end-s", "2", "--log-level", "warn"},
-        std::map<std::string, std::string>{{"ERZ_DDS_TAG", tag_}});
+        ProcOptions({{"ERZ_DDS_TAG", tag_}}));
     std::string out;
-    ASSERT_TRUE(agent_->WaitForLine("edge-agent ready", 15, &out)) << out;
+    ASSERT_TRUE(agent_->WaitForLine("edge-agent ready", 15s, &out)) << out;
   }
 
   Json Truth() {
@@ -264,8 +191,8 @@ class EdgeAgentIntegration : public ::testing::Test {
   int base_ = 0;
   fs::path dir_;
   std::string tag_ = UniqueTag();
-  std::optional<Proc> sim_;
-  std::optional<Proc> agent_;
+  std::optional<ChildProcess> sim_;
+  std::optional<ChildProcess> agent_;
   std::optional<dds::Participant> participant_;
   std::optional<dds::Writer<erz_fleet_TeleopCommand>> teleop_;
   std::optional<dds::Reader<erz_fleet_EpisodeChunk>> chunks_;
@@ -341,7 +268,7 @@ TEST_F(EdgeAgentIntegration, DrivesStopsOnSilenceRecordsAndDelivers) {
   const Json st = StatusJson();
   EXPECT_EQ(st["episodes_recorded"], 1);
   EXPECT_GE(st["samples_recorded"].get<int64_t>(), driving + stops + telemetry + frames);
-  EXPECT_EQ(agent_->Terminate(5), 0);
+  EXPECT_EQ(agent_->Terminate(5s), 0);
 }
 
 TEST_F(EdgeAgentIntegration, ResendsTheInterruptedEpisodeAfterKill9) {
@@ -349,7 +276,7 @@ TEST_F(EdgeAgentIntegration, ResendsTheInterruptedEpisodeAfterKill9) {
   ASSERT_TRUE(teleop_->WaitForReaders(1, 10s));
   uint32_t seq = 1;
   Drive("gamer-2", &seq, 1.5);
-  agent_->Kill(SIGKILL);  // mid-session: the episode is still open
+  agent_->Kill9();  // mid-session: the episode is still open
   const Json mid = StatusJson();
   EXPECT_NE(mid.value("open_episode", ""), "");
   StartAgent();
@@ -370,7 +297,7 @@ TEST_F(EdgeAgentIntegration, ResendsTheInterruptedEpisodeAfterKill9) {
   EXPECT_GE(controls, 8);
   AckAll(episode, chunks);
   EXPECT_EQ(WaitPendingZero(3), 0);
-  EXPECT_EQ(agent_->Terminate(5), 0);
+  EXPECT_EQ(agent_->Terminate(5s), 0);
 }
 
 }  // namespace

@@ -1,13 +1,7 @@
 // Integration test of the erz-sim binary: starts build/bin/erz-sim on loopback with a random port
 // base, talks to every SDK endpoint with the common HTTP client, checks the simulator-only API on
 // its own port, and stops the process with SIGTERM expecting a clean exit.
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <poll.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <chrono>
 #include <opencv2/imgcodecs.hpp>
@@ -16,15 +10,17 @@
 #include <thread>
 #include <vector>
 
+#include "child_process.h"
 #include "common/http.h"
 #include "test_ports.h"
-
-extern char** environ;
 
 namespace {
 
 using Json = erz::http::Json;
 using Clock = std::chrono::steady_clock;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
+using namespace std::chrono_literals;
 
 std::string Base64Decode(const std::string& in) {
   auto value = [](char c) -> int {
@@ -51,89 +47,29 @@ std::string Base64Decode(const std::string& in) {
   return out;
 }
 
-// A running erz-sim child process with its stdout on a pipe.
-class SimProcess {
- public:
-  SimProcess(const std::vector<std::string>& args) {
-    int fds[2];
-    if (pipe(fds) != 0) throw std::runtime_error("pipe failed");
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
-    posix_spawn_file_actions_addclose(&actions, fds[0]);
-    std::vector<std::string> all = {std::string(ERZ_BIN_DIR) + "/erz-sim"};
-    all.insert(all.end(), args.begin(), args.end());
-    std::vector<char*> argv;
-    for (auto& a : all) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    const int rc = posix_spawn(&pid_, argv[0], &actions, nullptr, argv.data(), environ);
-    posix_spawn_file_actions_destroy(&actions);
-    close(fds[1]);
-    out_ = fds[0];
-    if (rc != 0) throw std::runtime_error(std::string("cannot start ") + argv[0]);
-  }
-  ~SimProcess() {
-    if (pid_ > 0) {
-      kill(pid_, SIGKILL);
-      waitpid(pid_, nullptr, 0);
-    }
-    if (out_ >= 0) close(out_);
-  }
+// build/bin/erz-sim with `args`.
+std::vector<std::string> SimArgs(std::vector<std::string> args) {
+  args.insert(args.begin(), std::string(ERZ_BIN_DIR) + "/erz-sim");
+  return args;
+}
 
-  // Reads stdout until a line starting with `prefix` or the timeout; returns all output read.
-  bool WaitForLine(const std::string& prefix, double timeout_s, std::string* output) {
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    while (Clock::now() < deadline) {
-      pollfd p{out_, POLLIN, 0};
-      if (poll(&p, 1, 100) > 0) {
-        char buf[4096];
-        const ssize_t n = read(out_, buf, sizeof buf);
-        if (n <= 0) return false;  // exited
-        output->append(buf, static_cast<std::size_t>(n));
-        std::size_t start = 0, end = 0;
-        while ((end = output->find('\n', start)) != std::string::npos) {
-          if (output->compare(start, prefix.size(), prefix) == 0) return true;
-          start = end + 1;
-        }
-      }
-    }
-    return false;
-  }
-
-  // Waits for the process to exit by itself; its exit status, or -1 (signal) / -2 (still running).
-  int Wait(double timeout_s) {
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    while (Clock::now() < deadline) {
-      int status = 0;
-      if (waitpid(pid_, &status, WNOHANG) == pid_) {
-        pid_ = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(20));
-    }
-    return -2;
-  }
-
-  // Sends SIGTERM and waits; returns the exit status, or -1 when it had to be killed.
-  int Terminate(double timeout_s) {
-    kill(pid_, SIGTERM);
-    return Wait(timeout_s);
-  }
-
- private:
-  pid_t pid_ = -1;
-  int out_ = -1;
-};
+// erz-sim's stdout on a pipe (its stderr shows in the test log).
+ChildOptions SimOptions() {
+  ChildOptions options;
+  options.capture_stdout = true;
+  return options;
+}
 
 TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
   const int base = erz::testing::PickPortBase(4);
   const int sim_port = base - 1;
   const std::string key = "integration-test-key-0123456789abcdef";
-  SimProcess sim({"serve", "--rovers", "2", "--http-port-base", std::to_string(base), "--seed", "3",
-                  "--front-size", "320x180", "--api-key", key, "--realtime-factor", "2",
-                  "--log-level", "warn"});
+  ChildProcess sim(SimArgs({"serve", "--rovers", "2", "--http-port-base", std::to_string(base),
+                            "--seed", "3", "--front-size", "320x180", "--api-key", key,
+                            "--realtime-factor", "2", "--log-level", "warn"}),
+                   SimOptions());
   std::string out;
-  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30, &out)) << out;
+  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30s, &out)) << out;
   EXPECT_NE(out.find("rover-0 http://127.0.0.1:" + std::to_string(base)), std::string::npos) << out;
   EXPECT_NE(out.find("rover-1 http://127.0.0.1:" + std::to_string(base + 1)), std::string::npos);
 
@@ -245,16 +181,18 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
   }
   EXPECT_EQ(rover.Post("/end-mission", Json::object()).status, 200);
 
-  EXPECT_EQ(sim.Terminate(10), 0) << "clean exit on SIGTERM";
+  EXPECT_EQ(sim.Terminate(10s), 0) << "clean exit on SIGTERM";
 }
 
 TEST(ErzSim, DeadManStopsARoverThatHearsNothing) {
   const int base = erz::testing::PickPortBase(4);
   // 4x realtime: the 3 s watchdog and the command latency pass in about 1.6 s of wall time.
-  SimProcess sim({"serve", "--rovers", "1", "--http-port-base", std::to_string(base), "--seed", "3",
-                  "--front-size", "160x90", "--realtime-factor", "4", "--log-level", "warn"});
+  ChildProcess sim(
+      SimArgs({"serve", "--rovers", "1", "--http-port-base", std::to_string(base), "--seed", "3",
+               "--front-size", "160x90", "--realtime-factor", "4", "--log-level", "warn"}),
+      SimOptions());
   std::string out;
-  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30, &out)) << out;
+  ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30s, &out)) << out;
   erz::http::Client rover("http://127.0.0.1:" + std::to_string(base));
   erz::http::Client simapi("http://127.0.0.1:" + std::to_string(base - 1));
   auto truth = [&] { return simapi.Get("/sim/truth?rover=0").JsonBody(); };
@@ -286,14 +224,14 @@ TEST(ErzSim, DeadManStopsARoverThatHearsNothing) {
   EXPECT_GE(last["t_s"].get<double>(), t0 + 6.5);
   EXPECT_NEAR(last["v_mps"].get<double>(), 0.0, 0.01) << "stopped by the dead-man watchdog";
   EXPECT_NEAR(last["w_rps"].get<double>(), 0.0, 0.01);
-  EXPECT_EQ(sim.Terminate(10), 0);
+  EXPECT_EQ(sim.Terminate(10s), 0);
 }
 
 TEST(ErzSim, RejectsBadFlags) {
-  SimProcess zero({"--rovers", "0", "--http-port-base", "23456"});
-  EXPECT_EQ(zero.Wait(10), 1) << "--rovers 0 is refused";
-  SimProcess size({"--front-size", "wide", "--http-port-base", "23456"});
-  EXPECT_EQ(size.Wait(10), 1) << "a bad --front-size is refused";
+  ChildProcess zero(SimArgs({"--rovers", "0", "--http-port-base", "23456"}), SimOptions());
+  EXPECT_EQ(zero.WaitExit(10s), 1) << "--rovers 0 is refused";
+  ChildProcess size(SimArgs({"--front-size", "wide", "--http-port-base", "23456"}), SimOptions());
+  EXPECT_EQ(size.WaitExit(10s), 1) << "a bad --front-size is refused";
 }
 
 }  // namespace

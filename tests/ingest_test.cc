@@ -5,13 +5,9 @@
 // complete episode. Ingest's own DDS config is loopback.xml with a 1 s lease, so that the
 // killed reader is forgotten quickly.
 #include <gtest/gtest.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
-#include <cstring>
 #include <fstream>
 #include <map>
 #include <set>
@@ -19,16 +15,17 @@
 #include <thread>
 
 #include "../services/ingest/test/test_episode.h"
+#include "child_process.h"
 #include "common/dds.h"
 #include "storage/store.h"
-
-extern char** environ;
 
 namespace {
 
 using namespace std::chrono_literals;
 namespace fs = std::filesystem;
 namespace it = erz::ingest::testing;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
 
 const std::string kIngest = std::string(ERZ_BIN_DIR) + "/ingest";
 
@@ -37,55 +34,15 @@ std::string Tag() {
   return "it-ingest-" + std::to_string(::getpid()) + "-" + std::to_string(rd() % 1000000);
 }
 
-// build/bin/ingest as a child process; stdout and stderr go to the test's log.
-class IngestProcess {
- public:
-  IngestProcess(const fs::path& data, const fs::path& dds_config, const std::string& tag) {
-    std::vector<std::string> args = {kIngest, "--data", data.string(), "--dds-config",
-                                     dds_config.string()};
-    std::vector<std::string> env;
-    for (char** e = environ; *e != nullptr; ++e) {
-      if (std::strncmp(*e, "ERZ_DDS_TAG=", 12) != 0 &&
-          std::strncmp(*e, "CYCLONEDDS_URI=", 15) != 0) {
-        env.emplace_back(*e);
-      }
-    }
-    env.push_back("ERZ_DDS_TAG=" + tag);
-    std::vector<char*> argv, envp;
-    for (auto& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    for (auto& e : env) envp.push_back(e.data());
-    envp.push_back(nullptr);
-    const int rc = posix_spawn(&pid_, kIngest.c_str(), nullptr, nullptr, argv.data(), envp.data());
-    if (rc != 0) throw std::runtime_error("posix_spawn(" + kIngest + "): " + std::strerror(rc));
-  }
-  ~IngestProcess() { Kill(); }
-
-  void Kill() {
-    if (pid_ <= 0) return;
-    ::kill(pid_, SIGKILL);
-    ::waitpid(pid_, nullptr, 0);
-    pid_ = -1;
-  }
-  // Sends SIGTERM and returns the exit code (-1 when it did not exit within `timeout`).
-  int Terminate(std::chrono::milliseconds timeout) {
-    ::kill(pid_, SIGTERM);
-    const auto until = std::chrono::steady_clock::now() + timeout;
-    int status = 0;
-    while (::waitpid(pid_, &status, WNOHANG) != pid_) {
-      if (std::chrono::steady_clock::now() > until) {
-        Kill();
-        return -1;
-      }
-      std::this_thread::sleep_for(20ms);
-    }
-    pid_ = -1;
-    return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  }
-
- private:
-  pid_t pid_ = -1;
-};
+// Starts build/bin/ingest on `data` with the DDS config `dds_config` and the discovery tag `tag`;
+// its stdout and stderr go to the test's log.
+void StartIngest(ChildProcess& ingest, const fs::path& data, const fs::path& dds_config,
+                 const std::string& tag) {
+  ChildOptions options;
+  options.env = {{"ERZ_DDS_TAG", tag}};
+  options.unset_env = {"CYCLONEDDS_URI"};
+  ingest.Start({kIngest, "--data", data.string(), "--dds-config", dds_config.string()}, options);
+}
 
 erz::dds::Owned<erz_fleet_EpisodeChunk> ToSample(const erz::ingest::IncomingChunk& c) {
   erz::dds::Owned<erz_fleet_EpisodeChunk> s;
@@ -121,7 +78,8 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   const std::string tag = Tag();
   const fs::path data = dir.path() / "data";
 
-  auto ingest = std::make_unique<IngestProcess>(data, config_file, tag);
+  ChildProcess ingest;
+  StartIngest(ingest, data, config_file, tag);
   erz::dds::Participant participant(
       {.domain_id = 0, .config = erz::dds::CycloneUri(config_file, tag)});
   erz::dds::Writer<erz_fleet_EpisodeChunk> writer(participant);
@@ -152,13 +110,13 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
     drain(50ms);
   }
   ASSERT_GE(acked.size(), kill_after);
-  ingest->Kill();
+  ingest.Kill9();
   const std::set<std::uint32_t> acked_before_kill = acked;
   ASSERT_LT(acked_before_kill.size(), chunks.size());
 
   // Phase 2: restart; once the dead reader's lease has run out, resend everything not acked,
   // plus a few that were acked (their acks might have been lost too, as far as an agent knows).
-  ingest = std::make_unique<IngestProcess>(data, config_file, tag);
+  StartIngest(ingest, data, config_file, tag);
   std::this_thread::sleep_for(1500ms);
   ASSERT_TRUE(writer.WaitForReaders(1, 10s));
   ASSERT_TRUE(acks.WaitForWriters(1, 10s));
@@ -190,7 +148,7 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   }
   EXPECT_GE(statuses[erz_fleet_CHUNK_DUPLICATE], 4);
   EXPECT_EQ(statuses[erz_fleet_CHUNK_REJECTED], 0);
-  EXPECT_EQ(ingest->Terminate(5s), 0) << "ingest did not stop cleanly on SIGTERM";
+  EXPECT_EQ(ingest.Terminate(5s), 0) << "ingest did not stop cleanly on SIGTERM";
 
   auto store = erz::storage::OpenStore(data);
   const auto e = store->GetEpisode(spec.episode_id);

@@ -4,17 +4,11 @@
 // rover only through the agent: the rover moves, and the controls recorded (the agent's spool
 // or the ingest store) carry the gamer's send times (TeleopCommand.sent_unix_s, within the run)
 // with apply times later than them.
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <poll.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
 #include <cmath>
-#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
@@ -28,12 +22,11 @@
 #include <thread>
 #include <vector>
 
+#include "child_process.h"
 #include "common/http.h"
 #include "edge/spool.h"
 #include "storage/store.h"
 #include "test_ports.h"
-
-extern char** environ;
 
 namespace {
 
@@ -41,98 +34,14 @@ using namespace std::chrono_literals;
 namespace fs = std::filesystem;
 using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
 
 const fs::path kLoopback = fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
 
 double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
-
-// A child process with stdout and stderr on a pipe and extra environment variables; killed
-// (SIGKILL) on destruction unless it was terminated already.
-class Proc {
- public:
-  Proc(std::vector<std::string> args, const std::map<std::string, std::string>& env) {
-    int fds[2];
-    if (::pipe2(fds, O_CLOEXEC) != 0) throw std::runtime_error("pipe2 failed");
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDERR_FILENO);
-    std::vector<std::string> env_storage;
-    for (char** e = environ; *e != nullptr; ++e) {
-      const std::string kv = *e;
-      const std::string key = kv.substr(0, kv.find('='));
-      if (env.count(key) == 0 && key != "CYCLONEDDS_URI") env_storage.push_back(kv);
-    }
-    for (const auto& [k, v] : env) env_storage.push_back(k + "=" + v);
-    std::vector<char*> argv, envp;
-    for (std::string& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    for (std::string& e : env_storage) envp.push_back(e.data());
-    envp.push_back(nullptr);
-    const int rc = posix_spawn(&pid_, argv[0], &actions, nullptr, argv.data(), envp.data());
-    posix_spawn_file_actions_destroy(&actions);
-    ::close(fds[1]);
-    if (rc != 0) {
-      ::close(fds[0]);
-      throw std::runtime_error("posix_spawn(" + args[0] + "): " + std::strerror(rc));
-    }
-    out_ = fds[0];
-    ::fcntl(out_, F_SETFL, O_NONBLOCK);
-  }
-  ~Proc() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      ::waitpid(pid_, nullptr, 0);
-    }
-    if (out_ >= 0) ::close(out_);
-  }
-  Proc(const Proc&) = delete;
-  Proc& operator=(const Proc&) = delete;
-
-  // Reads what the child printed so far (without blocking) and returns all of it.
-  const std::string& Output() {
-    char buf[4096];
-    ssize_t n = 0;
-    while ((n = ::read(out_, buf, sizeof buf)) > 0)
-      output_.append(buf, static_cast<std::size_t>(n));
-    return output_;
-  }
-  bool WaitForText(const std::string& text, double timeout_s) {
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    while (Clock::now() < deadline) {
-      if (Output().find(text) != std::string::npos) return true;
-      pollfd p{out_, POLLIN, 0};
-      ::poll(&p, 1, 50);
-    }
-    return Output().find(text) != std::string::npos;
-  }
-  // SIGTERM, then SIGKILL after timeout_s; returns the exit status (-1 when killed).
-  int Terminate(double timeout_s) {
-    if (pid_ <= 0) return -1;
-    ::kill(pid_, SIGTERM);
-    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
-    int status = 0;
-    while (Clock::now() < deadline) {
-      if (::waitpid(pid_, &status, WNOHANG) == pid_) {
-        pid_ = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-      }
-      Output();
-      std::this_thread::sleep_for(20ms);
-    }
-    ::kill(pid_, SIGKILL);
-    ::waitpid(pid_, nullptr, 0);
-    pid_ = -1;
-    return -1;
-  }
-
- private:
-  pid_t pid_ = -1;
-  int out_ = -1;
-  std::string output_;
-};
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
@@ -199,25 +108,31 @@ TEST(TeleopDdsTest, GamerDrivesThroughEdgeAgentAndTheRelayedCommandsAreRecorded)
       fs::remove_all(dir, ec);
     }
   } cleanup{dir};
-  const std::map<std::string, std::string> env{{"ERZ_DDS_TAG", tag}};
+  // Each process's stdout and stderr on one pipe, on this test's DDS tag.
+  ChildOptions options;
+  options.env = {{"ERZ_DDS_TAG", tag}};
+  options.unset_env = {"CYCLONEDDS_URI"};
+  options.capture_stdout = options.capture_stderr = true;
   const std::string bin = ERZ_BIN_DIR;
   const double t0_unix_s = UnixNow();
 
   // Declared in this order so that they are killed in reverse (agent first) on any failure.
-  Proc ingest({bin + "/ingest", "--data", (dir / "data").string(), "--dds-config",
-               kLoopback.string(), "--log-level", "warn"},
-              env);
-  Proc sim({bin + "/erz-sim", "--rovers", "1", "--gamers", "1", "--teleop", "dds", "--dds-config",
-            kLoopback.string(), "--realtime-factor", "2", "--http-port-base", std::to_string(base),
-            "--seed", "3", "--front-size", "320x180", "--log-level", "warn"},
-           env);
-  ASSERT_TRUE(sim.WaitForText("erz-sim ready", 15)) << sim.Output();
+  ChildProcess ingest({bin + "/ingest", "--data", (dir / "data").string(), "--dds-config",
+                       kLoopback.string(), "--log-level", "warn"},
+                      options);
+  ChildProcess sim(
+      {bin + "/erz-sim", "--rovers", "1", "--gamers", "1", "--teleop", "dds", "--dds-config",
+       kLoopback.string(), "--realtime-factor", "2", "--http-port-base", std::to_string(base),
+       "--seed", "3", "--front-size", "320x180", "--log-level", "warn"},
+      options);
+  ASSERT_TRUE(sim.WaitForText("erz-sim ready", 15s)) << sim.Output();
   EXPECT_NE(sim.Output().find("rover-0 expects an edge agent"), std::string::npos) << sim.Output();
-  Proc agent({bin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url",
-              "http://127.0.0.1:" + std::to_string(base), "--spool", (dir / "spool").string(),
-              "--dds-config", kLoopback.string(), "--log-level", "warn"},
-             env);
-  ASSERT_TRUE(agent.WaitForText("edge-agent ready", 10)) << agent.Output();
+  ChildProcess agent(
+      {bin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url",
+       "http://127.0.0.1:" + std::to_string(base), "--spool", (dir / "spool").string(),
+       "--dds-config", kLoopback.string(), "--log-level", "warn"},
+      options);
+  ASSERT_TRUE(agent.WaitForText("edge-agent ready", 10s)) << agent.Output();
 
   erz::http::Client sim_api("http://127.0.0.1:" + std::to_string(base - 1));
   const Json start = sim_api.Get("/sim/truth?rover=0").JsonBody();
@@ -256,9 +171,9 @@ TEST(TeleopDdsTest, GamerDrivesThroughEdgeAgentAndTheRelayedCommandsAreRecorded)
     EXPECT_LT(r.applied_unix_s - r.sent_unix_s, 1.0);
   }
 
-  EXPECT_EQ(agent.Terminate(5), 0) << agent.Output();
-  EXPECT_EQ(sim.Terminate(5), 0) << sim.Output();
-  EXPECT_EQ(ingest.Terminate(5), 0) << ingest.Output();
+  EXPECT_EQ(agent.Terminate(5s), 0) << agent.Output();
+  EXPECT_EQ(sim.Terminate(5s), 0) << sim.Output();
+  EXPECT_EQ(ingest.Terminate(5s), 0) << ingest.Output();
 }
 
 }  // namespace

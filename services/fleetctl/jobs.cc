@@ -179,6 +179,10 @@ int Wait(const std::filesystem::path& data, double timeout_s, double poll_s) {
     const storage::JobCounts c = store->CountJobs();
     if (c.queued + c.running == 0 && c.failed == 0) {
       std::cerr << "[jobs] all finished: " << CountsLine(c) << std::endl;
+      if (c.dead > 0) {
+        std::cerr << "fleetctl jobs wait: " << c.dead
+                  << " job(s) are dead; see 'fleetctl jobs list --state dead'\n";
+      }
       return 0;
     }
     const auto now = Clock::now();
@@ -260,10 +264,10 @@ Runner AddJobsCommands(CLI::App& app) {
   CLI::App* wait = jobs->add_subcommand(
       "wait", "wait until no job is queued or running and none awaits a retry");
   wait->add_option("--timeout", o->timeout_s, "give up (exit 1) after this many seconds; 0: never")
-      ->check(CLI::NonNegativeNumber)
+      ->check(CLI::Range(0.0, 86400.0 * 365))
       ->capture_default_str();
   wait->add_option("--poll-s", o->poll_s, "how often to look, seconds")
-      ->check(CLI::PositiveNumber)
+      ->check(CLI::Range(0.01, 3600.0))
       ->capture_default_str();
 
   CLI::App* enqueue = jobs->add_subcommand(

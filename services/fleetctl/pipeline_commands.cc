@@ -4,6 +4,7 @@
 //   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
 //   fleetctl --data DIR quality [ID...] [--json] [--plot DIR] [--no-plot]
 #include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -22,9 +23,17 @@ namespace {
 
 namespace fs = std::filesystem;
 
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+// A file name for the episode's plot: episode ids come from robots, so anything but letters,
+// digits, '-', '_' and '.' becomes '_', and a leading '.' too (no "..", no hidden files).
+std::string PlotFileName(const std::string& episode_id) {
+  std::string name = episode_id;
+  for (char& c : name) {
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_' && c != '.') c = '_';
+  }
+  if (name.empty() || name[0] == '.') name.insert(name.begin(), '_');
+  return name + ".png";
 }
+
 
 // ---- track ----
 
@@ -187,13 +196,21 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
       continue;
     }
     const std::vector<storage::GpsSample> gps = store->ReadGps(id);
-    reports.push_back(pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth));
-    nlohmann::json j = reports.back().ToJson();
-    if (plot) {
-      const fs::path png = plots / (id + ".png");
-      pipeline::PlotTrajectories(png, *filtered, gps, *track, truth);
-      plot_paths.push_back(png.string());
-      j["plot"] = png.string();
+    nlohmann::json j;
+    try {
+      pipeline::QualityReport report =
+          pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth);
+      j = report.ToJson();
+      if (plot) {
+        const fs::path png = plots / PlotFileName(id);
+        pipeline::PlotTrajectories(png, *filtered, gps, *track, truth);
+        plot_paths.push_back(png.string());
+        j["plot"] = png.string();
+      }
+      reports.push_back(std::move(report));
+    } catch (const std::exception& e) {
+      skip(e.what());
+      continue;
     }
     per_episode.push_back(std::move(j));
   }
@@ -279,20 +296,8 @@ std::vector<std::string> SchedulePipeline(storage::Store& store,
   for (const std::string& id : episode_ids) {
     const std::optional<storage::Episode> e = store.GetEpisode(id);
     if (!e || e->status != "complete") continue;
-    const storage::EnqueueResult r = pipeline::ScheduleEpisode(store, id);
-    if (!r.created) {
-      // Re-imported: its data changed, so its pipeline runs again (CommitStage retries the
-      // stages after this one as each finishes).
-      const std::optional<storage::Job> job = store.GetJob(r.id);
-      if (!job || job->state == "queued" || job->state == "running") continue;
-      try {
-        store.RetryJob(r.id);
-      } catch (const std::invalid_argument&) {
-        continue;  // a worker claimed it meanwhile: it runs on the new data anyway
-      }
-      store.RecordPipelineWork(
-          {.episode_id = id, .stage = job->kind, .state = "queued", .created_unix_s = NowUnixS()});
-    }
+    // Imported now: new data, even when an earlier import of this id ran its pipeline.
+    pipeline::ScheduleEpisode(store, id, 0, /*data_changed=*/true);
     scheduled.push_back(id);
   }
   return scheduled;

@@ -60,14 +60,14 @@ int main(int argc, char** argv) {
   bool no_schedule = false;
   app.add_option("--data", data_dir, "data directory (the store)")->required();
   app.add_option("--concurrency", options.concurrency, "worker threads")
-      ->check(CLI::PositiveNumber)
+      ->check(CLI::Range(1, 256))
       ->capture_default_str();
   app.add_option("--lease-s", options.lease_s,
                  "lease of a claimed job, seconds (renewed every third of it)")
-      ->check(CLI::PositiveNumber)
+      ->check(CLI::Range(0.1, 86400.0))
       ->capture_default_str();
   app.add_option("--poll-s", options.poll_s, "how often an idle thread looks for work, seconds")
-      ->check(CLI::PositiveNumber)
+      ->check(CLI::Range(0.01, 3600.0))
       ->capture_default_str();
   app.add_option("--kinds", kinds,
                  "comma-separated job kinds to run (default: filter,labels,sleep,smooth)");
@@ -77,7 +77,7 @@ int main(int argc, char** argv) {
                "do not schedule the pipeline of the complete episodes at startup");
   app.add_option("--grace-s", options.grace_s,
                  "on SIGTERM/SIGINT: how long running jobs may finish before they are released")
-      ->check(CLI::NonNegativeNumber)
+      ->check(CLI::Range(0.0, 86400.0))
       ->capture_default_str();
   app.add_option("--name", options.name, "worker name in the jobs' records (default host:pid)");
   erz::config::AddCommonOptions(app, common);
@@ -122,8 +122,14 @@ int main(int argc, char** argv) {
     int sig = 0;
     sigwait(&signals, &sig);
     if (done) return;
-    spdlog::info("signal {}: stopping (grace {} s)", sig, options.grace_s);
+    spdlog::info("signal {}: stopping (grace {} s; a second signal exits at once)", sig,
+                 options.grace_s);
     pool->Stop();
+    sigwait(&signals, &sig);
+    if (done) return;
+    // The jobs still held come back to the queue when their leases pass.
+    spdlog::warn("signal {} again: exiting now", sig);
+    std::_Exit(1);
   });
   pool->Wait();
   done = true;

@@ -22,17 +22,8 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
+using testing::ExecDirect;
 using testing::TempDir;
-
-// Runs a statement on the database file directly (not through the Store).
-int ExecDirect(const fs::path& db_file, const std::string& sql) {
-  sqlite3* db = nullptr;
-  sqlite3_open_v2(db_file.c_str(), &db, SQLITE_OPEN_READWRITE, nullptr);
-  sqlite3_busy_timeout(db, 5000);
-  int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr);
-  sqlite3_close(db);
-  return rc;
-}
 
 void SleepS(double s) { std::this_thread::sleep_for(std::chrono::duration<double>(s)); }
 

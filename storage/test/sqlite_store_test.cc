@@ -17,6 +17,7 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
+using testing::ExecDirect;
 using testing::TempDir;
 
 // Runs one query on the database file directly (not through the Store) and returns the first
@@ -38,17 +39,6 @@ std::string QueryText(const fs::path& db_file, const std::string& sql) {
 
 std::int64_t Count(const fs::path& db_file, const std::string& table) {
   return std::stoll(QueryText(db_file, "SELECT COUNT(*) FROM " + table));
-}
-
-// Runs a statement directly; returns SQLite's result code of the step.
-int ExecDirect(const fs::path& db_file, const std::string& sql, bool foreign_keys = true) {
-  sqlite3* db = nullptr;
-  sqlite3_open_v2(db_file.c_str(), &db, SQLITE_OPEN_READWRITE, nullptr);
-  sqlite3_busy_timeout(db, 5000);
-  if (foreign_keys) sqlite3_exec(db, "PRAGMA foreign_keys=ON", nullptr, nullptr, nullptr);
-  int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr);
-  sqlite3_close(db);
-  return rc;
 }
 
 Episode MakeEpisode(const std::string& id, const std::string& robot = "erz-1",

@@ -14,17 +14,8 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
+using testing::ExecDirect;
 using testing::TempDir;
-
-int ExecDirect(const fs::path& db_file, const std::string& sql) {
-  sqlite3* db = nullptr;
-  sqlite3_open_v2(db_file.c_str(), &db, SQLITE_OPEN_READWRITE, nullptr);
-  sqlite3_busy_timeout(db, 5000);
-  sqlite3_exec(db, "PRAGMA foreign_keys=ON", nullptr, nullptr, nullptr);
-  int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr);
-  sqlite3_close(db);
-  return rc;
-}
 
 std::int64_t CountRows(const fs::path& db_file, const std::string& table) {
   sqlite3* db = nullptr;

@@ -1,6 +1,7 @@
 // A fresh temporary directory per test, removed afterwards.
 #pragma once
 
+#include <sqlite3.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -31,5 +32,18 @@ class TempDir {
  private:
   std::filesystem::path path_;
 };
+
+// Runs SQL on a database file directly, behind the Store's back (foreign keys on by default, as
+// the Store has them), to set up states the API cannot reach. Returns SQLite's result code.
+inline int ExecDirect(const std::filesystem::path& db_file, const std::string& sql,
+                      bool foreign_keys = true) {
+  sqlite3* db = nullptr;
+  sqlite3_open_v2(db_file.c_str(), &db, SQLITE_OPEN_READWRITE, nullptr);
+  sqlite3_busy_timeout(db, 5000);
+  if (foreign_keys) sqlite3_exec(db, "PRAGMA foreign_keys=ON", nullptr, nullptr, nullptr);
+  const int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr);
+  sqlite3_close(db);
+  return rc;
+}
 
 }  // namespace erz::storage::testing

@@ -295,7 +295,8 @@ void Ingestor::CompleteEpisode(const storage::Episode& e, std::int64_t n_chunks)
                               .n_frames = n_frames,
                               .distance_m = DistanceOverValidFixesM(gps),
                               .meta = meta});
-  pipeline::ScheduleEpisode(store_, e.id);
+  // A new episode; its id may have been seen before (deleted and sent again): rerun then.
+  pipeline::ScheduleEpisode(store_, e.id, 0, /*data_changed=*/true);
 }
 
 const ImuExtents* Ingestor::StoredExtents(const std::string& episode_id, std::int64_t seq,

@@ -438,6 +438,11 @@ nlohmann::json FilterReport::ToJson() const {
           {"heading_source", heading_source}};
 }
 
+bool IsUsableFix(double lat_deg, double lon_deg) {
+  // (0, 0) is what receivers without a fix report too; no rover drives in the Gulf of Guinea.
+  return geo::IsValidLatLon(lat_deg, lon_deg) && !(lat_deg == 0.0 && lon_deg == 0.0);
+}
+
 FilteredEpisode FilterEpisode(const RawEpisode& raw, const FilterParams& params) {
   CheckParams(params);
   FilteredEpisode ep;

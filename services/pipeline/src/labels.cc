@@ -25,6 +25,7 @@ void CheckParams(const LabelParams& p) {
        "stationary_w_rps must be >= 0");
   need(std::isfinite(p.stationary_motion_m) && p.stationary_motion_m >= 0,
        "stationary_motion_m must be >= 0");
+  need(std::isfinite(p.end_margin_s) && p.end_margin_s >= 0, "end_margin_s must be >= 0");
   need(!p.camera.empty(), "camera must not be empty");
 }
 
@@ -125,6 +126,7 @@ nlohmann::json LabelParams::ToJson() const {
           {"stationary_v_mps", stationary_v_mps},
           {"stationary_w_rps", stationary_w_rps},
           {"stationary_motion_m", stationary_motion_m},
+          {"end_margin_s", end_margin_s},
           {"camera", camera}};
 }
 
@@ -161,6 +163,8 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
     }
   }
   const double window = kLabelSteps * params.dt_s;
+  // No label this close to a segment's end (EVALUATION.md: 2.7 s), and never without a window.
+  const double margin = std::max(window, params.end_margin_s);
 
   // When to label: every frame of the camera, else a dt grid over each segment.
   std::vector<std::pair<double, std::int64_t>> when;
@@ -173,7 +177,7 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
   if (when.empty()) {
     for (const auto& seg : segments) {
       const double t0 = seg.t_unix_s.front();
-      for (int j = 0; t0 + j * params.dt_s + window <= seg.t_unix_s.back() + kTimeEps; ++j) {
+      for (int j = 0; t0 + j * params.dt_s + margin <= seg.t_unix_s.back() + kTimeEps; ++j) {
         when.emplace_back(t0 + j * params.dt_s, -1);
       }
     }
@@ -182,7 +186,7 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
   std::vector<Label> out;
   std::size_t s = 0;  // `when` is sorted and segments are in time order
   for (const auto& [t, seq] : when) {
-    while (s < segments.size() && segments[s].t_unix_s.back() < t + window - kTimeEps) ++s;
+    while (s < segments.size() && segments[s].t_unix_s.back() < t + margin - kTimeEps) ++s;
     if (s == segments.size()) break;
     const FilteredSegment& seg = segments[s];
     if (t < seg.t_unix_s.front()) continue;  // before the segment, or between two

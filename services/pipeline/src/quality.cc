@@ -249,7 +249,7 @@ QualityReport AssessQuality(const std::string& episode_id, const FilteredEpisode
   // its time, so both figures are over the same instants.
   double gps_sq = 0, ekf_sq = 0;
   for (const auto& g : raw_gps) {
-    if (!geo::IsValidLatLon(g.lat_deg, g.lon_deg)) continue;
+    if (!IsUsableFix(g.lat_deg, g.lon_deg)) continue;
     const double t = RepairTime(g.t_unix_s);
     if (!std::isfinite(t) || !InsideSegments(filtered, t)) continue;
     const std::optional<Pose2> true_pose = truth_local.At(t);
@@ -388,7 +388,7 @@ void PlotTrajectories(const std::filesystem::path& png, const FilteredEpisode& f
   const TruthTrack truth_local = TruthInFrame(truth, frame);
   std::vector<cv::Point2d> gps;
   for (const auto& g : raw_gps) {
-    if (!geo::IsValidLatLon(g.lat_deg, g.lon_deg)) continue;
+    if (!IsUsableFix(g.lat_deg, g.lon_deg)) continue;
     const geo::Enu e = frame.ToEnu({g.lat_deg, g.lon_deg});
     gps.emplace_back(e.east_m, e.north_m);
   }

@@ -1,6 +1,7 @@
 // The pipeline stages as jobs (stages.h): versions, dedupe keys, scheduling, and RunStage.
 #include "pipeline/stages.h"
 
+#include <algorithm>
 #include <chrono>
 #include <stdexcept>
 
@@ -21,16 +22,27 @@ const std::string& NextStage(const std::string& stage) {
   return none;
 }
 
-// The input stage's output at its current version, decoded; NotFoundError when missing.
-Tables RequireTables(storage::Store& store, const std::string& episode_id,
-                     const std::string& stage, const std::string& for_stage) {
-  std::optional<Tables> tables = LoadTables(store, episode_id, stage);
-  if (!tables) {
+// The input stage's output at its current version, decoded; NotFoundError when missing. Notes
+// which output it was in `inputs` (checked again by CommitStage).
+Tables RequireInput(storage::Store& store, const std::string& episode_id,
+                    const std::string& stage, const std::string& for_stage,
+                    nlohmann::json* inputs) {
+  const int version = StageVersion(stage);
+  std::optional<storage::StageOutput> out = store.GetStageOutput(episode_id, stage, version);
+  if (!out) {
     throw storage::NotFoundError(for_stage + "(" + episode_id + "): no '" + stage +
-                                 "' output at version " + std::to_string(StageVersion(stage)) +
+                                 "' output at version " + std::to_string(version) +
                                  " (run that stage first)");
   }
-  return *std::move(tables);
+  (*inputs)[stage] = {{"version", version},
+                      {"job_id", out->job_id},
+                      {"created_unix_s", out->created_unix_s}};
+  try {
+    return DecodeTables(out->data);
+  } catch (const std::invalid_argument& e) {
+    throw storage::StorageError("stored '" + stage + "' output of " + episode_id +
+                                " is malformed: " + e.what());
+  }
 }
 
 std::vector<Track> SmoothAll(const FilteredEpisode& filtered, const SmootherParams& params,
@@ -80,12 +92,22 @@ storage::JobSpec StageJob(const std::string& stage, const std::string& episode_i
 }
 
 storage::EnqueueResult ScheduleEpisode(storage::Store& store, const std::string& episode_id,
-                                       int priority) {
+                                       int priority, bool data_changed) {
   const std::string& first = StageNames().front();
   storage::EnqueueResult r;
   store.WithTransaction([&] {
     r = store.EnqueueJob(StageJob(first, episode_id, priority));
-    if (r.created) {
+    bool queued = r.created;
+    if (!r.created && data_changed) {
+      // The same episode id with new data (re-imported, or deleted and received again): its
+      // finished pipeline runs again. A queued or running filter job reads the new data anyway.
+      const std::optional<storage::Job> job = store.GetJob(r.id);
+      if (job && job->state != "queued" && job->state != "running") {
+        store.RetryJob(r.id);
+        queued = true;
+      }
+    }
+    if (queued) {
       store.RecordPipelineWork({.episode_id = episode_id,
                                 .stage = first,
                                 .state = "queued",
@@ -117,25 +139,26 @@ StageResult RunStage(storage::Store& store, const std::string& stage,
     r.output.data = EncodeTables(EncodeFiltered(filtered));
   } else if (stage == "smooth") {
     const SmootherParams params;
+    nlohmann::json inputs = nlohmann::json::object();
     const FilteredEpisode filtered =
-        DecodeFiltered(RequireTables(store, episode_id, "filter", stage));
+        DecodeFiltered(RequireInput(store, episode_id, "filter", stage, &inputs));
     nlohmann::json summary;
     const std::vector<Track> tracks = SmoothAll(filtered, params, &summary);
     r.output.params = params.ToJson();
-    r.output.params["input"] = {{"filter", StageVersion("filter")}};
+    r.output.params["input"] = inputs;
     r.output.summary = summary;
     r.output.data = EncodeTables(EncodeTrack(tracks, filtered.origin));
   } else {  // labels
     const LabelParams params;
+    nlohmann::json inputs = nlohmann::json::object();
     const FilteredEpisode filtered =
-        DecodeFiltered(RequireTables(store, episode_id, "filter", stage));
+        DecodeFiltered(RequireInput(store, episode_id, "filter", stage, &inputs));
     const std::vector<TrackPoint> track =
-        DecodeTrackPoints(RequireTables(store, episode_id, "smooth", stage));
+        DecodeTrackPoints(RequireInput(store, episode_id, "smooth", stage, &inputs));
     const std::vector<Label> labels =
         MakeLabels(filtered, track, store.ReadFrames(episode_id), params);
     r.output.params = params.ToJson();
-    r.output.params["input"] = {{"filter", StageVersion("filter")},
-                                {"smooth", StageVersion("smooth")}};
+    r.output.params["input"] = inputs;
     r.output.summary = {{"labels", labels.size()}};
     r.output.data = EncodeTables(EncodeLabels(labels));
   }
@@ -149,6 +172,23 @@ StageResult RunStage(storage::Store& store, const std::string& stage,
 }
 
 void CommitStage(storage::Store& store, const StageResult& result, std::int64_t job_id) {
+  // The inputs must still be the ones the stage read: an upstream rerun may have replaced them
+  // meanwhile, and then this result is stale (the job fails and runs again on the new input).
+  if (const auto it = result.output.params.find("input"); it != result.output.params.end()) {
+    const std::vector<storage::StageOutput> now = store.ListStageOutputs(result.output.episode_id);
+    for (const auto& [stage, used] : it->items()) {
+      const auto same = [&](const storage::StageOutput& o) {
+        return o.stage == stage && o.version == used.value("version", 0) &&
+               o.job_id == used.value("job_id", std::int64_t{-1}) &&
+               o.created_unix_s == used.value("created_unix_s", -1.0);
+      };
+      if (std::none_of(now.begin(), now.end(), same)) {
+        throw std::runtime_error(result.output.stage + "(" + result.output.episode_id +
+                                 "): its input '" + stage +
+                                 "' was rewritten while it ran; the stage runs again");
+      }
+    }
+  }
   storage::StageOutput output = result.output;
   output.job_id = job_id;
   store.PutStageOutput(output);

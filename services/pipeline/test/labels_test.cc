@@ -234,8 +234,9 @@ TEST(LabelsTest, FramesNearTheEndOrOutsideNotLabeled) {
   const auto labels = MakeLabels(OneSegment(s), s.track, FramesAt(times));
   ASSERT_FALSE(labels.empty());
   EXPECT_NEAR(labels.front().t_unix_s, kT0 + 0.01, 1e-6);  // none before the segment
-  for (const Label& l : labels) EXPECT_LE(l.t_unix_s + 8 * kDt, kT0 + 10 + 1e-6);
-  EXPECT_GT(labels.back().t_unix_s + 8 * kDt, kT0 + 10 - 0.1);  // all the others are
+  // The end margin is EVALUATION.md's 2.7 s (a little more than the 8 / 3 s window).
+  for (const Label& l : labels) EXPECT_LE(l.t_unix_s + 2.7, kT0 + 10 + 1e-6);
+  EXPECT_GT(labels.back().t_unix_s + 2.7, kT0 + 10 - 0.1);  // all the others are
   // Rear frames are not front frames.
   auto rear = FramesAt({kT0 + 1});
   rear[0].camera = "rear";
@@ -287,8 +288,8 @@ TEST(LabelsTest, NoFrontFramesUsesThreeHzGrid) {
   auto rear = FramesAt({kT0 + 1});
   rear[0].camera = "rear";
   const auto labels = MakeLabels(OneSegment(s), s.track, rear);
-  // 0, 1/3, ..., while t + 8/3 <= 10: j = 0..22.
-  ASSERT_EQ(labels.size(), 23u);
+  // 0, 1/3, ..., while t + 2.7 <= 10: j = 0..21.
+  ASSERT_EQ(labels.size(), 22u);
   for (std::size_t j = 0; j < labels.size(); ++j) {
     EXPECT_NEAR(labels[j].t_unix_s, kT0 + static_cast<double>(j) * kDt, 1e-6);
     EXPECT_EQ(labels[j].frame_seq, -1);

@@ -21,6 +21,7 @@ std::string DefaultName() {
 }
 
 Clock::duration Seconds(double s) {
+  s = std::clamp(s, 0.0, 86400.0 * 365);  // options are validated; this keeps the cast defined
   return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
 }
 
@@ -138,6 +139,7 @@ void WorkerPool::StopInternal(bool idle) {
 }
 
 void WorkerPool::Wait() {
+  std::lock_guard lk(wait_mu_);
   for (std::thread& t : threads_) {
     if (t.joinable()) t.join();
   }
@@ -253,7 +255,8 @@ void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storag
   }
   held->finished = true;
   std::lock_guard lk(mu_);
-  held_.erase(job.id);
+  // Only our own entry: after a lost lease another thread of this pool may hold the job now.
+  if (auto it = held_.find(job.id); it != held_.end() && it->second == held) held_.erase(it);
 }
 
 void WorkerPool::Fail(storage::Store& store, const storage::Job& job, const std::string& error,

@@ -235,9 +235,10 @@ TEST_F(WorkerPoolTest, HeartbeatFlagsALostLease) {
 
 // With heartbeats a short lease is kept for as long as the job runs: nobody else gets it.
 TEST_F(WorkerPoolTest, HeartbeatKeepsTheLease) {
-  const std::int64_t id = Enqueue("sleep", {{"seconds", 1.5}});
+  const std::int64_t id = Enqueue("sleep", {{"seconds", 2.5}});
   PoolOptions oa = Options();
-  oa.lease_s = 0.6;  // renewed every 0.2 s: the job outlives two leases
+  oa.lease_s = 1.0;            // the job outlives two leases...
+  oa.heartbeat_s = 0.2;        // ...renewed often, so slow sanitizer runs keep 0.8 s of slack
   WorkerPool a(oa, {{"sleep", SleepHandler()}});
   a.Start();
   ASSERT_TRUE(WaitUntil([&] { return State(id) == "running"; }, 5));
@@ -252,7 +253,7 @@ TEST_F(WorkerPoolTest, HeartbeatKeepsTheLease) {
   ASSERT_TRUE(WaitUntil([&] { return State(id) == "done"; }, 5));
   EXPECT_EQ(b_runs, 0);
   EXPECT_EQ(store_->GetJob(id)->attempts, 1);
-  EXPECT_EQ(store_->GetJob(id)->result["slept_s"], 1.5);
+  EXPECT_EQ(store_->GetJob(id)->result["slept_s"], 2.5);
   EXPECT_EQ(a.stats().lost, 0);
 }
 

@@ -116,6 +116,10 @@ struct FilteredEpisode {
   FilterReport report;
 };
 
+// True for a fix that carries a position: finite, in range, and not a no-fix sentinel
+// (1000, 1000) or (0, 0). What the filter keeps before its speed gate, and what quality scores.
+bool IsUsableFix(double lat_deg, double lon_deg);
+
 // Never throws on bad data (it is counted and dropped); an episode with nothing usable gives
 // no segments. Throws std::invalid_argument only for bad params.
 FilteredEpisode FilterEpisode(const RawEpisode& raw, const FilterParams& params = {});

@@ -9,10 +9,10 @@
 //    each step;
 //  - ekf: inv(T_t) * T_{t + k dt} from the smoothed track (interpolated: position linearly,
 //    heading along the shorter arc); velocities inverted from consecutive poses.
-// Frames within N dt (2.67 s) of their segment's end are not labeled, nor frames while the robot
-// is stationary for the whole window (all |wheel v| < stationary_v_mps and |wheel w| <
-// stationary_w_rps, or, with no wheel data, the smoothed track moving less than
-// stationary_motion_m); these are the frames EVALUATION.md scores.
+// Frames within end_margin_s (2.7 s, EVALUATION.md; at least N dt) of their segment's end are
+// not labeled, nor frames while the robot is stationary for the whole window (all |wheel v| <
+// stationary_v_mps and |wheel w| < stationary_w_rps, or, with no wheel data, the smoothed track
+// moving less than stationary_motion_m); these are the frames EVALUATION.md scores.
 // Nor frames whose window [t, t + N dt] the track does not cover (a segment the smoother left
 // empty, a hole in the track); "moving" by the track counts rotation too (more than
 // stationary_w_rps * N dt). Windows are taken from the frame's own segment only.
@@ -46,6 +46,7 @@ struct LabelParams {
   double stationary_v_mps = 0.03;
   double stationary_w_rps = 0.03;
   double stationary_motion_m = 0.05;
+  double end_margin_s = 2.7;  // no label this close to a segment's end (at least N dt)
   std::string camera = "front";
   // {"version": kVersion, "steps": kLabelSteps, and every field above by name}.
   nlohmann::json ToJson() const;

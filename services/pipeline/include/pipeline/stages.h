@@ -39,9 +39,11 @@ storage::JobSpec StageJob(const std::string& stage, const std::string& episode_i
 
 // Enqueues the first stage for a complete episode and marks it queued in pipeline work
 // (ingest, fleetctl import, worker --schedule). Returns the job id; nothing new when the job
-// exists already.
+// exists already, unless `data_changed` (the episode was stored anew under the same id:
+// re-imported, or deleted and received again): then a finished first job is retried, and as
+// each stage finishes, CommitStage reruns the next.
 storage::EnqueueResult ScheduleEpisode(storage::Store& store, const std::string& episode_id,
-                                       int priority = 0);
+                                       int priority = 0, bool data_changed = false);
 
 struct StageResult {
   storage::StageOutput output;
@@ -58,7 +60,9 @@ StageResult RunStage(storage::Store& store, const std::string& stage,
 // Writes what RunStage returned, for the worker to call inside Store::CompleteJob's commit
 // function (so it lands with the job's "done"): the output (with job_id), the stage's pipeline
 // work "completed", and the next stage's job. When that job exists already and is finished
-// (a rerun of this stage), it is retried, since its input has just been rewritten.
+// (a rerun of this stage), it is retried, since its input has just been rewritten. Throws
+// std::runtime_error (a retryable failure) when an input output the stage read (recorded in
+// output.params["input"]) was replaced meanwhile: the result is stale.
 void CommitStage(storage::Store& store, const StageResult& result, std::int64_t job_id);
 
 // Reading stage outputs back at the current versions; nullopt when not there.

@@ -200,6 +200,7 @@ class WorkerPool {
   std::vector<std::thread> threads_;
 
   mutable std::mutex mu_;
+  std::mutex wait_mu_;  // serializes Wait()
   std::condition_variable cv_;  // wakes idle workers and the heartbeat on Stop
   std::map<std::int64_t, std::shared_ptr<Held>> held_;  // by job id
   int live_workers_ = 0;                                // worker threads not yet ended
