@@ -44,7 +44,12 @@ fs::path TempDir(const std::string& what) {
   return dir;
 }
 
-std::string Quote(const fs::path& p) { return "'" + p.string() + "'"; }
+std::string Quote(const fs::path& p) {
+  std::string q = p.string();  // built in place: GCC 12's -Wrestrict misfires on "'" + s + "'"
+  q.insert(q.begin(), '\'');
+  q.push_back('\'');
+  return q;
+}
 
 struct Result {
   int rc = -1;
