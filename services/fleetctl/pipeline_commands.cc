@@ -273,6 +273,22 @@ nlohmann::json StagesJson(storage::Store& store, const std::string& episode_id) 
     nlohmann::json j = {{"stage", stage}};
     const auto s = states.find(stage);
     j["state"] = s == states.end() ? nlohmann::json(nullptr) : nlohmann::json(s->second);
+    // The stage's current job, when there is one, says best where it stands (a job the queue
+    // declared dead after a crashed worker leaves its pipeline work "underway").
+    if (std::find(pipeline::StageNames().begin(), pipeline::StageNames().end(), stage) !=
+        pipeline::StageNames().end()) {
+      const std::vector<storage::Job> jobs =
+          store.ListJobs({.dedupe_key = pipeline::StageDedupeKey(stage, episode_id)});
+      if (!jobs.empty()) {
+        const std::string& js = jobs.front().state;
+        j["state"] = js == "done"      ? "completed"
+                     : js == "running" ? "underway"
+                     : js == "dead"    ? "failed"
+                                       : "queued";  // queued, or failed awaiting its retry
+        j["job_state"] = js;
+        j["job_id"] = jobs.front().id;
+      }
+    }
     const auto o = outputs.find(stage);
     if (o == outputs.end()) {
       j["version"] = nullptr;

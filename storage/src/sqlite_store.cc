@@ -960,10 +960,12 @@ class SqliteStore final : public Store {
     Lock lock(mu_);
     auto s = db_.Prepare("SELECT " + std::string(kJobColumns) +
                              " FROM jobs WHERE (?1 IS NULL OR state = ?1) "
-                             "AND (?2 IS NULL OR kind = ?2) ORDER BY id LIMIT ?3",
+                             "AND (?2 IS NULL OR kind = ?2) AND (?4 IS NULL OR dedupe_key = ?4) "
+                             "ORDER BY id LIMIT ?3",
                          op);
     if (f.state) s->Bind(1, *f.state);
     if (f.kind) s->Bind(2, *f.kind);
+    if (f.dedupe_key) s->Bind(4, *f.dedupe_key);
     s->Bind(3, f.limit == 0 ? std::int64_t{-1} : f.limit);
     std::vector<Job> out;
     while (s->Step(op)) out.push_back(JobRow(*s, op));

@@ -524,13 +524,17 @@ TEST_F(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
             (std::vector<std::int64_t>{a3}));
   EXPECT_EQ(ids(store_->ListJobs({.state = "done", .kind = "a"})), std::vector<std::int64_t>{});
   EXPECT_EQ(ids(store_->ListJobs({.limit = 2})), (std::vector<std::int64_t>{a1, b1}));
+  const EnqueueResult keyed = store_->EnqueueJob({.kind = "a", .dedupe_key = "a:ep-7"});
+  EXPECT_EQ(ids(store_->ListJobs({.dedupe_key = "a:ep-7"})), std::vector<std::int64_t>{keyed.id});
+  EXPECT_EQ(ids(store_->ListJobs({.dedupe_key = "a:ep-8"})), std::vector<std::int64_t>{});
+  store_->FailJob(LeaseOf(Claim(30, {"a"})), "y", true);  // a3 dead; the keyed job stays queued
 
   JobCounts c = store_->CountJobs();
   EXPECT_EQ(c.queued, 1);
   EXPECT_EQ(c.running, 1);
   EXPECT_EQ(c.done, 1);
   EXPECT_EQ(c.failed, 0);
-  EXPECT_EQ(c.dead, 1);
+  EXPECT_EQ(c.dead, 2);
 }
 
 TEST_F(JobQueueTest, UnreadableRowIsAStorageErrorAndDoesNotBlockClaims) {

@@ -191,6 +191,7 @@ struct ClaimRequest {
 struct JobFilter {
   std::optional<std::string> state;
   std::optional<std::string> kind;
+  std::optional<std::string> dedupe_key;  // the one job with this key
   std::int64_t limit = 0;  // 0: no limit
 };
 
