@@ -216,7 +216,8 @@ double PositionRmse(const Track& track, const Scenario& sc, std::size_t from = 0
                     std::size_t to = std::numeric_limits<std::size_t>::max()) {
   double sum = 0;
   std::size_t n = 0;
-  for (std::size_t k = from; k < std::min(to, track.samples.size()); ++k, ++n) {
+  const std::size_t end = std::min({to, track.samples.size(), sc.truth.size()});
+  for (std::size_t k = from; k < end; ++k, ++n) {
     const State& x = track.samples[k].x;
     sum += std::pow(x[kX] - sc.truth[k][kX], 2) + std::pow(x[kY] - sc.truth[k][kY], 2);
   }
