@@ -14,6 +14,7 @@
 #include <memory>
 #include <thread>
 
+#include "common/clock.h"
 #include "commands.h"
 #include "pipeline/stages.h"
 
@@ -21,10 +22,6 @@ namespace erz::fleetctl {
 namespace {
 
 using storage::Job;
-
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
 
 nlohmann::json TimeOrNull(double unix_s) {
   return std::isfinite(unix_s) && unix_s > 0 ? nlohmann::json(IsoTime(unix_s))

@@ -40,9 +40,12 @@ std::vector<std::string> SplitCommas(const std::string& s) {
 
 int ScheduleAll(erz::storage::Store& store) {
   int created = 0;
-  for (const auto& e : store.ListEpisodes({.status = "complete"})) {
-    if (erz::pipeline::ScheduleEpisode(store, e.id).created) ++created;
-  }
+  // One transaction: at startup over thousands of episodes, one commit instead of one each.
+  store.WithTransaction([&] {
+    for (const auto& e : store.ListEpisodes({.status = "complete"})) {
+      if (erz::pipeline::ScheduleEpisode(store, e.id).created) ++created;
+    }
+  });
   return created;
 }
 

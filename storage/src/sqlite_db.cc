@@ -202,9 +202,4 @@ WriteScope::~WriteScope() {
   db_.depth = level_ - 1;
 }
 
-double NowUnixS() {
-  using namespace std::chrono;
-  return duration<double>(system_clock::now().time_since_epoch()).count();
-}
-
 }  // namespace erz::storage::internal

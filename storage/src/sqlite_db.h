@@ -4,6 +4,8 @@
 
 #include <sqlite3.h>
 
+#include "common/clock.h"
+
 #include <cstdint>
 #include <filesystem>
 #include <memory>
@@ -118,6 +120,6 @@ class WriteScope {
 };
 
 // Current wall-clock time in Unix seconds.
-double NowUnixS();
+using erz::NowUnixS;
 
 }  // namespace erz::storage::internal

@@ -21,9 +21,12 @@
 #include <string>
 #include <thread>
 
+#include "common/clock.h"
 #include "common/dds.h"
 
 namespace {
+
+using erz::NowUnixS;
 
 using erz::dds::Assign;
 using erz::dds::Owned;
@@ -66,10 +69,6 @@ std::vector<uint8_t> Payload(std::size_t bytes, uint32_t n) {
   std::vector<uint8_t> out(bytes);
   for (std::size_t i = 0; i < bytes; ++i) out[i] = static_cast<uint8_t>((i * 131u + n * 7u) & 0xff);
   return out;
-}
-
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
 const std::string kProbeSha(64, 'a');

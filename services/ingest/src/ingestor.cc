@@ -12,6 +12,7 @@
 #include <optional>
 #include <set>
 
+#include "common/clock.h"
 #include "common/geodesy.h"
 #include "pipeline/stages.h"
 
@@ -34,10 +35,6 @@ struct AlreadyStored {
 // Hops between GPS fixes that imply more than this are jumps, left out of distance_m.
 constexpr double kMaxPlausibleSpeedMps = 10.0;
 constexpr std::size_t kMaxCachedExtents = 4096;
-
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
 
 double MetaNumber(const json& obj, const char* key, double fallback) {
   const auto it = obj.find(key);

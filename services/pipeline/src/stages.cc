@@ -2,16 +2,12 @@
 #include "pipeline/stages.h"
 
 #include <algorithm>
-#include <chrono>
 #include <stdexcept>
+
+#include "common/clock.h"
 
 namespace erz::pipeline {
 namespace {
-
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch())
-      .count();
-}
 
 const std::string& NextStage(const std::string& stage) {
   static const std::string none;

@@ -4,15 +4,12 @@
 #include <memory>
 #include <string>
 
+#include "common/clock.h"
 #include "pipeline/stages.h"
 #include "worker/worker.h"
 
 namespace erz::worker {
 namespace {
-
-double NowUnixS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
 
 // The episode a stage job is for; PermanentJobError when the payload does not name one.
 std::string EpisodeOf(const storage::Job& job) {
