@@ -8,6 +8,10 @@ if(INTEGRATION_TESTS)
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker)
+  # The learning test needs libtorch (fleetctl train); left out of builds without it.
+  if(NOT TARGET erz_nav)
+    set_property(SOURCE learning_pipeline_test.cc PROPERTY HEADER_FILE_ONLY ON)
+  endif()
   erz_warnings(integration_tests)
   gtest_discover_tests(integration_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 endif()

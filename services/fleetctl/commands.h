@@ -1,5 +1,5 @@
 // fleetctl's command groups, one file each: jobs.cc (the job queue), pipeline_commands.cc
-// (stage status, tracks, quality). main.cc wires them into the command line.
+// (stage status, tracks, quality), learning_commands.cc (training, relabeling, models). main.cc wires them into the command line.
 //
 // Each group adds its subcommands to the app and returns a runner that, after parsing, runs the
 // subcommand that was given (returning its exit status: 0 ok, 1 an error) or returns nullopt
@@ -24,6 +24,8 @@ using Runner = std::function<std::optional<int>(const std::filesystem::path& dat
 Runner AddJobsCommands(CLI::App& app);
 // track, quality
 Runner AddPipelineCommands(CLI::App& app);
+// train, relabel, models list | show
+Runner AddLearningCommands(CLI::App& app);
 
 // "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
 std::string IsoTime(double unix_s);

@@ -270,6 +270,7 @@ int main(int argc, char** argv) {
 
   const erz::fleetctl::Runner jobs = erz::fleetctl::AddJobsCommands(app);
   const erz::fleetctl::Runner pipeline = erz::fleetctl::AddPipelineCommands(app);
+  const erz::fleetctl::Runner learning = erz::fleetctl::AddLearningCommands(app);
 
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
@@ -286,6 +287,7 @@ int main(int argc, char** argv) {
     if (*exp) return Export(data, export_id, export_dir);
     if (const auto rc = jobs(data)) return *rc;
     if (const auto rc = pipeline(data)) return *rc;
+    if (const auto rc = learning(data)) return *rc;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

@@ -2,7 +2,7 @@
 // `track` (a stage's track as CSV or JSON) and `quality` (against simulator ground truth).
 //
 //   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
-//   fleetctl --data DIR quality [ID...] [--json] [--plot DIR] [--no-plot]
+//   fleetctl --data DIR quality [ID...] [--json] [--plot DIR] [--no-plot] [--mbra-model ID]
 #include <algorithm>
 #include <cctype>
 #include <chrono>
@@ -149,18 +149,52 @@ void PrintQualityRow(const pipeline::QualityReport& r) {
                                                        .heading_error_deg = NAN}
                                 : it->second;
   };
-  const pipeline::LabelError raw = label("raw"), ekf = label("ekf");
-  std::printf("%-36s %6lld %9s %9s %6lld %9s %9s %7lld %8s %8s %8s %8s\n", r.episode_id.c_str(),
+  const pipeline::LabelError raw = label("raw"), ekf = label("ekf"), mbra = label("mbra");
+  std::printf("%-36s %6lld %9s %9s %6lld %9s %9s %7lld %8s %8s %8s %8s %8s\n", r.episode_id.c_str(),
               static_cast<long long>(r.n_gps), Fixed(r.gps_rmse_m, 2).c_str(),
               Fixed(r.ekf_rmse_m, 2).c_str(), static_cast<long long>(r.n_heading),
               Fixed(r.compass_rmse_deg, 1).c_str(), Fixed(r.ekf_heading_rmse_deg, 1).c_str(),
               static_cast<long long>(ekf.n), Fixed(raw.endpoint_error_m, 3).c_str(),
-              Fixed(ekf.endpoint_error_m, 3).c_str(), Fixed(raw.ade_m, 3).c_str(),
-              Fixed(ekf.ade_m, 3).c_str());
+              Fixed(ekf.endpoint_error_m, 3).c_str(), Fixed(mbra.endpoint_error_m, 3).c_str(),
+              Fixed(raw.ade_m, 3).c_str(), Fixed(ekf.ade_m, 3).c_str());
+}
+
+// The episode's MBRA labeling: of `model` when given, else the newest stored "mbra/<model>"
+// output. nullopt when there is none.
+std::optional<storage::StageOutput> MbraOutput(storage::Store& store, const std::string& id,
+                                               const std::string& model) {
+  if (!model.empty()) return store.GetStageOutput(id, "mbra/" + model, std::nullopt);
+  std::optional<storage::StageOutput> newest;
+  for (storage::StageOutput& o : store.ListStageOutputs(id)) {
+    if (o.stage.rfind("mbra/", 0) != 0) continue;
+    if (!newest || o.created_unix_s > newest->created_unix_s) newest = std::move(o);
+  }
+  // The listing leaves the data out.
+  if (newest) return store.GetStageOutput(id, newest->stage, newest->version);
+  return newest;
+}
+
+// Scores an MBRA labeling (pipeline::DecodeLabeling rows) against the truth into report.labels
+// ["mbra"]; returns the model id.
+std::string ScoreMbra(pipeline::QualityReport& report, const storage::StageOutput& output,
+                      const std::vector<storage::TruthSample>& truth) {
+  const std::vector<pipeline::LabelingRow> rows =
+      pipeline::DecodeLabeling(pipeline::DecodeTables(output.data));
+  std::vector<pipeline::Label> at;
+  std::vector<std::array<Pose2, pipeline::kLabelSteps>> poses;
+  at.reserve(rows.size());
+  poses.reserve(rows.size());
+  for (const pipeline::LabelingRow& r : rows) {
+    at.push_back({.t_unix_s = r.t_unix_s, .frame_seq = r.frame_seq, .segment = r.segment});
+    poses.push_back(r.action.poses);
+  }
+  report.labels["mbra"] = pipeline::ScoreLabels(at, poses, truth);
+  return output.stage.substr(std::string("mbra/").size());
 }
 
 int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json,
-            const std::string& plot_dir, bool plot) {
+            const std::string& plot_dir, bool plot,
+            const std::string& mbra_model) {
   auto store = storage::OpenStore(data);
   storage::EvalTruthStore truth_store(data);
   const bool named = !ids.empty();
@@ -169,6 +203,7 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
   std::vector<pipeline::QualityReport> reports;
   nlohmann::json per_episode = nlohmann::json::array();
   std::vector<std::string> plot_paths;
+  std::set<std::string> mbra_models;  // whose MBRA labels were scored
   int problems = 0;
   for (const std::string& id : episodes) {
     const auto skip = [&](const std::string& why) {
@@ -200,6 +235,11 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     try {
       pipeline::QualityReport report =
           pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth);
+      if (const auto mbra = MbraOutput(*store, id, mbra_model)) {
+        mbra_models.insert(ScoreMbra(report, *mbra, truth));
+      } else if (!mbra_model.empty()) {
+        skip("no MBRA labels of model " + mbra_model + " (run 'fleetctl relabel')");
+      }
       j = report.ToJson();
       if (plot) {
         const fs::path png = plots / PlotFileName(id);
@@ -226,17 +266,19 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     nlohmann::json out = all.ToJson();
     out["episodes"] = std::move(per_episode);
     out["all"] = all.ToJson();
+    out["mbra_models"] = mbra_models;
     std::cout << out.dump() << std::endl;
   } else {
-    std::printf("%-36s %6s %9s %9s %6s %9s %9s %7s %8s %8s %8s %8s\n", "EPISODE", "GPS_N",
+    std::printf("%-36s %6s %9s %9s %6s %9s %9s %7s %8s %8s %8s %8s %8s\n", "EPISODE", "GPS_N",
                 "GPS_RMSE", "EKF_RMSE", "HDG_N", "CMP_DEG", "EKF_DEG", "LABELS", "RAW_END",
-                "EKF_END", "RAW_ADE", "EKF_ADE");
+                "EKF_END", "MBRA_END", "RAW_ADE", "EKF_ADE");
     for (const auto& r : reports) PrintQualityRow(r);
     if (reports.size() > 1) PrintQualityRow(all);
     std::printf(
         "(positions and label errors in metres, headings in degrees; RMSE over GPS fix "
         "and compass times, label errors averaged over labeled frames)\n");
     for (const std::string& p : plot_paths) std::printf("plot: %s\n", p.c_str());
+    for (const std::string& m : mbra_models) std::printf("MBRA labels of model %s\n", m.c_str());
   }
   if (json) {
     for (const std::string& p : plot_paths) std::cerr << "plot: " << p << "\n";
@@ -324,7 +366,7 @@ Runner AddPipelineCommands(CLI::App& app) {
     std::string track_id, stage = "smooth", format = "csv";
     std::vector<std::string> ids;
     bool json = false, no_plot = false;
-    std::string plot_dir;
+    std::string plot_dir, mbra_model;
   };
   auto o = std::make_shared<Options>();
   CLI::App* track = app.add_subcommand(
@@ -340,16 +382,18 @@ Runner AddPipelineCommands(CLI::App& app) {
   CLI::App* quality = app.add_subcommand(
       "quality",
       "track and label quality against simulator ground truth (GPS vs EKF position and heading "
-      "RMSE, raw vs EKF label errors), with a trajectory plot per episode");
+      "RMSE, raw vs EKF vs MBRA label errors), with a trajectory plot per episode");
   quality->add_option("ID", o->ids, "episodes (default: every episode with ground truth)");
   quality->add_flag("--json", o->json, "print JSON (the combined figures at the top level)");
   quality->add_option("--plot", o->plot_dir,
                       "folder for the PNG plots (default: DATA/plots/quality)");
   quality->add_flag("--no-plot", o->no_plot, "do not write plots");
+  quality->add_option("--mbra-model", o->mbra_model,
+                      "score this MBRA model's labels (default: each episode's newest)");
 
   return [=](const fs::path& data) -> std::optional<int> {
     if (*track) return Track(data, o->track_id, o->stage, o->format);
-    if (*quality) return Quality(data, o->ids, o->json, o->plot_dir, !o->no_plot);
+    if (*quality) return Quality(data, o->ids, o->json, o->plot_dir, !o->no_plot, o->mbra_model);
     return std::nullopt;
   };
 }

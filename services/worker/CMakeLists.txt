@@ -1,9 +1,13 @@
-# worker: the pool of job runners over the store's queue (pipeline stages now; training later).
+# worker: the pool of job runners over the store's queue: pipeline stages, training, relabeling.
 file(GLOB WORKER_SOURCES CONFIGURE_DEPENDS src/*.cc)
 if(WORKER_SOURCES)
   add_library(erz_worker STATIC ${WORKER_SOURCES})
   target_include_directories(erz_worker PUBLIC include)
   target_link_libraries(erz_worker PUBLIC erz_pipeline erz_storage erz_common)
+  # The learning jobs (train-mbra, train-logonav, relabel) where libtorch exists.
+  if(TARGET erz_nav)
+    target_link_libraries(erz_worker PUBLIC erz_nav)
+  endif()
   erz_warnings(erz_worker)
 
   add_executable(worker main.cc)

@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <mutex>
+#include <optional>
 #include <stdexcept>
 #include <string>
 
@@ -11,7 +12,9 @@
 namespace erz::storage {
 namespace {
 
+// Ordered schema steps (internal::Db::Migrate): never edit a released step, append a new one.
 constexpr std::string_view kTruthMigrations[] = {
+    // 1: truth samples.
     R"sql(
 CREATE TABLE truth_samples(
   episode_id TEXT NOT NULL,
@@ -22,6 +25,14 @@ CREATE TABLE truth_samples(
   in_collision INTEGER NOT NULL
 );
 CREATE INDEX truth_by_time ON truth_samples(episode_id, t_unix_s);
+)sql",
+    // 2: per-episode simulator metadata (the ride's world, start pose, rover and cameras).
+    R"sql(
+CREATE TABLE episode_info(
+  episode_id TEXT PRIMARY KEY,
+  info TEXT NOT NULL,
+  updated_unix_s REAL NOT NULL
+);
 )sql",
 };
 
@@ -101,12 +112,66 @@ std::int64_t EvalTruthStore::DeleteTruth(const std::string& episode_id) {
   const std::string what = "DeleteTruth(" + episode_id + ")";
   std::lock_guard lock(impl_->mu);
   internal::WriteScope tx(impl_->db, what);
-  auto s = impl_->db.Prepare("DELETE FROM truth_samples WHERE episode_id = ?1", what);
+  std::int64_t n = 0;
+  {
+    auto s = impl_->db.Prepare("DELETE FROM truth_samples WHERE episode_id = ?1", what);
+    s->Bind(1, episode_id);
+    s->Run(what);
+    n = sqlite3_changes64(impl_->db.handle());
+  }
+  auto s = impl_->db.Prepare("DELETE FROM episode_info WHERE episode_id = ?1", what);
   s->Bind(1, episode_id);
   s->Run(what);
-  std::int64_t n = sqlite3_changes64(impl_->db.handle());
   tx.Commit();
   return n;
+}
+
+void EvalTruthStore::PutEpisodeInfo(const std::string& episode_id, const nlohmann::json& info) {
+  if (episode_id.empty()) {
+    throw std::invalid_argument("PutEpisodeInfo: episode_id must not be empty");
+  }
+  if (!info.is_object()) {
+    throw std::invalid_argument("PutEpisodeInfo(" + episode_id +
+                                "): info must be a JSON object, got " +
+                                std::string(info.type_name()));
+  }
+  std::string text;
+  try {
+    text = info.dump();
+  } catch (const nlohmann::json::exception& e) {
+    throw std::invalid_argument("PutEpisodeInfo(" + episode_id +
+                                "): info cannot be serialized: " + e.what());
+  }
+  const std::string what = "PutEpisodeInfo(" + episode_id + ")";
+  std::lock_guard lock(impl_->mu);
+  internal::WriteScope tx(impl_->db, what);
+  auto s = impl_->db.Prepare(
+      "INSERT INTO episode_info(episode_id, info, updated_unix_s) VALUES(?1, ?2, ?3) "
+      "ON CONFLICT(episode_id) DO UPDATE SET info = excluded.info, "
+      "updated_unix_s = excluded.updated_unix_s",
+      what);
+  s->Bind(1, episode_id);
+  s->Bind(2, text);
+  s->Bind(3, internal::NowUnixS());
+  s->Run(what);
+  tx.Commit();
+}
+
+std::optional<nlohmann::json> EvalTruthStore::GetEpisodeInfo(const std::string& episode_id) {
+  const std::string what = "GetEpisodeInfo(" + episode_id + ")";
+  std::string text;
+  {
+    std::lock_guard lock(impl_->mu);
+    auto s = impl_->db.Prepare("SELECT info FROM episode_info WHERE episode_id = ?1", what);
+    s->Bind(1, episode_id);
+    if (!s->Step(what)) return std::nullopt;
+    text = s->Text(0);
+  }
+  try {
+    return nlohmann::json::parse(text);
+  } catch (const nlohmann::json::exception& e) {
+    throw StorageError(what + ": stored info is not JSON: " + e.what());
+  }
 }
 
 std::vector<std::string> EvalTruthStore::ListTruthEpisodes() {

@@ -81,5 +81,85 @@ TEST(EvalTruthStoreTest, SeparateFileFromFleetDb) {
   EXPECT_EQ(std::find(eval.begin(), eval.end(), "episodes"), eval.end());
 }
 
+TEST(EvalTruthStoreTest, EpisodeInfoRoundTripReplaceAndDelete) {
+  testing::TempDir dir;
+  const nlohmann::json info = {{"world_seed", 12},
+                               {"start", {{"x_m", 1.5}, {"theta_rad", -0.25}}},
+                               {"cameras", {{"front", {{"width_px", 1024}}}}}};
+  {
+    EvalTruthStore truth(dir.path());
+    EXPECT_FALSE(truth.GetEpisodeInfo("ep1"));
+    truth.PutEpisodeInfo("ep1", info);
+    truth.PutEpisodeInfo("ep2", {{"world_seed", 99}});
+    truth.AppendTruth("ep1", std::vector<TruthSample>(3));
+  }
+  EvalTruthStore truth(dir.path());  // reopen
+  ASSERT_TRUE(truth.GetEpisodeInfo("ep1"));
+  EXPECT_EQ(*truth.GetEpisodeInfo("ep1"), info);
+  // Put replaces the whole object (no merge).
+  truth.PutEpisodeInfo("ep1", {{"world_seed", 13}});
+  EXPECT_EQ(*truth.GetEpisodeInfo("ep1"), (nlohmann::json{{"world_seed", 13}}));
+  // Info alone does not make an episode one with truth samples.
+  EXPECT_EQ(truth.ListTruthEpisodes(), std::vector<std::string>{"ep1"});
+  // DeleteTruth takes the info with the samples, and only that episode's.
+  EXPECT_EQ(truth.DeleteTruth("ep1"), 3);
+  EXPECT_FALSE(truth.GetEpisodeInfo("ep1"));
+  EXPECT_EQ(*truth.GetEpisodeInfo("ep2"), (nlohmann::json{{"world_seed", 99}}));
+  EXPECT_EQ(truth.DeleteTruth("ep2"), 0);  // no samples, but the info goes
+  EXPECT_FALSE(truth.GetEpisodeInfo("ep2"));
+}
+
+TEST(EvalTruthStoreTest, EpisodeInfoBadInputRejected) {
+  testing::TempDir dir;
+  EvalTruthStore truth(dir.path());
+  EXPECT_THROW(truth.PutEpisodeInfo("", nlohmann::json::object()), std::invalid_argument);
+  EXPECT_THROW(truth.PutEpisodeInfo("ep", nlohmann::json::array()), std::invalid_argument);
+  EXPECT_THROW(truth.PutEpisodeInfo("ep", 3), std::invalid_argument);
+  EXPECT_THROW(truth.PutEpisodeInfo("ep", {{"bad", std::string("\xff")}}), std::invalid_argument);
+  EXPECT_FALSE(truth.GetEpisodeInfo("ep"));
+  // Stored text that is not JSON (written behind the store's back) is a storage error.
+  ASSERT_EQ(testing::ExecDirect(dir.path() / "eval_truth.db",
+                                "INSERT INTO episode_info VALUES('ep', 'not json', 0)"),
+            SQLITE_OK);
+  EXPECT_THROW(truth.GetEpisodeInfo("ep"), StorageError);
+}
+
+TEST(EvalTruthStoreTest, Version1FileMigratesKeepingItsSamples) {
+  testing::TempDir dir;
+  const std::filesystem::path db = dir.path() / "eval_truth.db";
+  {
+    EvalTruthStore truth(dir.path());
+    truth.AppendTruth("old", std::vector<TruthSample>(4));
+  }
+  // Turn it back into what a version 1 build wrote: no episode_info table, version 1.
+  ASSERT_EQ(testing::ExecDirect(db,
+                                "DROP TABLE episode_info; "
+                                "DELETE FROM schema_version WHERE version >= 2"),
+            SQLITE_OK);
+  EvalTruthStore truth(dir.path());
+  EXPECT_EQ(truth.ReadTruth("old").size(), 4u);
+  EXPECT_FALSE(truth.GetEpisodeInfo("old"));
+  truth.PutEpisodeInfo("old", {{"world_seed", 5}});
+  EXPECT_EQ(*truth.GetEpisodeInfo("old"), (nlohmann::json{{"world_seed", 5}}));
+  sqlite3* h = nullptr;
+  ASSERT_EQ(sqlite3_open_v2(db.c_str(), &h, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
+  sqlite3_stmt* s = nullptr;
+  sqlite3_prepare_v2(h, "SELECT MAX(version), COUNT(*) FROM schema_version", -1, &s, nullptr);
+  ASSERT_EQ(sqlite3_step(s), SQLITE_ROW);
+  EXPECT_EQ(sqlite3_column_int(s, 0), 2);
+  EXPECT_EQ(sqlite3_column_int(s, 1), 2);
+  sqlite3_finalize(s);
+  sqlite3_close(h);
+}
+
+TEST(EvalTruthStoreTest, NewerSchemaIsRefused) {
+  testing::TempDir dir;
+  { EvalTruthStore truth(dir.path()); }
+  ASSERT_EQ(testing::ExecDirect(dir.path() / "eval_truth.db",
+                                "INSERT INTO schema_version(version, applied_unix_s) VALUES(9, 0)"),
+            SQLITE_OK);
+  EXPECT_THROW(EvalTruthStore truth(dir.path()), SchemaTooNewError);
+}
+
 }  // namespace
 }  // namespace erz::storage

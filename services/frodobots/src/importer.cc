@@ -227,6 +227,55 @@ nlohmann::json ImportSummary::ToJson() const {
           {"wall_s", wall_s}};
 }
 
+namespace {
+
+// Puts the ride's ground truth into the eval store: the samples (<ride>.csv) and the simulator's
+// metadata (<ride>.json) as the episode's info. What an earlier import stored is dropped first,
+// so a replaced ride never keeps stale truth. Problems are warnings: the episode is imported.
+void StoreGroundTruth(storage::EvalTruthStore& truth, const fs::path& dir,
+                      const std::string& episode_id, const std::string& name,
+                      ImportSummary& summary) {
+  try {
+    truth.DeleteTruth(episode_id);
+  } catch (const std::exception& e) {
+    summary.report.warnings.push_back(name + ": ground truth not stored: " + e.what());
+    return;
+  }
+  const fs::path csv = dir / (episode_id + ".csv");
+  std::error_code ec;
+  if (fs::exists(csv, ec)) {
+    try {
+      const auto samples = ReadGroundTruthCsv(csv);
+      truth.AppendTruth(episode_id, samples);
+      summary.truth_samples += static_cast<int64_t>(samples.size());
+    } catch (const std::exception& e) {
+      summary.report.warnings.push_back(name + ": ground truth not stored: " + e.what());
+    }
+  } else {
+    summary.report.warnings.push_back(name + ": no ground truth " + csv.string());
+  }
+  const fs::path json = dir / (episode_id + ".json");
+  if (!fs::exists(json, ec)) {
+    summary.report.warnings.push_back(name + ": no ground truth info " + json.string());
+    return;
+  }
+  try {
+    std::ifstream in(json);
+    if (!in) throw std::runtime_error("cannot read " + json.string());
+    nlohmann::json info;
+    try {
+      info = nlohmann::json::parse(in);
+    } catch (const nlohmann::json::exception& e) {
+      throw std::runtime_error(json.string() + " is not JSON: " + e.what());
+    }
+    truth.PutEpisodeInfo(episode_id, info);
+  } catch (const std::exception& e) {
+    summary.report.warnings.push_back(name + ": ground truth info not stored: " + e.what());
+  }
+}
+
+}  // namespace
+
 ImportSummary ImportRides(storage::Store& store, storage::BlobStore& blobs,
                           storage::EvalTruthStore* truth, const std::vector<fs::path>& ride_dirs,
                           const ImportOptions& options) {
@@ -274,20 +323,7 @@ ImportSummary ImportRides(storage::Store& store, storage::BlobStore& blobs,
       summary.episodes.push_back(ride->name);
       summary.ride_s += duration;
       if (truth && !options.ground_truth_dir.empty()) {
-        const fs::path csv = options.ground_truth_dir / (ride->name + ".csv");
-        std::error_code ec;
-        if (fs::exists(csv, ec)) {
-          try {
-            const auto samples = ReadGroundTruthCsv(csv);
-            truth->DeleteTruth(ride->name);
-            truth->AppendTruth(ride->name, samples);
-            summary.truth_samples += static_cast<int64_t>(samples.size());
-          } catch (const std::exception& e) {
-            summary.report.warnings.push_back(name + ": ground truth not stored: " + e.what());
-          }
-        } else {
-          summary.report.warnings.push_back(name + ": no ground truth " + csv.string());
-        }
+        StoreGroundTruth(*truth, options.ground_truth_dir, ride->name, name, summary);
       }
       tell("done");
     } catch (const std::exception& e) {

@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "test_rides.h"
@@ -143,6 +144,31 @@ TEST(Importer, GroundTruthGoesOnlyToTheEvalStore) {
     for (const auto& ts : t) exact += (g.lat_deg == ts.lat_deg && g.lon_deg == ts.lon_deg);
   }
   EXPECT_EQ(exact, 0);
+  // The simulator's ride metadata is the episode's info in the eval store, as erz-sim wrote it.
+  const auto info = truth.GetEpisodeInfo(s.imported[0]);
+  ASSERT_TRUE(info);
+  EXPECT_EQ(*info, gen.Meta(0));
+  EXPECT_EQ((*info)["ride"], s.imported[0]);
+  EXPECT_EQ(meta.find("world_seed"), std::string::npos);
+  // Re-imported with a truth folder that has the CSV but no JSON: the samples are stored again,
+  // the stale info is gone, and the missing JSON is a warning, not an error.
+  TempDir csv_only;
+  fs::copy_file(gen.truth_dir / (s.imported[0] + ".csv"),
+                csv_only.path() / (s.imported[0] + ".csv"));
+  ImportOptions replace = options;
+  replace.ground_truth_dir = csv_only.path();
+  replace.on_existing = ImportOptions::OnExisting::kReplace;
+  const auto again = ImportRides(*store, store->blobs(), &truth, {gen.rides[0]}, replace);
+  ASSERT_TRUE(again.report.errors.empty()) << again.report.errors[0].message;
+  EXPECT_EQ(again.imported, s.imported);
+  EXPECT_EQ(truth.ReadTruth(s.imported[0]).size(), t.size());
+  EXPECT_FALSE(truth.GetEpisodeInfo(s.imported[0]));
+  EXPECT_EQ(std::count_if(again.report.warnings.begin(), again.report.warnings.end(),
+                          [&](const std::string& w) {
+                            return w.find("no ground truth info") != std::string::npos &&
+                                   w.find(s.imported[0] + ".json") != std::string::npos;
+                          }),
+            1);
   // Without an eval store, asking for truth is refused up front.
   EXPECT_THROW(ImportRides(*store, store->blobs(), nullptr, gen.rides, options),
                std::invalid_argument);

@@ -108,11 +108,7 @@ bool Stationary(const FilteredSegment& seg, std::size_t i0, std::size_t i1,
 }
 
 [[noreturn]] void DecodeFail(const std::string& what) {
-  throw std::invalid_argument("DecodeLabels: " + what);
-}
-
-std::string Column(const char* set, const char* what, int k) {
-  return std::string(set) + "_" + what + std::to_string(k);
+  throw std::invalid_argument("decoding labels: " + what);
 }
 
 }  // namespace
@@ -225,56 +221,73 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
   return out;
 }
 
-Tables EncodeLabels(const std::vector<Label>& labels) {
-  Tables out;
-  Table& t = out["labels"];
+namespace {
+
+// The columns every labeling table shares (t, frame_seq, segment), then one action set's
+// columns <prefix>x<k>, y, theta, v, w for k in 1..8 ("raw_x1", or "x1" with no prefix).
+template <typename Row>
+void EncodeKeys(Table& t, const std::vector<Row>& rows) {
   auto& c_t = t.Add("t");
   auto& c_seq = t.Add("frame_seq");
   auto& c_seg = t.Add("segment");
-  for (const Label& l : labels) {
-    c_t.push_back(l.t_unix_s);
-    c_seq.push_back(static_cast<double>(l.frame_seq));
-    c_seg.push_back(static_cast<double>(l.segment));
+  for (const Row& r : rows) {
+    c_t.push_back(r.t_unix_s);
+    c_seq.push_back(static_cast<double>(r.frame_seq));
+    c_seg.push_back(static_cast<double>(r.segment));
   }
-  for (const char* set : {"raw", "ekf"}) {
-    const bool raw = set[0] == 'r';
-    for (int k = 1; k <= kLabelSteps; ++k) {
-      auto& x = t.Add(Column(set, "x", k));
-      auto& y = t.Add(Column(set, "y", k));
-      auto& th = t.Add(Column(set, "theta", k));
-      auto& v = t.Add(Column(set, "v", k));
-      auto& w = t.Add(Column(set, "w", k));
-      for (const Label& l : labels) {
-        const ActionLabel& a = raw ? l.raw : l.ekf;
-        x.push_back(a.poses[k - 1].x_m);
-        y.push_back(a.poses[k - 1].y_m);
-        th.push_back(a.poses[k - 1].theta_rad);
-        v.push_back(a.v_mps[k - 1]);
-        w.push_back(a.w_rps[k - 1]);
-      }
-    }
-  }
-  return out;
 }
 
-std::vector<Label> DecodeLabels(const Tables& tables) {
-  const auto it = tables.find("labels");
-  if (it == tables.end()) DecodeFail("no table 'labels'");
-  const Table& t = it->second;
-  try {
-    t.Validate();
-  } catch (const std::invalid_argument& e) {
-    DecodeFail(std::string("table 'labels': ") + e.what());
+std::string ActionColumn(const std::string& prefix, const char* what, int k) {
+  return prefix + what + std::to_string(k);
+}
+
+template <typename Row, typename Get>
+void EncodeActions(Table& t, const std::vector<Row>& rows, const std::string& prefix, Get get) {
+  for (int k = 1; k <= kLabelSteps; ++k) {
+    auto& x = t.Add(ActionColumn(prefix, "x", k));
+    auto& y = t.Add(ActionColumn(prefix, "y", k));
+    auto& th = t.Add(ActionColumn(prefix, "theta", k));
+    auto& v = t.Add(ActionColumn(prefix, "v", k));
+    auto& w = t.Add(ActionColumn(prefix, "w", k));
+    for (const Row& r : rows) {
+      const ActionLabel& a = get(r);
+      x.push_back(a.poses[k - 1].x_m);
+      y.push_back(a.poses[k - 1].y_m);
+      th.push_back(a.poses[k - 1].theta_rad);
+      v.push_back(a.v_mps[k - 1]);
+      w.push_back(a.w_rps[k - 1]);
+    }
   }
-  const auto col = [&](const std::string& name) -> const std::vector<double>& {
-    if (!t.Has(name)) DecodeFail("table 'labels' has no column '" + name + "'");
-    return t.Col(name);
-  };
-  const auto& c_t = col("t");
-  const auto& c_seq = col("frame_seq");
-  const auto& c_seg = col("segment");
-  const std::size_t n = t.rows();
-  std::vector<Label> out(n);
+}
+
+// Validates table `name` and returns it with a column getter that fails naming what is missing.
+struct TableReader {
+  const Table& t;
+  std::string name;
+  const std::vector<double>& col(const std::string& column) const {
+    if (!t.Has(column)) DecodeFail("table '" + name + "' has no column '" + column + "'");
+    return t.Col(column);
+  }
+};
+
+TableReader OpenTable(const Tables& tables, const std::string& name) {
+  const auto it = tables.find(name);
+  if (it == tables.end()) DecodeFail("no table '" + name + "'");
+  try {
+    it->second.Validate();
+  } catch (const std::invalid_argument& e) {
+    DecodeFail("table '" + name + "': " + e.what());
+  }
+  return {it->second, name};
+}
+
+template <typename Row>
+std::vector<Row> DecodeKeys(const TableReader& r) {
+  const auto& c_t = r.col("t");
+  const auto& c_seq = r.col("frame_seq");
+  const auto& c_seg = r.col("segment");
+  const std::size_t n = r.t.rows();
+  std::vector<Row> out(n);
   for (std::size_t i = 0; i < n; ++i) {
     const std::string row = "row " + std::to_string(i);
     if (!std::isfinite(c_t[i])) DecodeFail(row + ": t is not finite");
@@ -289,22 +302,58 @@ std::vector<Label> DecodeLabels(const Tables& tables) {
     out[i].frame_seq = static_cast<std::int64_t>(c_seq[i]);
     out[i].segment = static_cast<int>(c_seg[i]);
   }
-  for (const char* set : {"raw", "ekf"}) {
-    const bool raw = set[0] == 'r';
-    for (int k = 1; k <= kLabelSteps; ++k) {
-      const auto& x = col(Column(set, "x", k));
-      const auto& y = col(Column(set, "y", k));
-      const auto& th = col(Column(set, "theta", k));
-      const auto& v = col(Column(set, "v", k));
-      const auto& w = col(Column(set, "w", k));
-      for (std::size_t i = 0; i < n; ++i) {
-        ActionLabel& a = raw ? out[i].raw : out[i].ekf;
-        a.poses[k - 1] = {x[i], y[i], th[i]};
-        a.v_mps[k - 1] = v[i];
-        a.w_rps[k - 1] = w[i];
-      }
+  return out;
+}
+
+template <typename Row, typename Get>
+void DecodeActions(const TableReader& r, std::vector<Row>& rows, const std::string& prefix,
+                   Get get) {
+  for (int k = 1; k <= kLabelSteps; ++k) {
+    const auto& x = r.col(ActionColumn(prefix, "x", k));
+    const auto& y = r.col(ActionColumn(prefix, "y", k));
+    const auto& th = r.col(ActionColumn(prefix, "theta", k));
+    const auto& v = r.col(ActionColumn(prefix, "v", k));
+    const auto& w = r.col(ActionColumn(prefix, "w", k));
+    for (std::size_t i = 0; i < rows.size(); ++i) {
+      ActionLabel& a = get(rows[i]);
+      a.poses[k - 1] = {x[i], y[i], th[i]};
+      a.v_mps[k - 1] = v[i];
+      a.w_rps[k - 1] = w[i];
     }
   }
+}
+
+}  // namespace
+
+Tables EncodeLabels(const std::vector<Label>& labels) {
+  Tables out;
+  Table& t = out["labels"];
+  EncodeKeys(t, labels);
+  EncodeActions(t, labels, "raw_", [](const Label& l) -> const ActionLabel& { return l.raw; });
+  EncodeActions(t, labels, "ekf_", [](const Label& l) -> const ActionLabel& { return l.ekf; });
+  return out;
+}
+
+std::vector<Label> DecodeLabels(const Tables& tables) {
+  const TableReader r = OpenTable(tables, "labels");
+  std::vector<Label> out = DecodeKeys<Label>(r);
+  DecodeActions(r, out, "raw_", [](Label& l) -> ActionLabel& { return l.raw; });
+  DecodeActions(r, out, "ekf_", [](Label& l) -> ActionLabel& { return l.ekf; });
+  return out;
+}
+
+Tables EncodeLabeling(const std::vector<LabelingRow>& rows) {
+  Tables out;
+  Table& t = out["labeling"];
+  EncodeKeys(t, rows);
+  EncodeActions(t, rows, "", [](const LabelingRow& l) -> const ActionLabel& { return l.action; });
+  return out;
+}
+
+std::vector<LabelingRow> DecodeLabeling(const Tables& tables) {
+  const TableReader r = OpenTable(tables, "labeling");
+  std::vector<LabelingRow> out = DecodeKeys<LabelingRow>(r);
+  DecodeActions(r, out, "", [](LabelingRow& l) -> ActionLabel& { return l.action; });
   return out;
 }
 

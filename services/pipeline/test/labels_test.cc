@@ -441,3 +441,49 @@ TEST(LabelsTest, ParamsValidatedAndSerialized) {
 
 }  // namespace
 }  // namespace erz::pipeline
+
+namespace erz::pipeline {
+namespace {
+
+TEST(LabelingTable, RoundTripsAndNamesAMissingColumn) {
+  std::vector<LabelingRow> rows(3);
+  for (int i = 0; i < 3; ++i) {
+    rows[i].t_unix_s = 1000.0 + i / 3.0;
+    rows[i].frame_seq = 7 + i;
+    rows[i].segment = i % 2;
+    for (int k = 0; k < kLabelSteps; ++k) {
+      rows[i].action.poses[k] = {0.1 * (k + 1) + i, 0.01 * k, 0.02 * k - i};
+      rows[i].action.v_mps[k] = 0.3 + 0.01 * k;
+      rows[i].action.w_rps[k] = -0.1 * i;
+    }
+  }
+  const auto back = DecodeLabeling(DecodeTables(EncodeTables(EncodeLabeling(rows))));
+  ASSERT_EQ(back.size(), rows.size());
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(back[i].t_unix_s, rows[i].t_unix_s);
+    EXPECT_EQ(back[i].frame_seq, rows[i].frame_seq);
+    EXPECT_EQ(back[i].segment, rows[i].segment);
+    for (int k = 0; k < kLabelSteps; ++k) {
+      EXPECT_EQ(back[i].action.poses[k].x_m, rows[i].action.poses[k].x_m);
+      EXPECT_EQ(back[i].action.poses[k].theta_rad, rows[i].action.poses[k].theta_rad);
+      EXPECT_EQ(back[i].action.w_rps[k], rows[i].action.w_rps[k]);
+    }
+  }
+  Tables broken = EncodeLabeling(rows);
+  Table& t = broken["labeling"];
+  Table copy;
+  for (const auto& name : t.columns()) {
+    if (name != "theta8") copy.Add(name) = t.Col(name);
+  }
+  broken["labeling"] = copy;
+  try {
+    DecodeLabeling(broken);
+    FAIL() << "decoded a table without theta8";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("theta8"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(DecodeLabeling(EncodeLabels({})), std::invalid_argument);  // no 'labeling' table
+}
+
+}  // namespace
+}  // namespace erz::pipeline

@@ -88,6 +88,7 @@ HandlerRegistry DefaultHandlers() {
   HandlerRegistry r;
   for (const std::string& stage : pipeline::StageNames()) r[stage] = StageHandler(stage);
   r["sleep"] = SleepHandler();
+  AddLearningHandlers(r);
   return r;
 }
 

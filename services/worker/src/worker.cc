@@ -219,7 +219,7 @@ void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storag
   const auto t0 = Clock::now();
   const JobHandler& handler = handlers_.at(job.kind);
   try {
-    JobContext ctx(store, held->job, held->lost, cancel_);
+    JobContext ctx(store, held->job, held->lost, cancel_, options_.data_dir);
     JobOutcome outcome = handler.run(ctx);
     store.CompleteJob(held->lease, outcome.result, outcome.commit);
     ++completed_;

@@ -11,6 +11,8 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
 #include <span>
 #include <string>
 #include <vector>
@@ -47,10 +49,19 @@ class EvalTruthStore {
   void AppendTruth(const std::string& episode_id, std::span<const TruthSample> samples);
   // The episode's samples ordered by time (ties in append order); empty when none.
   std::vector<TruthSample> ReadTruth(const std::string& episode_id);
-  // Deletes an episode's samples; returns how many were deleted.
+  // Deletes an episode's samples and its info (below); returns how many samples were deleted.
   std::int64_t DeleteTruth(const std::string& episode_id);
   // Ids of the episodes that have truth, sorted.
   std::vector<std::string> ListTruthEpisodes();
+
+  // Per-episode simulator metadata (erz-sim's ground_truth/<ride>.json: world seed, start pose,
+  // rover params, cameras, ...), one JSON object per episode, independent of the samples.
+  // Put replaces what the episode had. Throws std::invalid_argument on an empty episode id or an
+  // info that is not a JSON object or cannot be serialized, StorageError on failure.
+  void PutEpisodeInfo(const std::string& episode_id, const nlohmann::json& info);
+  // The episode's info; nullopt when it has none (e.g. a real ride). Throws StorageError when
+  // the stored text is not JSON.
+  std::optional<nlohmann::json> GetEpisodeInfo(const std::string& episode_id);
 
  private:
   struct Impl;

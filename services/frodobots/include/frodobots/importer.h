@@ -29,9 +29,11 @@
 // Stored GPS rows are the cleaned fixes (rejected rows are counted, not stored).
 //
 // Ground truth (ImportOptions::ground_truth_dir): erz-sim's DIR/<ride folder name>.csv (see
-// sim/generate.h) goes into the EvalTruthStore only, under the episode id; nothing of it
-// reaches the Store, so the pipeline's inputs never see it. A ride with no truth file gets a
-// warning.
+// sim/generate.h) goes into the EvalTruthStore only, under the episode id, and its
+// DIR/<ride folder name>.json (world seed, start pose, rover params, cameras) becomes the
+// episode's info there (EvalTruthStore::PutEpisodeInfo); nothing of either reaches the Store, so
+// the pipeline's inputs never see it. Truth an earlier import stored for the episode is deleted
+// first. A ride with no (or an unreadable) truth file or info file gets a warning.
 #pragma once
 
 #include <cstdint>

@@ -75,6 +75,18 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
 Tables EncodeLabels(const std::vector<Label>& labels);
 std::vector<Label> DecodeLabels(const Tables& tables);
 
+// One more labeling of labeled frames (MBRA's, stored by the relabel job as stage
+// "mbra/<model>"): table "labeling" with columns t, frame_seq, segment and, for k in 1..8,
+// x<k>, y<k>, theta<k>, v<k>, w<k>. Decode throws std::invalid_argument on a malformed table.
+struct LabelingRow {
+  double t_unix_s = 0;
+  std::int64_t frame_seq = -1;
+  int segment = 0;
+  ActionLabel action;
+};
+Tables EncodeLabeling(const std::vector<LabelingRow>& rows);
+std::vector<LabelingRow> DecodeLabeling(const Tables& tables);
+
 // The pose of a track at time t by interpolation (position linear, heading the shorter arc);
 // nullopt before the first point, after the last, between two segments, or across a gap of more
 // than max_gap_s between neighbouring points (default: 2 steps of the 10 Hz grid). A point at

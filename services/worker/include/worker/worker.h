@@ -67,11 +67,17 @@ class JobCancelled : public std::runtime_error {
 class JobContext {
  public:
   JobContext(storage::Store& store, const storage::Job& job, const std::atomic<bool>& lease_lost,
-             const std::atomic<bool>& cancel)
-      : store_(store), job_(job), lease_lost_(lease_lost), cancel_(cancel) {}
+             const std::atomic<bool>& cancel, std::filesystem::path data_dir = {})
+      : store_(store),
+        job_(job),
+        lease_lost_(lease_lost),
+        cancel_(cancel),
+        data_dir_(std::move(data_dir)) {}
 
   // The calling thread's own Store.
   storage::Store& store() const { return store_; }
+  // The pool's data directory (where models and caches live beside the store).
+  const std::filesystem::path& data_dir() const { return data_dir_; }
   const storage::Job& job() const { return job_; }
   storage::JobLease lease() const { return {job_.id, job_.lease_token}; }
   // The lease was lost: the result will be refused, stop when convenient.
@@ -88,6 +94,7 @@ class JobContext {
   const storage::Job& job_;
   const std::atomic<bool>& lease_lost_;
   const std::atomic<bool>& cancel_;
+  std::filesystem::path data_dir_;
 };
 
 // What a handler gives back on success.
@@ -116,7 +123,16 @@ using HandlerRegistry = std::map<std::string, JobHandler>;
 // "sleep" (payload {"seconds": S}, 0 <= S <= 86400) sleeps S seconds in small steps and
 // completes with {"slept_s": S}; it honours cancellation, so it exists to exercise the pool
 // (leases, crashes, shutdown), not to do work.
+//
+// Where libtorch was found (ERZ_HAVE_TORCH) also the learning jobs (nav/learning.h):
+//  - "train-mbra", "train-logonav": payload = nav::TrainRequest JSON (kind taken from the job
+//    kind); result {"model": ID, "steps", "resumed", "metrics"}. A cancelled or interrupted run
+//    keeps its checkpoint, and the retry resumes from it.
+//  - "relabel": payload {"model": MBRA id, "episode": ID[, "device"]}; commits the labeling as
+//    stage output "mbra/<model>" with the job. A missing model or episode is permanent.
 HandlerRegistry DefaultHandlers();
+// Adds the learning handlers above to `r` (nothing without libtorch); true when added.
+bool AddLearningHandlers(HandlerRegistry& r);
 // The sleep handler alone (DefaultHandlers includes it).
 JobHandler SleepHandler();
 

@@ -1,0 +1,295 @@
+// fleetctl's learning commands: training MBRA and LogoNav, MBRA relabeling, and the trained
+// models on disk.
+//
+//   fleetctl --data DIR train mbra|logonav [--size small|paper] [--labels raw|ekf|mbra]
+//            [--mbra-model ID] [--episode ID...] [--max-minutes M] [--max-steps N] [--batch B]
+//            [--lr X] [--seed S] [--device auto|cpu|cuda] [--depth none|sim] [--enqueue] [--json]
+//   fleetctl --data DIR relabel --model ID (--all | EPISODE...) [--enqueue] [--json]
+//   fleetctl --data DIR models list [--json] | models show ID
+//
+// train and relabel run here, in the foreground, through the same code the worker's
+// train-mbra / train-logonav / relabel jobs run (nav/learning.h); rerunning an interrupted
+// train resumes from its last checkpoint. With --enqueue they queue the jobs for the worker pool
+// instead and print the job ids.
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+#include <memory>
+
+#include "commands.h"
+#include "common/clock.h"
+#include "nav/model_store.h"
+#include "pipeline/stages.h"
+#ifdef ERZ_HAVE_TORCH
+#include "nav/learning.h"
+#endif
+
+namespace erz::fleetctl {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct TrainArgs {
+  std::string kind, size = "small", labels = "mbra", mbra_model, device = "auto", depth = "none";
+  std::vector<std::string> episodes;
+  double max_minutes = 0, lr = 0;
+  std::int64_t max_steps = 0;
+  int batch = 0;
+  std::uint64_t seed = 1;
+  bool enqueue = false, json = false;
+};
+
+struct RelabelArgs {
+  std::string model, device = "auto";
+  std::vector<std::string> episodes;
+  bool all = false, enqueue = false, json = false;
+};
+
+nlohmann::json RequestJson(const TrainArgs& a) {
+  nlohmann::json j = {{"kind", a.kind},          {"size", a.size},
+                      {"labels", a.labels},      {"mbra_model", a.mbra_model},
+                      {"episodes", a.episodes},  {"max_minutes", a.max_minutes},
+                      {"max_steps", a.max_steps}, {"batch_size", a.batch},
+                      {"lr", a.lr},              {"seed", a.seed},
+                      {"device", a.device},      {"depth", a.depth}};
+  return j;
+}
+
+std::string TrainJobKind(const std::string& kind) { return "train-" + kind; }
+
+// Episodes to relabel: the named ones, or with --all every episode whose labels stage has run.
+std::vector<std::string> RelabelEpisodes(storage::Store& store, const RelabelArgs& a) {
+  if (!a.all) return a.episodes;
+  std::vector<std::string> ids;
+  for (const storage::Episode& e : store.ListEpisodes()) {
+    if (store.GetStageOutput(e.id, "labels", pipeline::StageVersion("labels"))) {
+      ids.push_back(e.id);
+    }
+  }
+  return ids;
+}
+
+int Train(const fs::path& data, const TrainArgs& a) {
+  auto store = storage::OpenStore(data);
+  const nlohmann::json request = RequestJson(a);
+  if (a.enqueue) {
+    const std::string key = TrainJobKind(a.kind) + ":" + request.dump();
+    const storage::EnqueueResult r = store->EnqueueJob(
+        {.kind = TrainJobKind(a.kind), .payload = request, .dedupe_key = key, .max_attempts = 3});
+    if (a.json) {
+      std::cout << nlohmann::json{{"job", r.id}, {"created", r.created}}.dump() << std::endl;
+    } else {
+      std::printf("job %lld %s (%s)\n", static_cast<long long>(r.id),
+                  r.created ? "queued" : "exists already", TrainJobKind(a.kind).c_str());
+    }
+    return 0;
+  }
+#ifdef ERZ_HAVE_TORCH
+  const nav::TrainRequest req = nav::TrainRequest::FromJson(request);
+  double last_print = -1;
+  const auto progress = [&](const nav::TrainProgress& p) {
+    if (p.elapsed_s - last_print < 2.0 && p.step != p.total_steps && p.phase == "training") return;
+    last_print = p.elapsed_s;
+    std::fprintf(stderr, "train %s: %-10s step %lld/%lld epoch %d loss %.4f", a.kind.c_str(),
+                 p.phase.c_str(), static_cast<long long>(p.step),
+                 static_cast<long long>(p.total_steps), p.epoch, p.train_loss);
+    if (p.validation_loss >= 0) std::fprintf(stderr, " val %.4f", p.validation_loss);
+    std::fprintf(stderr, " %.1f samples/s %.0f s\n", p.samples_per_s, p.elapsed_s);
+  };
+  const nav::TrainResult r = nav::Train(*store, data, req, progress);
+  if (a.json) {
+    std::cout << nlohmann::json{{"model", r.model_id},
+                                {"model_dir", r.model_dir.string()},
+                                {"steps", r.steps},
+                                {"resumed", r.resumed},
+                                {"already_done", r.already_done},
+                                {"seconds", r.seconds},
+                                {"samples_per_s", r.samples_per_s},
+                                {"metrics", r.metrics}}
+                     .dump()
+              << std::endl;
+  } else {
+    std::printf("model %s (%lld steps%s, %.0f s, %.1f samples/s)\n  %s\n", r.model_id.c_str(),
+                static_cast<long long>(r.steps),
+                r.already_done ? ", trained before" : (r.resumed ? ", resumed" : ""), r.seconds,
+                r.samples_per_s, r.model_dir.string().c_str());
+  }
+  return 0;
+#else
+  std::cerr << "fleetctl train: this build has no libtorch; use --enqueue for a worker built "
+               "with it\n";
+  return 1;
+#endif
+}
+
+int Relabel(const fs::path& data, const RelabelArgs& a) {
+  if (a.all == !a.episodes.empty()) {
+    std::cerr << "fleetctl relabel: give either --all or episode ids\n";
+    return 2;
+  }
+  nav::ModelStore models(data);
+  const nav::ModelManifest manifest = models.Read(a.model);  // fails early on a bad id
+  if (manifest.kind != "mbra") {
+    std::cerr << "fleetctl relabel: model " << a.model << " is a " << manifest.kind
+              << " model; relabeling needs an MBRA model\n";
+    return 1;
+  }
+  auto store = storage::OpenStore(data);
+  const std::vector<std::string> ids = RelabelEpisodes(*store, a);
+  if (ids.empty()) {
+    std::cerr << "fleetctl relabel: no episode with labels (run a worker first)\n";
+    return 1;
+  }
+  nlohmann::json out = {{"model", a.model}, {"episodes", nlohmann::json::array()}};
+  if (a.enqueue) {
+    for (const std::string& id : ids) {
+      const storage::EnqueueResult r =
+          store->EnqueueJob({.kind = "relabel",
+                             .payload = {{"model", a.model}, {"episode", id}, {"device", a.device}},
+                             .dedupe_key = "relabel:" + a.model + ":" + id});
+      out["episodes"].push_back({{"episode", id}, {"job", r.id}, {"created", r.created}});
+      if (!a.json) std::printf("job %lld relabel %s\n", static_cast<long long>(r.id), id.c_str());
+    }
+    if (a.json) std::cout << out.dump() << std::endl;
+    return 0;
+  }
+#ifdef ERZ_HAVE_TORCH
+  int failed = 0;
+  std::int64_t total = 0;
+  const double start = NowUnixS();
+  for (std::size_t i = 0; i < ids.size(); ++i) {
+    try {
+      nav::RelabelResult r = nav::Relabel(*store, data, a.model, ids[i], a.device);
+      r.output.created_unix_s = NowUnixS();
+      store->PutStageOutput(r.output);
+      total += r.labels;
+      std::fprintf(stderr, "relabel [%zu/%zu] %s: %lld labels (%lld skipped) in %.1f s\n", i + 1,
+                   ids.size(), ids[i].c_str(), static_cast<long long>(r.labels),
+                   static_cast<long long>(r.skipped), r.seconds);
+      out["episodes"].push_back({{"episode", ids[i]},
+                                 {"labels", r.labels},
+                                 {"skipped", r.skipped},
+                                 {"stage", r.output.stage}});
+    } catch (const std::exception& e) {
+      ++failed;
+      std::fprintf(stderr, "relabel [%zu/%zu] %s: %s\n", i + 1, ids.size(), ids[i].c_str(),
+                   e.what());
+      out["episodes"].push_back({{"episode", ids[i]}, {"error", e.what()}});
+    }
+  }
+  const double seconds = NowUnixS() - start;
+  out["labels"] = total;
+  out["seconds"] = seconds;
+  out["frames_per_s"] = seconds > 0 ? total / seconds : 0.0;
+  if (a.json) {
+    std::cout << out.dump() << std::endl;
+  } else {
+    std::printf("relabeled %lld frames of %zu episodes with %s in %.1f s%s\n",
+                static_cast<long long>(total), ids.size() - failed, a.model.c_str(), seconds,
+                failed ? " (some failed, see above)" : "");
+  }
+  return failed ? 1 : 0;
+#else
+  std::cerr << "fleetctl relabel: this build has no libtorch; use --enqueue for a worker built "
+               "with it\n";
+  return 1;
+#endif
+}
+
+int ModelsList(const fs::path& data, bool json) {
+  const nav::ModelStore models(data);
+  const std::vector<nav::ModelManifest> all = models.List();
+  if (json) {
+    nlohmann::json out = nlohmann::json::array();
+    for (const auto& m : all) out.push_back(m.ToJson());
+    std::cout << out.dump() << std::endl;
+    return 0;
+  }
+  std::printf("%-32s %-8s %-6s %-8s %8s %24s\n", "MODEL", "KIND", "SIZE", "LABELS", "STEPS",
+              "CREATED");
+  for (const auto& m : all) {
+    const std::string labels = m.lineage.value("labels", std::string(m.kind == "mbra" ? "-" : "?"));
+    const long long steps = m.training.value("steps", 0LL);
+    std::printf("%-32s %-8s %-6s %-8s %8lld %24s\n", m.id.c_str(), m.kind.c_str(), m.size.c_str(),
+                labels.c_str(), steps, IsoTime(m.created_unix_s).c_str());
+  }
+  return 0;
+}
+
+int ModelsShow(const fs::path& data, const std::string& id) {
+  const nav::ModelStore models(data);
+  const nav::ModelManifest m = models.Read(id);
+  nlohmann::json j = m.ToJson();
+  j["path"] = models.ModelDir(id).string();
+  j["weights_verified"] = models.Verify(m);
+  std::cout << j.dump(2) << std::endl;
+  return 0;
+}
+
+}  // namespace
+
+Runner AddLearningCommands(CLI::App& app) {
+  auto train = std::make_shared<TrainArgs>();
+  auto relabel = std::make_shared<RelabelArgs>();
+  auto models_json = std::make_shared<bool>(false);
+  auto show_id = std::make_shared<std::string>();
+
+  CLI::App* t = app.add_subcommand("train", "train MBRA (the relabeler) or LogoNav (the policy)");
+  t->add_option("KIND", train->kind, "mbra | logonav")
+      ->required()
+      ->check(CLI::IsMember({"mbra", "logonav"}));
+  t->add_option("--size", train->size, "network size")
+      ->check(CLI::IsMember({"small", "paper"}))
+      ->capture_default_str();
+  t->add_option("--labels", train->labels, "LogoNav's labels: raw, ekf or mbra")
+      ->check(CLI::IsMember({"raw", "ekf", "mbra"}))
+      ->capture_default_str();
+  t->add_option("--mbra-model", train->mbra_model,
+                "with --labels mbra: whose labels (default: the newest MBRA with labels)");
+  t->add_option("--episode", train->episodes, "train on these episodes (default: all labeled)");
+  t->add_option("--max-minutes", train->max_minutes, "stop after this long (0: no limit)")
+      ->check(CLI::Range(0.0, 1e6));
+  t->add_option("--max-steps", train->max_steps, "optimizer steps (0: the size's default)")
+      ->check(CLI::Range(std::int64_t{0}, std::int64_t{100'000'000}));
+  t->add_option("--batch", train->batch, "batch size (0: the size's default)")
+      ->check(CLI::Range(0, 4096));
+  t->add_option("--lr", train->lr, "peak learning rate (0: default)")->check(CLI::Range(0.0, 1.0));
+  t->add_option("--seed", train->seed, "seed (data order, splits, init)")->capture_default_str();
+  t->add_option("--device", train->device, "auto, cpu or cuda")
+      ->check(CLI::IsMember({"auto", "cpu", "cuda"}))
+      ->capture_default_str();
+  t->add_option("--depth", train->depth,
+                "MBRA's collision points: none (term off) or sim (the simulator's depth, for "
+                "simulated rides imported with ground truth)")
+      ->check(CLI::IsMember({"none", "sim"}))
+      ->capture_default_str();
+  t->add_flag("--enqueue", train->enqueue, "queue a job for the worker pool instead");
+  t->add_flag("--json", train->json, "print JSON ({\"model\": ID, ...})");
+
+  CLI::App* r = app.add_subcommand("relabel", "MBRA labels for stored episodes");
+  r->add_option("--model", relabel->model, "MBRA model id")->required();
+  r->add_option("EPISODE", relabel->episodes, "episodes to relabel");
+  r->add_flag("--all", relabel->all, "every episode with labels");
+  r->add_option("--device", relabel->device, "auto, cpu or cuda")
+      ->check(CLI::IsMember({"auto", "cpu", "cuda"}))
+      ->capture_default_str();
+  r->add_flag("--enqueue", relabel->enqueue, "queue one relabel job per episode instead");
+  r->add_flag("--json", relabel->json, "print JSON");
+
+  CLI::App* m = app.add_subcommand("models", "trained models (DATA/models)");
+  m->require_subcommand(1);
+  CLI::App* ml = m->add_subcommand("list", "list models, newest first");
+  ml->add_flag("--json", *models_json, "print JSON (the manifests)");
+  CLI::App* ms = m->add_subcommand("show", "print a model's manifest");
+  ms->add_option("ID", *show_id, "model id")->required();
+
+  return [=](const fs::path& data) -> std::optional<int> {
+    if (*t) return Train(data, *train);
+    if (*r) return Relabel(data, *relabel);
+    if (*ml) return ModelsList(data, *models_json);
+    if (*ms) return ModelsShow(data, *show_id);
+    return std::nullopt;
+  };
+}
+
+}  // namespace erz::fleetctl

@@ -1,0 +1,142 @@
+// The learning jobs, torch-free at this interface so that the worker and fleetctl include it
+// without libtorch's headers (it is implemented by erz_nav, which exists only where libtorch
+// was found: ERZ_HAVE_TORCH).
+//
+//   train-mbra     J_mbl on the EKF goal poses of stored episodes      -> models/<mbra id>
+//   relabel        MBRA labels for every labeled frame of one episode  -> stage output
+//                  "mbra/<model id>" (version 1), a label table (pipeline::EncodeLabeling)
+//   train-logonav  J_il on raw, EKF or MBRA labels                      -> models/<logonav id>
+//
+// Training is resumable: the run key (a hash of the request without max_minutes, device,
+// threads and checkpoint_every, of the resolved episodes, step count, batch size and learning
+// rate, and of the label versions) names DIR/models/.work/<key>/ where a checkpoint (weights,
+// AdamW state, step, curves) is written every checkpoint_every steps, on cancel and at the end.
+// A rerun of the same request continues from it; a run that reached max_steps returns its
+// published model again (already_done); one stopped by max_minutes published what it had and
+// continues on a rerun. torch's generator is reseeded from (seed, step) before every step and
+// batches come from the datasets' deterministic epoch order, so an interrupted and resumed run
+// ends with the same weights as an uninterrupted one (same device and thread count).
+// Episode frames are cached under DIR/cache/frames96. Progress is reported through the callback
+// (and logged every ~10 s). Loss curves go to curves.json and curves.png in the work dir and in
+// the published model.
+//
+// The loop: AdamW (torch's defaults but lr), linear warm-up over max_steps / 20 steps (1..500)
+// then cosine decay to 1% of lr, gradients clipped to norm 1; a step is one batch; validation
+// (eval mode, no grad) on up to 512 samples of the validation episodes at step 0, every
+// checkpoint_every steps and at the end.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "storage/store.h"
+
+namespace erz::nav {
+
+struct TrainRequest {
+  std::string kind = "mbra";    // "mbra" | "logonav"
+  std::string size = "small";   // "small" | "paper"
+  std::string labels = "mbra";  // logonav: raw | ekf | mbra
+  std::string mbra_model;       // logonav on mbra labels: whose (empty: newest MBRA with labels)
+  // Empty: every episode with a labels output at the current version (for LogoNav on MBRA
+  // labels, those of them the MBRA model relabeled). Episodes that fail to load are skipped.
+  std::vector<std::string> episodes;
+  double max_minutes = 0;      // 0: no time limit (stops at max_steps); at least 1 step a call
+  std::int64_t max_steps = 0;  // 0: the size's default (small 2000, paper 20000)
+  // 0: the size's default: small 32, paper 100 on CUDA and 16 on CPU (the release's 100 is
+  // hours per epoch on two cores).
+  int batch_size = 0;
+  // 0: the release's (MBRA 1e-5 paper, LogoNav 1e-4 paper) or, for small, 1e-3.
+  double lr = 0;
+  std::uint64_t seed = 1;
+  double validation_fraction = 0.2;
+  int checkpoint_every = 100;   // steps
+  std::string device = "auto";  // auto (CUDA when available) | cpu | cuda
+  // MBRA's collision term: "none" (off) or "sim" (nav/sim_depth.h: the simulator's depth for
+  // simulated rides, training-time supervision of the relabeler only; real rides get none).
+  std::string depth = "none";
+  int threads = 0;  // torch intra-op threads (process-wide); 0: leave as is
+
+  nlohmann::json ToJson() const;
+  // Missing fields keep their defaults; throws std::invalid_argument naming a bad field/value
+  // (an unknown field too, so that a typo is not silently a default).
+  static TrainRequest FromJson(const nlohmann::json& j);
+  // Throws std::invalid_argument naming the first bad field (kind, size, labels, ranges).
+  void Validate() const;
+};
+
+struct TrainProgress {
+  std::int64_t step = 0, total_steps = 0;
+  int epoch = 0;
+  double train_loss = 0;
+  double validation_loss = -1;  // < 0: not evaluated at this step
+  double samples_per_s = 0;
+  double elapsed_s = 0;
+  std::string phase;  // "loading", "training", "validating", "publishing"
+};
+
+struct TrainResult {
+  std::string model_id;
+  std::filesystem::path model_dir;
+  std::int64_t steps = 0;
+  bool resumed = false;       // continued from a checkpoint
+  bool already_done = false;  // the same request had finished before
+  double seconds = 0;         // training time, all calls of the run together
+  double samples_per_s = 0;   // this call's
+  nlohmann::json metrics;     // as in the manifest
+};
+
+// Called at each logged step (every max_steps / 200 steps, at least every checkpoint_every) and
+// on phase changes.
+using ProgressFn = std::function<void(const TrainProgress&)>;
+// Asked before every step (keep it cheap); true: stop now (a checkpoint is written and kept).
+using CancelFn = std::function<bool()>;
+
+// Thrown when cancelled; the work dir keeps the last checkpoint.
+class TrainingCancelled : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// Trains. Throws std::invalid_argument for a bad request or when no usable episode (or, for
+// LogoNav on MBRA labels, no relabeled episode) exists, TrainingCancelled.
+TrainResult Train(storage::Store& store, const std::filesystem::path& data_dir,
+                  const TrainRequest& request, const ProgressFn& progress = {},
+                  const CancelFn& cancel = {});
+
+struct RelabelResult {
+  std::string episode_id;
+  std::string model_id;
+  std::int64_t labels = 0;   // labeled frames given MBRA labels
+  std::int64_t skipped = 0;  // labeled frames without a goal frame in their segment
+  double seconds = 0;
+  storage::StageOutput output;  // stage "mbra/<model>", to be written (PutStageOutput)
+};
+
+// Runs a trained MBRA over one episode's labeled frames (batched), writing nothing. Inputs as
+// the release annotates: radius 0.3 m, delay 0, past commands v 0.5 and w 0; each label's 8
+// poses integrate its 8 (v, w) by exact unicycle steps of 1/3 s. The output's params record
+// the model and, as params["input"]["labels"], the labels output read (pipeline::CommitStage
+// refuses the result if that was rewritten meanwhile).
+// Loaded models are cached per process (by id). Throws std::out_of_range/invalid_argument for an
+// unknown or non-MBRA model (or a weights file that fails its sha256), storage::NotFoundError
+// when the episode's pipeline outputs are missing.
+RelabelResult Relabel(storage::Store& store, const std::filesystem::path& data_dir,
+                      const std::string& model_id, const std::string& episode_id,
+                      const std::string& device = "auto", int batch_size = 32);
+
+// The stage name under which a model's labels are stored (torch-free: erz_nav_core). Throws
+// std::invalid_argument for a malformed id.
+std::string MbraStage(const std::string& model_id);  // "mbra/<id>"
+
+// Frames per second of inference (benchmarks): runs `iterations` batches of `batch` random
+// inputs through a fresh network of `kind`/`size` on `device` (eval mode, no grad), after one
+// warm-up batch. Throws std::invalid_argument for a bad kind, size, device or count.
+double InferenceFramesPerSecond(const std::string& kind, const std::string& size,
+                                const std::string& device, int batch, int iterations);
+
+}  // namespace erz::nav

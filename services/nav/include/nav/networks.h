@@ -1,0 +1,159 @@
+// The MBRA relabeler and the LogoNav policy (shared/reference/mbra-logonav.md), in two sizes of
+// one code:
+//  - paper: EfficientNet-B0 image encoders (TF-"same" padding, BN eps 1e-3 momentum 0.01,
+//    swish, squeeze-excite, drop-connect 0.2), d_model 1024, 4 pre-norm GELU encoder layers with
+//    4 heads and feed-forward 4096, dropout 0.1. Parameter and buffer names and shapes are the
+//    authors' release (services/nav/test/data/release-state-dicts.json), unused ones included
+//    (`decoder.sa_layer.*`, each encoder's `_fc`), so their state_dicts load by name. The
+//    state_dict order is the release's too.
+//  - small: the same token layout, decoder and heads with a 4-layer strided CNN encoder
+//    (conv{0..3}: 5x5/3x3/3x3/3x3, stride 2 each, 16/32/64/encoder_features channels, no bias,
+//    each + bn{0..3} (BatchNorm2d, torch defaults) + ReLU; global average pool -> 128 features;
+//    96 px -> 6x6 before the pool), d_model 128, 4 heads, feed-forward 512: trainable on two CPU
+//    cores. Names: obs_encoder.conv0.weight, obs_encoder.bn0.{weight,bias,running_*,...}.
+//
+// Inputs (both networks): obs [B, 18, 96, 96] float, 6 RGB frames oldest -> newest stacked on
+// channels, each ImageNet-normalized (NormalizeImages). Every frame goes through the same
+// obs_encoder (3 input channels; the 6 frames of a batch are encoded as one batch of 6B images,
+// frame-major, as the release does, which matters for BatchNorm in training), then (paper only)
+// dropout 0.2 on the pooled features, then compress_obs_enc -> one token each.
+//
+// MBRA tokens (21): 6 obs, 1 goal (goal_encoder on cat(newest obs frame, goal image), 6 channels,
+// then compress_goal_enc), robot radius, delay, 12 past commands (6 v then 6 w); each scalar is
+// repeated to a d_model-wide token. LogoNav tokens (7): 6 obs, 1 goal = local_goal.0 (Linear(4,
+// d)) of p_g = [x / 0.25, y / 0.25, cos dpsi, sin dpsi] (robot frame, x forward, y left).
+// Decoder: + sinusoidal positions (buffer decoder.positional_encoding.pos_enc [1, T, d]),
+// decoder.sa_decoder.layers.{0..L-1}, flatten, decoder.output_layers.{0..4}, ReLU after each:
+//   paper: (T*d) -> 1024 -> 256 -> 128 -> 64 -> 32
+//   small: (T*d) -> 256 -> 128 -> 64 -> 32 -> 32   (index 4 is Linear(32, 32))
+// No final LayerNorm. Each encoder layer is pre-norm: x += drop(attn(norm1 x)); x +=
+// drop(linear2(drop(gelu(linear1(norm2 x))))), with attention-weight dropout too (torch's
+// TransformerEncoderLayer). decoder.sa_layer is an unused template layer (the release keeps it);
+// as in torch's nn.TransformerEncoder, the used layers start as copies of it.
+// Heads: action_predictor.0 = Linear(32, 32); MBRA: a = sigmoid, v = 0.5 a[:, 0:8],
+// w = 2 (a[:, 8:16] - 0.5), a[:, 16:32] unused; dist_predictor.0 = Linear(32, 1), no activation.
+// LogoNav: the 32 outputs are [8, 4] = (dx, dy, c, s) per step; xy are summed cumulatively over
+// the steps, (c, s) L2-normalized (eps 1e-12).
+//
+// Modes: the standard torch ones, net->train() / net->eval(). Training mode enables dropout,
+// drop-connect (paper) and BatchNorm batch statistics; use eval() for inference.
+//
+// Thread safety: a module is used by one thread at a time (torch's rule).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+#include <torch/torch.h>
+
+namespace erz::nav {
+
+inline constexpr int kContextFrames = 6;  // current + 5 earlier
+inline constexpr int kImageSize = 96;
+inline constexpr int kActionSteps = 8;   // N, at 3 Hz
+inline constexpr int kPastCommands = 6;  // MBRA's past (v, w) commands
+inline constexpr double kStepDtS = 1.0 / 3.0;
+inline constexpr double kMaxLinearMps = 0.5;   // MBRA output range: v in [0, 0.5]
+inline constexpr double kMaxAngularRps = 1.0;  // w in [-1, 1]
+inline constexpr double kGoalUnitM = 0.25;     // LogoNav goal position unit
+inline constexpr int kMbraTokens = kContextFrames + 1 + 2 + 2 * kPastCommands;  // 21
+inline constexpr int kLogoNavTokens = kContextFrames + 1;                       // 7
+
+enum class NetSize { kSmall, kPaper };
+std::string_view NetSizeName(NetSize size);   // "small" | "paper"
+NetSize ParseNetSize(std::string_view name);  // throws std::invalid_argument
+
+struct NetConfig {
+  NetSize size = NetSize::kSmall;
+  int d_model = 128;
+  int heads = 4;
+  int layers = 4;
+  int feed_forward = 512;
+  double dropout = 0.1;
+  int encoder_features = 128;  // 1280 for EfficientNet-B0 (the only value paper accepts)
+  static NetConfig For(NetSize size);
+  // Throws std::invalid_argument naming the field: non-positive sizes, d_model not divisible by
+  // heads, dropout outside [0, 1), paper with encoder_features != 1280.
+  void Validate() const;
+  // {"size", "d_model", "heads", "layers", "feed_forward", "dropout", "encoder_features"}.
+  nlohmann::json ToJson() const;
+  // "size" defaults to "small"; missing fields take NetConfig::For(size)'s values; unknown keys
+  // are ignored (a manifest's architecture object carries more). Throws std::invalid_argument
+  // naming a field of the wrong type or an invalid value (Validate).
+  static NetConfig FromJson(const nlohmann::json& j);
+};
+
+// Images [B, 3k, H, W] float in [0, 1] -> ImageNet mean (0.485, 0.456, 0.406) / std (0.229,
+// 0.224, 0.225) normalized, per 3-channel group. Throws std::invalid_argument for another shape
+// or a non-floating dtype.
+torch::Tensor NormalizeImages(const torch::Tensor& images01);
+
+struct MbraOutput {
+  torch::Tensor v;     // [B, 8] m/s in [0, 0.5]
+  torch::Tensor w;     // [B, 8] rad/s in [-1, 1]
+  torch::Tensor dist;  // [B, 1] predicted steps to the goal
+};
+
+class MbraNetImpl : public torch::nn::Module {
+ public:
+  // Throws std::invalid_argument for an invalid config (NetConfig::Validate).
+  explicit MbraNetImpl(const NetConfig& config);
+  // obs [B, 18, 96, 96], goal_img [B, 3, 96, 96] (both normalized), robot_size [B, 1, 1] (m),
+  // delay [B, 1, 1] (steps, as float), vel_past [B, 12, 1] (6 v then 6 w). The release's
+  // signature. Throws std::invalid_argument on wrong shapes, a batch size that differs between
+  // inputs, or non-floating inputs (naming the input).
+  MbraOutput forward(const torch::Tensor& obs, const torch::Tensor& goal_img,
+                     const torch::Tensor& robot_size, const torch::Tensor& delay,
+                     const torch::Tensor& vel_past);
+  const NetConfig& config() const { return config_; }
+
+ private:
+  NetConfig config_;
+  // submodules registered under the release's names (obs_encoder, goal_encoder,
+  // compress_obs_enc, compress_goal_enc, decoder, action_predictor, dist_predictor)
+  struct Parts;
+  std::shared_ptr<Parts> parts_;
+};
+TORCH_MODULE(MbraNet);
+
+class LogoNavNetImpl : public torch::nn::Module {
+ public:
+  // Throws std::invalid_argument for an invalid config (NetConfig::Validate).
+  explicit LogoNavNetImpl(const NetConfig& config);
+  // obs [B, 18, 96, 96] normalized, goal_pose [B, 4] = [x/0.25, y/0.25, cos, sin].
+  // Returns [B, 8, 4]: [..., :2] cumulative sums of the predicted xy steps (waypoints, in the
+  // label unit, see LogoNav labels in dataset.h), [..., 2:] L2-normalized (cos, sin).
+  // Throws std::invalid_argument on wrong shapes (naming the input).
+  torch::Tensor forward(const torch::Tensor& obs, const torch::Tensor& goal_pose);
+  // The head's output before the cumulative sum and the normalization, [B, 8, 4]:
+  // forward(o, g) == LogoNavActionsFromRaw(raw_actions(o, g)) (for debugging and tests).
+  torch::Tensor raw_actions(const torch::Tensor& obs, const torch::Tensor& goal_pose);
+  const NetConfig& config() const { return config_; }
+
+ private:
+  NetConfig config_;
+  // obs_encoder, compress_obs_enc, decoder, action_predictor, local_goal (release order)
+  struct Parts;
+  std::shared_ptr<Parts> parts_;
+};
+TORCH_MODULE(LogoNavNet);
+
+// [B, 8, 4] raw (dx, dy, c, s) -> (cumsum over steps of (dx, dy), (c, s) / max(|(c, s)|, 1e-12)).
+torch::Tensor LogoNavActionsFromRaw(const torch::Tensor& raw);
+
+// Parameter count (parameters only, not buffers).
+std::int64_t CountParameters(const torch::nn::Module& module);
+
+namespace internal {
+// EfficientNet-B0's TF-"same" zero paddings (left, right, top, bottom), computed the release's
+// way (Conv2dStaticSamePadding for image_size, each stage at ceil(size / stride)): element 0 is
+// the stem, elements 1..16 the depthwise convs of _blocks.0..15.
+std::vector<std::array<int, 4>> EfficientNetB0Paddings(int image_size);
+}  // namespace internal
+
+}  // namespace erz::nav
