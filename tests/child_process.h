@@ -18,6 +18,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -288,5 +289,40 @@ class ChildProcess {
   std::string output_;
   std::filesystem::path log_file_;
 };
+
+// A path as one single-quoted shell word.
+inline std::string ShellQuote(const std::filesystem::path& p) {
+  std::string q = p.string();  // built in place: GCC 12's -Wrestrict misfires on "'" + s + "'"
+  q.insert(q.begin(), '\'');
+  q.push_back('\'');
+  return q;
+}
+
+struct ShellResult {
+  int rc = -1;  // exit status; -1 when it did not exit normally
+  std::string out;
+};
+
+// Runs a shell command line with stdout captured and stderr appended to `stderr_log` (discarded
+// when empty).
+inline ShellResult RunShell(const std::string& cmd, const std::filesystem::path& stderr_log = {}) {
+  ShellResult r;
+  const std::string redirect =
+      stderr_log.empty() ? std::string(" 2>/dev/null") : " 2>>" + ShellQuote(stderr_log);
+  FILE* p = ::popen((cmd + redirect).c_str(), "r");
+  if (!p) return r;
+  char buf[4096];
+  for (std::size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) r.out.append(buf, n);
+  const int status = ::pclose(p);
+  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+inline std::string ReadFileText(const std::filesystem::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
 
 }  // namespace erz::testing

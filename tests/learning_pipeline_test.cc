@@ -33,36 +33,11 @@ using erz::testing::ChildProcess;
 
 const std::string kBin = ERZ_BIN_DIR;
 
-std::string Quote(const fs::path& p) {
-  std::string q = p.string();
-  q.insert(q.begin(), '\'');
-  q.push_back('\'');
-  return q;
-}
-
-struct Result {
-  int rc = -1;
-  std::string out;
-};
-
-// Runs a shell command line, stdout captured, stderr to `log` (appended).
-Result Shell(const std::string& cmd, const fs::path& log) {
-  Result r;
-  FILE* p = ::popen((cmd + " 2>>" + Quote(log)).c_str(), "r");
-  if (!p) return r;
-  char buf[4096];
-  for (std::size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) r.out.append(buf, n);
-  const int status = ::pclose(p);
-  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
-
-std::string ReadFile(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using Result = erz::testing::ShellResult;
+std::string Quote(const fs::path& p) { return erz::testing::ShellQuote(p); }
+// stdout captured, stderr appended to `log`.
+Result Shell(const std::string& cmd, const fs::path& log) { return erz::testing::RunShell(cmd, log); }
+std::string ReadFile(const fs::path& p) { return erz::testing::ReadFileText(p); }
 
 class LearningPipelineTest : public ::testing::Test {
  protected:

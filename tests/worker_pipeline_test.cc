@@ -44,36 +44,10 @@ fs::path TempDir(const std::string& what) {
   return dir;
 }
 
-std::string Quote(const fs::path& p) {
-  std::string q = p.string();  // built in place: GCC 12's -Wrestrict misfires on "'" + s + "'"
-  q.insert(q.begin(), '\'');
-  q.push_back('\'');
-  return q;
-}
-
-struct Result {
-  int rc = -1;
-  std::string out;
-};
-
-// Runs a shell command line, stdout captured, stderr discarded.
-Result Shell(const std::string& cmd) {
-  Result r;
-  FILE* p = ::popen((cmd + " 2>/dev/null").c_str(), "r");
-  if (!p) return r;
-  char buf[4096];
-  for (std::size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) r.out.append(buf, n);
-  const int status = ::pclose(p);
-  r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
-
-std::string ReadFile(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using Result = erz::testing::ShellResult;
+std::string Quote(const fs::path& p) { return erz::testing::ShellQuote(p); }
+Result Shell(const std::string& cmd) { return erz::testing::RunShell(cmd); }
+std::string ReadFile(const fs::path& p) { return erz::testing::ReadFileText(p); }
 
 // A worker's stdout and stderr, appended to `log`.
 ChildOptions LogTo(const fs::path& log) {

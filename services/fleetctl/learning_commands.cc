@@ -57,6 +57,20 @@ nlohmann::json RequestJson(const TrainArgs& a) {
 
 std::string TrainJobKind(const std::string& kind) { return "train-" + kind; }
 
+// Enqueues; when the same job (dedupe key) exists and has finished (done, or dead), it is run
+// again: a train continues or returns its model, a relabel sees the episode's current labels.
+storage::EnqueueResult EnqueueOrRetry(storage::Store& store, const storage::JobSpec& spec) {
+  storage::EnqueueResult r = store.EnqueueJob(spec);
+  if (!r.created) {
+    const std::optional<storage::Job> job = store.GetJob(r.id);
+    if (job && (job->state == "done" || job->state == "dead")) {
+      store.RetryJob(r.id);
+      r.created = true;
+    }
+  }
+  return r;
+}
+
 // Episodes to relabel: the named ones, or with --all every episode whose labels stage has run.
 std::vector<std::string> RelabelEpisodes(storage::Store& store, const RelabelArgs& a) {
   if (!a.all) return a.episodes;
@@ -72,9 +86,12 @@ std::vector<std::string> RelabelEpisodes(storage::Store& store, const RelabelArg
 int Train(const fs::path& data, const TrainArgs& a) {
   auto store = storage::OpenStore(data);
   const nlohmann::json request = RequestJson(a);
+  // Checked here (torch-free) so that a bad request is refused now, not queued.
+  const nav::TrainRequest checked = nav::TrainRequest::FromJson(request);
   if (a.enqueue) {
     const std::string key = TrainJobKind(a.kind) + ":" + request.dump();
-    const storage::EnqueueResult r = store->EnqueueJob(
+    const storage::EnqueueResult r = EnqueueOrRetry(
+        *store,
         {.kind = TrainJobKind(a.kind), .payload = request, .dedupe_key = key, .max_attempts = 3});
     if (a.json) {
       std::cout << nlohmann::json{{"job", r.id}, {"created", r.created}}.dump() << std::endl;
@@ -85,7 +102,7 @@ int Train(const fs::path& data, const TrainArgs& a) {
     return 0;
   }
 #ifdef ERZ_HAVE_TORCH
-  const nav::TrainRequest req = nav::TrainRequest::FromJson(request);
+  const nav::TrainRequest& req = checked;
   double last_print = -1;
   const auto progress = [&](const nav::TrainProgress& p) {
     if (p.elapsed_s - last_print < 2.0 && p.step != p.total_steps && p.phase == "training") return;
@@ -116,6 +133,7 @@ int Train(const fs::path& data, const TrainArgs& a) {
   }
   return 0;
 #else
+  (void)checked;
   std::cerr << "fleetctl train: this build has no libtorch; use --enqueue for a worker built "
                "with it\n";
   return 1;
@@ -144,7 +162,7 @@ int Relabel(const fs::path& data, const RelabelArgs& a) {
   if (a.enqueue) {
     for (const std::string& id : ids) {
       const storage::EnqueueResult r =
-          store->EnqueueJob({.kind = "relabel",
+          EnqueueOrRetry(*store, {.kind = "relabel",
                              .payload = {{"model", a.model}, {"episode", id}, {"device", a.device}},
                              .dedupe_key = "relabel:" + a.model + ":" + id});
       out["episodes"].push_back({{"episode", id}, {"job", r.id}, {"created", r.created}});
@@ -161,7 +179,7 @@ int Relabel(const fs::path& data, const RelabelArgs& a) {
     try {
       nav::RelabelResult r = nav::Relabel(*store, data, a.model, ids[i], a.device);
       r.output.created_unix_s = NowUnixS();
-      store->PutStageOutput(r.output);
+      pipeline::CommitStage(*store, {.output = r.output}, 0);
       total += r.labels;
       std::fprintf(stderr, "relabel [%zu/%zu] %s: %lld labels (%lld skipped) in %.1f s\n", i + 1,
                    ids.size(), ids[i].c_str(), static_cast<long long>(r.labels),

@@ -238,7 +238,10 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
       if (const auto mbra = MbraOutput(*store, id, mbra_model)) {
         mbra_models.insert(ScoreMbra(report, *mbra, truth));
       } else if (!mbra_model.empty()) {
-        skip("no MBRA labels of model " + mbra_model + " (run 'fleetctl relabel')");
+        // Still reported (raw and EKF), but a named model's absence is an error.
+        std::cerr << "fleetctl quality: " << id << ": no MBRA labels of model " << mbra_model
+                  << " (run 'fleetctl relabel')\n";
+        ++problems;
       }
       j = report.ToJson();
       if (plot) {

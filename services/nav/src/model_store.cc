@@ -409,7 +409,7 @@ void TrainRequest::Validate() const {
   }
   if (!std::isfinite(max_minutes) || max_minutes < 0) throw bad("max_minutes", "must be >= 0");
   if (max_steps < 0) throw bad("max_steps", "must be >= 0");
-  if (batch_size < 0) throw bad("batch_size", "must be >= 0");
+  if (batch_size < 0 || batch_size > 4096) throw bad("batch_size", "must be in [0, 4096]");
   if (!std::isfinite(lr) || lr < 0) throw bad("lr", "must be >= 0");
   if (!std::isfinite(validation_fraction) || validation_fraction < 0 || validation_fraction >= 1) {
     throw bad("validation_fraction", "must be in [0, 1)");
@@ -418,7 +418,7 @@ void TrainRequest::Validate() const {
   if (device != "auto" && device != "cpu" && device != "cuda") {
     throw bad("device", "must be auto, cpu or cuda: '" + device + "'");
   }
-  if (threads < 0) throw bad("threads", "must be >= 0");
+  if (threads < 0 || threads > 256) throw bad("threads", "must be in [0, 256]");
   if (depth != "none" && depth != "sim") throw bad("depth", "must be none or sim: '" + depth + "'");
 }
 

@@ -5,7 +5,10 @@
 // reseeded from (seed, s) before each step, and the checkpoint holds weights, AdamW state, the
 // step and the curves. So a resumed run takes the same batches and the same dropout as one that
 // never stopped, and ends with the same weights (same device and thread count).
+#include <fcntl.h>
 #include <spdlog/spdlog.h>
+#include <sys/file.h>
+#include <unistd.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -421,6 +424,32 @@ json CurveTail(const std::vector<internal::CurvePoint>& c) {
 
 }  // namespace
 
+namespace {
+
+// An exclusive flock on <work>/.lock; throws std::runtime_error (retryable) when another
+// process or thread holds it.
+class RunLock {
+ public:
+  RunLock(const fs::path& work, const std::string& run_key) {
+    const fs::path path = work / ".lock";
+    fd_ = ::open(path.c_str(), O_CREAT | O_RDWR | O_CLOEXEC, 0644);
+    if (fd_ < 0) throw std::runtime_error("train: cannot open " + path.string());
+    if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+      ::close(fd_);
+      throw std::runtime_error("train: run " + run_key +
+                               " is being trained by another process right now");
+    }
+  }
+  ~RunLock() { ::close(fd_); }
+  RunLock(const RunLock&) = delete;
+  RunLock& operator=(const RunLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
+
+}  // namespace
+
 TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRequest& request,
                   const ProgressFn& progress, const CancelFn& cancel) {
   request.Validate();
@@ -450,6 +479,9 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
   if (!mbra_model.empty()) label_versions["mbra_model"] = mbra_model;
   const std::string run_key = RunKey(request, hyper, episode_ids, label_versions);
   const fs::path work = models.WorkDir(run_key);
+  // One trainer per run: a second one (another worker, a local fleetctl) would interleave its
+  // checkpoints with ours. Held until Train returns; the kernel drops it if the process dies.
+  const RunLock lock(work, run_key);
   std::optional<State> saved = ReadState(work);
 
   // A finished run (max_steps reached) returns its model again.
@@ -641,7 +673,8 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     const torch::Tensor loss = objective->Loss(indices, epoch, is_mbra ? &terms : nullptr);
     const double loss_value = loss.item<double>();
     if (!std::isfinite(loss_value)) {
-      throw std::runtime_error("train " + request.kind + ": the loss diverged (" +
+      // Deterministic: a retry would diverge again, so it is refused as a bad request.
+      throw std::invalid_argument("train " + request.kind + ": the loss diverged (" +
                                std::to_string(loss_value) + ") at step " +
                                std::to_string(state.step));
     }
@@ -657,13 +690,14 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     if (!validation && is_mbra) state.last_terms = terms;
 
     const bool at_end = state.step == hyper.max_steps;
-    if (state.step % log_every == 0 || at_end) {
+    const bool validate_now = state.step % request.checkpoint_every == 0 || at_end;
+    if (state.step % log_every == 0 || validate_now) {
       state.curves.train.push_back(
           {state.step, state.window_sum / static_cast<double>(state.window_n)});
       state.window_sum = 0;
       state.window_n = 0;
       double val_loss = -1;
-      if (state.step % request.checkpoint_every == 0 || at_end) val_loss = validate();
+      if (validate_now) val_loss = validate();
       p.samples_per_s = samples_now / std::max(1e-9, train_s());
       fill(val_loss, "training");
       Report(progress, p);

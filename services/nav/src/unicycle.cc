@@ -126,7 +126,10 @@ torch::Tensor RolloutWithDelay(const torch::Tensor& past_v, const torch::Tensor&
                                 std::to_string(delay_d.max().item<double>()));
   }
   const torch::Tensor step = torch::arange(kPast, delay_d.options());
-  const torch::Tensor keep = (step.unsqueeze(0) < delay_d.unsqueeze(1)).to(v.options());
+  // Past commands come oldest first; the delay's L commands are the newest L (sent, not yet
+  // executed), so slot i is kept when i >= 6 - L.
+  const torch::Tensor keep =
+      (step.unsqueeze(0) >= (kPast - delay_d).unsqueeze(1)).to(v.options());
   const torch::Tensor all_v = torch::cat({past_v.to(v.options()) * keep, v}, 1);
   const torch::Tensor all_w = torch::cat({past_w.to(v.options()) * keep, w.to(v.options())}, 1);
   return IntegrateUnicycle(all_v, all_w, dt);

@@ -166,13 +166,13 @@ TEST(RolloutWithDelay, DelayZeroIgnoresThePast) {
                               1e-12));
 }
 
-TEST(RolloutWithDelay, DelayKeepsExactlyTheFirstCommands) {
+TEST(RolloutWithDelay, DelayKeepsExactlyTheNewestCommands) {
   const MbraLossInputs in = RandomInputs(1, 12);
   for (int k = 0; k <= 6; ++k) {
     const torch::Tensor p =
         RolloutWithDelay(in.past_v, in.past_w, torch::full({1}, k, torch::kInt), in.v, in.w, kDt);
     std::vector<double> v = Row(in.past_v, 0), w = Row(in.past_w, 0);
-    for (int i = k; i < 6; ++i) v[i] = w[i] = 0.0;
+    for (int i = 0; i < 6 - k; ++i) v[i] = w[i] = 0.0;
     const std::vector<double> nv = Row(in.v, 0), nw = Row(in.w, 0);
     v.insert(v.end(), nv.begin(), nv.end());
     w.insert(w.end(), nw.begin(), nw.end());
@@ -181,19 +181,22 @@ TEST(RolloutWithDelay, DelayKeepsExactlyTheFirstCommands) {
       EXPECT_NEAR(At(p, 0, j, 0), ref[j].x_m, 1e-9) << k << "," << j;
       EXPECT_NEAR(At(p, 0, j, 1), ref[j].y_m, 1e-9) << k << "," << j;
     }
-    if (k > 0) {  // The k-th kept command moves the robot: the past matters.
-      EXPECT_GT(std::abs(At(p, 0, k - 1, 0)), 1e-6);
+    if (k > 0) {  // The kept commands move the robot, the zeroed older ones do not.
+      EXPECT_GT(std::abs(At(p, 0, 5, 0)), 1e-6);
+      if (k < 6) {
+        EXPECT_EQ(At(p, 0, 5 - k, 0), 0.0);
+      }
     }
   }
-  // A command at index >= delay has no effect; one below it has.
+  // Command 3 (of 0..5, oldest first) is among the newest 3, not among the newest 2.
   torch::Tensor changed = in.past_v.clone();
   changed.index_put_({0, 3}, 5.0);
-  const torch::Tensor d3 = torch::full({1}, 3, torch::kLong),
-                      d4 = torch::full({1}, 4, torch::kLong);
-  EXPECT_TRUE(torch::equal(RolloutWithDelay(changed, in.past_w, d3, in.v, in.w, kDt),
-                           RolloutWithDelay(in.past_v, in.past_w, d3, in.v, in.w, kDt)));
-  EXPECT_FALSE(torch::allclose(RolloutWithDelay(changed, in.past_w, d4, in.v, in.w, kDt),
-                               RolloutWithDelay(in.past_v, in.past_w, d4, in.v, in.w, kDt)));
+  const torch::Tensor d2 = torch::full({1}, 2, torch::kLong),
+                      d3 = torch::full({1}, 3, torch::kLong);
+  EXPECT_TRUE(torch::equal(RolloutWithDelay(changed, in.past_w, d2, in.v, in.w, kDt),
+                           RolloutWithDelay(in.past_v, in.past_w, d2, in.v, in.w, kDt)));
+  EXPECT_FALSE(torch::allclose(RolloutWithDelay(changed, in.past_w, d3, in.v, in.w, kDt),
+                               RolloutWithDelay(in.past_v, in.past_w, d3, in.v, in.w, kDt)));
 }
 
 TEST(RolloutWithDelay, RejectsBadInputs) {

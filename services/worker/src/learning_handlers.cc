@@ -10,6 +10,7 @@
 #include "worker/worker.h"
 #ifdef ERZ_HAVE_TORCH
 #include "nav/learning.h"
+#include "pipeline/stages.h"
 #include "storage/errors.h"
 #endif
 
@@ -96,10 +97,11 @@ JobHandler RelabelHandler() {
                   {"labels", r->labels},
                   {"skipped", r->skipped},
                   {"seconds", r->seconds}};
+    // Through CommitStage: a labeling made from labels that were rewritten meanwhile (the
+    // episode re-imported, its labels rerun) is refused, and the job runs again.
     out.commit = [&store, r, job_id] {
-      r->output.job_id = job_id;
       r->output.created_unix_s = NowUnixS();
-      store.PutStageOutput(r->output);
+      pipeline::CommitStage(store, {.output = r->output}, job_id);
     };
     return out;
   };

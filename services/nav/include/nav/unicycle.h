@@ -10,9 +10,10 @@
 // error is below the dtype's rounding, and sin(x)/x above (a safe denominator keeps the unused
 // branch's gradient finite). All math runs in v's dtype (float or double); other inputs are
 // converted to it.
-// The commands integrated are the 6 past ones with only the first `delay` of them kept (the
-// rest zeroed: the delay L, commands already sent and still being executed) followed by the 8
-// new ones: 14 poses. The last 8 are the poses the new commands reach.
+// The commands integrated are the 6 past ones (oldest first) with only the newest `delay` of
+// them kept (the delay L: the paper's a_{-L}..a_{-1}, commands already sent and still to be
+// executed; the older ones are zeroed, so they move nothing) followed by the 8 new ones: 14
+// poses. The last 8 are the poses the new commands reach.
 #pragma once
 
 #include <torch/torch.h>
@@ -25,7 +26,7 @@ namespace erz::nav {
 torch::Tensor IntegrateUnicycle(const torch::Tensor& v, const torch::Tensor& w, double dt);
 
 // The MBRA rollout: past_v, past_w [B, 6] (oldest first); delay [B] (integer-valued steps 0..6,
-// any dtype; past command i is kept when i < delay); v, w [B, 8]. Returns [B, 14, 3]. Throws
+// any dtype; past command i is kept when i >= 6 - delay); v, w [B, 8]. Returns [B, 14, 3]. Throws
 // std::invalid_argument on bad shapes or a delay outside [0, 6].
 torch::Tensor RolloutWithDelay(const torch::Tensor& past_v, const torch::Tensor& past_w,
                                const torch::Tensor& delay, const torch::Tensor& v,
