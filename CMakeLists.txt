@@ -49,7 +49,11 @@ add_subdirectory(proto)
 add_subdirectory(storage)
 add_subdirectory(services)
 add_subdirectory(tests)
-add_subdirectory(bench)
+# scripts/test leaves the benchmark programs out (ERZ_BUILD_BENCH=OFF); scripts/bench builds them.
+option(ERZ_BUILD_BENCH "Build the benchmark programs in bench/" ON)
+if(ERZ_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
 
 # `unit_tests`: every unit-test executable (the *_tests targets other than integration_tests),
 # so that the sanitizer pass of scripts/test builds only what it runs.

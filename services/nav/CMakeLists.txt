@@ -21,6 +21,9 @@ if(TORCH_FOUND)
   target_link_libraries(erz_nav PUBLIC erz_nav_core erz_pipeline erz_storage erz_common erz_sim
                         ${TORCH_LIBRARIES} ${OpenCV_LIBS})
   target_compile_definitions(erz_nav PUBLIC ERZ_HAVE_TORCH=1)
+  # <torch/torch.h> costs about 30 s per translation unit to parse; precompiled once per target
+  # it costs a few.
+  target_precompile_headers(erz_nav PRIVATE <torch/torch.h>)
   erz_warnings(erz_nav)
 
   file(GLOB NAV_TESTS CONFIGURE_DEPENDS test/*_test.cc)
@@ -30,6 +33,7 @@ if(TORCH_FOUND)
     target_link_libraries(nav_tests PRIVATE erz_nav GTest::gtest_main)
     target_compile_definitions(nav_tests PRIVATE
                                ERZ_NAV_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/test/data")
+    target_precompile_headers(nav_tests PRIVATE <torch/torch.h> <gtest/gtest.h>)
     erz_warnings(nav_tests)
     gtest_discover_tests(nav_tests PROPERTIES LABELS "unit;torch" DISCOVERY_TIMEOUT 120)
   endif()
