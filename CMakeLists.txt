@@ -38,7 +38,9 @@ if(ERZ_WITH_TORCH)
 endif()
 
 if(ERZ_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # -O1: what the sanitizer documentation recommends; the tests run 2-3x faster than at -O0 and
+  # the reports keep usable stacks.
+  add_compile_options(-O1 -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -54,6 +56,14 @@ option(ERZ_BUILD_BENCH "Build the benchmark programs in bench/" ON)
 if(ERZ_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
+# The translation units that include libtorch's headers are built without debug information:
+# with it each takes about 35 % longer to compile and its object file is 60x larger (11 MB vs
+# 0.17 MB for nav/src/unicycle.cc), which every binary linking erz_nav then pays again.
+foreach(torch_target erz_nav nav_tests nav_bench edge_bench)
+  if(TARGET ${torch_target})
+    target_compile_options(${torch_target} PRIVATE -g0)
+  endif()
+endforeach()
 
 # `unit_tests`: every unit-test executable (the *_tests targets other than integration_tests),
 # so that the sanitizer pass of scripts/test builds only what it runs.

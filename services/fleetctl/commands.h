@@ -26,6 +26,13 @@ Runner AddJobsCommands(CLI::App& app);
 Runner AddPipelineCommands(CLI::App& app);
 // train, relabel, models list | show
 Runner AddLearningCommands(CLI::App& app);
+// registry push | alias set | alias list | versions (registry_commands.cc; talks HTTP to
+// --registry URL)
+Runner AddRegistryCommands(CLI::App& app);
+// mission start | abort | status, estop (mission_commands.cc; talks DDS)
+Runner AddMissionCommands(CLI::App& app);
+// eval (eval_commands.cc): closed-loop missions in held-out simulated worlds
+Runner AddEvalCommands(CLI::App& app);
 
 // "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
 std::string IsoTime(double unix_s);

@@ -271,6 +271,9 @@ int main(int argc, char** argv) {
   const erz::fleetctl::Runner jobs = erz::fleetctl::AddJobsCommands(app);
   const erz::fleetctl::Runner pipeline = erz::fleetctl::AddPipelineCommands(app);
   const erz::fleetctl::Runner learning = erz::fleetctl::AddLearningCommands(app);
+  const erz::fleetctl::Runner registry = erz::fleetctl::AddRegistryCommands(app);
+  const erz::fleetctl::Runner mission = erz::fleetctl::AddMissionCommands(app);
+  const erz::fleetctl::Runner eval = erz::fleetctl::AddEvalCommands(app);
 
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
@@ -288,6 +291,9 @@ int main(int argc, char** argv) {
     if (const auto rc = jobs(data)) return *rc;
     if (const auto rc = pipeline(data)) return *rc;
     if (const auto rc = learning(data)) return *rc;
+    if (const auto rc = registry(data)) return *rc;
+    if (const auto rc = mission(data)) return *rc;
+    if (const auto rc = eval(data)) return *rc;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

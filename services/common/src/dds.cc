@@ -418,8 +418,11 @@ void Validate(const erz_fleet_ChunkAck& s) {
 void Validate(const erz_fleet_MissionCommand& s) {
   constexpr std::string_view t = "MissionCommand";
   RequireId(t, "robot_id", s.robot_id);
-  RequireId(t, "mission_id", s.mission_id);
-  RequireEnum(t, "op", s.op, erz_fleet_MISSION_RESUME);
+  RequireEnum(t, "op", s.op, erz_fleet_MISSION_ESTOP_CLEAR);
+  if (s.op != erz_fleet_MISSION_ESTOP && s.op != erz_fleet_MISSION_ESTOP_CLEAR) {
+    RequireId(t, "mission_id", s.mission_id);
+  }
+  RequireFinite(t, "sent_unix_s", s.sent_unix_s);
   RequireSequence(t, "waypoints", s.waypoints);
   if (s.op == erz_fleet_MISSION_START && s.waypoints._length == 0) {
     Invalid(t, "waypoints", "a MISSION_START needs at least one waypoint");

@@ -1,0 +1,85 @@
+// The registry's client, as edge agents and fleetctl use it: the robot's assignment, signed
+// manifests, and resumable downloads verified end to end.
+//
+// Trust: a client holds the registry's Ed25519 public key (a file given to it; never fetched
+// from the registry it verifies). A version is accepted only when the signature over the exact
+// manifest bytes verifies and the downloaded weights' sha256 equals the manifest's
+// weights_sha256; anything else is refused with VerificationError and nothing is published.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <stdexcept>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+namespace erz::registry {
+
+class VerificationError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// What GET /v1/assignment answers: the version of `channel` this robot should run.
+struct Assignment {
+  std::string channel;
+  std::string version;        // model id, e.g. "logonav-small-0123456789ab"
+  std::string model_name;     // the manifest's kind, e.g. "logonav"
+  std::string sha256;         // of the weights
+  std::uint64_t size_bytes = 0;
+  double rollout_percent = 100;
+  double bucket = 0;          // this robot's bucket in [0, 100)
+  bool canary = false;        // true when the robot is inside a partial rollout
+};
+
+struct ClientOptions {
+  std::string base_url;                   // "http://127.0.0.1:8600"
+  std::string token;                      // for uploads and alias changes
+  std::uint64_t download_chunk_bytes = 8u << 20;  // one Range request per chunk
+  double timeout_s = 30;
+};
+
+class RegistryClient {
+ public:
+  explicit RegistryClient(ClientOptions options);
+  ~RegistryClient();
+  RegistryClient(RegistryClient&&) noexcept;
+  RegistryClient& operator=(RegistryClient&&) noexcept;
+
+  // nullopt when the channel has no version yet (404). Throws std::runtime_error naming the
+  // registry on connection failure or another error status.
+  std::optional<Assignment> GetAssignment(const std::string& robot_id, const std::string& channel);
+
+  // Downloads version `version` into the model store under `data_dir` (nav/model_store.h:
+  // data_dir/models/<version>/{weights.pt, manifest.json, signature}), unless it is there and
+  // verifies already. The weights are fetched in Range requests into
+  // data_dir/models/.partial/<sha256>.part, so an interrupted download resumes where it stopped
+  // (If-Range with the ETag: a changed artifact restarts it). Verifies the signature with
+  // `public_key_pem` and the sha256, then publishes by rename. `progress(bytes, total)` is called
+  // after each chunk. Returns the model directory. Throws VerificationError (bad signature,
+  // sha256 mismatch: the partial file is deleted), std::runtime_error (network, disk).
+  std::filesystem::path FetchVersion(const std::string& version,
+                                     const std::filesystem::path& data_dir,
+                                     const std::string& public_key_pem,
+                                     const std::function<void(std::uint64_t, std::uint64_t)>&
+                                         progress = {});
+
+  // Uploads a model directory (weights.pt + manifest.json, nav/model_store.h) and returns the
+  // version id. Idempotent for the same content; throws std::runtime_error with the registry's
+  // detail otherwise (401 bad token, 409 same id with another manifest, 400 invalid).
+  std::string Upload(const std::filesystem::path& model_dir);
+  // Points `alias` at `version` for `rollout_percent` of the robots (see registry.h).
+  nlohmann::json SetAlias(const std::string& alias, const std::string& version,
+                          double rollout_percent, const std::string& note = "");
+  nlohmann::json Get(const std::string& target);  // any GET, JSON answer; throws on non-2xx
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace erz::registry
