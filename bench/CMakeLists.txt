@@ -1,7 +1,8 @@
 # bench/: benchmark programs (not tests). Run them with scripts/bench.
 file(GLOB BENCH_SOURCES CONFIGURE_DEPENDS *.cc)
 if(NOT TARGET erz_nav)
-  list(REMOVE_ITEM BENCH_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/nav_bench.cc)
+  list(REMOVE_ITEM BENCH_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/nav_bench.cc
+       ${CMAKE_CURRENT_SOURCE_DIR}/edge_bench.cc)
 endif()
 foreach(src ${BENCH_SOURCES})
   get_filename_component(name ${src} NAME_WE)
@@ -16,3 +17,7 @@ endif()
 if(TARGET nav_bench)
   target_link_libraries(nav_bench PRIVATE erz_nav CLI11::CLI11)
 endif()
+if(TARGET edge_bench)
+  target_link_libraries(edge_bench PRIVATE erz_nav erz_mission CLI11::CLI11)
+endif()
+target_link_libraries(registry_bench PRIVATE erz_registry_client CLI11::CLI11)

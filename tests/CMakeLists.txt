@@ -7,7 +7,7 @@ if(INTEGRATION_TESTS)
   target_compile_definitions(integration_tests PRIVATE
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-  add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker)
+  add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker registry)
   # The learning test needs libtorch (fleetctl train); left out of builds without it.
   if(NOT TARGET erz_nav)
     set_property(SOURCE learning_pipeline_test.cc PROPERTY HEADER_FILE_ONLY ON)

@@ -1,12 +1,21 @@
 // edge-agent: the on-robot agent beside one rover's Earth Rovers SDK (telemetry, camera, teleop
-// relay with dead-man, episode recording into the durable spool, chunk upload to ingest).
+// relay with dead-man, episode recording into the durable spool, chunk upload to ingest, GPS
+// waypoint missions with safety stops and an operator e-stop, model sync from the registry).
 //
 //   edge-agent --robot-id rover-0 --sdk-url http://127.0.0.1:8000 --spool /var/lib/erz/spool
+//              [--geofence "lat,lon;lat,lon;lat,lon"] [--max-command 0.3] [--gps-stale-s 3]
+//              [--camera-stale-s 1] [--max-hold-s 60] [--subgoal-switch-m 5]
+//              [--mission-frame-hz 10]
+//              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
+//               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]]
 //   edge-agent --spool DIR status [--json]     the spool's counters, without the robot
 #include <signal.h>
 
+#include <algorithm>
 #include <cstdio>
+#include <fstream>
 #include <iostream>
+#include <sstream>
 #include <string>
 
 #include "common/config.h"
@@ -58,6 +67,44 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--ack-timeout-s", o.ack_timeout_s, "resend an unacknowledged chunk after this")
       ->capture_default_str();
+  // Missions.
+  std::string geofence, registry_key_file, models_dir;
+  double max_command = o.mission.controller.max_command;
+  app.add_option(
+      "--geofence", geofence,
+      "missions fail when the GPS leaves this polygon: \"lat,lon;lat,lon;lat,lon[;...]\"");
+  app.add_option("--subgoal-switch-m", o.mission.subgoal_switch_m,
+                 "a waypoint is passed within this distance (or its own radius)")
+      ->capture_default_str();
+  app.add_option("--gps-stale-s", o.mission.gps_stale_s,
+                 "hold a mission when the GPS position has not changed for this long")
+      ->capture_default_str();
+  app.add_option("--camera-stale-s", o.mission.camera_stale_s,
+                 "hold a mission when the newest front frame is older than this")
+      ->capture_default_str();
+  app.add_option("--max-hold-s", o.mission.max_hold_s, "a safety hold longer than this fails it")
+      ->capture_default_str();
+  app.add_option("--max-command", max_command,
+                 "cap on the normalized |linear| and |angular| a mission sends (the GPS fallback "
+                 "drives at it)")
+      ->check(CLI::Range(0.01, 1.0))
+      ->capture_default_str();
+  app.add_option("--mission-frame-hz", o.mission_frame_hz,
+                 "front frames fetched for the policy while a mission runs")
+      ->capture_default_str();
+  app.add_option("--mission-max-age-s", o.mission_max_age_s,
+                 "refuse a mission START sent longer ago than this")
+      ->capture_default_str();
+  // Model sync.
+  app.add_option("--registry", o.model_sync.registry_url,
+                 "model registry URL, e.g. http://127.0.0.1:8600 (default: no model sync)");
+  app.add_option("--registry-key", registry_key_file, "the registry's public key (PEM file)");
+  app.add_option("--channel", o.model_sync.channel, "registry channel (alias) to follow")
+      ->capture_default_str();
+  app.add_option("--models", models_dir, "local model store (default: <spool>/../models)");
+  app.add_option("--sync-interval-s", o.model_sync.sync_interval_s,
+                 "seconds between registry polls (a ModelRelease announcement polls at once)")
+      ->capture_default_str();
   bool status_json = false;
   CLI::App* status = app.add_subcommand("status", "print the spool's status and exit");
   status->add_flag("--json", status_json, "as JSON");
@@ -80,6 +127,27 @@ int main(int argc, char** argv) {
     }
     ParseFrameSize(frame_size, &o.frame_width, &o.frame_height);
     o.spool_dir = spool_dir;
+    if (!geofence.empty()) {
+      try {
+        o.mission.geofence = erz::edge::Geofence::Parse(geofence);
+      } catch (const std::invalid_argument& e) {
+        throw erz::config::ConfigError(std::string("--geofence: ") + e.what());
+      }
+    }
+    o.mission.controller.max_command = max_command;
+    o.mission.controller.max_linear = std::max(o.mission.controller.max_linear, max_command);
+    o.mission.pursuit_linear = max_command;
+    if (!models_dir.empty()) o.model_sync.models_dir = models_dir;
+    if (!o.model_sync.registry_url.empty() && registry_key_file.empty()) {
+      throw erz::config::ConfigError("--registry needs --registry-key PUBKEY_PEM_FILE");
+    }
+    if (!registry_key_file.empty()) {
+      std::ifstream in(registry_key_file, std::ios::binary);
+      if (!in) throw erz::config::ConfigError("--registry-key: cannot read " + registry_key_file);
+      std::stringstream pem;
+      pem << in.rdbuf();
+      o.model_sync.public_key_pem = pem.str();
+    }
     if (!dds_config.empty()) o.dds_config = erz::dds::CycloneUri(dds_config);
 
     // Block the stop signals in every thread (the agent's and Cyclone's inherit the mask) and
@@ -92,7 +160,9 @@ int main(int argc, char** argv) {
 
     erz::edge::Agent agent(o);
     agent.Start();
-    spdlog::info("robot {} on {}, spool {}", o.robot_id, o.sdk_url, spool_dir);
+    spdlog::info("robot {} on {}, spool {}, model {}", o.robot_id, o.sdk_url, spool_dir,
+                 agent.model_sync().active_version().empty() ? "none (GPS fallback)"
+                                                             : agent.model_sync().active_version());
     std::printf("edge-agent ready\n");
     std::fflush(stdout);
     int sig = 0;
@@ -100,8 +170,11 @@ int main(int argc, char** argv) {
     spdlog::info("signal {}: stopping", sig);
     agent.Stop();
     const erz::edge::AgentStats st = agent.stats();
-    spdlog::info("stopped: {} controls sent, {} dead-man stops, {} episodes, {} chunks acked",
-                 st.controls_sent, st.deadman_stops, st.episodes_started, st.chunks_acked);
+    spdlog::info(
+        "stopped: {} controls sent, {} dead-man stops, {} episodes, {} chunks acked, "
+        "{} missions ({} completed), {} e-stops",
+        st.controls_sent, st.deadman_stops, st.episodes_started, st.chunks_acked,
+        st.missions_started, st.missions_completed, st.estops);
     return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "edge-agent: %s\n", e.what());

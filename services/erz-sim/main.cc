@@ -294,8 +294,13 @@ int main(int argc, char** argv) {
       ->check(CLI::ExistingFile);
   route->add_option("--rover", route_rover, "start at this rover's start pose");
   route->add_option("--length", route_length_m, "walk length, metres")->check(CLI::PositiveNumber);
-  bool route_json = true;  // JSON is the only output format; the flag is accepted for scripts
+  bool route_json = true;  // JSON is the default output format; the flag is accepted for scripts
   route->add_flag("--json", route_json, "print the route as JSON (the default)");
+  std::string route_format = "json";
+  route->add_option("--format", route_format,
+                    "json, or waypoints: 'lat,lon;lat,lon;...' as fleetctl mission start takes")
+      ->check(CLI::IsMember({"json", "waypoints"}))
+      ->capture_default_str();
   route->add_option("--waypoints", route_waypoints, "number of waypoints")
       ->check(CLI::PositiveNumber);
 
@@ -330,7 +335,18 @@ int main(int argc, char** argv) {
           route_world.empty()
               ? MakeRoute(route_seed, route_rover, route_length_m, route_waypoints)
               : MakeRoute(World::Load(route_world), route_rover, route_length_m, route_waypoints);
-      std::cout << r.dump(2) << "\n";
+      if (route_format == "waypoints") {
+        std::string text;
+        char buf[64];
+        for (const nlohmann::json& w : r.at("waypoints")) {
+          std::snprintf(buf, sizeof buf, "%s%.8f,%.8f", text.empty() ? "" : ";",
+                        w.at("lat").get<double>(), w.at("lon").get<double>());
+          text += buf;
+        }
+        std::cout << text << "\n";
+      } else {
+        std::cout << r.dump(2) << "\n";
+      }
       return 0;
     }
     if (world_cmd->parsed()) {

@@ -6,6 +6,10 @@
 //            [--lr X] [--seed S] [--device auto|cpu|cuda] [--depth none|sim] [--enqueue] [--json]
 //   fleetctl --data DIR relabel --model ID (--all | EPISODE...) [--enqueue] [--json]
 //   fleetctl --data DIR models list [--json] | models show ID
+//   fleetctl --data DIR models init logonav [--size small|paper] [--seed N] [--nan] [--json]
+//            a randomly initialized LogoNav (untrained: for tests and benchmarks; its manifest's
+//            training says "random init"); --nan fills its weights with NaN, a model that fails
+//            the edge agent's smoke test (for rollback tests)
 //
 // train and relabel run here, in the foreground, through the same code the worker's
 // train-mbra / train-logonav / relabel jobs run (nav/learning.h); rerunning an interrupted
@@ -14,6 +18,7 @@
 #include <cmath>
 #include <cstdio>
 #include <iostream>
+#include <limits>
 #include <memory>
 
 #include "commands.h"
@@ -21,7 +26,10 @@
 #include "nav/model_store.h"
 #include "pipeline/stages.h"
 #ifdef ERZ_HAVE_TORCH
+#include "nav/checkpoint.h"
+#include "nav/dataset.h"
 #include "nav/learning.h"
+#include "nav/networks.h"
 #endif
 
 namespace erz::fleetctl {
@@ -244,6 +252,82 @@ int ModelsShow(const fs::path& data, const std::string& id) {
   return 0;
 }
 
+struct InitArgs {
+  std::string kind, size = "small";
+  std::uint64_t seed = 1;
+  bool nan = false, json = false;
+};
+
+int ModelsInit(const fs::path& data, const InitArgs& a) {
+#ifdef ERZ_HAVE_TORCH
+  torch::manual_seed(a.seed);
+  const nav::NetConfig config = nav::NetConfig::For(nav::ParseNetSize(a.size));
+  nav::LogoNavNet net(config);
+  net->eval();
+  if (a.nan) {
+    torch::NoGradGuard no_grad;
+    for (auto& p : net->parameters()) p.fill_(std::numeric_limits<float>::quiet_NaN());
+  }
+  nav::ModelManifest m;
+  m.kind = "logonav";
+  m.size = a.size;
+  // As training writes them (training.cc), so that the policy loader checks them the same way.
+  m.architecture = {{"net", config.ToJson()},
+                    {"parameters", nav::CountParameters(*net)},
+                    {"inputs",
+                     {{"obs", {-1, 3 * nav::kContextFrames, nav::kImageSize, nav::kImageSize}},
+                      {"goal_pose", {-1, 4}}}},
+                    {"outputs", {{"waypoints", {-1, nav::kActionSteps, 4}}}}};
+  m.normalization = {{"image_mean", {0.485, 0.456, 0.406}},
+                     {"image_std", {0.229, 0.224, 0.225}},
+                     {"image_size", nav::kImageSize},
+                     {"context_frames", nav::kContextFrames},
+                     {"context_spacing_s", nav::kContextSpacingS},
+                     {"goal_unit_m", nav::kGoalUnitM},
+                     {"label_unit_m", nav::kLabelUnitM},
+                     {"dt_s", nav::kStepDtS},
+                     {"steps", nav::kActionSteps},
+                     {"max_linear_mps", nav::kMaxLinearMps},
+                     {"max_angular_rps", nav::kMaxAngularRps}};
+  m.training = {{"method", a.nan ? "random init, weights set to NaN" : "random init"},
+                {"seed", a.seed},
+                {"steps", 0}};
+  m.lineage = {{"episodes", {{"train", nlohmann::json::array()},
+                             {"validation", nlohmann::json::array()}}},
+               {"labels", "none"}};
+  m.metrics = nlohmann::json::object();
+  nav::ModelStore models(data);
+  const fs::path staged = models.StagingDir();
+  fs::path dir;
+  try {
+    m = nav::WriteCheckpoint(*net, m, staged);
+    dir = models.Publish(staged, m.id);
+  } catch (...) {
+    std::error_code ec;
+    fs::remove_all(staged, ec);
+    throw;
+  }
+  if (a.json) {
+    std::cout << nlohmann::json{{"model", m.id},
+                                {"model_dir", dir.string()},
+                                {"size", m.size},
+                                {"parameters", nav::CountParameters(*net)},
+                                {"training", m.training}}
+                     .dump()
+              << std::endl;
+  } else {
+    std::printf("model %s (random init, %lld parameters)\n  %s\n", m.id.c_str(),
+                static_cast<long long>(nav::CountParameters(*net)), dir.string().c_str());
+  }
+  return 0;
+#else
+  (void)data;
+  (void)a;
+  std::cerr << "fleetctl models init: this build has no libtorch\n";
+  return 1;
+#endif
+}
+
 }  // namespace
 
 Runner AddLearningCommands(CLI::App& app) {
@@ -300,12 +384,22 @@ Runner AddLearningCommands(CLI::App& app) {
   ml->add_flag("--json", *models_json, "print JSON (the manifests)");
   CLI::App* ms = m->add_subcommand("show", "print a model's manifest");
   ms->add_option("ID", *show_id, "model id")->required();
+  auto init = std::make_shared<InitArgs>();
+  CLI::App* mi = m->add_subcommand("init", "write a randomly initialized model (tests, benchmarks)");
+  mi->add_option("KIND", init->kind, "logonav")->required()->check(CLI::IsMember({"logonav"}));
+  mi->add_option("--size", init->size, "network size")
+      ->check(CLI::IsMember({"small", "paper"}))
+      ->capture_default_str();
+  mi->add_option("--seed", init->seed, "seed of the initialization")->capture_default_str();
+  mi->add_flag("--nan", init->nan, "fill the weights with NaN (a model that must be refused)");
+  mi->add_flag("--json", init->json, "print JSON ({\"model\": ID, ...})");
 
   return [=](const fs::path& data) -> std::optional<int> {
     if (*t) return Train(data, *train);
     if (*r) return Relabel(data, *relabel);
     if (*ml) return ModelsList(data, *models_json);
     if (*ms) return ModelsShow(data, *show_id);
+    if (*mi) return ModelsInit(data, *init);
     return std::nullopt;
   };
 }

@@ -1,9 +1,13 @@
 # nav: learning (libtorch). erz_nav_core (model store and manifests) builds everywhere;
 # erz_nav (networks, forward model, datasets, training, relabeling) only where libtorch was
 # found, and defines ERZ_HAVE_TORCH for the targets that link it.
-add_library(erz_nav_core STATIC src/model_store.cc)
+# frame96.cc (nav/policy.h's Frame96, torch-free) is here so that the edge agent's missions
+# convert frames exactly as training did without libtorch.
+add_library(erz_nav_core STATIC src/model_store.cc src/frame96.cc)
 target_include_directories(erz_nav_core PUBLIC include)
-target_link_libraries(erz_nav_core PUBLIC erz_storage erz_common nlohmann_json::nlohmann_json)
+target_include_directories(erz_nav_core SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(erz_nav_core PUBLIC erz_storage erz_common nlohmann_json::nlohmann_json
+                      ${OpenCV_LIBS})
 erz_warnings(erz_nav_core)
 
 add_executable(nav_core_tests test/model_store_test.cc)
@@ -13,7 +17,8 @@ gtest_discover_tests(nav_core_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 if(TORCH_FOUND)
   file(GLOB NAV_SOURCES CONFIGURE_DEPENDS src/*.cc)
-  list(REMOVE_ITEM NAV_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/model_store.cc)
+  list(REMOVE_ITEM NAV_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/model_store.cc
+       ${CMAKE_CURRENT_SOURCE_DIR}/src/frame96.cc)
   add_library(erz_nav STATIC ${NAV_SOURCES})
   target_include_directories(erz_nav PUBLIC include)
   # libtorch's headers are third-party: SYSTEM keeps our warning flags off them.

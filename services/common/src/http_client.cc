@@ -91,7 +91,8 @@ struct Client::Impl {
   }
 
   // One write + read on the current connection, both within request_timeout.
-  beast::error_code Exchange(bhttp::request<bhttp::string_body>& req,
+  template <typename Req>
+  beast::error_code Exchange(Req& req,
                              std::optional<bhttp::response_parser<bhttp::string_body>>& parser) {
     const bool head = req.method() == bhttp::verb::head;
     beast::error_code ec;
@@ -112,6 +113,44 @@ struct Client::Impl {
                       [&ec](beast::error_code e, std::size_t) { ec = e; });
     RunIo();
     return ec;
+  }
+
+  // Sends `req` (reconnecting once on a stale kept-alive connection; `rewind` makes the body
+  // readable again before that second try) and reads the answer.
+  template <typename Req, typename Rewind>
+  ClientResponse Perform(Req& req, const std::string& what, Rewind rewind) {
+    Impl& d = *this;
+    req.keep_alive(true);
+    req.prepare_payload();
+    std::optional<bhttp::response_parser<bhttp::string_body>> parser;
+    for (int attempt = 0;; ++attempt) {
+      const bool reused = d.stream.has_value();
+      if (!reused) d.Connect(what);
+      const beast::error_code ec = d.Exchange(req, parser);
+      if (!ec) break;
+      d.Disconnect();
+      if (reused && attempt == 0 && IsStaleConnection(ec)) {
+        rewind();
+        continue;
+      }
+      if (ec == bhttp::error::body_limit) {
+        throw std::runtime_error(what + ": response body exceeds " +
+                                 std::to_string(d.options.max_body_bytes) + " bytes");
+      }
+      throw std::runtime_error(what + ": " + d.Describe(ec, d.options.request_timeout));
+    }
+
+    auto& msg = parser->get();
+    ClientResponse out;
+    out.status = static_cast<int>(msg.result_int());
+    for (const auto& field : msg) {
+      auto [it, inserted] =
+          out.headers.emplace(Lower(std::string(field.name_string())), std::string(field.value()));
+      if (!inserted) it->second += ", " + std::string(field.value());
+    }
+    out.body = std::move(msg.body());
+    if (!msg.keep_alive()) d.Disconnect();
+    return out;
   }
 };
 
@@ -172,14 +211,13 @@ ClientResponse Client::Post(const std::string& target, const Json& body,
   return Send("POST", target, body.dump(), "application/json", headers);
 }
 
-ClientResponse Client::Send(const std::string& method, const std::string& target, std::string body,
-                            const std::string& content_type,
-                            const std::map<std::string, std::string>& headers) {
-  Impl& d = *impl_;
-  const std::string full_target = d.base_path + (target.empty() ? "/" : target);
-  const std::string what = method + " " + d.Url(full_target);
+namespace {
 
-  bhttp::request<bhttp::string_body> req;
+template <typename Body>
+void PrepareRequest(bhttp::request<Body>& req, const std::string& method,
+                    const std::string& full_target, const std::string& host_port,
+                    const ClientOptions& options, const std::string& content_type,
+                    const std::map<std::string, std::string>& headers) {
   const bhttp::verb verb = bhttp::string_to_verb(method);
   if (verb == bhttp::verb::unknown) {
     req.method_string(method);
@@ -188,41 +226,46 @@ ClientResponse Client::Send(const std::string& method, const std::string& target
   }
   req.target(full_target);
   req.version(11);
-  req.set(bhttp::field::host, d.host + ":" + d.port);
+  req.set(bhttp::field::host, host_port);
   req.set(bhttp::field::user_agent, "erz-http");
-  for (const auto& [k, v] : d.options.default_headers) req.set(k, v);
+  for (const auto& [k, v] : options.default_headers) req.set(k, v);
   for (const auto& [k, v] : headers) req.set(k, v);
   if (!content_type.empty()) req.set(bhttp::field::content_type, content_type);
+}
+
+}  // namespace
+
+ClientResponse Client::Send(const std::string& method, const std::string& target, std::string body,
+                            const std::string& content_type,
+                            const std::map<std::string, std::string>& headers) {
+  Impl& d = *impl_;
+  const std::string full_target = d.base_path + (target.empty() ? "/" : target);
+  const std::string what = method + " " + d.Url(full_target);
+  bhttp::request<bhttp::string_body> req;
+  PrepareRequest(req, method, full_target, d.host + ":" + d.port, d.options, content_type, headers);
   req.body() = std::move(body);
-  req.keep_alive(true);
-  req.prepare_payload();
+  return d.Perform(req, what, [] {});
+}
 
-  std::optional<bhttp::response_parser<bhttp::string_body>> parser;
-  for (int attempt = 0;; ++attempt) {
-    const bool reused = d.stream.has_value();
-    if (!reused) d.Connect(what);
-    const beast::error_code ec = d.Exchange(req, parser);
-    if (!ec) break;
-    d.Disconnect();
-    if (reused && attempt == 0 && IsStaleConnection(ec)) continue;
-    if (ec == bhttp::error::body_limit) {
-      throw std::runtime_error(what + ": response body exceeds " +
-                               std::to_string(d.options.max_body_bytes) + " bytes");
+ClientResponse Client::SendFile(const std::string& method, const std::string& target,
+                                const std::filesystem::path& file, const std::string& content_type,
+                                const std::map<std::string, std::string>& headers) {
+  Impl& d = *impl_;
+  const std::string full_target = d.base_path + (target.empty() ? "/" : target);
+  const std::string what = method + " " + d.Url(full_target);
+  bhttp::request<bhttp::file_body> req;
+  PrepareRequest(req, method, full_target, d.host + ":" + d.port, d.options, content_type, headers);
+  beast::error_code ec;
+  req.body().open(file.c_str(), beast::file_mode::scan, ec);
+  if (ec) throw std::runtime_error(what + ": cannot read " + file.string() + ": " + ec.message());
+  return d.Perform(req, what, [&] {
+    beast::error_code seek_ec;
+    req.body().file().seek(0, seek_ec);
+    if (seek_ec) {
+      throw std::runtime_error(what + ": cannot rewind " + file.string() + ": " +
+                               seek_ec.message());
     }
-    throw std::runtime_error(what + ": " + d.Describe(ec, d.options.request_timeout));
-  }
-
-  auto& msg = parser->get();
-  ClientResponse out;
-  out.status = static_cast<int>(msg.result_int());
-  for (const auto& field : msg) {
-    auto [it, inserted] =
-        out.headers.emplace(Lower(std::string(field.name_string())), std::string(field.value()));
-    if (!inserted) it->second += ", " + std::string(field.value());
-  }
-  out.body = std::move(msg.body());
-  if (!msg.keep_alive()) d.Disconnect();
-  return out;
+  });
 }
 
 }  // namespace erz::http

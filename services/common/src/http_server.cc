@@ -5,7 +5,16 @@
 // closes the acceptor and each socket on its own strand (Asio sockets are not thread-safe) and
 // then waits for handlers already running, so that user state captured by handlers may be
 // destroyed as soon as Server is.
+//
+// Large bodies: a route with RouteOptions::body_dir has its body parsed into a file (the header
+// is read with a string-body parser, which is then converted, so nothing of the body was
+// consumed yet). File responses: the header goes out through Beast, then the bytes go with
+// sendfile(2) on the non-blocking socket, waiting for writability on the session's strand.
+#include <fcntl.h>
 #include <spdlog/spdlog.h>
+#include <sys/sendfile.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
@@ -13,12 +22,17 @@
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <cerrno>
 #include <chrono>
 #include <condition_variable>
+#include <cstring>
+#include <limits>
 #include <mutex>
+#include <random>
 #include <unordered_map>
 #include <vector>
 
@@ -86,7 +100,8 @@ std::map<std::string, std::string> ParseQuery(std::string_view q) {
   return out;
 }
 
-Request ToRequest(BeastRequest& msg) {
+// The request line and fields; the body is left to the caller.
+Request ToRequest(const bhttp::request_header<>& msg) {
   Request r;
   r.method = std::string(msg.method_string());
   r.target = std::string(msg.target());
@@ -99,9 +114,22 @@ Request ToRequest(BeastRequest& msg) {
     auto [it, inserted] = r.headers.emplace(std::move(key), std::string(field.value()));
     if (!inserted) it->second += ", " + std::string(field.value());  // RFC 9110 field combining
   }
-  r.body = std::move(msg.body());
   return r;
 }
+
+// A fresh name for a streamed request body in `dir`.
+std::filesystem::path BodyFileName(const std::filesystem::path& dir) {
+  thread_local std::mt19937_64 rng{std::random_device{}()};
+  char buf[40];
+  std::snprintf(buf, sizeof buf, ".body-%016llx", static_cast<unsigned long long>(rng()));
+  return dir / buf;
+}
+
+struct RouteEntry {
+  Handler handler;
+  RouteOptions options;
+};
+using MethodMap = std::map<std::string, RouteEntry>;
 
 bool IsParseError(const beast::error_code& ec) {
   return ec.category() == bhttp::make_error_code(bhttp::error::bad_target).category() &&
@@ -116,8 +144,31 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
   Impl(net::io_context& io_in, ServerOptions options_in)
       : io(io_in), options(std::move(options_in)), acceptor(net::make_strand(io_in)) {}
 
-  // Runs the `before` hook and the route for one request; nullopt once the server is stopped.
-  std::optional<Response> Handle(BeastRequest& msg) {
+  // The routes of `path`: its exact route, else its longest matching prefix; null when none.
+  const MethodMap* FindPath(const std::string& path) const {
+    if (auto it = routes.find(path); it != routes.end()) return &it->second;
+    const MethodMap* best = nullptr;
+    std::size_t best_length = 0;
+    for (const auto& [prefix, methods] : prefixes) {
+      if (path.starts_with(prefix) && (best == nullptr || prefix.size() > best_length)) {
+        best = &methods;
+        best_length = prefix.size();
+      }
+    }
+    return best;
+  }
+
+  const RouteEntry* FindRoute(const Request& req) const {
+    const MethodMap* methods = FindPath(req.path);
+    if (methods == nullptr) return nullptr;
+    auto it = methods->find(req.method);
+    return it == methods->end() ? nullptr : &it->second;
+  }
+
+  // Runs `fn` as a handler (counted in in_flight, so Stop() waits for it), turning exceptions
+  // into 400/500 answers; nullopt once the server is stopped.
+  template <typename Fn>
+  std::optional<Response> RunUser(const std::string& method, const std::string& target, Fn&& fn) {
     {
       std::lock_guard lock(mu);
       if (stopped) return std::nullopt;
@@ -131,32 +182,36 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
       }
     } done{this};
     try {
-      const Request req = ToRequest(msg);
-      if (options.before) {
-        if (auto early = options.before(req)) return early;
-      }
-      auto path_it = routes.find(req.path);
-      if (path_it == routes.end()) return Response::Error(404, "Not Found");
-      auto method_it = path_it->second.find(req.method);
-      if (method_it == path_it->second.end()) {
-        Response r = Response::Error(405, "Method Not Allowed");
-        std::string allow;
-        for (const auto& [m, h] : path_it->second) allow += (allow.empty() ? "" : ", ") + m;
-        r.headers["Allow"] = allow;
-        return r;
-      }
-      return method_it->second(req);
+      return fn();
     } catch (const BadRequest& e) {
       return Response::Error(400, e.what());
     } catch (const std::exception& e) {
-      spdlog::error("http: handler for {} {} threw: {}", std::string(msg.method_string()),
-                    std::string(msg.target()), e.what());
+      spdlog::error("http: handler for {} {} threw: {}", method, target, e.what());
       return Response::Error(500, "internal error");
     } catch (...) {
-      spdlog::error("http: handler for {} {} threw a non-exception",
-                    std::string(msg.method_string()), std::string(msg.target()));
+      spdlog::error("http: handler for {} {} threw a non-exception", method, target);
       return Response::Error(500, "internal error");
     }
+  }
+
+  // Runs the `before` hook and the route for one whole request; nullopt once stopped.
+  std::optional<Response> Handle(const Request& req) {
+    return RunUser(req.method, req.target, [&]() -> Response {
+      if (options.before) {
+        if (auto early = options.before(req)) return std::move(*early);
+      }
+      const MethodMap* methods = FindPath(req.path);
+      if (methods == nullptr) return Response::Error(404, "Not Found");
+      auto method_it = methods->find(req.method);
+      if (method_it == methods->end()) {
+        Response r = Response::Error(405, "Method Not Allowed");
+        std::string allow;
+        for (const auto& [m, h] : *methods) allow += (allow.empty() ? "" : ", ") + m;
+        r.headers["Allow"] = allow;
+        return r;
+      }
+      return method_it->second.handler(req);
+    });
   }
 
   void DoAccept() {
@@ -169,8 +224,9 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
 
   net::io_context& io;
   const ServerOptions options;
-  std::map<std::string, std::map<std::string, Handler>> routes;  // path -> method -> handler
-  tcp::acceptor acceptor;                                        // on its own strand
+  std::map<std::string, MethodMap> routes;    // exact path -> method -> route
+  std::map<std::string, MethodMap> prefixes;  // path prefix -> method -> route
+  tcp::acceptor acceptor;                     // on its own strand
   std::atomic<uint16_t> port{0};
   std::atomic<uint64_t> accepted{0};
 
@@ -185,9 +241,11 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
 class Server::Impl::Session : public std::enable_shared_from_this<Session> {
  public:
   Session(tcp::socket socket, std::shared_ptr<Impl> server)
-      : stream_(std::move(socket)), server_(std::move(server)) {}
+      : stream_(std::move(socket)), timer_(stream_.get_executor()), server_(std::move(server)) {}
 
   ~Session() {
+    CloseFile();
+    DiscardBodyFile();
     std::lock_guard lock(server_->mu);
     server_->sessions.erase(this);
   }
@@ -201,6 +259,8 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   void Close() {
     if (closed_) return;
     closed_ = true;
+    timer_.cancel();
+    CloseFile();
     beast::error_code ec;
     stream_.socket().shutdown(tcp::socket::shutdown_both, ec);
     stream_.close();
@@ -212,7 +272,12 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   void DoRead() {
     if (closed_) return;
     parser_.emplace();
-    parser_->body_limit(server_->options.max_body_bytes);
+    file_parser_.reset();
+    route_ = nullptr;
+    // The limit is the route's, known once the header is in (OnHeader checks Content-Length
+    // and sets it for a chunked body); unlimited until then. (Not boost::none: Beast 1.74
+    // compares a Content-Length against the optional, and every number is above none.)
+    parser_->body_limit(std::numeric_limits<std::uint64_t>::max());
     // One deadline covers the idle wait, the header and the body.
     stream_.expires_after(server_->options.read_timeout);
     // The header is read on its own because Beast 1.74's eager parsing in async_read drops the
@@ -223,13 +288,57 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
 
   void OnHeader(beast::error_code ec, std::size_t /*bytes*/) {
     if (closed_) return;
-    if (!ec) {
-      const auto length = parser_->content_length();
-      if (length && *length > server_->options.max_body_bytes) ec = bhttp::error::body_limit;
+    if (ec) return OnRead(ec, 0);
+    auto& header = parser_->get();
+    Request head;
+    bool parsed = true;
+    try {
+      head = ToRequest(header);
+    } catch (const BadRequest&) {
+      parsed = false;  // read the body under the server's limit; OnRead answers the 400
     }
-    if (ec || parser_->is_done()) return OnRead(ec, 0);
+    route_ = parsed ? server_->FindRoute(head) : nullptr;
+    limit_ = server_->options.max_body_bytes;
+    if (route_ != nullptr && route_->options.max_body_bytes > 0) {
+      limit_ = route_->options.max_body_bytes;
+    }
+    const auto length = parser_->content_length();
+    if (length && *length > limit_) {
+      return Reply(
+          Response::Error(413, "request body exceeds " + std::to_string(limit_) + " bytes"), false);
+    }
+    parser_->body_limit(limit_);
+    if (route_ != nullptr && route_->options.on_header) {
+      // status 0 stands for "no early answer" (RunUser's nullopt means stopped).
+      std::optional<Response> early = server_->RunUser(head.method, head.target, [&]() -> Response {
+        std::optional<Response> e = route_->options.on_header(head);
+        if (e) return std::move(*e);
+        Response none;
+        none.status = 0;
+        return none;
+      });
+      if (!early) return Close();  // stopped
+      // The body is not read: answer and close (Reply drains what the client still sends).
+      if (early->status != 0) return Reply(std::move(*early), false);
+    }
+    if (parser_->is_done()) return OnRead({}, 0);
+    if (route_ != nullptr && !route_->options.body_dir.empty()) {
+      std::error_code fs_ec;
+      std::filesystem::create_directories(route_->options.body_dir, fs_ec);
+      body_file_ = BodyFileName(route_->options.body_dir);
+      file_parser_.emplace(std::move(*parser_));
+      parser_.reset();
+      file_parser_->body_limit(limit_);
+      beast::error_code open_ec;
+      file_parser_->get().body().open(body_file_.c_str(), beast::file_mode::write_new, open_ec);
+      if (open_ec) {
+        spdlog::error("http: cannot create {}: {}", body_file_.string(), open_ec.message());
+        body_file_.clear();
+        return Reply(Response::Error(500, "cannot store the request body"), false);
+      }
+    }
     // curl and others wait (about a second) for this interim answer before sending a large body.
-    if (beast::iequals(parser_->get()[bhttp::field::expect], "100-continue")) {
+    if (beast::iequals(header_field(bhttp::field::expect), "100-continue")) {
       continue_ = {bhttp::status::continue_, 11};
       return bhttp::async_write(stream_, continue_,
                                 [self = shared_from_this()](beast::error_code wec, std::size_t) {
@@ -240,18 +349,26 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     ReadBody();
   }
 
+  beast::string_view header_field(bhttp::field f) const {
+    return file_parser_ ? file_parser_->get()[f] : parser_->get()[f];
+  }
+
   void ReadBody() {
-    bhttp::async_read(stream_, buffer_, *parser_,
-                      beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+    if (file_parser_) {
+      bhttp::async_read(stream_, buffer_, *file_parser_,
+                        beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+    } else {
+      bhttp::async_read(stream_, buffer_, *parser_,
+                        beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+    }
   }
 
   void OnRead(beast::error_code ec, std::size_t /*bytes*/) {
     if (closed_) return;
+    if (ec) DiscardBodyFile();
     if (ec == bhttp::error::body_limit) {
       return Reply(
-          Response::Error(413, "request body exceeds " +
-                                   std::to_string(server_->options.max_body_bytes) + " bytes"),
-          false);
+          Response::Error(413, "request body exceeds " + std::to_string(limit_) + " bytes"), false);
     }
     if (IsParseError(ec)) {
       return Reply(Response::Error(400, "malformed HTTP request: " + ec.message()), false);
@@ -259,9 +376,31 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     // end_of_stream: the client closed; timeout: idle too long (the stream closed the socket).
     if (ec) return Close();
 
-    const bool keep_alive = parser_->get().keep_alive();
-    const bool head = parser_->get().method() == bhttp::verb::head;
-    std::optional<Response> r = server_->Handle(parser_->get());
+    bool keep_alive = false;
+    bool head = false;
+    std::optional<Response> r;
+    Request req;
+    try {
+      if (file_parser_) {
+        auto& msg = file_parser_->get();
+        keep_alive = msg.keep_alive();
+        head = msg.method() == bhttp::verb::head;
+        msg.body().close();
+        req = ToRequest(msg);
+        req.body_file = body_file_;
+      } else {
+        auto& msg = parser_->get();
+        keep_alive = msg.keep_alive();
+        head = msg.method() == bhttp::verb::head;
+        req = ToRequest(msg);
+        req.body = std::move(msg.body());
+      }
+    } catch (const BadRequest& e) {
+      DiscardBodyFile();
+      return Reply(Response::Error(400, e.what()), keep_alive);  // the body was read: sane
+    }
+    r = server_->Handle(req);
+    DiscardBodyFile();       // gone already when the handler renamed it
     if (!r) return Close();  // stopped while reading
     Reply(std::move(*r), keep_alive, head);
   }
@@ -271,6 +410,10 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   void Reply(Response r, bool keep_alive, bool head = false) {
     if (r.status < 100 || r.status > 999) {
       spdlog::error("http: handler answered invalid status {}", r.status);
+      r = Response::Error(500, "internal error");
+    }
+    if (r.file) {
+      if (OpenFile(*r.file)) return ReplyFile(std::move(r), keep_alive, head);
       r = Response::Error(500, "internal error");
     }
     res_ = {};
@@ -287,6 +430,98 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     bhttp::async_write(
         stream_, res_,
         beast::bind_front_handler(&Session::OnWrite, shared_from_this(), keep_alive));
+  }
+
+  // Opens the file of a file response and checks the range lies inside it.
+  bool OpenFile(const Response::FileRange& f) {
+    CloseFile();
+    file_fd_ = ::open(f.path.c_str(), O_RDONLY | O_CLOEXEC);
+    if (file_fd_ < 0) {
+      spdlog::error("http: cannot open {}: {}", f.path.string(), std::strerror(errno));
+      return false;
+    }
+    struct stat st {};
+    if (::fstat(file_fd_, &st) != 0 || !S_ISREG(st.st_mode) || f.offset + f.length < f.offset ||
+        f.offset + f.length > static_cast<std::uint64_t>(st.st_size)) {
+      spdlog::error("http: {} does not hold bytes {}+{}", f.path.string(), f.offset, f.length);
+      CloseFile();
+      return false;
+    }
+    file_offset_ = f.offset;
+    file_left_ = f.length;
+    return true;
+  }
+
+  void CloseFile() {
+    if (file_fd_ >= 0) ::close(file_fd_);
+    file_fd_ = -1;
+  }
+
+  void DiscardBodyFile() {
+    if (file_parser_) file_parser_->get().body().close();
+    if (body_file_.empty()) return;
+    std::error_code ec;
+    std::filesystem::remove(body_file_, ec);
+    body_file_.clear();
+  }
+
+  void ReplyFile(Response r, bool keep_alive, bool head) {
+    file_head_ = {};
+    file_head_.version(11);
+    file_head_.result(static_cast<unsigned>(r.status));
+    file_head_.set(bhttp::field::server, "erz");
+    file_head_.set(bhttp::field::content_type, r.content_type);
+    for (const auto& [k, v] : r.headers) file_head_.set(k, v);
+    file_head_.content_length(file_left_);
+    file_head_.keep_alive(keep_alive);
+    if (head) file_left_ = 0;
+    stream_.expires_after(server_->options.read_timeout);
+    bhttp::async_write(stream_, file_head_,
+                       [self = shared_from_this(), keep_alive](beast::error_code ec, std::size_t) {
+                         if (self->closed_) return;
+                         if (ec) return self->Close();
+                         self->SendFileBytes(keep_alive);
+                       });
+  }
+
+  // Pushes the file with sendfile(2) until the socket's buffer is full, then waits (bounded by
+  // the read timeout) until it drains.
+  void SendFileBytes(bool keep_alive) {
+    if (closed_) return;
+    tcp::socket& socket = stream_.socket();
+    beast::error_code ec;
+    socket.native_non_blocking(true, ec);
+    if (ec) return Close();
+    while (file_left_ > 0) {
+      off_t offset = static_cast<off_t>(file_offset_);
+      const std::size_t want =
+          static_cast<std::size_t>(std::min<std::uint64_t>(file_left_, 1u << 30));
+      const ssize_t n = ::sendfile(socket.native_handle(), file_fd_, &offset, want);
+      if (n > 0) {
+        file_offset_ += static_cast<std::uint64_t>(n);
+        file_left_ -= static_cast<std::uint64_t>(n);
+        continue;
+      }
+      if (n < 0 && errno == EINTR) continue;
+      if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
+        timer_.expires_after(server_->options.read_timeout);
+        timer_.async_wait([self = shared_from_this()](beast::error_code tec) {
+          if (!tec) self->Close();  // the client stopped reading
+        });
+        socket.async_wait(tcp::socket::wait_write,
+                          [self = shared_from_this(), keep_alive](beast::error_code wec) {
+                            self->timer_.cancel();
+                            if (wec || self->closed_) return self->Close();
+                            self->SendFileBytes(keep_alive);
+                          });
+        return;
+      }
+      // n == 0: the file shrank under us; otherwise a socket error (the client went away).
+      if (n == 0) spdlog::error("http: file ended early while sending it");
+      return Close();
+    }
+    CloseFile();
+    OnWrite(keep_alive, {}, 0);
   }
 
   void OnWrite(bool keep_alive, beast::error_code ec, std::size_t /*bytes*/) {
@@ -309,9 +544,18 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   }
 
   beast::tcp_stream stream_;
+  net::steady_timer timer_;  // bounds the waits of a file response
   beast::flat_buffer buffer_;
   std::optional<bhttp::request_parser<bhttp::string_body>> parser_;
+  std::optional<bhttp::request_parser<bhttp::file_body>> file_parser_;  // body_dir routes
+  std::filesystem::path body_file_;  // the streamed body of the current request
+  const RouteEntry* route_ = nullptr;
+  std::uint64_t limit_ = 0;  // body limit of the current request
   bhttp::response<bhttp::string_body> res_;
+  bhttp::response<bhttp::empty_body> file_head_;  // header of a file response
+  int file_fd_ = -1;
+  std::uint64_t file_offset_ = 0;
+  std::uint64_t file_left_ = 0;
   bhttp::response<bhttp::empty_body> continue_;  // the interim 100 Continue
   std::array<char, 4096> scratch_{};
   std::shared_ptr<Impl> server_;
@@ -401,14 +645,29 @@ Server::Server(EventLoop& loop, ServerOptions options)
 
 Server::~Server() { Stop(); }
 
-void Server::Route(const std::string& method, const std::string& path, Handler handler) {
+void Server::Route(const std::string& method, const std::string& path, Handler handler,
+                   RouteOptions options) {
   std::lock_guard lock(impl_->mu);
   if (impl_->started) {
     throw std::logic_error("Server::Route(" + method + " " + path + ") called after Start()");
   }
   if (!handler)
     throw std::invalid_argument("Server::Route(" + method + " " + path + "): empty handler");
-  impl_->routes[path][method] = std::move(handler);
+  impl_->routes[path][method] = RouteEntry{std::move(handler), std::move(options)};
+}
+
+void Server::RoutePrefix(const std::string& method, const std::string& prefix, Handler handler,
+                         RouteOptions options) {
+  std::lock_guard lock(impl_->mu);
+  if (impl_->started) {
+    throw std::logic_error("Server::RoutePrefix(" + method + " " + prefix +
+                           ") called after Start()");
+  }
+  if (!handler || prefix.empty()) {
+    throw std::invalid_argument("Server::RoutePrefix(" + method + " " + prefix +
+                                "): empty handler or prefix");
+  }
+  impl_->prefixes[prefix][method] = RouteEntry{std::move(handler), std::move(options)};
 }
 
 void Server::Start() {

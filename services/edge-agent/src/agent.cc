@@ -1,5 +1,5 @@
-// The edge agent's threads: telemetry, camera, teleop relay with recording, chunk upload
-// (see edge/agent.h).
+// The edge agent's threads: telemetry, camera, teleop relay and missions with recording, chunk
+// upload, model sync (see edge/agent.h).
 #include "edge/agent.h"
 
 #include <spdlog/spdlog.h>
@@ -9,11 +9,15 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <deque>
+#include <fstream>
 #include <map>
 #include <mutex>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 #include <random>
+#include <sstream>
 #include <stdexcept>
 #include <thread>
 #include <utility>
@@ -22,6 +26,7 @@
 #include "common/geodesy.h"
 #include "common/http.h"
 #include "edge/teleop_relay.h"
+#include "nav/model_store.h"
 #include "storage/blob_store.h"
 
 namespace erz::edge {
@@ -93,6 +98,106 @@ std::string NewEpisodeId(const std::string& robot_id) {
   return id + "_" + std::to_string(ms) + "_" + suffix;
 }
 
+// /data not answered for this long counts as an SDK error for a running mission.
+constexpr double kSdkSilenceS = 1.0;
+constexpr std::size_t kHandledCommandsKept = 256;
+// Longer teleop session ids are ignored (they go into the episode's metadata).
+constexpr std::size_t kMaxSessionIdChars = 128;
+
+erz_fleet_MissionState ToDdsState(MissionPhase phase) {
+  switch (phase) {
+    case MissionPhase::kQueued:
+      return erz_fleet_MISSION_QUEUED;
+    case MissionPhase::kUnderway:
+      return erz_fleet_MISSION_UNDERWAY;
+    case MissionPhase::kCompleted:
+      return erz_fleet_MISSION_COMPLETED;
+    case MissionPhase::kFailed:
+      return erz_fleet_MISSION_FAILED;
+    case MissionPhase::kCanceled:
+      return erz_fleet_MISSION_CANCELED;
+  }
+  return erz_fleet_MISSION_FAILED;
+}
+
+// <spool>/missions.json: the mission commands acted on (so that each is acted on once, also
+// across restarts), the e-stop latch and the mission that was running.
+struct MissionLedger {
+  struct Key {
+    std::string mission_id;
+    int op = 0;
+    double sent_unix_s = 0;
+    bool operator==(const Key&) const = default;
+  };
+  std::deque<Key> handled;
+  bool estop = false;
+  std::string running;  // id of the mission queued or underway, "" when none
+
+  bool Handled(const Key& k) const {
+    return std::find(handled.begin(), handled.end(), k) != handled.end();
+  }
+  void Add(Key k) {
+    handled.push_back(std::move(k));
+    while (handled.size() > kHandledCommandsKept) handled.pop_front();
+  }
+
+  // A missing file is an empty ledger. An unreadable one fails safe: the ledger comes back
+  // empty with the e-stop latched and `*error` saying why (the file may have held a latched
+  // e-stop, and the commands it held may be acted on again), so that an operator looks first.
+  static MissionLedger Load(const std::filesystem::path& path, std::string* error) {
+    MissionLedger l;
+    error->clear();
+    std::error_code ec;
+    if (!std::filesystem::exists(path, ec) && !ec) return l;
+    try {
+      std::ifstream in(path, std::ios::binary);
+      if (!in) throw std::runtime_error("cannot open it");
+      std::stringstream text;
+      text << in.rdbuf();
+      const Json j = Json::parse(text.str());
+      l.estop = j.value("estop", false);
+      l.running = j.value("running", std::string());
+      for (const Json& h : j.value("handled", Json::array())) {
+        l.Add({h.at(0).get<std::string>(), h.at(1).get<int>(), h.at(2).get<double>()});
+      }
+    } catch (const std::exception& e) {
+      *error = path.string() + " is unreadable (" + e.what() + ")";
+      MissionLedger safe;
+      safe.estop = true;
+      return safe;
+    }
+    return l;
+  }
+  void Save(const std::filesystem::path& path) const {
+    Json h = Json::array();
+    for (const Key& k : handled) h.push_back(Json::array({k.mission_id, k.op, k.sent_unix_s}));
+    nav::WriteFileAtomic(path, Json{{"handled", h}, {"estop", estop}, {"running", running}}.dump());
+  }
+};
+
+std::vector<MissionWaypoint> WaypointsFromDds(const dds_sequence_erz_fleet_Waypoint& seq) {
+  std::vector<MissionWaypoint> out;
+  for (const erz_fleet_Waypoint& w : dds::View(seq)) {
+    MissionWaypoint m;
+    m.lat_deg = w.lat_deg;
+    m.lon_deg = w.lon_deg;
+    if (w.has_heading) {
+      if (!std::isfinite(w.heading_rad)) {
+        throw std::invalid_argument("waypoint " + std::to_string(out.size() + 1) +
+                                    ": heading is not finite");
+      }
+      m.heading_rad = w.heading_rad;
+    }
+    if (!(w.radius_m >= 0) || !std::isfinite(w.radius_m)) {
+      throw std::invalid_argument("waypoint " + std::to_string(out.size() + 1) +
+                                  ": radius_m must be >= 0");
+    }
+    m.radius_m = w.radius_m;
+    out.push_back(m);
+  }
+  return out;
+}
+
 }  // namespace
 
 erz_fleet_FixQuality FixQualityFromSdk(double lat_deg, double lon_deg, double gps_signal) {
@@ -111,7 +216,25 @@ struct Agent::Impl {
         teleop_reader(participant),
         chunk_writer(participant),
         ack_reader(participant),
-        relay(RelayOptions{options.deadman_s, options.session_end_s}) {}
+        mission_reader(participant),
+        status_writer(participant),
+        release_reader(participant),
+        relay(RelayOptions{options.deadman_s, options.session_end_s}),
+        model_sync(options.model_sync, options.policy_loader),
+        ledger_path(options.spool_dir / "missions.json"),
+        ledger(MissionLedger::Load(ledger_path, &ledger_error)) {
+    estop = ledger.estop;
+    if (!ledger_error.empty()) {
+      // Kept aside for a look; the new ledger (with the latch) replaces it.
+      std::error_code ec;
+      std::filesystem::rename(ledger_path, ledger_path.string() + ".unreadable", ec);
+      spdlog::error("{}; e-stop latched until ESTOP_CLEAR", ledger_error);
+      SetIssue("ledger", ledger_error + ": e-stop latched (send ESTOP_CLEAR)");
+      SaveLedger();
+    } else if (estop) {
+      spdlog::warn("the e-stop is latched (from before the restart): send ESTOP_CLEAR");
+    }
+  }
 
   AgentOptions options;
   std::mutex spool_mu;  // guards spool
@@ -122,10 +245,71 @@ struct Agent::Impl {
   dds::Reader<erz_fleet_TeleopCommand> teleop_reader;
   dds::Writer<erz_fleet_EpisodeChunk> chunk_writer;
   dds::Reader<erz_fleet_ChunkAck> ack_reader;
+  dds::Reader<erz_fleet_MissionCommand> mission_reader;
+  dds::Writer<erz_fleet_MissionStatus> status_writer;
+  dds::Reader<erz_fleet_ModelRelease> release_reader;
   TeleopRelay relay;  // control thread only
+  ModelSync model_sync;
+  std::string ledger_error;  // why missions.json was unreadable at start ("" when it was fine)
+
+  // Agent problems reported in RobotState.issues, by source ("ledger", "spool"); "" clears.
+  std::mutex issues_mu;
+  std::map<std::string, std::string> agent_issues;
+  void SetIssue(const std::string& source, const std::string& text) {
+    std::lock_guard<std::mutex> lock(issues_mu);
+    if (text.empty()) {
+      agent_issues.erase(source);
+    } else {
+      agent_issues[source] = text;
+    }
+  }
 
   std::atomic<bool> session_active{false};
   std::atomic<bool> recording{false};
+  std::atomic<bool> mission_active{false};  // a mission is queued or underway: fast camera
+  std::atomic<bool> estop{false};           // the operator's e-stop is latched
+
+  // What the telemetry and camera threads know, for missions (steady seconds, this process).
+  struct Sensors {
+    std::optional<geo::LatLon> gps;  // the latest fix; nullopt without one
+    double gps_t_s = -1e9;           // when the reported position last changed
+    double last_lat = NAN, last_lon = NAN;
+    double heading_rad = NAN;  // NaN: the compass gave no valid heading
+    double data_ok_s = -1e9, data_fail_s = -1e9;
+    std::string data_error;
+    double front_ok_s = -1e9, front_fail_s = -1e9;
+    std::string front_error;
+  };
+  std::mutex sensors_mu;  // guards sensors, frames, last_frame_sdk_unix_s
+  Sensors sensors;
+  FrameHistory frames;
+  double last_frame_sdk_unix_s = -1e18;
+
+  // What the control thread tells the telemetry thread (RobotState).
+  struct MissionView {
+    std::string mission_id;  // queued or underway
+    bool underway = false;
+    std::string hold;  // the runner's message while it holds
+  };
+  std::mutex view_mu;
+  MissionView view;
+
+  // Control thread only.
+  std::filesystem::path ledger_path;
+  MissionLedger ledger;
+  std::unique_ptr<MissionRunner> runner;               // queued (before its first tick) or underway
+  std::shared_ptr<nav::WaypointPolicy> runner_policy;  // kept alive while the runner uses it
+  std::string runner_model;                // the runner's model version ("" GPS fallback)
+  bool runner_waiting_for_teleop = false;  // queued behind a teleop session
+  bool paused = false;
+  double control_ok_s = -1e9, control_fail_s = -1e9;
+  double last_status_s = -1e9;
+  struct Published {
+    MissionPhase phase = MissionPhase::kQueued;
+    int waypoint_index = -1;
+    bool holding = false, paused = false;
+    std::string message;
+  } published;
 
   std::mutex run_mu;
   std::condition_variable run_cv;
@@ -189,6 +373,7 @@ struct Agent::Impl {
         }
         Json j = r.JsonBody();
         if (!j.is_object()) throw std::runtime_error("GET /data answered a non-object");
+        UpdateSensors(j);
         last = j;
         if (!last_error.empty()) spdlog::info("SDK /data is back");
         last_error.clear();
@@ -200,6 +385,9 @@ struct Agent::Impl {
         if (last_error != e.what()) spdlog::warn("SDK {}: {}", options.sdk_url, e.what());
         last_error = e.what();
         issues.push_back(std::string("sdk: ") + e.what());
+        std::lock_guard<std::mutex> lock(sensors_mu);
+        sensors.data_fail_s = SteadyNow();
+        sensors.data_error = e.what();
       }
       PublishState(last, issues);
       next_s = std::max(next_s + period_s, SteadyNow());
@@ -207,7 +395,29 @@ struct Agent::Impl {
     }
   }
 
-  void PublishState(const Json& data, const std::vector<std::string>& issues) {
+  // The mission's view of a good /data answer: a fix is new when its position changed (the SDK
+  // repeats the last fix between GPS updates, and its timestamp is that of any sensor).
+  void UpdateSensors(const Json& data) {
+    const double now_s = SteadyNow();
+    const double lat = NumberOr(data, "latitude", 1000);
+    const double lon = NumberOr(data, "longitude", 1000);
+    const double compass_deg = NumberOr(data, "orientation", NAN);
+    std::lock_guard<std::mutex> lock(sensors_mu);
+    sensors.data_ok_s = now_s;
+    if (FixQualityFromSdk(lat, lon, NumberOr(data, "gps_signal", 0)) == erz_fleet_FIX_NONE) {
+      sensors.gps.reset();
+    } else {
+      if (lat != sensors.last_lat || lon != sensors.last_lon || !sensors.gps) {
+        sensors.gps_t_s = now_s;
+        sensors.last_lat = lat;
+        sensors.last_lon = lon;
+      }
+      sensors.gps = geo::LatLon{lat, lon, 0.0};
+    }
+    sensors.heading_rad = std::isfinite(compass_deg) ? geo::CompassDegToEnuRad(compass_deg) : NAN;
+  }
+
+  void PublishState(const Json& data, std::vector<std::string> issues) {
     dds::Owned<erz_fleet_RobotState> s;
     dds::Assign(s->robot_id, options.robot_id);
     s->t_unix_s = UnixNow();
@@ -223,9 +433,28 @@ struct Agent::Impl {
     s->battery_pct = std::clamp(NumberOr(data, "battery", 0), 0.0, 100.0);
     const double speed = NumberOr(data, "speed", 0);
     s->speed_mps = std::isfinite(speed) ? speed : 0.0;
-    s->mode = session_active.load() ? erz_fleet_MODE_TELEOP : erz_fleet_MODE_IDLE;
-    dds::Assign(s->mission_id, "");
-    dds::Assign(s->model_version, "");
+    MissionView v;
+    {
+      std::lock_guard<std::mutex> lock(view_mu);
+      v = view;
+    }
+    if (estop.load()) {
+      s->mode = erz_fleet_MODE_ERROR;
+      issues.push_back("e-stop latched (send ESTOP_CLEAR to release it)");
+    } else if (v.underway) {
+      s->mode = erz_fleet_MODE_MISSION;
+    } else {
+      s->mode = session_active.load() ? erz_fleet_MODE_TELEOP : erz_fleet_MODE_IDLE;
+    }
+    if (!v.hold.empty()) issues.push_back("mission hold: " + v.hold);
+    const ModelSyncStatus ms = model_sync.status();
+    if (!ms.issue.empty()) issues.push_back("model: " + ms.issue);
+    {
+      std::lock_guard<std::mutex> lock(issues_mu);
+      for (const auto& [source, text] : agent_issues) issues.push_back(source + ": " + text);
+    }
+    dds::Assign(s->mission_id, v.mission_id);
+    dds::Assign(s->model_version, ms.active);
     dds::Assign(s->issues, issues);
     try {
       state_writer.Write(*s);
@@ -246,8 +475,9 @@ struct Agent::Impl {
     double next_s = SteadyNow();
     while (Running()) {
       const bool rec = recording.load();
-      const double period_s =
-          1.0 / (rec ? std::max(options.frame_hz, options.camera_hz) : options.camera_hz);
+      double hz = rec ? std::max(options.frame_hz, options.camera_hz) : options.camera_hz;
+      if (mission_active.load()) hz = std::max(hz, options.mission_frame_hz);
+      const double period_s = 1.0 / hz;
       try {
         const http::ClientResponse r = sdk.Get("/v2/front");
         if (r.status != 200) {
@@ -267,36 +497,60 @@ struct Agent::Impl {
                      cv::INTER_AREA);
           image = resized;
         }
-        std::vector<uchar> out;
-        if (!cv::imencode(".jpg", image, out, params)) {
-          throw std::runtime_error("JPEG encoding of the front frame failed");
-        }
-        const std::string_view bytes(reinterpret_cast<const char*>(out.data()), out.size());
-        if (rec && AppendIfRecording(RecordType::kFrame, t_unix_s, bytes)) {
-          Count(&AgentStats::frame_records);
-        }
+        AddMissionFrame(t_unix_s, image);
         const double now_s = SteadyNow();
-        if (now_s - last_publish_s >= publish_period_s * 0.95) {
-          last_publish_s = now_s;
-          dds::Owned<erz_fleet_CameraFrame> f;
-          dds::Assign(f->robot_id, options.robot_id);
-          f->camera = erz_fleet_CAMERA_FRONT;
-          f->t_unix_s = t_unix_s;
-          f->seq = seq++;
-          f->width = static_cast<uint16_t>(image.cols);
-          f->height = static_cast<uint16_t>(image.rows);
-          dds::Assign(f->jpeg, bytes);
-          frame_writer.Write(*f);
-          Count(&AgentStats::frames_published);
+        const bool publish = now_s - last_publish_s >= publish_period_s * 0.95;
+        if (publish || rec) {  // else a frame for the mission alone
+          std::vector<uchar> out;
+          if (!cv::imencode(".jpg", image, out, params)) {
+            throw std::runtime_error("JPEG encoding of the front frame failed");
+          }
+          const std::string_view bytes(reinterpret_cast<const char*>(out.data()), out.size());
+          if (rec && AppendIfRecording(RecordType::kFrame, t_unix_s, bytes)) {
+            Count(&AgentStats::frame_records);
+          }
+          if (publish) {
+            last_publish_s = now_s;
+            dds::Owned<erz_fleet_CameraFrame> f;
+            dds::Assign(f->robot_id, options.robot_id);
+            f->camera = erz_fleet_CAMERA_FRONT;
+            f->t_unix_s = t_unix_s;
+            f->seq = seq++;
+            f->width = static_cast<uint16_t>(image.cols);
+            f->height = static_cast<uint16_t>(image.rows);
+            dds::Assign(f->jpeg, bytes);
+            frame_writer.Write(*f);
+            Count(&AgentStats::frames_published);
+          }
         }
         last_error.clear();
       } catch (const std::exception& e) {
         if (last_error != e.what()) spdlog::warn("camera: {}", e.what());
         last_error = e.what();
+        std::lock_guard<std::mutex> lock(sensors_mu);
+        sensors.front_fail_s = SteadyNow();
+        sensors.front_error = e.what();
       }
       next_s = std::max(next_s + period_s, SteadyNow());
       if (!SleepUntil(next_s)) break;
     }
+  }
+
+  // A decoded front frame for the missions' history, timed on the steady clock by its SDK
+  // timestamp (the SDK runs on this machine, so its clock is ours; a timestamp ahead of us counts
+  // as now). A frame whose timestamp is not newer than the last one is the same capture again.
+  void AddMissionFrame(double sdk_unix_s, const cv::Mat& image) {
+    const double now_s = SteadyNow();
+    const double age_s = std::clamp(UnixNow() - sdk_unix_s, 0.0, 60.0);
+    {
+      std::lock_guard<std::mutex> lock(sensors_mu);
+      sensors.front_ok_s = now_s;
+      if (!(sdk_unix_s > last_frame_sdk_unix_s)) return;
+      last_frame_sdk_unix_s = sdk_unix_s;
+    }
+    const nav::Frame96Pixels frame = nav::Frame96(image);
+    std::lock_guard<std::mutex> lock(sensors_mu);
+    frames.Add(now_s - age_s, frame);
   }
 
   // ---- teleop relay and recording ---------------------------------------------------------------
@@ -308,10 +562,16 @@ struct Agent::Impl {
                        {"started_unix_s", UnixNow()},        {"source", "teleop"},
                        {"frame_width", options.frame_width}, {"frame_height", options.frame_height},
                        {"frame_hz", options.frame_hz}};
-    {
+    try {
       std::lock_guard<std::mutex> lock(spool_mu);
       spool.BeginEpisode(id, meta);
+    } catch (const std::exception& e) {
+      // The session still drives; it is not recorded.
+      spdlog::error("teleop session '{}': cannot begin recording: {}", c.session_id, e.what());
+      SetIssue("spool", std::string("recording failed: ") + e.what());
+      return;
     }
+    SetIssue("spool", "");
     episode_commands = 0;
     recording = true;
     Count(&AgentStats::episodes_started);
@@ -320,7 +580,7 @@ struct Agent::Impl {
 
   void EndEpisode(const std::string& reason, const std::string& session_id) {
     std::string id;
-    {
+    try {
       std::lock_guard<std::mutex> lock(spool_mu);
       id = spool.open_episode();
       if (id.empty()) return;
@@ -328,6 +588,13 @@ struct Agent::Impl {
                         {"session_id", session_id},
                         {"commands", episode_commands},
                         {"ended_unix_s", UnixNow()}});
+    } catch (const std::exception& e) {
+      // A disk error must not stop the control thread (nor the e-stop that may be calling).
+      recording = false;
+      spdlog::error("teleop session '{}': sealing episode {} failed: {}", session_id, id,
+                    e.what());
+      SetIssue("spool", std::string("sealing an episode failed: ") + e.what());
+      return;
     }
     recording = false;
     spdlog::info("teleop session '{}' ended ({}): episode {} sealed", session_id, reason, id);
@@ -356,17 +623,27 @@ struct Agent::Impl {
                         {"source", source}};
       AppendIfRecording(RecordType::kControl, applied_unix_s, rec.dump());
       control_error.clear();
+      control_ok_s = SteadyNow();
     } catch (const std::exception& e) {
       if (control_error != e.what()) spdlog::warn("SDK {}: {}", options.sdk_url, e.what());
       control_error = e.what();
+      control_fail_s = SteadyNow();
     }
   }
+  void SendDrive(http::Client& sdk, double linear, double angular, const char* source) {
+    TeleopValue v;
+    v.linear = linear;
+    v.angular = angular;
+    SendControl(sdk, v, source);
+  }
   std::string control_error;
+  std::string rejected_session;  // the last over-long teleop session id (logged once)
 
   void ControlLoop() {
     http::Client sdk = MakeSdkClient();
     const double period_s = 1.0 / options.control_hz;
     double next_tick_s = SteadyNow() + period_s;
+    ReportInterruptedMission();
     while (Running()) {
       const double wait_s = std::clamp(next_tick_s - SteadyNow(), 0.0, 0.02);
       try {
@@ -374,7 +651,8 @@ struct Agent::Impl {
       } catch (const std::exception& e) {
         spdlog::warn("teleop reader: {}", e.what());
       }
-      bool send_now = false;
+      TakeModelReleases();
+      bool send_now = TakeMissionCommands(sdk);
       for (auto& s : teleop_reader.Take()) {
         if (dds::View(s->robot_id) != options.robot_id) continue;
         TeleopValue v;
@@ -385,6 +663,16 @@ struct Agent::Impl {
         v.angular = std::isfinite(s->angular) ? std::clamp(s->angular, -1.0, 1.0) : 0.0;
         v.lamp = s->lamp;
         if (v.session_id.empty()) continue;
+        if (v.session_id.size() > kMaxSessionIdChars) {
+          // Too long for the episode's metadata; never a session.
+          if (v.session_id != rejected_session) {
+            rejected_session = v.session_id;
+            spdlog::warn("teleop: ignored session id of {} characters (at most {})",
+                         v.session_id.size(), kMaxSessionIdChars);
+          }
+          continue;
+        }
+        if (estop.load()) continue;  // latched: teleop is ignored until ESTOP_CLEAR
         const std::string previous = relay.active() ? relay.session_id() : "";
         switch (relay.Offer(v, SteadyNow())) {
           case TeleopRelay::Verdict::kNewSession:
@@ -392,6 +680,9 @@ struct Agent::Impl {
             BeginEpisode(v);
             session_active = true;
             send_now = true;
+            if (runner && !runner_waiting_for_teleop) {
+              FinishMission(sdk, "teleop session '" + v.session_id + "' took over");
+            }
             break;
           case TeleopRelay::Verdict::kAccepted:
             send_now = true;
@@ -422,6 +713,7 @@ struct Agent::Impl {
         session_active = false;
         EndEpisode("silence", step.command.session_id);
       }
+      MissionTick(sdk, now_s);
     }
     if (relay.active()) {
       TeleopValue stop;
@@ -432,6 +724,385 @@ struct Agent::Impl {
       session_active = false;
       EndEpisode("shutdown", session);
     }
+    if (runner) FinishMission(sdk, "the agent stopped");
+  }
+
+  // ---- missions (control thread) ----------------------------------------------------------------
+  void SaveLedger() {
+    try {
+      ledger.Save(ledger_path);
+    } catch (const std::exception& e) {
+      spdlog::error("cannot write {}: {}", ledger_path.string(), e.what());
+    }
+  }
+
+  // A mission that the ledger says was running when the agent last stopped: reported failed
+  // once (it is not resumed; its START was handled).
+  void ReportInterruptedMission() {
+    if (ledger.running.empty()) return;
+    spdlog::warn("mission '{}' was running when the agent stopped; reported failed",
+                 ledger.running);
+    PublishRefusal(ledger.running, "the agent restarted during the mission");
+    ledger.running.clear();
+    SaveLedger();
+  }
+
+  void TakeModelReleases() {
+    try {
+      for (auto& r : release_reader.Take()) {
+        const std::string_view robot = dds::View(r->robot_id);
+        if (robot != "*" && robot != options.robot_id) continue;
+        if (dds::View(r->channel) != model_sync.options().channel) continue;
+        spdlog::info("model release {} on '{}' announced: syncing now", dds::View(r->version),
+                     dds::View(r->channel));
+        model_sync.Wake();
+      }
+    } catch (const std::exception& e) {
+      spdlog::warn("model release reader: {}", e.what());
+    }
+  }
+
+  // Acts on new MissionCommand samples for this robot; true when a command was sent to the SDK.
+  bool TakeMissionCommands(http::Client& sdk) {
+    std::vector<dds::Sample<erz_fleet_MissionCommand>> samples;
+    try {
+      samples = mission_reader.Take();
+    } catch (const std::exception& e) {
+      spdlog::warn("mission reader: {}", e.what());
+      return false;
+    }
+    bool sent = false;
+    for (auto& c : samples) {
+      if (dds::View(c->robot_id) != options.robot_id) continue;
+      // The reader does not validate; a writer elsewhere may not have either.
+      try {
+        dds::Validate(*c);
+      } catch (const std::invalid_argument& e) {
+        if (c->op != erz_fleet_MISSION_ESTOP) {
+          spdlog::warn("mission command dropped: {}", e.what());
+          continue;
+        }
+        // An e-stop is obeyed whatever else is wrong with it; without a finite time it cannot be
+        // told from a repeat, so it is not recorded as handled.
+        spdlog::warn("malformed ESTOP ({}): latching anyway", e.what());
+        if (!std::isfinite(c->sent_unix_s)) {
+          Count(&AgentStats::mission_commands);
+          SendDrive(sdk, 0, 0, "estop");
+          sent = true;
+          estop = true;
+          ledger.estop = true;
+          EStop(sdk);
+          continue;
+        }
+      }
+      MissionLedger::Key key{std::string(dds::View(c->mission_id)), static_cast<int>(c->op),
+                             c->sent_unix_s};
+      if (ledger.Handled(key)) {
+        spdlog::debug("mission command {} '{}' of {} handled before: ignored", dds::ToString(c->op),
+                      key.mission_id, key.sent_unix_s);
+        continue;
+      }
+      Count(&AgentStats::mission_commands);
+      if (c->op == erz_fleet_MISSION_ESTOP) {
+        SendDrive(sdk, 0, 0, "estop");  // before anything else, the file write included
+        sent = true;
+        // Latched before the ledger records the command handled: a crash between the two must
+        // not leave it handled without the latch.
+        estop = true;
+        ledger.estop = true;
+      }
+      ledger.Add(key);
+      SaveLedger();
+      switch (c->op) {
+        case erz_fleet_MISSION_ESTOP:
+          EStop(sdk);
+          break;
+        case erz_fleet_MISSION_ESTOP_CLEAR:
+          if (estop.exchange(false)) spdlog::warn("e-stop released by the operator");
+          ledger.estop = false;
+          SetIssue("ledger", "");
+          SaveLedger();
+          break;
+        case erz_fleet_MISSION_START:
+          StartMission(*c);
+          break;
+        case erz_fleet_MISSION_ABORT:
+          if (runner && runner->id() == key.mission_id) {
+            sent = !runner_waiting_for_teleop;
+            FinishMission(sdk, "aborted by the operator");  // 0/0 at once (unless queued)
+          } else {
+            spdlog::info("ABORT for mission '{}', which is not running: ignored", key.mission_id);
+          }
+          break;
+        case erz_fleet_MISSION_PAUSE:
+        case erz_fleet_MISSION_RESUME: {
+          const bool pause = c->op == erz_fleet_MISSION_PAUSE;
+          if (!runner || runner->id() != key.mission_id || runner->finished()) {
+            spdlog::info("{} for mission '{}', which is not running: ignored", dds::ToString(c->op),
+                         key.mission_id);
+            break;
+          }
+          if (pause && !paused) {
+            runner->Pause(SteadyNow());
+            // Queued behind a teleop session the rover is the driver's: no 0/0.
+            if (!runner_waiting_for_teleop) {
+              SendDrive(sdk, 0, 0, "mission");
+              sent = true;
+            }
+          } else if (!pause && paused) {
+            runner->Resume(SteadyNow());  // the pause counts toward no hold or deadline
+          }
+          paused = pause;
+          spdlog::info("mission '{}' {}", key.mission_id, pause ? "paused" : "resumed");
+          PublishMissionStatus(*runner);
+          break;
+        }
+        default:
+          spdlog::warn("mission command with unknown op {}: ignored", int(c->op));
+          break;
+      }
+    }
+    return sent;
+  }
+
+  void EStop(http::Client& sdk) {
+    Count(&AgentStats::estops);
+    estop = true;
+    ledger.estop = true;
+    spdlog::warn("e-stop latched by the operator");
+    if (runner) FinishMission(sdk, "e-stop");
+    if (relay.active()) {
+      const std::string session = relay.session_id();
+      relay.EndSession();
+      session_active = false;
+      EndEpisode("estop", session);
+    }
+    SaveLedger();
+  }
+
+  // A START's fate: refused (a failed status for its mission), a duplicate (ignored), queued
+  // behind a teleop session, or a runner.
+  void StartMission(const erz_fleet_MissionCommand& c) {
+    const std::string id(dds::View(c.mission_id));
+    if (runner && runner->id() == id) {
+      spdlog::info("START for mission '{}', which runs already: ignored", id);
+      return;
+    }
+    if (estop.load()) return PublishRefusal(id, "refused: the e-stop is latched");
+    const double age_s = UnixNow() - c.sent_unix_s;
+    if (age_s > options.mission_max_age_s) {
+      return PublishRefusal(id,
+                            "refused: sent " + std::to_string(static_cast<int64_t>(age_s)) +
+                                " s ago, more than the " +
+                                std::to_string(static_cast<int64_t>(options.mission_max_age_s)) +
+                                " s a START may wait");
+    }
+    if (runner) {
+      return PublishRefusal(id, "refused: mission '" + runner->id() + "' is " +
+                                    (runner_waiting_for_teleop ? "queued" : "running") +
+                                    "; abort it first");
+    }
+    // A model prepared meanwhile takes over now, before the mission starts.
+    if (model_sync.ApplyPending()) Count(&AgentStats::model_activations);
+    std::shared_ptr<nav::WaypointPolicy> policy = model_sync.policy();
+    try {
+      runner = std::make_unique<MissionRunner>(id, WaypointsFromDds(c.waypoints), options.mission,
+                                               policy.get());
+    } catch (const std::exception& e) {
+      return PublishRefusal(id, std::string("refused: invalid mission: ") + e.what());
+    }
+    runner_policy = std::move(policy);
+    runner_model = runner_policy ? runner_policy->version() : "";
+    runner_waiting_for_teleop = relay.active();
+    paused = false;
+    published = Published{};
+    mission_active = true;
+    ledger.running = id;
+    SaveLedger();
+    {
+      std::lock_guard<std::mutex> lock(view_mu);
+      view = MissionView{id, false, ""};
+    }
+    if (!runner_waiting_for_teleop) Count(&AgentStats::missions_started);
+    spdlog::info("mission '{}': {} waypoints, policy {}{}", id, runner->waypoints().size(),
+                 runner_model.empty() ? "gps-fallback" : "logonav " + runner_model,
+                 runner_waiting_for_teleop ? ", queued behind the teleop session" : "");
+    PublishMissionStatus(*runner);
+  }
+
+  // Cancels the mission (running or queued) with `reason`: 0/0 (not for a mission queued behind
+  // a live teleop session: the rover is the driver's), its final status, the end.
+  void FinishMission(http::Client& sdk, const std::string& reason) {
+    if (!runner) return;
+    if (!runner->finished()) runner->Abort(reason);
+    if (!(runner_waiting_for_teleop && relay.active())) SendDrive(sdk, 0, 0, "mission");
+    EndMission();
+  }
+
+  // The runner finished: counted, a model failure reported, the final status published (in
+  // that order, so that whoever sees the status sees the rest done), the runner dropped.
+  void EndMission() {
+    const MissionPhase phase = runner->progress().phase;
+    Count(phase == MissionPhase::kCompleted ? &AgentStats::missions_completed
+          : phase == MissionPhase::kFailed  ? &AgentStats::missions_failed
+                                            : &AgentStats::missions_canceled);
+    if (runner->model_failed() && !runner_model.empty()) {
+      model_sync.ReportFailure(runner_model, runner->progress().message);
+    }
+    spdlog::info("mission '{}' {}: {}", runner->id(), MissionPhaseName(phase),
+                 runner->progress().message);
+    PublishMissionStatus(*runner);
+    runner.reset();
+    runner_policy.reset();
+    runner_model.clear();
+    runner_waiting_for_teleop = false;
+    paused = false;
+    mission_active = false;
+    ledger.running.clear();
+    SaveLedger();
+    std::lock_guard<std::mutex> lock(view_mu);
+    view = MissionView{};
+  }
+
+  NavSensors CurrentSensors(double now_s, FrameHistory* history) {
+    NavSensors n;
+    n.now_s = now_s;
+    n.estop = estop.load();
+    std::vector<std::string> errors;
+    {
+      std::lock_guard<std::mutex> lock(sensors_mu);
+      n.gps = sensors.gps;
+      n.gps_t_s = sensors.gps_t_s;
+      // The compass is read through /data: its heading is as fresh as the last good answer.
+      const bool data_fresh =
+          sensors.data_ok_s >= sensors.data_fail_s && now_s - sensors.data_ok_s <= kSdkSilenceS;
+      n.heading_rad = data_fresh ? sensors.heading_rad : NAN;
+      if (sensors.data_fail_s > sensors.data_ok_s) {
+        errors.push_back("GET /data: " + sensors.data_error);
+      } else if (now_s - sensors.data_ok_s > kSdkSilenceS) {
+        errors.push_back("GET /data: no answer for " +
+                         std::to_string(static_cast<int>((now_s - sensors.data_ok_s) * 1000)) +
+                         " ms");
+      }
+      if (sensors.front_fail_s > sensors.front_ok_s) {
+        errors.push_back("GET /v2/front: " + sensors.front_error);
+      }
+      *history = frames;  // shared frame pixels: a cheap copy
+    }
+    if (control_fail_s > control_ok_s) errors.push_back("POST /control: " + control_error);
+    if (!runner_policy || !runner_policy->needs_frames()) {
+      const std::optional<double> newest = history->newest_t_s();
+      const double age_s = newest ? now_s - *newest : 1e9;
+      if (age_s > options.mission.camera_stale_s) {
+        errors.push_back(newest ? "front camera: newest frame " +
+                                      std::to_string(static_cast<int>(age_s * 1000)) + " ms old"
+                                : "front camera: no frame yet");
+      }
+    }
+    for (std::size_t i = 0; i < errors.size(); ++i) {
+      n.sdk_error += (i ? "; " : "") + errors[i];
+    }
+    return n;
+  }
+
+  // Every control period: step the mission (or hold it while paused), publish its status, end
+  // it when it finished; between missions, activate a prepared model.
+  void MissionTick(http::Client& sdk, double now_s) {
+    if (estop.load()) {
+      SendDrive(sdk, 0, 0, "estop");
+      return;
+    }
+    if (!runner) {
+      if (model_sync.ApplyPending()) Count(&AgentStats::model_activations);
+      return;
+    }
+    if (runner_waiting_for_teleop) {
+      if (relay.active()) {
+        if (now_s - last_status_s >= 1.0 / options.mission_status_hz) PublishMissionStatus(*runner);
+        return;
+      }
+      runner_waiting_for_teleop = false;
+      Count(&AgentStats::missions_started);
+      spdlog::info("mission '{}': the teleop session ended, starting", runner->id());
+    }
+    if (paused) {
+      SendDrive(sdk, 0, 0, "mission");
+    } else {
+      FrameHistory history;
+      const NavSensors sensors = CurrentSensors(now_s, &history);
+      DriveCommand cmd;
+      try {
+        cmd = runner->Step(sensors, history);
+      } catch (const std::exception& e) {
+        runner->Abort(std::string("mission step failed: ") + e.what());
+        cmd = {};
+      }
+      SendDrive(sdk, cmd.linear, cmd.angular, "mission");
+    }
+    const MissionProgress& p = runner->progress();
+    {
+      std::lock_guard<std::mutex> lock(view_mu);
+      view.underway = p.phase == MissionPhase::kUnderway;
+      view.hold = p.holding ? p.message : "";
+    }
+    if (runner->finished()) return EndMission();
+    const bool changed = p.phase != published.phase ||
+                         p.waypoint_index != published.waypoint_index ||
+                         p.holding != published.holding || paused != published.paused ||
+                         p.message != published.message;
+    if (changed || now_s - last_status_s >= 1.0 / options.mission_status_hz) {
+      PublishMissionStatus(*runner);
+    }
+  }
+
+  void PublishStatus(erz_fleet_MissionStatus& s) {
+    dds::Assign(s.robot_id, options.robot_id);
+    s.t_unix_s = UnixNow();
+    try {
+      status_writer.Write(s);
+      Count(&AgentStats::mission_statuses);
+    } catch (const std::exception& e) {
+      spdlog::warn("publishing MissionStatus: {}", e.what());
+    }
+    last_status_s = SteadyNow();
+  }
+
+  void PublishMissionStatus(const MissionRunner& r) {
+    const MissionProgress& p = r.progress();
+    dds::Owned<erz_fleet_MissionStatus> s;
+    dds::Assign(s->mission_id, r.id());
+    s->state = ToDdsState(p.phase);
+    s->waypoint_index = static_cast<uint32_t>(std::max(0, p.waypoint_index));
+    s->distance_left_m = std::isfinite(p.distance_left_m) ? std::max(0.0, p.distance_left_m) : 0.0;
+    s->progress = std::isfinite(p.progress) ? std::clamp(p.progress, 0.0, 1.0) : 0.0;
+    std::string message = p.message;
+    if (!r.finished()) {  // a final status keeps the runner's own message
+      if (runner_waiting_for_teleop) {
+        message = "queued: waiting for teleop session '" + relay.session_id() + "' to end";
+      } else if (paused) {
+        message = "paused by the operator";
+      }
+    }
+    dds::Assign(s->message, message);
+    dds::Assign(s->policy, p.policy.empty() ? (runner_model.empty() ? std::string("gps-fallback")
+                                                                    : "logonav " + runner_model)
+                                            : p.policy);
+    s->holds = static_cast<uint32_t>(std::max(0, p.holds));
+    PublishStatus(*s);
+    published = Published{p.phase, p.waypoint_index, p.holding, paused, p.message};
+  }
+
+  // A failed status for a mission that never ran (refused START, interrupted by a restart).
+  void PublishRefusal(const std::string& mission_id, const std::string& reason) {
+    spdlog::warn("mission '{}': {}", mission_id, reason);
+    Count(&AgentStats::missions_failed);
+    dds::Owned<erz_fleet_MissionStatus> s;
+    dds::Assign(s->mission_id, mission_id);
+    s->state = erz_fleet_MISSION_FAILED;
+    dds::Assign(s->message, reason);
+    const std::string model = model_sync.active_version();
+    dds::Assign(s->policy, model.empty() ? "gps-fallback" : "logonav " + model);
+    PublishStatus(*s);
   }
 
   // ---- upload -----------------------------------------------------------------------------------
@@ -571,6 +1242,26 @@ Agent::Agent(AgentOptions options) {
     throw std::invalid_argument(
         "edge agent: the session end time must not be below the dead-man time");
   }
+  positive(options.mission_frame_hz, "--mission-frame-hz");
+  positive(options.mission_status_hz, "mission status rate");
+  positive(options.mission_max_age_s, "mission command age limit");
+  {
+    // The runner checks its options; a mission that could never start is a bad flag now.
+    MissionWaypoint probe;
+    probe.lat_deg = 0;
+    probe.lon_deg = 0;
+    try {
+      MissionRunner check("options-check", {probe}, options.mission, nullptr);
+    } catch (const std::invalid_argument& e) {
+      throw std::invalid_argument(std::string("edge agent: mission options: ") + e.what());
+    }
+  }
+  options.model_sync.robot_id = options.robot_id;
+  if (options.model_sync.models_dir.empty()) {
+    std::filesystem::path spool = std::filesystem::absolute(options.spool_dir).lexically_normal();
+    if (spool.filename().empty()) spool = spool.parent_path();
+    options.model_sync.models_dir = spool.parent_path() / "models";
+  }
   impl_ = std::make_unique<Impl>(std::move(options));
 }
 
@@ -581,6 +1272,7 @@ void Agent::Start() {
   if (impl_->started) throw std::logic_error("Agent::Start called twice");
   impl_->started = true;
   impl_->running = true;
+  impl_->model_sync.Start();  // restores the active model before missions can start
   Impl* p = impl_.get();
   impl_->threads.emplace_back([p] { p->TelemetryLoop(); });
   impl_->threads.emplace_back([p] { p->CameraLoop(); });
@@ -598,7 +1290,10 @@ void Agent::Stop() {
     if (t.joinable()) t.join();
   }
   impl_->threads.clear();
+  impl_->model_sync.Stop();
 }
+
+const ModelSync& Agent::model_sync() const { return impl_->model_sync; }
 
 AgentStats Agent::stats() const {
   std::lock_guard<std::mutex> lock(impl_->stats_mu);

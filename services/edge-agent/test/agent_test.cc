@@ -19,6 +19,7 @@
 #include <thread>
 #include <vector>
 
+#include "agent_test_support.h"
 #include "common/dds.h"
 #include "common/geodesy.h"
 #include "common/http.h"
@@ -28,149 +29,9 @@ namespace erz::edge {
 namespace {
 
 using namespace std::chrono_literals;
+using namespace test_support;
 using Json = nlohmann::json;
 namespace fs = std::filesystem;
-
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-std::string Base64(const std::vector<uchar>& in) {
-  static const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  std::size_t i = 0;
-  for (; i + 2 < in.size(); i += 3) {
-    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8) | in[i + 2];
-    for (int k = 3; k >= 0; --k) out.push_back(a[(v >> (6 * k)) & 63]);
-  }
-  if (i + 1 == in.size()) {
-    const uint32_t v = in[i] << 16;
-    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], '=', '='};
-  } else if (i + 2 == in.size()) {
-    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8);
-    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], a[(v >> 6) & 63], '='};
-  }
-  return out;
-}
-
-struct ControlCall {
-  double t_unix_s;
-  double linear;
-  double angular;
-};
-
-// A fake Earth Rovers SDK: /data with settable fields, /v2/front with a 640x360 JPEG, and
-// POST /control recorded.
-class FakeSdk {
- public:
-  FakeSdk() : loop_(2), server_(loop_, http::ServerOptions{}) {
-    cv::Mat img(360, 640, CV_8UC3, cv::Scalar(40, 160, 90));
-    std::vector<uchar> jpeg;
-    cv::imencode(".jpg", img, jpeg);
-    frame_b64_ = Base64(jpeg);
-    data_ = {{"battery", 87},
-             {"signal_level", 4},
-             {"orientation", 90.0},
-             {"lamp", 0},
-             {"speed", 0.4},
-             {"gps_signal", 80},
-             {"latitude", 37.77},
-             {"longitude", -122.41},
-             {"vibration", 0.01},
-             {"timestamp", UnixNow()},
-             {"accels", Json::array()},
-             {"rpms", Json::array()}};
-    server_.Route("GET", "/data", [this](const http::Request&) {
-      std::lock_guard<std::mutex> lock(mu_);
-      data_["timestamp"] = UnixNow();
-      return http::Response::MakeJson(data_);
-    });
-    server_.Route("GET", "/v2/front", [this](const http::Request&) {
-      return http::Response::MakeJson({{"front_frame", frame_b64_}, {"timestamp", UnixNow()}});
-    });
-    server_.Route("POST", "/control", [this](const http::Request& r) {
-      const Json j = r.JsonBody();
-      std::lock_guard<std::mutex> lock(mu_);
-      controls_.push_back({UnixNow(), j.at("command").at("linear").get<double>(),
-                           j.at("command").at("angular").get<double>()});
-      return http::Response::MakeJson({{"message", "Command sent successfully"}});
-    });
-    server_.Start();
-  }
-  std::string url() const { return "http://127.0.0.1:" + std::to_string(server_.port()); }
-  std::vector<ControlCall> controls() {
-    std::lock_guard<std::mutex> lock(mu_);
-    return controls_;
-  }
-  void Set(const std::string& key, Json value) {
-    std::lock_guard<std::mutex> lock(mu_);
-    data_[key] = std::move(value);
-  }
-
- private:
-  http::EventLoop loop_;
-  http::Server server_;
-  std::string frame_b64_;
-  std::mutex mu_;
-  Json data_;
-  std::vector<ControlCall> controls_;
-};
-
-std::string UniqueTag() {
-  static std::atomic<int> n{0};
-  return "edge-ut-" + std::to_string(::getpid()) + "-" + std::to_string(n++) + "-" +
-         std::to_string(std::random_device{}() % 100000);
-}
-
-// The fleet side of DDS in this process: a participant that owns the domain (own Tag), and the
-// readers and writers a test needs.
-struct FleetSide {
-  FleetSide()
-      : participant(dds::ParticipantOptions{
-            0, dds::CycloneUri(fs::path(ERZ_SOURCE_DIR) / "deploy/dds/loopback.xml", UniqueTag())}),
-        teleop(participant),
-        chunks(participant),
-        acks(participant),
-        states(participant) {}
-
-  void Teleop(const std::string& robot, const std::string& session, uint32_t seq, double linear,
-              double angular) {
-    dds::Owned<erz_fleet_TeleopCommand> c;
-    dds::Assign(c->robot_id, robot);
-    dds::Assign(c->session_id, session);
-    c->seq = seq;
-    c->sent_unix_s = UnixNow();
-    c->linear = linear;
-    c->angular = angular;
-    teleop.Write(*c);
-  }
-  void Ack(const std::string& robot, const std::string& episode, uint32_t seq,
-           erz_fleet_ChunkStatus status) {
-    dds::Owned<erz_fleet_ChunkAck> a;
-    dds::Assign(a->robot_id, robot);
-    dds::Assign(a->episode_id, episode);
-    a->seq = seq;
-    a->status = status;
-    dds::Assign(a->reason, status == erz_fleet_CHUNK_REJECTED ? "test says no" : "");
-    acks.Write(*a);
-  }
-  // Waits for the next chunk sample, up to `timeout`.
-  std::optional<dds::Sample<erz_fleet_EpisodeChunk>> NextChunk(std::chrono::milliseconds timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      auto got = chunks.Take(1);
-      if (!got.empty()) return std::move(got.front());
-      chunks.WaitForData(20ms);
-    }
-    return std::nullopt;
-  }
-
-  dds::Participant participant;
-  dds::Writer<erz_fleet_TeleopCommand> teleop;
-  dds::Reader<erz_fleet_EpisodeChunk> chunks;
-  dds::Writer<erz_fleet_ChunkAck> acks;
-  dds::Reader<erz_fleet_RobotState> states;
-};
 
 class AgentTest : public ::testing::Test {
  protected:

@@ -114,7 +114,16 @@ void Rover::SetCommand(double linear, double angular, int lamp, double now_s) {
   // A bounded queue: a client flooding /control cannot grow memory without limit.
   if (pending_.size() > 1000) pending_.pop_front();
   last_command_s_ = now_s;
+  last_command_ = {true, linear, angular, now_s};
   deadman_fired_ = false;
+}
+
+void Rover::SetFaults(const RoverFaults& faults) {
+  faults_ = faults;
+  if (faults_.gps_off) {
+    telemetry_.latitude = telemetry_.longitude = 1000.0;
+    telemetry_.gps_signal = 0;
+  }
 }
 
 void Rover::Step(double dt_s, const std::vector<OtherRover>* others) {
@@ -262,7 +271,7 @@ void Rover::StepSensors() {
     if (now_s_ >= gps_dropout_until_s_ && Fires(rng_, params_.gps_dropout_per_s, dt)) {
       gps_dropout_until_s_ = now_s_ + Uniform(rng_, 3.0, 15.0);
     }
-    if (now_s_ < gps_dropout_until_s_) {
+    if (now_s_ < gps_dropout_until_s_ || faults_.gps_off) {
       tel.latitude = tel.longitude = 1000.0;  // the FrodoBots no-fix sentinel
       tel.gps_signal = 0;
     } else {

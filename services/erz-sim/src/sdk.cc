@@ -115,10 +115,13 @@ struct SdkService::Impl {
     long failures = 0;
     std::string last_error;  // empty: none yet
   } front_health, rear_health;
+  // RoverFaults::camera_stall: the frames of the moment the stall began, repeated.
+  std::optional<JpegFrame> stalled_front, stalled_rear;
 
   Impl(Fleet& f, int i, SdkOptions o) : fleet(f), index(i), options(std::move(o)) {}
 
   Response CaptureFailed(bool rear, const std::exception& e);
+  JpegFrame Capture(bool rear);
   Response Control(const Request& req);
   Response Data();
   Response Frame(bool rear);
@@ -166,6 +169,10 @@ Response SdkService::Handle(const Request& request) {
       return false;
     };
     auto not_allowed = [] { return Response::Error(405, "Method Not Allowed"); };
+    // An injected SDK failure (RoverFaults::sdk_error): reads fail, /control still goes through.
+    if (m == "GET" && s.fleet.WithRover(s.index, [](Rover& r) { return r.faults().sdk_error; })) {
+      return Response::Error(500, "injected fault: the SDK is failing (sdk_error)");
+    }
     if (p == "/control") return method_is({"POST"}) ? s.Control(request) : not_allowed();
     if (p == "/data") return method_is({"GET"}) ? s.Data() : not_allowed();
     if (p == "/v2/front") return method_is({"GET"}) ? s.Frame(false) : not_allowed();
@@ -281,10 +288,32 @@ Response SdkService::Impl::CaptureFailed(bool rear, const std::exception& e) {
   return Response::Error(503, message);
 }
 
+// A camera frame, or while RoverFaults::camera_stall is set, the one of the moment it began.
+JpegFrame SdkService::Impl::Capture(bool rear) {
+  const bool stall = fleet.WithRover(index, [](Rover& r) { return r.faults().camera_stall; });
+  {
+    std::lock_guard lock(mutex);
+    std::optional<JpegFrame>& stalled = rear ? stalled_rear : stalled_front;
+    if (!stall) {
+      stalled.reset();
+    } else if (stalled) {
+      return *stalled;
+    }
+  }
+  JpegFrame f = rear ? fleet.Rear(index) : fleet.Front(index);
+  if (stall) {
+    std::lock_guard lock(mutex);
+    std::optional<JpegFrame>& stalled = rear ? stalled_rear : stalled_front;
+    if (!stalled) stalled = f;
+    return *stalled;
+  }
+  return f;
+}
+
 Response SdkService::Impl::Frame(bool rear) {
   JpegFrame f;
   try {
-    f = rear ? fleet.Rear(index) : fleet.Front(index);
+    f = Capture(rear);
   } catch (const std::exception& e) {
     return CaptureFailed(rear, e);
   }
@@ -299,12 +328,12 @@ Response SdkService::Impl::Frame(bool rear) {
 Response SdkService::Impl::Screenshot() {
   JpegFrame front, rear;
   try {
-    front = fleet.Front(index);
+    front = Capture(false);
   } catch (const std::exception& e) {
     return CaptureFailed(false, e);
   }
   try {
-    rear = fleet.Rear(index);
+    rear = Capture(true);
   } catch (const std::exception& e) {
     return CaptureFailed(true, e);
   }

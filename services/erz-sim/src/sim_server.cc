@@ -108,6 +108,45 @@ struct SimServer::Impl {
     return i;
   }
 
+  static Json FaultsJson(int rover, const RoverFaults& f) {
+    return {{"rover", rover},
+            {"camera_stall", f.camera_stall},
+            {"gps_off", f.gps_off},
+            {"sdk_error", f.sdk_error}};
+  }
+
+  // GET /sim/fault?rover=i, POST /sim/fault?rover=i {"camera_stall"?, "gps_off"?, "sdk_error"?}.
+  Response Fault(const Request& req) {
+    if (req.method != "GET" && req.method != "POST") {
+      return Response::Error(405, "Method Not Allowed");
+    }
+    const int i = RoverParam(req);
+    RoverFaults faults = fleet.WithRover(i, [](Rover& r) { return r.faults(); });
+    if (req.method == "POST") {
+      Json body;
+      try {
+        body = Json::parse(req.body);
+      } catch (const Json::parse_error&) {
+        throw http::BadRequest("body is not JSON; expected {\"camera_stall\": bool, ...}");
+      }
+      if (!body.is_object()) throw http::BadRequest("body must be a JSON object");
+      for (const auto& [key, value] : body.items()) {
+        bool* field = key == "camera_stall" ? &faults.camera_stall
+                      : key == "gps_off"    ? &faults.gps_off
+                      : key == "sdk_error"  ? &faults.sdk_error
+                                            : nullptr;
+        if (field == nullptr) {
+          throw http::BadRequest("unknown fault '" + key +
+                                 "'; expected camera_stall, gps_off or sdk_error");
+        }
+        if (!value.is_boolean()) throw http::BadRequest("fault '" + key + "' must be a boolean");
+        *field = value.get<bool>();
+      }
+      fleet.WithRover(i, [&](Rover& r) { r.SetFaults(faults); });
+    }
+    return Response::MakeJson(FaultsJson(i, faults));
+  }
+
   void EnsureMap() {
     std::lock_guard lock(map_mutex);
     if (!map_png.empty()) return;
@@ -123,10 +162,12 @@ struct SimServer::Impl {
 SimServer::SimServer(http::EventLoop& loop, Fleet& fleet, std::vector<SimRoverEndpoint> rovers,
                      http::ServerOptions options)
     : impl_(std::make_shared<Impl>(loop, fleet, std::move(rovers), std::move(options))) {
-  for (const char* path : {"/sim/rovers", "/sim/truth", "/sim/collisions", "/sim/world",
-                           "/sim/map.png", "/sim/map.json", "/sim/depth", "/sim/camera"}) {
+  for (const char* path :
+       {"/sim/rovers", "/sim/truth", "/sim/collisions", "/sim/world", "/sim/map.png",
+        "/sim/map.json", "/sim/depth", "/sim/camera", "/sim/fault"}) {
     impl_->server.Route("GET", path, [this](const Request& r) { return Handle(r); });
   }
+  impl_->server.Route("POST", "/sim/fault", [this](const Request& r) { return Handle(r); });
 }
 
 SimServer::~SimServer() { impl_->server.Stop(); }
@@ -138,8 +179,9 @@ uint16_t SimServer::port() const { return impl_->server.port(); }
 Response SimServer::Handle(const Request& req) {
   Impl& s = *impl_;
   try {
-    if (req.method != "GET") return Response::Error(405, "Method Not Allowed");
     const std::string& p = req.path;
+    if (p == "/sim/fault") return s.Fault(req);
+    if (req.method != "GET") return Response::Error(405, "Method Not Allowed");
     if (p == "/sim/rovers") {
       Json list = Json::array();
       for (const auto& r : s.rovers) {
@@ -161,6 +203,12 @@ Response SimServer::Handle(const Request& req) {
       const int i = s.RoverParam(req);
       Json j = TruthJson(s.fleet.world(), s.fleet.Truth(i), s.fleet.epoch_unix_s());
       j["rover"] = i;
+      const ReceivedCommand c = s.fleet.WithRover(i, [](Rover& r) { return r.last_command(); });
+      j["last_command"] = c.any ? Json{{"linear", c.linear},
+                                       {"angular", c.angular},
+                                       {"t_s", c.t_s},
+                                       {"unix_s", s.fleet.epoch_unix_s() + c.t_s}}
+                                : Json(nullptr);
       return Response::MakeJson(j);
     }
     if (p == "/sim/collisions") {

@@ -1,6 +1,9 @@
 // Tests of the simulator-only API through SimServer::Handle: the front camera's depth as a 16-bit
-// PNG and the intrinsics that back-project it.
+// PNG and the intrinsics that back-project it; the last received command in /sim/truth; fault
+// injection (/sim/fault) and what the rover's SDK answers under each fault.
 #include "sim/sim_server.h"
+
+#include "sim/sdk.h"
 
 #include <gtest/gtest.h>
 
@@ -24,6 +27,16 @@ const World& OpenWorld() {
        {"nodes", {{-30, 0}, {30, 0}}},
        {"edges", {{{"a", 0}, {"b", 1}, {"width_m", 3.0}}}}});
   return world;
+}
+
+http::Request Post(const std::string& path, const std::string& rover, std::string body) {
+  http::Request r;
+  r.method = "POST";
+  r.path = path;
+  r.target = path + "?rover=" + rover;
+  r.query["rover"] = rover;
+  r.body = std::move(body);
+  return r;
 }
 
 http::Request Get(const std::string& path, const std::string& rover = {}) {
@@ -99,6 +112,95 @@ TEST(SimServer, DepthPngBackProjectsOntoTheGround) {
 
   EXPECT_EQ(sim.Handle(Get("/sim/depth")).status, 400);
   EXPECT_EQ(sim.Handle(Get("/sim/depth", "1")).status, 400);
+}
+
+TEST(SimServer, TruthCarriesTheLastReceivedCommand) {
+  FleetOptions o;
+  o.front.width_px = 160;
+  o.front.height_px = 90;
+  o.epoch_unix_s = 1.7e9;
+  Fleet fleet(OpenWorld(), o);
+  http::EventLoop loop(1);
+  SimServer sim(loop, fleet, {{0, "rover-0", 0}}, http::ServerOptions{});
+  SdkService sdk(fleet, 0, {});
+  EXPECT_TRUE(Json::parse(sim.Handle(Get("/sim/truth", "0")).body)["last_command"].is_null());
+  fleet.Step(1.0);
+  http::Request control = Post("/control", "0", R"({"command": {"linear": 0.4, "angular": -2}})");
+  ASSERT_EQ(sdk.Handle(control).status, 200);
+  const Json c = Json::parse(sim.Handle(Get("/sim/truth", "0")).body)["last_command"];
+  ASSERT_TRUE(c.is_object()) << c;
+  EXPECT_DOUBLE_EQ(c["linear"].get<double>(), 0.4);
+  EXPECT_DOUBLE_EQ(c["angular"].get<double>(), -1.0) << "clipped as the rover takes it";
+  EXPECT_NEAR(c["t_s"].get<double>(), 1.0, 1e-9);
+  EXPECT_NEAR(c["unix_s"].get<double>(), 1.7e9 + 1.0, 1e-6);
+}
+
+TEST(SimServer, InjectedFaultsChangeWhatTheSdkAnswers) {
+  FleetOptions o;
+  o.front.width_px = 160;
+  o.front.height_px = 90;
+  o.rear.width_px = 120;
+  o.rear.height_px = 80;
+  o.epoch_unix_s = 1.7e9;
+  Fleet fleet(OpenWorld(), o);
+  http::EventLoop loop(1);
+  SimServer sim(loop, fleet, {{0, "rover-0", 0}}, http::ServerOptions{});
+  SdkService sdk(fleet, 0, {});
+  auto sdk_get = [&](const std::string& path) {
+    http::Request r;
+    r.method = "GET";
+    r.path = r.target = path;
+    return sdk.Handle(r);
+  };
+  const Json none = Json::parse(sim.Handle(Get("/sim/fault", "0")).body);
+  EXPECT_EQ(none, (Json{{"rover", 0}, {"camera_stall", false}, {"gps_off", false},
+                        {"sdk_error", false}}));
+  fleet.Step(1.5);
+  ASSERT_LT(Json::parse(sdk_get("/data").body)["latitude"].get<double>(), 90) << "a fix first";
+
+  // GPS off: no fix at once, and after further GPS updates.
+  auto r = sim.Handle(Post("/sim/fault", "0", R"({"gps_off": true})"));
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_TRUE(Json::parse(r.body)["gps_off"].get<bool>());
+  Json data = Json::parse(sdk_get("/data").body);
+  EXPECT_EQ(data["latitude"], 1000.0);
+  EXPECT_EQ(data["longitude"], 1000.0);
+  EXPECT_EQ(data["gps_signal"], 0.0);
+  fleet.Step(2.5);
+  EXPECT_EQ(Json::parse(sdk_get("/data").body)["latitude"], 1000.0);
+  ASSERT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"gps_off": false})")).status, 200);
+  fleet.Step(1.5);
+  EXPECT_LT(Json::parse(sdk_get("/data").body)["latitude"].get<double>(), 90) << "fix is back";
+
+  // Camera stall: the same frame and timestamp while time goes on; fresh ones after it clears.
+  const double t0 = Json::parse(sdk_get("/v2/front").body)["timestamp"];
+  ASSERT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"camera_stall": true})")).status, 200);
+  const Json stalled = Json::parse(sdk_get("/v2/front").body);
+  fleet.Step(1.0);
+  const Json still = Json::parse(sdk_get("/v2/front").body);
+  EXPECT_EQ(still["timestamp"], stalled["timestamp"]);
+  EXPECT_EQ(still["front_frame"], stalled["front_frame"]);
+  EXPECT_GE(stalled["timestamp"].get<double>(), t0);
+  ASSERT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"camera_stall": false})")).status, 200);
+  fleet.Step(0.2);
+  EXPECT_GT(Json::parse(sdk_get("/v2/front").body)["timestamp"].get<double>(),
+            stalled["timestamp"].get<double>() + 0.5);
+
+  // SDK error: reads answer 500, a stop still reaches the rover.
+  ASSERT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"sdk_error": true})")).status, 200);
+  EXPECT_EQ(sdk_get("/data").status, 500);
+  EXPECT_EQ(sdk_get("/v2/front").status, 500);
+  EXPECT_EQ(sdk.Handle(Post("/control", "0", R"({"command": {"linear": 0, "angular": 0}})")).status,
+            200);
+  ASSERT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"sdk_error": false})")).status, 200);
+  EXPECT_EQ(sdk_get("/data").status, 200);
+
+  // Bad requests.
+  EXPECT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"gps": true})")).status, 400);
+  EXPECT_EQ(sim.Handle(Post("/sim/fault", "0", R"({"gps_off": 1})")).status, 400);
+  EXPECT_EQ(sim.Handle(Post("/sim/fault", "0", "not json")).status, 400);
+  EXPECT_EQ(sim.Handle(Post("/sim/fault", "3", "{}")).status, 400);
+  EXPECT_EQ(sim.Handle(Post("/sim/truth", "0", "{}")).status, 405);
 }
 
 }  // namespace

@@ -16,6 +16,8 @@
 #include <random>
 #include <stdexcept>
 
+#include "nav/policy.h"
+
 namespace erz::nav::internal {
 namespace {
 
@@ -41,21 +43,9 @@ std::string FrameName(const std::string& episode_id, const storage::Frame& f) {
          ")";
 }
 
-// Resizes a decoded BGR image into out (CHW RGB, 96x96).
-void Store96(const cv::Mat& bgr, std::uint8_t* out) {
-  cv::Mat small;
-  cv::resize(bgr, small, cv::Size(kFrameSide, kFrameSide), 0, 0, cv::INTER_AREA);
-  constexpr int kPlane = kFrameSide * kFrameSide;
-  for (int y = 0; y < kFrameSide; ++y) {
-    const auto* row = small.ptr<cv::Vec3b>(y);
-    for (int x = 0; x < kFrameSide; ++x) {
-      const int i = y * kFrameSide + x;
-      out[i] = row[x][2];               // R
-      out[kPlane + i] = row[x][1];      // G
-      out[2 * kPlane + i] = row[x][0];  // B
-    }
-  }
-}
+// Resizes a decoded BGR image into out (CHW RGB, 96x96): nav::Frame96, the conversion the
+// deployed policy uses too.
+void Store96(const cv::Mat& bgr, std::uint8_t* out) { Frame96(bgr, out); }
 
 std::vector<std::uint8_t> GetBlob(const storage::BlobStore& blobs, const std::string& episode_id,
                                   const storage::Frame& f) {

@@ -1,7 +1,9 @@
 // HTTP/1.1 server and client on Boost.Beast, with JSON bodies.
 //
-// The server: routes by exact method + path, keep-alive, a body size limit, read/idle timeouts,
-// and an optional `before` hook (authentication) run ahead of every handler. Handlers run on the
+// The server: routes by exact method + path or by path prefix, keep-alive, a body size limit
+// (per server, raised per route), bodies streamed to a file for large uploads, file responses
+// streamed from disk with sendfile(2) (with byte ranges, ServeFile), read/idle timeouts, and an
+// optional `before` hook (authentication) run ahead of every handler. Handlers run on the
 // server's event loop threads; they must be thread-safe if the loop has more than one thread.
 // A handler that throws BadRequest answers 400 with its message; any other exception answers 500.
 // Unknown paths answer 404, a known path with another method 405.
@@ -12,14 +14,15 @@
 
 #include <chrono>
 #include <cstdint>
+#include <filesystem>
 #include <functional>
 #include <map>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <stdexcept>
 #include <string>
-
-#include <nlohmann/json.hpp>
+#include <string_view>
 
 namespace erz::http {
 
@@ -39,6 +42,10 @@ struct Request {
   std::map<std::string, std::string> query;    // decoded query parameters
   std::map<std::string, std::string> headers;  // keys lower-cased
   std::string body;
+  // Set for a route with RouteOptions::body_dir: the body was streamed into this file (and
+  // `body` is empty; both are empty for a request without a body). The server deletes the file
+  // after the handler returns, unless the handler renamed it away (the way to keep it).
+  std::filesystem::path body_file;
 
   // Header value or "" when absent; `name` is matched case-insensitively.
   std::string Header(const std::string& name) const;
@@ -47,18 +54,66 @@ struct Request {
 };
 
 struct Response {
+  // A body sent from disk: `length` bytes of `path` from `offset`, with sendfile(2), so a large
+  // file is never held in memory. The file is opened when the reply is sent; a file that cannot
+  // be opened or is shorter than offset + length by then answers 500 (before any header went
+  // out) or closes the connection (after).
+  struct FileRange {
+    std::filesystem::path path;
+    std::uint64_t offset = 0;
+    std::uint64_t length = 0;
+  };
+
   int status = 200;
   std::string content_type = "application/json";
   std::string body;
   std::map<std::string, std::string> headers;
+  std::optional<FileRange> file;  // when set, the body comes from here and `body` is ignored
 
   static Response MakeJson(const Json& j, int status = 200);
   // {"detail": message}, the FastAPI error shape the Earth Rovers SDK uses.
   static Response Error(int status, const std::string& message);
   static Response Bytes(std::string body, std::string content_type, int status = 200);
+  static Response File(std::filesystem::path path, std::uint64_t offset, std::uint64_t length,
+                       std::string content_type, int status = 200);
 };
 
 using Handler = std::function<Response(const Request&)>;
+
+// ---- Byte ranges and conditional GET (RFC 9110 13, 14) ----
+
+// What a Range header asks of a representation of `size` bytes.
+struct RangeRequest {
+  enum Kind {
+    kFull,           // no Range, or one the server ignores (another unit, bad syntax, several
+                     // ranges): answer 200 with everything
+    kPartial,        // one satisfiable range: answer 206 with [offset, offset + length)
+    kUnsatisfiable,  // one range starting at or beyond the end: answer 416
+  };
+  Kind kind = kFull;
+  std::uint64_t offset = 0;
+  std::uint64_t length = 0;
+};
+// Parses "bytes=a-b", "bytes=a-" and "bytes=-n" (a suffix of n bytes; -0 is unsatisfiable).
+// A last position beyond the end is clamped to it. Several ranges ("bytes=0-1,5-6") are answered
+// in full (kFull): a server may ignore Range, and multipart/byteranges buys our clients nothing.
+RangeRequest ParseRange(std::string_view header, std::uint64_t size);
+
+// True when an If-None-Match value ("*", or a list of entity tags, weak or strong) matches the
+// strong entity tag `etag` (quoted, e.g. "\"abc\""), by the weak comparison RFC 9110 13.1.2
+// prescribes for If-None-Match.
+bool EtagListMatches(std::string_view if_none_match, std::string_view etag);
+
+// The answer to GET or HEAD of a file on disk whose strong entity tag is `etag` (quoted):
+//   If-None-Match matching -> 304 (ETag, no body);
+//   Range (see ParseRange) -> 206 with Content-Range, or 416 with "Content-Range: bytes */SIZE";
+//   If-Range with another entity tag (or an HTTP date: we do not send Last-Modified) -> the
+//   Range is ignored, 200;
+//   otherwise 200 with the whole file.
+// Every answer carries ETag and "Accept-Ranges: bytes". Throws std::runtime_error naming the
+// path when it is not a readable regular file.
+Response ServeFile(const Request& req, const std::filesystem::path& path, const std::string& etag,
+                   const std::string& content_type = "application/octet-stream");
 
 // A pool of threads running one Asio io_context; several servers can share one loop.
 class EventLoop {
@@ -84,6 +139,20 @@ struct ServerOptions {
   std::function<std::optional<Response>(const Request&)> before;
 };
 
+// Per-route settings (Server::Route / RoutePrefix).
+struct RouteOptions {
+  // The body limit of this route; 0 keeps ServerOptions::max_body_bytes. Raise it together with
+  // body_dir, so that a big body never sits in memory.
+  std::uint64_t max_body_bytes = 0;
+  // Non-empty: the body is streamed into a fresh file in this directory (created when missing)
+  // and handed over as Request::body_file.
+  std::filesystem::path body_dir;
+  // Runs once the header is in, before the body is read (the Request has no body): a response
+  // returned here is sent at once and the connection closed, so a refused upload (401, 400) is
+  // not received first. The server's `before` hook still runs after the body.
+  std::function<std::optional<Response>(const Request&)> on_header;
+};
+
 class Server {
  public:
   // The server runs on `loop`, which must outlive it.
@@ -94,7 +163,12 @@ class Server {
 
   // Register before Start(). `path` is matched exactly. For a HEAD route the handler answers
   // as for GET: the server sends the Content-Length and drops the body.
-  void Route(const std::string& method, const std::string& path, Handler handler);
+  void Route(const std::string& method, const std::string& path, Handler handler,
+             RouteOptions options = {});
+  // Matches every path that starts with `prefix` and has no exact route; the longest matching
+  // prefix wins (and decides between 405 and the handler). The handler reads Request::path.
+  void RoutePrefix(const std::string& method, const std::string& prefix, Handler handler,
+                   RouteOptions options = {});
   // Binds and starts accepting. Throws std::runtime_error naming the address on bind failure.
   void Start();
   // Stops accepting, closes open connections and waits for handlers already running to return
@@ -139,6 +213,11 @@ class Client {
   ClientResponse Send(const std::string& method, const std::string& target, std::string body,
                       const std::string& content_type,
                       const std::map<std::string, std::string>& headers = {});
+  // Like Send, with the body streamed from `file` (never held in memory). Throws
+  // std::runtime_error naming the file when it cannot be read.
+  ClientResponse SendFile(const std::string& method, const std::string& target,
+                          const std::filesystem::path& file, const std::string& content_type,
+                          const std::map<std::string, std::string>& headers = {});
 
  private:
   struct Impl;

@@ -2,19 +2,66 @@
 //
 // What it does, each on its own thread:
 //   telemetry  GET /data at state_hz; publishes RobotState (heading converted once from the SDK
-//              compass, fix from gps_signal and the lat = lon = 1000 no-fix sentinel, mode teleop
-//              while a session is active); while an episode records, appends the answer as a
-//              kTelemetry record.
-//   camera     GET /v2/front at camera_hz (frame_hz while recording); resizes each frame to
-//              frame_width x frame_height, publishes CameraFrame at camera_hz and, while
-//              recording, appends kFrame records at frame_hz.
+//              compass, fix from gps_signal and the lat = lon = 1000 no-fix sentinel; mode teleop
+//              while a session is active, mission while one is underway, error while the e-stop
+//              is latched; mission_id, model_version and issues: SDK errors, the mission's
+//              safety hold, the e-stop, model sync problems); while an episode records, appends
+//              the answer as a kTelemetry record. It also keeps the sensors missions use: the
+//              latest GPS fix (its time: when the position last changed, on the agent's clock:
+//              the SDK's timestamp is the time of its latest update of any sensor, not of the
+//              fix) and the compass heading.
+//   camera     GET /v2/front at camera_hz (frame_hz while recording, mission_frame_hz while a
+//              mission runs); resizes each frame to frame_width x frame_height, publishes
+//              CameraFrame at camera_hz and, while recording, appends kFrame records at
+//              frame_hz. Every frame whose SDK timestamp is newer than the last one is also
+//              added (nav::Frame96 of the resized image, timed by its SDK timestamp) to the
+//              frame history missions read: a camera that repeats an old frame adds nothing,
+//              so it goes stale.
 //   control    takes TeleopCommand samples for robot_id and relays them through TeleopRelay to
 //              POST /control every control period (repeating the latest); dead-man stop on
 //              silence; begins and ends episodes with sessions; appends kControl records.
+//              Takes MissionCommand samples for robot_id and runs missions (below); every
+//              control period it steps the running MissionRunner and POSTs its command.
+//   model sync ModelSync's thread (edge/model_sync.h): registry polls, downloads, preparation.
 //   upload     sends the spool's sealed chunks as EpisodeChunk samples once a reader is matched,
 //              deletes a chunk on a ChunkAck accepted/duplicate, keeps a rejected one and retries
 //              it with exponential backoff, resends an unacked one after ack_timeout_s. Chunks
 //              left by an earlier run are sent too (resume).
+//
+// Missions (MissionCommand, acted on once each: see "Commands once" below):
+//   START      creates a MissionRunner with the active model's policy (or the GPS fallback)
+//              and the mission options. While a teleop session is active the mission is queued
+//              (MISSION_QUEUED, "waiting for teleop session ... to end") and starts when the
+//              session ends. A START for another mission while one runs or is queued is refused:
+//              a MISSION_FAILED status for the new mission says which one is in the way (abort
+//              it first); a START for the running or queued mission id is a duplicate and
+//              ignored. Refused as well: while the e-stop is latched, a START sent more than
+//              mission_max_age_s ago (by sent_unix_s, the operator's clock), invalid waypoints.
+//   ABORT      cancels the named mission (running or queued): 0/0 at once, MISSION_CANCELED.
+//   PAUSE      holds the named running mission: 0/0 at once and on every tick, the runner is not
+//              stepped (its timers, max_hold_s included, stand still), state stays underway with
+//              message "paused by the operator". RESUME continues it. No timeout: the operator
+//              resumes or aborts.
+//   ESTOP      latches the e-stop: 0/0 at once (before anything else is done), the running and
+//              queued missions are canceled ("e-stop"), the teleop session is ended and teleop
+//              commands are ignored; 0/0 is sent every control period while latched; missions
+//              are refused. ESTOP_CLEAR releases it. The latch survives a restart.
+//   A teleop session that begins while a mission runs takes over: the mission is canceled
+//   ("teleop session ... took over"). Between missions (none running or queued) the agent
+//   activates a model ModelSync prepared; a mission that fails with model_failed() marks its
+//   model bad (rollback). MissionStatus is published on every change of state, waypoint, hold,
+//   pause or message and at mission_status_hz while a mission is queued or underway.
+//   Sensors given to the runner: GPS as above (none without a fix), the compass heading,
+//   sdk_error when the latest GET /data, GET /v2/front or POST /control failed or /data has not
+//   answered for 1 s, and, for the GPS fallback (whose runner does not check the camera), a
+//   front camera older than mission.camera_stale_s as well: the agent never drives
+//   autonomously blind.
+// Commands once: the key (mission_id, op, sent_unix_s) of every command acted on is kept in
+// <spool>/missions.json (the last 256, with the e-stop latch and the running mission), written
+// atomically before the agent acts on anything but an ESTOP (whose stop goes out first). After a
+// restart the transient-local replay of old commands finds them there and ignores them; a
+// mission that was running when the agent stopped is reported failed ("the agent restarted")
+// and not resumed.
 //
 // Errors: the constructor throws (std::runtime_error, std::invalid_argument, erz::dds::DdsError)
 // with a message naming the bad option, the spool path or the failing DDS call; SDK failures at
@@ -29,6 +76,8 @@
 #include <string>
 
 #include "common/dds.h"
+#include "edge/mission.h"
+#include "edge/model_sync.h"
 #include "edge/spool.h"
 
 namespace erz::edge {
@@ -55,6 +104,21 @@ struct AgentOptions {
   int max_chunks_in_flight = 32;
   double sdk_timeout_s = 2;  // per SDK HTTP request
   SpoolOptions spool;
+
+  // Missions. The runner's options: geofence, subgoal_switch_m, gps_stale_s, camera_stale_s,
+  // max_hold_s, controller.max_command, ... (edge/mission.h).
+  MissionOptions mission;
+  double mission_frame_hz = 10;    // GET /v2/front rate while a mission is queued or underway
+  double mission_status_hz = 2;    // MissionStatus rate while queued or underway
+  double mission_max_age_s = 300;  // a START sent longer ago than this is refused
+
+  // Model sync (edge/model_sync.h). model_sync.robot_id is set from robot_id; an empty
+  // model_sync.models_dir becomes <spool_dir>/../models. Without registry_url only what
+  // active.json names is used.
+  ModelSyncOptions model_sync;
+  // Loads a model as a policy; the default runs LogoNav with libtorch (empty without it: the GPS
+  // fallback drives). Tests inject their own.
+  PolicyLoader policy_loader = DefaultPolicyLoader();
 };
 
 // Counters since Start(), for tests and logs.
@@ -69,6 +133,14 @@ struct AgentStats {
   int64_t chunks_sent = 0;   // EpisodeChunk writes, resends included
   int64_t chunks_acked = 0;  // deleted after accepted/duplicate
   int64_t chunks_rejected = 0;
+  int64_t mission_commands = 0;  // MissionCommand samples acted on (duplicates not counted)
+  int64_t missions_started = 0;  // runners created (queued ones when they start)
+  int64_t missions_completed = 0;
+  int64_t missions_failed = 0;  // refused STARTs included
+  int64_t missions_canceled = 0;
+  int64_t mission_statuses = 0;   // MissionStatus samples published
+  int64_t estops = 0;             // ESTOP commands acted on
+  int64_t model_activations = 0;  // ModelSync::ApplyPending swaps
 };
 
 class Agent {
@@ -87,6 +159,8 @@ class Agent {
   void Stop();
 
   AgentStats stats() const;
+  // The model sync (its status: active version, pending, bad). Valid for the agent's lifetime.
+  const ModelSync& model_sync() const;
 
  private:
   struct Impl;

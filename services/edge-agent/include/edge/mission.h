@@ -6,7 +6,10 @@
 // here may see simulator truth.
 //
 // Navigation (the paper's deployment loop, without the released script's bugs):
-//  - the policy runs at policy_hz (3 Hz); between runs the last prediction is reused;
+//  - the policy runs at policy_hz (3 Hz): at once when the mission starts or resumes from a
+//    hold, then whenever a deadline passes, the deadlines 1/policy_hz apart (so a 10 Hz tick
+//    gives 3 runs per second, 0.3 or 0.4 s apart, not 2.5 at 0.4); between runs the last
+//    prediction is reused;
 //  - goal: the current waypoint in the robot frame from GPS (LocalFrame at the mission's first
 //    waypoint) and the compass heading, recomputed on every policy run (the release only
 //    updated it beyond 30 m), its distance clipped to goal_clip_m (30 m); goal heading = the
@@ -14,14 +17,28 @@
 //  - the waypoint the controller steers to is prediction index controller.waypoint_index (the
 //    3rd, 1 s ahead: it absorbs the command delay);
 //  - a waypoint is passed when the GPS estimate is within subgoal_switch_m (5 m) of it (its
-//    own radius_m when that is larger); after the last one the robot stops (0/0 is sent for
-//    stop_ticks ticks) and the mission completes.
+//    own radius_m when that is larger); after the last one the robot stops: 0/0 is sent for
+//    stop_ticks ticks, the first the tick the last waypoint is passed, and the mission is
+//    completed on the last of them;
+//  - without a policy (GPS pure pursuit, every tick): the lookahead point at
+//    min(pursuit_lookahead_m, distance) on the line to the current waypoint, curvature
+//    2 y / L^2, v = pursuit_linear, w = v * curvature clipped to max_angular, then the
+//    controller's clipping, scaling and deadband; a waypoint behind turns in place toward it;
+//  - progress = 1 - distance_left / route length (from the first fix along the waypoints),
+//    clamped to [0, 1]; 1 when completed.
+// The mission starts (queued -> underway) on the first tick with a fresh fix (not older than
+// gps_stale_s).
 // Safety (each stop is decided on the tick the condition is seen, so within one control period
-// of the threshold): GPS older than gps_stale_s or without fix, the newest frame older than
-// camera_stale_s (policies that need frames), SDK errors reported by the caller: hold (0/0,
-// state stays underway, message says why) and resume when the condition clears; a hold longer
-// than max_hold_s fails the mission. A geofence breach (GPS estimate outside the polygon) fails
-// it at once; an e-stop cancels it ("e-stop"); Abort cancels it.
+// of the threshold): GPS without fix ("holding: no GPS fix") or older than gps_stale_s
+// ("holding: GPS stale 3.1 s"), SDK errors reported by the caller ("holding: SDK error: ..."),
+// a non-finite compass heading, and for policies that need frames the newest frame older than
+// camera_stale_s ("holding: camera stale 1.1 s") or no full context yet ("holding: camera
+// context incomplete (n frames)"): hold (0/0, progress.holding, phase stays underway; holds
+// counts each entry, however long) and resume when the condition clears; a continuous hold
+// longer than max_hold_s fails the mission ("hold timeout after 60.1 s: <reason>"). A geofence
+// breach (the latest valid GPS fix outside the polygon) fails it at once ("geofence breach");
+// an e-stop cancels it ("e-stop"); Abort cancels it. A policy that throws, returns fewer than
+// controller.waypoint_index + 1 waypoints or non-finite ones fails it ("model failed: ...").
 // Thread safety: none; one runner per mission, driven by one thread.
 #pragma once
 
@@ -120,7 +137,7 @@ struct NavSensors {
   double now_s = 0;
   std::optional<geo::LatLon> gps;  // latest fix, nullopt when none
   double gps_t_s = -1e9;           // when that fix was taken
-  double heading_rad = 0;          // ENU from the compass
+  double heading_rad = 0;          // ENU from the compass; non-finite: no valid heading (hold)
   std::string sdk_error;           // "" when the SDK answers; else what failed
   bool estop = false;              // the operator's e-stop is latched
 };
@@ -130,13 +147,13 @@ const char* MissionPhaseName(MissionPhase phase);  // "queued", "underway", ...
 
 struct MissionProgress {
   MissionPhase phase = MissionPhase::kQueued;
-  int waypoint_index = 0;       // the waypoint driven to, 0-based
-  double distance_left_m = 0;   // GPS estimate: to the current waypoint, then along the rest
-  double progress = 0;          // 0..1 by distance along the route (from the start fix)
-  std::string message;          // why it holds / failed, or what it does
-  std::string policy;           // "logonav <model id>" or "gps-fallback"
-  bool holding = false;         // a safety hold is active
-  int holds = 0;                // safety holds so far
+  int waypoint_index = 0;      // the waypoint driven to, 0-based
+  double distance_left_m = 0;  // GPS estimate: to the current waypoint, then along the rest
+  double progress = 0;         // 0..1 by distance along the route (from the start fix)
+  std::string message;         // why it holds / failed, or what it does
+  std::string policy;          // "logonav <model id>" or "gps-fallback"
+  bool holding = false;        // a safety hold is active
+  int holds = 0;               // safety holds so far
   int policy_runs = 0;
   double started_s = -1, finished_s = -1;
 };
@@ -154,6 +171,14 @@ class MissionRunner {
   DriveCommand Step(const NavSensors& sensors, const FrameHistory& frames);
   // Cancels (state canceled, reason kept); the next Step returns 0/0.
   void Abort(const std::string& reason);
+  // The operator paused the mission at now_s (the caller stops calling Step and sends 0/0).
+  // Resume(now_s) shifts the runner's timers (a hold's start, the policy deadline) by the time
+  // paused, so a pause neither counts toward max_hold_s nor makes a policy run overdue. Pause
+  // while paused and Resume while not paused are no-ops; non-finite times throw
+  // std::invalid_argument.
+  void Pause(double now_s);
+  void Resume(double now_s);
+  bool paused() const;
   const MissionProgress& progress() const { return progress_; }
   const std::string& id() const { return id_; }
   bool finished() const;  // completed, failed or canceled

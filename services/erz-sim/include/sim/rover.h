@@ -94,6 +94,23 @@ struct CollisionEvent {
   Contact contact;
 };
 
+// Faults injected through the simulator-only API (POST /sim/fault, sim_server.h) so that tests
+// can show what a client does when the rover's sensors or its SDK fail. All off by default.
+struct RoverFaults {
+  bool camera_stall = false;  // the SDK's cameras repeat the frame (and timestamp) of the moment
+                              // the stall began (SdkService keeps it)
+  bool gps_off = false;       // no fix from the moment it is set: lat = lon = 1000, gps_signal 0
+  bool sdk_error = false;     // the SDK's GET endpoints answer 500 (SdkService); POST /control
+                              // keeps working, so that a client's stop still lands
+};
+
+// The last command the SDK handed to the rover (before its latency), as received.
+struct ReceivedCommand {
+  bool any = false;  // false until the first command
+  double linear = 0, angular = 0;  // clipped to [-1, 1]
+  double t_s = 0;                  // simulated time of receipt
+};
+
 class Rover {
  public:
   // `epoch_unix_s` is the unix time of simulated t = 0 (for SDK timestamps).
@@ -116,6 +133,10 @@ class Rover {
   // The GPS position the rover reports now (for the 15 m checkpoint rule), nullopt without fix.
   std::optional<geo::LatLon> ReportedPosition() const;
   double last_command_s() const { return last_command_s_; }
+  const ReceivedCommand& last_command() const { return last_command_; }
+  // Replaces the injected faults; gps_off takes effect at once (the next /data says no fix).
+  void SetFaults(const RoverFaults& faults);
+  const RoverFaults& faults() const { return faults_; }
 
  private:
   // Implementation state is the implementer's choice; keep it private.
@@ -142,6 +163,8 @@ class Rover {
   double cmd_linear_ = 0, cmd_angular_ = 0;   // applied (after latency)
   int lamp_ = 0;
   double last_command_s_ = -1e9;
+  ReceivedCommand last_command_;
+  RoverFaults faults_;
   std::deque<PendingCommand> pending_;
   bool in_collision_ = false;
   std::vector<CollisionEvent> collisions_;

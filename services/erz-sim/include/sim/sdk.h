@@ -26,7 +26,10 @@ class SdkService {
   // GET /status, POST /start-mission, GET /checkpoints-list, POST /checkpoint-reached,
   // POST /end-mission; 404 for anything else; 401 without the key when one is set; 503
   // {"detail": ...} when /v2/front, /v2/rear or /v2/screenshot cannot capture (render or
-  // encode) a frame, which /status then counts in video.<camera>.failures_total.
+  // encode) a frame, which /status then counts in video.<camera>.failures_total. Faults
+  // injected into the rover (RoverFaults, POST /sim/fault) change the answers: sdk_error makes
+  // every GET answer 500 (POST /control still works); camera_stall repeats the frame of the
+  // moment the stall began, timestamp included.
   http::Response Handle(const http::Request& request);
   // Registers every endpoint on `server` (which then calls Handle).
   void RegisterRoutes(http::Server& server);

@@ -5,7 +5,18 @@
 // GET /sim/rovers: {"rovers": [{"index", "id", "port", "url"}], "now_s", "unix_s", "lag_s",
 //   "max_lag_s", "dropped_s", "realtime_factor", "world_seed"}
 // GET /sim/truth?rover=i: {"rover", "t_s", "unix_s", "x_m", "y_m", "theta_rad",
-//   "heading_compass_deg", "lat", "lon", "v_mps", "w_rps", "in_collision", "collisions"}
+//   "heading_compass_deg", "lat", "lon", "v_mps", "w_rps", "in_collision", "collisions",
+//   "last_command"}; last_command is the last POST /control the rover's SDK received,
+//   {"linear", "angular" (clipped to [-1, 1], before the rover's latency), "t_s", "unix_s" (when
+//   it was received)}, or null before the first.
+// GET /sim/fault?rover=i: the faults injected into rover i, {"rover", "camera_stall", "gps_off",
+//   "sdk_error"}. POST /sim/fault?rover=i with any of {"camera_stall": bool, "gps_off": bool,
+//   "sdk_error": bool} sets those (the others stay) and answers the same JSON; an unknown key or a
+//   non-boolean answers 400. Effects (sim/rover.h RoverFaults): camera_stall: the rover's SDK
+//   keeps answering /v2/front, /v2/rear and /v2/screenshot with the frame (and timestamp) of
+//   the moment the stall began; gps_off: /data reports no fix (lat = lon = 1000, gps_signal 0)
+//   at once and until cleared; sdk_error: every GET of the rover's SDK (/data, /v2/*, /status,
+//   ...) answers 500, while POST /control keeps working so that a client's stop still lands.
 // GET /sim/collisions?rover=i: {"rover", "collisions": [{"t_s", "x_m", "y_m", "theta_rad",
 //   "kind", "index", "point": [x, y]}]}
 // GET /sim/world: World::ToJson(). GET /sim/map.png, /sim/map.json: top-down map at 0.5 m/px
@@ -19,7 +30,8 @@
 //   "forward_m" (lens ahead of the rover's centre), "yaw_offset_rad", "hfov_deg", "max_range_m",
 //   "depth_unit_m" (0.001), "depth_max_m"}. The optical axis is horizontal: a pixel (u, v) with
 //   depth z is at z * (u - cx) / fx to the right and z * (v - cy) / fy below the lens.
-// A missing or bad ?rover= answers 400; unknown paths 404.
+// A missing or bad ?rover= answers 400; unknown paths 404; methods other than GET (and POST on
+// /sim/fault) 405.
 #pragma once
 
 #include <cstdint>

@@ -14,10 +14,9 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 namespace erz::nav {
 
@@ -31,7 +30,8 @@ Frame96Pixels Frame96(const cv::Mat& bgr);
 
 struct PolicyInput {
   // The context: 6 frames, oldest first, the last one the current frame, spaced about 0.3 s
-  // (dataset.h's kContextSpacingS). Pointers stay valid for the call.
+  // (dataset.h's kContextSpacingS). Pointers stay valid for the call; null for a policy whose
+  // needs_frames() is false.
   std::array<const Frame96Pixels*, 6> frames{};
   // The goal in the robot frame: position (metres, already clipped by the caller) and heading
   // (radians, CCW, relative to the robot's heading).
@@ -50,7 +50,8 @@ class WaypointPolicy {
   virtual std::string version() const = 0;  // the model id, "" without a model
   virtual bool needs_frames() const = 0;    // false for the GPS fallback
   // 8 waypoints, at 1/3 s steps, metres in the robot frame. Throws std::runtime_error when the
-  // model produced non-finite values (the caller treats that as a failed model).
+  // model produced non-finite values, std::invalid_argument for a missing frame or a
+  // non-finite goal (the caller treats any exception as a failed model).
   virtual std::vector<Waypoint2> Predict(const PolicyInput& input) = 0;
 };
 

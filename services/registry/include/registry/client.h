@@ -11,11 +11,10 @@
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <stdexcept>
 #include <string>
-
-#include <nlohmann/json.hpp>
 
 namespace erz::registry {
 
@@ -27,20 +26,30 @@ class VerificationError : public std::runtime_error {
 // What GET /v1/assignment answers: the version of `channel` this robot should run.
 struct Assignment {
   std::string channel;
-  std::string version;        // model id, e.g. "logonav-small-0123456789ab"
-  std::string model_name;     // the manifest's kind, e.g. "logonav"
-  std::string sha256;         // of the weights
+  std::string version;     // model id, e.g. "logonav-small-0123456789ab"
+  std::string model_name;  // the manifest's kind, e.g. "logonav"
+  std::string sha256;      // of the weights
   std::uint64_t size_bytes = 0;
   double rollout_percent = 100;
-  double bucket = 0;          // this robot's bucket in [0, 100)
-  bool canary = false;        // true when the robot is inside a partial rollout
+  double bucket = 0;    // this robot's bucket in [0, 100)
+  bool canary = false;  // true when the robot is inside a partial rollout
 };
 
+// Deterministic bucket of a robot within an alias, in [0, 100): the first 8 bytes of
+// sha256(alias + "/" + robot_id), big-endian, modulo 10000, divided by 100. A robot is inside a
+// rollout of p percent when its bucket is below p (see registry.h); an agent can compute it
+// from a ModelRelease announcement without asking the registry.
+double RolloutBucket(const std::string& alias, const std::string& robot_id);
+
 struct ClientOptions {
-  std::string base_url;                   // "http://127.0.0.1:8600"
-  std::string token;                      // for uploads and alias changes
-  std::uint64_t download_chunk_bytes = 8u << 20;  // one Range request per chunk
-  double timeout_s = 30;
+  std::string base_url;                           // "http://127.0.0.1:8600"
+  std::string token;                              // for uploads and alias changes
+  std::uint64_t download_chunk_bytes = 8u << 20;  // one Range request per chunk (>= 1)
+  double timeout_s = 30;  // per request; an upload gets an extra second per MB of weights
+  // A version whose weights are larger is refused before anything is downloaded (the size comes
+  // from the registry's unsigned listing, so this bounds what a hostile server or a
+  // man-in-the-middle can write to the disk before the sha256 check). >= 1.
+  std::uint64_t max_download_bytes = std::uint64_t{2} << 30;
 };
 
 class RegistryClient {
@@ -61,16 +70,27 @@ class RegistryClient {
   // (If-Range with the ETag: a changed artifact restarts it). Verifies the signature with
   // `public_key_pem` and the sha256, then publishes by rename. `progress(bytes, total)` is called
   // after each chunk. Returns the model directory. Throws VerificationError (bad signature,
-  // sha256 mismatch: the partial file is deleted), std::runtime_error (network, disk).
-  std::filesystem::path FetchVersion(const std::string& version,
-                                     const std::filesystem::path& data_dir,
-                                     const std::string& public_key_pem,
-                                     const std::function<void(std::uint64_t, std::uint64_t)>&
-                                         progress = {});
+  // sha256 mismatch: the partial file is deleted), std::runtime_error (network, disk), and
+  // whatever `progress` throws (the partial file is kept, so the next call resumes). A local
+  // copy that does not verify is replaced; a partial file that leads to a wrong sha256 is
+  // dropped and the download retried once from the start. A version larger than
+  // ClientOptions::max_download_bytes is refused (std::runtime_error naming both sizes) before
+  // any download, and a server that sends more than the size it announced is refused
+  // (VerificationError). A server that ignores Range and answers 200 with the whole file is
+  // accepted only while that body fits the in-memory limit (32 MiB, or the chunk size + 1 MiB);
+  // beyond it the error says so. Safe against other processes only in that publishing is
+  // atomic: do not run two fetches of one version at once.
+  std::filesystem::path FetchVersion(
+      const std::string& version, const std::filesystem::path& data_dir,
+      const std::string& public_key_pem,
+      const std::function<void(std::uint64_t, std::uint64_t)>& progress = {});
 
   // Uploads a model directory (weights.pt + manifest.json, nav/model_store.h) and returns the
-  // version id. Idempotent for the same content; throws std::runtime_error with the registry's
-  // detail otherwise (401 bad token, 409 same id with another manifest, 400 invalid).
+  // version id. The weights are streamed from disk, and skipped when the registry has the
+  // version already. Idempotent for the same content; throws std::runtime_error with the
+  // registry's detail otherwise (401 bad token, 409 same id with another manifest, 400
+  // invalid), std::invalid_argument when the directory is not a model whose weights match its
+  // manifest.
   std::string Upload(const std::filesystem::path& model_dir);
   // Points `alias` at `version` for `rollout_percent` of the robots (see registry.h).
   nlohmann::json SetAlias(const std::string& alias, const std::string& version,

@@ -4,33 +4,73 @@
 // On disk (DIR = --data):
 //   DIR/models/<version>/{weights.pt, manifest.json, signature}  (nav/model_store.h layout; the
 //       version is the manifest id "<kind>-<size>-<sha12 of the weights>"); never rewritten
-//   DIR/uploads/                 staged uploads (temp files, renamed into place)
+//   DIR/uploads/<sha256>         verified uploads waiting for their manifest (.body-* files are
+//                                uploads in flight, removed at start)
 //   DIR/registry.db              SQLite: aliases and the append-only alias change log
 //   DIR/keys/registry-ed25519.pem, .pub.pem   the signing key (created on first start)
 //
 // HTTP API (JSON unless stated; errors {"detail": ...}; mutating calls need
-// "Authorization: Bearer TOKEN", else 401):
-//   GET  /                                  health: {"service": "registry", "status": "ok", ...}
-//   GET  /v1/public-key                     the signing public key (PEM text)
-//   PUT  /v1/uploads/<sha256>               body = weights bytes; stored when the sha256 matches
-//   POST /v1/models                         body = manifest JSON; publishes the version whose
-//                                           weights were uploaded; signs the manifest
+// "Authorization: Bearer TOKEN", else 401; the token is compared in constant time):
+//   GET  /                                  health: {"service": "registry", "status": "ok",
+//                                           "versions": N, "aliases": M}
+//   GET  /v1/public-key                     the signing public key (PEM text). For operators:
+//                                           a robot is given the key, it never fetches it
+//   PUT  /v1/uploads/<sha256>               body = weights bytes (up to max_upload_bytes,
+//                                           streamed to DIR/uploads/, never held in memory);
+//                                           201 {"sha256", "size_bytes"} when the body hashes to
+//                                           <sha256>, 400 otherwise. A bad token or a malformed
+//                                           sha256 is refused from the header alone
+//   POST /v1/models                         body = manifest JSON (ModelManifest::FromJson;
+//                                           id must be <kind>-<size>-<sha12>); publishes the
+//                                           version whose weights were uploaded (400 when they
+//                                           were not) and signs the manifest. 201 new; 200 the
+//                                           same manifest again; 409 the id exists with another
+//                                           manifest (versions are immutable). The manifest is
+//                                           stored and signed as ModelManifest::ToJson().dump()
+//                                           writes it (unknown fields dropped)
 //   GET  /v1/models                         {"versions": [{"version", "kind", "size", "sha256",
-//                                           "size_bytes", "created_unix_s"}]}
-//   GET  /v1/models/<version>               {"version", "manifest_json" (the exact signed
-//                                           bytes), "signature", "sha256", "size_bytes", "url"}
-//   GET|HEAD /v1/models/<version>/weights   the weights; ETag "<sha256>", Accept-Ranges, Range
-//                                           (206/416), If-None-Match (304), If-Range
+//                                           "size_bytes", "created_unix_s"}]}, newest first
+//   GET  /v1/models/<version>               the above plus "manifest_json" (the exact signed
+//                                           bytes), "signature" (base64), "url"
+//   GET|HEAD /v1/models/<version>/weights   the weights, sent from disk with sendfile; ETag
+//                                           "<sha256>", Accept-Ranges; one Range (206, 416 when
+//                                           it starts beyond the end; several ranges answer 200
+//                                           in full), If-None-Match (304), If-Range (a stale
+//                                           tag answers 200 in full)
 //   GET  /v1/aliases                        {"aliases": [{"alias", "version", "rollout_percent",
-//                                           "base_version", "updated_unix_s"}]}
-//   PUT  /v1/aliases/<alias>                {"version", "rollout_percent", "note"?}
-//   GET  /v1/aliases/<alias>/log            {"entries": [...]} oldest first, append-only
-//   GET  /v1/assignment?robot=ID&channel=A  registry/client.h's Assignment as JSON; 404 when
-//                                           the alias does not exist
+//                                           "base_version" (null when none), "note",
+//                                           "updated_unix_s"}]}
+//   PUT  /v1/aliases/<alias>                {"version", "rollout_percent"? (default 100, in
+//                                           [0, 100]), "note"?}; alias [a-z0-9-]{1,64}; the
+//                                           version must exist. Answers the alias plus
+//                                           "changed" (false, and nothing logged or announced,
+//                                           when version and percent are what they were)
+//   GET  /v1/aliases/<alias>                one alias (404 when absent)
+//   GET  /v1/aliases/<alias>/log            {"alias", "entries": [{"seq", "version",
+//                                           "rollout_percent", "base_version",
+//                                           "previous_version", "previous_percent", "note",
+//                                           "changed_unix_s"}]} oldest first; append-only (the
+//                                           table refuses UPDATE and DELETE)
+//   GET  /v1/assignment?robot=ID&channel=A  registry/client.h's Assignment as JSON (plus
+//                                           "robot", "url"); 404 when the alias does not exist
+//                                           or the robot is outside a rollout with no base
 // Staged rollout: an alias holds `version` for robots whose bucket (RolloutBucket) is below
-// rollout_percent and `base_version` (the version it fully held before) for the others, so
-// raising the percent only adds robots. Every alias change is announced as a ModelRelease
-// (robot_id "*") over DDS.
+// rollout_percent and `base_version` for the others, so raising the percent only adds robots.
+// The base is the version the alias last held at 100 %: moving to a new version from 100 %
+// makes the old one the base; replacing an unfinished rollout keeps the earlier base.
+//
+// Announcements: every alias change, and every alias at Start() (transient-local history for
+// late joiners), is published as a ModelRelease: robot_id "*", model_name = the manifest's kind,
+// channel = alias, version, sha256, size_bytes, url = public_url + "/v1/models/<v>/weights",
+// signature (over the manifest bytes, which a robot gets from GET /v1/models/<v>), and
+// rollout_percent. A robot whose RolloutBucket(channel, robot) is not below rollout_percent
+// keeps its version, or asks GET /v1/assignment for the base. A failed write is logged; the
+// change stands.
+//
+// Models published into DIR/models by others (training writes the same layout) are served too:
+// the first time one is seen without a signature, its weights are checked against its manifest
+// and it is signed. Handlers run on `threads` loop threads; hashing a large upload occupies one
+// of them for its duration.
 #pragma once
 
 #include <cstdint>
@@ -38,22 +78,21 @@
 #include <memory>
 #include <string>
 
-namespace erz::registry {
+#include "registry/client.h"  // RolloutBucket, Assignment
 
-// Deterministic bucket of a robot within an alias, in [0, 100): the first 8 bytes of
-// sha256(alias + "/" + robot_id), big-endian, modulo 10000, divided by 100.
-double RolloutBucket(const std::string& alias, const std::string& robot_id);
+namespace erz::registry {
 
 struct RegistryOptions {
   std::filesystem::path data_dir;
   std::string address = "127.0.0.1";
-  std::uint16_t port = 0;              // 0 picks a free port
-  std::string token;                   // required for uploads and alias changes; "" refuses them
+  std::uint16_t port = 0;  // 0 picks a free port
+  std::string token;       // required for uploads and alias changes; "" refuses them
   std::uint64_t max_upload_bytes = std::uint64_t{1} << 30;
   int threads = 2;
-  bool announce = true;                // publish ModelRelease over DDS
-  std::string dds_config;              // CYCLONEDDS_URI value; "" for the process default
-  std::string public_url;              // base URL put into announcements; default from port
+  bool announce = true;    // publish ModelRelease over DDS
+  std::string dds_config;  // CYCLONEDDS_URI value; "": join this process's domain 0, or
+                           // configure it from the environment
+  std::string public_url;  // base URL put into announcements; default from port
 };
 
 class Registry {

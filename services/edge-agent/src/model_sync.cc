@@ -1,0 +1,542 @@
+// Model sync on the robot: assignment polling, verified downloads, preparation (load + smoke
+// test), activation between missions, bad versions and rollback (see edge/model_sync.h).
+#include "edge/model_sync.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <sstream>
+#include <stdexcept>
+#include <thread>
+#include <utility>
+
+#include "nav/model_store.h"
+#include "registry/client.h"
+#include "registry/signing.h"
+
+namespace erz::edge {
+namespace {
+
+namespace fs = std::filesystem;
+using Json = nlohmann::json;
+
+// Thrown from FetchVersion's progress callback to abandon a download when the agent stops; the
+// partial file stays for the next run to resume.
+struct Stopping : std::runtime_error {
+  Stopping() : std::runtime_error("model sync is stopping") {}
+};
+
+std::string ReadFile(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error("cannot read " + path.string());
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+bool Contains(const std::vector<std::string>& v, const std::string& x) {
+  return std::find(v.begin(), v.end(), x) != v.end();
+}
+
+}  // namespace
+
+PolicyLoader DefaultPolicyLoader() {
+#if defined(ERZ_HAVE_TORCH)
+  return [](const fs::path& models_dir, const std::string& version) {
+    return nav::LoadLogoNavPolicy(models_dir.string(), version, /*threads=*/1);
+  };
+#else
+  return {};
+#endif
+}
+
+std::string SmokeTest(nav::WaypointPolicy& policy) {
+  nav::Frame96Pixels grey;
+  grey.fill(128);
+  nav::PolicyInput input;
+  input.frames.fill(&grey);
+  input.goal_x_m = 5;
+  input.goal_y_m = 0;
+  input.goal_heading_rad = 0;
+  std::vector<nav::Waypoint2> out;
+  try {
+    out = policy.Predict(input);
+  } catch (const std::exception& e) {
+    return std::string("inference failed: ") + e.what();
+  }
+  if (out.size() != 8) {
+    return "inference returned " + std::to_string(out.size()) + " waypoints, expected 8";
+  }
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const nav::Waypoint2& w = out[i];
+    if (!std::isfinite(w.x_m) || !std::isfinite(w.y_m) || !std::isfinite(w.heading_rad)) {
+      return "waypoint " + std::to_string(i) + " is not finite";
+    }
+    const double r = std::hypot(w.x_m, w.y_m);
+    if (r > kSmokeMaxRangeM) {
+      return "waypoint " + std::to_string(i) + " is " + std::to_string(r) + " m away (more than " +
+             std::to_string(kSmokeMaxRangeM) + " m in 2.7 s)";
+    }
+  }
+  return "";
+}
+
+struct ModelSync::Impl {
+  Impl(ModelSyncOptions o, PolicyLoader l)
+      : options(std::move(o)), loader(std::move(l)), store(options.models_dir) {}
+
+  ModelSyncOptions options;
+  PolicyLoader loader;
+  nav::ModelStore store;
+
+  struct Prepared {
+    std::string version;
+    std::shared_ptr<nav::WaypointPolicy> policy;
+  };
+
+  mutable std::mutex mu;  // guards everything down to `stats`
+  std::string active, previous;
+  std::shared_ptr<nav::WaypointPolicy> active_policy;
+  std::vector<std::string> bad;
+  std::optional<Prepared> prepared;
+  std::string rollback_to;                     // a version for the sync thread to prepare
+  std::map<std::string, std::string> refused;  // version -> why (this run only)
+  std::string issue;
+  ModelSyncStatus stats;  // counters only
+
+  std::mutex run_mu;  // guards running, wake
+  std::condition_variable run_cv;
+  bool running = false, wake = false, started = false;
+  std::thread thread;
+  std::unique_ptr<registry::RegistryClient> client;  // sync thread (or SyncOnce caller) only
+
+  fs::path ActiveJson() const { return options.models_dir / "active.json"; }
+
+  // Caller holds mu.
+  void WriteState() {
+    const Json j = {{"active", active}, {"previous", previous}, {"bad", bad}};
+    try {
+      nav::WriteFileAtomic(ActiveJson(), j.dump(2) + "\n");
+    } catch (const std::exception& e) {
+      issue = std::string("cannot write active.json: ") + e.what();
+      spdlog::error("model sync: {}", issue);
+    }
+  }
+
+  void SetIssue(const std::string& text) {
+    std::lock_guard<std::mutex> lock(mu);
+    issue = text;
+  }
+
+  // Removes a version's files (never the active or previous one). Caller holds mu.
+  void RemoveFiles(const std::string& version) {
+    if (version.empty() || version == active || version == previous) return;
+    if (prepared && prepared->version == version) return;
+    if (!nav::IsValidModelId(version)) return;
+    std::error_code ec;
+    fs::remove_all(store.ModelDir(version), ec);
+  }
+
+  // Forgets the prepared version and removes its files (unless active or previous). Caller holds
+  // mu.
+  void DropPrepared() {
+    if (!prepared) return;
+    const std::string version = prepared->version;
+    prepared.reset();
+    RemoveFiles(version);
+  }
+
+  // Caller holds mu.
+  void MarkBad(const std::string& version, const std::string& reason) {
+    if (!Contains(bad, version)) bad.push_back(version);
+    if (prepared && prepared->version == version) prepared.reset();
+    if (rollback_to == version) rollback_to.clear();
+    issue = "model " + version + " marked bad: " + reason;
+    spdlog::error("model sync: {}", issue);
+    RemoveFiles(version);
+  }
+
+  // "" when the files of `version` verify: manifest, weights sha256 and, with a public key, the
+  // signature over the manifest's bytes (a missing signature file then fails).
+  std::string VerifyOnDisk(const std::string& version) const {
+    try {
+      const nav::ModelManifest m = store.Read(version);
+      if (!store.Verify(m)) return "its weights do not match the manifest's sha256";
+      const fs::path dir = store.ModelDir(version);
+      if (!options.public_key_pem.empty()) {
+        if (!fs::exists(dir / "signature")) return "its manifest has no signature file";
+        const std::string manifest = ReadFile(dir / "manifest.json");
+        std::string signature = ReadFile(dir / "signature");
+        while (!signature.empty() && std::isspace(static_cast<unsigned char>(signature.back()))) {
+          signature.pop_back();
+        }
+        if (!registry::VerifyEd25519(options.public_key_pem, manifest, signature)) {
+          return "its manifest's signature does not verify";
+        }
+      }
+      return "";
+    } catch (const std::exception& e) {
+      return e.what();
+    }
+  }
+
+  struct Loaded {
+    std::shared_ptr<nav::WaypointPolicy> policy;  // null: failed, see error
+    std::string error;
+    bool model_fault = false;  // the version itself is at fault (load or smoke test failed)
+  };
+
+  // Load and smoke test; touches no shared state.
+  Loaded Load(const std::string& version) const {
+    Loaded r;
+    if (!loader) {
+      r.error = "this build has no libtorch, so LogoNav version " + version +
+                " cannot run; missions drive with the GPS fallback";
+      return r;
+    }
+    std::unique_ptr<nav::WaypointPolicy> policy;
+    try {
+      policy = loader(options.models_dir, version);
+      if (!policy) throw std::runtime_error("the loader returned no policy");
+    } catch (const std::exception& e) {
+      r.error = std::string("loading failed: ") + e.what();
+      r.model_fault = true;
+      return r;
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    const std::string smoke = SmokeTest(*policy);
+    const double ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    if (!smoke.empty()) {
+      r.error = "smoke test failed: " + smoke;
+      r.model_fault = true;
+      return r;
+    }
+    spdlog::info("model sync: {} loaded, smoke test passed ({:.0f} ms)", version, ms);
+    r.policy = std::move(policy);
+    return r;
+  }
+
+  void Restore() {
+    std::string file_active, file_previous;
+    std::vector<std::string> file_bad;
+    if (fs::exists(ActiveJson())) {
+      try {
+        const Json j = Json::parse(ReadFile(ActiveJson()));
+        file_active = j.value("active", std::string());
+        file_previous = j.value("previous", std::string());
+        for (const auto& b : j.value("bad", Json::array()))
+          file_bad.push_back(b.get<std::string>());
+      } catch (const std::exception& e) {
+        const std::string why =
+            std::string("active.json is unreadable (") + e.what() + "); starting without a model";
+        SetIssue(why);
+        spdlog::error("model sync: {}", why);
+        return;
+      }
+    }
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      bad = file_bad;
+    }
+    bool changed = false;
+    for (const std::string& candidate : {file_active, file_previous}) {
+      if (candidate.empty() || Contains(file_bad, candidate)) continue;
+      const std::string why = VerifyOnDisk(candidate);
+      if (!why.empty()) {
+        const std::string text =
+            "model " + candidate + " named by active.json does not verify: " + why;
+        SetIssue(text);
+        spdlog::error("model sync: {}", text);
+        continue;
+      }
+      Loaded l = Load(candidate);
+      std::lock_guard<std::mutex> lock(mu);
+      if (l.policy) {
+        active = candidate;
+        active_policy = std::move(l.policy);
+        previous = candidate == file_active ? file_previous : "";
+        changed = changed || candidate != file_active;
+        if (candidate == file_active) issue.clear();  // else say why the active one was not
+        spdlog::info("model sync: restored {} (previous: {})", active,
+                     previous.empty() ? "none" : previous);
+        break;
+      }
+      if (!l.model_fault) {  // no libtorch: keep active.json as it is
+        issue = l.error;
+        spdlog::warn("model sync: {}", issue);
+        return;
+      }
+      MarkBad(candidate, l.error);
+      ++stats.rollbacks;
+      changed = true;
+    }
+    std::lock_guard<std::mutex> lock(mu);
+    if (changed) WriteState();
+  }
+
+  void PrepareRollback() {
+    std::string target;
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      target = std::exchange(rollback_to, std::string());
+    }
+    if (target.empty()) return;
+    const std::string why = VerifyOnDisk(target);
+    if (!why.empty()) {
+      SetIssue("cannot roll back to " + target + ": " + why);
+      return;
+    }
+    Loaded l = Load(target);
+    std::lock_guard<std::mutex> lock(mu);
+    if (l.policy) {
+      if (active.empty() && !prepared) prepared = Prepared{target, std::move(l.policy)};
+    } else if (l.model_fault) {
+      MarkBad(target, l.error);
+    } else {
+      issue = l.error;
+    }
+  }
+
+  void Poll() {
+    if (options.registry_url.empty()) return;
+    std::optional<registry::Assignment> a;
+    try {
+      if (!client) {
+        registry::ClientOptions co;
+        co.base_url = options.registry_url;
+        co.timeout_s = options.registry_timeout_s;
+        client = std::make_unique<registry::RegistryClient>(co);
+      }
+      a = client->GetAssignment(options.robot_id, options.channel);
+      std::lock_guard<std::mutex> lock(mu);
+      ++stats.polls;
+    } catch (const std::exception& e) {
+      SetIssue("registry " + options.registry_url + ": " + e.what());
+      spdlog::warn("model sync: {}", e.what());
+      return;
+    }
+    if (!a || a->version.empty()) return;
+    const std::string v = a->version;
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      if (v == active) {
+        DropPrepared();  // the assignment went back to what runs
+        return;
+      }
+      if (Contains(bad, v) || refused.count(v) != 0) return;
+      if (prepared && prepared->version == v) return;
+    }
+    spdlog::info("model sync: {} is assigned on channel '{}'; fetching", v, options.channel);
+    try {
+      client->FetchVersion(v, options.models_dir, options.public_key_pem,
+                           [this](std::uint64_t, std::uint64_t) {
+                             std::lock_guard<std::mutex> lock(run_mu);
+                             if (started && !running) throw Stopping();
+                           });
+    } catch (const registry::VerificationError& e) {
+      std::lock_guard<std::mutex> lock(mu);
+      refused[v] = e.what();
+      ++stats.refused;
+      issue = "refused model " + v + ": " + e.what();
+      spdlog::error("model sync: {}", issue);
+      return;
+    } catch (const Stopping&) {
+      return;
+    } catch (const std::exception& e) {
+      SetIssue("downloading model " + v + ": " + e.what());
+      spdlog::warn("model sync: downloading model {}: {}", v, e.what());
+      return;  // resumed at the next poll
+    }
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      ++stats.downloads;
+    }
+    const std::string why = VerifyOnDisk(v);
+    if (!why.empty()) {
+      std::lock_guard<std::mutex> lock(mu);
+      refused[v] = why;
+      ++stats.refused;
+      issue = "refused model " + v + ": " + why;
+      return;
+    }
+    Loaded l = Load(v);
+    std::lock_guard<std::mutex> lock(mu);
+    if (l.policy) {
+      DropPrepared();  // superseded by v
+      prepared = Prepared{v, std::move(l.policy)};
+      issue.clear();
+      spdlog::info("model sync: {} is ready; it takes over between missions", v);
+    } else if (l.model_fault) {
+      MarkBad(v, l.error);
+      WriteState();
+    } else {
+      issue = l.error;
+      spdlog::warn("model sync: {}", issue);
+    }
+  }
+
+  void SyncOnce() {
+    PrepareRollback();
+    Poll();
+  }
+
+  void Loop() {
+    while (true) {
+      SyncOnce();
+      std::unique_lock<std::mutex> lock(run_mu);
+      const auto interval = std::chrono::duration<double>(options.sync_interval_s);
+      run_cv.wait_for(lock, interval, [&] {
+        if (!running || wake) return true;
+        std::lock_guard<std::mutex> state_lock(mu);
+        return !rollback_to.empty();
+      });
+      wake = false;
+      if (!running) return;
+    }
+  }
+};
+
+ModelSync::ModelSync(ModelSyncOptions options, PolicyLoader loader) {
+  if (options.robot_id.empty()) throw std::invalid_argument("model sync: robot_id is required");
+  if (options.models_dir.empty()) {
+    throw std::invalid_argument("model sync: --models directory is required");
+  }
+  if (!options.registry_url.empty() && options.public_key_pem.empty()) {
+    throw std::invalid_argument(
+        "model sync: --registry needs --registry-key (the registry's public key PEM file)");
+  }
+  if (options.channel.empty()) throw std::invalid_argument("model sync: --channel is empty");
+  if (!(options.sync_interval_s > 0) || !std::isfinite(options.sync_interval_s)) {
+    throw std::invalid_argument("model sync: --sync-interval-s must be positive");
+  }
+  if (!(options.registry_timeout_s > 0)) {
+    throw std::invalid_argument("model sync: the registry timeout must be positive");
+  }
+  std::error_code ec;
+  fs::create_directories(options.models_dir, ec);
+  if (ec) {
+    throw std::invalid_argument("model sync: cannot create --models " +
+                                options.models_dir.string() + ": " + ec.message());
+  }
+  impl_ = std::make_unique<Impl>(std::move(options), std::move(loader));
+}
+
+ModelSync::~ModelSync() { Stop(); }
+
+void ModelSync::Restore() { impl_->Restore(); }
+
+void ModelSync::Start() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->run_mu);
+    if (impl_->started) throw std::logic_error("ModelSync::Start called twice");
+  }
+  impl_->Restore();
+  std::lock_guard<std::mutex> lock(impl_->run_mu);
+  impl_->started = true;
+  impl_->running = true;
+  impl_->thread = std::thread([p = impl_.get()] { p->Loop(); });
+}
+
+void ModelSync::Stop() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->run_mu);
+    impl_->running = false;
+  }
+  impl_->run_cv.notify_all();
+  if (impl_->thread.joinable()) impl_->thread.join();
+}
+
+void ModelSync::Wake() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->run_mu);
+    impl_->wake = true;
+  }
+  impl_->run_cv.notify_all();
+}
+
+void ModelSync::SyncOnce() { impl_->SyncOnce(); }
+
+bool ModelSync::ApplyPending() {
+  Impl& s = *impl_;
+  std::lock_guard<std::mutex> lock(s.mu);
+  if (!s.prepared) return false;
+  Impl::Prepared p = std::move(*s.prepared);
+  s.prepared.reset();
+  const std::string old_active = s.active;
+  const std::string old_previous = s.previous;
+  s.active = p.version;
+  s.active_policy = std::move(p.policy);
+  if (!old_active.empty() && old_active != s.active && !Contains(s.bad, old_active)) {
+    s.previous = old_active;
+  } else if (s.previous == s.active) {
+    s.previous.clear();  // a rollback to the previous version
+  }
+  if (old_previous != s.previous) s.RemoveFiles(old_previous);
+  ++s.stats.activations;
+  s.WriteState();
+  spdlog::info("model sync: {} is active (previous: {})", s.active,
+               s.previous.empty() ? "none" : s.previous);
+  return true;
+}
+
+bool ModelSync::has_pending() const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  return impl_->prepared.has_value();
+}
+
+std::shared_ptr<nav::WaypointPolicy> ModelSync::policy() const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  return impl_->active_policy;
+}
+
+std::string ModelSync::active_version() const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  return impl_->active;
+}
+
+void ModelSync::ReportFailure(const std::string& version, const std::string& reason) {
+  Impl& s = *impl_;
+  {
+    std::lock_guard<std::mutex> lock(s.mu);
+    if (version.empty()) return;
+    const bool was_active = version == s.active;
+    if (was_active) {
+      s.active.clear();
+      s.active_policy.reset();
+      ++s.stats.rollbacks;
+      if (!s.previous.empty() && !Contains(s.bad, s.previous)) s.rollback_to = s.previous;
+    }
+    s.MarkBad(version, reason);
+    s.WriteState();
+    if (was_active) {
+      spdlog::warn("model sync: rolling back to {}",
+                   s.rollback_to.empty() ? "the GPS fallback" : s.rollback_to);
+    }
+  }
+  Wake();  // the sync thread prepares the rollback
+}
+
+ModelSyncStatus ModelSync::status() const {
+  const Impl& s = *impl_;
+  std::lock_guard<std::mutex> lock(s.mu);
+  ModelSyncStatus out = s.stats;
+  out.active = s.active;
+  out.previous = s.previous;
+  out.pending = s.prepared ? s.prepared->version : "";
+  out.bad = s.bad;
+  out.issue = s.issue;
+  return out;
+}
+
+const ModelSyncOptions& ModelSync::options() const { return impl_->options; }
+
+}  // namespace erz::edge

@@ -1,0 +1,271 @@
+// Test doubles shared by the edge agent's unit tests: a fake Earth Rovers SDK (an http::Server
+// on 127.0.0.1:0 with settable /data, a JPEG /v2/front, injectable failures and a record of its
+// POST /control calls) and the fleet's side of DDS on its own discovery Tag.
+#pragma once
+
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <functional>
+#include <mutex>
+#include <opencv2/imgcodecs.hpp>
+#include <optional>
+#include <random>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "common/dds.h"
+#include "common/http.h"
+
+namespace erz::edge::test_support {
+
+using namespace std::chrono_literals;
+using Json = nlohmann::json;
+namespace fs = std::filesystem;
+
+inline double UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+inline std::string Base64(const std::vector<uchar>& in) {
+  static const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  std::size_t i = 0;
+  for (; i + 2 < in.size(); i += 3) {
+    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8) | in[i + 2];
+    for (int k = 3; k >= 0; --k) out.push_back(a[(v >> (6 * k)) & 63]);
+  }
+  if (i + 1 == in.size()) {
+    const uint32_t v = in[i] << 16;
+    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], '=', '='};
+  } else if (i + 2 == in.size()) {
+    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8);
+    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], a[(v >> 6) & 63], '='};
+  }
+  return out;
+}
+
+struct ControlCall {
+  double t_unix_s;
+  double linear;
+  double angular;
+};
+
+// A fake Earth Rovers SDK: /data with settable fields, /v2/front with a 640x360 JPEG, and
+// POST /control recorded.
+class FakeSdk {
+ public:
+  FakeSdk() : loop_(2), server_(loop_, http::ServerOptions{}) {
+    cv::Mat img(360, 640, CV_8UC3, cv::Scalar(40, 160, 90));
+    std::vector<uchar> jpeg;
+    cv::imencode(".jpg", img, jpeg);
+    frame_b64_ = Base64(jpeg);
+    data_ = {{"battery", 87},
+             {"signal_level", 4},
+             {"orientation", 90.0},
+             {"lamp", 0},
+             {"speed", 0.4},
+             {"gps_signal", 80},
+             {"latitude", 37.77},
+             {"longitude", -122.41},
+             {"vibration", 0.01},
+             {"timestamp", UnixNow()},
+             {"accels", Json::array()},
+             {"rpms", Json::array()}};
+    server_.Route("GET", "/data", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (data_status_ != 200) return http::Response::Error(data_status_, "fake SDK failure");
+      data_["timestamp"] = UnixNow();
+      if (gps_wobble_) {
+        // A live receiver's fix moves a little between updates (noise); a stale one does not.
+        wobble_ = !wobble_;
+        data_["latitude"] = gps_lat_ + (wobble_ ? 1e-7 : 0.0);
+      }
+      return http::Response::MakeJson(data_);
+    });
+    server_.Route("GET", "/v2/front", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (front_status_ != 200) return http::Response::Error(front_status_, "fake camera failure");
+      return http::Response::MakeJson({{"front_frame", frame_b64_}, {"timestamp", UnixNow()}});
+    });
+    server_.Route("POST", "/control", [this](const http::Request& r) {
+      const Json j = r.JsonBody();
+      std::lock_guard<std::mutex> lock(mu_);
+      controls_.push_back({UnixNow(), j.at("command").at("linear").get<double>(),
+                           j.at("command").at("angular").get<double>()});
+      return http::Response::MakeJson({{"message", "Command sent successfully"}});
+    });
+    server_.Start();
+  }
+  std::string url() const { return "http://127.0.0.1:" + std::to_string(server_.port()); }
+  std::vector<ControlCall> controls() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return controls_;
+  }
+  void Set(const std::string& key, Json value) {
+    std::lock_guard<std::mutex> lock(mu_);
+    data_[key] = std::move(value);
+  }
+  // GPS fix at (lat, lon) that changes slightly on every /data (a live receiver) or not at all.
+  void SetGps(double lat, double lon, bool wobble) {
+    std::lock_guard<std::mutex> lock(mu_);
+    gps_lat_ = lat;
+    data_["latitude"] = lat;
+    data_["longitude"] = lon;
+    gps_wobble_ = wobble;
+  }
+  void SetDataStatus(int status) {
+    std::lock_guard<std::mutex> lock(mu_);
+    data_status_ = status;
+  }
+  void SetFrontStatus(int status) {
+    std::lock_guard<std::mutex> lock(mu_);
+    front_status_ = status;
+  }
+  // The latest POST /control, or nullopt before any.
+  std::optional<ControlCall> last_control() {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (controls_.empty()) return std::nullopt;
+    return controls_.back();
+  }
+
+ private:
+  http::EventLoop loop_;
+  http::Server server_;
+  std::string frame_b64_;
+  std::mutex mu_;
+  Json data_;
+  std::vector<ControlCall> controls_;
+  double gps_lat_ = 37.77;
+  bool gps_wobble_ = false, wobble_ = false;
+  int data_status_ = 200, front_status_ = 200;
+};
+
+inline std::string UniqueTag() {
+  static std::atomic<int> n{0};
+  return "edge-ut-" + std::to_string(::getpid()) + "-" + std::to_string(n++) + "-" +
+         std::to_string(std::random_device{}() % 100000);
+}
+
+// The fleet side of DDS in this process: a participant that owns the domain (own Tag), and the
+// readers and writers a test needs.
+struct FleetSide {
+  FleetSide()
+      : participant(dds::ParticipantOptions{
+            0, dds::CycloneUri(fs::path(ERZ_SOURCE_DIR) / "deploy/dds/loopback.xml", UniqueTag())}),
+        teleop(participant),
+        chunks(participant),
+        acks(participant),
+        states(participant),
+        missions(participant),
+        statuses(participant) {}
+
+  void Teleop(const std::string& robot, const std::string& session, uint32_t seq, double linear,
+              double angular) {
+    dds::Owned<erz_fleet_TeleopCommand> c;
+    dds::Assign(c->robot_id, robot);
+    dds::Assign(c->session_id, session);
+    c->seq = seq;
+    c->sent_unix_s = UnixNow();
+    c->linear = linear;
+    c->angular = angular;
+    teleop.Write(*c);
+  }
+  void Ack(const std::string& robot, const std::string& episode, uint32_t seq,
+           erz_fleet_ChunkStatus status) {
+    dds::Owned<erz_fleet_ChunkAck> a;
+    dds::Assign(a->robot_id, robot);
+    dds::Assign(a->episode_id, episode);
+    a->seq = seq;
+    a->status = status;
+    dds::Assign(a->reason, status == erz_fleet_CHUNK_REJECTED ? "test says no" : "");
+    acks.Write(*a);
+  }
+  // Waits for the next chunk sample, up to `timeout`.
+  std::optional<dds::Sample<erz_fleet_EpisodeChunk>> NextChunk(std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      auto got = chunks.Take(1);
+      if (!got.empty()) return std::move(got.front());
+      chunks.WaitForData(20ms);
+    }
+    return std::nullopt;
+  }
+
+  // A MissionCommand; `waypoints` only for START. Returns its sent_unix_s.
+  double Mission(const std::string& robot, const std::string& id, erz_fleet_MissionOp op,
+                 const std::vector<std::pair<double, double>>& waypoints = {},
+                 std::optional<double> sent_unix_s = std::nullopt) {
+    dds::Owned<erz_fleet_MissionCommand> c;
+    dds::Assign(c->robot_id, robot);
+    dds::Assign(c->mission_id, id);
+    c->op = op;
+    c->sent_unix_s = sent_unix_s.value_or(UnixNow());
+    std::vector<erz_fleet_Waypoint> wps;
+    for (const auto& [lat, lon] : waypoints) {
+      erz_fleet_Waypoint w{};
+      w.lat_deg = lat;
+      w.lon_deg = lon;
+      w.radius_m = 1;  // the agent's subgoal_switch_m (larger) decides
+      wps.push_back(w);
+    }
+    dds::Assign(c->waypoints, wps);
+    missions.Write(*c);
+    return c->sent_unix_s;
+  }
+
+  struct Status {
+    std::string mission_id;
+    erz_fleet_MissionState state;
+    std::string message, policy;
+    uint32_t holds;
+  };
+  // Waits until a MissionStatus of `mission_id` satisfies `pred`; keeps every status seen.
+  std::optional<Status> WaitStatus(const std::string& mission_id,
+                                   const std::function<bool(const Status&)>& pred,
+                                   std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (true) {
+      for (auto& s : statuses.Take()) {
+        Status st{std::string(dds::View(s->mission_id)), s->state,
+                  std::string(dds::View(s->message)), std::string(dds::View(s->policy)), s->holds};
+        seen_statuses.push_back(st);
+        if (st.mission_id == mission_id && pred(st)) return st;
+      }
+      if (std::chrono::steady_clock::now() >= deadline) return std::nullopt;
+      statuses.WaitForData(20ms);
+    }
+  }
+  std::optional<Status> WaitState(const std::string& mission_id, erz_fleet_MissionState state,
+                                  std::chrono::milliseconds timeout) {
+    return WaitStatus(
+        mission_id, [state](const Status& s) { return s.state == state; }, timeout);
+  }
+  // Waits for a RobotState that satisfies `pred`.
+  bool WaitRobotState(const std::function<bool(const erz_fleet_RobotState&)>& pred,
+                      std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      for (auto& s : states.Take()) {
+        if (pred(*s)) return true;
+      }
+      states.WaitForData(20ms);
+    }
+    return false;
+  }
+
+  dds::Participant participant;
+  dds::Writer<erz_fleet_TeleopCommand> teleop;
+  dds::Reader<erz_fleet_EpisodeChunk> chunks;
+  dds::Writer<erz_fleet_ChunkAck> acks;
+  dds::Reader<erz_fleet_RobotState> states;
+  dds::Writer<erz_fleet_MissionCommand> missions;
+  dds::Reader<erz_fleet_MissionStatus> statuses;
+  std::vector<Status> seen_statuses;
+};
+
+}  // namespace erz::edge::test_support

@@ -1,0 +1,110 @@
+// registry: serves model versions (signed manifests, resumable downloads), aliases with staged
+// rollout, and announces alias changes over DDS (see include/registry/registry.h for the API).
+//
+//   registry --data DIR --port P [--address 127.0.0.1] [--token-file F] [--dds-config FILE]
+//            [--no-announce] [--public-url URL] [--max-upload-mb N] [--threads N]
+//
+// The token for uploads and alias changes comes from --token-file or ERZ_REGISTRY_TOKEN;
+// without one the registry is read-only. --dds-config names a Cyclone XML file (e.g.
+// deploy/dds/loopback.xml); the discovery Tag comes from ERZ_DDS_TAG. Prints
+// "registry ready on port N" once listening; SIGINT/SIGTERM stop it.
+#include <pthread.h>
+#include <signal.h>
+
+#include <cctype>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+
+#include "common/config.h"
+#include "common/dds.h"
+#include "common/log.h"
+#include "registry/registry.h"
+
+namespace {
+
+std::string ReadToken(const std::string& file) {
+  std::string token;
+  if (!file.empty()) {
+    std::ifstream in(file, std::ios::binary);
+    if (!in) throw std::runtime_error("cannot read the token file " + file);
+    std::ostringstream s;
+    s << in.rdbuf();
+    token = s.str();
+  } else if (const char* env = std::getenv("ERZ_REGISTRY_TOKEN")) {
+    token = env;
+  }
+  while (!token.empty() && std::isspace(static_cast<unsigned char>(token.back()))) token.pop_back();
+  return token;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"registry: model versions, signed manifests, aliases and staged rollout"};
+  erz::config::CommonOptions common;
+  erz::registry::RegistryOptions options;
+  std::string data_dir, token_file, dds_config;
+  int port = 8600;
+  bool no_announce = false;
+  std::uint64_t max_upload_mb = options.max_upload_bytes >> 20;
+  app.add_option("--data", data_dir, "data directory (models/, registry.db, keys/)")->required();
+  app.add_option("--port", port, "HTTP port (0 picks a free one)")
+      ->check(CLI::Range(0, 65535))
+      ->capture_default_str();
+  app.add_option("--address", options.address, "address to listen on")->capture_default_str();
+  app.add_option("--token-file", token_file,
+                 "file holding the bearer token for changes (default: ERZ_REGISTRY_TOKEN)");
+  app.add_option("--dds-config", dds_config,
+                 "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "
+                 "(default: CYCLONEDDS_URI)");
+  app.add_flag("--no-announce", no_announce, "do not publish ModelRelease over DDS");
+  app.add_option("--public-url", options.public_url,
+                 "base URL robots reach this registry at (default: http://ADDRESS:PORT)");
+  app.add_option("--max-upload-mb", max_upload_mb, "largest weights upload")
+      ->check(CLI::Range(std::uint64_t{1}, std::uint64_t{1} << 20))
+      ->capture_default_str();
+  app.add_option("--threads", options.threads, "HTTP threads")
+      ->check(CLI::Range(1, 64))
+      ->capture_default_str();
+  erz::config::AddCommonOptions(app, common);
+  try {
+    if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    erz::log::SetupLogging("registry", common.log_level);
+    options.data_dir = data_dir;
+    options.port = static_cast<std::uint16_t>(port);
+    options.announce = !no_announce;
+    options.max_upload_bytes = max_upload_mb << 20;
+    options.token = ReadToken(token_file);
+    if (!dds_config.empty()) options.dds_config = erz::dds::CycloneUri(dds_config);
+  } catch (const std::exception& e) {
+    std::cerr << "registry: " << e.what() << "\n";
+    return 2;
+  }
+
+  // Signals go to the waiting thread below only (Cyclone's and the HTTP threads inherit this).
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  try {
+    if (options.token.empty()) spdlog::warn("no token: uploads and alias changes are refused");
+    erz::registry::Registry registry(options);
+    registry.Start();
+    spdlog::info("registry: serving {} on {}:{}", std::filesystem::absolute(data_dir).string(),
+                 options.address, registry.port());
+    std::cout << "registry ready on port " << registry.port() << std::endl;
+    int sig = 0;
+    sigwait(&signals, &sig);
+    spdlog::info("signal {}: stopping", sig);
+    registry.Stop();
+    return 0;
+  } catch (const std::exception& e) {
+    spdlog::critical("{}", e.what());
+    return 1;
+  }
+}
