@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "child_process.h"
+#include "pipeline/stages.h"
 #include "storage/store.h"
 
 namespace {
@@ -191,7 +192,7 @@ TEST_F(WorkerPipelineTest, ImportRunPipelineShowTrackAndQuality) {
     ASSERT_EQ(show["stages"].size(), 3u) << show["stages"].dump();
     for (const auto& st : show["stages"]) {
       EXPECT_EQ(st["state"], "completed") << st.dump();
-      EXPECT_EQ(st["version"], 1) << st.dump();
+      EXPECT_EQ(st["version"], erz::pipeline::StageVersion(st["stage"].get<std::string>())) << st.dump();
       EXPECT_TRUE(st["summary"].is_object());
     }
   }

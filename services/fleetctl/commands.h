@@ -33,6 +33,8 @@ Runner AddRegistryCommands(CLI::App& app);
 Runner AddMissionCommands(CLI::App& app);
 // eval (eval_commands.cc): closed-loop missions in held-out simulated worlds
 Runner AddEvalCommands(CLI::App& app);
+// diagnose goal-fit (diagnose_commands.cc): labels fitted to J_mbl's EKF goals, scored vs truth
+Runner AddDiagnoseCommands(CLI::App& app);
 
 // "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
 std::string IsoTime(double unix_s);

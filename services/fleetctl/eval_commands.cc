@@ -175,8 +175,9 @@ int RunEval(const fs::path& data, const EvalArgs& a) {
   }
   std::set<std::string> seen;
   for (const std::string& n : names) {
-    if (n != "raw" && n != "ekf" && n != "mbra" && n != "gps") {
-      std::cerr << "fleetctl eval: unknown policy '" << n << "' (raw, ekf, mbra or gps)\n";
+    if (n != "raw" && n != "ekf" && n != "ekf_paper" && n != "mbra" && n != "gps") {
+      std::cerr << "fleetctl eval: unknown policy '" << n
+                << "' (raw, ekf, ekf_paper, mbra or gps)\n";
       return 2;
     }
     if (!seen.insert(n).second) {
@@ -353,7 +354,7 @@ Runner AddEvalCommands(CLI::App& app) {
   auto args = std::make_shared<EvalArgs>();
   CLI::App* e = app.add_subcommand(
       "eval", "closed-loop evaluation of driving policies in held-out simulated worlds");
-  e->add_option("--policies", args->policies, "comma-separated: raw, ekf, mbra, gps")
+  e->add_option("--policies", args->policies, "comma-separated: raw, ekf, ekf_paper, mbra, gps")
       ->capture_default_str();
   e->add_option("--model", args->models,
                 "POLICY=MODEL_ID[,...]: the LogoNav model of a policy (default: the newest "

@@ -41,6 +41,8 @@ struct TrainArgs {
   std::string kind, size = "small", labels = "mbra", mbra_model, device = "auto", depth = "none";
   std::vector<std::string> episodes;
   double max_minutes = 0, lr = 0;
+  double max_linear_mps = 0, max_angular_rps = 0;
+  double ema = 0.999, turn_oversample = 0.5, mirror = 0.5, relabel_context = 0.5;
   std::int64_t max_steps = 0;
   int batch = 0;
   std::uint64_t seed = 1;
@@ -59,7 +61,13 @@ nlohmann::json RequestJson(const TrainArgs& a) {
                       {"episodes", a.episodes},  {"max_minutes", a.max_minutes},
                       {"max_steps", a.max_steps}, {"batch_size", a.batch},
                       {"lr", a.lr},              {"seed", a.seed},
-                      {"device", a.device},      {"depth", a.depth}};
+                      {"device", a.device},      {"depth", a.depth},
+                      {"max_linear_mps", a.max_linear_mps},
+                      {"max_angular_rps", a.max_angular_rps},
+                      {"ema", a.ema},
+                      {"turn_oversample", a.turn_oversample},
+                      {"mirror", a.mirror},
+                      {"relabel_context", a.relabel_context}};
   return j;
 }
 
@@ -343,8 +351,8 @@ Runner AddLearningCommands(CLI::App& app) {
   t->add_option("--size", train->size, "network size")
       ->check(CLI::IsMember({"small", "paper"}))
       ->capture_default_str();
-  t->add_option("--labels", train->labels, "LogoNav's labels: raw, ekf or mbra")
-      ->check(CLI::IsMember({"raw", "ekf", "mbra"}))
+  t->add_option("--labels", train->labels, "LogoNav's labels: raw, ekf, ekf_paper or mbra")
+      ->check(CLI::IsMember({"raw", "ekf", "ekf_paper", "mbra"}))
       ->capture_default_str();
   t->add_option("--mbra-model", train->mbra_model,
                 "with --labels mbra: whose labels (default: the newest MBRA with labels)");
@@ -364,6 +372,26 @@ Runner AddLearningCommands(CLI::App& app) {
                 "MBRA's collision points: none (term off) or sim (the simulator's depth, for "
                 "simulated rides imported with ground truth)")
       ->check(CLI::IsMember({"none", "sim"}))
+      ->capture_default_str();
+  t->add_option("--max-linear-mps", train->max_linear_mps,
+                "MBRA's output range, m/s (0: the embodiment's for small, 0.5 for paper)")
+      ->check(CLI::Range(0.0, 5.0));
+  t->add_option("--max-angular-rps", train->max_angular_rps,
+                "MBRA's output range, rad/s (0: the embodiment's for small, 1.0 for paper)")
+      ->check(CLI::Range(0.0, 10.0));
+  t->add_option("--ema", train->ema, "decay of the weights' moving average (0: off)")
+      ->check(CLI::Range(0.0, 0.99999))
+      ->capture_default_str();
+  t->add_option("--turn-oversample", train->turn_oversample,
+                "probability a sample is redrawn among the turning ones")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
+  t->add_option("--mirror", train->mirror, "probability of a left-right mirror")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
+  t->add_option("--relabel-context", train->relabel_context,
+                "MBRA: probability a sample's past commands are relabeling's (else random)")
+      ->check(CLI::Range(0.0, 1.0))
       ->capture_default_str();
   t->add_flag("--enqueue", train->enqueue, "queue a job for the worker pool instead");
   t->add_flag("--json", train->json, "print JSON ({\"model\": ID, ...})");

@@ -7,6 +7,7 @@
 //   fleetctl --data DIR jobs list|show|retry|wait|enqueue ...        (jobs.cc)
 //   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
 //   fleetctl --data DIR quality [ID...] [--json] [--plot DIR]        (pipeline_commands.cc)
+//   fleetctl --data DIR diagnose goal-fit [ID...|--all] [--json]     (diagnose_commands.cc)
 //
 // An import schedules the pipeline (filter -> smooth -> labels) of every episode it imported;
 // a worker (`worker --data DIR`) runs it.
@@ -274,6 +275,7 @@ int main(int argc, char** argv) {
   const erz::fleetctl::Runner registry = erz::fleetctl::AddRegistryCommands(app);
   const erz::fleetctl::Runner mission = erz::fleetctl::AddMissionCommands(app);
   const erz::fleetctl::Runner eval = erz::fleetctl::AddEvalCommands(app);
+  const erz::fleetctl::Runner diagnose = erz::fleetctl::AddDiagnoseCommands(app);
 
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
@@ -294,6 +296,7 @@ int main(int argc, char** argv) {
     if (const auto rc = registry(data)) return *rc;
     if (const auto rc = mission(data)) return *rc;
     if (const auto rc = eval(data)) return *rc;
+    if (const auto rc = diagnose(data)) return *rc;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

@@ -2,7 +2,8 @@
 // `track` (a stage's track as CSV or JSON) and `quality` (against simulator ground truth).
 //
 //   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
-//   fleetctl --data DIR quality [ID...] [--json] [--plot DIR] [--no-plot] [--mbra-model ID]
+//   fleetctl --data DIR quality [ID...] [--json] [--plot|--plots DIR] [--no-plot]
+//                                [--mbra-model ID]
 #include <algorithm>
 #include <cctype>
 #include <chrono>
@@ -32,6 +33,12 @@ std::string PlotFileName(const std::string& episode_id) {
   }
   if (name.empty() || name[0] == '.') name.insert(name.begin(), '_');
   return name + ".png";
+}
+
+// The label-endpoint plot beside the trajectory plot: "<id>_labels.png".
+std::string LabelPlotFileName(const std::string& episode_id) {
+  std::string name = PlotFileName(episode_id);
+  return name.substr(0, name.size() - 4) + "_labels.png";
 }
 
 
@@ -149,14 +156,43 @@ void PrintQualityRow(const pipeline::QualityReport& r) {
                                                        .heading_error_deg = NAN}
                                 : it->second;
   };
-  const pipeline::LabelError raw = label("raw"), ekf = label("ekf"), mbra = label("mbra");
-  std::printf("%-36s %6lld %9s %9s %6lld %9s %9s %7lld %8s %8s %8s %8s %8s\n", r.episode_id.c_str(),
-              static_cast<long long>(r.n_gps), Fixed(r.gps_rmse_m, 2).c_str(),
-              Fixed(r.ekf_rmse_m, 2).c_str(), static_cast<long long>(r.n_heading),
-              Fixed(r.compass_rmse_deg, 1).c_str(), Fixed(r.ekf_heading_rmse_deg, 1).c_str(),
-              static_cast<long long>(ekf.n), Fixed(raw.endpoint_error_m, 3).c_str(),
-              Fixed(ekf.endpoint_error_m, 3).c_str(), Fixed(mbra.endpoint_error_m, 3).c_str(),
+  const pipeline::LabelError raw = label("raw"), ekf = label("ekf"), paper = label("ekf_paper"),
+                            mbra = label("mbra");
+  std::printf("%-36s %6lld %9s %9s %9s %6lld %9s %9s %9s %7lld %8s %8s %8s %8s %8s %8s\n",
+              r.episode_id.c_str(), static_cast<long long>(r.n_gps), Fixed(r.gps_rmse_m, 2).c_str(),
+              Fixed(r.ekf_rmse_m, 2).c_str(), Fixed(r.ekf_paper_rmse_m, 2).c_str(),
+              static_cast<long long>(r.n_heading), Fixed(r.compass_rmse_deg, 1).c_str(),
+              Fixed(r.ekf_heading_rmse_deg, 1).c_str(),
+              Fixed(r.ekf_paper_heading_rmse_deg, 1).c_str(), static_cast<long long>(ekf.n),
+              Fixed(raw.endpoint_error_m, 3).c_str(), Fixed(ekf.endpoint_error_m, 3).c_str(),
+              Fixed(paper.endpoint_error_m, 3).c_str(), Fixed(mbra.endpoint_error_m, 3).c_str(),
               Fixed(raw.ade_m, 3).c_str(), Fixed(ekf.ade_m, 3).c_str());
+}
+
+// The per-condition breakdown (pipeline/quality.h has the definitions): one row per condition
+// and labeling, of the combined report.
+void PrintConditionTable(const pipeline::QualityReport& r) {
+  std::printf("\nlabel error by condition (blocked: collision, or < 0.1 m true motion while the "
+              "wheels say > 0.1 m/s; turning: |true heading change| > 0.3 rad over 8/3 s; "
+              "stationary: < 0.1 m true motion; straight: the rest)\n");
+  std::printf("%-11s %7s %-22s %7s %8s %8s %8s\n", "CONDITION", "FRAMES", "LABELING", "N",
+              "END_M", "ADE_M", "HDG_DEG");
+  for (const pipeline::Condition c : pipeline::kConditions) {
+    const std::string name = pipeline::ConditionName(c);
+    const auto frames = r.condition_frames.find(name);
+    const long long n_frames = frames == r.condition_frames.end() ? 0 : frames->second;
+    const auto it = r.by_condition.find(name);
+    if (it == r.by_condition.end()) {
+      std::printf("%-11s %7lld %-22s\n", name.c_str(), n_frames, "-");
+      continue;
+    }
+    for (const auto& [labeling, e] : it->second) {
+      std::printf("%-11s %7lld %-22s %7lld %8s %8s %8s\n", name.c_str(), n_frames,
+                  labeling.c_str(), static_cast<long long>(e.n),
+                  Fixed(e.endpoint_error_m, 3).c_str(), Fixed(e.ade_m, 3).c_str(),
+                  Fixed(e.heading_error_deg, 1).c_str());
+    }
+  }
 }
 
 // The episode's MBRA labeling: of `model` when given, else the newest stored "mbra/<model>"
@@ -175,9 +211,12 @@ std::optional<storage::StageOutput> MbraOutput(storage::Store& store, const std:
 }
 
 // Scores an MBRA labeling (pipeline::DecodeLabeling rows) against the truth into report.labels
-// ["mbra"]; returns the model id.
+// ["mbra"] and report.by_condition[*]["mbra"]; adds it to `plotted` for the label plot; returns
+// the model id.
 std::string ScoreMbra(pipeline::QualityReport& report, const storage::StageOutput& output,
-                      const std::vector<storage::TruthSample>& truth) {
+                      const pipeline::FilteredEpisode& filtered,
+                      const std::vector<storage::TruthSample>& truth,
+                      std::vector<pipeline::NamedLabeling>& plotted) {
   const std::vector<pipeline::LabelingRow> rows =
       pipeline::DecodeLabeling(pipeline::DecodeTables(output.data));
   std::vector<pipeline::Label> at;
@@ -189,7 +228,33 @@ std::string ScoreMbra(pipeline::QualityReport& report, const storage::StageOutpu
     poses.push_back(r.action.poses);
   }
   report.labels["mbra"] = pipeline::ScoreLabels(at, poses, truth);
-  return output.stage.substr(std::string("mbra/").size());
+  const auto conditions = pipeline::ClassifyConditions(at, filtered, truth);
+  for (auto& [condition, e] : pipeline::ScoreByCondition(at, poses, conditions, truth)) {
+    report.by_condition[condition]["mbra"] = e;
+  }
+  const std::string model = output.stage.substr(std::string("mbra/").size());
+  pipeline::NamedLabeling named{.name = "mbra/" + model, .t_unix_s = {}, .poses = poses};
+  for (const pipeline::Label& l : at) named.t_unix_s.push_back(l.t_unix_s);
+  plotted.push_back(std::move(named));
+  return model;
+}
+
+// The stored labelings of the labels stage, for the label plot.
+std::vector<pipeline::NamedLabeling> StageLabelings(const std::vector<pipeline::Label>& labels) {
+  const std::pair<const char*, pipeline::ActionLabel pipeline::Label::*> members[] = {
+      {"raw", &pipeline::Label::raw},
+      {"ekf", &pipeline::Label::ekf},
+      {"ekf_paper", &pipeline::Label::ekf_paper}};
+  std::vector<pipeline::NamedLabeling> out;
+  for (const auto& [name, member] : members) {
+    pipeline::NamedLabeling l{.name = name, .t_unix_s = {}, .poses = {}};
+    for (const pipeline::Label& label : labels) {
+      l.t_unix_s.push_back(label.t_unix_s);
+      l.poses.push_back((label.*member).poses);
+    }
+    out.push_back(std::move(l));
+  }
+  return out;
 }
 
 int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json,
@@ -202,7 +267,7 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
   const fs::path plots = plot_dir.empty() ? data / "plots" / "quality" : fs::path(plot_dir);
   std::vector<pipeline::QualityReport> reports;
   nlohmann::json per_episode = nlohmann::json::array();
-  std::vector<std::string> plot_paths;
+  std::vector<std::string> plot_paths, label_plot_paths;
   std::set<std::string> mbra_models;  // whose MBRA labels were scored
   int problems = 0;
   for (const std::string& id : episodes) {
@@ -221,6 +286,7 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     }
     const auto filtered = pipeline::LoadFiltered(*store, id);
     const auto track = pipeline::LoadTrack(*store, id);
+    const auto paper_track = pipeline::LoadPaperTrack(*store, id);
     const auto labels = pipeline::LoadLabels(*store, id);
     if (!filtered || !track || !labels) {
       std::string missing;
@@ -234,9 +300,11 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     nlohmann::json j;
     try {
       pipeline::QualityReport report =
-          pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth);
+          pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth,
+                                  paper_track ? &*paper_track : nullptr);
+      std::vector<pipeline::NamedLabeling> plotted = StageLabelings(*labels);
       if (const auto mbra = MbraOutput(*store, id, mbra_model)) {
-        mbra_models.insert(ScoreMbra(report, *mbra, truth));
+        mbra_models.insert(ScoreMbra(report, *mbra, *filtered, truth, plotted));
       } else if (!mbra_model.empty()) {
         // Still reported (raw and EKF), but a named model's absence is an error.
         std::cerr << "fleetctl quality: " << id << ": no MBRA labels of model " << mbra_model
@@ -249,6 +317,10 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
         pipeline::PlotTrajectories(png, *filtered, gps, *track, truth);
         plot_paths.push_back(png.string());
         j["plot"] = png.string();
+        const fs::path label_png = plots / LabelPlotFileName(id);
+        pipeline::PlotLabelEndpoints(label_png, *filtered, truth, plotted);
+        label_plot_paths.push_back(label_png.string());
+        j["label_plot"] = label_png.string();
       }
       reports.push_back(std::move(report));
     } catch (const std::exception& e) {
@@ -272,19 +344,24 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     out["mbra_models"] = mbra_models;
     std::cout << out.dump() << std::endl;
   } else {
-    std::printf("%-36s %6s %9s %9s %6s %9s %9s %7s %8s %8s %8s %8s %8s\n", "EPISODE", "GPS_N",
-                "GPS_RMSE", "EKF_RMSE", "HDG_N", "CMP_DEG", "EKF_DEG", "LABELS", "RAW_END",
-                "EKF_END", "MBRA_END", "RAW_ADE", "EKF_ADE");
+    std::printf("%-36s %6s %9s %9s %9s %6s %9s %9s %9s %7s %8s %8s %8s %8s %8s %8s\n", "EPISODE",
+                "GPS_N", "GPS_RMSE", "EKF_RMSE", "EKFP_RMSE", "HDG_N", "CMP_DEG", "EKF_DEG",
+                "EKFP_DEG", "LABELS", "RAW_END", "EKF_END", "EKFP_END", "MBRA_END", "RAW_ADE",
+                "EKF_ADE");
     for (const auto& r : reports) PrintQualityRow(r);
     if (reports.size() > 1) PrintQualityRow(all);
     std::printf(
         "(positions and label errors in metres, headings in degrees; RMSE over GPS fix "
-        "and compass times, label errors averaged over labeled frames)\n");
+        "and compass times, label errors averaged over labeled frames; EKFP: the paper's plain "
+        "EKF, no bias states, no gates)\n");
+    PrintConditionTable(all);
     for (const std::string& p : plot_paths) std::printf("plot: %s\n", p.c_str());
+    for (const std::string& p : label_plot_paths) std::printf("label plot: %s\n", p.c_str());
     for (const std::string& m : mbra_models) std::printf("MBRA labels of model %s\n", m.c_str());
   }
   if (json) {
     for (const std::string& p : plot_paths) std::cerr << "plot: " << p << "\n";
+    for (const std::string& p : label_plot_paths) std::cerr << "label plot: " << p << "\n";
   }
   return problems == 0 ? 0 : 1;
 }
@@ -385,11 +462,14 @@ Runner AddPipelineCommands(CLI::App& app) {
   CLI::App* quality = app.add_subcommand(
       "quality",
       "track and label quality against simulator ground truth (GPS vs EKF position and heading "
-      "RMSE, raw vs EKF vs MBRA label errors), with a trajectory plot per episode");
+      "RMSE, raw vs EKF vs paper-EKF vs MBRA label errors, in total and by condition: straight, "
+      "turning, blocked, stationary), with a trajectory and a label-endpoint plot per episode");
   quality->add_option("ID", o->ids, "episodes (default: every episode with ground truth)");
   quality->add_flag("--json", o->json, "print JSON (the combined figures at the top level)");
-  quality->add_option("--plot", o->plot_dir,
-                      "folder for the PNG plots (default: DATA/plots/quality)");
+  quality->add_option("--plot,--plots", o->plot_dir,
+                      "folder for the PNG plots: per episode ID.png (true, GPS and EKF tracks) and "
+                      "ID_labels.png (each labeling's label endpoints p_8 on the true track) "
+                      "(default: DATA/plots/quality)");
   quality->add_flag("--no-plot", o->no_plot, "do not write plots");
   quality->add_option("--mbra-model", o->mbra_model,
                       "score this MBRA model's labels (default: each episode's newest)");

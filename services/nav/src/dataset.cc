@@ -67,20 +67,30 @@ const NormTable& Norm() {
   return table;
 }
 
-// Writes frame `frame` (3 planes) normalized to out (3 * 96 * 96 floats).
-void PutFrame(const EpisodeData& e, int frame, float* out) {
+// Writes frame `frame` (3 planes) normalized to out (3 * 96 * 96 floats), flipped left-right
+// when `mirror`.
+void PutFrame(const EpisodeData& e, int frame, float* out, bool mirror = false) {
   const NormTable& norm = Norm();
   const std::uint8_t* src = e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
   for (int c = 0; c < 3; ++c) {
     const float* lut = norm.value[c];
     const std::uint8_t* s = src + c * kPlane;
     float* d = out + c * kPlane;
-    for (std::int64_t i = 0; i < kPlane; ++i) d[i] = lut[s[i]];
+    if (!mirror) {
+      for (std::int64_t i = 0; i < kPlane; ++i) d[i] = lut[s[i]];
+      continue;
+    }
+    for (int r = 0; r < kImageSize; ++r) {
+      const std::uint8_t* row = s + r * kImageSize;
+      float* drow = d + r * kImageSize;
+      for (int x = 0; x < kImageSize; ++x) drow[x] = lut[row[kImageSize - 1 - x]];
+    }
   }
 }
 
-void PutContext(const EpisodeData& e, const std::array<int, 6>& context, float* out) {
-  for (int j = 0; j < kContextFrames; ++j) PutFrame(e, context[j], out + j * 3 * kPlane);
+void PutContext(const EpisodeData& e, const std::array<int, 6>& context, float* out,
+                bool mirror = false) {
+  for (int j = 0; j < kContextFrames; ++j) PutFrame(e, context[j], out + j * 3 * kPlane, mirror);
 }
 
 // The frame columns and tensor agree (what reading pixels needs); cheap.
@@ -168,14 +178,6 @@ Pose2 GoalPose(const EpisodeData& e, int label, int goal_frame) {
   return e.frame_pose[e.label_frame[label]]->Inverse() * *e.frame_pose[goal_frame];
 }
 
-// The grid command held at t (latest sample at or before it); 0 before the segment.
-std::pair<double, double> CommandAt(const EpisodeData::Commands& c, double t) {
-  const auto it = std::upper_bound(c.t.begin(), c.t.end(), t + kEps);
-  if (it == c.t.begin()) return {0.0, 0.0};
-  const std::size_t i = static_cast<std::size_t>(it - c.t.begin()) - 1;
-  return {c.v[i], c.w[i]};
-}
-
 template <std::size_t N>
 int DrawGoal(const std::bitset<N>& valid, std::mt19937_64& rng) {
   std::uint64_t r = UniformBelow(rng, valid.count());
@@ -205,6 +207,41 @@ void IndexSamples(const std::vector<const EpisodeData*>& episodes,
       goals->push_back(valid);
     }
   }
+}
+
+// The frames_ entries whose EKF label turns more than kTurnYawRad over its 8 steps.
+std::vector<std::int64_t> TurningEntries(const std::vector<const EpisodeData*>& episodes,
+                                         const std::vector<std::pair<int, int>>& frames) {
+  std::vector<std::int64_t> out;
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    const pipeline::Label& l = episodes[frames[i].first]->labels[frames[i].second];
+    if (std::abs(l.ekf.poses[kActionSteps - 1].theta_rad) > kTurnYawRad) {
+      out.push_back(static_cast<std::int64_t>(i));
+    }
+  }
+  return out;
+}
+
+// What sample `index` of an epoch is: the frames_ entry (itself, or a turning one), the goal
+// steps and the mirror. Draws from `rng` in a fixed order whatever the options, so that a
+// sample's later draws do not depend on them.
+struct Drawn {
+  std::int64_t entry = 0;
+  int k = 0;
+  bool mirror = false;
+};
+template <std::size_t N>
+Drawn DrawSample(std::int64_t index, const std::vector<std::bitset<N>>& goals,
+                 const std::vector<std::int64_t>& turning, const SamplingOptions& o,
+                 std::mt19937_64& rng) {
+  Drawn d;
+  d.entry = index;
+  const double u_turn = Uniform01(rng);
+  const std::uint64_t pick = rng();
+  if (!turning.empty() && u_turn < o.turn_oversample) d.entry = turning[pick % turning.size()];
+  d.k = DrawGoal(goals[d.entry], rng);
+  d.mirror = Uniform01(rng) < o.mirror;
+  return d;
 }
 
 void CheckIndices(const std::vector<std::int64_t>& indices, std::int64_t size, const char* who) {
@@ -257,6 +294,8 @@ EpisodeData LoadEpisodeData(storage::Store& store, const std::string& episode_id
     params.camera = p.value("camera", params.camera);
   }
 
+  e.max_linear_mps = params.max_linear_mps;
+  e.max_angular_rps = params.max_angular_rps;
   // Commands per segment.
   const auto& segments = filtered->segments;
   e.commands.resize(segments.size());
@@ -425,11 +464,28 @@ Split SplitEpisodes(std::vector<std::string> ids, double validation_fraction, st
 
 // ---- MBRA ----
 
+void SamplingOptions::Validate() const {
+  const auto probability = [](double p, const char* name) {
+    if (!(p >= 0 && p <= 1)) {
+      throw std::invalid_argument(std::string("SamplingOptions.") + name + " must be in [0, 1], got " +
+                                  std::to_string(p));
+    }
+  };
+  probability(turn_oversample, "turn_oversample");
+  probability(mirror, "mirror");
+  probability(relabel_context, "relabel_context");
+  if (!(max_linear_mps > 0 && max_angular_rps > 0)) {
+    throw std::invalid_argument("SamplingOptions: max_linear_mps and max_angular_rps must be > 0");
+  }
+}
+
 MbraDataset::MbraDataset(std::vector<const EpisodeData*> episodes, std::uint64_t seed,
-                         DepthSource* depth)
-    : episodes_(std::move(episodes)), seed_(seed), depth_(depth) {
+                         DepthSource* depth, SamplingOptions sampling)
+    : episodes_(std::move(episodes)), seed_(seed), depth_(depth), sampling_(sampling) {
+  sampling_.Validate();
   IndexSamples<kMbraMaxGoalSteps>(
       episodes_, [](int, int) { return true; }, &frames_, &goals_);
+  turning_ = TurningEntries(episodes_, frames_);
 }
 
 std::int64_t MbraDataset::size() const { return static_cast<std::int64_t>(frames_.size()); }
@@ -441,7 +497,10 @@ std::vector<std::int64_t> MbraDataset::EpochOrder(int epoch) const {
 SampleRef MbraDataset::Sample(std::int64_t index, int epoch) const {
   CheckIndices({index}, size(), "MbraDataset::Sample");
   std::mt19937_64 rng = SampleRng(seed_, index, epoch);
-  return {frames_[index].first, frames_[index].second, DrawGoal(goals_[index], rng)};
+  const Drawn d = DrawSample(index, goals_, turning_, sampling_, rng);
+  Uniform01(rng);  // the radius
+  return {frames_[d.entry].first, frames_[d.entry].second, d.k, d.mirror,
+          Uniform01(rng) < sampling_.relabel_context};
 }
 
 MbraBatch MbraDataset::Batch(const std::vector<std::int64_t>& indices, int epoch) const {
@@ -472,33 +531,45 @@ MbraBatch MbraDataset::Batch(const std::vector<std::int64_t>& indices, int epoch
   std::vector<std::vector<ObstaclePoint>> points;
   for (std::int64_t i = 0; i < b_n; ++i) {
     const std::int64_t index = indices[i];
-    const auto [ei, li] = frames_[index];
+    std::mt19937_64 rng = SampleRng(seed_, index, epoch);
+    const Drawn drawn = DrawSample(index, goals_, turning_, sampling_, rng);
+    const auto [ei, li] = frames_[drawn.entry];
     const EpisodeData& e = *episodes_[ei];
     const pipeline::Label& label = e.labels[li];
-    std::mt19937_64 rng = SampleRng(seed_, index, epoch);
-    const int k = DrawGoal(goals_[index], rng);
+    const int k = drawn.k;
+    const float sign = drawn.mirror ? -1.f : 1.f;
     radius[i] = static_cast<float>(Uniform01(rng));
-    delay[i] = static_cast<float>(UniformBelow(rng, 5));
+    const bool relabel_context = Uniform01(rng) < sampling_.relabel_context;
     const int f = e.label_frame[li];
     const int g = GoalFrameImpl(e, li, k, true);
-    PutContext(e, *ContextFrames(e, f), obs + i * 3 * kContextFrames * kPlane);
-    PutFrame(e, g, goal_img + i * 3 * kPlane);
+    PutContext(e, *ContextFrames(e, f), obs + i * 3 * kContextFrames * kPlane, drawn.mirror);
+    PutFrame(e, g, goal_img + i * 3 * kPlane, drawn.mirror);
     const Pose2 p = GoalPose(e, li, g);
     goal[3 * i] = static_cast<float>(p.x_m);
-    goal[3 * i + 1] = static_cast<float>(p.y_m);
-    goal[3 * i + 2] = static_cast<float>(p.theta_rad);
+    goal[3 * i + 1] = sign * static_cast<float>(p.y_m);
+    goal[3 * i + 2] = sign * static_cast<float>(p.theta_rad);
     mask[i] = (std::abs(p.x_m) > kMaxGoalOffsetM || std::abs(p.y_m) > kMaxGoalOffsetM) ? 0.f : 1.f;
     dist[i] = static_cast<float>(k);
-    const auto& commands = e.commands[label.segment];
+    // The past commands: relabeling's, or random ones that the rollout then executes for
+    // `delay` steps; never the ride's own.
+    delay[i] = relabel_context ? static_cast<float>(kRelabelDelaySteps)
+                               : static_cast<float>(1 + UniformBelow(rng, 4));
     for (int j = 0; j < kPastCommands; ++j) {
-      const auto [v, w] = CommandAt(commands, label.t_unix_s - (kPastCommands - j) * kStepDtS);
+      double v = kRelabelPastV, w = kRelabelPastW;
+      if (!relabel_context) {
+        v = sampling_.max_linear_mps * Uniform01(rng);
+        w = sampling_.max_angular_rps * (2 * Uniform01(rng) - 1);
+      }
       past_v[i * kPastCommands + j] = vel_past[i * 2 * kPastCommands + j] = static_cast<float>(v);
       past_w[i * kPastCommands + j] = vel_past[i * 2 * kPastCommands + kPastCommands + j] =
-          static_cast<float>(w);
+          sign * static_cast<float>(w);
     }
     if (depth_) {
       auto pts = depth_->PointsAt(e.episode_id, label.t_unix_s);
       points.push_back(pts ? std::move(*pts) : std::vector<ObstaclePoint>{});
+      if (drawn.mirror) {
+        for (ObstaclePoint& q : points.back()) q.y = -q.y;
+      }
     }
   }
   if (depth_) {
@@ -529,7 +600,9 @@ LabelSource ParseLabelSource(const std::string& name) {
   if (name == "raw") return LabelSource::kRaw;
   if (name == "ekf") return LabelSource::kEkf;
   if (name == "mbra") return LabelSource::kMbra;
-  throw std::invalid_argument("unknown label source '" + name + "'; expected raw, ekf or mbra");
+  if (name == "ekf_paper") return LabelSource::kEkfPaper;
+  throw std::invalid_argument("unknown label source '" + name +
+                              "'; expected raw, ekf, ekf_paper or mbra");
 }
 
 std::string LabelSourceName(LabelSource source) {
@@ -540,14 +613,18 @@ std::string LabelSourceName(LabelSource source) {
       return "ekf";
     case LabelSource::kMbra:
       return "mbra";
+    case LabelSource::kEkfPaper:
+      return "ekf_paper";
   }
   throw std::invalid_argument("LabelSourceName: bad LabelSource");
 }
 
 LogoNavDataset::LogoNavDataset(std::vector<const EpisodeData*> episodes, LabelSource source,
                                std::uint64_t seed,
-                               std::vector<std::vector<std::optional<pipeline::ActionLabel>>> mbra)
-    : episodes_(std::move(episodes)), source_(source), seed_(seed) {
+                               std::vector<std::vector<std::optional<pipeline::ActionLabel>>> mbra,
+                               SamplingOptions sampling)
+    : episodes_(std::move(episodes)), source_(source), seed_(seed), sampling_(sampling) {
+  sampling_.Validate();
   if (source_ == LabelSource::kMbra) {
     mbra_ = std::move(mbra);
     if (mbra_.size() != episodes_.size()) {
@@ -568,6 +645,7 @@ LogoNavDataset::LogoNavDataset(std::vector<const EpisodeData*> episodes, LabelSo
     return source_ != LabelSource::kMbra || mbra_[ei][li].has_value();
   };
   IndexSamples<kLogoNavMaxGoalSteps>(episodes_, usable, &frames_, &goals_);
+  turning_ = TurningEntries(episodes_, frames_);
 }
 
 std::int64_t LogoNavDataset::size() const { return static_cast<std::int64_t>(frames_.size()); }
@@ -579,7 +657,8 @@ std::vector<std::int64_t> LogoNavDataset::EpochOrder(int epoch) const {
 SampleRef LogoNavDataset::Sample(std::int64_t index, int epoch) const {
   CheckIndices({index}, size(), "LogoNavDataset::Sample");
   std::mt19937_64 rng = SampleRng(seed_, index, epoch);
-  return {frames_[index].first, frames_[index].second, DrawGoal(goals_[index], rng)};
+  const Drawn d = DrawSample(index, goals_, turning_, sampling_, rng);
+  return {frames_[d.entry].first, frames_[d.entry].second, d.k, d.mirror, false};
 }
 
 LogoNavBatch LogoNavDataset::Batch(const std::vector<std::int64_t>& indices, int epoch) const {
@@ -596,27 +675,30 @@ LogoNavBatch LogoNavDataset::Batch(const std::vector<std::int64_t>& indices, int
   float* label = b.label.data_ptr<float>();
   for (std::int64_t i = 0; i < b_n; ++i) {
     const std::int64_t index = indices[i];
-    const auto [ei, li] = frames_[index];
-    const EpisodeData& e = *episodes_[ei];
     std::mt19937_64 rng = SampleRng(seed_, index, epoch);
-    const int k = DrawGoal(goals_[index], rng);
+    const Drawn drawn = DrawSample(index, goals_, turning_, sampling_, rng);
+    const auto [ei, li] = frames_[drawn.entry];
+    const EpisodeData& e = *episodes_[ei];
+    const int k = drawn.k;
+    const float sign = drawn.mirror ? -1.f : 1.f;
     const int f = e.label_frame[li];
     const int g = GoalFrameImpl(e, li, k, true);
-    PutContext(e, *ContextFrames(e, f), obs + i * 3 * kContextFrames * kPlane);
+    PutContext(e, *ContextFrames(e, f), obs + i * 3 * kContextFrames * kPlane, drawn.mirror);
     const Pose2 p = GoalPose(e, li, g);
     goal[4 * i] = static_cast<float>(p.x_m / kGoalUnitM);
-    goal[4 * i + 1] = static_cast<float>(p.y_m / kGoalUnitM);
+    goal[4 * i + 1] = sign * static_cast<float>(p.y_m / kGoalUnitM);
     goal[4 * i + 2] = static_cast<float>(std::cos(p.theta_rad));
-    goal[4 * i + 3] = static_cast<float>(std::sin(p.theta_rad));
-    const pipeline::ActionLabel& a = source_ == LabelSource::kRaw   ? e.labels[li].raw
-                                     : source_ == LabelSource::kEkf ? e.labels[li].ekf
-                                                                    : *mbra_[ei][li];
+    goal[4 * i + 3] = sign * static_cast<float>(std::sin(p.theta_rad));
+    const pipeline::ActionLabel& a = source_ == LabelSource::kRaw        ? e.labels[li].raw
+                                     : source_ == LabelSource::kEkf      ? e.labels[li].ekf
+                                     : source_ == LabelSource::kEkfPaper ? e.labels[li].ekf_paper
+                                                                         : *mbra_[ei][li];
     for (int s = 0; s < kActionSteps; ++s) {
       float* out = label + (i * kActionSteps + s) * 4;
       out[0] = static_cast<float>(a.poses[s].x_m / kLabelUnitM);
-      out[1] = static_cast<float>(a.poses[s].y_m / kLabelUnitM);
+      out[1] = sign * static_cast<float>(a.poses[s].y_m / kLabelUnitM);
       out[2] = static_cast<float>(std::cos(a.poses[s].theta_rad));
-      out[3] = static_cast<float>(std::sin(a.poses[s].theta_rad));
+      out[3] = sign * static_cast<float>(std::sin(a.poses[s].theta_rad));
     }
   }
   return b;

@@ -332,7 +332,13 @@ json TrainRequest::ToJson() const {
           {"checkpoint_every", checkpoint_every},
           {"device", device},
           {"depth", depth},
-          {"threads", threads}};
+          {"threads", threads},
+          {"max_linear_mps", max_linear_mps},
+          {"max_angular_rps", max_angular_rps},
+          {"ema", ema},
+          {"turn_oversample", turn_oversample},
+          {"mirror", mirror},
+          {"relabel_context", relabel_context}};
 }
 
 TrainRequest TrainRequest::FromJson(const json& j) {
@@ -361,11 +367,19 @@ TrainRequest TrainRequest::FromJson(const json& j) {
         }
         r.episodes.push_back(e.get<std::string>());
       }
-    } else if (key == "max_minutes" || key == "lr" || key == "validation_fraction") {
+    } else if (key == "max_minutes" || key == "lr" || key == "validation_fraction" ||
+               key == "max_linear_mps" || key == "max_angular_rps" || key == "ema" ||
+               key == "turn_oversample" || key == "mirror" || key == "relabel_context") {
       if (!v.is_number()) throw bad(key, "a number");
-      (key == "max_minutes" ? r.max_minutes
-       : key == "lr"        ? r.lr
-                            : r.validation_fraction) = v.get<double>();
+      (key == "max_minutes"       ? r.max_minutes
+       : key == "lr"              ? r.lr
+       : key == "max_linear_mps"  ? r.max_linear_mps
+       : key == "max_angular_rps" ? r.max_angular_rps
+       : key == "ema"             ? r.ema
+       : key == "turn_oversample" ? r.turn_oversample
+       : key == "mirror"          ? r.mirror
+       : key == "relabel_context" ? r.relabel_context
+                                  : r.validation_fraction) = v.get<double>();
     } else if (key == "max_steps") {
       if (!v.is_number_integer()) throw bad(key, "an integer");
       r.max_steps = v.get<std::int64_t>();
@@ -398,8 +412,9 @@ void TrainRequest::Validate() const {
     throw bad("kind", "must be mbra or logonav: '" + kind + "'");
   if (size != "small" && size != "paper")
     throw bad("size", "must be small or paper: '" + size + "'");
-  if (kind == "logonav" && labels != "raw" && labels != "ekf" && labels != "mbra") {
-    throw bad("labels", "must be raw, ekf or mbra: '" + labels + "'");
+  if (kind == "logonav" && labels != "raw" && labels != "ekf" && labels != "ekf_paper" &&
+      labels != "mbra") {
+    throw bad("labels", "must be raw, ekf, ekf_paper or mbra: '" + labels + "'");
   }
   if (!mbra_model.empty() && !IsValidModelId(mbra_model)) {
     throw bad("mbra_model", "is not a model id: '" + mbra_model + "'");
@@ -419,6 +434,22 @@ void TrainRequest::Validate() const {
     throw bad("device", "must be auto, cpu or cuda: '" + device + "'");
   }
   if (threads < 0 || threads > 256) throw bad("threads", "must be in [0, 256]");
+  if (!std::isfinite(max_linear_mps) || max_linear_mps < 0 || max_linear_mps > 5) {
+    throw bad("max_linear_mps", "must be in [0, 5] (0: the embodiment's)");
+  }
+  if (!std::isfinite(max_angular_rps) || max_angular_rps < 0 || max_angular_rps > 10) {
+    throw bad("max_angular_rps", "must be in [0, 10] (0: the embodiment's)");
+  }
+  if (!(ema >= 0 && ema < 1)) throw bad("ema", "must be in [0, 1) (0: off)");
+  for (const auto& [name, p] : {std::pair<const char*, double>{"turn_oversample", turn_oversample},
+                                {"mirror", mirror},
+                                {"relabel_context", relabel_context}}) {
+    if (!(p >= 0 && p <= 1)) throw bad(name, "must be a probability in [0, 1]");
+  }
+  if (size == "paper" && kind == "mbra" && (max_linear_mps > 0 || max_angular_rps > 0) &&
+      (max_linear_mps != 0.5 || max_angular_rps != 1.0)) {
+    throw bad("max_linear_mps", "is the release's 0.5 / 1.0 for paper (its weights mean that range)");
+  }
   if (depth != "none" && depth != "sim") throw bad("depth", "must be none or sim: '" + depth + "'");
 }
 

@@ -188,10 +188,11 @@ class EfficientNetB0Impl : public ImageEncoderImpl {
   torch::nn::Linear fc_{nullptr};
 };
 
-// The small size's encoder: 4 strided conv + BN + ReLU layers, global average pool.
+// The small size's encoder: 4 strided conv + BN + ReLU layers, then a global average pool or
+// (spatial) a 1x1 reduction and a 3x3 grid of averages, flattened.
 class SmallCnnImpl : public ImageEncoderImpl {
  public:
-  SmallCnnImpl(int in_channels, int features) {
+  SmallCnnImpl(int in_channels, int features, bool spatial) {
     const int widths[] = {16, 32, 64, features};
     const int kernels[] = {5, 3, 3, 3};
     int in = in_channels;
@@ -202,22 +203,30 @@ class SmallCnnImpl : public ImageEncoderImpl {
       bns_.push_back(register_module("bn" + std::to_string(i), torch::nn::BatchNorm2d(widths[i])));
       in = widths[i];
     }
+    if (spatial) {
+      reduce_ = register_module("reduce", Conv(features, kSpatialChannels, 1, 1, false));
+      bn_reduce_ = register_module("bn_reduce", torch::nn::BatchNorm2d(kSpatialChannels));
+    }
   }
 
   Tensor Features(const Tensor& images) override {
     Tensor x = images;
     for (size_t i = 0; i < convs_.size(); ++i) x = torch::relu(bns_[i](convs_[i](x)));
-    return x.mean({2, 3});
+    if (!reduce_) return x.mean({2, 3});
+    x = torch::relu(bn_reduce_(reduce_(x)));
+    return F::adaptive_avg_pool2d(x, F::AdaptiveAvgPool2dFuncOptions({3, 3})).flatten(1);
   }
 
  private:
   std::vector<torch::nn::Conv2d> convs_;
   std::vector<torch::nn::BatchNorm2d> bns_;
+  torch::nn::Conv2d reduce_{nullptr};
+  torch::nn::BatchNorm2d bn_reduce_{nullptr};
 };
 
 std::shared_ptr<ImageEncoderImpl> MakeEncoder(const NetConfig& config, int in_channels) {
   if (config.size == NetSize::kPaper) return std::make_shared<EfficientNetB0Impl>(in_channels);
-  return std::make_shared<SmallCnnImpl>(in_channels, config.encoder_features);
+  return std::make_shared<SmallCnnImpl>(in_channels, config.encoder_features, config.spatial);
 }
 
 // torch's MultiheadAttention (self-attention, batch first) with its parameter names.
@@ -368,13 +377,28 @@ torch::nn::Sequential Head(int in, int out) {
 }
 
 // obs [B, 18, H, W] -> tokens [B, 6, d]: the frames are encoded as one batch, frame-major.
-Tensor EncodeFrames(ImageEncoderImpl& encoder, torch::nn::Linear& compress, const Tensor& obs) {
+// With half_res_context the 5 older frames are one batch at half resolution and the newest
+// another at full resolution.
+Tensor EncodeFrames(ImageEncoderImpl& encoder, torch::nn::Linear& compress, const Tensor& obs,
+                    bool half_res_context) {
   const int64_t b = obs.size(0);
-  Tensor frames = obs.reshape({b, kContextFrames, 3, obs.size(2), obs.size(3)})
-                      .transpose(0, 1)
-                      .reshape({kContextFrames * b, 3, obs.size(2), obs.size(3)});
-  Tensor tokens = compress(encoder.Features(frames));
-  return tokens.reshape({kContextFrames, b, tokens.size(1)}).transpose(0, 1);
+  if (!half_res_context) {
+    Tensor frames = obs.reshape({b, kContextFrames, 3, obs.size(2), obs.size(3)})
+                        .transpose(0, 1)
+                        .reshape({kContextFrames * b, 3, obs.size(2), obs.size(3)});
+    Tensor tokens = compress(encoder.Features(frames));
+    return tokens.reshape({kContextFrames, b, tokens.size(1)}).transpose(0, 1);
+  }
+  constexpr int64_t kOlder = kContextFrames - 1;
+  Tensor older = obs.slice(1, 0, 3 * kOlder)
+                     .reshape({b, kOlder, 3, obs.size(2), obs.size(3)})
+                     .transpose(0, 1)
+                     .reshape({kOlder * b, 3, obs.size(2), obs.size(3)});
+  older = F::avg_pool2d(older, F::AvgPool2dFuncOptions(2));
+  Tensor older_tokens = compress(encoder.Features(older));
+  older_tokens = older_tokens.reshape({kOlder, b, older_tokens.size(1)}).transpose(0, 1);
+  Tensor newest = compress(encoder.Features(obs.slice(1, 3 * kOlder, 3 * kContextFrames)));
+  return torch::cat({older_tokens, newest.unsqueeze(1)}, 1);
 }
 
 const NetConfig& Validated(const NetConfig& config) {
@@ -396,6 +420,11 @@ NetSize ParseNetSize(std::string_view name) {
 NetConfig NetConfig::For(NetSize size) {
   NetConfig c;
   c.size = size;
+  if (size == NetSize::kSmall) {
+    c.spatial = true;
+    c.half_res_context = true;
+    c.packed_scalars = true;
+  }
   if (size == NetSize::kPaper) {
     c.d_model = 1024;
     c.heads = 4;
@@ -427,6 +456,16 @@ void NetConfig::Validate() const {
     throw std::invalid_argument("NetConfig.dropout must be in [0, 1), got " +
                                 std::to_string(dropout));
   }
+  if (!(max_linear_mps > 0 && max_linear_mps <= 5 && max_angular_rps > 0 &&
+        max_angular_rps <= 10)) {
+    throw std::invalid_argument("NetConfig.max_linear_mps / max_angular_rps must be in (0, 5] / "
+                                "(0, 10], got " + std::to_string(max_linear_mps) + " / " +
+                                std::to_string(max_angular_rps));
+  }
+  if (size == NetSize::kPaper && (spatial || half_res_context || packed_scalars)) {
+    throw std::invalid_argument(
+        "NetConfig.spatial, half_res_context and packed_scalars are small-only");
+  }
   if (size == NetSize::kPaper && encoder_features != kB0HeadChannels) {
     throw std::invalid_argument("NetConfig.encoder_features must be 1280 for paper, got " +
                                 std::to_string(encoder_features));
@@ -440,7 +479,16 @@ nlohmann::json NetConfig::ToJson() const {
           {"layers", layers},
           {"feed_forward", feed_forward},
           {"dropout", dropout},
-          {"encoder_features", encoder_features}};
+          {"encoder_features", encoder_features},
+          {"max_linear_mps", max_linear_mps},
+          {"max_angular_rps", max_angular_rps},
+          {"spatial", spatial},
+          {"half_res_context", half_res_context},
+          {"packed_scalars", packed_scalars}};
+}
+
+int NetConfig::EncoderOutputFeatures() const {
+  return spatial ? kSpatialChannels * 9 : encoder_features;
 }
 
 NetConfig NetConfig::FromJson(const nlohmann::json& j) {
@@ -470,6 +518,29 @@ NetConfig NetConfig::FromJson(const nlohmann::json& j) {
     }
     c.dropout = j["dropout"].get<double>();
   }
+  auto get_double = [&](const char* name, double& field) {
+    if (!j.contains(name)) return;
+    if (!j[name].is_number()) {
+      throw std::invalid_argument(std::string("NetConfig.") + name + " must be a number");
+    }
+    field = j[name].get<double>();
+  };
+  get_double("max_linear_mps", c.max_linear_mps);
+  get_double("max_angular_rps", c.max_angular_rps);
+  // A stored config without these keys predates them: what those models were.
+  auto get_bool = [&](const char* name, bool& field) {
+    if (!j.contains(name)) {
+      field = false;
+      return;
+    }
+    if (!j[name].is_boolean()) {
+      throw std::invalid_argument(std::string("NetConfig.") + name + " must be a boolean");
+    }
+    field = j[name].get<bool>();
+  };
+  get_bool("spatial", c.spatial);
+  get_bool("half_res_context", c.half_res_context);
+  get_bool("packed_scalars", c.packed_scalars);
   c.Validate();
   return c;
 }
@@ -492,19 +563,25 @@ struct MbraNetImpl::Parts {
   torch::nn::Linear compress_obs_enc{nullptr}, compress_goal_enc{nullptr};
   Decoder decoder{nullptr};
   torch::nn::Sequential action_predictor{nullptr}, dist_predictor{nullptr};
+  torch::nn::Linear pack_scalars{nullptr};  // packed_scalars only
 };
 
 MbraNetImpl::MbraNetImpl(const NetConfig& config)
     : config_(Validated(config)), parts_(std::make_shared<Parts>()) {
   Parts& p = *parts_;
-  const int d = config_.d_model, f = config_.encoder_features;
+  const int d = config_.d_model, f = config_.EncoderOutputFeatures();
   p.obs_encoder = register_module("obs_encoder", MakeEncoder(config_, 3));
   p.goal_encoder = register_module("goal_encoder", MakeEncoder(config_, 6));
   p.compress_obs_enc = register_module("compress_obs_enc", torch::nn::Linear(f, d));
   p.compress_goal_enc = register_module("compress_goal_enc", torch::nn::Linear(f, d));
-  p.decoder = register_module("decoder", Decoder(config_, kMbraTokens));
+  p.decoder = register_module(
+      "decoder", Decoder(config_, config_.packed_scalars ? kMbraPackedTokens : kMbraTokens));
   p.action_predictor = register_module("action_predictor", Head(32, 32));
   p.dist_predictor = register_module("dist_predictor", Head(32, 1));
+  if (config_.packed_scalars) {
+    p.pack_scalars =
+        register_module("pack_scalars", torch::nn::Linear(2 + 2 * kPastCommands, d));
+  }
 }
 
 MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const Tensor& robot_size,
@@ -522,18 +599,26 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
   CheckBatch(vel_past, "vel_past", b, net);
 
   Parts& p = *parts_;
-  Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs);
+  Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
   const int64_t newest = 3 * (kContextFrames - 1);
   Tensor goal_in = torch::cat({obs.slice(1, newest, newest + 3), goal_img}, 1);
   Tensor goal_token = p.compress_goal_enc(p.goal_encoder->Features(goal_in)).unsqueeze(1);
-  Tensor tokens = torch::cat({obs_tokens, goal_token, robot_size.expand({b, 1, d}),
-                              delay.expand({b, 1, d}), vel_past.expand({b, 2 * kPastCommands, d})},
-                             1);
+  Tensor tokens;
+  if (config_.packed_scalars) {
+    Tensor scalars = torch::cat({robot_size.reshape({b, 1}), delay.reshape({b, 1}),
+                                 vel_past.reshape({b, 2 * kPastCommands})},
+                                1);
+    tokens = torch::cat({obs_tokens, goal_token, p.pack_scalars(scalars).unsqueeze(1)}, 1);
+  } else {
+    tokens = torch::cat({obs_tokens, goal_token, robot_size.expand({b, 1, d}),
+                         delay.expand({b, 1, d}), vel_past.expand({b, 2 * kPastCommands, d})},
+                        1);
+  }
   Tensor h = p.decoder(tokens);
   Tensor a = torch::sigmoid(p.action_predictor->forward(h));
   MbraOutput out;
-  out.v = kMaxLinearMps * a.slice(1, 0, kActionSteps);
-  out.w = kMaxAngularRps * 2.0 * (a.slice(1, kActionSteps, 2 * kActionSteps) - 0.5);
+  out.v = config_.max_linear_mps * a.slice(1, 0, kActionSteps);
+  out.w = config_.max_angular_rps * 2.0 * (a.slice(1, kActionSteps, 2 * kActionSteps) - 0.5);
   out.dist = p.dist_predictor->forward(h);
   return out;
 }
@@ -551,7 +636,7 @@ LogoNavNetImpl::LogoNavNetImpl(const NetConfig& config)
   const int d = config_.d_model;
   p.obs_encoder = register_module("obs_encoder", MakeEncoder(config_, 3));
   p.compress_obs_enc =
-      register_module("compress_obs_enc", torch::nn::Linear(config_.encoder_features, d));
+      register_module("compress_obs_enc", torch::nn::Linear(config_.EncoderOutputFeatures(), d));
   p.decoder = register_module("decoder", Decoder(config_, kLogoNavTokens));
   p.action_predictor = register_module("action_predictor", Head(32, 4 * kActionSteps));
   p.local_goal = register_module("local_goal", Head(4, d));
@@ -563,7 +648,7 @@ Tensor LogoNavNetImpl::raw_actions(const Tensor& obs, const Tensor& goal_pose) {
   CheckInput(goal_pose, "goal_pose", "[B, 4]", {-1, 4}, net);
   CheckBatch(goal_pose, "goal_pose", obs.size(0), net);
   Parts& p = *parts_;
-  Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs);
+  Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
   Tensor goal_token = p.local_goal->forward(goal_pose).unsqueeze(1);
   Tensor h = p.decoder(torch::cat({obs_tokens, goal_token}, 1));
   return p.action_predictor->forward(h).reshape({obs.size(0), kActionSteps, 4});

@@ -24,12 +24,8 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
 
-// The inputs the release annotates with: a 0.3 m robot, no delay, past commands at full speed
-// straight ahead.
-constexpr double kRelabelRadiusM = 0.3;
-constexpr double kRelabelDelaySteps = 0;
-constexpr double kRelabelPastV = 0.5;
-constexpr double kRelabelPastW = 0.0;
+// The inputs relabeling gives (kRelabel* in dataset.h, the release's; training shows the network
+// exactly these for SamplingOptions::relabel_context of its samples).
 
 // Loaded MBRA networks, per process, by (id, device). A module is used by one thread at a time,
 // so each carries its own mutex; ids are content-addressed, so a cached model never goes stale.

@@ -69,13 +69,88 @@ Hyper Resolve(const TrainRequest& r, torch::Device device) {
   return h;
 }
 
-// Linear warm-up to lr, then cosine decay to 1% of it at max_steps.
-double LearningRate(const Hyper& h, std::int64_t step) {
+// The cosine's span: [first, end) steps. Without a time limit [warm-up, max_steps); a
+// time-limited call runs at lr (after the warm-up) until it has planned its end (end = 0).
+struct Schedule {
+  std::int64_t first = 0, end = 0;
+};
+
+// Linear warm-up to lr, then cosine decay to 1% of it over the schedule's span. A time-limited
+// call also passes the fraction of its planned time used (time_progress; < 0: none): the decay
+// follows whichever is further along, so that a call that slows down still anneals by its
+// deadline.
+double LearningRate(const Hyper& h, const Schedule& plan, std::int64_t step,
+                    double time_progress = -1) {
   if (step < h.warmup_steps) return h.lr * static_cast<double>(step + 1) / h.warmup_steps;
-  const double span = static_cast<double>(std::max<std::int64_t>(1, h.max_steps - h.warmup_steps));
-  const double progress = std::min(1.0, static_cast<double>(step - h.warmup_steps) / span);
+  if (plan.end <= 0) return h.lr;
+  const std::int64_t first = std::max(plan.first, h.warmup_steps);
+  const double span = static_cast<double>(std::max<std::int64_t>(1, plan.end - first));
+  const double progress = std::clamp(
+      std::max(static_cast<double>(step - first) / span, time_progress), 0.0, 1.0);
   return h.lr * (0.01 + 0.99 * 0.5 * (1.0 + std::cos(M_PI * progress)));
 }
+
+// The exponential moving average of a module's parameters (buffers are taken as they are).
+class WeightAverage {
+ public:
+  WeightAverage(torch::nn::Module& module, double decay) : module_(module), decay_(decay) {
+    if (!enabled()) return;
+    torch::NoGradGuard no_grad;
+    for (const auto& p : module_.parameters()) shadow_.push_back(p.detach().clone());
+  }
+  bool enabled() const { return decay_ > 0; }
+  // After optimizer step n (0-based).
+  void Update(std::int64_t n) {
+    if (!enabled()) return;
+    torch::NoGradGuard no_grad;
+    const double d = std::min(decay_, (1.0 + static_cast<double>(n)) / (10.0 + static_cast<double>(n)));
+    const auto params = module_.parameters();
+    for (std::size_t i = 0; i < params.size(); ++i) shadow_[i].mul_(d).add_(params[i].detach(), 1.0 - d);
+  }
+  // Swaps the averaged weights and the module's (twice restores).
+  void Swap() {
+    if (!enabled()) return;
+    torch::NoGradGuard no_grad;
+    const auto params = module_.parameters();
+    for (std::size_t i = 0; i < params.size(); ++i) {
+      torch::Tensor current = params[i].detach().clone();
+      params[i].copy_(shadow_[i]);
+      shadow_[i].copy_(current);
+    }
+  }
+  void Save(const fs::path& path) const {
+    const fs::path tmp = path.parent_path() / (".tmp-" + path.filename().string());
+    torch::save(shadow_, tmp.string());
+    fs::rename(tmp, path);
+  }
+  void Load(const fs::path& path, torch::Device device) {
+    std::vector<torch::Tensor> loaded;
+    torch::load(loaded, path.string(), device);
+    if (loaded.size() != shadow_.size()) {
+      throw std::invalid_argument("train: " + path.string() + " holds " +
+                                  std::to_string(loaded.size()) + " averaged tensors, expected " +
+                                  std::to_string(shadow_.size()));
+    }
+    shadow_ = std::move(loaded);
+  }
+
+ private:
+  torch::nn::Module& module_;
+  double decay_;
+  std::vector<torch::Tensor> shadow_;
+};
+
+// Validation and publishing see the averaged weights while this lives.
+class AveragedWeights {
+ public:
+  explicit AveragedWeights(WeightAverage& average) : average_(average) { average_.Swap(); }
+  ~AveragedWeights() { average_.Swap(); }
+  AveragedWeights(const AveragedWeights&) = delete;
+  AveragedWeights& operator=(const AveragedWeights&) = delete;
+
+ private:
+  WeightAverage& average_;
+};
 
 void Report(const ProgressFn& progress, const TrainProgress& p) {
   if (progress) progress(p);
@@ -187,6 +262,8 @@ struct State {
   std::int64_t window_n = 0;
   json last_terms = json::object();
   std::string weights, optimizer;  // file names in the work dir
+  std::string ema;                 // the averaged weights' file (empty: none)
+  Schedule schedule;
   bool done = false;               // published
   std::string model_id;
   std::string stopped;  // "max_steps" | "max_minutes" when done
@@ -197,7 +274,9 @@ struct State {
             {"curves", curves.ToJson()},      {"window", {{"sum", window_sum}, {"n", window_n}}},
             {"last_terms", last_terms},       {"weights", weights},
             {"optimizer", optimizer},         {"done", done},
-            {"model_id", model_id},           {"stopped", stopped}};
+            {"model_id", model_id},           {"stopped", stopped},
+            {"ema", ema},
+            {"schedule", {{"first", schedule.first}, {"end", schedule.end}}}};
   }
   static State FromJson(const json& j) {
     if (!j.is_object() || j.value("format", 0) != kStateFormat) {
@@ -216,6 +295,11 @@ struct State {
     s.done = j.at("done").get<bool>();
     s.model_id = j.at("model_id").get<std::string>();
     s.stopped = j.value("stopped", "");
+    s.ema = j.value("ema", "");
+    if (j.contains("schedule")) {
+      s.schedule.first = j.at("schedule").at("first").get<std::int64_t>();
+      s.schedule.end = j.at("schedule").at("end").get<std::int64_t>();
+    }
     if (s.step < 0) throw std::invalid_argument("state.json: negative step");
     return s;
   }
@@ -228,7 +312,8 @@ std::optional<State> ReadState(const fs::path& work) {
   try {
     std::ifstream in(path);
     State s = State::FromJson(json::parse(in));
-    if (!fs::exists(work / s.weights) || !fs::exists(work / s.optimizer)) {
+    if (!fs::exists(work / s.weights) || !fs::exists(work / s.optimizer) ||
+        (!s.ema.empty() && !fs::exists(work / s.ema))) {
       throw std::invalid_argument("state.json names missing files");
     }
     return s;
@@ -342,23 +427,27 @@ double Validate(Objective& train_side, Objective& val, int batch, json* terms) {
 // Writes weights, optimizer and state (in that order, each atomically; state.json names the
 // files, so a crash between them leaves the previous consistent set) and the curves.
 void SaveCheckpoint(const fs::path& work, torch::nn::Module& module,
-                    torch::optim::Optimizer& optimizer, State* state, const std::string& title) {
+                    torch::optim::Optimizer& optimizer, const WeightAverage& average,
+                    State* state, const std::string& title) {
   const std::string suffix = std::to_string(state->step) + ".pt";
   const std::string weights = "weights-" + suffix, opt = "optimizer-" + suffix;
+  const std::string ema = average.enabled() ? "ema-" + suffix : "";
   SaveStateDict(module, work / weights);
   const fs::path opt_tmp = work / (".tmp-" + opt);
   torch::save(optimizer, opt_tmp.string());
   fs::rename(opt_tmp, work / opt);
+  if (!ema.empty()) average.Save(work / ema);
   state->weights = weights;
   state->optimizer = opt;
+  state->ema = ema;
   WriteFileAtomic(work / "state.json", state->ToJson().dump());
   // Earlier checkpoints (and leftovers of an interrupted save) are no longer needed.
   std::error_code ec;
   for (fs::directory_iterator it(work, ec), end; !ec && it != end; it.increment(ec)) {
     const std::string name = it->path().filename().string();
-    const bool ours =
-        name.starts_with("weights-") || name.starts_with("optimizer-") || name.starts_with(".tmp-");
-    if (ours && name != weights && name != opt) fs::remove(it->path(), ec);
+    const bool ours = name.starts_with("weights-") || name.starts_with("optimizer-") ||
+                      name.starts_with("ema-") || name.starts_with(".tmp-");
+    if (ours && name != weights && name != opt && name != ema) fs::remove(it->path(), ec);
   }
   internal::WriteCurves(state->curves, title, work);
 }
@@ -380,7 +469,7 @@ json Architecture(const std::string& kind, const NetConfig& config, std::int64_t
   return a;
 }
 
-json Normalization() {
+json Normalization(const NetConfig& config) {
   return {{"image_mean", {0.485, 0.456, 0.406}},
           {"image_std", {0.229, 0.224, 0.225}},
           {"image_size", kImageSize},
@@ -390,8 +479,8 @@ json Normalization() {
           {"label_unit_m", kLabelUnitM},
           {"dt_s", kStepDtS},
           {"steps", kActionSteps},
-          {"max_linear_mps", kMaxLinearMps},
-          {"max_angular_rps", kMaxAngularRps}};
+          {"max_linear_mps", config.max_linear_mps},
+          {"max_angular_rps", config.max_angular_rps}};
 }
 
 // The MBRA labeling of an episode aligned with its labels (by frame_seq, else time).
@@ -552,7 +641,30 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
 
   // Networks, data sets and the objective.
   torch::manual_seed(request.seed);
-  const NetConfig config = NetConfig::For(ParseNetSize(request.size));
+  NetConfig config = NetConfig::For(ParseNetSize(request.size));
+  // MBRA's output range: the release's for paper, the embodiment's for small (learning.h).
+  if (request.size == "small") {
+    double nominal_v = 0, nominal_w = 0;
+    for (const EpisodeData& e : data) {
+      nominal_v = std::max(nominal_v, e.max_linear_mps);
+      nominal_w = std::max(nominal_w, e.max_angular_rps);
+    }
+    config.max_linear_mps = request.max_linear_mps > 0 ? request.max_linear_mps
+                                                       : nominal_v * kEmbodimentSpeedMargin;
+    config.max_angular_rps = request.max_angular_rps > 0 ? request.max_angular_rps
+                                                         : nominal_w * kEmbodimentTurnMargin;
+    config.Validate();
+  }
+  const SamplingOptions train_sampling{.turn_oversample = request.turn_oversample,
+                                       .mirror = request.mirror,
+                                       .relabel_context = request.relabel_context,
+                                       .max_linear_mps = config.max_linear_mps,
+                                       .max_angular_rps = config.max_angular_rps};
+  // Validation sees the samples as they are, with relabeling's context.
+  SamplingOptions val_sampling = train_sampling;
+  val_sampling.turn_oversample = 0;
+  val_sampling.mirror = 0;
+  val_sampling.relabel_context = 1;
   std::unique_ptr<DepthSource> depth =
       is_mbra && request.depth == "sim" ? SimulatorDepth(data_dir) : NoDepth();
   std::optional<MbraDataset> mbra_train, mbra_val;
@@ -563,21 +675,22 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     MbraNet net(config);
     net->to(device);
     module_ptr = net.ptr();
-    mbra_train.emplace(pointers(split.train), request.seed, depth.get());
+    mbra_train.emplace(pointers(split.train), request.seed, depth.get(), train_sampling);
     objective = std::make_unique<MbraObjective>(net, &*mbra_train, device);
     if (!split.validation.empty()) {
-      mbra_val.emplace(pointers(split.validation), request.seed, depth.get());
+      mbra_val.emplace(pointers(split.validation), request.seed, depth.get(), val_sampling);
       validation = std::make_unique<MbraObjective>(net, &*mbra_val, device);
     }
   } else {
     LogoNavNet net(config);
     net->to(device);
     module_ptr = net.ptr();
-    logo_train.emplace(pointers(split.train), label_source, request.seed, mbra_for(split.train));
+    logo_train.emplace(pointers(split.train), label_source, request.seed, mbra_for(split.train),
+                       train_sampling);
     objective = std::make_unique<LogoNavObjective>(net, &*logo_train, device);
     if (!split.validation.empty()) {
       logo_val.emplace(pointers(split.validation), label_source, request.seed,
-                       mbra_for(split.validation));
+                       mbra_for(split.validation), val_sampling);
       validation = std::make_unique<LogoNavObjective>(net, &*logo_val, device);
     }
   }
@@ -588,6 +701,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
                                 ": the training episodes give no samples");
   }
   torch::optim::AdamW optimizer(module.parameters(), torch::optim::AdamWOptions(hyper.lr));
+  WeightAverage average(module, request.ema);
 
   // Resume.
   State state;
@@ -596,6 +710,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     state = *saved;
     LoadStateDict(module, work / state.weights);
     torch::load(optimizer, (work / state.optimizer).string(), device);
+    if (average.enabled() && !state.ema.empty()) average.Load(work / state.ema, device);
     state.done = false;
     resumed = true;
     spdlog::info("train {}: resuming run {} at step {}", request.kind, run_key, state.step);
@@ -622,6 +737,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     if (!validation) return -1.0;
     fill(-1, "validating");
     Report(progress, p);
+    const AveragedWeights averaged(average);
     const double loss = Validate(*objective, *validation, batch, &state.last_terms);
     state.curves.validation.push_back({state.step, loss});
     return loss;
@@ -636,13 +752,24 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
   const double seconds_before = state.train_seconds;
   const auto checkpoint = [&] {
     state.train_seconds = seconds_before + train_s();
-    SaveCheckpoint(work, module, optimizer, &state, title);
+    SaveCheckpoint(work, module, optimizer, average, &state, title);
   };
+  // The schedule: without a time limit the cosine spans the run; with one, this call plans it.
+  state.schedule = max_s > 0 ? Schedule{state.step, 0} : Schedule{0, hyper.max_steps};
+  const std::int64_t first_step = state.step;
+  double plan_t0_s = 0, plan_t1_s = 0;  // the planned part of a time-limited call (elapsed_s)
+  const auto time_progress = [&] {
+    if (max_s <= 0 || state.schedule.end <= 0) return -1.0;
+    return (elapsed_s() - plan_t0_s) / std::max(1e-9, plan_t1_s - plan_t0_s);
+  };
+  double last_lr = hyper.lr;
+  Hyper schedule_hyper = hyper;  // a time-limited call shortens its warm-up when it plans
   std::string stopped = "max_steps";
   int order_epoch = -1;
   std::vector<std::int64_t> order;
   double last_log_s = 0;
-  while (state.step < hyper.max_steps) {
+  while (state.step < hyper.max_steps &&
+         (state.schedule.end <= 0 || state.step < state.schedule.end)) {
     if (cancel && cancel()) {
       checkpoint();
       throw TrainingCancelled("train " + request.kind + ": cancelled at step " +
@@ -652,6 +779,23 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     if (max_s > 0 && samples_now > 0 && elapsed_s() >= max_s) {
       stopped = "max_minutes";
       break;
+    }
+    // Plan the end of a time-limited call from its measured step rate (validation included,
+    // as it will recur), so that the cosine has annealed when the budget ends.
+    if (max_s > 0 && state.schedule.end <= 0 && state.step - first_step >= kPlanProbeSteps) {
+      const double rate = static_cast<double>(state.step - first_step) / std::max(1e-9, train_s());
+      const double left_s = std::max(0.0, 0.97 * max_s - elapsed_s());
+      state.schedule.first = state.step;
+      state.schedule.end = std::clamp<std::int64_t>(
+          state.step + static_cast<std::int64_t>(rate * left_s), state.step + 1, hyper.max_steps);
+      plan_t0_s = elapsed_s();
+      plan_t1_s = 0.97 * max_s;
+      // The warm-up takes at most a twentieth of what the budget allows.
+      schedule_hyper.warmup_steps = std::clamp<std::int64_t>(
+          state.schedule.end / 20, std::min<std::int64_t>(state.step, hyper.warmup_steps),
+          hyper.warmup_steps);
+      spdlog::info("train {}-{}: {:.2f} steps/s, {:.0f} s left: the schedule ends at step {}",
+                   request.kind, request.size, rate, left_s, state.schedule.end);
     }
     const int epoch = static_cast<int>(state.step / steps_per_epoch);
     if (epoch != order_epoch) {
@@ -665,7 +809,13 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
             std::min<std::int64_t>(first + batch, static_cast<std::int64_t>(order.size())));
     torch::manual_seed(
         rnd::MixSeed(request.seed, static_cast<std::uint64_t>(state.step), kStepSeedPurpose));
-    const double lr = LearningRate(hyper, state.step);
+    const double tp = time_progress();
+    if (tp >= 1) {
+      stopped = "max_minutes";
+      break;
+    }
+    const double lr = LearningRate(schedule_hyper, state.schedule, state.step, tp);
+    last_lr = lr;
     for (auto& group : optimizer.param_groups()) {
       static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
     }
@@ -682,6 +832,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     loss.backward();
     torch::nn::utils::clip_grad_norm_(module.parameters(), kGradClipNorm);
     optimizer.step();
+    average.Update(state.step);
     ++state.step;
     state.samples += static_cast<std::int64_t>(indices.size());
     samples_now += static_cast<std::int64_t>(indices.size());
@@ -689,7 +840,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
     ++state.window_n;
     if (!validation && is_mbra) state.last_terms = terms;
 
-    const bool at_end = state.step == hyper.max_steps;
+    const bool at_end = state.step == hyper.max_steps || state.step == state.schedule.end;
     const bool validate_now = state.step % request.checkpoint_every == 0 || at_end;
     if (state.step % log_every == 0 || validate_now) {
       state.curves.train.push_back(
@@ -710,6 +861,8 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
                    samples_now / std::max(1e-9, train_s()));
     }
   }
+  // The planned end of a time-limited call is the clock's stop too.
+  if (stopped == "max_steps" && state.step < hyper.max_steps) stopped = "max_minutes";
   // Stopped by the clock: the curves end where it stopped.
   if (stopped == "max_minutes") {
     if (state.window_n > 0) {
@@ -732,7 +885,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
   m.kind = request.kind;
   m.size = request.size;
   m.architecture = Architecture(request.kind, config, CountParameters(module));
-  m.normalization = Normalization();
+  m.normalization = Normalization(config);
   m.training = {{"request", request.ToJson()},
                 {"run_key", run_key},
                 {"steps", state.step},
@@ -746,7 +899,11 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
                 {"lr", hyper.lr},
                 {"max_steps", hyper.max_steps},
                 {"warmup_steps", hyper.warmup_steps},
-                {"schedule", "linear warm-up, cosine to 1%"},
+                {"schedule", max_s > 0 ? "linear warm-up, cosine to 1% planned for the time budget"
+                                       : "linear warm-up, cosine to 1%"},
+                {"schedule_span", {state.schedule.first, state.schedule.end}},
+                {"final_lr", last_lr},
+                {"ema", request.ema},
                 {"optimizer", "AdamW"},
                 {"grad_clip_norm", kGradClipNorm}};
   m.lineage = {{"episodes", {{"train", split.train}, {"validation", split.validation}}},
@@ -764,6 +921,7 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
   const fs::path staged = models.StagingDir();
   fs::path model_dir;
   try {
+    const AveragedWeights averaged(average);
     m = WriteCheckpoint(module, m, staged);
     internal::WriteCurves(state.curves, m.id, staged);
     model_dir = models.Publish(staged, m.id);

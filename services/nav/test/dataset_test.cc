@@ -196,6 +196,9 @@ class OwnStoredEpisode : public ::testing::Test, protected Stored {};
 // Frame i of the stored episode, by time.
 int StoredSeq(double t) { return static_cast<int>(std::lround((t - kT0 - 0.05) / 0.1)); }
 
+// No turn oversampling and no mirror: samples as they are (geometry checks).
+const SamplingOptions kPlainSampling{.turn_oversample = 0, .mirror = 0};
+
 TEST_F(OwnStoredEpisode, FramesDecodedInOrderAndCached) {
   ASSERT_TRUE(Make({.frame_step = 3}));
   const fs::path cache = dir_ / "cache" / "frames96";
@@ -292,7 +295,7 @@ TEST_F(StoredEpisode, MbraGoalIsTheRelativeEkfPoseOfTheGoalFrame) {
   const EpisodeData e = LoadEpisodeData(*store_, "ep");
   const auto track = pipeline::LoadTrack(*store_, "ep");
   const auto filtered = pipeline::LoadFiltered(*store_, "ep");
-  const MbraDataset ds({&e}, 7);
+  const MbraDataset ds({&e}, 7, nullptr, kPlainSampling);
   ASSERT_GT(ds.size(), 100);
   std::vector<std::int64_t> all(static_cast<std::size_t>(ds.size()));
   for (std::int64_t i = 0; i < ds.size(); ++i) all[i] = i;
@@ -333,7 +336,7 @@ TEST_F(StoredEpisode, MbraGoalIsTheRelativeEkfPoseOfTheGoalFrame) {
       const bool far = std::abs(gx) > 5 || std::abs(gy) > 5;
       EXPECT_EQ(mask[i], far ? 0.f : 1.f);
       (far ? masked : unmasked)++;
-      // Past commands: the grid command held at t - (6 - j)/3, in m/s and rad/s.
+      // Past commands: never the ride's own (the grid command held at t - (6 - j)/3).
       const auto& grid = filtered->segments[0];
       for (int j = 0; j < 6; ++j) {
         const double tau = l.t_unix_s - (6 - j) / 3.0;
@@ -342,21 +345,26 @@ TEST_F(StoredEpisode, MbraGoalIsTheRelativeEkfPoseOfTheGoalFrame) {
           v = grid.linear[q] * 0.9;
           w = grid.angular[q] * 1.6;
         }
-        EXPECT_NEAR(past_v[i][j], v, 1e-6);
-        EXPECT_NEAR(past_w[i][j], w, 1e-6);
+        if (s.relabel_context) {
+          EXPECT_FLOAT_EQ(past_v[i][j], kRelabelPastV);
+          EXPECT_FLOAT_EQ(past_w[i][j], kRelabelPastW);
+        } else if (v != kRelabelPastV) {
+          EXPECT_FALSE(std::abs(past_v[i][j] - v) < 1e-6 && std::abs(past_w[i][j] - w) < 1e-6);
+        }
         EXPECT_EQ(vel_past[i][j][0], past_v[i][j]);
         EXPECT_EQ(vel_past[i][6 + j][0], past_w[i][j]);
       }
     }
   }
-  // 0.86 m/s for 10 s: goals beyond 5 m ahead occur, and most are nearer.
-  EXPECT_GT(masked, 0);
-  EXPECT_GT(unmasked, masked);
+  // 0.86 m/s: goals at most 8 steps (2.67 s) ahead are never beyond 5 m.
+  EXPECT_EQ(masked, 0);
+  EXPECT_GT(unmasked, 0);
 }
 
 TEST_F(StoredEpisode, LogoNavLabelsFromRawAndEkfDifferAndMatchTheLabels) {
   const EpisodeData e = LoadEpisodeData(*store_, "ep");
-  const LogoNavDataset raw({&e}, LabelSource::kRaw, 3), ekf({&e}, LabelSource::kEkf, 3);
+  const LogoNavDataset raw({&e}, LabelSource::kRaw, 3, {}, kPlainSampling),
+      ekf({&e}, LabelSource::kEkf, 3, {}, kPlainSampling);
   ASSERT_EQ(raw.size(), ekf.size());
   ASSERT_GT(raw.size(), 100);
   const std::vector<std::int64_t> idx = {0, 10, 40, 90, raw.size() - 1};
@@ -540,7 +548,7 @@ TEST(Dataset, ContextFramesAtTheRightTimes) {
 TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
   const Synthetic syn;
   const EpisodeData& e = syn.e;
-  const MbraDataset ds({&e}, 11);
+  const MbraDataset ds({&e}, 11, nullptr, kPlainSampling);
   ASSERT_GT(ds.size(), 200);
   std::vector<std::int64_t> all(static_cast<std::size_t>(ds.size()));
   for (std::int64_t i = 0; i < ds.size(); ++i) all[i] = i;
@@ -571,7 +579,8 @@ TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
       EXPECT_EQ(Denormalize(obs[i][15][0][0], 0), n0 % 256);  // newest last
       const double dt = 0.1 * (syn.number[g] - n0);
       if (l.segment == 0) {
-        // Straight at 1.01 m/s: masked exactly when the goal is more than 5 m ahead.
+        // Straight at 1.01 m/s: masked exactly when the goal is more than 5 m ahead (never,
+        // within 8 steps).
         EXPECT_NEAR(goal[i][0], 1.01 * dt, 1e-4);
         EXPECT_NEAR(goal[i][1], 0, 1e-6);
         EXPECT_EQ(mask[i], 1.01 * dt > 5 ? 0.f : 1.f);
@@ -584,13 +593,21 @@ TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
         EXPECT_NEAR(goal[i][2], 0.05 * (s1 - s0), 1e-5);
         EXPECT_EQ(mask[i], 1.f);
       }
-      // Past commands held from the 10 Hz grid (v = 0.001 * i), 0 before the segment.
-      const int first = l.segment == 0 ? 0 : 140;
+      // Past commands: relabeling's (with delay 0), or random in the range (delay 1..4), never
+      // the ride's (v = 0.001 * i on the 10 Hz grid).
       for (int j = 0; j < 6; ++j) {
         const int at = static_cast<int>(std::floor(n0 - (6 - j) * 10 / 3.0 + 1e-6));
-        const double v = at < first ? 0 : 0.001 * at, w = at < first ? 0 : -0.002 * at;
-        EXPECT_NEAR(past_v[i][j], v, 1e-6) << "label at " << n0 << " slot " << j;
-        EXPECT_NEAR(past_w[i][j], w, 1e-6);
+        if (s.relabel_context) {
+          EXPECT_FLOAT_EQ(past_v[i][j], kRelabelPastV);
+          EXPECT_FLOAT_EQ(past_w[i][j], kRelabelPastW);
+          EXPECT_EQ(delay[i][0][0], kRelabelDelaySteps);
+        } else {
+          EXPECT_GE(past_v[i][j], 0.f);
+          EXPECT_LE(past_v[i][j], kPlainSampling.max_linear_mps);
+          EXPECT_LE(std::abs(past_w[i][j]), kPlainSampling.max_angular_rps);
+          EXPECT_GT(std::abs(past_v[i][j] - 0.001 * at), 1e-6) << "the ride's command";
+          EXPECT_GE(delay[i][0][0], 1.f);
+        }
       }
       const float r = robot_size[i][0][0];
       EXPECT_GE(r, 0.f);
@@ -601,7 +618,7 @@ TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
     }
   }
   EXPECT_EQ(delays, (std::set<int>{0, 1, 2, 3, 4}));
-  EXPECT_GT(masked, 0);
+  EXPECT_EQ(masked, 0);
   EXPECT_GT(unmasked, 0);
   // A label 2.7 s before its segment's end only has goals up to 8 steps.
   for (std::int64_t i = 0; i < ds.size(); ++i) {
@@ -610,6 +627,12 @@ TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
       for (int epoch = 0; epoch < 30; ++epoch) EXPECT_LE(ds.Sample(i, epoch).goal_steps, 8);
     }
   }
+  // Goals come from 1..8 steps only: reachable by 8 actions (the release keeps them within
+  // about 2.9 s); every k occurs.
+  std::set<int> ks;
+  for (std::int64_t i = 0; i < ds.size(); ++i) ks.insert(ds.Sample(i, 0).goal_steps);
+  EXPECT_EQ(*ks.begin(), 1);
+  EXPECT_EQ(*ks.rbegin(), 8);
   EXPECT_EQ(GoalFrame(e, 0, 21 * 3), -1);  // beyond the segment
   EXPECT_FALSE(ds.Batch({0}, 0).points.defined());
   EXPECT_THROW(ds.Batch({}, 0), std::invalid_argument);
@@ -688,8 +711,8 @@ TEST(Dataset, LogoNavOnMbraLabelsSkipsFramesNotRelabeled) {
     for (int k = 0; k < 8; ++k) a.poses[k] = {0.05 * (k + 1) + 0.001 * i, -0.02 * (k + 1), 0.1};
     mbra[i] = a;
   }
-  const LogoNavDataset ekf({&syn.e}, LabelSource::kEkf, 1);
-  const LogoNavDataset ds({&syn.e}, LabelSource::kMbra, 1, {mbra});
+  const LogoNavDataset ekf({&syn.e}, LabelSource::kEkf, 1, {}, kPlainSampling);
+  const LogoNavDataset ds({&syn.e}, LabelSource::kMbra, 1, {mbra}, kPlainSampling);
   EXPECT_GT(ds.size(), ekf.size() / 2 - 3);
   EXPECT_LT(ds.size(), ekf.size() / 2 + 3);
   const std::vector<std::int64_t> idx = {0, 1, 2, 7};
@@ -706,6 +729,7 @@ TEST(Dataset, LogoNavOnMbraLabelsSkipsFramesNotRelabeled) {
                std::invalid_argument);
   EXPECT_EQ(ParseLabelSource("ekf"), LabelSource::kEkf);
   EXPECT_EQ(LabelSourceName(ParseLabelSource("mbra")), "mbra");
+  EXPECT_EQ(LabelSourceName(ParseLabelSource("ekf_paper")), "ekf_paper");
   EXPECT_THROW(ParseLabelSource("gps"), std::invalid_argument);
 }
 
@@ -764,6 +788,118 @@ TEST(Dataset, SplitByEpisodeIsDeterministicAndDisjoint) {
   EXPECT_EQ(SplitEpisodes({"a", "b", "c"}, 0.9, 1).train.size(), 1u);
   EXPECT_THROW(SplitEpisodes(ids, 1.0, 1), std::invalid_argument);
   EXPECT_THROW(SplitEpisodes({"a", ""}, 0.2, 1), std::invalid_argument);
+}
+
+
+// Issue 12: a share of the samples is redrawn among the turning ones (EKF label turning more
+// than 0.4 rad over its 8 steps), as the release does; with 0 nothing is.
+TEST(Dataset, TurnOversamplingRedrawsAmongTurningSamples) {
+  Synthetic syn;
+  int turning_labels = 0;
+  for (pipeline::Label& l : syn.e.labels) {
+    if (l.frame_seq >= 60 && l.frame_seq < 80) {
+      l.ekf.poses[7].theta_rad = 0.6;
+      ++turning_labels;
+    }
+  }
+  ASSERT_GT(turning_labels, 10);
+  const auto turning_share = [&](double p) {
+    const MbraDataset mbra({&syn.e}, 3, nullptr, {.turn_oversample = p, .mirror = 0});
+    const LogoNavDataset logo({&syn.e}, LabelSource::kEkf, 3, {},
+                              {.turn_oversample = p, .mirror = 0});
+    int n = 0, turning = 0;
+    for (int epoch = 0; epoch < 3; ++epoch) {
+      for (std::int64_t i = 0; i < mbra.size(); ++i, ++n) {
+        turning += std::abs(syn.e.labels[mbra.Sample(i, epoch).label].ekf.poses[7].theta_rad) > 0.4;
+      }
+      for (std::int64_t i = 0; i < logo.size(); ++i, ++n) {
+        turning += std::abs(syn.e.labels[logo.Sample(i, epoch).label].ekf.poses[7].theta_rad) > 0.4;
+      }
+    }
+    return static_cast<double>(turning) / n;
+  };
+  const double none = turning_share(0), most = turning_share(0.8);
+  EXPECT_LT(none, 0.15);
+  EXPECT_GT(most, 0.8);
+  // The batch shows the redrawn sample (its goal image is that sample's goal frame).
+  const MbraDataset ds({&syn.e}, 3, nullptr, {.turn_oversample = 1, .mirror = 0});
+  const MbraBatch b = ds.Batch({0, 1, 2}, 0);
+  for (std::int64_t i = 0; i < 3; ++i) {
+    const SampleRef s = ds.Sample(i, 0);
+    EXPECT_GE(syn.e.labels[s.label].frame_seq, 60);
+    EXPECT_LT(syn.e.labels[s.label].frame_seq, 80);
+    const int g = GoalFrame(syn.e, s.label, s.goal_steps);
+    EXPECT_EQ(Denormalize(b.goal_img[i][0][0][0].item<float>(), 0), syn.number[g] % 256);
+  }
+}
+
+// Issue 12: mirrored samples flip every image left-right and negate y, yaw and w; the rest is
+// the same sample.
+TEST(Dataset, MirrorFlipsImagesAndNegatesLateralQuantities) {
+  Synthetic syn;
+  // Column x of channel 2 holds x, so a flip is visible.
+  for (int x = 0; x < 96; ++x) syn.e.frames.select(1, 2).select(2, x).fill_(x);
+  const MbraDataset plain({&syn.e}, 9, nullptr, {.turn_oversample = 0, .mirror = 0,
+                                                 .relabel_context = 0});
+  const MbraDataset mirrored({&syn.e}, 9, nullptr, {.turn_oversample = 0, .mirror = 1,
+                                                    .relabel_context = 0});
+  std::vector<std::int64_t> idx;
+  for (std::int64_t i = 150; i < 170; ++i) idx.push_back(i);  // segment 1: it turns and drifts
+  const MbraBatch a = plain.Batch(idx, 0), m = mirrored.Batch(idx, 0);
+  for (std::size_t i = 0; i < idx.size(); ++i) {
+    EXPECT_FALSE(plain.Sample(idx[i], 0).mirrored);
+    EXPECT_TRUE(mirrored.Sample(idx[i], 0).mirrored);
+    ASSERT_EQ(plain.Sample(idx[i], 0).label, mirrored.Sample(idx[i], 0).label);
+    EXPECT_FLOAT_EQ(m.goal[i][0].item<float>(), a.goal[i][0].item<float>());
+    EXPECT_FLOAT_EQ(m.goal[i][1].item<float>(), -a.goal[i][1].item<float>());
+    EXPECT_FLOAT_EQ(m.goal[i][2].item<float>(), -a.goal[i][2].item<float>());
+    EXPECT_NE(a.goal[i][1].item<float>(), 0.f);
+    EXPECT_TRUE(torch::equal(m.past_v[i], a.past_v[i]));
+    EXPECT_TRUE(torch::equal(m.past_w[i], -a.past_w[i]));
+    EXPECT_TRUE(torch::equal(m.obs[i], a.obs[i].flip({2})));
+    EXPECT_TRUE(torch::equal(m.goal_img[i], a.goal_img[i].flip({2})));
+    EXPECT_EQ(Denormalize(m.obs[i][17][10][0].item<float>(), 2), 95);
+  }
+  const LogoNavDataset lp({&syn.e}, LabelSource::kEkf, 9, {}, {.turn_oversample = 0, .mirror = 0});
+  const LogoNavDataset lm({&syn.e}, LabelSource::kEkf, 9, {}, {.turn_oversample = 0, .mirror = 1});
+  const LogoNavBatch x = lp.Batch(idx, 0), y = lm.Batch(idx, 0);
+  EXPECT_TRUE(torch::equal(y.label.select(2, 0), x.label.select(2, 0)));
+  EXPECT_TRUE(torch::equal(y.label.select(2, 1), -x.label.select(2, 1)));
+  EXPECT_TRUE(torch::equal(y.label.select(2, 3), -x.label.select(2, 3)));
+  EXPECT_TRUE(torch::equal(y.goal_pose.select(1, 1), -x.goal_pose.select(1, 1)));
+  EXPECT_TRUE(torch::equal(y.goal_pose.select(1, 3), -x.goal_pose.select(1, 3)));
+  EXPECT_TRUE(torch::equal(y.obs, x.obs.flip({3})));
+}
+
+// Issue 12: training shows the network relabeling's exact context for the configured share of
+// samples, and random commands otherwise, so it cannot lean on the ride's commands.
+TEST(Dataset, RelabelContextShareAndRandomCommandsOtherwise) {
+  const Synthetic syn;
+  const MbraDataset ds({&syn.e}, 4, nullptr, {.relabel_context = 0.5, .max_linear_mps = 1.2,
+                                              .max_angular_rps = 2.0});
+  std::vector<std::int64_t> all;
+  for (std::int64_t i = 0; i < ds.size(); ++i) all.push_back(i);
+  const MbraBatch b = ds.Batch(all, 0);
+  int relabel = 0;
+  double max_v = 0, max_w = 0;
+  for (std::int64_t i = 0; i < ds.size(); ++i) {
+    if (ds.Sample(i, 0).relabel_context) {
+      ++relabel;
+      EXPECT_EQ(b.delay[i][0][0].item<float>(), 0.f);
+      EXPECT_TRUE(torch::allclose(b.past_v[i], torch::full({6}, kRelabelPastV)));
+    } else {
+      max_v = std::max(max_v, b.past_v[i].max().item<double>());
+      max_w = std::max(max_w, b.past_w[i].abs().max().item<double>());
+    }
+  }
+  const double share = static_cast<double>(relabel) / static_cast<double>(ds.size());
+  EXPECT_GT(share, 0.4);
+  EXPECT_LT(share, 0.6);
+  EXPECT_GT(max_v, 1.0);  // the random commands span the configured range
+  EXPECT_LE(max_v, 1.2);
+  EXPECT_GT(max_w, 1.7);
+  EXPECT_LE(max_w, 2.0);
+  EXPECT_THROW(MbraDataset({&syn.e}, 4, nullptr, {.mirror = 1.5}), std::invalid_argument);
 }
 
 }  // namespace

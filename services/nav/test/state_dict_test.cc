@@ -112,7 +112,9 @@ TEST_F(StateDictTest, SmallNetworksRoundTripBitExact) {
   }
   bool counted = false;
   for (const auto& [name, t] : StateDict(*a)) {
-    if (name == "obs_encoder.bn0.num_batches_tracked") counted = t.item<int64_t>() == 1;
+    // With half-resolution context the obs encoder runs twice a forward (older frames, newest).
+    const int64_t passes = a->config().half_res_context ? 2 : 1;
+    if (name == "obs_encoder.bn0.num_batches_tracked") counted = t.item<int64_t>() == passes;
   }
   EXPECT_TRUE(counted);
   torch::manual_seed(12);

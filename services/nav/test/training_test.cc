@@ -271,7 +271,14 @@ TEST_F(TrainingTest, MbraTrainingLowersTheValidationLoss) {
   EXPECT_EQ(m.training["steps"], 16);
   EXPECT_EQ(m.training["request"], r.ToJson());
   EXPECT_EQ(m.normalization["goal_unit_m"], 0.25);
-  EXPECT_EQ(m.architecture["net"], NetConfig::For(NetSize::kSmall).ToJson());
+  // The small MBRA's range is the embodiment's (the labels' nominal 0.9 m/s, 1.6 rad/s with
+  // margins), not the release's 0.5 / 1.0.
+  NetConfig want = NetConfig::For(NetSize::kSmall);
+  want.max_linear_mps = 0.9 * kEmbodimentSpeedMargin;
+  want.max_angular_rps = 1.6 * kEmbodimentTurnMargin;
+  EXPECT_EQ(m.architecture["net"], want.ToJson());
+  EXPECT_DOUBLE_EQ(m.normalization["max_linear_mps"].get<double>(), want.max_linear_mps);
+  EXPECT_DOUBLE_EQ(m.normalization["max_angular_rps"].get<double>(), want.max_angular_rps);
   // Progress went through loading, training and publishing, up to the last step.
   ASSERT_FALSE(seen.empty());
   EXPECT_EQ(seen.front().phase, "loading");
@@ -331,6 +338,72 @@ TEST_F(TrainingTest, TimeLimitPublishesWhatItHasAndARerunContinues) {
   EXPECT_EQ(done.steps, 4);
   EXPECT_EQ(models.Read(done.model_id).training["stopped"], "max_steps");
   EXPECT_TRUE(Train(*store_, dir_, r).already_done);
+}
+
+// Issue 12: a run stopped by its time budget has annealed (the cosine is planned for the
+// budget), instead of stopping near the peak learning rate of a schedule sized for max_steps.
+TEST_F(TrainingTest, TimeLimitedRunPlansItsScheduleAndAnneals) {
+  TrainRequest r = Small("logonav", 1000000, 2);
+  r.labels = "ekf";
+  r.validation_fraction = 0;
+  r.checkpoint_every = 1000000;
+  r.max_minutes = 0.1;
+  const TrainResult result = Train(*store_, dir_, r);
+  const ModelManifest m = ModelStore(dir_).Read(result.model_id);
+  EXPECT_EQ(m.training["stopped"], "max_minutes");
+  EXPECT_GT(result.steps, kPlanProbeSteps);
+  EXPECT_LT(result.steps, 1000000);
+  ASSERT_TRUE(m.training.contains("final_lr"));
+  EXPECT_LT(m.training["final_lr"].get<double>(), 0.05 * m.training["lr"].get<double>());
+  EXPECT_LE(result.seconds, 0.1 * 60 + 5);
+}
+
+// Issue 12: the published weights are the moving average (ema), not the last iterate; with
+// ema 0 they are the last iterate.
+TEST_F(TrainingTest, PublishedWeightsAreTheMovingAverage) {
+  const auto last_iterate_equals_published = [&](double ema) {
+    TrainRequest r = Small("logonav", 12, 2);
+    r.labels = "ekf";
+    r.validation_fraction = 0;
+    r.ema = ema;
+    const TrainResult result = Train(*store_, dir_, r);
+    fs::path last;
+    for (const auto& work : fs::directory_iterator(dir_ / "models" / ".work")) {
+      if (fs::exists(work.path() / "weights-12.pt") &&
+          ReadJson(work.path() / "state.json")["model_id"] == result.model_id) {
+        last = work.path() / "weights-12.pt";
+      }
+    }
+    EXPECT_FALSE(last.empty());
+    LogoNavNet iterate(NetConfig::FromJson(
+        ModelStore(dir_).Read(result.model_id).architecture["net"]));
+    LoadStateDict(*iterate, last);
+    const LogoNavNet published = LoadLogoNav(ModelStore(dir_), result.model_id, torch::kCPU);
+    const auto a = StateDict(*iterate), b = StateDict(*published);
+    bool equal = a.size() == b.size();
+    for (std::size_t i = 0; equal && i < a.size(); ++i) equal = torch::equal(a[i].second, b[i].second);
+    return equal;
+  };
+  EXPECT_FALSE(last_iterate_equals_published(0.999));
+  EXPECT_TRUE(last_iterate_equals_published(0));
+}
+
+// Issue 12: relabeling uses the model's own range, so a small MBRA's labels may be faster than
+// the release's 0.5 m/s cap (an untrained net's sigmoid sits near 0.5 of the range).
+TEST_F(TrainingTest, RelabelSpeedsFollowTheModelsRange) {
+  TrainRequest r = Small("mbra", 2, 2);
+  r.validation_fraction = 0;
+  r.lr = 1e-9;
+  const TrainResult mbra = Train(*store_, dir_, r);
+  const RelabelResult out = Relabel(*store_, dir_, mbra.model_id, "ride-a", "cpu");
+  ASSERT_GT(out.labels, 10);
+  double fastest = 0;
+  for (const pipeline::LabelingRow& row :
+       pipeline::DecodeLabeling(pipeline::DecodeTables(out.output.data))) {
+    for (double v : row.action.v_mps) fastest = std::max(fastest, v);
+  }
+  EXPECT_GT(fastest, kMaxLinearMps);
+  EXPECT_LE(fastest, 0.9 * kEmbodimentSpeedMargin);
 }
 
 TEST_F(TrainingTest, RelabelGivesOneRowPerLabeledFrameAndFeedsLogoNav) {

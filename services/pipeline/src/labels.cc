@@ -1,8 +1,9 @@
-// Stage 3, "labels": raw and EKF action labels per front frame (see pipeline/labels.h).
+// Stage 3, "labels": raw, EKF and paper-EKF action labels per front frame (see pipeline/labels.h).
 #include "pipeline/labels.h"
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 #include <utility>
 
@@ -107,6 +108,43 @@ bool Stationary(const FilteredSegment& seg, std::size_t i0, std::size_t i1,
   return true;
 }
 
+// The label of a track's poses world[0..N] (at t, t + dt, ...): poses relative to world[0] and
+// the velocities between them.
+ActionLabel TrackLabel(const std::array<Pose2, kLabelSteps + 1>& world, double dt_s) {
+  ActionLabel out;
+  const Pose2 inv0 = world[0].Inverse();
+  Pose2 prev;
+  for (int k = 0; k < kLabelSteps; ++k) {
+    const Pose2 p = inv0 * world[k + 1];
+    const auto [v, w] = InvertStep(prev, p, dt_s);
+    out.poses[k] = p;
+    out.v_mps[k] = v;
+    out.w_rps[k] = w;
+    prev = p;
+  }
+  return out;
+}
+
+ActionLabel NanLabel() {
+  constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+  ActionLabel out;
+  out.poses.fill(Pose2{kNaN, kNaN, kNaN});
+  out.v_mps.fill(kNaN);
+  out.w_rps.fill(kNaN);
+  return out;
+}
+
+// The track's poses at t, t + dt, ..., t + N dt; false where the track does not cover them.
+bool WindowPoses(const std::vector<TrackPoint>& track, double t, double dt_s, double max_gap,
+                 std::array<Pose2, kLabelSteps + 1>& world) {
+  for (int k = 0; k <= kLabelSteps; ++k) {
+    const auto pose = InterpolatePose(track, t + k * dt_s, max_gap);
+    if (!pose) return false;
+    world[k] = *pose;
+  }
+  return true;
+}
+
 [[noreturn]] void DecodeFail(const std::string& what) {
   throw std::invalid_argument("decoding labels: " + what);
 }
@@ -146,7 +184,8 @@ std::optional<Pose2> InterpolatePose(const std::vector<TrackPoint>& track, doubl
 
 std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector<TrackPoint>& track,
                               const std::vector<storage::Frame>& frames,
-                              const LabelParams& params) {
+                              const LabelParams& params,
+                              const std::vector<TrackPoint>* paper_track) {
   CheckParams(params);
   const auto& segments = filtered.segments;
   for (std::size_t s = 0; s < segments.size(); ++s) {
@@ -189,16 +228,7 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
     // The smoothed poses at t, t + dt, ..., t + N dt.
     const double max_gap = 2 * GridStep(seg);
     std::array<Pose2, kLabelSteps + 1> world;
-    bool covered = true;
-    for (int k = 0; k <= kLabelSteps && covered; ++k) {
-      const auto pose = InterpolatePose(track, t + k * params.dt_s, max_gap);
-      if (pose) {
-        world[k] = *pose;
-      } else {
-        covered = false;
-      }
-    }
-    if (!covered) continue;
+    if (!WindowPoses(track, t, params.dt_s, max_gap, world)) continue;
     if (Stationary(seg, SampleAt(seg, t), SampleAt(seg, t + window), world, params)) continue;
 
     Label label;
@@ -206,16 +236,11 @@ std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector
     label.frame_seq = seq;
     label.segment = static_cast<int>(s);
     label.raw = RawLabel(seg, t, params);
-    const Pose2 inv0 = world[0].Inverse();
-    Pose2 prev;
-    for (int k = 0; k < kLabelSteps; ++k) {
-      const Pose2 p = inv0 * world[k + 1];
-      const auto [v, w] = InvertStep(prev, p, params.dt_s);
-      label.ekf.poses[k] = p;
-      label.ekf.v_mps[k] = v;
-      label.ekf.w_rps[k] = w;
-      prev = p;
-    }
+    label.ekf = TrackLabel(world, params.dt_s);
+    std::array<Pose2, kLabelSteps + 1> paper;
+    label.ekf_paper = paper_track && WindowPoses(*paper_track, t, params.dt_s, max_gap, paper)
+                          ? TrackLabel(paper, params.dt_s)
+                          : NanLabel();
     out.push_back(label);
   }
   return out;
@@ -331,6 +356,8 @@ Tables EncodeLabels(const std::vector<Label>& labels) {
   EncodeKeys(t, labels);
   EncodeActions(t, labels, "raw_", [](const Label& l) -> const ActionLabel& { return l.raw; });
   EncodeActions(t, labels, "ekf_", [](const Label& l) -> const ActionLabel& { return l.ekf; });
+  EncodeActions(t, labels, "ekf_paper_",
+                [](const Label& l) -> const ActionLabel& { return l.ekf_paper; });
   return out;
 }
 
@@ -339,6 +366,11 @@ std::vector<Label> DecodeLabels(const Tables& tables) {
   std::vector<Label> out = DecodeKeys<Label>(r);
   DecodeActions(r, out, "raw_", [](Label& l) -> ActionLabel& { return l.raw; });
   DecodeActions(r, out, "ekf_", [](Label& l) -> ActionLabel& { return l.ekf; });
+  if (r.t.Has("ekf_paper_x1")) {
+    DecodeActions(r, out, "ekf_paper_", [](Label& l) -> ActionLabel& { return l.ekf_paper; });
+  } else {  // version 1: no paper labeling
+    for (Label& l : out) l.ekf_paper = NanLabel();
+  }
   return out;
 }
 

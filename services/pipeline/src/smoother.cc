@@ -123,8 +123,19 @@ void AddMultiplyTransposed(const StateCov& A, const StateCov& B, StateCov& out) 
   }
 }
 
-// Solves A X = B (A symmetric positive definite) in place of B by Cholesky, A = L L'. Returns
-// false, with B unspecified, when A is not numerically positive definite.
+// Whether state j is pinned in A: its row and column exactly 0 (the paper variant's biases).
+bool Pinned(const double* a, int j) {
+  for (int i = 0; i < kN; ++i) {
+    if (a[i + kN * j] != 0.0 || a[j + kN * i] != 0.0) return false;
+  }
+  return true;
+}
+
+// Solves A X = B (A symmetric positive definite) in place of B by Cholesky, A = L L'. A state
+// whose row and column of A are exactly 0 (pinned, known exactly) is left out: its row of X is 0,
+// the others solve the rest of the system (the pseudo-inverse solution, what the RTS gain of a
+// filter without that state is). Returns false, with B unspecified, when the rest of A is not
+// numerically positive definite.
 bool CholeskySolve(const StateCov& A, StateCov& B) {
   double l[kN * kN] = {};  // lower triangle, column-major
   double inv_diag[kN];
@@ -132,6 +143,10 @@ bool CholeskySolve(const StateCov& A, StateCov& B) {
   for (int j = 0; j < kN; ++j) {
     double d = a[j + kN * j];
     for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
+    if (d == 0.0 && Pinned(a, j)) {
+      inv_diag[j] = 0.0;  // column j of L stays 0: x_j = 0, and no other row sees it
+      continue;
+    }
     if (!(d > 1e-300)) return false;
     const double ljj = std::sqrt(d);
     l[j + kN * j] = ljj;
@@ -350,8 +365,10 @@ void Forward::Initialize(const Reading& gps, const Reading& heading, State& x, S
   const double var_pos = p_.prior_pos_m * p_.prior_pos_m +
                          std::pow(kDeadReckonDistFrac * path_at_gps, 2) +
                          var_theta * offset.squaredNorm();
-  const double var_cb = p_.prior_compass_bias_rad * p_.prior_compass_bias_rad;
-  const double var_gb = p_.gps_bias_sigma_m * p_.gps_bias_sigma_m;
+  // The paper variant pins the biases at 0: no prior spread, so no correlation either.
+  const double var_cb =
+      p_.estimate_biases ? p_.prior_compass_bias_rad * p_.prior_compass_bias_rad : 0.0;
+  const double var_gb = p_.estimate_biases ? p_.gps_bias_sigma_m * p_.gps_bias_sigma_m : 0.0;
   P(kX, kX) = P(kY, kY) = var_pos;
   P(kTheta, kTheta) = var_theta;
   P(kV, kV) = p_.prior_v * p_.prior_v;
@@ -575,14 +592,24 @@ StateCov PropagateCovariance(const StateCov& F, const StateCov& P) {
 StateCov ProcessNoise(double dt_s, const SmootherParams& p) {
   State q;
   const double walk = p.sigma_pose_walk * p.sigma_pose_walk * dt_s;
-  q << walk, walk, 0.0, p.sigma_accel * p.sigma_accel * dt_s, p.sigma_alpha * p.sigma_alpha * dt_s,
-      p.sigma_compass_bias_walk * p.sigma_compass_bias_walk * dt_s,
-      p.gps_bias_sigma_m * p.gps_bias_sigma_m * -std::expm1(-2.0 * dt_s / p.gps_bias_tau_s),
+  const double gps_bias =
       p.gps_bias_sigma_m * p.gps_bias_sigma_m * -std::expm1(-2.0 * dt_s / p.gps_bias_tau_s);
+  q << walk, walk, 0.0, p.sigma_accel * p.sigma_accel * dt_s, p.sigma_alpha * p.sigma_alpha * dt_s,
+      p.sigma_compass_bias_walk * p.sigma_compass_bias_walk * dt_s, gps_bias, gps_bias;
+  if (!p.estimate_biases) q.tail<3>().setZero();  // pinned at 0 (the paper variant)
   return q.asDiagonal();
 }
 
 }  // namespace internal
+
+SmootherParams SmootherParams::Paper() {
+  SmootherParams p;
+  p.estimate_biases = false;
+  p.gate_chi2_gps = std::numeric_limits<double>::infinity();
+  p.gate_chi2_compass = std::numeric_limits<double>::infinity();
+  p.gate_reset_after = 0;
+  return p;
+}
 
 void SmootherParams::Validate() const {
   RequirePositiveFinite(max_linear_mps, "max_linear_mps");
@@ -637,7 +664,8 @@ nlohmann::json SmootherParams::ToJson() const {
           {"prior_theta_rad", prior_theta_rad},
           {"prior_v", prior_v},
           {"prior_omega", prior_omega},
-          {"prior_compass_bias_rad", prior_compass_bias_rad}};
+          {"prior_compass_bias_rad", prior_compass_bias_rad},
+          {"estimate_biases", estimate_biases}};
 }
 
 nlohmann::json SmootherStats::ToJson() const {
@@ -691,7 +719,9 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   return std::move(pass.track);
 }
 
-Tables EncodeTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin) {
+namespace {
+
+Table TrackTable(const std::vector<Track>& per_segment, const geo::LatLon& origin) {
   const geo::LocalFrame frame(origin);
   std::size_t rows = 0;
   for (const Track& t : per_segment) rows += t.samples.size();
@@ -757,19 +787,31 @@ Tables EncodeTrack(const std::vector<Track>& per_segment, const geo::LatLon& ori
     }
   }
 
-  Tables tables;
-  Table& track = tables["track"];
+  Table track;
   // Add() may move earlier columns, so each reference is used at once.
   for (std::size_t c = 0; c < kNumColumns; ++c) track.Add(kColumns[c]) = std::move(cols[c]);
+  return track;
+}
+
+}  // namespace
+
+Tables EncodeTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin) {
+  Tables tables;
+  tables["track"] = TrackTable(per_segment, origin);
   Table& origin_table = tables["origin"];
   origin_table.Add("lat") = {origin.lat_deg};
   origin_table.Add("lon") = {origin.lon_deg};
   return tables;
 }
 
-std::vector<TrackPoint> DecodeTrackPoints(const Tables& tables) {
-  const auto it = tables.find("track");
-  if (it == tables.end()) throw std::invalid_argument("track: no table 'track'");
+void EncodePaperTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin,
+                      Tables& tables) {
+  tables[kPaperTrackTable] = TrackTable(per_segment, origin);
+}
+
+std::vector<TrackPoint> DecodeTrackPoints(const Tables& tables, const std::string& table_name) {
+  const auto it = tables.find(table_name);
+  if (it == tables.end()) throw std::invalid_argument("track: no table '" + table_name + "'");
   const Table& table = it->second;
   table.Validate();
   const std::vector<double>& t = table.Col("t");

@@ -134,25 +134,33 @@ StageResult RunStage(storage::Store& store, const std::string& stage,
     r.output.summary["segments"] = filtered.segments.size();
     r.output.data = EncodeTables(EncodeFiltered(filtered));
   } else if (stage == "smooth") {
+    // Ours, and the paper's plain EKF beside it (smoother.h).
     const SmootherParams params;
+    const SmootherParams paper = SmootherParams::Paper();
     nlohmann::json inputs = nlohmann::json::object();
     const FilteredEpisode filtered =
         DecodeFiltered(RequireInput(store, episode_id, "filter", stage, &inputs));
-    nlohmann::json summary;
+    nlohmann::json summary, paper_summary;
     const std::vector<Track> tracks = SmoothAll(filtered, params, &summary);
+    const std::vector<Track> paper_tracks = SmoothAll(filtered, paper, &paper_summary);
     r.output.params = params.ToJson();
+    r.output.params["paper"] = paper.ToJson();
     r.output.params["input"] = inputs;
     r.output.summary = summary;
-    r.output.data = EncodeTables(EncodeTrack(tracks, filtered.origin));
+    r.output.summary["paper"] = paper_summary;
+    Tables tables = EncodeTrack(tracks, filtered.origin);
+    EncodePaperTrack(paper_tracks, filtered.origin, tables);
+    r.output.data = EncodeTables(tables);
   } else {  // labels
     const LabelParams params;
     nlohmann::json inputs = nlohmann::json::object();
     const FilteredEpisode filtered =
         DecodeFiltered(RequireInput(store, episode_id, "filter", stage, &inputs));
-    const std::vector<TrackPoint> track =
-        DecodeTrackPoints(RequireInput(store, episode_id, "smooth", stage, &inputs));
+    const Tables smoothed = RequireInput(store, episode_id, "smooth", stage, &inputs);
+    const std::vector<TrackPoint> track = DecodeTrackPoints(smoothed);
+    const std::vector<TrackPoint> paper_track = DecodeTrackPoints(smoothed, kPaperTrackTable);
     const std::vector<Label> labels =
-        MakeLabels(filtered, track, store.ReadFrames(episode_id), params);
+        MakeLabels(filtered, track, store.ReadFrames(episode_id), params, &paper_track);
     r.output.params = params.ToJson();
     r.output.params["input"] = inputs;
     r.output.summary = {{"labels", labels.size()}};
@@ -230,6 +238,13 @@ std::optional<std::vector<TrackPoint>> LoadTrack(storage::Store& store,
   std::optional<Tables> t = LoadTables(store, episode_id, "smooth");
   if (!t) return std::nullopt;
   return DecodeTrackPoints(*t);
+}
+
+std::optional<std::vector<TrackPoint>> LoadPaperTrack(storage::Store& store,
+                                                      const std::string& episode_id) {
+  std::optional<Tables> t = LoadTables(store, episode_id, "smooth");
+  if (!t) return std::nullopt;
+  return DecodeTrackPoints(*t, kPaperTrackTable);
 }
 
 std::optional<std::vector<Label>> LoadLabels(storage::Store& store,

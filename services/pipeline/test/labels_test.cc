@@ -358,14 +358,19 @@ TEST(LabelsTest, EncodeDecodeRoundTrip) {
   Scene s;
   s.command = [](double t) { return Command{0.3 + 0.4 * std::sin(t), 0.7 * std::cos(0.9 * t)}; };
   s.Make();
-  auto labels = MakeLabels(OneSegment(s), s.track, FramesAt({kT0 + 1.01, kT0 + 2.5, kT0 + 9}));
+  // The paper track: the same rover 0.2 m further left, so ekf_paper differs from ekf.
+  std::vector<TrackPoint> paper = s.track;
+  for (TrackPoint& p : paper) p.pose = p.pose * Pose2{0, 0.2, 0.01};
+  auto labels = MakeLabels(OneSegment(s), s.track, FramesAt({kT0 + 1.01, kT0 + 2.5, kT0 + 9}), {},
+                           &paper);
   ASSERT_EQ(labels.size(), 3u);
   labels[2].frame_seq = (std::int64_t{1} << 52) + 1;
   labels[2].segment = 7;
   const Tables tables = EncodeLabels(labels);
   const Table& t = tables.at("labels");
-  EXPECT_EQ(t.columns().size(), 3u + 2u * 8u * 5u);
+  EXPECT_EQ(t.columns().size(), 3u + 3u * 8u * 5u);
   EXPECT_TRUE(t.Has("raw_x1") && t.Has("ekf_theta8") && t.Has("raw_w5") && t.Has("ekf_v3"));
+  EXPECT_TRUE(t.Has("ekf_paper_x1") && t.Has("ekf_paper_w8"));
   EXPECT_EQ(t.Col("ekf_y4")[1], labels[1].ekf.poses[3].y_m);
   const auto back = DecodeLabels(DecodeTables(EncodeTables(tables)));
   ASSERT_EQ(back.size(), labels.size());
@@ -375,7 +380,8 @@ TEST(LabelsTest, EncodeDecodeRoundTrip) {
     EXPECT_EQ(back[i].segment, labels[i].segment);
     for (int k = 0; k < kLabelSteps; ++k) {
       for (const auto& [a, b] :
-           {std::pair{&back[i].raw, &labels[i].raw}, std::pair{&back[i].ekf, &labels[i].ekf}}) {
+           {std::pair{&back[i].raw, &labels[i].raw}, std::pair{&back[i].ekf, &labels[i].ekf},
+            std::pair{&back[i].ekf_paper, &labels[i].ekf_paper}}) {
         EXPECT_EQ(a->poses[k].x_m, b->poses[k].x_m);
         EXPECT_EQ(a->poses[k].y_m, b->poses[k].y_m);
         EXPECT_EQ(a->poses[k].theta_rad, b->poses[k].theta_rad);
@@ -385,6 +391,55 @@ TEST(LabelsTest, EncodeDecodeRoundTrip) {
     }
   }
   EXPECT_TRUE(DecodeLabels(EncodeLabels({})).empty());
+}
+
+// ekf_paper: relative poses of the paper track, over the frames the ekf track labels; NaN where
+// that track is missing; a version-1 table (no ekf_paper columns) decodes with NaN.
+TEST(LabelsTest, PaperLabelingFromItsOwnTrack) {
+  Scene s;
+  s.command = [](double t) { return Command{0.5, 0.3 * std::sin(t)}; };
+  s.Make();
+  std::vector<TrackPoint> paper = s.track;
+  for (TrackPoint& p : paper) p.pose.theta_rad = WrapAngle(p.pose.theta_rad + 0.3);  // rotated
+  const auto frames = FramesAt({kT0 + 2.0, kT0 + 10.3});
+  const auto labels = MakeLabels(OneSegment(s), s.track, frames, {}, &paper);
+  ASSERT_EQ(labels.size(), 2u);
+  for (const Label& l : labels) {
+    const Pose2 inv = InterpolatePose(paper, l.t_unix_s)->Inverse();
+    for (int k = 1; k <= kLabelSteps; ++k) {
+      ExpectPoseNear(l.ekf_paper.poses[k - 1],
+                     inv * *InterpolatePose(paper, l.t_unix_s + k * kDt), 1e-9,
+                     "k=" + std::to_string(k));
+    }
+    // A heading 0.3 rad off turns the relative translations: the labelings differ.
+    EXPECT_GT(std::hypot(l.ekf_paper.poses[7].x_m - l.ekf.poses[7].x_m,
+                         l.ekf_paper.poses[7].y_m - l.ekf.poses[7].y_m),
+              0.1);
+  }
+  // Without a paper track, or where it has a hole: NaN, and the frame is still labeled.
+  for (const Label& l : MakeLabels(OneSegment(s), s.track, frames)) {
+    EXPECT_TRUE(std::isnan(l.ekf_paper.poses[7].x_m));
+    EXPECT_TRUE(std::isfinite(l.ekf.poses[7].x_m));
+  }
+  std::vector<TrackPoint> holed;
+  for (const TrackPoint& p : paper) {
+    if (p.t_unix_s < kT0 + 3 || p.t_unix_s > kT0 + 6) holed.push_back(p);
+  }
+  const auto partial = MakeLabels(OneSegment(s), s.track, frames, {}, &holed);
+  ASSERT_EQ(partial.size(), 2u);
+  EXPECT_TRUE(std::isnan(partial[0].ekf_paper.v_mps[0]));
+  EXPECT_TRUE(std::isfinite(partial[1].ekf_paper.v_mps[0]));
+  // Version 1: only raw_ and ekf_ columns.
+  Tables v1 = EncodeLabels(labels);
+  Table old;
+  for (const auto& c : v1.at("labels").columns()) {
+    if (c.rfind("ekf_paper_", 0) != 0) old.Add(c) = v1.at("labels").Col(c);
+  }
+  v1["labels"] = old;
+  const auto back = DecodeLabels(v1);
+  ASSERT_EQ(back.size(), 2u);
+  EXPECT_EQ(back[1].ekf.poses[7].x_m, labels[1].ekf.poses[7].x_m);
+  EXPECT_TRUE(std::isnan(back[1].ekf_paper.poses[7].x_m));
 }
 
 TEST(LabelsTest, DecodeRejectsMalformedTables) {

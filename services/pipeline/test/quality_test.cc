@@ -4,11 +4,13 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <map>
 #include <numbers>
 #include <random>
 #include <vector>
@@ -268,6 +270,143 @@ TEST(QualityTest, CombineWeightsBySamples) {
   EXPECT_TRUE(all.labels.count("ekf") == 0);
 }
 
+// Truth with four phases of 20 s each, 10 Hz, and the recorded wheel speed of each: straight
+// east at 1 m/s (wheels 1 m/s; in collision for 10.0-10.5 s), turning left at 0.5 rad/s
+// (1 m/s), blocked (no true motion, wheels 0.5 m/s), stationary (no motion, wheels 0).
+struct PhasedScene {
+  std::vector<TruthSample> truth;
+  FilteredEpisode filtered;
+};
+PhasedScene Phased() {
+  PhasedScene s;
+  const geo::LocalFrame frame(kOrigin);
+  s.filtered.origin = kOrigin;
+  FilteredSegment seg;
+  Pose2 pose{0, 0, 0};
+  for (int i = 0; i <= 800; ++i) {
+    const double t = i * 0.1;
+    const int phase = std::min(i / 200, 3);
+    const double v = phase <= 1 ? 1.0 : 0.0, w = phase == 1 ? 0.5 : 0.0;
+    const double wheel = phase <= 1 ? 1.0 : phase == 2 ? 0.5 : 0.0;
+    const geo::LatLon ll = frame.ToLatLon({pose.x_m, pose.y_m, 0.0});
+    s.truth.push_back({.t_unix_s = kT0 + t,
+                       .x_m = pose.x_m,
+                       .y_m = pose.y_m,
+                       .theta_rad = pose.theta_rad,
+                       .lat_deg = ll.lat_deg,
+                       .lon_deg = ll.lon_deg,
+                       .v_mps = v,
+                       .w_rps = w,
+                       .in_collision = t >= 10.0 - 1e-9 && t <= 10.5 + 1e-9});
+    seg.t_unix_s.push_back(kT0 + t);
+    seg.linear.push_back(wheel);
+    seg.angular.push_back(0);
+    seg.wheel_v_mps.push_back(wheel);
+    seg.wheel_w_rps.push_back(w);
+    pose = IntegrateUnicycle(pose, v, w, 0.1);
+  }
+  s.filtered.segments.push_back(seg);
+  return s;
+}
+
+// Labels every second with their windows inside one phase (t = 1..17, 21..37, ...), raw poses
+// all at the origin (so raw's endpoint error is the true distance travelled) and ekf poses
+// 0.2 m to the left of the truth's.
+std::vector<Label> PhasedLabels(const std::vector<TruthSample>& truth) {
+  std::vector<Label> labels;
+  for (int phase = 0; phase < 4; ++phase) {
+    for (int i = 1; i <= 17; ++i) {
+      Label l = MakeLabel(20 * phase + i);
+      // The truth between its 10 Hz samples as quality.cc interpolates it.
+      const auto at = [&](double t) {
+        const double f = (t - kT0) * 10;
+        const auto lo = static_cast<std::size_t>(std::floor(f + 1e-9));
+        const std::size_t hi = std::min(lo + 1, truth.size() - 1);
+        const double a = std::clamp(f - static_cast<double>(lo), 0.0, 1.0);
+        const TruthSample &p = truth[lo], &q = truth[hi];
+        return Pose2{p.x_m + a * (q.x_m - p.x_m), p.y_m + a * (q.y_m - p.y_m),
+                     WrapAngle(p.theta_rad + a * WrapAngle(q.theta_rad - p.theta_rad))};
+      };
+      const Pose2 inv = at(l.t_unix_s).Inverse();
+      for (int k = 0; k < kLabelSteps; ++k) {
+        l.raw.poses[k] = {0, 0, 0};
+        l.ekf.poses[k] = (inv * at(l.t_unix_s + (k + 1) / 3.0)) * Pose2{0, 0.2, 0};
+        l.ekf_paper.poses[k] = l.ekf.poses[k];
+      }
+      labels.push_back(l);
+    }
+  }
+  return labels;
+}
+
+TEST(QualityTest, ConditionsOfSyntheticPhases) {
+  const PhasedScene s = Phased();
+  const std::vector<Label> labels = PhasedLabels(s.truth);
+  ASSERT_EQ(labels.size(), 68u);
+  const auto conditions = ClassifyConditions(labels, s.filtered, s.truth);
+  ASSERT_EQ(conditions.size(), labels.size());
+  std::map<std::string, int> n;
+  for (std::size_t i = 0; i < labels.size(); ++i) {
+    ASSERT_TRUE(conditions[i]) << i;
+    const int t = static_cast<int>(std::lround(labels[i].t_unix_s - kT0));
+    // The collision at 10.0-10.5 s lies in the windows of t = 8, 9, 10.
+    const Condition expected = t >= 8 && t <= 10 ? Condition::kBlocked
+                               : t < 20          ? Condition::kStraight
+                               : t < 40          ? Condition::kTurning
+                               : t < 60          ? Condition::kBlocked
+                                                 : Condition::kStationary;
+    EXPECT_EQ(*conditions[i], expected) << "t = " << t;
+    ++n[ConditionName(*conditions[i])];
+  }
+  EXPECT_EQ(n["straight"], 14);
+  EXPECT_EQ(n["turning"], 17);
+  EXPECT_EQ(n["blocked"], 20);
+  EXPECT_EQ(n["stationary"], 17);
+
+  // A label whose window runs past the truth has no condition; the thresholds are parameters.
+  EXPECT_FALSE(ClassifyConditions({MakeLabel(79)}, s.filtered, s.truth)[0]);
+  ConditionParams lax;
+  lax.wheel_moving_mps = 0.6;  // the blocked phase's 0.5 m/s now counts as wheels still
+  EXPECT_EQ(*ClassifyConditions({MakeLabel(45)}, s.filtered, s.truth, lax)[0],
+            Condition::kStationary);
+
+  // Scored per condition, with the n of each, and through AssessQuality into the JSON.
+  const QualityReport r = AssessQuality("ep", s.filtered, {}, {}, labels, s.truth);
+  EXPECT_EQ(r.condition_frames.at("straight"), 14);
+  EXPECT_EQ(r.condition_frames.at("blocked"), 20);
+  const LabelError& raw_straight = r.by_condition.at("straight").at("raw");
+  EXPECT_EQ(raw_straight.n, 14);
+  EXPECT_NEAR(raw_straight.endpoint_error_m, 8.0 / 3.0, 1e-6);  // 1 m/s for 8/3 s
+  const LabelError& raw_still = r.by_condition.at("stationary").at("raw");
+  EXPECT_EQ(raw_still.n, 17);
+  EXPECT_NEAR(raw_still.endpoint_error_m, 0.0, 1e-6);
+  for (const char* c : {"straight", "turning", "blocked", "stationary"}) {
+    EXPECT_NEAR(r.by_condition.at(c).at("ekf").endpoint_error_m, 0.2, 1e-6) << c;
+    EXPECT_EQ(r.by_condition.at(c).at("ekf_paper").n, r.condition_frames.at(c)) << c;
+  }
+  const nlohmann::json j = r.ToJson();
+  EXPECT_EQ(j["by_condition"]["turning"]["frames"], 17);
+  EXPECT_EQ(j["by_condition"]["turning"]["labels"]["ekf"]["n"], 17);
+  EXPECT_NEAR(j["by_condition"]["blocked"]["labels"]["ekf"]["endpoint_error_m"].get<double>(), 0.2,
+              1e-6);
+  EXPECT_EQ(j["labels"]["raw"]["n"], 68);  // the existing fields stay
+
+  // Combined: frames and errors add up by condition.
+  const QualityReport all = CombineQuality({r, r});
+  EXPECT_EQ(all.condition_frames.at("turning"), 34);
+  EXPECT_EQ(all.by_condition.at("straight").at("raw").n, 28);
+  EXPECT_NEAR(all.by_condition.at("straight").at("raw").endpoint_error_m, 8.0 / 3.0, 1e-6);
+
+  const auto direct = ScoreByCondition(
+      labels, [&] {
+        std::vector<std::array<Pose2, kLabelSteps>> p;
+        for (const Label& l : labels) p.push_back(l.raw.poses);
+        return p;
+      }(), conditions, s.truth);
+  EXPECT_EQ(direct.at("turning").n, 17);
+  EXPECT_THROW(ScoreByCondition(labels, {}, conditions, s.truth), std::invalid_argument);
+}
+
 class PlotTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -328,6 +467,42 @@ TEST_F(PlotTest, WritesADecodablePng) {
   EXPECT_GT(red, 100);
   EXPECT_GT(blue, 500);
   EXPECT_GT(white, img.rows * img.cols / 2);
+}
+
+TEST_F(PlotTest, LabelEndpointsPngIsWrittenWithAColourPerLabeling) {
+  const PhasedScene s = Phased();
+  const std::vector<Label> labels = PhasedLabels(s.truth);
+  NamedLabeling raw{.name = "raw", .t_unix_s = {}, .poses = {}};
+  NamedLabeling ekf{.name = "ekf", .t_unix_s = {}, .poses = {}};
+  for (const Label& l : labels) {
+    raw.t_unix_s.push_back(l.t_unix_s);
+    raw.poses.push_back(l.raw.poses);
+    ekf.t_unix_s.push_back(l.t_unix_s);
+    ekf.poses.push_back(l.ekf.poses);
+  }
+  const fs::path png = dir_ / "plots" / "ep_labels.png";
+  PlotLabelEndpoints(png, s.filtered, s.truth, {raw, ekf});
+  ASSERT_TRUE(fs::exists(png));
+  EXPECT_GT(fs::file_size(png), 1000u);
+  const cv::Mat img = cv::imread(png.string(), cv::IMREAD_COLOR);
+  ASSERT_FALSE(img.empty());
+  EXPECT_EQ(img.cols, 800);
+  // Orange (raw) and blue (ekf) dots (BGR), and the black truth.
+  int orange = 0, blue = 0, black = 0;
+  for (int y = 0; y < img.rows; ++y) {
+    for (int x = 0; x < img.cols; ++x) {
+      const cv::Vec3b p = img.at<cv::Vec3b>(y, x);
+      if (p[2] > 200 && p[1] > 100 && p[1] < 180 && p[0] < 60) ++orange;
+      if (p[0] > 180 && p[2] < 60) ++blue;
+      if (p[0] < 40 && p[1] < 40 && p[2] < 40) ++black;
+    }
+  }
+  EXPECT_GT(orange, 50);
+  EXPECT_GT(blue, 50);
+  EXPECT_GT(black, 500);
+  raw.poses.pop_back();
+  EXPECT_THROW(PlotLabelEndpoints(dir_ / "bad.png", s.filtered, s.truth, {raw}),
+               std::invalid_argument);
 }
 
 TEST_F(PlotTest, EmptyInputStillPlotsAndUnwritablePathThrows) {

@@ -514,7 +514,9 @@ TEST(SmootherTest, LateFirstFixIsCarriedBack) {
 
 // A textbook EKF + RTS written from smoother.h's documented model with dense Eigen algebra
 // (joint updates, Joseph form, RTS with an explicit inverse), for segments whose fixes and
-// headings lie on the grid, the first of each at sample 0, and gates off.
+// headings lie on the grid, the first of each at sample 0, and gates off. Without bias states
+// (the paper variant) it is the 5-state filter: the bias prior is 0 and the RTS inverse is taken
+// of the 5 x 5 pose-and-velocity block only.
 struct ReferenceResult {
   std::vector<State> x_filt, x_smooth;
   std::vector<StateCov> P_filt, P_smooth;
@@ -529,8 +531,8 @@ ReferenceResult ReferenceEkfRts(const FilteredSegment& seg, const SmootherParams
   x[kY] = seg.gps[0].north_m;
   x[kTheta] = seg.heading[0].heading_rad;
   StateCov P = StateCov::Zero();
-  const double gb = p.gps_bias_sigma_m * p.gps_bias_sigma_m;
-  const double cb = p.prior_compass_bias_rad * p.prior_compass_bias_rad;
+  const double gb = p.estimate_biases ? p.gps_bias_sigma_m * p.gps_bias_sigma_m : 0.0;
+  const double cb = p.estimate_biases ? p.prior_compass_bias_rad * p.prior_compass_bias_rad : 0.0;
   P.diagonal() << p.prior_pos_m * p.prior_pos_m, p.prior_pos_m * p.prior_pos_m,
       p.prior_theta_rad * p.prior_theta_rad, p.prior_v * p.prior_v, p.prior_omega * p.prior_omega,
       cb, gb, gb;
@@ -584,7 +586,10 @@ ReferenceResult ReferenceEkfRts(const FilteredSegment& seg, const SmootherParams
   r.x_smooth = r.x_filt;
   r.P_smooth = r.P_filt;
   for (std::size_t k = n - 1; k-- > 0;) {
-    const StateCov C = r.P_filt[k] * F[k].transpose() * P_pred[k + 1].inverse();
+    const int m = p.estimate_biases ? kStateDim : kCompassBias;
+    StateCov P_inv = StateCov::Zero();
+    P_inv.topLeftCorner(m, m) = P_pred[k + 1].topLeftCorner(m, m).inverse();
+    const StateCov C = r.P_filt[k] * F[k].transpose() * P_inv;
     State dx = r.x_smooth[k + 1] - x_pred[k + 1];
     dx[kTheta] = WrapAngle(dx[kTheta]);
     r.x_smooth[k] = r.x_filt[k] + C * dx;
@@ -594,10 +599,10 @@ ReferenceResult ReferenceEkfRts(const FilteredSegment& seg, const SmootherParams
   return r;
 }
 
-TEST(SmootherTest, MatchesTextbookEkfAndRts) {
-  SmootherParams p;
-  p.gate_chi2_gps = p.gate_chi2_compass = std::numeric_limits<double>::infinity();
-  const Scenario sc = ModelScenario(3, 30, p);
+// Max state and relative covariance differences of ForwardFilter/SmoothSegment against the
+// textbook filter, on a model scenario drawn with the default parameters.
+void ExpectMatchesTextbook(const SmootherParams& p) {
+  const Scenario sc = ModelScenario(3, 30, SmootherParams{});
   const ReferenceResult ref = ReferenceEkfRts(sc.seg, p);
   const Track f = ForwardFilter(sc.seg, p), s = SmoothSegment(sc.seg, p);
   ASSERT_EQ(f.samples.size(), ref.x_filt.size());
@@ -618,6 +623,67 @@ TEST(SmootherTest, MatchesTextbookEkfAndRts) {
             << ", max relative covariance difference " << dP << "\n";
   EXPECT_LT(dx, 1e-10);
   EXPECT_LT(dP, 1e-10);
+}
+
+TEST(SmootherTest, MatchesTextbookEkfAndRts) {
+  SmootherParams p;
+  p.gate_chi2_gps = p.gate_chi2_compass = std::numeric_limits<double>::infinity();
+  ExpectMatchesTextbook(p);
+}
+
+// The paper variant is the plain 5-state EKF + RTS (the pinned bias states drop out exactly,
+// the RTS gain included).
+TEST(SmootherTest, PaperVariantMatchesTextbookFiveStateEkf) {
+  const SmootherParams p = SmootherParams::Paper();
+  EXPECT_FALSE(p.estimate_biases);
+  EXPECT_FALSE(std::isfinite(p.gate_chi2_gps));
+  EXPECT_FALSE(std::isfinite(p.gate_chi2_compass));
+  EXPECT_EQ(p.gate_reset_after, 0);
+  ExpectMatchesTextbook(p);
+}
+
+// The paper variant on simulator-like data with a compass bias: a full, finite track whose bias
+// states stay exactly 0, so its heading carries the compass bias that ours estimates and removes.
+TEST(SmootherTest, PaperVariantIsFiniteAndKeepsTheCompassBias) {
+  SimOptions opt;
+  opt.duration_s = 300;
+  Scenario sc = SimScenario(42, opt);
+  // At least 15 degrees of bias whatever the seed drew: shift every reading further the same way.
+  const double extra = (sc.compass_bias_rad >= 0 ? 1 : -1) * 15 * kDeg;
+  for (HeadingReading& h : sc.seg.heading) h.heading_rad = WrapAngle(h.heading_rad + extra);
+  const double bias = sc.compass_bias_rad + extra;
+  ASSERT_GT(std::abs(bias), 15 * kDeg);
+
+  const Track ours = SmoothSegment(sc.seg);
+  const Track paper = SmoothSegment(sc.seg, SmootherParams::Paper());
+  ASSERT_EQ(paper.samples.size(), sc.truth.size());
+  double paper_mean_err = 0;
+  for (const TrackSample& s : paper.samples) {
+    ASSERT_TRUE(s.x.allFinite());
+    ASSERT_TRUE(s.P.allFinite());
+    for (int i = kCompassBias; i < kStateDim; ++i) {
+      ASSERT_EQ(s.x[i], 0.0) << i;
+      ASSERT_EQ(s.P(i, i), 0.0) << i;
+    }
+    ASSERT_GT((s.P.topLeftCorner<5, 5>().diagonal().minCoeff()), 0.0);
+  }
+  for (std::size_t k = 0; k < paper.samples.size(); ++k) {
+    paper_mean_err += WrapAngle(paper.samples[k].x[kTheta] - sc.truth[k][kTheta]);
+  }
+  paper_mean_err /= static_cast<double>(paper.samples.size());
+  const double ours_rmse = HeadingRmseDeg(ours, sc), paper_rmse = HeadingRmseDeg(paper, sc);
+  const double ours_bias_err = WrapAngle(ours.samples[ours.samples.size() / 2].x[kCompassBias] -
+                                         bias) / kDeg;
+  std::cout << "compass bias " << bias / kDeg << " deg: heading RMSE ours " << ours_rmse
+            << " deg (bias error " << ours_bias_err << " deg), paper " << paper_rmse
+            << " deg (mean error " << paper_mean_err / kDeg << " deg); position RMSE ours "
+            << PositionRmse(ours, sc) << " m, paper " << PositionRmse(paper, sc) << " m\n";
+  EXPECT_LT(std::abs(ours_bias_err), 5.0);
+  EXPECT_LT(ours_rmse, 5.0);
+  // The paper's heading follows the biased compass: off by most of the bias, on average.
+  EXPECT_GT(paper_mean_err / bias, 0.7);
+  EXPECT_GT(paper_rmse, 0.7 * std::abs(bias) / kDeg);
+  EXPECT_GT(paper_rmse, 2 * ours_rmse);
 }
 
 // (5) The analytic Jacobian of the process step against central differences, including the
@@ -871,7 +937,10 @@ TEST(SmootherTest, ParamsAndStatsJson) {
   EXPECT_EQ(j["version"], SmootherParams::kVersion);
   EXPECT_EQ(j["sigma_gps_m"], p.sigma_gps_m);
   EXPECT_EQ(j["gate_reset_after"], p.gate_reset_after);
-  EXPECT_EQ(j.size(), 22u);
+  EXPECT_EQ(j.size(), 23u);
+  EXPECT_EQ(j["estimate_biases"], true);
+  EXPECT_EQ(SmootherParams::Paper().ToJson()["estimate_biases"], false);
+  EXPECT_TRUE(SmootherParams::Paper().ToJson()["gate_chi2_gps"].is_null());
   SmootherStats s;
   s.gps_gated = 3;
   s.wheel_used = 9;

@@ -92,6 +92,16 @@ TEST_F(StagesTest, StagesChainAndRerunsAreIdempotent) {
   const Label& mid = (*labels)[labels->size() / 2];
   EXPECT_NEAR(mid.ekf.poses.back().x_m, 0.45 * 8 / 3.0, 0.15);
   EXPECT_NEAR(mid.ekf.poses.back().y_m, 0, 0.1);
+  // The paper's plain EKF runs beside ours: its track in the smooth output, its labels too.
+  const auto paper = LoadPaperTrack(*store_, "ep");
+  ASSERT_TRUE(paper);
+  EXPECT_EQ(paper->size(), LoadTrack(*store_, "ep")->size());
+  EXPECT_NEAR(mid.ekf_paper.poses.back().x_m, 0.45 * 8 / 3.0, 0.15);
+  EXPECT_NEAR(mid.ekf_paper.poses.back().y_m, 0, 0.1);
+  const auto smooth = store_->GetStageOutput("ep", "smooth");
+  EXPECT_EQ(smooth->version, 2);
+  EXPECT_EQ(smooth->params["paper"]["estimate_biases"], false);
+  EXPECT_EQ(store_->GetStageOutput("ep", "labels")->version, 2);
 }
 
 TEST_F(StagesTest, ResultOnARewrittenInputIsRefused) {

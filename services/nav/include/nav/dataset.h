@@ -19,15 +19,25 @@
 // Goal frames: for k steps (of 1/3 s) ahead of a label at t, the frame of the label's segment
 // nearest t + k/3 within 1/6 s, later than t, with t + k/3 not past the segment's last grid
 // time, and with an EKF pose at both frames; other k are not drawn.
-// MBRA samples: a labeled frame at t with a goal k in 1..20 steps ahead (drawn uniformly among
-// the valid k per epoch); goal pose = inv(T_ekf(t)) * T_ekf(t_g), t_g the goal frame's time
-// (the pose where the goal image was taken); goal image = that frame; masked when |dx| or |dy|
-// > 5 m; past commands = the raw commands at t - (6 - i)/3 s, i = 0..5 oldest first (the grid
-// command held at that time; 0 before the segment start); radius uniform [0, 1] m and delay
-// uniform {0..4} drawn per sample per epoch from the seed.
+// MBRA samples: a labeled frame at t with a goal k in 1..8 steps ahead (drawn uniformly among
+// the valid k per epoch: a goal 8 actions can reach; the release keeps its goals within about
+// 2.9 s and relabels 2.4 s ahead, we relabel 8 steps = 2.67 s ahead, the labels' horizon);
+// goal pose = inv(T_ekf(t)) * T_ekf(t_g), t_g the goal frame's time (the pose where the goal
+// image was taken); goal image = that frame; masked when |dx| or |dy| > 5 m; radius uniform
+// [0, 1] m. Past commands and delay (SamplingOptions::relabel_context): with that probability
+// exactly what relabeling feeds (delay 0, v kRelabelPastV, w kRelabelPastW), otherwise a delay
+// uniform in {1..4} and 6 random commands uniform in [0, max_v] x [-max_w, max_w], used both as
+// the network's input and in the rollout. The ride's own commands are never an input: an
+// under-trained network cannot lean on a signal that relabeling then fakes, it must read the
+// images (the release feeds its previous predictions for the same reason).
 // LogoNav samples: a labeled frame at t with a goal k in 1..100 steps ahead (as above),
 // goal pose [x / 0.25, y / 0.25, cos, sin] of inv(T_ekf(t)) * T_ekf(t_g), label = the chosen
 // labeling's 8 poses in label units (x / 0.125, y / 0.125, cos theta, sin theta).
+// Both kinds (SamplingOptions): turn oversampling (with probability turn_oversample a sample is
+// replaced by one drawn uniformly among the turning samples: those whose EKF label turns more
+// than kTurnYawRad over its 8 steps, as the release redraws for a yaw change above 0.4 rad) and
+// left-right mirroring (probability mirror: every image flipped horizontally, y, yaw and w
+// negated in the goal, the past commands, the label and the collision points).
 // Labels without a frame (label_frame -1) or without a full context or a valid goal are not
 // samples.
 //
@@ -57,12 +67,29 @@
 
 namespace erz::nav {
 
-inline constexpr int kMbraMaxGoalSteps = 20;
+inline constexpr int kMbraMaxGoalSteps = 8;
 inline constexpr int kLogoNavMaxGoalSteps = 100;
 inline constexpr double kLabelUnitM = 0.125;  // LogoNav label position unit
 inline constexpr double kContextSpacingS = 0.3;
 inline constexpr double kMaxGoalOffsetM = 5.0;  // MBRA samples beyond this are masked
+inline constexpr double kTurnYawRad = 0.4;      // a "turning" sample (turn oversampling)
+// What relabeling feeds MBRA (the release's annotation inputs): a 0.3 m robot, no delay, past
+// commands at 0.5 m/s straight ahead.
+inline constexpr double kRelabelRadiusM = 0.3;
+inline constexpr double kRelabelDelaySteps = 0;
+inline constexpr double kRelabelPastV = 0.5;
+inline constexpr double kRelabelPastW = 0.0;
 
+// How samples are drawn (see above). The defaults are what training uses.
+struct SamplingOptions {
+  double turn_oversample = 0.5;  // [0, 1]
+  double mirror = 0.5;           // [0, 1]
+  double relabel_context = 0.5;  // [0, 1], MBRA only
+  // The range of MBRA's random past commands (its output range).
+  double max_linear_mps = 0.5, max_angular_rps = 1.0;
+  // Throws std::invalid_argument naming a value outside its range.
+  void Validate() const;
+};
 struct EpisodeData {
   std::string episode_id;
   // One entry per labeled frame, sorted by time (pipeline::Label order).
@@ -81,6 +108,9 @@ struct EpisodeData {
   // none (a frame-less episode's grid labels).
   std::vector<int> label_frame;
   bool frames_from_cache = false;  // LoadEpisodeData read the frames from the cache
+  // The embodiment's nominal top speeds the commands were scaled with (the labels stage's
+  // LabelParams).
+  double max_linear_mps = 0.9, max_angular_rps = 1.6;
 };
 
 struct EpisodeLoadOptions {
@@ -134,6 +164,8 @@ struct SampleRef {
   int episode = 0;  // index into the dataset's episodes
   int label = 0;    // index into its labels
   int goal_steps = 0;
+  bool mirrored = false;
+  bool relabel_context = false;  // MBRA: the past commands and delay are relabeling's
 };
 
 class MbraDataset {
@@ -142,7 +174,7 @@ class MbraDataset {
   // std::invalid_argument for a null or inconsistent EpisodeData (sizes, frames tensor not
   // uint8 [F, 3, 96, 96]), naming the episode.
   MbraDataset(std::vector<const EpisodeData*> episodes, std::uint64_t seed,
-              DepthSource* depth = nullptr);
+              DepthSource* depth = nullptr, SamplingOptions sampling = {});
   std::int64_t size() const;  // samples: labeled frames with a context and a goal (one goal per
                               // frame per epoch, drawn from the seed and the epoch)
   // Sample indices of an epoch, shuffled deterministically.
@@ -157,11 +189,15 @@ class MbraDataset {
   DepthSource* depth_;
   std::vector<std::pair<int, int>> frames_;            // (episode, label) with at least one goal
   std::vector<std::bitset<kMbraMaxGoalSteps>> goals_;  // valid k - 1, per frames_ entry
+  SamplingOptions sampling_;
+  std::vector<std::int64_t> turning_;  // frames_ entries whose EKF label turns > kTurnYawRad
 };
 
 // Labeling to imitate.
-enum class LabelSource { kRaw, kEkf, kMbra };
-LabelSource ParseLabelSource(const std::string& name);  // raw|ekf|mbra; throws invalid_argument
+// ekf_paper: the paper-style EKF's labels (pipeline/labels.h), beside ours.
+enum class LabelSource { kRaw, kEkf, kMbra, kEkfPaper };
+// raw|ekf|ekf_paper|mbra; throws invalid_argument
+LabelSource ParseLabelSource(const std::string& name);
 std::string LabelSourceName(LabelSource source);
 
 class LogoNavDataset {
@@ -171,7 +207,8 @@ class LogoNavDataset {
   // ignored for the other sources. Throws std::invalid_argument as MbraDataset's, and for kMbra
   // when `mbra` does not match the episodes.
   LogoNavDataset(std::vector<const EpisodeData*> episodes, LabelSource source, std::uint64_t seed,
-                 std::vector<std::vector<std::optional<pipeline::ActionLabel>>> mbra = {});
+                 std::vector<std::vector<std::optional<pipeline::ActionLabel>>> mbra = {},
+                 SamplingOptions sampling = {});
   std::int64_t size() const;
   std::vector<std::int64_t> EpochOrder(int epoch) const;
   // Throws std::invalid_argument for no indices or one out of [0, size()).
@@ -185,6 +222,8 @@ class LogoNavDataset {
   std::vector<std::vector<std::optional<pipeline::ActionLabel>>> mbra_;
   std::vector<std::pair<int, int>> frames_;
   std::vector<std::bitset<kLogoNavMaxGoalSteps>> goals_;
+  SamplingOptions sampling_;
+  std::vector<std::int64_t> turning_;
 };
 
 // Inputs for relabeling label `label` of an episode: obs of its frame, goal image = the frame

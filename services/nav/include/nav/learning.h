@@ -23,7 +23,12 @@
 // The loop: AdamW (torch's defaults but lr), linear warm-up over max_steps / 20 steps (1..500)
 // then cosine decay to 1% of lr, gradients clipped to norm 1; a step is one batch; validation
 // (eval mode, no grad) on up to 512 samples of the validation episodes at step 0, every
-// checkpoint_every steps and at the end.
+// checkpoint_every steps and at the end, with the EMA weights when `ema` is on (those are what
+// is published). With max_minutes the schedule is sized to the time budget, so that a run
+// stopped by the clock has annealed: after kPlanProbeSteps steps of a call (at lr, after the
+// warm-up), the call measures its step rate and plans its end step (at most max_steps) to finish
+// inside the budget; the cosine runs from the call's first step to that end (recorded in the
+// checkpoint; a rerun plans its own, a warm restart). Runs without max_minutes are unchanged.
 #pragma once
 
 #include <cstdint>
@@ -37,10 +42,16 @@
 
 namespace erz::nav {
 
+// The embodiment's MBRA output range over its nominal top speeds (TrainRequest::max_linear_mps).
+inline constexpr double kEmbodimentSpeedMargin = 1.3;
+inline constexpr double kEmbodimentTurnMargin = 1.25;
+// Steps a time-limited call trains at lr before it plans the end of its cosine (learning.h top).
+inline constexpr int kPlanProbeSteps = 20;
+
 struct TrainRequest {
   std::string kind = "mbra";    // "mbra" | "logonav"
   std::string size = "small";   // "small" | "paper"
-  std::string labels = "mbra";  // logonav: raw | ekf | mbra
+  std::string labels = "mbra";  // logonav: raw | ekf | ekf_paper | mbra
   std::string mbra_model;       // logonav on mbra labels: whose (empty: newest MBRA with labels)
   // Empty: every episode with a labels output at the current version (for LogoNav on MBRA
   // labels, those of them the MBRA model relabeled). Episodes that fail to load are skipped.
@@ -60,6 +71,21 @@ struct TrainRequest {
   // simulated rides, training-time supervision of the relabeler only; real rides get none).
   std::string depth = "none";
   int threads = 0;  // torch intra-op threads (process-wide); 0: leave as is
+  // MBRA's output range (m/s, rad/s). 0: paper keeps the release's 0.5 / 1.0; small takes the
+  // embodiment's: the episodes' nominal top speeds (the labels stage's LabelParams) times
+  // kEmbodimentSpeedMargin / kEmbodimentTurnMargin, since a rover's motor gain reaches 1.15 of
+  // nominal and a sigmoid output cannot reach its bound. Recorded in the manifest
+  // (architecture.net and normalization); relabeling and LogoNav read it from there.
+  double max_linear_mps = 0;
+  double max_angular_rps = 0;
+  // Exponential moving average of the weights (decay; 0: off), what validation and the
+  // published model use; the effective decay is min(ema, (1 + n) / (10 + n)) at step n.
+  double ema = 0.999;
+  // Sampling (nav/dataset.h SamplingOptions): probabilities of turn oversampling, of a
+  // left-right mirror and (MBRA) of relabeling's past-command context.
+  double turn_oversample = 0.5;
+  double mirror = 0.5;
+  double relabel_context = 0.5;
 
   nlohmann::json ToJson() const;
   // Missing fields keep their defaults; throws std::invalid_argument naming a bad field/value

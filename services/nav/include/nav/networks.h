@@ -8,8 +8,10 @@
 //    state_dict order is the release's too.
 //  - small: the same token layout, decoder and heads with a 4-layer strided CNN encoder
 //    (conv{0..3}: 5x5/3x3/3x3/3x3, stride 2 each, 16/32/64/encoder_features channels, no bias,
-//    each + bn{0..3} (BatchNorm2d, torch defaults) + ReLU; global average pool -> 128 features;
-//    96 px -> 6x6 before the pool), d_model 128, 4 heads, feed-forward 512: trainable on two CPU
+//    each + bn{0..3} (BatchNorm2d, torch defaults) + ReLU; then either a global average pool ->
+//    128 features (models trained before spatial features) or, with NetConfig::spatial,
+//    reduce (1x1 conv to 32, no bias) + bn_reduce + ReLU + adaptive average pool to 3x3 ->
+//    288 features; 96 px -> 6x6 after conv3), d_model 128, 4 heads, feed-forward 512: trainable on two CPU
 //    cores. Names: obs_encoder.conv0.weight, obs_encoder.bn0.{weight,bias,running_*,...}.
 //
 // Inputs (both networks): obs [B, 18, 96, 96] float, 6 RGB frames oldest -> newest stacked on
@@ -20,7 +22,8 @@
 //
 // MBRA tokens (21): 6 obs, 1 goal (goal_encoder on cat(newest obs frame, goal image), 6 channels,
 // then compress_goal_enc), robot radius, delay, 12 past commands (6 v then 6 w); each scalar is
-// repeated to a d_model-wide token. LogoNav tokens (7): 6 obs, 1 goal = local_goal.0 (Linear(4,
+// repeated to a d_model-wide token (small with packed_scalars: the 14 scalars are one token,
+// pack_scalars = Linear(14, d), so 8 tokens). LogoNav tokens (7): 6 obs, 1 goal = local_goal.0 (Linear(4,
 // d)) of p_g = [x / 0.25, y / 0.25, cos dpsi, sin dpsi] (robot frame, x forward, y left).
 // Decoder: + sinusoidal positions (buffer decoder.positional_encoding.pos_enc [1, T, d]),
 // decoder.sa_decoder.layers.{0..L-1}, flatten, decoder.output_layers.{0..4}, ReLU after each:
@@ -30,8 +33,9 @@
 // drop(linear2(drop(gelu(linear1(norm2 x))))), with attention-weight dropout too (torch's
 // TransformerEncoderLayer). decoder.sa_layer is an unused template layer (the release keeps it);
 // as in torch's nn.TransformerEncoder, the used layers start as copies of it.
-// Heads: action_predictor.0 = Linear(32, 32); MBRA: a = sigmoid, v = 0.5 a[:, 0:8],
-// w = 2 (a[:, 8:16] - 0.5), a[:, 16:32] unused; dist_predictor.0 = Linear(32, 1), no activation.
+// Heads: action_predictor.0 = Linear(32, 32); MBRA: a = sigmoid, v = max_v a[:, 0:8],
+// w = max_w 2 (a[:, 8:16] - 0.5), a[:, 16:32] unused (max_v / max_w: NetConfig's range, the
+// release's 0.5 / 1.0 for paper); dist_predictor.0 = Linear(32, 1), no activation.
 // LogoNav: the 32 outputs are [8, 4] = (dx, dy, c, s) per step; xy are summed cumulatively over
 // the steps, (c, s) L2-normalized (eps 1e-12).
 //
@@ -58,10 +62,14 @@ inline constexpr int kImageSize = 96;
 inline constexpr int kActionSteps = 8;   // N, at 3 Hz
 inline constexpr int kPastCommands = 6;  // MBRA's past (v, w) commands
 inline constexpr double kStepDtS = 1.0 / 3.0;
-inline constexpr double kMaxLinearMps = 0.5;   // MBRA output range: v in [0, 0.5]
-inline constexpr double kMaxAngularRps = 1.0;  // w in [-1, 1]
+// The release's MBRA output range (v in [0, 0.5] m/s, w in [-1, 1] rad/s): what `paper` keeps so
+// that the release's weights keep their meaning. A trained small MBRA takes its range from the
+// embodiment instead (NetConfig::max_linear_mps / max_angular_rps, set by training).
+inline constexpr double kMaxLinearMps = 0.5;
+inline constexpr double kMaxAngularRps = 1.0;
 inline constexpr double kGoalUnitM = 0.25;     // LogoNav goal position unit
 inline constexpr int kMbraTokens = kContextFrames + 1 + 2 + 2 * kPastCommands;  // 21
+inline constexpr int kMbraPackedTokens = kContextFrames + 1 + 1;                 // 8
 inline constexpr int kLogoNavTokens = kContextFrames + 1;                       // 7
 
 enum class NetSize { kSmall, kPaper };
@@ -76,17 +84,39 @@ struct NetConfig {
   int feed_forward = 512;
   double dropout = 0.1;
   int encoder_features = 128;  // 1280 for EfficientNet-B0 (the only value paper accepts)
+  // MBRA's output range: v = max_linear_mps * sigmoid, w = max_angular_rps * (2 sigmoid - 1).
+  // paper: the release's 0.5 / 1.0; training sets it from the embodiment for small.
+  double max_linear_mps = kMaxLinearMps;
+  double max_angular_rps = kMaxAngularRps;
+  // small only. spatial: after conv3, a 1x1 conv to kSpatialChannels + BN + ReLU and an
+  // adaptive average pool to a 3x3 grid, flattened (kSpatialChannels * 9 features), instead of
+  // the global average pool, which threw away the image layout that carries yaw and
+  // translation. half_res_context: the context frames older than the newest go through the
+  // encoder at 48x48 (2x2 average pool first), a quarter of the cost; the newest frame (and
+  // MBRA's goal pair) stay at 96x96. Both are on for NetConfig::For(kSmall); a stored config
+  // without the keys (models trained before them) reads as off.
+  // small only: MBRA's 14 scalar inputs (radius, delay, 12 past commands) as one token
+  // (pack_scalars = Linear(14, d) of them) instead of 14 d-wide repeated tokens: 8 tokens, a
+  // transformer 2.6x cheaper. Off when a stored config lacks the key.
+  bool spatial = false;
+  bool half_res_context = false;
+  bool packed_scalars = false;
   static NetConfig For(NetSize size);
   // Throws std::invalid_argument naming the field: non-positive sizes, d_model not divisible by
   // heads, dropout outside [0, 1), paper with encoder_features != 1280.
   void Validate() const;
-  // {"size", "d_model", "heads", "layers", "feed_forward", "dropout", "encoder_features"}.
+  // {"size", "d_model", "heads", "layers", "feed_forward", "dropout", "encoder_features",
+  //  "max_linear_mps", "max_angular_rps", "spatial", "half_res_context", "packed_scalars"}.
   nlohmann::json ToJson() const;
   // "size" defaults to "small"; missing fields take NetConfig::For(size)'s values; unknown keys
   // are ignored (a manifest's architecture object carries more). Throws std::invalid_argument
   // naming a field of the wrong type or an invalid value (Validate).
   static NetConfig FromJson(const nlohmann::json& j);
+  // Features per image out of the encoder (before compress_*): encoder_features, or
+  // kSpatialChannels * 9 with spatial.
+  int EncoderOutputFeatures() const;
 };
+inline constexpr int kSpatialChannels = 32;
 
 // Images [B, 3k, H, W] float in [0, 1] -> ImageNet mean (0.485, 0.456, 0.406) / std (0.229,
 // 0.224, 0.225) normalized, per 3-channel group. Throws std::invalid_argument for another shape
@@ -94,8 +124,8 @@ struct NetConfig {
 torch::Tensor NormalizeImages(const torch::Tensor& images01);
 
 struct MbraOutput {
-  torch::Tensor v;     // [B, 8] m/s in [0, 0.5]
-  torch::Tensor w;     // [B, 8] rad/s in [-1, 1]
+  torch::Tensor v;     // [B, 8] m/s in [0, max_linear_mps]
+  torch::Tensor w;     // [B, 8] rad/s in [-max_angular_rps, max_angular_rps]
   torch::Tensor dist;  // [B, 1] predicted steps to the goal
 };
 

@@ -8,7 +8,11 @@
 //    angular * max_angular_rps), exact unicycle steps; velocities are the mean command over
 //    each step;
 //  - ekf: inv(T_t) * T_{t + k dt} from the smoothed track (interpolated: position linearly,
-//    heading along the shorter arc); velocities inverted from consecutive poses.
+//    heading along the shorter arc); velocities inverted from consecutive poses;
+//  - ekf_paper: the same from the paper variant's track (SmootherParams::Paper(), table
+//    "track_paper"); NaN poses and velocities where that track does not cover the window (or
+//    none is given). Which frames are labeled is decided by the ekf track alone, so the three
+//    labelings are over the same frames.
 // Frames within end_margin_s (2.7 s, EVALUATION.md; at least N dt) of their segment's end are
 // not labeled, nor frames while the robot is stationary for the whole window (all |wheel v| <
 // stationary_v_mps and |wheel w| < stationary_w_rps, or, with no wheel data, the smoothed track
@@ -39,7 +43,7 @@ namespace erz::pipeline {
 inline constexpr int kLabelSteps = 8;
 
 struct LabelParams {
-  static constexpr int kVersion = 1;
+  static constexpr int kVersion = 2;  // 2: the ekf_paper labeling
   double dt_s = 1.0 / 3.0;
   double max_linear_mps = 0.9;  // as SmootherParams
   double max_angular_rps = 1.6;
@@ -62,16 +66,20 @@ struct Label {
   double t_unix_s = 0;
   std::int64_t frame_seq = -1;
   int segment = 0;
-  ActionLabel raw, ekf;
+  ActionLabel raw, ekf, ekf_paper;
 };
 
+// `paper_track`: the paper variant's track for ekf_paper (nullptr: ekf_paper is all NaN).
 std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector<TrackPoint>& track,
                               const std::vector<storage::Frame>& frames,
-                              const LabelParams& params = {});
+                              const LabelParams& params = {},
+                              const std::vector<TrackPoint>* paper_track = nullptr);
 
-// Stage output: table "labels" with columns t, frame_seq, segment and, for s in {raw, ekf} and
-// k in 1..8: s_x<k>, s_y<k>, s_theta<k>, s_v<k>, s_w<k>. Decode throws std::invalid_argument on
-// a malformed table.
+// Stage output: table "labels" with columns t, frame_seq, segment and, for s in {raw, ekf,
+// ekf_paper} and k in 1..8: s_x<k>, s_y<k>, s_theta<k>, s_v<k>, s_w<k> (the raw_ and ekf_
+// columns as in version 1, which consumers read by name). Decode throws std::invalid_argument on
+// a malformed table; a table without the ekf_paper_ columns (version 1) decodes with ekf_paper
+// all NaN.
 Tables EncodeLabels(const std::vector<Label>& labels);
 std::vector<Label> DecodeLabels(const Tables& tables);
 

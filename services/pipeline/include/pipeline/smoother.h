@@ -41,11 +41,22 @@
 // back to the first sample by dead-reckoning the wheel odometry (the commands where the wheels
 // are unknown), and the prior variance grows with the dead-reckoned turn and distance; so the
 // track still has one sample per grid sample.
+// Paper variant (SmootherParams::Paper(), estimate_biases = false): the paper's "bidirectional
+// EKF to fuse raw actions with wheel speed measurements, GPS location, and compass heading"
+// (MBRA/LogoNav, section on data processing) as a plain EKF + RTS: the same state layout, process
+// model, noise sigmas and code, but the three bias states are pinned at exactly 0 (zero prior
+// variance, zero process noise, so every gain on them is 0: a 5-state EKF over x, y, theta, v,
+// omega), and no robustness beyond a plain EKF: no Mahalanobis gates (both gates +infinity), no
+// gate resets. Kept alike on purpose, so the two differ only in the bias states and the gating:
+// the same filtered input (the filter stage's sentinel and speed-gate repairs come before both),
+// the same initialization from the first fix and heading (dead-reckoned back when late), the same
+// measurement placement. Its track's bias columns are 0 with variance 0.
 // Units are SI throughout. Covariances are kept symmetric positive semi-definite: Joseph-form
 // updates, symmetrized after every step; the RTS gain comes from a Cholesky solve (LDLT where
 // the prediction is not numerically positive definite), not an inverse.
 #pragma once
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -64,7 +75,9 @@ using StateCov = Eigen::Matrix<double, kStateDim, kStateDim>;
 enum StateIndex { kX = 0, kY, kTheta, kV, kOmega, kCompassBias, kGpsBiasE, kGpsBiasN };
 
 struct SmootherParams {
-  static constexpr int kVersion = 1;  // bump when any default below changes
+  // The smooth stage's version: bump when any default below changes or the stage's output does
+  // (2: the stage also writes the paper variant's track, table "track_paper").
+  static constexpr int kVersion = 2;
   // Command scale (the ERZ's nominal top speeds; each rover's true gain differs).
   double max_linear_mps = 0.9;
   double max_angular_rps = 1.6;
@@ -87,6 +100,12 @@ struct SmootherParams {
   double prior_theta_rad = 0.6;
   double prior_v = 0.5, prior_omega = 0.5;
   double prior_compass_bias_rad = 0.5;  // compasses are off by up to about 25 degrees
+  // false: the paper variant's model, biases pinned at 0 (see the file comment); the bias sigmas
+  // above are then unused.
+  bool estimate_biases = true;
+  // The paper variant: these defaults with estimate_biases = false, both gates +infinity and
+  // gate_reset_after = 0.
+  static SmootherParams Paper();
   // Every field and "version".
   nlohmann::json ToJson() const;
   // Throws std::invalid_argument naming the field: non-finite values, max speeds, time constants,
@@ -130,19 +149,26 @@ struct TrackPoint {
   double v_mps = 0, w_rps = 0;
 };
 
-// Stage output: one table "track" over all segments with columns
+// Stage output: one table "track" (ours), one table "track_paper" (the paper variant's, the same
+// columns; kPaperTrackTable) over all segments with columns
 //   t (unix s), segment, x_m, y_m, heading_rad, v_mps, w_rps, compass_bias_rad, gps_bias_e_m,
 //   gps_bias_n_m, lat, lon, heading_cw_deg (like the SDK's orientation, 0-360),
 //   var_x, cov_xy, var_y, cov_x_heading, cov_y_heading, var_heading, var_v, var_w,
 //   var_compass_bias, var_gps_bias_e, var_gps_bias_n
 // and a table "origin" (lat, lon) of the local frame. `segment` is the index in per_segment (an
-// empty track contributes no rows). Throws std::invalid_argument for an invalid origin.
+// empty track contributes no rows). EncodeTrack writes "track" and "origin"; the stage adds the
+// paper variant's table with EncodePaperTrack. Throws std::invalid_argument for an invalid origin.
+inline constexpr const char* kPaperTrackTable = "track_paper";
 Tables EncodeTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin);
-// The points of table "track", in row order. Throws std::invalid_argument when the table or one
-// of the columns t, segment, x_m, y_m, heading_rad, v_mps, w_rps is missing, the columns differ in
-// length, a value is not finite, a segment is not a non-negative integer, or times within a
-// segment do not strictly increase.
-std::vector<TrackPoint> DecodeTrackPoints(const Tables& tables);
+// Adds table kPaperTrackTable (the paper variant's tracks, same columns) to `tables`.
+void EncodePaperTrack(const std::vector<Track>& per_segment, const geo::LatLon& origin,
+                      Tables& tables);
+// The points of table `table` ("track", or kPaperTrackTable), in row order. Throws
+// std::invalid_argument when the table or one of the columns t, segment, x_m, y_m, heading_rad,
+// v_mps, w_rps is missing, the columns differ in length, a value is not finite, a segment is not
+// a non-negative integer, or times within a segment do not strictly increase.
+std::vector<TrackPoint> DecodeTrackPoints(const Tables& tables,
+                                          const std::string& table = "track");
 
 namespace internal {
 

@@ -8,8 +8,9 @@
 // a rerun is idempotent: it replaces its own (episode, stage, version) row.
 //
 //   filter   raw control/GPS/IMU  -> tables of FilteredEpisode        (FilterParams::kVersion)
-//   smooth   filter output        -> track table, pose + covariance    (SmootherParams::kVersion)
-//   labels   filter + smooth + frames -> label table                   (LabelParams::kVersion)
+//   smooth   filter output        -> track tables, pose + covariance   (SmootherParams::kVersion)
+//            ("track": ours; "track_paper": the paper's plain EKF, SmootherParams::Paper())
+//   labels   filter + smooth + frames -> label table: raw, ekf, ekf_paper (LabelParams::kVersion)
 #pragma once
 
 #include <cstdint>
@@ -69,6 +70,9 @@ void CommitStage(storage::Store& store, const StageResult& result, std::int64_t 
 std::optional<FilteredEpisode> LoadFiltered(storage::Store& store, const std::string& episode_id);
 std::optional<std::vector<TrackPoint>> LoadTrack(storage::Store& store,
                                                  const std::string& episode_id);
+// The paper variant's track (table "track_paper" of the smooth output).
+std::optional<std::vector<TrackPoint>> LoadPaperTrack(storage::Store& store,
+                                                      const std::string& episode_id);
 std::optional<std::vector<Label>> LoadLabels(storage::Store& store, const std::string& episode_id);
 std::optional<Tables> LoadTables(storage::Store& store, const std::string& episode_id,
                                  const std::string& stage);
