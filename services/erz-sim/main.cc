@@ -4,7 +4,7 @@
 //   erz-sim [serve] --rovers N --http-port-base P --seed S [--gamers K] [--world FILE]
 //           [--realtime-factor F] [--api-key KEY] [--sim-port Q] [--truth-dir DIR]
 //           [--front-size 1024x576] [--camera-fps 10] [--http-threads T] [--config FILE]
-//           [--teleop http|dds] [--dds-config FILE] [--log-level info]
+//           [--teleop http|dds] [--dds-config FILE] [--noise erz|clean] [--log-level info]
 //   erz-sim generate ...   batch rides in the FrodoBots-2K layout (sim/generate.h)
 //   erz-sim route ...      GPS waypoints along the paths of a world (sim/route.h)
 //   erz-sim world ...      writes a generated world (and optionally its map) to files
@@ -66,6 +66,7 @@ struct ServeArgs {
   int http_threads = std::max(4, static_cast<int>(std::thread::hardware_concurrency()));
   std::string teleop = "http";  // how gamers send /control: "http" (SDK) or "dds" (edge agent)
   std::string dds_config;       // Cyclone XML file for --teleop dds ("" : CYCLONEDDS_URI)
+  std::string noise = "erz";    // the rovers' NoiseProfile (sim/rover.h)
 };
 
 // "WxH" -> (W, H); throws CLI::ValidationError naming the flag.
@@ -132,6 +133,7 @@ int Serve(const ServeArgs& a) {
   fo.rear.height_px = rear_h;
   fo.camera_fps = a.camera_fps;
   fo.truth_dir = a.truth_dir;
+  fo.noise = *ParseNoiseProfile(a.noise);  // CLI::IsMember checked the name
   Fleet fleet(world, fo);
 
   http::EventLoop loop(a.http_threads);
@@ -256,10 +258,14 @@ int main(int argc, char** argv) {
                  "Cyclone DDS XML file for --teleop dds (discovery Tag from ERZ_DDS_TAG); "
                  "default: CYCLONEDDS_URI")
       ->check(CLI::ExistingFile);
+  app.add_option("--noise", serve.noise,
+                 "rover noise profile: erz (slip, rpm, compass and latency faults of real rides) "
+                 "or clean (the first, near-exact model)")
+      ->check(CLI::IsMember({"erz", "clean"}));
   app.add_subcommand("serve", "serve the fleet (the default)")->fallthrough();
 
   GenerateOptions gen;
-  std::string gen_front = "1024x576", gen_rear = "540x360", gen_out;
+  std::string gen_front = "1024x576", gen_rear = "540x360", gen_out, gen_noise = "erz";
   bool no_faults = false, no_video = false, quiet = false;
   CLI::App* generate = app.add_subcommand("generate", "batch rides in the FrodoBots-2K layout");
   generate->add_option("--rides", gen.rides, "number of rides")->check(CLI::PositiveNumber);
@@ -281,6 +287,11 @@ int main(int argc, char** argv) {
   generate->add_flag("--quiet", quiet, "no progress lines");
   generate->add_option("--ffmpeg", gen.ffmpeg, "ffmpeg executable");
   generate->add_option("--render-threads", gen.render_threads, "camera threads (0: cores - 1)");
+  generate
+      ->add_option("--noise", gen_noise,
+                   "rover noise profile: erz (slip, rpm, compass and latency faults of real "
+                   "rides) or clean (the first, near-exact model)")
+      ->check(CLI::IsMember({"erz", "clean"}));
 
   uint64_t route_seed = 1;
   int route_rover = 0, route_waypoints = 4;
@@ -327,6 +338,7 @@ int main(int argc, char** argv) {
       gen.faults = !no_faults;
       gen.video = !no_video;
       gen.progress = !quiet;
+      gen.noise = *ParseNoiseProfile(gen_noise);
       return RunGenerate(gen);
     }
     if (route->parsed()) {

@@ -64,7 +64,7 @@ Fleet::Fleet(const World& world, FleetOptions options)
   rovers_.reserve(static_cast<std::size_t>(options_.rovers));
   for (int i = 0; i < options_.rovers; ++i) {
     rovers_.push_back(std::make_unique<Slot>(
-        Rover(world_, i, options_.seed, world_.StartPose(i), epoch_unix_s_)));
+        Rover(world_, i, options_.seed, world_.StartPose(i), epoch_unix_s_, options_.noise)));
   }
   // Two rovers farther apart than this cannot touch within one physics step: two bodies, the
   // contact margin (5 cm), both rovers' travel in a step, and slack.

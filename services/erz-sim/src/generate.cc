@@ -142,7 +142,8 @@ nlohmann::json RecordOf(const GenerateOptions& o) {
       {"rear",
        {{"width_px", o.rear_width_px}, {"height_px", o.rear_height_px}, {"fps", o.rear_fps}}},
       {"faults", o.faults},
-      {"video", o.video}};
+      {"video", o.video},
+      {"noise", NoiseProfileName(o.noise)}};
 }
 
 void WriteText(const fs::path& file, const std::string& text) {
@@ -172,8 +173,10 @@ void CheckOrRecordOptions(const GenerateOptions& o) {
       throw std::runtime_error("cannot read " + file.string() + ": " + e.what());
     }
     std::string differences;
+    // A record from before the noise profiles made its rides with what is now "clean".
+    if (!recorded.contains("noise")) recorded["noise"] = NoiseProfileName(NoiseProfile::kClean);
     for (const char* key :
-         {"format", "seed", "worlds", "seconds", "front", "rear", "faults", "video"}) {
+         {"format", "seed", "worlds", "seconds", "front", "rear", "faults", "video", "noise"}) {
       const nlohmann::json was = recorded.value(key, nlohmann::json());
       if (was != now[key]) {
         differences += std::string(differences.empty() ? "" : ", ") + key + " " + was.dump() +
@@ -253,6 +256,30 @@ nlohmann::json ParamsJson(const RoverParams& p) {
           {"gps_jump_per_s", p.gps_jump_per_s},
           {"gps_dropout_per_s", p.gps_dropout_per_s},
           {"battery_drain_pct_per_s", p.battery_drain_pct_per_s}};
+}
+
+// The erz profile's hidden parameters (null under clean, which has none).
+nlohmann::json NoiseJson(const RoverParams& p) {
+  if (p.profile == NoiseProfile::kClean) return nullptr;
+  return {{"slip_long_base", p.slip_long_base},
+          {"slip_long_sigma", p.slip_long_sigma},
+          {"slip_tau_s", p.slip_tau_s},
+          {"slip_long_turn", p.slip_long_turn},
+          {"slip_grass", p.slip_grass},
+          {"slip_yaw_sigma", p.slip_yaw_sigma},
+          {"rpm_lag_s", p.rpm_lag_s},
+          {"rpm_lag_sigma_s", p.rpm_lag_sigma_s},
+          {"rpm_stale_per_s", p.rpm_stale_per_s},
+          {"rpm_zero_per_s", p.rpm_zero_per_s},
+          {"rpm_missing", p.rpm_missing},
+          {"compass_soft1_deg", p.compass_soft1_deg},
+          {"compass_soft1_phase_rad", p.compass_soft1_phase_rad},
+          {"compass_soft2_deg", p.compass_soft2_deg},
+          {"compass_soft2_phase_rad", p.compass_soft2_phase_rad},
+          {"compass_motor_deg", p.compass_motor_deg},
+          {"compass_vibration_deg", p.compass_vibration_deg},
+          {"latency_sigma_s", p.latency_sigma_s},
+          {"latency_tau_s", p.latency_tau_s}};
 }
 
 // Worker threads that render camera frames while the main thread steps the simulation
@@ -360,6 +387,7 @@ class RideGenerator {
     fo.rovers = plan_.rover + 1;
     fo.seed = plan_.seed;
     fo.epoch_unix_s = plan_.epoch_unix_s;
+    fo.noise = o_.noise;
     // The fleet's own cameras are not used here (frames are rendered below, without JPEG).
     fo.front.width_px = 64;
     fo.front.height_px = 36;
@@ -522,7 +550,9 @@ class RideGenerator {
           {"lon", start_ll.lon_deg}}},
         {"world_origin",
          {{"lat", world_.frame().origin().lat_deg}, {"lon", world_.frame().origin().lon_deg}}},
+        {"noise_profile", NoiseProfileName(params.profile)},
         {"rover_params", ParamsJson(params)},
+        {"rover_noise", NoiseJson(params)},
         {"gamer", {{"skill", skill.ToJson()}, {"stats", gamer.stats().ToJson()}}},
         {"collisions", collisions},
         {"faults", faults},

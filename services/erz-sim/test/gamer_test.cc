@@ -37,6 +37,9 @@ FleetOptions BatchFleet(int rovers, uint64_t seed) {
   o.front.width_px = 64;
   o.front.height_px = 36;
   o.rear = o.front;
+  // The gamers' statistics below were pinned on the clean rover; the erz noise has its own tests
+  // (rover_noise_test.cc), and a gamer steers by the true pose either way.
+  o.noise = NoiseProfile::kClean;
   return o;
 }
 

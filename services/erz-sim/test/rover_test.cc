@@ -82,7 +82,9 @@ TEST(Rover, AngularPlusOneTurnsLeftAndCompassDecreases) {
 
 TEST(Rover, NoMotionBeforeLatency) {
   const World& w = OpenWorld();
-  Rover r(w, 1, 3, Pose2{0, 0, 0}, kEpochUnixS);
+  // The drawn latency is the delay under clean; under erz it wanders around it
+  // (rover_noise_test.cc, LatencyWandersWithinARideInsideBounds).
+  Rover r(w, 1, 3, Pose2{0, 0, 0}, kEpochUnixS, NoiseProfile::kClean);
   const RoverParams& p = r.params();
   r.SetCommand(1.0, 0.0, 0, 0.0);
   r.Step(p.latency_s - p.latency_jitter_s - 0.02);
@@ -142,24 +144,31 @@ TEST(Rover, CollisionStopsAndIsRecordedOncePerContact) {
 
 TEST(Rover, RpmOverReportsTurningBecauseOfSlip) {
   const World& w = OpenWorld();
-  Rover r(w, 5, 3, Pose2{0, 0, 0}, kEpochUnixS);
-  const RoverParams& p = r.params();
-  DriveUntil(r, p.latency_s + 1.0, 0.3, 0.8);
-  double rpm_w = 0, true_w = 0;
-  int n = 0;
-  for (int k = 0; k < 30; ++k) {
-    DriveUntil(r, r.now_s() + 0.1, 0.3, 0.8);
-    const auto& rpm = r.telemetry().rpms.back();
-    const double to_mps = 2 * kPi * p.wheel_radius_m / 60.0;
-    const double left = 0.5 * (rpm[0] + rpm[2]) * to_mps, right = 0.5 * (rpm[1] + rpm[3]) * to_mps;
-    rpm_w += (right - left) / p.track_m;
-    true_w += r.truth().w_rps;
-    ++n;
+  for (const NoiseProfile profile : {NoiseProfile::kClean, NoiseProfile::kErz}) {
+    // Rover 5, or under erz the first from 5 on whose ride has rpm at all.
+    int index = 5;
+    while (RoverParams::Draw(3, index, profile).rpm_missing) ++index;
+    Rover r(w, index, 3, Pose2{0, 0, 0}, kEpochUnixS, profile);
+    const RoverParams& p = r.params();
+    DriveUntil(r, p.latency_s + 1.5, 0.3, 0.8);
+    double rpm_w = 0, true_w = 0;
+    int n = 0;
+    for (int k = 0; k < 30; ++k) {
+      DriveUntil(r, r.now_s() + 0.1, 0.3, 0.8);
+      const auto& rpm = r.telemetry().rpms.back();
+      const double to_mps = 2 * kPi * p.wheel_radius_m / 60.0;
+      const double left = 0.5 * (rpm[0] + rpm[2]) * to_mps;
+      const double right = 0.5 * (rpm[1] + rpm[3]) * to_mps;
+      rpm_w += (right - left) / p.track_m;
+      true_w += r.truth().w_rps;
+      ++n;
+    }
+    rpm_w /= n;
+    true_w /= n;
+    EXPECT_GT(true_w, 0.3) << NoiseProfileName(profile);
+    EXPECT_GT(rpm_w, true_w * 1.05)
+        << NoiseProfileName(profile) << ": wheel rpm shows the pre-slip yaw rate";
   }
-  rpm_w /= n;
-  true_w /= n;
-  EXPECT_GT(true_w, 0.3);
-  EXPECT_GT(rpm_w, true_w * 1.05) << "wheel rpm shows the pre-slip yaw rate";
 }
 
 TEST(Rover, GpsHasDriftingBiasJumpsAndDropouts) {

@@ -32,6 +32,7 @@ struct FleetOptions {
                                        // flushed about once a simulated second
   double epoch_unix_s = 0;             // unix time of t = 0; 0 means "now"
   double max_backlog_s = 0.5;          // realtime: wall-time backlog dropped instead of chased
+  NoiseProfile noise = NoiseProfile::kErz;  // every rover's slip and sensor model (rover.h)
 };
 
 struct JpegFrame {

@@ -5,14 +5,15 @@
 //
 // Output under `out_dir`:
 //   generate.json   the options that decide what the rides hold (format, seed, worlds, seconds,
-//       rides, front/rear size and fps, faults, video), written on the first run
+//       rides, front/rear size and fps, faults, video, noise), written on the first run
 //   output_rides_0/ride_<id>_<YYYYMMDDhhmmss>/   control_data_<id>.csv, gps_data_<id>.csv,
 //       imu_data_<id>.csv, front_camera_timestamps_<id>.csv, rear_camera_timestamps_<id>.csv,
 //       recordings/<session>_uid_s_1000__uid_e_video.m3u8 (+ .ts), ..._uid_s_1001_... (rear)
 //   ground_truth/ride_<id>_<YYYYMMDDhhmmss>.csv  10 Hz: timestamp (unix s), x_m, y_m, theta_rad,
 //       lat, lon, v_mps, w_rps, in_collision, collisions
-//   ground_truth/ride_<id>_<YYYYMMDDhhmmss>.json world seed, start pose, rover params, gamer
-//       skill, collision events, injected fault counts, camera clock offsets
+//   ground_truth/ride_<id>_<YYYYMMDDhhmmss>.json world seed, noise profile, start pose, rover
+//       params (with the erz noise parameters under erz), gamer skill, collision events,
+//       injected fault counts, camera clock offsets
 // A ride is written into a hidden temporary folder and renamed when complete, so a rerun with
 // the same options and out_dir skips finished rides and redoes an interrupted one. A rerun with
 // other options is refused (it would skip rides those options would not make); only the ride
@@ -24,6 +25,8 @@
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
+
+#include "sim/rover.h"
 
 namespace erz::sim {
 
@@ -42,6 +45,7 @@ struct GenerateOptions {
   bool progress = true;           // progress lines on stderr
   int render_threads = 0;         // camera render workers; 0 = cores - 1; 1 = render inline
   std::string ffmpeg = "ffmpeg";  // the ffmpeg executable (looked up on PATH)
+  NoiseProfile noise = NoiseProfile::kErz;  // the rovers' slip and sensor model (sim/rover.h)
 };
 
 // Result of one GenerateRides call.
