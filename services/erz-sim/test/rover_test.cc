@@ -1,5 +1,6 @@
 // Tests of the simulated rover: command latency, deadband, turning sign, dead-man stop,
 // collisions, slip, and the sensors' faults (GPS bias, jumps and dropouts).
+#include "rover_test_util.h"
 #include "sim/rover.h"
 
 #include <gtest/gtest.h>
@@ -12,38 +13,15 @@
 namespace erz::sim {
 namespace {
 
+using test::CompassDelta;
+using test::DriveUntil;
+using test::kEpochUnixS;
+using test::OpenWorld;
+
 constexpr double kPi = std::numbers::pi;
-constexpr double kEpochUnixS = 1.7e9;
 
-// An empty square world (paths only, no obstacles, no pedestrians): only its boundary collides.
-const World& OpenWorld() {
-  static const World world = [] {
-    WorldOptions o;
-    o.size_m = 120;
-    o.buildings = 0;
-    o.trees = 0;
-    o.poles = 0;
-    o.benches = 0;
-    o.pedestrians = 0;
-    return World::Generate(7, o);
-  }();
-  return world;
-}
 
-// Steps the rover to absolute time t_s, re-sending the command every 0.1 s like a client.
-void DriveUntil(Rover& r, double t_s, double linear, double angular) {
-  while (r.now_s() < t_s - 1e-9) {
-    r.SetCommand(linear, angular, 0, r.now_s());
-    r.Step(std::min(0.1, t_s - r.now_s()));
-  }
-}
 
-double CompassDelta(double from_deg, double to_deg) {
-  double d = std::fmod(to_deg - from_deg, 360.0);
-  if (d > 180) d -= 360;
-  if (d <= -180) d += 360;
-  return d;
-}
 
 TEST(RoverParams, DrawIsDeterministicAndInRange) {
   for (int i = 0; i < 50; ++i) {

@@ -14,6 +14,7 @@
 #include "nav/learning.h"
 #include "nav/model_store.h"
 #include "nav/networks.h"
+#include "nav/unicycle.h"
 #include "pipeline/stages.h"
 #include "pipeline/table.h"
 
@@ -161,16 +162,94 @@ RelabelResult Relabel(storage::Store& store, const fs::path& data_dir, const std
   return r;
 }
 
-double InferenceFramesPerSecond(const std::string& kind, const std::string& size,
-                                const std::string& device_name, int batch, int iterations) {
+namespace {
+
+// A benchmark's network: a size, or "small-v1", the small design before spatial features,
+// half-resolution context and packed scalars (the baseline those are measured against).
+NetConfig BenchConfig(const std::string& size) {
+  if (size == "small-v1") {
+    NetConfig c = NetConfig::For(NetSize::kSmall);
+    c.spatial = c.half_res_context = c.packed_scalars = false;
+    return c;
+  }
+  return NetConfig::For(ParseNetSize(size));
+}
+
+void CheckBenchArgs(const char* who, const std::string& kind, int batch, int iterations) {
   if (kind != "mbra" && kind != "logonav") {
-    throw std::invalid_argument("InferenceFramesPerSecond: kind must be mbra or logonav, not '" +
-                                kind + "'");
+    throw std::invalid_argument(std::string(who) + ": kind must be mbra or logonav, not '" + kind +
+                                "'");
   }
   if (batch < 1 || iterations < 1) {
-    throw std::invalid_argument("InferenceFramesPerSecond: batch and iterations must be >= 1");
+    throw std::invalid_argument(std::string(who) + ": batch and iterations must be >= 1");
   }
-  const NetConfig config = NetConfig::For(ParseNetSize(size));
+}
+
+}  // namespace
+
+double TrainingSamplesPerSecond(const std::string& kind, const std::string& size,
+                                const std::string& device_name, int batch, int iterations) {
+  CheckBenchArgs("TrainingSamplesPerSecond", kind, batch, iterations);
+  const NetConfig config = BenchConfig(size);
+  const torch::Device device = ResolveDevice(device_name);
+  torch::manual_seed(0);
+  const auto opts = torch::TensorOptions().device(device);
+  const torch::Tensor obs = torch::randn({batch, 3 * kContextFrames, kImageSize, kImageSize}, opts);
+  std::function<torch::Tensor()> loss;
+  std::shared_ptr<torch::nn::Module> module;
+  if (kind == "mbra") {
+    MbraNet net(config);
+    module = net.ptr();
+    net->to(device);
+    const torch::Tensor goal_img = torch::randn({batch, 3, kImageSize, kImageSize}, opts);
+    const torch::Tensor radius = torch::rand({batch, 1, 1}, opts);
+    const torch::Tensor delay = torch::randint(0, 5, {batch, 1, 1}, opts);
+    const torch::Tensor past = torch::rand({batch, 2 * kPastCommands, 1}, opts);
+    const torch::Tensor goal = torch::randn({batch, 3}, opts);
+    const torch::Tensor ones = torch::ones({batch}, opts);
+    loss = [=]() mutable {
+      const MbraOutput out = net->forward(obs, goal_img, radius, delay, past);
+      return MbraLoss({.v = out.v,
+                       .w = out.w,
+                       .past_v = past.slice(1, 0, kPastCommands).reshape({batch, kPastCommands}),
+                       .past_w = past.slice(1, kPastCommands).reshape({batch, kPastCommands}),
+                       .delay = delay.reshape({-1}),
+                       .goal = goal,
+                       .mask = ones,
+                       .dist_pred = out.dist,
+                       .dist_target = ones,
+                       .robot_radius = radius.reshape({-1})})
+          .total;
+    };
+  } else {
+    LogoNavNet net(config);
+    module = net.ptr();
+    net->to(device);
+    const torch::Tensor goal_pose = torch::randn({batch, 4}, opts);
+    const torch::Tensor label = torch::randn({batch, kActionSteps, 4}, opts);
+    const torch::Tensor ones = torch::ones({batch}, opts);
+    loss = [=]() mutable { return ImitationLoss(net->forward(obs, goal_pose), label, ones); };
+  }
+  module->train();
+  torch::optim::AdamW optimizer(module->parameters(), torch::optim::AdamWOptions(1e-4));
+  const auto step = [&] {
+    optimizer.zero_grad();
+    torch::Tensor l = loss();
+    l.backward();
+    optimizer.step();
+    return l.item<double>();  // waits for the device
+  };
+  step();  // warm-up
+  const auto t0 = Clock::now();
+  for (int i = 0; i < iterations; ++i) step();
+  const double s = std::chrono::duration<double>(Clock::now() - t0).count();
+  return static_cast<double>(batch) * iterations / std::max(s, 1e-9);
+}
+
+double InferenceFramesPerSecond(const std::string& kind, const std::string& size,
+                                const std::string& device_name, int batch, int iterations) {
+  CheckBenchArgs("InferenceFramesPerSecond", kind, batch, iterations);
+  const NetConfig config = BenchConfig(size);
   const torch::Device device = ResolveDevice(device_name);
   torch::NoGradGuard no_grad;
   torch::manual_seed(0);

@@ -164,5 +164,12 @@ std::string MbraStage(const std::string& model_id);  // "mbra/<id>"
 // warm-up batch. Throws std::invalid_argument for a bad kind, size, device or count.
 double InferenceFramesPerSecond(const std::string& kind, const std::string& size,
                                 const std::string& device, int batch, int iterations);
+// Training samples per second (benchmarks): `iterations` optimizer steps (forward, the kind's
+// loss, backward, AdamW) on random batches of `batch` through a fresh network of `kind`/`size`,
+// after one warm-up step; data loading not included. size may also be "small-v1", the small
+// design before spatial features, half-resolution context and packed scalars (issue 12's
+// baseline). Throws std::invalid_argument as InferenceFramesPerSecond.
+double TrainingSamplesPerSecond(const std::string& kind, const std::string& size,
+                                const std::string& device, int batch, int iterations);
 
 }  // namespace erz::nav
