@@ -4,7 +4,7 @@
 //   fleetctl --data DIR eval [--policies raw,ekf,mbra,gps] [--worlds K] [--seed S]
 //            [--goals-per-world N] [--routes-per-world M] [--model raw=ID,...] [--json]
 //            [--plots DIR | --no-plots] [--jobs J] [--frame-size WxH] [--jpeg-quality Q]
-//            [--fresh]
+//            [--noise erz|clean] [--fresh]
 //
 // raw, ekf and mbra are LogoNav models trained on that label source (default: the newest such
 // model in DIR/models; --model names one); gps is the GPS pure-pursuit fallback (no model).
@@ -26,6 +26,7 @@
 #include "commands.h"
 #include "eval/eval.h"
 #include "nav/model_store.h"
+#include "sim/rover.h"
 #include "storage/eval_truth.h"
 #include "storage/store.h"
 
@@ -41,7 +42,7 @@ struct EvalArgs {
   std::uint64_t seed = 1000;
   int goals_per_world = 4, routes_per_world = 1;
   bool json = false, no_plots = false, fresh = false;
-  std::string plots, frame_size;
+  std::string plots, frame_size, noise = "erz";
   int jobs = 2, jpeg_quality = 80;
   // Test and tuning options (hidden).
   double goal_min_m = 25, goal_max_m = 100, route_length_m = 300, subgoal_spacing_m = 80;
@@ -210,6 +211,7 @@ int RunEval(const fs::path& data, const EvalArgs& a) {
   o.trials.subgoal_spacing_m = a.subgoal_spacing_m;
   o.trials.Validate();
   o.runner.jpeg_quality = a.jpeg_quality;
+  o.runner.noise = *sim::ParseNoiseProfile(a.noise);  // checked by the option
   o.jobs = a.jobs;
   o.resume = !a.fresh;
 
@@ -379,6 +381,10 @@ Runner AddEvalCommands(CLI::App& app) {
       ->capture_default_str();
   e->add_option("--frame-size", args->frame_size,
                 "camera WxH (default: the front camera size of each model's training episodes)");
+  e->add_option("--noise", args->noise,
+                "the simulated rovers' noise: erz (as real rides) or clean (the earlier model)")
+      ->check(CLI::IsMember({"erz", "clean"}))
+      ->capture_default_str();
   e->add_option("--jpeg-quality", args->jpeg_quality, "JPEG quality of the camera frames")
       ->check(CLI::Range(1, 100))
       ->capture_default_str();

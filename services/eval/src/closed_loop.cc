@@ -231,7 +231,8 @@ nlohmann::json RunnerOptions::ToJson() const {
           {"preroll_s", preroll_s},
           {"settle_max_s", settle_max_s},
           {"trajectory_dt_s", trajectory_dt_s},
-          {"epoch_unix_s", epoch_unix_s}};
+          {"epoch_unix_s", epoch_unix_s},
+          {"noise", std::string(sim::NoiseProfileName(noise))}};
 }
 
 nlohmann::json TrialResult::ToJson(bool with_trajectory) const {
@@ -325,7 +326,7 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
   }
 
   // The simulated robot: the world's physics and sensors.
-  sim::Rover rover(world, 0, trial.sensor_seed, trial.start, o.epoch_unix_s);
+  sim::Rover rover(world, 0, trial.sensor_seed, trial.start, o.epoch_unix_s, o.noise);
   std::unique_ptr<sim::Camera> camera;
   if (wants_frames) camera = std::make_unique<sim::Camera>(world, o.camera);
   const std::vector<int> jpeg_params = {cv::IMWRITE_JPEG_QUALITY, o.jpeg_quality};

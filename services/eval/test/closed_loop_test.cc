@@ -45,6 +45,16 @@ class StraightPolicy : public nav::WaypointPolicy {
   bool frames_;
 };
 
+// These tests check the runner's judging on a rover whose motion they can predict: the clean
+// noise profile (under erz an open-loop "straight" drifts off a wall 6 m away, and the GPS
+// fallback's short goals depend on the compass's heading-dependent error). The default, erz, is
+// what the evaluation runs; ErzRoverDriftsButTheRunnerStillJudges covers it.
+RunnerOptions CleanRover() {
+  RunnerOptions o;
+  o.noise = sim::NoiseProfile::kClean;
+  return o;
+}
+
 TrialOptions ShortGoals() {
   TrialOptions o;
   o.goals_per_world = 1;
@@ -96,7 +106,7 @@ TEST(ClosedLoopTest, GpsFallbackReachesShortGoalsAndStops) {
   int reached = 0;
   for (const Trial& t : trials) {
     SCOPED_TRACE(t.id);
-    const TrialResult r = RunTrial(SmallWorld(), t, nullptr, "gps", "", RunnerOptions{});
+    const TrialResult r = RunTrial(SmallWorld(), t, nullptr, "gps", "", CleanRover());
     // The GPS fallback drives to the GPS estimate of the goal: it stops near it, but the
     // simulated GPS bias (2-4 m per axis) may keep it from ever being within 5 m (missed).
     ASSERT_TRUE(r.outcome == Outcome::kReached || r.outcome == Outcome::kMissed)
@@ -125,8 +135,8 @@ TEST(ClosedLoopTest, GpsFallbackReachesShortGoalsAndStops) {
   }
   EXPECT_GE(reached, 2);
   // The same trial again gives the same result (deterministic sensors and physics).
-  const TrialResult a = RunTrial(SmallWorld(), trials[0], nullptr, "gps", "", RunnerOptions{});
-  const TrialResult b = RunTrial(SmallWorld(), trials[0], nullptr, "gps", "", RunnerOptions{});
+  const TrialResult a = RunTrial(SmallWorld(), trials[0], nullptr, "gps", "", CleanRover());
+  const TrialResult b = RunTrial(SmallWorld(), trials[0], nullptr, "gps", "", CleanRover());
   EXPECT_EQ(a.outcome, b.outcome);
   EXPECT_EQ(a.time_s, b.time_s);
   EXPECT_EQ(a.progress_m, b.progress_m);
@@ -137,7 +147,7 @@ TEST(ClosedLoopTest, GpsFallbackReachesShortGoalsAndStops) {
 TEST(ClosedLoopTest, DrivingIntoAnObstacleIsACollision) {
   const Trial t = FacingAWall(SmallWorld());
   StraightPolicy straight(0.3, /*frames=*/true);
-  RunnerOptions o;
+  RunnerOptions o = CleanRover();
   o.camera.width_px = 96;
   o.camera.height_px = 64;
   const TrialResult r = RunTrial(SmallWorld(), t, &straight, "straight", "test", o);
@@ -151,6 +161,26 @@ TEST(ClosedLoopTest, DrivingIntoAnObstacleIsACollision) {
   EXPECT_EQ(r.frame_width_px, 96);
   EXPECT_GT(r.coverage, 0.3);  // up to the wall, 6 m of the 12
   EXPECT_LT(r.coverage, 0.55);
+}
+
+TEST(ClosedLoopTest, ErzRoverDriftsButTheRunnerStillJudges) {
+  // The same open-loop "straight" at a wall: with clean noise it hits the wall; with erz it
+  // drifts (slip and steering that wander) and is judged stuck once its progress stalls, never
+  // left running.
+  const Trial t = FacingAWall(SmallWorld());
+  RunnerOptions o = CleanRover();
+  o.camera.width_px = 96;
+  o.camera.height_px = 64;
+  StraightPolicy a(0.3, true), b(0.3, true);
+  const TrialResult clean = RunTrial(SmallWorld(), t, &a, "straight", "test", o);
+  o.noise = sim::NoiseProfile::kErz;
+  const TrialResult erz = RunTrial(SmallWorld(), t, &b, "straight", "test", o);
+  EXPECT_EQ(clean.outcome, Outcome::kCollision);
+  EXPECT_NE(erz.outcome, Outcome::kTimeout) << OutcomeName(erz.outcome) << ": " << erz.detail;
+  EXPECT_LT(erz.time_s, t.time_limit_s);
+  ASSERT_FALSE(erz.trajectory.empty());
+  EXPECT_NE(erz.trajectory.back().x_m, clean.trajectory.back().x_m);
+  EXPECT_NE(o.ToJson()["noise"], CleanRover().ToJson()["noise"]);  // part of the run key
 }
 
 TEST(ClosedLoopTest, APolicyThatNeverMovesIsStuck) {

@@ -154,6 +154,9 @@ struct RunnerOptions {
   double settle_max_s = 3;       // after completion: how long the rover may take to stop
   double trajectory_dt_s = 0.5;  // truth trajectory sampling in the result
   double epoch_unix_s = 1.7e9;   // SDK time of the trial's t = 0
+  // The simulated rover's noise (sim/rover.h): erz, as real rides, by default; clean is the
+  // earlier model, for figures made before it existed.
+  sim::NoiseProfile noise = sim::NoiseProfile::kErz;
 
   nlohmann::json ToJson() const;  // the fields that decide results (for run keys)
 };
