@@ -9,6 +9,10 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
 endif()
+# RelWithDebInfo with line tables only (-g1): stack traces and profiles keep file:line, and the
+# build no longer pays for full type information in every object (scripts/test's time).
+set(CMAKE_C_FLAGS_RELWITHDEBINFO "-O2 -g1 -DNDEBUG" CACHE STRING "" FORCE)
+set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g1 -DNDEBUG" CACHE STRING "" FORCE)
 
 option(ERZ_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(ERZ_WITH_TORCH "Find libtorch (needed by the learning targets)" ON)
@@ -58,12 +62,19 @@ if(ERZ_BUILD_BENCH)
 endif()
 # The translation units that include libtorch's headers are built without debug information:
 # with it each takes about 35 % longer to compile and its object file is 60x larger (11 MB vs
-# 0.17 MB for nav/src/unicycle.cc), which every binary linking erz_nav then pays again.
-foreach(torch_target erz_nav nav_tests nav_bench edge_bench)
+# 0.17 MB for nav/src/unicycle.cc), which every binary linking them then pays again.
+foreach(torch_target erz_nav_infer erz_nav_train erz_sim_depth nav_tests nav_bench edge_bench
+       edge_logonav_tests)
   if(TARGET ${torch_target})
     target_compile_options(${torch_target} PRIVATE -g0)
   endif()
 endforeach()
+
+# The robot's binary carries no simulator, pipeline, storage, training or database code.
+include(ErzLinkCheck)
+erz_forbid_links(TARGET edge-agent
+                 FORBIDDEN erz_sim erz_pipeline erz_storage erz_nav_train erz_sim_depth erz_eval
+                           erz_ingest erz_worker erz_registry SQLite::SQLite3)
 
 # `unit_tests`: every unit-test executable (the *_tests targets other than integration_tests),
 # so that the sanitizer pass of scripts/test builds only what it runs.

@@ -1,6 +1,6 @@
 // Latency of the edge agent's control step (a harness, not a test): per policy step, the
 // context from the frame history, LogoNav's forward pass (nav/policy.h) and the controller
-// (edge/mission.h), and separately the per-frame work (JPEG decode of a 320x180 frame, Frame96,
+// (mission/mission.h), and separately the per-frame work (JPEG decode of a 320x180 frame, Frame96,
 // FrameHistory::Add), for LogoNav small and paper on the CPU with `--threads` intra-op threads
 // (1: one core; scripts/bench-edge also pins the process with taskset). The weights are random
 // (written with nav::WriteCheckpoint into a temporary model store and loaded back as the agent
@@ -26,7 +26,7 @@
 #include <string>
 #include <vector>
 
-#include "edge/mission.h"
+#include "mission/mission.h"
 #include "nav/checkpoint.h"
 #include "nav/networks.h"
 #include "nav/policy.h"
@@ -119,8 +119,8 @@ int main(int argc, char** argv) {
       }
       const auto policy = erz::nav::LoadLogoNavPolicy(dir.string(), id, threads);
 
-      erz::edge::FrameHistory history;
-      const erz::edge::ControllerOptions controller;
+      erz::mission::FrameHistory history;
+      const erz::mission::ControllerOptions controller;
       double t_s = 0;
       std::vector<double> frame_ms, control_ms, predict_ms, total_ms;
       double sink = 0;
@@ -150,8 +150,8 @@ int main(int argc, char** argv) {
         const auto b = Clock::now();
         const std::vector<erz::nav::Waypoint2> w = policy->Predict(in);
         const auto c = Clock::now();
-        const erz::edge::DriveCommand cmd =
-            erz::edge::WaypointToCommand(w[2].x_m, w[2].y_m, controller);
+        const erz::mission::DriveCommand cmd =
+            erz::mission::WaypointToCommand(w[2].x_m, w[2].y_m, controller);
         const auto d = Clock::now();
         sink += cmd.linear + cmd.angular;
         if (i < warmup) continue;

@@ -1,12 +1,13 @@
 # storage/: the storage interface and its SQLite implementation, plus the content-addressed blob store.
-file(GLOB STORAGE_SOURCES CONFIGURE_DEPENDS src/*.cc)
+set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/sqlite_db.cc src/sqlite_store.cc)
 if(STORAGE_SOURCES)
   add_library(erz_storage STATIC ${STORAGE_SOURCES})
   target_include_directories(erz_storage PUBLIC include)
   target_link_libraries(erz_storage PUBLIC erz_common nlohmann_json::nlohmann_json PRIVATE SQLite::SQLite3 OpenSSL::Crypto)
   erz_warnings(erz_storage)
 
-  file(GLOB STORAGE_TESTS CONFIGURE_DEPENDS test/*_test.cc)
+  set(STORAGE_TESTS test/blob_store_test.cc test/eval_truth_test.cc test/job_queue_test.cc
+      test/sqlite_store_test.cc test/stage_output_test.cc)
   if(STORAGE_TESTS)
     add_executable(storage_tests ${STORAGE_TESTS})
     # Tests also open the database files directly (to corrupt or inspect them).

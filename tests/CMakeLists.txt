@@ -1,5 +1,7 @@
 # tests/: integration and end-to-end tests that start real processes on loopback.
-file(GLOB INTEGRATION_TESTS CONFIGURE_DEPENDS *_test.cc)
+set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.cc fleetctl_test.cc
+    ingest_test.cc learning_pipeline_test.cc mission_test.cc teleop_dds_test.cc
+    worker_pipeline_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
   target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_ingest erz_pipeline
@@ -9,9 +11,17 @@ if(INTEGRATION_TESTS)
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker registry)
   # The learning test needs libtorch (fleetctl train); left out of builds without it.
-  if(NOT TARGET erz_nav)
+  if(NOT TARGET erz_nav_train)
     set_property(SOURCE learning_pipeline_test.cc PROPERTY HEADER_FILE_ONLY ON)
+  else()
+    # fleetctl trains and inits models here: a test that needs that fails when it cannot.
+    target_compile_definitions(integration_tests PRIVATE ERZ_FLEETCTL_HAS_TORCH=1)
   endif()
   erz_warnings(integration_tests)
   gtest_discover_tests(integration_tests PROPERTIES LABELS integration DISCOVERY_TIMEOUT 60)
 endif()
+# The robot's binary carries no simulator, pipeline, storage, training or SQLite code (the
+# configure-time check in cmake/ErzLinkCheck.cmake covers the link graph; this one the binary).
+add_test(NAME edge_agent_carries_no_fleet_code
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/edge_agent_symbols.sh $<TARGET_FILE:edge-agent>)
+set_tests_properties(edge_agent_carries_no_fleet_code PROPERTIES LABELS link)

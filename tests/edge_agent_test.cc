@@ -78,16 +78,16 @@ class EdgeAgentIntegration : public ::testing::Test {
  protected:
   void SetUp() override {
     std::mt19937 rng(std::random_device{}());
-    base_ = erz::testing::PickPortBase(4);
     dir_ = fs::temp_directory_path() /
            ("edge-it-" + std::to_string(::getpid()) + "-" + std::to_string(rng()));
     fs::create_directories(dir_);
     sim_.emplace(std::vector<std::string>{std::string(ERZ_BIN_DIR) + "/erz-sim", "--rovers", "1",
-                                          "--http-port-base", std::to_string(base_), "--seed", "5",
+                                          "--http-port-base", "0", "--seed", "5",
                                           "--front-size", "640x360", "--log-level", "warn"},
                  ProcOptions());
     std::string out;
     ASSERT_TRUE(sim_->WaitForLine("erz-sim ready", 30s, &out)) << out;
+    ports_ = erz::testing::ParseSimPorts(out);
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
     teleop_.emplace(*participant_);
     chunks_.emplace(*participant_);
@@ -102,7 +102,7 @@ class EdgeAgentIntegration : public ::testing::Test {
   void StartAgent() {
     agent_.emplace(
         std::vector<std::string>{std::string(ERZ_BIN_DIR) + "/edge-agent", "--robot-id", "rover-0",
-                                 "--sdk-url", "http://127.0.0.1:" + std::to_string(base_),
+                                 "--sdk-url", ports_.RoverUrl(0),
                                  "--spool", (dir_ / "spool").string(), "--dds-config",
                                  kLoopback.string(), "--session-end-s", "2", "--log-level", "warn"},
         ProcOptions({{"ERZ_DDS_TAG", tag_}}));
@@ -111,7 +111,7 @@ class EdgeAgentIntegration : public ::testing::Test {
   }
 
   Json Truth() {
-    http::Client sim("http://127.0.0.1:" + std::to_string(base_ - 1));
+    http::Client sim(ports_.SimUrl());
     return sim.Get("/sim/truth?rover=0").JsonBody();
   }
 
@@ -188,7 +188,7 @@ class EdgeAgentIntegration : public ::testing::Test {
     return pending;
   }
 
-  int base_ = 0;
+  erz::testing::SimPorts ports_;
   fs::path dir_;
   std::string tag_ = UniqueTag();
   std::optional<ChildProcess> sim_;
@@ -228,7 +228,7 @@ TEST_F(EdgeAgentIntegration, DrivesStopsOnSilenceRecordsAndDelivers) {
   int driving = 0, stops = 0, telemetry = 0, frames = 0;
   std::set<uint32_t> seqs;
   for (const auto& [s, bytes] : chunks) {
-    for (const erz::edge::Record& r : erz::edge::Spool::ParseChunk(bytes)) {
+    for (const erz::edge::Record& r : erz::edge::ParseChunk(bytes)) {
       if (r.type == erz::edge::RecordType::kChunkHeader && s == 0) {
         const Json h = Json::parse(r.payload);
         EXPECT_EQ(h["meta"]["session_id"], "gamer-1");
@@ -267,7 +267,9 @@ TEST_F(EdgeAgentIntegration, DrivesStopsOnSilenceRecordsAndDelivers) {
   EXPECT_EQ(WaitPendingZero(3), 0);
   const Json st = StatusJson();
   EXPECT_EQ(st["episodes_recorded"], 1);
-  EXPECT_GE(st["samples_recorded"].get<int64_t>(), driving + stops + telemetry + frames);
+  // One word, one meaning: samples as the stored episode's n_samples, frames as its n_frames.
+  EXPECT_EQ(st["samples_recorded"].get<int64_t>(), driving + stops + telemetry);
+  EXPECT_EQ(st["frames_recorded"].get<int64_t>(), frames);
   EXPECT_EQ(agent_->Terminate(5s), 0);
 }
 
@@ -284,13 +286,13 @@ TEST_F(EdgeAgentIntegration, ResendsTheInterruptedEpisodeAfterKill9) {
   const auto chunks = ReceiveEpisode(8, &episode);
   ASSERT_FALSE(chunks.empty()) << "the interrupted episode was not sent after the restart";
   EXPECT_EQ(episode, mid.value("open_episode", ""));
-  const auto last = erz::edge::Spool::ParseChunk(chunks.rbegin()->second);
+  const auto last = erz::edge::ParseChunk(chunks.rbegin()->second);
   ASSERT_FALSE(last.empty());
   EXPECT_EQ(last.back().type, erz::edge::RecordType::kEpisodeEnd);
   EXPECT_TRUE(Json::parse(last.back().payload).value("interrupted", false));
   int controls = 0;
   for (const auto& [s, bytes] : chunks) {
-    for (const auto& r : erz::edge::Spool::ParseChunk(bytes)) {
+    for (const auto& r : erz::edge::ParseChunk(bytes)) {
       controls += r.type == erz::edge::RecordType::kControl;
     }
   }

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "child_process.h"
+#include "common/base64.h"
 #include "common/http.h"
 #include "test_ports.h"
 
@@ -21,31 +22,6 @@ using Clock = std::chrono::steady_clock;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
 using namespace std::chrono_literals;
-
-std::string Base64Decode(const std::string& in) {
-  auto value = [](char c) -> int {
-    if (c >= 'A' && c <= 'Z') return c - 'A';
-    if (c >= 'a' && c <= 'z') return c - 'a' + 26;
-    if (c >= '0' && c <= '9') return c - '0' + 52;
-    if (c == '+') return 62;
-    if (c == '/') return 63;
-    return -1;
-  };
-  std::string out;
-  int bits = 0;
-  uint32_t acc = 0;
-  for (char c : in) {
-    const int v = value(c);
-    if (v < 0) continue;
-    acc = (acc << 6) | static_cast<uint32_t>(v);
-    bits += 6;
-    if (bits >= 8) {
-      bits -= 8;
-      out.push_back(static_cast<char>((acc >> bits) & 0xff));
-    }
-  }
-  return out;
-}
 
 // build/bin/erz-sim with `args`.
 std::vector<std::string> SimArgs(std::vector<std::string> args) {
@@ -61,22 +37,23 @@ ChildOptions SimOptions() {
 }
 
 TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
-  const int base = erz::testing::PickPortBase(4);
-  const int sim_port = base - 1;
   const std::string key = "integration-test-key-0123456789abcdef";
-  ChildProcess sim(SimArgs({"serve", "--rovers", "2", "--http-port-base", std::to_string(base),
+  ChildProcess sim(SimArgs({"serve", "--rovers", "2", "--http-port-base", "0",
                             "--seed", "3", "--front-size", "320x180", "--api-key", key,
                             "--realtime-factor", "2", "--log-level", "warn"}),
                    SimOptions());
   std::string out;
   ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30s, &out)) << out;
-  EXPECT_NE(out.find("rover-0 http://127.0.0.1:" + std::to_string(base)), std::string::npos) << out;
-  EXPECT_NE(out.find("rover-1 http://127.0.0.1:" + std::to_string(base + 1)), std::string::npos);
+  // --http-port-base 0: the OS picked the ports, erz-sim printed them.
+  const erz::testing::SimPorts ports = erz::testing::ParseSimPorts(out);
+  ASSERT_EQ(ports.rovers.size(), 2u) << out;
+  EXPECT_NE(ports.rovers[0], ports.rovers[1]);
+  const int sim_port = ports.sim;
 
   erz::http::ClientOptions co;
   co.default_headers["Authorization"] = "Bearer " + key;
-  erz::http::Client rover("http://127.0.0.1:" + std::to_string(base), co);
-  erz::http::Client anonymous("http://127.0.0.1:" + std::to_string(base));
+  erz::http::Client rover(ports.RoverUrl(0), co);
+  erz::http::Client anonymous(ports.RoverUrl(0));
   EXPECT_EQ(anonymous.Get("/data").status, 401);
   EXPECT_EQ(rover.Get("/no-such-endpoint").status, 404);
 
@@ -120,7 +97,7 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
   EXPECT_TRUE(simapi.Get("/sim/collisions?rover=1").JsonBody()["collisions"].is_array());
   const Json rovers = simapi.Get("/sim/rovers").JsonBody();
   ASSERT_EQ(rovers["rovers"].size(), 2u);
-  EXPECT_EQ(rovers["rovers"][1]["port"], base + 1);
+  EXPECT_EQ(rovers["rovers"][1]["port"], ports.rovers[1]);
   EXPECT_EQ(simapi.Get("/sim/map.png").headers["content-type"], "image/png");
   EXPECT_TRUE(simapi.Get("/sim/map.json").JsonBody().is_object());
 
@@ -128,7 +105,7 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
   const Json front = rover.Get("/v2/front").JsonBody();
   ASSERT_TRUE(front["front_frame"].is_string());
   EXPECT_TRUE(front["timestamp"].is_number());
-  const std::string jpeg = Base64Decode(front["front_frame"].get<std::string>());
+  const std::string jpeg = erz::Base64Decode(front["front_frame"].get<std::string>());
   const cv::Mat img = cv::imdecode(std::vector<uchar>(jpeg.begin(), jpeg.end()), cv::IMREAD_COLOR);
   ASSERT_FALSE(img.empty());
   EXPECT_EQ(img.cols, 320);
@@ -185,16 +162,16 @@ TEST(ErzSim, ServesTheSdkApiAndStopsCleanly) {
 }
 
 TEST(ErzSim, DeadManStopsARoverThatHearsNothing) {
-  const int base = erz::testing::PickPortBase(4);
   // 4x realtime: the 3 s watchdog and the command latency pass in about 1.6 s of wall time.
   ChildProcess sim(
-      SimArgs({"serve", "--rovers", "1", "--http-port-base", std::to_string(base), "--seed", "3",
+      SimArgs({"serve", "--rovers", "1", "--http-port-base", "0", "--seed", "3",
                "--front-size", "160x90", "--realtime-factor", "4", "--log-level", "warn"}),
       SimOptions());
   std::string out;
   ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30s, &out)) << out;
-  erz::http::Client rover("http://127.0.0.1:" + std::to_string(base));
-  erz::http::Client simapi("http://127.0.0.1:" + std::to_string(base - 1));
+  const erz::testing::SimPorts ports = erz::testing::ParseSimPorts(out);
+  erz::http::Client rover(ports.RoverUrl(0));
+  erz::http::Client simapi(ports.SimUrl());
   auto truth = [&] { return simapi.Get("/sim/truth?rover=0").JsonBody(); };
   // Polls the truth until simulated time t_s; returns the highest speed seen on the way.
   auto speed_until = [&](double t_s, Json* last) {

@@ -75,7 +75,6 @@ struct Status {
 class MissionIt : public ::testing::Test {
  protected:
   void SetUp() override {
-    base_ = erz::testing::PickPortBase(2);
     dir_ = fs::temp_directory_path() / tag_;
     fs::create_directories(dir_);
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
@@ -105,11 +104,13 @@ class MissionIt : public ::testing::Test {
 
   void StartSim() {
     sim_.emplace(std::vector<std::string>{kBin + "/erz-sim", "--rovers", "1", "--http-port-base",
-                                          std::to_string(base_), "--seed", std::to_string(kSeed),
+                                          "0", "--seed", std::to_string(kSeed),
                                           "--front-size", "320x180", "--log-level", "warn"},
                  Options("sim.log"));
     std::string out;
     ASSERT_TRUE(sim_->WaitForLine("erz-sim ready", 30s, &out)) << out << sim_->Log();
+    ports_ = erz::testing::ParseSimPorts(out);
+    sim_api_.reset();
   }
 
   void StartAgent(std::vector<std::string> extra) {
@@ -117,7 +118,7 @@ class MissionIt : public ::testing::Test {
                                      "--robot-id",
                                      "rover-0",
                                      "--sdk-url",
-                                     "http://127.0.0.1:" + std::to_string(base_),
+                                     ports_.RoverUrl(0),
                                      "--spool",
                                      (dir_ / "spool").string(),
                                      "--dds-config",
@@ -132,7 +133,7 @@ class MissionIt : public ::testing::Test {
   }
 
   erz::http::Client& SimApi() {
-    if (!sim_api_) sim_api_.emplace("http://127.0.0.1:" + std::to_string(base_ - 1));
+    if (!sim_api_) sim_api_.emplace(ports_.SimUrl());
     return *sim_api_;
   }
   Json Truth() { return SimApi().Get("/sim/truth?rover=0").JsonBody(); }
@@ -249,7 +250,7 @@ class MissionIt : public ::testing::Test {
   }
 
   std::string tag_ = UniqueTag();
-  int base_ = 0;
+  erz::testing::SimPorts ports_;
   fs::path dir_;
   std::optional<ChildProcess> sim_, registry_, agent_;  // destroyed agent first
   std::optional<erz::http::Client> sim_api_;
@@ -408,7 +409,7 @@ TEST_F(MissionIt, AGeofenceThatExcludesThePathFailsTheMissionAndStops) {
 }
 
 TEST_F(MissionIt, ModelsSwapOnlyBetweenMissionsAndAPoisonedOneIsRefused) {
-  if (!fs::exists(kBin + "/registry")) GTEST_SKIP() << "build/bin/registry is not built";
+  ASSERT_TRUE(fs::exists(kBin + "/registry")) << "build/bin/registry is not built";
   const fs::path models = dir_ / "data";
   auto init = [&](const std::string& flags) -> std::string {
     const auto r = RunShell(kBin + "/fleetctl --data " + ShellQuote(models) +
@@ -417,7 +418,12 @@ TEST_F(MissionIt, ModelsSwapOnlyBetweenMissionsAndAPoisonedOneIsRefused) {
     return Json::parse(r.out)["model"].get<std::string>();
   };
   const std::string a = init("--seed 1");
-  if (a.empty()) GTEST_SKIP() << "fleetctl has no libtorch (models init)";
+#ifdef ERZ_FLEETCTL_HAS_TORCH
+  ASSERT_FALSE(a.empty()) << "fleetctl models init logonav failed";
+#else
+  // A build without libtorch has no LogoNav to init (fleetctl says so): nothing to test here.
+  if (a.empty()) GTEST_SKIP() << "this build has no libtorch (fleetctl models init)";
+#endif
   const std::string b = init("--seed 2"), poisoned = init("--seed 3 --nan");
   ASSERT_FALSE(b.empty());
   ASSERT_FALSE(poisoned.empty());

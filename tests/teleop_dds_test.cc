@@ -60,7 +60,7 @@ std::vector<ControlRow> SpoolControls(const fs::path& spool) {
       bytes << in.rdbuf();
       std::vector<erz::edge::Record> records;
       try {
-        records = erz::edge::Spool::ParseChunk(bytes.str());
+        records = erz::edge::ParseChunk(bytes.str());
       } catch (const std::exception&) {
         continue;  // being written (a torn last record): look again later
       }
@@ -96,7 +96,6 @@ std::vector<ControlRow> StoreControls(const fs::path& data) {
 
 TEST(TeleopDdsTest, GamerDrivesThroughEdgeAgentAndTheRelayedCommandsAreRecorded) {
   std::mt19937 rng(std::random_device{}());
-  const int base = erz::testing::PickPortBase(2);
   const std::string tag =
       "teleop-it-" + std::to_string(::getpid()) + "-" + std::to_string(rng() % 100000);
   const fs::path dir = fs::temp_directory_path() / tag;
@@ -122,19 +121,20 @@ TEST(TeleopDdsTest, GamerDrivesThroughEdgeAgentAndTheRelayedCommandsAreRecorded)
                       options);
   ChildProcess sim(
       {bin + "/erz-sim", "--rovers", "1", "--gamers", "1", "--teleop", "dds", "--dds-config",
-       kLoopback.string(), "--realtime-factor", "2", "--http-port-base", std::to_string(base),
+       kLoopback.string(), "--realtime-factor", "2", "--http-port-base", "0",
        "--seed", "3", "--front-size", "320x180", "--log-level", "warn"},
       options);
   ASSERT_TRUE(sim.WaitForText("erz-sim ready", 15s)) << sim.Output();
   EXPECT_NE(sim.Output().find("rover-0 expects an edge agent"), std::string::npos) << sim.Output();
+  const erz::testing::SimPorts ports = erz::testing::ParseSimPorts(sim.Output());
   ChildProcess agent(
       {bin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url",
-       "http://127.0.0.1:" + std::to_string(base), "--spool", (dir / "spool").string(),
+       ports.RoverUrl(0), "--spool", (dir / "spool").string(),
        "--dds-config", kLoopback.string(), "--log-level", "warn"},
       options);
   ASSERT_TRUE(agent.WaitForText("edge-agent ready", 10s)) << agent.Output();
 
-  erz::http::Client sim_api("http://127.0.0.1:" + std::to_string(base - 1));
+  erz::http::Client sim_api(ports.SimUrl());
   const Json start = sim_api.Get("/sim/truth?rover=0").JsonBody();
   double moved_m = 0;
   std::map<std::pair<double, double>, ControlRow> seen;

@@ -84,7 +84,7 @@ class WorkerPipelineTest : public ::testing::Test {
     delete gen_;
   }
   void SetUp() override {
-    if (!fs::is_directory(*gen_ / "ground_truth")) GTEST_SKIP() << "rides were not generated";
+    ASSERT_TRUE(fs::is_directory(*gen_ / "ground_truth")) << "rides were not generated";
     dir_ = TempDir("data");
   }
   void TearDown() override {

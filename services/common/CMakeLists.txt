@@ -1,22 +1,24 @@
-# services/common: geodesy, SE(2), config, logging, HTTP (Beast), DDS wrappers.
-file(GLOB COMMON_SOURCES CONFIGURE_DEPENDS src/*.cc)
-add_library(erz_common STATIC ${COMMON_SOURCES})
+# services/common: geodesy, SE(2), config, logging, HTTP (Beast), DDS wrappers, and the small
+# shared pieces (base64, sha256 on OpenSSL, whole-file read and durable atomic write, stop
+# signals for mains).
+add_library(erz_common STATIC src/base64.cc src/config.cc src/dds.cc src/files.cc src/geodesy.cc
+            src/http.cc src/http_client.cc src/http_server.cc src/log.cc src/sha256.cc
+            src/signals.cc)
 target_include_directories(erz_common PUBLIC include ${GeographicLib_INCLUDE_DIRS})
 target_link_libraries(erz_common
   PUBLIC erz_proto CycloneDDS::ddsc Eigen3::Eigen nlohmann_json::nlohmann_json CLI11::CLI11
          spdlog::spdlog Threads::Threads
-  PRIVATE Boost::boost Boost::system ${GeographicLib_LIBRARIES})
+  PRIVATE Boost::boost Boost::system ${GeographicLib_LIBRARIES} OpenSSL::Crypto)
 erz_warnings(erz_common)
 
-file(GLOB COMMON_TESTS CONFIGURE_DEPENDS test/*_test.cc)
-add_executable(common_tests ${COMMON_TESTS})
+add_executable(common_tests test/base64_test.cc test/config_test.cc test/dds_test.cc
+               test/files_test.cc test/geodesy_test.cc test/http_stream_test.cc test/http_test.cc
+               test/log_test.cc test/se2_test.cc test/sha256_test.cc test/signals_test.cc)
 target_link_libraries(common_tests PRIVATE erz_common GTest::gtest_main GTest::gmock)
 erz_warnings(common_tests)
 gtest_discover_tests(common_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
-# dds-probe: publishes/subscribes one fleet topic (used by tests/dds_test.cc). SHA-256 via OpenSSL.
-
+# dds-probe: publishes/subscribes one fleet topic (used by tests/dds_test.cc).
 add_executable(dds-probe tools/dds_probe.cc)
-target_link_libraries(dds-probe PRIVATE erz_common OpenSSL::Crypto)
+target_link_libraries(dds-probe PRIVATE erz_common)
 erz_warnings(dds-probe)
-target_link_libraries(common_tests PRIVATE OpenSSL::Crypto)

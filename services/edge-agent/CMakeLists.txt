@@ -1,39 +1,30 @@
 # edge-agent: the on-robot agent (telemetry, teleop relay, episode recording and delivery).
 find_package(ZLIB REQUIRED)
+# The episode chunk format (edge/chunk.h): the agent's spool writes it, ingest parses it.
+add_library(erz_chunk STATIC src/chunk.cc)
+target_include_directories(erz_chunk PUBLIC include)
+target_link_libraries(erz_chunk PRIVATE ZLIB::ZLIB)
+erz_warnings(erz_chunk)
+
+# The durable spool (edge/spool.h).
 add_library(erz_edge STATIC src/spool.cc)
 target_include_directories(erz_edge PUBLIC include)
-target_link_libraries(erz_edge PUBLIC erz_common nlohmann_json::nlohmann_json PRIVATE ZLIB::ZLIB)
+target_link_libraries(erz_edge PUBLIC erz_chunk erz_common nlohmann_json::nlohmann_json)
 erz_warnings(erz_edge)
 
-# Missions without I/O (edge/mission.h): the agent runs them and the evaluation reuses them.
-file(GLOB MISSION_SOURCES CONFIGURE_DEPENDS src/mission*.cc)
-add_library(erz_mission STATIC ${MISSION_SOURCES})
-target_include_directories(erz_mission PUBLIC include)
-target_include_directories(erz_mission SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(erz_mission PUBLIC erz_nav_core erz_common ${OpenCV_LIBS})
-erz_warnings(erz_mission)
-
-file(GLOB MISSION_TESTS CONFIGURE_DEPENDS test/mission*_test.cc)
-if(MISSION_TESTS)
-  add_executable(mission_tests ${MISSION_TESTS})
-  target_link_libraries(mission_tests PRIVATE erz_mission GTest::gtest_main)
-  erz_warnings(mission_tests)
-  gtest_discover_tests(mission_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
-endif()
-
-# The agent itself (everything in src/ but the spool and missions), as a library for its unit
-# tests. Model sync downloads through the registry's client everywhere; LogoNav runs only where
-# libtorch exists (erz_nav defines ERZ_HAVE_TORCH), elsewhere missions use the GPS fallback.
-file(GLOB EDGE_AGENT_SOURCES CONFIGURE_DEPENDS src/*.cc)
-list(FILTER EDGE_AGENT_SOURCES EXCLUDE REGEX "/spool\\.cc$")
-list(FILTER EDGE_AGENT_SOURCES EXCLUDE REGEX "/mission[^/]*\\.cc$")
-add_library(erz_edge_agent STATIC ${EDGE_AGENT_SOURCES})
+# The agent itself, as a library for its unit tests. Model sync downloads through the registry's
+# client everywhere; LogoNav runs only where libtorch exists (erz_nav_infer, the inference half of
+# nav, defines ERZ_HAVE_TORCH), elsewhere missions use the GPS fallback. The robot's binary links
+# no simulator, pipeline, storage or database code: cmake/ErzLinkCheck.cmake fails the configure
+# when it would, and the test edge_agent_carries_no_fleet_code checks the binary's symbols.
+add_library(erz_edge_agent STATIC src/agent.cc src/chunk_uploader.cc src/mission_ledger.cc
+            src/model_sync.cc src/teleop_relay.cc)
 target_include_directories(erz_edge_agent PUBLIC include)
 target_include_directories(erz_edge_agent SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_edge_agent PUBLIC erz_edge erz_mission erz_common
-                      PRIVATE erz_registry_client erz_nav_core erz_storage ${OpenCV_LIBS})
-if(TARGET erz_nav)
-  target_link_libraries(erz_edge_agent PRIVATE erz_nav)
+                      PRIVATE erz_registry_client erz_nav_core ${OpenCV_LIBS})
+if(TARGET erz_nav_infer)
+  target_link_libraries(erz_edge_agent PRIVATE erz_nav_infer)
 endif()
 erz_warnings(erz_edge_agent)
 
@@ -42,10 +33,9 @@ target_link_libraries(edge-agent PRIVATE erz_edge_agent)
 erz_warnings(edge-agent)
 
 # Unit tests, torch-free: model sync runs against an in-process registry with fake policies.
-file(GLOB EDGE_TESTS CONFIGURE_DEPENDS test/*_test.cc)
-list(FILTER EDGE_TESTS EXCLUDE REGEX "/mission[^/]*_test\\.cc$")
-list(FILTER EDGE_TESTS EXCLUDE REGEX "/logonav[^/]*_test\\.cc$")
-add_executable(edge_tests ${EDGE_TESTS})
+add_executable(edge_tests test/agent_mission_test.cc test/agent_test.cc test/chunk_uploader_test.cc
+               test/mission_ledger_test.cc test/model_sync_test.cc test/spool_test.cc
+               test/teleop_relay_test.cc)
 target_link_libraries(edge_tests PRIVATE erz_edge_agent erz_registry erz_nav_core ${OpenCV_LIBS}
                       GTest::gtest_main)
 target_include_directories(edge_tests SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
@@ -54,11 +44,10 @@ erz_warnings(edge_tests)
 gtest_discover_tests(edge_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
 
 # Model sync with real LogoNav networks (random init, NaN-poisoned): libtorch builds only.
-if(TARGET erz_nav)
+if(TARGET erz_nav_infer)
   add_executable(edge_logonav_tests test/logonav_sync_test.cc)
-  target_link_libraries(edge_logonav_tests PRIVATE erz_edge_agent erz_nav erz_registry
+  target_link_libraries(edge_logonav_tests PRIVATE erz_edge_agent erz_nav_infer erz_registry
                         GTest::gtest_main)
-  target_compile_options(edge_logonav_tests PRIVATE -g0)  # a libtorch TU (see the top level)
   erz_warnings(edge_logonav_tests)
   gtest_discover_tests(edge_logonav_tests PROPERTIES LABELS "unit;torch" DISCOVERY_TIMEOUT 120)
 endif()

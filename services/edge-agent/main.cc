@@ -9,18 +9,16 @@
 //              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
 //               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]]
 //   edge-agent --spool DIR status [--json]     the spool's counters, without the robot
-#include <signal.h>
-
 #include <algorithm>
 #include <cstdio>
-#include <fstream>
 #include <iostream>
-#include <sstream>
 #include <string>
 
 #include "common/config.h"
 #include "common/dds.h"
+#include "common/files.h"
 #include "common/log.h"
+#include "common/signals.h"
 #include "edge/agent.h"
 #include "edge/spool.h"
 
@@ -119,6 +117,8 @@ int main(int argc, char** argv) {
       } else {
         std::cout << "episodes recorded: " << s.episodes_recorded
                   << "\nsamples recorded: " << s.samples_recorded
+                  << " (control and telemetry, as an episode's n_samples)"
+                  << "\nframes recorded: " << s.frames_recorded << " (as an episode's n_frames)"
                   << "\nchunks pending: " << s.chunks_pending << " (" << s.bytes_pending
                   << " bytes)\nopen episode: " << (s.open_episode.empty() ? "-" : s.open_episode)
                   << "\n";
@@ -129,7 +129,7 @@ int main(int argc, char** argv) {
     o.spool_dir = spool_dir;
     if (!geofence.empty()) {
       try {
-        o.mission.geofence = erz::edge::Geofence::Parse(geofence);
+        o.mission.geofence = erz::mission::Geofence::Parse(geofence);
       } catch (const std::invalid_argument& e) {
         throw erz::config::ConfigError(std::string("--geofence: ") + e.what());
       }
@@ -142,21 +142,17 @@ int main(int argc, char** argv) {
       throw erz::config::ConfigError("--registry needs --registry-key PUBKEY_PEM_FILE");
     }
     if (!registry_key_file.empty()) {
-      std::ifstream in(registry_key_file, std::ios::binary);
-      if (!in) throw erz::config::ConfigError("--registry-key: cannot read " + registry_key_file);
-      std::stringstream pem;
-      pem << in.rdbuf();
-      o.model_sync.public_key_pem = pem.str();
+      try {
+        o.model_sync.public_key_pem = erz::ReadFile(registry_key_file);
+      } catch (const std::runtime_error& e) {
+        throw erz::config::ConfigError(std::string("--registry-key: ") + e.what());
+      }
     }
     if (!dds_config.empty()) o.dds_config = erz::dds::CycloneUri(dds_config);
 
     // Block the stop signals in every thread (the agent's and Cyclone's inherit the mask) and
     // wait for them here.
-    sigset_t stop_signals;
-    sigemptyset(&stop_signals);
-    sigaddset(&stop_signals, SIGINT);
-    sigaddset(&stop_signals, SIGTERM);
-    pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+    const erz::StopSignals stop_signals;
 
     erz::edge::Agent agent(o);
     agent.Start();
@@ -165,8 +161,7 @@ int main(int argc, char** argv) {
                                                              : agent.model_sync().active_version());
     std::printf("edge-agent ready\n");
     std::fflush(stdout);
-    int sig = 0;
-    sigwait(&stop_signals, &sig);
+    const int sig = stop_signals.Wait();
     spdlog::info("signal {}: stopping", sig);
     agent.Stop();
     const erz::edge::AgentStats st = agent.stats();

@@ -13,7 +13,6 @@
 // never on a rover's port. With --teleop dds the gamers' commands go out as DDS TeleopCommands
 // (robot id rover-i) that an edge agent per gamer rover must relay to the SDK; erz-sim starts no
 // agents and prints which robot ids expect one. Runs until SIGINT or SIGTERM.
-#include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
@@ -34,6 +33,7 @@
 #include "common/dds.h"
 #include "common/http.h"
 #include "common/log.h"
+#include "common/signals.h"
 #include "sim/fleet.h"
 #include "sim/gamer.h"
 #include "sim/generate.h"
@@ -81,19 +81,14 @@ std::pair<int, int> ParseSize(const std::string& flag, const std::string& s) {
   return {w, h};
 }
 
-sigset_t StopSignals() {
-  sigset_t set;
-  sigemptyset(&set);
-  sigaddset(&set, SIGINT);
-  sigaddset(&set, SIGTERM);
-  return set;
-}
-
 int Serve(const ServeArgs& a) {
   if (a.rovers < 1 || a.rovers > 1000) {
     throw std::invalid_argument("--rovers must be in [1, 1000], got " + std::to_string(a.rovers));
   }
-  if (a.http_port_base < 1 || a.http_port_base + a.rovers - 1 > 65535) {
+  // 0: every rover and the sim API bind port 0 (the OS picks free ports; they are printed), what
+  // tests use instead of guessing free ports.
+  const bool any_ports = a.http_port_base == 0;
+  if (!any_ports && (a.http_port_base < 1 || a.http_port_base + a.rovers - 1 > 65535)) {
     throw std::invalid_argument("--http-port-base " + std::to_string(a.http_port_base) +
                                 " leaves no room for " + std::to_string(a.rovers) + " ports");
   }
@@ -105,9 +100,12 @@ int Serve(const ServeArgs& a) {
     // The SDK itself refuses to start with a short key.
     throw std::invalid_argument("--api-key must be at least 32 characters");
   }
-  const int sim_port = a.sim_port >= 0 ? a.sim_port : a.http_port_base - 1;
-  if (sim_port < 1 || sim_port > 65535 ||
-      (sim_port >= a.http_port_base && sim_port < a.http_port_base + a.rovers)) {
+  const int sim_port = a.sim_port >= 0 ? a.sim_port : any_ports ? 0 : a.http_port_base - 1;
+  const bool sim_port_ok = any_ports ? sim_port >= 0 && sim_port <= 65535
+                                     : sim_port >= 1 && sim_port <= 65535 &&
+                                           !(sim_port >= a.http_port_base &&
+                                             sim_port < a.http_port_base + a.rovers);
+  if (!sim_port_ok) {
     throw std::invalid_argument("--sim-port " + std::to_string(sim_port) +
                                 " must be a valid port outside the rovers' SDK ports");
   }
@@ -119,8 +117,7 @@ int Serve(const ServeArgs& a) {
   const auto [rear_w, rear_h] = ParseSize("--rear-size", a.rear_size);
 
   // Block the stop signals before any thread starts, so that only sigwait below sees them.
-  const sigset_t stop = StopSignals();
-  pthread_sigmask(SIG_BLOCK, &stop, nullptr);
+  const erz::StopSignals stop;
 
   const World world = a.world_file.empty() ? World::Generate(a.seed) : World::Load(a.world_file);
   FleetOptions fo;
@@ -144,7 +141,7 @@ int Serve(const ServeArgs& a) {
     auto sdk = std::make_unique<SdkService>(fleet, i, SdkOptions{a.api_key});
     http::ServerOptions so;
     so.address = "127.0.0.1";
-    so.port = static_cast<uint16_t>(a.http_port_base + i);
+    so.port = static_cast<uint16_t>(any_ports ? 0 : a.http_port_base + i);
     so.before = [svc = *sdk](const http::Request& r) { return svc.Authorize(r); };
     auto server = std::make_unique<http::Server>(loop, so);
     sdk->RegisterRoutes(*server);
@@ -204,11 +201,10 @@ int Serve(const ServeArgs& a) {
   std::printf("erz-sim ready: %d rovers, world seed %llu, realtime factor %g\n", a.rovers,
               static_cast<unsigned long long>(world.seed()), a.realtime_factor);
   std::fflush(stdout);
-  spdlog::info("serving {} rovers on ports {}-{}, sim API on {}", a.rovers, a.http_port_base,
-               a.http_port_base + a.rovers - 1, sim.port());
+  spdlog::info("serving {} rovers on ports {}-{}, sim API on {}", a.rovers, endpoints.front().port,
+               endpoints.back().port, sim.port());
 
-  int signal_number = 0;
-  sigwait(&stop, &signal_number);
+  const int signal_number = stop.Wait();
   spdlog::info("signal {}: shutting down", signal_number);
 
   if (gamers) gamers->Stop();
@@ -233,7 +229,8 @@ int main(int argc, char** argv) {
 
   ServeArgs serve;
   app.add_option("--rovers", serve.rovers, "number of rovers");
-  app.add_option("--http-port-base", serve.http_port_base, "rover i serves on port P+i");
+  app.add_option("--http-port-base", serve.http_port_base,
+                 "rover i serves on port P+i; 0: free ports the OS picks (printed at start)");
   app.add_option("--seed", serve.seed, "world and fleet seed");
   app.add_option("--gamers", serve.gamers, "the first K rovers are driven by scripted gamers");
   app.add_option("--world", serve.world_file, "world JSON file (default: generated from --seed)")

@@ -5,7 +5,7 @@
 //
 // goal-fit (nav/goal_fit.h): per labeled frame, the 8 actions fitted directly to J_mbl's EKF goal
 // through the forward model (no network, no truth in the fit), scored against the simulator's
-// truth exactly as `fleetctl quality` scores MBRA labels (pipeline::ScoreLabels on the labels'
+// truth exactly as `fleetctl quality` scores MBRA labels (eval::ScoreLabels on the labels'
 // times), next to the raw and ekf labels of the same frames scored the same way. Also the fits'
 // final residual to their goal, and the fraction of goals the bounds cannot reach (> 0.1 m).
 #include <algorithm>
@@ -17,7 +17,7 @@
 #include <vector>
 
 #include "commands.h"
-#include "pipeline/quality.h"
+#include "eval/quality.h"
 #include "storage/eval_truth.h"
 #if defined(ERZ_HAVE_TORCH)
 #include "nav/goal_fit.h"
@@ -44,14 +44,14 @@ constexpr double kUnreachableM = 0.1;  // a fit ending farther from its goal: ou
 struct ErrorSum {
   std::int64_t n = 0;
   double endpoint = 0, ade = 0, heading = 0;
-  void Add(const pipeline::LabelError& e) {
+  void Add(const eval::LabelError& e) {
     if (e.n == 0) return;
     n += e.n;
     endpoint += e.endpoint_error_m * static_cast<double>(e.n);
     ade += e.ade_m * static_cast<double>(e.n);
     heading += e.heading_error_deg * static_cast<double>(e.n);
   }
-  pipeline::LabelError Mean() const {
+  eval::LabelError Mean() const {
     if (n == 0) return {.n = 0, .endpoint_error_m = NAN, .ade_m = NAN, .heading_error_deg = NAN};
     const auto d = static_cast<double>(n);
     return {.n = n, .endpoint_error_m = endpoint / d, .ade_m = ade / d,
@@ -79,7 +79,7 @@ struct ResidualSum {
 
 nlohmann::json Num(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
 
-nlohmann::json ErrorJson(const pipeline::LabelError& e) {
+nlohmann::json ErrorJson(const eval::LabelError& e) {
   return {{"n", e.n},
           {"endpoint_error_m", Num(e.endpoint_error_m)},
           {"ade_m", Num(e.ade_m)},
@@ -113,7 +113,7 @@ std::string Fixed(double v, int digits) {
 struct EpisodeRow {
   std::string id;
   std::int64_t labels = 0;
-  pipeline::LabelError fit, raw, ekf;
+  eval::LabelError fit, raw, ekf;
   ResidualSum residual;
   double seconds = 0;
 };
@@ -200,11 +200,11 @@ int GoalFit(const fs::path& data, const GoalFitArgs& args) {
       }
       row.labels = static_cast<std::int64_t>(fit.labels.size());
       row.seconds = fit.seconds;
-      const pipeline::LabelError none{
+      const eval::LabelError none{
           .n = 0, .endpoint_error_m = NAN, .ade_m = NAN, .heading_error_deg = NAN};
-      row.fit = at.empty() ? none : pipeline::ScoreLabels(at, fit_poses, truth);
-      row.raw = at.empty() ? none : pipeline::ScoreLabels(at, raw_poses, truth);
-      row.ekf = at.empty() ? none : pipeline::ScoreLabels(at, ekf_poses, truth);
+      row.fit = at.empty() ? none : eval::ScoreLabels(at, fit_poses, truth);
+      row.raw = at.empty() ? none : eval::ScoreLabels(at, raw_poses, truth);
+      row.ekf = at.empty() ? none : eval::ScoreLabels(at, ekf_poses, truth);
     } catch (const std::exception& e) {
       skip(e.what());
       continue;

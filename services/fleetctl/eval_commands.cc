@@ -24,6 +24,7 @@
 #include <sstream>
 
 #include "commands.h"
+#include "common/files.h"
 #include "eval/eval.h"
 #include "nav/model_store.h"
 #include "sim/rover.h"
@@ -337,7 +338,7 @@ int RunEval(const fs::path& data, const EvalArgs& a) {
   const eval::EvalReport report = eval::Evaluate(specs, o);
   const nlohmann::json j = report.ToJson();
   const fs::path report_file = o.out_dir / "report.json";
-  nav::WriteFileAtomic(report_file, j.dump(2) + "\n");
+  erz::WriteFileAtomic(report_file, j.dump(2) + "\n");
   if (a.json) {
     std::cout << j.dump() << std::endl;
   } else {

@@ -24,12 +24,14 @@
 #include "commands.h"
 #include "common/clock.h"
 #include "nav/model_store.h"
+#include "nav/train_request.h"
 #include "pipeline/stages.h"
 #ifdef ERZ_HAVE_TORCH
 #include "nav/checkpoint.h"
 #include "nav/dataset.h"
 #include "nav/learning.h"
 #include "nav/networks.h"
+#include "nav/sim_depth.h"
 #endif
 
 namespace erz::fleetctl {
@@ -129,7 +131,9 @@ int Train(const fs::path& data, const TrainArgs& a) {
     if (p.validation_loss >= 0) std::fprintf(stderr, " val %.4f", p.validation_loss);
     std::fprintf(stderr, " %.1f samples/s %.0f s\n", p.samples_per_s, p.elapsed_s);
   };
-  const nav::TrainResult r = nav::Train(*store, data, req, progress);
+  const nav::TrainResult r = nav::Train(*store, data, req, progress, {}, [](const fs::path& dir) {
+    return nav::SimulatorDepth(dir);
+  });
   if (a.json) {
     std::cout << nlohmann::json{{"model", r.model_id},
                                 {"model_dir", r.model_dir.string()},

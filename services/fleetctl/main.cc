@@ -55,6 +55,15 @@ namespace fs = std::filesystem;
 using erz::fleetctl::IsoTime;
 using erz::storage::Episode;
 
+// What an episode's distance_m was measured from: "smoothed" (the smooth stage's track),
+// "gps" (the raw fixes with a dead-band against their scatter) or "unknown" (stored before
+// episodes said).
+std::string DistanceSource(const Episode& e) {
+  const auto it = e.meta.find("distance_source");
+  return e.meta.is_object() && it != e.meta.end() && it->is_string() ? it->get<std::string>()
+                                                                      : "unknown";
+}
+
 nlohmann::json EpisodeJson(const Episode& e, bool with_meta) {
   nlohmann::json j = {
       {"id", e.id},
@@ -68,7 +77,8 @@ nlohmann::json EpisodeJson(const Episode& e, bool with_meta) {
       {"duration_s", e.duration_s},
       {"n_samples", e.n_samples},
       {"n_frames", e.n_frames},
-      {"distance_m", e.distance_m}};
+      {"distance_m", e.distance_m},
+      {"distance_source", DistanceSource(e)}};
   if (with_meta) j["meta"] = e.meta;
   return j;
 }
@@ -172,16 +182,18 @@ int EpisodesList(const fs::path& data, bool json) {
     std::cout << arr.dump() << std::endl;
     return 0;
   }
-  std::printf("%-34s %-22s %-10s %-9s %-24s %9s %8s %8s %10s\n", "ID", "ROBOT", "SOURCE", "STATUS",
-              "STARTED", "DURATION", "SAMPLES", "FRAMES", "DISTANCE");
+  std::printf("%-34s %-22s %-10s %-9s %-24s %9s %8s %8s %10s %-8s\n", "ID", "ROBOT", "SOURCE",
+              "STATUS", "STARTED", "DURATION", "SAMPLES", "FRAMES", "DISTANCE", "FROM");
   for (const auto& e : episodes) {
-    std::printf("%-34s %-22s %-10s %-9s %-24s %8.1fs %8lld %8lld %9.1fm\n", e.id.c_str(),
+    std::printf("%-34s %-22s %-10s %-9s %-24s %8.1fs %8lld %8lld %9.1fm %-8s\n", e.id.c_str(),
                 e.robot_id.c_str(), e.source.c_str(), e.status.c_str(),
                 IsoTime(e.started_unix_s).c_str(), e.duration_s,
                 static_cast<long long>(e.n_samples), static_cast<long long>(e.n_frames),
-                e.distance_m);
+                e.distance_m, DistanceSource(e).c_str());
   }
-  std::printf("%zu episode(s)\n", episodes.size());
+  std::printf("%zu episode(s); DISTANCE FROM: smoothed = the EKF track, gps = raw fixes with a "
+              "5 m dead-band\n",
+              episodes.size());
   return 0;
 }
 

@@ -35,7 +35,7 @@
 #include "commands.h"
 #include "common/clock.h"
 #include "common/dds.h"
-#include "edge/mission.h"
+#include "mission/mission.h"
 
 namespace erz::fleetctl {
 namespace {
@@ -168,9 +168,9 @@ void Send(dds::Writer<erz_fleet_MissionCommand>& writer, const erz_fleet_Mission
 }
 
 int Start(const StartArgs& a) {
-  std::vector<edge::MissionWaypoint> waypoints;
+  std::vector<mission::MissionWaypoint> waypoints;
   try {
-    waypoints = edge::ParseWaypoints(a.waypoints);
+    waypoints = mission::ParseWaypoints(a.waypoints);
   } catch (const std::invalid_argument& e) {
     std::cerr << "fleetctl mission start: --waypoints: " << e.what() << "\n";
     return 2;
@@ -192,7 +192,7 @@ int Start(const StartArgs& a) {
     return 1;
   }
   std::vector<erz_fleet_Waypoint> wps;
-  for (const edge::MissionWaypoint& w : waypoints) {
+  for (const mission::MissionWaypoint& w : waypoints) {
     erz_fleet_Waypoint d{};
     d.lat_deg = w.lat_deg;
     d.lon_deg = w.lon_deg;

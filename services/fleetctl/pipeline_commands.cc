@@ -15,7 +15,7 @@
 #include <set>
 
 #include "commands.h"
-#include "pipeline/quality.h"
+#include "eval/quality.h"
 #include "pipeline/stages.h"
 #include "storage/eval_truth.h"
 
@@ -147,16 +147,16 @@ std::string Fixed(double v, int digits) {
   return buf;
 }
 
-void PrintQualityRow(const pipeline::QualityReport& r) {
+void PrintQualityRow(const eval::QualityReport& r) {
   const auto label = [&](const char* name) {
     const auto it = r.labels.find(name);
-    return it == r.labels.end() ? pipeline::LabelError{.n = 0,
+    return it == r.labels.end() ? eval::LabelError{.n = 0,
                                                        .endpoint_error_m = NAN,
                                                        .ade_m = NAN,
                                                        .heading_error_deg = NAN}
                                 : it->second;
   };
-  const pipeline::LabelError raw = label("raw"), ekf = label("ekf"), paper = label("ekf_paper"),
+  const eval::LabelError raw = label("raw"), ekf = label("ekf"), paper = label("ekf_paper"),
                             mbra = label("mbra");
   std::printf("%-36s %6lld %9s %9s %9s %6lld %9s %9s %9s %7lld %8s %8s %8s %8s %8s %8s\n",
               r.episode_id.c_str(), static_cast<long long>(r.n_gps), Fixed(r.gps_rmse_m, 2).c_str(),
@@ -169,16 +169,16 @@ void PrintQualityRow(const pipeline::QualityReport& r) {
               Fixed(raw.ade_m, 3).c_str(), Fixed(ekf.ade_m, 3).c_str());
 }
 
-// The per-condition breakdown (pipeline/quality.h has the definitions): one row per condition
+// The per-condition breakdown (eval/quality.h has the definitions): one row per condition
 // and labeling, of the combined report.
-void PrintConditionTable(const pipeline::QualityReport& r) {
+void PrintConditionTable(const eval::QualityReport& r) {
   std::printf("\nlabel error by condition (blocked: collision, or < 0.1 m true motion while the "
               "wheels say > 0.1 m/s; turning: |true heading change| > 0.3 rad over 8/3 s; "
               "stationary: < 0.1 m true motion; straight: the rest)\n");
   std::printf("%-11s %7s %-22s %7s %8s %8s %8s\n", "CONDITION", "FRAMES", "LABELING", "N",
               "END_M", "ADE_M", "HDG_DEG");
-  for (const pipeline::Condition c : pipeline::kConditions) {
-    const std::string name = pipeline::ConditionName(c);
+  for (const eval::Condition c : eval::kConditions) {
+    const std::string name = eval::ConditionName(c);
     const auto frames = r.condition_frames.find(name);
     const long long n_frames = frames == r.condition_frames.end() ? 0 : frames->second;
     const auto it = r.by_condition.find(name);
@@ -213,10 +213,10 @@ std::optional<storage::StageOutput> MbraOutput(storage::Store& store, const std:
 // Scores an MBRA labeling (pipeline::DecodeLabeling rows) against the truth into report.labels
 // ["mbra"] and report.by_condition[*]["mbra"]; adds it to `plotted` for the label plot; returns
 // the model id.
-std::string ScoreMbra(pipeline::QualityReport& report, const storage::StageOutput& output,
+std::string ScoreMbra(eval::QualityReport& report, const storage::StageOutput& output,
                       const pipeline::FilteredEpisode& filtered,
                       const std::vector<storage::TruthSample>& truth,
-                      std::vector<pipeline::NamedLabeling>& plotted) {
+                      std::vector<eval::NamedLabeling>& plotted) {
   const std::vector<pipeline::LabelingRow> rows =
       pipeline::DecodeLabeling(pipeline::DecodeTables(output.data));
   std::vector<pipeline::Label> at;
@@ -227,27 +227,27 @@ std::string ScoreMbra(pipeline::QualityReport& report, const storage::StageOutpu
     at.push_back({.t_unix_s = r.t_unix_s, .frame_seq = r.frame_seq, .segment = r.segment});
     poses.push_back(r.action.poses);
   }
-  report.labels["mbra"] = pipeline::ScoreLabels(at, poses, truth);
-  const auto conditions = pipeline::ClassifyConditions(at, filtered, truth);
-  for (auto& [condition, e] : pipeline::ScoreByCondition(at, poses, conditions, truth)) {
+  report.labels["mbra"] = eval::ScoreLabels(at, poses, truth);
+  const auto conditions = eval::ClassifyConditions(at, filtered, truth);
+  for (auto& [condition, e] : eval::ScoreByCondition(at, poses, conditions, truth)) {
     report.by_condition[condition]["mbra"] = e;
   }
   const std::string model = output.stage.substr(std::string("mbra/").size());
-  pipeline::NamedLabeling named{.name = "mbra/" + model, .t_unix_s = {}, .poses = poses};
+  eval::NamedLabeling named{.name = "mbra/" + model, .t_unix_s = {}, .poses = poses};
   for (const pipeline::Label& l : at) named.t_unix_s.push_back(l.t_unix_s);
   plotted.push_back(std::move(named));
   return model;
 }
 
 // The stored labelings of the labels stage, for the label plot.
-std::vector<pipeline::NamedLabeling> StageLabelings(const std::vector<pipeline::Label>& labels) {
+std::vector<eval::NamedLabeling> StageLabelings(const std::vector<pipeline::Label>& labels) {
   const std::pair<const char*, pipeline::ActionLabel pipeline::Label::*> members[] = {
       {"raw", &pipeline::Label::raw},
       {"ekf", &pipeline::Label::ekf},
       {"ekf_paper", &pipeline::Label::ekf_paper}};
-  std::vector<pipeline::NamedLabeling> out;
+  std::vector<eval::NamedLabeling> out;
   for (const auto& [name, member] : members) {
-    pipeline::NamedLabeling l{.name = name, .t_unix_s = {}, .poses = {}};
+    eval::NamedLabeling l{.name = name, .t_unix_s = {}, .poses = {}};
     for (const pipeline::Label& label : labels) {
       l.t_unix_s.push_back(label.t_unix_s);
       l.poses.push_back((label.*member).poses);
@@ -265,7 +265,7 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
   const bool named = !ids.empty();
   const std::vector<std::string> episodes = named ? ids : truth_store.ListTruthEpisodes();
   const fs::path plots = plot_dir.empty() ? data / "plots" / "quality" : fs::path(plot_dir);
-  std::vector<pipeline::QualityReport> reports;
+  std::vector<eval::QualityReport> reports;
   nlohmann::json per_episode = nlohmann::json::array();
   std::vector<std::string> plot_paths, label_plot_paths;
   std::set<std::string> mbra_models;  // whose MBRA labels were scored
@@ -299,10 +299,10 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
     const std::vector<storage::GpsSample> gps = store->ReadGps(id);
     nlohmann::json j;
     try {
-      pipeline::QualityReport report =
-          pipeline::AssessQuality(id, *filtered, gps, *track, *labels, truth,
+      eval::QualityReport report =
+          eval::AssessQuality(id, *filtered, gps, *track, *labels, truth,
                                   paper_track ? &*paper_track : nullptr);
-      std::vector<pipeline::NamedLabeling> plotted = StageLabelings(*labels);
+      std::vector<eval::NamedLabeling> plotted = StageLabelings(*labels);
       if (const auto mbra = MbraOutput(*store, id, mbra_model)) {
         mbra_models.insert(ScoreMbra(report, *mbra, *filtered, truth, plotted));
       } else if (!mbra_model.empty()) {
@@ -314,11 +314,11 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
       j = report.ToJson();
       if (plot) {
         const fs::path png = plots / PlotFileName(id);
-        pipeline::PlotTrajectories(png, *filtered, gps, *track, truth);
+        eval::PlotTrajectories(png, *filtered, gps, *track, truth);
         plot_paths.push_back(png.string());
         j["plot"] = png.string();
         const fs::path label_png = plots / LabelPlotFileName(id);
-        pipeline::PlotLabelEndpoints(label_png, *filtered, truth, plotted);
+        eval::PlotLabelEndpoints(label_png, *filtered, truth, plotted);
         label_plot_paths.push_back(label_png.string());
         j["label_plot"] = label_png.string();
       }
@@ -335,7 +335,7 @@ int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json
               << "\n";
     return 1;
   }
-  const pipeline::QualityReport all = pipeline::CombineQuality(reports);
+  const eval::QualityReport all = eval::CombineQuality(reports);
   if (json) {
     // The combined figures at the top level, so one episode or many read the same way.
     nlohmann::json out = all.ToJson();

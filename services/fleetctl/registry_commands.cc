@@ -35,26 +35,11 @@ struct RegistryArgs {
   double percent = 100;
 };
 
-std::string Token(const RegistryArgs& a) {
-  std::string token;
-  if (!a.token_file.empty()) {
-    std::ifstream in(a.token_file, std::ios::binary);
-    if (!in) throw std::invalid_argument("cannot read the token file " + a.token_file);
-    std::ostringstream s;
-    s << in.rdbuf();
-    token = s.str();
-  } else if (const char* env = std::getenv("ERZ_REGISTRY_TOKEN")) {
-    token = env;
-  }
-  while (!token.empty() && std::isspace(static_cast<unsigned char>(token.back()))) token.pop_back();
-  return token;
-}
-
 registry::RegistryClient Connect(const RegistryArgs& a, bool needs_token) {
   registry::ClientOptions o;
   o.base_url = a.url;
   if (needs_token) {
-    o.token = Token(a);
+    o.token = registry::ReadRegistryToken(a.token_file);
     if (o.token.empty()) {
       throw std::invalid_argument("no registry token: pass --token-file or set ERZ_REGISTRY_TOKEN");
     }

@@ -6,17 +6,14 @@
 // --dds-config names a Cyclone XML file (e.g. deploy/dds/loopback.xml); the discovery Tag comes
 // from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
 // SIGINT/SIGTERM stop it cleanly; a kill -9 loses nothing that was acked.
-#include <pthread.h>
-#include <signal.h>
-
 #include <atomic>
 #include <filesystem>
 #include <iostream>
-#include <thread>
 
 #include "common/config.h"
 #include "common/dds.h"
 #include "common/log.h"
+#include "common/signals.h"
 #include "ingest/ingestor.h"
 #include "ingest/server.h"
 #include "storage/store.h"
@@ -40,11 +37,7 @@ int main(int argc, char** argv) {
   }
 
   // Signals go to the waiting thread below only (Cyclone's threads inherit this mask).
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  const erz::StopSignals signals;
 
   try {
     auto store = erz::storage::OpenStore(data_dir);
@@ -55,21 +48,14 @@ int main(int argc, char** argv) {
     erz::ingest::Server server(participant, ingestor);
 
     std::atomic<bool> stop{false};
-    std::thread waiter([&] {
-      int sig = 0;
-      sigwait(&signals, &sig);
-      spdlog::info("signal {}: stopping", sig);
-      stop = true;
-    });
-    spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
-    try {
+    {
+      const erz::StopSignalWatcher watcher(signals, [&](int sig) {
+        spdlog::info("signal {}: stopping", sig);
+        stop = true;
+      });
+      spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
       server.Run(stop);
-    } catch (...) {
-      pthread_kill(waiter.native_handle(), SIGTERM);
-      waiter.join();
-      throw;
     }
-    waiter.join();
     const auto& s = server.stats();
     spdlog::info(
         "stopped: {} accepted, {} duplicate, {} rejected, {} failed, {} episodes completed",

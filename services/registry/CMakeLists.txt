@@ -7,19 +7,22 @@ target_link_libraries(erz_registry_client PUBLIC erz_nav_core erz_common nlohman
                       PRIVATE OpenSSL::Crypto)
 erz_warnings(erz_registry_client)
 
-add_library(erz_registry STATIC src/registry.cc)
+# The alias database is on erz_storage's SQLite layer (storage/sqlite_db.h), which links SQLite.
+add_library(erz_registry STATIC src/alias_db.cc src/registry.cc)
 target_include_directories(erz_registry PUBLIC include)
-target_link_libraries(erz_registry PUBLIC erz_registry_client PRIVATE erz_storage SQLite::SQLite3
-                      OpenSSL::Crypto)
+target_link_libraries(erz_registry PUBLIC erz_registry_client PRIVATE erz_storage OpenSSL::Crypto)
 erz_warnings(erz_registry)
 
 add_executable(registry main.cc)
 target_link_libraries(registry PRIVATE erz_registry erz_common)
 erz_warnings(registry)
 
-file(GLOB REGISTRY_TESTS CONFIGURE_DEPENDS test/*_test.cc)
+set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/client_test.cc
+    test/registry_test.cc test/signing_test.cc)
 add_executable(registry_tests ${REGISTRY_TESTS})
-target_link_libraries(registry_tests PRIVATE erz_registry erz_storage GTest::gtest_main)
+# alias_db_test writes database files the way older registries did, with SQLite itself.
+target_link_libraries(registry_tests PRIVATE erz_registry erz_storage SQLite::SQLite3
+                      GTest::gtest_main)
 target_compile_definitions(registry_tests PRIVATE ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 erz_warnings(registry_tests)
 gtest_discover_tests(registry_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)

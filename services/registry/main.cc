@@ -8,39 +8,16 @@
 // without one the registry is read-only. --dds-config names a Cyclone XML file (e.g.
 // deploy/dds/loopback.xml); the discovery Tag comes from ERZ_DDS_TAG. Prints
 // "registry ready on port N" once listening; SIGINT/SIGTERM stop it.
-#include <pthread.h>
-#include <signal.h>
 
-#include <cctype>
-#include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
-#include <sstream>
 
 #include "common/config.h"
 #include "common/dds.h"
 #include "common/log.h"
+#include "common/signals.h"
+#include "registry/client.h"
 #include "registry/registry.h"
-
-namespace {
-
-std::string ReadToken(const std::string& file) {
-  std::string token;
-  if (!file.empty()) {
-    std::ifstream in(file, std::ios::binary);
-    if (!in) throw std::runtime_error("cannot read the token file " + file);
-    std::ostringstream s;
-    s << in.rdbuf();
-    token = s.str();
-  } else if (const char* env = std::getenv("ERZ_REGISTRY_TOKEN")) {
-    token = env;
-  }
-  while (!token.empty() && std::isspace(static_cast<unsigned char>(token.back()))) token.pop_back();
-  return token;
-}
-
-}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"registry: model versions, signed manifests, aliases and staged rollout"};
@@ -77,19 +54,15 @@ int main(int argc, char** argv) {
     options.port = static_cast<std::uint16_t>(port);
     options.announce = !no_announce;
     options.max_upload_bytes = max_upload_mb << 20;
-    options.token = ReadToken(token_file);
+    options.token = erz::registry::ReadRegistryToken(token_file);
     if (!dds_config.empty()) options.dds_config = erz::dds::CycloneUri(dds_config);
   } catch (const std::exception& e) {
     std::cerr << "registry: " << e.what() << "\n";
     return 2;
   }
 
-  // Signals go to the waiting thread below only (Cyclone's and the HTTP threads inherit this).
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  // Blocked before any thread starts (Cyclone's and the HTTP threads inherit the mask).
+  const erz::StopSignals stop;
 
   try {
     if (options.token.empty()) spdlog::warn("no token: uploads and alias changes are refused");
@@ -98,8 +71,7 @@ int main(int argc, char** argv) {
     spdlog::info("registry: serving {} on {}:{}", std::filesystem::absolute(data_dir).string(),
                  options.address, registry.port());
     std::cout << "registry ready on port " << registry.port() << std::endl;
-    int sig = 0;
-    sigwait(&signals, &sig);
+    const int sig = stop.Wait();
     spdlog::info("signal {}: stopping", sig);
     registry.Stop();
     return 0;

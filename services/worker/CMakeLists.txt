@@ -1,12 +1,12 @@
 # worker: the pool of job runners over the store's queue: pipeline stages, training, relabeling.
-file(GLOB WORKER_SOURCES CONFIGURE_DEPENDS src/*.cc)
+set(WORKER_SOURCES src/handlers.cc src/learning_handlers.cc src/worker.cc)
 if(WORKER_SOURCES)
   add_library(erz_worker STATIC ${WORKER_SOURCES})
   target_include_directories(erz_worker PUBLIC include)
   target_link_libraries(erz_worker PUBLIC erz_pipeline erz_storage erz_common)
   # The learning jobs (train-mbra, train-logonav, relabel) where libtorch exists.
-  if(TARGET erz_nav)
-    target_link_libraries(erz_worker PUBLIC erz_nav)
+  if(TARGET erz_nav_train)
+    target_link_libraries(erz_worker PUBLIC erz_nav_train PRIVATE erz_sim_depth)
   endif()
   erz_warnings(erz_worker)
 
@@ -14,7 +14,7 @@ if(WORKER_SOURCES)
   target_link_libraries(worker PRIVATE erz_worker)
   erz_warnings(worker)
 
-  file(GLOB WORKER_TESTS CONFIGURE_DEPENDS test/*_test.cc)
+  set(WORKER_TESTS test/worker_test.cc)
   if(WORKER_TESTS)
     add_executable(worker_tests ${WORKER_TESTS})
     target_link_libraries(worker_tests PRIVATE erz_worker GTest::gtest_main)

@@ -8,10 +8,7 @@
 // the running jobs finish for --grace-s, then give back (release) what is still held, and exit
 // 0. A kill -9 loses nothing either: the jobs it held are claimed again when their leases run
 // out. Exit status: 0 ok, 1 the store could not be opened or used, 2 a bad command line.
-#include <pthread.h>
-#include <signal.h>
-
-#include <atomic>
+#include <cstdlib>
 #include <filesystem>
 #include <iostream>
 #include <sstream>
@@ -21,6 +18,7 @@
 
 #include "common/config.h"
 #include "common/log.h"
+#include "common/signals.h"
 #include "pipeline/stages.h"
 #include "storage/store.h"
 #include "worker/worker.h"
@@ -95,11 +93,7 @@ int main(int argc, char** argv) {
   options.kinds = SplitCommas(kinds);
 
   // Signals go to the waiting thread below only (the pool's threads inherit this mask).
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  const erz::StopSignals signals;
 
   std::unique_ptr<erz::worker::WorkerPool> pool;
   try {
@@ -120,24 +114,21 @@ int main(int argc, char** argv) {
     return 1;
   }
 
-  std::atomic<bool> done{false};
-  std::thread waiter([&] {
-    int sig = 0;
-    sigwait(&signals, &sig);
-    if (done) return;
-    spdlog::info("signal {}: stopping (grace {} s; a second signal exits at once)", sig,
-                 options.grace_s);
-    pool->Stop();
-    sigwait(&signals, &sig);
-    if (done) return;
-    // The jobs still held come back to the queue when their leases pass.
-    spdlog::warn("signal {} again: exiting now", sig);
-    std::_Exit(1);
-  });
-  pool->Wait();
-  done = true;
-  pthread_kill(waiter.native_handle(), SIGTERM);
-  waiter.join();
+  {
+    int signals_seen = 0;
+    const erz::StopSignalWatcher watcher(signals, [&](int sig) {
+      if (++signals_seen == 1) {
+        spdlog::info("signal {}: stopping (grace {} s; a second signal exits at once)", sig,
+                     options.grace_s);
+        pool->Stop();
+        return;
+      }
+      // The jobs still held come back to the queue when their leases pass.
+      spdlog::warn("signal {} again: exiting now", sig);
+      std::_Exit(1);
+    });
+    pool->Wait();
+  }
   const erz::worker::PoolStats s = pool->stats();
   spdlog::info("stopped{}: {} claimed, {} done, {} failed, {} dead, {} released, {} leases lost",
                pool->stopped_idle() ? " (idle)" : "", s.claimed, s.completed, s.failed, s.dead,

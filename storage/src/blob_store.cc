@@ -1,8 +1,7 @@
-// The file-system blob store: SHA-256 via OpenSSL EVP, durable writes by temp file + rename.
+// The file-system blob store: SHA-256 from common/sha256.h, durable writes by temp file + rename.
 #include "storage/blob_store.h"
 
 #include <fcntl.h>
-#include <openssl/evp.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -15,6 +14,8 @@
 #include <string>
 #include <system_error>
 
+#include "common/files.h"
+#include "common/sha256.h"
 #include "storage/errors.h"
 
 namespace erz::storage {
@@ -26,35 +27,32 @@ constexpr std::size_t kReadBlock = 1 << 20;
 
 std::string ErrnoText() { return std::strerror(errno); }
 
+// Runs `f`, turning a std::runtime_error of common's (SHA-256, files) into a StorageError with
+// the same message.
+template <typename F>
+auto AsStorageError(F&& f) {
+  try {
+    return f();
+  } catch (const StorageError&) {
+    throw;
+  } catch (const std::runtime_error& e) {
+    throw StorageError(e.what());
+  }
+}
+
+// common's SHA-256, its errors as StorageError (the storage library's contract).
 class Hasher {
  public:
-  Hasher() : ctx_(EVP_MD_CTX_new(), EVP_MD_CTX_free) {
-    if (!ctx_ || EVP_DigestInit_ex(ctx_.get(), EVP_sha256(), nullptr) != 1) {
-      throw StorageError("SHA-256: could not initialise OpenSSL digest");
-    }
-  }
+  Hasher() : sha_(AsStorageError([] { return std::make_unique<Sha256>(); })) {}
   void Update(const void* data, std::size_t size) {
-    if (size > 0 && EVP_DigestUpdate(ctx_.get(), data, size) != 1) {
-      throw StorageError("SHA-256: digest update failed");
-    }
+    AsStorageError([&] { sha_->Update(data, size); });
   }
   std::string FinalHex() {
-    unsigned char md[EVP_MAX_MD_SIZE];
-    unsigned int len = 0;
-    if (EVP_DigestFinal_ex(ctx_.get(), md, &len) != 1) {
-      throw StorageError("SHA-256: digest final failed");
-    }
-    static constexpr char kHex[] = "0123456789abcdef";
-    std::string out(2 * len, '0');
-    for (unsigned int i = 0; i < len; ++i) {
-      out[2 * i] = kHex[md[i] >> 4];
-      out[2 * i + 1] = kHex[md[i] & 0xf];
-    }
-    return out;
+    return AsStorageError([&] { return sha_->FinalHex(); });
   }
 
  private:
-  std::unique_ptr<EVP_MD_CTX, void (*)(EVP_MD_CTX*)> ctx_;
+  std::unique_ptr<Sha256> sha_;
 };
 
 // An open file descriptor, closed on destruction.
@@ -92,11 +90,13 @@ void WriteAll(int fd, const void* data, std::size_t size, const std::string& wha
 }
 
 void FsyncDir(const fs::path& dir, const std::string& what) {
-  Fd fd(::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC));
-  if (fd.get() < 0) throw StorageError(what + ": open dir " + dir.string() + ": " + ErrnoText());
-  if (::fsync(fd.get()) != 0) {
-    throw StorageError(what + ": fsync dir " + dir.string() + ": " + ErrnoText());
-  }
+  AsStorageError([&] {
+    try {
+      FsyncDirectory(dir);
+    } catch (const std::runtime_error& e) {
+      throw std::runtime_error(what + ": " + e.what());
+    }
+  });
 }
 
 void CheckHash(std::string_view sha, std::string_view op) {
@@ -160,41 +160,18 @@ std::string StoreStreamed(const fs::path& root, const std::string& what, Feed&& 
 }  // namespace
 
 std::string Sha256Hex(std::span<const std::uint8_t> bytes) {
-  Hasher h;
-  h.Update(bytes.data(), bytes.size());
-  return h.FinalHex();
+  return AsStorageError([&] { return erz::Sha256Hex(bytes); });
 }
 
 std::string Sha256Hex(std::string_view bytes) {
-  Hasher h;
-  h.Update(bytes.data(), bytes.size());
-  return h.FinalHex();
+  return AsStorageError([&] { return erz::Sha256Hex(bytes); });
 }
 
 std::string Sha256HexOfFile(const fs::path& path) {
-  Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
-  if (fd.get() < 0) throw StorageError("SHA-256 of " + path.string() + ": " + ErrnoText());
-  Hasher h;
-  std::vector<char> buf(kReadBlock);
-  for (;;) {
-    ssize_t n = ::read(fd.get(), buf.data(), buf.size());
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      throw StorageError("SHA-256 of " + path.string() + ": read: " + ErrnoText());
-    }
-    if (n == 0) break;
-    h.Update(buf.data(), static_cast<std::size_t>(n));
-  }
-  return h.FinalHex();
+  return AsStorageError([&] { return erz::Sha256HexOfFile(path); });
 }
 
-bool IsSha256Hex(std::string_view s) {
-  if (s.size() != 64) return false;
-  for (char c : s) {
-    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
-  }
-  return true;
-}
+bool IsSha256Hex(std::string_view s) { return erz::IsSha256Hex(s); }
 
 BlobStore::BlobStore(fs::path root) : root_(std::move(root)) {
   std::error_code ec;

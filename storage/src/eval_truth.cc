@@ -1,18 +1,20 @@
 // EvalTruthStore: simulator ground truth in its own SQLite file, DIR/eval_truth.db.
 #include "storage/eval_truth.h"
 
+#include <sqlite3.h>
+
 #include <cmath>
 #include <mutex>
 #include <optional>
 #include <stdexcept>
 #include <string>
 
-#include "sqlite_db.h"
+#include "storage/sqlite_db.h"
 
 namespace erz::storage {
 namespace {
 
-// Ordered schema steps (internal::Db::Migrate): never edit a released step, append a new one.
+// Ordered schema steps (sqlite::Db::Migrate): never edit a released step, append a new one.
 constexpr std::string_view kTruthMigrations[] = {
     // 1: truth samples.
     R"sql(
@@ -43,7 +45,7 @@ struct EvalTruthStore::Impl {
     db.Migrate(kTruthMigrations, "open " + file.string());
   }
   std::mutex mu;
-  internal::Db db;
+  sqlite::Db db;
 };
 
 EvalTruthStore::EvalTruthStore(const std::filesystem::path& data_dir) {
@@ -71,7 +73,7 @@ void EvalTruthStore::AppendTruth(const std::string& episode_id,
   }
   const std::string what = "AppendTruth(" + episode_id + ")";
   std::lock_guard lock(impl_->mu);
-  internal::WriteScope tx(impl_->db, what);
+  sqlite::WriteScope tx(impl_->db, what);
   auto s = impl_->db.Prepare(
       "INSERT INTO truth_samples(episode_id, t_unix_s, x_m, y_m, theta_rad, lat_deg, lon_deg, "
       "v_mps, w_rps, in_collision) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
@@ -111,7 +113,7 @@ std::vector<TruthSample> EvalTruthStore::ReadTruth(const std::string& episode_id
 std::int64_t EvalTruthStore::DeleteTruth(const std::string& episode_id) {
   const std::string what = "DeleteTruth(" + episode_id + ")";
   std::lock_guard lock(impl_->mu);
-  internal::WriteScope tx(impl_->db, what);
+  sqlite::WriteScope tx(impl_->db, what);
   std::int64_t n = 0;
   {
     auto s = impl_->db.Prepare("DELETE FROM truth_samples WHERE episode_id = ?1", what);
@@ -144,7 +146,7 @@ void EvalTruthStore::PutEpisodeInfo(const std::string& episode_id, const nlohman
   }
   const std::string what = "PutEpisodeInfo(" + episode_id + ")";
   std::lock_guard lock(impl_->mu);
-  internal::WriteScope tx(impl_->db, what);
+  sqlite::WriteScope tx(impl_->db, what);
   auto s = impl_->db.Prepare(
       "INSERT INTO episode_info(episode_id, info, updated_unix_s) VALUES(?1, ?2, ?3) "
       "ON CONFLICT(episode_id) DO UPDATE SET info = excluded.info, "
@@ -152,7 +154,7 @@ void EvalTruthStore::PutEpisodeInfo(const std::string& episode_id, const nlohman
       what);
   s->Bind(1, episode_id);
   s->Bind(2, text);
-  s->Bind(3, internal::NowUnixS());
+  s->Bind(3, sqlite::NowUnixS());
   s->Run(what);
   tx.Commit();
 }

@@ -1,5 +1,7 @@
-// Internal: SQLite connection, statement, transaction and migration helpers.
-#include "sqlite_db.h"
+// The SQLite layer (storage/sqlite_db.h): connection, statement, transaction and migration helpers.
+#include "storage/sqlite_db.h"
+
+#include <sqlite3.h>
 
 #include <chrono>
 #include <cmath>
@@ -7,7 +9,7 @@
 
 #include "storage/errors.h"
 
-namespace erz::storage::internal {
+namespace erz::storage::sqlite {
 
 void ThrowSqlite(sqlite3* db, int rc, std::string_view op) {
   std::string msg = std::string(op) + ": " + (db ? sqlite3_errmsg(db) : sqlite3_errstr(rc));
@@ -21,6 +23,8 @@ void ThrowSqlite(sqlite3* db, int rc, std::string_view op) {
       throw StorageError(msg);
   }
 }
+
+Stmt::~Stmt() { sqlite3_finalize(stmt_); }
 
 void Stmt::Bind(int i, double v) {
   int rc = std::isnan(v) ? sqlite3_bind_null(stmt_, i) : sqlite3_bind_double(stmt_, i, v);
@@ -202,4 +206,4 @@ WriteScope::~WriteScope() {
   db_.depth = level_ - 1;
 }
 
-}  // namespace erz::storage::internal
+}  // namespace erz::storage::sqlite

@@ -14,7 +14,10 @@
 // acting on it cannot be split by another worker's claim. CompleteJob runs the caller's commit
 // inside that transaction; the calls it makes on this Store nest as savepoints (same thread,
 // recursive mutex). Fencing tokens come from the one-row job_tokens counter.
+#include <sqlite3.h>
+
 #include <algorithm>
+#include <functional>
 #include <cmath>
 #include <cstdio>
 #include <mutex>
@@ -23,14 +26,14 @@
 #include <stdexcept>
 #include <string>
 
-#include "sqlite_db.h"
+#include "storage/sqlite_db.h"
 #include "storage/store.h"
 
 namespace erz::storage {
 namespace {
 
-using internal::Db;
-using internal::WriteScope;
+using sqlite::Db;
+using sqlite::WriteScope;
 
 constexpr std::string_view kMigrations[] = {
     // 1: robots, episodes, chunks, streams, frames, pipeline work.
@@ -233,14 +236,14 @@ std::string FormatSeconds(double s) {
 
 // Binds bytes as a BLOB without copying them (the caller steps before `bytes` goes away). A
 // null pointer would bind NULL, so an empty blob gets a valid one.
-void BindBlob(internal::Stmt& s, int i, std::span<const std::uint8_t> bytes) {
+void BindBlob(sqlite::Stmt& s, int i, std::span<const std::uint8_t> bytes) {
   static const std::uint8_t kNone = 0;
   int rc = sqlite3_bind_blob64(s.raw(), i, bytes.empty() ? &kNone : bytes.data(), bytes.size(),
                                SQLITE_STATIC);
-  if (rc != SQLITE_OK) internal::ThrowSqlite(sqlite3_db_handle(s.raw()), rc, "bind");
+  if (rc != SQLITE_OK) sqlite::ThrowSqlite(sqlite3_db_handle(s.raw()), rc, "bind");
 }
 
-std::vector<std::uint8_t> BlobColumn(internal::Stmt& s, int col) {
+std::vector<std::uint8_t> BlobColumn(sqlite::Stmt& s, int col) {
   const auto* p = static_cast<const std::uint8_t*>(sqlite3_column_blob(s.raw(), col));
   const int n = sqlite3_column_bytes(s.raw(), col);
   if (!p || n <= 0) return {};
@@ -250,7 +253,8 @@ std::vector<std::uint8_t> BlobColumn(internal::Stmt& s, int col) {
 class SqliteStore final : public Store {
  public:
   SqliteStore(const std::filesystem::path& dir, const StoreOptions& options)
-      : blobs_(dir / "blobs"), db_(dir / "fleet.db", options.busy_timeout_ms) {
+      : blobs_(dir / "blobs"), db_(dir / "fleet.db", options.busy_timeout_ms),
+        clock_(options.clock ? options.clock : std::function<double()>(erz::NowUnixS)) {
     // The job queue claims with UPDATE ... RETURNING (SQLite 3.35).
     if (sqlite3_libversion_number() < 3035000) {
       throw StorageError("open " + (dir / "fleet.db").string() + ": SQLite " +
@@ -286,7 +290,7 @@ class SqliteStore final : public Store {
         "ON CONFLICT(id) DO UPDATE SET meta = excluded.meta",
         op);
     s->Bind(1, robot.id);
-    s->Bind(2, robot.created_unix_s == 0 ? internal::NowUnixS() : robot.created_unix_s);
+    s->Bind(2, robot.created_unix_s == 0 ? Now() : robot.created_unix_s);
     s->Bind(3, robot.meta.dump());
     s->Run(op);
     tx.Commit();
@@ -507,7 +511,7 @@ class SqliteStore final : public Store {
     Append(op, episode_id,
            "INSERT INTO control_samples(episode, t_unix_s, linear, angular, rpm_1, rpm_2, rpm_3, "
            "rpm_4, sent_unix_s, applied_unix_s) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-           rows, [](internal::Stmt& s, const ControlSample& r) {
+           rows, [](sqlite::Stmt& s, const ControlSample& r) {
              s.Bind(2, r.t_unix_s);
              s.Bind(3, r.linear);
              s.Bind(4, r.angular);
@@ -525,7 +529,7 @@ class SqliteStore final : public Store {
     Append(op, episode_id,
            "INSERT INTO gps_samples(episode, t_unix_s, lat_deg, lon_deg, signal) "
            "VALUES(?1, ?2, ?3, ?4, ?5)",
-           rows, [](internal::Stmt& s, const GpsSample& r) {
+           rows, [](sqlite::Stmt& s, const GpsSample& r) {
              s.Bind(2, r.t_unix_s);
              s.Bind(3, r.lat_deg);
              s.Bind(4, r.lon_deg);
@@ -543,7 +547,7 @@ class SqliteStore final : public Store {
     Append(op, episode_id,
            "INSERT INTO imu_samples(episode, t_unix_s, kind, x, y, z) "
            "VALUES(?1, ?2, ?3, ?4, ?5, ?6)",
-           rows, [](internal::Stmt& s, const ImuSample& r) {
+           rows, [](sqlite::Stmt& s, const ImuSample& r) {
              s.Bind(2, r.t_unix_s);
              s.Bind(3, r.kind);
              s.Bind(4, r.x);
@@ -579,7 +583,7 @@ class SqliteStore final : public Store {
     Append(op, episode_id,
            "INSERT INTO frames(episode, camera, seq, t_unix_s, blob_sha256, media, index_in_blob, "
            "width, height) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-           rows, [](internal::Stmt& s, const Frame& f) {
+           rows, [](sqlite::Stmt& s, const Frame& f) {
              s.Bind(2, f.camera);
              s.Bind(3, f.seq);
              s.Bind(4, f.t_unix_s);
@@ -596,7 +600,7 @@ class SqliteStore final : public Store {
         "ReadControl", episode_id,
         "SELECT t_unix_s, linear, angular, rpm_1, rpm_2, rpm_3, rpm_4, sent_unix_s, "
         "applied_unix_s FROM control_samples WHERE episode = ?1 ORDER BY t_unix_s, rowid",
-        [](internal::Stmt& s) {
+        [](sqlite::Stmt& s) {
           ControlSample r;
           r.t_unix_s = s.Double(0);
           r.linear = s.Double(1);
@@ -613,7 +617,7 @@ class SqliteStore final : public Store {
         "ReadGps", episode_id,
         "SELECT t_unix_s, lat_deg, lon_deg, signal FROM gps_samples WHERE episode = ?1 "
         "ORDER BY t_unix_s, rowid",
-        [](internal::Stmt& s) {
+        [](sqlite::Stmt& s) {
           return GpsSample{s.Double(0), s.Double(1), s.Double(2), s.Double(3)};
         });
   }
@@ -623,7 +627,7 @@ class SqliteStore final : public Store {
         "ReadImu", episode_id,
         "SELECT t_unix_s, kind, x, y, z FROM imu_samples WHERE episode = ?1 "
         "ORDER BY t_unix_s, rowid",
-        [](internal::Stmt& s) {
+        [](sqlite::Stmt& s) {
           return ImuSample{s.Double(0), s.Text(1), s.Double(2), s.Double(3), s.Double(4)};
         });
   }
@@ -633,7 +637,7 @@ class SqliteStore final : public Store {
         "ReadFrames", episode_id,
         "SELECT camera, seq, t_unix_s, blob_sha256, media, index_in_blob, width, height "
         "FROM frames WHERE episode = ?1 ORDER BY t_unix_s, camera, seq",
-        [](internal::Stmt& s) {
+        [](sqlite::Stmt& s) {
           Frame f;
           f.camera = s.Text(0);
           f.seq = s.Int64(1);
@@ -668,7 +672,7 @@ class SqliteStore final : public Store {
     s->Bind(2, w.stage);
     s->Bind(3, w.state);
     s->Bind(4, w.created_unix_s);
-    s->Bind(5, internal::NowUnixS());
+    s->Bind(5, Now());
     s->Run(what);
     tx.Commit();
   }
@@ -718,7 +722,7 @@ class SqliteStore final : public Store {
       s->Bind(1, spec.dedupe_key);
       if (s->Step(what)) return {s->Int64(0), false};
     }
-    const double now = internal::NowUnixS();
+    const double now = Now();
     auto s = db_.Prepare(
         "INSERT INTO jobs(kind, payload, priority, dedupe_key, state, max_attempts, backoff_s, "
         "created_unix_s, updated_unix_s, run_after_unix_s) "
@@ -765,7 +769,7 @@ class SqliteStore final : public Store {
 
     Lock lock(mu_);
     WriteScope tx(db_, what);
-    const double now = internal::NowUnixS();
+    const double now = Now();
     {
       // Jobs whose last allowed attempt was abandoned (the worker died or hung) are not rerun.
       auto s = db_.Prepare(
@@ -817,7 +821,7 @@ class SqliteStore final : public Store {
     RequirePositive("HeartbeatJob", "lease_s", lease_s);
     Lock lock(mu_);
     WriteScope tx(db_, what);
-    const double now = internal::NowUnixS();
+    const double now = Now();
     auto s = db_.Prepare(
         "UPDATE jobs SET lease_until_unix_s = ?4 + ?3, heartbeat_unix_s = ?4, updated_unix_s = ?4 "
         "WHERE " +
@@ -841,7 +845,7 @@ class SqliteStore final : public Store {
     WriteScope tx(db_, what);
     // The write lock is held from here to the commit: no claim can come between the check and
     // the "done", however long `commit` takes.
-    if (std::string why = LeaseProblem(lease, internal::NowUnixS(), what); !why.empty()) {
+    if (std::string why = LeaseProblem(lease, Now(), what); !why.empty()) {
       throw LeaseLostError(what + ": lease lost: " + why + "; the result is not stored");
     }
     if (commit) commit();
@@ -849,7 +853,7 @@ class SqliteStore final : public Store {
         "UPDATE jobs SET state = 'done', result = ?2, updated_unix_s = ?3 WHERE id = ?1", what);
     s->Bind(1, lease.job_id);
     s->Bind(2, result_text);
-    s->Bind(3, internal::NowUnixS());
+    s->Bind(3, Now());
     s->Run(what);
     tx.Commit();
   }
@@ -859,7 +863,7 @@ class SqliteStore final : public Store {
     const std::string what = LeaseWhat("FailJob", lease);
     Lock lock(mu_);
     WriteScope tx(db_, what);
-    const double now = internal::NowUnixS();
+    const double now = Now();
     int attempts = 0;
     int max_attempts = 0;
     double backoff_s = 0;
@@ -901,7 +905,7 @@ class SqliteStore final : public Store {
     const std::string what = LeaseWhat("ReleaseJob", lease);
     Lock lock(mu_);
     WriteScope tx(db_, what);
-    const double now = internal::NowUnixS();
+    const double now = Now();
     // run_after is kept, so the job keeps its place among the oldest.
     auto s = db_.Prepare(
         "UPDATE jobs SET state = 'queued', attempts = MAX(attempts - 1, 0), "
@@ -938,7 +942,7 @@ class SqliteStore final : public Store {
         "updated_unix_s = ?2 WHERE id = ?1",
         what);
     s->Bind(1, id);
-    s->Bind(2, internal::NowUnixS());
+    s->Bind(2, Now());
     s->Run(what);
     tx.Commit();
     return true;
@@ -1020,7 +1024,7 @@ class SqliteStore final : public Store {
     s->Bind(4, params);
     s->Bind(5, summary);
     BindBlob(*s, 6, o.data);
-    s->Bind(7, o.created_unix_s == 0 ? internal::NowUnixS() : o.created_unix_s);
+    s->Bind(7, o.created_unix_s == 0 ? Now() : o.created_unix_s);
     s->Bind(8, o.job_id);
     s->Run(what);
     tx.Commit();
@@ -1071,11 +1075,11 @@ class SqliteStore final : public Store {
       "SELECT id, robot_id, source, status, started_unix_s, ended_unix_s, duration_s, "
       "n_samples, n_frames, distance_m, meta FROM episodes";
 
-  static Robot RobotRow(internal::Stmt& s) {
+  static Robot RobotRow(sqlite::Stmt& s) {
     return Robot{s.Text(0), s.Double(1), ParseMeta(s.Text(2), "robot meta")};
   }
 
-  static Episode EpisodeRow(internal::Stmt& s) {
+  static Episode EpisodeRow(sqlite::Stmt& s) {
     Episode e;
     e.id = s.Text(0);
     e.robot_id = s.Text(1);
@@ -1101,7 +1105,7 @@ class SqliteStore final : public Store {
   static constexpr std::string_view kLeaseHeld =
       "id = ?1 AND state = 'running' AND lease_token = ?2 AND lease_until_unix_s >= ?4";
 
-  static Job JobRow(internal::Stmt& s, std::string_view what) {
+  static Job JobRow(sqlite::Stmt& s, std::string_view what) {
     Job j;
     j.id = s.Int64(0);
     const std::string where = std::string(what) + ": job " + std::to_string(j.id);
@@ -1125,7 +1129,7 @@ class SqliteStore final : public Store {
     return j;
   }
 
-  static StageOutput StageOutputRow(internal::Stmt& s, const std::string& episode_id,
+  static StageOutput StageOutputRow(sqlite::Stmt& s, const std::string& episode_id,
                                     std::string_view what) {
     StageOutput o;
     o.episode_id = episode_id;
@@ -1238,6 +1242,8 @@ class SqliteStore final : public Store {
   BlobStore blobs_;
   Db db_;
   int version_ = 0;
+  std::function<double()> clock_;  // StoreOptions::clock or the wall clock
+  double Now() const { return clock_(); }
 };
 
 }  // namespace

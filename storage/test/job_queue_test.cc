@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <map>
@@ -25,14 +26,15 @@ namespace fs = std::filesystem;
 using testing::ExecDirect;
 using testing::TempDir;
 
-void SleepS(double s) { std::this_thread::sleep_for(std::chrono::duration<double>(s)); }
+
 
 JobLease LeaseOf(const Job& job) { return {job.id, job.lease_token}; }
 
 class JobQueueTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    store_ = OpenStore(dir_.path());
+    // The store's clock is this test's: leases expire and backoffs pass when the test says so.
+    store_ = OpenStore(dir_.path(), Options());
     store_->UpsertRobot({.id = "erz-1"});
     Episode e;
     e.id = "ride_1";
@@ -57,6 +59,13 @@ class JobQueueTest : public ::testing::Test {
   }
 
   fs::path db_file() const { return dir_.path() / "fleet.db"; }
+  // Every store of a test shares its clock.
+  StoreOptions Options() {
+    return {.clock = [this] { return now_s_.load(); }};
+  }
+  void SleepS(double s) { now_s_ = now_s_.load() + s; }  // advances the stores' clock
+
+  std::atomic<double> now_s_{1.75e9};
 
   TempDir dir_;
   std::unique_ptr<Store> store_;
@@ -65,8 +74,6 @@ class JobQueueTest : public ::testing::Test {
 // ---- Enqueue ----
 
 TEST_F(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
-  const double before = std::floor(
-      std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count());
   auto r = store_->EnqueueJob({.kind = "filter",
                                .payload = {{"episode", "ride_1"}, {"n", 3}},
                                .priority = 7,
@@ -85,7 +92,7 @@ TEST_F(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
   EXPECT_EQ(job->attempts, 0);
   EXPECT_EQ(job->max_attempts, 5);
   EXPECT_EQ(job->backoff_s, 0.5);
-  EXPECT_GE(job->created_unix_s, before);
+  EXPECT_EQ(job->created_unix_s, now_s_.load());  // the store's clock
   EXPECT_EQ(job->run_after_unix_s, job->created_unix_s);  // 0 means now
   EXPECT_EQ(job->worker, "");
   EXPECT_EQ(job->lease_token, 0);
@@ -305,7 +312,7 @@ TEST_F(JobQueueTest, ExpiredLeaseIsReclaimedAndTheOldHolderIsFenced) {
 
 TEST_F(JobQueueTest, TokensIncreaseAcrossJobsAndStores) {
   for (int i = 0; i < 3; ++i) Enqueue("k");
-  auto other = OpenStore(dir_.path());
+  auto other = OpenStore(dir_.path(), Options());
   std::int64_t last = 0;
   for (int i = 0; i < 3; ++i) {
     Store& s = i % 2 ? *other : *store_;
@@ -381,15 +388,11 @@ TEST_F(JobQueueTest, FailBacksOffExponentiallyThenGoesDead) {
     const double delay = 0.05 * std::pow(2.0, attempt - 1);
     EXPECT_NEAR(failed->run_after_unix_s - failed->updated_unix_s, delay, 1e-6);
     EXPECT_EQ(store_->CountJobs().failed, 1);
-    // Not claimable before run_after (a claim can only come this late when this thread was
-    // descheduled for longer than the delay), then claimable once it passed.
+    // Not claimable before run_after, claimable once it passed (the test's clock).
+    SleepS(delay - 0.001);
+    EXPECT_FALSE(store_->ClaimJob({.worker = "w"})) << "claimed early";
+    SleepS(0.002);
     job = store_->ClaimJob({.worker = "w"});
-    if (job) {
-      EXPECT_GE(job->heartbeat_unix_s, failed->run_after_unix_s) << "claimed early";
-    } else {
-      SleepS(delay + 0.01);
-      job = store_->ClaimJob({.worker = "w"});
-    }
   }
   ASSERT_TRUE(job);
   EXPECT_EQ(job->attempts, 4);
@@ -570,7 +573,7 @@ TEST_F(JobQueueTest, ThreadsWithTheirOwnStoresClaimEachJobExactlyOnce) {
   });
   ClaimLog log;
   auto worker = [&](int w) {
-    auto store = OpenStore(dir_.path());
+    auto store = OpenStore(dir_.path(), Options());
     const std::string name = "t" + std::to_string(w);
     while (auto job = store->ClaimJob({.worker = name, .kinds = {"work"}, .lease_s = 30})) {
       {
@@ -637,7 +640,7 @@ TEST_F(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
       ::close(go[1]);
       int code = 0;
       try {
-        auto store = OpenStore(dir_.path());
+        auto store = OpenStore(dir_.path(), Options());
         char byte = 0;
         if (::read(go[0], &byte, 1) != 0) code = 5;  // EOF once the parent closes its end
         const std::string name = "p" + std::to_string(c);
@@ -671,7 +674,7 @@ TEST_F(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
     EXPECT_EQ(WEXITSTATUS(status), 0);
   }
 
-  store_ = OpenStore(dir_.path());
+  store_ = OpenStore(dir_.path(), Options());
   EXPECT_EQ(claimed.size(), static_cast<std::size_t>(kJobs));
   for (auto [job_id, n] : claimed) EXPECT_EQ(n, 1) << "job " << job_id;
   auto work = store_->ListJobs({.kind = "work"});

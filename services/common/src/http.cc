@@ -190,9 +190,18 @@ Json ClientResponse::JsonBody() const {
   try {
     return Json::parse(body);
   } catch (const Json::parse_error& e) {
-    throw std::runtime_error("response body (status " + std::to_string(status) +
-                             ") is not JSON: " + e.what());
+    throw BadBodyError("response body (status " + std::to_string(status) + ") is not JSON: " +
+                       e.what());
   }
+}
+
+const ClientResponse& ClientResponse::Expect(const std::string& what,
+                                             std::initializer_list<int> ok) const {
+  for (const int s : ok) {
+    if (status == s) return *this;
+  }
+  throw StatusError(what + " answered " + std::to_string(status) + ": " + body.substr(0, 200),
+                    status, body);
 }
 
 struct EventLoop::Impl {

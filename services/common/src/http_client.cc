@@ -78,14 +78,16 @@ struct Client::Impl {
     beast::error_code ec;
     tcp::resolver resolver(io);
     const auto endpoints = resolver.resolve(host, port, ec);
-    if (ec) throw std::runtime_error(what + ": cannot resolve " + host + ": " + ec.message());
+    if (ec) throw TransportError(what + ": cannot resolve " + host + ": " + ec.message());
     stream.emplace(io);
     stream->expires_after(options.connect_timeout);
     stream->async_connect(endpoints, [&ec](beast::error_code e, const tcp::endpoint&) { ec = e; });
     RunIo();
     if (ec) {
       stream.reset();
-      throw std::runtime_error(what + ": cannot connect: " + Describe(ec, options.connect_timeout));
+      const std::string text = what + ": cannot connect: " + Describe(ec, options.connect_timeout);
+      if (ec == beast::error::timeout) throw TimeoutError(text);
+      throw TransportError(text);
     }
     stream->socket().set_option(tcp::no_delay(true), ec);
   }
@@ -134,10 +136,12 @@ struct Client::Impl {
         continue;
       }
       if (ec == bhttp::error::body_limit) {
-        throw std::runtime_error(what + ": response body exceeds " +
-                                 std::to_string(d.options.max_body_bytes) + " bytes");
+        throw TransportError(what + ": response body exceeds " +
+                             std::to_string(d.options.max_body_bytes) + " bytes");
       }
-      throw std::runtime_error(what + ": " + d.Describe(ec, d.options.request_timeout));
+      const std::string text = what + ": " + d.Describe(ec, d.options.request_timeout);
+      if (ec == beast::error::timeout) throw TimeoutError(text);
+      throw TransportError(text);
     }
 
     auto& msg = parser->get();

@@ -5,7 +5,6 @@
 #include "common/dds.h"
 
 #include <gtest/gtest.h>
-#include <openssl/evp.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -16,6 +15,8 @@
 #include <random>
 #include <set>
 #include <thread>
+
+#include "common/sha256.h"
 
 namespace erz::dds {
 namespace {
@@ -29,19 +30,6 @@ constexpr const char* kLoopbackXml = R"(<CycloneDDS><Domain Id="any">
     <MaxAutoParticipantIndex>100</MaxAutoParticipantIndex>
     <Peers><Peer Address="127.0.0.1"/></Peers></Discovery>
 </Domain></CycloneDDS>)";
-
-std::string Sha256Hex(std::span<const uint8_t> data) {
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int len = 0;
-  EXPECT_EQ(EVP_Digest(data.data(), data.size(), digest, &len, EVP_sha256(), nullptr), 1);
-  static constexpr char kHex[] = "0123456789abcdef";
-  std::string out;
-  for (unsigned int i = 0; i < len; ++i) {
-    out += kHex[digest[i] >> 4];
-    out += kHex[digest[i] & 0xf];
-  }
-  return out;
-}
 
 std::string UniqueTag() {
   std::random_device rd;

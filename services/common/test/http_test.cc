@@ -288,7 +288,7 @@ TEST_F(HttpTest, ClientTimesOutOnSlowHandler) {
   try {
     client.Get("/sleep?ms=600");
     FAIL() << "expected a timeout";
-  } catch (const std::runtime_error& e) {
+  } catch (const TimeoutError& e) {  // a TransportError, told apart from other failures
     EXPECT_THAT(e.what(), HasSubstr("timed out after 150 ms"));
     EXPECT_THAT(e.what(), HasSubstr("/sleep?ms=600"));
     EXPECT_THAT(e.what(), HasSubstr("127.0.0.1:" + std::to_string(server_->port())));
@@ -416,12 +416,12 @@ TEST_F(HttpTest, ClientRejectsOversizedResponse) {
       {
         try {
           client.Get("/big");
-        } catch (const std::runtime_error& e) {
+        } catch (const TransportError& e) {
           EXPECT_THAT(e.what(), HasSubstr("exceeds 100 bytes"));
           throw;
         }
       },
-      std::runtime_error);
+      TransportError);
   EXPECT_EQ(client.Get("/count").status, 200);
 }
 
@@ -470,9 +470,35 @@ TEST(HttpClient, ConnectFailureNamesHostAndPort) {
   try {
     client.Get("/x");
     FAIL() << "expected a connection failure";
-  } catch (const std::runtime_error& e) {
+  } catch (const TimeoutError& e) {
+    FAIL() << "a refused connection is not a timeout: " << e.what();
+  } catch (const TransportError& e) {
     EXPECT_THAT(e.what(), HasSubstr("127.0.0.1:" + std::to_string(port) + "/x"));
     EXPECT_THAT(e.what(), HasSubstr("cannot connect"));
+  }
+}
+
+// A status the caller did not expect and a body that is not JSON are their own errors, apart
+// from transport failures.
+TEST(HttpClient, UnexpectedStatusAndBadBodyAreTypedErrors) {
+  const ClientResponse not_found{.status = 404, .headers = {}, .body = R"({"detail":"no"})"};
+  try {
+    not_found.Expect("GET /models/x");
+    FAIL() << "expected a StatusError";
+  } catch (const StatusError& e) {
+    EXPECT_EQ(e.status(), 404);
+    EXPECT_EQ(e.body(), R"({"detail":"no"})");
+    EXPECT_THAT(e.what(), HasSubstr("GET /models/x answered 404"));
+  }
+  EXPECT_NO_THROW(not_found.Expect("GET", {200, 404}));
+  const ClientResponse ok{.status = 200, .headers = {}, .body = "<html>"};
+  EXPECT_EQ(&ok.Expect("GET"), &ok);
+  EXPECT_THROW(ok.JsonBody(), BadBodyError);
+  try {
+    ok.JsonBody();
+  } catch (const TransportError&) {
+    FAIL() << "a bad body is not a transport failure";
+  } catch (const ClientError&) {
   }
 }
 

@@ -10,7 +10,6 @@
 // on reliable topics, prints {"event":"published","count":N} and exits 0. sub prints each sample
 // of --robot-id as one JSON line with "index" (that number), and exits 0 once it has printed
 // --count samples, 3 on timeout. Exit 2 is a usage or DDS error.
-#include <openssl/evp.h>
 
 #include <CLI/CLI.hpp>
 #include <chrono>
@@ -23,10 +22,12 @@
 
 #include "common/clock.h"
 #include "common/dds.h"
+#include "common/sha256.h"
 
 namespace {
 
 using erz::NowUnixS;
+using erz::Sha256Hex;
 
 using erz::dds::Assign;
 using erz::dds::Owned;
@@ -48,21 +49,6 @@ struct Options {
   double linger_s = 0.0;
   std::size_t payload_bytes = 1024;
 };
-
-std::string Sha256Hex(std::span<const uint8_t> data) {
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int len = 0;
-  if (EVP_Digest(data.data(), data.size(), digest, &len, EVP_sha256(), nullptr) != 1) {
-    throw std::runtime_error("EVP_Digest(sha256) failed");
-  }
-  static constexpr char kHex[] = "0123456789abcdef";
-  std::string out;
-  for (unsigned int i = 0; i < len; ++i) {
-    out += kHex[digest[i] >> 4];
-    out += kHex[digest[i] & 0xf];
-  }
-  return out;
-}
 
 // Deterministic payload bytes for sample n, so sub can tell a corrupted chunk from a good one.
 std::vector<uint8_t> Payload(std::size_t bytes, uint32_t n) {

@@ -9,25 +9,26 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
-#include <deque>
-#include <fstream>
 #include <map>
 #include <mutex>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <random>
-#include <sstream>
 #include <stdexcept>
 #include <thread>
 #include <utility>
 #include <vector>
 
+#include "common/base64.h"
+#include "common/files.h"
 #include "common/geodesy.h"
 #include "common/http.h"
+#include "common/sha256.h"
+#include "edge/chunk_uploader.h"
+#include "edge/mission_ledger.h"
 #include "edge/teleop_relay.h"
 #include "nav/model_store.h"
-#include "storage/blob_store.h"
 
 namespace erz::edge {
 namespace {
@@ -41,31 +42,6 @@ double UnixNow() {
 
 double SteadyNow() {
   return std::chrono::duration<double>(SteadyClock::now().time_since_epoch()).count();
-}
-
-std::string Base64Decode(std::string_view in) {
-  static const auto kTable = [] {
-    std::array<int8_t, 256> t{};
-    t.fill(-1);
-    const char* alphabet = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    for (int i = 0; i < 64; ++i) t[static_cast<uint8_t>(alphabet[i])] = static_cast<int8_t>(i);
-    return t;
-  }();
-  std::string out;
-  out.reserve(in.size() * 3 / 4);
-  uint32_t acc = 0;
-  int bits = 0;
-  for (char c : in) {
-    const int v = kTable[static_cast<uint8_t>(c)];
-    if (v < 0) continue;  // padding, whitespace
-    acc = (acc << 6) | static_cast<uint32_t>(v);
-    bits += 6;
-    if (bits >= 8) {
-      bits -= 8;
-      out.push_back(static_cast<char>((acc >> bits) & 0xff));
-    }
-  }
-  return out;
 }
 
 // A number field of an SDK answer, which old SDK versions sent as a string (e.g. "timestamp");
@@ -100,85 +76,29 @@ std::string NewEpisodeId(const std::string& robot_id) {
 
 // /data not answered for this long counts as an SDK error for a running mission.
 constexpr double kSdkSilenceS = 1.0;
-constexpr std::size_t kHandledCommandsKept = 256;
 // Longer teleop session ids are ignored (they go into the episode's metadata).
 constexpr std::size_t kMaxSessionIdChars = 128;
 
-erz_fleet_MissionState ToDdsState(MissionPhase phase) {
+erz_fleet_MissionState ToDdsState(mission::MissionPhase phase) {
   switch (phase) {
-    case MissionPhase::kQueued:
+    case mission::MissionPhase::kQueued:
       return erz_fleet_MISSION_QUEUED;
-    case MissionPhase::kUnderway:
+    case mission::MissionPhase::kUnderway:
       return erz_fleet_MISSION_UNDERWAY;
-    case MissionPhase::kCompleted:
+    case mission::MissionPhase::kCompleted:
       return erz_fleet_MISSION_COMPLETED;
-    case MissionPhase::kFailed:
+    case mission::MissionPhase::kFailed:
       return erz_fleet_MISSION_FAILED;
-    case MissionPhase::kCanceled:
+    case mission::MissionPhase::kCanceled:
       return erz_fleet_MISSION_CANCELED;
   }
   return erz_fleet_MISSION_FAILED;
 }
 
-// <spool>/missions.json: the mission commands acted on (so that each is acted on once, also
-// across restarts), the e-stop latch and the mission that was running.
-struct MissionLedger {
-  struct Key {
-    std::string mission_id;
-    int op = 0;
-    double sent_unix_s = 0;
-    bool operator==(const Key&) const = default;
-  };
-  std::deque<Key> handled;
-  bool estop = false;
-  std::string running;  // id of the mission queued or underway, "" when none
-
-  bool Handled(const Key& k) const {
-    return std::find(handled.begin(), handled.end(), k) != handled.end();
-  }
-  void Add(Key k) {
-    handled.push_back(std::move(k));
-    while (handled.size() > kHandledCommandsKept) handled.pop_front();
-  }
-
-  // A missing file is an empty ledger. An unreadable one fails safe: the ledger comes back
-  // empty with the e-stop latched and `*error` saying why (the file may have held a latched
-  // e-stop, and the commands it held may be acted on again), so that an operator looks first.
-  static MissionLedger Load(const std::filesystem::path& path, std::string* error) {
-    MissionLedger l;
-    error->clear();
-    std::error_code ec;
-    if (!std::filesystem::exists(path, ec) && !ec) return l;
-    try {
-      std::ifstream in(path, std::ios::binary);
-      if (!in) throw std::runtime_error("cannot open it");
-      std::stringstream text;
-      text << in.rdbuf();
-      const Json j = Json::parse(text.str());
-      l.estop = j.value("estop", false);
-      l.running = j.value("running", std::string());
-      for (const Json& h : j.value("handled", Json::array())) {
-        l.Add({h.at(0).get<std::string>(), h.at(1).get<int>(), h.at(2).get<double>()});
-      }
-    } catch (const std::exception& e) {
-      *error = path.string() + " is unreadable (" + e.what() + ")";
-      MissionLedger safe;
-      safe.estop = true;
-      return safe;
-    }
-    return l;
-  }
-  void Save(const std::filesystem::path& path) const {
-    Json h = Json::array();
-    for (const Key& k : handled) h.push_back(Json::array({k.mission_id, k.op, k.sent_unix_s}));
-    nav::WriteFileAtomic(path, Json{{"handled", h}, {"estop", estop}, {"running", running}}.dump());
-  }
-};
-
-std::vector<MissionWaypoint> WaypointsFromDds(const dds_sequence_erz_fleet_Waypoint& seq) {
-  std::vector<MissionWaypoint> out;
+std::vector<mission::MissionWaypoint> WaypointsFromDds(const dds_sequence_erz_fleet_Waypoint& seq) {
+  std::vector<mission::MissionWaypoint> out;
   for (const erz_fleet_Waypoint& w : dds::View(seq)) {
-    MissionWaypoint m;
+    mission::MissionWaypoint m;
     m.lat_deg = w.lat_deg;
     m.lon_deg = w.lon_deg;
     if (w.has_heading) {
@@ -265,6 +185,28 @@ struct Agent::Impl {
   }
 
   std::atomic<bool> session_active{false};
+  // Start-up: the SDK (or the simulator) may start after the agent. Until it has answered once,
+  // "cannot connect" (http::TransportError) in the first sdk_startup_grace_s is logged at debug
+  // level; after that it is a warning ("still not answering"). An SDK that answers badly
+  // (StatusError, BadBodyError) is a warning at once.
+  const double started_s = SteadyNow();
+  std::atomic<bool> sdk_answered{false};
+  // Logs an SDK failure of `part` once per distinct message (`last` holds the previous one).
+  void LogSdkFailure(const char* part, const std::exception& e, std::string* last) const {
+    const bool away = dynamic_cast<const http::TransportError*>(&e) != nullptr;
+    if (away && !sdk_answered.load() && SteadyNow() - started_s < options.sdk_startup_grace_s) {
+      spdlog::debug("{} {}: {} (waiting for the SDK to start)", part, options.sdk_url, e.what());
+      return;
+    }
+    if (*last == e.what()) return;
+    if (away && !sdk_answered.load()) {
+      spdlog::warn("{} {}: still not answering {:.0f} s after start: {}", part, options.sdk_url,
+                   SteadyNow() - started_s, e.what());
+    } else {
+      spdlog::warn("{} {}: {}", part, options.sdk_url, e.what());
+    }
+    *last = e.what();
+  }
   std::atomic<bool> recording{false};
   std::atomic<bool> mission_active{false};  // a mission is queued or underway: fast camera
   std::atomic<bool> estop{false};           // the operator's e-stop is latched
@@ -282,7 +224,7 @@ struct Agent::Impl {
   };
   std::mutex sensors_mu;  // guards sensors, frames, last_frame_sdk_unix_s
   Sensors sensors;
-  FrameHistory frames;
+  mission::FrameHistory frames;
   double last_frame_sdk_unix_s = -1e18;
 
   // What the control thread tells the telemetry thread (RobotState).
@@ -297,7 +239,7 @@ struct Agent::Impl {
   // Control thread only.
   std::filesystem::path ledger_path;
   MissionLedger ledger;
-  std::unique_ptr<MissionRunner> runner;               // queued (before its first tick) or underway
+  std::unique_ptr<mission::MissionRunner> runner;               // queued (before its first tick) or underway
   std::shared_ptr<nav::WaypointPolicy> runner_policy;  // kept alive while the runner uses it
   std::string runner_model;                // the runner's model version ("" GPS fallback)
   bool runner_waiting_for_teleop = false;  // queued behind a teleop session
@@ -305,7 +247,7 @@ struct Agent::Impl {
   double control_ok_s = -1e9, control_fail_s = -1e9;
   double last_status_s = -1e9;
   struct Published {
-    MissionPhase phase = MissionPhase::kQueued;
+    mission::MissionPhase phase = mission::MissionPhase::kQueued;
     int waypoint_index = -1;
     bool holding = false, paused = false;
     std::string message;
@@ -367,12 +309,10 @@ struct Agent::Impl {
       std::vector<std::string> issues;
       try {
         const http::ClientResponse r = sdk.Get("/data");
-        if (r.status != 200) {
-          throw std::runtime_error("GET /data answered " + std::to_string(r.status) + ": " +
-                                   r.body.substr(0, 200));
-        }
+        sdk_answered = true;  // whatever it said, it is up
+        r.Expect("GET /data");
         Json j = r.JsonBody();
-        if (!j.is_object()) throw std::runtime_error("GET /data answered a non-object");
+        if (!j.is_object()) throw http::BadBodyError("GET /data answered a non-object");
         UpdateSensors(j);
         last = j;
         if (!last_error.empty()) spdlog::info("SDK /data is back");
@@ -382,8 +322,7 @@ struct Agent::Impl {
           Count(&AgentStats::telemetry_records);
         }
       } catch (const std::exception& e) {
-        if (last_error != e.what()) spdlog::warn("SDK {}: {}", options.sdk_url, e.what());
-        last_error = e.what();
+        LogSdkFailure("SDK", e, &last_error);
         issues.push_back(std::string("sdk: ") + e.what());
         std::lock_guard<std::mutex> lock(sensors_mu);
         sensors.data_fail_s = SteadyNow();
@@ -480,12 +419,10 @@ struct Agent::Impl {
       const double period_s = 1.0 / hz;
       try {
         const http::ClientResponse r = sdk.Get("/v2/front");
-        if (r.status != 200) {
-          throw std::runtime_error("GET /v2/front answered " + std::to_string(r.status) + ": " +
-                                   r.body.substr(0, 200));
-        }
+        sdk_answered = true;
+        r.Expect("GET /v2/front");
         const Json j = r.JsonBody();
-        const std::string jpeg = Base64Decode(j.at("front_frame").get<std::string>());
+        const std::string jpeg = Base64DecodeLenient(j.at("front_frame").get<std::string>());
         const double t_unix_s = NumberOr(j, "timestamp", UnixNow());
         const cv::Mat raw(1, static_cast<int>(jpeg.size()), CV_8UC1,
                           const_cast<char*>(jpeg.data()));
@@ -525,8 +462,7 @@ struct Agent::Impl {
         }
         last_error.clear();
       } catch (const std::exception& e) {
-        if (last_error != e.what()) spdlog::warn("camera: {}", e.what());
-        last_error = e.what();
+        LogSdkFailure("camera", e, &last_error);
         std::lock_guard<std::mutex> lock(sensors_mu);
         sensors.front_fail_s = SteadyNow();
         sensors.front_error = e.what();
@@ -607,10 +543,8 @@ struct Agent::Impl {
     try {
       const http::ClientResponse r = sdk.Post("/control", body);
       const double applied_unix_s = UnixNow();
-      if (r.status != 200) {
-        throw std::runtime_error("POST /control answered " + std::to_string(r.status) + ": " +
-                                 r.body.substr(0, 200));
-      }
+      sdk_answered = true;
+      r.Expect("POST /control");
       Count(&AgentStats::controls_sent);
       ++episode_commands;
       const Json rec = {{"session_id", c.session_id},
@@ -625,8 +559,7 @@ struct Agent::Impl {
       control_error.clear();
       control_ok_s = SteadyNow();
     } catch (const std::exception& e) {
-      if (control_error != e.what()) spdlog::warn("SDK {}: {}", options.sdk_url, e.what());
-      control_error = e.what();
+      LogSdkFailure("SDK control", e, &control_error);
       control_fail_s = SteadyNow();
     }
   }
@@ -906,7 +839,7 @@ struct Agent::Impl {
     if (model_sync.ApplyPending()) Count(&AgentStats::model_activations);
     std::shared_ptr<nav::WaypointPolicy> policy = model_sync.policy();
     try {
-      runner = std::make_unique<MissionRunner>(id, WaypointsFromDds(c.waypoints), options.mission,
+      runner = std::make_unique<mission::MissionRunner>(id, WaypointsFromDds(c.waypoints), options.mission,
                                                policy.get());
     } catch (const std::exception& e) {
       return PublishRefusal(id, std::string("refused: invalid mission: ") + e.what());
@@ -942,14 +875,14 @@ struct Agent::Impl {
   // The runner finished: counted, a model failure reported, the final status published (in
   // that order, so that whoever sees the status sees the rest done), the runner dropped.
   void EndMission() {
-    const MissionPhase phase = runner->progress().phase;
-    Count(phase == MissionPhase::kCompleted ? &AgentStats::missions_completed
-          : phase == MissionPhase::kFailed  ? &AgentStats::missions_failed
+    const mission::MissionPhase phase = runner->progress().phase;
+    Count(phase == mission::MissionPhase::kCompleted ? &AgentStats::missions_completed
+          : phase == mission::MissionPhase::kFailed  ? &AgentStats::missions_failed
                                             : &AgentStats::missions_canceled);
     if (runner->model_failed() && !runner_model.empty()) {
       model_sync.ReportFailure(runner_model, runner->progress().message);
     }
-    spdlog::info("mission '{}' {}: {}", runner->id(), MissionPhaseName(phase),
+    spdlog::info("mission '{}' {}: {}", runner->id(), mission::MissionPhaseName(phase),
                  runner->progress().message);
     PublishMissionStatus(*runner);
     runner.reset();
@@ -964,8 +897,8 @@ struct Agent::Impl {
     view = MissionView{};
   }
 
-  NavSensors CurrentSensors(double now_s, FrameHistory* history) {
-    NavSensors n;
+  mission::NavSensors CurrentSensors(double now_s, mission::FrameHistory* history) {
+    mission::NavSensors n;
     n.now_s = now_s;
     n.estop = estop.load();
     std::vector<std::string> errors;
@@ -1028,9 +961,9 @@ struct Agent::Impl {
     if (paused) {
       SendDrive(sdk, 0, 0, "mission");
     } else {
-      FrameHistory history;
-      const NavSensors sensors = CurrentSensors(now_s, &history);
-      DriveCommand cmd;
+      mission::FrameHistory history;
+      const mission::NavSensors sensors = CurrentSensors(now_s, &history);
+      mission::DriveCommand cmd;
       try {
         cmd = runner->Step(sensors, history);
       } catch (const std::exception& e) {
@@ -1039,10 +972,10 @@ struct Agent::Impl {
       }
       SendDrive(sdk, cmd.linear, cmd.angular, "mission");
     }
-    const MissionProgress& p = runner->progress();
+    const mission::MissionProgress& p = runner->progress();
     {
       std::lock_guard<std::mutex> lock(view_mu);
-      view.underway = p.phase == MissionPhase::kUnderway;
+      view.underway = p.phase == mission::MissionPhase::kUnderway;
       view.hold = p.holding ? p.message : "";
     }
     if (runner->finished()) return EndMission();
@@ -1067,8 +1000,8 @@ struct Agent::Impl {
     last_status_s = SteadyNow();
   }
 
-  void PublishMissionStatus(const MissionRunner& r) {
-    const MissionProgress& p = r.progress();
+  void PublishMissionStatus(const mission::MissionRunner& r) {
+    const mission::MissionProgress& p = r.progress();
     dds::Owned<erz_fleet_MissionStatus> s;
     dds::Assign(s->mission_id, r.id());
     s->state = ToDdsState(p.phase);
@@ -1106,23 +1039,22 @@ struct Agent::Impl {
   }
 
   // ---- upload -----------------------------------------------------------------------------------
-  struct Tracked {
-    double sent_s = -1;  // steady time of the last send; < 0: not in flight
-    double retry_at_s = 0;
-    double backoff_s = 0;
-  };
-
+  // The bookkeeping is ChunkUploader's (edge/chunk_uploader.h); this thread does its I/O: acks
+  // in, the spool, chunks out.
   void UploadLoop() {
-    std::map<std::pair<std::string, uint32_t>, Tracked> tracked;
+    ChunkUploader uploader({.ack_timeout_s = options.ack_timeout_s,
+                            .retry_backoff_s = options.retry_backoff_s,
+                            .max_backoff_s = std::max(60.0, options.retry_backoff_s),
+                            .max_chunks_in_flight = options.max_chunks_in_flight});
     double next_scan_s = 0;
     while (Running()) {
       try {
         ack_reader.WaitForData(std::chrono::milliseconds(50));
-        HandleAcks(tracked);
+        HandleAcks(uploader);
         const double now_s = SteadyNow();
         if (now_s >= next_scan_s) {
           next_scan_s = now_s + 0.1;
-          SendPending(tracked, now_s);
+          SendPending(uploader, now_s);
         }
       } catch (const std::exception& e) {
         spdlog::warn("upload: {}", e.what());
@@ -1131,61 +1063,41 @@ struct Agent::Impl {
     }
   }
 
-  void HandleAcks(std::map<std::pair<std::string, uint32_t>, Tracked>& tracked) {
+  void HandleAcks(ChunkUploader& uploader) {
     for (auto& a : ack_reader.Take()) {
       if (dds::View(a->robot_id) != options.robot_id) continue;
       const std::string episode(dds::View(a->episode_id));
-      const auto key = std::make_pair(episode, a->seq);
-      if (a->status == erz_fleet_CHUNK_ACCEPTED || a->status == erz_fleet_CHUNK_DUPLICATE) {
+      const bool accepted =
+          a->status == erz_fleet_CHUNK_ACCEPTED || a->status == erz_fleet_CHUNK_DUPLICATE;
+      const double backoff_s = uploader.OnAck(episode, a->seq, accepted, SteadyNow());
+      if (accepted) {
         bool deleted = false;
         {
           std::lock_guard<std::mutex> lock(spool_mu);
           deleted = spool.Ack(episode, a->seq);
         }
-        tracked.erase(key);
         if (deleted) {
           Count(&AgentStats::chunks_acked);
           spdlog::debug("chunk {}#{} acknowledged ({})", episode, a->seq, dds::ToString(a->status));
         }
       } else {
-        Tracked& t = tracked[key];
-        t.sent_s = -1;
-        t.backoff_s = t.backoff_s <= 0 ? options.retry_backoff_s : std::min(2 * t.backoff_s, 60.0);
-        t.retry_at_s = SteadyNow() + t.backoff_s;
         Count(&AgentStats::chunks_rejected);
         spdlog::warn("chunk {}#{} rejected by ingest: '{}'; kept, retry in {:.1f} s", episode,
-                     a->seq, dds::View(a->reason), t.backoff_s);
+                     a->seq, dds::View(a->reason), backoff_s);
       }
     }
   }
 
-  void SendPending(std::map<std::pair<std::string, uint32_t>, Tracked>& tracked, double now_s) {
-    if (chunk_writer.MatchedReaders() == 0) {
-      for (auto& [key, t] : tracked) t.sent_s = -1;  // send again once ingest is there
-      return;
-    }
+  void SendPending(ChunkUploader& uploader, double now_s) {
     std::vector<SealedChunk> pending;
     {
       std::lock_guard<std::mutex> lock(spool_mu);
       pending = spool.Pending();
     }
-    std::map<std::pair<std::string, uint32_t>, Tracked> kept;
-    for (const SealedChunk& c : pending) {
-      auto key = std::make_pair(c.episode_id, c.seq);
-      auto it = tracked.find(key);
-      kept[key] = it == tracked.end() ? Tracked{} : it->second;
-    }
-    tracked.swap(kept);
-    int in_flight = 0;
-    for (const auto& [key, t] : tracked) {
-      if (t.sent_s >= 0 && now_s - t.sent_s < options.ack_timeout_s) ++in_flight;
-    }
-    for (const SealedChunk& c : pending) {
-      Tracked& t = tracked[{c.episode_id, c.seq}];
-      if (t.sent_s >= 0 && now_s - t.sent_s < options.ack_timeout_s) continue;  // in flight
-      if (now_s < t.retry_at_s) continue;                                       // backing off
-      if (in_flight >= options.max_chunks_in_flight) break;
-      if (t.sent_s >= 0) {
+    const bool ingest_listens = chunk_writer.MatchedReaders() > 0;
+    for (const ChunkUploader::Due& due : uploader.DueNow(pending, ingest_listens, now_s)) {
+      const SealedChunk& c = due.chunk;
+      if (due.resend) {
         spdlog::info("chunk {}#{} not acknowledged within {:.0f} s: sending again", c.episode_id,
                      c.seq, options.ack_timeout_s);
       }
@@ -1200,7 +1112,7 @@ struct Agent::Impl {
       s->seq = c.seq;
       s->last = c.last;
       s->total_chunks = c.last ? c.seq + 1 : 0;  // known only on the last chunk
-      dds::Assign(s->sha256, storage::Sha256Hex(bytes));
+      dds::Assign(s->sha256, Sha256Hex(bytes));
       dds::Assign(s->payload, std::string_view(bytes));
       try {
         chunk_writer.Write(*s);
@@ -1208,8 +1120,7 @@ struct Agent::Impl {
         spdlog::debug("chunk {}#{}: {} (writer busy, later)", c.episode_id, c.seq, e.what());
         break;
       }
-      t.sent_s = now_s;
-      ++in_flight;
+      uploader.Sent(c, now_s);
       Count(&AgentStats::chunks_sent);
       spdlog::debug("chunk {}#{} sent ({} bytes{})", c.episode_id, c.seq, bytes.size(),
                     c.last ? ", last" : "");
@@ -1234,6 +1145,13 @@ Agent::Agent(AgentOptions options) {
   positive(options.deadman_s, "dead-man time");
   positive(options.session_end_s, "session end time");
   positive(options.ack_timeout_s, "ack timeout");
+  positive(options.retry_backoff_s, "chunk retry backoff");
+  if (!(options.sdk_startup_grace_s >= 0) || !std::isfinite(options.sdk_startup_grace_s)) {
+    throw std::invalid_argument("edge agent: the SDK start-up grace must be >= 0");
+  }
+  if (options.max_chunks_in_flight <= 0) {
+    throw std::invalid_argument("edge agent: max chunks in flight must be positive");
+  }
   if (options.frame_width <= 0 || options.frame_height <= 0 || options.frame_width > 65535 ||
       options.frame_height > 65535) {
     throw std::invalid_argument("edge agent: --frame-size must be WxH with positive sides");
@@ -1247,11 +1165,11 @@ Agent::Agent(AgentOptions options) {
   positive(options.mission_max_age_s, "mission command age limit");
   {
     // The runner checks its options; a mission that could never start is a bad flag now.
-    MissionWaypoint probe;
+    mission::MissionWaypoint probe;
     probe.lat_deg = 0;
     probe.lon_deg = 0;
     try {
-      MissionRunner check("options-check", {probe}, options.mission, nullptr);
+      mission::MissionRunner check("options-check", {probe}, options.mission, nullptr);
     } catch (const std::invalid_argument& e) {
       throw std::invalid_argument(std::string("edge agent: mission options: ") + e.what());
     }

@@ -8,16 +8,15 @@
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
-#include <fstream>
 #include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
-#include <sstream>
 #include <stdexcept>
 #include <thread>
 #include <utility>
 
+#include "common/files.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 #include "registry/signing.h"
@@ -33,14 +32,6 @@ using Json = nlohmann::json;
 struct Stopping : std::runtime_error {
   Stopping() : std::runtime_error("model sync is stopping") {}
 };
-
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot read " + path.string());
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
 
 bool Contains(const std::vector<std::string>& v, const std::string& x) {
   return std::find(v.begin(), v.end(), x) != v.end();
@@ -124,7 +115,7 @@ struct ModelSync::Impl {
   void WriteState() {
     const Json j = {{"active", active}, {"previous", previous}, {"bad", bad}};
     try {
-      nav::WriteFileAtomic(ActiveJson(), j.dump(2) + "\n");
+      WriteFileAtomic(ActiveJson(), j.dump(2) + "\n");
     } catch (const std::exception& e) {
       issue = std::string("cannot write active.json: ") + e.what();
       spdlog::error("model sync: {}", issue);

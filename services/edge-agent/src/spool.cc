@@ -4,23 +4,20 @@
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
-#include <zlib.h>
 
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
-#include <fstream>
-#include <sstream>
 #include <stdexcept>
+
+#include "common/files.h"
 
 namespace erz::edge {
 namespace {
 
 namespace fs = std::filesystem;
 
-constexpr std::size_t kFrameHeaderBytes = 8;  // u32 length + u32 crc
-constexpr std::size_t kBodyHeaderBytes = 9;   // u8 type + f64 time
 // Room kept in every chunk for its header record (episode id, seq; metadata only in chunk 0).
 constexpr std::size_t kHeaderReserveBytes = 512;
 constexpr std::size_t kMaxRememberedEpisodes = 10000;
@@ -41,90 +38,32 @@ void WriteAll(int fd, const char* data, std::size_t size, const fs::path& path) 
   }
 }
 
-// Makes a rename or a file creation in `dir` durable.
-void SyncDir(const fs::path& dir) {
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY);
-  if (fd < 0) ThrowErrno("open directory", dir);
-  const int rc = ::fsync(fd);
-  ::close(fd);
-  if (rc != 0) ThrowErrno("fsync directory", dir);
-}
+// A record the agent appends (the spool writes headers and ends itself).
+bool IsData(RecordType t) { return t != RecordType::kChunkHeader && t != RecordType::kEpisodeEnd; }
 
-void AtomicWrite(const fs::path& path, const std::string& content) {
-  const fs::path tmp = path.string() + ".tmp";
-  const int fd = ::open(tmp.c_str(), O_CREAT | O_TRUNC | O_WRONLY | O_CLOEXEC, 0644);
-  if (fd < 0) ThrowErrno("create", tmp);
-  WriteAll(fd, content.data(), content.size(), tmp);
-  if (::fdatasync(fd) != 0) {
-    ::close(fd);
-    ThrowErrno("fdatasync", tmp);
-  }
-  ::close(fd);
-  fs::rename(tmp, path);
-  SyncDir(path.parent_path());
-}
-
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("spool: cannot read '" + path.string() + "'");
-  std::ostringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
-void PutU32(std::string& out, uint32_t v) {
-  for (int i = 0; i < 4; ++i) out.push_back(static_cast<char>((v >> (8 * i)) & 0xff));
-}
-
-uint32_t GetU32(std::string_view s, std::size_t at) {
-  uint32_t v = 0;
-  for (int i = 0; i < 4; ++i) v |= static_cast<uint32_t>(static_cast<uint8_t>(s[at + i])) << (8 * i);
-  return v;
-}
-
-std::string EncodeRecord(RecordType type, double t_unix_s, std::string_view payload) {
-  std::string body;
-  body.reserve(kBodyHeaderBytes + payload.size());
-  body.push_back(static_cast<char>(type));
-  char t[8];
-  std::memcpy(t, &t_unix_s, 8);  // little-endian hosts only (x86-64, arm64)
-  body.append(t, 8);
-  body.append(payload);
-  std::string out;
-  out.reserve(kFrameHeaderBytes + body.size());
-  PutU32(out, static_cast<uint32_t>(body.size()));
-  PutU32(out, static_cast<uint32_t>(
-                  crc32(0, reinterpret_cast<const Bytef*>(body.data()), static_cast<uInt>(body.size()))));
-  out += body;
-  return out;
-}
-
-// Decodes records from the front of `bytes`; stops at the first torn or corrupt one and returns
-// how many bytes were valid.
-std::size_t DecodeRecords(std::string_view bytes, std::vector<Record>* records) {
-  std::size_t at = 0;
-  while (bytes.size() - at >= kFrameHeaderBytes) {
-    const uint32_t len = GetU32(bytes, at);
-    const uint32_t crc = GetU32(bytes, at + 4);
-    if (len < kBodyHeaderBytes || bytes.size() - at - kFrameHeaderBytes < len) break;
-    const std::string_view body = bytes.substr(at + kFrameHeaderBytes, len);
-    if (crc32(0, reinterpret_cast<const Bytef*>(body.data()), static_cast<uInt>(body.size())) != crc) break;
-    if (records != nullptr) {
-      Record r;
-      r.type = static_cast<RecordType>(static_cast<uint8_t>(body[0]));
-      std::memcpy(&r.t_unix_s, body.data() + 1, 8);
-      r.payload.assign(body.substr(kBodyHeaderBytes));
-      records->push_back(std::move(r));
+// What ingest stores per episode, counted the same way: samples = control commands and
+// telemetry answers (n_samples: control rows and GPS rows), frames = camera frames (n_frames).
+struct Counts {
+  int64_t samples = 0, frames = 0;
+  void Add(RecordType t) {
+    if (t == RecordType::kFrame) {
+      ++frames;
+    } else if (t == RecordType::kControl || t == RecordType::kTelemetry) {
+      ++samples;
     }
-    at += kFrameHeaderBytes + len;
   }
-  return at;
+};
+
+Counts CountRecords(const std::vector<Record>& records) {
+  Counts c;
+  for (const Record& r : records) c.Add(r.type);
+  return c;
 }
 
-bool IsSample(RecordType t) { return t != RecordType::kChunkHeader && t != RecordType::kEpisodeEnd; }
-
-int64_t CountSamples(const std::vector<Record>& records) {
-  return std::count_if(records.begin(), records.end(), [](const Record& r) { return IsSample(r.type); });
+// state.json's sealed counters. Spools written before frames were counted apart have only
+// "samples_sealed", which then counted every record: read as samples, with 0 frames.
+Counts SealedCounts(const nlohmann::json& state) {
+  return {state.value("samples_sealed", int64_t{0}), state.value("frames_sealed", int64_t{0})};
 }
 
 double NowUnix() {
@@ -189,6 +128,7 @@ nlohmann::json ReadState(const fs::path& dir) {
 nlohmann::json SpoolStatus::ToJson() const {
   return {{"episodes_recorded", episodes_recorded},
           {"samples_recorded", samples_recorded},
+          {"frames_recorded", frames_recorded},
           {"chunks_pending", chunks_pending},
           {"bytes_pending", bytes_pending},
           {"open_episode", open_episode}};
@@ -211,11 +151,14 @@ Spool::~Spool() {
 void Spool::Recover() {
   const nlohmann::json state = ReadState(dir_);
   episodes_recorded_ = state.value("episodes_recorded", int64_t{0});
-  samples_recorded_ = state.value("samples_sealed", int64_t{0});
+  const Counts sealed = SealedCounts(state);
+  samples_recorded_ = sealed.samples;
+  frames_recorded_ = sealed.frames;
   // Leftovers of an interrupted atomic write are never the truth.
   for (const auto& sub : {fs::path("open"), fs::path("outbox"), fs::path()}) {
     for (const auto& e : fs::directory_iterator(dir_ / sub)) {
-      if (e.path().extension() == ".tmp") fs::remove(e.path());
+      // NAME.tmp is what agents before common/files.h left.
+      if (e.path().extension() == ".tmp" || IsAtomicWriteTemp(e.path())) fs::remove(e.path());
     }
   }
   for (const auto& e : fs::directory_iterator(dir_ / "open")) {
@@ -231,7 +174,9 @@ void Spool::Recover() {
     open_episode_ = name->episode_id;
     seq_ = name->seq;
     part_bytes_ = valid;
-    samples_recorded_ += CountSamples(records);
+    const Counts open = CountRecords(records);
+    samples_recorded_ += open.samples;
+    frames_recorded_ += open.frames;
     if (records.empty() || records.front().type != RecordType::kChunkHeader) {
       WriteRecord(RecordType::kChunkHeader, NowUnix(),
                   nlohmann::json{{"episode_id", open_episode_}, {"seq", seq_}}.dump());
@@ -264,7 +209,7 @@ void Spool::OpenPart() {
   const fs::path path = PartPath(dir_, open_episode_, seq_);
   part_fd_ = ::open(path.c_str(), O_CREAT | O_EXCL | O_WRONLY | O_APPEND | O_CLOEXEC, 0644);
   if (part_fd_ < 0) ThrowErrno("create", path);
-  SyncDir(path.parent_path());
+  FsyncDirectory(path.parent_path());
   part_bytes_ = 0;
   nlohmann::json header = {{"episode_id", open_episode_}, {"seq", seq_}};
   if (seq_ == 0) header["meta"] = open_meta_;
@@ -285,7 +230,7 @@ void Spool::WriteRecord(RecordType type, double t_unix_s, std::string_view paylo
 
 void Spool::Append(RecordType type, double t_unix_s, std::string_view payload) {
   if (open_episode_.empty()) throw std::logic_error("spool: Append without an open episode");
-  if (!IsSample(type)) throw std::invalid_argument("spool: header and end records are written by the spool itself");
+  if (!IsData(type)) throw std::invalid_argument("spool: header and end records are written by the spool itself");
   const std::size_t size = kFrameHeaderBytes + kBodyHeaderBytes + payload.size();
   if (size + kHeaderReserveBytes > options_.max_chunk_bytes) {
     throw std::invalid_argument("spool: a record of " + std::to_string(payload.size()) +
@@ -298,7 +243,10 @@ void Spool::Append(RecordType type, double t_unix_s, std::string_view payload) {
     OpenPart();
   }
   WriteRecord(type, t_unix_s, payload);
-  ++samples_recorded_;
+  Counts added;
+  added.Add(type);
+  samples_recorded_ += added.samples;
+  frames_recorded_ += added.frames;
 }
 
 void Spool::EndEpisode(const nlohmann::json& summary) {
@@ -322,8 +270,8 @@ void Spool::Seal(bool last) {
   ::close(part_fd_);
   part_fd_ = -1;
   fs::rename(part, ChunkPath(dir_, open_episode_, seq_, last));
-  SyncDir(dir_ / "outbox");
-  SyncDir(dir_ / "open");
+  FsyncDirectory(dir_ / "outbox");
+  FsyncDirectory(dir_ / "open");
   SaveState();
 }
 
@@ -334,18 +282,20 @@ void Spool::SaveState() const {
     episodes.push_back(open_episode_);
     if (episodes.size() > kMaxRememberedEpisodes) episodes.erase(episodes.begin());
   }
-  // Samples in the open part are counted from the part itself (by ReadStatus or on recovery).
-  int64_t open_samples = 0;
+  // Records in the open part are counted from the part itself (by ReadStatus or on recovery).
+  Counts open;
   if (!open_episode_.empty()) {
     std::vector<Record> records;
     const fs::path part = PartPath(dir_, open_episode_, seq_);
     if (fs::exists(part)) DecodeRecords(ReadFile(part), &records);
-    open_samples = CountSamples(records);
+    open = CountRecords(records);
   }
-  AtomicWrite(dir_ / "state.json", nlohmann::json{{"episodes_recorded", episodes_recorded_},
-                                                  {"samples_sealed", samples_recorded_ - open_samples},
-                                                  {"episodes", episodes}}
-                                       .dump());
+  WriteFileAtomic(dir_ / "state.json",
+                  nlohmann::json{{"episodes_recorded", episodes_recorded_},
+                                 {"samples_sealed", samples_recorded_ - open.samples},
+                                 {"frames_sealed", frames_recorded_ - open.frames},
+                                 {"episodes", episodes}}
+                      .dump());
 }
 
 std::vector<SealedChunk> Spool::Pending() const {
@@ -373,7 +323,7 @@ bool Spool::Ack(const std::string& episode_id, uint32_t seq) {
   for (bool last : {false, true}) {
     removed = fs::remove(ChunkPath(dir_, episode_id, seq, last)) || removed;
   }
-  if (removed) SyncDir(dir_ / "outbox");
+  if (removed) FsyncDirectory(dir_ / "outbox");
   return removed;
 }
 
@@ -381,6 +331,7 @@ SpoolStatus Spool::Status() const {
   SpoolStatus s = ReadStatus(dir_);
   s.episodes_recorded = episodes_recorded_;
   s.samples_recorded = samples_recorded_;
+  s.frames_recorded = frames_recorded_;
   s.open_episode = open_episode_;
   return s;
 }
@@ -390,7 +341,9 @@ SpoolStatus Spool::ReadStatus(const fs::path& dir) {
   if (!fs::exists(dir)) throw std::runtime_error("spool: no spool at '" + dir.string() + "'");
   const nlohmann::json state = ReadState(dir);
   s.episodes_recorded = state.value("episodes_recorded", int64_t{0});
-  s.samples_recorded = state.value("samples_sealed", int64_t{0});
+  const Counts sealed = SealedCounts(state);
+  s.samples_recorded = sealed.samples;
+  s.frames_recorded = sealed.frames;
   if (fs::exists(dir / "outbox")) {
     for (const auto& e : fs::directory_iterator(dir / "outbox")) {
       if (!ParseName(e.path().filename().string(), ".chunk")) continue;
@@ -404,22 +357,14 @@ SpoolStatus Spool::ReadStatus(const fs::path& dir) {
       if (!name) continue;
       std::vector<Record> records;
       DecodeRecords(ReadFile(e.path()), &records);
-      s.samples_recorded += CountSamples(records);
+      const Counts open = CountRecords(records);
+      s.samples_recorded += open.samples;
+      s.frames_recorded += open.frames;
       s.open_episode = name->episode_id;
     }
   }
   return s;
 }
 
-std::vector<Record> Spool::ParseChunk(std::string_view bytes) {
-  std::vector<Record> records;
-  if (DecodeRecords(bytes, &records) != bytes.size()) {
-    throw std::runtime_error("spool: chunk is torn or corrupt after " + std::to_string(records.size()) + " records");
-  }
-  if (records.empty() || records.front().type != RecordType::kChunkHeader) {
-    throw std::runtime_error("spool: chunk does not start with a header record");
-  }
-  return records;
-}
 
 }  // namespace erz::edge

@@ -14,11 +14,11 @@
 #include <thread>
 
 #include "agent_test_support.h"
+#include "common/sha256.h"
 #include "edge/agent.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 #include "registry/registry.h"
-#include "storage/blob_store.h"
 
 namespace erz::edge {
 namespace {
@@ -450,7 +450,7 @@ TEST_F(AgentMissionTest, ModelsSwapOnlyBetweenMissionsAndAFailingModelIsRolledBa
     m.size = "small";
     m.architecture = {{"net", {{"size", "small"}}}};
     m.training = {{"note", "fake"}};
-    m.weights_sha256 = storage::Sha256Hex(weights);
+    m.weights_sha256 = Sha256Hex(weights);
     m.id = "logonav-small-" + m.weights_sha256.substr(0, 12);
     m.created_unix_s = UnixNow();
     const fs::path src = dir_ / "src" / "models" / m.id;

@@ -4,6 +4,8 @@
 #include "edge/agent.h"
 
 #include <gtest/gtest.h>
+#include <spdlog/sinks/ringbuffer_sink.h>
+#include <spdlog/spdlog.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -102,6 +104,57 @@ TEST_F(AgentTest, RelaysRepeatsAndStopsOnSilence) {
   EXPECT_EQ(sdk_.controls().size(), n);
 }
 
+// An SDK that is not up yet at start is waited for quietly (debug only) for the start-up grace;
+// after it, one warning says it is still not answering.
+TEST_F(AgentTest, WaitsQuietlyForAnSdkThatIsNotUpYet) {
+  int dead_port = 0;
+  {
+    http::EventLoop loop(1);
+    http::Server probe(loop, http::ServerOptions{});
+    probe.Start();
+    dead_port = probe.port();
+  }  // nothing listens there any more
+  const auto sink = std::make_shared<spdlog::sinks::ringbuffer_sink_mt>(1024);
+  const auto previous = spdlog::default_logger();
+  auto logger = std::make_shared<spdlog::logger>("agent-test", sink);
+  logger->set_level(spdlog::level::debug);
+  spdlog::set_default_logger(logger);
+  struct Restore {
+    std::shared_ptr<spdlog::logger> logger;
+    ~Restore() { spdlog::set_default_logger(logger); }
+  } restore{previous};
+
+  AgentOptions o = Options();
+  o.sdk_url = "http://127.0.0.1:" + std::to_string(dead_port);
+  o.sdk_startup_grace_s = 1.0;
+  const auto t0 = std::chrono::steady_clock::now();
+  Agent agent(o);
+  agent.Start();
+  const auto has = [&](spdlog::level::level_enum level, const std::string& text) {
+    for (const auto& m : sink->last_raw()) {
+      if (m.level == level && std::string_view(m.payload.data(), m.payload.size()).find(text) !=
+                                  std::string_view::npos) {
+        return true;
+      }
+    }
+    return false;
+  };
+  bool warned = false;
+  while (!warned && std::chrono::steady_clock::now() - t0 < 10s) {
+    // Before the warning, every SDK failure was logged at debug level.
+    EXPECT_FALSE(has(spdlog::level::warn, "cannot connect") &&
+                 !has(spdlog::level::warn, "still not answering"));
+    warned = has(spdlog::level::warn, "still not answering");
+    if (!warned) std::this_thread::sleep_for(20ms);
+  }
+  const double waited_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  ASSERT_TRUE(warned) << "no warning once the grace passed";
+  EXPECT_GE(waited_s, 1.0) << "warned within the start-up grace";
+  EXPECT_TRUE(has(spdlog::level::debug, "waiting for the SDK to start"));
+  agent.Stop();
+}
+
 TEST_F(AgentTest, IgnoresOtherRobotsAndOutOfOrderCommands) {
   Agent agent(Options());
   agent.Start();
@@ -122,7 +175,7 @@ TEST_F(AgentTest, IgnoresOtherRobotsAndOutOfOrderCommands) {
 
 std::vector<Record> RecordsOf(const dds::Sample<erz_fleet_EpisodeChunk>& c) {
   const auto bytes = dds::View(c->payload);
-  return Spool::ParseChunk(
+  return ParseChunk(
       std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
 }
 
@@ -207,7 +260,9 @@ TEST_F(AgentTest, RecordsTheSessionAndDeletesChunksOnlyWhenAcked) {
   const SpoolStatus st = Spool::ReadStatus(dir_ / "spool");
   EXPECT_EQ(st.chunks_pending, 0);
   EXPECT_EQ(st.episodes_recorded, 1);
-  EXPECT_GE(st.samples_recorded, controls + telemetry + frames);
+  // Counted as ingest stores the episode: samples (control + telemetry) apart from frames.
+  EXPECT_EQ(st.samples_recorded, controls + telemetry);
+  EXPECT_EQ(st.frames_recorded, frames);
   EXPECT_EQ(agent.stats().chunks_acked, 1);
 }
 

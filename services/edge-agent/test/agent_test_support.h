@@ -18,6 +18,7 @@
 #include <utility>
 #include <vector>
 
+#include "common/base64.h"
 #include "common/dds.h"
 #include "common/http.h"
 
@@ -29,24 +30,6 @@ namespace fs = std::filesystem;
 
 inline double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-inline std::string Base64(const std::vector<uchar>& in) {
-  static const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  std::size_t i = 0;
-  for (; i + 2 < in.size(); i += 3) {
-    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8) | in[i + 2];
-    for (int k = 3; k >= 0; --k) out.push_back(a[(v >> (6 * k)) & 63]);
-  }
-  if (i + 1 == in.size()) {
-    const uint32_t v = in[i] << 16;
-    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], '=', '='};
-  } else if (i + 2 == in.size()) {
-    const uint32_t v = (in[i] << 16) | (in[i + 1] << 8);
-    out += {a[(v >> 18) & 63], a[(v >> 12) & 63], a[(v >> 6) & 63], '='};
-  }
-  return out;
 }
 
 struct ControlCall {
@@ -63,7 +46,8 @@ class FakeSdk {
     cv::Mat img(360, 640, CV_8UC3, cv::Scalar(40, 160, 90));
     std::vector<uchar> jpeg;
     cv::imencode(".jpg", img, jpeg);
-    frame_b64_ = Base64(jpeg);
+    frame_b64_ =
+        Base64Encode(std::string_view(reinterpret_cast<const char*>(jpeg.data()), jpeg.size()));
     data_ = {{"battery", 87},
              {"signal_level", 4},
              {"orientation", 90.0},

@@ -17,11 +17,11 @@
 #include <sstream>
 #include <string>
 
+#include "common/sha256.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 #include "registry/registry.h"
 #include "registry/signing.h"
-#include "storage/blob_store.h"
 
 namespace erz::edge {
 namespace {
@@ -115,7 +115,7 @@ class ModelSyncTest : public ::testing::Test {
     m.training = {{"note", "fake weights for model sync tests"}};
     m.lineage = Json::object();
     m.metrics = Json::object();
-    m.weights_sha256 = storage::Sha256Hex(weights);
+    m.weights_sha256 = Sha256Hex(weights);
     m.id = "logonav-small-" + m.weights_sha256.substr(0, 12);
     m.created_unix_s = 1.7e9 + seed;
     const fs::path src = dir_ / "src" / "models" / m.id;

@@ -30,7 +30,7 @@ class SpoolTest : public ::testing::Test {
     std::vector<Record> out;
     for (const auto& c : spool.Pending()) {
       if (c.episode_id != episode) continue;
-      for (auto& r : Spool::ParseChunk(spool.ReadChunk(c))) {
+      for (auto& r : ParseChunk(spool.ReadChunk(c))) {
         if (r.type != RecordType::kChunkHeader && r.type != RecordType::kEpisodeEnd) out.push_back(r);
       }
     }
@@ -55,7 +55,7 @@ TEST_F(SpoolTest, EpisodeIsCutIntoBoundedChunksAndReadsBackInOrder) {
     EXPECT_EQ(pending[i].seq, i);
     EXPECT_LE(pending[i].size_bytes, o.max_chunk_bytes);
     EXPECT_EQ(pending[i].last, i + 1 == pending.size());
-    const auto records = Spool::ParseChunk(spool.ReadChunk(pending[i]));
+    const auto records = ParseChunk(spool.ReadChunk(pending[i]));
     const auto header = nlohmann::json::parse(records.front().payload);
     EXPECT_EQ(header.at("episode_id"), "ep-1");
     EXPECT_EQ(header.at("seq"), i);
@@ -67,7 +67,7 @@ TEST_F(SpoolTest, EpisodeIsCutIntoBoundedChunksAndReadsBackInOrder) {
     EXPECT_EQ(samples[i].t_unix_s, 100.0 + i);
     EXPECT_EQ(samples[i].payload, frame + std::to_string(i));
   }
-  const auto last = Spool::ParseChunk(spool.ReadChunk(pending.back()));
+  const auto last = ParseChunk(spool.ReadChunk(pending.back()));
   EXPECT_EQ(last.back().type, RecordType::kEpisodeEnd);
 }
 
@@ -96,21 +96,26 @@ TEST_F(SpoolTest, StatusCountsEpisodesSamplesAndPendingChunksAcrossProcesses) {
     spool.EndEpisode();
     spool.BeginEpisode("b");
     for (int i = 0; i < 5; ++i) spool.Append(RecordType::kControl, i, "{}");
+    for (int i = 0; i < 3; ++i) spool.Append(RecordType::kFrame, i, "jpeg");
+    spool.Append(RecordType::kTelemetry, 9, "{}");
     // Another process reads the status while "b" is still being recorded.
     const SpoolStatus live = Spool::ReadStatus(dir_);
     EXPECT_EQ(live.episodes_recorded, 2);
-    EXPECT_EQ(live.samples_recorded, 12);
+    EXPECT_EQ(live.samples_recorded, 13);  // control and telemetry; frames apart
+    EXPECT_EQ(live.frames_recorded, 3);
     EXPECT_EQ(live.chunks_pending, 1);
     EXPECT_EQ(live.open_episode, "b");
     spool.EndEpisode();
   }
   const SpoolStatus s = Spool::ReadStatus(dir_);
   EXPECT_EQ(s.episodes_recorded, 2);
-  EXPECT_EQ(s.samples_recorded, 12);
+  EXPECT_EQ(s.samples_recorded, 13);
+  EXPECT_EQ(s.frames_recorded, 3);
   EXPECT_EQ(s.chunks_pending, 2);
   EXPECT_EQ(s.open_episode, "");
   const auto j = s.ToJson();
-  for (const char* key : {"episodes_recorded", "samples_recorded", "chunks_pending"}) {
+  for (const char* key :
+       {"episodes_recorded", "samples_recorded", "frames_recorded", "chunks_pending"}) {
     EXPECT_TRUE(j.at(key).is_number_integer()) << key;
   }
 }
@@ -171,7 +176,7 @@ TEST_F(SpoolTest, KillNineMidEpisodeLosesNothingThatWasAppended) {
   const auto pending = recovered.Pending();
   ASSERT_FALSE(pending.empty());
   EXPECT_TRUE(pending.back().last);
-  const auto end = Spool::ParseChunk(recovered.ReadChunk(pending.back())).back();
+  const auto end = ParseChunk(recovered.ReadChunk(pending.back())).back();
   ASSERT_EQ(end.type, RecordType::kEpisodeEnd);
   EXPECT_TRUE(nlohmann::json::parse(end.payload).at("interrupted").get<bool>());
   EXPECT_EQ(recovered.Status().samples_recorded, static_cast<int64_t>(samples.size()));
@@ -201,12 +206,12 @@ TEST_F(SpoolTest, TornTailIsCutAtTheLastWholeRecord) {
   const auto samples = Samples(recovered, "torn");
   ASSERT_EQ(samples.size(), 3u);
   EXPECT_EQ(samples[2].payload, "r2");
-  for (const auto& c : recovered.Pending()) EXPECT_NO_THROW(Spool::ParseChunk(recovered.ReadChunk(c)));
+  for (const auto& c : recovered.Pending()) EXPECT_NO_THROW(ParseChunk(recovered.ReadChunk(c)));
 }
 
 TEST(SpoolChunk, CorruptChunkBytesAreRejected) {
-  EXPECT_THROW(Spool::ParseChunk("not a chunk"), std::runtime_error);
-  EXPECT_THROW(Spool::ParseChunk(""), std::runtime_error);
+  EXPECT_THROW(ParseChunk("not a chunk"), std::runtime_error);
+  EXPECT_THROW(ParseChunk(""), std::runtime_error);
 }
 
 }  // namespace

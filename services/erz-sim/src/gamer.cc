@@ -1,19 +1,18 @@
 // Scripted gamers (see sim/gamer.h): mission play through the SDK API, path-graph pure pursuit on
-// a perceived pose, and the per-person habits that make crowd-sourced commands noisy.
+// a perceived pose, and the per-person habits that make crowd-sourced commands noisy. Only the
+// driving logic: the gamer reaches its rover through a RoverLink (the links are in
+// rover_links.cc), and GamerPool's threads and wiring are in gamer_pool.cc.
 #include "sim/gamer.h"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <limits>
 #include <numbers>
-#include <queue>
 #include <stdexcept>
 
 #include "common/geodesy.h"
 #include "common/random.h"
 #include "sim/fleet.h"
-#include "sim/sdk.h"
 #include "sim/world.h"
 
 namespace erz::sim {
@@ -56,157 +55,6 @@ Eigen::Vector2d ClosestOnSegment(const Eigen::Vector2d& p, const Eigen::Vector2d
 }
 
 }  // namespace
-
-// ---------------------------------------------------------------------------------------------
-// Links.
-
-HttpRoverLink::HttpRoverLink(uint16_t port, std::string api_key, const std::string& host) {
-  http::ClientOptions options;
-  if (!api_key.empty()) options.default_headers["Authorization"] = "Bearer " + api_key;
-  client_ = std::make_unique<http::Client>("http://" + host + ":" + std::to_string(port),
-                                           std::move(options));
-}
-
-HttpRoverLink::~HttpRoverLink() = default;
-
-http::ClientResponse HttpRoverLink::Call(const std::string& method, const std::string& target,
-                                         const nlohmann::json& body) {
-  if (method == "GET") return client_->Get(target);
-  return client_->Post(target, body.is_null() ? nlohmann::json::object() : body);
-}
-
-DirectRoverLink::DirectRoverLink(SdkService& sdk, std::string api_key)
-    : sdk_(sdk), api_key_(std::move(api_key)) {}
-
-http::ClientResponse DirectRoverLink::Call(const std::string& method, const std::string& target,
-                                           const nlohmann::json& body) {
-  http::Request request;
-  request.method = method;
-  request.target = target;
-  const auto q = target.find('?');
-  request.path = target.substr(0, q);
-  if (q != std::string::npos) {
-    // Our own targets carry no escaped characters, so a plain split is enough.
-    std::string rest = target.substr(q + 1);
-    std::size_t start = 0;
-    while (start <= rest.size()) {
-      const auto amp = rest.find('&', start);
-      const std::string kv = rest.substr(start, amp == std::string::npos ? amp : amp - start);
-      if (!kv.empty()) {
-        const auto eq = kv.find('=');
-        request.query[kv.substr(0, eq)] = eq == std::string::npos ? "" : kv.substr(eq + 1);
-      }
-      if (amp == std::string::npos) break;
-      start = amp + 1;
-    }
-  }
-  if (method != "GET") {
-    request.body = (body.is_null() ? nlohmann::json::object() : body).dump();
-    request.headers["content-type"] = "application/json";
-  }
-  if (!api_key_.empty()) request.headers["authorization"] = "Bearer " + api_key_;
-
-  http::Response response;
-  try {
-    response = sdk_.Handle(request);
-  } catch (const http::BadRequest& e) {
-    response = http::Response::Error(400, e.what());
-  } catch (const std::exception& e) {
-    // The HTTP server would answer 500 here; the direct link must behave the same.
-    response = http::Response::Error(500, e.what());
-  }
-  http::ClientResponse out;
-  out.status = response.status;
-  out.body = std::move(response.body);
-  for (const auto& [k, v] : response.headers) {
-    std::string key = k;
-    std::transform(key.begin(), key.end(), key.begin(),
-                   [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-    out.headers[key] = v;
-  }
-  out.headers["content-type"] = response.content_type;
-  return out;
-}
-
-namespace {
-
-double UnixNowS() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-http::ClientResponse JsonAnswer(int status, const nlohmann::json& body) {
-  http::ClientResponse out;
-  out.status = status;
-  out.body = body.dump();
-  out.headers["content-type"] = "application/json";
-  return out;
-}
-
-}  // namespace
-
-DdsTeleopLink::DdsTeleopLink(std::shared_ptr<TeleopWriter> writer, std::string robot_id,
-                             std::string session_prefix, std::unique_ptr<RoverLink> sdk)
-    : writer_(std::move(writer)),
-      robot_id_(std::move(robot_id)),
-      session_prefix_(std::move(session_prefix)),
-      sdk_(std::move(sdk)) {
-  if (!writer_) throw std::invalid_argument("DdsTeleopLink: the teleop writer must not be null");
-  if (robot_id_.empty()) throw std::invalid_argument("DdsTeleopLink: robot_id must not be empty");
-  if (session_prefix_.empty()) {
-    throw std::invalid_argument("DdsTeleopLink: session_prefix must not be empty");
-  }
-  if (!sdk_) throw std::invalid_argument("DdsTeleopLink: the SDK link must not be null");
-}
-
-http::ClientResponse DdsTeleopLink::Call(const std::string& method, const std::string& target,
-                                         const nlohmann::json& body) {
-  const std::string path = target.substr(0, target.find('?'));
-  if (method != "POST" || path != "/control") {
-    http::ClientResponse answer = sdk_->Call(method, target, body);
-    if (method == "POST" && path == "/start-mission" && answer.status == 200) {
-      if (mission_in_session_ && session_used_) {
-        ++session_number_;  // a further mission: the agent records it as a new episode
-        session_used_ = false;
-      }
-      mission_in_session_ = true;
-    }
-    return answer;
-  }
-
-  const nlohmann::json none;
-  const nlohmann::json& command =
-      body.is_object() && body.contains("command") ? body.at("command") : none;
-  const nlohmann::json& linear =
-      command.is_object() && command.contains("linear") ? command.at("linear") : none;
-  const nlohmann::json& angular =
-      command.is_object() && command.contains("angular") ? command.at("angular") : none;
-  if (!linear.is_number() || !angular.is_number() || !std::isfinite(linear.get<double>()) ||
-      !std::isfinite(angular.get<double>())) {
-    return JsonAnswer(400,
-                      {{"detail", "command.linear and command.angular must be finite numbers"}});
-  }
-  const nlohmann::json& lamp = command.contains("lamp") ? command.at("lamp") : none;
-  if (!session_used_) {
-    session_id_ = session_prefix_ + "-" + std::to_string(session_number_);
-    seq_ = 0;
-    session_used_ = true;
-  }
-  dds::Owned<erz_fleet_TeleopCommand> c;
-  dds::Assign(c->robot_id, robot_id_);
-  dds::Assign(c->session_id, session_id_);
-  c->seq = ++seq_;
-  c->linear = std::clamp(linear.get<double>(), -1.0, 1.0);
-  c->angular = std::clamp(angular.get<double>(), -1.0, 1.0);
-  c->lamp = lamp.is_boolean() ? lamp.get<bool>() : (lamp.is_number() && lamp.get<double>() != 0);
-  c->sent_unix_s = UnixNowS();
-  try {
-    writer_->Write(*c);
-  } catch (const std::exception& e) {
-    throw std::runtime_error("teleop command for " + robot_id_ + " not written: " + e.what());
-  }
-  ++commands_written_;
-  return JsonAnswer(200, {{"message", "Command sent successfully"}});
-}
 
 // ---------------------------------------------------------------------------------------------
 // Skills.
@@ -311,7 +159,8 @@ Gamer::Gamer(Fleet& fleet, int rover_index, std::unique_ptr<RoverLink> link, Gam
       rover_index_(rover_index),
       link_(std::move(link)),
       skill_(skill),
-      rng_(Mix(seed ^ 0x47414D45ull, static_cast<uint64_t>(rover_index))) {
+      rng_(Mix(seed ^ 0x47414D45ull, static_cast<uint64_t>(rover_index))),
+      graph_(*world_) {
   if (!link_) throw std::invalid_argument("Gamer: link must not be null");
   if (rover_index < 0 || rover_index >= fleet.size()) {
     throw std::invalid_argument("Gamer: rover index " + std::to_string(rover_index) +
@@ -321,12 +170,6 @@ Gamer::Gamer(Fleet& fleet, int rover_index, std::unique_ptr<RoverLink> link, Gam
   offset_m_ = Eigen::Vector2d(Gauss(rng_), Gauss(rng_)) * skill_.perception_offset_m;
   heading_offset_rad_ = Gauss(rng_) * skill_.perception_heading_deg * kPi / 180.0;
   zigzag_phase_ = Uniform(rng_, 0, 2 * kPi);
-  adjacency_.resize(world_->nodes().size());
-  for (const PathEdge& e : world_->edges()) {
-    const double len = (world_->nodes()[e.a].p - world_->nodes()[e.b].p).norm();
-    adjacency_[e.a].push_back({e.b, len});
-    adjacency_[e.b].push_back({e.a, len});
-  }
   // A person takes a moment before starting the first mission.
   next_mission_s_ = Uniform(rng_, 0.5, 3.0);
 }
@@ -543,50 +386,20 @@ void Gamer::Replan(const Pose2& perceived) {
     path_ = {from, from_proj, goal_proj, goal};
     return;
   }
-  // Dijkstra seeded with both ends of the rover's edge (cost to walk there along the edge).
-  const std::size_t n = nodes.size();
-  std::vector<double> dist(n, std::numeric_limits<double>::infinity());
-  std::vector<int> prev(n, -1);
-  using Item = std::pair<double, int>;
-  std::priority_queue<Item, std::vector<Item>, std::greater<>> open;
-  for (int end : {edges[e_from].a, edges[e_from].b}) {
-    const double d = (nodes[end].p - from_proj).norm();
-    if (d < dist[end]) {
-      dist[end] = d;
-      open.push({d, end});
-    }
-  }
-  while (!open.empty()) {
-    const auto [d, u] = open.top();
-    open.pop();
-    if (d > dist[u]) continue;
-    for (const auto& [v, len] : adjacency_[u]) {
-      if (d + len < dist[v]) {
-        dist[v] = d + len;
-        prev[v] = u;
-        open.push({dist[v], v});
-      }
-    }
-  }
-  int best_end = -1;
-  double best_total = std::numeric_limits<double>::infinity();
-  for (int end : {edges[e_goal].a, edges[e_goal].b}) {
-    const double total = dist[end] + (nodes[end].p - goal_proj).norm();
-    if (total < best_total) {
-      best_total = total;
-      best_end = end;
-    }
-  }
-  if (best_end < 0 || !std::isfinite(best_total)) {
+  // Seeded with both ends of the rover's edge (cost to walk there along the edge), ending at
+  // either end of the goal's edge (cost to walk from there to the goal's projection).
+  const PathEnd starts[] = {{edges[e_from].a, (nodes[edges[e_from].a].p - from_proj).norm()},
+                            {edges[e_from].b, (nodes[edges[e_from].b].p - from_proj).norm()}};
+  const PathEnd goals[] = {{edges[e_goal].a, (nodes[edges[e_goal].a].p - goal_proj).norm()},
+                           {edges[e_goal].b, (nodes[edges[e_goal].b].p - goal_proj).norm()}};
+  const NodePath through = ShortestNodePath(graph_, starts, goals);
+  if (through.nodes.empty()) {
     path_ = {from, goal};  // disconnected graph: head straight for it
     return;
   }
-  std::vector<int> chain;
-  for (int v = best_end; v >= 0; v = prev[v]) chain.push_back(v);
-  std::reverse(chain.begin(), chain.end());
   path_.push_back(from);
   path_.push_back(from_proj);
-  for (int v : chain) path_.push_back(nodes[v].p);
+  for (int v : through.nodes) path_.push_back(nodes[v].p);
   path_.push_back(goal_proj);
   path_.push_back(goal);
 }
@@ -825,112 +638,6 @@ std::optional<SentCommand> Gamer::Tick(double now_s) {
   if (angular * last_angular_sent_ < 0) ++stats_.angular_sign_changes;
   if (angular != 0) last_angular_sent_ = angular;
   return SentCommand{now_s, linear, angular};
-}
-
-// ---------------------------------------------------------------------------------------------
-// Pool.
-
-GamerPool::GamerPool(Fleet& fleet, std::vector<SdkService*> sdks, int count, uint64_t seed,
-                     GamerPoolOptions options)
-    : fleet_(fleet), options_(std::move(options)) {
-  if (count < 0 || count > fleet.size()) {
-    throw std::invalid_argument("GamerPool: " + std::to_string(count) +
-                                " gamers but the fleet has " + std::to_string(fleet.size()) +
-                                " rovers");
-  }
-  if (options_.tick_hz <= 0) throw std::invalid_argument("GamerPool: tick_hz must be > 0");
-  const bool http = !options_.http_ports.empty();
-  if (http && static_cast<int>(options_.http_ports.size()) < count) {
-    throw std::invalid_argument("GamerPool: " + std::to_string(count) + " gamers but only " +
-                                std::to_string(options_.http_ports.size()) + " http_ports");
-  }
-  if (options_.teleop_writer && !http) {
-    throw std::invalid_argument(
-        "GamerPool: teleop over DDS needs http_ports (the rest of the SDK API goes over HTTP)");
-  }
-  const long long run_stamp = static_cast<long long>(UnixNowS());
-  gamers_.reserve(static_cast<std::size_t>(count));
-  for (int g = 0; g < count; ++g) {
-    std::unique_ptr<RoverLink> link;
-    if (http) {
-      link = std::make_unique<HttpRoverLink>(options_.http_ports[g], options_.api_key);
-      if (options_.teleop_writer) {
-        const std::string robot = "rover-" + std::to_string(g);
-        link = std::make_unique<DdsTeleopLink>(
-            options_.teleop_writer, robot,
-            robot + "-" + std::to_string(seed) + "-" + std::to_string(run_stamp), std::move(link));
-      }
-    } else {
-      if (g >= static_cast<int>(sdks.size()) || sdks[g] == nullptr) {
-        throw std::invalid_argument("GamerPool: gamer " + std::to_string(g) +
-                                    " needs an SdkService for its direct link");
-      }
-      link = std::make_unique<DirectRoverLink>(*sdks[g], options_.api_key);
-    }
-    gamers_.emplace_back(fleet, g, std::move(link), GamerSkill::Draw(seed, g), seed);
-  }
-}
-
-GamerPool::~GamerPool() { Stop(); }
-
-void GamerPool::Start() {
-  if (running_.exchange(true)) return;
-  thread_ = std::thread([this] { Run(); });
-}
-
-void GamerPool::Stop() {
-  running_ = false;
-  if (thread_.joinable()) thread_.join();
-}
-
-void GamerPool::Run() {
-  // Paced on the simulated clock: at realtime factor F a round is due every period_s / F wall
-  // seconds, so the gamers command at tick_hz of simulated time (a wall-clock pace would give
-  // tick_hz / F, and at large F the SDK's dead-man stop would fire between commands).
-  const double period_s = 1.0 / options_.tick_hz;
-  const double factor = fleet_.options().realtime_factor;
-  double next_s = fleet_.now_s();
-  while (running_) {
-    const double now_s = fleet_.now_s();
-    if (now_s >= next_s) {
-      Tick(now_s);
-      next_s += period_s;
-      // Fell behind (slow HTTP, many gamers): go on from the current time, no burst.
-      if (next_s <= now_s) next_s = now_s + period_s;
-      continue;
-    }
-    // Sleep until the clock should reach next_s, in short slices so that Stop() returns
-    // promptly; a clock that stands still (not started, or stopped) is polled.
-    const double wait_s = std::clamp((next_s - now_s) / factor, 0.0005, 0.02);
-    std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));
-  }
-}
-
-void GamerPool::Tick(double now_s) {
-  std::lock_guard lock(mutex_);
-  for (Gamer& g : gamers_) g.Tick(now_s);
-}
-
-GamerStats GamerPool::Stats(int g) const {
-  std::lock_guard lock(mutex_);
-  return gamers_.at(static_cast<std::size_t>(g)).stats();
-}
-
-GamerSkill GamerPool::Skill(int g) const {
-  std::lock_guard lock(mutex_);
-  return gamers_.at(static_cast<std::size_t>(g)).skill();
-}
-
-nlohmann::json GamerPool::ToJson() const {
-  std::lock_guard lock(mutex_);
-  nlohmann::json list = nlohmann::json::array();
-  for (const Gamer& g : gamers_) {
-    list.push_back({{"rover", g.rover_index()},
-                    {"state", GamerStateName(g.state())},
-                    {"skill", g.skill().ToJson()},
-                    {"stats", g.stats().ToJson()}});
-  }
-  return {{"gamers", list}};
 }
 
 }  // namespace erz::sim

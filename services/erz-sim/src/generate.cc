@@ -36,7 +36,7 @@
 
 #include "common/random.h"
 #include "common/geodesy.h"
-#include "frodobots_writer.h"
+#include "frodobots/ride_csv.h"
 #include "hls_writer.h"
 #include "sim/camera.h"
 #include "sim/fleet.h"
@@ -48,9 +48,9 @@ namespace erz::sim {
 namespace {
 
 namespace fs = std::filesystem;
-using internal::CsvFile;
+using frodobots::LineFile;
+using frodobots::RideCsvs;
 using internal::HlsWriter;
-using internal::RideCsvs;
 
 constexpr double kTickS = 0.1;                    // gamer and SDK logging rate: 10 Hz
 constexpr double kBaseEpochUnixS = 1709280000.0;  // 2024-03-01 08:00:00 UTC
@@ -407,9 +407,9 @@ class RideGenerator {
     Stream front = MakeStream(false, tmp / "recordings", session);
     Stream rear = MakeStream(true, tmp / "recordings", session);
 
-    RideCsvs csvs(tmp, plan_.id);
-    CsvFile truth_csv(gt_csv_tmp,
-                      "timestamp,x_m,y_m,theta_rad,lat,lon,v_mps,w_rps,in_collision,collisions");
+    RideCsvs csvs(tmp, std::to_string(plan_.id), frodobots::RideCsvPrecision::Generated());
+    LineFile truth_csv(gt_csv_tmp,
+                       "timestamp,x_m,y_m,theta_rad,lat,lon,v_mps,w_rps,in_collision,collisions");
     auto write_truth = [&](const TruthSample& s) {
       const geo::LatLon ll = world_.frame().ToLatLon({s.pose.x_m, s.pose.y_m, 0});
       char line[256];
@@ -456,7 +456,7 @@ class RideGenerator {
             faults["control_nan"] = faults["control_nan"].get<int>() + 1;
           }
         }
-        csvs.Control(linear, angular, rpm, stamp);
+        csvs.control.Row(linear, angular, rpm, stamp);
         last_control_unix = stamp;
       }
 
@@ -496,14 +496,14 @@ class RideGenerator {
           lat = lon = std::nan("");
           faults["gps_nan"] = faults["gps_nan"].get<int>() + 1;
         }
-        csvs.Gps(lat, lon, plan_.epoch_unix_s + t1);
+        csvs.gps.Row(lat, lon, plan_.epoch_unix_s + t1);
       }
       if (t1 >= next_imu_s) {
         next_imu_s += Uniform(rng_, 0.9, 1.1);
         std::vector<std::array<double, 4>> compass, gyro;
         if (last_mag) compass.push_back(*last_mag);
         if (last_gyro) gyro.push_back(*last_gyro);
-        csvs.Imu(compass, accel_buffer, gyro, plan_.epoch_unix_s + t1);
+        csvs.imu.Row(compass, accel_buffer, gyro, plan_.epoch_unix_s + t1);
         accel_buffer.clear();
       }
       progress(t1);
@@ -610,9 +610,9 @@ class RideGenerator {
       const double stamp =
           plan_.epoch_unix_s + tf + s.clock_offset_s + (o_.faults ? Gauss(rng_, 0.002) : 0.0);
       if (rear) {
-        csvs.RearFrame(id, stamp);
+        csvs.rear.Row(id, stamp);
       } else {
-        csvs.FrontFrame(id, stamp);
+        csvs.front.Row(id, stamp);
       }
       if (s.writer && id < s.video_frames) {
         const double u = t1 > t0 ? std::clamp((tf - t0) / (t1 - t0), 0.0, 1.0) : 0.0;

@@ -9,6 +9,7 @@
 #include <random>
 #include <vector>
 
+#include "common/base64.h"
 #include "common/geodesy.h"
 #include "sim/fleet.h"
 
@@ -21,31 +22,6 @@ using http::Request;
 using http::Response;
 
 constexpr const char* kNoMission = "Call /start-mission endpoint to start a mission";
-
-std::string Base64(const std::string& in) {
-  static constexpr char kTable[] =
-      "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  out.reserve((in.size() + 2) / 3 * 4);
-  std::size_t i = 0;
-  for (; i + 2 < in.size(); i += 3) {
-    const uint32_t n = (static_cast<uint8_t>(in[i]) << 16) |
-                       (static_cast<uint8_t>(in[i + 1]) << 8) | static_cast<uint8_t>(in[i + 2]);
-    out += kTable[(n >> 18) & 63];
-    out += kTable[(n >> 12) & 63];
-    out += kTable[(n >> 6) & 63];
-    out += kTable[n & 63];
-  }
-  if (i < in.size()) {
-    uint32_t n = static_cast<uint8_t>(in[i]) << 16;
-    if (i + 1 < in.size()) n |= static_cast<uint8_t>(in[i + 1]) << 8;
-    out += kTable[(n >> 18) & 63];
-    out += kTable[(n >> 12) & 63];
-    out += i + 1 < in.size() ? kTable[(n >> 6) & 63] : '=';
-    out += '=';
-  }
-  return out;
-}
 
 bool ConstantTimeEqual(const std::string& a, const std::string& b) {
   if (a.size() != b.size()) return false;
@@ -321,8 +297,8 @@ Response SdkService::Impl::Frame(bool rear) {
     std::lock_guard lock(mutex);
     ++captures;
   }
-  return Response::MakeJson(
-      {{rear ? "rear_frame" : "front_frame", Base64(f.jpeg)}, {"timestamp", f.timestamp_unix_s}});
+  return Response::MakeJson({{rear ? "rear_frame" : "front_frame", Base64Encode(f.jpeg)},
+                             {"timestamp", f.timestamp_unix_s}});
 }
 
 Response SdkService::Impl::Screenshot() {
@@ -342,9 +318,9 @@ Response SdkService::Impl::Screenshot() {
     captures += 2;
   }
   return Response::MakeJson(
-      {{"front_frame", Base64(front.jpeg)},
+      {{"front_frame", Base64Encode(front.jpeg)},
        {"front_timestamp", front.timestamp_unix_s},
-       {"rear_frame", Base64(rear.jpeg)},
+       {"rear_frame", Base64Encode(rear.jpeg)},
        {"rear_timestamp", rear.timestamp_unix_s},
        {"timestamp", std::max(front.timestamp_unix_s, rear.timestamp_unix_s)}});
 }

@@ -1,7 +1,8 @@
 // Tests for the scripted gamers: they play missions through the SDK API (direct and HTTP links),
 // the SDK confirms their checkpoints, and skills show in the commands they send; and, with
 // DdsTeleopLink, their commands go out as DDS TeleopCommands (on an isolated loopback domain)
-// while the rest of the SDK API still answers.
+// while the rest of the SDK API still answers; and the driving logic alone, through a scripted
+// RoverLink.
 #include "sim/gamer.h"
 
 #include <gtest/gtest.h>
@@ -15,7 +16,10 @@
 #include <memory>
 #include <random>
 #include <set>
+#include <stdexcept>
+#include <string>
 #include <thread>
+#include <vector>
 
 #include "sim/fleet.h"
 #include "sim/sdk.h"
@@ -386,6 +390,55 @@ TEST(GamerTest, PoolWithTeleopWriterNeedsHttpPorts) {
   GamerPoolOptions options;
   options.teleop_writer = domain.writer();
   EXPECT_THROW(GamerPool(fleet, {&sdk}, 1, 1, options), std::invalid_argument);
+}
+
+// The driving logic alone, through a scripted RoverLink: no SDK, no transport.
+class ScriptedLink final : public RoverLink {
+ public:
+  explicit ScriptedLink(bool fail) : fail_(fail) {}
+  http::ClientResponse Call(const std::string& method, const std::string& target,
+                            const nlohmann::json& body) override {
+    calls.push_back(method + " " + target);
+    if (method == "POST" && target == "/control") last_control = body;
+    if (fail_) throw std::runtime_error("link down");
+    http::ClientResponse answer;
+    answer.status = 200;
+    answer.body = "{}";  // no checkpoints: the gamer counts that as an SDK error and drives on
+    answer.headers["content-type"] = "application/json";
+    return answer;
+  }
+  std::vector<std::string> calls;
+  nlohmann::json last_control;
+
+ private:
+  bool fail_;
+};
+
+TEST(GamerTest, DrivesThroughAnyRoverLink) {
+  Fleet fleet(TestWorld(), BatchFleet(1, 3));
+  auto owned = std::make_unique<ScriptedLink>(false);
+  ScriptedLink* link = owned.get();
+  Gamer gamer(fleet, 0, std::move(owned), SteadySkill(), 42);
+  std::optional<SentCommand> sent;
+  for (int i = 0; i < 50 && fleet.now_s() < 5.0; ++i) {
+    sent = gamer.Tick(fleet.now_s());
+    fleet.Step(0.1);
+  }
+  ASSERT_TRUE(sent.has_value());
+  EXPECT_NE(std::find(link->calls.begin(), link->calls.end(), "POST /start-mission"),
+            link->calls.end());
+  EXPECT_NE(std::find(link->calls.begin(), link->calls.end(), "GET /checkpoints-list"),
+            link->calls.end());
+  EXPECT_EQ(link->calls.back(), "POST /control");
+  EXPECT_EQ(link->last_control["command"]["linear"].get<double>(), sent->linear);
+  EXPECT_GT(gamer.stats().sdk_errors, 0);  // the empty checkpoint lists
+  EXPECT_EQ(gamer.stats().missions_started, 0);
+
+  // A transport that fails: nothing goes out, the failures are counted, nothing is thrown.
+  Gamer cut_off(fleet, 0, std::make_unique<ScriptedLink>(true), SteadySkill(), 42);
+  EXPECT_FALSE(cut_off.Tick(fleet.now_s()).has_value());
+  EXPECT_GT(cut_off.stats().sdk_errors, 0);
+  EXPECT_EQ(cut_off.stats().commands_sent, 0);
 }
 
 }  // namespace

@@ -35,37 +35,37 @@ class AgentSide {
     frames_.Add(t_unix_s, bgr);
   }
   // A control tick with a GET /data answer; returns the command to POST.
-  edge::DriveCommand OnTick(const sim::Telemetry& telemetry) {
+  mission::DriveCommand OnTick(const sim::Telemetry& telemetry) {
     last_ = sensors_.Update(telemetry);
     return runner_.Step(last_, frames_);
   }
-  const edge::MissionRunner& runner() const { return runner_; }
-  const edge::NavSensors& last_sensors() const { return last_; }
+  const mission::MissionRunner& runner() const { return runner_; }
+  const mission::NavSensors& last_sensors() const { return last_; }
   // The mission's own geofence check failed (by its GPS estimate).
-  bool GpsOutsideFence(const edge::Geofence& fence) const {
+  bool GpsOutsideFence(const mission::Geofence& fence) const {
     return last_.gps && !fence.polygon.empty() && !fence.Contains(*last_.gps);
   }
 
  private:
   // Subgoals switch at the mission's subgoal_switch_m (their radius_m); the final waypoint
   // stops at final_stop_m (the mission's default radius, which radius_m can only enlarge).
-  static std::vector<edge::MissionWaypoint> Waypoints(const Trial& trial, const RunnerOptions& o) {
-    std::vector<edge::MissionWaypoint> w = trial.waypoints;
+  static std::vector<mission::MissionWaypoint> Waypoints(const Trial& trial, const RunnerOptions& o) {
+    std::vector<mission::MissionWaypoint> w = trial.waypoints;
     for (std::size_t i = 0; i + 1 < w.size(); ++i) {
       w[i].radius_m = std::max(w[i].radius_m, o.mission.subgoal_switch_m);
     }
     return w;
   }
-  static edge::MissionOptions Mission(const RunnerOptions& o, const Trial& trial) {
-    edge::MissionOptions m = o.mission;
+  static mission::MissionOptions Mission(const RunnerOptions& o, const Trial& trial) {
+    mission::MissionOptions m = o.mission;
     if (o.final_stop_m > 0) m.subgoal_switch_m = o.final_stop_m;
     m.geofence.polygon = trial.geofence;
     return m;
   }
   TelemetrySensors sensors_;
-  edge::FrameHistory frames_;
-  edge::MissionRunner runner_;
-  edge::NavSensors last_;
+  mission::FrameHistory frames_;
+  mission::MissionRunner runner_;
+  mission::NavSensors last_;
 };
 
 bool InsideSquare(const Eigen::Vector2d& p, double half_m) {
@@ -174,8 +174,8 @@ bool StuckDetector::Update(double t_s, double path_progress_m, int waypoint_inde
 
 // ---- sensors -----------------------------------------------------------------------------------
 
-edge::NavSensors TelemetrySensors::Update(const sim::Telemetry& t) {
-  edge::NavSensors s;
+mission::NavSensors TelemetrySensors::Update(const sim::Telemetry& t) {
+  mission::NavSensors s;
   s.now_s = t.timestamp_s;
   if (geo::IsValidLatLon(t.latitude, t.longitude)) {
     if (!have_fix_ || t.latitude != last_lat_ || t.longitude != last_lon_) {
@@ -194,8 +194,8 @@ edge::NavSensors TelemetrySensors::Update(const sim::Telemetry& t) {
 // ---- options and results -----------------------------------------------------------------------
 
 nlohmann::json RunnerOptions::ToJson() const {
-  const edge::MissionOptions& m = mission;
-  const edge::ControllerOptions& c = m.controller;
+  const mission::MissionOptions& m = mission;
+  const mission::ControllerOptions& c = m.controller;
   return {{"physics_dt_s", physics_dt_s},
           {"control_dt_s", control_dt_s},
           {"camera",
@@ -333,7 +333,7 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
 
   // The agent: telemetry and frames in, commands out.
   AgentSide agent(trial, o, policy);
-  edge::Geofence fence;
+  mission::Geofence fence;
   fence.polygon = trial.geofence;
 
   // The judge: truth only.
@@ -398,7 +398,7 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
     const double t_s = rover.now_s();
     capture();
     // 2-3. The agent's tick.
-    const edge::DriveCommand cmd = agent.OnTick(rover.telemetry());
+    const mission::DriveCommand cmd = agent.OnTick(rover.telemetry());
     rover.SetCommand(cmd.linear, cmd.angular, 0, t_s);
     // 4. Physics.
     for (int k = 0; k < physics_steps; ++k) rover.Step(dt);
@@ -422,10 +422,10 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
       r.detail = "left the geofence (true position)";
       break;
     }
-    const edge::MissionRunner& runner = agent.runner();
+    const mission::MissionRunner& runner = agent.runner();
     if (runner.finished()) {
-      const edge::MissionProgress& mp = runner.progress();
-      if (mp.phase == edge::MissionPhase::kCompleted) {
+      const mission::MissionProgress& mp = runner.progress();
+      if (mp.phase == mission::MissionPhase::kCompleted) {
         if (!completed_at_s) completed_at_s = truth.t_s;
         const bool stopped = std::abs(truth.v_mps) < kStoppedV && std::abs(truth.w_rps) < kStoppedW;
         if (stopped || truth.t_s - *completed_at_s >= o.settle_max_s - 1e-9) {
@@ -436,7 +436,7 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
         continue;  // settling: the runner sends 0/0
       }
       outcome = agent.GpsOutsideFence(fence) ? Outcome::kGeofence : Outcome::kMissionFailed;
-      r.detail = std::string(edge::MissionPhaseName(mp.phase)) + ": " + mp.message;
+      r.detail = std::string(mission::MissionPhaseName(mp.phase)) + ": " + mp.message;
       break;
     }
     const auto [wi, wd] = waypoint_distance(p);
@@ -470,11 +470,11 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
     const geo::Enu e = world.frame().ToEnu(*gps);
     r.gps_error_m = (Eigen::Vector2d(e.east_m, e.north_m) - truth.pose.translation()).norm();
   }
-  const edge::MissionProgress& mp = agent.runner().progress();
+  const mission::MissionProgress& mp = agent.runner().progress();
   r.holds = mp.holds;
   r.policy_runs = mp.policy_runs;
   r.collisions = static_cast<int>(rover.collisions().size() - collisions_before);
-  r.waypoints_passed = mp.phase == edge::MissionPhase::kCompleted
+  r.waypoints_passed = mp.phase == mission::MissionPhase::kCompleted
                            ? static_cast<int>(trial.waypoints.size())
                            : mp.waypoint_index;
   r.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();

@@ -14,6 +14,7 @@
 #include <stdexcept>
 #include <thread>
 
+#include "common/files.h"
 #include "eval/eval.h"
 #include "nav/model_store.h"
 
@@ -289,7 +290,7 @@ EvalReport Evaluate(const std::vector<PolicySpec>& policies, const EvalOptions& 
   const fs::path trials_dir = o.out_dir.empty() ? fs::path() : o.out_dir / "trials";
   if (!o.out_dir.empty()) {
     fs::create_directories(trials_dir);
-    nav::WriteFileAtomic(o.out_dir / "run.json", o.ResultOptionsJson().dump(2) + "\n");
+    erz::WriteFileAtomic(o.out_dir / "run.json", o.ResultOptionsJson().dump(2) + "\n");
   }
   std::mutex mutex;  // guards report.results, progress output
   auto say = [&](const std::string& line) {
@@ -416,7 +417,7 @@ EvalReport Evaluate(const std::vector<PolicySpec>& policies, const EvalOptions& 
           ro.camera.height_px = spec.frame_height_px;
           TrialResult r = RunTrial(*wr->world, trial, policy, spec.name, spec.model_id, ro);
           if (!trials_dir.empty()) {
-            nav::WriteFileAtomic(trials_dir / ResultFileName(trial.id, spec.name),
+            erz::WriteFileAtomic(trials_dir / ResultFileName(trial.id, spec.name),
                                  r.ToJson().dump() + "\n");
           }
           const int n = ++done;

@@ -1,4 +1,4 @@
-// Trajectory plots of trials (eval/eval.h PlotTrial), drawn like pipeline/quality.cc's: north
+// Trajectory plots of trials (eval/eval.h PlotTrial), drawn like eval/src/quality.cc's: north
 // up, equal scale, a legend, a scale bar.
 #include <algorithm>
 #include <cmath>
@@ -9,6 +9,7 @@
 #include <stdexcept>
 
 #include "eval/eval.h"
+#include "plot_parts.h"
 
 namespace erz::eval {
 namespace {
@@ -42,15 +43,6 @@ const char* OutcomeLetter(Outcome o) {
       return "F";
   }
   return "?";
-}
-
-double NiceLength(double target_m) {
-  if (!(target_m > 0)) return 1;
-  const double p = std::pow(10.0, std::floor(std::log10(target_m)));
-  for (double m : {5.0, 2.0, 1.0}) {
-    if (m * p <= target_m) return m * p;
-  }
-  return p;
 }
 
 }  // namespace
@@ -190,31 +182,11 @@ void PlotTrial(const std::filesystem::path& png, const cv::Mat& map, const sim::
               {16, header.rows - 9}, font, 0.4, kGrey, 1, cv::LINE_AA);
   cv::line(header, {0, header.rows - 1}, {kSize, header.rows - 1}, kGrey, 1);
   // Scale bar, bottom left; north arrow, bottom right.
-  const double bar_m = NiceLength(span / 5.0);
-  const int bar_px = static_cast<int>(std::lround(bar_m * scale));
-  const int bx = 20, by = kSize - 25;
-  cv::rectangle(img, {bx - 8, by - 18}, {bx + bar_px + 70, by + 12}, kWhite, cv::FILLED);
-  cv::line(img, {bx, by}, {bx + bar_px, by}, kBlack, 2);
-  cv::line(img, {bx, by - 6}, {bx, by + 6}, kBlack, 2);
-  cv::line(img, {bx + bar_px, by - 6}, {bx + bar_px, by + 6}, kBlack, 2);
-  char bar[32];
-  std::snprintf(bar, sizeof bar, "%.0f m", bar_m);
-  cv::putText(img, bar, {bx + bar_px + 10, by + 5}, font, fs, kBlack, 1, cv::LINE_AA);
-  cv::arrowedLine(img, {kSize - 30, kSize - 20}, {kSize - 30, kSize - 60}, kBlack, 2, cv::LINE_AA,
-                  0, 0.3);
-  cv::putText(img, "N", {kSize - 36, kSize - 66}, font, fs, kBlack, 1, cv::LINE_AA);
+  plot::DrawScaleBarAndNorth(img, kSize, span, scale, fs, /*white_backing=*/true);
 
   cv::vconcat(header, img, img);
 
-  std::error_code ec;
-  if (png.has_parent_path()) std::filesystem::create_directories(png.parent_path(), ec);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(png.string(), img);
-  } catch (const cv::Exception& e) {
-    throw std::runtime_error("PlotTrial: cannot write " + png.string() + ": " + e.what());
-  }
-  if (!ok) throw std::runtime_error("PlotTrial: cannot write " + png.string());
+  plot::WritePng(png, img, "PlotTrial");
 }
 
 }  // namespace erz::eval

@@ -6,12 +6,12 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
-#include <queue>
 #include <random>
 #include <stdexcept>
 #include <string>
 
 #include "common/random.h"
+#include "sim/path_graph.h"
 
 namespace erz::eval {
 namespace {
@@ -25,29 +25,20 @@ struct Place {
   double t = 0;
 };
 
+// The path graph with places on its edges.
 class Network {
  public:
-  explicit Network(const sim::World& world) : world_(world) {
-    const auto& nodes = world.nodes();
-    adj_.resize(nodes.size());
-    for (std::size_t k = 0; k < world.edges().size(); ++k) {
-      const sim::PathEdge& e = world.edges()[k];
-      const double len = (nodes[e.b].p - nodes[e.a].p).norm();
-      length_.push_back(len);
-      adj_[e.a].push_back({e.b, static_cast<int>(k)});
-      adj_[e.b].push_back({e.a, static_cast<int>(k)});
-    }
-  }
+  explicit Network(const sim::World& world) : graph_(world) {}
 
-  int edges() const { return static_cast<int>(length_.size()); }
-  double length(int k) const { return length_[k]; }
-  Eigen::Vector2d node(int i) const { return world_.nodes()[i].p; }
-  int a(int k) const { return world_.edges()[k].a; }
-  int b(int k) const { return world_.edges()[k].b; }
+  int edges() const { return graph_.edge_count(); }
+  double length(int k) const { return graph_.length_m(k); }
+  Eigen::Vector2d node(int i) const { return graph_.node(i); }
+  int a(int k) const { return graph_.a(k); }
+  int b(int k) const { return graph_.b(k); }
   Eigen::Vector2d At(const Place& p) const {
     return node(a(p.edge)) + p.t * (node(b(p.edge)) - node(a(p.edge)));
   }
-  const std::vector<std::pair<int, int>>& neighbours(int n) const { return adj_[n]; }
+  const std::vector<sim::PathGraph::Arc>& neighbours(int n) const { return graph_.arcs(n); }
 
   // Shortest path between two places: its polyline (from, nodes..., to) and length.
   double ShortestPath(const Place& from, const Place& to,
@@ -56,33 +47,13 @@ class Network {
     // Along the shared edge directly (a straight segment: nothing around it is shorter).
     double best = std::numeric_limits<double>::infinity();
     if (from.edge == to.edge) best = std::abs(from.t - to.t) * length(from.edge);
-    // Through the network: Dijkstra from both ends of the start edge.
-    const std::size_t n = adj_.size();
-    std::vector<double> dist(n, std::numeric_limits<double>::infinity());
-    std::vector<int> prev(n, -1);
-    using Item = std::pair<double, int>;
-    std::priority_queue<Item, std::vector<Item>, std::greater<>> queue;
-    const double la = from.t * length(from.edge), lb = (1 - from.t) * length(from.edge);
-    dist[a(from.edge)] = la;
-    dist[b(from.edge)] = std::min(dist[b(from.edge)], lb);
-    queue.push({dist[a(from.edge)], a(from.edge)});
-    queue.push({dist[b(from.edge)], b(from.edge)});
-    while (!queue.empty()) {
-      const auto [d, u] = queue.top();
-      queue.pop();
-      if (d > dist[u]) continue;
-      for (const auto& [v, k] : adj_[u]) {
-        const double nd = d + length(k);
-        if (nd < dist[v]) {
-          dist[v] = nd;
-          prev[v] = u;
-          queue.push({nd, v});
-        }
-      }
-    }
-    const double via_a = dist[a(to.edge)] + to.t * length(to.edge);
-    const double via_b = dist[b(to.edge)] + (1 - to.t) * length(to.edge);
-    const double via = std::min(via_a, via_b);
+    // Through the network, from either end of the start edge to either end of the goal edge.
+    const sim::PathEnd starts[] = {{a(from.edge), from.t * length(from.edge)},
+                                   {b(from.edge), (1 - from.t) * length(from.edge)}};
+    const sim::PathEnd goals[] = {{a(to.edge), to.t * length(to.edge)},
+                                  {b(to.edge), (1 - to.t) * length(to.edge)}};
+    const sim::NodePath through = sim::ShortestNodePath(graph_, starts, goals);
+    const double via = through.length_m;
     if (polyline) polyline->clear();
     if (best <= via) {
       if (polyline) *polyline = {p_from, p_to};
@@ -90,22 +61,15 @@ class Network {
     }
     if (!std::isfinite(via)) return via;
     if (polyline) {
-      std::vector<int> chain;
-      for (int u = via_a <= via_b ? a(to.edge) : b(to.edge); u != -1; u = prev[u]) {
-        chain.push_back(u);
-      }
-      std::reverse(chain.begin(), chain.end());
       polyline->push_back(p_from);
-      for (int u : chain) polyline->push_back(node(u));
+      for (int u : through.nodes) polyline->push_back(node(u));
       polyline->push_back(p_to);
     }
     return via;
   }
 
  private:
-  const sim::World& world_;
-  std::vector<double> length_;
-  std::vector<std::vector<std::pair<int, int>>> adj_;  // (neighbour node, edge)
+  sim::PathGraph graph_;
 };
 
 // Clear of static obstacles and far enough inside the geofence.
@@ -175,13 +139,13 @@ std::vector<Place> Walk(const Network& net, const Start& start, const std::vecto
     }
     walked += piece;
     // Next edge: any neighbour of `to` but back to `from` (unless nothing else).
-    std::vector<std::pair<int, int>> options;
+    std::vector<sim::PathGraph::Arc> options;
     for (const auto& nb : net.neighbours(to)) {
-      if (nb.first != from) options.push_back(nb);
+      if (nb.node != from) options.push_back(nb);
     }
     if (options.empty()) options = net.neighbours(to);
     if (options.empty()) break;
-    const auto& [node, k] = options[rng() % options.size()];
+    const auto [node, k] = options[rng() % options.size()];
     from = to;
     to = node;
     edge = k;
@@ -202,7 +166,7 @@ std::vector<geo::LatLon> Geofence(const sim::World& world, double margin_m) {
 Trial Finish(const sim::World& world, const TrialOptions& o, Trial t) {
   for (const Eigen::Vector2d& g : t.goals) {
     const geo::LatLon ll = world.frame().ToLatLon({g.x(), g.y(), 0});
-    edge::MissionWaypoint w;
+    mission::MissionWaypoint w;
     w.lat_deg = ll.lat_deg;
     w.lon_deg = ll.lon_deg;
     t.waypoints.push_back(w);

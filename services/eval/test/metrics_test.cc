@@ -128,7 +128,7 @@ TEST(TelemetrySensorsTest, GpsSentinelFixTimesAndCompass) {
   t.latitude = 37.87;
   t.longitude = -122.25;
   t.orientation_deg = 90;  // east
-  edge::NavSensors n = s.Update(t);
+  mission::NavSensors n = s.Update(t);
   ASSERT_TRUE(n.gps);
   EXPECT_DOUBLE_EQ(n.gps->lat_deg, 37.87);
   EXPECT_DOUBLE_EQ(n.gps_t_s, 1000.0);

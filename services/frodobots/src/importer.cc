@@ -126,6 +126,7 @@ double StoreRide(storage::Store& store, storage::BlobStore& blobs, const RideDat
   ep.n_frames = static_cast<int64_t>(frames.size());
   ep.distance_m = TrackDistanceM(ride.gps);
   ep.meta = {{"layout", LayoutName(ride.layout)},
+             {"distance_source", "gps"},
              {"ride_id", ride.ride_id},
              {"bot_id", ride.bot_id},
              {"ride_dir", fs::absolute(ride.dir).lexically_normal().string()},

@@ -1,95 +1,29 @@
-// FrodoBots-2K ride folder reader (see frodobots/ride_reader.h).
+// FrodoBots-2K ride folder reader (see frodobots/ride_reader.h): the ride logic (which files,
+// which columns, time bases, stream cleaning, cameras). Its CSV helpers are in csv.cc, the HLS
+// playlist and MPEG-TS indexing in hls_index.cc.
 #include "frodobots/ride_reader.h"
 
 #include <algorithm>
-#include <charconv>
 #include <cmath>
-#include <fstream>
 #include <opencv2/videoio.hpp>
 #include <set>
-#include <sstream>
 #include <stdexcept>
 #include <system_error>
 
 #include "common/geodesy.h"
+#include "csv.h"
 
 namespace erz::frodobots {
 namespace {
 
 namespace fs = std::filesystem;
+using internal::Columns;
+using internal::ParseDouble;
+using internal::ReadLines;
 
 // Epoch times of plausible rides: 2000-01-01 .. 2100-01-01 UTC.
 constexpr int64_t kMinEpochNs = 946684800LL * 1'000'000'000LL;
 constexpr int64_t kMaxEpochNs = 4102444800LL * 1'000'000'000LL;
-
-std::string Lower(std::string s) {
-  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return s;
-}
-
-std::string Trim(const std::string& s) {
-  std::size_t b = 0, e = s.size();
-  while (b < e && (std::isspace(static_cast<unsigned char>(s[b])) || s[b] == '"' || s[b] == '\''))
-    ++b;
-  while (e > b && (std::isspace(static_cast<unsigned char>(s[e - 1])) || s[e - 1] == '"' ||
-                   s[e - 1] == '\''))
-    --e;
-  return s.substr(b, e - b);
-}
-
-// Parses a whole cell as a double ("nan" and "inf" included). False for anything else.
-bool ParseDouble(const std::string& cell, double* out) {
-  const std::string t = Trim(cell);
-  if (t.empty()) return false;
-  const char* b = t.data();
-  const char* e = t.data() + t.size();
-  if (*b == '+') ++b;
-  const auto [p, ec] = std::from_chars(b, e, *out);
-  return ec == std::errc() && p == e;
-}
-
-// The data lines of a text file (the first non-empty line is returned as the header). Returns
-// false when the file cannot be read.
-bool ReadLines(const fs::path& path, std::string* header, std::vector<std::string>* lines) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return false;
-  std::string line;
-  bool have_header = false;
-  while (std::getline(in, line)) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    if (Trim(line).empty()) continue;
-    if (!have_header) {
-      *header = line;
-      have_header = true;
-    } else {
-      lines->push_back(std::move(line));
-    }
-  }
-  return !in.bad();
-}
-
-// Column positions by name (lower-case, trimmed), with aliases.
-class Columns {
- public:
-  explicit Columns(const std::string& header) {
-    const auto cells = internal::SplitCsvLine(header);
-    for (std::size_t i = 0; i < cells.size(); ++i)
-      index_[Lower(Trim(cells[i]))] = static_cast<int>(i);
-    count_ = static_cast<int>(cells.size());
-  }
-  int Find(std::initializer_list<const char*> names) const {
-    for (const char* n : names) {
-      const auto it = index_.find(n);
-      if (it != index_.end()) return it->second;
-    }
-    return -1;
-  }
-  int count() const { return count_; }
-
- private:
-  std::map<std::string, int> index_;
-  int count_ = 0;
-};
 
 // The time unit of one file: the unit of the median raw value, so that a file written in one
 // unit with a few rows in another is read right and the odd rows are counted.
@@ -738,206 +672,4 @@ std::optional<RideData> ReadRide(const fs::path& ride_dir, ImportReport* report,
   return ride;
 }
 
-namespace internal {
-
-std::optional<int64_t> TimestampToNs(double v, double* unit_scale) {
-  if (!std::isfinite(v) || v <= 0) return std::nullopt;
-  double scale = 1;
-  if (v >= 1e17) {
-    scale = 1e-9;
-  } else if (v >= 1e14) {
-    scale = 1e-6;
-  } else if (v >= 1e11) {
-    scale = 1e-3;
-  }
-  if (unit_scale) *unit_scale = scale;
-  const double ns = v * (scale * 1e9);
-  if (ns > 9e18) return std::nullopt;
-  return static_cast<int64_t>(std::llround(ns));
-}
-
-std::vector<std::string> SplitCsvLine(const std::string& line) {
-  std::vector<std::string> cells(1);
-  bool quoted = false;
-  for (std::size_t i = 0; i < line.size(); ++i) {
-    const char c = line[i];
-    if (quoted) {
-      if (c == '"') {
-        if (i + 1 < line.size() && line[i + 1] == '"') {
-          cells.back() += '"';
-          ++i;
-        } else {
-          quoted = false;
-        }
-      } else {
-        cells.back() += c;
-      }
-    } else if (c == '"') {
-      quoted = true;
-    } else if (c == ',') {
-      cells.emplace_back();
-    } else {
-      cells.back() += c;
-    }
-  }
-  return cells;
-}
-
-bool ParseImuCell(const std::string& cell, std::vector<std::array<double, 4>>* records) {
-  records->clear();
-  const std::string t = Trim(cell);
-  if (t.empty() || t.front() != '[' || t.back() != ']') return false;
-  int depth = 0, max_depth = 0;
-  std::vector<std::vector<std::string>> lists;  // innermost lists' tokens
-  std::string token;
-  std::vector<std::string> current;
-  for (char c : t) {
-    if (c == '[') {
-      ++depth;
-      max_depth = std::max(max_depth, depth);
-      if (depth > 2) return false;
-      current.clear();
-      token.clear();
-    } else if (c == ']') {
-      if (depth <= 0) return false;
-      if (!Trim(token).empty()) current.push_back(token);
-      token.clear();
-      if (!current.empty()) lists.push_back(current);
-      current.clear();
-      --depth;
-    } else if (c == ',') {
-      if (depth == 0) return false;
-      if (!Trim(token).empty()) current.push_back(token);
-      token.clear();
-    } else {
-      token += c;
-    }
-  }
-  if (depth != 0) return false;
-  for (const auto& list : lists) {
-    if (list.size() != 4) return false;
-    std::array<double, 4> r;
-    for (int k = 0; k < 4; ++k) {
-      if (!ParseDouble(list[k], &r[k])) return false;
-    }
-    records->push_back(r);
-  }
-  return true;
-}
-
-std::optional<int> CountTsFrames(const fs::path& ts_file) {
-  std::ifstream in(ts_file, std::ios::binary);
-  if (!in) return std::nullopt;
-  std::vector<unsigned char> data((std::istreambuf_iterator<char>(in)),
-                                  std::istreambuf_iterator<char>());
-  if (in.bad()) return std::nullopt;
-  constexpr std::size_t kPacket = 188;
-  const std::size_t n = data.size();
-  int pmt_pid = -1, video_pid = -1;
-  std::map<int, int> starts;  // PES starts per PID
-  std::size_t pos = 0;
-  auto synced = [&](std::size_t p) {
-    return data[p] == 0x47 && (p + kPacket >= n || data[p + kPacket] == 0x47);
-  };
-  while (pos + kPacket <= n) {
-    if (!synced(pos)) {
-      ++pos;  // lost sync (garbage or a cut packet): look for the next packet start
-      continue;
-    }
-    const unsigned char* p = &data[pos];
-    pos += kPacket;
-    const bool start = p[1] & 0x40;
-    const int pid = ((p[1] & 0x1F) << 8) | p[2];
-    const int afc = (p[3] >> 4) & 3;
-    if (!(afc & 1)) continue;  // no payload
-    std::size_t off = 4;
-    if (afc & 2) off += 1 + p[4];
-    if (off >= kPacket) continue;
-    const unsigned char* pay = p + off;
-    const std::size_t len = kPacket - off;
-    if (pid == 0 && start) {  // PAT
-      const std::size_t s = 1 + pay[0];
-      if (s + 8 > len || pay[s] != 0x00) continue;
-      const std::size_t sec = ((pay[s + 1] & 0x0F) << 8) | pay[s + 2];
-      const std::size_t end = std::min(len, s + 3 + sec - 4);
-      for (std::size_t i = s + 8; i + 4 <= end; i += 4) {
-        const int prog = (pay[i] << 8) | pay[i + 1];
-        if (prog != 0) {
-          pmt_pid = ((pay[i + 2] & 0x1F) << 8) | pay[i + 3];
-          break;
-        }
-      }
-    } else if (pid == pmt_pid && start && video_pid < 0) {  // PMT
-      const std::size_t s = 1 + pay[0];
-      if (s + 12 > len || pay[s] != 0x02) continue;
-      const std::size_t sec = ((pay[s + 1] & 0x0F) << 8) | pay[s + 2];
-      const std::size_t end = std::min(len, s + 3 + sec - 4);
-      std::size_t i = s + 12 + (((pay[s + 10] & 0x0F) << 8) | pay[s + 11]);
-      while (i + 5 <= end) {
-        const int type = pay[i];
-        const int es_pid = ((pay[i + 1] & 0x1F) << 8) | pay[i + 2];
-        const std::size_t es_len = ((pay[i + 3] & 0x0F) << 8) | pay[i + 4];
-        if (type == 0x01 || type == 0x02 || type == 0x10 || type == 0x1B || type == 0x24) {
-          video_pid = es_pid;
-          break;
-        }
-        i += 5 + es_len;
-      }
-    } else if (start && len >= 3 && pay[0] == 0 && pay[1] == 0 && pay[2] == 1) {
-      ++starts[pid];
-    }
-  }
-  if (video_pid < 0) return std::nullopt;
-  return starts[video_pid];
-}
-
-std::optional<std::vector<VideoSegment>> ReadPlaylist(const fs::path& m3u8) {
-  std::ifstream in(m3u8);
-  if (!in) return std::nullopt;
-  std::vector<VideoSegment> segments;
-  std::string line;
-  bool first = true, discontinuity = false;
-  double duration = 0;
-  while (std::getline(in, line)) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    const std::string t = Trim(line);
-    if (t.empty()) continue;
-    if (first) {
-      if (t.rfind("#EXTM3U", 0) != 0) return std::nullopt;
-      first = false;
-      continue;
-    }
-    if (t.rfind("#EXTINF:", 0) == 0) {
-      double d = 0;
-      if (ParseDouble(
-              t.substr(8, t.find(',') == std::string::npos ? std::string::npos : t.find(',') - 8),
-              &d) &&
-          d >= 0 && d < 1e6) {
-        duration = d;
-      }
-    } else if (t.rfind("#EXT-X-DISCONTINUITY", 0) == 0 &&
-               t.rfind("#EXT-X-DISCONTINUITY-SEQUENCE", 0) != 0) {
-      discontinuity = true;
-    } else if (t[0] != '#') {
-      VideoSegment seg;
-      std::string uri = t.substr(0, t.find('?'));
-      seg.file = fs::path(uri).is_absolute() ? fs::path(uri) : m3u8.parent_path() / uri;
-      seg.duration_s = duration;
-      seg.discontinuity_before = discontinuity;
-      const auto frames = CountTsFrames(seg.file);
-      if (frames) {
-        seg.frames = *frames;
-      } else {
-        seg.missing = true;
-      }
-      segments.push_back(seg);
-      discontinuity = false;
-      duration = 0;
-    }
-  }
-  if (first || in.bad()) return std::nullopt;
-  return segments;
-}
-
-}  // namespace internal
 }  // namespace erz::frodobots

@@ -2,47 +2,22 @@
 #include "frodobots/ride_writer.h"
 
 #include <algorithm>
-#include <cerrno>
 #include <cmath>
 #include <cstdio>
-#include <cstring>
 #include <map>
 #include <stdexcept>
 
-#include "frodobots/ride_reader.h"
+#include "frodobots/ride_csv.h"
+#include "frodobots/ride_reader.h"  // internal::CountTsFrames
 
 namespace erz::frodobots {
 namespace {
 
 namespace fs = std::filesystem;
 
-class Out {
- public:
-  Out(const fs::path& path, const char* header) : path_(path) {
-    f_ = std::fopen(path.c_str(), "w");
-    if (!f_)
-      throw std::runtime_error("cannot create " + path.string() + ": " + std::strerror(errno));
-    Line(header);
-  }
-  ~Out() {
-    if (f_) std::fclose(f_);
-  }
-  void Line(const std::string& s) {
-    if (std::fputs(s.c_str(), f_) < 0 || std::fputc('\n', f_) == EOF) {
-      throw std::runtime_error("cannot write " + path_.string() + ": " + std::strerror(errno));
-    }
-  }
-  void Close() {
-    const int rc = std::fclose(f_);
-    f_ = nullptr;
-    if (rc != 0)
-      throw std::runtime_error("cannot write " + path_.string() + ": " + std::strerror(errno));
-  }
-
- private:
-  fs::path path_;
-  std::FILE* f_ = nullptr;
-};
+// Values keep 10 significant digits and times microseconds, so an export imports again to the
+// same samples.
+const RideCsvPrecision kPrecision = RideCsvPrecision::Export();
 
 std::string Fmt(const char* fmt, double v) {
   if (std::isnan(v)) return "nan";
@@ -51,24 +26,16 @@ std::string Fmt(const char* fmt, double v) {
   return buf;
 }
 
-std::string Ms(double t_unix_s) { return Fmt("%.0f", std::round(t_unix_s * 1000.0)); }
-
-std::string Records(const std::vector<const storage::ImuSample*>& rs, bool strings) {
-  std::string cell = "\"[";
-  for (std::size_t i = 0; i < rs.size(); ++i) {
-    if (i) cell += ", ";
-    cell += "[";
-    for (double v : {rs[i]->x, rs[i]->y, rs[i]->z}) {
-      const std::string n = Fmt("%.10g", v);
-      cell += strings ? "\"\"" + n + "\"\", " : n + ", ";
-    }
-    cell += Fmt("%.6f", rs[i]->t_unix_s) + "]";
-  }
-  return cell + "]\"";
+std::vector<ImuCsvRecord> Records(const std::vector<const storage::ImuSample*>& samples) {
+  std::vector<ImuCsvRecord> records;
+  records.reserve(samples.size());
+  for (const auto* s : samples) records.push_back({s->x, s->y, s->z, s->t_unix_s});
+  return records;
 }
 
-void WriteImu(const fs::path& file, const std::vector<storage::ImuSample>& imu, ExportResult* r) {
-  Out out(file, "compass,accelerometer,gyroscope,timestamp");
+void WriteImu(const fs::path& dir, const std::string& ride_id,
+              const std::vector<storage::ImuSample>& imu, ExportResult* r) {
+  ImuCsv out(dir, ride_id, kPrecision);
   // 1 s rows from the first record; each record goes to the row whose window holds it.
   std::map<int64_t, std::array<std::vector<const storage::ImuSample*>, 3>> rows;
   double t0 = INFINITY;
@@ -79,8 +46,8 @@ void WriteImu(const fs::path& file, const std::vector<storage::ImuSample>& imu, 
     rows[static_cast<int64_t>(std::floor(s.t_unix_s - t0))][k].push_back(&s);
   }
   for (const auto& [w, cells] : rows) {
-    out.Line(Records(cells[0], true) + "," + Records(cells[1], false) + "," +
-             Records(cells[2], false) + "," + Ms(t0 + static_cast<double>(w) + 1.0));
+    out.Row(Records(cells[0]), Records(cells[1]), Records(cells[2]),
+            t0 + static_cast<double>(w) + 1.0);
     ++r->imu_rows;
   }
   out.Close();
@@ -135,7 +102,7 @@ void WriteCamera(const fs::path& dir, const std::string& ride_id, const std::str
     playlist_body += Fmt("#EXTINF:%.6f,\n", dur) + name + "\n";
     ++r->segments;
   }
-  Out pl(dir / "recordings" / (stem + ".m3u8"), "#EXTM3U");
+  LineFile pl(dir / "recordings" / (stem + ".m3u8"), "#EXTM3U");
   pl.Line("#EXT-X-VERSION:3");
   pl.Line("#EXT-X-TARGETDURATION:" + std::to_string(static_cast<int>(std::ceil(max_dur))));
   pl.Line("#EXT-X-MEDIA-SEQUENCE:0");
@@ -148,9 +115,9 @@ void WriteCamera(const fs::path& dir, const std::string& ride_id, const std::str
   for (const auto* f : kept)
     rows.emplace_back(offset[f->blob_sha256] + f->index_in_blob, f->t_unix_s);
   std::sort(rows.begin(), rows.end());
-  Out ts(dir / (camera + "_camera_timestamps_" + ride_id + ".csv"), "frame_id,timestamp");
+  CameraTimestampsCsv ts(dir, ride_id, camera, kPrecision);
   for (const auto& [id, t] : rows) {
-    ts.Line(std::to_string(id) + "," + Fmt("%.6f", t));
+    ts.Row(id, t);
     ++r->frames;
   }
   ts.Close();
@@ -179,26 +146,22 @@ ExportResult ExportEpisode(storage::Store& store, storage::BlobStore& blobs,
   fs::create_directories(r.ride_dir);
   try {
     {
-      Out out(r.ride_dir / ("control_data_" + ride_id + ".csv"),
-              "linear,angular,rpm_1,rpm_2,rpm_3,rpm_4,timestamp");
+      ControlCsv out(r.ride_dir, ride_id, kPrecision);
       for (const auto& c : store.ReadControl(episode_id)) {
-        out.Line(Fmt("%.10g", c.linear) + "," + Fmt("%.10g", c.angular) + "," +
-                 Fmt("%.10g", c.rpm[0]) + "," + Fmt("%.10g", c.rpm[1]) + "," +
-                 Fmt("%.10g", c.rpm[2]) + "," + Fmt("%.10g", c.rpm[3]) + "," +
-                 Fmt("%.6f", c.t_unix_s));
+        out.Row(c.linear, c.angular, c.rpm, c.t_unix_s);
         ++r.control_rows;
       }
       out.Close();
     }
     {
-      Out out(r.ride_dir / ("gps_data_" + ride_id + ".csv"), "latitude,longitude,timestamp");
+      GpsCsv out(r.ride_dir, ride_id, kPrecision);
       for (const auto& g : store.ReadGps(episode_id)) {
-        out.Line(Fmt("%.9f", g.lat_deg) + "," + Fmt("%.9f", g.lon_deg) + "," + Ms(g.t_unix_s));
+        out.Row(g.lat_deg, g.lon_deg, g.t_unix_s);
         ++r.gps_rows;
       }
       out.Close();
     }
-    WriteImu(r.ride_dir / ("imu_data_" + ride_id + ".csv"), store.ReadImu(episode_id), &r);
+    WriteImu(r.ride_dir, ride_id, store.ReadImu(episode_id), &r);
     const std::vector<storage::Frame> frames = store.ReadFrames(episode_id);
     for (const std::string camera : {"front", "rear"}) {
       std::vector<const storage::Frame*> mine;

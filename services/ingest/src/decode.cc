@@ -5,7 +5,7 @@
 #include <cmath>
 #include <exception>
 
-#include "edge/spool.h"
+#include "edge/chunk.h"
 
 namespace erz::ingest {
 namespace {
@@ -85,7 +85,7 @@ void Widen(ImuExtents& e, std::size_t kind, double t) {
 // Header checks shared by DecodeChunk and ImuExtentsOf.
 std::vector<edge::Record> Parse(std::string_view payload) {
   try {
-    return edge::Spool::ParseChunk(payload);
+    return edge::ParseChunk(payload);
   } catch (const std::runtime_error& e) {
     throw CorruptChunkError(std::string("corrupt: ") + e.what());
   }

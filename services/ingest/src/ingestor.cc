@@ -34,6 +34,8 @@ struct AlreadyStored {
 
 // Hops between GPS fixes that imply more than this are jumps, left out of distance_m.
 constexpr double kMaxPlausibleSpeedMps = 10.0;
+// A consumer GPS scatters by a few metres around a still rover (frodobots-2k-statistics.md).
+constexpr double kGpsDeadbandM = 5.0;
 constexpr std::size_t kMaxCachedExtents = 4096;
 
 double MetaNumber(const json& obj, const char* key, double fallback) {
@@ -41,22 +43,27 @@ double MetaNumber(const json& obj, const char* key, double fallback) {
   return it != obj.end() && it->is_number() ? it->get<double>() : fallback;
 }
 
-// Sums the hops between distinct valid fixes. /data repeats a 1 Hz fix in every answer, so a
-// fix's time is when it first appeared; hops faster than kMaxPlausibleSpeedMps are GPS jumps.
-double DistanceOverValidFixesM(const std::vector<storage::GpsSample>& gps) {
+// The distance a raw GPS stream says, robust to its noise: a fix counts only once it lies
+// kGpsDeadbandM or more from the last counted one (then the hop is added and it becomes the
+// anchor), so the metres of scatter of a fix that barely moves add nothing. /data repeats a 1 Hz
+// fix in every answer, so a fix's time is when it first appeared; hops faster than
+// kMaxPlausibleSpeedMps are GPS jumps (not counted; the jumped-to fix becomes the anchor). Once
+// the smooth stage has run, the episode's distance is its track's length instead
+// (pipeline::CommitStage, meta "distance_source").
+double RobustGpsDistanceM(const std::vector<storage::GpsSample>& gps) {
   double total = 0;
-  const storage::GpsSample* previous = nullptr;
+  const storage::GpsSample* anchor = nullptr;
   for (const storage::GpsSample& g : gps) {
     if (!geo::IsValidLatLon(g.lat_deg, g.lon_deg)) continue;
-    if (previous != nullptr && g.lat_deg == previous->lat_deg && g.lon_deg == previous->lon_deg) {
+    if (anchor == nullptr) {
+      anchor = &g;
       continue;
     }
-    if (previous != nullptr) {
-      const double d = geo::GeodesicDistanceM({previous->lat_deg, previous->lon_deg, 0},
-                                              {g.lat_deg, g.lon_deg, 0});
-      if (d <= kMaxPlausibleSpeedMps * std::max(g.t_unix_s - previous->t_unix_s, 0.0)) total += d;
-    }
-    previous = &g;
+    const double d = geo::GeodesicDistanceM({anchor->lat_deg, anchor->lon_deg, 0},
+                                            {g.lat_deg, g.lon_deg, 0});
+    if (d < kGpsDeadbandM) continue;
+    if (d <= kMaxPlausibleSpeedMps * std::max(g.t_unix_s - anchor->t_unix_s, 0.0)) total += d;
+    anchor = &g;
   }
   return total;
 }
@@ -285,12 +292,13 @@ void Ingestor::CompleteEpisode(const storage::Episode& e, std::int64_t n_chunks)
   json meta = e.meta;
   meta["ingest"]["chunks"] = n_chunks;
   meta["ingest"]["completed_unix_s"] = NowUnixS();
+  meta["distance_source"] = "gps";
   store_.UpdateEpisode(e.id, {.status = "complete",
                               .ended_unix_s = ended,
                               .duration_s = std::max(0.0, ended - e.started_unix_s),
                               .n_samples = n_control + static_cast<std::int64_t>(gps.size()),
                               .n_frames = n_frames,
-                              .distance_m = DistanceOverValidFixesM(gps),
+                              .distance_m = RobustGpsDistanceM(gps),
                               .meta = meta});
   // A new episode; its id may have been seen before (deleted and sent again): rerun then.
   pipeline::ScheduleEpisode(store_, e.id, 0, /*data_changed=*/true);

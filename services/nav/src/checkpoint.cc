@@ -5,7 +5,7 @@
 
 #include "common/clock.h"
 #include "nav/state_dict.h"
-#include "storage/blob_store.h"
+#include "common/sha256.h"
 
 namespace erz::nav {
 namespace {
@@ -65,7 +65,7 @@ ModelManifest WriteCheckpoint(const torch::nn::Module& module, ModelManifest man
   fs::create_directories(dir);
   const fs::path weights = dir / manifest.weights_file;
   SaveStateDict(module, weights);
-  manifest.weights_sha256 = storage::Sha256HexOfFile(weights);
+  manifest.weights_sha256 = Sha256HexOfFile(weights);
   if (manifest.id.empty()) {
     manifest.id = manifest.kind + "-" + manifest.size + "-" + manifest.weights_sha256.substr(0, 12);
   }

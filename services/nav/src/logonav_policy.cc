@@ -9,7 +9,6 @@
 #include <vector>
 
 #include "nav/checkpoint.h"
-#include "nav/dataset.h"
 #include "nav/networks.h"
 #include "nav/policy.h"
 

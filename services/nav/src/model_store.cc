@@ -1,9 +1,6 @@
-// The model store (model_store.h) and the torch-free parts of learning.h (TrainRequest's JSON,
-// MbraStage): this file is erz_nav_core, built with or without libtorch, so the worker and
-// fleetctl can parse requests and list models everywhere.
+// The model store (model_store.h): erz_nav_core, built with or without libtorch.
 #include "nav/model_store.h"
 
-#include <fcntl.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
@@ -11,23 +8,18 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
-#include <fstream>
 #include <random>
-#include <sstream>
 #include <stdexcept>
 
 #include "common/clock.h"
-#include "nav/learning.h"
-#include "storage/blob_store.h"
-#include "storage/errors.h"
+#include "common/files.h"
+#include "common/sha256.h"
 
 namespace erz::nav {
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string ErrnoText() { return std::strerror(errno); }
 
 void CheckId(const std::string& id, const char* what) {
   if (!IsValidModelId(id)) {
@@ -67,21 +59,6 @@ json ObjectField(const json& j, const char* name) {
   return v;
 }
 
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot open " + path.string());
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-void FsyncDir(const fs::path& dir) {
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) return;  // best effort: the rename itself is what makes it atomic
-  ::fsync(fd);
-  ::close(fd);
-}
-
 }  // namespace
 
 bool IsValidModelId(std::string_view id) {
@@ -89,36 +66,6 @@ bool IsValidModelId(std::string_view id) {
   return std::all_of(id.begin(), id.end(), [](char c) {
     return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '-';
   });
-}
-
-void WriteFileAtomic(const fs::path& path, std::string_view bytes) {
-  const fs::path tmp =
-      path.parent_path() / ("." + path.filename().string() + ".tmp-" + RandomSuffix());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-  if (fd < 0)
-    throw std::runtime_error("WriteFileAtomic: create " + tmp.string() + ": " + ErrnoText());
-  const char* p = bytes.data();
-  std::size_t left = bytes.size();
-  std::string error;
-  while (left > 0 && error.empty()) {
-    const ssize_t n = ::write(fd, p, left);
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      error = "write: " + ErrnoText();
-    } else {
-      p += n;
-      left -= static_cast<std::size_t>(n);
-    }
-  }
-  if (error.empty() && ::fsync(fd) != 0) error = "fsync: " + ErrnoText();
-  if (::close(fd) != 0 && error.empty()) error = "close: " + ErrnoText();
-  if (error.empty() && ::rename(tmp.c_str(), path.c_str()) != 0) error = "rename: " + ErrnoText();
-  if (!error.empty()) {
-    std::error_code ec;
-    fs::remove(tmp, ec);
-    throw std::runtime_error("WriteFileAtomic(" + path.string() + "): " + error);
-  }
-  FsyncDir(path.parent_path());
 }
 
 // ---- ModelManifest ----
@@ -171,7 +118,7 @@ ModelManifest ModelManifest::FromJson(const json& j) {
     throw std::invalid_argument("manifest: field 'weights_file' must be a plain file name");
   }
   m.weights_sha256 = StringField(j, "weights_sha256");
-  if (!storage::IsSha256Hex(m.weights_sha256)) {
+  if (!IsSha256Hex(m.weights_sha256)) {
     throw std::invalid_argument("manifest: field 'weights_sha256' is not 64 lowercase hex digits");
   }
   const json& created = Field(j, "created_unix_s");
@@ -239,7 +186,7 @@ bool ModelStore::Verify(const ModelManifest& manifest) const {
   if (!IsValidModelId(manifest.id)) return false;
   const fs::path path = root_ / manifest.id / manifest.weights_file;
   try {
-    return storage::Sha256HexOfFile(path) == manifest.weights_sha256;
+    return Sha256HexOfFile(path) == manifest.weights_sha256;
   } catch (const std::exception&) {
     return false;
   }
@@ -288,7 +235,11 @@ fs::path ModelStore::Publish(const fs::path& staged_dir, const std::string& id) 
     throw std::runtime_error("ModelStore::Publish(" + id + "): rename " + staged.string() + " -> " +
                              dest.string() + ": " + std::strerror(err));
   }
-  FsyncDir(root_);
+  try {
+    FsyncDirectory(root_);
+  } catch (const std::runtime_error&) {
+    // Best effort: the rename is what makes the publication atomic.
+  }
   return dest;
 }
 
@@ -308,149 +259,6 @@ fs::path ModelStore::WorkDir(const std::string& run_key) const {
   const fs::path dir = root_ / ".work" / run_key;
   fs::create_directories(dir);
   return dir;
-}
-
-// ---- learning.h: the torch-free parts ----
-
-std::string MbraStage(const std::string& model_id) {
-  CheckId(model_id, "MbraStage");
-  return "mbra/" + model_id;
-}
-
-json TrainRequest::ToJson() const {
-  return {{"kind", kind},
-          {"size", size},
-          {"labels", labels},
-          {"mbra_model", mbra_model},
-          {"episodes", episodes},
-          {"max_minutes", max_minutes},
-          {"max_steps", max_steps},
-          {"batch_size", batch_size},
-          {"lr", lr},
-          {"seed", seed},
-          {"validation_fraction", validation_fraction},
-          {"checkpoint_every", checkpoint_every},
-          {"device", device},
-          {"depth", depth},
-          {"threads", threads},
-          {"max_linear_mps", max_linear_mps},
-          {"max_angular_rps", max_angular_rps},
-          {"ema", ema},
-          {"turn_oversample", turn_oversample},
-          {"mirror", mirror},
-          {"relabel_context", relabel_context}};
-}
-
-TrainRequest TrainRequest::FromJson(const json& j) {
-  if (!j.is_object()) throw std::invalid_argument("train request: not a JSON object");
-  TrainRequest r;
-  const auto bad = [](const std::string& key, const char* want) {
-    return std::invalid_argument("train request: field '" + key + "' must be " + want);
-  };
-  for (const auto& [key, v] : j.items()) {
-    if (key == "kind" || key == "size" || key == "labels" || key == "mbra_model" ||
-        key == "device" || key == "depth") {
-      if (!v.is_string()) throw bad(key, "a string");
-      std::string& dst = key == "kind"     ? r.kind
-                         : key == "size"   ? r.size
-                         : key == "labels" ? r.labels
-                         : key == "device" ? r.device
-                         : key == "depth"  ? r.depth
-                                           : r.mbra_model;
-      dst = v.get<std::string>();
-    } else if (key == "episodes") {
-      if (!v.is_array()) throw bad(key, "an array of episode ids");
-      r.episodes.clear();
-      for (const json& e : v) {
-        if (!e.is_string() || e.get<std::string>().empty()) {
-          throw bad(key, "an array of non-empty episode ids");
-        }
-        r.episodes.push_back(e.get<std::string>());
-      }
-    } else if (key == "max_minutes" || key == "lr" || key == "validation_fraction" ||
-               key == "max_linear_mps" || key == "max_angular_rps" || key == "ema" ||
-               key == "turn_oversample" || key == "mirror" || key == "relabel_context") {
-      if (!v.is_number()) throw bad(key, "a number");
-      (key == "max_minutes"       ? r.max_minutes
-       : key == "lr"              ? r.lr
-       : key == "max_linear_mps"  ? r.max_linear_mps
-       : key == "max_angular_rps" ? r.max_angular_rps
-       : key == "ema"             ? r.ema
-       : key == "turn_oversample" ? r.turn_oversample
-       : key == "mirror"          ? r.mirror
-       : key == "relabel_context" ? r.relabel_context
-                                  : r.validation_fraction) = v.get<double>();
-    } else if (key == "max_steps") {
-      if (!v.is_number_integer()) throw bad(key, "an integer");
-      r.max_steps = v.get<std::int64_t>();
-    } else if (key == "seed") {
-      // A signed JSON integer (from an int) counts too, when it is not negative.
-      if (!v.is_number_integer() || (!v.is_number_unsigned() && v.get<std::int64_t>() < 0)) {
-        throw bad(key, "a non-negative integer");
-      }
-      r.seed = v.get<std::uint64_t>();
-    } else if (key == "batch_size" || key == "checkpoint_every" || key == "threads") {
-      if (!v.is_number_integer()) throw bad(key, "an integer");
-      const std::int64_t x = v.get<std::int64_t>();
-      if (x < -1000000000 || x > 1000000000) throw bad(key, "a reasonable integer");
-      (key == "batch_size" ? r.batch_size
-       : key == "threads"  ? r.threads
-                           : r.checkpoint_every) = static_cast<int>(x);
-    } else {
-      throw std::invalid_argument("train request: unknown field '" + key + "'");
-    }
-  }
-  r.Validate();
-  return r;
-}
-
-void TrainRequest::Validate() const {
-  const auto bad = [](const std::string& field, const std::string& why) {
-    return std::invalid_argument("train request: " + field + " " + why);
-  };
-  if (kind != "mbra" && kind != "logonav")
-    throw bad("kind", "must be mbra or logonav: '" + kind + "'");
-  if (size != "small" && size != "paper")
-    throw bad("size", "must be small or paper: '" + size + "'");
-  if (kind == "logonav" && labels != "raw" && labels != "ekf" && labels != "ekf_paper" &&
-      labels != "mbra") {
-    throw bad("labels", "must be raw, ekf, ekf_paper or mbra: '" + labels + "'");
-  }
-  if (!mbra_model.empty() && !IsValidModelId(mbra_model)) {
-    throw bad("mbra_model", "is not a model id: '" + mbra_model + "'");
-  }
-  for (const std::string& e : episodes) {
-    if (e.empty()) throw bad("episodes", "must not contain an empty id");
-  }
-  if (!std::isfinite(max_minutes) || max_minutes < 0) throw bad("max_minutes", "must be >= 0");
-  if (max_steps < 0) throw bad("max_steps", "must be >= 0");
-  if (batch_size < 0 || batch_size > 4096) throw bad("batch_size", "must be in [0, 4096]");
-  if (!std::isfinite(lr) || lr < 0) throw bad("lr", "must be >= 0");
-  if (!std::isfinite(validation_fraction) || validation_fraction < 0 || validation_fraction >= 1) {
-    throw bad("validation_fraction", "must be in [0, 1)");
-  }
-  if (checkpoint_every < 1) throw bad("checkpoint_every", "must be >= 1");
-  if (device != "auto" && device != "cpu" && device != "cuda") {
-    throw bad("device", "must be auto, cpu or cuda: '" + device + "'");
-  }
-  if (threads < 0 || threads > 256) throw bad("threads", "must be in [0, 256]");
-  if (!std::isfinite(max_linear_mps) || max_linear_mps < 0 || max_linear_mps > 5) {
-    throw bad("max_linear_mps", "must be in [0, 5] (0: the embodiment's)");
-  }
-  if (!std::isfinite(max_angular_rps) || max_angular_rps < 0 || max_angular_rps > 10) {
-    throw bad("max_angular_rps", "must be in [0, 10] (0: the embodiment's)");
-  }
-  if (!(ema >= 0 && ema < 1)) throw bad("ema", "must be in [0, 1) (0: off)");
-  for (const auto& [name, p] : {std::pair<const char*, double>{"turn_oversample", turn_oversample},
-                                {"mirror", mirror},
-                                {"relabel_context", relabel_context}}) {
-    if (!(p >= 0 && p <= 1)) throw bad(name, "must be a probability in [0, 1]");
-  }
-  if (size == "paper" && kind == "mbra" && (max_linear_mps > 0 || max_angular_rps > 0) &&
-      (max_linear_mps != 0.5 || max_angular_rps != 1.0)) {
-    throw bad("max_linear_mps", "is the release's 0.5 / 1.0 for paper (its weights mean that range)");
-  }
-  if (depth != "none" && depth != "sim") throw bad("depth", "must be none or sim: '" + depth + "'");
 }
 
 }  // namespace erz::nav

@@ -30,7 +30,6 @@
 #include "nav/learning.h"
 #include "nav/model_store.h"
 #include "nav/networks.h"
-#include "nav/sim_depth.h"
 #include "nav/unicycle.h"
 #include "pipeline/stages.h"
 #include "pipeline/table.h"
@@ -540,7 +539,7 @@ class RunLock {
 }  // namespace
 
 TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRequest& request,
-                  const ProgressFn& progress, const CancelFn& cancel) {
+                  const ProgressFn& progress, const CancelFn& cancel, const DepthFactory& sim_depth) {
   request.Validate();
   const auto t_start = Clock::now();
   const auto elapsed_s = [&] {
@@ -665,8 +664,13 @@ TrainResult Train(storage::Store& store, const fs::path& data_dir, const TrainRe
   val_sampling.turn_oversample = 0;
   val_sampling.mirror = 0;
   val_sampling.relabel_context = 1;
+  if (is_mbra && request.depth == "sim" && !sim_depth) {
+    throw std::invalid_argument(
+        "train: depth \"sim\" needs the simulator's depth source, which this program does not "
+        "supply (use the worker or fleetctl)");
+  }
   std::unique_ptr<DepthSource> depth =
-      is_mbra && request.depth == "sim" ? SimulatorDepth(data_dir) : NoDepth();
+      is_mbra && request.depth == "sim" ? sim_depth(data_dir) : NoDepth();
   std::optional<MbraDataset> mbra_train, mbra_val;
   std::optional<LogoNavDataset> logo_train, logo_val;
   std::unique_ptr<Objective> objective, validation;

@@ -406,7 +406,7 @@ TEST_F(OwnStoredEpisode, UndecodableFrameNamesItsSeq) {
 
 TEST_F(OwnStoredEpisode, UndecodableSegmentNamesAFrameSeq) {
   std::string why;
-  if (!Make({.hls = true, .bad_segment = 2}, &why)) GTEST_SKIP() << why;
+  ASSERT_TRUE(Make({.hls = true, .bad_segment = 2}, &why)) << why;
   try {
     LoadEpisodeData(*store_, "ep");
     FAIL() << "no error for a segment that is not video";
@@ -428,7 +428,7 @@ TEST_F(OwnStoredEpisode, MissingStageOrEpisodeIsNotFound) {
 
 TEST_F(OwnStoredEpisode, HlsSegmentsDecodeEachFrameOnce) {
   std::string why;
-  if (!Make({.hls = true}, &why)) GTEST_SKIP() << why;
+  ASSERT_TRUE(Make({.hls = true}, &why)) << why;
   std::int64_t calls = 0, decoded = 0;
   const EpisodeData e =
       LoadEpisodeData(*store_, "ep", {.progress = [&](std::int64_t d, std::int64_t) {

@@ -1,5 +1,5 @@
 // The model store without torch: manifests, publishing, listing, verification, ids; and the
-// torch-free request JSON of learning.h.
+// torch-free request JSON (nav/train_request.h).
 #include "nav/model_store.h"
 
 #include <gtest/gtest.h>
@@ -8,8 +8,8 @@
 #include <fstream>
 #include <random>
 
-#include "nav/learning.h"
-#include "storage/blob_store.h"
+#include "common/sha256.h"
+#include "nav/train_request.h"
 
 namespace erz::nav {
 namespace {
@@ -39,7 +39,7 @@ class ModelStoreTest : public ::testing::Test {
     m.training = {{"steps", 10}};
     m.lineage = {{"episodes", {{"train", {"a"}}, {"validation", json::array()}}}};
     m.metrics = {{"validation_loss", 1.5}};
-    m.weights_sha256 = storage::Sha256Hex(weights);
+    m.weights_sha256 = Sha256Hex(weights);
     m.id = kind + "-small-" + m.weights_sha256.substr(0, 12);
     m.created_unix_s = created;
     return m;

@@ -16,6 +16,7 @@
 #include "nav/learning.h"
 #include "nav/model_store.h"
 #include "nav/networks.h"
+#include "nav/sim_depth.h"
 #include "nav/state_dict.h"
 #include "pipeline/labels.h"
 #include "pipeline/stages.h"
@@ -492,10 +493,23 @@ TEST_F(TrainingTest, SimDepthWithoutTruthTrainsWithoutPoints) {
   TrainRequest r = Small("mbra", 2, 2);
   r.validation_fraction = 0;
   r.depth = "sim";  // this data dir has no simulator truth: no points, the term stays 0
-  const TrainResult result = Train(*store_, dir_, r);
+  const TrainResult result =
+      Train(*store_, dir_, r, {}, {}, [](const fs::path& d) { return SimulatorDepth(d); });
   const ModelManifest m = ModelStore(dir_).Read(result.model_id);
   EXPECT_EQ(m.lineage["depth"], "sim");
   EXPECT_EQ(m.metrics["loss_terms"]["collision"], 0.0);
+}
+
+// nav does not link the simulator: depth "sim" needs the caller's factory, and says so.
+TEST_F(TrainingTest, SimDepthWithoutAFactoryIsRefused) {
+  TrainRequest r = Small("mbra", 2, 2);
+  r.depth = "sim";
+  try {
+    Train(*store_, dir_, r);
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("depth \"sim\""), std::string::npos) << e.what();
+  }
 }
 
 TEST_F(TrainingTest, BadRequestsAreRefused) {

@@ -2,6 +2,7 @@
 #include "pipeline/stages.h"
 
 #include <algorithm>
+#include <cmath>
 #include <stdexcept>
 
 #include "common/clock.h"
@@ -39,6 +40,18 @@ Tables RequireInput(storage::Store& store, const std::string& episode_id,
     throw storage::StorageError("stored '" + stage + "' output of " + episode_id +
                                 " is malformed: " + e.what());
   }
+}
+
+// The smoothed position's path length over every segment's track (m).
+double TrackLengthM(const std::vector<Track>& tracks) {
+  double total = 0;
+  for (const Track& t : tracks) {
+    for (std::size_t i = 1; i < t.samples.size(); ++i) {
+      total += std::hypot(t.samples[i].x[kX] - t.samples[i - 1].x[kX],
+                          t.samples[i].x[kY] - t.samples[i - 1].x[kY]);
+    }
+  }
+  return total;
 }
 
 std::vector<Track> SmoothAll(const FilteredEpisode& filtered, const SmootherParams& params,
@@ -148,6 +161,7 @@ StageResult RunStage(storage::Store& store, const std::string& stage,
     r.output.params["input"] = inputs;
     r.output.summary = summary;
     r.output.summary["paper"] = paper_summary;
+    r.output.summary["distance_m"] = TrackLengthM(tracks);
     Tables tables = EncodeTrack(tracks, filtered.origin);
     EncodePaperTrack(paper_tracks, filtered.origin, tables);
     r.output.data = EncodeTables(tables);
@@ -195,7 +209,18 @@ void CommitStage(storage::Store& store, const StageResult& result, std::int64_t 
   }
   storage::StageOutput output = result.output;
   output.job_id = job_id;
-  store.PutStageOutput(output);
+  store.WithTransaction([&] {
+    store.PutStageOutput(output);
+    // The smoothed track's length replaces the raw GPS estimate as the episode's distance.
+    const auto distance = output.summary.find("distance_m");
+    if (output.stage == "smooth" && distance != output.summary.end() && distance->is_number()) {
+      if (std::optional<storage::Episode> e = store.GetEpisode(output.episode_id)) {
+        nlohmann::json meta = e->meta;
+        meta["distance_source"] = "smoothed";
+        store.UpdateEpisode(e->id, {.distance_m = distance->get<double>(), .meta = meta});
+      }
+    }
+  });
   const double now = NowUnixS();
   store.RecordPipelineWork({.episode_id = output.episode_id,
                             .stage = output.stage,

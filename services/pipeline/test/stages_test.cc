@@ -104,6 +104,22 @@ TEST_F(StagesTest, StagesChainAndRerunsAreIdempotent) {
   EXPECT_EQ(store_->GetStageOutput("ep", "labels")->version, 2);
 }
 
+// Once smoothed, an episode's distance is its track's length (about 0.45 m/s * 59 s here),
+// and it says so; before, it is whatever ingest measured.
+TEST_F(StagesTest, SmoothingSetsTheEpisodeDistanceFromTheTrack) {
+  store_->UpdateEpisode("ep", {.distance_m = 999.0, .meta = nlohmann::json{{"distance_source", "gps"},
+                                                                          {"keep", 1}}});
+  RunAndCommit("filter");
+  EXPECT_EQ(store_->GetEpisode("ep")->distance_m, 999.0);
+  RunAndCommit("smooth");
+  const storage::Episode e = *store_->GetEpisode("ep");
+  EXPECT_NEAR(e.distance_m, 0.45 * 59, 1.5);
+  EXPECT_EQ(e.meta["distance_source"], "smoothed");
+  EXPECT_EQ(e.meta["keep"], 1);  // the rest of the meta is kept
+  EXPECT_NEAR(store_->GetStageOutput("ep", "smooth")->summary["distance_m"].get<double>(),
+              e.distance_m, 1e-9);
+}
+
 TEST_F(StagesTest, ResultOnARewrittenInputIsRefused) {
   RunAndCommit("filter");
   const StageResult smooth = RunStage(*store_, "smooth", "ep");

@@ -1,39 +1,36 @@
 // RegistryClient (registry/client.h): assignments, uploads, aliases, and verified, resumable
-// downloads into the local model store.
+// downloads into the local model store. Errors are common's typed HTTP errors (common/http.h):
+// the http::Client throws TransportError / TimeoutError, an answer with another status is a
+// StatusError (Fail), an answer that is not what the API promises a BadBodyError.
 #include "registry/client.h"
 
 #include <fcntl.h>
-#include <openssl/evp.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
+#include <cctype>
 #include <cerrno>
 #include <charconv>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <sstream>
 #include <string_view>
 
+#include "common/files.h"
 #include "common/http.h"
+#include "common/sha256.h"
 #include "nav/model_store.h"
 #include "registry/signing.h"
-#include "storage/blob_store.h"
 
 namespace erz::registry {
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot read " + path.string());
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
 
 // Percent-encodes everything but RFC 3986's unreserved characters.
 std::string QueryEscape(std::string_view s) {
@@ -64,15 +61,18 @@ std::string Detail(const http::ClientResponse& r) {
   return r.body.substr(0, 200);
 }
 
+// Throws the StatusError that ClientResponse::Expect would, with the registry's detail in the
+// message ("WHAT: HTTP 409: version ... exists") rather than the raw body.
 [[noreturn]] void Fail(const std::string& what, const http::ClientResponse& r) {
-  throw std::runtime_error(what + ": HTTP " + std::to_string(r.status) + ": " + Detail(r));
+  throw http::StatusError(what + ": HTTP " + std::to_string(r.status) + ": " + Detail(r), r.status,
+                          r.body);
 }
 
 bool Ok(const http::ClientResponse& r) { return r.status >= 200 && r.status < 300; }
 
 std::string StringField(const json& j, const char* name, const std::string& what) {
   if (!j.is_object() || !j.contains(name) || !j[name].is_string()) {
-    throw std::runtime_error(what + ": answer lacks the string '" + name + "'");
+    throw http::BadBodyError(what + ": answer lacks the string '" + name + "'");
   }
   return j[name].get<std::string>();
 }
@@ -148,68 +148,42 @@ class PartFile {
   int fd_ = -1;
 };
 
-// SHA-256 fed as the bytes arrive, so a download is not read back to be checked.
-class Sha256Stream {
- public:
-  Sha256Stream() : ctx_(EVP_MD_CTX_new()) {
-    if (ctx_ == nullptr) throw std::bad_alloc();
-    Reset();
+// Feeds the first `n` bytes of `path` to `hash` (what a resumed download has already).
+void UpdateFromFile(Sha256& hash, const fs::path& path, std::uint64_t n) {
+  std::ifstream in(path, std::ios::binary);
+  std::string buf(1 << 20, '\0');
+  while (n > 0 && in) {
+    in.read(buf.data(), static_cast<std::streamsize>(std::min<std::uint64_t>(n, buf.size())));
+    const auto got = static_cast<std::uint64_t>(in.gcount());
+    if (got == 0) break;
+    hash.Update(std::string_view(buf.data(), got));
+    n -= got;
   }
-  ~Sha256Stream() { EVP_MD_CTX_free(ctx_); }
-  Sha256Stream(const Sha256Stream&) = delete;
-  Sha256Stream& operator=(const Sha256Stream&) = delete;
-
-  void Reset() {
-    if (EVP_DigestInit_ex(ctx_, EVP_sha256(), nullptr) != 1) {
-      throw std::runtime_error("sha256: init failed");
-    }
-  }
-  void Update(std::string_view bytes) {
-    if (EVP_DigestUpdate(ctx_, bytes.data(), bytes.size()) != 1) {
-      throw std::runtime_error("sha256: update failed");
-    }
-  }
-  // Feeds the first `n` bytes of `path` (what a resumed download has already).
-  void UpdateFromFile(const fs::path& path, std::uint64_t n) {
-    std::ifstream in(path, std::ios::binary);
-    std::string buf(1 << 20, '\0');
-    while (n > 0 && in) {
-      in.read(buf.data(), static_cast<std::streamsize>(std::min<std::uint64_t>(n, buf.size())));
-      const auto got = static_cast<std::uint64_t>(in.gcount());
-      if (got == 0) break;
-      Update(std::string_view(buf.data(), got));
-      n -= got;
-    }
-    if (n != 0) throw std::runtime_error("cannot read back " + path.string());
-  }
-  std::string HexDigest() {
-    unsigned char digest[EVP_MAX_MD_SIZE];
-    unsigned int len = 0;
-    if (EVP_DigestFinal_ex(ctx_, digest, &len) != 1) {
-      throw std::runtime_error("sha256: final failed");
-    }
-    static constexpr char kHex[] = "0123456789abcdef";
-    std::string out;
-    for (unsigned int i = 0; i < len; ++i) {
-      out += kHex[digest[i] >> 4];
-      out += kHex[digest[i] & 15];
-    }
-    return out;
-  }
-
- private:
-  EVP_MD_CTX* ctx_;
-};
+  if (n != 0) throw std::runtime_error("cannot read back " + path.string());
+}
 
 }  // namespace
 
-double RolloutBucket(const std::string& alias, const std::string& robot_id) {
-  const std::string key = alias + "/" + robot_id;
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int n = 0;
-  if (EVP_Digest(key.data(), key.size(), digest, &n, EVP_sha256(), nullptr) != 1 || n < 8) {
-    throw std::runtime_error("RolloutBucket: sha256 failed");
+std::string ReadRegistryToken(const std::string& token_file) {
+  std::string token;
+  if (!token_file.empty()) {
+    try {
+      token = ReadFile(token_file);
+    } catch (const std::runtime_error& e) {
+      // ReadFile's message is "cannot read FILE: REASON".
+      throw std::runtime_error(
+          "cannot read the token file " +
+          std::string(e.what()).substr(std::string_view("cannot read ").size()));
+    }
+  } else if (const char* env = std::getenv("ERZ_REGISTRY_TOKEN")) {
+    token = env;
   }
+  while (!token.empty() && std::isspace(static_cast<unsigned char>(token.back()))) token.pop_back();
+  return token;
+}
+
+double RolloutBucket(const std::string& alias, const std::string& robot_id) {
+  const std::array<std::uint8_t, 32> digest = Sha256Bytes(alias + "/" + robot_id);
   std::uint64_t v = 0;
   for (int i = 0; i < 8; ++i) v = (v << 8) | digest[i];
   return static_cast<double>(v % 10000) / 100.0;
@@ -257,7 +231,7 @@ struct RegistryClient::Impl {
     try {
       return json::parse(r.body);
     } catch (const std::exception& e) {
-      throw std::runtime_error("registry GET " + Where(target) +
+      throw http::BadBodyError("registry GET " + Where(target) +
                                ": answer is not JSON: " + e.what());
     }
   }
@@ -277,8 +251,8 @@ struct RegistryClient::Impl {
     if (ec || offset > total) offset = 0;
     Downloaded result;
     result.resumed = offset > 0;
-    Sha256Stream hash;
-    hash.UpdateFromFile(part, offset);
+    Sha256 hash;
+    UpdateFromFile(hash, part, offset);
     PartFile file(part);
     file.Truncate(offset);
     const std::string target = "/v1/models/" + version + "/weights";
@@ -292,12 +266,13 @@ struct RegistryClient::Impl {
         r = http.Get(target,
                      {{"Range", "bytes=" + std::to_string(offset) + "-" + std::to_string(last)},
                       {"If-Range", etag}});
-      } catch (const std::runtime_error& e) {
+      } catch (const http::TransportError& e) {
         // A chunk always fits the body limit, so an answer over it is the whole file sent
-        // without Range (a server or proxy that ignores Range, or a changed artifact).
+        // without Range (a server or proxy that ignores Range, or a changed artifact): the
+        // registry is there, but its answer cannot be taken, so no transport error.
         if (total > MaxBodyBytes(options) &&
             std::string_view(e.what()).find("response body exceeds") != std::string_view::npos) {
-          throw std::runtime_error(
+          throw http::BadBodyError(
               what + ": the answer to a Range request exceeds the client's in-memory limit of " +
               std::to_string(MaxBodyBytes(options)) +
               " bytes: the server (or a proxy) ignores Range and sends the whole " +
@@ -311,7 +286,7 @@ struct RegistryClient::Impl {
             r.headers.count("content-range") ? r.headers.at("content-range") : std::string());
         if (!range || range->first != offset || range->last - range->first + 1 != r.body.size() ||
             r.body.empty()) {
-          throw std::runtime_error(what + ": 206 with a Content-Range that does not match");
+          throw http::BadBodyError(what + ": 206 with a Content-Range that does not match");
         }
         // Checked before writing, so the partial file never grows past the announced size.
         if (range->size != total || range->last >= total) {
@@ -348,7 +323,7 @@ struct RegistryClient::Impl {
       if (progress) progress(offset, total);
     }
     file.Close();
-    result.sha256 = hash.HexDigest();
+    result.sha256 = hash.FinalHex();
     return result;
   }
 };
@@ -379,7 +354,7 @@ std::optional<Assignment> RegistryClient::GetAssignment(const std::string& robot
     a.canary = j.at("canary").get<bool>();
     return a;
   } catch (const std::exception& e) {
-    throw std::runtime_error("registry GET " + impl_->Where(target) +
+    throw http::BadBodyError("registry GET " + impl_->Where(target) +
                              ": bad assignment: " + e.what());
   }
 }
@@ -411,7 +386,7 @@ fs::path RegistryClient::FetchVersion(
     throw VerificationError(what + ": the signed manifest names '" + manifest.id + "'");
   }
   if (!info.contains("size_bytes") || !info["size_bytes"].is_number_unsigned()) {
-    throw std::runtime_error(what + ": answer lacks size_bytes");
+    throw http::BadBodyError(what + ": answer lacks size_bytes");
   }
   const std::uint64_t total = info["size_bytes"].get<std::uint64_t>();
   // The size is unsigned: bound it before it decides how much is written to disk.
@@ -436,7 +411,7 @@ fs::path RegistryClient::FetchVersion(
         have = ReadFile(dest / "signature");
       } catch (const std::exception&) {
       }
-      if (have != signature) nav::WriteFileAtomic(dest / "signature", signature);
+      if (have != signature) WriteFileAtomic(dest / "signature", signature);
       return dest;
     }
     spdlog::warn("registry client: local copy {} does not verify; replacing it", dest.string());
@@ -462,8 +437,8 @@ fs::path RegistryClient::FetchVersion(
   const fs::path staged = store.StagingDir();
   try {
     fs::rename(part, staged / manifest.weights_file);
-    nav::WriteFileAtomic(staged / "manifest.json", manifest_bytes);
-    nav::WriteFileAtomic(staged / "signature", signature);
+    WriteFileAtomic(staged / "manifest.json", manifest_bytes);
+    WriteFileAtomic(staged / "signature", signature);
     return store.Publish(staged, version);
   } catch (...) {
     fs::remove_all(staged, ec);
@@ -484,7 +459,7 @@ std::string RegistryClient::Upload(const fs::path& model_dir) {
   std::error_code ec;
   const std::uint64_t size = fs::file_size(weights, ec);
   if (ec) throw std::invalid_argument("Upload: cannot read " + weights.string());
-  if (storage::Sha256HexOfFile(weights) != m.weights_sha256) {
+  if (Sha256HexOfFile(weights) != m.weights_sha256) {
     throw std::invalid_argument("Upload: " + weights.string() +
                                 " does not match the manifest's weights_sha256");
   }

@@ -1,5 +1,7 @@
-// The registry server (registry/registry.h): HTTP handlers over the model store, SQLite for the
-// aliases and their log, Ed25519 signatures, DDS announcements.
+// The registry server (registry/registry.h): HTTP handlers over the model store, the aliases and
+// their log (registry/alias_db.h, on storage's SQLite layer), Ed25519 signatures, DDS
+// announcements. Database errors answer by their type: NotFoundError 404, AlreadyExistsError 409,
+// any other StorageError 500 (WithStorageErrors).
 //
 // Concurrency: handlers run on the server's loop threads. The database connection is one,
 // behind db_mu; publishing a version is serialised by publish_mu (so "exists already?" and the
@@ -10,7 +12,6 @@
 #include <fcntl.h>
 #include <openssl/crypto.h>
 #include <spdlog/spdlog.h>
-#include <sqlite3.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -23,10 +24,13 @@
 
 #include "common/clock.h"
 #include "common/dds.h"
+#include "common/files.h"
 #include "common/http.h"
+#include "common/sha256.h"
 #include "nav/model_store.h"
+#include "registry/alias_db.h"
 #include "registry/signing.h"
-#include "storage/blob_store.h"
+#include "storage/errors.h"
 
 namespace erz::registry {
 namespace {
@@ -42,14 +46,6 @@ constexpr std::size_t kMaxRobotIdChars = 128;
 constexpr std::size_t kMaxNoteChars = 1000;
 constexpr std::size_t kMaxJsonBodyBytes = 1 << 20;
 
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot read " + path.string());
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
 bool IsValidAlias(std::string_view a) {
   if (a.empty() || a.size() > kMaxAliasChars) return false;
   return std::all_of(a.begin(), a.end(), [](char c) {
@@ -62,132 +58,41 @@ bool IsValidRobotId(std::string_view id) {
   return std::all_of(id.begin(), id.end(), [](char c) { return c > ' ' && c < 0x7f; });
 }
 
-std::string Sha256Digest(std::string_view s) { return storage::Sha256Hex(s); }
-
-void FsyncPath(const fs::path& path, bool directory) {
-  const int fd = ::open(path.c_str(), (directory ? O_RDONLY | O_DIRECTORY : O_RDONLY) | O_CLOEXEC);
-  if (fd < 0) {
-    if (directory) return;  // best effort for directories
-    throw std::runtime_error("cannot open " + path.string() + " to sync it");
-  }
+// Makes a file's data durable before it is renamed into place.
+void FsyncFile(const fs::path& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw std::runtime_error("cannot open " + path.string() + " to sync it");
   const int rc = ::fsync(fd);
   ::close(fd);
-  if (rc != 0 && !directory) throw std::runtime_error("fsync " + path.string() + " failed");
+  if (rc != 0) throw std::runtime_error("fsync " + path.string() + " failed");
 }
 
-// ---- SQLite: a statement with RAII, enough for the two tables ----
+json AliasJson(const AliasRow& a) {
+  return {{"alias", a.alias},
+          {"version", a.version},
+          {"rollout_percent", a.rollout_percent},
+          {"base_version", a.base_version.empty() ? json(nullptr) : json(a.base_version)},
+          {"note", a.note},
+          {"updated_unix_s", a.updated_unix_s}};
+}
 
-class Db {
- public:
-  explicit Db(const fs::path& path) {
-    if (sqlite3_open_v2(path.c_str(), &db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE, nullptr) !=
-        SQLITE_OK) {
-      const std::string msg = db_ ? sqlite3_errmsg(db_) : "out of memory";
-      sqlite3_close(db_);
-      throw std::runtime_error("registry: cannot open " + path.string() + ": " + msg);
+// Answers the database's typed errors from `handler`: what is missing 404, a key in use 409
+// (both with the error's message as the detail), any other StorageError 500 "internal error"
+// (logged; the HTTP server answers other exceptions the same way).
+http::Handler WithStorageErrors(http::Handler handler) {
+  return [handler = std::move(handler)](const Request& req) -> Response {
+    try {
+      return handler(req);
+    } catch (const storage::NotFoundError& e) {
+      return Response::Error(404, e.what());
+    } catch (const storage::AlreadyExistsError& e) {
+      return Response::Error(409, e.what());
+    } catch (const storage::StorageError& e) {
+      spdlog::error("registry: {} {}: database error: {}", req.method, req.target, e.what());
+      return Response::Error(500, "internal error");
     }
-    sqlite3_busy_timeout(db_, 5000);
-    path_ = path.string();
-  }
-  ~Db() { sqlite3_close_v2(db_); }
-  Db(const Db&) = delete;
-  Db& operator=(const Db&) = delete;
-
-  void Exec(const std::string& sql) {
-    char* err = nullptr;
-    if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &err) != SQLITE_OK) {
-      const std::string msg = err ? err : sqlite3_errmsg(db_);
-      sqlite3_free(err);
-      throw std::runtime_error("registry: " + path_ + ": " + msg);
-    }
-  }
-
-  class Stmt {
-   public:
-    Stmt(Db& db, const char* sql) : db_(db) {
-      if (sqlite3_prepare_v2(db.db_, sql, -1, &stmt_, nullptr) != SQLITE_OK) db.Throw("prepare");
-    }
-    ~Stmt() { sqlite3_finalize(stmt_); }
-    Stmt(const Stmt&) = delete;
-    Stmt& operator=(const Stmt&) = delete;
-    Stmt& Bind(int i, const std::string& v) {
-      sqlite3_bind_text(stmt_, i, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT);
-      return *this;
-    }
-    Stmt& Bind(int i, double v) {
-      sqlite3_bind_double(stmt_, i, v);
-      return *this;
-    }
-    bool Step() {
-      const int rc = sqlite3_step(stmt_);
-      if (rc == SQLITE_ROW) return true;
-      if (rc == SQLITE_DONE) return false;
-      db_.Throw("step");
-    }
-    std::string Text(int col) const {
-      const auto* p = sqlite3_column_text(stmt_, col);
-      return p ? std::string(reinterpret_cast<const char*>(p),
-                             static_cast<std::size_t>(sqlite3_column_bytes(stmt_, col)))
-               : std::string();
-    }
-    double Double(int col) const { return sqlite3_column_double(stmt_, col); }
-    std::int64_t Int(int col) const { return sqlite3_column_int64(stmt_, col); }
-
-   private:
-    Db& db_;
-    sqlite3_stmt* stmt_ = nullptr;
   };
-
-  [[noreturn]] void Throw(const char* op) {
-    throw std::runtime_error("registry: " + path_ + ": " + op + ": " + sqlite3_errmsg(db_));
-  }
-
- private:
-  sqlite3* db_ = nullptr;
-  std::string path_;
-};
-
-// The schema, version 1. alias_log refuses UPDATE and DELETE, so the history cannot be
-// rewritten through SQL either.
-constexpr const char* kSchema = R"sql(
-CREATE TABLE IF NOT EXISTS aliases(
-  alias TEXT PRIMARY KEY,
-  version TEXT NOT NULL,
-  rollout_percent REAL NOT NULL,
-  base_version TEXT NOT NULL,
-  note TEXT NOT NULL,
-  updated_unix_s REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS alias_log(
-  seq INTEGER PRIMARY KEY AUTOINCREMENT,
-  alias TEXT NOT NULL,
-  version TEXT NOT NULL,
-  rollout_percent REAL NOT NULL,
-  base_version TEXT NOT NULL,
-  previous_version TEXT NOT NULL,
-  previous_percent REAL,
-  note TEXT NOT NULL,
-  changed_unix_s REAL NOT NULL);
-CREATE INDEX IF NOT EXISTS alias_log_by_alias ON alias_log(alias, seq);
-CREATE TRIGGER IF NOT EXISTS alias_log_no_update BEFORE UPDATE ON alias_log
-  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
-CREATE TRIGGER IF NOT EXISTS alias_log_no_delete BEFORE DELETE ON alias_log
-  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
-)sql";
-
-struct AliasRow {
-  std::string alias, version, base_version, note;
-  double rollout_percent = 100;
-  double updated_unix_s = 0;
-
-  json ToJson() const {
-    return {{"alias", alias},
-            {"version", version},
-            {"rollout_percent", rollout_percent},
-            {"base_version", base_version.empty() ? json(nullptr) : json(base_version)},
-            {"note", note},
-            {"updated_unix_s", updated_unix_s}};
-  }
-};
+}
 
 // What the registry knows of a published version (immutable, so cached).
 struct VersionInfo {
@@ -202,25 +107,8 @@ struct VersionInfo {
 struct Registry::Impl {
   explicit Impl(RegistryOptions o)
       : options(std::move(o)), store(options.data_dir), db(PrepareDir(options.data_dir)) {
-    db.Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL;");
-    db.Exec("BEGIN IMMEDIATE;");
-    try {
-      Db::Stmt v(db, "PRAGMA user_version");
-      v.Step();
-      const std::int64_t version = v.Int(0);
-      if (version > 1) {
-        throw std::runtime_error("registry: " + (options.data_dir / "registry.db").string() +
-                                 " has schema version " + std::to_string(version) +
-                                 ", newer than this build (1)");
-      }
-      db.Exec(kSchema);
-      db.Exec("PRAGMA user_version = 1; COMMIT;");
-    } catch (...) {
-      db.Exec("ROLLBACK;");
-      throw;
-    }
     keys = LoadOrCreateKeyPair(options.data_dir / "keys");
-    token_digest = options.token.empty() ? "" : Sha256Digest(options.token);
+    token_digest = options.token.empty() ? "" : Sha256Hex(options.token);
     // Bodies of uploads interrupted by a crash or a stop.
     std::error_code ec;
     for (fs::directory_iterator it(uploads_dir(), ec), end; !ec && it != end; it.increment(ec)) {
@@ -256,7 +144,7 @@ struct Registry::Impl {
     if (header.size() <= kScheme.size() || header.compare(0, kScheme.size(), kScheme) != 0) {
       return false;
     }
-    const std::string given = Sha256Digest(std::string_view(header).substr(kScheme.size()));
+    const std::string given = Sha256Hex(std::string_view(header).substr(kScheme.size()));
     return CRYPTO_memcmp(given.data(), token_digest.data(), token_digest.size()) == 0;
   }
 
@@ -313,7 +201,7 @@ struct Registry::Impl {
         return std::nullopt;
       }
       v.signature = SignEd25519(keys.private_pem, v.manifest_bytes);
-      nav::WriteFileAtomic(sig_path, v.signature);
+      WriteFileAtomic(sig_path, v.signature);
       spdlog::info("registry: signed version {} found in the store", id);
     }
     std::lock_guard lock(cache_mu);
@@ -352,20 +240,20 @@ struct Registry::Impl {
   Response PutUpload(const Request& req) {
     if (auto denied = RequireAuth(req)) return *denied;
     const std::string sha = req.path.substr(std::string_view("/v1/uploads/").size());
-    if (!storage::IsSha256Hex(sha)) {
+    if (!IsSha256Hex(sha)) {
       throw BadRequest("upload: '" + sha + "' is not a sha256 (64 lower-case hex digits)");
     }
     if (req.body_file.empty()) throw BadRequest("upload: the body (the weights) is empty");
-    const std::string actual = storage::Sha256HexOfFile(req.body_file);
+    const std::string actual = Sha256HexOfFile(req.body_file);
     if (actual != sha) {
       throw BadRequest("upload: sha256 mismatch: the body hashes to " + actual + ", the URL says " +
                        sha);
     }
     std::error_code ec;
     const std::uint64_t size = fs::file_size(req.body_file, ec);
-    FsyncPath(req.body_file, false);
+    FsyncFile(req.body_file);
     fs::rename(req.body_file, uploads_dir() / sha);
-    FsyncPath(uploads_dir(), true);
+    FsyncDirectory(uploads_dir());
     return Response::MakeJson({{"sha256", sha}, {"size_bytes", size}}, 201);
   }
 
@@ -442,8 +330,8 @@ struct Registry::Impl {
         fs::create_hard_link(*weights, dest, ec);
         if (ec) fs::copy_file(*weights, dest);
       }
-      nav::WriteFileAtomic(staged / "manifest.json", bytes);
-      nav::WriteFileAtomic(staged / "signature", SignEd25519(keys.private_pem, bytes));
+      WriteFileAtomic(staged / "manifest.json", bytes);
+      WriteFileAtomic(staged / "signature", SignEd25519(keys.private_pem, bytes));
       store.Publish(staged, m.id);
     } catch (...) {
       fs::remove_all(staged, ec);
@@ -485,34 +373,9 @@ struct Registry::Impl {
 
   // ---- aliases ----
 
-  std::optional<AliasRow> ReadAlias(const std::string& alias) {
-    Db::Stmt s(db,
-               "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s "
-               "FROM aliases WHERE alias = ?");
-    s.Bind(1, alias);
-    if (!s.Step()) return std::nullopt;
-    return Row(s);
-  }
-
-  static AliasRow Row(const Db::Stmt& s) {
-    AliasRow a;
-    a.alias = s.Text(0);
-    a.version = s.Text(1);
-    a.rollout_percent = s.Double(2);
-    a.base_version = s.Text(3);
-    a.note = s.Text(4);
-    a.updated_unix_s = s.Double(5);
-    return a;
-  }
-
   std::vector<AliasRow> AllAliases() {
     std::lock_guard lock(db_mu);
-    Db::Stmt s(db,
-               "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s "
-               "FROM aliases ORDER BY alias");
-    std::vector<AliasRow> out;
-    while (s.Step()) out.push_back(Row(s));
-    return out;
+    return db.List();
   }
 
   static std::string AliasFromPath(const std::string& rest) {
@@ -559,62 +422,19 @@ struct Registry::Impl {
       throw BadRequest("alias: unknown version '" + version + "'");
     }
 
-    AliasRow row;
-    bool changed = true;
+    AliasDb::SetResult set;
     {
       std::lock_guard lock(db_mu);
-      db.Exec("BEGIN IMMEDIATE;");
-      try {
-        const std::optional<AliasRow> current = ReadAlias(alias);
-        row.alias = alias;
-        row.version = version;
-        row.rollout_percent = percent;
-        row.note = note;
-        row.updated_unix_s = NowUnixS();
-        // The base is what every robot had before this rollout began: the previous version
-        // once it reached 100 %, else the previous base (a replaced partial rollout never
-        // became anybody's fallback).
-        if (!current) {
-          row.base_version = "";
-        } else if (current->version == version) {
-          row.base_version = current->base_version;
-        } else if (current->rollout_percent >= 100) {
-          row.base_version = current->version;
-        } else {
-          row.base_version = current->base_version;
-        }
-        if (current && current->version == version && current->rollout_percent == percent) {
-          changed = false;  // the same state again: nothing to log or announce
-          row = *current;
-        } else {
-          Db::Stmt up(db,
-                      "INSERT OR REPLACE INTO aliases(alias, version, rollout_percent, "
-                      "base_version, note, updated_unix_s) VALUES (?, ?, ?, ?, ?, ?)");
-          up.Bind(1, row.alias).Bind(2, row.version).Bind(3, row.rollout_percent);
-          up.Bind(4, row.base_version).Bind(5, row.note).Bind(6, row.updated_unix_s);
-          up.Step();
-          Db::Stmt log(db,
-                       "INSERT INTO alias_log(alias, version, rollout_percent, base_version, "
-                       "previous_version, previous_percent, note, changed_unix_s) "
-                       "VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
-          log.Bind(1, row.alias).Bind(2, row.version).Bind(3, row.rollout_percent);
-          log.Bind(4, row.base_version).Bind(5, current ? current->version : std::string());
-          if (current) log.Bind(6, current->rollout_percent);
-          log.Bind(7, row.note).Bind(8, row.updated_unix_s);
-          log.Step();
-        }
-        db.Exec("COMMIT;");
-      } catch (...) {
-        db.Exec("ROLLBACK;");
-        throw;
-      }
+      set = db.Set(alias, version, percent, note, NowUnixS());
     }
+    const AliasRow& row = set.row;
+    const bool changed = set.changed;
     if (changed) {
       spdlog::info("registry: alias {} -> {} at {}% (base {})", alias, row.version,
                    row.rollout_percent, row.base_version.empty() ? "none" : row.base_version);
       Announce(row);
     }
-    json out = row.ToJson();
+    json out = AliasJson(row);
     out["changed"] = changed;
     return Response::MakeJson(out);
   }
@@ -627,30 +447,21 @@ struct Registry::Impl {
     if (log) rest.resize(rest.size() - kLog.size());
     const std::string alias = AliasFromPath(rest);
     std::lock_guard lock(db_mu);
-    const std::optional<AliasRow> row = ReadAlias(alias);
-    if (!log) {
-      if (!row) return Response::Error(404, "no alias " + alias);
-      return Response::MakeJson(row->ToJson());
-    }
-    Db::Stmt s(db,
-               "SELECT seq, version, rollout_percent, base_version, previous_version, "
-               "previous_percent, note, changed_unix_s FROM alias_log WHERE alias = ? "
-               "ORDER BY seq");
-    s.Bind(1, alias);
+    if (!log) return Response::MakeJson(AliasJson(db.Get(alias)));
     json entries = json::array();
-    while (s.Step()) {
-      const std::string previous = s.Text(4);
-      entries.push_back({{"seq", s.Int(0)},
-                         {"alias", alias},
-                         {"version", s.Text(1)},
-                         {"rollout_percent", s.Double(2)},
-                         {"base_version", s.Text(3).empty() ? json(nullptr) : json(s.Text(3))},
-                         {"previous_version", previous.empty() ? json(nullptr) : json(previous)},
-                         {"previous_percent", previous.empty() ? json(nullptr) : json(s.Double(5))},
-                         {"note", s.Text(6)},
-                         {"changed_unix_s", s.Double(7)}});
+    for (const AliasLogEntry& e : db.Log(alias)) {
+      const bool first = e.previous_version.empty();
+      entries.push_back(
+          {{"seq", e.seq},
+           {"alias", alias},
+           {"version", e.version},
+           {"rollout_percent", e.rollout_percent},
+           {"base_version", e.base_version.empty() ? json(nullptr) : json(e.base_version)},
+           {"previous_version", first ? json(nullptr) : json(e.previous_version)},
+           {"previous_percent", first ? json(nullptr) : json(e.previous_percent)},
+           {"note", e.note},
+           {"changed_unix_s", e.changed_unix_s}});
     }
-    if (!row && entries.empty()) return Response::Error(404, "no alias " + alias);
     return Response::MakeJson({{"alias", alias}, {"entries", entries}});
   }
 
@@ -668,9 +479,8 @@ struct Registry::Impl {
     std::optional<AliasRow> row;
     {
       std::lock_guard lock(db_mu);
-      row = ReadAlias(channel);
+      row = db.Get(channel);  // NotFoundError: 404 "no alias CHANNEL"
     }
-    if (!row) return Response::Error(404, "no alias " + channel);
     const double bucket = RolloutBucket(channel, robot);
     const bool inside = bucket < row->rollout_percent;
     const std::string version = inside ? row->version : row->base_version;
@@ -716,14 +526,16 @@ struct Registry::Impl {
     }
   }
 
+  // The handlers that read or write the alias database answer its errors by type
+  // (WithStorageErrors); the others never touch it.
   void Routes() {
     using http::RouteOptions;
-    server->Route("GET", "/", [this](const Request&) {
-      return Response::MakeJson({{"service", "registry"},
-                                 {"status", "ok"},
-                                 {"versions", store.List().size()},
-                                 {"aliases", AllAliases().size()}});
-    });
+    server->Route("GET", "/", WithStorageErrors([this](const Request&) {
+                    return Response::MakeJson({{"service", "registry"},
+                                               {"status", "ok"},
+                                               {"versions", store.List().size()},
+                                               {"aliases", AllAliases().size()}});
+                  }));
     server->Route("GET", "/v1/public-key", [this](const Request&) {
       return Response::Bytes(keys.public_pem, "application/x-pem-file");
     });
@@ -734,7 +546,7 @@ struct Registry::Impl {
     upload.on_header = [this](const Request& req) -> std::optional<Response> {
       if (auto denied = RequireAuth(req)) return denied;
       const std::string sha = req.path.substr(std::string_view("/v1/uploads/").size());
-      if (!storage::IsSha256Hex(sha)) {
+      if (!IsSha256Hex(sha)) {
         return Response::Error(400,
                                "upload: '" + sha + "' is not a sha256 (64 lower-case hex digits)");
       }
@@ -746,19 +558,22 @@ struct Registry::Impl {
     server->Route("GET", "/v1/models", [this](const Request&) { return ListModels(); });
     server->RoutePrefix("GET", "/v1/models/", [this](const Request& r) { return GetModel(r); });
     server->RoutePrefix("HEAD", "/v1/models/", [this](const Request& r) { return GetModel(r); });
-    server->Route("GET", "/v1/aliases", [this](const Request&) {
-      json list = json::array();
-      for (const AliasRow& a : AllAliases()) list.push_back(a.ToJson());
-      return Response::MakeJson({{"aliases", list}});
-    });
-    server->RoutePrefix("PUT", "/v1/aliases/", [this](const Request& r) { return PutAlias(r); });
-    server->RoutePrefix("GET", "/v1/aliases/", [this](const Request& r) { return GetAlias(r); });
-    server->Route("GET", "/v1/assignment", [this](const Request& r) { return GetAssignment(r); });
+    server->Route("GET", "/v1/aliases", WithStorageErrors([this](const Request&) {
+                    json list = json::array();
+                    for (const AliasRow& a : AllAliases()) list.push_back(AliasJson(a));
+                    return Response::MakeJson({{"aliases", list}});
+                  }));
+    server->RoutePrefix("PUT", "/v1/aliases/",
+                        WithStorageErrors([this](const Request& r) { return PutAlias(r); }));
+    server->RoutePrefix("GET", "/v1/aliases/",
+                        WithStorageErrors([this](const Request& r) { return GetAlias(r); }));
+    server->Route("GET", "/v1/assignment",
+                  WithStorageErrors([this](const Request& r) { return GetAssignment(r); }));
   }
 
   RegistryOptions options;
   nav::ModelStore store;
-  Db db;
+  AliasDb db;
   std::mutex db_mu;
   std::mutex publish_mu;
   std::mutex cache_mu;

@@ -1,23 +1,19 @@
-// Ed25519 over OpenSSL 3's EVP interface (no digest: Ed25519 hashes the message itself), PEM key
-// files, and strict base64.
+// Ed25519 over OpenSSL 3's EVP interface (no digest: Ed25519 hashes the message itself) and PEM
+// key files.
 #include "registry/signing.h"
 
-#include <fcntl.h>
 #include <openssl/bio.h>
 #include <openssl/err.h>
 #include <openssl/evp.h>
 #include <openssl/pem.h>
 #include <sys/stat.h>
-#include <unistd.h>
 
 #include <array>
-#include <cerrno>
-#include <cstring>
-#include <fstream>
 #include <memory>
-#include <random>
-#include <sstream>
 #include <stdexcept>
+
+#include "common/base64.h"
+#include "common/files.h"
 
 namespace erz::registry {
 namespace {
@@ -100,52 +96,6 @@ std::string PrivatePem(EVP_PKEY* key) {
   return BioText(bio.get());
 }
 
-std::string ReadFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot read " + path.string() + ": " + std::strerror(errno));
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-// Creates `path` with `mode` holding `text`, through a temporary file and a rename, so that a
-// crash never leaves half a key behind.
-void WriteKeyFile(const fs::path& path, const std::string& text, mode_t mode) {
-  std::random_device rd;
-  const fs::path tmp = path.string() + ".tmp-" + std::to_string(rd());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, mode);
-  if (fd < 0)
-    throw std::runtime_error("cannot create " + tmp.string() + ": " + std::strerror(errno));
-  std::size_t done = 0;
-  bool ok = true;
-  while (ok && done < text.size()) {
-    const ssize_t n = ::write(fd, text.data() + done, text.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    ok = n > 0;
-    if (ok) done += static_cast<std::size_t>(n);
-  }
-  ok = ok && ::fsync(fd) == 0;
-  const int err = errno;
-  ::close(fd);
-  if (!ok || ::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::error_code ec;
-    fs::remove(tmp, ec);
-    throw std::runtime_error("cannot write " + path.string() + ": " +
-                             std::strerror(ok ? errno : err));
-  }
-}
-
-constexpr char kAlphabet[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-
-int Base64Value(char c) {
-  if (c >= 'A' && c <= 'Z') return c - 'A';
-  if (c >= 'a' && c <= 'z') return c - 'a' + 26;
-  if (c >= '0' && c <= '9') return c - '0' + 52;
-  if (c == '+') return 62;
-  if (c == '/') return 63;
-  return -1;
-}
-
 }  // namespace
 
 Ed25519KeyPair GenerateEd25519KeyPair() {
@@ -175,7 +125,7 @@ Ed25519KeyPair LoadOrCreateKeyPair(const fs::path& dir) {
     pair.public_pem = PublicPem(key.get());
   } else {
     pair = GenerateEd25519KeyPair();
-    WriteKeyFile(private_path, pair.private_pem, 0600);
+    WriteFileAtomic(private_path, pair.private_pem, 0600);
   }
   // The public file is derived from the private key; one that disagrees is refused rather than
   // silently replaced (someone may have handed it to the robots already).
@@ -189,7 +139,7 @@ Ed25519KeyPair LoadOrCreateKeyPair(const fs::path& dir) {
                                private_path.string());
     }
   } else {
-    WriteKeyFile(public_path, pair.public_pem, 0644);
+    WriteFileAtomic(public_path, pair.public_pem, 0644);
   }
   return pair;
 }
@@ -229,68 +179,6 @@ bool VerifyEd25519(const std::string& public_pem, std::string_view message,
                        reinterpret_cast<const unsigned char*>(message.data()), message.size());
   ERR_clear_error();
   return rc == 1;
-}
-
-std::string Base64Encode(std::string_view bytes) {
-  std::string out;
-  out.reserve((bytes.size() + 2) / 3 * 4);
-  std::size_t i = 0;
-  const auto byte = [&](std::size_t k) { return static_cast<unsigned char>(bytes[k]); };
-  for (; i + 3 <= bytes.size(); i += 3) {
-    const unsigned v = (byte(i) << 16) | (byte(i + 1) << 8) | byte(i + 2);
-    out += kAlphabet[(v >> 18) & 63];
-    out += kAlphabet[(v >> 12) & 63];
-    out += kAlphabet[(v >> 6) & 63];
-    out += kAlphabet[v & 63];
-  }
-  const std::size_t rest = bytes.size() - i;
-  if (rest > 0) {
-    const unsigned v = (byte(i) << 16) | (rest == 2 ? byte(i + 1) << 8 : 0u);
-    out += kAlphabet[(v >> 18) & 63];
-    out += kAlphabet[(v >> 12) & 63];
-    out += rest == 2 ? kAlphabet[(v >> 6) & 63] : '=';
-    out += '=';
-  }
-  return out;
-}
-
-std::string Base64Decode(std::string_view text) {
-  if (text.size() % 4 != 0) {
-    throw std::invalid_argument("base64: length " + std::to_string(text.size()) +
-                                " is not a multiple of 4");
-  }
-  std::string out;
-  out.reserve(text.size() / 4 * 3);
-  for (std::size_t i = 0; i < text.size(); i += 4) {
-    const bool last = i + 4 == text.size();
-    int v[4];
-    int pad = 0;
-    for (int k = 0; k < 4; ++k) {
-      const char c = text[i + static_cast<std::size_t>(k)];
-      if (c == '=' && last && k >= 2) {
-        v[k] = 0;
-        ++pad;
-        continue;
-      }
-      if (pad > 0) throw std::invalid_argument("base64: data after padding");
-      v[k] = Base64Value(c);
-      if (v[k] < 0) {
-        throw std::invalid_argument("base64: invalid character at offset " +
-                                    std::to_string(i + static_cast<std::size_t>(k)));
-      }
-    }
-    const unsigned bits = (static_cast<unsigned>(v[0]) << 18) |
-                          (static_cast<unsigned>(v[1]) << 12) | (static_cast<unsigned>(v[2]) << 6) |
-                          static_cast<unsigned>(v[3]);
-    // Canonical form only: the bits dropped by the padding must be zero.
-    if ((pad == 1 && (bits & 0xff) != 0) || (pad == 2 && (bits & 0xffff) != 0)) {
-      throw std::invalid_argument("base64: non-canonical padding");
-    }
-    out += static_cast<char>((bits >> 16) & 0xff);
-    if (pad < 2) out += static_cast<char>((bits >> 8) & 0xff);
-    if (pad < 1) out += static_cast<char>(bits & 0xff);
-  }
-  return out;
 }
 
 }  // namespace erz::registry

@@ -1,5 +1,6 @@
 // RegistryClient::FetchVersion: verified downloads into a model store, resumed after an
-// interruption, refused when the weights, the manifest or its signature do not check out.
+// interruption, refused when the weights, the manifest or its signature do not check out; and
+// the client's typed errors (a registry that says no vs one that is away).
 #include "registry/client.h"
 
 #include <gmock/gmock.h>
@@ -286,6 +287,56 @@ TEST_F(FetchTest, BadArgumentsAndMissingVersions) {
   o.base_url = Url();
   o.download_chunk_bytes = 0;
   EXPECT_THROW(RegistryClient{o}, std::invalid_argument);
+}
+
+TEST_F(FetchTest, ARegistryThatSaysNoThrowsStatusError) {
+  RegistryClient client = Client();
+  try {
+    client.FetchVersion("logonav-small-ffffffffffff", robot_, registry_->public_key_pem());
+    ADD_FAILURE() << "a missing version was fetched";
+  } catch (const http::StatusError& e) {
+    EXPECT_EQ(e.status(), 404);
+    EXPECT_THAT(e.what(), HasSubstr("no version logonav-small-ffffffffffff"));
+  }
+  try {
+    client.Get("/v1/aliases/nope");
+    ADD_FAILURE() << "a missing alias was read";
+  } catch (const http::StatusError& e) {
+    EXPECT_EQ(e.status(), 404);
+    EXPECT_THAT(e.what(), HasSubstr("no alias nope"));
+    EXPECT_THAT(e.body(), HasSubstr("\"detail\""));
+  }
+  // A channel without a version is an answer, not an error.
+  EXPECT_FALSE(client.GetAssignment("rover-1", "nope"));
+  try {
+    Client("wrong-token").SetAlias("stable", model_.id, 100);
+    ADD_FAILURE() << "a wrong token was accepted";
+  } catch (const http::StatusError& e) {
+    EXPECT_EQ(e.status(), 401);
+  }
+}
+
+TEST_F(RegistryTest, ARegistryThatIsAwayThrowsTransportError) {
+  StartRegistry();
+  const std::string url = Url();
+  registry_.reset();  // nothing listens on its port any more
+  ClientOptions o;
+  o.base_url = url;
+  o.timeout_s = 5;
+  RegistryClient client(o);
+  EXPECT_THROW(client.GetAssignment("rover-1", "stable"), http::TransportError);
+  EXPECT_THROW(client.FetchVersion("logonav-small-ffffffffffff", dir_ / "robot", "unused"),
+               http::TransportError);
+  try {
+    client.Get("/v1/aliases");
+    ADD_FAILURE() << "a dead port answered";
+  } catch (const http::StatusError&) {
+    ADD_FAILURE() << "a dead port is not a status";
+  } catch (const http::TimeoutError&) {
+    ADD_FAILURE() << "a refused connection is not a timeout";
+  } catch (const http::TransportError& e) {
+    EXPECT_THAT(e.what(), HasSubstr(url.substr(std::string_view("http://").size())));
+  }
 }
 
 }  // namespace

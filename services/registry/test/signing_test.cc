@@ -1,4 +1,4 @@
-// Ed25519 signatures, key files and base64 (registry/signing.h).
+// Ed25519 signatures and key files (registry/signing.h).
 #include "registry/signing.h"
 
 #include <gtest/gtest.h>
@@ -8,27 +8,12 @@
 #include <fstream>
 #include <random>
 
+#include "common/base64.h"
+
 namespace erz::registry {
 namespace {
 
 namespace fs = std::filesystem;
-
-TEST(Base64, RoundTripsEveryLength) {
-  std::string bytes;
-  for (int n = 0; n < 70; ++n) {
-    EXPECT_EQ(Base64Decode(Base64Encode(bytes)), bytes) << n;
-    bytes.push_back(static_cast<char>(n * 37 + 11));
-  }
-  EXPECT_EQ(Base64Encode("foobar"), "Zm9vYmFy");
-  EXPECT_EQ(Base64Encode("fo"), "Zm8=");
-  EXPECT_EQ(Base64Encode("f"), "Zg==");
-}
-
-TEST(Base64, RefusesMalformedText) {
-  for (const char* bad : {"Zm9", "Zm9v!mFy", "Z===", "Zm=v", "Zh==", "Zm9=Zm9v", "Zm 9v"}) {
-    EXPECT_THROW(Base64Decode(bad), std::invalid_argument) << bad;
-  }
-}
 
 TEST(Ed25519, SignsAndVerifiesAndDetectsTampering) {
   const Ed25519KeyPair keys = GenerateEd25519KeyPair();

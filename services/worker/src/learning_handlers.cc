@@ -10,6 +10,7 @@
 #include "worker/worker.h"
 #ifdef ERZ_HAVE_TORCH
 #include "nav/learning.h"
+#include "nav/sim_depth.h"
 #include "pipeline/stages.h"
 #include "storage/errors.h"
 #endif
@@ -52,8 +53,9 @@ JobHandler TrainHandler(const std::string& kind) {
     };
     nav::TrainResult r;
     try {
-      r = nav::Train(ctx.store(), ctx.data_dir(), request, progress,
-                     [&ctx] { return ctx.cancelled(); });
+      r = nav::Train(
+          ctx.store(), ctx.data_dir(), request, progress, [&ctx] { return ctx.cancelled(); },
+          [](const std::filesystem::path& dir) { return nav::SimulatorDepth(dir); });
     } catch (const nav::TrainingCancelled&) {
       throw JobCancelled("job " + std::to_string(job.id) + ": training stopped at a checkpoint");
     } catch (const std::invalid_argument& e) {

@@ -23,7 +23,9 @@
 
 namespace erz::storage {
 
-// SHA-256 of `bytes` as 64 lowercase hex digits (OpenSSL EVP).
+// The storage library's names for common/sha256.h's functions (code outside storage should use
+// those), with errors as StorageError.
+// SHA-256 of `bytes` as 64 lowercase hex digits.
 std::string Sha256Hex(std::span<const std::uint8_t> bytes);
 std::string Sha256Hex(std::string_view bytes);
 // SHA-256 of a file's contents, read in pieces. Throws StorageError when it cannot be read.

@@ -46,6 +46,10 @@ namespace erz::storage {
 struct StoreOptions {
   // How long a write waits for another process's write transaction before failing.
   int busy_timeout_ms = 10000;
+  // The store's clock (unix seconds) for every time it stamps: job leases, heartbeats, backoff,
+  // created/updated times. Empty: the wall clock (erz::NowUnixS). Tests pass one they advance
+  // instead of sleeping; every process sharing a database must agree on the time.
+  std::function<double()> clock;
 };
 
 class Store {

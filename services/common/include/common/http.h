@@ -16,6 +16,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <initializer_list>
 #include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -183,6 +184,44 @@ class Server {
   std::shared_ptr<Impl> impl_;
 };
 
+// What a Client call throws, so that a caller can tell a rover or service that is away from one
+// that answered badly. All are std::runtime_error (older catch sites keep working), each message
+// names the host, port and target:
+//   TransportError   could not resolve, connect, write or read (the peer is away or hung up), or
+//                    the answer was too large or malformed HTTP;
+//   TimeoutError     a TransportError: the connect or the request ran past its timeout;
+//   StatusError      the peer answered with an unexpected status (ClientResponse::Expect), with
+//                    the status and the start of the body;
+//   BadBodyError     the answer's body is not what was expected (ClientResponse::JsonBody: not
+//                    JSON).
+class ClientError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+class TransportError : public ClientError {
+ public:
+  using ClientError::ClientError;
+};
+class TimeoutError : public TransportError {
+ public:
+  using TransportError::TransportError;
+};
+class StatusError : public ClientError {
+ public:
+  StatusError(const std::string& what, int status, std::string body)
+      : ClientError(what), status_(status), body_(std::move(body)) {}
+  int status() const { return status_; }
+  const std::string& body() const { return body_; }
+
+ private:
+  int status_;
+  std::string body_;
+};
+class BadBodyError : public ClientError {
+ public:
+  using ClientError::ClientError;
+};
+
 struct ClientOptions {
   std::chrono::milliseconds connect_timeout{3'000};
   std::chrono::milliseconds request_timeout{10'000};
@@ -194,7 +233,10 @@ struct ClientResponse {
   int status = 0;
   std::map<std::string, std::string> headers;  // keys lower-cased
   std::string body;
-  Json JsonBody() const;  // throws std::runtime_error when the body is not JSON
+  Json JsonBody() const;  // throws BadBodyError when the body is not JSON
+  // Throws StatusError("<what> answered <status>: <start of body>") unless status is one of
+  // `ok` (default: 200 only); returns *this.
+  const ClientResponse& Expect(const std::string& what, std::initializer_list<int> ok = {200}) const;
 };
 
 class Client {
@@ -205,7 +247,8 @@ class Client {
   Client(Client&&) noexcept;
   Client& operator=(Client&&) noexcept;
 
-  // Throw std::runtime_error on connection failure or timeout (message names host, port, target).
+  // Throw TransportError on connection failure, TimeoutError on a timeout (message names host,
+  // port, target); any status is returned (ClientResponse::Expect checks it).
   ClientResponse Get(const std::string& target,
                      const std::map<std::string, std::string>& headers = {});
   ClientResponse Post(const std::string& target, const Json& body,
@@ -214,7 +257,7 @@ class Client {
                       const std::string& content_type,
                       const std::map<std::string, std::string>& headers = {});
   // Like Send, with the body streamed from `file` (never held in memory). Throws
-  // std::runtime_error naming the file when it cannot be read.
+  // std::runtime_error naming the file when it cannot be read, and as Send.
   ClientResponse SendFile(const std::string& method, const std::string& target,
                           const std::filesystem::path& file, const std::string& content_type,
                           const std::map<std::string, std::string>& headers = {});

@@ -76,7 +76,7 @@
 #include <string>
 
 #include "common/dds.h"
-#include "edge/mission.h"
+#include "mission/mission.h"
 #include "edge/model_sync.h"
 #include "edge/spool.h"
 
@@ -103,11 +103,14 @@ struct AgentOptions {
   double retry_backoff_s = 1;  // first retry delay of a rejected chunk (doubles, up to 60 s)
   int max_chunks_in_flight = 32;
   double sdk_timeout_s = 2;  // per SDK HTTP request
+  // At start the SDK may not listen yet: until it has answered once, "cannot connect" within
+  // this time is logged at debug level only; after it, once, as a warning.
+  double sdk_startup_grace_s = 15;
   SpoolOptions spool;
 
   // Missions. The runner's options: geofence, subgoal_switch_m, gps_stale_s, camera_stale_s,
-  // max_hold_s, controller.max_command, ... (edge/mission.h).
-  MissionOptions mission;
+  // max_hold_s, controller.max_command, ... (mission/mission.h).
+  mission::MissionOptions mission;
   double mission_frame_hz = 10;    // GET /v2/front rate while a mission is queued or underway
   double mission_status_hz = 2;    // MissionStatus rate while queued or underway
   double mission_max_age_s = 300;  // a START sent longer ago than this is refused

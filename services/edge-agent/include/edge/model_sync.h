@@ -5,7 +5,8 @@
 //   DIR/models/<version>/{weights.pt, manifest.json, signature}   nav/model_store.h layout, as
 //                           RegistryClient::FetchVersion publishes it (resumable, signed, sha256)
 //   DIR/active.json         {"active": V|"", "previous": V|"", "bad": [V, ...]}, written with
-//                           nav::WriteFileAtomic, so a crash leaves the old file or the new one
+//                           WriteFileAtomic (common/files.h), so a crash leaves the old file
+//                           or the new one
 //
 // Life of a version:
 //   1. The sync thread asks the registry for this robot's assignment on `channel` every

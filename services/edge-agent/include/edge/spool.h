@@ -4,12 +4,11 @@
 // Layout under the spool directory:
 //   open/<episode>.<seq>.part     the chunk being appended to (framed records, fdatasync'd)
 //   outbox/<episode>.<seq>.chunk  sealed chunks waiting for an ack (".last.chunk" ends an episode)
-//   state.json                    counters (episodes and samples recorded), replaced atomically
+//   state.json                    counters (episodes, samples and frames recorded), replaced
+//                                 atomically
 //
-// A chunk is a sequence of framed records: u32 length, u32 CRC-32 of the body, then the body
-// (u8 record type, f64 time in unix seconds, payload bytes), little-endian. Every chunk starts with
-// a kChunkHeader record whose payload is JSON {"episode_id", "seq", "meta"} so that a chunk is
-// self-describing; a chunk's bytes never exceed SpoolOptions::max_chunk_bytes.
+// A chunk is a sequence of framed records (edge/chunk.h, the format ingest parses); a chunk's
+// bytes never exceed SpoolOptions::max_chunk_bytes.
 //
 // Crash recovery (in the constructor): a .part file is scanned and cut at its first torn or
 // corrupt record, then sealed as the last chunk of its episode with a kEpisodeEnd record saying
@@ -28,34 +27,13 @@
 
 #include <nlohmann/json.hpp>
 
-namespace erz::edge {
+#include "edge/chunk.h"
 
-// Record payloads (the contract between the edge agent and ingest):
-//   kChunkHeader  JSON {"episode_id", "seq", "meta"?}; meta (chunk 0 only) holds at least
-//                 {"robot_id", "session_id", "started_unix_s", "source": "teleop"}
-//   kEpisodeEnd   JSON summary, {"interrupted": true, "reason": ...} after a crash
-//   kControl      JSON {"session_id", "seq", "sent_unix_s", "applied_unix_s", "linear",
-//                 "angular", "lamp"}: a teleop command as relayed to POST /control (record time =
-//                 applied_unix_s, when the agent's POST returned)
-//   kTelemetry    the GET /data answer, verbatim JSON (record time = its "timestamp")
-//   kFrame        JPEG bytes of the front camera (record time = the frame's "timestamp")
-enum class RecordType : uint8_t {
-  kChunkHeader = 1,
-  kEpisodeEnd = 2,
-  kControl = 10,
-  kTelemetry = 11,
-  kFrame = 12,
-};
+namespace erz::edge {
 
 struct SpoolOptions {
   std::size_t max_chunk_bytes = 1 << 20;  // the DDS chunk payload limit
   bool sync = true;                       // fdatasync every append (off only in benchmarks)
-};
-
-struct Record {
-  RecordType type = RecordType::kControl;
-  double t_unix_s = 0;
-  std::string payload;
 };
 
 struct SealedChunk {
@@ -68,7 +46,10 @@ struct SealedChunk {
 
 struct SpoolStatus {
   int64_t episodes_recorded = 0;
-  int64_t samples_recorded = 0;  // records other than chunk headers and episode ends
+  // Counted as ingest stores an episode (its n_samples and n_frames): samples are control and
+  // telemetry records, frames are camera frames.
+  int64_t samples_recorded = 0;
+  int64_t frames_recorded = 0;
   int64_t chunks_pending = 0;
   int64_t bytes_pending = 0;
   std::string open_episode;  // "" when none
@@ -109,8 +90,6 @@ class Spool {
 
   // Reads the status of a spool directory without opening it for writing.
   static SpoolStatus ReadStatus(const std::filesystem::path& dir);
-  // Parses a chunk's bytes into records. Throws std::runtime_error on a torn/corrupt chunk.
-  static std::vector<Record> ParseChunk(std::string_view bytes);
 
  private:
   void Recover();
@@ -123,6 +102,7 @@ class Spool {
   SpoolOptions options_;
   int64_t episodes_recorded_ = 0;
   int64_t samples_recorded_ = 0;
+  int64_t frames_recorded_ = 0;
   std::string open_episode_;
   nlohmann::json open_meta_;
   uint32_t seq_ = 0;

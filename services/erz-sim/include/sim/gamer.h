@@ -45,6 +45,7 @@
 #include "common/dds.h"
 #include "common/http.h"
 #include "common/se2.h"
+#include "sim/path_graph.h"
 
 namespace erz::sim {
 
@@ -283,8 +284,8 @@ class Gamer {
   double checkpoint_since_s_ = 0;         // when the current checkpoint became the target
   std::optional<Eigen::Vector2d> gps_m_;  // latest GPS fix from /data, ENU
 
-  // Path following: the world's path graph as adjacency lists (neighbour, length_m).
-  std::vector<std::vector<std::pair<int, double>>> adjacency_;
+  // Path following on the world's path graph.
+  PathGraph graph_;
   std::vector<Eigen::Vector2d> path_;
   std::size_t path_progress_ = 0;
   double next_replan_s_ = 0;

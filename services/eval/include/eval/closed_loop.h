@@ -51,7 +51,7 @@
 #include <string>
 #include <vector>
 
-#include "edge/mission.h"
+#include "mission/mission.h"
 #include "eval/trials.h"
 #include "nav/policy.h"
 #include "sim/camera.h"
@@ -123,7 +123,7 @@ class StuckDetector {
 // through geo::CompassDegToEnuRad. No SDK errors or e-stop in simulation.
 class TelemetrySensors {
  public:
-  edge::NavSensors Update(const sim::Telemetry& telemetry);
+  mission::NavSensors Update(const sim::Telemetry& telemetry);
 
  private:
   double last_lat_ = 0, last_lon_ = 0;
@@ -139,7 +139,7 @@ struct RunnerOptions {
   sim::CameraOptions camera;
   int jpeg_quality = 80;
   // The mission's options; the geofence is replaced by the trial's.
-  edge::MissionOptions mission;
+  mission::MissionOptions mission;
   double reach_radius_m = 5;
   // The GPS radius at which the mission stops at the final goal (subgoals keep the mission's
   // subgoal_switch_m, 5 m). Tighter than reach_radius_m on purpose: stopping at 5 m by GPS

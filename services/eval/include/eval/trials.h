@@ -26,7 +26,7 @@
 #include <vector>
 
 #include "common/se2.h"
-#include "edge/mission.h"
+#include "mission/mission.h"
 #include "sim/world.h"
 
 namespace erz::eval {
@@ -62,7 +62,7 @@ struct Trial {
   Pose2 start;
   // The subgoals and the final goal (last), ENU metres, and the same as mission waypoints.
   std::vector<Eigen::Vector2d> goals;
-  std::vector<edge::MissionWaypoint> waypoints;
+  std::vector<mission::MissionWaypoint> waypoints;
   // The shortest path along the network from the start through every goal (ENU polyline,
   // vertices at path nodes; first = start, last = final goal) and its length.
   std::vector<Eigen::Vector2d> path;

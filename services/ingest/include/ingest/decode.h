@@ -1,6 +1,6 @@
 // Turning one episode chunk (the edge spool's framed records) into the store's rows.
 //
-// The record payloads follow the contract in edge/spool.h:
+// The record payloads follow the contract in edge/chunk.h:
 //   kChunkHeader  {"episode_id", "seq", "meta"?}        -> DecodedChunk::episode_id, seq, meta
 //   kEpisodeEnd   the episode's summary                 -> DecodedChunk::last, end_summary
 //   kControl      {"sent_unix_s", "applied_unix_s", "linear", "angular", ...}
@@ -83,7 +83,7 @@ struct DecodedChunk {
   ImuExtents imu_extents;
 };
 
-// Parses `payload` (Spool::ParseChunk) and decodes every record. Throws CorruptChunkError when the
+// Parses `payload` (edge::ParseChunk, edge/chunk.h) and decodes every record. Throws CorruptChunkError when the
 // framing is torn, the header is missing or malformed, a JSON record does not parse, or a
 // kEpisodeEnd is not the last record.
 DecodedChunk DecodeChunk(std::string_view payload);

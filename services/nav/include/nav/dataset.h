@@ -62,6 +62,7 @@
 
 #include "common/se2.h"
 #include "nav/depth.h"
+#include "nav/networks.h"
 #include "pipeline/labels.h"
 #include "storage/store.h"
 
@@ -69,7 +70,6 @@ namespace erz::nav {
 
 inline constexpr int kMbraMaxGoalSteps = 8;
 inline constexpr int kLogoNavMaxGoalSteps = 100;
-inline constexpr double kLabelUnitM = 0.125;  // LogoNav label position unit
 inline constexpr double kContextSpacingS = 0.3;
 inline constexpr double kMaxGoalOffsetM = 5.0;  // MBRA samples beyond this are masked
 inline constexpr double kTurnYawRad = 0.4;      // a "turning" sample (turn oversampling)

@@ -16,6 +16,8 @@
 #include <string_view>
 #include <vector>
 
+#include "common/files.h"  // WriteFileAtomic, which writes every file of a model
+
 namespace erz::nav {
 
 struct ModelManifest {
@@ -44,10 +46,6 @@ struct ModelManifest {
 
 // True for a well-formed model id or run key: non-empty, at most 128 of [a-z0-9-].
 bool IsValidModelId(std::string_view id);
-
-// Writes `bytes` to `path` through a temporary file beside it, fsync and rename, so a reader
-// sees the old file or the new one, never a part. Throws std::runtime_error naming the path.
-void WriteFileAtomic(const std::filesystem::path& path, std::string_view bytes);
 
 class ModelStore {
  public:

@@ -68,6 +68,7 @@ inline constexpr double kStepDtS = 1.0 / 3.0;
 inline constexpr double kMaxLinearMps = 0.5;
 inline constexpr double kMaxAngularRps = 1.0;
 inline constexpr double kGoalUnitM = 0.25;     // LogoNav goal position unit
+inline constexpr double kLabelUnitM = 0.125;   // LogoNav label (output) position unit
 inline constexpr int kMbraTokens = kContextFrames + 1 + 2 + 2 * kPastCommands;  // 21
 inline constexpr int kMbraPackedTokens = kContextFrames + 1 + 1;                 // 8
 inline constexpr int kLogoNavTokens = kContextFrames + 1;                       // 7

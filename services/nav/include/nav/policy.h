@@ -4,7 +4,7 @@
 // its own frame) to 8 waypoints at 3 Hz in the robot frame (x forward, y left, metres): the
 // LogoNav contract of the paper. LoadLogoNavPolicy (erz_nav, libtorch builds only:
 // ERZ_HAVE_TORCH) wraps a trained LogoNav checkpoint; the GPS pure-pursuit fallback needs no
-// model (edge/mission.h).
+// model (mission/mission.h).
 //
 // Frames: Frame96 turns a decoded BGR camera image into exactly what training saw (nav/
 // dataset.h): cv::INTER_AREA resize of the whole image to 96x96, CHW RGB uint8. Training and

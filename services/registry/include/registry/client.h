@@ -5,6 +5,18 @@
 // from the registry it verifies). A version is accepted only when the signature over the exact
 // manifest bytes verifies and the downloaded weights' sha256 equals the manifest's
 // weights_sha256; anything else is refused with VerificationError and nothing is published.
+//
+// Errors, so that a caller can tell "the registry is away" from "the registry said no"
+// (common/http.h; all are std::runtime_error, messages name the registry URL and the target):
+//   http::TransportError  the registry cannot be reached, or hung up (retry later);
+//   http::TimeoutError    a TransportError: it did not answer within timeout_s;
+//   http::StatusError     it answered with a status the call does not expect: status() is
+//                         it (401 bad token, 404 unknown version, 409 conflict, 5xx), the
+//                         message carries the registry's {"detail"}, body() the whole body;
+//   http::BadBodyError    it answered the expected status with a body that is not what the API
+//                         promises (not JSON, fields missing, a Range answer that does not fit);
+//   VerificationError     the answer is complete but not trustworthy (signature, sha256, size).
+// Local failures (disk, a bad argument) are std::runtime_error / std::invalid_argument.
 #pragma once
 
 #include <cstdint>
@@ -15,6 +27,8 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+
+#include "common/http.h"  // the errors the calls throw
 
 namespace erz::registry {
 
@@ -41,6 +55,12 @@ struct Assignment {
 // from a ModelRelease announcement without asking the registry.
 double RolloutBucket(const std::string& alias, const std::string& robot_id);
 
+// The bearer token for uploads and alias changes, as the registry and fleetctl take it: the
+// content of `token_file` when that is not "", else the environment variable
+// ERZ_REGISTRY_TOKEN, else ""; trailing whitespace (the file's newline) is removed. Throws
+// std::runtime_error "cannot read the token file FILE: REASON" when the file cannot be read.
+std::string ReadRegistryToken(const std::string& token_file);
+
 struct ClientOptions {
   std::string base_url;                           // "http://127.0.0.1:8600"
   std::string token;                              // for uploads and alias changes
@@ -59,8 +79,9 @@ class RegistryClient {
   RegistryClient(RegistryClient&&) noexcept;
   RegistryClient& operator=(RegistryClient&&) noexcept;
 
-  // nullopt when the channel has no version yet (404). Throws std::runtime_error naming the
-  // registry on connection failure or another error status.
+  // nullopt when the channel has no version for this robot (404). Throws TransportError /
+  // TimeoutError when the registry is away, StatusError for another status than 200 or 404,
+  // BadBodyError when the answer is not an assignment.
   std::optional<Assignment> GetAssignment(const std::string& robot_id, const std::string& channel);
 
   // Downloads version `version` into the model store under `data_dir` (nav/model_store.h:
@@ -70,15 +91,17 @@ class RegistryClient {
   // (If-Range with the ETag: a changed artifact restarts it). Verifies the signature with
   // `public_key_pem` and the sha256, then publishes by rename. `progress(bytes, total)` is called
   // after each chunk. Returns the model directory. Throws VerificationError (bad signature,
-  // sha256 mismatch: the partial file is deleted), std::runtime_error (network, disk), and
-  // whatever `progress` throws (the partial file is kept, so the next call resumes). A local
+  // sha256 mismatch: the partial file is deleted), TransportError / TimeoutError (the registry
+  // is away; the partial file is kept, so the next call resumes), StatusError (e.g. 404: the
+  // registry has no such version), BadBodyError (an answer that does not fit the API),
+  // std::runtime_error (disk), and whatever `progress` throws (the partial file is kept). A local
   // copy that does not verify is replaced; a partial file that leads to a wrong sha256 is
   // dropped and the download retried once from the start. A version larger than
   // ClientOptions::max_download_bytes is refused (std::runtime_error naming both sizes) before
   // any download, and a server that sends more than the size it announced is refused
   // (VerificationError). A server that ignores Range and answers 200 with the whole file is
   // accepted only while that body fits the in-memory limit (32 MiB, or the chunk size + 1 MiB);
-  // beyond it the error says so. Safe against other processes only in that publishing is
+  // beyond it a BadBodyError says so. Safe against other processes only in that publishing is
   // atomic: do not run two fetches of one version at once.
   std::filesystem::path FetchVersion(
       const std::string& version, const std::filesystem::path& data_dir,
@@ -87,15 +110,19 @@ class RegistryClient {
 
   // Uploads a model directory (weights.pt + manifest.json, nav/model_store.h) and returns the
   // version id. The weights are streamed from disk, and skipped when the registry has the
-  // version already. Idempotent for the same content; throws std::runtime_error with the
-  // registry's detail otherwise (401 bad token, 409 same id with another manifest, 400
-  // invalid), std::invalid_argument when the directory is not a model whose weights match its
-  // manifest.
+  // version already. Idempotent for the same content; throws StatusError with the registry's
+  // detail otherwise (401 bad token, 409 same id with another manifest, 400 invalid),
+  // TransportError / TimeoutError / BadBodyError as above, std::invalid_argument when the
+  // directory is not a model whose weights match its manifest.
   std::string Upload(const std::filesystem::path& model_dir);
-  // Points `alias` at `version` for `rollout_percent` of the robots (see registry.h).
+  // Points `alias` at `version` for `rollout_percent` of the robots (see registry.h) and returns
+  // the registry's answer. Throws StatusError for a non-2xx answer (401, 400 unknown version),
+  // TransportError / TimeoutError / BadBodyError as above.
   nlohmann::json SetAlias(const std::string& alias, const std::string& version,
                           double rollout_percent, const std::string& note = "");
-  nlohmann::json Get(const std::string& target);  // any GET, JSON answer; throws on non-2xx
+  // Any GET with a JSON answer. Throws StatusError for a non-2xx answer (404 for an unknown
+  // alias or version), TransportError / TimeoutError, BadBodyError when the body is not JSON.
+  nlohmann::json Get(const std::string& target);
 
  private:
   struct Impl;

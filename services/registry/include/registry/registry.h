@@ -7,10 +7,12 @@
 //   DIR/uploads/<sha256>         verified uploads waiting for their manifest (.body-* files are
 //                                uploads in flight, removed at start)
 //   DIR/registry.db              SQLite: aliases and the append-only alias change log
+//                                (registry/alias_db.h)
 //   DIR/keys/registry-ed25519.pem, .pub.pem   the signing key (created on first start)
 //
 // HTTP API (JSON unless stated; errors {"detail": ...}; mutating calls need
-// "Authorization: Bearer TOKEN", else 401; the token is compared in constant time):
+// "Authorization: Bearer TOKEN", else 401; the token is compared in constant time; a database
+// failure answers 500 {"detail": "internal error"} and is logged):
 //   GET  /                                  health: {"service": "registry", "status": "ok",
 //                                           "versions": N, "aliases": M}
 //   GET  /v1/public-key                     the signing public key (PEM text). For operators:
@@ -97,8 +99,10 @@ struct RegistryOptions {
 
 class Registry {
  public:
-  // Opens (creating) the data directory, the database and the key. Throws std::runtime_error
-  // naming the path or the DDS call that failed.
+  // Opens (creating) the data directory, the database (registry/alias_db.h) and the key.
+  // Throws storage::SchemaTooNewError when registry.db comes from a newer registry, another
+  // storage::StorageError when it cannot be opened or migrated, and std::runtime_error naming
+  // the path or the DDS call that failed otherwise.
   explicit Registry(RegistryOptions options);
   ~Registry();
   Registry(const Registry&) = delete;

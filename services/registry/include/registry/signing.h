@@ -25,8 +25,4 @@ std::string SignEd25519(const std::string& private_pem, std::string_view message
 bool VerifyEd25519(const std::string& public_pem, std::string_view message,
                    std::string_view signature_base64);
 
-std::string Base64Encode(std::string_view bytes);
-// Throws std::invalid_argument for characters outside the alphabet or bad padding.
-std::string Base64Decode(std::string_view text);
-
 }  // namespace erz::registry

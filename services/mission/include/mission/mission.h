@@ -51,7 +51,7 @@
 #include "common/geodesy.h"
 #include "nav/policy.h"
 
-namespace erz::edge {
+namespace erz::mission {
 
 struct MissionWaypoint {
   double lat_deg = 0, lon_deg = 0;
@@ -196,4 +196,4 @@ class MissionRunner {
   std::shared_ptr<State> state_;
 };
 
-}  // namespace erz::edge
+}  // namespace erz::mission

@@ -1,7 +1,7 @@
-// Mission building blocks without I/O (edge/mission.h): waypoint and geofence parsing, the
+// Mission building blocks without I/O (mission/mission.h): waypoint and geofence parsing, the
 // waypoint-to-command controller, the frame history and the geofence test. The state machine
 // that uses them is in mission_runner.cc.
-#include "edge/mission.h"
+#include "mission/mission.h"
 
 #include <algorithm>
 #include <cctype>
@@ -18,7 +18,7 @@
 #include "common/se2.h"
 #include "mission_internal.h"
 
-namespace erz::edge {
+namespace erz::mission {
 namespace {
 
 std::string_view Trim(std::string_view s) {
@@ -238,4 +238,4 @@ const char* MissionPhaseName(MissionPhase phase) {
   return "unknown";
 }
 
-}  // namespace erz::edge
+}  // namespace erz::mission

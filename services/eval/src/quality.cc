@@ -1,6 +1,6 @@
 // Track and label quality against simulator ground truth (quality.h, EVALUATION.md), and the
 // trajectory plot.
-#include "pipeline/quality.h"
+#include "eval/quality.h"
 
 #include <algorithm>
 #include <array>
@@ -20,8 +20,13 @@
 
 #include "common/geodesy.h"
 #include "common/se2.h"
+#include "plot_parts.h"
 
-namespace erz::pipeline {
+namespace erz::eval {
+
+// The pipeline's episode, track and label types are what this file scores.
+using namespace erz::pipeline;
+
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -523,24 +528,6 @@ struct PlotMap {
 };
 
 // A "nice" scale-bar length (1, 2 or 5 times a power of ten) close to `target_m`, not above.
-double NiceLength(double target_m) {
-  if (!(target_m > 0)) return 1;
-  const double p = std::pow(10.0, std::floor(std::log10(target_m)));
-  for (double m : {5.0, 2.0, 1.0}) {
-    if (m * p <= target_m) return m * p;
-  }
-  return p;
-}
-
-std::string FormatMetres(double m) {
-  char buf[32];
-  if (m >= 1) {
-    std::snprintf(buf, sizeof buf, "%.0f m", m);
-  } else {
-    std::snprintf(buf, sizeof buf, "%.2g m", m);
-  }
-  return buf;
-}
 
 constexpr int kPlotSize = 800;
 constexpr int kPlotMargin = 50;
@@ -623,33 +610,11 @@ void DrawFrame(Canvas& c, const std::string& title, const std::vector<LegendEntr
   cv::putText(c.img, title, {std::max(20 + width, kPlotSize - 10 - ts.width), 28}, kFont,
               kFontScale, kBlack, 1, cv::LINE_AA);
 
-  // Scale bar: about a fifth of the width.
-  const double bar_m = NiceLength(c.span_m / 5.0);
-  const int bar_px = static_cast<int>(std::lround(bar_m * c.map.scale));
-  const int bx = 20, by = kPlotSize - 25;
-  cv::line(c.img, {bx, by}, {bx + bar_px, by}, kBlack, 2);
-  cv::line(c.img, {bx, by - 6}, {bx, by + 6}, kBlack, 2);
-  cv::line(c.img, {bx + bar_px, by - 6}, {bx + bar_px, by + 6}, kBlack, 2);
-  cv::putText(c.img, FormatMetres(bar_m), {bx + bar_px + 10, by + 5}, kFont, kFontScale, kBlack, 1,
-              cv::LINE_AA);
-  cv::arrowedLine(c.img, {kPlotSize - 30, kPlotSize - 20}, {kPlotSize - 30, kPlotSize - 60},
-                  kBlack, 2, cv::LINE_AA, 0, 0.3);
-  cv::putText(c.img, "N", {kPlotSize - 36, kPlotSize - 66}, kFont, kFontScale, kBlack, 1,
-              cv::LINE_AA);
+  // Scale bar: about a fifth of the width; north arrow.
+  plot::DrawScaleBarAndNorth(c.img, kPlotSize, c.span_m, c.map.scale, kFontScale,
+                             /*white_backing=*/false);
 }
 
-void WritePng(const std::filesystem::path& png, const cv::Mat& img, const char* who) {
-  std::error_code ec;
-  if (png.has_parent_path()) std::filesystem::create_directories(png.parent_path(), ec);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(png.string(), img);
-  } catch (const cv::Exception& e) {
-    throw std::runtime_error(std::string(who) + ": cannot write " + png.string() + ": " +
-                             e.what());
-  }
-  if (!ok) throw std::runtime_error(std::string(who) + ": cannot write " + png.string());
-}
 
 }  // namespace
 
@@ -696,7 +661,7 @@ void PlotTrajectories(const std::filesystem::path& png, const FilteredEpisode& f
   // Title: the file's name (the episode id when fleetctl writes it).
   DrawFrame(c, png.stem().string(),
             {{kBlack, true, "truth"}, {kRed, false, gps_label}, {kBlue, true, "EKF (smoothed)"}});
-  WritePng(png, c.img, "PlotTrajectories");
+  plot::WritePng(png, c.img, "PlotTrajectories");
 }
 
 void PlotLabelEndpoints(const std::filesystem::path& png, const FilteredEpisode& filtered,
@@ -752,7 +717,7 @@ void PlotLabelEndpoints(const std::filesystem::path& png, const FilteredEpisode&
                       labelings[l].name + " p_8 (" + std::to_string(ends[l].size()) + ")"});
   }
   DrawFrame(c, png.stem().string(), legend);
-  WritePng(png, c.img, "PlotLabelEndpoints");
+  plot::WritePng(png, c.img, "PlotLabelEndpoints");
 }
 
-}  // namespace erz::pipeline
+}  // namespace erz::eval

@@ -1,10 +1,17 @@
-// Internal: a thin RAII layer over one SQLite connection (statements, transactions, migrations),
-// shared by SqliteStore and EvalTruthStore. Not thread-safe by itself: its owners lock.
+// The SQLite layer under storage's stores (SqliteStore, EvalTruthStore) and under services that
+// keep a database file of their own (the registry's DIR/registry.db): one connection with the
+// same settings everywhere (WAL, foreign keys, busy timeout, synchronous=NORMAL), cached
+// prepared statements reset by RAII, nesting write transactions, and the ordered migration
+// runner with its `schema_version` table.
+//
+// Errors: everything here throws the StorageError family (storage/errors.h), with messages
+// "<op>: <sqlite message>": a primary key or unique constraint is AlreadyExistsError, a foreign
+// key NotFoundError, a database newer than the migrations SchemaTooNewError, anything else
+// StorageError.
+//
+// Not thread-safe: one Db (and its statements) is used by one thread at a time; owners lock.
+// <sqlite3.h> is not included: code that calls SQLite itself (Stmt::raw, Db::handle) includes it.
 #pragma once
-
-#include <sqlite3.h>
-
-#include "common/clock.h"
 
 #include <cstdint>
 #include <filesystem>
@@ -14,7 +21,12 @@
 #include <string_view>
 #include <unordered_map>
 
-namespace erz::storage::internal {
+#include "common/clock.h"
+
+struct sqlite3;
+struct sqlite3_stmt;
+
+namespace erz::storage::sqlite {
 
 // Throws the StorageError subclass that fits SQLite's result `rc` (a constraint on a primary
 // key or unique index: AlreadyExistsError; a foreign key: NotFoundError; otherwise
@@ -25,7 +37,7 @@ namespace erz::storage::internal {
 class Stmt {
  public:
   Stmt(sqlite3* db, sqlite3_stmt* stmt) : db_(db), stmt_(stmt) {}
-  ~Stmt() { sqlite3_finalize(stmt_); }
+  ~Stmt();
   Stmt(const Stmt&) = delete;
   Stmt& operator=(const Stmt&) = delete;
 
@@ -63,6 +75,7 @@ class Stmt {
 class Db {
  public:
   // Opens (creating) `path` and sets WAL, foreign_keys=ON, busy_timeout, synchronous=NORMAL.
+  // Throws StorageError naming the path when it cannot be opened or put into WAL mode.
   Db(const std::filesystem::path& path, int busy_timeout_ms);
   ~Db();
   Db(const Db&) = delete;
@@ -89,9 +102,11 @@ class Db {
   Use Prepare(const std::string& sql, std::string_view op);
 
   // Brings the schema to version steps.size(): step i (0-based) moves version i to i + 1.
-  // Each step is one transaction that also records its version in `schema_version`.
-  // Throws SchemaTooNewError when the database's version is above steps.size().
-  // Returns the resulting version.
+  // Each step is one transaction that also records its version in `schema_version`; a
+  // database without that table is at version 0, so step 1 of a file that existed before it
+  // had migrations must accept (CREATE ... IF NOT EXISTS) what is there already.
+  // Throws SchemaTooNewError when the database's version is above steps.size(), before
+  // changing anything. `what` names the database in messages. Returns the resulting version.
   int Migrate(std::span<const std::string_view> steps, std::string_view what);
 
   // Nesting transaction depth (0: none open). Used by WriteScope.
@@ -122,4 +137,4 @@ class WriteScope {
 // Current wall-clock time in Unix seconds.
 using erz::NowUnixS;
 
-}  // namespace erz::storage::internal
+}  // namespace erz::storage::sqlite

@@ -1,4 +1,4 @@
-// Tests of MissionRunner (edge/mission.h): a fake policy and a small kinematic loop (a unicycle
+// Tests of MissionRunner (mission/mission.h): a fake policy and a small kinematic loop (a unicycle
 // driven by the commands; GPS = true position + noise at 1 Hz; heading from the truth).
 #include <gtest/gtest.h>
 
@@ -11,9 +11,9 @@
 
 #include "common/geodesy.h"
 #include "common/se2.h"
-#include "edge/mission.h"
+#include "mission/mission.h"
 
-namespace erz::edge {
+namespace erz::mission {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -528,4 +528,4 @@ TEST(MissionRunnerTest, RejectsBadMissions) {
 }
 
 }  // namespace
-}  // namespace erz::edge
+}  // namespace erz::mission

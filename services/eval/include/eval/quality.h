@@ -44,7 +44,7 @@
 #include "pipeline/smoother.h"
 #include "storage/eval_truth.h"
 
-namespace erz::pipeline {
+namespace erz::eval {
 
 struct LabelError {
   std::int64_t n = 0;
@@ -92,28 +92,28 @@ struct QualityReport {
 // `raw_gps` is the episode's stored GPS stream (for the raw RMSE); `paper_track` the paper
 // variant's track (nullptr: its figures are NaN with n 0). Labels: raw, ekf and ekf_paper, in
 // total and by condition. Throws std::invalid_argument when the truth is empty.
-QualityReport AssessQuality(const std::string& episode_id, const FilteredEpisode& filtered,
+QualityReport AssessQuality(const std::string& episode_id, const pipeline::FilteredEpisode& filtered,
                             const std::vector<storage::GpsSample>& raw_gps,
-                            const std::vector<TrackPoint>& track, const std::vector<Label>& labels,
+                            const std::vector<pipeline::TrackPoint>& track, const std::vector<pipeline::Label>& labels,
                             const std::vector<storage::TruthSample>& truth,
-                            const std::vector<TrackPoint>* paper_track = nullptr);
+                            const std::vector<pipeline::TrackPoint>* paper_track = nullptr);
 
 // Label error of one labeling (poses per label, same order as `labels`) against the truth.
-LabelError ScoreLabels(const std::vector<Label>& labels,
-                       const std::vector<std::array<Pose2, kLabelSteps>>& poses,
+LabelError ScoreLabels(const std::vector<pipeline::Label>& labels,
+                       const std::vector<std::array<Pose2, pipeline::kLabelSteps>>& poses,
                        const std::vector<storage::TruthSample>& truth, double dt_s = 1.0 / 3.0);
 
 // The condition of each label's window (same order as `labels`; only t_unix_s and segment are
 // read); nullopt where the truth does not cover the window. A label's segment out of range of
 // `filtered` has no wheel data (W = 0).
 std::vector<std::optional<Condition>> ClassifyConditions(
-    const std::vector<Label>& labels, const FilteredEpisode& filtered,
+    const std::vector<pipeline::Label>& labels, const pipeline::FilteredEpisode& filtered,
     const std::vector<storage::TruthSample>& truth, const ConditionParams& params = {});
 
 // ScoreLabels over the labels of each condition (`conditions` from ClassifyConditions, same
 // order): condition name -> error, every condition present (n 0, NaN when none).
 std::map<std::string, LabelError> ScoreByCondition(
-    const std::vector<Label>& labels, const std::vector<std::array<Pose2, kLabelSteps>>& poses,
+    const std::vector<pipeline::Label>& labels, const std::vector<std::array<Pose2, pipeline::kLabelSteps>>& poses,
     const std::vector<std::optional<Condition>>& conditions,
     const std::vector<storage::TruthSample>& truth, double dt_s = 1.0 / 3.0);
 
@@ -122,9 +122,9 @@ QualityReport CombineQuality(const std::vector<QualityReport>& reports);
 
 // Writes a PNG (OpenCV) of the true, GPS and EKF trajectories in the local frame, with a scale
 // bar and a legend. Throws std::runtime_error when the file cannot be written.
-void PlotTrajectories(const std::filesystem::path& png, const FilteredEpisode& filtered,
+void PlotTrajectories(const std::filesystem::path& png, const pipeline::FilteredEpisode& filtered,
                       const std::vector<storage::GpsSample>& raw_gps,
-                      const std::vector<TrackPoint>& track,
+                      const std::vector<pipeline::TrackPoint>& track,
                       const std::vector<storage::TruthSample>& truth);
 
 // One labeling for PlotLabelEndpoints: its name (the legend's text) and, per label, the time and
@@ -132,7 +132,7 @@ void PlotTrajectories(const std::filesystem::path& png, const FilteredEpisode& f
 struct NamedLabeling {
   std::string name;
   std::vector<double> t_unix_s;
-  std::vector<std::array<Pose2, kLabelSteps>> poses;
+  std::vector<std::array<Pose2, pipeline::kLabelSteps>> poses;
 };
 
 // Writes a PNG (OpenCV) of the true track with each labeling's label endpoints: p_8 placed at
@@ -142,9 +142,9 @@ struct NamedLabeling {
 // per labeling, evenly spread over its labels; labels without truth or with non-finite poses
 // are left out. Throws std::invalid_argument when a labeling's times and poses differ in count,
 // std::runtime_error when the file cannot be written.
-void PlotLabelEndpoints(const std::filesystem::path& png, const FilteredEpisode& filtered,
+void PlotLabelEndpoints(const std::filesystem::path& png, const pipeline::FilteredEpisode& filtered,
                         const std::vector<storage::TruthSample>& truth,
                         const std::vector<NamedLabeling>& labelings, double dt_s = 1.0 / 3.0,
                         int max_per_labeling = 400);
 
-}  // namespace erz::pipeline
+}  // namespace erz::eval

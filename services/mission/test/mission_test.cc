@@ -1,6 +1,6 @@
 // Tests of the mission building blocks: waypoint parsing, the controller, the frame history and
-// the geofence (edge/mission.h).
-#include "edge/mission.h"
+// the geofence (mission/mission.h).
+#include "mission/mission.h"
 
 #include <gtest/gtest.h>
 
@@ -12,7 +12,7 @@
 
 #include "common/geodesy.h"
 
-namespace erz::edge {
+namespace erz::mission {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -277,4 +277,4 @@ TEST(MissionPhaseTest, Names) {
 }
 
 }  // namespace
-}  // namespace erz::edge
+}  // namespace erz::mission

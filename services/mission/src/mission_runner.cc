@@ -1,4 +1,4 @@
-// The mission state machine (edge/mission.h): safety first, then waypoint bookkeeping, then the
+// The mission state machine (mission/mission.h): safety first, then waypoint bookkeeping, then the
 // policy (or the GPS pure pursuit) and the controller.
 #include <algorithm>
 #include <cmath>
@@ -10,10 +10,10 @@
 #include <vector>
 
 #include "common/se2.h"
-#include "edge/mission.h"
+#include "mission/mission.h"
 #include "mission_internal.h"
 
-namespace erz::edge {
+namespace erz::mission {
 namespace {
 
 std::string Fixed1(double v) {
@@ -318,4 +318,4 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
   return WaypointToCommand(target.x_m, target.y_m, options_.controller);
 }
 
-}  // namespace erz::edge
+}  // namespace erz::mission

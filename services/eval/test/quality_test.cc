@@ -1,5 +1,5 @@
 // Tests of quality.h: hand-made truth, GPS, track and labels whose errors are known exactly.
-#include "pipeline/quality.h"
+#include "eval/quality.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -20,8 +20,10 @@
 
 #include <opencv2/imgcodecs.hpp>
 
-namespace erz::pipeline {
+namespace erz::eval {
 namespace {
+
+using namespace erz::pipeline;
 
 namespace fs = std::filesystem;
 using storage::GpsSample;
@@ -515,4 +517,4 @@ TEST_F(PlotTest, EmptyInputStillPlotsAndUnwritablePathThrows) {
 }
 
 }  // namespace
-}  // namespace erz::pipeline
+}  // namespace erz::eval

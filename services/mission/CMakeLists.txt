@@ -1,0 +1,13 @@
+# mission: missions without I/O (mission/mission.h): waypoints, geofence, the controller and the
+# mission state machine. The edge agent runs them on the robot; eval and fleetctl run the very
+# same code against simulated rovers.
+add_library(erz_mission STATIC src/mission.cc src/mission_runner.cc)
+target_include_directories(erz_mission PUBLIC include)
+target_include_directories(erz_mission SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(erz_mission PUBLIC erz_nav_core erz_common ${OpenCV_LIBS})
+erz_warnings(erz_mission)
+
+add_executable(mission_tests test/mission_test.cc test/mission_runner_test.cc)
+target_link_libraries(mission_tests PRIVATE erz_mission GTest::gtest_main)
+erz_warnings(mission_tests)
+gtest_discover_tests(mission_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)

@@ -1,0 +1,186 @@
+// AliasDb (registry/alias_db.h): the aliases and their log on storage's SQLite layer.
+#include "registry/alias_db.h"
+
+#include <string_view>
+
+#include "storage/errors.h"
+#include "storage/sqlite_db.h"
+
+namespace erz::registry {
+namespace {
+
+using storage::sqlite::Db;
+using storage::sqlite::Stmt;
+using storage::sqlite::WriteScope;
+
+// Ordered schema steps (Db::Migrate): never edit a released step, append a new one.
+// Step 1 is the schema the registry created before it used these migrations (marked then with
+// PRAGMA user_version = 1 only), hence IF NOT EXISTS throughout: on such a file it changes
+// nothing and only records version 1.
+constexpr std::string_view kMigrations[] = {
+    R"sql(
+CREATE TABLE IF NOT EXISTS aliases(
+  alias TEXT PRIMARY KEY,
+  version TEXT NOT NULL,
+  rollout_percent REAL NOT NULL,
+  base_version TEXT NOT NULL,
+  note TEXT NOT NULL,
+  updated_unix_s REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS alias_log(
+  seq INTEGER PRIMARY KEY AUTOINCREMENT,
+  alias TEXT NOT NULL,
+  version TEXT NOT NULL,
+  rollout_percent REAL NOT NULL,
+  base_version TEXT NOT NULL,
+  previous_version TEXT NOT NULL,
+  previous_percent REAL,
+  note TEXT NOT NULL,
+  changed_unix_s REAL NOT NULL);
+CREATE INDEX IF NOT EXISTS alias_log_by_alias ON alias_log(alias, seq);
+CREATE TRIGGER IF NOT EXISTS alias_log_no_update BEFORE UPDATE ON alias_log
+  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS alias_log_no_delete BEFORE DELETE ON alias_log
+  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
+)sql",
+};
+
+constexpr int kBusyTimeoutMs = 5000;
+
+const std::string kSelectAlias =
+    "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s FROM aliases";
+
+AliasRow ReadRow(const Stmt& s) {
+  AliasRow a;
+  a.alias = s.Text(0);
+  a.version = s.Text(1);
+  a.rollout_percent = s.Double(2);
+  a.base_version = s.Text(3);
+  a.note = s.Text(4);
+  a.updated_unix_s = s.Double(5);
+  return a;
+}
+
+}  // namespace
+
+AliasDb::AliasDb(const std::filesystem::path& file)
+    : db_(std::make_unique<Db>(file, kBusyTimeoutMs)) {
+  const std::string what = "registry database " + file.string();
+  // An alias change an operator saw acknowledged survives a power loss (storage's default,
+  // NORMAL, survives only a crash of the process).
+  db_->Exec("PRAGMA synchronous=FULL", what);
+  db_->Migrate(kMigrations, what);
+}
+
+AliasDb::~AliasDb() = default;
+
+std::optional<AliasRow> AliasDb::Find(const std::string& alias) {
+  auto s = db_->Prepare(kSelectAlias + " WHERE alias = ?1", "read alias " + alias);
+  s->Bind(1, alias);
+  if (!s->Step("read alias " + alias)) return std::nullopt;
+  return ReadRow(*s);
+}
+
+AliasRow AliasDb::Get(const std::string& alias) {
+  std::optional<AliasRow> row = Find(alias);
+  if (!row) throw storage::NotFoundError("no alias " + alias);
+  return *std::move(row);
+}
+
+std::vector<AliasRow> AliasDb::List() {
+  auto s = db_->Prepare(kSelectAlias + " ORDER BY alias", "list aliases");
+  std::vector<AliasRow> out;
+  while (s->Step("list aliases")) out.push_back(ReadRow(*s));
+  return out;
+}
+
+AliasDb::SetResult AliasDb::Set(const std::string& alias, const std::string& version,
+                                double rollout_percent, const std::string& note,
+                                double now_unix_s) {
+  const std::string what = "set alias " + alias;
+  WriteScope tx(*db_, what);
+  const std::optional<AliasRow> current = Find(alias);
+  SetResult result;
+  if (current && current->version == version && current->rollout_percent == rollout_percent) {
+    result.row = *current;  // the same state again: nothing to log or announce
+    tx.Commit();
+    return result;
+  }
+  AliasRow& row = result.row;
+  row.alias = alias;
+  row.version = version;
+  row.rollout_percent = rollout_percent;
+  row.note = note;
+  row.updated_unix_s = now_unix_s;
+  if (!current) {
+    row.base_version = "";
+  } else if (current->version == version) {
+    row.base_version = current->base_version;
+  } else if (current->rollout_percent >= 100) {
+    row.base_version = current->version;
+  } else {
+    row.base_version = current->base_version;
+  }
+  {
+    auto up = db_->Prepare(
+        "INSERT OR REPLACE INTO aliases(alias, version, rollout_percent, base_version, note, "
+        "updated_unix_s) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        what);
+    up->Bind(1, row.alias);
+    up->Bind(2, row.version);
+    up->Bind(3, row.rollout_percent);
+    up->Bind(4, row.base_version);
+    up->Bind(5, row.note);
+    up->Bind(6, row.updated_unix_s);
+    up->Run(what);
+  }
+  {
+    auto log = db_->Prepare(
+        "INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version, "
+        "previous_percent, note, changed_unix_s) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        what);
+    log->Bind(1, row.alias);
+    log->Bind(2, row.version);
+    log->Bind(3, row.rollout_percent);
+    log->Bind(4, row.base_version);
+    log->Bind(5, current ? current->version : std::string());
+    if (current) {
+      log->Bind(6, current->rollout_percent);
+    } else {
+      log->BindNull(6);
+    }
+    log->Bind(7, row.note);
+    log->Bind(8, row.updated_unix_s);
+    log->Run(what);
+  }
+  tx.Commit();
+  result.changed = true;
+  return result;
+}
+
+std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
+  const std::string what = "read the log of alias " + alias;
+  std::vector<AliasLogEntry> out;
+  {
+    auto s = db_->Prepare(
+        "SELECT seq, version, rollout_percent, base_version, previous_version, previous_percent, "
+        "note, changed_unix_s FROM alias_log WHERE alias = ?1 ORDER BY seq",
+        what);
+    s->Bind(1, alias);
+    while (s->Step(what)) {
+      AliasLogEntry e;
+      e.seq = s->Int64(0);
+      e.version = s->Text(1);
+      e.rollout_percent = s->Double(2);
+      e.base_version = s->Text(3);
+      e.previous_version = s->Text(4);
+      e.previous_percent = s->IsNull(5) ? 0 : s->Double(5);
+      e.note = s->Text(6);
+      e.changed_unix_s = s->Double(7);
+      out.push_back(std::move(e));
+    }
+  }
+  if (out.empty() && !Find(alias)) throw storage::NotFoundError("no alias " + alias);
+  return out;
+}
+
+}  // namespace erz::registry

@@ -1,0 +1,201 @@
+// The registry's alias database (registry/alias_db.h): a file written before the registry used
+// storage's migrations still opens with its data, a newer schema is refused, and its typed
+// errors answer over HTTP by type (NotFoundError 404, other StorageError 500 "internal error").
+#include "registry/alias_db.h"
+
+#include <gmock/gmock.h>
+#include <sqlite3.h>
+
+#include "storage/errors.h"
+#include "test_registry.h"
+
+namespace erz::registry::testing {
+namespace {
+
+using ::testing::HasSubstr;
+
+// Runs `sql` on `file` with SQLite itself (no storage layer), failing the test on an error.
+void RawExec(const fs::path& file, const std::string& sql) {
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(file.c_str(), &db), SQLITE_OK);
+  char* err = nullptr;
+  const int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err);
+  const std::string msg = err ? err : "";
+  sqlite3_free(err);
+  sqlite3_close(db);
+  ASSERT_EQ(rc, SQLITE_OK) << msg;
+}
+
+std::int64_t RawInt(const fs::path& file, const std::string& sql) {
+  sqlite3* db = nullptr;
+  EXPECT_EQ(sqlite3_open(file.c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* s = nullptr;
+  EXPECT_EQ(sqlite3_prepare_v2(db, sql.c_str(), -1, &s, nullptr), SQLITE_OK) << sql;
+  const std::int64_t v = sqlite3_step(s) == SQLITE_ROW ? sqlite3_column_int64(s, 0) : -1;
+  sqlite3_finalize(s);
+  sqlite3_close(db);
+  return v;
+}
+
+// registry.db as the registry wrote it before it used storage's migrations (its own SQLite
+// wrapper: PRAGMA user_version = 1, no schema_version table), with an alias `stable` moved
+// from v-a at 100 % to v-b at 10 %, so it has a base and two log entries.
+void WriteOldStyleDatabase(const fs::path& file) {
+  fs::create_directories(file.parent_path());
+  RawExec(file, R"sql(
+PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL;
+BEGIN IMMEDIATE;
+CREATE TABLE IF NOT EXISTS aliases(
+  alias TEXT PRIMARY KEY,
+  version TEXT NOT NULL,
+  rollout_percent REAL NOT NULL,
+  base_version TEXT NOT NULL,
+  note TEXT NOT NULL,
+  updated_unix_s REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS alias_log(
+  seq INTEGER PRIMARY KEY AUTOINCREMENT,
+  alias TEXT NOT NULL,
+  version TEXT NOT NULL,
+  rollout_percent REAL NOT NULL,
+  base_version TEXT NOT NULL,
+  previous_version TEXT NOT NULL,
+  previous_percent REAL,
+  note TEXT NOT NULL,
+  changed_unix_s REAL NOT NULL);
+CREATE INDEX IF NOT EXISTS alias_log_by_alias ON alias_log(alias, seq);
+CREATE TRIGGER IF NOT EXISTS alias_log_no_update BEFORE UPDATE ON alias_log
+  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS alias_log_no_delete BEFORE DELETE ON alias_log
+  BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
+PRAGMA user_version = 1; COMMIT;
+INSERT INTO aliases VALUES('stable', 'v-b', 10, 'v-a', 'canary', 1700000100);
+INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version,
+  previous_percent, note, changed_unix_s) VALUES('stable', 'v-a', 100, '', '', NULL, 'first',
+  1700000000);
+INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version,
+  previous_percent, note, changed_unix_s) VALUES('stable', 'v-b', 10, 'v-a', 'v-a', 100,
+  'canary', 1700000100);
+)sql");
+}
+
+class AliasDbTest : public RegistryTest {
+ protected:
+  void SetUp() override {
+    RegistryTest::SetUp();
+    fs::create_directories(registry_dir());
+  }
+  fs::path db_file() const { return registry_dir() / "registry.db"; }
+};
+
+TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
+  WriteOldStyleDatabase(db_file());
+  {
+    AliasDb db(db_file());
+    const std::optional<AliasRow> row = db.Find("stable");
+    ASSERT_TRUE(row);
+    EXPECT_EQ(row->version, "v-b");
+    EXPECT_EQ(row->rollout_percent, 10);
+    EXPECT_EQ(row->base_version, "v-a");
+    EXPECT_EQ(row->note, "canary");
+    const std::vector<AliasLogEntry> log = db.Log("stable");
+    ASSERT_EQ(log.size(), 2u);
+    EXPECT_EQ(log[0].version, "v-a");
+    EXPECT_EQ(log[0].previous_version, "");
+    EXPECT_EQ(log[1].previous_version, "v-a");
+    EXPECT_EQ(log[1].previous_percent, 100);
+    // Still the same rules: raising the canary to 100 % keeps the base, and logs it.
+    const AliasDb::SetResult set = db.Set("stable", "v-b", 100, "all", 1700000200);
+    EXPECT_TRUE(set.changed);
+    EXPECT_EQ(set.row.base_version, "v-a");
+    EXPECT_EQ(db.Log("stable").size(), 3u);
+  }
+  // Adopted by the migration runner, and the log is still append-only.
+  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 1);
+  sqlite3* raw = nullptr;
+  ASSERT_EQ(sqlite3_open(db_file().c_str(), &raw), SQLITE_OK);
+  EXPECT_NE(sqlite3_exec(raw, "DELETE FROM alias_log", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(raw);
+  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM alias_log"), 3);
+  // Opening it again changes nothing.
+  AliasDb again(db_file());
+  EXPECT_EQ(again.Get("stable").rollout_percent, 100);
+  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 1);
+}
+
+TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
+  WriteOldStyleDatabase(db_file());
+  StartRegistry();
+  http::Client c(Url());
+  const http::ClientResponse r = c.Get("/v1/aliases/stable");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(r.JsonBody()["version"], "v-b");
+  EXPECT_EQ(r.JsonBody()["base_version"], "v-a");
+  const json log = c.Get("/v1/aliases/stable/log").JsonBody();
+  ASSERT_EQ(log["entries"].size(), 2u);
+  EXPECT_EQ(log["entries"][0]["previous_version"], nullptr);
+  EXPECT_EQ(log["entries"][0]["previous_percent"], nullptr);
+  EXPECT_EQ(log["entries"][1]["previous_percent"], 100);
+}
+
+TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
+  { AliasDb db(db_file()); }
+  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(2, 0)");
+  EXPECT_THROW(AliasDb{db_file()}, storage::SchemaTooNewError);
+  RegistryOptions o;
+  o.data_dir = registry_dir();
+  o.announce = false;
+  try {
+    Registry r(o);
+    ADD_FAILURE() << "a newer schema was opened";
+  } catch (const storage::SchemaTooNewError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("registry.db"));
+  }
+}
+
+TEST_F(AliasDbTest, AMissingAliasIsNotFound) {
+  AliasDb db(db_file());
+  EXPECT_FALSE(db.Find("nope"));
+  EXPECT_THROW(db.Get("nope"), storage::NotFoundError);
+  EXPECT_THROW(db.Log("nope"), storage::NotFoundError);
+  EXPECT_TRUE(db.List().empty());
+}
+
+TEST_F(AliasDbTest, NotFoundAnswers404WithItsMessage) {
+  StartRegistry();
+  http::Client c(Url());
+  for (const std::string target :
+       {"/v1/aliases/nope", "/v1/aliases/nope/log", "/v1/assignment?robot=r1&channel=nope"}) {
+    const http::ClientResponse r = c.Get(target);
+    EXPECT_EQ(r.status, 404) << target;
+    EXPECT_EQ(r.JsonBody().value("detail", ""), "no alias nope") << target;
+  }
+}
+
+TEST_F(AliasDbTest, ADatabaseFailureAnswers500InternalError) {
+  StartRegistry();
+  const LocalModel m = MakeModel(4 << 10, 31);
+  RegistryClient client = Client();
+  client.Upload(m.dir);
+  // Another connection holds the write lock past the registry's busy timeout (5 s).
+  sqlite3* raw = nullptr;
+  ASSERT_EQ(sqlite3_open(db_file().c_str(), &raw), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(raw, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr), SQLITE_OK);
+  http::ClientOptions o;
+  o.request_timeout = std::chrono::seconds(20);
+  http::Client c(Url(), o);
+  const http::ClientResponse r =
+      c.Send("PUT", "/v1/aliases/stable", json{{"version", m.id}}.dump(), "application/json",
+             {{"Authorization", "Bearer " + kToken}});
+  sqlite3_exec(raw, "ROLLBACK", nullptr, nullptr, nullptr);
+  sqlite3_close(raw);
+  EXPECT_EQ(r.status, 500);
+  EXPECT_EQ(r.JsonBody().value("detail", ""), "internal error");
+  // Nothing was half-written: the change goes through once the lock is gone.
+  EXPECT_EQ(c.Send("PUT", "/v1/aliases/stable", json{{"version", m.id}}.dump(), "application/json",
+                   {{"Authorization", "Bearer " + kToken}})
+                .status,
+            200);
+}
+
+}  // namespace
+}  // namespace erz::registry::testing
