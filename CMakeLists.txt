@@ -16,12 +16,22 @@ set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g1 -DNDEBUG" CACHE STRING "" FORCE)
 
 option(ERZ_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(ERZ_WITH_TORCH "Find libtorch (needed by the learning targets)" ON)
+# Unity builds: each target's sources compiled a few at a time as one translation unit, so the
+# heavy headers (Boost.Beast, Eigen, GoogleTest) are parsed and their templates instantiated once
+# per batch instead of once per file. The sources of a target therefore must not define the same
+# name twice in an anonymous namespace.
+option(ERZ_UNITY_BUILD "Compile each target's sources in batches (CMake unity builds)" ON)
+if(ERZ_UNITY_BUILD)
+  set(CMAKE_UNITY_BUILD ON)
+  set(CMAKE_UNITY_BUILD_BATCH_SIZE 8)
+endif()
 
 # Every binary lands in build/bin (or <builddir>/bin for other build trees).
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake /usr/share/cmake/geographiclib)
 include(ErzWarnings)
+include(ErzTests)
 
 find_package(CycloneDDS REQUIRED)
 find_package(OpenCV REQUIRED core imgproc imgcodecs videoio)
@@ -43,8 +53,9 @@ endif()
 
 if(ERZ_SANITIZE)
   # -O1: what the sanitizer documentation recommends; the tests run 2-3x faster than at -O0 and
-  # the reports keep usable stacks.
-  add_compile_options(-O1 -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # the reports keep usable stacks. -g1 (line tables): the reports keep file:line, and each
+  # translation unit compiles in about half the time of -g (http_server.cc: 67 s vs 130 s).
+  add_compile_options(-O1 -g1 -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -69,6 +80,10 @@ foreach(torch_target erz_nav_infer erz_nav_train erz_sim_depth nav_tests nav_ben
     target_compile_options(${torch_target} PRIVATE -g0)
   endif()
 endforeach()
+# fleetctl reuses the precompiled libtorch header (its training commands), which is built -g0.
+if(TARGET erz_nav_infer)
+  target_compile_options(fleetctl PRIVATE -g0)
+endif()
 
 # The robot's binary carries no simulator, pipeline, storage, training or database code.
 include(ErzLinkCheck)
@@ -76,22 +91,47 @@ erz_forbid_links(TARGET edge-agent
                  FORBIDDEN erz_sim erz_pipeline erz_storage erz_nav_train erz_sim_depth erz_eval
                            erz_ingest erz_worker erz_registry SQLite::SQLite3)
 
-# `unit_tests`: every unit-test executable (the *_tests targets other than integration_tests),
-# so that the sanitizer pass of scripts/test builds only what it runs.
-function(erz_collect_unit_tests dir out)
+# Test groups, so that scripts/test builds each test once:
+#   unit_tests   every unit-test executable (the *_tests targets other than integration_tests) that
+#                does not need libtorch; scripts/test runs them under the sanitizers (label unit);
+#   torch_tests  the unit tests that need libtorch (label torch; registered with
+#                erz_torch_test), run in the normal build;
+#   checked      what the normal build of scripts/test builds: every program, the integration
+#                tests and torch_tests.
+function(erz_collect_targets dir out_tests out_programs)
   get_property(targets DIRECTORY ${dir} PROPERTY BUILDSYSTEM_TARGETS)
-  set(found "")
+  set(tests "")
+  set(programs "")
   foreach(t ${targets})
-    if(t MATCHES "_tests$" AND NOT t STREQUAL "integration_tests")
-      list(APPEND found ${t})
+    get_target_property(type ${t} TYPE)
+    get_target_property(torch_bound ${t} ERZ_TORCH_TEST)
+    if(t MATCHES "_tests$" AND NOT t STREQUAL "integration_tests" AND NOT torch_bound)
+      list(APPEND tests ${t})
+    elseif(type STREQUAL "EXECUTABLE" AND NOT t MATCHES "_tests$")
+      list(APPEND programs ${t})
     endif()
   endforeach()
   get_property(subdirs DIRECTORY ${dir} PROPERTY SUBDIRECTORIES)
   foreach(sub ${subdirs})
-    erz_collect_unit_tests(${sub} sub_found)
-    list(APPEND found ${sub_found})
+    erz_collect_targets(${sub} sub_tests sub_programs)
+    list(APPEND tests ${sub_tests})
+    list(APPEND programs ${sub_programs})
   endforeach()
-  set(${out} ${found} PARENT_SCOPE)
+  set(${out_tests} ${tests} PARENT_SCOPE)
+  set(${out_programs} ${programs} PARENT_SCOPE)
 endfunction()
-erz_collect_unit_tests(${CMAKE_SOURCE_DIR} ERZ_UNIT_TESTS)
+erz_collect_targets(${CMAKE_SOURCE_DIR} ERZ_UNIT_TESTS ERZ_PROGRAMS)
+get_property(ERZ_TORCH_TESTS GLOBAL PROPERTY ERZ_TORCH_TESTS)
 add_custom_target(unit_tests DEPENDS ${ERZ_UNIT_TESTS})
+# For scripts/test: a build that runs the unit tests elsewhere leaves their placeholder tests
+# (<target>_NOT_BUILT, which CMake's GoogleTest module registers for an executable not built) out.
+list(JOIN ERZ_UNIT_TESTS "\n" unit_test_lines)
+file(WRITE ${CMAKE_BINARY_DIR}/unit_test_targets.txt "${unit_test_lines}\n")
+add_custom_target(torch_tests)
+if(ERZ_TORCH_TESTS)
+  add_dependencies(torch_tests ${ERZ_TORCH_TESTS})
+endif()
+add_custom_target(checked DEPENDS ${ERZ_PROGRAMS} torch_tests)
+if(TARGET integration_tests)
+  add_dependencies(checked integration_tests)
+endif()

@@ -13,6 +13,6 @@ if(STORAGE_SOURCES)
     # Tests also open the database files directly (to corrupt or inspect them).
     target_link_libraries(storage_tests PRIVATE erz_storage SQLite::SQLite3 GTest::gtest_main)
     erz_warnings(storage_tests)
-    gtest_discover_tests(storage_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+    erz_gtest(storage_tests LABEL unit)
   endif()
 endif()

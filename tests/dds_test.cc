@@ -20,27 +20,20 @@
 #include <vector>
 
 #include "child_process.h"
+#include "it_env.h"
 
+namespace erz::it::dds_test {
 namespace {
 
 using namespace std::chrono_literals;
 using erz::dds::QosPreset;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
+using erz::testing::kLoopback;
+using erz::testing::UniqueTag;
 using nlohmann::json;
 
 const std::string kProbe = std::string(ERZ_BIN_DIR) + "/dds-probe";
-const std::filesystem::path kLoopback =
-    std::filesystem::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
-
-// A tag no other test (in this or another process) uses: parallel ctest runs of the same test
-// must not hear each other.
-std::string UniqueTag() {
-  static std::atomic<int> counter{0};
-  std::random_device rd;
-  return "it-" + std::to_string(::getpid()) + "-" + std::to_string(counter++) + "-" +
-         std::to_string(rd() % 100000);
-}
 
 // dds-probe on the domain `cyclone_uri` names; the test reads its stdout, its stderr shows in
 // the test log.
@@ -199,3 +192,4 @@ TEST(DdsProbeTest, RejectsUnknownTopic) {
 }
 
 }  // namespace
+}  // namespace erz::it::dds_test

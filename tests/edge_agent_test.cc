@@ -25,9 +25,11 @@
 #include "common/dds.h"
 #include "common/http.h"
 #include "edge/spool.h"
+#include "it_env.h"
 #include "storage/blob_store.h"
 #include "test_ports.h"
 
+namespace erz::it::edge_agent_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -39,18 +41,9 @@ using Clock = std::chrono::steady_clock;
 namespace fs = std::filesystem;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
-
-const fs::path kLoopback = fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
-
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-std::string UniqueTag() {
-  static std::atomic<int> n{0};
-  return "edge-it-" + std::to_string(::getpid()) + "-" + std::to_string(n++) + "-" +
-         std::to_string(std::random_device{}() % 100000);
-}
+using erz::testing::kLoopback;
+using erz::testing::UniqueTag;
+using erz::testing::UnixNow;
 
 // The processes' stdout on a pipe (stderr shows in the test log), without the test's own
 // CYCLONEDDS_URI, and with `env` added.
@@ -190,7 +183,7 @@ class EdgeAgentIntegration : public ::testing::Test {
 
   erz::testing::SimPorts ports_;
   fs::path dir_;
-  std::string tag_ = UniqueTag();
+  std::string tag_ = UniqueTag("edge-it");
   std::optional<ChildProcess> sim_;
   std::optional<ChildProcess> agent_;
   std::optional<dds::Participant> participant_;
@@ -303,3 +296,4 @@ TEST_F(EdgeAgentIntegration, ResendsTheInterruptedEpisodeAfterKill9) {
 }
 
 }  // namespace
+}  // namespace erz::it::edge_agent_test

@@ -15,6 +15,7 @@
 #include "common/http.h"
 #include "test_ports.h"
 
+namespace erz::it::erz_sim_test {
 namespace {
 
 using Json = erz::http::Json;
@@ -212,3 +213,4 @@ TEST(ErzSim, RejectsBadFlags) {
 }
 
 }  // namespace
+}  // namespace erz::it::erz_sim_test

@@ -15,15 +15,16 @@
 #include <string>
 
 #include "child_process.h"
+#include "it_env.h"
 #include "storage/eval_truth.h"
 #include "storage/store.h"
 
+namespace erz::it::eval_test {
 namespace {
 
+using erz::testing::kBin;
 namespace fs = std::filesystem;
 using Json = nlohmann::json;
-
-const std::string kBin = ERZ_BIN_DIR;
 
 class EvalCommandTest : public ::testing::Test {
  protected:
@@ -137,3 +138,4 @@ TEST_F(EvalCommandTest, RefusesMissingModelsAndTrainingWorlds) {
 }
 
 }  // namespace
+}  // namespace erz::it::eval_test

@@ -13,6 +13,7 @@
 
 #include "sim/generate.h"
 
+namespace erz::it::fleetctl_test {
 namespace {
 
 namespace fs = std::filesystem;
@@ -124,3 +125,4 @@ TEST_F(FleetctlTest, ExitCodes) {
 }
 
 }  // namespace
+}  // namespace erz::it::fleetctl_test

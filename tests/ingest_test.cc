@@ -19,6 +19,7 @@
 #include "common/dds.h"
 #include "storage/store.h"
 
+namespace erz::it::ingest_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -182,3 +183,4 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
 }
 
 }  // namespace
+}  // namespace erz::it::ingest_test

@@ -22,16 +22,17 @@
 #include <vector>
 
 #include "child_process.h"
+#include "it_env.h"
 #include "storage/store.h"
 
+namespace erz::it::learning_pipeline_test {
 namespace {
 
 namespace fs = std::filesystem;
 using Json = nlohmann::json;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
-
-const std::string kBin = ERZ_BIN_DIR;
+using erz::testing::kBin;
 
 using Result = erz::testing::ShellResult;
 std::string Quote(const fs::path& p) { return erz::testing::ShellQuote(p); }
@@ -183,3 +184,4 @@ TEST_F(LearningPipelineTest, BadRequestsAreRefusedClearly) {
 }
 
 }  // namespace
+}  // namespace erz::it::learning_pipeline_test

@@ -32,8 +32,10 @@
 #include "common/dds.h"
 #include "common/geodesy.h"
 #include "common/http.h"
+#include "it_env.h"
 #include "test_ports.h"
 
+namespace erz::it::mission_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -43,22 +45,14 @@ using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
+using erz::testing::kBin;
+using erz::testing::kLoopback;
 using erz::testing::RunShell;
 using erz::testing::ShellQuote;
+using erz::testing::UniqueTag;
+using erz::testing::UnixNow;
 
-const fs::path kLoopback = fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
-const std::string kBin = ERZ_BIN_DIR;
 constexpr int kSeed = 4;  // a world whose rover 0 starts on a path, facing along it
-
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-std::string UniqueTag() {
-  static std::atomic<int> n{0};
-  return "mission-it-" + std::to_string(::getpid()) + "-" + std::to_string(n++) + "-" +
-         std::to_string(std::random_device{}() % 100000);
-}
 
 bool Moving(const Json& c) {
   return c.is_object() && (c.at("linear").get<double>() != 0 || c.at("angular").get<double>() != 0);
@@ -249,7 +243,7 @@ class MissionIt : public ::testing::Test {
            ShellQuote(kLoopback);
   }
 
-  std::string tag_ = UniqueTag();
+  std::string tag_ = UniqueTag("mission-it");
   erz::testing::SimPorts ports_;
   fs::path dir_;
   std::optional<ChildProcess> sim_, registry_, agent_;  // destroyed agent first
@@ -497,3 +491,4 @@ TEST_F(MissionIt, ModelsSwapOnlyBetweenMissionsAndAPoisonedOneIsRefused) {
 }
 
 }  // namespace
+}  // namespace erz::it::mission_test

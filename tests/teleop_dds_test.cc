@@ -25,9 +25,11 @@
 #include "child_process.h"
 #include "common/http.h"
 #include "edge/spool.h"
+#include "it_env.h"
 #include "storage/store.h"
 #include "test_ports.h"
 
+namespace erz::it::teleop_dds_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -36,12 +38,8 @@ using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
-
-const fs::path kLoopback = fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "loopback.xml";
-
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
+using erz::testing::kLoopback;
+using erz::testing::UnixNow;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
@@ -177,3 +175,4 @@ TEST(TeleopDdsTest, GamerDrivesThroughEdgeAgentAndTheRelayedCommandsAreRecorded)
 }
 
 }  // namespace
+}  // namespace erz::it::teleop_dds_test

@@ -23,9 +23,11 @@
 #include <vector>
 
 #include "child_process.h"
+#include "it_env.h"
 #include "pipeline/stages.h"
 #include "storage/store.h"
 
+namespace erz::it::worker_pipeline_test {
 namespace {
 
 namespace fs = std::filesystem;
@@ -34,8 +36,7 @@ using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 using erz::testing::ChildOptions;
 using erz::testing::ChildProcess;
-
-const std::string kBin = ERZ_BIN_DIR;
+using erz::testing::kBin;
 
 fs::path TempDir(const std::string& what) {
   const fs::path dir =
@@ -311,3 +312,4 @@ TEST_F(WorkerPipelineTest, SigtermReleasesTheHeldJob) {
 }
 
 }  // namespace
+}  // namespace erz::it::worker_pipeline_test

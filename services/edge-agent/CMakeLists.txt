@@ -18,7 +18,7 @@ erz_warnings(erz_edge)
 # no simulator, pipeline, storage or database code: cmake/ErzLinkCheck.cmake fails the configure
 # when it would, and the test edge_agent_carries_no_fleet_code checks the binary's symbols.
 add_library(erz_edge_agent STATIC src/agent.cc src/chunk_uploader.cc src/mission_ledger.cc
-            src/model_sync.cc src/teleop_relay.cc)
+            src/mission_supervisor.cc src/model_sync.cc src/teleop_relay.cc)
 target_include_directories(erz_edge_agent PUBLIC include)
 target_include_directories(erz_edge_agent SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_edge_agent PUBLIC erz_edge erz_mission erz_common
@@ -34,20 +34,21 @@ erz_warnings(edge-agent)
 
 # Unit tests, torch-free: model sync runs against an in-process registry with fake policies.
 add_executable(edge_tests test/agent_mission_test.cc test/agent_test.cc test/chunk_uploader_test.cc
-               test/mission_ledger_test.cc test/model_sync_test.cc test/spool_test.cc
-               test/teleop_relay_test.cc)
+               test/mission_ledger_test.cc test/mission_supervisor_test.cc
+               test/model_sync_test.cc test/spool_test.cc test/teleop_relay_test.cc)
 target_link_libraries(edge_tests PRIVATE erz_edge_agent erz_registry erz_nav_core ${OpenCV_LIBS}
                       GTest::gtest_main)
 target_include_directories(edge_tests SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(edge_tests PRIVATE ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 erz_warnings(edge_tests)
-gtest_discover_tests(edge_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+erz_gtest(edge_tests LABEL unit)
 
 # Model sync with real LogoNav networks (random init, NaN-poisoned): libtorch builds only.
 if(TARGET erz_nav_infer)
   add_executable(edge_logonav_tests test/logonav_sync_test.cc)
   target_link_libraries(edge_logonav_tests PRIVATE erz_edge_agent erz_nav_infer erz_registry
                         GTest::gtest_main)
+  target_precompile_headers(edge_logonav_tests REUSE_FROM erz_nav_infer)
   erz_warnings(edge_logonav_tests)
-  gtest_discover_tests(edge_logonav_tests PROPERTIES LABELS "unit;torch" DISCOVERY_TIMEOUT 120)
+  erz_torch_test(edge_logonav_tests)
 endif()

@@ -16,4 +16,4 @@ add_executable(eval_tests test/closed_loop_test.cc test/metrics_test.cc test/tri
                test/quality_test.cc)
 target_link_libraries(eval_tests PRIVATE erz_eval GTest::gtest_main)
 erz_warnings(eval_tests)
-gtest_discover_tests(eval_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+erz_gtest(eval_tests LABEL unit)

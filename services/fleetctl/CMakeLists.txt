@@ -9,6 +9,8 @@ if(FLEETCTL_SOURCES)
   # exists (ERZ_HAVE_TORCH).
   if(TARGET erz_nav_train)
     target_link_libraries(fleetctl PRIVATE erz_nav_train erz_sim_depth)
+    # libtorch's headers, precompiled once for every target that includes them (nav/).
+    target_precompile_headers(fleetctl REUSE_FROM erz_nav_infer)
   endif()
   erz_warnings(fleetctl)
 endif()

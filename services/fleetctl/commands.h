@@ -39,6 +39,9 @@ Runner AddDiagnoseCommands(CLI::App& app);
 // "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
 std::string IsoTime(double unix_s);
 
+// `v` with `digits` decimals for tables; "-" for a non-finite value.
+std::string Fixed(double v, int digits);
+
 // The episode's pipeline stages as `episodes show` prints them: for each stage (filter, smooth,
 // labels, then any other stored), {"stage", "state" (pipeline work, or null), "version" (of the
 // output at the current version, else the newest; null when none), "summary", "created_at",

@@ -103,13 +103,6 @@ nlohmann::json ResidualJson(const ResidualSum& r) {
           {"unreachable_threshold_m", kUnreachableM}};
 }
 
-std::string Fixed(double v, int digits) {
-  if (!std::isfinite(v)) return "-";
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.*f", digits, v);
-  return buf;
-}
-
 struct EpisodeRow {
   std::string id;
   std::int64_t labels = 0;

@@ -47,6 +47,13 @@ std::string IsoTime(double unix_s) {
   return std::string(buf) + ms;
 }
 
+std::string Fixed(double v, int digits) {
+  if (!std::isfinite(v)) return "-";
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.*f", digits, v);
+  return buf;
+}
+
 }  // namespace erz::fleetctl
 
 namespace {

@@ -140,13 +140,6 @@ int Track(const fs::path& data, const std::string& id, const std::string& stage,
 
 // ---- quality ----
 
-std::string Fixed(double v, int digits) {
-  if (!std::isfinite(v)) return "-";
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.*f", digits, v);
-  return buf;
-}
-
 void PrintQualityRow(const eval::QualityReport& r) {
   const auto label = [&](const char* name) {
     const auto it = r.labels.find(name);

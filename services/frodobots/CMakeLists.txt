@@ -23,6 +23,6 @@ if(FRODOBOTS_SOURCES)
     # The tests import rides that erz-sim generates, so they link the simulator library too.
     target_link_libraries(frodobots_tests PRIVATE erz_frodobots erz_frodobots_csv erz_sim GTest::gtest_main)
     erz_warnings(frodobots_tests)
-    gtest_discover_tests(frodobots_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+    erz_gtest(frodobots_tests LABEL unit)
   endif()
 endif()

@@ -18,7 +18,7 @@ erz_warnings(erz_nav_core)
 add_executable(nav_core_tests test/model_store_test.cc)
 target_link_libraries(nav_core_tests PRIVATE erz_nav_core GTest::gtest_main)
 erz_warnings(nav_core_tests)
-gtest_discover_tests(nav_core_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+erz_gtest(nav_core_tests LABEL unit)
 
 if(TORCH_FOUND)
   add_library(erz_nav_infer STATIC src/networks.cc src/state_dict.cc src/checkpoint.cc
@@ -28,8 +28,9 @@ if(TORCH_FOUND)
   target_include_directories(erz_nav_infer SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
   target_link_libraries(erz_nav_infer PUBLIC erz_nav_core erz_common ${TORCH_LIBRARIES})
   target_compile_definitions(erz_nav_infer PUBLIC ERZ_HAVE_TORCH=1)
-  # <torch/torch.h> costs about 30 s per translation unit to parse; precompiled once per target
-  # it costs a few.
+  # <torch/torch.h> costs about 30 s per translation unit to parse; precompiled it costs a few.
+  # One precompiled header (about 600 MB, 40 s to build) for every target that includes libtorch:
+  # the others reuse this one (REUSE_FROM), their sources that do not include it skip it.
   target_precompile_headers(erz_nav_infer PRIVATE <torch/torch.h>)
   erz_warnings(erz_nav_infer)
 
@@ -37,11 +38,12 @@ if(TORCH_FOUND)
               src/training.cc src/relabel.cc src/curves.cc src/goal_fit.cc)
   target_link_libraries(erz_nav_train PUBLIC erz_nav_infer erz_pipeline erz_storage
                         PRIVATE ${OpenCV_LIBS})
-  target_precompile_headers(erz_nav_train PRIVATE <torch/torch.h>)
+  target_precompile_headers(erz_nav_train REUSE_FROM erz_nav_infer)
   erz_warnings(erz_nav_train)
 
   add_library(erz_sim_depth STATIC src/sim_depth.cc)
   target_link_libraries(erz_sim_depth PUBLIC erz_nav_train PRIVATE erz_sim erz_storage)
+  target_precompile_headers(erz_sim_depth REUSE_FROM erz_nav_infer)
   erz_warnings(erz_sim_depth)
 
   add_executable(nav_tests test/dataset_test.cc test/depth_test.cc test/goal_fit_test.cc
@@ -50,7 +52,7 @@ if(TORCH_FOUND)
   target_link_libraries(nav_tests PRIVATE erz_nav_train erz_sim_depth erz_sim GTest::gtest_main)
   target_compile_definitions(nav_tests PRIVATE
                              ERZ_NAV_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/test/data")
-  target_precompile_headers(nav_tests PRIVATE <torch/torch.h> <gtest/gtest.h>)
+  target_precompile_headers(nav_tests REUSE_FROM erz_nav_infer)
   erz_warnings(nav_tests)
-  gtest_discover_tests(nav_tests PROPERTIES LABELS "unit;torch" DISCOVERY_TIMEOUT 120)
+  erz_torch_test(nav_tests)
 endif()

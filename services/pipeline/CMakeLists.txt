@@ -12,4 +12,4 @@ add_executable(pipeline_tests test/filter_test.cc test/smoother_test.cc test/lab
                test/stages_test.cc test/table_test.cc)
 target_link_libraries(pipeline_tests PRIVATE erz_pipeline GTest::gtest_main)
 erz_warnings(pipeline_tests)
-gtest_discover_tests(pipeline_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+erz_gtest(pipeline_tests LABEL unit)

@@ -25,4 +25,4 @@ target_link_libraries(registry_tests PRIVATE erz_registry erz_storage SQLite::SQ
                       GTest::gtest_main)
 target_compile_definitions(registry_tests PRIVATE ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 erz_warnings(registry_tests)
-gtest_discover_tests(registry_tests PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+erz_gtest(registry_tests LABEL unit)

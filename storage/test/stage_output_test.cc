@@ -32,7 +32,8 @@ std::int64_t CountRows(const fs::path& db_file, const std::string& table) {
   return n;
 }
 
-Episode MakeEpisode(const std::string& id) {
+// A finished simulator episode.
+Episode SimEpisode(const std::string& id) {
   Episode e;
   e.id = id;
   e.robot_id = "erz-1";
@@ -54,7 +55,7 @@ class StageOutputTest : public ::testing::Test {
   void SetUp() override {
     store_ = OpenStore(dir_.path());
     store_->UpsertRobot({.id = "erz-1"});
-    store_->CreateEpisode(MakeEpisode("ride_1"));
+    store_->CreateEpisode(SimEpisode("ride_1"));
   }
   fs::path db_file() const { return dir_.path() / "fleet.db"; }
 
@@ -159,7 +160,7 @@ TEST_F(StageOutputTest, UnknownEpisodeAndBadArguments) {
 }
 
 TEST_F(StageOutputTest, DeleteEpisodeRemovesItsOutputs) {
-  store_->CreateEpisode(MakeEpisode("ride_2"));
+  store_->CreateEpisode(SimEpisode("ride_2"));
   for (std::string id : {"ride_1", "ride_2"}) {
     store_->PutStageOutput({.episode_id = id, .stage = "filter", .data = AllBytes(10)});
     store_->PutStageOutput({.episode_id = id, .stage = "filter", .version = 2});
@@ -171,7 +172,7 @@ TEST_F(StageOutputTest, DeleteEpisodeRemovesItsOutputs) {
   EXPECT_TRUE(store_->ListStageOutputs("ride_1").empty());
   EXPECT_EQ(store_->ListStageOutputs("ride_2").size(), 3u);
   // A new episode with the same id starts with nothing.
-  store_->CreateEpisode(MakeEpisode("ride_1"));
+  store_->CreateEpisode(SimEpisode("ride_1"));
   EXPECT_FALSE(store_->GetStageOutput("ride_1", "filter"));
 }
 
@@ -194,7 +195,7 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   {
     auto store = OpenStore(dir.path());
     store->UpsertRobot({.id = "erz-1", .meta = {{"city", "x"}}});
-    store->CreateEpisode(MakeEpisode("old"));
+    store->CreateEpisode(SimEpisode("old"));
     ControlSample c;
     c.t_unix_s = 1700000000.5;
     store->AppendControl("old", std::vector<ControlSample>{c});

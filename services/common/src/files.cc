@@ -11,6 +11,7 @@
 #include <random>
 #include <stdexcept>
 #include <system_error>
+#include <utility>
 
 namespace erz {
 namespace {
@@ -53,40 +54,66 @@ std::string ReadFile(const fs::path& path) {
   return out;
 }
 
-void WriteFileAtomic(const fs::path& path, std::string_view bytes, mode_t mode) {
-  const fs::path tmp = path.parent_path() /
-                       ("." + path.filename().string() + std::string(kTempMarker) + RandomSuffix());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, mode);
-  if (fd < 0) {
-    throw std::runtime_error("WriteFileAtomic(" + path.string() + "): create " + tmp.string() +
+AtomicFileWriter::AtomicFileWriter(fs::path path, mode_t mode)
+    : path_(std::move(path)),
+      tmp_(path_.parent_path() /
+           ("." + path_.filename().string() + std::string(kTempMarker) + RandomSuffix())) {
+  fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, mode);
+  if (fd_ < 0) {
+    throw std::runtime_error("WriteFileAtomic(" + path_.string() + "): create " + tmp_.string() +
                              ": " + ErrnoText());
   }
-  const char* p = bytes.data();
-  std::size_t left = bytes.size();
-  std::string error;
-  while (left > 0 && error.empty()) {
-    const ssize_t n = ::write(fd, p, left);
+}
+
+AtomicFileWriter::~AtomicFileWriter() {
+  if (fd_ < 0) return;  // committed (or failed and cleaned up)
+  ::close(fd_);
+  std::error_code ec;
+  fs::remove(tmp_, ec);
+}
+
+void AtomicFileWriter::Fail(const std::string& what) {
+  if (fd_ >= 0) ::close(fd_);
+  fd_ = -1;
+  std::error_code ec;
+  fs::remove(tmp_, ec);
+  throw std::runtime_error("WriteFileAtomic(" + path_.string() + "): " + what);
+}
+
+void AtomicFileWriter::Write(const void* data, std::size_t size) {
+  if (fd_ < 0) throw std::logic_error("AtomicFileWriter::Write after Commit: " + path_.string());
+  const char* p = static_cast<const char*>(data);
+  while (size > 0) {
+    const ssize_t n = ::write(fd_, p, size);
     if (n < 0) {
       if (errno == EINTR) continue;
-      error = "write: " + ErrnoText();
-    } else {
-      p += n;
-      left -= static_cast<std::size_t>(n);
+      Fail("write: " + ErrnoText());
     }
+    p += n;
+    size -= static_cast<std::size_t>(n);
   }
-  if (error.empty() && ::fsync(fd) != 0) error = "fsync: " + ErrnoText();
-  if (::close(fd) != 0 && error.empty()) error = "close: " + ErrnoText();
-  if (error.empty() && ::rename(tmp.c_str(), path.c_str()) != 0) error = "rename: " + ErrnoText();
-  if (!error.empty()) {
-    std::error_code ec;
-    fs::remove(tmp, ec);
-    throw std::runtime_error("WriteFileAtomic(" + path.string() + "): " + error);
-  }
+}
+
+void AtomicFileWriter::Commit() {
+  if (fd_ < 0) throw std::logic_error("AtomicFileWriter::Commit twice: " + path_.string());
+  if (::fsync(fd_) != 0) Fail("fsync: " + ErrnoText());
+  const int fd = fd_;
+  fd_ = -1;
+  std::string error;
+  if (::close(fd) != 0) error = "close: " + ErrnoText();
+  if (error.empty() && ::rename(tmp_.c_str(), path_.c_str()) != 0) error = "rename: " + ErrnoText();
+  if (!error.empty()) Fail(error);
   try {
-    FsyncDirectory(path.parent_path().empty() ? fs::path(".") : path.parent_path());
+    FsyncDirectory(path_.parent_path().empty() ? fs::path(".") : path_.parent_path());
   } catch (const std::runtime_error& e) {
-    throw std::runtime_error("WriteFileAtomic(" + path.string() + "): " + e.what());
+    throw std::runtime_error("WriteFileAtomic(" + path_.string() + "): " + e.what());
   }
+}
+
+void WriteFileAtomic(const fs::path& path, std::string_view bytes, mode_t mode) {
+  AtomicFileWriter out(path, mode);
+  out.Write(bytes);
+  out.Commit();
 }
 
 bool IsAtomicWriteTemp(const fs::path& path) {

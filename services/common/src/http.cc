@@ -11,20 +11,12 @@
 #include <thread>
 #include <vector>
 
+#include "common/text.h"
+
 namespace erz::http {
 
-namespace {
-
-std::string Lower(std::string s) {
-  std::transform(s.begin(), s.end(), s.begin(),
-                 [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-  return s;
-}
-
-}  // namespace
-
 std::string Request::Header(const std::string& name) const {
-  auto it = headers.find(Lower(name));
+  auto it = headers.find(AsciiLower(name));
   return it == headers.end() ? std::string() : it->second;
 }
 
@@ -89,7 +81,7 @@ RangeRequest ParseRange(std::string_view header, std::uint64_t size) {
   RangeRequest full;
   std::string_view v = Trim(header);
   constexpr std::string_view kUnit = "bytes=";
-  if (v.size() < kUnit.size() || Lower(std::string(v.substr(0, kUnit.size()))) != kUnit) {
+  if (v.size() < kUnit.size() || AsciiLower(std::string(v.substr(0, kUnit.size()))) != kUnit) {
     return full;  // absent, or a unit we do not serve: ignored
   }
   v = Trim(v.substr(kUnit.size()));

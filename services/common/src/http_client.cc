@@ -12,6 +12,7 @@
 #include <optional>
 
 #include "common/http.h"
+#include "common/text.h"
 
 namespace erz::http {
 
@@ -28,11 +29,6 @@ bool IsStaleConnection(const beast::error_code& ec) {
   return ec == bhttp::error::end_of_stream || ec == net::error::eof ||
          ec == net::error::connection_reset || ec == net::error::broken_pipe ||
          ec == net::error::connection_aborted || ec == net::error::bad_descriptor;
-}
-
-std::string Lower(std::string s) {
-  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return s;
 }
 
 }  // namespace
@@ -148,8 +144,8 @@ struct Client::Impl {
     ClientResponse out;
     out.status = static_cast<int>(msg.result_int());
     for (const auto& field : msg) {
-      auto [it, inserted] =
-          out.headers.emplace(Lower(std::string(field.name_string())), std::string(field.value()));
+      auto [it, inserted] = out.headers.emplace(AsciiLower(std::string(field.name_string())),
+                                                std::string(field.value()));
       if (!inserted) it->second += ", " + std::string(field.value());
     }
     out.body = std::move(msg.body());

@@ -37,6 +37,7 @@
 #include <vector>
 
 #include "common/http.h"
+#include "common/text.h"
 
 namespace erz::http {
 
@@ -109,8 +110,7 @@ Request ToRequest(const bhttp::request_header<>& msg) {
   r.path = PercentDecode(std::string_view(r.target).substr(0, qpos), false);
   if (qpos != std::string::npos) r.query = ParseQuery(std::string_view(r.target).substr(qpos + 1));
   for (const auto& field : msg) {
-    std::string key(field.name_string());
-    for (char& c : key) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    std::string key = AsciiLower(std::string(field.name_string()));
     auto [it, inserted] = r.headers.emplace(std::move(key), std::string(field.value()));
     if (!inserted) it->second += ", " + std::string(field.value());  // RFC 9110 field combining
   }

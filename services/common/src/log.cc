@@ -7,12 +7,12 @@
 #include <cctype>
 #include <stdexcept>
 
+#include "common/text.h"
+
 namespace erz::log {
 
 spdlog::level::level_enum ParseLevel(const std::string& name) {
-  std::string lower = name;
-  std::transform(lower.begin(), lower.end(), lower.begin(),
-                 [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  const std::string lower = AsciiLower(name);
   // spdlog::level::from_str maps unknown names to `off`, which would silence a service over a
   // typo, so the names are checked here.
   using L = spdlog::level::level_enum;

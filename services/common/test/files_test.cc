@@ -58,6 +58,31 @@ TEST_F(FilesTest, WriteFileAtomicReplacesWholeAndLeavesNoTemp) {
   EXPECT_EQ(entries, 1);
 }
 
+TEST_F(FilesTest, AtomicFileWriterShowsNothingUntilCommitAndCleansUpWithout) {
+  const fs::path p = dir_ / "weights.bin";
+  WriteFileAtomic(p, "old");
+  {
+    AtomicFileWriter w(p);
+    w.Write("new ");
+    w.Write(std::string(100000, 'w'));
+    EXPECT_EQ(ReadFile(p), "old") << "visible before Commit";
+    w.Commit();
+    EXPECT_THROW(w.Write("more"), std::logic_error);
+  }
+  EXPECT_EQ(ReadFile(p), "new " + std::string(100000, 'w'));
+  {
+    AtomicFileWriter abandoned(p);
+    abandoned.Write("half");
+  }  // an exception on the way: no Commit
+  EXPECT_EQ(ReadFile(p), "new " + std::string(100000, 'w'));
+  int entries = 0;
+  for (const auto& e : fs::directory_iterator(dir_)) {
+    ++entries;
+    EXPECT_FALSE(IsAtomicWriteTemp(e.path())) << e.path();
+  }
+  EXPECT_EQ(entries, 1);
+}
+
 TEST_F(FilesTest, WriteFileAtomicUsesTheMode) {
   const fs::path p = dir_ / "key.pem";
   WriteFileAtomic(p, "secret", 0600);

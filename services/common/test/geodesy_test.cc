@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <numbers>
@@ -247,6 +248,36 @@ TEST(Compass, FromEnuHeading) {
   }
   // Just below north: never returns 360.
   EXPECT_LT(EnuRadToCompassDeg(kPi / 2 + 1e-17), 360.0);
+}
+
+TEST(GpsPathLength, StillScatterAddsNothingAndALineIsMeasured) {
+  std::vector<TimedFix> still, line;
+  for (int i = 0; i < 100; ++i) {
+    still.push_back({1.0 * i, 1.3 + ((i % 2) ? 1e-5 : 0), 103.8});  // +-1.1 m
+    line.push_back({1.0 * i, 1.3, 103.8 + i * 1e-5});               // ~1.11 m/s east
+  }
+  EXPECT_EQ(GpsPathLengthM(still), 0.0);
+  const double true_m = GeodesicDistanceM({1.3, 103.8, 0}, {1.3, 103.8 + 99e-5, 0});
+  EXPECT_NEAR(GpsPathLengthM(line), true_m, 0.05 * true_m);
+}
+
+TEST(GpsPathLength, AJumpOfAFewSecondsAndBadFixesAreLeftOut) {
+  std::vector<TimedFix> fixes;
+  for (int i = 0; i < 120; ++i) {
+    double lat = 1.3 + i * 5e-6;         // ~0.55 m/s north
+    if (i >= 50 && i < 56) lat += 4e-4;  // a 45 m jump for 6 s
+    fixes.push_back({1.0 * i, lat, 103.8});
+    if (i % 10 == 0) fixes.push_back({i + 0.5, 1000, 1000});  // the SDK's no-fix sentinel
+    if (i % 7 == 0) {
+      const TimedFix repeated = fixes.back();  // the same answer again
+      fixes.push_back(repeated);
+    }
+  }
+  std::reverse(fixes.begin(), fixes.end());  // order does not matter
+  const double true_m = GeodesicDistanceM({1.3, 103.8, 0}, {1.3 + 119 * 5e-6, 103.8, 0});
+  EXPECT_NEAR(GpsPathLengthM(fixes), true_m, 0.1 * true_m);
+  EXPECT_EQ(GpsPathLengthM({}), 0.0);
+  EXPECT_EQ(GpsPathLengthM({{0, 1.3, 103.8}}), 0.0);
 }
 
 }  // namespace

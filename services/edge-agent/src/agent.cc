@@ -21,12 +21,15 @@
 #include <vector>
 
 #include "common/base64.h"
+#include "common/clock.h"
 #include "common/files.h"
 #include "common/geodesy.h"
 #include "common/http.h"
+#include "common/json_number.h"
 #include "common/sha256.h"
 #include "edge/chunk_uploader.h"
 #include "edge/mission_ledger.h"
+#include "edge/mission_supervisor.h"
 #include "edge/teleop_relay.h"
 #include "nav/model_store.h"
 
@@ -36,39 +39,22 @@ namespace {
 using Json = nlohmann::json;
 using SteadyClock = std::chrono::steady_clock;
 
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-double SteadyNow() {
+// The machine's steady time, for the periods of the threads' own loops only: every decision
+// reads the agent's Clock (AgentOptions::clock).
+double LoopNowS() {
   return std::chrono::duration<double>(SteadyClock::now().time_since_epoch()).count();
-}
-
-// A number field of an SDK answer, which old SDK versions sent as a string (e.g. "timestamp");
-// `fallback` when missing or unreadable.
-double NumberOr(const Json& j, const char* key, double fallback) {
-  auto it = j.find(key);
-  if (it == j.end()) return fallback;
-  if (it->is_number()) return it->get<double>();
-  if (it->is_string()) {
-    try {
-      return std::stod(it->get<std::string>());
-    } catch (const std::exception&) {
-    }
-  }
-  return fallback;
 }
 
 // An episode id never used before: robot id (restricted to the spool's alphabet), unix ms and a
 // random suffix.
-std::string NewEpisodeId(const std::string& robot_id) {
+std::string NewEpisodeId(const std::string& robot_id, double now_unix_s) {
   std::string id;
   for (char c : robot_id) {
     const bool ok = std::isalnum(static_cast<unsigned char>(c)) != 0 || c == '-' || c == '_';
     id.push_back(ok ? c : '_');
   }
   static std::mt19937_64 rng(std::random_device{}());
-  const auto ms = static_cast<int64_t>(UnixNow() * 1000);
+  const auto ms = static_cast<int64_t>(now_unix_s * 1000);
   char suffix[16];
   std::snprintf(suffix, sizeof suffix, "%04x", static_cast<unsigned>(rng() & 0xffff));
   return id + "_" + std::to_string(ms) + "_" + suffix;
@@ -126,9 +112,11 @@ erz_fleet_FixQuality FixQualityFromSdk(double lat_deg, double lon_deg, double gp
   return erz_fleet_FIX_GPS;
 }
 
-struct Agent::Impl {
+// The agent's I/O for the mission supervisor is Impl's: it is the supervisor's Host.
+struct Agent::Impl final : MissionSupervisor::Host {
   explicit Impl(AgentOptions o)
       : options(std::move(o)),
+        clock(options.clock),
         spool(options.spool_dir, options.spool),
         participant(dds::ParticipantOptions{0, options.dds_config}),
         state_writer(participant),
@@ -142,7 +130,11 @@ struct Agent::Impl {
         relay(RelayOptions{options.deadman_s, options.session_end_s}),
         model_sync(options.model_sync, options.policy_loader),
         ledger_path(options.spool_dir / "missions.json"),
-        ledger(MissionLedger::Load(ledger_path, &ledger_error)) {
+        ledger(MissionLedger::Load(ledger_path, &ledger_error)),
+        supervisor(MissionSupervisorOptions{.mission = options.mission,
+                                            .status_hz = options.mission_status_hz,
+                                            .max_age_s = options.mission_max_age_s},
+                   this) {
     estop = ledger.estop;
     if (!ledger_error.empty()) {
       // Kept aside for a look; the new ledger (with the latch) replaces it.
@@ -157,6 +149,9 @@ struct Agent::Impl {
   }
 
   AgentOptions options;
+  const std::shared_ptr<const Clock> clock;  // every decision's time
+  double NowS() const { return clock->SteadyS(); }
+  double UnixS() const { return clock->UnixS(); }
   std::mutex spool_mu;  // guards spool
   Spool spool;
   dds::Participant participant;
@@ -189,19 +184,19 @@ struct Agent::Impl {
   // "cannot connect" (http::TransportError) in the first sdk_startup_grace_s is logged at debug
   // level; after that it is a warning ("still not answering"). An SDK that answers badly
   // (StatusError, BadBodyError) is a warning at once.
-  const double started_s = SteadyNow();
+  const double started_s = NowS();
   std::atomic<bool> sdk_answered{false};
   // Logs an SDK failure of `part` once per distinct message (`last` holds the previous one).
   void LogSdkFailure(const char* part, const std::exception& e, std::string* last) const {
     const bool away = dynamic_cast<const http::TransportError*>(&e) != nullptr;
-    if (away && !sdk_answered.load() && SteadyNow() - started_s < options.sdk_startup_grace_s) {
+    if (away && !sdk_answered.load() && NowS() - started_s < options.sdk_startup_grace_s) {
       spdlog::debug("{} {}: {} (waiting for the SDK to start)", part, options.sdk_url, e.what());
       return;
     }
     if (*last == e.what()) return;
     if (away && !sdk_answered.load()) {
       spdlog::warn("{} {}: still not answering {:.0f} s after start: {}", part, options.sdk_url,
-                   SteadyNow() - started_s, e.what());
+                   NowS() - started_s, e.what());
     } else {
       spdlog::warn("{} {}: {}", part, options.sdk_url, e.what());
     }
@@ -211,7 +206,7 @@ struct Agent::Impl {
   std::atomic<bool> mission_active{false};  // a mission is queued or underway: fast camera
   std::atomic<bool> estop{false};           // the operator's e-stop is latched
 
-  // What the telemetry and camera threads know, for missions (steady seconds, this process).
+  // What the telemetry and camera threads know, for missions (steady seconds, the agent's clock).
   struct Sensors {
     std::optional<geo::LatLon> gps;  // the latest fix; nullopt without one
     double gps_t_s = -1e9;           // when the reported position last changed
@@ -228,30 +223,16 @@ struct Agent::Impl {
   double last_frame_sdk_unix_s = -1e18;
 
   // What the control thread tells the telemetry thread (RobotState).
-  struct MissionView {
-    std::string mission_id;  // queued or underway
-    bool underway = false;
-    std::string hold;  // the runner's message while it holds
-  };
   std::mutex view_mu;
   MissionView view;
 
   // Control thread only.
   std::filesystem::path ledger_path;
   MissionLedger ledger;
-  std::unique_ptr<mission::MissionRunner> runner;               // queued (before its first tick) or underway
-  std::shared_ptr<nav::WaypointPolicy> runner_policy;  // kept alive while the runner uses it
-  std::string runner_model;                // the runner's model version ("" GPS fallback)
-  bool runner_waiting_for_teleop = false;  // queued behind a teleop session
-  bool paused = false;
+  MissionSupervisor supervisor;         // the mission state machine (edge/mission_supervisor.h)
+  http::Client* control_sdk = nullptr;  // the control thread's SDK client, while it runs
+  bool mission_drove = false;           // the supervisor sent a command (reset by its caller)
   double control_ok_s = -1e9, control_fail_s = -1e9;
-  double last_status_s = -1e9;
-  struct Published {
-    mission::MissionPhase phase = mission::MissionPhase::kQueued;
-    int waypoint_index = -1;
-    bool holding = false, paused = false;
-    std::string message;
-  } published;
 
   std::mutex run_mu;
   std::condition_variable run_cv;
@@ -267,7 +248,7 @@ struct Agent::Impl {
     stats.*field += n;
   }
 
-  // Sleeps until `deadline` (steady seconds); false when the agent is stopping.
+  // Sleeps until `deadline` (LoopNowS() seconds); false when the agent is stopping.
   bool SleepUntil(double deadline_s) {
     std::unique_lock<std::mutex> lock(run_mu);
     const auto until = SteadyClock::time_point(std::chrono::duration_cast<SteadyClock::duration>(
@@ -304,40 +285,46 @@ struct Agent::Impl {
     const double period_s = 1.0 / options.state_hz;
     std::string last_error;
     Json last;  // the latest good /data answer
-    double next_s = SteadyNow();
+    double next_s = LoopNowS();
     while (Running()) {
       std::vector<std::string> issues;
+      double data_s = 0;  // when this GET /data ended (the time its sensors are given)
       try {
         const http::ClientResponse r = sdk.Get("/data");
         sdk_answered = true;  // whatever it said, it is up
         r.Expect("GET /data");
         Json j = r.JsonBody();
         if (!j.is_object()) throw http::BadBodyError("GET /data answered a non-object");
-        UpdateSensors(j);
+        data_s = UpdateSensors(j);
         last = j;
         if (!last_error.empty()) spdlog::info("SDK /data is back");
         last_error.clear();
-        if (AppendIfRecording(RecordType::kTelemetry, NumberOr(j, "timestamp", UnixNow()),
-                              r.body)) {
+        if (AppendIfRecording(RecordType::kTelemetry, NumberOr(j, "timestamp", UnixS()), r.body)) {
           Count(&AgentStats::telemetry_records);
         }
       } catch (const std::exception& e) {
         LogSdkFailure("SDK", e, &last_error);
         issues.push_back(std::string("sdk: ") + e.what());
         std::lock_guard<std::mutex> lock(sensors_mu);
-        sensors.data_fail_s = SteadyNow();
+        sensors.data_fail_s = NowS();
         sensors.data_error = e.what();
+        data_s = sensors.data_fail_s;
+      }
+      {
+        std::lock_guard<std::mutex> lock(stats_mu);
+        stats.last_data_s = data_s;
       }
       PublishState(last, issues);
-      next_s = std::max(next_s + period_s, SteadyNow());
+      next_s = std::max(next_s + period_s, LoopNowS());
       if (!SleepUntil(next_s)) break;
     }
   }
 
   // The mission's view of a good /data answer: a fix is new when its position changed (the SDK
-  // repeats the last fix between GPS updates, and its timestamp is that of any sensor).
-  void UpdateSensors(const Json& data) {
-    const double now_s = SteadyNow();
+  // repeats the last fix between GPS updates, and its timestamp is that of any sensor). Returns
+  // the time it gave the answer.
+  double UpdateSensors(const Json& data) {
+    const double now_s = NowS();
     const double lat = NumberOr(data, "latitude", 1000);
     const double lon = NumberOr(data, "longitude", 1000);
     const double compass_deg = NumberOr(data, "orientation", NAN);
@@ -354,12 +341,13 @@ struct Agent::Impl {
       sensors.gps = geo::LatLon{lat, lon, 0.0};
     }
     sensors.heading_rad = std::isfinite(compass_deg) ? geo::CompassDegToEnuRad(compass_deg) : NAN;
+    return now_s;
   }
 
   void PublishState(const Json& data, std::vector<std::string> issues) {
     dds::Owned<erz_fleet_RobotState> s;
     dds::Assign(s->robot_id, options.robot_id);
-    s->t_unix_s = UnixNow();
+    s->t_unix_s = UnixS();
     const double lat = NumberOr(data, "latitude", 1000);
     const double lon = NumberOr(data, "longitude", 1000);
     s->fix = FixQualityFromSdk(lat, lon, NumberOr(data, "gps_signal", 0));
@@ -411,7 +399,7 @@ struct Agent::Impl {
     uint32_t seq = 0;
     std::string last_error;
     const std::vector<int> params = {cv::IMWRITE_JPEG_QUALITY, options.jpeg_quality};
-    double next_s = SteadyNow();
+    double next_s = LoopNowS();
     while (Running()) {
       const bool rec = recording.load();
       double hz = rec ? std::max(options.frame_hz, options.camera_hz) : options.camera_hz;
@@ -423,7 +411,7 @@ struct Agent::Impl {
         r.Expect("GET /v2/front");
         const Json j = r.JsonBody();
         const std::string jpeg = Base64DecodeLenient(j.at("front_frame").get<std::string>());
-        const double t_unix_s = NumberOr(j, "timestamp", UnixNow());
+        const double t_unix_s = NumberOr(j, "timestamp", UnixS());
         const cv::Mat raw(1, static_cast<int>(jpeg.size()), CV_8UC1,
                           const_cast<char*>(jpeg.data()));
         cv::Mat image = cv::imdecode(raw, cv::IMREAD_COLOR);
@@ -435,7 +423,7 @@ struct Agent::Impl {
           image = resized;
         }
         AddMissionFrame(t_unix_s, image);
-        const double now_s = SteadyNow();
+        const double now_s = LoopNowS();  // CameraFrame at camera_hz: the loop's own period
         const bool publish = now_s - last_publish_s >= publish_period_s * 0.95;
         if (publish || rec) {  // else a frame for the mission alone
           std::vector<uchar> out;
@@ -464,10 +452,10 @@ struct Agent::Impl {
       } catch (const std::exception& e) {
         LogSdkFailure("camera", e, &last_error);
         std::lock_guard<std::mutex> lock(sensors_mu);
-        sensors.front_fail_s = SteadyNow();
+        sensors.front_fail_s = NowS();
         sensors.front_error = e.what();
       }
-      next_s = std::max(next_s + period_s, SteadyNow());
+      next_s = std::max(next_s + period_s, LoopNowS());
       if (!SleepUntil(next_s)) break;
     }
   }
@@ -476,8 +464,8 @@ struct Agent::Impl {
   // timestamp (the SDK runs on this machine, so its clock is ours; a timestamp ahead of us counts
   // as now). A frame whose timestamp is not newer than the last one is the same capture again.
   void AddMissionFrame(double sdk_unix_s, const cv::Mat& image) {
-    const double now_s = SteadyNow();
-    const double age_s = std::clamp(UnixNow() - sdk_unix_s, 0.0, 60.0);
+    const double now_s = NowS();
+    const double age_s = std::clamp(UnixS() - sdk_unix_s, 0.0, 60.0);
     {
       std::lock_guard<std::mutex> lock(sensors_mu);
       sensors.front_ok_s = now_s;
@@ -493,9 +481,9 @@ struct Agent::Impl {
   int64_t episode_commands = 0;
 
   void BeginEpisode(const TeleopValue& c) {
-    const std::string id = NewEpisodeId(options.robot_id);
+    const std::string id = NewEpisodeId(options.robot_id, UnixS());
     const Json meta = {{"robot_id", options.robot_id},       {"session_id", c.session_id},
-                       {"started_unix_s", UnixNow()},        {"source", "teleop"},
+                       {"started_unix_s", UnixS()},          {"source", "teleop"},
                        {"frame_width", options.frame_width}, {"frame_height", options.frame_height},
                        {"frame_hz", options.frame_hz}};
     try {
@@ -523,7 +511,7 @@ struct Agent::Impl {
       spool.EndEpisode({{"reason", reason},
                         {"session_id", session_id},
                         {"commands", episode_commands},
-                        {"ended_unix_s", UnixNow()}});
+                        {"ended_unix_s", UnixS()}});
     } catch (const std::exception& e) {
       // A disk error must not stop the control thread (nor the e-stop that may be calling).
       recording = false;
@@ -542,7 +530,7 @@ struct Agent::Impl {
         {"command", {{"linear", c.linear}, {"angular", c.angular}, {"lamp", c.lamp ? 1 : 0}}}};
     try {
       const http::ClientResponse r = sdk.Post("/control", body);
-      const double applied_unix_s = UnixNow();
+      const double applied_unix_s = UnixS();
       sdk_answered = true;
       r.Expect("POST /control");
       Count(&AgentStats::controls_sent);
@@ -557,10 +545,10 @@ struct Agent::Impl {
                         {"source", source}};
       AppendIfRecording(RecordType::kControl, applied_unix_s, rec.dump());
       control_error.clear();
-      control_ok_s = SteadyNow();
+      control_ok_s = NowS();
     } catch (const std::exception& e) {
       LogSdkFailure("SDK control", e, &control_error);
-      control_fail_s = SteadyNow();
+      control_fail_s = NowS();
     }
   }
   void SendDrive(http::Client& sdk, double linear, double angular, const char* source) {
@@ -572,13 +560,22 @@ struct Agent::Impl {
   std::string control_error;
   std::string rejected_session;  // the last over-long teleop session id (logged once)
 
+  // What the supervisor's calls need to know of the agent now.
+  MissionSituation Situation() const {
+    return MissionSituation{estop.load(), relay.active() ? relay.session_id() : std::string()};
+  }
+
   void ControlLoop() {
     http::Client sdk = MakeSdkClient();
+    control_sdk = &sdk;
     const double period_s = 1.0 / options.control_hz;
-    double next_tick_s = SteadyNow() + period_s;
+    // The control period is timed on the agent's clock (dead-man, session end and the
+    // mission's steps are decided at its ticks; the first is at once); the loop itself polls at
+    // least every 20 ms.
+    double next_tick_s = NowS();
     ReportInterruptedMission();
     while (Running()) {
-      const double wait_s = std::clamp(next_tick_s - SteadyNow(), 0.0, 0.02);
+      const double wait_s = std::clamp(next_tick_s - NowS(), 0.0, 0.02);
       try {
         teleop_reader.WaitForData(std::chrono::microseconds(static_cast<int64_t>(wait_s * 1e6)));
       } catch (const std::exception& e) {
@@ -607,15 +604,13 @@ struct Agent::Impl {
         }
         if (estop.load()) continue;  // latched: teleop is ignored until ESTOP_CLEAR
         const std::string previous = relay.active() ? relay.session_id() : "";
-        switch (relay.Offer(v, SteadyNow())) {
+        switch (relay.Offer(v, NowS())) {
           case TeleopRelay::Verdict::kNewSession:
             EndEpisode("new_session", previous);
             BeginEpisode(v);
             session_active = true;
             send_now = true;
-            if (runner && !runner_waiting_for_teleop) {
-              FinishMission(sdk, "teleop session '" + v.session_id + "' took over");
-            }
+            supervisor.TeleopSessionBegan(NowS(), Situation());
             break;
           case TeleopRelay::Verdict::kAccepted:
             send_now = true;
@@ -628,7 +623,7 @@ struct Agent::Impl {
             break;
         }
       }
-      const double now_s = SteadyNow();
+      const double now_s = NowS();
       if (!send_now && now_s < next_tick_s) continue;
       next_tick_s = now_s + period_s;
       const TeleopRelay::Step step = relay.Tick(now_s);
@@ -646,7 +641,12 @@ struct Agent::Impl {
         session_active = false;
         EndEpisode("silence", step.command.session_id);
       }
-      MissionTick(sdk, now_s);
+      supervisor.Step(now_s, Situation());
+      {
+        std::lock_guard<std::mutex> lock(stats_mu);
+        ++stats.control_ticks;
+        stats.last_control_s = now_s;
+      }
     }
     if (relay.active()) {
       TeleopValue stop;
@@ -657,10 +657,13 @@ struct Agent::Impl {
       session_active = false;
       EndEpisode("shutdown", session);
     }
-    if (runner) FinishMission(sdk, "the agent stopped");
+    supervisor.Cancel("the agent stopped", NowS(), Situation());
+    control_sdk = nullptr;
   }
 
   // ---- missions (control thread) ----------------------------------------------------------------
+  // The state machine is MissionSupervisor's (edge/mission_supervisor.h); this thread does its
+  // I/O: commands in (once each, by the ledger), POST /control, MissionStatus out.
   void SaveLedger() {
     try {
       ledger.Save(ledger_path);
@@ -673,9 +676,7 @@ struct Agent::Impl {
   // once (it is not resumed; its START was handled).
   void ReportInterruptedMission() {
     if (ledger.running.empty()) return;
-    spdlog::warn("mission '{}' was running when the agent stopped; reported failed",
-                 ledger.running);
-    PublishRefusal(ledger.running, "the agent restarted during the mission");
+    supervisor.ReportInterrupted(ledger.running, NowS());
     ledger.running.clear();
     SaveLedger();
   }
@@ -724,7 +725,7 @@ struct Agent::Impl {
           sent = true;
           estop = true;
           ledger.estop = true;
-          EStop(sdk);
+          EStop();
           continue;
         }
       }
@@ -746,9 +747,10 @@ struct Agent::Impl {
       }
       ledger.Add(key);
       SaveLedger();
+      mission_drove = false;
       switch (c->op) {
         case erz_fleet_MISSION_ESTOP:
-          EStop(sdk);
+          EStop();
           break;
         case erz_fleet_MISSION_ESTOP_CLEAR:
           if (estop.exchange(false)) spdlog::warn("e-stop released by the operator");
@@ -756,54 +758,42 @@ struct Agent::Impl {
           SetIssue("ledger", "");
           SaveLedger();
           break;
-        case erz_fleet_MISSION_START:
-          StartMission(*c);
-          break;
-        case erz_fleet_MISSION_ABORT:
-          if (runner && runner->id() == key.mission_id) {
-            sent = !runner_waiting_for_teleop;
-            FinishMission(sdk, "aborted by the operator");  // 0/0 at once (unless queued)
-          } else {
-            spdlog::info("ABORT for mission '{}', which is not running: ignored", key.mission_id);
+        case erz_fleet_MISSION_START: {
+          MissionStart start;
+          start.mission_id = key.mission_id;
+          start.sent_unix_s = c->sent_unix_s;
+          try {
+            start.waypoints = WaypointsFromDds(c->waypoints);
+          } catch (const std::exception& e) {
+            start.invalid = e.what();
           }
-          break;
-        case erz_fleet_MISSION_PAUSE:
-        case erz_fleet_MISSION_RESUME: {
-          const bool pause = c->op == erz_fleet_MISSION_PAUSE;
-          if (!runner || runner->id() != key.mission_id || runner->finished()) {
-            spdlog::info("{} for mission '{}', which is not running: ignored", dds::ToString(c->op),
-                         key.mission_id);
-            break;
-          }
-          if (pause && !paused) {
-            runner->Pause(SteadyNow());
-            // Queued behind a teleop session the rover is the driver's: no 0/0.
-            if (!runner_waiting_for_teleop) {
-              SendDrive(sdk, 0, 0, "mission");
-              sent = true;
-            }
-          } else if (!pause && paused) {
-            runner->Resume(SteadyNow());  // the pause counts toward no hold or deadline
-          }
-          paused = pause;
-          spdlog::info("mission '{}' {}", key.mission_id, pause ? "paused" : "resumed");
-          PublishMissionStatus(*runner);
+          supervisor.Start(start, NowS(), UnixS(), Situation());
           break;
         }
+        case erz_fleet_MISSION_ABORT:
+          supervisor.Abort(key.mission_id, NowS(), Situation());  // 0/0 at once (unless queued)
+          break;
+        case erz_fleet_MISSION_PAUSE:
+          supervisor.Pause(key.mission_id, NowS(), Situation());
+          break;
+        case erz_fleet_MISSION_RESUME:
+          supervisor.Resume(key.mission_id, NowS(), Situation());
+          break;
         default:
           spdlog::warn("mission command with unknown op {}: ignored", int(c->op));
           break;
       }
+      sent = sent || mission_drove;
     }
     return sent;
   }
 
-  void EStop(http::Client& sdk) {
+  void EStop() {
     Count(&AgentStats::estops);
     estop = true;
     ledger.estop = true;
     spdlog::warn("e-stop latched by the operator");
-    if (runner) FinishMission(sdk, "e-stop");
+    supervisor.Cancel("e-stop", NowS(), Situation());  // while the session is still active
     if (relay.active()) {
       const std::string session = relay.session_id();
       relay.EndSession();
@@ -813,103 +803,70 @@ struct Agent::Impl {
     SaveLedger();
   }
 
-  // A START's fate: refused (a failed status for its mission), a duplicate (ignored), queued
-  // behind a teleop session, or a runner.
-  void StartMission(const erz_fleet_MissionCommand& c) {
-    const std::string id(dds::View(c.mission_id));
-    if (runner && runner->id() == id) {
-      spdlog::info("START for mission '{}', which runs already: ignored", id);
-      return;
-    }
-    if (estop.load()) return PublishRefusal(id, "refused: the e-stop is latched");
-    const double age_s = UnixNow() - c.sent_unix_s;
-    if (age_s > options.mission_max_age_s) {
-      return PublishRefusal(id,
-                            "refused: sent " + std::to_string(static_cast<int64_t>(age_s)) +
-                                " s ago, more than the " +
-                                std::to_string(static_cast<int64_t>(options.mission_max_age_s)) +
-                                " s a START may wait");
-    }
-    if (runner) {
-      return PublishRefusal(id, "refused: mission '" + runner->id() + "' is " +
-                                    (runner_waiting_for_teleop ? "queued" : "running") +
-                                    "; abort it first");
-    }
-    // A model prepared meanwhile takes over now, before the mission starts.
-    if (model_sync.ApplyPending()) Count(&AgentStats::model_activations);
-    std::shared_ptr<nav::WaypointPolicy> policy = model_sync.policy();
+  // ---- MissionSupervisor::Host (control thread) ------------------------------------------------
+  void Drive(const mission::DriveCommand& cmd, MissionSupervisor::DriveSource source) override {
+    mission_drove = true;
+    if (control_sdk == nullptr) return;  // not on the control thread: nothing to drive
+    SendDrive(*control_sdk, cmd.linear, cmd.angular,
+              source == MissionSupervisor::DriveSource::kEStop ? "estop" : "mission");
+  }
+
+  void Publish(const MissionStatusView& v) override {
+    dds::Owned<erz_fleet_MissionStatus> s;
+    dds::Assign(s->robot_id, options.robot_id);
+    dds::Assign(s->mission_id, v.mission_id);
+    s->state = ToDdsState(v.phase);
+    s->waypoint_index = v.waypoint_index;
+    s->distance_left_m = v.distance_left_m;
+    s->progress = v.progress;
+    dds::Assign(s->message, v.message);
+    dds::Assign(s->policy, v.policy);
+    s->holds = v.holds;
+    s->t_unix_s = UnixS();
     try {
-      runner = std::make_unique<mission::MissionRunner>(id, WaypointsFromDds(c.waypoints), options.mission,
-                                               policy.get());
+      status_writer.Write(*s);
+      Count(&AgentStats::mission_statuses);
     } catch (const std::exception& e) {
-      return PublishRefusal(id, std::string("refused: invalid mission: ") + e.what());
+      spdlog::warn("publishing MissionStatus: {}", e.what());
     }
-    runner_policy = std::move(policy);
-    runner_model = runner_policy ? runner_policy->version() : "";
-    runner_waiting_for_teleop = relay.active();
-    paused = false;
-    published = Published{};
-    mission_active = true;
-    ledger.running = id;
-    SaveLedger();
-    {
-      std::lock_guard<std::mutex> lock(view_mu);
-      view = MissionView{id, false, ""};
-    }
-    if (!runner_waiting_for_teleop) Count(&AgentStats::missions_started);
-    spdlog::info("mission '{}': {} waypoints, policy {}{}", id, runner->waypoints().size(),
-                 runner_model.empty() ? "gps-fallback" : "logonav " + runner_model,
-                 runner_waiting_for_teleop ? ", queued behind the teleop session" : "");
-    PublishMissionStatus(*runner);
   }
 
-  // Cancels the mission (running or queued) with `reason`: 0/0 (not for a mission queued behind
-  // a live teleop session: the rover is the driver's), its final status, the end.
-  void FinishMission(http::Client& sdk, const std::string& reason) {
-    if (!runner) return;
-    if (!runner->finished()) runner->Abort(reason);
-    if (!(runner_waiting_for_teleop && relay.active())) SendDrive(sdk, 0, 0, "mission");
-    EndMission();
+  void Count(MissionSupervisor::Counter counter) override {
+    using C = MissionSupervisor::Counter;
+    switch (counter) {
+      case C::kStarted:
+        return Count(&AgentStats::missions_started);
+      case C::kCompleted:
+        return Count(&AgentStats::missions_completed);
+      case C::kFailed:
+        return Count(&AgentStats::missions_failed);
+      case C::kCanceled:
+        return Count(&AgentStats::missions_canceled);
+      case C::kModelActivation:
+        return Count(&AgentStats::model_activations);
+    }
   }
 
-  // The runner finished: counted, a model failure reported, the final status published (in
-  // that order, so that whoever sees the status sees the rest done), the runner dropped.
-  void EndMission() {
-    const mission::MissionPhase phase = runner->progress().phase;
-    Count(phase == mission::MissionPhase::kCompleted ? &AgentStats::missions_completed
-          : phase == mission::MissionPhase::kFailed  ? &AgentStats::missions_failed
-                                            : &AgentStats::missions_canceled);
-    if (runner->model_failed() && !runner_model.empty()) {
-      model_sync.ReportFailure(runner_model, runner->progress().message);
+  void MissionChanged(const MissionView& v) override {
+    if (v.mission_id != ledger.running) {
+      ledger.running = v.mission_id;
+      SaveLedger();
     }
-    spdlog::info("mission '{}' {}: {}", runner->id(), mission::MissionPhaseName(phase),
-                 runner->progress().message);
-    PublishMissionStatus(*runner);
-    runner.reset();
-    runner_policy.reset();
-    runner_model.clear();
-    runner_waiting_for_teleop = false;
-    paused = false;
-    mission_active = false;
-    ledger.running.clear();
-    SaveLedger();
+    mission_active = !v.mission_id.empty();
     std::lock_guard<std::mutex> lock(view_mu);
-    view = MissionView{};
+    view = v;
   }
 
-  mission::NavSensors CurrentSensors(double now_s, mission::FrameHistory* history) {
-    mission::NavSensors n;
-    n.now_s = now_s;
-    n.estop = estop.load();
+  void ReadSensors(double now_s, mission::NavSensors* n, mission::FrameHistory* history) override {
     std::vector<std::string> errors;
     {
       std::lock_guard<std::mutex> lock(sensors_mu);
-      n.gps = sensors.gps;
-      n.gps_t_s = sensors.gps_t_s;
+      n->gps = sensors.gps;
+      n->gps_t_s = sensors.gps_t_s;
       // The compass is read through /data: its heading is as fresh as the last good answer.
       const bool data_fresh =
           sensors.data_ok_s >= sensors.data_fail_s && now_s - sensors.data_ok_s <= kSdkSilenceS;
-      n.heading_rad = data_fresh ? sensors.heading_rad : NAN;
+      n->heading_rad = data_fresh ? sensors.heading_rad : NAN;
       if (sensors.data_fail_s > sensors.data_ok_s) {
         errors.push_back("GET /data: " + sensors.data_error);
       } else if (now_s - sensors.data_ok_s > kSdkSilenceS) {
@@ -923,119 +880,16 @@ struct Agent::Impl {
       *history = frames;  // shared frame pixels: a cheap copy
     }
     if (control_fail_s > control_ok_s) errors.push_back("POST /control: " + control_error);
-    if (!runner_policy || !runner_policy->needs_frames()) {
-      const std::optional<double> newest = history->newest_t_s();
-      const double age_s = newest ? now_s - *newest : 1e9;
-      if (age_s > options.mission.camera_stale_s) {
-        errors.push_back(newest ? "front camera: newest frame " +
-                                      std::to_string(static_cast<int>(age_s * 1000)) + " ms old"
-                                : "front camera: no frame yet");
-      }
-    }
     for (std::size_t i = 0; i < errors.size(); ++i) {
-      n.sdk_error += (i ? "; " : "") + errors[i];
-    }
-    return n;
-  }
-
-  // Every control period: step the mission (or hold it while paused), publish its status, end
-  // it when it finished; between missions, activate a prepared model.
-  void MissionTick(http::Client& sdk, double now_s) {
-    if (estop.load()) {
-      SendDrive(sdk, 0, 0, "estop");
-      return;
-    }
-    if (!runner) {
-      if (model_sync.ApplyPending()) Count(&AgentStats::model_activations);
-      return;
-    }
-    if (runner_waiting_for_teleop) {
-      if (relay.active()) {
-        if (now_s - last_status_s >= 1.0 / options.mission_status_hz) PublishMissionStatus(*runner);
-        return;
-      }
-      runner_waiting_for_teleop = false;
-      Count(&AgentStats::missions_started);
-      spdlog::info("mission '{}': the teleop session ended, starting", runner->id());
-    }
-    if (paused) {
-      SendDrive(sdk, 0, 0, "mission");
-    } else {
-      mission::FrameHistory history;
-      const mission::NavSensors sensors = CurrentSensors(now_s, &history);
-      mission::DriveCommand cmd;
-      try {
-        cmd = runner->Step(sensors, history);
-      } catch (const std::exception& e) {
-        runner->Abort(std::string("mission step failed: ") + e.what());
-        cmd = {};
-      }
-      SendDrive(sdk, cmd.linear, cmd.angular, "mission");
-    }
-    const mission::MissionProgress& p = runner->progress();
-    {
-      std::lock_guard<std::mutex> lock(view_mu);
-      view.underway = p.phase == mission::MissionPhase::kUnderway;
-      view.hold = p.holding ? p.message : "";
-    }
-    if (runner->finished()) return EndMission();
-    const bool changed = p.phase != published.phase ||
-                         p.waypoint_index != published.waypoint_index ||
-                         p.holding != published.holding || paused != published.paused ||
-                         p.message != published.message;
-    if (changed || now_s - last_status_s >= 1.0 / options.mission_status_hz) {
-      PublishMissionStatus(*runner);
+      n->sdk_error += (i ? "; " : "") + errors[i];
     }
   }
 
-  void PublishStatus(erz_fleet_MissionStatus& s) {
-    dds::Assign(s.robot_id, options.robot_id);
-    s.t_unix_s = UnixNow();
-    try {
-      status_writer.Write(s);
-      Count(&AgentStats::mission_statuses);
-    } catch (const std::exception& e) {
-      spdlog::warn("publishing MissionStatus: {}", e.what());
-    }
-    last_status_s = SteadyNow();
-  }
-
-  void PublishMissionStatus(const mission::MissionRunner& r) {
-    const mission::MissionProgress& p = r.progress();
-    dds::Owned<erz_fleet_MissionStatus> s;
-    dds::Assign(s->mission_id, r.id());
-    s->state = ToDdsState(p.phase);
-    s->waypoint_index = static_cast<uint32_t>(std::max(0, p.waypoint_index));
-    s->distance_left_m = std::isfinite(p.distance_left_m) ? std::max(0.0, p.distance_left_m) : 0.0;
-    s->progress = std::isfinite(p.progress) ? std::clamp(p.progress, 0.0, 1.0) : 0.0;
-    std::string message = p.message;
-    if (!r.finished()) {  // a final status keeps the runner's own message
-      if (runner_waiting_for_teleop) {
-        message = "queued: waiting for teleop session '" + relay.session_id() + "' to end";
-      } else if (paused) {
-        message = "paused by the operator";
-      }
-    }
-    dds::Assign(s->message, message);
-    dds::Assign(s->policy, p.policy.empty() ? (runner_model.empty() ? std::string("gps-fallback")
-                                                                    : "logonav " + runner_model)
-                                            : p.policy);
-    s->holds = static_cast<uint32_t>(std::max(0, p.holds));
-    PublishStatus(*s);
-    published = Published{p.phase, p.waypoint_index, p.holding, paused, p.message};
-  }
-
-  // A failed status for a mission that never ran (refused START, interrupted by a restart).
-  void PublishRefusal(const std::string& mission_id, const std::string& reason) {
-    spdlog::warn("mission '{}': {}", mission_id, reason);
-    Count(&AgentStats::missions_failed);
-    dds::Owned<erz_fleet_MissionStatus> s;
-    dds::Assign(s->mission_id, mission_id);
-    s->state = erz_fleet_MISSION_FAILED;
-    dds::Assign(s->message, reason);
-    const std::string model = model_sync.active_version();
-    dds::Assign(s->policy, model.empty() ? "gps-fallback" : "logonav " + model);
-    PublishStatus(*s);
+  bool ApplyPendingModel() override { return model_sync.ApplyPending(); }
+  std::shared_ptr<nav::WaypointPolicy> ActivePolicy() override { return model_sync.policy(); }
+  std::string ActiveModelVersion() override { return model_sync.active_version(); }
+  void ReportModelFailure(const std::string& version, const std::string& reason) override {
+    model_sync.ReportFailure(version, reason);
   }
 
   // ---- upload -----------------------------------------------------------------------------------
@@ -1046,19 +900,18 @@ struct Agent::Impl {
                             .retry_backoff_s = options.retry_backoff_s,
                             .max_backoff_s = std::max(60.0, options.retry_backoff_s),
                             .max_chunks_in_flight = options.max_chunks_in_flight});
-    double next_scan_s = 0;
+    double next_scan_s = 0;  // the loop's own period (LoopNowS); ack timeouts and backoff: NowS
     while (Running()) {
       try {
         ack_reader.WaitForData(std::chrono::milliseconds(50));
         HandleAcks(uploader);
-        const double now_s = SteadyNow();
-        if (now_s >= next_scan_s) {
-          next_scan_s = now_s + 0.1;
-          SendPending(uploader, now_s);
+        if (LoopNowS() >= next_scan_s) {
+          next_scan_s = LoopNowS() + 0.1;
+          SendPending(uploader, NowS());
         }
       } catch (const std::exception& e) {
         spdlog::warn("upload: {}", e.what());
-        if (!SleepUntil(SteadyNow() + 0.5)) break;
+        if (!SleepUntil(LoopNowS() + 0.5)) break;
       }
     }
   }
@@ -1069,7 +922,7 @@ struct Agent::Impl {
       const std::string episode(dds::View(a->episode_id));
       const bool accepted =
           a->status == erz_fleet_CHUNK_ACCEPTED || a->status == erz_fleet_CHUNK_DUPLICATE;
-      const double backoff_s = uploader.OnAck(episode, a->seq, accepted, SteadyNow());
+      const double backoff_s = uploader.OnAck(episode, a->seq, accepted, NowS());
       if (accepted) {
         bool deleted = false;
         {
@@ -1174,7 +1027,9 @@ Agent::Agent(AgentOptions options) {
       throw std::invalid_argument(std::string("edge agent: mission options: ") + e.what());
     }
   }
+  if (!options.clock) throw std::invalid_argument("edge agent: the clock is null");
   options.model_sync.robot_id = options.robot_id;
+  options.model_sync.clock = options.clock;
   if (options.model_sync.models_dir.empty()) {
     std::filesystem::path spool = std::filesystem::absolute(options.spool_dir).lexically_normal();
     if (spool.filename().empty()) spool = spool.parent_path();

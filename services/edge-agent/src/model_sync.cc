@@ -202,10 +202,9 @@ struct ModelSync::Impl {
       r.model_fault = true;
       return r;
     }
-    const auto t0 = std::chrono::steady_clock::now();
+    const double t0_s = options.clock->SteadyS();
     const std::string smoke = SmokeTest(*policy);
-    const double ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    const double ms = (options.clock->SteadyS() - t0_s) * 1000;
     if (!smoke.empty()) {
       r.error = "smoke test failed: " + smoke;
       r.model_fault = true;
@@ -380,16 +379,27 @@ struct ModelSync::Impl {
     Poll();
   }
 
+  // Polls every sync_interval_s on options.clock (from the start of one poll to the next; at
+  // once when a poll took longer): the wait is cut into slices of at most kLoopSliceS of real
+  // time, so that a clock moved by hand (tests) is seen within one.
+  static constexpr double kLoopSliceS = 0.05;
   void Loop() {
     while (true) {
+      const double next_poll_s = options.clock->SteadyS() + options.sync_interval_s;
       SyncOnce();
       std::unique_lock<std::mutex> lock(run_mu);
-      const auto interval = std::chrono::duration<double>(options.sync_interval_s);
-      run_cv.wait_for(lock, interval, [&] {
-        if (!running || wake) return true;
-        std::lock_guard<std::mutex> state_lock(mu);
-        return !rollback_to.empty();
-      });
+      while (true) {
+        const double left_s = next_poll_s - options.clock->SteadyS();
+        if (left_s <= 0) break;
+        const auto slice = std::chrono::duration<double>(std::min(left_s, kLoopSliceS));
+        if (run_cv.wait_for(lock, slice, [&] {
+              if (!running || wake) return true;
+              std::lock_guard<std::mutex> state_lock(mu);
+              return !rollback_to.empty();
+            })) {
+          break;
+        }
+      }
       wake = false;
       if (!running) return;
     }
@@ -409,6 +419,7 @@ ModelSync::ModelSync(ModelSyncOptions options, PolicyLoader loader) {
   if (!(options.sync_interval_s > 0) || !std::isfinite(options.sync_interval_s)) {
     throw std::invalid_argument("model sync: --sync-interval-s must be positive");
   }
+  if (!options.clock) throw std::invalid_argument("model sync: the clock is null");
   if (!(options.registry_timeout_s > 0)) {
     throw std::invalid_argument("model sync: the registry timeout must be positive");
   }

@@ -2,7 +2,9 @@
 // moves slightly while "live") and in-process DDS: the e-stop latch, a mission's life (status,
 // RobotState, pause, resume, abort), refusals, commands acted on once across a restart, a START
 // queued behind teleop, safety holds, and models swapped only between missions with a rollback
-// after a model fails in use (in-process registry, fake policies: no libtorch).
+// after a model fails in use (in-process registry, fake policies: no libtorch). Timing checks
+// run the agent, the fake SDK and the fleet's commands on a ManualClock that the test advances
+// one control period at a time; every other wait is for a condition, with a deadline.
 #include <gtest/gtest.h>
 
 #include <chrono>
@@ -11,16 +13,16 @@
 #include <fstream>
 #include <limits>
 #include <random>
-#include <thread>
 
 #include "agent_test_support.h"
+#include "common/clock.h"
 #include "common/sha256.h"
 #include "edge/agent.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 #include "registry/registry.h"
 
-namespace erz::edge {
+namespace erz::edge::agent_mission_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -48,6 +50,7 @@ class AgentMissionTest : public ::testing::Test {
 
   AgentOptions Options() {
     AgentOptions o;
+    o.clock = clock_;
     o.robot_id = "rover-7";
     o.sdk_url = sdk_.url();
     o.spool_dir = dir_ / "spool";
@@ -58,16 +61,83 @@ class AgentMissionTest : public ::testing::Test {
     return o;
   }
 
-  // Waits until the latest POST /control satisfies `pred` (and was sent after `after_unix_s`).
+  // The agent, the SDK and the fleet's commands on a clock of the test's (real by default).
+  void UseManualClock() {
+    manual_ = std::make_shared<ManualClock>();
+    clock_ = manual_;
+    sdk_.UseClock(manual_);
+    fleet_.UseClock(manual_);
+  }
+  double Now() const { return clock_->UnixS(); }
+  // One control period (0.1 s) of the manual clock, acted on by the agent with fresh /data.
+  void Tick(const Agent& agent) { ASSERT_TRUE(Advance(*manual_, agent, 0.1, /*sensors=*/true)); }
+
+  // The latest POST /control, when it satisfies `pred` and was sent at or after `after_unix_s`.
+  std::optional<ControlCall> LastControl(const std::function<bool(const ControlCall&)>& pred,
+                                         double after_unix_s) {
+    const auto c = sdk_.last_control();
+    if (c && c->t_unix_s >= after_unix_s && pred(*c)) return c;
+    return std::nullopt;
+  }
+  // Waits until the latest POST /control satisfies `pred` (and was sent at or after
+  // `after_unix_s`).
   std::optional<ControlCall> WaitControl(const std::function<bool(const ControlCall&)>& pred,
                                          double after_unix_s, std::chrono::milliseconds timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      const auto c = sdk_.last_control();
-      if (c && c->t_unix_s > after_unix_s && pred(*c)) return c;
-      std::this_thread::sleep_for(10ms);
+    std::optional<ControlCall> c;
+    WaitUntil([&] { return (c = LastControl(pred, after_unix_s)).has_value(); }, timeout);
+    return c;
+  }
+  // On the manual clock: control periods until the latest POST /control satisfies `pred` (at
+  // most `max_ticks`).
+  std::optional<ControlCall> TickUntilControl(const Agent& agent,
+                                              const std::function<bool(const ControlCall&)>& pred,
+                                              double after_unix_s, int max_ticks) {
+    for (int i = 0; i < max_ticks; ++i) {
+      if (auto c = LastControl(pred, after_unix_s)) return c;
+      Tick(agent);
+      if (::testing::Test::HasFatalFailure()) return std::nullopt;
     }
-    return std::nullopt;
+    return LastControl(pred, after_unix_s);
+  }
+  // On the manual clock: control periods until a MissionStatus of `mission_id` satisfies `pred`
+  // (at most `max_ticks`). A status is written before its period ends but arrives a little
+  // later: each period's is waited for briefly before the next.
+  std::optional<FleetSide::Status> TickUntilStatus(
+      const Agent& agent, const std::string& mission_id,
+      const std::function<bool(const FleetSide::Status&)>& pred, int max_ticks) {
+    for (int i = 0; i < max_ticks; ++i) {
+      if (auto s = fleet_.WaitStatus(mission_id, pred, i == 0 ? 0ms : 50ms)) return s;
+      Tick(agent);
+      if (::testing::Test::HasFatalFailure()) return std::nullopt;
+    }
+    return fleet_.WaitStatus(mission_id, pred, 50ms);
+  }
+  std::optional<FleetSide::Status> TickUntilState(const Agent& agent, const std::string& mission_id,
+                                                  erz_fleet_MissionState state, int max_ticks) {
+    return TickUntilStatus(
+        agent, mission_id, [state](const FleetSide::Status& s) { return s.state == state; },
+        max_ticks);
+  }
+  // Waits for a RobotState without the e-stop latch (ESTOP_CLEAR acted on).
+  bool WaitEStopReleased() {
+    return fleet_.WaitRobotState(
+        [](const erz_fleet_RobotState& s) {
+          for (const std::string& i : dds::ToStrings(s.issues)) {
+            if (i.find("e-stop latched") != std::string::npos) return false;
+          }
+          return s.mode != erz_fleet_MODE_ERROR;
+        },
+        3s);
+  }
+  // Every POST /control from the first 0/0 at or after `stop`'s time on (on a clock that stood
+  // still, commands before it may carry the same time).
+  std::vector<ControlCall> ControlsFromStop(const ControlCall& stop) {
+    std::vector<ControlCall> out;
+    for (const ControlCall& c : sdk_.controls()) {
+      if (out.empty() && (c.t_unix_s < stop.t_unix_s || Moving(c))) continue;
+      out.push_back(c);
+    }
+    return out;
   }
   // Every POST /control in [from, to] (unix seconds).
   std::vector<ControlCall> ControlsBetween(double from, double to) {
@@ -79,21 +149,27 @@ class AgentMissionTest : public ::testing::Test {
   }
 
   fs::path dir_;
+  std::shared_ptr<const Clock> clock_ = MakeRealClock();
+  std::shared_ptr<ManualClock> manual_;  // with UseManualClock()
   FakeSdk sdk_;
   FleetSide fleet_;  // owns the DDS domain: declared before (destroyed after) any Agent
 };
 
 TEST_F(AgentMissionTest, EStopStopsAtOnceIgnoresTeleopAndIsReleasedByClear) {
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
   uint32_t seq = 0;
   for (int i = 0; i < 3; ++i) {
     fleet_.Teleop("rover-7", "s1", ++seq, 0.6, 0.1);
-    std::this_thread::sleep_for(100ms);
+    ASSERT_TRUE(WaitControl(Moving, Now(), 1s)) << "teleop never drove";
+    Tick(agent);
   }
   ASSERT_TRUE(WaitControl(Moving, 0, 1s)) << "teleop never drove";
+  // The clock stands still until the 0/0 is seen: it went out at once, not at a period.
   const double t_estop = fleet_.Mission("rover-7", "", erz_fleet_MISSION_ESTOP);
   const auto stop = WaitControl([](const ControlCall& c) { return !Moving(c); }, t_estop, 1s);
   ASSERT_TRUE(stop.has_value());
@@ -101,9 +177,9 @@ TEST_F(AgentMissionTest, EStopStopsAtOnceIgnoresTeleopAndIsReleasedByClear) {
   // Teleop keeps coming: ignored while latched.
   for (int i = 0; i < 6; ++i) {
     fleet_.Teleop("rover-7", "s1", ++seq, 0.6, 0.1);
-    std::this_thread::sleep_for(100ms);
+    Tick(agent);
   }
-  const auto after = ControlsBetween(stop->t_unix_s, UnixNow());
+  const auto after = ControlsFromStop(*stop);
   ASSERT_FALSE(after.empty()) << "0/0 is repeated while latched";
   for (const ControlCall& c : after)
     EXPECT_FALSE(Moving(c)) << "drove while the e-stop was latched";
@@ -122,7 +198,7 @@ TEST_F(AgentMissionTest, EStopStopsAtOnceIgnoresTeleopAndIsReleasedByClear) {
   EXPECT_NE(refused->message.find("e-stop"), std::string::npos) << refused->message;
 
   const double t_clear = fleet_.Mission("rover-7", "", erz_fleet_MISSION_ESTOP_CLEAR);
-  std::this_thread::sleep_for(200ms);
+  ASSERT_TRUE(WaitEStopReleased());
   fleet_.Teleop("rover-7", "s1", ++seq, 0.5, 0.0);
   const auto again = WaitControl(Moving, t_clear, 1s);
   ASSERT_TRUE(again.has_value()) << "teleop works again after ESTOP_CLEAR";
@@ -131,14 +207,16 @@ TEST_F(AgentMissionTest, EStopStopsAtOnceIgnoresTeleopAndIsReleasedByClear) {
 }
 
 TEST_F(AgentMissionTest, MissionRunsPausesResumesAndAbortCancels) {
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
   const double t0 = fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_START, kNorth30m);
-  const auto underway = fleet_.WaitState("m1", erz_fleet_MISSION_UNDERWAY, 3s);
+  const auto underway = TickUntilState(agent, "m1", erz_fleet_MISSION_UNDERWAY, 30);
   ASSERT_TRUE(underway.has_value());
   EXPECT_EQ(underway->policy, "gps-fallback");
-  ASSERT_TRUE(WaitControl(Moving, t0, 2s)) << "the mission never drove";
+  ASSERT_TRUE(TickUntilControl(agent, Moving, t0, 20)) << "the mission never drove";
   EXPECT_TRUE(fleet_.WaitRobotState(
       [](const erz_fleet_RobotState& s) {
         return s.mode == erz_fleet_MODE_MISSION && dds::View(s.mission_id) == "m1";
@@ -150,13 +228,14 @@ TEST_F(AgentMissionTest, MissionRunsPausesResumesAndAbortCancels) {
       "m1", [](const FleetSide::Status& s) { return s.message == "paused by the operator"; }, 2s);
   ASSERT_TRUE(paused.has_value());
   EXPECT_EQ(paused->state, erz_fleet_MISSION_UNDERWAY);
-  std::this_thread::sleep_for(500ms);
-  const auto while_paused = ControlsBetween(t_pause + 0.15, UnixNow());
+  for (int i = 0; i < 5; ++i) Tick(agent);  // 0.5 s
+  const auto while_paused = ControlsBetween(t_pause + 0.15, Now());
   ASSERT_GE(while_paused.size(), 3u) << "0/0 is sent every period while paused";
   for (const ControlCall& c : while_paused) EXPECT_FALSE(Moving(c));
 
   const double t_resume = fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_RESUME);
-  ASSERT_TRUE(WaitControl(Moving, t_resume, 2s)) << "did not drive again after RESUME";
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().mission_commands == 3; }, 2000ms));
+  ASSERT_TRUE(TickUntilControl(agent, Moving, t_resume, 20)) << "did not drive again after RESUME";
 
   const double t_abort = fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_ABORT);
   const auto canceled = fleet_.WaitState("m1", erz_fleet_MISSION_CANCELED, 2s);
@@ -165,8 +244,8 @@ TEST_F(AgentMissionTest, MissionRunsPausesResumesAndAbortCancels) {
   const auto stop = WaitControl([](const ControlCall& c) { return !Moving(c); }, t_abort, 1s);
   ASSERT_TRUE(stop.has_value());
   EXPECT_LT(stop->t_unix_s - t_abort, 0.2);
-  std::this_thread::sleep_for(300ms);
-  for (const ControlCall& c : ControlsBetween(stop->t_unix_s, UnixNow())) EXPECT_FALSE(Moving(c));
+  for (int i = 0; i < 3; ++i) Tick(agent);
+  for (const ControlCall& c : ControlsFromStop(*stop)) EXPECT_FALSE(Moving(c));
   const AgentStats st = agent.stats();
   EXPECT_EQ(st.missions_started, 1);
   EXPECT_EQ(st.missions_canceled, 1);
@@ -174,6 +253,7 @@ TEST_F(AgentMissionTest, MissionRunsPausesResumesAndAbortCancels) {
 }
 
 TEST_F(AgentMissionTest, RefusesASecondStartAndActsOnEachCommandOnceAcrossARestart) {
+  const LogCapture log;
   // A mission that was running when an earlier agent died.
   fs::create_directories(dir_ / "spool");
   {
@@ -208,7 +288,10 @@ TEST_F(AgentMissionTest, RefusesASecondStartAndActsOnEachCommandOnceAcrossAResta
   agent.Start();
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
   const double t_restart = UnixNow();
-  std::this_thread::sleep_for(700ms);
+  // The replay (the topic keeps each robot's latest commands) is seen and ignored.
+  ASSERT_TRUE(
+      WaitUntil([&] { return log.Has(spdlog::level::debug, "handled before: ignored"); }, 3000ms))
+      << "the replay of the commands did not arrive";
   EXPECT_EQ(agent.stats().mission_commands, 0) << "a replayed command was acted on again";
   EXPECT_EQ(agent.stats().missions_started, 0);
   for (const ControlCall& c : ControlsBetween(t_restart, UnixNow())) EXPECT_FALSE(Moving(c));
@@ -219,11 +302,13 @@ TEST_F(AgentMissionTest, RefusesASecondStartAndActsOnEachCommandOnceAcrossAResta
 }
 
 TEST_F(AgentMissionTest, StartDuringTeleopIsQueuedUntilTheSessionEnds) {
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
-  const double t_last = UnixNow();
+  ASSERT_TRUE(ControlLoopRuns(agent));
+  const double t_last = Now();
   fleet_.Teleop("rover-7", "s1", 1, 0.2, 0.0);
   ASSERT_TRUE(WaitControl(Moving, 0, 1s));
   fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_START, kNorth30m);
@@ -231,17 +316,20 @@ TEST_F(AgentMissionTest, StartDuringTeleopIsQueuedUntilTheSessionEnds) {
   ASSERT_TRUE(queued.has_value());
   EXPECT_NE(queued->message.find("teleop session 's1'"), std::string::npos) << queued->message;
   // The session ends 1 s after its last command; then the mission starts.
-  const auto underway = fleet_.WaitState("m1", erz_fleet_MISSION_UNDERWAY, 4s);
+  const auto underway = TickUntilState(agent, "m1", erz_fleet_MISSION_UNDERWAY, 40);
   ASSERT_TRUE(underway.has_value());
-  EXPECT_GT(UnixNow() - t_last, 0.9) << "started before the session ended";
-  EXPECT_TRUE(WaitControl(Moving, UnixNow(), 2s)) << "the mission drives";
+  EXPECT_GT(Now() - t_last, 0.9) << "started before the session ended";
+  EXPECT_TRUE(TickUntilControl(agent, Moving, Now(), 20)) << "the mission drives";
 }
 
 TEST_F(AgentMissionTest, AbortOfAQueuedMissionCancelsItBeforeItStarts) {
+  const LogCapture log;
+  UseManualClock();  // the driver's session lasts however slow the test runs
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
   fleet_.Teleop("rover-7", "s1", 1, 0.2, 0.0);
   ASSERT_TRUE(WaitControl(Moving, 0, 1s)) << "the teleop session is active";
   fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_START, kNorth30m);
@@ -249,17 +337,20 @@ TEST_F(AgentMissionTest, AbortOfAQueuedMissionCancelsItBeforeItStarts) {
   ASSERT_TRUE(queued.has_value());
   EXPECT_NE(queued->message.find("teleop"), std::string::npos) << queued->message;
   // The driver keeps driving; neither a PAUSE nor an ABORT of the queued mission stops it.
+  Tick(agent);
   fleet_.Teleop("rover-7", "s1", 2, 0.2, 0.0);
-  const double t_pause = UnixNow();
+  const double t_pause = Now();
   fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_PAUSE);
-  std::this_thread::sleep_for(150ms);
+  ASSERT_TRUE(
+      WaitUntil([&] { return log.Has(spdlog::level::info, "mission 'm1' paused"); }, 2000ms));
+  Tick(agent);
   fleet_.Teleop("rover-7", "s1", 3, 0.2, 0.0);
   fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_ABORT);
   const auto canceled = fleet_.WaitState("m1", erz_fleet_MISSION_CANCELED, 2s);
   ASSERT_TRUE(canceled.has_value());
   EXPECT_EQ(canceled->message, "aborted by the operator");
-  std::this_thread::sleep_for(100ms);
-  const auto during = ControlsBetween(t_pause, UnixNow());
+  for (int i = 0; i < 2; ++i) Tick(agent);  // periods after the abort
+  const auto during = ControlsBetween(t_pause, Now());
   ASSERT_FALSE(during.empty());
   for (const ControlCall& c : during) EXPECT_TRUE(Moving(c)) << "0/0 interrupted the driver";
   EXPECT_EQ(agent.stats().missions_started, 0);
@@ -293,7 +384,7 @@ TEST_F(AgentMissionTest, AnUnreadableLedgerLatchesTheEStop) {
   EXPECT_NE(refused->message.find("e-stop"), std::string::npos) << refused->message;
   // ESTOP_CLEAR releases it as usual.
   fleet_.Mission("rover-7", "", erz_fleet_MISSION_ESTOP_CLEAR);
-  std::this_thread::sleep_for(200ms);
+  ASSERT_TRUE(WaitEStopReleased());
   fleet_.Mission("rover-7", "m2", erz_fleet_MISSION_START, kNorth30m);
   EXPECT_TRUE(fleet_.WaitState("m2", erz_fleet_MISSION_UNDERWAY, 3s));
 }
@@ -302,33 +393,41 @@ TEST_F(AgentMissionTest, AnUnreadableLedgerLatchesTheEStop) {
 // made-up heading of 0.
 TEST_F(AgentMissionTest, AMissingCompassHeadingHoldsTheMission) {
   sdk_.Set("orientation", nullptr);
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
   fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_START, kNorth30m);
-  const auto hold = fleet_.WaitStatus(
-      "m1",
+  const auto hold = TickUntilStatus(
+      agent, "m1",
       [](const FleetSide::Status& s) {
         return s.message.find("compass heading invalid") != std::string::npos;
       },
-      3s);
+      30);
   ASSERT_TRUE(hold.has_value());
   EXPECT_EQ(hold->state, erz_fleet_MISSION_UNDERWAY);
-  const double t = UnixNow();
-  std::this_thread::sleep_for(300ms);
-  for (const ControlCall& c : ControlsBetween(t, UnixNow())) EXPECT_FALSE(Moving(c));
+  const double t = Now();
+  for (int i = 0; i < 3; ++i) Tick(agent);
+  for (const ControlCall& c : ControlsBetween(t, Now())) EXPECT_FALSE(Moving(c));
   sdk_.Set("orientation", 0.0);
-  EXPECT_TRUE(WaitControl(Moving, UnixNow(), 2s)) << "drives once the compass is back";
+  EXPECT_TRUE(TickUntilControl(agent, Moving, Now(), 20)) << "drives once the compass is back";
 }
 
 // A session id too long for the episode's metadata is ignored, not a crash of the control thread.
 TEST_F(AgentMissionTest, AnOverlongTeleopSessionIdIsIgnored) {
+  const LogCapture log;
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
   const double t = UnixNow();
   fleet_.Teleop("rover-7", std::string(200, 's'), 1, 0.4, 0.0);
-  std::this_thread::sleep_for(300ms);
+  ASSERT_TRUE(WaitUntil(
+      [&] { return log.Has(spdlog::level::warn, "ignored session id of 200 characters"); },
+      2000ms));
+  // Two control periods after it was taken (a relayed command would have gone out at once).
+  const int64_t ticks = agent.stats().control_ticks;
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().control_ticks >= ticks + 2; }, 2000ms));
   for (const ControlCall& c : ControlsBetween(t, UnixNow())) EXPECT_FALSE(Moving(c));
   EXPECT_EQ(agent.stats().episodes_started, 0);
   fleet_.Teleop("rover-7", std::string(128, 's'), 1, 0.4, 0.0);
@@ -359,33 +458,37 @@ TEST(AgentDefaults, TeleopDeadManIsUnderOneSecond) {
 }
 
 TEST_F(AgentMissionTest, StaleGpsAndSdkErrorsHoldTheMissionWithinAPeriod) {
+  UseManualClock();
   Agent agent(Options());  // gps_stale_s 0.6
   agent.Start();
   ASSERT_TRUE(fleet_.missions.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
+  const auto stopped = [](const ControlCall& c) { return !Moving(c); };
   const double t0 = fleet_.Mission("rover-7", "m1", erz_fleet_MISSION_START, kNorth30m);
-  ASSERT_TRUE(fleet_.WaitState("m1", erz_fleet_MISSION_UNDERWAY, 3s));
-  ASSERT_TRUE(WaitControl(Moving, t0, 2s));
+  ASSERT_TRUE(TickUntilState(agent, "m1", erz_fleet_MISSION_UNDERWAY, 30));
+  ASSERT_TRUE(TickUntilControl(agent, Moving, t0, 20));
 
   // The fix stops changing: stale after 0.6 s, stopped within a control period or two.
   sdk_.SetGps(kLat, kLon, /*wobble=*/false);
-  const double t_stale = UnixNow();
-  const auto held = fleet_.WaitStatus(
-      "m1",
+  const double t_stale = Now();
+  const auto held = TickUntilStatus(
+      agent, "m1",
       [](const FleetSide::Status& s) { return s.message.find("GPS stale") != std::string::npos; },
-      3s);
+      30);
   ASSERT_TRUE(held.has_value());
-  const auto stop = WaitControl([](const ControlCall& c) { return !Moving(c); }, t_stale, 2s);
+  const auto stop = WaitControl(stopped, t_stale, 2s);
   ASSERT_TRUE(stop.has_value());
   EXPECT_LT(stop->t_unix_s - t_stale, 0.6 + 0.4);
   EXPECT_GE(held->holds, 1u);
 
   sdk_.SetGps(kLat, kLon, /*wobble=*/true);
-  const double t_back = UnixNow();
-  ASSERT_TRUE(WaitControl(Moving, t_back, 2s)) << "the hold did not end with a live fix";
+  const double t_back = Now();
+  ASSERT_TRUE(TickUntilControl(agent, Moving, t_back, 20))
+      << "the hold did not end with a live fix";
 
   sdk_.SetDataStatus(500);
-  const double t_err = UnixNow();
-  const auto stop2 = WaitControl([](const ControlCall& c) { return !Moving(c); }, t_err, 2s);
+  const double t_err = Now();
+  const auto stop2 = TickUntilControl(agent, stopped, t_err, 20);
   ASSERT_TRUE(stop2.has_value());
   EXPECT_LT(stop2->t_unix_s - t_err, 0.4);
   ASSERT_TRUE(fleet_.WaitStatus(
@@ -395,10 +498,10 @@ TEST_F(AgentMissionTest, StaleGpsAndSdkErrorsHoldTheMissionWithinAPeriod) {
   sdk_.SetDataStatus(200);
 
   // The GPS fallback needs no frames, but the agent does not drive blind.
-  ASSERT_TRUE(WaitControl(Moving, UnixNow(), 2s));
+  ASSERT_TRUE(TickUntilControl(agent, Moving, Now(), 20));
   sdk_.SetFrontStatus(503);
-  const double t_cam = UnixNow();
-  const auto stop3 = WaitControl([](const ControlCall& c) { return !Moving(c); }, t_cam, 2s);
+  const double t_cam = Now();
+  const auto stop3 = TickUntilControl(agent, stopped, t_cam, 20);
   ASSERT_TRUE(stop3.has_value());
   EXPECT_LT(stop3->t_unix_s - t_cam, 0.5);
   sdk_.SetFrontStatus(200);
@@ -487,11 +590,11 @@ TEST_F(AgentMissionTest, ModelsSwapOnlyBetweenMissionsAndAFailingModelIsRolledBa
   EXPECT_EQ(underway->policy, "logonav " + a);
   // b is assigned while m1 runs: prepared, not activated.
   client.SetAlias("stable", b, 100);
-  for (int i = 0; i < 100 && agent.model_sync().status().pending != b; ++i) {
-    std::this_thread::sleep_for(30ms);
-  }
+  EXPECT_TRUE(WaitUntil([&] { return agent.model_sync().status().pending == b; }, 3000ms));
   ASSERT_EQ(agent.model_sync().status().pending, b);
-  std::this_thread::sleep_for(400ms);
+  // Control periods with b prepared and m1 underway.
+  const int64_t ticks = agent.stats().control_ticks;
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().control_ticks >= ticks + 4; }, 2000ms));
   EXPECT_EQ(agent.model_sync().status().active, a) << "swapped during a mission";
   const auto still = fleet_.WaitStatus(
       "m1", [](const FleetSide::Status& s) { return s.state == erz_fleet_MISSION_UNDERWAY; }, 2s);
@@ -514,10 +617,13 @@ TEST_F(AgentMissionTest, ModelsSwapOnlyBetweenMissionsAndAFailingModelIsRolledBa
   ASSERT_TRUE(version_is(b)) << "rolled back to the previous version";
   const ModelSyncStatus st = agent.model_sync().status();
   EXPECT_EQ(st.bad, std::vector<std::string>{flaky});
-  std::this_thread::sleep_for(500ms);  // a few more polls: flaky is still assigned
+  // A few more polls (flaky is still assigned) and control periods.
+  ASSERT_TRUE(WaitUntil([&] { return agent.model_sync().status().polls >= st.polls + 2; }, 3000ms));
+  const int64_t ticks2 = agent.stats().control_ticks;
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().control_ticks >= ticks2 + 2; }, 2000ms));
   EXPECT_EQ(agent.model_sync().status().active, b);
   EXPECT_FALSE(agent.model_sync().has_pending());
 }
 
 }  // namespace
-}  // namespace erz::edge
+}  // namespace erz::edge::agent_mission_test

@@ -1,10 +1,11 @@
 // Unit tests of the edge agent against a fake SDK (an http::Server on 127.0.0.1:0 that records
 // its POST /control calls) and in-process DDS on its own discovery Tag: relay, repeat, dead-man,
-// ordering, recording into the spool, chunk upload with acks, rejection and resume.
+// ordering, recording into the spool, chunk upload with acks, rejection and resume. Timing
+// checks run the agent (and the fake SDK) on a ManualClock that the test advances; every other
+// wait is for a condition, with a deadline.
 #include "edge/agent.h"
 
 #include <gtest/gtest.h>
-#include <spdlog/sinks/ringbuffer_sink.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
@@ -18,16 +19,16 @@
 #include <optional>
 #include <random>
 #include <set>
-#include <thread>
 #include <vector>
 
 #include "agent_test_support.h"
+#include "common/clock.h"
 #include "common/dds.h"
 #include "common/geodesy.h"
 #include "common/http.h"
 #include "edge/spool.h"
 
-namespace erz::edge {
+namespace erz::edge::agent_test {
 namespace {
 
 using namespace std::chrono_literals;
@@ -46,6 +47,7 @@ class AgentTest : public ::testing::Test {
 
   AgentOptions Options() {
     AgentOptions o;
+    o.clock = clock_;
     o.robot_id = "rover-7";
     o.sdk_url = sdk_.url();
     o.spool_dir = dir_ / "spool";
@@ -57,23 +59,44 @@ class AgentTest : public ::testing::Test {
     return o;
   }
 
+  // The agent and the SDK on a clock of the test's (real by default).
+  void UseManualClock() {
+    manual_ = std::make_shared<ManualClock>();
+    clock_ = manual_;
+    sdk_.UseClock(manual_);
+    fleet_.UseClock(manual_);
+  }
+  // One control period (0.1 s) of the manual clock, acted on by the agent.
+  void Tick(const Agent& agent) { ASSERT_TRUE(Advance(*manual_, agent, 0.1)); }
+  // Sends a teleop command and waits until the agent has relayed it (at once, not at a tick).
+  void TeleopRelayed(const std::string& session, uint32_t seq, double linear, double angular) {
+    const std::size_t n = sdk_.controls().size();
+    fleet_.Teleop("rover-7", session, seq, linear, angular);
+    ASSERT_TRUE(WaitUntil([&] { return sdk_.controls().size() > n; }, 2000ms))
+        << "command " << seq << " of '" << session << "' not relayed";
+  }
+
   fs::path dir_;
+  std::shared_ptr<const Clock> clock_ = MakeRealClock();
+  std::shared_ptr<ManualClock> manual_;  // with UseManualClock()
   FakeSdk sdk_;
   FleetSide fleet_;  // owns the DDS domain: declared before (destroyed after) any Agent
 };
 
 TEST_F(AgentTest, RelaysRepeatsAndStopsOnSilence) {
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
-  const double t0 = UnixNow();
+  ASSERT_TRUE(ControlLoopRuns(agent));
+  const double t0 = manual_->UnixS();
   for (uint32_t seq = 1; seq <= 5; ++seq) {
-    fleet_.Teleop("rover-7", "s1", seq, 0.6, 0.2);
-    std::this_thread::sleep_for(100ms);
+    TeleopRelayed("s1", seq, 0.6, 0.2);
+    Tick(agent);
   }
-  const double last_cmd = UnixNow();
+  const double last_cmd = manual_->UnixS() - 0.1;  // the time of the 5th command
   // Silence: the agent repeats for up to 0.5 s, then sends 0/0.
-  std::this_thread::sleep_for(1000ms);
+  for (int i = 0; i < 9; ++i) Tick(agent);  // to 1.0 s after the last command
   const auto calls = sdk_.controls();
   ASSERT_FALSE(calls.empty());
   double first_stop = -1;
@@ -98,9 +121,9 @@ TEST_F(AgentTest, RelaysRepeatsAndStopsOnSilence) {
   EXPECT_LT(first_stop, last_cmd + 1.0);
   EXPECT_EQ(agent.stats().deadman_stops, 1);
   // After the session ended (1 s) nothing more is sent.
-  std::this_thread::sleep_for(300ms);
+  for (int i = 0; i < 3; ++i) Tick(agent);
   const std::size_t n = sdk_.controls().size();
-  std::this_thread::sleep_for(400ms);
+  for (int i = 0; i < 4; ++i) Tick(agent);
   EXPECT_EQ(sdk_.controls().size(), n);
 }
 
@@ -114,59 +137,52 @@ TEST_F(AgentTest, WaitsQuietlyForAnSdkThatIsNotUpYet) {
     probe.Start();
     dead_port = probe.port();
   }  // nothing listens there any more
-  const auto sink = std::make_shared<spdlog::sinks::ringbuffer_sink_mt>(1024);
-  const auto previous = spdlog::default_logger();
-  auto logger = std::make_shared<spdlog::logger>("agent-test", sink);
-  logger->set_level(spdlog::level::debug);
-  spdlog::set_default_logger(logger);
-  struct Restore {
-    std::shared_ptr<spdlog::logger> logger;
-    ~Restore() { spdlog::set_default_logger(logger); }
-  } restore{previous};
-
+  const LogCapture log;
+  UseManualClock();
   AgentOptions o = Options();
   o.sdk_url = "http://127.0.0.1:" + std::to_string(dead_port);
   o.sdk_startup_grace_s = 1.0;
-  const auto t0 = std::chrono::steady_clock::now();
+  const double t0 = manual_->SteadyS();
   Agent agent(o);
   agent.Start();
-  const auto has = [&](spdlog::level::level_enum level, const std::string& text) {
-    for (const auto& m : sink->last_raw()) {
-      if (m.level == level && std::string_view(m.payload.data(), m.payload.size()).find(text) !=
-                                  std::string_view::npos) {
-        return true;
-      }
-    }
-    return false;
+  const auto waiting = [&] {
+    return log.Count(spdlog::level::debug, "waiting for the SDK to start");
   };
-  bool warned = false;
-  while (!warned && std::chrono::steady_clock::now() - t0 < 10s) {
-    // Before the warning, every SDK failure was logged at debug level.
-    EXPECT_FALSE(has(spdlog::level::warn, "cannot connect") &&
-                 !has(spdlog::level::warn, "still not answering"));
-    warned = has(spdlog::level::warn, "still not answering");
-    if (!warned) std::this_thread::sleep_for(20ms);
+  const auto warned = [&] { return log.Has(spdlog::level::warn, "still not answering"); };
+  // Within the grace (0 s, then 0.9 s after start), every SDK failure is logged at debug level.
+  for (double at_s : {0.0, 0.9}) {
+    manual_->SetSteadyS(t0 + at_s);
+    const int before = waiting();
+    ASSERT_TRUE(WaitUntil([&] { return waiting() >= before + 3; }, 5000ms))
+        << "no failures logged at " << at_s << " s";
+    EXPECT_FALSE(log.Has(spdlog::level::warn, "cannot connect"));
+    EXPECT_FALSE(warned()) << "warned within the start-up grace (" << at_s << " s)";
   }
-  const double waited_s =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  ASSERT_TRUE(warned) << "no warning once the grace passed";
-  EXPECT_GE(waited_s, 1.0) << "warned within the start-up grace";
-  EXPECT_TRUE(has(spdlog::level::debug, "waiting for the SDK to start"));
+  // Past it, one warning says the SDK is still not answering.
+  manual_->SetSteadyS(t0 + 1.0);
+  ASSERT_TRUE(WaitUntil(warned, 5000ms)) << "no warning once the grace passed";
+  EXPECT_GE(manual_->SteadyS() - t0, 1.0) << "warned within the start-up grace";
+  EXPECT_TRUE(log.Has(spdlog::level::debug, "waiting for the SDK to start"));
   agent.Stop();
 }
 
 TEST_F(AgentTest, IgnoresOtherRobotsAndOutOfOrderCommands) {
+  const LogCapture log;
+  UseManualClock();  // no dead-man stop however slow the test runs
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
-  fleet_.Teleop("rover-7", "s1", 10, 0.5, 0);
-  std::this_thread::sleep_for(50ms);
+  // Each command is taken before the next is written (the topic keeps the last sample only).
+  TeleopRelayed("s1", 10, 0.5, 0);
   fleet_.Teleop("rover-7", "s1", 9, -0.9, 0);  // out of order
-  std::this_thread::sleep_for(50ms);
-  fleet_.Teleop("rover-8", "s1", 11, -0.8, 0);  // another robot
-  std::this_thread::sleep_for(50ms);
+  ASSERT_TRUE(
+      WaitUntil([&] { return log.Has(spdlog::level::debug, "ignored stale seq 9"); }, 2000ms));
+  // Another robot (another instance: not replaced by the next sample, and written before it, so
+  // taken no later than it).
+  fleet_.Teleop("rover-8", "s1", 11, -0.8, 0);
   fleet_.Teleop("rover-7", "s1", 11, 0.25, 0);
-  std::this_thread::sleep_for(200ms);
+  ASSERT_TRUE(WaitUntil([&] { return sdk_.last_control()->linear == 0.25; }, 2000ms));
+  Tick(agent);  // and a period after it
   const auto calls = sdk_.controls();
   ASSERT_FALSE(calls.empty());
   for (const auto& c : calls) EXPECT_GE(c.linear, 0) << "relayed an ignored command";
@@ -180,14 +196,26 @@ std::vector<Record> RecordsOf(const dds::Sample<erz_fleet_EpisodeChunk>& c) {
 }
 
 TEST_F(AgentTest, RecordsTheSessionAndDeletesChunksOnlyWhenAcked) {
+  UseManualClock();
   Agent agent(Options());
   agent.Start();
   ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
+  ASSERT_TRUE(ControlLoopRuns(agent));
   for (uint32_t seq = 1; seq <= 6; ++seq) {
-    fleet_.Teleop("rover-7", "sess-A", seq, 0.4, -0.1);
-    std::this_thread::sleep_for(100ms);
+    TeleopRelayed("sess-A", seq, 0.4, -0.1);
+    Tick(agent);
   }
-  // The session ends 1 s after the last command; its chunk is sealed and sent.
+  // Telemetry and frames are recorded at their own (real) rates meanwhile.
+  ASSERT_TRUE(WaitUntil(
+      [&] { return agent.stats().telemetry_records >= 5 && agent.stats().frame_records >= 3; },
+      5000ms));
+  // The session ends 1 s after the last command; its chunk is sealed and sent (the clock stands
+  // still from then on, so that the ack timeout counts from the send).
+  const double t_last = manual_->UnixS() - 0.1;
+  for (int i = 0; i < 20 && Spool::ReadStatus(dir_ / "spool").chunks_pending == 0; ++i) {
+    Tick(agent);
+  }
+  EXPECT_GE(manual_->UnixS() - t_last, 1.0 - 1e-6) << "sealed before the session ended";
   auto chunk = fleet_.NextChunk(4000ms);
   ASSERT_TRUE(chunk.has_value());
   const std::string episode(dds::View((*chunk)->episode_id));
@@ -236,27 +264,41 @@ TEST_F(AgentTest, RecordsTheSessionAndDeletesChunksOnlyWhenAcked) {
   EXPECT_EQ(records.back().type, RecordType::kEpisodeEnd);
   EXPECT_EQ(Json::parse(records.back().payload)["reason"], "silence");
 
-  // Unacked: still pending, and resent after the ack timeout (1 s).
+  // Unacked: still pending, and resent after the ack timeout (1 s), not before.
   EXPECT_EQ(Spool::ReadStatus(dir_ / "spool").chunks_pending, 1);
+  manual_->Advance(0.9);
+  EXPECT_FALSE(fleet_.NextChunk(300ms).has_value()) << "resent before the ack timeout";
+  manual_->Advance(0.15);
   auto resent = fleet_.NextChunk(2500ms);
   ASSERT_TRUE(resent.has_value()) << "an unacked chunk was not resent";
   EXPECT_EQ(dds::View((*resent)->episode_id), episode);
 
-  // Rejected: kept, and sent again after the backoff.
+  // Rejected: kept, and sent again after the backoff (0.3 s), not before.
   fleet_.Ack("rover-7", episode, 0, erz_fleet_CHUNK_REJECTED);
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().chunks_rejected >= 1; }, 2000ms));
+  EXPECT_FALSE(fleet_.NextChunk(300ms).has_value()) << "retried before the backoff";
+  manual_->Advance(0.35);
   auto retried = fleet_.NextChunk(2000ms);
   ASSERT_TRUE(retried.has_value());
   EXPECT_EQ(Spool::ReadStatus(dir_ / "spool").chunks_pending, 1);
   EXPECT_GE(agent.stats().chunks_rejected, 1);
 
-  // An ack for another robot changes nothing; an accepted ack deletes the chunk.
+  // An ack for another robot changes nothing: once a rejection written after it is counted, it
+  // has been handled (one writer, in order) and the chunk is still there. An accepted ack
+  // deletes the chunk.
   fleet_.Ack("rover-8", episode, 0, erz_fleet_CHUNK_ACCEPTED);
-  std::this_thread::sleep_for(200ms);
+  fleet_.Ack("rover-7", episode, 0, erz_fleet_CHUNK_REJECTED);
+  ASSERT_TRUE(WaitUntil([&] { return agent.stats().chunks_rejected >= 2; }, 2000ms));
   EXPECT_EQ(Spool::ReadStatus(dir_ / "spool").chunks_pending, 1);
+  EXPECT_EQ(agent.stats().chunks_acked, 0);
   fleet_.Ack("rover-7", episode, 0, erz_fleet_CHUNK_ACCEPTED);
-  for (int i = 0; i < 100 && Spool::ReadStatus(dir_ / "spool").chunks_pending != 0; ++i) {
-    std::this_thread::sleep_for(20ms);
-  }
+  // (Deleted, then counted.)
+  EXPECT_TRUE(WaitUntil(
+      [&] {
+        return Spool::ReadStatus(dir_ / "spool").chunks_pending == 0 &&
+               agent.stats().chunks_acked >= 1;
+      },
+      2000ms));
   const SpoolStatus st = Spool::ReadStatus(dir_ / "spool");
   EXPECT_EQ(st.chunks_pending, 0);
   EXPECT_EQ(st.episodes_recorded, 1);
@@ -272,9 +314,9 @@ TEST_F(AgentTest, NewSessionEndsTheEpisodeAndShutdownEndsTheOpenOne) {
     agent.Start();
     ASSERT_TRUE(fleet_.teleop.WaitForReaders(1, 5s));
     fleet_.Teleop("rover-7", "first", 1, 0.3, 0);
-    std::this_thread::sleep_for(200ms);
+    ASSERT_TRUE(WaitUntil([&] { return agent.stats().episodes_started == 1; }, 2000ms));
     fleet_.Teleop("rover-7", "second", 1, 0.3, 0);
-    std::this_thread::sleep_for(200ms);
+    ASSERT_TRUE(WaitUntil([&] { return agent.stats().episodes_started == 2; }, 2000ms));
     agent.Stop();
     EXPECT_EQ(agent.stats().episodes_started, 2);
   }
@@ -306,10 +348,8 @@ TEST_F(AgentTest, SendsChunksLeftByAnEarlierRun) {
   EXPECT_EQ(records.back().type, RecordType::kEpisodeEnd);
   EXPECT_TRUE(Json::parse(records.back().payload).value("interrupted", false));
   fleet_.Ack("rover-7", "old-episode", 0, erz_fleet_CHUNK_DUPLICATE);
-  for (int i = 0; i < 100 && Spool::ReadStatus(dir_ / "spool").chunks_pending != 0; ++i) {
-    std::this_thread::sleep_for(20ms);
-  }
-  EXPECT_EQ(Spool::ReadStatus(dir_ / "spool").chunks_pending, 0);
+  EXPECT_TRUE(
+      WaitUntil([&] { return Spool::ReadStatus(dir_ / "spool").chunks_pending == 0; }, 2000ms));
 }
 
 TEST_F(AgentTest, PublishesRobotState) {
@@ -365,4 +405,4 @@ TEST(AgentOptionsCheck, RejectsMissingRequiredOptions) {
 }
 
 }  // namespace
-}  // namespace erz::edge
+}  // namespace erz::edge::agent_test

@@ -1,11 +1,16 @@
 // Test doubles shared by the edge agent's unit tests: a fake Earth Rovers SDK (an http::Server
 // on 127.0.0.1:0 with settable /data, a JPEG /v2/front, injectable failures and a record of its
-// POST /control calls) and the fleet's side of DDS on its own discovery Tag.
+// POST /control calls, timed by a settable clock), the fleet's side of DDS on its own discovery
+// Tag, Advance (a ManualClock moved on, and the agent caught up with it) and LogCapture (the log
+// as a test reads it). Waits are for conditions, with a deadline (wait_until.h).
 #pragma once
 
 #include <gtest/gtest.h>
+#include <spdlog/sinks/ringbuffer_sink.h>
+#include <spdlog/spdlog.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <filesystem>
@@ -15,12 +20,17 @@
 #include <optional>
 #include <random>
 #include <string>
+#include <string_view>
+#include <thread>
 #include <utility>
 #include <vector>
 
 #include "common/base64.h"
+#include "common/clock.h"
 #include "common/dds.h"
 #include "common/http.h"
+#include "edge/agent.h"
+#include "wait_until.h"
 
 namespace erz::edge::test_support {
 
@@ -32,6 +42,60 @@ inline double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
+// Moves `clock` (the agent's) on by `seconds` (at least a control period) and waits until the
+// agent has acted on the new time: its control thread ran a period at it (what that period sent
+// to the SDK is recorded by then) and, with `sensors`, its telemetry thread answered /data
+// again, so that what a mission sees of the SDK is as fresh as it would be in real time.
+// Returns false when that did not happen within 5 s.
+inline bool Advance(ManualClock& clock, const Agent& agent, double seconds, bool sensors = false) {
+  clock.Advance(seconds);
+  const double now_s = clock.SteadyS();
+  return WaitUntil(
+      [&] {
+        const AgentStats st = agent.stats();
+        return st.last_control_s >= now_s && (!sensors || st.last_data_s >= now_s);
+      },
+      std::chrono::milliseconds(5000));
+}
+// The agent's control loop runs (its first period is at once).
+inline bool ControlLoopRuns(const Agent& agent) {
+  return WaitUntil([&] { return agent.stats().control_ticks > 0; },
+                   std::chrono::milliseconds(5000));
+}
+
+// Replaces the default logger (at debug level) with one that keeps the last messages in memory,
+// for the lifetime of the object.
+class LogCapture {
+ public:
+  LogCapture()
+      : sink_(std::make_shared<spdlog::sinks::ringbuffer_sink_mt>(4096)),
+        previous_(spdlog::default_logger()) {
+    auto logger = std::make_shared<spdlog::logger>("edge-test", sink_);
+    logger->set_level(spdlog::level::debug);
+    spdlog::set_default_logger(logger);
+  }
+  ~LogCapture() { spdlog::set_default_logger(previous_); }
+  LogCapture(const LogCapture&) = delete;
+  LogCapture& operator=(const LogCapture&) = delete;
+
+  // How many kept messages at `level` contain `text`.
+  int Count(spdlog::level::level_enum level, std::string_view text) const {
+    int n = 0;
+    for (const auto& m : sink_->last_raw()) {
+      n += m.level == level && std::string_view(m.payload.data(), m.payload.size()).find(text) !=
+                                   std::string_view::npos;
+    }
+    return n;
+  }
+  bool Has(spdlog::level::level_enum level, std::string_view text) const {
+    return Count(level, text) > 0;
+  }
+
+ private:
+  std::shared_ptr<spdlog::sinks::ringbuffer_sink_mt> sink_;
+  std::shared_ptr<spdlog::logger> previous_;
+};
+
 struct ControlCall {
   double t_unix_s;
   double linear;
@@ -39,7 +103,10 @@ struct ControlCall {
 };
 
 // A fake Earth Rovers SDK: /data with settable fields, /v2/front with a 640x360 JPEG, and
-// POST /control recorded.
+// POST /control recorded. Its timestamps (of /data, of each frame, of each recorded control)
+// come from UseClock's clock (the real one by default): a test that gives the agent a
+// ManualClock gives it to the SDK too, as the real SDK shares the robot's clock. Frame
+// timestamps always increase (a live camera), even while a ManualClock stands still.
 class FakeSdk {
  public:
   FakeSdk() : loop_(2), server_(loop_, http::ServerOptions{}) {
@@ -63,7 +130,7 @@ class FakeSdk {
     server_.Route("GET", "/data", [this](const http::Request&) {
       std::lock_guard<std::mutex> lock(mu_);
       if (data_status_ != 200) return http::Response::Error(data_status_, "fake SDK failure");
-      data_["timestamp"] = UnixNow();
+      data_["timestamp"] = clock_->UnixS();
       if (gps_wobble_) {
         // A live receiver's fix moves a little between updates (noise); a stale one does not.
         wobble_ = !wobble_;
@@ -74,18 +141,24 @@ class FakeSdk {
     server_.Route("GET", "/v2/front", [this](const http::Request&) {
       std::lock_guard<std::mutex> lock(mu_);
       if (front_status_ != 200) return http::Response::Error(front_status_, "fake camera failure");
-      return http::Response::MakeJson({{"front_frame", frame_b64_}, {"timestamp", UnixNow()}});
+      last_frame_unix_s_ = std::max(clock_->UnixS(), last_frame_unix_s_ + 1e-6);
+      return http::Response::MakeJson(
+          {{"front_frame", frame_b64_}, {"timestamp", last_frame_unix_s_}});
     });
     server_.Route("POST", "/control", [this](const http::Request& r) {
       const Json j = r.JsonBody();
       std::lock_guard<std::mutex> lock(mu_);
-      controls_.push_back({UnixNow(), j.at("command").at("linear").get<double>(),
+      controls_.push_back({clock_->UnixS(), j.at("command").at("linear").get<double>(),
                            j.at("command").at("angular").get<double>()});
       return http::Response::MakeJson({{"message", "Command sent successfully"}});
     });
     server_.Start();
   }
   std::string url() const { return "http://127.0.0.1:" + std::to_string(server_.port()); }
+  void UseClock(std::shared_ptr<const Clock> clock) {
+    std::lock_guard<std::mutex> lock(mu_);
+    clock_ = std::move(clock);
+  }
   std::vector<ControlCall> controls() {
     std::lock_guard<std::mutex> lock(mu_);
     return controls_;
@@ -127,6 +200,8 @@ class FakeSdk {
   double gps_lat_ = 37.77;
   bool gps_wobble_ = false, wobble_ = false;
   int data_status_ = 200, front_status_ = 200;
+  std::shared_ptr<const Clock> clock_ = MakeRealClock();
+  double last_frame_unix_s_ = 0;
 };
 
 inline std::string UniqueTag() {
@@ -136,7 +211,7 @@ inline std::string UniqueTag() {
 }
 
 // The fleet side of DDS in this process: a participant that owns the domain (own Tag), and the
-// readers and writers a test needs.
+// readers and writers a test needs. Commands are sent at UseClock's time (real by default).
 struct FleetSide {
   FleetSide()
       : participant(dds::ParticipantOptions{
@@ -154,7 +229,7 @@ struct FleetSide {
     dds::Assign(c->robot_id, robot);
     dds::Assign(c->session_id, session);
     c->seq = seq;
-    c->sent_unix_s = UnixNow();
+    c->sent_unix_s = clock->UnixS();
     c->linear = linear;
     c->angular = angular;
     teleop.Write(*c);
@@ -188,7 +263,7 @@ struct FleetSide {
     dds::Assign(c->robot_id, robot);
     dds::Assign(c->mission_id, id);
     c->op = op;
-    c->sent_unix_s = sent_unix_s.value_or(UnixNow());
+    c->sent_unix_s = sent_unix_s.value_or(clock->UnixS());
     std::vector<erz_fleet_Waypoint> wps;
     for (const auto& [lat, lon] : waypoints) {
       erz_fleet_Waypoint w{};
@@ -242,6 +317,9 @@ struct FleetSide {
     return false;
   }
 
+  void UseClock(std::shared_ptr<const Clock> c) { clock = std::move(c); }
+
+  std::shared_ptr<const Clock> clock = MakeRealClock();
   dds::Participant participant;
   dds::Writer<erz_fleet_TeleopCommand> teleop;
   dds::Reader<erz_fleet_EpisodeChunk> chunks;

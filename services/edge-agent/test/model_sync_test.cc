@@ -2,7 +2,8 @@
 // DDS) with a fake policy loader: a "model" is a weights file whose first bytes say how its fake
 // policy behaves ("good" or "nan"), so no libtorch is needed. Downloads, signature refusal,
 // activation only through ApplyPending, smoke-test failure, bad versions never activated again,
-// rollback after a failure in use, and active.json restored after a restart.
+// rollback after a failure in use, and active.json restored after a restart; the sync thread's
+// poll interval on a ManualClock (no sleeps: waits are for conditions, with a deadline).
 #include "edge/model_sync.h"
 
 #include <gtest/gtest.h>
@@ -17,17 +18,21 @@
 #include <sstream>
 #include <string>
 
+#include "common/clock.h"
 #include "common/sha256.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 #include "registry/registry.h"
 #include "registry/signing.h"
+#include "wait_until.h"
 
-namespace erz::edge {
+namespace erz::edge::model_sync_test {
 namespace {
 
 namespace fs = std::filesystem;
 using Json = nlohmann::json;
+using test_support::WaitUntil;
+using namespace std::chrono_literals;
 
 const std::string kToken = "model-sync-test-token";
 
@@ -405,22 +410,26 @@ TEST_F(ModelSyncTest, WithoutAPolicyLoaderVersionsAreFetchedButNothingIsActivate
 
 TEST_F(ModelSyncTest, ThreadPollsAndWakesEarly) {
   const std::string a = Upload("good", 1);
+  const auto clock = std::make_shared<ManualClock>();
   ModelSyncOptions o = Options();
-  o.sync_interval_s = 60;  // only Wake() can make it poll again within the test
+  o.sync_interval_s = 60;  // on the manual clock: only Wake() or the test's clock polls again
+  o.clock = clock;
   ModelSync sync(o, loader_);
   sync.Start();
-  for (int i = 0; i < 200 && sync.status().polls < 1; ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
+  EXPECT_TRUE(WaitUntil([&] { return sync.status().polls >= 1; }, 2000ms));
   EXPECT_EQ(sync.status().polls, 1) << "the first poll happens at start";
   EXPECT_FALSE(sync.has_pending()) << "nothing assigned yet";
   Assign(a);
   sync.Wake();
-  for (int i = 0; i < 300 && !sync.has_pending(); ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
-  EXPECT_TRUE(sync.has_pending());
+  EXPECT_TRUE(WaitUntil([&] { return sync.has_pending(); }, 3000ms));
   EXPECT_EQ(sync.status().polls, 2);
+  // The interval counts from the last poll, on the clock.
+  clock->Advance(59.5);
+  EXPECT_FALSE(WaitUntil([&] { return sync.status().polls > 2; }, 200ms))
+      << "polled before the interval passed";
+  clock->Advance(0.5);
+  EXPECT_TRUE(WaitUntil([&] { return sync.status().polls == 3; }, 2000ms))
+      << "no poll once the interval passed";
   sync.Stop();
 }
 
@@ -462,4 +471,4 @@ TEST(SmokeTest, ChecksCountFinitenessAndRange) {
 }
 
 }  // namespace
-}  // namespace erz::edge
+}  // namespace erz::edge::model_sync_test

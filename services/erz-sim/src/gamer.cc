@@ -11,6 +11,7 @@
 #include <stdexcept>
 
 #include "common/geodesy.h"
+#include "common/json_number.h"
 #include "common/random.h"
 #include "sim/fleet.h"
 #include "sim/world.h"
@@ -18,7 +19,6 @@
 namespace erz::sim {
 namespace {
 
-constexpr double kPi = std::numbers::pi;
 // Nominal rover speeds a person learns from experience; the real per-rover ones differ.
 constexpr double kNominalMaxLinearMps = 0.9;
 constexpr double kNominalMaxAngularRps = 1.6;
@@ -27,29 +27,13 @@ constexpr double kProbeRadiusM = 0.3;
 using rnd::Chance;
 using rnd::Gauss;
 using rnd::Uniform;
-uint64_t Mix(uint64_t a, uint64_t b) { return rnd::MixSeed(a, b); }
-
-double Clip(double v, double lo, double hi) { return std::clamp(v, lo, hi); }
-
-// Reads a number that the SDK may send as a JSON number or a string.
-std::optional<double> NumberOf(const nlohmann::json& j) {
-  if (j.is_number()) return j.get<double>();
-  if (j.is_string()) {
-    try {
-      return std::stod(j.get<std::string>());
-    } catch (const std::exception&) {
-      return std::nullopt;
-    }
-  }
-  return std::nullopt;
-}
 
 // Closest point to p on segment ab, and its parameter in [0, 1].
 Eigen::Vector2d ClosestOnSegment(const Eigen::Vector2d& p, const Eigen::Vector2d& a,
                                  const Eigen::Vector2d& b, double* u_out = nullptr) {
   const Eigen::Vector2d ab = b - a;
   const double len2 = ab.squaredNorm();
-  const double u = len2 > 1e-12 ? Clip((p - a).dot(ab) / len2, 0.0, 1.0) : 0.0;
+  const double u = len2 > 1e-12 ? std::clamp((p - a).dot(ab) / len2, 0.0, 1.0) : 0.0;
   if (u_out) *u_out = u;
   return a + u * ab;
 }
@@ -60,7 +44,7 @@ Eigen::Vector2d ClosestOnSegment(const Eigen::Vector2d& p, const Eigen::Vector2d
 // Skills.
 
 GamerSkill GamerSkill::Draw(uint64_t seed, int gamer_index) {
-  std::mt19937_64 rng(Mix(seed ^ 0x6A4D3E5ull, static_cast<uint64_t>(gamer_index)));
+  std::mt19937_64 rng(rnd::MixSeed(seed ^ 0x6A4D3E5ull, static_cast<uint64_t>(gamer_index)));
   GamerSkill s;
   s.reaction_s = Uniform(rng, 0.2, 0.8);
   s.perception_offset_m = Uniform(rng, 0.5, 1.0);
@@ -159,7 +143,7 @@ Gamer::Gamer(Fleet& fleet, int rover_index, std::unique_ptr<RoverLink> link, Gam
       rover_index_(rover_index),
       link_(std::move(link)),
       skill_(skill),
-      rng_(Mix(seed ^ 0x47414D45ull, static_cast<uint64_t>(rover_index))),
+      rng_(rnd::MixSeed(seed ^ 0x47414D45ull, static_cast<uint64_t>(rover_index))),
       graph_(*world_) {
   if (!link_) throw std::invalid_argument("Gamer: link must not be null");
   if (rover_index < 0 || rover_index >= fleet.size()) {
@@ -243,12 +227,12 @@ void Gamer::ManageMission(double now_s) {
                                                                     : nlohmann::json::array();
     checkpoints_.clear();
     for (const auto& item : items) {
-      const auto lat = NumberOf(item.value("latitude", nlohmann::json()));
-      const auto lon = NumberOf(item.value("longitude", nlohmann::json()));
+      const auto lat = JsonNumber(item.value("latitude", nlohmann::json()));
+      const auto lon = JsonNumber(item.value("longitude", nlohmann::json()));
       if (!lat || !lon || !geo::IsValidLatLon(*lat, *lon)) continue;
       Checkpoint c;
       c.sequence = item.contains("sequence")
-                       ? static_cast<int>(NumberOf(item["sequence"]).value_or(0))
+                       ? static_cast<int>(JsonNumber(item["sequence"]).value_or(0))
                        : static_cast<int>(checkpoints_.size()) + 1;
       c.lat_deg = *lat;
       c.lon_deg = *lon;
@@ -264,7 +248,7 @@ void Gamer::ManageMission(double now_s) {
     }
     int latest = 0;
     if (body.contains("latest_scanned_checkpoint")) {
-      latest = static_cast<int>(NumberOf(body["latest_scanned_checkpoint"]).value_or(0));
+      latest = static_cast<int>(JsonNumber(body["latest_scanned_checkpoint"]).value_or(0));
     }
     next_index_ = 0;
     while (next_index_ < static_cast<int>(checkpoints_.size()) &&
@@ -302,8 +286,8 @@ void Gamer::ManageMission(double now_s) {
     if (data && data->status == 200) {
       try {
         const nlohmann::json j = data->JsonBody();
-        const auto lat = NumberOf(j.value("latitude", nlohmann::json()));
-        const auto lon = NumberOf(j.value("longitude", nlohmann::json()));
+        const auto lat = JsonNumber(j.value("latitude", nlohmann::json()));
+        const auto lon = JsonNumber(j.value("longitude", nlohmann::json()));
         if (lat && lon && geo::IsValidLatLon(*lat, *lon)) {
           const geo::Enu enu = world_->frame().ToEnu({*lat, *lon, 0});
           gps_m_ = Eigen::Vector2d(enu.east_m, enu.north_m);
@@ -529,7 +513,7 @@ std::pair<double, double> Gamer::Steer(const Perception& seen, double now_s, dou
     ++stats_.recoveries;
     progress_anchor_s_ = now_s + 2.0;
   }
-  return {Clip(linear, -1, 1), Clip(angular, -1, 1)};
+  return {std::clamp(linear, -1.0, 1.0), std::clamp(angular, -1.0, 1.0)};
 }
 
 std::pair<double, double> Gamer::Quantize(double linear, double angular) {
@@ -547,7 +531,7 @@ std::pair<double, double> Gamer::Quantize(double linear, double angular) {
       linear = linear > 0.3 ? skill_.key_speed : (linear < -0.3 ? -skill_.key_speed : 0.0);
       // A player steers with a key by tapping it: the share of time the key is down follows the
       // wanted turn (sigma-delta), and a tap lasts at least two ticks, as fingers do.
-      key_error_ += Clip(angular, -skill_.key_turn, skill_.key_turn);
+      key_error_ += std::clamp(angular, -skill_.key_turn, skill_.key_turn);
       if (key_hold_ticks_ > 0) {
         --key_hold_ticks_;
       } else if (key_error_ > 0.5 * skill_.key_turn) {
@@ -560,12 +544,12 @@ std::pair<double, double> Gamer::Quantize(double linear, double angular) {
         key_angular_ = 0;
       }
       key_error_ -= key_angular_ * skill_.key_turn;
-      key_error_ = Clip(key_error_, -2 * skill_.key_turn, 2 * skill_.key_turn);
+      key_error_ = std::clamp(key_error_, -2 * skill_.key_turn, 2 * skill_.key_turn);
       angular = key_angular_ * skill_.key_turn;
       break;
     }
   }
-  return {Clip(linear, -1, 1), Clip(angular, -1, 1)};
+  return {std::clamp(linear, -1.0, 1.0), std::clamp(angular, -1.0, 1.0)};
 }
 
 std::optional<SentCommand> Gamer::Tick(double now_s) {
@@ -581,13 +565,14 @@ std::optional<SentCommand> Gamer::Tick(double now_s) {
   if (state_ == GamerState::kDriving && Chance(rng_, skill_.pause_per_s * dt)) {
     state_ = GamerState::kPaused;
     pause_until_s_ =
-        now_s + Clip(-std::log(1 - Uniform(rng_, 0, 0.999)) * skill_.pause_mean_s, 2.0, 40.0);
+        now_s + std::clamp(-std::log(1 - Uniform(rng_, 0, 0.999)) * skill_.pause_mean_s, 2.0, 40.0);
     ++stats_.pauses;
   }
   if (state_ == GamerState::kDriving && now_s >= inattentive_until_s_ &&
       Chance(rng_, skill_.inattentive_per_s * dt)) {
     inattentive_until_s_ =
-        now_s + Clip(-std::log(1 - Uniform(rng_, 0, 0.999)) * skill_.inattentive_mean_s, 1.0, 15.0);
+        now_s +
+        std::clamp(-std::log(1 - Uniform(rng_, 0, 0.999)) * skill_.inattentive_mean_s, 1.0, 15.0);
     ++stats_.inattentive_spells;
   }
 

@@ -34,8 +34,9 @@
 #include <stdexcept>
 #include <thread>
 
-#include "common/random.h"
+#include "common/files.h"
 #include "common/geodesy.h"
+#include "common/random.h"
 #include "frodobots/ride_csv.h"
 #include "hls_writer.h"
 #include "sim/camera.h"
@@ -66,7 +67,6 @@ static_assert(std::gcd(kBlockScramble, kSeedBlocks) == 1);
 using rnd::Chance;
 using rnd::Gauss;
 using rnd::Uniform;
-uint64_t Mix(uint64_t a, uint64_t b) { return rnd::MixSeed(a, b); }
 
 struct RidePlan {
   int index = 0;
@@ -82,7 +82,7 @@ struct RidePlan {
 // number coprime with the modulus), so distinct seeds never share ids; a larger seed is hashed
 // into that range first (it shares a block with another seed with probability ~1e-9).
 uint64_t SeedBlock(uint64_t seed) {
-  const uint64_t s = seed < kSeedBlocks ? seed : Mix(seed, 0x1D5EEDull) % kSeedBlocks;
+  const uint64_t s = seed < kSeedBlocks ? seed : rnd::MixSeed(seed, 0x1D5EEDull) % kSeedBlocks;
   return 100'000'000 + (s * kBlockScramble) % kSeedBlocks;  // s * k < 2^57: no overflow
 }
 
@@ -98,7 +98,7 @@ RidePlan PlanRide(const GenerateOptions& o, int i) {
   p.id = static_cast<int64_t>(SeedBlock(o.seed)) * kRidesPerSeed + i;
   p.world_seed = o.seed + static_cast<uint64_t>(WorldIndex(i, o.worlds, o.rides));
   p.rover = i % kStartRovers;
-  p.seed = Mix(o.seed, static_cast<uint64_t>(i));
+  p.seed = rnd::MixSeed(o.seed, static_cast<uint64_t>(i));
   p.epoch_unix_s = kBaseEpochUnixS + static_cast<double>(o.seed % 365) * 86400.0 +
                    i * (std::ceil(o.seconds) + 300.0);
   const std::time_t t = static_cast<std::time_t>(p.epoch_unix_s);
@@ -210,9 +210,7 @@ void CheckOrRecordOptions(const GenerateOptions& o) {
   }
   nlohmann::json record = now;
   record["rides"] = std::max(o.rides, was_rides);
-  const fs::path tmp = o.out_dir / ".tmp_generate.json";
-  WriteText(tmp, record.dump(2) + "\n");
-  fs::rename(tmp, file);
+  WriteFileAtomic(file, record.dump(2) + "\n");
 }
 
 // Frame capture times (simulated seconds) of one camera stream over [0, duration).
@@ -369,7 +367,11 @@ class RideGenerator {
   // `pool` (may be null: render inline) must outlive the generator.
   RideGenerator(const GenerateOptions& o, const RidePlan& plan, const World& world,
                 RenderPool* pool)
-      : o_(o), plan_(plan), world_(world), pool_(pool), rng_(Mix(plan.seed, 0xFA0175ull)) {}
+      : o_(o),
+        plan_(plan),
+        world_(world),
+        pool_(pool),
+        rng_(rnd::MixSeed(plan.seed, 0xFA0175ull)) {}
 
   // Writes the ride into temporary names and renames them into place at the end.
   template <class Progress>
@@ -401,7 +403,7 @@ class RideGenerator {
     const std::string session = [&] {
       char buf[32];
       std::snprintf(buf, sizeof buf, "%016llx",
-                    static_cast<unsigned long long>(Mix(plan_.seed, 0x5E55ull)));
+                    static_cast<unsigned long long>(rnd::MixSeed(plan_.seed, 0x5E55ull)));
       return std::string(buf);
     }();
     Stream front = MakeStream(false, tmp / "recordings", session);

@@ -2,11 +2,11 @@
 // tool (the recordings/ folder of a FrodoBots-2K ride). Internal to erz-sim's generator.
 #pragma once
 
-#include <sys/types.h>
-
 #include <filesystem>
 #include <opencv2/core.hpp>
 #include <string>
+
+#include "common/child_process.h"
 
 namespace erz::sim::internal {
 
@@ -34,8 +34,8 @@ class HlsWriter {
   std::string LogTail() const;
   std::filesystem::path playlist_, log_file_;
   int width_px_, height_px_;
-  int fd_ = -1;
-  pid_t pid_ = -1;
+  ChildProcess child_;  // ffmpeg, reading the frames on its stdin
+  bool closed_ = false;
   int frames_ = 0;
 };
 

@@ -15,7 +15,6 @@ namespace erz::sim {
 
 namespace {
 
-constexpr double kPi = std::numbers::pi;
 constexpr double kGravityMps2 = 9.80665;
 constexpr double kDeadmanS = 3.0;         // the SDK's default control watchdog
 constexpr double kSubstepS = 0.01;        // IMU rate; physics never steps coarser than this
@@ -50,8 +49,6 @@ uint64_t MixSeed(uint64_t seed, int index, uint64_t stream) {
 bool Fires(std::mt19937_64& rng, double rate_per_s, double dt_s) {
   return Uniform(rng, 0.0, 1.0) < 1.0 - std::exp(-rate_per_s * dt_s);
 }
-
-double Clip(double x, double lo, double hi) { return std::clamp(x, lo, hi); }
 
 double Deadband(double x, double band) { return std::abs(x) < band ? 0.0 : x; }
 
@@ -184,8 +181,8 @@ Rover::Rover(const World& world, int index, uint64_t seed, Pose2 start, double e
 void Rover::SetCommand(double linear, double angular, int lamp, double now_s) {
   if (!std::isfinite(linear)) linear = 0;
   if (!std::isfinite(angular)) angular = 0;
-  linear = Clip(linear, -1.0, 1.0);
-  angular = Clip(angular, -1.0, 1.0);
+  linear = std::clamp(linear, -1.0, 1.0);
+  angular = std::clamp(angular, -1.0, 1.0);
   const double jitter = Uniform(rng_, -params_.latency_jitter_s, params_.latency_jitter_s);
   const double latency = erz_ ? LatencyNow() : params_.latency_s;
   double apply_at = now_s + std::clamp(latency + jitter, kMinLatencyS, kMaxLatencyS);
@@ -267,13 +264,13 @@ std::pair<double, double> Rover::Slip(double turn_frac) const {
       break;
   }
   terrain += kRoughSlip * RoughAt(world_.seed(), p);
-  const double s_long =
-      Clip(params_.slip_long_base + slip_long_ou_ + terrain + params_.slip_long_turn * turn_frac,
-           0.0, kMaxLongSlip);
+  const double s_long = std::clamp(
+      params_.slip_long_base + slip_long_ou_ + terrain + params_.slip_long_turn * turn_frac, 0.0,
+      kMaxLongSlip);
   // Skid-steer scrub: a harder turn on looser ground loses more of the wheels' differential.
   const double s_yaw =
-      Clip(params_.slip_at_full_turn * turn_frac * (1.0 + slip_yaw_ou_) + terrain * turn_frac, 0.0,
-           kMaxYawSlip);
+      std::clamp(params_.slip_at_full_turn * turn_frac * (1.0 + slip_yaw_ou_) + terrain * turn_frac,
+                 0.0, kMaxYawSlip);
   return {s_long, s_yaw};
 }
 
@@ -299,10 +296,10 @@ void Rover::StepPhysics(double dt_s, const std::vector<OtherRover>* others) {
   const double lin = Deadband(cmd_linear_, params_.deadband);
   double ang = Deadband(cmd_angular_, params_.deadband);
   if (lin != 0.0 || ang != 0.0) ang += params_.steering_bias;
-  const double v_target = Clip(params_.motor_gain * lin * params_.max_linear_mps,
-                               -params_.max_linear_mps, params_.max_linear_mps);
-  const double w_target = Clip(params_.motor_gain * ang * params_.max_angular_rps,
-                               -params_.max_angular_rps, params_.max_angular_rps);
+  const double v_target = std::clamp(params_.motor_gain * lin * params_.max_linear_mps,
+                                     -params_.max_linear_mps, params_.max_linear_mps);
+  const double w_target = std::clamp(params_.motor_gain * ang * params_.max_angular_rps,
+                                     -params_.max_angular_rps, params_.max_angular_rps);
   const double alpha = 1.0 - std::exp(-dt_s / params_.motor_tau_s);
   wheel_v_mps_ += alpha * (v_target - wheel_v_mps_);
   wheel_w_rps_ += alpha * (w_target - wheel_w_rps_);
@@ -359,7 +356,7 @@ std::array<double, 5> Rover::ErzRpm(double unix_s) {
   const double dt = std::max(0.0, now_s_ - last_rpm_tick_s_);
   last_rpm_tick_s_ = now_s_;
   // The wheels as they were rpm_lag ago (the newest sample not after that time), stamped now.
-  const double lag = Clip(params_.rpm_lag_s + rpm_lag_ou_s_, kMinRpmLagS, kMaxRpmLagS);
+  const double lag = std::clamp(params_.rpm_lag_s + rpm_lag_ou_s_, kMinRpmLagS, kMaxRpmLagS);
   const double at = now_s_ - lag;
   const WheelSample* w = &wheel_history_.front();
   for (const WheelSample& s : wheel_history_) {
@@ -474,7 +471,7 @@ void Rover::StepSensors() {
       const geo::LatLon ll = world_.frame().ToLatLon({p.x(), p.y(), 0.0});
       tel.latitude = ll.lat_deg;
       tel.longitude = ll.lon_deg;
-      tel.gps_signal = std::round(Clip(80.0 + Gauss(rng_, 8.0), 30.0, 100.0));
+      tel.gps_signal = std::round(std::clamp(80.0 + Gauss(rng_, 8.0), 30.0, 100.0));
     }
     next_gps_s_ = now_s_ + 1.0 + Uniform(rng_, -0.05, 0.05);
   }
@@ -488,7 +485,7 @@ void Rover::StepSensors() {
       // it with a single offset). Motors: their current deflects the field, with a sign set by
       // the turn, and shakes it in proportion to the load.
       const double psi = geo::EnuRadToCompassDeg(pose_.theta_rad) * kPi / 180.0;
-      const double turn = Clip(wheel_w_rps_ / params_.max_angular_rps, -1.0, 1.0);
+      const double turn = std::clamp(wheel_w_rps_ / params_.max_angular_rps, -1.0, 1.0);
       const double load =
           std::min(1.0, std::abs(turn) + 0.3 * std::abs(wheel_v_mps_) / params_.max_linear_mps);
       heading_deg +=

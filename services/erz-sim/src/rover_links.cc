@@ -8,6 +8,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "common/text.h"
 #include "sim/gamer.h"
 #include "sim/sdk.h"
 
@@ -72,10 +73,7 @@ http::ClientResponse DirectRoverLink::Call(const std::string& method, const std:
   out.status = response.status;
   out.body = std::move(response.body);
   for (const auto& [k, v] : response.headers) {
-    std::string key = k;
-    std::transform(key.begin(), key.end(), key.begin(),
-                   [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-    out.headers[key] = v;
+    out.headers[AsciiLower(k)] = v;
   }
   out.headers["content-type"] = response.content_type;
   return out;

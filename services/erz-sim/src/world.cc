@@ -21,8 +21,6 @@ using internal::SegmentPolygonDistance;
 
 namespace {
 
-constexpr double kPi = std::numbers::pi;
-
 // Our own uniform helpers on top of mt19937_64: the standard distributions are
 // implementation-defined, and a world must be the same on every standard library.
 class Rng {

@@ -10,7 +10,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <random>
 
-namespace erz::sim {
+namespace erz::sim::fleet_test {
 namespace {
 
 const World& TestWorld() {
@@ -289,4 +289,4 @@ TEST(Fleet, RoversCollideWithEachOther) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::fleet_test

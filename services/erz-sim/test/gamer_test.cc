@@ -25,7 +25,7 @@
 #include "sim/sdk.h"
 #include "sim/world.h"
 
-namespace erz::sim {
+namespace erz::sim::gamer_test {
 namespace {
 
 const World& TestWorld() {
@@ -442,4 +442,4 @@ TEST(GamerTest, DrivesThroughAnyRoverLink) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::gamer_test

@@ -10,7 +10,7 @@
 #include "common/geodesy.h"
 #include "sim/world.h"
 
-namespace erz::sim {
+namespace erz::sim::route_test {
 namespace {
 
 const World& TestWorld() {
@@ -86,4 +86,4 @@ TEST(RouteTest, RejectsBadArguments) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::route_test

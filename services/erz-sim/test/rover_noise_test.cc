@@ -14,7 +14,7 @@
 #include "rover_test_util.h"
 #include "sim/rover.h"
 
-namespace erz::sim {
+namespace erz::sim::rover_noise_test {
 namespace {
 
 using test::CompassDelta;
@@ -458,4 +458,4 @@ TEST(ErzNoise, LatencyWandersWithinARideInsideBounds) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::rover_noise_test

@@ -10,7 +10,7 @@
 
 #include "common/geodesy.h"
 
-namespace erz::sim {
+namespace erz::sim::rover_test {
 namespace {
 
 using test::CompassDelta;
@@ -309,4 +309,4 @@ TEST(Rover, ParkedRoverHitByAPedestrianRecordsIt) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::rover_test

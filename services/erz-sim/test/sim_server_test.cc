@@ -10,7 +10,7 @@
 #include <cmath>
 #include <opencv2/imgcodecs.hpp>
 
-namespace erz::sim {
+namespace erz::sim::sim_server_test {
 namespace {
 
 using http::Json;
@@ -204,4 +204,4 @@ TEST(SimServer, InjectedFaultsChangeWhatTheSdkAnswers) {
 }
 
 }  // namespace
-}  // namespace erz::sim
+}  // namespace erz::sim::sim_server_test

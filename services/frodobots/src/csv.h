@@ -9,12 +9,10 @@
 #include <string>
 #include <vector>
 
+#include "common/text.h"
 #include "frodobots/ride_reader.h"
 
 namespace erz::frodobots::internal {
-
-// `s` in lower case (ASCII).
-std::string Lower(std::string s);
 
 // `s` without surrounding white space and quotes (double or single).
 std::string Trim(const std::string& s);
@@ -33,7 +31,7 @@ class Columns {
   explicit Columns(const std::string& header) {
     const auto cells = SplitCsvLine(header);
     for (std::size_t i = 0; i < cells.size(); ++i)
-      index_[Lower(Trim(cells[i]))] = static_cast<int>(i);
+      index_[AsciiLower(Trim(cells[i]))] = static_cast<int>(i);
     count_ = static_cast<int>(cells.size());
   }
   int Find(std::initializer_list<const char*> names) const {

@@ -159,19 +159,12 @@ double StoreRide(storage::Store& store, storage::BlobStore& blobs, const RideDat
 
 }  // namespace
 
-double TrackDistanceM(const std::vector<GpsRow>& gps, double deadband_m) {
-  if (gps.empty()) return 0;
-  double total = 0;
-  geo::LatLon anchor{gps.front().lat_deg, gps.front().lon_deg, 0};
-  for (std::size_t i = 1; i < gps.size(); ++i) {
-    const geo::LatLon p{gps[i].lat_deg, gps[i].lon_deg, 0};
-    const double d = geo::GeodesicDistanceM(anchor, p);
-    if (d >= deadband_m) {
-      total += d;
-      anchor = p;
-    }
-  }
-  return total;
+double TrackDistanceM(const std::vector<GpsRow>& gps) {
+  std::vector<geo::TimedFix> fixes;
+  fixes.reserve(gps.size());
+  for (const GpsRow& g : gps)
+    fixes.push_back({static_cast<double>(g.t_ns) * 1e-9, g.lat_deg, g.lon_deg});
+  return geo::GpsPathLengthM(std::move(fixes));
 }
 
 std::vector<storage::TruthSample> ReadGroundTruthCsv(const fs::path& csv) {

@@ -78,8 +78,10 @@ TEST(Importer, GeneratedRidesBecomeEpisodes) {
     }
     EXPECT_GE(ep->distance_m, 0);
     if (true_m > 15) {
-      EXPECT_GT(ep->distance_m, 0.5 * true_m);
-      EXPECT_LT(ep->distance_m, 2.0 * true_m + 10);
+      // geo::GpsPathLengthM reads 0.90-1.12 of the truth on such rides; counting raw hops read
+      // up to 2.2x.
+      EXPECT_GT(ep->distance_m, 0.7 * true_m) << true_m;
+      EXPECT_LT(ep->distance_m, 1.4 * true_m + 5) << true_m;
     }
     EXPECT_EQ(ep->meta["import"]["rows_read"].get<int64_t>() > 0, true);
   }

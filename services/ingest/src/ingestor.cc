@@ -32,10 +32,6 @@ struct AlreadyStored {
   storage::PutChunkResult result;
 };
 
-// Hops between GPS fixes that imply more than this are jumps, left out of distance_m.
-constexpr double kMaxPlausibleSpeedMps = 10.0;
-// A consumer GPS scatters by a few metres around a still rover (frodobots-2k-statistics.md).
-constexpr double kGpsDeadbandM = 5.0;
 constexpr std::size_t kMaxCachedExtents = 4096;
 
 double MetaNumber(const json& obj, const char* key, double fallback) {
@@ -43,29 +39,15 @@ double MetaNumber(const json& obj, const char* key, double fallback) {
   return it != obj.end() && it->is_number() ? it->get<double>() : fallback;
 }
 
-// The distance a raw GPS stream says, robust to its noise: a fix counts only once it lies
-// kGpsDeadbandM or more from the last counted one (then the hop is added and it becomes the
-// anchor), so the metres of scatter of a fix that barely moves add nothing. /data repeats a 1 Hz
-// fix in every answer, so a fix's time is when it first appeared; hops faster than
-// kMaxPlausibleSpeedMps are GPS jumps (not counted; the jumped-to fix becomes the anchor). Once
-// the smooth stage has run, the episode's distance is its track's length instead
-// (pipeline::CommitStage, meta "distance_source").
+// The distance a raw GPS stream says, robust to its noise (geo::GpsPathLengthM; /data repeats a
+// 1 Hz fix in every answer, and a repeat is left out there). Once the smooth stage has run, the
+// episode's distance is its track's length instead (pipeline::CommitStage, meta
+// "distance_source").
 double RobustGpsDistanceM(const std::vector<storage::GpsSample>& gps) {
-  double total = 0;
-  const storage::GpsSample* anchor = nullptr;
-  for (const storage::GpsSample& g : gps) {
-    if (!geo::IsValidLatLon(g.lat_deg, g.lon_deg)) continue;
-    if (anchor == nullptr) {
-      anchor = &g;
-      continue;
-    }
-    const double d = geo::GeodesicDistanceM({anchor->lat_deg, anchor->lon_deg, 0},
-                                            {g.lat_deg, g.lon_deg, 0});
-    if (d < kGpsDeadbandM) continue;
-    if (d <= kMaxPlausibleSpeedMps * std::max(g.t_unix_s - anchor->t_unix_s, 0.0)) total += d;
-    anchor = &g;
-  }
-  return total;
+  std::vector<geo::TimedFix> fixes;
+  fixes.reserve(gps.size());
+  for (const storage::GpsSample& g : gps) fixes.push_back({g.t_unix_s, g.lat_deg, g.lon_deg});
+  return geo::GpsPathLengthM(std::move(fixes));
 }
 
 }  // namespace

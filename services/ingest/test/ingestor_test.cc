@@ -58,8 +58,8 @@ class IngestorTest : public ::testing::Test {
     EXPECT_EQ(e->n_frames, expected_.frames);
     EXPECT_DOUBLE_EQ(e->started_unix_s, 1.7e9);
     EXPECT_NEAR(e->duration_s, 0.1 * (200 - 1) + 0.02, 1e-3);
-    // ~1.11 m per second of northward motion, over 19.9 s of valid fixes, counted in hops of at
-    // least the 5 m dead-band (the last partial hop is not counted).
+    // ~1.11 m per second of northward motion over 19.9 s of valid fixes (geo::GpsPathLengthM of
+    // their running medians).
     EXPECT_GT(e->distance_m, 15.0);
     EXPECT_LT(e->distance_m, 24.0);
     EXPECT_EQ(e->meta["distance_source"], "gps");

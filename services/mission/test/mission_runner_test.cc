@@ -13,7 +13,7 @@
 #include "common/se2.h"
 #include "mission/mission.h"
 
-namespace erz::mission {
+namespace erz::mission::mission_runner_test {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -528,4 +528,4 @@ TEST(MissionRunnerTest, RejectsBadMissions) {
 }
 
 }  // namespace
-}  // namespace erz::mission
+}  // namespace erz::mission::mission_runner_test

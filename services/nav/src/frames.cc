@@ -16,6 +16,7 @@
 #include <random>
 #include <stdexcept>
 
+#include "common/files.h"
 #include "nav/policy.h"
 
 namespace erz::nav::internal {
@@ -236,8 +237,6 @@ void WriteFrameCache(const fs::path& file, std::uint64_t hash, std::int64_t coun
     throw std::runtime_error("frame cache: cannot create " + file.parent_path().string() + ": " +
                              ec.message());
   }
-  const fs::path tmp = file.string() + ".tmp." + std::to_string(::getpid()) + "." +
-                       std::to_string(std::random_device{}());
   std::string header(kHeaderBytes, '\0');
   const std::uint32_t version = kFormatVersion, side = kFrameSide;
   const auto n = static_cast<std::uint64_t>(count);
@@ -246,23 +245,14 @@ void WriteFrameCache(const fs::path& file, std::uint64_t hash, std::int64_t coun
   std::memcpy(header.data() + 12, &side, 4);
   std::memcpy(header.data() + 16, &n, 8);
   std::memcpy(header.data() + 24, &hash, 8);
-  std::FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f) {
-    throw std::runtime_error("frame cache: cannot create " + tmp.string() + ": " +
-                             std::strerror(errno));
+  try {
+    AtomicFileWriter out(file);
+    out.Write(header);
+    out.Write(pixels, static_cast<std::size_t>(count * kFrameBytes));
+    out.Commit();
+  } catch (const std::runtime_error& e) {
+    throw std::runtime_error("frame cache: cannot write " + file.string() + ": " + e.what());
   }
-  const auto bytes = static_cast<std::size_t>(count * kFrameBytes);
-  bool ok = std::fwrite(header.data(), 1, header.size(), f) == header.size();
-  ok = ok && (bytes == 0 || std::fwrite(pixels, 1, bytes, f) == bytes);
-  const int err = errno;
-  ok = (std::fclose(f) == 0) && ok;
-  if (ok) {
-    fs::rename(tmp, file, ec);
-    if (!ec) return;
-  }
-  const std::string why = ec ? ec.message() : std::strerror(err);
-  fs::remove(tmp, ec);
-  throw std::runtime_error("frame cache: cannot write " + file.string() + ": " + why);
 }
 
 bool LoadFrames(const storage::BlobStore& blobs, const std::string& episode_id,

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "common/json_number.h"
 #include "nav/checkpoint.h"
 #include "nav/networks.h"
 #include "nav/policy.h"
@@ -32,10 +33,6 @@ struct NormTable {
     }
   }
 };
-
-double NumberOr(const nlohmann::json& j, const char* key, double fallback) {
-  return j.is_object() && j.contains(key) && j[key].is_number() ? j[key].get<double>() : fallback;
-}
 
 // The manifest's normalization must be what this code feeds (older models carry none).
 void CheckNormalization(const ModelManifest& m) {

@@ -19,6 +19,8 @@
 #include <unordered_map>
 #include <unordered_set>
 
+#include "common/files.h"
+
 namespace erz::nav {
 namespace {
 
@@ -502,39 +504,41 @@ void SaveStateDict(const torch::nn::Module& module, const std::filesystem::path&
   pickle.SetItems();
   pickle.Stop();
 
-  std::filesystem::path tmp = path;
-  tmp += ".tmp";
   auto fail = [&](const std::string& why) {
-    std::error_code ignored;
-    std::filesystem::remove(tmp, ignored);
     throw std::runtime_error("SaveStateDict: cannot write " + path.string() + ": " + why);
   };
-  std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-  if (!out) fail("cannot open " + tmp.string());
-  // The writer's destructor finalizes the archive and would throw from there if the sink failed,
-  // so the sink never reports failure: it records it for us to check afterwards.
-  bool sink_failed = false;
+  std::string error;
   try {
-    caffe2::serialize::PyTorchStreamWriter writer([&](const void* buf, std::size_t n) {
-      if (!sink_failed) {
-        out.write(static_cast<const char*>(buf), static_cast<std::streamsize>(n));
-        sink_failed = !out;
+    AtomicFileWriter out(path);
+    // The writer's destructor finalizes the archive and would throw from there if the sink
+    // failed, so the sink never throws: it records the failure for us to rethrow afterwards.
+    std::string sink_error;
+    {
+      caffe2::serialize::PyTorchStreamWriter writer([&](const void* buf, std::size_t n) {
+        if (sink_error.empty()) {
+          try {
+            out.Write(buf, n);
+          } catch (const std::exception& e) {
+            sink_error = e.what();
+          }
+        }
+        return n;
+      });
+      writer.writeRecord("data.pkl", pickle.bytes().data(), pickle.bytes().size());
+      for (std::size_t k = 0; k < data.size(); ++k) {
+        writer.writeRecord("data/" + std::to_string(k), data[k].data_ptr(), data[k].nbytes());
       }
-      return n;
-    });
-    writer.writeRecord("data.pkl", pickle.bytes().data(), pickle.bytes().size());
-    for (std::size_t k = 0; k < data.size(); ++k) {
-      writer.writeRecord("data/" + std::to_string(k), data[k].data_ptr(), data[k].nbytes());
+      writer.writeEndOfFile();
     }
-    writer.writeEndOfFile();
+    if (sink_error.empty()) {
+      out.Commit();
+    } else {
+      error = sink_error;  // `out` removes its temporary file
+    }
   } catch (const std::exception& e) {
-    fail(e.what());
+    error = e.what();
   }
-  out.close();
-  if (sink_failed || !out) fail("write failed");
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) fail(ec.message());
+  if (!error.empty()) fail(error);
 }
 
 std::vector<std::pair<std::string, Tensor>> ReadStateDict(const std::filesystem::path& path) {

@@ -8,8 +8,8 @@
 #include <fcntl.h>
 #include <spdlog/spdlog.h>
 #include <sys/file.h>
-#include <unistd.h>
 #include <torch/torch.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
@@ -18,10 +18,11 @@
 #include <map>
 #include <optional>
 #include <set>
+#include <sstream>
 #include <stdexcept>
 
-#include "nav/state_dict.h"
 #include "common/clock.h"
+#include "common/files.h"
 #include "common/random.h"
 #include "curves.h"
 #include "nav/checkpoint.h"
@@ -30,6 +31,7 @@
 #include "nav/learning.h"
 #include "nav/model_store.h"
 #include "nav/networks.h"
+#include "nav/state_dict.h"
 #include "nav/unicycle.h"
 #include "pipeline/stages.h"
 #include "pipeline/table.h"
@@ -41,6 +43,14 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
+
+// torch::save of `value` (tensors, an optimizer) into `path`, durably and atomically.
+template <typename T>
+void SaveAtomically(const T& value, const fs::path& path) {
+  std::ostringstream bytes;
+  torch::save(value, bytes);
+  WriteFileAtomic(path, bytes.str());
+}
 
 constexpr int kStateFormat = 1;
 constexpr std::int64_t kMaxValidationSamples = 512;  // keeps each validation quick
@@ -117,11 +127,7 @@ class WeightAverage {
       shadow_[i].copy_(current);
     }
   }
-  void Save(const fs::path& path) const {
-    const fs::path tmp = path.parent_path() / (".tmp-" + path.filename().string());
-    torch::save(shadow_, tmp.string());
-    fs::rename(tmp, path);
-  }
+  void Save(const fs::path& path) const { SaveAtomically(shadow_, path); }
   void Load(const fs::path& path, torch::Device device) {
     std::vector<torch::Tensor> loaded;
     torch::load(loaded, path.string(), device);
@@ -432,9 +438,7 @@ void SaveCheckpoint(const fs::path& work, torch::nn::Module& module,
   const std::string weights = "weights-" + suffix, opt = "optimizer-" + suffix;
   const std::string ema = average.enabled() ? "ema-" + suffix : "";
   SaveStateDict(module, work / weights);
-  const fs::path opt_tmp = work / (".tmp-" + opt);
-  torch::save(optimizer, opt_tmp.string());
-  fs::rename(opt_tmp, work / opt);
+  SaveAtomically(optimizer, work / opt);
   if (!ema.empty()) average.Save(work / ema);
   state->weights = weights;
   state->optimizer = opt;
@@ -445,7 +449,7 @@ void SaveCheckpoint(const fs::path& work, torch::nn::Module& module,
   for (fs::directory_iterator it(work, ec), end; !ec && it != end; it.increment(ec)) {
     const std::string name = it->path().filename().string();
     const bool ours = name.starts_with("weights-") || name.starts_with("optimizer-") ||
-                      name.starts_with("ema-") || name.starts_with(".tmp-");
+                      name.starts_with("ema-") || IsAtomicWriteTemp(it->path());
     if (ours && name != weights && name != opt && name != ema) fs::remove(it->path(), ec);
   }
   internal::WriteCurves(state->curves, title, work);

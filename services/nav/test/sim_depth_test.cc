@@ -21,7 +21,7 @@
 #include "sim/world.h"
 #include "storage/eval_truth.h"
 
-namespace erz::nav {
+namespace erz::nav::sim_depth_test {
 namespace {
 
 namespace fs = std::filesystem;
@@ -311,4 +311,4 @@ TEST(SimulatorDepth, BadOptionsRejected) {
 }
 
 }  // namespace
-}  // namespace erz::nav
+}  // namespace erz::nav::sim_depth_test

@@ -22,7 +22,7 @@
 #include "pipeline/stages.h"
 #include "pipeline/table.h"
 
-namespace erz::nav {
+namespace erz::nav::training_test {
 namespace {
 
 namespace fs = std::filesystem;
@@ -539,4 +539,4 @@ TEST(InferenceTest, FramesPerSecondIsPositive) {
 }
 
 }  // namespace
-}  // namespace erz::nav
+}  // namespace erz::nav::training_test

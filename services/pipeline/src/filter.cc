@@ -20,7 +20,6 @@ constexpr double kMsThreshold = 1e11;
 // Of a long pause, this much (at most) is kept at each end so the smoother sees the robot stop
 // and start from rest; only the middle is cut.
 constexpr double kPauseKeepS = 1.0;
-constexpr double kPi = std::numbers::pi;
 
 // Every reason FilterReport counts, so a report always lists all of them (zeros included).
 const char* const kCountKeys[] = {"control_nonfinite",
@@ -594,21 +593,22 @@ const std::vector<std::string>& HeadingSources() {
   return s;
 }
 
-[[noreturn]] void DecodeFail(const std::string& what) {
+[[noreturn]] void FilteredDecodeFail(const std::string& what) {
   throw std::invalid_argument("DecodeFiltered: " + what);
 }
 
 const Table& Need(const Tables& tables, const std::string& name,
                   const std::vector<std::string>& columns) {
   const auto it = tables.find(name);
-  if (it == tables.end()) DecodeFail("no table '" + name + "'");
+  if (it == tables.end()) FilteredDecodeFail("no table '" + name + "'");
   for (const auto& col : columns) {
-    if (!it->second.Has(col)) DecodeFail("table '" + name + "' has no column '" + col + "'");
+    if (!it->second.Has(col))
+      FilteredDecodeFail("table '" + name + "' has no column '" + col + "'");
   }
   try {
     it->second.Validate();
   } catch (const std::invalid_argument& e) {
-    DecodeFail("table '" + name + "': " + e.what());
+    FilteredDecodeFail("table '" + name + "': " + e.what());
   }
   return it->second;
 }
@@ -616,9 +616,9 @@ const Table& Need(const Tables& tables, const std::string& name,
 // A column value that must be a whole number in [lo, hi].
 std::int64_t WholeNumber(double v, double lo, double hi, const std::string& what) {
   if (!(v >= lo && v <= hi) || v != std::floor(v)) {
-    DecodeFail(what + " is " + std::to_string(v) + ", expected a whole number in [" +
-               std::to_string(static_cast<std::int64_t>(lo)) + ", " +
-               std::to_string(static_cast<std::int64_t>(hi)) + "]");
+    FilteredDecodeFail(what + " is " + std::to_string(v) + ", expected a whole number in [" +
+                       std::to_string(static_cast<std::int64_t>(lo)) + ", " +
+                       std::to_string(static_cast<std::int64_t>(hi)) + "]");
   }
   return static_cast<std::int64_t>(v);
 }
@@ -634,15 +634,15 @@ std::vector<std::size_t> SegmentStarts(const Table& t, const std::string& name,
     starts[s] = row;
     for (std::int64_t k = 0; k < counts[s]; ++k, ++row) {
       if (row >= seg.size() || seg[row] != static_cast<double>(s)) {
-        DecodeFail("table '" + name + "' row " + std::to_string(row) +
-                   " does not belong to segment " + std::to_string(s) +
-                   " as table 'segments' says");
+        FilteredDecodeFail("table '" + name + "' row " + std::to_string(row) +
+                           " does not belong to segment " + std::to_string(s) +
+                           " as table 'segments' says");
       }
     }
   }
   if (row != seg.size()) {
-    DecodeFail("table '" + name + "' has " + std::to_string(seg.size()) + " rows, table " +
-               "'segments' accounts for " + std::to_string(row));
+    FilteredDecodeFail("table '" + name + "' has " + std::to_string(seg.size()) + " rows, table " +
+                       "'segments' accounts for " + std::to_string(row));
   }
   starts.back() = row;
   return starts;
@@ -740,8 +740,8 @@ FilteredEpisode DecodeFiltered(const Tables& tables) {
   const Table& origin = Need(tables, "origin", {"lat", "lon", "alt"});
   const Table& rep =
       Need(tables, "report", {"input_s", "kept_s", "paused_cut_s", "heading_source"});
-  if (origin.rows() != 1) DecodeFail("table 'origin' must have 1 row");
-  if (rep.rows() != 1) DecodeFail("table 'report' must have 1 row");
+  if (origin.rows() != 1) FilteredDecodeFail("table 'origin' must have 1 row");
+  if (rep.rows() != 1) FilteredDecodeFail("table 'report' must have 1 row");
 
   const std::size_t n_seg = segments.rows();
   constexpr double kMaxRows = 1e12;
@@ -750,7 +750,7 @@ FilteredEpisode DecodeFiltered(const Tables& tables) {
     const std::string where = "segments row " + std::to_string(s);
     if (WholeNumber(segments.Col("segment")[s], 0, kMaxRows, where + " segment") !=
         static_cast<std::int64_t>(s)) {
-      DecodeFail(where + ": segments must be numbered 0, 1, ... in order");
+      FilteredDecodeFail(where + ": segments must be numbered 0, 1, ... in order");
     }
     ns[s] = WholeNumber(segments.Col("n_samples")[s], 1, kMaxRows, where + " n_samples");
     ng[s] = WholeNumber(segments.Col("n_gps")[s], 0, kMaxRows, where + " n_gps");
@@ -773,7 +773,7 @@ FilteredEpisode DecodeFiltered(const Tables& tables) {
     seg.wheel_w_rps = slice(samples.Col("wheel_w_rps"), xs[s], xs[s + 1]);
     for (std::size_t k = 1; k < seg.t_unix_s.size(); ++k) {
       if (!(seg.t_unix_s[k] > seg.t_unix_s[k - 1])) {
-        DecodeFail("segment " + std::to_string(s) + ": grid times not increasing");
+        FilteredDecodeFail("segment " + std::to_string(s) + ": grid times not increasing");
       }
     }
     for (std::size_t k = gs[s]; k < gs[s + 1]; ++k) {

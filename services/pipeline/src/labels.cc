@@ -145,7 +145,7 @@ bool WindowPoses(const std::vector<TrackPoint>& track, double t, double dt_s, do
   return true;
 }
 
-[[noreturn]] void DecodeFail(const std::string& what) {
+[[noreturn]] void LabelsDecodeFail(const std::string& what) {
   throw std::invalid_argument("decoding labels: " + what);
 }
 
@@ -183,8 +183,7 @@ std::optional<Pose2> InterpolatePose(const std::vector<TrackPoint>& track, doubl
 }
 
 std::vector<Label> MakeLabels(const FilteredEpisode& filtered, const std::vector<TrackPoint>& track,
-                              const std::vector<storage::Frame>& frames,
-                              const LabelParams& params,
+                              const std::vector<storage::Frame>& frames, const LabelParams& params,
                               const std::vector<TrackPoint>* paper_track) {
   CheckParams(params);
   const auto& segments = filtered.segments;
@@ -290,18 +289,18 @@ struct TableReader {
   const Table& t;
   std::string name;
   const std::vector<double>& col(const std::string& column) const {
-    if (!t.Has(column)) DecodeFail("table '" + name + "' has no column '" + column + "'");
+    if (!t.Has(column)) LabelsDecodeFail("table '" + name + "' has no column '" + column + "'");
     return t.Col(column);
   }
 };
 
 TableReader OpenTable(const Tables& tables, const std::string& name) {
   const auto it = tables.find(name);
-  if (it == tables.end()) DecodeFail("no table '" + name + "'");
+  if (it == tables.end()) LabelsDecodeFail("no table '" + name + "'");
   try {
     it->second.Validate();
   } catch (const std::invalid_argument& e) {
-    DecodeFail("table '" + name + "': " + e.what());
+    LabelsDecodeFail("table '" + name + "': " + e.what());
   }
   return {it->second, name};
 }
@@ -315,13 +314,15 @@ std::vector<Row> DecodeKeys(const TableReader& r) {
   std::vector<Row> out(n);
   for (std::size_t i = 0; i < n; ++i) {
     const std::string row = "row " + std::to_string(i);
-    if (!std::isfinite(c_t[i])) DecodeFail(row + ": t is not finite");
+    if (!std::isfinite(c_t[i])) LabelsDecodeFail(row + ": t is not finite");
     // Whole numbers that a double holds exactly.
     if (!(c_seq[i] >= -1 && c_seq[i] <= 9.0e15) || c_seq[i] != std::floor(c_seq[i])) {
-      DecodeFail(row + ": frame_seq " + std::to_string(c_seq[i]) + " is not a whole number >= -1");
+      LabelsDecodeFail(row + ": frame_seq " + std::to_string(c_seq[i]) +
+                       " is not a whole number >= -1");
     }
     if (!(c_seg[i] >= 0 && c_seg[i] <= 2.0e9) || c_seg[i] != std::floor(c_seg[i])) {
-      DecodeFail(row + ": segment " + std::to_string(c_seg[i]) + " is not a whole number >= 0");
+      LabelsDecodeFail(row + ": segment " + std::to_string(c_seg[i]) +
+                       " is not a whole number >= 0");
     }
     out[i].t_unix_s = c_t[i];
     out[i].frame_seq = static_cast<std::int64_t>(c_seq[i]);

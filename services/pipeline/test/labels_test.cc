@@ -14,7 +14,7 @@
 
 #include "common/se2.h"
 
-namespace erz::pipeline {
+namespace erz::pipeline::labels_test {
 namespace {
 
 using storage::Frame;
@@ -495,9 +495,9 @@ TEST(LabelsTest, ParamsValidatedAndSerialized) {
 }
 
 }  // namespace
-}  // namespace erz::pipeline
+}  // namespace erz::pipeline::labels_test
 
-namespace erz::pipeline {
+namespace erz::pipeline::labels_test {
 namespace {
 
 TEST(LabelingTable, RoundTripsAndNamesAMissingColumn) {
@@ -541,4 +541,4 @@ TEST(LabelingTable, RoundTripsAndNamesAMissingColumn) {
 }
 
 }  // namespace
-}  // namespace erz::pipeline
+}  // namespace erz::pipeline::labels_test

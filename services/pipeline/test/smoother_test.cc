@@ -18,7 +18,7 @@
 
 #include "common/random.h"
 
-namespace erz::pipeline {
+namespace erz::pipeline::smoother_test {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
@@ -968,4 +968,4 @@ TEST(SmootherTest, Deterministic) {
 }
 
 }  // namespace
-}  // namespace erz::pipeline
+}  // namespace erz::pipeline::smoother_test

@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-namespace erz::pipeline {
+namespace erz::pipeline::table_test {
 namespace {
 
 using nlohmann::json;
@@ -176,4 +176,4 @@ TEST(TableTest, RejectsWrongShapesNamingTheProblem) {
 }
 
 }  // namespace
-}  // namespace erz::pipeline
+}  // namespace erz::pipeline::table_test

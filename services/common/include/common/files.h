@@ -8,6 +8,7 @@
 
 #include <sys/types.h>
 
+#include <cstddef>
 #include <filesystem>
 #include <string>
 #include <string_view>
@@ -26,6 +27,28 @@ std::string ReadFile(const std::filesystem::path& path);
 // (e.g. the directory does not exist); the temporary file is removed then, and `path` is as it
 // was unless only the final directory fsync failed.
 void WriteFileAtomic(const std::filesystem::path& path, std::string_view bytes, mode_t mode = 0644);
+
+// The streaming form of WriteFileAtomic, for content built piece by piece (a state dict, a frame
+// cache): Write() appends to the temporary file, Commit() makes it `path` durably and atomically.
+// Destroyed without Commit() (an exception on the way), it removes the temporary file and leaves
+// `path` as it was. Errors are std::runtime_error "WriteFileAtomic(PATH): STEP: REASON".
+class AtomicFileWriter {
+ public:
+  explicit AtomicFileWriter(std::filesystem::path path, mode_t mode = 0644);
+  ~AtomicFileWriter();
+  AtomicFileWriter(const AtomicFileWriter&) = delete;
+  AtomicFileWriter& operator=(const AtomicFileWriter&) = delete;
+
+  void Write(const void* data, std::size_t size);
+  void Write(std::string_view bytes) { Write(bytes.data(), bytes.size()); }
+  // fsync, rename over `path`, fsync the directory. Once only.
+  void Commit();
+
+ private:
+  [[noreturn]] void Fail(const std::string& what);
+  std::filesystem::path path_, tmp_;
+  int fd_ = -1;
+};
 
 // True when `path` names a temporary file of WriteFileAtomic: one a crash may leave behind,
 // which is never the truth and may be deleted when no write is in flight.

@@ -13,6 +13,8 @@
 
 namespace erz {
 
+inline constexpr double kPi = std::numbers::pi;
+
 // Wraps an angle to (-pi, pi].
 inline double WrapAngle(double a_rad) {
   a_rad = std::remainder(a_rad, 2.0 * std::numbers::pi);

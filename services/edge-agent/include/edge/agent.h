@@ -20,8 +20,9 @@
 //   control    takes TeleopCommand samples for robot_id and relays them through TeleopRelay to
 //              POST /control every control period (repeating the latest); dead-man stop on
 //              silence; begins and ends episodes with sessions; appends kControl records.
-//              Takes MissionCommand samples for robot_id and runs missions (below); every
-//              control period it steps the running MissionRunner and POSTs its command.
+//              Takes MissionCommand samples for robot_id and runs missions (below) through
+//              MissionSupervisor (edge/mission_supervisor.h, the state machine without I/O);
+//              every control period it steps it and POSTs the running MissionRunner's command.
 //   model sync ModelSync's thread (edge/model_sync.h): registry polls, downloads, preparation.
 //   upload     sends the spool's sealed chunks as EpisodeChunk samples once a reader is matched,
 //              deletes a chunk on a ChunkAck accepted/duplicate, keeps a rejected one and retries
@@ -75,10 +76,11 @@
 #include <memory>
 #include <string>
 
+#include "common/clock.h"
 #include "common/dds.h"
-#include "mission/mission.h"
 #include "edge/model_sync.h"
 #include "edge/spool.h"
+#include "mission/mission.h"
 
 namespace erz::edge {
 
@@ -122,11 +124,23 @@ struct AgentOptions {
   // Loads a model as a policy; the default runs LogoNav with libtorch (empty without it: the GPS
   // fallback drives). Tests inject their own.
   PolicyLoader policy_loader = DefaultPolicyLoader();
+
+  // Where every decision reads the time: dead-man, session end, the control period, ack
+  // timeouts, retry backoff, mission staleness (GPS, camera, /data silence), MissionStatus rate,
+  // a START's age, the SDK start-up grace, record and status times. The threads' own loop
+  // periods (GET /data, GET /v2/front, CameraFrame, the upload scan) wait on real time. Also
+  // given to model sync (model_sync.clock is set from it). Tests pass an erz::ManualClock and
+  // advance it instead of sleeping. Must not be null.
+  std::shared_ptr<const Clock> clock = MakeRealClock();
 };
 
-// Counters since Start(), for tests and logs.
+// Counters since Start(), and when two threads last ran (on the agent's clock), for tests and
+// logs.
 struct AgentStats {
-  int64_t controls_sent = 0;  // successful POST /control calls (drive and stop)
+  int64_t control_ticks = 0;     // control periods run
+  double last_control_s = -1e9;  // the clock when the latest control period ran
+  double last_data_s = -1e9;     // the clock when the latest GET /data ended (answered or not)
+  int64_t controls_sent = 0;     // successful POST /control calls (drive and stop)
   int64_t deadman_stops = 0;
   int64_t episodes_started = 0;
   int64_t telemetry_records = 0;

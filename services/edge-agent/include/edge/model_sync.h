@@ -10,10 +10,10 @@
 //
 // Life of a version:
 //   1. The sync thread asks the registry for this robot's assignment on `channel` every
-//      sync_interval_s, and at once after Wake() (the agent calls it on a ModelRelease sample
-//      for "*" or this robot). An assigned version that is not active, not bad and not already
-//      prepared is downloaded with FetchVersion; a download the client refuses (signature,
-//      sha256) is not retried until the agent restarts and nothing of it is kept.
+//      sync_interval_s (on options.clock), and at once after Wake() (the agent calls it on a
+//      ModelRelease sample for "*" or this robot). An assigned version that is not active, not bad
+//      and not already prepared is downloaded with FetchVersion; a download the client refuses
+//      (signature, sha256) is not retried until the agent restarts and nothing of it is kept.
 //   2. Prepared: loaded with the PolicyLoader and smoke-tested (SmokeTest) in the sync thread.
 //      A load error or a failed smoke test marks the version bad: it is never activated again
 //      (also after a restart: "bad" in active.json), and its files are removed.
@@ -42,6 +42,7 @@
 #include <string>
 #include <vector>
 
+#include "common/clock.h"
 #include "nav/policy.h"
 
 namespace erz::edge {
@@ -53,8 +54,11 @@ struct ModelSyncOptions {
                                // registry_url
   std::string channel = "stable";
   std::filesystem::path models_dir;  // required (DIR above)
-  double sync_interval_s = 30;       // between assignment polls
+  double sync_interval_s = 30;       // between assignment polls (on `clock`)
   double registry_timeout_s = 30;    // per registry HTTP request
+  // The time the poll interval is measured on (the thread checks it at least every 50 ms of
+  // real time); tests pass an erz::ManualClock. Must not be null.
+  std::shared_ptr<const Clock> clock = MakeRealClock();
 };
 
 // Loads `version` from the model store under `models_dir` (models_dir/models/<version>) as a

@@ -21,9 +21,8 @@
 //   source      "frodobots"; status "complete"
 //   started_unix_s / ended_unix_s / duration_s   span of the kept control rows
 //   n_samples   control rows kept; n_frames: frames kept, all cameras
-//   distance_m  length of the cleaned GPS track, counting a step only once the position has
-//               moved kDistanceDeadbandM from the last counted point (so that GPS noise while
-//               standing still adds nothing)
+//   distance_m  length of the cleaned GPS track, robust to its noise (geo::GpsPathLengthM);
+//               meta "distance_source" "gps" until the smoother's track replaces it
 //   meta        {"layout", "ride_id", "bot_id", "ride_dir", "cameras": {...}, "import":
 //               {rows_read, rows_rejected, rows_repaired, warnings}}
 // Stored GPS rows are the cleaned fixes (rejected rows are counted, not stored).
@@ -49,8 +48,6 @@
 #include "storage/store.h"
 
 namespace erz::frodobots {
-
-constexpr double kDistanceDeadbandM = 3.0;
 
 // Where an import stands, passed to ImportOptions::progress.
 struct ImportProgress {
@@ -103,7 +100,7 @@ ImportSummary ImportRides(storage::Store& store, storage::BlobStore& blobs,
 // read or has no usable row; malformed rows are skipped.
 std::vector<storage::TruthSample> ReadGroundTruthCsv(const std::filesystem::path& csv);
 
-// Length of a GPS track in metres with the dead-band described above.
-double TrackDistanceM(const std::vector<GpsRow>& gps, double deadband_m = kDistanceDeadbandM);
+// Length of a GPS track in metres (geo::GpsPathLengthM of its fixes).
+double TrackDistanceM(const std::vector<GpsRow>& gps);
 
 }  // namespace erz::frodobots
