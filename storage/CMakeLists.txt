@@ -1,5 +1,6 @@
 # storage/: the storage interface and its SQLite implementation, plus the content-addressed blob store.
-set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/sqlite_db.cc src/sqlite_store.cc)
+set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/records_json.cc src/sqlite_db.cc
+    src/sqlite_store.cc)
 if(STORAGE_SOURCES)
   add_library(erz_storage STATIC ${STORAGE_SOURCES})
   target_include_directories(erz_storage PUBLIC include)

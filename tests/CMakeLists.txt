@@ -1,6 +1,6 @@
 # tests/: integration and end-to-end tests that start real processes on loopback.
 set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.cc fleetctl_test.cc
-    ingest_test.cc learning_pipeline_test.cc mission_test.cc teleop_dds_test.cc
+    fleetd_test.cc ingest_test.cc learning_pipeline_test.cc mission_test.cc teleop_dds_test.cc
     worker_pipeline_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
@@ -9,7 +9,8 @@ if(INTEGRATION_TESTS)
   target_compile_definitions(integration_tests PRIVATE
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-  add_dependencies(integration_tests dds-probe erz-sim fleetctl edge-agent ingest worker registry)
+  add_dependencies(integration_tests dds-probe erz-sim fleetctl fleetd edge-agent ingest worker
+                   registry)
   # The learning test needs libtorch (fleetctl train); left out of builds without it.
   if(NOT TARGET erz_nav_train)
     set_property(SOURCE learning_pipeline_test.cc PROPERTY HEADER_FILE_ONLY ON)

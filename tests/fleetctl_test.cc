@@ -7,10 +7,12 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <string>
 
+#include "child_process.h"
 #include "sim/generate.h"
 
 namespace erz::it::fleetctl_test {
@@ -122,6 +124,63 @@ TEST_F(FleetctlTest, ExitCodes) {
   EXPECT_EQ(Fleetctl(Data() + "import frodobots '" + (dir_ / "missing").string() + "'").rc, 1);
   EXPECT_EQ(Fleetctl(Data() + "no-such-command").rc, 2);
   EXPECT_EQ(Fleetctl(Data() + "import frodobots").rc, 2);
+}
+
+// users add | list | remove and tokens create | list on a data dir of their own.
+TEST(FleetctlUsersTest, UsersAndTokensAreStoredHashedAndBadInputIsRefused) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("fleetctl_users_test_" + std::to_string(getpid()) + "_" +
+                                   std::to_string(std::random_device{}()));
+  fs::create_directories(dir);
+  const std::string data = "--data '" + (dir / "data").string() + "' ";
+  const fs::path pw = dir / "pw", short_pw = dir / "short";
+  std::ofstream(pw) << "a long enough password\n";
+  std::ofstream(short_pw) << "short\n";
+  const std::string pw_arg = " --password-file '" + pw.string() + "'";
+
+  EXPECT_EQ(Fleetctl(data + "users add olga --role operator" + pw_arg).rc, 0);
+  EXPECT_EQ(Fleetctl(data + "users add ann --role admin" + pw_arg).rc, 0);
+  EXPECT_NE(Fleetctl(data + "users add olga --role viewer" + pw_arg).rc, 0) << "taken";
+  EXPECT_NE(Fleetctl(data + "users add eve --role root" + pw_arg).rc, 0) << "unknown role";
+  EXPECT_NE(
+      Fleetctl(data + "users add eve --role viewer --password-file '" + short_pw.string() + "'").rc,
+      0)
+      << "password too short";
+  EXPECT_NE(Fleetctl(data + "users add eve --role viewer --password-file '" +
+                     (dir / "missing").string() + "'")
+                .rc,
+            0);
+  Result list = Fleetctl(data + "users list --json");
+  ASSERT_EQ(list.rc, 0);
+  const auto users = nlohmann::json::parse(list.out);
+  ASSERT_EQ(users.size(), 2u) << list.out;
+  EXPECT_EQ(users[0]["name"], "ann");
+  EXPECT_EQ(users[1]["role"], "operator");
+  EXPECT_EQ(list.out.find("scrypt"), std::string::npos) << "no hashes in listings";
+
+  const Result token = Fleetctl(data + "tokens create nightly-eval --role viewer");
+  ASSERT_EQ(token.rc, 0);
+  const std::string t = token.out.substr(0, token.out.find('\n'));
+  EXPECT_EQ(t.size(), 64u) << token.out;
+  Result tokens = Fleetctl(data + "tokens list --json");
+  ASSERT_EQ(tokens.rc, 0);
+  const auto tl = nlohmann::json::parse(tokens.out);
+  ASSERT_EQ(tl.size(), 1u);
+  EXPECT_EQ(tl[0]["kind"], "api");
+  EXPECT_EQ(tl[0]["subject"], "nightly-eval");
+  EXPECT_TRUE(tl[0]["expires_unix_s"].is_null());
+  EXPECT_EQ(tokens.out.find(t), std::string::npos) << "the token itself is not stored";
+  // The database holds neither the password nor the token.
+  const std::string db = erz::testing::ReadFileText(dir / "data" / "fleet.db") +
+                         erz::testing::ReadFileText(dir / "data" / "fleet.db-wal");
+  EXPECT_EQ(db.find("a long enough password"), std::string::npos);
+  EXPECT_EQ(db.find(t), std::string::npos);
+
+  EXPECT_EQ(Fleetctl(data + "users remove olga").rc, 0);
+  EXPECT_NE(Fleetctl(data + "users remove olga").rc, 0) << "no such user";
+  EXPECT_EQ(nlohmann::json::parse(Fleetctl(data + "users list --json").out).size(), 1u);
+  std::error_code ec;
+  fs::remove_all(dir, ec);
 }
 
 }  // namespace

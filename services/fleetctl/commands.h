@@ -14,6 +14,7 @@
 #include <optional>
 #include <string>
 
+#include "storage/records_json.h"
 #include "storage/store.h"
 
 namespace erz::fleetctl {
@@ -33,11 +34,12 @@ Runner AddRegistryCommands(CLI::App& app);
 Runner AddMissionCommands(CLI::App& app);
 // eval (eval_commands.cc): closed-loop missions in held-out simulated worlds
 Runner AddEvalCommands(CLI::App& app);
+// users add | list | remove, tokens create | list (users_commands.cc): fleetd's sign-in
+Runner AddUsersCommands(CLI::App& app);
 // diagnose goal-fit (diagnose_commands.cc): labels fitted to J_mbl's EKF goals, scored vs truth
 Runner AddDiagnoseCommands(CLI::App& app);
 
-// "2024-01-15T09:30:00.000Z"; "" for a non-finite time.
-std::string IsoTime(double unix_s);
+using storage::IsoTime;  // "2024-01-15T09:30:00.000Z" (storage/records_json.h)
 
 // `v` with `digits` decimals for tables; "-" for a non-finite value.
 std::string Fixed(double v, int digits);

@@ -23,44 +23,8 @@ namespace {
 
 using storage::Job;
 
-nlohmann::json TimeOrNull(double unix_s) {
-  return std::isfinite(unix_s) && unix_s > 0 ? nlohmann::json(IsoTime(unix_s))
-                                             : nlohmann::json(nullptr);
-}
-
-nlohmann::json EpisodeOf(const Job& j) {
-  const auto it = j.payload.find("episode");
-  return it != j.payload.end() && it->is_string() ? *it : nlohmann::json(nullptr);
-}
-
-nlohmann::json JobSummaryJson(const Job& j) {
-  return {{"id", j.id},
-          {"kind", j.kind},
-          {"state", j.state},
-          {"attempts", j.attempts},
-          {"max_attempts", j.max_attempts},
-          {"priority", j.priority},
-          {"episode", EpisodeOf(j)},
-          {"created", TimeOrNull(j.created_unix_s)},
-          {"updated", TimeOrNull(j.updated_unix_s)},
-          {"updated_unix_s", j.updated_unix_s},
-          {"worker", j.worker},
-          {"error", j.error}};
-}
-
-nlohmann::json JobJson(const Job& j) {
-  nlohmann::json out = JobSummaryJson(j);
-  out["payload"] = j.payload;
-  out["dedupe_key"] = j.dedupe_key;
-  out["backoff_s"] = j.backoff_s;
-  out["created_unix_s"] = j.created_unix_s;
-  out["run_after"] = TimeOrNull(j.run_after_unix_s);
-  out["lease_token"] = j.lease_token;
-  out["lease_until"] = TimeOrNull(j.lease_until_unix_s);
-  out["heartbeat"] = TimeOrNull(j.heartbeat_unix_s);
-  out["result"] = j.result;
-  return out;
-}
+// The episode a job is for, or null.
+nlohmann::json EpisodeOf(const Job& j) { return storage::JobJson(j, false)["episode"]; }
 
 std::string CountsLine(const storage::JobCounts& c) {
   char buf[160];
@@ -90,7 +54,7 @@ int List(const std::filesystem::path& data, bool json, const std::string& state,
   const std::vector<Job> jobs = store->ListJobs(filter);
   if (json) {
     nlohmann::json arr = nlohmann::json::array();
-    for (const Job& j : jobs) arr.push_back(JobSummaryJson(j));
+    for (const Job& j : jobs) arr.push_back(storage::JobJson(j, false));
     std::cout << arr.dump() << std::endl;
     return 0;
   }
@@ -120,7 +84,7 @@ int Show(const std::filesystem::path& data, const std::string& id_text, bool jso
     std::cerr << "fleetctl jobs show: no job " << *id << "\n";
     return 1;
   }
-  const nlohmann::json out = JobJson(*j);
+  const nlohmann::json out = storage::JobJson(*j, true);
   if (json) {
     std::cout << out.dump() << std::endl;
     return 0;

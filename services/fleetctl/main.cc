@@ -30,22 +30,10 @@
 #include "frodobots/importer.h"
 #include "frodobots/ride_writer.h"
 #include "storage/eval_truth.h"
+#include "storage/records_json.h"
 #include "storage/store.h"
 
 namespace erz::fleetctl {
-
-std::string IsoTime(double unix_s) {
-  if (!std::isfinite(unix_s)) return "";
-  const std::time_t t = static_cast<std::time_t>(std::floor(unix_s));
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[40];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%S", &tm);
-  char ms[8];
-  std::snprintf(ms, sizeof ms, ".%03dZ",
-                static_cast<int>(std::floor((unix_s - std::floor(unix_s)) * 1000)));
-  return std::string(buf) + ms;
-}
 
 std::string Fixed(double v, int digits) {
   if (!std::isfinite(v)) return "-";
@@ -59,36 +47,10 @@ std::string Fixed(double v, int digits) {
 namespace {
 
 namespace fs = std::filesystem;
-using erz::fleetctl::IsoTime;
+using erz::storage::DistanceSource;
 using erz::storage::Episode;
-
-// What an episode's distance_m was measured from: "smoothed" (the smooth stage's track),
-// "gps" (the raw fixes with a dead-band against their scatter) or "unknown" (stored before
-// episodes said).
-std::string DistanceSource(const Episode& e) {
-  const auto it = e.meta.find("distance_source");
-  return e.meta.is_object() && it != e.meta.end() && it->is_string() ? it->get<std::string>()
-                                                                      : "unknown";
-}
-
-nlohmann::json EpisodeJson(const Episode& e, bool with_meta) {
-  nlohmann::json j = {
-      {"id", e.id},
-      {"robot_id", e.robot_id},
-      {"source", e.source},
-      {"status", e.status},
-      {"started_at", IsoTime(e.started_unix_s)},
-      {"started_unix_s", e.started_unix_s},
-      {"ended_at", std::isfinite(e.ended_unix_s) ? nlohmann::json(IsoTime(e.ended_unix_s))
-                                                 : nlohmann::json(nullptr)},
-      {"duration_s", e.duration_s},
-      {"n_samples", e.n_samples},
-      {"n_frames", e.n_frames},
-      {"distance_m", e.distance_m},
-      {"distance_source", DistanceSource(e)}};
-  if (with_meta) j["meta"] = e.meta;
-  return j;
-}
+using erz::storage::EpisodeJson;
+using erz::storage::IsoTime;
 
 // Ride folders named on the command line, with folders of rides expanded.
 std::vector<fs::path> ExpandRides(const std::vector<std::string>& args) {
@@ -198,9 +160,10 @@ int EpisodesList(const fs::path& data, bool json) {
                 static_cast<long long>(e.n_samples), static_cast<long long>(e.n_frames),
                 e.distance_m, DistanceSource(e).c_str());
   }
-  std::printf("%zu episode(s); DISTANCE FROM: smoothed = the EKF track, gps = raw fixes with a "
-              "5 m dead-band\n",
-              episodes.size());
+  std::printf(
+      "%zu episode(s); DISTANCE FROM: smoothed = the EKF track, gps = running medians "
+      "of the raw fixes\n",
+      episodes.size());
   return 0;
 }
 
@@ -295,6 +258,7 @@ int main(int argc, char** argv) {
   const erz::fleetctl::Runner mission = erz::fleetctl::AddMissionCommands(app);
   const erz::fleetctl::Runner eval = erz::fleetctl::AddEvalCommands(app);
   const erz::fleetctl::Runner diagnose = erz::fleetctl::AddDiagnoseCommands(app);
+  const erz::fleetctl::Runner users = erz::fleetctl::AddUsersCommands(app);
 
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
@@ -316,6 +280,7 @@ int main(int argc, char** argv) {
     if (const auto rc = mission(data)) return *rc;
     if (const auto rc = eval(data)) return *rc;
     if (const auto rc = diagnose(data)) return *rc;
+    if (const auto rc = users(data)) return *rc;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

@@ -154,6 +154,25 @@ CREATE TABLE stage_outputs(
   PRIMARY KEY(episode, stage, version)
 );
 )sql",
+    // 3: the control plane's users and access tokens (tokens kept only as their SHA-256).
+    R"sql(
+CREATE TABLE users(
+  name TEXT PRIMARY KEY CHECK(name != ''),
+  role TEXT NOT NULL CHECK(role IN ('admin', 'operator', 'gamer', 'viewer')),
+  password_hash TEXT NOT NULL CHECK(password_hash != ''),
+  created_unix_s REAL NOT NULL
+);
+CREATE TABLE access_tokens(
+  hash TEXT PRIMARY KEY CHECK(length(hash) = 64),
+  kind TEXT NOT NULL CHECK(kind IN ('api', 'session')),
+  subject TEXT NOT NULL CHECK(subject != ''),
+  role TEXT NOT NULL CHECK(role IN ('admin', 'operator', 'gamer', 'viewer')),
+  created_unix_s REAL NOT NULL,
+  expires_unix_s REAL
+);
+CREATE INDEX access_tokens_by_subject ON access_tokens(subject, kind);
+CREATE INDEX access_tokens_by_expiry ON access_tokens(expires_unix_s);
+)sql",
 };
 
 // ---- Validation at the boundary: std::invalid_argument naming the field. ----
@@ -193,6 +212,15 @@ void RequireOneOf(std::string_view op, std::string_view field, const std::string
 }
 
 const std::initializer_list<std::string_view> kSources = {"teleop", "frodobots", "sim"};
+const std::initializer_list<std::string_view> kRoles = {"admin", "operator", "gamer", "viewer"};
+const std::initializer_list<std::string_view> kTokenKinds = {"api", "session"};
+
+void RequireTokenHash(std::string_view op, const std::string& hash) {
+  const bool hex = hash.size() == 64 && std::all_of(hash.begin(), hash.end(), [](char c) {
+                     return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f');
+                   });
+  if (!hex) throw std::invalid_argument(Where(op, "hash") + " must be 64 lower-case hex digits");
+}
 const std::initializer_list<std::string_view> kStatuses = {"receiving", "complete", "failed"};
 const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway", "completed",
                                                              "failed", "canceled"};
@@ -993,6 +1021,135 @@ class SqliteStore final : public Store {
     return c;
   }
 
+  // ---- Users and access tokens ----
+
+  void CreateUser(const User& u) override {
+    constexpr std::string_view op = "CreateUser";
+    RequireNonEmpty(op, "name", u.name);
+    RequireOneOf(op, "role", u.role, kRoles);
+    RequireNonEmpty(op, "password_hash", u.password_hash);
+    RequireFinite(op, "created_unix_s", u.created_unix_s);
+    const std::string what = std::string(op) + "(" + u.name + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "INSERT INTO users(name, role, password_hash, created_unix_s) VALUES(?1, ?2, ?3, ?4)",
+        what);
+    s->Bind(1, u.name);
+    s->Bind(2, u.role);
+    s->Bind(3, u.password_hash);
+    s->Bind(4, u.created_unix_s == 0 ? Now() : u.created_unix_s);
+    s->Run(what);
+    tx.Commit();
+  }
+
+  std::optional<User> GetUser(const std::string& name) override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT name, role, password_hash, created_unix_s FROM users WHERE name = ?1", "GetUser");
+    s->Bind(1, name);
+    if (!s->Step("GetUser")) return std::nullopt;
+    return UserRow(*s);
+  }
+
+  std::vector<User> ListUsers() override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT name, role, password_hash, created_unix_s FROM users ORDER BY name", "ListUsers");
+    std::vector<User> out;
+    while (s->Step("ListUsers")) out.push_back(UserRow(*s));
+    return out;
+  }
+
+  bool DeleteUser(const std::string& name) override {
+    const std::string what = "DeleteUser(" + name + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto sessions =
+        db_.Prepare("DELETE FROM access_tokens WHERE subject = ?1 AND kind = 'session'", what);
+    sessions->Bind(1, name);
+    sessions->Run(what);
+    auto s = db_.Prepare("DELETE FROM users WHERE name = ?1", what);
+    s->Bind(1, name);
+    s->Run(what);
+    const bool changed = sqlite3_changes(db_.handle()) > 0;
+    tx.Commit();
+    return changed;
+  }
+
+  void CreateAccessToken(const AccessToken& t) override {
+    constexpr std::string_view op = "CreateAccessToken";
+    RequireTokenHash(op, t.hash);
+    RequireOneOf(op, "kind", t.kind, kTokenKinds);
+    RequireNonEmpty(op, "subject", t.subject);
+    RequireOneOf(op, "role", t.role, kRoles);
+    RequireFinite(op, "created_unix_s", t.created_unix_s);
+    if (std::isinf(t.expires_unix_s)) RequireFinite(op, "expires_unix_s", t.expires_unix_s);
+    const std::string what = std::string(op) + "(" + t.kind + " of " + t.subject + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "INSERT INTO access_tokens(hash, kind, subject, role, created_unix_s, expires_unix_s) "
+        "VALUES(?1, ?2, ?3, ?4, ?5, ?6)",
+        what);
+    s->Bind(1, t.hash);
+    s->Bind(2, t.kind);
+    s->Bind(3, t.subject);
+    s->Bind(4, t.role);
+    s->Bind(5, t.created_unix_s == 0 ? Now() : t.created_unix_s);
+    s->Bind(6, t.expires_unix_s);  // NaN binds NULL: never expires
+    s->Run(what);
+    tx.Commit();
+  }
+
+  std::optional<AccessToken> GetAccessToken(const std::string& hash) override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT hash, kind, subject, role, created_unix_s, expires_unix_s FROM access_tokens "
+        "WHERE hash = ?1",
+        "GetAccessToken");
+    s->Bind(1, hash);
+    if (!s->Step("GetAccessToken")) return std::nullopt;
+    return TokenRow(*s);
+  }
+
+  std::vector<AccessToken> ListAccessTokens() override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT hash, kind, subject, role, created_unix_s, expires_unix_s FROM access_tokens "
+        "ORDER BY created_unix_s, hash",
+        "ListAccessTokens");
+    std::vector<AccessToken> out;
+    while (s->Step("ListAccessTokens")) out.push_back(TokenRow(*s));
+    return out;
+  }
+
+  bool DeleteAccessToken(const std::string& hash) override {
+    const std::string what = "DeleteAccessToken";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare("DELETE FROM access_tokens WHERE hash = ?1", what);
+    s->Bind(1, hash);
+    s->Run(what);
+    const bool changed = sqlite3_changes(db_.handle()) > 0;
+    tx.Commit();
+    return changed;
+  }
+
+  std::int64_t DeleteExpiredAccessTokens(double now_unix_s) override {
+    const std::string what = "DeleteExpiredAccessTokens";
+    RequireFinite(what, "now_unix_s", now_unix_s);
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "DELETE FROM access_tokens WHERE expires_unix_s IS NOT NULL AND expires_unix_s < ?1", what);
+    s->Bind(1, now_unix_s);
+    s->Run(what);
+    const std::int64_t n = sqlite3_changes(db_.handle());
+    tx.Commit();
+    return n;
+  }
+
   // ---- Stage outputs ----
 
   void PutStageOutput(const StageOutput& o) override {
@@ -1074,6 +1231,22 @@ class SqliteStore final : public Store {
   static constexpr std::string_view kEpisodeSelect =
       "SELECT id, robot_id, source, status, started_unix_s, ended_unix_s, duration_s, "
       "n_samples, n_frames, distance_m, meta FROM episodes";
+
+  static User UserRow(sqlite::Stmt& s) {
+    return {.name = s.Text(0),
+            .role = s.Text(1),
+            .password_hash = s.Text(2),
+            .created_unix_s = s.Double(3)};
+  }
+
+  static AccessToken TokenRow(sqlite::Stmt& s) {
+    return {.hash = s.Text(0),
+            .kind = s.Text(1),
+            .subject = s.Text(2),
+            .role = s.Text(3),
+            .created_unix_s = s.Double(4),
+            .expires_unix_s = s.Double(5)};
+  }
 
   static Robot RobotRow(sqlite::Stmt& s) {
     return Robot{s.Text(0), s.Double(1), ParseMeta(s.Text(2), "robot meta")};

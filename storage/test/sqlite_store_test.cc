@@ -82,19 +82,19 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 2);
+    EXPECT_EQ(store->schema_version(), 3);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 2);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 3);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 2);
+    EXPECT_EQ(store->schema_version(), 3);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 2);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 3);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
@@ -625,6 +625,84 @@ TEST(StoreCrashTest, ProcessKilledMidTransactionLeavesDbConsistent) {
   store->CreateEpisode(MakeEpisode("half"));
   store->AppendControl("half", MakeControl(10));
   EXPECT_EQ(store->ReadControl("half").size(), 10u);
+}
+
+// ---- Users and access tokens ----
+
+TEST_F(StoreTest, UsersRoundTripAndRefuseDuplicatesAndBadFields) {
+  store_->CreateUser({.name = "olga",
+                      .role = "operator",
+                      .password_hash = "scrypt$h1",
+                      .created_unix_s = 1700000000.0});
+  store_->CreateUser({.name = "ann", .role = "admin", .password_hash = "scrypt$h2"});
+  const auto olga = store_->GetUser("olga");
+  ASSERT_TRUE(olga);
+  EXPECT_EQ(olga->role, "operator");
+  EXPECT_EQ(olga->password_hash, "scrypt$h1");
+  EXPECT_DOUBLE_EQ(olga->created_unix_s, 1700000000.0);
+  EXPECT_GT(store_->GetUser("ann")->created_unix_s, 0) << "0 means now";
+  ASSERT_EQ(store_->ListUsers().size(), 2u);
+  EXPECT_EQ(store_->ListUsers()[0].name, "ann");
+  EXPECT_THROW(store_->CreateUser({.name = "olga", .role = "viewer", .password_hash = "x"}),
+               AlreadyExistsError);
+  EXPECT_THROW(store_->CreateUser({.name = "", .role = "viewer", .password_hash = "x"}),
+               std::invalid_argument);
+  EXPECT_THROW(store_->CreateUser({.name = "eve", .role = "root", .password_hash = "x"}),
+               std::invalid_argument);
+  EXPECT_THROW(store_->CreateUser({.name = "eve", .role = "viewer", .password_hash = ""}),
+               std::invalid_argument);
+  EXPECT_EQ(store_->GetUser("olga")->role, "operator") << "a refused write changed nothing";
+  EXPECT_FALSE(store_->GetUser("eve"));
+}
+
+TEST_F(StoreTest, AccessTokensByHashExpiryAndTheUsersSessions) {
+  const std::string h1(64, 'a'), h2(64, 'b'), h3(64, 'c');
+  store_->CreateUser({.name = "olga", .role = "operator", .password_hash = "x"});
+  store_->CreateAccessToken({.hash = h1,
+                             .kind = "session",
+                             .subject = "olga",
+                             .role = "operator",
+                             .created_unix_s = 100,
+                             .expires_unix_s = 200});
+  store_->CreateAccessToken(
+      {.hash = h2, .kind = "api", .subject = "nightly", .role = "viewer", .created_unix_s = 110});
+  store_->CreateAccessToken({.hash = h3,
+                             .kind = "api",
+                             .subject = "olga",
+                             .role = "gamer",
+                             .created_unix_s = 120,
+                             .expires_unix_s = 150});
+  const auto t1 = store_->GetAccessToken(h1);
+  ASSERT_TRUE(t1);
+  EXPECT_EQ(t1->kind, "session");
+  EXPECT_EQ(t1->subject, "olga");
+  EXPECT_DOUBLE_EQ(t1->expires_unix_s, 200);
+  EXPECT_TRUE(std::isnan(store_->GetAccessToken(h2)->expires_unix_s)) << "never expires";
+  ASSERT_EQ(store_->ListAccessTokens().size(), 3u);
+  EXPECT_EQ(store_->ListAccessTokens()[0].hash, h1);
+  EXPECT_THROW(
+      store_->CreateAccessToken({.hash = h1, .kind = "api", .subject = "x", .role = "viewer"}),
+      AlreadyExistsError);
+  for (const std::string& bad : {std::string("abc"), std::string(64, 'A'), std::string(64, 'g')}) {
+    EXPECT_THROW(
+        store_->CreateAccessToken({.hash = bad, .kind = "api", .subject = "x", .role = "viewer"}),
+        std::invalid_argument)
+        << bad;
+  }
+  EXPECT_THROW(
+      store_->CreateAccessToken(
+          {.hash = std::string(64, 'd'), .kind = "cookie", .subject = "x", .role = "viewer"}),
+      std::invalid_argument);
+  EXPECT_EQ(store_->DeleteExpiredAccessTokens(160), 1) << "h3 expired at 150";
+  EXPECT_FALSE(store_->GetAccessToken(h3));
+  // Removing a user ends its sessions, not the API tokens made under that name.
+  store_->CreateAccessToken({.hash = h3, .kind = "api", .subject = "olga", .role = "gamer"});
+  EXPECT_TRUE(store_->DeleteUser("olga"));
+  EXPECT_FALSE(store_->GetAccessToken(h1));
+  EXPECT_TRUE(store_->GetAccessToken(h3));
+  EXPECT_FALSE(store_->DeleteUser("olga"));
+  EXPECT_TRUE(store_->DeleteAccessToken(h2));
+  EXPECT_FALSE(store_->DeleteAccessToken(h2));
 }
 
 }  // namespace

@@ -201,16 +201,17 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
     store->AppendControl("old", std::vector<ControlSample>{c});
     store->RecordPipelineWork({"old", "filter", "queued", 1.0});
   }
-  // Turn it back into what a version 1 build wrote: no tables of migration 2, version 1.
+  // Turn it back into what a version 1 build wrote: no tables of migrations 2 and 3, version 1.
   ASSERT_EQ(ExecDirect(db,
+                       "DROP TABLE access_tokens; DROP TABLE users; "
                        "DROP TABLE stage_outputs; DROP TABLE job_tokens; DROP TABLE jobs; "
                        "DELETE FROM schema_version WHERE version >= 2"),
             SQLITE_OK);
   ASSERT_EQ(CountRows(db, "jobs"), -1);  // really gone
 
   auto store = OpenStore(dir.path());
-  EXPECT_EQ(store->schema_version(), 2);
-  EXPECT_EQ(CountRows(db, "schema_version"), 2);
+  EXPECT_EQ(store->schema_version(), 3);
+  EXPECT_EQ(CountRows(db, "schema_version"), 3);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));
@@ -220,6 +221,8 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   // The new tables work on the old data.
   store->PutStageOutput({.episode_id = "old", .stage = "filter", .data = {7}});
   EXPECT_EQ(store->GetStageOutput("old", "filter")->data, std::vector<std::uint8_t>{7});
+  store->CreateUser({.name = "olga", .role = "operator", .password_hash = "x"});
+  EXPECT_TRUE(store->GetUser("olga"));
   auto r = store->EnqueueJob({.kind = "filter", .dedupe_key = "filter:old"});
   auto job = store->ClaimJob({.worker = "w"});
   ASSERT_TRUE(job);

@@ -16,6 +16,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/clock.h"
 #include "storage/store.h"
 
 namespace erz::worker {
@@ -224,7 +225,9 @@ TEST_F(WorkerPoolTest, HeartbeatFlagsALostLease) {
   WorkerPool a(oa, {{"sleep", SleepHandler()}});
   a.Start();
   ASSERT_TRUE(WaitUntil([&] { return State(id) == "running"; }, 5));
-  std::this_thread::sleep_for(300ms);  // A's lease has passed
+  // A's lease passes (its heartbeat comes later).
+  const double lease_until = store_->GetJob(id)->lease_until_unix_s;
+  ASSERT_TRUE(WaitUntil([&] { return NowUnixS() > lease_until; }, 5));
   WorkerPool b(Options(), fast);
   b.Start();
   ASSERT_TRUE(WaitUntil([&] { return State(id) == "done"; }, 5));

@@ -217,4 +217,30 @@ struct StageOutput {
   std::int64_t job_id = 0;    // the job that made it (0: none)
 };
 
+// ---- Users and access tokens (fleetd's sign-in; auth/auth.h hashes and checks them) ----
+//
+// Roles, most to least allowed: "admin" (users, audit), "operator" (missions, e-stop, rollout),
+// "gamer" (teleop, games), "viewer" (reads).
+
+// A person who signs in. password_hash is auth::HashPassword's encoding; the password itself is
+// never stored.
+struct User {
+  std::string name;  // non-empty
+  std::string role;
+  std::string password_hash;
+  double created_unix_s = 0;  // 0: now
+};
+
+// A bearer token, kept only as the SHA-256 of the token (64 hex digits): an "api" token made
+// for a script (`fleetctl tokens create`) or a "session" a login gave a user. `subject` is the
+// user (session) or the name the script's token was made under (api).
+struct AccessToken {
+  std::string hash;
+  std::string kind;  // "api" | "session"
+  std::string subject;
+  std::string role;
+  double created_unix_s = 0;             // 0: now
+  double expires_unix_s = kUnknownTime;  // NaN: never
+};
+
 }  // namespace erz::storage

@@ -198,6 +198,30 @@ class Store {
   virtual std::vector<Job> ListJobs(const JobFilter& filter = {}) = 0;
   virtual JobCounts CountJobs() = 0;
 
+  // ---- Users and access tokens (records.h) ----
+
+  // Inserts a user. Throws AlreadyExistsError when the name is taken, std::invalid_argument on
+  // an empty name or password_hash, an unknown role or a non-finite time.
+  virtual void CreateUser(const User& user) = 0;
+  virtual std::optional<User> GetUser(const std::string& name) = 0;
+  // All users, by name.
+  virtual std::vector<User> ListUsers() = 0;
+  // Deletes the user and the sessions it signed in with; false when there was no such user.
+  virtual bool DeleteUser(const std::string& name) = 0;
+  // Stores a token by its hash. Throws AlreadyExistsError for a hash stored before,
+  // std::invalid_argument for a hash that is not 64 lower-case hex digits, an unknown kind or
+  // role, an empty subject, or a non-finite created time.
+  virtual void CreateAccessToken(const AccessToken& token) = 0;
+  // The token with this hash, expired or not (the caller compares expires_unix_s with its own
+  // clock); nullopt when there is none.
+  virtual std::optional<AccessToken> GetAccessToken(const std::string& hash) = 0;
+  // Every token, oldest first (hashes only: the tokens themselves are not stored).
+  virtual std::vector<AccessToken> ListAccessTokens() = 0;
+  // Deletes one token; false when there was none.
+  virtual bool DeleteAccessToken(const std::string& hash) = 0;
+  // Deletes the tokens that expired before now_unix_s; returns how many.
+  virtual std::int64_t DeleteExpiredAccessTokens(double now_unix_s) = 0;
+
   // ---- Stage outputs (records.h) ----
 
   // Stores the output, replacing the row of the same (episode, stage, version). Throws

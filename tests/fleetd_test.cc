@@ -1,0 +1,197 @@
+// fleetd as a process on loopback: sign-in, 401 without a valid token, 403 for a role that may
+// not act, the login rate limit, malformed and oversized bodies refused, and a robot heard on
+// DDS (dds-probe publishes its RobotState) shown by GET /api/v1/robots.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <optional>
+#include <random>
+#include <string>
+#include <thread>
+
+#include "child_process.h"
+#include "common/http.h"
+#include "it_env.h"
+
+namespace erz::it::fleetd_test {
+namespace {
+
+namespace fs = std::filesystem;
+using namespace std::chrono_literals;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
+using erz::testing::kBin;
+using erz::testing::kLoopback;
+using erz::testing::RunShell;
+using erz::testing::ShellQuote;
+using erz::testing::UniqueTag;
+using Json = nlohmann::json;
+
+class FleetdTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / ("fleetd_it_" + std::to_string(::getpid()) + "_" +
+                                        std::to_string(std::random_device{}()));
+    fs::create_directories(dir_);
+    std::ofstream(dir_ / "pw") << "a long enough password\n";
+    for (const auto& [name, role] :
+         {std::pair{"ann", "admin"}, std::pair{"olga", "operator"}, std::pair{"vic", "viewer"}}) {
+      ASSERT_EQ(Fleetctl(std::string("users add ") + name + " --role " + role +
+                         " --password-file " + ShellQuote(dir_ / "pw"))
+                    .rc,
+                0);
+    }
+    ChildOptions o;
+    o.capture_stdout = true;
+    o.unset_env = {"CYCLONEDDS_URI"};
+    o.env = {{"ERZ_DDS_TAG", tag_}};
+    fleetd_.Start({kBin + "/fleetd", "--data", (dir_ / "data").string(), "--port", "0",
+                   "--dds-config", kLoopback.string(), "--log-level", "warn"},
+                  o);
+    std::string out;
+    ASSERT_TRUE(fleetd_.WaitForLine("fleetd ready on port ", 30s, &out)) << out;
+    const std::string line = out.substr(out.find("fleetd ready on port "));
+    port_ = std::stoi(line.substr(std::string("fleetd ready on port ").size()));
+    client_.emplace("http://127.0.0.1:" + std::to_string(port_));
+  }
+  void TearDown() override {
+    EXPECT_EQ(fleetd_.Terminate(10s), 0) << "fleetd stops cleanly on SIGTERM";
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+  erz::testing::ShellResult Fleetctl(const std::string& args) {
+    return RunShell(ShellQuote(kBin + "/fleetctl") + " --data " + ShellQuote(dir_ / "data") + " " +
+                    args);
+  }
+  std::string Login(const std::string& user) {
+    const auto r = client_->Post("/api/v1/login",
+                                 {{"username", user}, {"password", "a long enough password"}});
+    EXPECT_EQ(r.status, 200) << r.body;
+    const Json j = Json::parse(r.body);
+    EXPECT_GT(j["expires_unix_s"].get<double>(), 0);
+    return j["token"];
+  }
+  static std::map<std::string, std::string> Bearer(const std::string& token) {
+    return {{"Authorization", "Bearer " + token}};
+  }
+
+  std::string tag_ = UniqueTag("fleetd-it");
+  fs::path dir_;
+  ChildProcess fleetd_;
+  int port_ = 0;
+  std::optional<http::Client> client_;
+};
+
+TEST_F(FleetdTest, SignInRolesAndTokens) {
+  // Every route but login answers 401 without a valid token.
+  for (const char* route : {"/api/v1/me", "/api/v1/robots", "/api/v1/robots/r1", "/api/v1/episodes",
+                            "/api/v1/episodes/x", "/api/v1/jobs", "/api/v1/users"}) {
+    const auto none = client_->Get(route);
+    EXPECT_EQ(none.status, 401) << route;
+    EXPECT_EQ(none.headers.count("www-authenticate"), 1u) << route;
+    EXPECT_EQ(client_->Get(route, Bearer(std::string(64, 'a'))).status, 401) << route;
+    EXPECT_EQ(client_->Get(route, {{"Authorization", "Basic YW5uOng="}}).status, 401) << route;
+  }
+  EXPECT_EQ(client_->Post("/api/v1/logout", Json::object()).status, 401);
+
+  const std::string vic = Login("vic"), ann = Login("ann");
+  const auto me = client_->Get("/api/v1/me", Bearer(vic));
+  ASSERT_EQ(me.status, 200) << me.body;
+  EXPECT_EQ(Json::parse(me.body)["role"], "viewer");
+  EXPECT_EQ(client_->Get("/api/v1/episodes", Bearer(vic)).status, 200);
+  EXPECT_EQ(client_->Get("/api/v1/jobs", Bearer(vic)).status, 200);
+  EXPECT_EQ(client_->Get("/api/v1/episodes/none", Bearer(vic)).status, 404);
+  // Users are for admins.
+  EXPECT_EQ(client_->Get("/api/v1/users", Bearer(vic)).status, 403);
+  EXPECT_EQ(client_->Get("/api/v1/users", Bearer(Login("olga"))).status, 403);
+  const auto users = client_->Get("/api/v1/users", Bearer(ann));
+  ASSERT_EQ(users.status, 200) << users.body;
+  EXPECT_EQ(Json::parse(users.body).size(), 3u);
+  EXPECT_EQ(users.body.find("scrypt"), std::string::npos);
+
+  // An API token from fleetctl works with its role; logout ends a session.
+  const auto made = Fleetctl("tokens create nightly --role admin");
+  ASSERT_EQ(made.rc, 0);
+  const std::string api = made.out.substr(0, 64);
+  EXPECT_EQ(client_->Get("/api/v1/users", Bearer(api)).status, 200);
+  EXPECT_EQ(Json::parse(client_->Get("/api/v1/me", Bearer(api)).body)["kind"], "api");
+  EXPECT_EQ(client_->Post("/api/v1/logout", Json::object(), Bearer(vic)).status, 200);
+  EXPECT_EQ(client_->Get("/api/v1/me", Bearer(vic)).status, 401);
+  // A removed user's sessions end with it.
+  EXPECT_EQ(Fleetctl("users remove ann").rc, 0);
+  EXPECT_EQ(client_->Get("/api/v1/me", Bearer(ann)).status, 401);
+}
+
+TEST_F(FleetdTest, BadSignInsAreRefusedAndRateLimited) {
+  for (const std::string& body :
+       {std::string("not json"), std::string("[]"), std::string("{\"username\": \"vic\"}"),
+        std::string("{\"username\": 5, \"password\": \"x\"}"),
+        std::string("{\"username\": \"\", \"password\": \"a long enough password\"}"),
+        Json{{"username", std::string(65, 'u')}, {"password", "a long enough password"}}.dump()}) {
+    const auto r = client_->Send("POST", "/api/v1/login", body, "application/json");
+    EXPECT_EQ(r.status, 400) << body << " -> " << r.body;
+    EXPECT_TRUE(Json::parse(r.body).contains("detail")) << r.body;
+  }
+  const auto huge = client_->Send(
+      "POST", "/api/v1/login",
+      Json{{"username", "vic"}, {"password", std::string(20000, 'p')}}.dump(), "application/json");
+  EXPECT_EQ(huge.status, 413) << huge.body;
+  // Wrong passwords: 401 with one message for a wrong name and a wrong password, then 429.
+  const auto unknown =
+      client_->Post("/api/v1/login", {{"username", "nobody"}, {"password", "whatever123"}});
+  const auto wrong =
+      client_->Post("/api/v1/login", {{"username", "vic"}, {"password", "whatever123"}});
+  EXPECT_EQ(unknown.status, 401);
+  EXPECT_EQ(wrong.status, 401);
+  EXPECT_EQ(Json::parse(unknown.body)["detail"], Json::parse(wrong.body)["detail"]);
+  int status = 0;
+  for (int i = 0; i < 10 && status != 429; ++i) {
+    status =
+        client_->Post("/api/v1/login", {{"username", "vic"}, {"password", "whatever123"}}).status;
+  }
+  EXPECT_EQ(status, 429);
+  const auto locked =
+      client_->Post("/api/v1/login", {{"username", "vic"}, {"password", "a long enough password"}});
+  EXPECT_EQ(locked.status, 429) << "locked out: even the right password waits";
+  EXPECT_GT(std::stoi(locked.headers.at("retry-after")), 0);
+  EXPECT_EQ(
+      client_->Post("/api/v1/login", {{"username", "olga"}, {"password", "a long enough password"}})
+          .status,
+      200)
+      << "the lockout is per user";
+}
+
+TEST_F(FleetdTest, RobotsHeardOnDdsAreListed) {
+  const std::string token = Login("vic");
+  ChildOptions o;
+  o.unset_env = {"CYCLONEDDS_URI"};
+  o.env = {{"ERZ_DDS_TAG", tag_}};
+  ChildProcess probe(
+      {kBin + "/dds-probe", "pub", "--topic", "robot_state", "--count", "50", "--robot-id",
+       "rover-7", "--interval-ms", "50", "--config", kLoopback.string()},
+      o);
+  Json robot;
+  const auto deadline = std::chrono::steady_clock::now() + 20s;
+  while (std::chrono::steady_clock::now() < deadline) {
+    const auto r = client_->Get("/api/v1/robots/rover-7", Bearer(token));
+    if (r.status == 200) {
+      robot = Json::parse(r.body);
+      break;
+    }
+    EXPECT_EQ(r.status, 404) << r.body;
+    std::this_thread::sleep_for(100ms);  // the poll period of this wait
+  }
+  ASSERT_FALSE(robot.is_null()) << "fleetd never heard rover-7";
+  EXPECT_EQ(robot["online"], true);
+  EXPECT_EQ(robot["state"]["id"], "rover-7");
+  const auto all = Json::parse(client_->Get("/api/v1/robots", Bearer(token)).body);
+  ASSERT_EQ(all.size(), 1u) << all.dump();
+  probe.Kill9();
+}
+
+}  // namespace
+}  // namespace erz::it::fleetd_test
