@@ -17,15 +17,16 @@
 #include <sqlite3.h>
 
 #include <algorithm>
-#include <functional>
 #include <cmath>
 #include <cstdio>
+#include <functional>
 #include <mutex>
 #include <set>
 #include <span>
 #include <stdexcept>
 #include <string>
 
+#include "common/sha256.h"
 #include "storage/sqlite_db.h"
 #include "storage/store.h"
 
@@ -216,10 +217,9 @@ const std::initializer_list<std::string_view> kRoles = {"admin", "operator", "ga
 const std::initializer_list<std::string_view> kTokenKinds = {"api", "session"};
 
 void RequireTokenHash(std::string_view op, const std::string& hash) {
-  const bool hex = hash.size() == 64 && std::all_of(hash.begin(), hash.end(), [](char c) {
-                     return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f');
-                   });
-  if (!hex) throw std::invalid_argument(Where(op, "hash") + " must be 64 lower-case hex digits");
+  if (!IsSha256Hex(hash)) {
+    throw std::invalid_argument(Where(op, "hash") + " must be 64 lower-case hex digits");
+  }
 }
 const std::initializer_list<std::string_view> kStatuses = {"receiving", "complete", "failed"};
 const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway", "completed",
