@@ -10,6 +10,7 @@
 #include <map>
 #include <optional>
 #include <random>
+#include <set>
 #include <string>
 #include <thread>
 
@@ -39,7 +40,8 @@ class FleetdTest : public ::testing::Test {
     fs::create_directories(dir_);
     std::ofstream(dir_ / "pw") << "a long enough password\n";
     for (const auto& [name, role] :
-         {std::pair{"ann", "admin"}, std::pair{"olga", "operator"}, std::pair{"vic", "viewer"}}) {
+         {std::pair{"ann", "admin"}, std::pair{"olga", "operator"}, std::pair{"gus", "gamer"},
+          std::pair{"vic", "viewer"}}) {
       ASSERT_EQ(Fleetctl(std::string("users add ") + name + " --role " + role +
                          " --password-file " + ShellQuote(dir_ / "pw"))
                     .rc,
@@ -78,6 +80,13 @@ class FleetdTest : public ::testing::Test {
   static std::map<std::string, std::string> Bearer(const std::string& token) {
     return {{"Authorization", "Bearer " + token}};
   }
+  // The actions in the audit log.
+  std::set<std::string> ApiAuditActions(const std::string& admin_token) {
+    std::set<std::string> out;
+    for (const Json& a : Json::parse(client_->Get("/api/v1/audit", Bearer(admin_token)).body))
+      out.insert(a["action"].get<std::string>());
+    return out;
+  }
 
   std::string tag_ = UniqueTag("fleetd-it");
   fs::path dir_;
@@ -110,7 +119,7 @@ TEST_F(FleetdTest, SignInRolesAndTokens) {
   EXPECT_EQ(client_->Get("/api/v1/users", Bearer(Login("olga"))).status, 403);
   const auto users = client_->Get("/api/v1/users", Bearer(ann));
   ASSERT_EQ(users.status, 200) << users.body;
-  EXPECT_EQ(Json::parse(users.body).size(), 3u);
+  EXPECT_EQ(Json::parse(users.body).size(), 4u);
   EXPECT_EQ(users.body.find("scrypt"), std::string::npos);
 
   // An API token from fleetctl works with its role; logout ends a session.
@@ -187,10 +196,110 @@ TEST_F(FleetdTest, RobotsHeardOnDdsAreListed) {
   }
   ASSERT_FALSE(robot.is_null()) << "fleetd never heard rover-7";
   EXPECT_EQ(robot["online"], true);
-  EXPECT_EQ(robot["state"]["id"], "rover-7");
+  EXPECT_EQ(robot["id"], "rover-7");
+  EXPECT_TRUE(robot["state"].contains("battery_pct"));
   const auto all = Json::parse(client_->Get("/api/v1/robots", Bearer(token)).body);
   ASSERT_EQ(all.size(), 1u) << all.dump();
   probe.Kill9();
+}
+
+// Every operation of the API document, called without a token, with a forged one and with
+// each role below the one it needs: 401, 401, 403, and the handler never runs (nothing is
+// dispatched, nothing audited).
+TEST_F(FleetdTest, EveryRouteRefusesMissingTokensAndLesserRoles) {
+  const auto doc_r = client_->Get("/api/v1/openapi.json");
+  ASSERT_EQ(doc_r.status, 200) << "the document is public";
+  const Json doc = Json::parse(doc_r.body);
+  const std::map<std::string, std::string> tokens = {
+      {"viewer", Login("vic")}, {"gamer", Login("gus")}, {"operator", Login("olga")}};
+  const std::vector<std::string> order = {"viewer", "gamer", "operator", "admin"};
+  int checked = 0;
+  for (const auto& [templ, item] : doc["paths"].items()) {
+    std::string path = templ;
+    for (std::size_t at; (at = path.find('{')) != std::string::npos;) {
+      path.replace(at, path.find('}', at) - at + 1, "x");
+    }
+    for (const auto& [method_lower, op] : item.items()) {
+      std::string method = method_lower;
+      for (char& c : method) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+      const std::string role = op["x-erz-role"];
+      SCOPED_TRACE(method + " " + path + " (" + role + ")");
+      if (role == "public") continue;
+      const auto none = client_->Send(method, path, "{}", "application/json");
+      EXPECT_EQ(none.status, 401) << none.body;
+      EXPECT_EQ(none.headers.count("www-authenticate"), 1u);
+      EXPECT_EQ(client_->Send(method, path, "{}", "application/json", Bearer(std::string(64, 'f')))
+                    .status,
+                401);
+      for (const std::string& lesser : order) {
+        if (lesser == role) break;
+        const auto r =
+            client_->Send(method, path, "{}", "application/json", Bearer(tokens.at(lesser)));
+        EXPECT_EQ(r.status, 403) << lesser << ": " << r.body;
+      }
+      ++checked;
+    }
+  }
+  EXPECT_GE(checked, 20);
+  // Nothing ran: no mission, no audit entry beyond fleetctl's user.add of the set-up.
+  const std::string ann = Login("ann");
+  EXPECT_EQ(Json::parse(client_->Get("/api/v1/missions", Bearer(ann)).body).size(), 0u);
+  EXPECT_EQ(ApiAuditActions(ann), std::set<std::string>{"user.add"});
+}
+
+// Malformed and oversized bodies are refused with a 400 (or 413) naming the problem, and
+// change nothing.
+TEST_F(FleetdTest, BadBodiesAreRefusedAndChangeNothing) {
+  const std::string olga = Login("olga");
+  const Json wp = {{"lat", 37.0}, {"lon", -122.0}};
+  const std::vector<std::pair<std::string, std::string>> missions = {
+      {"not json", "invalid JSON"},
+      {"[]", "JSON object"},
+      {Json{{"waypoints", {wp}}}.dump(), "'robot'"},
+      {Json{{"robot", "rover 0"}, {"waypoints", {wp}}}.dump(), "'robot'"},
+      {Json{{"robot", "r"}, {"waypoints", Json::array()}}.dump(), "1 to 200 elements"},
+      {Json{{"robot", "r"}, {"waypoints", {{{"lat", 91}, {"lon", 0}}}}}.dump(),
+       "waypoints[0]: 'lat' must be within [-90, 90]"},
+      {Json{{"robot", "r"}, {"waypoints", {{{"lat", "37"}, {"lon", 0}}}}}.dump(), "'lat'"},
+      {Json{{"robot", "r"}, {"waypoints", {wp}}, {"priority", 1}}.dump(), "unknown field"},
+      {Json{{"robot", "r"}, {"waypoints", {{{"lat", 1}, {"lon", 2}, {"alt", 3}}}}}.dump(),
+       "unknown field 'alt'"},
+      {Json{{"robot", "r"}, {"waypoints", Json::array({wp, 3})}}.dump(), "waypoints[1]"},
+  };
+  for (const auto& [body, why] : missions) {
+    const auto r = client_->Send("POST", "/api/v1/missions", body, "application/json",
+                                 Bearer(olga));
+    EXPECT_EQ(r.status, 400) << body << " -> " << r.body;
+    EXPECT_NE(r.body.find(why), std::string::npos) << body << " -> " << r.body;
+  }
+  Json many = Json::array();
+  for (int i = 0; i < 201; ++i) many.push_back(wp);
+  EXPECT_EQ(client_->Post("/api/v1/missions", {{"robot", "r"}, {"waypoints", many}}, Bearer(olga))
+                .status,
+            400);
+  Json huge = Json::array();
+  for (int i = 0; i < 1000; ++i) huge.push_back(wp);
+  EXPECT_EQ(client_->Post("/api/v1/missions", {{"robot", "r"}, {"waypoints", huge}}, Bearer(olga))
+                .status,
+            413);
+  // A well-formed mission to a robot nobody heard is a conflict, not a dispatch.
+  const auto offline =
+      client_->Post("/api/v1/missions", {{"robot", "r"}, {"waypoints", {wp}}}, Bearer(olga));
+  EXPECT_EQ(offline.status, 409) << offline.body;
+  for (const std::string& body :
+       {std::string("{}"), Json{{"robot", 7}}.dump(), Json{{"robot", "r"}, {"takeover", "yes"}}.dump()}) {
+    EXPECT_EQ(client_->Send("POST", "/api/v1/teleop/sessions", body, "application/json",
+                            Bearer(Login("gus")))
+                  .status,
+              400)
+        << body;
+  }
+  EXPECT_EQ(client_->Get("/api/v1/audit?limit=0", Bearer(Login("ann"))).status, 400);
+  EXPECT_EQ(client_->Get("/api/v1/audit?after=-1", Bearer(Login("ann"))).status, 400);
+  const std::string ann = Login("ann");
+  EXPECT_EQ(Json::parse(client_->Get("/api/v1/missions", Bearer(ann)).body).size(), 0u);
+  EXPECT_EQ(ApiAuditActions(ann), std::set<std::string>{"user.add"});
+  EXPECT_EQ(Json::parse(client_->Get("/api/v1/teleop/sessions", Bearer(ann)).body).size(), 0u);
 }
 
 }  // namespace

@@ -1,5 +1,8 @@
 // fleetctl users add | list | remove, tokens create | list: the people and scripts that may use
 // fleetd's API (auth/auth.h; stored in DATA's Store).
+#include <pwd.h>
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdio>
 #include <iostream>
@@ -26,6 +29,12 @@ struct UsersArgs {
   bool json = false;
 };
 
+// Who ran this command, for the audit log: "fleetctl:<login>" (the account on the Store's host).
+std::string LocalActor() {
+  const passwd* pw = ::getpwuid(::geteuid());
+  return "fleetctl:" + std::string(pw && pw->pw_name ? pw->pw_name : std::to_string(::geteuid()));
+}
+
 // The password in `file`: its whole content less one trailing line break.
 std::string ReadPassword(const std::string& file) {
   std::string p = ReadFile(file);
@@ -44,7 +53,13 @@ int UsersAdd(const fs::path& data, const UsersArgs& a) {
   }
   auto store = storage::OpenStore(data);
   try {
-    store->CreateUser({.name = a.name, .role = auth::RoleName(role), .password_hash = hash});
+    store->WithTransaction([&] {
+      store->CreateUser({.name = a.name, .role = auth::RoleName(role), .password_hash = hash});
+      store->AppendAudit({.actor = LocalActor(),
+                          .action = "user.add",
+                          .target = a.name,
+                          .detail = {{"role", auth::RoleName(role)}}});
+    });
   } catch (const storage::AlreadyExistsError&) {
     throw std::runtime_error("users add: there is a user '" + a.name + "' already");
   }
@@ -74,7 +89,12 @@ int UsersList(const fs::path& data, bool json) {
 
 int UsersRemove(const fs::path& data, const std::string& name) {
   auto store = storage::OpenStore(data);
-  if (!store->DeleteUser(name)) {
+  bool removed = false;
+  store->WithTransaction([&] {
+    removed = store->DeleteUser(name);
+    if (removed) store->AppendAudit({.actor = LocalActor(), .action = "user.remove", .target = name});
+  });
+  if (!removed) {
     std::fprintf(stderr, "fleetctl: users remove: no user '%s'\n", name.c_str());
     return 1;
   }
@@ -88,6 +108,10 @@ int TokensCreate(const fs::path& data, const UsersArgs& a) {
   auth::Authenticator authn(*store);
   const std::string token = authn.CreateApiToken(
       a.name, role, a.ttl_s > 0 ? std::optional<double>(a.ttl_s) : std::nullopt);
+  store->AppendAudit({.actor = LocalActor(),
+                      .action = "token.create",
+                      .target = a.name,
+                      .detail = {{"role", auth::RoleName(role)}}});
   // The token on stdout alone (for scripts: TOKEN=$(fleetctl tokens create ...)); it is shown
   // this once: only its hash is kept.
   std::cout << token << std::endl;

@@ -174,6 +174,47 @@ CREATE TABLE access_tokens(
 CREATE INDEX access_tokens_by_subject ON access_tokens(subject, kind);
 CREATE INDEX access_tokens_by_expiry ON access_tokens(expires_unix_s);
 )sql",
+    // 4: missions dispatched through fleetd with their history, and the append-only audit log.
+    R"sql(
+CREATE TABLE missions(
+  id TEXT PRIMARY KEY CHECK(id != ''),
+  robot_id TEXT NOT NULL CHECK(robot_id != ''),
+  waypoints TEXT NOT NULL,
+  dispatched_by TEXT NOT NULL CHECK(dispatched_by != ''),
+  created_unix_s REAL NOT NULL,
+  state TEXT NOT NULL CHECK(state IN ('dispatched', 'queued', 'underway', 'completed', 'failed',
+                                      'canceled')),
+  message TEXT NOT NULL DEFAULT '',
+  policy TEXT NOT NULL DEFAULT '',
+  waypoint_index INTEGER NOT NULL DEFAULT 0,
+  progress REAL NOT NULL DEFAULT 0,
+  distance_left_m REAL,
+  updated_unix_s REAL
+);
+CREATE INDEX missions_by_robot ON missions(robot_id, created_unix_s);
+CREATE INDEX missions_by_time ON missions(created_unix_s);
+CREATE TABLE mission_events(
+  seq INTEGER PRIMARY KEY AUTOINCREMENT,
+  mission_id TEXT NOT NULL REFERENCES missions(id) ON DELETE CASCADE,
+  t_unix_s REAL NOT NULL,
+  event TEXT NOT NULL CHECK(event != ''),
+  actor TEXT NOT NULL,
+  message TEXT NOT NULL DEFAULT ''
+);
+CREATE INDEX mission_events_by_mission ON mission_events(mission_id, seq);
+CREATE TABLE audit(
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  t_unix_s REAL NOT NULL,
+  actor TEXT NOT NULL CHECK(actor != ''),
+  action TEXT NOT NULL CHECK(action != ''),
+  target TEXT NOT NULL DEFAULT '',
+  detail TEXT NOT NULL DEFAULT '{}'
+);
+CREATE TRIGGER audit_is_append_only_update BEFORE UPDATE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+CREATE TRIGGER audit_is_append_only_delete BEFORE DELETE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+)sql",
 };
 
 // ---- Validation at the boundary: std::invalid_argument naming the field. ----
@@ -224,6 +265,17 @@ void RequireTokenHash(std::string_view op, const std::string& hash) {
 const std::initializer_list<std::string_view> kStatuses = {"receiving", "complete", "failed"};
 const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway", "completed",
                                                              "failed", "canceled"};
+
+const std::initializer_list<std::string_view> kMissionStates = {
+    "dispatched", "queued", "underway", "completed", "failed", "canceled"};
+
+// A mission state's place in its life: only later places replace earlier ones.
+int MissionStateRank(std::string_view state) {
+  if (state == "dispatched") return 0;
+  if (state == "queued") return 1;
+  if (state == "underway") return 2;
+  return 3;  // completed, failed, canceled: final
+}
 
 const std::initializer_list<std::string_view> kJobStates = {"queued", "running", "done", "failed",
                                                             "dead"};
@@ -1150,6 +1202,183 @@ class SqliteStore final : public Store {
     return n;
   }
 
+  // ---- Missions and the audit log ----
+
+  void CreateMission(const Mission& m) override {
+    constexpr std::string_view op = "CreateMission";
+    RequireNonEmpty(op, "id", m.id);
+    RequireNonEmpty(op, "robot_id", m.robot_id);
+    RequireNonEmpty(op, "dispatched_by", m.dispatched_by);
+    if (!m.waypoints.is_array() || m.waypoints.empty()) {
+      throw std::invalid_argument(Where(op, "waypoints") + " must be a non-empty JSON array");
+    }
+    if (m.state != "dispatched") {
+      throw std::invalid_argument(Where(op, "state") + " must be 'dispatched', got '" + m.state +
+                                  "'");
+    }
+    RequireFinite(op, "created_unix_s", m.created_unix_s);
+    const std::string waypoints = DumpJson(op, "waypoints", m.waypoints);
+    const std::string what = std::string(op) + "(" + m.id + ")";
+    const double t = m.created_unix_s == 0 ? Now() : m.created_unix_s;
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "INSERT INTO missions(id, robot_id, waypoints, dispatched_by, created_unix_s, state, "
+        "updated_unix_s) VALUES(?1, ?2, ?3, ?4, ?5, 'dispatched', ?5)",
+        what);
+    s->Bind(1, m.id);
+    s->Bind(2, m.robot_id);
+    s->Bind(3, waypoints);
+    s->Bind(4, m.dispatched_by);
+    s->Bind(5, t);
+    s->Run(what);
+    InsertMissionEvent({m.id, t, "dispatched", m.dispatched_by, ""}, what);
+    tx.Commit();
+  }
+
+  std::optional<Mission> GetMission(const std::string& id) override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(std::string(kMissionColumns) + " WHERE id = ?1", "GetMission");
+    s->Bind(1, id);
+    if (!s->Step("GetMission")) return std::nullopt;
+    return MissionRow(*s);
+  }
+
+  std::vector<Mission> ListMissions(const std::optional<std::string>& robot_id,
+                                    int limit) override {
+    constexpr std::string_view op = "ListMissions";
+    RequireNonNegative(op, "limit", limit);
+    Lock lock(mu_);
+    // ?1 NULL: every robot; ?2 -1: no limit.
+    auto s = db_.Prepare(std::string(kMissionColumns) +
+                             " WHERE ?1 IS NULL OR robot_id = ?1 "
+                             "ORDER BY created_unix_s DESC, id DESC LIMIT ?2",
+                         op);
+    if (robot_id) {
+      s->Bind(1, *robot_id);
+    } else {
+      s->BindNull(1);
+    }
+    s->Bind(2, limit == 0 ? -1 : limit);
+    std::vector<Mission> out;
+    while (s->Step(op)) out.push_back(MissionRow(*s));
+    return out;
+  }
+
+  bool UpdateMission(const std::string& id, const MissionReport& r) override {
+    constexpr std::string_view op = "UpdateMission";
+    RequireOneOf(op, "state", r.state, kMissionStates);
+    if (r.state == "dispatched") {
+      throw std::invalid_argument(Where(op, "state") + " 'dispatched' is not a robot's report");
+    }
+    RequireFinite(op, "t_unix_s", r.t_unix_s);
+    const double t = r.t_unix_s == 0 ? Now() : r.t_unix_s;
+    const std::string what = std::string(op) + "(" + id + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    std::string state, robot;
+    {
+      auto q = db_.Prepare("SELECT state, robot_id FROM missions WHERE id = ?1", what);
+      q->Bind(1, id);
+      if (!q->Step(what)) return false;
+      state = q->Text(0);
+      robot = q->Text(1);
+    }
+    const int old_rank = MissionStateRank(state);
+    if (old_rank == 3) return true;  // final: later reports are replays
+    const bool advances = MissionStateRank(r.state) > old_rank;
+    auto u = db_.Prepare(
+        "UPDATE missions SET state = ?2, message = ?3, policy = ?4, waypoint_index = ?5, "
+        "progress = ?6, distance_left_m = ?7, updated_unix_s = ?8 WHERE id = ?1",
+        what);
+    u->Bind(1, id);
+    u->Bind(2, advances ? r.state : state);
+    u->Bind(3, r.message);
+    u->Bind(4, r.policy);
+    u->Bind(5, r.waypoint_index);
+    u->Bind(6, r.progress);
+    u->Bind(7, r.distance_left_m);
+    u->Bind(8, t);
+    u->Run(what);
+    if (advances) InsertMissionEvent({id, t, r.state, robot, r.message}, what);
+    tx.Commit();
+    return true;
+  }
+
+  bool AppendMissionEvent(const MissionEvent& e) override {
+    constexpr std::string_view op = "AppendMissionEvent";
+    RequireNonEmpty(op, "event", e.event);
+    RequireFinite(op, "t_unix_s", e.t_unix_s);
+    const std::string what = std::string(op) + "(" + e.mission_id + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    {
+      auto q = db_.Prepare("SELECT 1 FROM missions WHERE id = ?1", what);
+      q->Bind(1, e.mission_id);
+      if (!q->Step(what)) return false;
+    }
+    MissionEvent copy = e;
+    if (copy.t_unix_s == 0) copy.t_unix_s = Now();
+    InsertMissionEvent(copy, what);
+    tx.Commit();
+    return true;
+  }
+
+  std::vector<MissionEvent> ListMissionEvents(const std::string& mission_id) override {
+    constexpr std::string_view op = "ListMissionEvents";
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT mission_id, t_unix_s, event, actor, message FROM mission_events "
+        "WHERE mission_id = ?1 ORDER BY seq",
+        op);
+    s->Bind(1, mission_id);
+    std::vector<MissionEvent> out;
+    while (s->Step(op)) out.push_back({s->Text(0), s->Double(1), s->Text(2), s->Text(3), s->Text(4)});
+    return out;
+  }
+
+  std::int64_t AppendAudit(const AuditEntry& a) override {
+    constexpr std::string_view op = "AppendAudit";
+    RequireNonEmpty(op, "actor", a.actor);
+    RequireNonEmpty(op, "action", a.action);
+    RequireObject(op, "detail", a.detail);
+    RequireFinite(op, "t_unix_s", a.t_unix_s);
+    const std::string detail = DumpJson(op, "detail", a.detail);
+    const std::string what = std::string(op) + "(" + a.action + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "INSERT INTO audit(t_unix_s, actor, action, target, detail) VALUES(?1, ?2, ?3, ?4, ?5)",
+        what);
+    s->Bind(1, a.t_unix_s == 0 ? Now() : a.t_unix_s);
+    s->Bind(2, a.actor);
+    s->Bind(3, a.action);
+    s->Bind(4, a.target);
+    s->Bind(5, detail);
+    s->Run(what);
+    const std::int64_t id = sqlite3_last_insert_rowid(db_.handle());
+    tx.Commit();
+    return id;
+  }
+
+  std::vector<AuditEntry> ListAudit(std::int64_t after_id, int limit) override {
+    constexpr std::string_view op = "ListAudit";
+    RequireNonNegative(op, "limit", limit);
+    Lock lock(mu_);
+    auto s = db_.Prepare(
+        "SELECT id, t_unix_s, actor, action, target, detail FROM audit WHERE id > ?1 "
+        "ORDER BY id LIMIT ?2",
+        op);
+    s->Bind(1, after_id);
+    s->Bind(2, limit == 0 ? -1 : limit);
+    std::vector<AuditEntry> out;
+    while (s->Step(op)) {
+      out.push_back({s->Int64(0), s->Double(1), s->Text(2), s->Text(3), s->Text(4),
+                     ParseJson(s->Text(5), op, "detail")});
+    }
+    return out;
+  }
+
   // ---- Stage outputs ----
 
   void PutStageOutput(const StageOutput& o) override {
@@ -1231,6 +1460,41 @@ class SqliteStore final : public Store {
   static constexpr std::string_view kEpisodeSelect =
       "SELECT id, robot_id, source, status, started_unix_s, ended_unix_s, duration_s, "
       "n_samples, n_frames, distance_m, meta FROM episodes";
+
+  static constexpr std::string_view kMissionColumns =
+      "SELECT id, robot_id, waypoints, dispatched_by, created_unix_s, state, message, policy, "
+      "waypoint_index, progress, distance_left_m, updated_unix_s FROM missions";
+
+  static Mission MissionRow(sqlite::Stmt& s) {
+    Mission m;
+    m.id = s.Text(0);
+    m.robot_id = s.Text(1);
+    m.waypoints = ParseJson(s.Text(2), "mission " + m.id, "waypoints");
+    m.dispatched_by = s.Text(3);
+    m.created_unix_s = s.Double(4);
+    m.state = s.Text(5);
+    m.message = s.Text(6);
+    m.policy = s.Text(7);
+    m.waypoint_index = s.Int64(8);
+    m.progress = s.Double(9);
+    m.distance_left_m = s.Double(10);
+    m.updated_unix_s = s.Double(11);
+    return m;
+  }
+
+  // Inside the caller's write transaction.
+  void InsertMissionEvent(const MissionEvent& e, const std::string& what) {
+    auto s = db_.Prepare(
+        "INSERT INTO mission_events(mission_id, t_unix_s, event, actor, message) "
+        "VALUES(?1, ?2, ?3, ?4, ?5)",
+        what);
+    s->Bind(1, e.mission_id);
+    s->Bind(2, e.t_unix_s);
+    s->Bind(3, e.event);
+    s->Bind(4, e.actor);
+    s->Bind(5, e.message);
+    s->Run(what);
+  }
 
   static User UserRow(sqlite::Stmt& s) {
     return {.name = s.Text(0),

@@ -82,19 +82,19 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 3);
+    EXPECT_EQ(store->schema_version(), 4);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 3);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 4);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 3);
+    EXPECT_EQ(store->schema_version(), 4);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 3);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 4);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
@@ -705,5 +705,111 @@ TEST_F(StoreTest, AccessTokensByHashExpiryAndTheUsersSessions) {
   EXPECT_FALSE(store_->DeleteAccessToken(h2));
 }
 
+
+// ---- Missions and the audit log ----
+
+TEST_F(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
+  const nlohmann::json wps = nlohmann::json::array({{{"lat", 37.1}, {"lon", -122.2}}});
+  store_->CreateMission({.id = "m-1",
+                         .robot_id = "rover-0",
+                         .waypoints = wps,
+                         .dispatched_by = "olga",
+                         .created_unix_s = 100});
+  store_->CreateMission({.id = "m-2",
+                         .robot_id = "rover-1",
+                         .waypoints = wps,
+                         .dispatched_by = "olga",
+                         .created_unix_s = 200});
+  EXPECT_THROW(store_->CreateMission(
+                   {.id = "m-1", .robot_id = "r", .waypoints = wps, .dispatched_by = "o"}),
+               AlreadyExistsError);
+  EXPECT_THROW(store_->CreateMission({.id = "m-3",
+                                      .robot_id = "r",
+                                      .waypoints = nlohmann::json::array(),
+                                      .dispatched_by = "o"}),
+               std::invalid_argument);
+  EXPECT_THROW(
+      store_->CreateMission({.id = "m-3", .robot_id = "r", .waypoints = wps, .dispatched_by = ""}),
+      std::invalid_argument);
+
+  ASSERT_EQ(store_->ListMissions(std::nullopt, 0).size(), 2u);
+  EXPECT_EQ(store_->ListMissions(std::nullopt, 0)[0].id, "m-2") << "newest first";
+  EXPECT_EQ(store_->ListMissions(std::nullopt, 1).size(), 1u);
+  ASSERT_EQ(store_->ListMissions("rover-0", 0).size(), 1u);
+  EXPECT_EQ(store_->ListMissions("rover-0", 0)[0].id, "m-1");
+
+  EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "underway",
+                                            .message = "driving",
+                                            .policy = "gps-fallback",
+                                            .waypoint_index = 0,
+                                            .progress = 0.25,
+                                            .distance_left_m = 30,
+                                            .t_unix_s = 110}));
+  EXPECT_TRUE(store_->UpdateMission(
+      "m-1", {.state = "underway", .progress = 0.5, .distance_left_m = 20, .t_unix_s = 111}));
+  // A late "queued" (history replayed) does not move the state back.
+  EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "queued", .t_unix_s = 112}));
+  EXPECT_TRUE(store_->AppendMissionEvent(
+      {.mission_id = "m-1", .t_unix_s = 113, .event = "abort requested", .actor = "olga"}));
+  EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "canceled", .message = "aborted",
+                                            .progress = 0.6, .t_unix_s = 114}));
+  EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "underway", .progress = 0.9, .t_unix_s = 115}))
+      << "known mission, report ignored";
+  EXPECT_FALSE(store_->UpdateMission("nope", {.state = "underway"}));
+  EXPECT_FALSE(store_->AppendMissionEvent({.mission_id = "nope", .event = "x", .actor = "y"}));
+  EXPECT_THROW(store_->UpdateMission("m-1", {.state = "flying"}), std::invalid_argument);
+  EXPECT_THROW(store_->UpdateMission("m-1", {.state = "dispatched"}), std::invalid_argument);
+
+  const auto m = store_->GetMission("m-1");
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->state, "canceled");
+  EXPECT_EQ(m->message, "aborted");
+  EXPECT_DOUBLE_EQ(m->progress, 0.6);
+  EXPECT_DOUBLE_EQ(m->updated_unix_s, 114);
+  EXPECT_EQ(m->waypoints, wps);
+  EXPECT_EQ(m->dispatched_by, "olga");
+  EXPECT_FALSE(store_->GetMission("nope"));
+
+  const auto events = store_->ListMissionEvents("m-1");
+  std::vector<std::string> names;
+  for (const auto& e : events) names.push_back(e.event);
+  EXPECT_EQ(names, (std::vector<std::string>{"dispatched", "underway", "abort requested",
+                                             "canceled"}));
+  EXPECT_EQ(events[0].actor, "olga");
+  EXPECT_EQ(events[1].actor, "rover-0") << "the robot reported it";
+  EXPECT_DOUBLE_EQ(events[3].t_unix_s, 114);
+}
+
+TEST_F(StoreTest, TheAuditLogIsAppendOnly) {
+  const auto a = store_->AppendAudit({.actor = "olga",
+                                      .action = "mission.dispatch",
+                                      .target = "m-1",
+                                      .detail = {{"robot", "rover-0"}}});
+  const auto b = store_->AppendAudit({.actor = "ann", .action = "user.add", .target = "gus"});
+  EXPECT_GT(b, a);
+  EXPECT_THROW(store_->AppendAudit({.actor = "", .action = "x"}), std::invalid_argument);
+  EXPECT_THROW(store_->AppendAudit({.actor = "x", .action = ""}), std::invalid_argument);
+  EXPECT_THROW(store_->AppendAudit({.actor = "x", .action = "y", .detail = 3}),
+               std::invalid_argument);
+  const auto all = store_->ListAudit(0, 0);
+  ASSERT_EQ(all.size(), 2u);
+  EXPECT_EQ(all[0].action, "mission.dispatch");
+  EXPECT_EQ(all[0].detail["robot"], "rover-0");
+  EXPECT_GT(all[0].t_unix_s, 0) << "0 means now";
+  EXPECT_EQ(store_->ListAudit(a, 0).size(), 1u);
+  EXPECT_EQ(store_->ListAudit(0, 1).size(), 1u);
+  // Not even SQL can change it.
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((dir_.path() / "fleet.db").c_str(), &db), SQLITE_OK);
+  char* err = nullptr;
+  EXPECT_NE(sqlite3_exec(db, "UPDATE audit SET actor = 'mallory'", nullptr, nullptr, &err),
+            SQLITE_OK);
+  sqlite3_free(err);
+  EXPECT_NE(sqlite3_exec(db, "DELETE FROM audit", nullptr, nullptr, &err), SQLITE_OK);
+  sqlite3_free(err);
+  sqlite3_close(db);
+  EXPECT_EQ(store_->ListAudit(0, 0)[0].actor, "olga");
+  EXPECT_EQ(store_->ListAudit(0, 0).size(), 2u);
+}
 }  // namespace
 }  // namespace erz::storage

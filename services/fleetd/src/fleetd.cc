@@ -1,4 +1,8 @@
-// fleetd's first part: sign-in and the read side of the API (fleetd/fleetd.h).
+// fleetd: the control plane's HTTP API (fleetd/fleetd.h). The routes are one table (router.h)
+// checked against proto/fleetd-openapi.json; bodies are read strictly (body.h); who drives
+// which rover is the TeleopBook's (teleop_book.h). Two threads besides the HTTP loop: the DDS
+// thread keeps the latest RobotState, camera frame and MissionStatus of every robot (and
+// records mission reports in the Store), the tick thread runs the teleop dead-man.
 #include "fleetd/fleetd.h"
 
 #include <spdlog/spdlog.h>
@@ -15,11 +19,16 @@
 #include <vector>
 
 #include "auth/auth.h"
+#include "body.h"
 #include "common/clock.h"
 #include "common/dds.h"
 #include "common/http.h"
+#include "openapi.h"
+#include "pipeline/stages.h"
+#include "router.h"
 #include "storage/records_json.h"
 #include "storage/store.h"
+#include "teleop_book.h"
 
 namespace erz::fleetd {
 namespace {
@@ -29,111 +38,224 @@ using http::Request;
 using http::Response;
 
 constexpr std::size_t kMaxUsernameChars = 64;
-constexpr std::string_view kApi = "/api/v1/";
+constexpr std::size_t kMaxWaypoints = 200;
+// A robot not heard for this long is shown offline and gets no new mission or teleop session.
+constexpr double kOfflineAfterS = 5;
 
-// A robot as RobotState last told it.
-struct RobotView {
-  Json state;
-  double heard_unix_s = 0;
-};
+Json Num(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
 
 Json RobotStateJson(const erz_fleet_RobotState& s) {
   Json issues = Json::array();
   for (std::uint32_t i = 0; i < s.issues._length; ++i)
     issues.push_back(dds::View(s.issues._buffer[i]));
-  const auto num = [](double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); };
-  return {{"id", dds::View(s.robot_id)},
-          {"t_unix_s", num(s.t_unix_s)},
-          {"lat", num(s.lat_deg)},
-          {"lon", num(s.lon_deg)},
+  return {{"t_unix_s", Num(s.t_unix_s)},
+          {"lat", Num(s.lat_deg)},
+          {"lon", Num(s.lon_deg)},
           {"fix", dds::ToString(s.fix)},
-          {"heading_rad", num(s.heading_rad)},
-          {"battery_pct", num(s.battery_pct)},
-          {"speed_mps", num(s.speed_mps)},
+          {"heading_rad", Num(s.heading_rad)},
+          {"battery_pct", Num(s.battery_pct)},
+          {"speed_mps", Num(s.speed_mps)},
           {"mode", dds::ToString(s.mode)},
           {"mission_id", dds::View(s.mission_id)},
           {"model_version", dds::View(s.model_version)},
           {"issues", issues}};
 }
 
-// The bearer token of a request: "Authorization: Bearer TOKEN" ("" when there is none).
-std::string BearerToken(const Request& req) {
-  const std::string h = req.Header("authorization");
-  constexpr std::string_view kScheme = "Bearer ";
-  if (h.size() <= kScheme.size() || h.compare(0, kScheme.size(), kScheme) != 0) return "";
-  return h.substr(kScheme.size());
+// The Store's name for a MissionStatus state.
+std::string MissionStateName(erz_fleet_MissionState s) {
+  switch (s) {
+    case erz_fleet_MISSION_QUEUED: return "queued";
+    case erz_fleet_MISSION_UNDERWAY: return "underway";
+    case erz_fleet_MISSION_COMPLETED: return "completed";
+    case erz_fleet_MISSION_FAILED: return "failed";
+    case erz_fleet_MISSION_CANCELED: return "canceled";
+  }
+  return "failed";
 }
 
-Response Unauthorized(const std::string& why) {
-  Response r = Response::Error(401, why);
-  r.headers["WWW-Authenticate"] = "Bearer";
-  return r;
+bool Final(const std::string& state) {
+  return state == "completed" || state == "failed" || state == "canceled";
 }
 
-// The one string field `key` of a login body; BadRequest naming it otherwise.
-std::string StringField(const Json& body, const char* key, std::size_t max_chars) {
-  const auto it = body.find(key);
-  if (it == body.end() || !it->is_string()) {
-    throw http::BadRequest(std::string("'") + key + "' must be a string");
-  }
-  const std::string& v = it->get_ref<const std::string&>();
-  if (v.empty() || v.size() > max_chars) {
-    throw http::BadRequest(std::string("'") + key + "' must have 1 to " +
-                           std::to_string(max_chars) + " characters");
-  }
-  return v;
+Json MissionJson(const storage::Mission& m) {
+  return {{"id", m.id},
+          {"robot", m.robot_id},
+          {"waypoints", m.waypoints},
+          {"dispatched_by", m.dispatched_by},
+          {"created_unix_s", m.created_unix_s},
+          {"state", m.state},
+          {"message", m.message},
+          {"policy", m.policy},
+          {"waypoint_index", m.waypoint_index},
+          {"progress", m.progress},
+          {"distance_left_m", Num(m.distance_left_m)},
+          {"updated_unix_s", Num(m.updated_unix_s)}};
 }
+
+Json TeleopJson(const TeleopSession& s, double now_s, double max_session_s) {
+  return {{"id", s.id},
+          {"robot", s.robot},
+          {"driver", s.driver},
+          {"age_s", now_s - s.began_s},
+          {"max_session_s", max_session_s},
+          {"commands", s.seq}};
+}
+
+// "?limit=N" within [1, max] (default `fallback`); BadRequest otherwise.
+int LimitParam(const Request& req, int fallback, int max) {
+  const auto it = req.query.find("limit");
+  if (it == req.query.end()) return fallback;
+  try {
+    std::size_t used = 0;
+    const int v = std::stoi(it->second, &used);
+    if (used == it->second.size() && v >= 1 && v <= max) return v;
+  } catch (const std::exception&) {
+  }
+  throw http::BadRequest("'limit' must be an integer within [1, " + std::to_string(max) + "]");
+}
+
+std::string NewId(const char* prefix) { return prefix + auth::NewToken().substr(0, 16); }
 
 }  // namespace
 
 struct Fleetd::Impl {
   explicit Impl(FleetdOptions o)
       : options(std::move(o)),
+        clock(options.clock ? options.clock : MakeRealClock()),
         store(storage::OpenStore(options.data_dir)),
         authn(*store, auth::AuthenticatorOptions{.session_ttl_s = options.session_ttl_s}),
         participant(dds::ParticipantOptions{0, options.dds_config}),
         robot_states(participant),
+        camera_frames(participant),
+        mission_statuses(participant),
+        mission_commands(participant),
+        teleop_commands(participant),
+        teleop(TeleopOptions{.deadman_s = options.teleop_deadman_s,
+                             .max_session_s = options.teleop_max_session_s}),
+        router([this](const std::string& token) { return authn.Authenticate(token); }),
         loop(options.http_threads),
         server(loop, http::ServerOptions{.address = options.address,
                                          .port = options.port,
                                          .max_body_bytes = 16 * 1024}) {}
 
+  // The latest of what a robot published.
+  struct RobotView {
+    Json state;
+    double heard_s = -1e9;  // steady clock; -1e9: never
+    double heard_unix_s = 0;
+    std::string camera_jpeg;
+    double camera_t_unix_s = 0;
+    std::uint32_t camera_seq = 0;
+    Json mission = nullptr;  // the latest MissionStatus
+    bool mission_active = false;
+  };
+
   FleetdOptions options;
+  std::shared_ptr<const Clock> clock;
   std::unique_ptr<storage::Store> store;
   auth::Authenticator authn;
   dds::Participant participant;
   dds::Reader<erz_fleet_RobotState> robot_states;
+  dds::Reader<erz_fleet_CameraFrame> camera_frames;
+  dds::Reader<erz_fleet_MissionStatus> mission_statuses;
+  dds::Writer<erz_fleet_MissionCommand> mission_commands;
+  dds::Writer<erz_fleet_TeleopCommand> teleop_commands;
+
+  std::mutex mu;  // robots, teleop
+  std::map<std::string, RobotView> robots;  // by id
+  TeleopBook teleop;
+
+  ApiRouter router;
   http::EventLoop loop;
   http::Server server;
 
-  std::mutex mu;
-  std::map<std::string, RobotView> robots;  // by id
   std::mutex run_mu;
   std::condition_variable run_cv;
   bool running = false;
-  std::thread dds_thread;
+  std::thread dds_thread, tick_thread;
 
-  // A handler that runs only for a valid token whose role allows `need`.
-  http::Handler Guard(auth::Role need,
-                      std::function<Response(const Request&, const auth::Principal&)> fn) {
-    return [this, need, fn = std::move(fn)](const Request& req) -> Response {
-      const std::string token = BearerToken(req);
-      if (token.empty()) return Unauthorized("this route needs Authorization: Bearer TOKEN");
-      const auto who = authn.Authenticate(token);
-      if (!who) return Unauthorized("the token is not valid (expired, revoked or unknown)");
-      if (!auth::RoleAllows(who->role, need)) {
-        return Response::Error(403, "role '" + auth::RoleName(who->role) +
-                                        "' may not do this (needs " + auth::RoleName(need) + ")");
-      }
-      return fn(req, *who);
-    };
+  double Now() const { return clock->SteadyS(); }
+
+  void Audit(const auth::Principal& who, const std::string& action, const std::string& target,
+             Json detail = Json::object()) {
+    try {
+      store->AppendAudit({.actor = who.name,
+                          .action = action,
+                          .target = target,
+                          .detail = std::move(detail)});
+    } catch (const std::exception& e) {
+      spdlog::error("audit '{}' by {} on '{}' not recorded: {}", action, who.name, target,
+                    e.what());
+    }
   }
 
+  // ---- DDS out ----
+
+  void SendMission(const std::string& robot, const std::string& mission_id, erz_fleet_MissionOp op,
+                   const std::vector<erz_fleet_Waypoint>& waypoints = {}) {
+    dds::Owned<erz_fleet_MissionCommand> c;
+    dds::Assign(c->robot_id, robot);
+    dds::Assign(c->mission_id, mission_id);
+    c->op = op;
+    c->sent_unix_s = clock->UnixS();
+    dds::Assign(c->waypoints, waypoints);
+    mission_commands.Write(*c);
+  }
+
+  void SendTeleop(const TeleopDrive& d) {
+    dds::Owned<erz_fleet_TeleopCommand> c;
+    dds::Assign(c->robot_id, d.robot);
+    dds::Assign(c->session_id, d.session);
+    c->seq = d.seq;
+    c->sent_unix_s = clock->UnixS();
+    c->linear = d.linear;
+    c->angular = d.angular;
+    c->lamp = false;
+    try {
+      teleop_commands.Write(*c);
+    } catch (const std::exception& e) {
+      spdlog::warn("teleop command to {} not sent: {}", d.robot, e.what());
+    }
+  }
+
+  // ---- reads ----
+
+  bool OnlineLocked(const std::string& robot) {
+    const auto it = robots.find(robot);
+    return it != robots.end() && Now() - it->second.heard_s < kOfflineAfterS;
+  }
+
+  Json RobotJsonLocked(const std::string& id, const RobotView* v) {
+    const auto s = teleop.OnRobot(id);
+    const bool heard = v && v->heard_s > -1e9;
+    return {{"id", id},
+            {"online", heard && Now() - v->heard_s < kOfflineAfterS},
+            {"state", heard ? v->state : Json(nullptr)},
+            {"last_seen_unix_s", heard ? Json(v->heard_unix_s) : Json(nullptr)},
+            {"mission", v ? v->mission : Json(nullptr)},
+            {"teleop_driver", s ? Json(s->driver) : Json(nullptr)},
+            {"camera_unix_s", v && !v->camera_jpeg.empty() ? Json(v->camera_t_unix_s)
+                                                           : Json(nullptr)}};
+  }
+
+  Json RobotsJson() {
+    std::map<std::string, Json> out;
+    std::vector<std::string> stored;
+    for (const auto& r : store->ListRobots()) stored.push_back(r.id);
+    std::lock_guard lock(mu);
+    for (const auto& id : stored) out[id] = RobotJsonLocked(id, nullptr);
+    for (const auto& [id, v] : robots) out[id] = RobotJsonLocked(id, &v);
+    Json arr = Json::array();
+    for (auto& [id, j] : out) arr.push_back(std::move(j));
+    return arr;
+  }
+
+  // ---- handlers ----
+
   Response Login(const Request& req) {
-    const Json body = req.JsonBody();
-    if (!body.is_object()) throw http::BadRequest("the body must be a JSON object");
-    const std::string name = StringField(body, "username", kMaxUsernameChars);
-    const std::string password = StringField(body, "password", auth::kMaxPasswordChars);
+    const Json b = body::Object(req, {"username", "password"});
+    const std::string name = body::String(b, "username", kMaxUsernameChars);
+    const std::string password = body::String(b, "password", auth::kMaxPasswordChars);
     try {
       const auth::Session s = authn.Login(name, password);
       spdlog::info("login: '{}' ({})", name, auth::RoleName(s.role));
@@ -152,109 +274,510 @@ struct Fleetd::Impl {
     }
   }
 
-  Json RobotsJson() {
-    std::map<std::string, Json> out;
-    for (const auto& r : store->ListRobots()) {
-      out[r.id] = {
-          {"id", r.id}, {"online", false}, {"state", nullptr}, {"last_seen_unix_s", nullptr}};
-    }
+  Response Camera(const std::string& id) {
     std::lock_guard lock(mu);
-    for (const auto& [id, v] : robots) {
-      out[id] = {
-          {"id", id}, {"online", true}, {"state", v.state}, {"last_seen_unix_s", v.heard_unix_s}};
+    const auto it = robots.find(id);
+    if (it == robots.end() || it->second.camera_jpeg.empty()) {
+      return Response::Error(404, "no camera frame from '" + id + "' yet");
     }
-    Json arr = Json::array();
-    for (auto& [id, j] : out) arr.push_back(std::move(j));
-    return arr;
+    Response r = Response::Bytes(it->second.camera_jpeg, "image/jpeg");
+    r.headers["X-Capture-Unix-S"] = Json(it->second.camera_t_unix_s).dump();
+    r.headers["Cache-Control"] = "no-store";
+    return r;
   }
 
-  void Routes() {
-    server.Route("POST", "/api/v1/login", [this](const Request& req) { return Login(req); });
-    server.Route("POST", "/api/v1/logout",
-                 Guard(auth::Role::kViewer, [this](const Request& req, const auth::Principal&) {
-                   authn.Revoke(BearerToken(req));
-                   return Response::MakeJson({{"ok", true}});
-                 }));
-    server.Route("GET", "/api/v1/me",
-                 Guard(auth::Role::kViewer, [](const Request&, const auth::Principal& p) {
-                   return Response::MakeJson(
-                       {{"name", p.name}, {"role", auth::RoleName(p.role)}, {"kind", p.kind}});
-                 }));
-    server.Route("GET", "/api/v1/robots",
-                 Guard(auth::Role::kViewer, [this](const Request&, const auth::Principal&) {
-                   return Response::MakeJson(RobotsJson());
-                 }));
-    server.RoutePrefix(
-        "GET", "/api/v1/robots/",
-        Guard(auth::Role::kViewer, [this](const Request& req, const auth::Principal&) {
-          const std::string id = req.path.substr(std::string("/api/v1/robots/").size());
-          for (auto& r : RobotsJson()) {
-            if (r["id"] == id) return Response::MakeJson(r);
-          }
-          return Response::Error(404, "no robot '" + id + "'");
-        }));
-    server.Route("GET", "/api/v1/episodes",
-                 Guard(auth::Role::kViewer, [this](const Request&, const auth::Principal&) {
-                   Json arr = Json::array();
-                   for (const auto& e : store->ListEpisodes())
-                     arr.push_back(storage::EpisodeJson(e, false));
-                   return Response::MakeJson(arr);
-                 }));
-    server.RoutePrefix(
-        "GET", "/api/v1/episodes/",
-        Guard(auth::Role::kViewer, [this](const Request& req, const auth::Principal&) {
-          const std::string id = req.path.substr(std::string("/api/v1/episodes/").size());
-          const auto e = store->GetEpisode(id);
-          if (!e) return Response::Error(404, "no episode '" + id + "'");
-          return Response::MakeJson(storage::EpisodeJson(*e, true));
-        }));
-    server.Route("GET", "/api/v1/jobs",
-                 Guard(auth::Role::kViewer, [this](const Request&, const auth::Principal&) {
-                   Json arr = Json::array();
-                   for (const auto& j : store->ListJobs({.limit = 500}))
-                     arr.push_back(storage::JobJson(j, false));
-                   return Response::MakeJson(arr);
-                 }));
-    server.Route(
-        "GET", "/api/v1/users",
-        Guard(auth::Role::kAdmin, [this](const Request&, const auth::Principal&) {
-          Json arr = Json::array();
-          for (const auto& u : store->ListUsers()) {
-            arr.push_back(
-                {{"name", u.name}, {"role", u.role}, {"created_unix_s", u.created_unix_s}});
-          }
-          return Response::MakeJson(arr);
-        }));
-  }
-
-  // Keeps the latest RobotState of every robot heard (the DDS thread).
-  void DdsLoop() {
-    while (true) {
-      {
-        std::unique_lock lock(run_mu);
-        if (!running) return;
-      }
+  Response DispatchMission(const Request& req, const auth::Principal& who) {
+    const Json b = body::Object(req, {"robot", "waypoints"});
+    const std::string robot = body::Id(b, "robot");
+    const Json& wps = body::Array(b, "waypoints", 1, kMaxWaypoints);
+    std::vector<erz_fleet_Waypoint> out;
+    Json stored = Json::array();
+    for (std::size_t i = 0; i < wps.size(); ++i) {
+      const std::string what = "waypoints[" + std::to_string(i) + "]";
+      const Json& w = body::Object(wps[i], what, {"lat", "lon", "heading_deg", "radius_m"});
+      erz_fleet_Waypoint d{};
       try {
-        if (robot_states.WaitForData(std::chrono::milliseconds(100))) {
-          for (auto& s : robot_states.Take()) {
-            const std::string id(dds::View(s->robot_id));
-            if (id.empty()) continue;
-            std::lock_guard lock(mu);
-            robots[id] = {RobotStateJson(*s), NowUnixS()};
-          }
+        d.lat_deg = body::Number(w, "lat", -90, 90);
+        d.lon_deg = body::Number(w, "lon", -180, 180);
+        const auto heading = body::OptNumber(w, "heading_deg", 0, 360);
+        const auto radius = body::OptNumber(w, "radius_m", 0.5, 100);
+        d.has_heading = heading.has_value();
+        // Compass degrees (clockwise from north) to ENU radians.
+        d.heading_rad = heading ? (90.0 - *heading) * M_PI / 180.0 : 0.0;
+        d.radius_m = radius.value_or(1.0);
+      } catch (const http::BadRequest& e) {
+        throw http::BadRequest(what + ": " + e.what());
+      }
+      out.push_back(d);
+      stored.push_back(w);
+    }
+    {
+      std::lock_guard lock(mu);
+      if (!OnlineLocked(robot)) {
+        return Response::Error(409, "robot '" + robot + "' is not online (not heard for " +
+                                        Json(kOfflineAfterS).dump() + " s)");
+      }
+      if (const auto s = teleop.OnRobot(robot)) {
+        return Response::Error(409, "robot '" + robot + "' is driven by " + s->driver +
+                                        " (teleop session " + s->id + "); end it first");
+      }
+    }
+    const std::string id = NewId("m-");
+    store->CreateMission({.id = id,
+                          .robot_id = robot,
+                          .waypoints = stored,
+                          .dispatched_by = who.name,
+                          .created_unix_s = clock->UnixS()});
+    SendMission(robot, id, erz_fleet_MISSION_START, out);
+    Audit(who, "mission.dispatch", id, {{"robot", robot}, {"waypoints", stored.size()}});
+    spdlog::info("mission {} to {} ({} waypoints) by {}", id, robot, out.size(), who.name);
+    return Response::MakeJson({{"id", id}}, 201);
+  }
+
+  Response AbortMission(const std::string& id, const auth::Principal& who) {
+    const auto m = store->GetMission(id);
+    if (!m) return Response::Error(404, "no mission '" + id + "'");
+    if (Final(m->state)) return Response::Error(409, "mission " + id + " is already " + m->state);
+    SendMission(m->robot_id, id, erz_fleet_MISSION_ABORT);
+    store->AppendMissionEvent({.mission_id = id,
+                               .t_unix_s = clock->UnixS(),
+                               .event = "abort requested",
+                               .actor = who.name});
+    Audit(who, "mission.abort", id, {{"robot", m->robot_id}});
+    return Response::MakeJson({{"id", id}, {"abort", "sent"}}, 202);
+  }
+
+  Response EStop(const std::string& robot, bool clear, const auth::Principal& who) {
+    if (!body::IsId(robot)) throw http::BadRequest("bad robot id");
+    // Sent whether or not the robot is heard: an e-stop must never wait on bookkeeping.
+    SendMission(robot, "", clear ? erz_fleet_MISSION_ESTOP_CLEAR : erz_fleet_MISSION_ESTOP);
+    if (!clear) {
+      // A teleop session on it ends too (its stop goes out after the e-stop).
+      std::optional<TeleopDrive> stop;
+      {
+        std::lock_guard lock(mu);
+        if (const auto s = teleop.OnRobot(robot)) stop = teleop.Close(s->id);
+      }
+      if (stop) SendTeleop(*stop);
+    }
+    Audit(who, clear ? "robot.estop_clear" : "robot.estop", robot);
+    spdlog::warn("{} {} by {}", clear ? "e-stop cleared on" : "E-STOP", robot, who.name);
+    bool online;
+    {
+      std::lock_guard lock(mu);
+      online = OnlineLocked(robot);
+    }
+    return Response::MakeJson({{"robot", robot}, {"estop", !clear}, {"online", online}}, 202);
+  }
+
+  Response OpenTeleop(const Request& req, const auth::Principal& who) {
+    const Json b = body::Object(req, {"robot", "takeover"});
+    const std::string robot = body::Id(b, "robot");
+    const bool takeover = body::OptBool(b, "takeover", false);
+    if (takeover && !auth::RoleAllows(who.role, auth::Role::kOperator)) {
+      return Response::Error(403, "only an operator may take a rover over from its mission");
+    }
+    std::string abort_mission;
+    TeleopBook::Opened opened;
+    {
+      std::lock_guard lock(mu);
+      if (!OnlineLocked(robot)) {
+        return Response::Error(409, "robot '" + robot + "' is not online");
+      }
+      const RobotView& v = robots[robot];
+      if (v.mission_active) {
+        if (!takeover) {
+          return Response::Error(409, "robot '" + robot + "' is running mission " +
+                                          v.mission.value("mission_id", "") +
+                                          "; an operator may take it over (\"takeover\": true)");
         }
+        abort_mission = v.mission.value("mission_id", "");
+      }
+      opened = teleop.Open(robot, who.name, NewId("t-"), Now());
+    }
+    if (!opened.session) {
+      Response r = Response::MakeJson(
+          {{"detail", "robot '" + robot + "' is driven by " +
+                          (opened.busy_driver.empty() ? "someone ahead in the queue"
+                                                      : opened.busy_driver)},
+           {"driver", opened.busy_driver},
+           {"queue_position", opened.queue_position}},
+          409);
+      return r;
+    }
+    if (!abort_mission.empty()) {
+      SendMission(robot, abort_mission, erz_fleet_MISSION_ABORT);
+      store->AppendMissionEvent({.mission_id = abort_mission,
+                                 .t_unix_s = clock->UnixS(),
+                                 .event = "taken over",
+                                 .actor = who.name});
+      Audit(who, "mission.abort", abort_mission, {{"robot", robot}, {"reason", "takeover"}});
+    }
+    Audit(who, "teleop.begin", robot, {{"session", opened.session->id}});
+    spdlog::info("teleop session {} on {} for {}", opened.session->id, robot, who.name);
+    return Response::MakeJson(TeleopJson(*opened.session, Now(), options.teleop_max_session_s),
+                              201);
+  }
+
+  Response CloseTeleop(const std::string& id, const auth::Principal& who) {
+    std::optional<TeleopDrive> stop;
+    std::string robot, driver;
+    {
+      std::lock_guard lock(mu);
+      const auto s = teleop.Get(id);
+      if (!s) return Response::Error(404, "no teleop session '" + id + "'");
+      if (s->driver != who.name && !auth::RoleAllows(who.role, auth::Role::kOperator)) {
+        return Response::Error(403, "session " + id + " is " + s->driver +
+                                        "'s; only its driver or an operator may end it");
+      }
+      robot = s->robot;
+      driver = s->driver;
+      stop = teleop.Close(id);
+    }
+    if (stop) SendTeleop(*stop);
+    const bool revoked = driver != who.name;
+    Audit(who, revoked ? "teleop.revoke" : "teleop.end", robot,
+          {{"session", id}, {"driver", driver}});
+    return Response::MakeJson({{"id", id}, {"ended", true}});
+  }
+
+  // A drive command of a session over HTTP (the WebSocket's "teleop" message does the same).
+  Response TeleopCommand(const std::string& id, const Json& msg, const auth::Principal& who) {
+    const double linear = body::Number(msg, "linear", -1, 1);
+    const double angular = body::Number(msg, "angular", -1, 1);
+    std::variant<TeleopDrive, std::string> r;
+    {
+      std::lock_guard lock(mu);
+      r = teleop.Command(id, who.name, linear, angular, Now());
+    }
+    if (const auto* why = std::get_if<std::string>(&r)) return Response::Error(409, *why);
+    const auto& d = std::get<TeleopDrive>(r);
+    SendTeleop(d);
+    return Response::MakeJson({{"seq", d.seq}});
+  }
+
+  Response EpisodeTrack(const std::string& id) {
+    const auto e = store->GetEpisode(id);
+    if (!e) return Response::Error(404, "no episode '" + id + "'");
+    Json raw = Json::array();
+    for (const auto& g : store->ReadGps(id)) {
+      if (std::isfinite(g.lat_deg) && std::isfinite(g.lon_deg))
+        raw.push_back({g.lon_deg, g.lat_deg});  // GeoJSON: longitude first
+    }
+    Json features = Json::array();
+    features.push_back({{"type", "Feature"},
+                        {"properties", {{"kind", "gps"}, {"points", raw.size()}}},
+                        {"geometry", {{"type", "LineString"}, {"coordinates", raw}}}});
+    if (const auto tables = pipeline::LoadTables(*store, id, "smooth")) {
+      const auto it = tables->find("track");
+      if (it != tables->end() && it->second.Has("lat") && it->second.Has("lon")) {
+        Json smooth = Json::array();
+        const auto& lat = it->second.Col("lat");
+        const auto& lon = it->second.Col("lon");
+        for (std::size_t i = 0; i < lat.size(); ++i) {
+          if (std::isfinite(lat[i]) && std::isfinite(lon[i])) smooth.push_back({lon[i], lat[i]});
+        }
+        features.push_back({{"type", "Feature"},
+                            {"properties", {{"kind", "smoothed"}, {"points", smooth.size()}}},
+                            {"geometry", {{"type", "LineString"}, {"coordinates", smooth}}}});
+      }
+    }
+    return Response::MakeJson({{"type", "FeatureCollection"}, {"features", features}});
+  }
+
+  void Routes();
+
+  // ---- threads ----
+
+  bool Running() {
+    std::lock_guard lock(run_mu);
+    return running;
+  }
+
+  // The DDS thread: the latest RobotState, camera frame and MissionStatus per robot; mission
+  // reports go to the Store.
+  void DdsLoop() {
+    while (Running()) {
+      try {
+        bool any = false;
+        for (auto& s : robot_states.Take()) {
+          const std::string id(dds::View(s->robot_id));
+          if (id.empty()) continue;
+          any = true;
+          std::lock_guard lock(mu);
+          RobotView& v = robots[id];
+          v.state = RobotStateJson(*s);
+          v.heard_s = Now();
+          v.heard_unix_s = clock->UnixS();
+        }
+        for (auto& f : camera_frames.Take(16)) {
+          const std::string id(dds::View(f->robot_id));
+          if (id.empty() || f->camera != erz_fleet_CAMERA_FRONT) continue;
+          any = true;
+          std::lock_guard lock(mu);
+          RobotView& v = robots[id];
+          if (f->t_unix_s < v.camera_t_unix_s) continue;  // older than what we have
+          v.camera_jpeg.assign(reinterpret_cast<const char*>(f->jpeg._buffer), f->jpeg._length);
+          v.camera_t_unix_s = f->t_unix_s;
+          v.camera_seq = f->seq;
+        }
+        for (auto& m : mission_statuses.Take()) {
+          any = true;
+          OnMissionStatus(*m);
+        }
+        if (!any) robot_states.WaitForData(std::chrono::milliseconds(20));
       } catch (const std::exception& e) {
-        spdlog::warn("RobotState reader: {}", e.what());
+        spdlog::warn("DDS readers: {}", e.what());
         std::unique_lock lock(run_mu);
         run_cv.wait_for(lock, std::chrono::seconds(1), [&] { return !running; });
       }
     }
   }
+
+  void OnMissionStatus(const erz_fleet_MissionStatus& m) {
+    const std::string robot(dds::View(m.robot_id));
+    const std::string id(dds::View(m.mission_id));
+    if (robot.empty()) return;
+    const std::string state = MissionStateName(m.state);
+    {
+      std::lock_guard lock(mu);
+      RobotView& v = robots[robot];
+      // History (transient local) may bring older statuses after newer ones.
+      if (v.mission.is_object() && v.mission.value("t_unix_s", 0.0) > m.t_unix_s) return;
+      v.mission = {{"mission_id", id},
+                   {"state", state},
+                   {"waypoint_index", m.waypoint_index},
+                   {"distance_left_m", Num(m.distance_left_m)},
+                   {"progress", Num(m.progress)},
+                   {"message", dds::View(m.message)},
+                   {"policy", dds::View(m.policy)},
+                   {"holds", m.holds},
+                   {"t_unix_s", Num(m.t_unix_s)}};
+      v.mission_active = !Final(state);
+    }
+    if (id.empty()) return;
+    try {
+      store->UpdateMission(id, {.state = state,
+                                .message = std::string(dds::View(m.message)),
+                                .policy = std::string(dds::View(m.policy)),
+                                .waypoint_index = m.waypoint_index,
+                                .progress = std::isfinite(m.progress) ? m.progress : 0.0,
+                                .distance_left_m = m.distance_left_m,
+                                .t_unix_s = std::isfinite(m.t_unix_s) && m.t_unix_s > 0
+                                                ? m.t_unix_s
+                                                : clock->UnixS()});
+    } catch (const std::exception& e) {
+      spdlog::warn("mission {} status from {} not recorded: {}", id, robot, e.what());
+    }
+  }
+
+  // The tick thread: fleetd's teleop dead-man and session limit, every 50 ms.
+  void TickLoop() {
+    std::unique_lock lock(run_mu);
+    while (running) {
+      lock.unlock();
+      TeleopBook::Tick t;
+      {
+        std::lock_guard g(mu);
+        t = teleop.Step(Now());
+      }
+      for (const TeleopDrive& d : t.stops) SendTeleop(d);
+      for (const TeleopSession& s : t.expired) {
+        spdlog::info("teleop session {} of {} on {} reached its maximum length", s.id, s.driver,
+                     s.robot);
+        store->AppendAudit({.actor = "fleetd",
+                            .action = "teleop.expire",
+                            .target = s.robot,
+                            .detail = {{"session", s.id}, {"driver", s.driver}}});
+      }
+      lock.lock();
+      run_cv.wait_for(lock, std::chrono::milliseconds(50), [&] { return !running; });
+    }
+  }
 };
+
+void Fleetd::Impl::Routes() {
+  using auth::Role;
+  const auto add = [this](std::string method, std::string path, std::optional<Role> role,
+                          ApiHandler h) {
+    router.Add({std::move(method), std::move(path), role, std::move(h)});
+  };
+  // The principal of a guarded route (the router checked it).
+  const auto who = [](const Caller& c) -> const auth::Principal& { return *c; };
+
+  add("POST", "/api/v1/login", std::nullopt,
+      [this](const Request& req, const Caller&, const PathParams&) { return Login(req); });
+  add("GET", "/api/v1/openapi.json", std::nullopt,
+      [](const Request&, const Caller&, const PathParams&) {
+        return Response::Bytes(std::string(OpenApiDocument()), "application/json");
+      });
+  add("POST", "/api/v1/logout", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        authn.Revoke(BearerToken(req));
+        return Response::MakeJson({{"ok", true}});
+      });
+  add("GET", "/api/v1/me", Role::kViewer,
+      [who](const Request&, const Caller& c, const PathParams&) {
+        const auto& p = who(c);
+        return Response::MakeJson(
+            {{"name", p.name}, {"role", auth::RoleName(p.role)}, {"kind", p.kind}});
+      });
+
+  // Robots.
+  add("GET", "/api/v1/robots", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        return Response::MakeJson(RobotsJson());
+      });
+  add("GET", "/api/v1/robots/{id}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        for (auto& r : RobotsJson()) {
+          if (r["id"] == p.at("id")) return Response::MakeJson(r);
+        }
+        return Response::Error(404, "no robot '" + p.at("id") + "'");
+      });
+  add("GET", "/api/v1/robots/{id}/camera", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) { return Camera(p.at("id")); });
+  add("POST", "/api/v1/robots/{id}/estop", Role::kOperator,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return EStop(p.at("id"), false, who(c));
+      });
+  add("POST", "/api/v1/robots/{id}/estop/clear", Role::kOperator,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return EStop(p.at("id"), true, who(c));
+      });
+
+  // Missions.
+  add("POST", "/api/v1/missions", Role::kOperator,
+      [this, who](const Request& req, const Caller& c, const PathParams&) {
+        return DispatchMission(req, who(c));
+      });
+  add("GET", "/api/v1/missions", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        std::optional<std::string> robot;
+        if (const auto it = req.query.find("robot"); it != req.query.end()) robot = it->second;
+        Json arr = Json::array();
+        for (const auto& m : store->ListMissions(robot, LimitParam(req, 100, 1000)))
+          arr.push_back(MissionJson(m));
+        return Response::MakeJson(arr);
+      });
+  add("GET", "/api/v1/missions/{id}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        const auto m = store->GetMission(p.at("id"));
+        if (!m) return Response::Error(404, "no mission '" + p.at("id") + "'");
+        Json j = MissionJson(*m);
+        Json history = Json::array();
+        for (const auto& e : store->ListMissionEvents(m->id)) {
+          history.push_back({{"t_unix_s", e.t_unix_s},
+                             {"event", e.event},
+                             {"actor", e.actor},
+                             {"message", e.message}});
+        }
+        j["history"] = std::move(history);
+        return Response::MakeJson(j);
+      });
+  add("POST", "/api/v1/missions/{id}/abort", Role::kOperator,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return AbortMission(p.at("id"), who(c));
+      });
+
+  // Teleop.
+  add("POST", "/api/v1/teleop/sessions", Role::kGamer,
+      [this, who](const Request& req, const Caller& c, const PathParams&) {
+        return OpenTeleop(req, who(c));
+      });
+  add("GET", "/api/v1/teleop/sessions", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        std::lock_guard lock(mu);
+        for (const auto& s : teleop.List())
+          arr.push_back(TeleopJson(s, Now(), options.teleop_max_session_s));
+        return Response::MakeJson(arr);
+      });
+  add("DELETE", "/api/v1/teleop/sessions/{id}", Role::kGamer,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return CloseTeleop(p.at("id"), who(c));
+      });
+  add("POST", "/api/v1/teleop/sessions/{id}/command", Role::kGamer,
+      [this, who](const Request& req, const Caller& c, const PathParams& p) {
+        return TeleopCommand(p.at("id"), body::Object(req, {"linear", "angular"}), who(c));
+      });
+
+  // The Store's records.
+  add("GET", "/api/v1/episodes", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        storage::EpisodeFilter f;
+        f.limit = LimitParam(req, 500, 10000);
+        for (const auto& e : store->ListEpisodes(f)) arr.push_back(storage::EpisodeJson(e, false));
+        return Response::MakeJson(arr);
+      });
+  add("GET", "/api/v1/episodes/{id}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        const auto e = store->GetEpisode(p.at("id"));
+        if (!e) return Response::Error(404, "no episode '" + p.at("id") + "'");
+        Json j = storage::EpisodeJson(*e, true);
+        Json stages = Json::object();
+        for (const auto& w : store->ListPipelineWork(e->id)) {
+          stages[w.stage] = {{"state", w.state}, {"created_unix_s", Num(w.created_unix_s)}};
+        }
+        j["stages"] = std::move(stages);
+        return Response::MakeJson(j);
+      });
+  add("GET", "/api/v1/episodes/{id}/track", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) { return EpisodeTrack(p.at("id")); });
+  add("GET", "/api/v1/jobs", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        for (const auto& j : store->ListJobs({.limit = LimitParam(req, 500, 10000)}))
+          arr.push_back(storage::JobJson(j, false));
+        return Response::MakeJson(arr);
+      });
+
+  // Administration.
+  add("GET", "/api/v1/users", Role::kAdmin,
+      [this](const Request&, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        for (const auto& u : store->ListUsers()) {
+          arr.push_back({{"name", u.name}, {"role", u.role}, {"created_unix_s", u.created_unix_s}});
+        }
+        return Response::MakeJson(arr);
+      });
+  add("GET", "/api/v1/audit", Role::kAdmin,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        std::int64_t after = 0;
+        if (const auto it = req.query.find("after"); it != req.query.end()) {
+          try {
+            std::size_t used = 0;
+            after = std::stoll(it->second, &used);
+            if (used != it->second.size() || after < 0) throw std::invalid_argument("after");
+          } catch (const std::exception&) {
+            throw http::BadRequest("'after' must be a non-negative integer (an audit id)");
+          }
+        }
+        Json arr = Json::array();
+        for (const auto& a : store->ListAudit(after, LimitParam(req, 500, 10000))) {
+          arr.push_back({{"id", a.id},
+                         {"t_unix_s", a.t_unix_s},
+                         {"actor", a.actor},
+                         {"action", a.action},
+                         {"target", a.target},
+                         {"detail", a.detail}});
+        }
+        return Response::MakeJson(arr);
+      });
+
+  // Every API path goes through the router (its 404 and 405 included).
+  for (const std::string& m : router.methods()) {
+    server.RoutePrefix(m, "/api/v1/", [this](const Request& req) { return router.Dispatch(req); });
+  }
+}
 
 Fleetd::Fleetd(FleetdOptions options) {
   if (options.data_dir.empty()) throw std::invalid_argument("fleetd: --data is required");
   if (options.http_threads < 1) throw std::invalid_argument("fleetd: http_threads must be >= 1");
+  if (!(options.teleop_deadman_s > 0) || !(options.teleop_max_session_s > 0)) {
+    throw std::invalid_argument("fleetd: the teleop dead-man and session length must be > 0");
+  }
   impl_ = std::make_unique<Impl>(std::move(options));
   impl_->Routes();
 }
@@ -270,6 +793,7 @@ void Fleetd::Start() {
   impl_->store->DeleteExpiredAccessTokens(NowUnixS());
   impl_->server.Start();
   impl_->dds_thread = std::thread([this] { impl_->DdsLoop(); });
+  impl_->tick_thread = std::thread([this] { impl_->TickLoop(); });
 }
 
 void Fleetd::Stop() {
@@ -280,9 +804,20 @@ void Fleetd::Stop() {
   }
   impl_->run_cv.notify_all();
   if (impl_->dds_thread.joinable()) impl_->dds_thread.join();
+  if (impl_->tick_thread.joinable()) impl_->tick_thread.join();
   impl_->loop.Stop();
+  // Whoever still drove gets a stop: fleetd going away must not leave a rover rolling.
+  for (const TeleopSession& s : impl_->teleop.List()) {
+    if (const auto stop = impl_->teleop.Close(s.id)) impl_->SendTeleop(*stop);
+  }
 }
 
 std::uint16_t Fleetd::port() const { return impl_->server.port(); }
+
+std::vector<std::pair<std::string, std::string>> Fleetd::Routes() const {
+  std::vector<std::pair<std::string, std::string>> out;
+  for (const ApiRoute& r : impl_->router.routes()) out.emplace_back(r.method, r.path);
+  return out;
+}
 
 }  // namespace erz::fleetd

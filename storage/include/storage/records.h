@@ -243,4 +243,53 @@ struct AccessToken {
   double expires_unix_s = kUnknownTime;  // NaN: never
 };
 
+// A GPS waypoint mission an operator dispatched through fleetd, with the state its robot last
+// reported. States: "dispatched" (sent, the robot has not answered yet), then the robot's
+// "queued", "underway", and one of the terminal "completed", "failed", "canceled".
+struct Mission {
+  std::string id;        // non-empty, unique
+  std::string robot_id;  // non-empty
+  nlohmann::json waypoints = nlohmann::json::array();  // [{"lat", "lon", ...}], as dispatched
+  std::string dispatched_by;                           // the user or token that sent it
+  double created_unix_s = 0;                           // 0: now
+  std::string state = "dispatched";
+  std::string message;  // the robot's latest message (why it failed, what it does)
+  std::string policy;   // "logonav <version>" or "gps-fallback", once reported
+  std::int64_t waypoint_index = 0;
+  double progress = 0;                      // 0..1
+  double distance_left_m = kUnknownTime;    // NaN until reported
+  double updated_unix_s = kUnknownTime;     // the latest state change or report; NaN: none
+};
+
+// What a robot reported about a mission (Store::UpdateMission).
+struct MissionReport {
+  std::string state;  // one of the Mission states but "dispatched"
+  std::string message, policy;
+  std::int64_t waypoint_index = 0;
+  double progress = 0;
+  double distance_left_m = kUnknownTime;
+  double t_unix_s = 0;  // 0: now
+};
+
+// One entry of a mission's history: a state it entered, or an operator's act on it ("abort
+// requested").
+struct MissionEvent {
+  std::string mission_id;
+  double t_unix_s = 0;  // 0: now
+  std::string event;    // a Mission state, or what was done ("abort requested")
+  std::string actor;    // who: a user, a token's name, or the robot's id
+  std::string message;
+};
+
+// One entry of the append-only audit log: who did what to what. The store refuses to change
+// or delete entries.
+struct AuditEntry {
+  std::int64_t id = 0;  // set by the store, increasing
+  double t_unix_s = 0;  // 0: now
+  std::string actor;    // non-empty: a user, a token's name, "fleetctl" for local commands
+  std::string action;   // non-empty, e.g. "mission.dispatch", "robot.estop", "user.add"
+  std::string target;   // what it acted on (a robot, a mission, a user), may be empty
+  nlohmann::json detail = nlohmann::json::object();
+};
+
 }  // namespace erz::storage

@@ -222,6 +222,32 @@ class Store {
   // Deletes the tokens that expired before now_unix_s; returns how many.
   virtual std::int64_t DeleteExpiredAccessTokens(double now_unix_s) = 0;
 
+  // ---- Missions and the audit log (records.h) ----
+
+  // Inserts a mission and its first history event ("dispatched" by dispatched_by). Throws
+  // AlreadyExistsError for a known id, std::invalid_argument on an empty id, robot_id or
+  // dispatched_by, waypoints that are not a non-empty array, or a state other than "dispatched".
+  virtual void CreateMission(const Mission& mission) = 0;
+  virtual std::optional<Mission> GetMission(const std::string& id) = 0;
+  // Missions, newest first; only `robot_id`'s when it is given; at most `limit` (0: all).
+  virtual std::vector<Mission> ListMissions(const std::optional<std::string>& robot_id,
+                                            int limit) = 0;
+  // Records a robot's report: progress fields always, the state only forward (a report of
+  // "underway" after "completed" is history replayed late and changes nothing). A state change
+  // appends a history event (actor: the robot). Returns false when there is no such mission.
+  // Throws std::invalid_argument on an unknown state.
+  virtual bool UpdateMission(const std::string& id, const MissionReport& report) = 0;
+  // Appends an event to a mission's history; false when there is no such mission.
+  virtual bool AppendMissionEvent(const MissionEvent& event) = 0;
+  // A mission's history, oldest first.
+  virtual std::vector<MissionEvent> ListMissionEvents(const std::string& mission_id) = 0;
+
+  // Appends to the audit log and returns the entry's id. Throws std::invalid_argument on an
+  // empty actor or action, a non-object detail or a non-finite time.
+  virtual std::int64_t AppendAudit(const AuditEntry& entry) = 0;
+  // Audit entries with id > after_id, oldest first, at most `limit` (0: all).
+  virtual std::vector<AuditEntry> ListAudit(std::int64_t after_id, int limit) = 0;
+
   // ---- Stage outputs (records.h) ----
 
   // Stores the output, replacing the row of the same (episode, stage, version). Throws

@@ -1,18 +1,24 @@
 // fleetd: the fleet's control plane, one authenticated HTTP API for operators, gamers and
-// scripts (the web dashboard uses it too). This is its first part: sign-in and the read side.
+// scripts (the web dashboard uses it too). Every route is under /api/v1/ and described by
+// proto/fleetd-openapi.json (served at /api/v1/openapi.json; a test keeps the two equal):
 //
 //   POST /api/v1/login   {"username", "password"} -> {"token", "role", "expires_unix_s"};
 //                        401 for a wrong name or password (one message for both), 429 with
 //                        Retry-After after repeated failures (auth::LoginLimiter)
-//   POST /api/v1/logout  ends the caller's session (or revokes its API token)
-//   GET  /api/v1/me      {"name", "role", "kind"}
-//   GET  /api/v1/robots, /api/v1/robots/{id}   viewer: the latest RobotState per robot heard
-//                        on DDS, and the robots the Store knows ("online": false until heard)
-//   GET  /api/v1/episodes, /api/v1/episodes/{id}, /api/v1/jobs   viewer: the Store
-//   GET  /api/v1/users   admin
-// Every route but login needs "Authorization: Bearer TOKEN" (a session from login, or an API
-// token from `fleetctl tokens create`): 401 without a valid one (with WWW-Authenticate),
-// 403 when the token's role may not act. Errors are {"detail": message}.
+//   robots (viewer)      the latest RobotState, mission status, teleop driver and camera frame
+//                        per robot heard on DDS, and the robots the Store knows
+//   e-stop (operator)    POST robots/{id}/estop and .../estop/clear: MissionCommand ESTOP out
+//   missions             POST (operator) dispatches over DDS and keeps the mission and its
+//                        history (MissionStatus in) in the Store; GET lists; abort (operator)
+//   teleop sessions      one driver per rover (TeleopBook), gamers and operators; commands
+//                        become TeleopCommand; fleetd's dead-man stops a silent session
+//   episodes, jobs       the Store's records (viewer); episodes/{id}/track as GeoJSON
+//   users, audit         admin; the audit log records every dispatch, abort, e-stop, teleop
+//                        session and user change
+// Every route but login and the API document needs "Authorization: Bearer TOKEN" (a session
+// from login, or an API token from `fleetctl tokens create`): 401 without a valid one (with
+// WWW-Authenticate), 403 when the token's role may not act. Errors are {"detail": message};
+// bodies are checked strictly (types, ranges, sizes, unknown fields) and refused with 400.
 //
 // Thread safety: Start/Stop from one thread; handlers run on the HTTP loop's threads.
 #pragma once
@@ -21,6 +27,10 @@
 #include <filesystem>
 #include <memory>
 #include <string>
+#include <utility>
+#include <vector>
+
+#include "common/clock.h"
 
 namespace erz::fleetd {
 
@@ -32,6 +42,10 @@ struct FleetdOptions {
   std::string dds_config;
   double session_ttl_s = 12 * 3600;
   int http_threads = 2;
+  // fleetd's teleop dead-man: a session silent this long gets a stop (the agent has its own).
+  double teleop_deadman_s = 0.5;
+  double teleop_max_session_s = 600;  // a teleop session ends after this long
+  std::shared_ptr<const Clock> clock;  // null: the real clock
 };
 
 class Fleetd {
@@ -46,6 +60,8 @@ class Fleetd {
   void Start();
   void Stop();
   std::uint16_t port() const;  // after Start()
+  // Every API route as (method, path template), e.g. ("GET", "/api/v1/robots/{id}").
+  std::vector<std::pair<std::string, std::string>> Routes() const;
 
  private:
   struct Impl;

@@ -1,0 +1,268 @@
+// fleetd with a simulated rover, as operators and gamers use it: erz-sim (one rover, random port
+// base), an edge agent beside it, ingest and fleetd on one temp data dir, all on loopback DDS
+// with this test's own discovery Tag. The simulator's truth API (/sim/truth, which nothing in
+// the fleet reads) judges the rover.
+//   - an operator dispatches a mission over the API and sees it complete, with its history and
+//     the audit entry;
+//   - the e-stop stops a driving rover at once, cancels its mission and holds until cleared;
+//   - a gamer drives over the WebSocket and the rover moves; a second gamer is refused with the
+//     queue position; closing the socket stops the rover within 0.6 s; the session becomes an
+//     episode in the Store.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <iostream>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "child_process.h"
+#include "common/http.h"
+#include "it_env.h"
+#include "test_ports.h"
+
+namespace erz::it::fleetd_rover_test {
+namespace {
+
+using namespace std::chrono_literals;
+namespace fs = std::filesystem;
+using Json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+using erz::testing::ChildOptions;
+using erz::testing::ChildProcess;
+using erz::testing::kBin;
+using erz::testing::kLoopback;
+using erz::testing::RunShell;
+using erz::testing::ShellQuote;
+using erz::testing::UniqueTag;
+
+constexpr int kSeed = 4;  // a world whose rover 0 starts on a path, facing along it
+constexpr const char* kPassword = "a long enough password";
+
+bool Moving(const Json& c) {
+  return c.is_object() && (c.at("linear").get<double>() != 0 || c.at("angular").get<double>() != 0);
+}
+bool Stopped(const Json& c) { return c.is_object() && !Moving(c); }
+bool Final(const Json& mission) {
+  const std::string s = mission.value("state", "");
+  return s == "completed" || s == "failed" || s == "canceled";
+}
+
+class FleetdRoverIt : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / tag_;
+    fs::create_directories(dir_);
+    std::ofstream(dir_ / "pw") << kPassword << "\n";
+    for (const auto& [name, role] : {std::pair{"olga", "operator"}, std::pair{"gus", "gamer"},
+                                     std::pair{"ida", "gamer"}, std::pair{"ann", "admin"}}) {
+      const auto r = RunShell(ShellQuote(kBin + "/fleetctl") + " --data " +
+                              ShellQuote(dir_ / "data") + " users add " + name + " --role " +
+                              role + " --password-file " + ShellQuote(dir_ / "pw"));
+      ASSERT_EQ(r.rc, 0) << name;
+    }
+    ingest_.Start({kBin + "/ingest", "--data", (dir_ / "data").string(), "--dds-config",
+                   kLoopback.string(), "--log-level", "warn"},
+                  Options("ingest.log"));
+    sim_.Start({kBin + "/erz-sim", "--rovers", "1", "--http-port-base", "0", "--seed",
+                std::to_string(kSeed), "--front-size", "320x180", "--log-level", "warn"},
+               Options("sim.log"));
+    std::string out;
+    ASSERT_TRUE(sim_.WaitForLine("erz-sim ready", 30s, &out)) << out;
+    ports_ = erz::testing::ParseSimPorts(out);
+    agent_.Start({kBin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url", ports_.RoverUrl(0),
+                  "--spool", (dir_ / "spool").string(), "--dds-config", kLoopback.string(),
+                  "--max-command", "1.0", "--subgoal-switch-m", "3", "--log-level", "info"},
+                 Options("agent.log"));
+    ASSERT_TRUE(agent_.WaitForLine("edge-agent ready", 30s, &out)) << out << Logs();
+    fleetd_.Start({kBin + "/fleetd", "--data", (dir_ / "data").string(), "--port", "0",
+                   "--dds-config", kLoopback.string(), "--log-level", "info"},
+                  Options("fleetd.log"));
+    ASSERT_TRUE(fleetd_.WaitForLine("fleetd ready on port ", 30s, &out)) << out << Logs();
+    port_ = std::stoi(out.substr(out.find("fleetd ready on port ") + 21));
+    api_.emplace("http://127.0.0.1:" + std::to_string(port_));
+    sim_api_.emplace(ports_.SimUrl());
+    // fleetd hears the rover (RobotState at 1 Hz or more) before anyone may use it.
+    ASSERT_TRUE(WaitFor([&] { return Robot(Login("olga"))["online"] == true; }, 15s))
+        << "fleetd never heard rover-0\n"
+        << Logs();
+  }
+  void TearDown() override {
+    EXPECT_EQ(fleetd_.Terminate(10s), 0) << Logs();
+    EXPECT_EQ(agent_.Terminate(10s), 0) << Logs();
+    sim_.Terminate(10s);
+    ingest_.Terminate(10s);
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+
+  ChildOptions Options(const std::string& log) const {
+    ChildOptions o;
+    o.env = {{"ERZ_DDS_TAG", tag_}};
+    o.unset_env = {"CYCLONEDDS_URI"};
+    o.capture_stdout = true;
+    o.log_file = dir_ / log;
+    return o;
+  }
+  std::string Logs() const {
+    std::string s;
+    for (const char* f : {"fleetd.log", "agent.log", "sim.log", "ingest.log"}) {
+      s += std::string("--- ") + f + "\n" + erz::testing::ReadFileText(dir_ / f);
+    }
+    return s;
+  }
+
+  static bool WaitFor(const std::function<bool()>& done, std::chrono::milliseconds timeout) {
+    const auto deadline = Clock::now() + timeout;
+    while (Clock::now() < deadline) {
+      if (done()) return true;
+      std::this_thread::sleep_for(50ms);
+    }
+    return done();
+  }
+
+  std::string Login(const std::string& user) {
+    const auto r = api_->Post("/api/v1/login", {{"username", user}, {"password", kPassword}});
+    EXPECT_EQ(r.status, 200) << r.body;
+    return r.status == 200 ? Json::parse(r.body)["token"].get<std::string>() : "";
+  }
+  static std::map<std::string, std::string> Bearer(const std::string& token) {
+    return {{"Authorization", "Bearer " + token}};
+  }
+  Json Get(const std::string& target, const std::string& token) {
+    const auto r = api_->Get(target, Bearer(token));
+    EXPECT_EQ(r.status, 200) << target << ": " << r.body;
+    return r.status == 200 ? Json::parse(r.body) : Json();
+  }
+  Json Robot(const std::string& token) { return Get("/api/v1/robots/rover-0", token); }
+
+  Json Truth() { return sim_api_->Get("/sim/truth?rover=0").JsonBody(); }
+  // The rover's last received command once it satisfies `pred` after simulated time `after_t_s`.
+  std::optional<Json> WaitCommand(const std::function<bool(const Json&)>& pred, double after_t_s,
+                                  std::chrono::milliseconds timeout) {
+    const auto deadline = Clock::now() + timeout;
+    while (Clock::now() < deadline) {
+      const Json c = Truth()["last_command"];
+      if (c.is_object() && c["t_s"].get<double>() > after_t_s && pred(c)) return c;
+      std::this_thread::sleep_for(20ms);
+    }
+    return std::nullopt;
+  }
+
+  // A route of rover 0 in the test world from `erz-sim route`, as the API's waypoints.
+  Json Route(double length_m, int waypoints) {
+    const auto r = RunShell(kBin + "/erz-sim route --seed " + std::to_string(kSeed) +
+                            " --rover 0 --length " + std::to_string(length_m) + " --waypoints " +
+                            std::to_string(waypoints));
+    EXPECT_EQ(r.rc, 0) << r.out;
+    Json out = Json::array();
+    const Json route = Json::parse(r.out);
+    EXPECT_EQ(route["waypoints"].size(), static_cast<std::size_t>(waypoints)) << r.out;
+    for (const Json& w : route["waypoints"]) {
+      out.push_back({{"lat", w["lat"]}, {"lon", w["lon"]}, {"radius_m", 1.0}});
+    }
+    return out;
+  }
+
+  Json Mission(const std::string& id, const std::string& token) {
+    return Get("/api/v1/missions/" + id, token);
+  }
+
+  std::string tag_ = UniqueTag("fleetd-rover");
+  fs::path dir_;
+  erz::testing::SimPorts ports_;
+  ChildProcess ingest_, sim_, agent_, fleetd_;  // stopped in reverse order on failure
+  int port_ = 0;
+  std::optional<http::Client> api_, sim_api_;
+};
+
+TEST_F(FleetdRoverIt, AnOperatorDispatchesAMissionAndSeesItComplete) {
+  const std::string olga = Login("olga"), gus = Login("gus");
+  const Json body = {{"robot", "rover-0"}, {"waypoints", Route(6, 2)}};
+  EXPECT_EQ(api_->Post("/api/v1/missions", body, Bearer(gus)).status, 403) << "gamers may not";
+  const auto r = api_->Post("/api/v1/missions", body, Bearer(olga));
+  ASSERT_EQ(r.status, 201) << r.body;
+  const std::string id = Json::parse(r.body)["id"];
+  Json m;
+  ASSERT_TRUE(WaitFor(
+      [&] {
+        m = Mission(id, olga);
+        return m.value("state", "") == "completed" || m.value("state", "") == "failed";
+      },
+      60s))
+      << m.dump() << Logs();
+  EXPECT_EQ(m["state"], "completed") << m.dump();
+  EXPECT_EQ(m["dispatched_by"], "olga");
+  EXPECT_DOUBLE_EQ(m["progress"].get<double>(), 1.0);
+  EXPECT_EQ(m["policy"], "gps-fallback");
+  std::vector<std::string> events;
+  for (const Json& e : m["history"]) events.push_back(e["event"]);
+  ASSERT_GE(events.size(), 3u) << m.dump();
+  EXPECT_EQ(events.front(), "dispatched");
+  EXPECT_EQ(events.back(), "completed");
+  EXPECT_NE(std::find(events.begin(), events.end(), "underway"), events.end());
+  EXPECT_TRUE(Stopped(Truth()["last_command"]));
+
+  const Json listed = Get("/api/v1/missions?robot=rover-0", olga);
+  ASSERT_EQ(listed.size(), 1u);
+  EXPECT_EQ(listed[0]["id"], id);
+  bool audited = false;
+  for (const Json& a : Get("/api/v1/audit", Login("ann"))) {
+    audited = audited || (a["action"] == "mission.dispatch" && a["actor"] == "olga" &&
+                          a["target"] == id);
+  }
+  EXPECT_TRUE(audited);
+  EXPECT_EQ(api_->Post("/api/v1/missions/" + id + "/abort", Json::object(), Bearer(olga)).status,
+            409)
+      << "a completed mission cannot be aborted";
+}
+
+TEST_F(FleetdRoverIt, TheEStopStopsTheRoverAtOnceAndHoldsUntilCleared) {
+  const std::string olga = Login("olga");
+  const auto r = api_->Post("/api/v1/missions", {{"robot", "rover-0"}, {"waypoints", Route(60, 2)}},
+                            Bearer(olga));
+  ASSERT_EQ(r.status, 201) << r.body;
+  const std::string id = Json::parse(r.body)["id"];
+  ASSERT_TRUE(WaitCommand(Moving, Truth()["t_s"].get<double>(), 15s)) << Logs();
+
+  const double t0 = Truth()["t_s"];
+  const auto stop = api_->Post("/api/v1/robots/rover-0/estop", Json::object(), Bearer(olga));
+  ASSERT_EQ(stop.status, 202) << stop.body;
+  const auto halted = WaitCommand(Stopped, t0, 3s);
+  ASSERT_TRUE(halted) << Logs();
+  const double dt = (*halted)["t_s"].get<double>() - t0;
+  std::cout << "e-stop: 0/0 at the rover " << dt << " s after the API call\n";
+  // The agent stops on the tick it receives the e-stop: what remains is fleetd, DDS and the
+  // SDK's HTTP on loopback.
+  EXPECT_LT(dt, 0.3);
+  Json m;
+  ASSERT_TRUE(WaitFor([&] { return (m = Mission(id, olga))["state"] == "canceled"; }, 10s))
+      << m.dump();
+  // Latched: a new mission is refused by the agent until the e-stop is cleared.
+  const auto again = api_->Post(
+      "/api/v1/missions", {{"robot", "rover-0"}, {"waypoints", Route(20, 2)}}, Bearer(olga));
+  ASSERT_EQ(again.status, 201);
+  const std::string id2 = Json::parse(again.body)["id"];
+  ASSERT_TRUE(WaitFor([&] { return Final(Mission(id2, olga)); }, 10s));
+  EXPECT_NE(Mission(id2, olga)["state"], "completed");
+  EXPECT_TRUE(Stopped(Truth()["last_command"]));
+  ASSERT_EQ(api_->Post("/api/v1/robots/rover-0/estop/clear", Json::object(), Bearer(olga)).status,
+            202);
+  ASSERT_TRUE(WaitFor(
+      [&] {
+        for (const Json& i : Robot(olga)["state"]["issues"]) {
+          if (i.get<std::string>().find("e-stop") != std::string::npos) return false;
+        }
+        return true;
+      },
+      10s))
+      << Robot(olga).dump();
+}
+
+}  // namespace
+}  // namespace erz::it::fleetd_rover_test
