@@ -47,13 +47,20 @@ class FleetdTest : public ::testing::Test {
                     .rc,
                 0);
     }
+    StartFleetd({});
+  }
+  // (Re)starts fleetd on the test's data dir with `extra` arguments.
+  void StartFleetd(const std::vector<std::string>& extra) {
+    if (fleetd_.running()) ASSERT_EQ(fleetd_.Terminate(10s), 0);
     ChildOptions o;
     o.capture_stdout = true;
     o.unset_env = {"CYCLONEDDS_URI"};
     o.env = {{"ERZ_DDS_TAG", tag_}};
-    fleetd_.Start({kBin + "/fleetd", "--data", (dir_ / "data").string(), "--port", "0",
-                   "--dds-config", kLoopback.string(), "--log-level", "warn"},
-                  o);
+    std::vector<std::string> argv = {kBin + "/fleetd", "--data", (dir_ / "data").string(),
+                                     "--port", "0", "--dds-config", kLoopback.string(),
+                                     "--log-level", "warn"};
+    argv.insert(argv.end(), extra.begin(), extra.end());
+    fleetd_.Start(argv, o);
     std::string out;
     ASSERT_TRUE(fleetd_.WaitForLine("fleetd ready on port ", 30s, &out)) << out;
     const std::string line = out.substr(out.find("fleetd ready on port "));
@@ -300,6 +307,104 @@ TEST_F(FleetdTest, BadBodiesAreRefusedAndChangeNothing) {
   EXPECT_EQ(Json::parse(client_->Get("/api/v1/missions", Bearer(ann)).body).size(), 0u);
   EXPECT_EQ(ApiAuditActions(ann), std::set<std::string>{"user.add"});
   EXPECT_EQ(Json::parse(client_->Get("/api/v1/teleop/sessions", Bearer(ann)).body).size(), 0u);
+}
+
+// Models and aliases come from the registry: viewers read them, operators set an alias with
+// fleetd's own registry token (audited); without --registry the routes answer 503, and a
+// registry that refuses fleetd's token is a 502, never the caller's 401.
+TEST_F(FleetdTest, ModelsAndAliasesGoThroughTheRegistry) {
+  EXPECT_EQ(client_->Get("/api/v1/models", Bearer(Login("vic"))).status, 503);
+  std::ofstream(dir_ / "token") << "fleetd-it-registry-token\n";
+  std::ofstream(dir_ / "wrong-token") << "not-the-token\n";
+  ChildOptions o;
+  o.capture_stdout = true;
+  o.unset_env = {"CYCLONEDDS_URI"};
+  o.env = {{"ERZ_DDS_TAG", tag_}};
+  ChildProcess registry({kBin + "/registry", "--data", (dir_ / "registry").string(), "--port", "0",
+                         "--token-file", (dir_ / "token").string(), "--dds-config",
+                         kLoopback.string()},
+                        o);
+  std::string out;
+  ASSERT_TRUE(registry.WaitForLine("registry ready on port", 30s, &out)) << out;
+  const std::string url =
+      "http://127.0.0.1:" + std::to_string(std::stoi(out.substr(out.find("port ") + 5)));
+  std::string version = "no-such-version";
+#ifdef ERZ_FLEETCTL_HAS_TORCH
+  const auto init = RunShell(ShellQuote(kBin + "/fleetctl") + " --data " +
+                             ShellQuote(dir_ / "models") + " models init logonav --json --seed 1");
+  ASSERT_EQ(init.rc, 0) << init.out;
+  version = Json::parse(init.out)["model"];
+  ASSERT_EQ(RunShell(ShellQuote(kBin + "/fleetctl") + " --data " + ShellQuote(dir_ / "models") +
+                     " registry push " + version + " --registry " + url + " --token-file " +
+                     ShellQuote(dir_ / "token"))
+                .rc,
+            0);
+#endif
+  StartFleetd({"--registry", url, "--registry-token-file", (dir_ / "token").string()});
+  const std::string vic = Login("vic"), olga = Login("olga"), ann = Login("ann");
+  const auto models = client_->Get("/api/v1/models", Bearer(vic));
+  ASSERT_EQ(models.status, 200) << models.body;
+  EXPECT_TRUE(Json::parse(models.body).contains("versions"));
+  const Json set = {{"version", version}, {"rollout_percent", 25}};
+  EXPECT_EQ(client_->Send("PUT", "/api/v1/aliases/stable", set.dump(), "application/json",
+                          Bearer(vic))
+                .status,
+            403);
+  EXPECT_EQ(client_->Send("PUT", "/api/v1/aliases/stable",
+                          Json{{"version", version}, {"rollout_percent", 120}}.dump(),
+                          "application/json", Bearer(olga))
+                .status,
+            400);
+#ifdef ERZ_FLEETCTL_HAS_TORCH
+  const auto r =
+      client_->Send("PUT", "/api/v1/aliases/stable", set.dump(), "application/json", Bearer(olga));
+  ASSERT_EQ(r.status, 200) << r.body;
+  const Json aliases = Json::parse(client_->Get("/api/v1/aliases", Bearer(vic)).body);
+  ASSERT_EQ(aliases["aliases"].size(), 1u) << aliases.dump();
+  EXPECT_EQ(aliases["aliases"][0]["version"], version);
+  EXPECT_DOUBLE_EQ(aliases["aliases"][0]["rollout_percent"].get<double>(), 25);
+  const Json log = Json::parse(client_->Get("/api/v1/aliases/stable/log", Bearer(vic)).body);
+  EXPECT_NE(log.dump().find("by olga"), std::string::npos) << log.dump();
+  EXPECT_EQ(client_->Get("/api/v1/models/" + version, Bearer(vic)).status, 200);
+  EXPECT_TRUE(ApiAuditActions(ann).count("alias.set"));
+#else
+  // Without libtorch there is no model to point at: the registry's refusal is passed on.
+  const auto r =
+      client_->Send("PUT", "/api/v1/aliases/stable", set.dump(), "application/json", Bearer(olga));
+  EXPECT_EQ(r.status, 400) << r.body;
+  EXPECT_FALSE(ApiAuditActions(ann).count("alias.set"));
+#endif
+  // A wrong registry token is fleetd's problem, told as 502.
+  StartFleetd({"--registry", url, "--registry-token-file", (dir_ / "wrong-token").string()});
+  const auto refused = client_->Send("PUT", "/api/v1/aliases/stable", set.dump(),
+                                     "application/json", Bearer(Login("olga")));
+  EXPECT_EQ(refused.status, 502) << refused.body;
+  EXPECT_EQ(registry.Terminate(10s), 0);
+}
+
+// --web serves a folder at / (index.html for the folder), with content types, and nothing
+// outside it; /api/ stays the API.
+TEST_F(FleetdTest, TheWebFolderIsServedAndNothingOutsideIt) {
+  const fs::path web = dir_ / "web";
+  fs::create_directories(web / "assets");
+  std::ofstream(web / "index.html") << "<!doctype html><title>fleet</title>";
+  std::ofstream(web / "assets" / "app.js") << "console.log('fleet');";
+  std::ofstream(dir_ / "secret.txt") << "outside";
+  fs::create_symlink(dir_ / "secret.txt", web / "link.txt");
+  StartFleetd({"--web", web.string()});
+  const auto index = client_->Get("/");
+  ASSERT_EQ(index.status, 200);
+  EXPECT_EQ(index.body, "<!doctype html><title>fleet</title>");
+  EXPECT_EQ(index.headers.at("content-type"), "text/html; charset=utf-8");
+  const auto js = client_->Get("/assets/app.js");
+  EXPECT_EQ(js.status, 200);
+  EXPECT_EQ(js.headers.at("content-type"), "text/javascript; charset=utf-8");
+  for (const char* bad : {"/../secret.txt", "/assets/../../secret.txt", "/link.txt", "/none"}) {
+    const auto r = client_->Get(bad);
+    EXPECT_EQ(r.status, 404) << bad;
+    EXPECT_EQ(r.body.find("outside"), std::string::npos) << bad;
+  }
+  EXPECT_EQ(client_->Get("/api/v1/robots").status, 401) << "the API is not a file";
 }
 
 }  // namespace

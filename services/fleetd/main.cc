@@ -1,7 +1,8 @@
 // fleetd: the fleet's control plane API (fleetd/fleetd.h).
 //
 //   fleetd --data DIR [--port P] [--address 127.0.0.1] [--dds-config FILE]
-//          [--session-ttl-s S] [--threads N]
+//          [--registry URL --registry-token-file F] [--web DIR]
+//          [--session-ttl-s S] [--teleop-max-session-s S] [--threads N]
 //
 // Users and API tokens come from `fleetctl --data DIR users add | tokens create`. Prints
 // "fleetd ready on port N" once listening; SIGINT/SIGTERM stop it.
@@ -14,12 +15,13 @@
 #include "common/log.h"
 #include "common/signals.h"
 #include "fleetd/fleetd.h"
+#include "registry/client.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"fleetd: the fleet's control plane API for operators, gamers and scripts"};
   erz::config::CommonOptions common;
   erz::fleetd::FleetdOptions options;
-  std::string data_dir, dds_config;
+  std::string data_dir, dds_config, registry_token_file, web_dir;
   int port = 8700;
   app.add_option("--data", data_dir, "data directory (the Store: users, tokens, episodes, jobs)")
       ->required();
@@ -30,6 +32,16 @@ int main(int argc, char** argv) {
   app.add_option("--dds-config", dds_config,
                  "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "
                  "(default: CYCLONEDDS_URI)");
+  app.add_option("--registry", options.registry_url,
+                 "the model registry, e.g. http://127.0.0.1:8600 (models and aliases)");
+  app.add_option("--registry-token-file", registry_token_file,
+                 "the registry's token, for alias changes (default: ERZ_REGISTRY_TOKEN)");
+  app.add_option("--web", web_dir, "a folder served at / (the web dashboard)")
+      ->check(CLI::ExistingDirectory);
+  app.add_option("--teleop-max-session-s", options.teleop_max_session_s,
+                 "how long a teleop session may last")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--session-ttl-s", options.session_ttl_s, "how long a login lasts")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
@@ -41,6 +53,10 @@ int main(int argc, char** argv) {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
     erz::log::SetupLogging("fleetd", common.log_level);
     options.data_dir = data_dir;
+    options.web_dir = web_dir;
+    if (!options.registry_url.empty()) {
+      options.registry_token = erz::registry::ReadRegistryToken(registry_token_file);
+    }
     options.port = static_cast<std::uint16_t>(port);
     if (!dds_config.empty()) options.dds_config = erz::dds::CycloneUri(dds_config);
   } catch (const std::exception& e) {

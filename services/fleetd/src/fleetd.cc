@@ -7,7 +7,9 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <atomic>
+#include <filesystem>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
@@ -115,6 +117,18 @@ int LimitParam(const Request& req, int fallback, int max) {
 }
 
 std::string NewId(const char* prefix) { return prefix + auth::NewToken().substr(0, 16); }
+
+// The content type of a web file, by its extension.
+std::string ContentType(const std::filesystem::path& p) {
+  static const std::map<std::string, std::string> kTypes = {
+      {".html", "text/html; charset=utf-8"}, {".js", "text/javascript; charset=utf-8"},
+      {".mjs", "text/javascript; charset=utf-8"}, {".css", "text/css; charset=utf-8"},
+      {".json", "application/json"}, {".svg", "image/svg+xml"}, {".png", "image/png"},
+      {".jpg", "image/jpeg"}, {".ico", "image/x-icon"}, {".map", "application/json"},
+      {".txt", "text/plain; charset=utf-8"}, {".woff2", "font/woff2"}};
+  const auto it = kTypes.find(p.extension().string());
+  return it == kTypes.end() ? "application/octet-stream" : it->second;
+}
 
 }  // namespace
 
@@ -485,6 +499,69 @@ struct Fleetd::Impl {
     return Response::MakeJson({{"type", "FeatureCollection"}, {"features", features}});
   }
 
+  // ---- the registry (models and aliases) ----
+
+  // Calls the registry; its answer (status and body) is passed on, a registry that is away
+  // answers 502, one that is not configured 503.
+  Response Registry(const std::string& method, const std::string& target,
+                    const std::string& body = "") {
+    if (options.registry_url.empty()) {
+      return Response::Error(503, "fleetd runs without --registry: no model information");
+    }
+    try {
+      http::Client client(options.registry_url);
+      std::map<std::string, std::string> headers;
+      if (method != "GET") headers["Authorization"] = "Bearer " + options.registry_token;
+      const auto r = method == "GET" ? client.Get(target)
+                                     : client.Send(method, target, body, "application/json",
+                                                   headers);
+      if (r.status == 401 || r.status == 403) {
+        spdlog::error("the registry refused fleetd's token ({}): check --registry-token-file",
+                      r.status);
+        return Response::Error(502, "the registry refused fleetd's own token");
+      }
+      return Response::Bytes(r.body, "application/json", r.status);
+    } catch (const http::TransportError& e) {
+      return Response::Error(502, std::string("the registry cannot be reached: ") + e.what());
+    }
+  }
+
+  Response SetAlias(const Request& req, const std::string& alias, const auth::Principal& who) {
+    const Json b = body::Object(req, {"version", "rollout_percent", "note"});
+    const std::string version = body::String(b, "version", 128);
+    const double percent = body::OptNumber(b, "rollout_percent", 0, 100).value_or(100);
+    Json out = {{"version", version}, {"rollout_percent", percent}};
+    if (b.contains("note")) out["note"] = body::String(b, "note", 500);
+    const std::string note = out.value("note", "");
+    out["note"] = "by " + who.name + (note.empty() ? "" : ": " + note);
+    Response r = Registry("PUT", "/v1/aliases/" + alias, out.dump());
+    if (r.status == 200) {
+      Audit(who, "alias.set", alias, {{"version", version}, {"rollout_percent", percent}});
+    }
+    return r;
+  }
+
+  // ---- the web dashboard's files ----
+
+  Response WebFile(const Request& req) {
+    namespace fs = std::filesystem;
+    const std::string rel = req.path.substr(1);
+    std::error_code ec;
+    const fs::path root = fs::weakly_canonical(options.web_dir, ec);
+    fs::path p = fs::weakly_canonical(root / rel, ec);
+    // Inside the folder only: ".." and symbolic links out of it are refused.
+    const auto [end, _] = std::mismatch(root.begin(), root.end(), p.begin(), p.end());
+    if (ec || end != root.end()) return Response::Error(404, "no file " + req.path);
+    if (fs::is_directory(p, ec)) p /= "index.html";
+    if (!fs::is_regular_file(p, ec)) return Response::Error(404, "no file " + req.path);
+    const auto size = fs::file_size(p, ec);
+    const auto mtime = fs::last_write_time(p, ec).time_since_epoch().count();
+    const std::string etag = "\"" + std::to_string(size) + "-" + std::to_string(mtime) + "\"";
+    Response r = http::ServeFile(req, p, etag, ContentType(p));
+    r.headers["X-Content-Type-Options"] = "nosniff";
+    return r;
+  }
+
   void Routes();
 
   // ---- threads ----
@@ -733,6 +810,28 @@ void Fleetd::Impl::Routes() {
         return Response::MakeJson(arr);
       });
 
+  // Models and aliases (the registry's).
+  add("GET", "/api/v1/models", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        return Registry("GET", "/v1/models");
+      });
+  add("GET", "/api/v1/models/{id}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        return Registry("GET", "/v1/models/" + p.at("id"));
+      });
+  add("GET", "/api/v1/aliases", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        return Registry("GET", "/v1/aliases");
+      });
+  add("GET", "/api/v1/aliases/{alias}/log", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        return Registry("GET", "/v1/aliases/" + p.at("alias") + "/log");
+      });
+  add("PUT", "/api/v1/aliases/{alias}", Role::kOperator,
+      [this, who](const Request& req, const Caller& c, const PathParams& p) {
+        return SetAlias(req, p.at("alias"), who(c));
+      });
+
   // Administration.
   add("GET", "/api/v1/users", Role::kAdmin,
       [this](const Request&, const Caller&, const PathParams&) {
@@ -770,11 +869,24 @@ void Fleetd::Impl::Routes() {
   for (const std::string& m : router.methods()) {
     server.RoutePrefix(m, "/api/v1/", [this](const Request& req) { return router.Dispatch(req); });
   }
+  if (!options.web_dir.empty()) {
+    for (const char* m : {"GET", "HEAD"}) {
+      server.RoutePrefix(m, "/", [this](const Request& req) { return WebFile(req); });
+    }
+  }
 }
 
 Fleetd::Fleetd(FleetdOptions options) {
   if (options.data_dir.empty()) throw std::invalid_argument("fleetd: --data is required");
   if (options.http_threads < 1) throw std::invalid_argument("fleetd: http_threads must be >= 1");
+  if (!options.web_dir.empty() && !std::filesystem::is_directory(options.web_dir)) {
+    throw std::invalid_argument("fleetd: --web " + options.web_dir.string() +
+                                " is not a folder");
+  }
+  if (!options.registry_url.empty() && options.registry_url.rfind("http://", 0) != 0) {
+    throw std::invalid_argument("fleetd: --registry must be an http:// URL, got '" +
+                                options.registry_url + "'");
+  }
   if (!(options.teleop_deadman_s > 0) || !(options.teleop_max_session_s > 0)) {
     throw std::invalid_argument("fleetd: the teleop dead-man and session length must be > 0");
   }

@@ -13,8 +13,12 @@
 //   teleop sessions      one driver per rover (TeleopBook), gamers and operators; commands
 //                        become TeleopCommand; fleetd's dead-man stops a silent session
 //   episodes, jobs       the Store's records (viewer); episodes/{id}/track as GeoJSON
+//   models, aliases      the registry's (--registry), read by viewers; operators set an alias
+//                        and its rollout percent (fleetd calls the registry with its own token)
 //   users, audit         admin; the audit log records every dispatch, abort, e-stop, teleop
-//                        session and user change
+//                        session, alias and user change
+// With web_dir, GET / and every path outside /api/ serve that folder's files (index.html for
+// a folder), never anything outside it.
 // Every route but login and the API document needs "Authorization: Bearer TOKEN" (a session
 // from login, or an API token from `fleetctl tokens create`): 401 without a valid one (with
 // WWW-Authenticate), 403 when the token's role may not act. Errors are {"detail": message};
@@ -46,6 +50,12 @@ struct FleetdOptions {
   double teleop_deadman_s = 0.5;
   double teleop_max_session_s = 600;  // a teleop session ends after this long
   std::shared_ptr<const Clock> clock;  // null: the real clock
+  // The model registry ("http://host:port", "" for none: the model routes answer 503) and the
+  // token fleetd uses for alias changes (the browser never sees it).
+  std::string registry_url;
+  std::string registry_token;
+  // A folder served at / (the web dashboard); "" serves nothing outside /api/.
+  std::filesystem::path web_dir;
 };
 
 class Fleetd {
