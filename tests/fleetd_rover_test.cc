@@ -18,6 +18,7 @@
 #include <functional>
 #include <iostream>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 
@@ -262,6 +263,140 @@ TEST_F(FleetdRoverIt, TheEStopStopsTheRoverAtOnceAndHoldsUntilCleared) {
       },
       10s))
       << Robot(olga).dump();
+}
+
+// A gamer drives over the WebSocket: the rover moves (the simulator's truth), a second gamer is
+// refused with the queue position, closing the socket stops the rover within 0.6 s, and the
+// session is stored as a teleop episode. Bad messages are refused and change nothing.
+TEST_F(FleetdRoverIt, AGamerDrivesOverTheWebSocketAndTheSessionBecomesAnEpisode) {
+  const std::string gus = Login("gus"), ida = Login("ida");
+  const auto opened = api_->Post("/api/v1/teleop/sessions", {{"robot", "rover-0"}}, Bearer(gus));
+  ASSERT_EQ(opened.status, 201) << opened.body;
+  const std::string session = Json::parse(opened.body)["id"];
+  const auto refused = api_->Post("/api/v1/teleop/sessions", {{"robot", "rover-0"}}, Bearer(ida));
+  ASSERT_EQ(refused.status, 409) << refused.body;
+  EXPECT_EQ(Json::parse(refused.body)["driver"], "gus");
+  EXPECT_EQ(Json::parse(refused.body)["queue_position"], 1);
+  EXPECT_EQ(Get("/api/v1/robots/rover-0", gus)["teleop_driver"], "gus");
+
+  // No token, no socket; ida may watch but not drive gus's session.
+  http::WebSocketClient anonymous;
+  EXPECT_THROW(anonymous.Connect("127.0.0.1", port_, "/api/v1/ws"), http::StatusError);
+  http::WebSocketClient watcher;
+  watcher.Connect("127.0.0.1", port_, "/api/v1/ws?token=" + ida);
+  const auto expect_error = [](http::WebSocketClient& ws, const std::string& msg,
+                               const std::string& why) {
+    ws.SendText(msg);
+    for (int i = 0; i < 50; ++i) {
+      const auto m = ws.Read(2000ms);
+      if (!m) break;
+      const Json j = Json::parse(m->data);
+      if (j["type"] == "error") {
+        EXPECT_NE(j["detail"].get<std::string>().find(why), std::string::npos) << j.dump();
+        return;
+      }
+    }
+    ADD_FAILURE() << "no error for " << msg;
+  };
+  expect_error(watcher, "not json", "JSON object");
+  expect_error(watcher, R"({"type":"fly"})", "unknown message type");
+  expect_error(watcher, R"({"type":"subscribe","topics":["robots","secrets"]})", "unknown topic");
+  expect_error(watcher,
+               Json{{"type", "teleop"}, {"session", session}, {"linear", 0.5}, {"angular", 0}}
+                   .dump(),
+               "another driver");
+  http::WebSocketClient ws;
+  ws.Connect("127.0.0.1", port_, "/api/v1/ws", Bearer(gus));
+  expect_error(ws,
+               Json{{"type", "teleop"}, {"session", session}, {"linear", 5}, {"angular", 0}}.dump(),
+               "'linear' must be within [-1, 1]");
+  EXPECT_FALSE(Moving(Truth()["last_command"])) << "no refused command reached the rover";
+  // An oversized message closes that socket (1009).
+  watcher.SendText(std::string(5000, ' '));
+  try {
+    while (watcher.Read(3000ms)) {
+    }
+    ADD_FAILURE() << "the oversized message did not close the socket";
+  } catch (const http::WebSocketClosed& e) {
+    EXPECT_EQ(e.code(), 1009);
+  }
+
+  // Subscribe and ping.
+  ws.SendText(R"({"type":"subscribe","topics":["robots","camera:rover-0"]})");
+  ws.SendText(R"({"type":"ping","id":7,"t":123.5})");
+  bool subscribed = false, pong = false, state = false, frame = false;
+  const auto deadline = Clock::now() + 10s;
+  while (Clock::now() < deadline && !(subscribed && pong && state && frame)) {
+    const auto m = ws.Read(500ms);
+    if (!m) continue;
+    if (m->binary) {
+      ASSERT_GE(m->data.size(), 2u);
+      const std::size_t n = (static_cast<unsigned char>(m->data[0]) << 8) |
+                            static_cast<unsigned char>(m->data[1]);
+      const Json header = Json::parse(m->data.substr(2, n));
+      EXPECT_EQ(header["robot"], "rover-0");
+      EXPECT_EQ(m->data.substr(2 + n, 2), "\xff\xd8") << "a JPEG follows the header";
+      frame = true;
+      continue;
+    }
+    const Json j = Json::parse(m->data);
+    subscribed = subscribed || j["type"] == "subscribed";
+    pong = pong || (j["type"] == "pong" && j["id"] == 7 && j["t"] == 123.5);
+    state = state || (j["type"] == "robots" && j["robots"].size() == 1);
+  }
+  EXPECT_TRUE(subscribed && pong && state && frame)
+      << subscribed << pong << state << frame << "\n"
+      << Logs();
+
+  // Drive forward at 10 Hz for 3 s.
+  const Json start = Truth();
+  for (int i = 0; i < 30; ++i) {
+    ws.SendText(Json{{"type", "teleop"},
+                     {"session", session},
+                     {"linear", 0.6},
+                     {"angular", 0.0},
+                     {"sent_unix_s", erz::testing::UnixNow()}}
+                    .dump());
+    while (ws.Read(0ms)) {
+    }
+    std::this_thread::sleep_for(100ms);  // the gamer's 10 Hz
+  }
+  const Json moved = Truth();
+  const double moved_m = std::hypot(moved["x_m"].get<double>() - start["x_m"].get<double>(),
+                                    moved["y_m"].get<double>() - start["y_m"].get<double>());
+  EXPECT_GT(moved_m, 0.5) << Logs();
+  ASSERT_TRUE(Moving(moved["last_command"])) << moved.dump();
+
+  // Closing the socket mid-drive stops the rover.
+  const double t0 = Truth()["t_s"];
+  ws.Close();
+  const auto halted = WaitCommand(Stopped, t0, 3s);
+  ASSERT_TRUE(halted) << Logs();
+  const double dt = (*halted)["t_s"].get<double>() - t0;
+  std::cout << "socket closed: 0/0 at the rover " << dt << " s later\n";
+  EXPECT_LT(dt, 0.6);
+  EXPECT_TRUE(WaitFor([&] { return Get("/api/v1/teleop/sessions", gus).empty(); }, 3s));
+
+  // The session is an episode in the Store (the agent seals it after its silence timeout,
+  // ingest stores it).
+  Json episode;
+  ASSERT_TRUE(WaitFor(
+      [&] {
+        for (const Json& e : Get("/api/v1/episodes", gus)) {
+          if (e["source"] == "teleop" && e["status"] == "complete") episode = e;
+        }
+        return !episode.is_null();
+      },
+      40s))
+      << Logs();
+  EXPECT_EQ(episode["robot_id"], "rover-0");
+  EXPECT_GT(episode["n_samples"].get<int>(), 10);
+  const Json full = Get("/api/v1/episodes/" + episode["id"].get<std::string>(), gus);
+  EXPECT_EQ(full["meta"]["agent"]["session_id"], session) << full.dump();
+  std::set<std::string> actions;
+  for (const Json& a : Get("/api/v1/audit", Login("ann"))) actions.insert(a["action"]);
+  EXPECT_TRUE(actions.count("teleop.begin"));
+  EXPECT_TRUE(actions.count("teleop.end"));
 }
 
 }  // namespace

@@ -10,6 +10,10 @@
 // is read with a string-body parser, which is then converted, so nothing of the body was
 // consumed yet). File responses: the header goes out through Beast, then the bytes go with
 // sendfile(2) on the non-blocking socket, waiting for writability on the session's strand.
+//
+// WebSocket: an upgrade request is read like any other; once `before` and the route's accept
+// let it through, the session releases its socket to a WebSocketSession (http_websocket.h) on
+// the same strand, which the server tracks beside the HTTP sessions so that Stop() ends it too.
 #include <fcntl.h>
 #include <spdlog/spdlog.h>
 #include <sys/sendfile.h>
@@ -26,6 +30,7 @@
 #include <boost/asio/strand.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/websocket/rfc6455.hpp>
 #include <cerrno>
 #include <chrono>
 #include <condition_variable>
@@ -38,6 +43,7 @@
 
 #include "common/http.h"
 #include "common/text.h"
+#include "http_websocket.h"
 
 namespace erz::http {
 
@@ -131,6 +137,11 @@ struct RouteEntry {
 };
 using MethodMap = std::map<std::string, RouteEntry>;
 
+struct WebSocketRouteEntry {
+  WebSocketAccept accept;
+  WebSocketOptions options;
+};
+
 bool IsParseError(const beast::error_code& ec) {
   return ec.category() == bhttp::make_error_code(bhttp::error::bad_target).category() &&
          ec != bhttp::error::partial_message && ec != bhttp::error::end_of_stream;
@@ -138,7 +149,7 @@ bool IsParseError(const beast::error_code& ec) {
 
 }  // namespace
 
-struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
+struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebSocketHost {
   class Session;
 
   Impl(net::io_context& io_in, ServerOptions options_in)
@@ -158,40 +169,101 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
     return best;
   }
 
+  // The HTTP route of `req`; null for none and for a WebSocket path.
   const RouteEntry* FindRoute(const Request& req) const {
+    if (FindWebSocket(req.path) != nullptr) return nullptr;
     const MethodMap* methods = FindPath(req.path);
     if (methods == nullptr) return nullptr;
     auto it = methods->find(req.method);
     return it == methods->end() ? nullptr : &it->second;
   }
 
+  const WebSocketRouteEntry* FindWebSocket(const std::string& path) const {
+    auto it = websocket_routes.find(path);
+    return it == websocket_routes.end() ? nullptr : &it->second;
+  }
+
   // Runs `fn` as a handler (counted in in_flight, so Stop() waits for it), turning exceptions
-  // into 400/500 answers; nullopt once the server is stopped.
+  // into 400/500 answers; nullopt once the server is stopped. `fn` returns a Response or a
+  // type constructible from one.
   template <typename Fn>
-  std::optional<Response> RunUser(const std::string& method, const std::string& target, Fn&& fn) {
-    {
-      std::lock_guard lock(mu);
-      if (stopped) return std::nullopt;
-      ++in_flight;
-    }
+  auto RunUser(const std::string& method, const std::string& target, Fn&& fn)
+      -> std::optional<decltype(fn())> {
+    using Result = decltype(fn());
+    if (!EnterHandler(false)) return std::nullopt;
     struct Done {
       Impl* self;
-      ~Done() {
-        std::lock_guard lock(self->mu);
-        if (--self->in_flight == 0) self->idle_cv.notify_all();
-      }
+      ~Done() { self->LeaveHandler(); }
     } done{this};
     try {
       return fn();
     } catch (const BadRequest& e) {
-      return Response::Error(400, e.what());
+      return Result(Response::Error(400, e.what()));
     } catch (const std::exception& e) {
       spdlog::error("http: handler for {} {} threw: {}", method, target, e.what());
-      return Response::Error(500, "internal error");
+      return Result(Response::Error(500, "internal error"));
     } catch (...) {
       spdlog::error("http: handler for {} {} threw a non-exception", method, target);
-      return Response::Error(500, "internal error");
+      return Result(Response::Error(500, "internal error"));
     }
+  }
+
+  // internal::WebSocketHost
+  bool EnterHandler(bool after_stop) override {
+    std::lock_guard lock(mu);
+    if (stopped && !after_stop) return false;
+    ++in_flight;
+    return true;
+  }
+  void LeaveHandler() override {
+    std::lock_guard lock(mu);
+    if (--in_flight == 0) idle_cv.notify_all();
+  }
+  void Forget(internal::WebSocketSession* session) override {
+    std::lock_guard lock(mu);
+    websockets.erase(session);
+  }
+
+  // The `before` hook and the route's decision on a request to a WebSocket path; `upgrade`
+  // tells whether it asks for one. nullopt once stopped.
+  std::optional<std::variant<Response, WebSocketHandlers>> DecideWebSocket(
+      const Request& req, const WebSocketRouteEntry& route, bool upgrade) {
+    return RunUser(req.method, req.target, [&]() -> std::variant<Response, WebSocketHandlers> {
+      if (options.before) {
+        if (auto early = options.before(req)) return std::move(*early);
+      }
+      if (!upgrade) {
+        if (req.method != "GET" && req.method != "HEAD") {
+          Response r = Response::Error(405, "Method Not Allowed");
+          r.headers["Allow"] = "GET";
+          return r;
+        }
+        Response r = Response::Error(
+            426, "this path takes WebSocket connections only (GET with Upgrade: websocket)");
+        r.headers["Upgrade"] = "websocket";
+        return r;
+      }
+      std::variant<Response, WebSocketHandlers> decision = route.accept(req);
+      if (auto* refusal = std::get_if<Response>(&decision); refusal && refusal->status == 101) {
+        spdlog::error("http: WebSocket accept for {} refused with 101", req.path);
+        return Response::Error(500, "internal error");
+      }
+      return decision;
+    });
+  }
+
+  // Hands an accepted upgrade over to a WebSocketSession (on the socket's strand).
+  void StartWebSocket(tcp::socket socket, internal::WebSocketSession::UpgradeRequest upgrade,
+                      Request req, const WebSocketRouteEntry& route, WebSocketHandlers handlers) {
+    auto session = internal::WebSocketSession::Create(
+        std::move(socket), shared_from_this(), next_websocket_id.fetch_add(1), std::move(req),
+        std::move(handlers), route.options);
+    {
+      std::lock_guard lock(mu);
+      if (stopped) return;  // `session` closes the socket as it goes (mu not held by then)
+      websockets.emplace(session.get(), session);
+    }
+    session->Start(std::move(upgrade));
   }
 
   // Runs the `before` hook and the route for one whole request; nullopt once stopped.
@@ -227,8 +299,11 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
   std::map<std::string, MethodMap> routes;    // exact path -> method -> route
   std::map<std::string, MethodMap> prefixes;  // path prefix -> method -> route
   tcp::acceptor acceptor;                     // on its own strand
+  // Exact path -> WebSocket route.
+  std::map<std::string, WebSocketRouteEntry> websocket_routes;
   std::atomic<uint16_t> port{0};
   std::atomic<uint64_t> accepted{0};
+  std::atomic<uint64_t> next_websocket_id{1};
 
   std::mutex mu;  // guards the members below
   std::condition_variable idle_cv;
@@ -236,6 +311,8 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl> {
   bool stopped = false;
   int in_flight = 0;  // handlers running now
   std::unordered_map<Session*, std::weak_ptr<Session>> sessions;
+  std::unordered_map<internal::WebSocketSession*, std::weak_ptr<internal::WebSocketSession>>
+      websockets;
 };
 
 class Server::Impl::Session : public std::enable_shared_from_this<Session> {
@@ -399,10 +476,29 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
       DiscardBodyFile();
       return Reply(Response::Error(400, e.what()), keep_alive);  // the body was read: sane
     }
+    if (const WebSocketRouteEntry* ws = server_->FindWebSocket(req.path)) {
+      return Upgrade(std::move(req), *ws, keep_alive, head);
+    }
     r = server_->Handle(req);
     DiscardBodyFile();       // gone already when the handler renamed it
     if (!r) return Close();  // stopped while reading
     Reply(std::move(*r), keep_alive, head);
+  }
+
+  // A request to a WebSocket path: refused as plain HTTP, or handed over to a WebSocketSession
+  // (this session ends then). Routes with body_dir never match here, so the parser is parser_.
+  void Upgrade(Request req, const WebSocketRouteEntry& route, bool keep_alive, bool head) {
+    const bool upgrade = boost::beast::websocket::is_upgrade(parser_->get());
+    auto decision = server_->DecideWebSocket(req, route, upgrade);
+    if (!decision) return Close();  // stopped
+    if (auto* refusal = std::get_if<Response>(&*decision)) {
+      return Reply(std::move(*refusal), keep_alive, head);
+    }
+    closed_ = true;  // the socket is the WebSocketSession's from here on
+    timer_.cancel();
+    stream_.expires_never();
+    server_->StartWebSocket(stream_.release_socket(), parser_->release(), std::move(req), route,
+                            std::move(std::get<WebSocketHandlers>(*decision)));
   }
 
   // `head`: answer to a HEAD request, which carries the Content-Length of the body but not the
@@ -589,12 +685,16 @@ void Server::Impl::OnAccept(beast::error_code ec, tcp::socket socket) {
 
 void Server::Impl::Stop() {
   std::vector<std::shared_ptr<Session>> live;
+  std::vector<std::shared_ptr<internal::WebSocketSession>> live_websockets;
   {
     std::lock_guard lock(mu);
     if (stopped) return;
     stopped = true;
     for (auto& [ptr, weak] : sessions) {
       if (auto s = weak.lock()) live.push_back(std::move(s));
+    }
+    for (auto& [ptr, weak] : websockets) {
+      if (auto s = weak.lock()) live_websockets.push_back(std::move(s));
     }
   }
   const bool on_loop_thread = io.get_executor().running_in_this_thread();
@@ -603,6 +703,7 @@ void Server::Impl::Stop() {
     beast::error_code ec;
     acceptor.close(ec);
     for (auto& s : live) s->Close();
+    for (auto& s : live_websockets) s->Abort();
   } else {
     struct Pending {
       std::mutex mu;
@@ -610,7 +711,7 @@ void Server::Impl::Stop() {
       std::size_t left;
     };
     auto pending = std::make_shared<Pending>();
-    pending->left = live.size() + 1;
+    pending->left = live.size() + live_websockets.size() + 1;
     auto finish_one = [pending] {
       std::lock_guard lock(pending->mu);
       if (--pending->left == 0) pending->cv.notify_all();
@@ -626,13 +727,21 @@ void Server::Impl::Stop() {
         finish_one();
       });
     }
+    for (auto& s : live_websockets) {
+      net::post(s->executor(), [s, finish_one] {
+        s->Abort();  // runs on_close, which Stop() waits for like any handler
+        finish_one();
+      });
+    }
     if (!on_loop_thread) {
       // Bounded in case the loop is being stopped concurrently and the posts never run.
       std::unique_lock lock(pending->mu);
       pending->cv.wait_for(lock, std::chrono::seconds(5), [&] { return pending->left == 0; });
     }
   }
-  live.clear();  // drop our references without holding mu (Session's destructor takes it)
+  // Drop our references without holding mu (the sessions' destructors take it).
+  live.clear();
+  live_websockets.clear();
   if (!on_loop_thread) {
     std::unique_lock lock(mu);
     idle_cv.wait(lock, [&] { return in_flight == 0; });
@@ -653,6 +762,10 @@ void Server::Route(const std::string& method, const std::string& path, Handler h
   }
   if (!handler)
     throw std::invalid_argument("Server::Route(" + method + " " + path + "): empty handler");
+  if (impl_->websocket_routes.count(path) != 0) {
+    throw std::logic_error("Server::Route(" + method + " " + path +
+                           "): the path has a WebSocket route");
+  }
   impl_->routes[path][method] = RouteEntry{std::move(handler), std::move(options)};
 }
 
@@ -668,6 +781,24 @@ void Server::RoutePrefix(const std::string& method, const std::string& prefix, H
                                 "): empty handler or prefix");
   }
   impl_->prefixes[prefix][method] = RouteEntry{std::move(handler), std::move(options)};
+}
+
+void Server::WebSocketRoute(const std::string& path, WebSocketAccept accept,
+                            WebSocketOptions options) {
+  std::lock_guard lock(impl_->mu);
+  const std::string what = "Server::WebSocketRoute(" + path + ")";
+  if (impl_->started) throw std::logic_error(what + " called after Start()");
+  if (impl_->routes.count(path) != 0 || impl_->websocket_routes.count(path) != 0) {
+    throw std::logic_error(what + ": the path has a route already");
+  }
+  if (!accept) throw std::invalid_argument(what + ": empty accept function");
+  if (options.max_message_bytes == 0 || options.max_queued_bytes == 0 ||
+      options.idle_timeout <= std::chrono::milliseconds::zero()) {
+    throw std::invalid_argument(what +
+                                ": max_message_bytes, max_queued_bytes and idle_timeout must be "
+                                "positive");
+  }
+  impl_->websocket_routes[path] = WebSocketRouteEntry{std::move(accept), options};
 }
 
 void Server::Start() {

@@ -16,6 +16,7 @@
 #include <map>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <stdexcept>
 #include <thread>
 #include <vector>
@@ -43,6 +44,7 @@ constexpr std::size_t kMaxUsernameChars = 64;
 constexpr std::size_t kMaxWaypoints = 200;
 // A robot not heard for this long is shown offline and gets no new mission or teleop session.
 constexpr double kOfflineAfterS = 5;
+constexpr std::string_view kSocketPath = "/api/v1/ws";
 
 Json Num(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
 
@@ -150,7 +152,10 @@ struct Fleetd::Impl {
         loop(options.http_threads),
         server(loop, http::ServerOptions{.address = options.address,
                                          .port = options.port,
-                                         .max_body_bytes = 16 * 1024}) {}
+                                         .max_body_bytes = 16 * 1024,
+                                         .before = [this](const Request& req) {
+                                           return SocketAuth(req);
+                                         }}) {}
 
   // The latest of what a robot published.
   struct RobotView {
@@ -178,6 +183,19 @@ struct Fleetd::Impl {
   std::mutex mu;  // robots, teleop
   std::map<std::string, RobotView> robots;  // by id
   TeleopBook teleop;
+
+  // ---- WebSocket clients ----
+  struct SocketClient {
+    std::shared_ptr<http::WebSocketConnection> conn;
+    auth::Principal who;
+    bool robots = false, missions = false;
+    std::set<std::string> cameras;   // robot ids
+    std::set<std::string> sessions;  // teleop sessions driven over this socket
+  };
+  std::mutex ws_mu;
+  std::map<std::uint64_t, SocketClient> sockets;  // by connection id
+  std::uint64_t robots_version = 0;  // bumped on every RobotState (under mu)
+  std::uint64_t robots_sent = 0;     // the version last broadcast (tick thread)
 
   ApiRouter router;
   http::EventLoop loop;
@@ -216,12 +234,12 @@ struct Fleetd::Impl {
     mission_commands.Write(*c);
   }
 
-  void SendTeleop(const TeleopDrive& d) {
+  void SendTeleop(const TeleopDrive& d, double sent_unix_s = 0) {
     dds::Owned<erz_fleet_TeleopCommand> c;
     dds::Assign(c->robot_id, d.robot);
     dds::Assign(c->session_id, d.session);
     c->seq = d.seq;
-    c->sent_unix_s = clock->UnixS();
+    c->sent_unix_s = sent_unix_s > 0 ? sent_unix_s : clock->UnixS();
     c->linear = d.linear;
     c->angular = d.angular;
     c->lamp = false;
@@ -562,6 +580,233 @@ struct Fleetd::Impl {
     return r;
   }
 
+  // ---- the WebSocket, /api/v1/ws ----
+
+  // The socket's authentication, ahead of the upgrade (so a plain GET without a token is a 401
+  // like every other route, not a 426): a token in the header or ?token=, role viewer.
+  std::optional<Response> SocketAuth(const Request& req) {
+    if (req.path != kSocketPath) return std::nullopt;
+    auth::Principal who;
+    return router.Check(BearerToken(req, true), auth::Role::kViewer, &who);
+  }
+
+  std::variant<Response, http::WebSocketHandlers> AcceptSocket(const Request& req) {
+    auth::Principal who;
+    if (auto refused = router.Check(BearerToken(req, true), auth::Role::kViewer, &who)) {
+      return *refused;
+    }
+    http::WebSocketHandlers h;
+    h.on_open = [this, who](const std::shared_ptr<http::WebSocketConnection>& c) {
+      std::lock_guard lock(ws_mu);
+      sockets[c->id()] = SocketClient{c, who};
+    };
+    h.on_message = [this](const std::shared_ptr<http::WebSocketConnection>& c,
+                          std::string_view message, bool binary) {
+      OnSocketMessage(c, message, binary);
+    };
+    h.on_close = [this](const std::shared_ptr<http::WebSocketConnection>& c) { OnSocketClose(c); };
+    return h;
+  }
+
+  static void SendError(http::WebSocketConnection& c, const std::string& detail,
+                        Json extra = Json::object()) {
+    extra["type"] = "error";
+    extra["detail"] = detail;
+    c.SendText(extra.dump());
+  }
+
+  void OnSocketMessage(const std::shared_ptr<http::WebSocketConnection>& c,
+                       std::string_view message, bool binary) {
+    if (binary) {
+      c->Close(1003, "binary messages are not accepted");
+      return;
+    }
+    Json m;
+    try {
+      m = Json::parse(message);
+    } catch (const Json::exception&) {
+      SendError(*c, "a message must be a JSON object");
+      return;
+    }
+    try {
+      if (!m.is_object() || !m.contains("type") || !m["type"].is_string()) {
+        throw http::BadRequest("a message must be a JSON object with a string 'type'");
+      }
+      const std::string type = m["type"];
+      if (type == "teleop") {
+        SocketTeleop(c, body::Object(m, "teleop", {"type", "session", "linear", "angular",
+                                                   "sent_unix_s"}));
+      } else if (type == "subscribe" || type == "unsubscribe") {
+        Subscribe(c, body::Object(m, type, {"type", "topics"}), type == "subscribe");
+      } else if (type == "ping") {
+        body::Object(m, "ping", {"type", "id", "t"});
+        c->SendText(Json{{"type", "pong"},
+                         {"id", m.value("id", Json(nullptr))},
+                         {"t", m.value("t", Json(nullptr))},
+                         {"server_unix_s", clock->UnixS()}}
+                        .dump());
+      } else {
+        throw http::BadRequest("unknown message type '" + type +
+                               "' (expected subscribe, unsubscribe, teleop, ping)");
+      }
+    } catch (const http::BadRequest& e) {
+      SendError(*c, e.what());
+    }
+  }
+
+  void Subscribe(const std::shared_ptr<http::WebSocketConnection>& c, const Json& m, bool add) {
+    const Json& topics = body::Array(m, "topics", 1, 64);
+    // Checked whole before anything changes.
+    for (const Json& t : topics) {
+      if (!t.is_string()) throw http::BadRequest("'topics' must be strings");
+      const std::string& s = t.get_ref<const std::string&>();
+      const bool camera = s.rfind("camera:", 0) == 0 && body::IsId(s.substr(7));
+      if (s != "robots" && s != "missions" && !camera) {
+        throw http::BadRequest("unknown topic '" + s.substr(0, 80) +
+                               "' (expected robots, missions, camera:ROBOT)");
+      }
+    }
+    Json now = Json::array();
+    {
+      std::lock_guard lock(ws_mu);
+      const auto it = sockets.find(c->id());
+      if (it == sockets.end()) return;
+      SocketClient& sc = it->second;
+      for (const Json& t : topics) {
+        const std::string& s = t.get_ref<const std::string&>();
+        if (s == "robots") {
+          sc.robots = add;
+        } else if (s == "missions") {
+          sc.missions = add;
+        } else if (add) {
+          sc.cameras.insert(s.substr(7));
+        } else {
+          sc.cameras.erase(s.substr(7));
+        }
+      }
+      if (sc.robots) now.push_back("robots");
+      if (sc.missions) now.push_back("missions");
+      for (const auto& id : sc.cameras) now.push_back("camera:" + id);
+    }
+    c->SendText(Json{{"type", "subscribed"}, {"topics", now}}.dump());
+    // A new robots subscriber gets the state at once, not at the next change.
+    if (add) {
+      for (const Json& t : topics) {
+        if (t == "robots") {
+          c->SendText(Json{{"type", "robots"}, {"robots", RobotsJson()}}.dump());
+        }
+      }
+    }
+  }
+
+  void SocketTeleop(const std::shared_ptr<http::WebSocketConnection>& c, const Json& m) {
+    const std::string session = body::Id(m, "session");
+    const double linear = body::Number(m, "linear", -1, 1);
+    const double angular = body::Number(m, "angular", -1, 1);
+    const auto sent = body::OptNumber(m, "sent_unix_s", 0, 1e10);
+    auth::Principal who;
+    {
+      std::lock_guard lock(ws_mu);
+      const auto it = sockets.find(c->id());
+      if (it == sockets.end()) return;
+      who = it->second.who;
+    }
+    std::variant<TeleopDrive, std::string> r;
+    {
+      std::lock_guard lock(mu);
+      r = teleop.Command(session, who.name, linear, angular, Now());
+    }
+    if (const auto* why = std::get_if<std::string>(&r)) {
+      SendError(*c, *why, {{"session", session}});
+      return;
+    }
+    {
+      std::lock_guard lock(ws_mu);
+      const auto it = sockets.find(c->id());
+      if (it != sockets.end()) it->second.sessions.insert(session);
+    }
+    // The client's own send time, when it is plausible, so the agent's recorded latency runs
+    // from the gamer's key press; fleetd's clock otherwise.
+    const double now = clock->UnixS();
+    SendTeleop(std::get<TeleopDrive>(r), sent && std::abs(*sent - now) < 5 ? *sent : now);
+  }
+
+  // The socket went away: the sessions driven over it end (each with a stop).
+  void OnSocketClose(const std::shared_ptr<http::WebSocketConnection>& c) {
+    SocketClient gone;
+    {
+      std::lock_guard lock(ws_mu);
+      const auto it = sockets.find(c->id());
+      if (it == sockets.end()) return;
+      gone = std::move(it->second);
+      sockets.erase(it);
+    }
+    for (const std::string& id : gone.sessions) {
+      std::optional<TeleopDrive> stop;
+      std::string robot;
+      {
+        std::lock_guard lock(mu);
+        const auto s = teleop.Get(id);
+        if (!s) continue;
+        robot = s->robot;
+        stop = teleop.Close(id);
+      }
+      if (stop) SendTeleop(*stop);
+      Audit(gone.who, "teleop.end", robot, {{"session", id}, {"reason", "socket closed"}});
+      spdlog::info("teleop session {} of {} ended: its socket closed", id, gone.who.name);
+    }
+  }
+
+  std::vector<std::shared_ptr<http::WebSocketConnection>> Subscribers(
+      const std::function<bool(const SocketClient&)>& wants) {
+    std::vector<std::shared_ptr<http::WebSocketConnection>> out;
+    std::lock_guard lock(ws_mu);
+    for (const auto& [id, sc] : sockets) {
+      if (wants(sc)) out.push_back(sc.conn);
+    }
+    return out;
+  }
+
+  // A camera frame to its subscribers: a binary message of a 2-byte big-endian header length,
+  // the header (JSON {"robot", "t_unix_s", "seq"}) and the JPEG. One replace-latest slot per
+  // robot: a slow client gets fewer frames, never older ones.
+  void BroadcastFrame(const std::string& robot, double t_unix_s, std::uint32_t seq,
+                      const std::string& jpeg) {
+    const auto to = Subscribers([&](const SocketClient& sc) { return sc.cameras.count(robot); });
+    if (to.empty()) return;
+    const std::string header =
+        Json{{"robot", robot}, {"t_unix_s", t_unix_s}, {"seq", seq}}.dump();
+    std::string msg;
+    msg.reserve(2 + header.size() + jpeg.size());
+    msg.push_back(static_cast<char>((header.size() >> 8) & 0xff));
+    msg.push_back(static_cast<char>(header.size() & 0xff));
+    msg += header;
+    msg += jpeg;
+    for (const auto& c : to) c->SendLatest("camera:" + robot, msg);
+  }
+
+  void BroadcastMission(const std::string& robot, const Json& status) {
+    const auto to = Subscribers([](const SocketClient& sc) { return sc.missions; });
+    if (to.empty()) return;
+    const std::string msg = Json{{"type", "mission"}, {"robot", robot}, {"status", status}}.dump();
+    for (const auto& c : to) c->SendText(msg);
+  }
+
+  // The robots' state to its subscribers when it changed, at most once per tick (10 Hz).
+  void BroadcastRobots() {
+    std::uint64_t version;
+    {
+      std::lock_guard lock(mu);
+      version = robots_version;
+    }
+    if (version == robots_sent) return;
+    robots_sent = version;
+    const auto to = Subscribers([](const SocketClient& sc) { return sc.robots; });
+    if (to.empty()) return;
+    const std::string msg = Json{{"type", "robots"}, {"robots", RobotsJson()}}.dump();
+    for (const auto& c : to) c->SendText(msg);
+  }
+
   void Routes();
 
   // ---- threads ----
@@ -586,17 +831,22 @@ struct Fleetd::Impl {
           v.state = RobotStateJson(*s);
           v.heard_s = Now();
           v.heard_unix_s = clock->UnixS();
+          ++robots_version;
         }
         for (auto& f : camera_frames.Take(16)) {
           const std::string id(dds::View(f->robot_id));
           if (id.empty() || f->camera != erz_fleet_CAMERA_FRONT) continue;
           any = true;
-          std::lock_guard lock(mu);
-          RobotView& v = robots[id];
-          if (f->t_unix_s < v.camera_t_unix_s) continue;  // older than what we have
-          v.camera_jpeg.assign(reinterpret_cast<const char*>(f->jpeg._buffer), f->jpeg._length);
-          v.camera_t_unix_s = f->t_unix_s;
-          v.camera_seq = f->seq;
+          std::string jpeg(reinterpret_cast<const char*>(f->jpeg._buffer), f->jpeg._length);
+          {
+            std::lock_guard lock(mu);
+            RobotView& v = robots[id];
+            if (f->t_unix_s < v.camera_t_unix_s) continue;  // older than what we have
+            v.camera_jpeg = jpeg;
+            v.camera_t_unix_s = f->t_unix_s;
+            v.camera_seq = f->seq;
+          }
+          BroadcastFrame(id, f->t_unix_s, f->seq, jpeg);
         }
         for (auto& m : mission_statuses.Take()) {
           any = true;
@@ -616,6 +866,7 @@ struct Fleetd::Impl {
     const std::string id(dds::View(m.mission_id));
     if (robot.empty()) return;
     const std::string state = MissionStateName(m.state);
+    Json status;
     {
       std::lock_guard lock(mu);
       RobotView& v = robots[robot];
@@ -631,7 +882,9 @@ struct Fleetd::Impl {
                    {"holds", m.holds},
                    {"t_unix_s", Num(m.t_unix_s)}};
       v.mission_active = !Final(state);
+      status = v.mission;
     }
+    BroadcastMission(robot, status);
     if (id.empty()) return;
     try {
       store->UpdateMission(id, {.state = state,
@@ -648,11 +901,13 @@ struct Fleetd::Impl {
     }
   }
 
-  // The tick thread: fleetd's teleop dead-man and session limit, every 50 ms.
+  // The tick thread: fleetd's teleop dead-man and session limit every 50 ms, the robots' state
+  // to its subscribers every other tick (10 Hz).
   void TickLoop() {
     std::unique_lock lock(run_mu);
-    while (running) {
+    for (std::uint64_t tick = 0; running; ++tick) {
       lock.unlock();
+      if (tick % 2 == 0) BroadcastRobots();
       TeleopBook::Tick t;
       {
         std::lock_guard g(mu);
@@ -865,6 +1120,11 @@ void Fleetd::Impl::Routes() {
         return Response::MakeJson(arr);
       });
 
+  http::WebSocketOptions socket;
+  socket.max_message_bytes = 4096;  // subscribe, teleop and ping are small
+  server.WebSocketRoute(
+      std::string(kSocketPath), [this](const Request& req) { return AcceptSocket(req); }, socket);
+
   // Every API path goes through the router (its 404 and 405 included).
   for (const std::string& m : router.methods()) {
     server.RoutePrefix(m, "/api/v1/", [this](const Request& req) { return router.Dispatch(req); });
@@ -929,6 +1189,7 @@ std::uint16_t Fleetd::port() const { return impl_->server.port(); }
 std::vector<std::pair<std::string, std::string>> Fleetd::Routes() const {
   std::vector<std::pair<std::string, std::string>> out;
   for (const ApiRoute& r : impl_->router.routes()) out.emplace_back(r.method, r.path);
+  out.emplace_back("GET", std::string(kSocketPath));  // the WebSocket's upgrade
   return out;
 }
 

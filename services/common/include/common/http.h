@@ -10,6 +10,17 @@
 //
 // The client: one keep-alive connection, reconnects once on a stale connection, timeouts on
 // connect and on each request. Not thread-safe: one client per thread.
+//
+// WebSocket (RFC 6455, on Beast): Server::WebSocketRoute takes upgrade requests on one path. The
+// `before` hook and then the route's WebSocketAccept decide on each one (authentication reads the
+// headers or ?token=): a Response refuses it as plain HTTP, WebSocketHandlers accept it. Each
+// accepted connection is a WebSocketConnection that any thread may send on or close; its
+// outgoing messages wait in a bounded queue (a client that does not read is closed with 1008
+// rather than make the server hold unbounded memory), and SendLatest keeps only the newest
+// unsent message of a slot (camera frames: a slow client gets fewer, never older ones). Handlers
+// run on the loop, one at a time per connection; on_close runs exactly once per opened
+// connection, also for those Stop() ends. A plain request to a WebSocket path answers 426.
+// WebSocketClient is a small blocking client for tests and tools, one per thread.
 #pragma once
 
 #include <chrono>
@@ -24,6 +35,7 @@
 #include <stdexcept>
 #include <string>
 #include <string_view>
+#include <variant>
 
 namespace erz::http {
 
@@ -131,6 +143,87 @@ class EventLoop {
   std::unique_ptr<Impl> impl_;
 };
 
+// ---- WebSocket server (Server::WebSocketRoute) ----
+
+namespace internal {
+class WebSocketSession;
+}  // namespace internal
+
+// One accepted WebSocket connection. Thread-safe: any thread may send or close, also after the
+// connection ended (the calls then do nothing and return false). Messages go out in the order
+// they were queued, one write at a time. Holding a WebSocketConnection does not keep the
+// connection open or its socket alive.
+class WebSocketConnection {
+ public:
+  // Made by the server.
+  WebSocketConnection(std::uint64_t id, Request request,
+                      std::weak_ptr<internal::WebSocketSession> session);
+
+  // Queue a text (valid UTF-8: the client fails the connection otherwise) or binary message.
+  // Return false when the connection is closed or closing. When the queue would hold more than
+  // WebSocketOptions::max_queued_bytes (counting the message being written), the queued
+  // messages are dropped, the connection is closed with 1008 "client too slow", and false is
+  // returned, also for this message.
+  bool SendText(std::string message);
+  bool SendBinary(std::string message);
+  // Queues a binary message in the replace-latest slot `slot`: when a message of that slot is
+  // queued and not yet being written, this one takes its place (and its place in the order);
+  // otherwise it is queued like SendBinary. So a slot never holds more than one unsent message,
+  // and a slow client gets fewer messages of it, never older ones. Returns as SendBinary.
+  bool SendLatest(const std::string& slot, std::string message);
+  // Starts the closing handshake with `code` (1000 normal; 4000-4999 for the application) and
+  // `reason` (at most 123 bytes, cut otherwise) once the queued messages are written; the
+  // sends after it return false. A client that does not answer within
+  // WebSocketOptions::idle_timeout is dropped. Does nothing when already closing or closed.
+  // Throws std::invalid_argument for a code an endpoint may not send (below 1000, 1004-1006,
+  // 1015-2999, 5000 and up; RFC 6455 7.4).
+  void Close(std::uint16_t code = 1000, std::string reason = "");
+  // True from on_open until Close(), a failed send or the end of the connection.
+  bool open() const;
+  const Request& request() const { return request_; }  // the upgrade request (no body)
+  std::uint64_t id() const { return id_; }             // unique per server, from 1
+
+ private:
+  bool Send(std::string message, bool binary, const std::string* slot);
+
+  const std::uint64_t id_;
+  const Request request_;
+  const std::weak_ptr<internal::WebSocketSession> session_;
+};
+
+// What runs for an accepted connection. Each handler is optional, runs on the server's loop
+// (one at a time per connection, in this order: on_open, on_message..., on_close; on_close on
+// the thread calling Stop() when no loop thread runs) and is counted by Server::Stop() like an
+// HTTP handler. A handler that throws is logged and the connection closed with 1011.
+struct WebSocketHandlers {
+  // After the 101 answer went out; messages may be sent from here on.
+  std::function<void(const std::shared_ptr<WebSocketConnection>&)> on_open;
+  // One complete incoming message; `message` is valid until the handler returns.
+  std::function<void(const std::shared_ptr<WebSocketConnection>&, std::string_view message,
+                     bool binary)>
+      on_message;
+  // Exactly once for every connection whose on_open ran, when it ends for any reason: the
+  // client closed or went away, Close(), a failed send, a timeout, an oversized message,
+  // Server::Stop(). The connection is closed by then (sends return false). Not called when the
+  // handshake itself failed.
+  std::function<void(const std::shared_ptr<WebSocketConnection>&)> on_close;
+};
+
+struct WebSocketOptions {
+  // An incoming message larger than this closes the connection with 1009 (it is not delivered).
+  std::size_t max_message_bytes = 64 * 1024;
+  // Outgoing bytes waiting to be written (see WebSocketConnection::SendText).
+  std::size_t max_queued_bytes = 4 << 20;
+  // With nothing received for half of this the server pings; with nothing received for all of
+  // it the connection is dropped. Also bounds the opening and the closing handshake.
+  std::chrono::milliseconds idle_timeout{30'000};
+};
+
+// Decides on an upgrade request, after ServerOptions::before let it through (authentication:
+// read the headers or ?token=): a Response refuses it (e.g. 401, 403; sent as plain HTTP), the
+// handlers accept it. Runs on the loop; an exception answers 400 (BadRequest) or 500.
+using WebSocketAccept = std::function<std::variant<Response, WebSocketHandlers>(const Request&)>;
+
 struct ServerOptions {
   std::string address = "127.0.0.1";
   uint16_t port = 0;  // 0 picks a free port; see Server::port()
@@ -170,10 +263,19 @@ class Server {
   // prefix wins (and decides between 405 and the handler). The handler reads Request::path.
   void RoutePrefix(const std::string& method, const std::string& prefix, Handler handler,
                    RouteOptions options = {});
+  // Takes WebSocket upgrades (GET with "Upgrade: websocket") on exactly `path`, ahead of any
+  // prefix route. Another request to it answers 426 Upgrade Required (other methods 405), both
+  // after the `before` hook. Throws std::logic_error after Start() or when `path` already has a
+  // route or WebSocket route, std::invalid_argument for an empty `accept` or options that are
+  // zero.
+  void WebSocketRoute(const std::string& path, WebSocketAccept accept,
+                      WebSocketOptions options = {});
   // Binds and starts accepting. Throws std::runtime_error naming the address on bind failure.
   void Start();
   // Stops accepting, closes open connections and waits for handlers already running to return
-  // (unless called from a loop thread). Idempotent; the destructor calls it.
+  // (unless called from a loop thread). WebSocket connections are dropped without a closing
+  // handshake (the client sees 1006) and their on_close runs before Stop() returns (when not
+  // called from a loop thread). Idempotent; the destructor calls it.
   void Stop();
   uint16_t port() const;  // the bound port, valid after Start()
   // Connections accepted since Start(), for tests and metrics (keep-alive reuse shows as 1).
@@ -261,6 +363,71 @@ class Client {
   ClientResponse SendFile(const std::string& method, const std::string& target,
                           const std::filesystem::path& file, const std::string& content_type,
                           const std::map<std::string, std::string>& headers = {});
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// ---- WebSocket client ----
+
+struct WebSocketClientOptions {
+  std::chrono::milliseconds connect_timeout{3'000};  // TCP connect plus the upgrade handshake
+  std::chrono::milliseconds write_timeout{10'000};   // each send, and the closing handshake
+  std::size_t max_message_bytes = 32 << 20;          // a larger incoming message fails Read
+};
+
+struct WebSocketMessage {
+  std::string data;
+  bool binary = false;
+};
+
+// Thrown by WebSocketClient once the connection ended: the server closed it (code() and reason()
+// from its close frame) or it dropped without a close frame (code() 1006, as RFC 6455 7.1.5
+// reports it).
+class WebSocketClosed : public TransportError {
+ public:
+  WebSocketClosed(const std::string& what, int code, std::string reason)
+      : TransportError(what), code_(code), reason_(std::move(reason)) {}
+  int code() const { return code_; }
+  const std::string& reason() const { return reason_; }
+
+ private:
+  int code_;
+  std::string reason_;
+};
+
+// A blocking WebSocket client (ws:// only). Not thread-safe: one client per thread. Pings are
+// answered while Read runs.
+class WebSocketClient {
+ public:
+  explicit WebSocketClient(WebSocketClientOptions options = {});
+  ~WebSocketClient();  // drops an open connection without a closing handshake
+  WebSocketClient(WebSocketClient&&) noexcept;
+  WebSocketClient& operator=(WebSocketClient&&) noexcept;
+
+  // Connects to host:port and upgrades at `target` (path and query), sending `headers` with the
+  // upgrade request; drops a connection that was open. Throws TimeoutError (connect_timeout),
+  // TransportError (cannot resolve or connect, or a bad handshake answer), or StatusError with
+  // the status and body of a refusal (e.g. 401).
+  void Connect(const std::string& host, std::uint16_t port, const std::string& target,
+               const std::map<std::string, std::string>& headers = {});
+  // Send one message, within write_timeout. Throw WebSocketClosed when the connection has ended
+  // or the write fails (code 1006), TimeoutError when the write takes longer (the connection is
+  // dropped then), and std::logic_error when not connected.
+  void SendText(const std::string& message);
+  void SendBinary(const std::string& message);
+  // The next message, or nullopt when none arrived within `timeout` (the read goes on: a later
+  // Read returns what arrives meanwhile). Throws WebSocketClosed once the connection ended (and
+  // on every call after), TransportError for a message over max_message_bytes, and
+  // std::logic_error when not connected.
+  std::optional<WebSocketMessage> Read(std::chrono::milliseconds timeout);
+  // Sends a close frame and waits (write_timeout) for the server's answer, then drops the
+  // connection (calls after it see "not connected"). Does nothing when not connected or already
+  // closed; never throws.
+  void Close(std::uint16_t code = 1000, const std::string& reason = "");
+  // True between Connect and the end of the connection (Close, the server's close, an error).
+  bool open() const;
 
  private:
   struct Impl;
