@@ -1,5 +1,5 @@
 # bench/: benchmark programs (not tests). Run them with scripts/bench.
-set(BENCH_SOURCES fleet_realtime_bench.cc ingest_bench.cc pipeline_bench.cc registry_bench.cc
+set(BENCH_SOURCES fleet_realtime_bench.cc fleetd_bench.cc ingest_bench.cc pipeline_bench.cc registry_bench.cc
     render_bench.cc nav_bench.cc edge_bench.cc)
 if(NOT TARGET erz_nav_train)
   list(REMOVE_ITEM BENCH_SOURCES nav_bench.cc edge_bench.cc)
@@ -21,3 +21,6 @@ if(TARGET edge_bench)
   target_link_libraries(edge_bench PRIVATE erz_nav_infer erz_mission CLI11::CLI11)
 endif()
 target_link_libraries(registry_bench PRIVATE erz_registry_client CLI11::CLI11)
+target_link_libraries(fleetd_bench PRIVATE erz_fleetd erz_auth erz_storage CLI11::CLI11)
+target_compile_definitions(fleetd_bench PRIVATE ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
+                           ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
