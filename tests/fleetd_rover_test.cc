@@ -6,8 +6,9 @@
 //     the audit entry;
 //   - the e-stop stops a driving rover at once, cancels its mission and holds until cleared;
 //   - a gamer drives over the WebSocket and the rover moves; a second gamer is refused with the
-//     queue position; closing the socket stops the rover within 0.6 s; the session becomes an
-//     episode in the Store.
+//     queue position; the driver starts a checkpoint game and gets the SDK's checkpoints;
+//     closing the socket stops the rover within 0.6 s and ends the game; the session becomes
+//     an episode in the Store.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -367,7 +368,24 @@ TEST_F(FleetdRoverIt, AGamerDrivesOverTheWebSocketAndTheSessionBecomesAnEpisode)
   EXPECT_GT(moved_m, 0.5) << Logs();
   ASSERT_TRUE(Moving(moved["last_command"])) << moved.dump();
 
-  // Closing the socket mid-drive stops the rover.
+  // A checkpoint game on the rover gus drives: the agent starts the SDK's mission and fleetd
+  // answers with its checkpoints; ida, who does not drive, may not start one.
+  EXPECT_EQ(api_->Post("/api/v1/games", {{"robot", "rover-0"}}, Bearer(ida)).status, 409);
+  const auto game_r = api_->Post("/api/v1/games", {{"robot", "rover-0"}}, Bearer(gus));
+  ASSERT_EQ(game_r.status, 201) << game_r.body;
+  const Json game = Json::parse(game_r.body);
+  Json g = game;
+  ASSERT_TRUE(WaitFor([&] { return (g = Get("/api/v1/games/" + game["id"].get<std::string>(),
+                                            gus))["state"] == "playing"; },
+                      10s))
+      << g.dump() << Logs();
+  EXPECT_GE(g["total"].get<int>(), 1);
+  EXPECT_EQ(g["checkpoints"].size(), g["total"].get<std::size_t>());
+  EXPECT_EQ(g["player"], "gus");
+  EXPECT_EQ(api_->Post("/api/v1/games", {{"robot", "rover-0"}}, Bearer(gus)).status, 409)
+      << "one game per rover";
+
+  // Closing the socket mid-drive stops the rover (and ends the game).
   const double t0 = Truth()["t_s"];
   ws.Close();
   const auto halted = WaitCommand(Stopped, t0, 3s);
@@ -376,6 +394,14 @@ TEST_F(FleetdRoverIt, AGamerDrivesOverTheWebSocketAndTheSessionBecomesAnEpisode)
   std::cout << "socket closed: 0/0 at the rover " << dt << " s later\n";
   EXPECT_LT(dt, 0.6);
   EXPECT_TRUE(WaitFor([&] { return Get("/api/v1/teleop/sessions", gus).empty(); }, 3s));
+  ASSERT_TRUE(WaitFor([&] { return (g = Get("/api/v1/games/" + game["id"].get<std::string>(),
+                                            gus))["state"] == "ended"; },
+                      10s))
+      << g.dump();
+  const Json board = Get("/api/v1/games/leaderboard", gus);
+  ASSERT_EQ(board.size(), 1u);
+  EXPECT_EQ(board[0]["rank"], 1);
+  EXPECT_EQ(board[0]["id"], game["id"]);
 
   // The session is an episode in the Store (the agent seals it after its silence timeout,
   // ingest stores it).

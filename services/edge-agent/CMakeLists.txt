@@ -17,8 +17,8 @@ erz_warnings(erz_edge)
 # nav, defines ERZ_HAVE_TORCH), elsewhere missions use the GPS fallback. The robot's binary links
 # no simulator, pipeline, storage or database code: cmake/ErzLinkCheck.cmake fails the configure
 # when it would, and the test edge_agent_carries_no_fleet_code checks the binary's symbols.
-add_library(erz_edge_agent STATIC src/agent.cc src/chunk_uploader.cc src/mission_ledger.cc
-            src/mission_supervisor.cc src/model_sync.cc src/teleop_relay.cc)
+add_library(erz_edge_agent STATIC src/agent.cc src/chunk_uploader.cc src/game_runner.cc
+            src/mission_ledger.cc src/mission_supervisor.cc src/model_sync.cc src/teleop_relay.cc)
 target_include_directories(erz_edge_agent PUBLIC include)
 target_include_directories(erz_edge_agent SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_edge_agent PUBLIC erz_edge erz_mission erz_common
@@ -33,9 +33,10 @@ target_link_libraries(edge-agent PRIVATE erz_edge_agent)
 erz_warnings(edge-agent)
 
 # Unit tests, torch-free: model sync runs against an in-process registry with fake policies.
-add_executable(edge_tests test/agent_mission_test.cc test/agent_test.cc test/chunk_uploader_test.cc
-               test/mission_ledger_test.cc test/mission_supervisor_test.cc
-               test/model_sync_test.cc test/spool_test.cc test/teleop_relay_test.cc)
+add_executable(edge_tests test/agent_game_test.cc test/agent_mission_test.cc test/agent_test.cc
+               test/chunk_uploader_test.cc test/game_runner_test.cc test/mission_ledger_test.cc
+               test/mission_supervisor_test.cc test/model_sync_test.cc test/spool_test.cc
+               test/teleop_relay_test.cc)
 target_link_libraries(edge_tests PRIVATE erz_edge_agent erz_registry erz_nav_core ${OpenCV_LIBS}
                       GTest::gtest_main)
 target_include_directories(edge_tests SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

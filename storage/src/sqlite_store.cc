@@ -215,6 +215,25 @@ BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
 CREATE TRIGGER audit_is_append_only_delete BEFORE DELETE ON audit
 BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
 )sql",
+    // 5: checkpoint games and their scores.
+    R"sql(
+CREATE TABLE games(
+  id TEXT PRIMARY KEY CHECK(id != ''),
+  robot_id TEXT NOT NULL CHECK(robot_id != ''),
+  player TEXT NOT NULL CHECK(player != ''),
+  created_unix_s REAL NOT NULL,
+  state TEXT NOT NULL CHECK(state IN ('starting', 'playing', 'won', 'ended', 'failed')),
+  checkpoints TEXT NOT NULL DEFAULT '[]',
+  total INTEGER NOT NULL DEFAULT 0,
+  reached INTEGER NOT NULL DEFAULT 0,
+  duration_s REAL NOT NULL DEFAULT 0,
+  score REAL NOT NULL DEFAULT 0,
+  message TEXT NOT NULL DEFAULT '',
+  updated_unix_s REAL
+);
+CREATE INDEX games_by_time ON games(created_unix_s);
+CREATE INDEX games_by_score ON games(score);
+)sql",
 };
 
 // ---- Validation at the boundary: std::invalid_argument naming the field. ----
@@ -268,6 +287,9 @@ const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway
 
 const std::initializer_list<std::string_view> kMissionStates = {
     "dispatched", "queued", "underway", "completed", "failed", "canceled"};
+
+const std::initializer_list<std::string_view> kGameStates = {"starting", "playing", "won",
+                                                             "ended", "failed"};
 
 // A mission state's place in its life: only later places replace earlier ones.
 int MissionStateRank(std::string_view state) {
@@ -1379,6 +1401,82 @@ class SqliteStore final : public Store {
     return out;
   }
 
+  // ---- Checkpoint games ----
+
+  void CreateGame(const Game& g) override {
+    constexpr std::string_view op = "CreateGame";
+    RequireNonEmpty(op, "id", g.id);
+    RequireNonEmpty(op, "robot_id", g.robot_id);
+    RequireNonEmpty(op, "player", g.player);
+    RequireFinite(op, "created_unix_s", g.created_unix_s);
+    const std::string what = std::string(op) + "(" + g.id + ")";
+    const double t = g.created_unix_s == 0 ? Now() : g.created_unix_s;
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    auto s = db_.Prepare(
+        "INSERT INTO games(id, robot_id, player, created_unix_s, state, updated_unix_s) "
+        "VALUES(?1, ?2, ?3, ?4, 'starting', ?4)",
+        what);
+    s->Bind(1, g.id);
+    s->Bind(2, g.robot_id);
+    s->Bind(3, g.player);
+    s->Bind(4, t);
+    s->Run(what);
+    tx.Commit();
+  }
+
+  std::optional<Game> GetGame(const std::string& id) override {
+    Lock lock(mu_);
+    auto s = db_.Prepare(std::string(kGameColumns) + " WHERE id = ?1", "GetGame");
+    s->Bind(1, id);
+    if (!s->Step("GetGame")) return std::nullopt;
+    return GameRow(*s);
+  }
+
+  std::vector<Game> ListGames(int limit) override {
+    return Games(" ORDER BY created_unix_s DESC, id DESC LIMIT ?1", limit, "ListGames");
+  }
+
+  std::vector<Game> Leaderboard(int limit) override {
+    return Games(" ORDER BY score DESC, duration_s ASC, id LIMIT ?1", limit, "Leaderboard");
+  }
+
+  bool UpdateGame(const std::string& id, const Game& r) override {
+    constexpr std::string_view op = "UpdateGame";
+    RequireOneOf(op, "state", r.state, kGameStates);
+    const std::string checkpoints = DumpJson(op, "checkpoints", r.checkpoints);
+    const std::string what = std::string(op) + "(" + id + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    std::string state;
+    {
+      auto q = db_.Prepare("SELECT state FROM games WHERE id = ?1", what);
+      q->Bind(1, id);
+      if (!q->Step(what)) return false;
+      state = q->Text(0);
+    }
+    if (state == "won" || state == "ended" || state == "failed") return true;
+    // A "starting" report after "playing" is one replayed late: the snapshot is older.
+    if (state == "playing" && r.state == "starting") return true;
+    const std::string& next = r.state;
+    auto u = db_.Prepare(
+        "UPDATE games SET state = ?2, checkpoints = ?3, total = ?4, reached = ?5, "
+        "duration_s = ?6, score = ?7, message = ?8, updated_unix_s = ?9 WHERE id = ?1",
+        what);
+    u->Bind(1, id);
+    u->Bind(2, next);
+    u->Bind(3, checkpoints);
+    u->Bind(4, r.total);
+    u->Bind(5, r.reached);
+    u->Bind(6, r.duration_s);
+    u->Bind(7, r.score);
+    u->Bind(8, r.message);
+    u->Bind(9, Now());
+    u->Run(what);
+    tx.Commit();
+    return true;
+  }
+
   // ---- Stage outputs ----
 
   void PutStageOutput(const StageOutput& o) override {
@@ -1494,6 +1592,37 @@ class SqliteStore final : public Store {
     s->Bind(4, e.actor);
     s->Bind(5, e.message);
     s->Run(what);
+  }
+
+  static constexpr std::string_view kGameColumns =
+      "SELECT id, robot_id, player, created_unix_s, state, checkpoints, total, reached, "
+      "duration_s, score, message, updated_unix_s FROM games";
+
+  static Game GameRow(sqlite::Stmt& s) {
+    Game g;
+    g.id = s.Text(0);
+    g.robot_id = s.Text(1);
+    g.player = s.Text(2);
+    g.created_unix_s = s.Double(3);
+    g.state = s.Text(4);
+    g.checkpoints = ParseJson(s.Text(5), "game " + g.id, "checkpoints");
+    g.total = s.Int64(6);
+    g.reached = s.Int64(7);
+    g.duration_s = s.Double(8);
+    g.score = s.Double(9);
+    g.message = s.Text(10);
+    g.updated_unix_s = s.Double(11);
+    return g;
+  }
+
+  std::vector<Game> Games(std::string_view order, int limit, std::string_view op) {
+    RequireNonNegative(op, "limit", limit);
+    Lock lock(mu_);
+    auto s = db_.Prepare(std::string(kGameColumns) + std::string(order), op);
+    s->Bind(1, limit == 0 ? -1 : limit);
+    std::vector<Game> out;
+    while (s->Step(op)) out.push_back(GameRow(*s));
+    return out;
   }
 
   static User UserRow(sqlite::Stmt& s) {

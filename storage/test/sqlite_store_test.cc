@@ -82,19 +82,19 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 4);
+    EXPECT_EQ(store->schema_version(), 5);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 4);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 5);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 4);
+    EXPECT_EQ(store->schema_version(), 5);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 4);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 5);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
@@ -811,5 +811,41 @@ TEST_F(StoreTest, TheAuditLogIsAppendOnly) {
   EXPECT_EQ(store_->ListAudit(0, 0)[0].actor, "olga");
   EXPECT_EQ(store_->ListAudit(0, 0).size(), 2u);
 }
+
+TEST_F(StoreTest, GamesKeepTheirScoreAndTheLeaderboardRanksThem) {
+  store_->CreateGame({.id = "g-1", .robot_id = "rover-0", .player = "gus", .created_unix_s = 10});
+  store_->CreateGame({.id = "g-2", .robot_id = "rover-1", .player = "ida", .created_unix_s = 20});
+  store_->CreateGame({.id = "g-3", .robot_id = "rover-0", .player = "joe", .created_unix_s = 30});
+  EXPECT_THROW(store_->CreateGame({.id = "g-1", .robot_id = "r", .player = "p"}),
+               AlreadyExistsError);
+  EXPECT_THROW(store_->CreateGame({.id = "g-9", .robot_id = "r", .player = ""}),
+               std::invalid_argument);
+  const nlohmann::json cps = nlohmann::json::array({{{"seq", 1}, {"reached", true}}});
+  EXPECT_TRUE(store_->UpdateGame("g-1", {.state = "playing", .checkpoints = cps, .total = 3,
+                                         .reached = 1, .duration_s = 40, .score = 100}));
+  EXPECT_TRUE(store_->UpdateGame("g-1", {.state = "starting", .total = 3, .reached = 1,
+                                         .duration_s = 41, .score = 100}));
+  EXPECT_EQ(store_->GetGame("g-1")->state, "playing") << "never back to starting";
+  EXPECT_TRUE(store_->UpdateGame(
+      "g-2", {.state = "won", .total = 2, .reached = 2, .duration_s = 100, .score = 700}));
+  EXPECT_TRUE(store_->UpdateGame(
+      "g-2", {.state = "playing", .total = 2, .reached = 0, .duration_s = 200, .score = 0}));
+  EXPECT_EQ(store_->GetGame("g-2")->score, 700) << "final";
+  EXPECT_TRUE(store_->UpdateGame(
+      "g-3", {.state = "ended", .total = 3, .reached = 1, .duration_s = 20, .score = 100}));
+  EXPECT_FALSE(store_->UpdateGame("nope", {.state = "playing"}));
+  EXPECT_THROW(store_->UpdateGame("g-1", {.state = "paused"}), std::invalid_argument);
+  const auto g1 = store_->GetGame("g-1");
+  ASSERT_TRUE(g1);
+  EXPECT_EQ(g1->checkpoints, cps);
+  EXPECT_EQ(g1->player, "gus");
+  EXPECT_EQ(store_->ListGames(0)[0].id, "g-3") << "newest first";
+  const auto board = store_->Leaderboard(10);
+  ASSERT_EQ(board.size(), 3u);
+  EXPECT_EQ(board[0].id, "g-2");
+  EXPECT_EQ(board[1].id, "g-3") << "ties: the shorter first";
+  EXPECT_EQ(store_->Leaderboard(1).size(), 1u);
+}
+
 }  // namespace
 }  // namespace erz::storage

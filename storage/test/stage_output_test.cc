@@ -201,9 +201,10 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
     store->AppendControl("old", std::vector<ControlSample>{c});
     store->RecordPipelineWork({"old", "filter", "queued", 1.0});
   }
-  // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 4, version 1.
+  // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 5, version 1.
   ASSERT_EQ(ExecDirect(db,
-                       "DROP TABLE audit; DROP TABLE mission_events; DROP TABLE missions; "
+                       "DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
+                       "DROP TABLE missions; "
                        "DROP TABLE access_tokens; DROP TABLE users; "
                        "DROP TABLE stage_outputs; DROP TABLE job_tokens; DROP TABLE jobs; "
                        "DELETE FROM schema_version WHERE version >= 2"),
@@ -211,8 +212,8 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   ASSERT_EQ(CountRows(db, "jobs"), -1);  // really gone
 
   auto store = OpenStore(dir.path());
-  EXPECT_EQ(store->schema_version(), 4);
-  EXPECT_EQ(CountRows(db, "schema_version"), 4);
+  EXPECT_EQ(store->schema_version(), 5);
+  EXPECT_EQ(CountRows(db, "schema_version"), 5);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));

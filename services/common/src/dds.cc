@@ -19,9 +19,10 @@ namespace {
 //  - episode chunks and their acks must all arrive: reliable keep-all. Limits bound the memory a
 //    slow ingest can cost (32 chunks of at most 1 MiB each per reader or writer); a writer that
 //    hits them blocks, which is the spool's back-pressure, for up to 10 s per chunk.
-//  - mission commands/status and model releases are rare and must arrive; transient local with
-//    a few samples per robot lets an agent (or operator console) that restarts catch up on the
-//    recent sequence, e.g. a start followed by a pause, not just the last op.
+//  - mission commands/status, game commands/status and model releases are rare and must arrive;
+//    transient local with a few samples per robot lets an agent (or operator console) that
+//    restarts catch up on the recent sequence, e.g. a start followed by a pause, not just the
+//    last op.
 constexpr int32_t kChunkQueueSamples = 32;
 constexpr int32_t kAckQueueSamples = 4096;
 constexpr int32_t kControlHistoryDepth = 8;
@@ -60,6 +61,8 @@ QosSpec MakeSpec(QosPreset preset) {
     case QosPreset::kMissionCommand:
     case QosPreset::kMissionStatus:
     case QosPreset::kModelRelease:
+    case QosPreset::kGameCommand:
+    case QosPreset::kGameStatus:
       s.reliable = true;
       s.depth = kControlHistoryDepth;
       s.transient_local = true;
@@ -87,6 +90,8 @@ const std::vector<PresetEntry>& Table() {
         {QosPreset::kMissionCommand, "mission_command", "kMissionCommand", {}},
         {QosPreset::kMissionStatus, "mission_status", "kMissionStatus", {}},
         {QosPreset::kModelRelease, "model_release", "kModelRelease", {}},
+        {QosPreset::kGameCommand, "game_command", "kGameCommand", {}},
+        {QosPreset::kGameStatus, "game_status", "kGameStatus", {}},
     };
     for (PresetEntry& e : t) e.spec = MakeSpec(e.preset);
     return t;
@@ -460,6 +465,43 @@ void Validate(const erz_fleet_ModelRelease& s) {
   RequireRange(t, "rollout_percent", s.rollout_percent, 0.0, 100.0);
 }
 
+void Validate(const erz_fleet_GameCommand& s) {
+  constexpr std::string_view t = "GameCommand";
+  RequireId(t, "robot_id", s.robot_id);
+  RequireId(t, "game_id", s.game_id);
+  RequireEnum(t, "op", s.op, erz_fleet_GAME_END);
+  RequireFinite(t, "sent_unix_s", s.sent_unix_s);
+}
+
+void Validate(const erz_fleet_GameStatus& s) {
+  constexpr std::string_view t = "GameStatus";
+  RequireId(t, "robot_id", s.robot_id);
+  RequireId(t, "game_id", s.game_id);
+  RequireEnum(t, "state", s.state, erz_fleet_GAME_FAILED);
+  RequireSequence(t, "checkpoints", s.checkpoints);
+  if (s.checkpoints._length > kMaxGameCheckpoints) {
+    Invalid(t, "checkpoints",
+            std::to_string(s.checkpoints._length) + " exceed the limit of " +
+                std::to_string(kMaxGameCheckpoints));
+  }
+  uint32_t reached = 0;
+  for (uint32_t i = 0; i < s.checkpoints._length; ++i) {
+    const erz_fleet_GameCheckpoint& c = s.checkpoints._buffer[i];
+    const std::string f = "checkpoints[" + std::to_string(i) + "]";
+    RequireRange(t, f + ".lat_deg", c.lat_deg, -90.0, 90.0);
+    RequireRange(t, f + ".lon_deg", c.lon_deg, -180.0, 180.0);
+    RequireFinite(t, f + ".reached_unix_s", c.reached_unix_s);
+    if (c.reached) ++reached;
+  }
+  if (s.reached != reached) {
+    Invalid(
+        t, "reached",
+        std::to_string(s.reached) + " but " + std::to_string(reached) + " checkpoints say reached");
+  }
+  RequireFinite(t, "started_unix_s", s.started_unix_s);
+  RequireFinite(t, "t_unix_s", s.t_unix_s);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Field helpers
 
@@ -505,6 +547,11 @@ void Assign(dds_sequence_erz_fleet_Waypoint& field, std::span<const erz_fleet_Wa
   AssignPlain(field, waypoints);
 }
 
+void Assign(dds_sequence_erz_fleet_GameCheckpoint& field,
+            std::span<const erz_fleet_GameCheckpoint> checkpoints) {
+  AssignPlain(field, checkpoints);
+}
+
 std::span<const uint8_t> View(const dds_sequence_octet& seq) {
   if (seq._buffer == nullptr) return {};
   return {seq._buffer, seq._length};
@@ -524,6 +571,11 @@ std::vector<std::string> ToStrings(const dds_sequence_string& seq) {
 }
 
 std::span<const erz_fleet_Waypoint> View(const dds_sequence_erz_fleet_Waypoint& seq) {
+  if (seq._buffer == nullptr) return {};
+  return {seq._buffer, seq._length};
+}
+
+std::span<const erz_fleet_GameCheckpoint> View(const dds_sequence_erz_fleet_GameCheckpoint& seq) {
   if (seq._buffer == nullptr) return {};
   return {seq._buffer, seq._length};
 }
@@ -553,12 +605,21 @@ std::string ToString(erz_fleet_ChunkStatus v) {
   return EnumName(v, kNames);
 }
 std::string ToString(erz_fleet_MissionOp v) {
-  static constexpr std::string_view kNames[] = {"start", "abort", "pause", "resume"};
+  static constexpr std::string_view kNames[] = {"start",  "abort", "pause",
+                                                "resume", "estop", "estop_clear"};
   return EnumName(v, kNames);
 }
 std::string ToString(erz_fleet_MissionState v) {
   static constexpr std::string_view kNames[] = {"queued", "underway", "completed", "failed",
                                                 "canceled"};
+  return EnumName(v, kNames);
+}
+std::string ToString(erz_fleet_GameOp v) {
+  static constexpr std::string_view kNames[] = {"start", "end"};
+  return EnumName(v, kNames);
+}
+std::string ToString(erz_fleet_GameState v) {
+  static constexpr std::string_view kNames[] = {"starting", "playing", "won", "ended", "failed"};
   return EnumName(v, kNames);
 }
 

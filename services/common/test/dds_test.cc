@@ -250,14 +250,67 @@ void Expect(const erz_fleet_ModelRelease& s, uint32_t n) {
 }
 uint32_t Index(const erz_fleet_ModelRelease& s) { return static_cast<uint32_t>(s.size_bytes); }
 
-// --- typed tests over all eight types ---
+void Fill(erz_fleet_GameCommand& s, uint32_t n) {
+  Assign(s.robot_id, "r1");
+  Assign(s.game_id, std::to_string(n));
+  s.op = erz_fleet_GAME_END;
+  Assign(s.player, "gamer-42");
+  s.sent_unix_s = 1.7e9 + 0.5;
+}
+void Expect(const erz_fleet_GameCommand& s, uint32_t n) {
+  EXPECT_EQ(View(s.robot_id), "r1");
+  EXPECT_EQ(View(s.game_id), std::to_string(n));
+  EXPECT_EQ(ToString(s.op), "end");
+  EXPECT_EQ(View(s.player), "gamer-42");
+  EXPECT_EQ(s.sent_unix_s, 1.7e9 + 0.5);
+}
+uint32_t Index(const erz_fleet_GameCommand& s) {
+  return static_cast<uint32_t>(std::stoul(std::string(View(s.game_id))));
+}
+
+void Fill(erz_fleet_GameStatus& s, uint32_t n) {
+  Assign(s.robot_id, "r1");
+  Assign(s.game_id, "game-1");
+  Assign(s.player, "gamer-42");
+  s.state = erz_fleet_GAME_PLAYING;
+  const erz_fleet_GameCheckpoint cps[] = {{1, 37.1, -122.1, true, 1.7e9 + 3},
+                                          {2, 37.2, -122.2, false, 0.0}};
+  Assign(s.checkpoints, std::span<const erz_fleet_GameCheckpoint>(cps));
+  s.reached = 1;
+  s.started_unix_s = 1.7e9;
+  s.t_unix_s = 1.7e9 + n;
+  Assign(s.message, "next: checkpoint 2 of 2");
+}
+void Expect(const erz_fleet_GameStatus& s, uint32_t n) {
+  EXPECT_EQ(View(s.robot_id), "r1");
+  EXPECT_EQ(View(s.game_id), "game-1");
+  EXPECT_EQ(View(s.player), "gamer-42");
+  EXPECT_EQ(ToString(s.state), "playing");
+  std::span<const erz_fleet_GameCheckpoint> c = View(s.checkpoints);
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c[0].seq, 1u);
+  EXPECT_EQ(c[0].lat_deg, 37.1);
+  EXPECT_TRUE(c[0].reached);
+  EXPECT_EQ(c[0].reached_unix_s, 1.7e9 + 3);
+  EXPECT_EQ(c[1].seq, 2u);
+  EXPECT_EQ(c[1].lon_deg, -122.2);
+  EXPECT_FALSE(c[1].reached);
+  EXPECT_EQ(s.reached, 1u);
+  EXPECT_EQ(s.started_unix_s, 1.7e9);
+  EXPECT_EQ(s.t_unix_s, 1.7e9 + n);
+  EXPECT_EQ(View(s.message), "next: checkpoint 2 of 2");
+}
+uint32_t Index(const erz_fleet_GameStatus& s) { return static_cast<uint32_t>(s.t_unix_s - 1.7e9); }
+
+// --- typed tests over all ten types ---
 
 template <typename T>
 class DdsTypedTest : public DdsTest {};
 using FleetTypes =
     ::testing::Types<erz_fleet_RobotState, erz_fleet_CameraFrame, erz_fleet_TeleopCommand,
                      erz_fleet_EpisodeChunk, erz_fleet_ChunkAck, erz_fleet_MissionCommand,
-                     erz_fleet_MissionStatus, erz_fleet_ModelRelease>;
+                     erz_fleet_MissionStatus, erz_fleet_ModelRelease, erz_fleet_GameCommand,
+                     erz_fleet_GameStatus>;
 TYPED_TEST_SUITE(DdsTypedTest, FleetTypes);
 
 TYPED_TEST(DdsTypedTest, RoundTripsInProcess) {
@@ -367,8 +420,8 @@ TEST(QosPresetTest, MatchesTheArchitecture) {
             std::size_t{64} << 20);
   EXPECT_GE(chunk.max_blocking_time, std::chrono::seconds(1));
 
-  for (QosPreset p :
-       {QosPreset::kMissionCommand, QosPreset::kMissionStatus, QosPreset::kModelRelease}) {
+  for (QosPreset p : {QosPreset::kMissionCommand, QosPreset::kMissionStatus,
+                      QosPreset::kModelRelease, QosPreset::kGameCommand, QosPreset::kGameStatus}) {
     const QosSpec& s = Spec(p);
     EXPECT_TRUE(s.reliable) << Name(p);
     EXPECT_TRUE(s.transient_local) << Name(p);
@@ -389,9 +442,11 @@ TEST(QosPresetTest, NamesRoundTrip) {
     EXPECT_EQ(TopicName(p), "erz/fleet/" + std::string(Name(p)));
     names.insert(std::string(Name(p)));
   }
-  EXPECT_EQ(names.size(), 8u);
+  EXPECT_EQ(names.size(), 10u);
   EXPECT_EQ(ParseQosPreset("kEpisodeChunk"), QosPreset::kEpisodeChunk);
   EXPECT_EQ(Name(QosPreset::kMissionStatus), "mission_status");
+  EXPECT_EQ(TopicName(QosPreset::kGameCommand), "erz/fleet/game_command");
+  EXPECT_EQ(TopicName(QosPreset::kGameStatus), "erz/fleet/game_status");
 }
 
 TEST(QosPresetTest, MakeQosSetsDurabilityServiceDepthForLateJoiners) {
@@ -660,6 +715,41 @@ TEST_F(DdsTest, WriteRejectsBadSamples) {
     SetRaw(a->status, -1);
     ExpectInvalid(w, *a, "ChunkAck.status");
   }
+  {
+    Writer<erz_fleet_GameCommand> w(*participant_);
+    Owned<erz_fleet_GameCommand> c;
+    Fill(*c, 1);
+    Assign(c->game_id, "");
+    ExpectInvalid(w, *c, "GameCommand.game_id");
+    Fill(*c, 1);
+    SetRaw(c->op, 2);
+    ExpectInvalid(w, *c, "GameCommand.op");
+    Fill(*c, 1);
+    c->sent_unix_s = std::nan("");
+    ExpectInvalid(w, *c, "GameCommand.sent_unix_s");
+  }
+  {
+    Writer<erz_fleet_GameStatus> w(*participant_);
+    Owned<erz_fleet_GameStatus> s;
+    Fill(*s, 1);
+    std::vector<erz_fleet_GameCheckpoint> many(kMaxGameCheckpoints + 1,
+                                               erz_fleet_GameCheckpoint{1, 37.0, -122.0, false, 0});
+    Assign(s->checkpoints, std::span<const erz_fleet_GameCheckpoint>(many));
+    s->reached = 0;
+    ExpectInvalid(w, *s, "GameStatus.checkpoints: 65 exceed the limit of 64");
+    many.resize(kMaxGameCheckpoints);
+    Assign(s->checkpoints, std::span<const erz_fleet_GameCheckpoint>(many));
+    w.Write(*s);  // exactly the limit is fine
+    Fill(*s, 1);
+    s->reached = 2;
+    ExpectInvalid(w, *s, "GameStatus.reached: 2 but 1 checkpoints say reached");
+    Fill(*s, 1);
+    s->checkpoints._buffer[1].lat_deg = 95;
+    ExpectInvalid(w, *s, "GameStatus.checkpoints[1].lat_deg");
+    Fill(*s, 1);
+    SetRaw(s->state, 5);
+    ExpectInvalid(w, *s, "GameStatus.state");
+  }
 }
 
 TEST_F(DdsTest, SecondParticipantWithConfigOnTheSameDomainThrows) {
@@ -761,6 +851,10 @@ TEST(DdsFieldTest, EnumNamesAreOperatorReadable) {
   EXPECT_EQ(ToString(erz_fleet_MISSION_PAUSE), "pause");
   EXPECT_EQ(ToString(erz_fleet_FIX_RTK_FLOAT), "rtk_float");
   EXPECT_EQ(ToString(erz_fleet_CAMERA_FRONT), "front");
+  EXPECT_EQ(ToString(erz_fleet_MISSION_ESTOP_CLEAR), "estop_clear");
+  EXPECT_EQ(ToString(erz_fleet_GAME_START), "start");
+  EXPECT_EQ(ToString(erz_fleet_GAME_WON), "won");
+  EXPECT_EQ(ToString(erz_fleet_GAME_FAILED), "failed");
 }
 
 }  // namespace

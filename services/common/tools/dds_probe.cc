@@ -6,10 +6,10 @@
 //
 // Both use CYCLONEDDS_URI as Cyclone does, or --config FILE plus the discovery tag in
 // ERZ_DDS_TAG. pub writes samples numbered 1..count (the number goes into a natural field of
-// each type: seq, t_unix_s, waypoint_index, size_bytes, mission_id "probe-<n>"), waits for acks
-// on reliable topics, prints {"event":"published","count":N} and exits 0. sub prints each sample
-// of --robot-id as one JSON line with "index" (that number), and exits 0 once it has printed
-// --count samples, 3 on timeout. Exit 2 is a usage or DDS error.
+// each type: seq, t_unix_s, waypoint_index, size_bytes, mission_id or game_id "probe-<n>"), waits
+// for acks on reliable topics, prints {"event":"published","count":N} and exits 0. sub prints
+// each sample of --robot-id as one JSON line with "index" (that number), and exits 0 once it has
+// printed --count samples, 3 on timeout. Exit 2 is a usage or DDS error.
 
 #include <CLI/CLI.hpp>
 #include <chrono>
@@ -147,7 +147,35 @@ void Fill(erz_fleet_ModelRelease& s, const Options& o, uint32_t n) {
   s.rollout_percent = 10.0;
 }
 
+void Fill(erz_fleet_GameCommand& s, const Options& o, uint32_t n) {
+  Assign(s.robot_id, o.robot_id);
+  Assign(s.game_id, "probe-" + std::to_string(n));
+  s.op = erz_fleet_GAME_START;
+  Assign(s.player, "probe-player");
+  s.sent_unix_s = NowUnixS();
+}
+
+void Fill(erz_fleet_GameStatus& s, const Options& o, uint32_t n) {
+  Assign(s.robot_id, o.robot_id);
+  Assign(s.game_id, "probe-" + std::to_string(n));
+  Assign(s.player, "probe-player");
+  s.state = erz_fleet_GAME_PLAYING;
+  const erz_fleet_GameCheckpoint cps[] = {{1, 37.7750, -122.4190, true, 1.0},
+                                          {2, 37.7760, -122.4180, false, 0.0}};
+  Assign(s.checkpoints, std::span<const erz_fleet_GameCheckpoint>(cps));
+  s.reached = 1;
+  s.started_unix_s = NowUnixS();
+  s.t_unix_s = s.started_unix_s;
+  Assign(s.message, "playing");
+}
+
 // --- printing samples (index = the number pub put in) ---
+
+// The n of an id "probe-<n>", -1 for another id.
+long long ProbeIndex(std::string_view id) {
+  if (!id.starts_with("probe-")) return -1;
+  return std::atoll(std::string(id.substr(6)).c_str());
+}
 
 json ToJson(const erz_fleet_RobotState& s) {
   return {{"index", static_cast<long long>(std::llround(s.t_unix_s))},
@@ -215,9 +243,7 @@ json ToJson(const erz_fleet_MissionCommand& s) {
                    {"radius_m", w.radius_m}});
   }
   std::string_view id = View(s.mission_id);
-  long long index = -1;
-  if (id.starts_with("probe-")) index = std::atoll(std::string(id.substr(6)).c_str());
-  return {{"index", index},
+  return {{"index", ProbeIndex(id)},
           {"robot_id", View(s.robot_id)},
           {"mission_id", id},
           {"op", ToString(s.op)},
@@ -246,6 +272,36 @@ json ToJson(const erz_fleet_ModelRelease& s) {
           {"url", View(s.url)},
           {"signature", View(s.signature)},
           {"rollout_percent", s.rollout_percent}};
+}
+
+json ToJson(const erz_fleet_GameCommand& s) {
+  return {{"index", ProbeIndex(View(s.game_id))},
+          {"robot_id", View(s.robot_id)},
+          {"game_id", View(s.game_id)},
+          {"op", ToString(s.op)},
+          {"player", View(s.player)},
+          {"sent_unix_s", s.sent_unix_s}};
+}
+
+json ToJson(const erz_fleet_GameStatus& s) {
+  json cps = json::array();
+  for (const erz_fleet_GameCheckpoint& c : View(s.checkpoints)) {
+    cps.push_back({{"seq", c.seq},
+                   {"lat_deg", c.lat_deg},
+                   {"lon_deg", c.lon_deg},
+                   {"reached", c.reached},
+                   {"reached_unix_s", c.reached_unix_s}});
+  }
+  return {{"index", ProbeIndex(View(s.game_id))},
+          {"robot_id", View(s.robot_id)},
+          {"game_id", View(s.game_id)},
+          {"player", View(s.player)},
+          {"state", ToString(s.state)},
+          {"checkpoints", cps},
+          {"reached", s.reached},
+          {"started_unix_s", s.started_unix_s},
+          {"t_unix_s", s.t_unix_s},
+          {"message", View(s.message)}};
 }
 
 // --- pub and sub ---
@@ -335,6 +391,10 @@ int Dispatch(const Options& o) {
       return Run<erz_fleet_MissionStatus>(participant, preset, o);
     case QosPreset::kModelRelease:
       return Run<erz_fleet_ModelRelease>(participant, preset, o);
+    case QosPreset::kGameCommand:
+      return Run<erz_fleet_GameCommand>(participant, preset, o);
+    case QosPreset::kGameStatus:
+      return Run<erz_fleet_GameStatus>(participant, preset, o);
   }
   return 2;
 }

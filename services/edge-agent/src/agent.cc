@@ -1,5 +1,5 @@
-// The edge agent's threads: telemetry, camera, teleop relay and missions with recording, chunk
-// upload, model sync (see edge/agent.h).
+// The edge agent's threads: telemetry (and checkpoint games), camera, teleop relay and missions
+// with recording, chunk upload, model sync (see edge/agent.h).
 #include "edge/agent.h"
 
 #include <spdlog/spdlog.h>
@@ -28,6 +28,7 @@
 #include "common/json_number.h"
 #include "common/sha256.h"
 #include "edge/chunk_uploader.h"
+#include "edge/game_runner.h"
 #include "edge/mission_ledger.h"
 #include "edge/mission_supervisor.h"
 #include "edge/teleop_relay.h"
@@ -64,6 +65,26 @@ std::string NewEpisodeId(const std::string& robot_id, double now_unix_s) {
 constexpr double kSdkSilenceS = 1.0;
 // Longer teleop session ids are ignored (they go into the episode's metadata).
 constexpr std::size_t kMaxSessionIdChars = 128;
+// SDK calls of the game per GET /data at most (an end, a start and its list go out together).
+constexpr int kMaxGameCallsPerPoll = 4;
+static_assert(kMaxGameCheckpoints == dds::kMaxGameCheckpoints,
+              "a game carries what GameStatus carries");
+
+erz_fleet_GameState ToDdsGameState(GameState state) {
+  switch (state) {
+    case GameState::kStarting:
+      return erz_fleet_GAME_STARTING;
+    case GameState::kPlaying:
+      return erz_fleet_GAME_PLAYING;
+    case GameState::kWon:
+      return erz_fleet_GAME_WON;
+    case GameState::kEnded:
+      return erz_fleet_GAME_ENDED;
+    case GameState::kFailed:
+      return erz_fleet_GAME_FAILED;
+  }
+  return erz_fleet_GAME_FAILED;
+}
 
 erz_fleet_MissionState ToDdsState(mission::MissionPhase phase) {
   switch (phase) {
@@ -127,6 +148,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
         mission_reader(participant),
         status_writer(participant),
         release_reader(participant),
+        game_reader(participant),
+        game_writer(participant),
         relay(RelayOptions{options.deadman_s, options.session_end_s}),
         model_sync(options.model_sync, options.policy_loader),
         ledger_path(options.spool_dir / "missions.json"),
@@ -134,7 +157,10 @@ struct Agent::Impl final : MissionSupervisor::Host {
         supervisor(MissionSupervisorOptions{.mission = options.mission,
                                             .status_hz = options.mission_status_hz,
                                             .max_age_s = options.mission_max_age_s},
-                   this) {
+                   this),
+        game(options.game),
+        game_ledger_path(options.spool_dir / "games.json"),
+        game_ledger(LoadGameLedger(game_ledger_path)) {
     estop = ledger.estop;
     if (!ledger_error.empty()) {
       // Kept aside for a look; the new ledger (with the latch) replaces it.
@@ -163,6 +189,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
   dds::Reader<erz_fleet_MissionCommand> mission_reader;
   dds::Writer<erz_fleet_MissionStatus> status_writer;
   dds::Reader<erz_fleet_ModelRelease> release_reader;
+  dds::Reader<erz_fleet_GameCommand> game_reader;
+  dds::Writer<erz_fleet_GameStatus> game_writer;
   TeleopRelay relay;  // control thread only
   ModelSync model_sync;
   std::string ledger_error;  // why missions.json was unreadable at start ("" when it was fine)
@@ -234,6 +262,14 @@ struct Agent::Impl final : MissionSupervisor::Host {
   bool mission_drove = false;           // the supervisor sent a command (reset by its caller)
   double control_ok_s = -1e9, control_fail_s = -1e9;
 
+  // Telemetry thread only: the checkpoint game and its ledger (<spool>/games.json: the game
+  // commands acted on and the running game; its e-stop field is not used).
+  GameRunner game;
+  std::filesystem::path game_ledger_path;
+  MissionLedger game_ledger;
+  std::string logged_game;  // the game and state the log last told of
+  GameState logged_game_state = GameState::kStarting;
+
   std::mutex run_mu;
   std::condition_variable run_cv;
   bool running = false;
@@ -286,9 +322,11 @@ struct Agent::Impl final : MissionSupervisor::Host {
     std::string last_error;
     Json last;  // the latest good /data answer
     double next_s = LoopNowS();
+    ReportInterruptedGame();
     while (Running()) {
       std::vector<std::string> issues;
       double data_s = 0;  // when this GET /data ended (the time its sensors are given)
+      bool data_ok = false;
       try {
         const http::ClientResponse r = sdk.Get("/data");
         sdk_answered = true;  // whatever it said, it is up
@@ -296,6 +334,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
         Json j = r.JsonBody();
         if (!j.is_object()) throw http::BadBodyError("GET /data answered a non-object");
         data_s = UpdateSensors(j);
+        data_ok = true;
         last = j;
         if (!last_error.empty()) spdlog::info("SDK /data is back");
         last_error.clear();
@@ -315,8 +354,177 @@ struct Agent::Impl final : MissionSupervisor::Host {
         stats.last_data_s = data_s;
       }
       PublishState(last, issues);
+      StepGame(sdk, data_ok);
       next_s = std::max(next_s + period_s, LoopNowS());
       if (!SleepUntil(next_s)) break;
+    }
+    // One try at ending the SDK mission: the agent is stopping.
+    game.End("the agent stopped", NowS(), UnixS());
+    MakeGameCalls(sdk);
+    PublishGameStatuses();
+    if (!game_ledger.running.empty()) {
+      game_ledger.running.clear();
+      SaveGameLedger();
+    }
+  }
+
+  // ---- checkpoint games (telemetry thread) ------------------------------------------------------
+  // The state machine is GameRunner's (edge/game_runner.h); this thread does its I/O: commands in
+  // (once each, by the game ledger), the fix of the GET /data just made, the SDK's game
+  // endpoints, GameStatus out.
+  static MissionLedger LoadGameLedger(const std::filesystem::path& path) {
+    std::string error;
+    MissionLedger l = MissionLedger::Load(path, &error);
+    if (!error.empty()) {
+      // Only game commands are at stake (a replay within game.max_command_age_s may be acted on
+      // again): no latch, a fresh ledger.
+      spdlog::error("{}; starting a new game ledger", error);
+      return MissionLedger{};
+    }
+    return l;
+  }
+  void SaveGameLedger() {
+    try {
+      game_ledger.Save(game_ledger_path);
+    } catch (const std::exception& e) {
+      spdlog::error("cannot write {}: {}", game_ledger_path.string(), e.what());
+    }
+  }
+
+  void ReportInterruptedGame() {
+    if (game_ledger.running.empty()) return;
+    spdlog::warn("game '{}' was running when the agent stopped: reported ended",
+                 game_ledger.running);
+    game.Interrupted(game_ledger.running, NowS(), UnixS());
+    game_ledger.running.clear();
+    SaveGameLedger();
+  }
+
+  void StepGame(http::Client& sdk, bool data_ok) {
+    TakeGameCommands();
+    if (data_ok) {
+      std::optional<geo::LatLon> fix;
+      {
+        std::lock_guard<std::mutex> lock(sensors_mu);
+        fix = sensors.gps;
+      }
+      game.Fix(fix, NowS());
+    }
+    MakeGameCalls(sdk);
+    PublishGameStatuses();
+    if (game.game_id() != game_ledger.running) {
+      game_ledger.running = game.game_id();
+      SaveGameLedger();
+    }
+  }
+
+  void TakeGameCommands() {
+    std::vector<dds::Sample<erz_fleet_GameCommand>> samples;
+    try {
+      samples = game_reader.Take();
+    } catch (const std::exception& e) {
+      spdlog::warn("game reader: {}", e.what());
+      return;
+    }
+    for (auto& c : samples) {
+      if (dds::View(c->robot_id) != options.robot_id) continue;
+      try {
+        dds::Validate(*c);  // the reader does not validate; a writer elsewhere may not have either
+      } catch (const std::invalid_argument& e) {
+        spdlog::warn("game command dropped: {}", e.what());
+        continue;
+      }
+      GameCommandValue v;
+      v.game_id = std::string(dds::View(c->game_id));
+      v.op = c->op == erz_fleet_GAME_END ? GameOp::kEnd : GameOp::kStart;
+      v.player = std::string(dds::View(c->player));
+      v.sent_unix_s = c->sent_unix_s;
+      const MissionLedger::Key key{v.game_id, static_cast<int>(c->op), v.sent_unix_s};
+      if (game_ledger.Handled(key)) {
+        spdlog::debug("game command {} '{}' of {} handled before: ignored", dds::ToString(c->op),
+                      v.game_id, v.sent_unix_s);
+        continue;
+      }
+      Count(&AgentStats::game_commands);
+      game_ledger.Add(key);
+      SaveGameLedger();
+      switch (game.Command(v, NowS(), UnixS())) {
+        case GameRunner::Verdict::kStarted:
+        case GameRunner::Verdict::kReplaced:
+        case GameRunner::Verdict::kEnded:
+          break;  // the status says it, and the log with it
+        case GameRunner::Verdict::kDuplicate:
+          spdlog::info("game '{}' runs already: START ignored", v.game_id);
+          break;
+        case GameRunner::Verdict::kNotRunning:
+          spdlog::info("game '{}' does not run: END ignored", v.game_id);
+          break;
+        case GameRunner::Verdict::kTooOld:
+          spdlog::warn("game command {} '{}' sent {:.0f} s ago: ignored", dds::ToString(c->op),
+                       v.game_id, UnixS() - v.sent_unix_s);
+          break;
+      }
+    }
+  }
+
+  // The SDK calls the game asks for now, made one after the other.
+  void MakeGameCalls(http::Client& sdk) {
+    for (int i = 0; i < kMaxGameCallsPerPoll; ++i) {
+      const std::optional<GameCall> call = game.NextCall(NowS());
+      if (!call) return;
+      GameAnswer answer;
+      try {
+        const http::ClientResponse r = *call == GameCall::kCheckpointsList
+                                           ? sdk.Get(Path(*call))
+                                           : sdk.Post(Path(*call), Json::object());
+        sdk_answered = true;
+        answer = {r.status, r.body};
+      } catch (const std::exception& e) {
+        answer = {0, e.what()};
+      }
+      if (*call == GameCall::kCheckpointReached) {
+        Count(&AgentStats::checkpoint_claims);
+        if (answer.status == 200) Count(&AgentStats::checkpoints_reached);
+      }
+      if (answer.status != 200 &&
+          !(*call == GameCall::kCheckpointReached && answer.status == 400)) {
+        spdlog::warn("game: {} {}: {}", Method(*call), Path(*call),
+                     answer.status == 0
+                         ? answer.body
+                         : std::to_string(answer.status) + " " + answer.body.substr(0, 200));
+      }
+      game.Answer(*call, answer, NowS(), UnixS());
+    }
+  }
+
+  void PublishGameStatuses() {
+    for (const GameStatusView& v : game.TakeStatuses(NowS())) {
+      if (v.game_id != logged_game || v.state != logged_game_state) {
+        logged_game = v.game_id;
+        logged_game_state = v.state;
+        spdlog::info("game '{}': {} ({})", v.game_id, ToString(v.state), v.message);
+      }
+      dds::Owned<erz_fleet_GameStatus> s;
+      dds::Assign(s->robot_id, options.robot_id);
+      dds::Assign(s->game_id, v.game_id);
+      dds::Assign(s->player, v.player);
+      s->state = ToDdsGameState(v.state);
+      std::vector<erz_fleet_GameCheckpoint> cps;
+      cps.reserve(v.checkpoints.size());
+      for (const GameCheckpointView& c : v.checkpoints) {
+        cps.push_back({c.seq, c.lat_deg, c.lon_deg, c.reached, c.reached_unix_s});
+      }
+      dds::Assign(s->checkpoints, std::span<const erz_fleet_GameCheckpoint>(cps));
+      s->reached = v.reached;
+      s->started_unix_s = v.started_unix_s;
+      s->t_unix_s = UnixS();
+      dds::Assign(s->message, v.message);
+      try {
+        game_writer.Write(*s);
+        Count(&AgentStats::game_statuses);
+      } catch (const std::exception& e) {
+        spdlog::warn("publishing GameStatus: {}", e.what());
+      }
     }
   }
 
@@ -1016,6 +1224,11 @@ Agent::Agent(AgentOptions options) {
   positive(options.mission_frame_hz, "--mission-frame-hz");
   positive(options.mission_status_hz, "mission status rate");
   positive(options.mission_max_age_s, "mission command age limit");
+  try {
+    GameRunner check(options.game);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(std::string("edge agent: game options: ") + e.what());
+  }
   {
     // The runner checks its options; a mission that could never start is a bad flag now.
     mission::MissionWaypoint probe;

@@ -1,6 +1,7 @@
 // Test doubles shared by the edge agent's unit tests: a fake Earth Rovers SDK (an http::Server
-// on 127.0.0.1:0 with settable /data, a JPEG /v2/front, injectable failures and a record of its
-// POST /control calls, timed by a settable clock), the fleet's side of DDS on its own discovery
+// on 127.0.0.1:0 with settable /data, a JPEG /v2/front, injectable failures, a record of its
+// POST /control calls, timed by a settable clock, and a checkpoint game of settable checkpoints
+// judged by its own GPS with the SDK's 15 m rule), the fleet's side of DDS on its own discovery
 // Tag, Advance (a ManualClock moved on, and the agent caught up with it) and LogCapture (the log
 // as a test reads it). Waits are for conditions, with a deadline (wait_until.h).
 #pragma once
@@ -28,6 +29,7 @@
 #include "common/base64.h"
 #include "common/clock.h"
 #include "common/dds.h"
+#include "common/geodesy.h"
 #include "common/http.h"
 #include "edge/agent.h"
 #include "wait_until.h"
@@ -152,6 +154,60 @@ class FakeSdk {
                            j.at("command").at("angular").get<double>()});
       return http::Response::MakeJson({{"message", "Command sent successfully"}});
     });
+    // The game endpoints, in the SDK's shapes (as erz-sim's sdk.cc answers them).
+    server_.Route("POST", "/start-mission", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      game_calls_.push_back("/start-mission");
+      if (checkpoints_.empty()) return http::Response::Error(500, "no checkpoints near the rover");
+      if (!mission_active_) scanned_ = 0;
+      mission_active_ = true;
+      return http::Response::MakeJson({{"message", "Mission started successfully"}});
+    });
+    server_.Route("GET", "/checkpoints-list", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      game_calls_.push_back("/checkpoints-list");
+      if (!mission_active_) {
+        return http::Response::Error(400, "Call /start-mission endpoint to start a mission");
+      }
+      Json list = Json::array();
+      for (std::size_t i = 0; i < checkpoints_.size(); ++i) {
+        list.push_back({{"id", 100 + i},
+                        {"sequence", i + 1},
+                        {"latitude", std::to_string(checkpoints_[i].first)},
+                        {"longitude", std::to_string(checkpoints_[i].second)}});
+      }
+      return http::Response::MakeJson(
+          {{"checkpoints_list", list}, {"latest_scanned_checkpoint", scanned_}});
+    });
+    server_.Route("POST", "/checkpoint-reached", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      game_calls_.push_back("/checkpoint-reached");
+      if (!mission_active_) {
+        return http::Response::Error(400, "Call /start-mission endpoint to start a mission");
+      }
+      const auto& [lat, lon] = checkpoints_.at(static_cast<std::size_t>(scanned_));
+      const double d =
+          geo::GeodesicDistanceM({gps_lat_, data_["longitude"].get<double>(), 0}, {lat, lon, 0});
+      if (d > 15) {
+        return http::Response::MakeJson(
+            {{"detail",
+              {{"error", "Bot is not within 15 meters from the checkpoint"},
+               {"proximate_distance_to_checkpoint", d}}}},
+            400);
+      }
+      ++scanned_;
+      const bool completed = scanned_ == static_cast<int>(checkpoints_.size());
+      if (completed) mission_active_ = false;
+      return http::Response::MakeJson({{"message", "Checkpoint reached successfully"},
+                                       {"next_checkpoint_sequence", scanned_ + 1},
+                                       {"mission_completed", completed}});
+    });
+    server_.Route("POST", "/end-mission", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      game_calls_.push_back("/end-mission");
+      mission_active_ = false;
+      return http::Response::MakeJson({{"message", "Mission ended successfully"}});
+    });
     server_.Start();
   }
   std::string url() const { return "http://127.0.0.1:" + std::to_string(server_.port()); }
@@ -183,6 +239,20 @@ class FakeSdk {
     std::lock_guard<std::mutex> lock(mu_);
     front_status_ = status;
   }
+  // The checkpoints /start-mission lays (lat, lon); none: it answers 500.
+  void SetCheckpoints(std::vector<std::pair<double, double>> checkpoints) {
+    std::lock_guard<std::mutex> lock(mu_);
+    checkpoints_ = std::move(checkpoints);
+  }
+  // The game endpoints called so far, in order.
+  std::vector<std::string> game_calls() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return game_calls_;
+  }
+  bool mission_active() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return mission_active_;
+  }
   // The latest POST /control, or nullopt before any.
   std::optional<ControlCall> last_control() {
     std::lock_guard<std::mutex> lock(mu_);
@@ -202,6 +272,10 @@ class FakeSdk {
   int data_status_ = 200, front_status_ = 200;
   std::shared_ptr<const Clock> clock_ = MakeRealClock();
   double last_frame_unix_s_ = 0;
+  std::vector<std::pair<double, double>> checkpoints_;
+  bool mission_active_ = false;
+  int scanned_ = 0;
+  std::vector<std::string> game_calls_;
 };
 
 inline std::string UniqueTag() {

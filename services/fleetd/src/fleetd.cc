@@ -96,6 +96,41 @@ Json MissionJson(const storage::Mission& m) {
           {"updated_unix_s", Num(m.updated_unix_s)}};
 }
 
+// The Store's name for a GameStatus state.
+std::string GameStateName(erz_fleet_GameState s) {
+  switch (s) {
+    case erz_fleet_GAME_STARTING: return "starting";
+    case erz_fleet_GAME_PLAYING: return "playing";
+    case erz_fleet_GAME_WON: return "won";
+    case erz_fleet_GAME_ENDED: return "ended";
+    case erz_fleet_GAME_FAILED: return "failed";
+  }
+  return "failed";
+}
+
+bool GameFinal(const std::string& state) {
+  return state == "won" || state == "ended" || state == "failed";
+}
+
+// 100 points per checkpoint, and for a won game the seconds left of ten minutes.
+double GameScore(std::int64_t reached, bool won, double duration_s) {
+  return 100.0 * static_cast<double>(reached) + (won ? std::max(0.0, 600.0 - duration_s) : 0.0);
+}
+
+Json GameJson(const storage::Game& g) {
+  return {{"id", g.id},
+          {"robot", g.robot_id},
+          {"player", g.player},
+          {"state", g.state},
+          {"checkpoints", g.checkpoints},
+          {"total", g.total},
+          {"reached", g.reached},
+          {"duration_s", g.duration_s},
+          {"score", g.score},
+          {"message", g.message},
+          {"created_unix_s", g.created_unix_s}};
+}
+
 Json TeleopJson(const TeleopSession& s, double now_s, double max_session_s) {
   return {{"id", s.id},
           {"robot", s.robot},
@@ -146,6 +181,8 @@ struct Fleetd::Impl {
         mission_statuses(participant),
         mission_commands(participant),
         teleop_commands(participant),
+        game_commands(participant),
+        game_statuses(participant),
         teleop(TeleopOptions{.deadman_s = options.teleop_deadman_s,
                              .max_session_s = options.teleop_max_session_s}),
         router([this](const std::string& token) { return authn.Authenticate(token); }),
@@ -179,6 +216,10 @@ struct Fleetd::Impl {
   dds::Reader<erz_fleet_MissionStatus> mission_statuses;
   dds::Writer<erz_fleet_MissionCommand> mission_commands;
   dds::Writer<erz_fleet_TeleopCommand> teleop_commands;
+  dds::Writer<erz_fleet_GameCommand> game_commands;
+  dds::Reader<erz_fleet_GameStatus> game_statuses;
+  std::condition_variable game_cv;  // a GameStatus was recorded: game_updates moved (with mu)
+  std::uint64_t game_updates = 0;
 
   std::mutex mu;  // robots, teleop
   std::map<std::string, RobotView> robots;  // by id
@@ -188,7 +229,7 @@ struct Fleetd::Impl {
   struct SocketClient {
     std::shared_ptr<http::WebSocketConnection> conn;
     auth::Principal who;
-    bool robots = false, missions = false;
+    bool robots = false, missions = false, games = false;
     std::set<std::string> cameras;   // robot ids
     std::set<std::string> sessions;  // teleop sessions driven over this socket
   };
@@ -467,6 +508,7 @@ struct Fleetd::Impl {
       stop = teleop.Close(id);
     }
     if (stop) SendTeleop(*stop);
+    EndGameOf(robot, driver);
     const bool revoked = driver != who.name;
     Audit(who, revoked ? "teleop.revoke" : "teleop.end", robot,
           {{"session", id}, {"driver", driver}});
@@ -515,6 +557,127 @@ struct Fleetd::Impl {
       }
     }
     return Response::MakeJson({{"type", "FeatureCollection"}, {"features", features}});
+  }
+
+  // ---- checkpoint games ----
+
+  void SendGame(const std::string& robot, const std::string& id, erz_fleet_GameOp op,
+                const std::string& player) {
+    dds::Owned<erz_fleet_GameCommand> c;
+    dds::Assign(c->robot_id, robot);
+    dds::Assign(c->game_id, id);
+    c->op = op;
+    dds::Assign(c->player, player);
+    c->sent_unix_s = clock->UnixS();
+    game_commands.Write(*c);
+  }
+
+  // The game running on `robot`, if any.
+  std::optional<storage::Game> RunningGame(const std::string& robot) {
+    for (const auto& g : store->ListGames(50)) {
+      if (g.robot_id == robot && !GameFinal(g.state)) return g;
+    }
+    return std::nullopt;
+  }
+
+  Response StartGame(const Request& req, const auth::Principal& who) {
+    const Json b = body::Object(req, {"robot"});
+    const std::string robot = body::Id(b, "robot");
+    {
+      std::lock_guard lock(mu);
+      const auto s = teleop.OnRobot(robot);
+      if (!s || s->driver != who.name) {
+        return Response::Error(409, "drive '" + robot +
+                                        "' first (POST /api/v1/teleop/sessions): the player of a "
+                                        "game is its driver");
+      }
+    }
+    if (const auto running = RunningGame(robot)) {
+      return Response::Error(409, "game " + running->id + " of " + running->player +
+                                      " runs on '" + robot + "'");
+    }
+    const std::string id = NewId("g-");
+    store->CreateGame(
+        {.id = id, .robot_id = robot, .player = who.name, .created_unix_s = clock->UnixS()});
+    SendGame(robot, id, erz_fleet_GAME_START, who.name);
+    Audit(who, "game.start", id, {{"robot", robot}});
+    // The agent starts the SDK's mission and lists its checkpoints: answer with them when they
+    // come within a few seconds (else the client reads them from GET games/{id} or the socket).
+    std::optional<storage::Game> g;
+    {
+      std::unique_lock lock(mu);
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(3);
+      while (true) {
+        const std::uint64_t seen = game_updates;
+        lock.unlock();
+        g = store->GetGame(id);
+        lock.lock();
+        if (g && g->state != "starting") break;
+        if (!game_cv.wait_until(lock, deadline, [&] { return game_updates != seen; })) break;
+      }
+    }
+    if (!g) g = store->GetGame(id);
+    return Response::MakeJson(GameJson(*g), 201);
+  }
+
+  Response EndGame(const std::string& id, const auth::Principal& who) {
+    const auto g = store->GetGame(id);
+    if (!g) return Response::Error(404, "no game '" + id + "'");
+    if (g->player != who.name && !auth::RoleAllows(who.role, auth::Role::kOperator)) {
+      return Response::Error(403, "game " + id + " is " + g->player +
+                                      "'s; only its player or an operator may end it");
+    }
+    if (GameFinal(g->state)) return Response::Error(409, "game " + id + " is already " + g->state);
+    SendGame(g->robot_id, id, erz_fleet_GAME_END, g->player);
+    Audit(who, "game.end", id, {{"robot", g->robot_id}});
+    return Response::MakeJson({{"id", id}, {"end", "sent"}}, 202);
+  }
+
+  // A teleop session on `robot` ended: its driver's game there ends with it.
+  void EndGameOf(const std::string& robot, const std::string& driver) {
+    try {
+      if (const auto g = RunningGame(robot); g && g->player == driver) {
+        SendGame(robot, g->id, erz_fleet_GAME_END, driver);
+      }
+    } catch (const std::exception& e) {
+      spdlog::warn("ending the game on {}: {}", robot, e.what());
+    }
+  }
+
+  void OnGameStatus(const erz_fleet_GameStatus& gs) {
+    const std::string id(dds::View(gs.game_id));
+    if (id.empty()) return;
+    storage::Game r;
+    r.state = GameStateName(gs.state);
+    for (std::uint32_t i = 0; i < gs.checkpoints._length; ++i) {
+      const auto& c = gs.checkpoints._buffer[i];
+      r.checkpoints.push_back(
+          {{"seq", c.seq}, {"lat", c.lat_deg}, {"lon", c.lon_deg}, {"reached", c.reached}});
+    }
+    r.total = gs.checkpoints._length;
+    r.reached = gs.reached;
+    r.duration_s = std::isfinite(gs.t_unix_s) && std::isfinite(gs.started_unix_s) &&
+                           gs.started_unix_s > 0
+                       ? std::max(0.0, gs.t_unix_s - gs.started_unix_s)
+                       : 0.0;
+    r.score = GameScore(r.reached, r.state == "won", r.duration_s);
+    r.message = std::string(dds::View(gs.message));
+    try {
+      if (!store->UpdateGame(id, r)) return;  // not a game of this fleetd
+    } catch (const std::exception& e) {
+      spdlog::warn("game {} status not recorded: {}", id, e.what());
+      return;
+    }
+    {
+      std::lock_guard lock(mu);
+      ++game_updates;
+    }
+    game_cv.notify_all();
+    const auto g = store->GetGame(id);
+    if (!g) return;
+    const auto to = Subscribers([](const SocketClient& sc) { return sc.games; });
+    const std::string msg = Json{{"type", "game"}, {"game", GameJson(*g)}}.dump();
+    for (const auto& c : to) c->SendText(msg);
   }
 
   // ---- the registry (models and aliases) ----
@@ -661,9 +824,9 @@ struct Fleetd::Impl {
       if (!t.is_string()) throw http::BadRequest("'topics' must be strings");
       const std::string& s = t.get_ref<const std::string&>();
       const bool camera = s.rfind("camera:", 0) == 0 && body::IsId(s.substr(7));
-      if (s != "robots" && s != "missions" && !camera) {
+      if (s != "robots" && s != "missions" && s != "games" && !camera) {
         throw http::BadRequest("unknown topic '" + s.substr(0, 80) +
-                               "' (expected robots, missions, camera:ROBOT)");
+                               "' (expected robots, missions, games, camera:ROBOT)");
       }
     }
     Json now = Json::array();
@@ -678,6 +841,8 @@ struct Fleetd::Impl {
           sc.robots = add;
         } else if (s == "missions") {
           sc.missions = add;
+        } else if (s == "games") {
+          sc.games = add;
         } else if (add) {
           sc.cameras.insert(s.substr(7));
         } else {
@@ -686,6 +851,7 @@ struct Fleetd::Impl {
       }
       if (sc.robots) now.push_back("robots");
       if (sc.missions) now.push_back("missions");
+      if (sc.games) now.push_back("games");
       for (const auto& id : sc.cameras) now.push_back("camera:" + id);
     }
     c->SendText(Json{{"type", "subscribed"}, {"topics", now}}.dump());
@@ -752,6 +918,7 @@ struct Fleetd::Impl {
         stop = teleop.Close(id);
       }
       if (stop) SendTeleop(*stop);
+      EndGameOf(robot, gone.who.name);
       Audit(gone.who, "teleop.end", robot, {{"session", id}, {"reason", "socket closed"}});
       spdlog::info("teleop session {} of {} ended: its socket closed", id, gone.who.name);
     }
@@ -852,6 +1019,10 @@ struct Fleetd::Impl {
           any = true;
           OnMissionStatus(*m);
         }
+        for (auto& g : game_statuses.Take()) {
+          any = true;
+          OnGameStatus(*g);
+        }
         if (!any) robot_states.WaitForData(std::chrono::milliseconds(20));
       } catch (const std::exception& e) {
         spdlog::warn("DDS readers: {}", e.what());
@@ -915,6 +1086,7 @@ struct Fleetd::Impl {
       }
       for (const TeleopDrive& d : t.stops) SendTeleop(d);
       for (const TeleopSession& s : t.expired) {
+        EndGameOf(s.robot, s.driver);
         spdlog::info("teleop session {} of {} on {} reached its maximum length", s.id, s.driver,
                      s.robot);
         store->AppendAudit({.actor = "fleetd",
@@ -1032,6 +1204,41 @@ void Fleetd::Impl::Routes() {
   add("POST", "/api/v1/teleop/sessions/{id}/command", Role::kGamer,
       [this, who](const Request& req, const Caller& c, const PathParams& p) {
         return TeleopCommand(p.at("id"), body::Object(req, {"linear", "angular"}), who(c));
+      });
+
+  // Checkpoint games.
+  add("POST", "/api/v1/games", Role::kGamer,
+      [this, who](const Request& req, const Caller& c, const PathParams&) {
+        return StartGame(req, who(c));
+      });
+  add("GET", "/api/v1/games", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        for (const auto& g : store->ListGames(LimitParam(req, 100, 1000)))
+          arr.push_back(GameJson(g));
+        return Response::MakeJson(arr);
+      });
+  add("GET", "/api/v1/games/leaderboard", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        int rank = 0;
+        for (const auto& g : store->Leaderboard(LimitParam(req, 20, 1000))) {
+          Json j = GameJson(g);
+          j.erase("checkpoints");
+          j["rank"] = ++rank;
+          arr.push_back(std::move(j));
+        }
+        return Response::MakeJson(arr);
+      });
+  add("GET", "/api/v1/games/{id}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        const auto g = store->GetGame(p.at("id"));
+        if (!g) return Response::Error(404, "no game '" + p.at("id") + "'");
+        return Response::MakeJson(GameJson(*g));
+      });
+  add("POST", "/api/v1/games/{id}/end", Role::kGamer,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return EndGame(p.at("id"), who(c));
       });
 
   // The Store's records.

@@ -292,4 +292,22 @@ struct AuditEntry {
   nlohmann::json detail = nlohmann::json::object();
 };
 
+// A checkpoint game (the SDK's checkpoint mission, played by a gamer driving by teleop) as
+// fleetd keeps it. States: "starting", "playing", and one of the final "won", "ended",
+// "failed". score = 100 per checkpoint reached, plus, when won, the seconds left of 600.
+struct Game {
+  std::string id;        // non-empty, unique
+  std::string robot_id;  // non-empty
+  std::string player;    // non-empty
+  double created_unix_s = 0;  // 0: now
+  std::string state = "starting";
+  nlohmann::json checkpoints = nlohmann::json::array();  // [{"seq", "lat", "lon", "reached"}]
+  std::int64_t total = 0;    // checkpoints in the game
+  std::int64_t reached = 0;
+  double duration_s = 0;     // from the agent's start to the last report (or the end)
+  double score = 0;
+  std::string message;
+  double updated_unix_s = kUnknownTime;
+};
+
 }  // namespace erz::storage

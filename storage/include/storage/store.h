@@ -248,6 +248,22 @@ class Store {
   // Audit entries with id > after_id, oldest first, at most `limit` (0: all).
   virtual std::vector<AuditEntry> ListAudit(std::int64_t after_id, int limit) = 0;
 
+  // ---- Checkpoint games (records.h) ----
+
+  // Inserts a game in state "starting". Throws AlreadyExistsError for a known id,
+  // std::invalid_argument on an empty id, robot_id or player.
+  virtual void CreateGame(const Game& game) = 0;
+  virtual std::optional<Game> GetGame(const std::string& id) = 0;
+  // Games, newest first; at most `limit` (0: all).
+  virtual std::vector<Game> ListGames(int limit) = 0;
+  // Records a robot's report (state, checkpoints, total, reached, duration_s, score, message of
+  // `report`, a snapshot; id and the rest are ignored). A final game takes no more reports, and
+  // a playing one no "starting" report (a late replay). False when there is no such game. Throws
+  // std::invalid_argument on an unknown state.
+  virtual bool UpdateGame(const std::string& id, const Game& report) = 0;
+  // The best games by score (ties: the shorter), at most `limit`.
+  virtual std::vector<Game> Leaderboard(int limit) = 0;
+
   // ---- Stage outputs (records.h) ----
 
   // Stores the output, replacing the row of the same (episode, stage, version). Throws

@@ -58,6 +58,7 @@ dds_return_t Check(dds_return_t rc, std::string_view call);
 
 inline constexpr std::size_t kMaxChunkPayloadBytes = std::size_t{1} << 20;  // 1 MiB
 inline constexpr std::size_t kSha256HexChars = 64;
+inline constexpr std::size_t kMaxGameCheckpoints = 64;  // GameStatus.checkpoints
 
 // ---------------------------------------------------------------------------------------------
 // QoS presets: one per topic. The table lives in dds.cc (Spec); nothing else picks QoS.
@@ -73,12 +74,15 @@ enum class QosPreset {
   kMissionCommand,  // reliable, keep last 8, transient local: an agent that restarts catches up
   kMissionStatus,   // reliable, keep last 8, transient local
   kModelRelease,    // reliable, keep last 8, transient local
+  kGameCommand,     // reliable, keep last 8, transient local: as mission commands
+  kGameStatus,      // reliable, keep last 8, transient local
 };
 
 inline constexpr QosPreset kAllQosPresets[] = {
     QosPreset::kRobotState,    QosPreset::kCameraFrame,  QosPreset::kTeleopCommand,
     QosPreset::kEpisodeChunk,  QosPreset::kChunkAck,     QosPreset::kMissionCommand,
-    QosPreset::kMissionStatus, QosPreset::kModelRelease,
+    QosPreset::kMissionStatus, QosPreset::kModelRelease, QosPreset::kGameCommand,
+    QosPreset::kGameStatus,
 };
 
 // Teleop writers should publish well inside this period; readers see a missed deadline after it.
@@ -104,7 +108,7 @@ struct QosSpec {
 const QosSpec& Spec(QosPreset preset);
 
 // "robot_state", "camera_frame", "teleop_command", "episode_chunk", "chunk_ack",
-// "mission_command", "mission_status", "model_release".
+// "mission_command", "mission_status", "model_release", "game_command", "game_status".
 std::string_view Name(QosPreset preset);
 // The inverse of Name; also accepts the enumerator spelling ("kRobotState").
 // Throws std::invalid_argument listing the valid names.
@@ -176,7 +180,8 @@ struct TopicTraits;
 // enumerator out of range, a non-finite number where one is required, a chunk payload over
 // kMaxChunkPayloadBytes, a sha256 that is not 64 lower-case hex characters, progress outside
 // 0..1, rollout_percent outside 0..100, a mission start without waypoints, chunk seq/last
-// inconsistent with total_chunks.
+// inconsistent with total_chunks, more than kMaxGameCheckpoints checkpoints, a reached count
+// that is not the number of reached checkpoints.
 void Validate(const erz_fleet_RobotState& s);
 void Validate(const erz_fleet_CameraFrame& s);
 void Validate(const erz_fleet_TeleopCommand& s);
@@ -185,6 +190,8 @@ void Validate(const erz_fleet_ChunkAck& s);
 void Validate(const erz_fleet_MissionCommand& s);
 void Validate(const erz_fleet_MissionStatus& s);
 void Validate(const erz_fleet_ModelRelease& s);
+void Validate(const erz_fleet_GameCommand& s);
+void Validate(const erz_fleet_GameStatus& s);
 
 #define ERZ_DDS_TOPIC(CType, preset)                                            \
   template <>                                                                   \
@@ -203,6 +210,8 @@ ERZ_DDS_TOPIC(erz_fleet_ChunkAck, kChunkAck)
 ERZ_DDS_TOPIC(erz_fleet_MissionCommand, kMissionCommand)
 ERZ_DDS_TOPIC(erz_fleet_MissionStatus, kMissionStatus)
 ERZ_DDS_TOPIC(erz_fleet_ModelRelease, kModelRelease)
+ERZ_DDS_TOPIC(erz_fleet_GameCommand, kGameCommand)
+ERZ_DDS_TOPIC(erz_fleet_GameStatus, kGameStatus)
 #undef ERZ_DDS_TOPIC
 
 namespace internal {
@@ -414,6 +423,8 @@ void Assign(dds_sequence_octet& field, std::span<const uint8_t> bytes);
 void Assign(dds_sequence_octet& field, std::string_view bytes);
 void Assign(dds_sequence_string& field, const std::vector<std::string>& values);
 void Assign(dds_sequence_erz_fleet_Waypoint& field, std::span<const erz_fleet_Waypoint> waypoints);
+void Assign(dds_sequence_erz_fleet_GameCheckpoint& field,
+            std::span<const erz_fleet_GameCheckpoint> checkpoints);
 
 // Read-side views and copies; a null string reads as "".
 inline std::string_view View(const char* s) { return s == nullptr ? std::string_view{} : s; }
@@ -421,8 +432,10 @@ std::span<const uint8_t> View(const dds_sequence_octet& seq);
 std::vector<uint8_t> ToBytes(const dds_sequence_octet& seq);
 std::vector<std::string> ToStrings(const dds_sequence_string& seq);
 std::span<const erz_fleet_Waypoint> View(const dds_sequence_erz_fleet_Waypoint& seq);
+std::span<const erz_fleet_GameCheckpoint> View(const dds_sequence_erz_fleet_GameCheckpoint& seq);
 
-// Operator-readable enumerator names ("idle", "rtk_fixed", "front", "accepted", "underway"...);
+// Operator-readable enumerator names ("idle", "rtk_fixed", "front", "accepted", "underway",
+// "playing"...);
 // "unknown(N)" for a value outside the enum.
 std::string ToString(erz_fleet_FixQuality v);
 std::string ToString(erz_fleet_RobotMode v);
@@ -430,5 +443,7 @@ std::string ToString(erz_fleet_CameraId v);
 std::string ToString(erz_fleet_ChunkStatus v);
 std::string ToString(erz_fleet_MissionOp v);
 std::string ToString(erz_fleet_MissionState v);
+std::string ToString(erz_fleet_GameOp v);
+std::string ToString(erz_fleet_GameState v);
 
 }  // namespace erz::dds

@@ -9,7 +9,8 @@
 //              the answer as a kTelemetry record. It also keeps the sensors missions use: the
 //              latest GPS fix (its time: when the position last changed, on the agent's clock:
 //              the SDK's timestamp is the time of its latest update of any sensor, not of the
-//              fix) and the compass heading.
+//              fix) and the compass heading. After each GET /data it also runs the checkpoint
+//              game (below), whose SDK calls it makes.
 //   camera     GET /v2/front at camera_hz (frame_hz while recording, mission_frame_hz while a
 //              mission runs); resizes each frame to frame_width x frame_height, publishes
 //              CameraFrame at camera_hz and, while recording, appends kFrame records at
@@ -57,6 +58,18 @@
 //   answered for 1 s, and, for the GPS fallback (whose runner does not check the camera), a
 //   front camera older than mission.camera_stale_s as well: the agent never drives
 //   autonomously blind.
+// Checkpoint games (GameCommand for robot_id, each acted on once: the key (game_id, op,
+// sent_unix_s) of each is kept in <spool>/games.json with the running game, like missions'):
+// GameRunner (edge/game_runner.h, the state machine without I/O) starts the SDK's checkpoint
+// mission on GAME_START (a START for another game ends the running one first), claims each
+// checkpoint with POST /checkpoint-reached when the latest GET /data fix is within reach (at most
+// once a second; a 400 "not within" is tried again later) and ends the SDK mission when all are
+// reached, on GAME_END and when the agent stops. It runs on the telemetry thread, after each
+// GET /data, so that a slow game server delays a /data poll, never a teleop command; the game
+// never drives (the gamer does, by teleop). GameStatus is published on every change and every
+// game.status_interval_s while a game runs. A game that was running when the agent stopped
+// without ending it (a crash) is reported ended after the restart, and its SDK mission ended.
+//
 // Commands once: the key (mission_id, op, sent_unix_s) of every command acted on is kept in
 // <spool>/missions.json (the last 256, with the e-stop latch and the running mission), written
 // atomically before the agent acts on anything but an ESTOP (whose stop goes out first). After a
@@ -78,6 +91,7 @@
 
 #include "common/clock.h"
 #include "common/dds.h"
+#include "edge/game_runner.h"
 #include "edge/model_sync.h"
 #include "edge/spool.h"
 #include "mission/mission.h"
@@ -116,6 +130,9 @@ struct AgentOptions {
   double mission_frame_hz = 10;    // GET /v2/front rate while a mission is queued or underway
   double mission_status_hz = 2;    // MissionStatus rate while queued or underway
   double mission_max_age_s = 300;  // a START sent longer ago than this is refused
+
+  // Checkpoint games: claim radius, claim rate, GameStatus rate, command age limit, ...
+  GameRunnerOptions game;
 
   // Model sync (edge/model_sync.h). model_sync.robot_id is set from robot_id; an empty
   // model_sync.models_dir becomes <spool_dir>/../models. Without registry_url only what
@@ -158,6 +175,10 @@ struct AgentStats {
   int64_t mission_statuses = 0;   // MissionStatus samples published
   int64_t estops = 0;             // ESTOP commands acted on
   int64_t model_activations = 0;  // ModelSync::ApplyPending swaps
+  int64_t game_commands = 0;      // GameCommand samples acted on (duplicates not counted)
+  int64_t game_statuses = 0;      // GameStatus samples published
+  int64_t checkpoint_claims = 0;  // POST /checkpoint-reached calls (refused ones included)
+  int64_t checkpoints_reached = 0;
 };
 
 class Agent {
