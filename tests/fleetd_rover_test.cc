@@ -26,6 +26,7 @@
 #include "child_process.h"
 #include "common/http.h"
 #include "it_env.h"
+#include "sim_rover.h"
 #include "test_ports.h"
 
 namespace erz::it::fleetd_rover_test {
@@ -46,10 +47,8 @@ using erz::testing::UniqueTag;
 constexpr int kSeed = 4;  // a world whose rover 0 starts on a path, facing along it
 constexpr const char* kPassword = "a long enough password";
 
-bool Moving(const Json& c) {
-  return c.is_object() && (c.at("linear").get<double>() != 0 || c.at("angular").get<double>() != 0);
-}
-bool Stopped(const Json& c) { return c.is_object() && !Moving(c); }
+using erz::testing::Moving;
+using erz::testing::Stopped;
 bool Final(const Json& mission) {
   const std::string s = mission.value("state", "");
   return s == "completed" || s == "failed" || s == "canceled";
@@ -83,7 +82,8 @@ class FleetdRoverIt : public ::testing::Test {
                  Options("agent.log"));
     ASSERT_TRUE(agent_.WaitForLine("edge-agent ready", 30s, &out)) << out << Logs();
     fleetd_.Start({kBin + "/fleetd", "--data", (dir_ / "data").string(), "--port", "0",
-                   "--dds-config", kLoopback.string(), "--log-level", "info"},
+                   "--dds-config", kLoopback.string(), "--sim", ports_.SimUrl(),
+                   "--log-level", "info"},
                   Options("fleetd.log"));
     ASSERT_TRUE(fleetd_.WaitForLine("fleetd ready on port ", 30s, &out)) << out << Logs();
     port_ = std::stoi(out.substr(out.find("fleetd ready on port ") + 21));
@@ -104,12 +104,7 @@ class FleetdRoverIt : public ::testing::Test {
   }
 
   ChildOptions Options(const std::string& log) const {
-    ChildOptions o;
-    o.env = {{"ERZ_DDS_TAG", tag_}};
-    o.unset_env = {"CYCLONEDDS_URI"};
-    o.capture_stdout = true;
-    o.log_file = dir_ / log;
-    return o;
+    return erz::testing::TaggedChild(tag_, dir_ / log);
   }
   std::string Logs() const {
     std::string s;
@@ -147,13 +142,7 @@ class FleetdRoverIt : public ::testing::Test {
   // The rover's last received command once it satisfies `pred` after simulated time `after_t_s`.
   std::optional<Json> WaitCommand(const std::function<bool(const Json&)>& pred, double after_t_s,
                                   std::chrono::milliseconds timeout) {
-    const auto deadline = Clock::now() + timeout;
-    while (Clock::now() < deadline) {
-      const Json c = Truth()["last_command"];
-      if (c.is_object() && c["t_s"].get<double>() > after_t_s && pred(c)) return c;
-      std::this_thread::sleep_for(20ms);
-    }
-    return std::nullopt;
+    return erz::testing::WaitRoverCommand(*sim_api_, pred, after_t_s, timeout);
   }
 
   // A route of rover 0 in the test world from `erz-sim route`, as the API's waypoints.
@@ -185,6 +174,17 @@ class FleetdRoverIt : public ::testing::Test {
 
 TEST_F(FleetdRoverIt, AnOperatorDispatchesAMissionAndSeesItComplete) {
   const std::string olga = Login("olga"), gus = Login("gus");
+  // The dashboard's map: the simulator's image, geo-referenced, behind a viewer's token.
+  const auto map = api_->Get("/api/v1/map", Bearer(gus));
+  ASSERT_EQ(map.status, 200) << map.body;
+  const Json image = Json::parse(map.body)["image"];
+  ASSERT_TRUE(image.is_object()) << map.body;
+  EXPECT_GT(image["north_west"]["lat_deg"].get<double>(), image["south_east"]["lat_deg"].get<double>());
+  EXPECT_LT(image["north_west"]["lon_deg"].get<double>(), image["south_east"]["lon_deg"].get<double>());
+  const auto png = api_->Get(image["url"].get<std::string>(), Bearer(gus));
+  ASSERT_EQ(png.status, 200);
+  EXPECT_EQ(png.body, sim_api_->Get("/sim/map.png").body) << "the simulator's own image";
+  EXPECT_EQ(api_->Get("/api/v1/map/image").status, 401);
   const Json body = {{"robot", "rover-0"}, {"waypoints", Route(6, 2)}};
   EXPECT_EQ(api_->Post("/api/v1/missions", body, Bearer(gus)).status, 403) << "gamers may not";
   const auto r = api_->Post("/api/v1/missions", body, Bearer(olga));
@@ -367,6 +367,19 @@ TEST_F(FleetdRoverIt, AGamerDrivesOverTheWebSocketAndTheSessionBecomesAnEpisode)
                                     moved["y_m"].get<double>() - start["y_m"].get<double>());
   EXPECT_GT(moved_m, 0.5) << Logs();
   ASSERT_TRUE(Moving(moved["last_command"])) << moved.dump();
+  // The agent's measured command latency reaches fleetd's robot state.
+  Json latency;
+  EXPECT_TRUE(WaitFor(
+      [&] {
+        latency = Get("/api/v1/robots/rover-0", gus)["state"]["teleop_latency_s"];
+        return latency.is_number();
+      },
+      5s));
+  if (latency.is_number()) {
+    std::cout << "the agent's teleop latency in RobotState: " << latency << " s\n";
+    EXPECT_GT(latency.get<double>(), 0);
+    EXPECT_LT(latency.get<double>(), 1.0);
+  }
 
   // A checkpoint game on the rover gus drives: the agent starts the SDK's mission and fleetd
   // answers with its checkpoints; ida, who does not drive, may not start one.

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -65,7 +66,14 @@ class FleetdTest : public ::testing::Test {
     ASSERT_TRUE(fleetd_.WaitForLine("fleetd ready on port ", 30s, &out)) << out;
     const std::string line = out.substr(out.find("fleetd ready on port "));
     port_ = std::stoi(line.substr(std::string("fleetd ready on port ").size()));
-    client_.emplace("http://127.0.0.1:" + std::to_string(port_));
+    // With --tls-cert the test's certificate is also the client's trust anchor.
+    const auto cert = std::find(extra.begin(), extra.end(), "--tls-cert");
+    if (cert != extra.end()) {
+      client_.emplace("https://127.0.0.1:" + std::to_string(port_),
+                      http::ClientOptions{.ca_file = *(cert + 1)});
+    } else {
+      client_.emplace("http://127.0.0.1:" + std::to_string(port_));
+    }
   }
   void TearDown() override {
     EXPECT_EQ(fleetd_.Terminate(10s), 0) << "fleetd stops cleanly on SIGTERM";
@@ -405,6 +413,92 @@ TEST_F(FleetdTest, TheWebFolderIsServedAndNothingOutsideIt) {
     EXPECT_EQ(r.body.find("outside"), std::string::npos) << bad;
   }
   EXPECT_EQ(client_->Get("/api/v1/robots").status, 401) << "the API is not a file";
+}
+
+// Evaluation reports as fleetctl eval leaves them (DATA/eval/<run>/report.json, plots/*.png):
+// listed with their policies, one run with its plots, a plot as PNG, nothing outside.
+TEST_F(FleetdTest, EvaluationReportsAndTheirPlots) {
+  const fs::path run = dir_ / "data" / "eval" / "run-7f3a";
+  fs::create_directories(run / "plots");
+  const Json report = {{"policies", {{"mbra", {{"goal_success", 0.8}}}, {"raw", {{"goal_success", 0.5}}}}},
+                       {"trials", Json::array()}};
+  std::ofstream(run / "report.json") << report.dump();
+  std::ofstream(run / "plots" / "t0.mbra.png") << "\x89PNG fake";
+  std::ofstream(run / "notes.txt") << "not a plot";
+  fs::create_directories(dir_ / "data" / "eval" / "unfinished");  // no report: not listed
+  const std::string vic = Login("vic");
+  const Json runs = Json::parse(client_->Get("/api/v1/eval", Bearer(vic)).body);
+  ASSERT_EQ(runs.size(), 1u) << runs.dump();
+  EXPECT_EQ(runs[0]["run"], "run-7f3a");
+  EXPECT_DOUBLE_EQ(runs[0]["policies"]["mbra"]["goal_success"].get<double>(), 0.8);
+  const auto one = client_->Get("/api/v1/eval/run-7f3a", Bearer(vic));
+  ASSERT_EQ(one.status, 200);
+  EXPECT_EQ(Json::parse(one.body)["plots"], Json::array({"t0.mbra.png"}));
+  EXPECT_EQ(Json::parse(one.body)["report"], report);
+  const auto png = client_->Get("/api/v1/eval/run-7f3a/plots/t0.mbra.png", Bearer(vic));
+  ASSERT_EQ(png.status, 200);
+  EXPECT_EQ(png.headers.at("content-type"), "image/png");
+  EXPECT_EQ(png.body, "\x89PNG fake");
+  for (const char* bad : {"/api/v1/eval/run-7f3a/plots/notes.txt", "/api/v1/eval/run-7f3a/plots/..",
+                          "/api/v1/eval/unfinished", "/api/v1/eval/..%2Fdata"}) {
+    EXPECT_EQ(client_->Get(bad, Bearer(vic)).status, 404) << bad;
+  }
+}
+
+// With --tls-cert and --tls-key fleetd speaks HTTPS and WSS only: sign-in and the API over
+// HTTPS with the certificate verified, the WebSocket over WSS, plain HTTP to the port never
+// served, a client that does not trust the certificate refused; a bad key file stops fleetd
+// with an error naming it.
+TEST_F(FleetdTest, WithTlsItSpeaksHttpsAndWssOnly) {
+  const fs::path cert = dir_ / "cert.pem", key = dir_ / "key.pem";
+  ASSERT_EQ(RunShell("openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 1 "
+                     "-subj /CN=fleetd-test -addext subjectAltName=IP:127.0.0.1,DNS:localhost "
+                     "-keyout " + ShellQuote(key) + " -out " + ShellQuote(cert) + " 2>&1")
+                .rc,
+            0);
+  StartFleetd({"--tls-cert", cert.string(), "--tls-key", key.string()});
+  const std::string olga = Login("olga");
+  const auto robots = client_->Get("/api/v1/robots", Bearer(olga));
+  EXPECT_EQ(robots.status, 200) << robots.body;
+  EXPECT_EQ(client_->Get("/api/v1/robots").status, 401);
+
+  http::WebSocketClient wss({.tls = true, .ca_file = cert});
+  wss.Connect("127.0.0.1", static_cast<std::uint16_t>(port_), "/api/v1/ws?token=" + olga);
+  wss.SendText(R"({"type":"ping","id":3,"t":1.5})");
+  bool pong = false;
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (!pong && std::chrono::steady_clock::now() < deadline) {
+    const auto m = wss.Read(500ms);
+    if (m && !m->binary) pong = Json::parse(m->data)["type"] == "pong";
+  }
+  EXPECT_TRUE(pong) << "the WebSocket answers over WSS";
+
+  http::Client plain("http://127.0.0.1:" + std::to_string(port_),
+                     {.connect_timeout = 2s, .request_timeout = 3s});
+  EXPECT_THROW(plain.Get("/api/v1/openapi.json"), http::TransportError)
+      << "plain HTTP to the TLS port is not served";
+  http::WebSocketClient ws_plain({.connect_timeout = 3s});
+  EXPECT_THROW(ws_plain.Connect("127.0.0.1", static_cast<std::uint16_t>(port_), "/api/v1/ws"),
+               http::TransportError);
+  const fs::path other_cert = dir_ / "other.pem", other_key = dir_ / "other-key.pem";
+  ASSERT_EQ(RunShell("openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 1 "
+                     "-subj /CN=other -addext subjectAltName=IP:127.0.0.1 -keyout " +
+                     ShellQuote(other_key) + " -out " + ShellQuote(other_cert) + " 2>&1")
+                .rc,
+            0);
+  http::Client untrusting("https://127.0.0.1:" + std::to_string(port_),
+                          {.ca_file = other_cert});
+  EXPECT_THROW(untrusting.Get("/api/v1/openapi.json"), http::TlsError);
+  ASSERT_EQ(fleetd_.Terminate(10s), 0);
+
+  // The key of another certificate: fleetd refuses to start and names the file.
+  // (stderr into the captured stdout, inside the group RunShell redirects)
+  const auto bad = RunShell("((" + ShellQuote(kBin + "/fleetd") + " --data " +
+                            ShellQuote(dir_ / "data") + " --port 0 --tls-cert " + ShellQuote(cert) +
+                            " --tls-key " + ShellQuote(other_key) + ") 2>&1)");
+  EXPECT_NE(bad.rc, 0) << bad.out;
+  EXPECT_NE(bad.out.find("other-key.pem"), std::string::npos) << bad.rc << ": " << bad.out;
+  StartFleetd({});  // for TearDown
 }
 
 }  // namespace

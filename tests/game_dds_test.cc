@@ -26,6 +26,7 @@
 #include "common/http.h"
 #include "common/json_number.h"
 #include "it_env.h"
+#include "sim_rover.h"
 #include "test_ports.h"
 
 namespace erz::it::game_dds_test {
@@ -77,12 +78,7 @@ class GameDdsIt : public ::testing::Test {
   }
 
   ChildOptions Options(const std::string& log) const {
-    ChildOptions o;
-    o.env = {{"ERZ_DDS_TAG", tag_}};
-    o.unset_env = {"CYCLONEDDS_URI"};
-    o.capture_stdout = true;
-    o.log_file = dir_ / log;  // stderr: the logs, shown when a test fails
-    return o;
+    return erz::testing::TaggedChild(tag_, dir_ / log);
   }
 
   void Command(erz_fleet_GameOp op) {

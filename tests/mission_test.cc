@@ -33,6 +33,7 @@
 #include "common/geodesy.h"
 #include "common/http.h"
 #include "it_env.h"
+#include "sim_rover.h"
 #include "test_ports.h"
 
 namespace erz::it::mission_test {
@@ -54,10 +55,8 @@ using erz::testing::UnixNow;
 
 constexpr int kSeed = 4;  // a world whose rover 0 starts on a path, facing along it
 
-bool Moving(const Json& c) {
-  return c.is_object() && (c.at("linear").get<double>() != 0 || c.at("angular").get<double>() != 0);
-}
-bool Stopped(const Json& c) { return c.is_object() && !Moving(c); }
+using erz::testing::Moving;
+using erz::testing::Stopped;
 
 struct Status {
   std::string mission_id;
@@ -88,12 +87,7 @@ class MissionIt : public ::testing::Test {
   }
 
   ChildOptions Options(const std::string& log) const {
-    ChildOptions o;
-    o.env = {{"ERZ_DDS_TAG", tag_}};
-    o.unset_env = {"CYCLONEDDS_URI"};
-    o.capture_stdout = true;
-    o.log_file = dir_ / log;  // stderr: the logs, shown when a test fails
-    return o;
+    return erz::testing::TaggedChild(tag_, dir_ / log);
   }
 
   void StartSim() {
@@ -140,13 +134,7 @@ class MissionIt : public ::testing::Test {
   // simulated time `after_t_s`; returns it.
   std::optional<Json> WaitCommand(const std::function<bool(const Json&)>& pred, double after_t_s,
                                   std::chrono::milliseconds timeout) {
-    const auto deadline = Clock::now() + timeout;
-    while (Clock::now() < deadline) {
-      const Json c = Truth()["last_command"];
-      if (c.is_object() && c["t_s"].get<double>() > after_t_s && pred(c)) return c;
-      std::this_thread::sleep_for(25ms);
-    }
-    return std::nullopt;
+    return erz::testing::WaitRoverCommand(SimApi(), pred, after_t_s, timeout);
   }
   // True when the rover has not received a moving command for `for_s` (polled).
   bool StaysStopped(double for_s) {

@@ -2,10 +2,11 @@
 //
 //   fleetd --data DIR [--port P] [--address 127.0.0.1] [--dds-config FILE]
 //          [--registry URL --registry-token-file F] [--web DIR]
-//          [--session-ttl-s S] [--teleop-max-session-s S] [--threads N]
+//          [--sim URL] [--tile-url TEMPLATE [--tile-attribution TEXT]]
+//          [--tls-cert F --tls-key F] [--session-ttl-s S] [--teleop-max-session-s S] [--threads N]
 //
 // Users and API tokens come from `fleetctl --data DIR users add | tokens create`. Prints
-// "fleetd ready on port N" once listening; SIGINT/SIGTERM stop it.
+// "fleetd ready on port N" once listening (HTTPS and WSS only with the TLS options); SIGINT/SIGTERM stop it.
 #include <spdlog/spdlog.h>
 
 #include <iostream>
@@ -21,7 +22,7 @@ int main(int argc, char** argv) {
   CLI::App app{"fleetd: the fleet's control plane API for operators, gamers and scripts"};
   erz::config::CommonOptions common;
   erz::fleetd::FleetdOptions options;
-  std::string data_dir, dds_config, registry_token_file, web_dir;
+  std::string data_dir, dds_config, registry_token_file, web_dir, tls_cert, tls_key;
   int port = 8700;
   app.add_option("--data", data_dir, "data directory (the Store: users, tokens, episodes, jobs)")
       ->required();
@@ -36,8 +37,23 @@ int main(int argc, char** argv) {
                  "the model registry, e.g. http://127.0.0.1:8600 (models and aliases)");
   app.add_option("--registry-token-file", registry_token_file,
                  "the registry's token, for alias changes (default: ERZ_REGISTRY_TOKEN)");
+  app.add_option("--sim", options.sim_url,
+                 "the simulator's sim-only API, e.g. http://127.0.0.1:7999: its map image is "
+                 "the dashboard map's base layer");
+  app.add_option("--tile-url", options.tile_url,
+                 "a map tile URL template for real fleets, e.g. "
+                 "https://tile.example.org/{z}/{x}/{y}.png");
+  app.add_option("--tile-attribution", options.tile_attribution,
+                 "the attribution the map shows for --tile-url");
   app.add_option("--web", web_dir, "a folder served at / (the web dashboard)")
       ->check(CLI::ExistingDirectory);
+  auto* cert = app.add_option("--tls-cert", tls_cert,
+                              "PEM certificate chain: serve HTTPS and WSS only (with --tls-key)")
+                   ->check(CLI::ExistingFile);
+  auto* key = app.add_option("--tls-key", tls_key, "PEM private key of --tls-cert (unencrypted)")
+                  ->check(CLI::ExistingFile);
+  cert->needs(key);
+  key->needs(cert);
   app.add_option("--teleop-max-session-s", options.teleop_max_session_s,
                  "how long a teleop session may last")
       ->check(CLI::PositiveNumber)
@@ -54,6 +70,8 @@ int main(int argc, char** argv) {
     erz::log::SetupLogging("fleetd", common.log_level);
     options.data_dir = data_dir;
     options.web_dir = web_dir;
+    options.tls_cert_file = tls_cert;
+    options.tls_key_file = tls_key;
     if (!options.registry_url.empty()) {
       options.registry_token = erz::registry::ReadRegistryToken(registry_token_file);
     }
@@ -70,7 +88,8 @@ int main(int argc, char** argv) {
     erz::fleetd::Fleetd fleetd(options);
     fleetd.Start();
     spdlog::info("fleetd: serving {} on {}:{}", data_dir, options.address, fleetd.port());
-    std::cout << "fleetd ready on port " << fleetd.port() << std::endl;
+    std::cout << "fleetd ready on port " << fleetd.port()
+              << (tls_cert.empty() ? "" : " (https)") << std::endl;
     const int sig = stop.Wait();
     spdlog::info("signal {}: stopping", sig);
     fleetd.Stop();

@@ -12,8 +12,15 @@
 // sendfile(2) on the non-blocking socket, waiting for writability on the session's strand.
 //
 // WebSocket: an upgrade request is read like any other; once `before` and the route's accept
-// let it through, the session releases its socket to a WebSocketSession (http_websocket.h) on
+// let it through, the session releases its stream to a WebSocketSession (http_websocket.h) on
 // the same strand, which the server tracks beside the HTTP sessions so that Stop() ends it too.
+//
+// TLS: Session is a template over its stream, beast::tcp_stream or beast::ssl_stream over one
+// (PlainStream, TlsStream in http_websocket.h), so that both run the same code; where they
+// differ it says `if constexpr (kTls)`: the handshake first, file bodies written in chunks
+// through the TLS stream instead of with sendfile(2), and close_notify before a close the server
+// chose. Timeouts stay on the TCP layer (beast::get_lowest_layer), so they bound the TLS
+// records too.
 #include <fcntl.h>
 #include <spdlog/spdlog.h>
 #include <sys/sendfile.h>
@@ -30,6 +37,7 @@
 #include <boost/asio/strand.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket/rfc6455.hpp>
 #include <cerrno>
 #include <chrono>
@@ -38,11 +46,13 @@
 #include <limits>
 #include <mutex>
 #include <random>
+#include <type_traits>
 #include <unordered_map>
 #include <vector>
 
 #include "common/http.h"
 #include "common/text.h"
+#include "http_tls.h"
 #include "http_websocket.h"
 
 namespace erz::http {
@@ -58,7 +68,11 @@ using BeastRequest = bhttp::request<bhttp::string_body>;
 
 // How long a connection closed by the server (413, 400) keeps reading what the client still
 // sends, so the kernel does not answer unread data with a reset that destroys our response.
+// Over TLS it also bounds the exchange of close_notify alerts before that.
 constexpr std::chrono::milliseconds kMaxDrain{1'000};
+
+// The piece of a file response read and encrypted at a time over TLS.
+constexpr std::size_t kTlsFileChunkBytes = 64 * 1024;
 
 int HexValue(char c) {
   if (c >= '0' && c <= '9') return c - '0';
@@ -150,10 +164,20 @@ bool IsParseError(const beast::error_code& ec) {
 }  // namespace
 
 struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebSocketHost {
+  // What Stop() needs of an HTTP session, whatever its stream.
+  class Connection {
+   public:
+    virtual ~Connection() = default;
+    virtual net::any_io_executor executor() = 0;  // the session's strand
+    virtual void Close() = 0;                     // on that strand
+  };
+  template <typename Stream>
   class Session;
 
   Impl(net::io_context& io_in, ServerOptions options_in)
-      : io(io_in), options(std::move(options_in)), acceptor(net::make_strand(io_in)) {}
+      : io(io_in), options(std::move(options_in)), acceptor(net::make_strand(io_in)) {
+    if (options.tls) tls_context.emplace(internal::MakeServerTlsContext(*options.tls));
+  }
 
   // The routes of `path`: its exact route, else its longest matching prefix; null when none.
   const MethodMap* FindPath(const std::string& path) const {
@@ -252,11 +276,12 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
     });
   }
 
-  // Hands an accepted upgrade over to a WebSocketSession (on the socket's strand).
-  void StartWebSocket(tcp::socket socket, internal::WebSocketSession::UpgradeRequest upgrade,
+  // Hands an accepted upgrade over to a WebSocketSession (on the stream's strand).
+  template <typename Stream>
+  void StartWebSocket(Stream stream, internal::WebSocketSession::UpgradeRequest upgrade,
                       Request req, const WebSocketRouteEntry& route, WebSocketHandlers handlers) {
     auto session = internal::WebSocketSession::Create(
-        std::move(socket), shared_from_this(), next_websocket_id.fetch_add(1), std::move(req),
+        std::move(stream), shared_from_this(), next_websocket_id.fetch_add(1), std::move(req),
         std::move(handlers), route.options);
     {
       std::lock_guard lock(mu);
@@ -292,13 +317,17 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
   }
 
   void OnAccept(beast::error_code ec, tcp::socket socket);
+  // Registers and runs a session on `socket`; false once stopped.
+  template <typename Stream>
+  bool StartSession(tcp::socket socket);
   void Stop();
 
   net::io_context& io;
   const ServerOptions options;
-  std::map<std::string, MethodMap> routes;    // exact path -> method -> route
-  std::map<std::string, MethodMap> prefixes;  // path prefix -> method -> route
-  tcp::acceptor acceptor;                     // on its own strand
+  std::optional<net::ssl::context> tls_context;  // set when options.tls is
+  std::map<std::string, MethodMap> routes;       // exact path -> method -> route
+  std::map<std::string, MethodMap> prefixes;     // path prefix -> method -> route
+  tcp::acceptor acceptor;                        // on its own strand
   // Exact path -> WebSocket route.
   std::map<std::string, WebSocketRouteEntry> websocket_routes;
   std::atomic<uint16_t> port{0};
@@ -310,42 +339,81 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
   bool started = false;
   bool stopped = false;
   int in_flight = 0;  // handlers running now
-  std::unordered_map<Session*, std::weak_ptr<Session>> sessions;
+  std::unordered_map<Connection*, std::weak_ptr<Connection>> sessions;
   std::unordered_map<internal::WebSocketSession*, std::weak_ptr<internal::WebSocketSession>>
       websockets;
 };
 
-class Server::Impl::Session : public std::enable_shared_from_this<Session> {
+template <typename Stream>
+class Server::Impl::Session : public Server::Impl::Connection,
+                              public std::enable_shared_from_this<Session<Stream>> {
  public:
-  Session(tcp::socket socket, std::shared_ptr<Impl> server)
-      : stream_(std::move(socket)), timer_(stream_.get_executor()), server_(std::move(server)) {}
+  static constexpr bool kTls = std::is_same_v<Stream, internal::TlsStream>;
 
-  ~Session() {
+  Session(tcp::socket socket, std::shared_ptr<Impl> server)
+      : executor_(socket.get_executor()),
+        stream_(MakeStream(std::move(socket), *server)),
+        timer_(executor_),
+        server_(std::move(server)) {}
+
+  ~Session() override {
     CloseFile();
     DiscardBodyFile();
     std::lock_guard lock(server_->mu);
     server_->sessions.erase(this);
   }
 
+  // The TLS handshake (bounded by the read timeout), then the first request.
   void Run() {
-    net::dispatch(stream_.get_executor(),
-                  beast::bind_front_handler(&Session::DoRead, shared_from_this()));
+    net::dispatch(executor_, [self = Self()] {
+      if constexpr (kTls) {
+        self->lowest().expires_after(self->server_->options.read_timeout);
+        self->stream_.async_handshake(net::ssl::stream_base::server,
+                                      beast::bind_front_handler(&Session::OnHandshake, self));
+      } else {
+        self->DoRead();
+      }
+    });
   }
 
   // Must run on the session's strand (or with no loop thread running).
-  void Close() {
+  void Close() override {
     if (closed_) return;
     closed_ = true;
     timer_.cancel();
     CloseFile();
     beast::error_code ec;
-    stream_.socket().shutdown(tcp::socket::shutdown_both, ec);
-    stream_.close();
+    lowest().socket().shutdown(tcp::socket::shutdown_both, ec);
+    lowest().close();
   }
 
-  beast::tcp_stream& stream() { return stream_; }
+  // Valid also once the stream went to a WebSocketSession.
+  net::any_io_executor executor() override { return executor_; }
 
  private:
+  static Stream MakeStream(tcp::socket socket, Impl& server) {
+    if constexpr (kTls) {
+      return Stream(std::move(socket), *server.tls_context);
+    } else {
+      return Stream(std::move(socket));
+    }
+  }
+
+  std::shared_ptr<Session> Self() { return this->shared_from_this(); }
+  beast::tcp_stream& lowest() { return beast::get_lowest_layer(stream_); }
+
+  // A failed handshake (a plain HTTP request, a client that does not trust us, a timeout) ends
+  // the connection before anything was read as HTTP.
+  void OnHandshake(beast::error_code ec) {
+    if (closed_) return;
+    if (ec) {
+      spdlog::debug("http: TLS handshake on port {} failed: {}", server_->port.load(),
+                    internal::DescribeTlsError(ec, nullptr));
+      return Close();
+    }
+    DoRead();
+  }
+
   void DoRead() {
     if (closed_) return;
     parser_.emplace();
@@ -356,11 +424,11 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     // compares a Content-Length against the optional, and every number is above none.)
     parser_->body_limit(std::numeric_limits<std::uint64_t>::max());
     // One deadline covers the idle wait, the header and the body.
-    stream_.expires_after(server_->options.read_timeout);
+    lowest().expires_after(server_->options.read_timeout);
     // The header is read on its own because Beast 1.74's eager parsing in async_read drops the
     // body_limit error when header and body arrive in one segment.
     bhttp::async_read_header(stream_, buffer_, *parser_,
-                             beast::bind_front_handler(&Session::OnHeader, shared_from_this()));
+                             beast::bind_front_handler(&Session::OnHeader, Self()));
   }
 
   void OnHeader(beast::error_code ec, std::size_t /*bytes*/) {
@@ -418,7 +486,7 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     if (beast::iequals(header_field(bhttp::field::expect), "100-continue")) {
       continue_ = {bhttp::status::continue_, 11};
       return bhttp::async_write(stream_, continue_,
-                                [self = shared_from_this()](beast::error_code wec, std::size_t) {
+                                [self = Self()](beast::error_code wec, std::size_t) {
                                   if (wec || self->closed_) return self->Close();
                                   self->ReadBody();
                                 });
@@ -433,10 +501,10 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   void ReadBody() {
     if (file_parser_) {
       bhttp::async_read(stream_, buffer_, *file_parser_,
-                        beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+                        beast::bind_front_handler(&Session::OnRead, Self()));
     } else {
       bhttp::async_read(stream_, buffer_, *parser_,
-                        beast::bind_front_handler(&Session::OnRead, shared_from_this()));
+                        beast::bind_front_handler(&Session::OnRead, Self()));
     }
   }
 
@@ -449,6 +517,13 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     }
     if (IsParseError(ec)) {
       return Reply(Response::Error(400, "malformed HTTP request: " + ec.message()), false);
+    }
+    if constexpr (kTls) {
+      // The client sent close_notify between requests: answer it with ours.
+      if (ec == bhttp::error::end_of_stream) {
+        SetDrainDeadline();
+        return ShutdownTls([](Session& s) { s.Close(); });
+      }
     }
     // end_of_stream: the client closed; timeout: idle too long (the stream closed the socket).
     if (ec) return Close();
@@ -494,11 +569,18 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     if (auto* refusal = std::get_if<Response>(&*decision)) {
       return Reply(std::move(*refusal), keep_alive, head);
     }
-    closed_ = true;  // the socket is the WebSocketSession's from here on
+    closed_ = true;  // the stream is the WebSocketSession's from here on
     timer_.cancel();
-    stream_.expires_never();
-    server_->StartWebSocket(stream_.release_socket(), parser_->release(), std::move(req), route,
-                            std::move(std::get<WebSocketHandlers>(*decision)));
+    lowest().expires_never();
+    auto handlers = std::move(std::get<WebSocketHandlers>(*decision));
+    if constexpr (kTls) {
+      // The TLS state goes along; stream_ is empty from here on (executor_ stays valid).
+      server_->StartWebSocket(std::move(stream_), parser_->release(), std::move(req), route,
+                              std::move(handlers));
+    } else {
+      server_->StartWebSocket(internal::PlainStream(stream_.release_socket()), parser_->release(),
+                              std::move(req), route, std::move(handlers));
+    }
   }
 
   // `head`: answer to a HEAD request, which carries the Content-Length of the body but not the
@@ -522,10 +604,9 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     res_.keep_alive(keep_alive);
     res_.prepare_payload();
     if (head) res_.body().clear();
-    stream_.expires_after(server_->options.read_timeout);
-    bhttp::async_write(
-        stream_, res_,
-        beast::bind_front_handler(&Session::OnWrite, shared_from_this(), keep_alive));
+    lowest().expires_after(server_->options.read_timeout);
+    bhttp::async_write(stream_, res_,
+                       beast::bind_front_handler(&Session::OnWrite, Self(), keep_alive));
   }
 
   // Opens the file of a file response and checks the range lies inside it.
@@ -571,12 +652,16 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     file_head_.content_length(file_left_);
     file_head_.keep_alive(keep_alive);
     if (head) file_left_ = 0;
-    stream_.expires_after(server_->options.read_timeout);
+    lowest().expires_after(server_->options.read_timeout);
     bhttp::async_write(stream_, file_head_,
-                       [self = shared_from_this(), keep_alive](beast::error_code ec, std::size_t) {
+                       [self = Self(), keep_alive](beast::error_code ec, std::size_t) {
                          if (self->closed_) return;
                          if (ec) return self->Close();
-                         self->SendFileBytes(keep_alive);
+                         if constexpr (kTls) {
+                           self->SendFileChunk(keep_alive);
+                         } else {
+                           self->SendFileBytes(keep_alive);
+                         }
                        });
   }
 
@@ -584,7 +669,7 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   // the read timeout) until it drains.
   void SendFileBytes(bool keep_alive) {
     if (closed_) return;
-    tcp::socket& socket = stream_.socket();
+    tcp::socket& socket = lowest().socket();
     beast::error_code ec;
     socket.native_non_blocking(true, ec);
     if (ec) return Close();
@@ -601,11 +686,11 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
       if (n < 0 && errno == EINTR) continue;
       if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
         timer_.expires_after(server_->options.read_timeout);
-        timer_.async_wait([self = shared_from_this()](beast::error_code tec) {
+        timer_.async_wait([self = Self()](beast::error_code tec) {
           if (!tec) self->Close();  // the client stopped reading
         });
         socket.async_wait(tcp::socket::wait_write,
-                          [self = shared_from_this(), keep_alive](beast::error_code wec) {
+                          [self = Self(), keep_alive](beast::error_code wec) {
                             self->timer_.cancel();
                             if (wec || self->closed_) return self->Close();
                             self->SendFileBytes(keep_alive);
@@ -620,26 +705,87 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
     OnWrite(keep_alive, {}, 0);
   }
 
+  // Over TLS: reads the next piece of the file and writes it through the TLS stream, each write
+  // bounded by the read timeout, until the range is sent.
+  void SendFileChunk(bool keep_alive) {
+    if (closed_) return;
+    if (file_left_ == 0) {
+      CloseFile();
+      return OnWrite(keep_alive, {}, 0);
+    }
+    if (chunk_.empty()) chunk_.resize(kTlsFileChunkBytes);
+    const std::size_t want = static_cast<std::size_t>(
+        std::min<std::uint64_t>(file_left_, static_cast<std::uint64_t>(chunk_.size())));
+    ssize_t n;
+    do {
+      n = ::pread(file_fd_, chunk_.data(), want, static_cast<off_t>(file_offset_));
+    } while (n < 0 && errno == EINTR);
+    if (n <= 0) {
+      spdlog::error("http: file ended early or failed while sending it: {}",
+                    n == 0 ? "end of file" : std::strerror(errno));
+      return Close();
+    }
+    file_offset_ += static_cast<std::uint64_t>(n);
+    file_left_ -= static_cast<std::uint64_t>(n);
+    lowest().expires_after(server_->options.read_timeout);
+    net::async_write(stream_, net::buffer(chunk_.data(), static_cast<std::size_t>(n)),
+                     [self = Self(), keep_alive](beast::error_code ec, std::size_t) {
+                       if (self->closed_) return;
+                       if (ec) return self->Close();
+                       self->SendFileChunk(keep_alive);
+                     });
+  }
+
   void OnWrite(bool keep_alive, beast::error_code ec, std::size_t /*bytes*/) {
     if (closed_) return;
     if (ec) return Close();
     if (keep_alive) return DoRead();
-    // Half-close, then read and discard until the client closes too (see kMaxDrain).
-    stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
-    stream_.expires_after(
-        std::min<std::chrono::milliseconds>(kMaxDrain, server_->options.read_timeout));
+    // Half-close, then read and discard until the client closes too (see kMaxDrain); over TLS
+    // close_notify goes first.
+    SetDrainDeadline();
+    if constexpr (kTls) {
+      ShutdownTls([](Session& s) { s.HalfCloseAndDrain(); });
+    } else {
+      HalfCloseAndDrain();
+    }
+  }
+
+  // Sends close_notify and waits for the client's (OpenSSL's shutdown), then runs `next`; the
+  // wait ends at drain_deadline_ or on any error (a client that closes the TCP connection
+  // without close_notify, or keeps sending data).
+  template <typename Next>
+  void ShutdownTls(Next next) {
+    lowest().expires_at(drain_deadline_);
+    stream_.async_shutdown([self = Self(), next](beast::error_code) {
+      if (self->closed_) return;
+      next(*self);
+    });
+  }
+
+  // The end of the server's closing of the connection (see kMaxDrain).
+  void SetDrainDeadline() {
+    drain_deadline_ = std::chrono::steady_clock::now() +
+                      std::min<std::chrono::milliseconds>(kMaxDrain, server_->options.read_timeout);
+  }
+
+  void HalfCloseAndDrain() {
+    beast::error_code ec;
+    lowest().socket().shutdown(tcp::socket::shutdown_send, ec);
     DoDrain();
   }
 
+  // Reads the TCP stream below any TLS: what the client still sends is discarded undecrypted.
   void DoDrain() {
-    stream_.async_read_some(net::buffer(scratch_),
-                            [self = shared_from_this()](beast::error_code ec, std::size_t) {
-                              if (ec || self->closed_) return self->Close();
-                              self->DoDrain();
-                            });
+    lowest().expires_at(drain_deadline_);
+    lowest().async_read_some(net::buffer(scratch_),
+                             [self = Self()](beast::error_code ec, std::size_t) {
+                               if (ec || self->closed_) return self->Close();
+                               self->DoDrain();
+                             });
   }
 
-  beast::tcp_stream stream_;
+  const net::any_io_executor executor_;  // the strand of the socket
+  Stream stream_;
   net::steady_timer timer_;  // bounds the waits of a file response
   beast::flat_buffer buffer_;
   std::optional<bhttp::request_parser<bhttp::string_body>> parser_;
@@ -652,29 +798,35 @@ class Server::Impl::Session : public std::enable_shared_from_this<Session> {
   int file_fd_ = -1;
   std::uint64_t file_offset_ = 0;
   std::uint64_t file_left_ = 0;
+  std::vector<char> chunk_;                      // over TLS: the piece of the file being written
   bhttp::response<bhttp::empty_body> continue_;  // the interim 100 Continue
   std::array<char, 4096> scratch_{};
+  std::chrono::steady_clock::time_point drain_deadline_;  // see SetDrainDeadline
   std::shared_ptr<Impl> server_;
   bool closed_ = false;
 };
+
+template <typename Stream>
+bool Server::Impl::StartSession(tcp::socket socket) {
+  auto session = std::make_shared<Session<Stream>>(std::move(socket), shared_from_this());
+  {
+    std::lock_guard lock(mu);
+    if (stopped) return false;  // `session` closes its socket as it goes (mu not held)
+    sessions.emplace(session.get(), session);
+  }
+  accepted.fetch_add(1);
+  session->Run();
+  return true;
+}
 
 void Server::Impl::OnAccept(beast::error_code ec, tcp::socket socket) {
   if (ec) {
     if (ec == net::error::operation_aborted || !acceptor.is_open()) return;
     spdlog::warn("http: accept on port {} failed: {}", port.load(), ec.message());
   } else {
-    auto session = std::make_shared<Session>(std::move(socket), shared_from_this());
-    bool accepted_now = false;
-    {
-      std::lock_guard lock(mu);
-      if (!stopped) {
-        sessions.emplace(session.get(), session);
-        accepted_now = true;
-      }
-    }
-    if (!accepted_now) return;  // `session` closes its socket as it goes (mu not held)
-    accepted.fetch_add(1);
-    session->Run();
+    const bool started_now = tls_context ? StartSession<internal::TlsStream>(std::move(socket))
+                                         : StartSession<internal::PlainStream>(std::move(socket));
+    if (!started_now) return;
   }
   {
     std::lock_guard lock(mu);
@@ -684,7 +836,7 @@ void Server::Impl::OnAccept(beast::error_code ec, tcp::socket socket) {
 }
 
 void Server::Impl::Stop() {
-  std::vector<std::shared_ptr<Session>> live;
+  std::vector<std::shared_ptr<Connection>> live;
   std::vector<std::shared_ptr<internal::WebSocketSession>> live_websockets;
   {
     std::lock_guard lock(mu);
@@ -722,7 +874,7 @@ void Server::Impl::Stop() {
       finish_one();
     });
     for (auto& s : live) {
-      net::post(s->stream().get_executor(), [s, finish_one] {
+      net::post(s->executor(), [s, finish_one] {
         s->Close();
         finish_one();
       });

@@ -79,45 +79,51 @@ void OutgoingQueue::Clear() {
   bytes_ = 0;
 }
 
-std::shared_ptr<WebSocketSession> WebSocketSession::Create(tcp::socket socket,
-                                                           std::shared_ptr<WebSocketHost> host,
-                                                           std::uint64_t id, Request request,
-                                                           WebSocketHandlers handlers,
-                                                           WebSocketOptions options) {
-  auto session = std::make_shared<WebSocketSession>(std::move(socket), std::move(host),
-                                                    std::move(handlers), options);
-  session->connection_ = std::make_shared<WebSocketConnection>(id, std::move(request), session);
-  return session;
-}
-
-WebSocketSession::WebSocketSession(tcp::socket socket, std::shared_ptr<WebSocketHost> host,
+WebSocketSession::WebSocketSession(PlainStream stream, std::shared_ptr<WebSocketHost> host,
                                    WebSocketHandlers handlers, WebSocketOptions options)
-    : ws_(std::move(socket)),
-      close_timer_(ws_.get_executor()),
+    : ws_(std::in_place_index<0>, std::move(stream)),
+      close_timer_(executor()),
       host_(std::move(host)),
       handlers_(std::move(handlers)),
       options_(options) {}
+
+WebSocketSession::WebSocketSession(TlsStream stream, std::shared_ptr<WebSocketHost> host,
+                                   WebSocketHandlers handlers, WebSocketOptions options)
+    : ws_(std::in_place_index<1>, std::move(stream)),
+      close_timer_(executor()),
+      host_(std::move(host)),
+      handlers_(std::move(handlers)),
+      options_(options) {}
+
+beast::tcp_stream& WebSocketSession::lowest() {
+  return std::visit([](auto& ws) -> beast::tcp_stream& { return beast::get_lowest_layer(ws); },
+                    ws_);
+}
 
 WebSocketSession::~WebSocketSession() { host_->Forget(this); }
 
 void WebSocketSession::Start(UpgradeRequest upgrade) {
   upgrade_ = std::move(upgrade);
-  net::dispatch(ws_.get_executor(), [self = shared_from_this()] {
+  net::dispatch(executor(), [self = shared_from_this()] {
     if (self->finished_) return;  // Abort came first
     // Small messages (telemetry, the close frame after the last message) go out at once rather
     // than wait for the client's delayed ACK.
     beast::error_code ec;
-    beast::get_lowest_layer(self->ws_).socket().set_option(tcp::no_delay(true), ec);
+    self->lowest().socket().set_option(tcp::no_delay(true), ec);
     websocket::stream_base::timeout timeout{};
     timeout.handshake_timeout = self->options_.idle_timeout;
     timeout.idle_timeout = self->options_.idle_timeout;
     timeout.keep_alive_pings = true;
-    self->ws_.set_option(timeout);
-    self->ws_.set_option(websocket::stream_base::decorator(
-        [](websocket::response_type& res) { res.set(beast::http::field::server, "erz"); }));
-    self->ws_.read_message_max(self->options_.max_message_bytes);
-    self->ws_.async_accept(self->upgrade_,
-                           beast::bind_front_handler(&WebSocketSession::OnAccept, self));
+    std::visit(
+        [&](auto& ws) {
+          ws.set_option(timeout);
+          ws.set_option(websocket::stream_base::decorator(
+              [](websocket::response_type& res) { res.set(beast::http::field::server, "erz"); }));
+          ws.read_message_max(self->options_.max_message_bytes);
+          ws.async_accept(self->upgrade_,
+                          beast::bind_front_handler(&WebSocketSession::OnAccept, self));
+        },
+        self->ws_);
   });
 }
 
@@ -162,8 +168,12 @@ void WebSocketSession::OnAccept(beast::error_code ec) {
 }
 
 void WebSocketSession::DoRead() {
-  ws_.async_read(read_buffer_,
-                 beast::bind_front_handler(&WebSocketSession::OnRead, shared_from_this()));
+  std::visit(
+      [&](auto& ws) {
+        ws.async_read(read_buffer_,
+                      beast::bind_front_handler(&WebSocketSession::OnRead, shared_from_this()));
+      },
+      ws_);
 }
 
 void WebSocketSession::OnRead(beast::error_code ec, std::size_t /*bytes*/) {
@@ -173,7 +183,7 @@ void WebSocketSession::OnRead(beast::error_code ec, std::size_t /*bytes*/) {
   if (ec) return Finish();
   const std::string_view message(static_cast<const char*>(read_buffer_.data().data()),
                                  read_buffer_.size());
-  const bool binary = ws_.got_binary();
+  const bool binary = std::visit([](auto& ws) { return ws.got_binary(); }, ws_);
   const bool ran = RunHandler("on_message", false, [&] {
     if (handlers_.on_message) handlers_.on_message(connection_, message, binary);
   });
@@ -219,7 +229,7 @@ bool WebSocketSession::open() const {
 void WebSocketSession::KickLocked() {
   if (write_in_flight_ || write_posted_) return;
   write_posted_ = true;
-  net::post(ws_.get_executor(), [self = shared_from_this()] { self->DoWrite(); });
+  net::post(executor(), [self = shared_from_this()] { self->DoWrite(); });
 }
 
 void WebSocketSession::DoWrite() {
@@ -235,9 +245,13 @@ void WebSocketSession::DoWrite() {
     writing_bytes_ = writing_.data.size();
     write_in_flight_ = true;
   }
-  ws_.binary(writing_.binary);
-  ws_.async_write(net::buffer(writing_.data),
-                  beast::bind_front_handler(&WebSocketSession::OnWrite, shared_from_this()));
+  std::visit(
+      [&](auto& ws) {
+        ws.binary(writing_.binary);
+        ws.async_write(net::buffer(writing_.data),
+                       beast::bind_front_handler(&WebSocketSession::OnWrite, shared_from_this()));
+      },
+      ws_);
 }
 
 void WebSocketSession::OnWrite(beast::error_code ec, std::size_t /*bytes*/) {
@@ -260,8 +274,13 @@ void WebSocketSession::StartCloseLocked() {
   close_timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
     if (!ec) self->Finish();
   });
-  ws_.async_close(*close_requested_,
-                  [self = shared_from_this()](beast::error_code) { self->Finish(); });
+  // Over TLS Beast's teardown exchanges close_notify after the close frames.
+  std::visit(
+      [&](auto& ws) {
+        ws.async_close(*close_requested_,
+                       [self = shared_from_this()](beast::error_code) { self->Finish(); });
+      },
+      ws_);
 }
 
 void WebSocketSession::Abort() { Finish(); }
@@ -276,7 +295,7 @@ void WebSocketSession::Finish() {
   }
   close_timer_.cancel();
   // Pending operations complete with operation_aborted; their handlers see finished_.
-  auto& socket = beast::get_lowest_layer(ws_).socket();
+  auto& socket = lowest().socket();
   if (socket.is_open()) {
     beast::error_code ec;
     socket.shutdown(tcp::socket::shutdown_both, ec);

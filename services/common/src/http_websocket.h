@@ -1,14 +1,17 @@
 // Internal to the HTTP server: one accepted WebSocket connection (http.h's WebSocketRoute), from
 // the 101 answer to its end. http_server.cc reads the upgrade request, asks the route, then
-// hands the socket over to a WebSocketSession; the session runs on the socket's strand and
-// reaches back to the server only through WebSocketHost.
+// hands the stream over to a WebSocketSession (a plain TCP stream, or a TLS stream past its
+// handshake); the session runs on the stream's strand and reaches back to the server only
+// through WebSocketHost.
 #pragma once
 
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket.hpp>
+#include <boost/beast/websocket/ssl.hpp>
 #include <cstdint>
 #include <deque>
 #include <memory>
@@ -16,10 +19,15 @@
 #include <optional>
 #include <string>
 #include <unordered_map>
+#include <variant>
 
 #include "common/http.h"
 
 namespace erz::http::internal {
+
+// The two streams a server connection runs on (ServerOptions::tls decides).
+using PlainStream = boost::beast::tcp_stream;
+using TlsStream = boost::beast::ssl_stream<boost::beast::tcp_stream>;
 
 class WebSocketSession;
 
@@ -65,15 +73,23 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
  public:
   using UpgradeRequest = boost::beast::http::request<boost::beast::http::string_body>;
 
-  // `socket` has read `request`, an upgrade the route accepted with `handlers`; `id` is the
-  // connection's WebSocketConnection::id().
-  static std::shared_ptr<WebSocketSession> Create(boost::asio::ip::tcp::socket socket,
+  // `stream` (PlainStream or TlsStream) has read `request`, an upgrade the route accepted with
+  // `handlers`; `id` is the connection's WebSocketConnection::id().
+  template <typename Stream>
+  static std::shared_ptr<WebSocketSession> Create(Stream stream,
                                                   std::shared_ptr<WebSocketHost> host,
                                                   std::uint64_t id, Request request,
                                                   WebSocketHandlers handlers,
-                                                  WebSocketOptions options);
+                                                  WebSocketOptions options) {
+    auto session = std::make_shared<WebSocketSession>(std::move(stream), std::move(host),
+                                                      std::move(handlers), options);
+    session->connection_ = std::make_shared<WebSocketConnection>(id, std::move(request), session);
+    return session;
+  }
   // Use Create.
-  WebSocketSession(boost::asio::ip::tcp::socket socket, std::shared_ptr<WebSocketHost> host,
+  WebSocketSession(PlainStream stream, std::shared_ptr<WebSocketHost> host,
+                   WebSocketHandlers handlers, WebSocketOptions options);
+  WebSocketSession(TlsStream stream, std::shared_ptr<WebSocketHost> host,
                    WebSocketHandlers handlers, WebSocketOptions options);
   ~WebSocketSession();
   WebSocketSession(const WebSocketSession&) = delete;
@@ -85,7 +101,10 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
   // Drops the connection now, without a closing handshake, and runs on_close when on_open ran.
   // Must run on the session's strand, or with no loop thread running (Server::Stop).
   void Abort();
-  boost::asio::any_io_executor executor() { return ws_.get_executor(); }
+  boost::asio::any_io_executor executor() {
+    return std::visit([](auto& ws) -> boost::asio::any_io_executor { return ws.get_executor(); },
+                      ws_);
+  }
 
   // Thread-safe; see WebSocketConnection.
   bool Send(std::string message, bool binary, const std::string* slot);
@@ -110,8 +129,12 @@ class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
   bool RunHandler(const char* what, bool after_stop, Fn&& fn);
   // Ends the connection (closing the socket when still open) and runs on_close once.
   void Finish();
+  boost::beast::tcp_stream& lowest();  // below the WebSocket and any TLS layer
 
-  boost::beast::websocket::stream<boost::beast::tcp_stream> ws_;
+  // Beast's WebSocket stream over one of the two; the code is the same for both (std::visit).
+  std::variant<boost::beast::websocket::stream<PlainStream>,
+               boost::beast::websocket::stream<TlsStream>>
+      ws_;
   boost::asio::steady_timer close_timer_;  // bounds the closing handshake
   std::shared_ptr<WebSocketHost> host_;
   std::shared_ptr<WebSocketConnection> connection_;  // what the handlers see

@@ -9,35 +9,16 @@
 #include <sstream>
 
 #include "common/http.h"
+#include "net_test_support.h"
 
 namespace erz::http {
 namespace {
 
 namespace fs = std::filesystem;
 
-class TempDir {
- public:
-  TempDir()
-      : path_(fs::temp_directory_path() / ("erz_http_stream_" + std::to_string(::getpid()) + "_" +
-                                           std::to_string(std::random_device{}()))) {
-    fs::create_directories(path_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const fs::path& path() const { return path_; }
+using test_support::TempDir;
 
- private:
-  fs::path path_;
-};
-
-std::string Pattern(std::size_t n) {
-  std::string s(n, '\0');
-  std::mt19937 rng(7);
-  for (char& c : s) c = static_cast<char>(rng());
-  return s;
-}
+std::string Pattern(std::size_t n) { return test_support::Pattern(n, 7); }
 
 std::string ReadAll(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
@@ -92,7 +73,7 @@ class StreamServerTest : public ::testing::Test {
     std::ofstream(file_, std::ios::binary) << data_;
   }
 
-  TempDir dir_;
+  TempDir dir_{"erz_http_stream_"};
   std::string data_;
   fs::path file_;
   EventLoop loop_{2};

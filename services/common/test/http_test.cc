@@ -1,5 +1,6 @@
 // Tests for common/http.h: a real server and client talking over 127.0.0.1.
 #include "common/http.h"
+#include "net_test_support.h"
 
 #include <arpa/inet.h>
 #include <gmock/gmock.h>
@@ -25,56 +26,7 @@ using namespace std::chrono_literals;
 
 std::string BaseUrl(const Server& s) { return "http://127.0.0.1:" + std::to_string(s.port()); }
 
-// A plain blocking socket, to look at the server from below the client's abstractions.
-class RawSocket {
- public:
-  explicit RawSocket(uint16_t port) : fd_(::socket(AF_INET, SOCK_STREAM, 0)) {
-    sockaddr_in addr{};
-    addr.sin_family = AF_INET;
-    addr.sin_port = htons(port);
-    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    connected_ = ::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) == 0;
-  }
-  ~RawSocket() { ::close(fd_); }
-  bool connected() const { return connected_; }
-
-  void Send(const std::string& data) {
-    ASSERT_EQ(::send(fd_, data.data(), data.size(), MSG_NOSIGNAL),
-              static_cast<ssize_t>(data.size()));
-  }
-
-  // Reads until `marker` has been seen, the peer closes or `limit` passes; returns all read.
-  std::string ReadUntil(const std::string& marker, std::chrono::milliseconds limit) {
-    SetTimeout(limit);
-    std::string got;
-    char buf[1024];
-    while (got.find(marker) == std::string::npos) {
-      const ssize_t n = ::recv(fd_, buf, sizeof(buf), 0);
-      if (n <= 0) break;
-      got.append(buf, static_cast<std::size_t>(n));
-    }
-    return got;
-  }
-
-  // Blocks until the peer closes, data arrives or `limit` passes; returns recv()'s result
-  // (0 = orderly close by the server, -1 = limit reached or reset).
-  ssize_t WaitForClose(std::chrono::milliseconds limit) {
-    SetTimeout(limit);
-    char buf[256];
-    return ::recv(fd_, buf, sizeof(buf), 0);
-  }
-
- private:
-  void SetTimeout(std::chrono::milliseconds limit) {
-    timeval tv{};
-    tv.tv_sec = static_cast<time_t>(limit.count() / 1000);
-    tv.tv_usec = static_cast<suseconds_t>((limit.count() % 1000) * 1000);
-    ::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
-  }
-
-  int fd_;
-  bool connected_ = false;
-};
+using test_support::RawSocket;
 
 // A server with a few routes shared by most tests.
 class HttpTest : public ::testing::Test {
@@ -161,7 +113,7 @@ TEST_F(HttpTest, NonUtf8BytesInABadTargetAre400AndTheServerLives) {
   {
     RawSocket raw(server_->port());
     ASSERT_TRUE(raw.connected());
-    raw.Send("GET /query?name=%\xff\xfe HTTP/1.1\r\nHost: x\r\n\r\n");
+    ASSERT_TRUE(raw.Send("GET /query?name=%\xff\xfe HTTP/1.1\r\nHost: x\r\n\r\n"));
     EXPECT_THAT(raw.ReadUntil("}", 2s), HasSubstr("HTTP/1.1 400"));
   }
   Client client(BaseUrl(*server_));
@@ -303,13 +255,13 @@ TEST_F(HttpTest, ExpectContinueGetsAnInterimAnswer) {
   RawSocket raw(server_->port());
   ASSERT_TRUE(raw.connected());
   const std::string body = R"({"a":1})";
-  raw.Send(
+  ASSERT_TRUE(raw.Send(
       "POST /echo HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
       "Expect: 100-continue\r\nContent-Length: " +
-      std::to_string(body.size()) + "\r\n\r\n");
+      std::to_string(body.size()) + "\r\n\r\n"));
   // Without the interim answer this would wait the full 2 s and see nothing.
   EXPECT_THAT(raw.ReadUntil("\r\n\r\n", 2s), HasSubstr("HTTP/1.1 100 Continue"));
-  raw.Send(body);
+  ASSERT_TRUE(raw.Send(body));
   const std::string answer = raw.ReadUntil("}", 2s);
   EXPECT_THAT(answer, HasSubstr("HTTP/1.1 200 OK"));
   EXPECT_THAT(answer, HasSubstr(R"("a":1)"));
@@ -439,14 +391,16 @@ TEST_F(HttpTest, SecondServerOnSamePortFailsToBind) {
 }
 
 TEST(HttpClient, RejectsBadBaseUrls) {
-  EXPECT_THROW(Client("https://example.com"), std::invalid_argument);
+  EXPECT_THROW(Client("ftp://example.com"), std::invalid_argument);
   EXPECT_THROW(Client("127.0.0.1:8000"), std::invalid_argument);
+  EXPECT_THROW(Client("https://"), std::invalid_argument);
   EXPECT_THROW(Client("http://"), std::invalid_argument);
   EXPECT_THROW(Client("http://host:99999"), std::invalid_argument);
   EXPECT_THROW(Client("http://host:80x"), std::invalid_argument);
   EXPECT_NO_THROW(Client("http://127.0.0.1:8000"));
   EXPECT_NO_THROW(Client("http://localhost"));
   EXPECT_NO_THROW(Client("http://[::1]:8000/api/"));
+  EXPECT_NO_THROW(Client("https://example.com"));  // tls_test.cc tests https:// itself
 }
 
 TEST(HttpClient, BasePathPrefixesTargets) {

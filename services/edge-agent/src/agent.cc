@@ -568,6 +568,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
     s->battery_pct = std::clamp(NumberOr(data, "battery", 0), 0.0, 100.0);
     const double speed = NumberOr(data, "speed", 0);
     s->speed_mps = std::isfinite(speed) ? speed : 0.0;
+    s->teleop_latency_s = NowS() - teleop_latency_at_s.load() < 10 ? teleop_latency_s.load() : -1;
     MissionView v;
     {
       std::lock_guard<std::mutex> lock(view_mu);
@@ -752,6 +753,15 @@ struct Agent::Impl final : MissionSupervisor::Host {
                         {"lamp", c.lamp},
                         {"source", source}};
       AppendIfRecording(RecordType::kControl, applied_unix_s, rec.dump());
+      // The command-to-applied latency of each teleop command, at its first application (the
+      // relay repeats the latest command every tick), for RobotState.
+      if (std::string_view(source) == "teleop" &&
+          (c.seq != latency_seq || c.session_id != latency_session) && c.sent_unix_s > 0) {
+        latency_seq = c.seq;
+        latency_session = c.session_id;
+        teleop_latency_s = applied_unix_s - c.sent_unix_s;
+        teleop_latency_at_s = NowS();
+      }
       control_error.clear();
       control_ok_s = NowS();
     } catch (const std::exception& e) {
@@ -766,6 +776,11 @@ struct Agent::Impl final : MissionSupervisor::Host {
     SendControl(sdk, v, source);
   }
   std::string control_error;
+  // The latest teleop command's latency (control thread writes, telemetry thread reads).
+  std::uint32_t latency_seq = 0;
+  std::string latency_session;
+  std::atomic<double> teleop_latency_s{-1};
+  std::atomic<double> teleop_latency_at_s{-1e9};
   std::string rejected_session;  // the last over-long teleop session id (logged once)
 
   // What the supervisor's calls need to know of the agent now.

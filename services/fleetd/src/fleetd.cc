@@ -25,6 +25,7 @@
 #include "body.h"
 #include "common/clock.h"
 #include "common/dds.h"
+#include "common/files.h"
 #include "common/http.h"
 #include "openapi.h"
 #include "pipeline/stages.h"
@@ -48,6 +49,15 @@ constexpr std::string_view kSocketPath = "/api/v1/ws";
 
 Json Num(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
 
+// The server's TLS files, when both are given; one without the other is refused.
+std::optional<http::ServerOptions::Tls> TlsOf(const FleetdOptions& o) {
+  if (o.tls_cert_file.empty() && o.tls_key_file.empty()) return std::nullopt;
+  if (o.tls_cert_file.empty() || o.tls_key_file.empty()) {
+    throw std::invalid_argument("fleetd: TLS needs both a certificate file and a key file");
+  }
+  return http::ServerOptions::Tls{.cert_file = o.tls_cert_file, .key_file = o.tls_key_file};
+}
+
 Json RobotStateJson(const erz_fleet_RobotState& s) {
   Json issues = Json::array();
   for (std::uint32_t i = 0; i < s.issues._length; ++i)
@@ -62,7 +72,11 @@ Json RobotStateJson(const erz_fleet_RobotState& s) {
           {"mode", dds::ToString(s.mode)},
           {"mission_id", dds::View(s.mission_id)},
           {"model_version", dds::View(s.model_version)},
-          {"issues", issues}};
+          {"issues", issues},
+          // The agent's measure of its latest teleop command: sent -> applied at the SDK.
+          {"teleop_latency_s",
+           s.teleop_latency_s > 0 && std::isfinite(s.teleop_latency_s) ? Json(s.teleop_latency_s)
+                                                                       : Json(nullptr)}};
 }
 
 // The Store's name for a MissionStatus state.
@@ -190,6 +204,7 @@ struct Fleetd::Impl {
         server(loop, http::ServerOptions{.address = options.address,
                                          .port = options.port,
                                          .max_body_bytes = 16 * 1024,
+                                         .tls = TlsOf(options),
                                          .before = [this](const Request& req) {
                                            return SocketAuth(req);
                                          }}) {}
@@ -678,6 +693,144 @@ struct Fleetd::Impl {
     const auto to = Subscribers([](const SocketClient& sc) { return sc.games; });
     const std::string msg = Json{{"type", "game"}, {"game", GameJson(*g)}}.dump();
     for (const auto& c : to) c->SendText(msg);
+  }
+
+  // ---- evaluation reports (DATA/eval/<run>/report.json and plots/*.png, from fleetctl eval) ----
+
+  std::filesystem::path EvalDir() const { return options.data_dir / "eval"; }
+
+  // The run's report with the names of its plots; nullopt when there is no such run.
+  std::optional<Json> EvalRun(const std::string& run) {
+    namespace fs = std::filesystem;
+    if (!body::IsId(run)) return std::nullopt;
+    const fs::path dir = EvalDir() / run;
+    std::error_code ec;
+    if (!fs::is_regular_file(dir / "report.json", ec)) return std::nullopt;
+    Json report;
+    try {
+      report = Json::parse(ReadFile(dir / "report.json"));
+    } catch (const std::exception& e) {
+      return Json{{"run", run}, {"error", std::string("unreadable report: ") + e.what()}};
+    }
+    Json plots = Json::array();
+    for (const auto& f : fs::directory_iterator(dir / "plots", ec)) {
+      if (f.path().extension() == ".png") plots.push_back(f.path().filename().string());
+    }
+    std::sort(plots.begin(), plots.end());
+    return Json{{"run", run},
+                {"modified_unix_s",
+                 std::chrono::duration<double>(
+                     fs::last_write_time(dir / "report.json", ec).time_since_epoch())
+                         .count()},
+                {"report", std::move(report)},
+                {"plots", std::move(plots)}};
+  }
+
+  Json EvalRuns() {
+    namespace fs = std::filesystem;
+    Json out = Json::array();
+    std::error_code ec;
+    for (const auto& d : fs::directory_iterator(EvalDir(), ec)) {
+      const std::string run = d.path().filename().string();
+      auto r = EvalRun(run);
+      if (!r) continue;
+      Json summary = {{"run", run},
+                      {"modified_unix_s", (*r)["modified_unix_s"]},
+                      {"plots", (*r)["plots"].size()}};
+      if ((*r).contains("report") && (*r)["report"].contains("policies")) {
+        summary["policies"] = (*r)["report"]["policies"];
+      }
+      out.push_back(std::move(summary));
+    }
+    return out;
+  }
+
+  Response EvalPlot(const std::string& run, const std::string& file, const Request& req) {
+    namespace fs = std::filesystem;
+    // Names only: no separators, no "..", a .png.
+    if (!body::IsId(run) || !body::IsId(file) || file.find("..") != std::string::npos ||
+        fs::path(file).extension() != ".png") {
+      return Response::Error(404, "no plot '" + file + "' in run '" + run + "'");
+    }
+    const fs::path p = EvalDir() / run / "plots" / file;
+    std::error_code ec;
+    if (!fs::is_regular_file(p, ec)) {
+      return Response::Error(404, "no plot '" + file + "' in run '" + run + "'");
+    }
+    const std::string etag = "\"" + std::to_string(fs::file_size(p, ec)) + "-" +
+                             std::to_string(fs::last_write_time(p, ec).time_since_epoch().count()) +
+                             "\"";
+    return http::ServeFile(req, p, etag, "image/png");
+  }
+
+  // ---- the map's base layer: the simulator's geo-referenced image, or a tile URL ----
+
+  // The simulator's map image and georeference, fetched once from --sim and kept (the world
+  // does not change while the simulator runs); a failed fetch is retried at most every 5 s.
+  struct MapCache {
+    std::mutex mu;
+    std::string png;
+    Json georef;  // null until fetched
+    double failed_at_s = -1e9;
+    std::string error;
+  };
+  MapCache map_cache;
+
+  // Fills map_cache when it can; returns "" or why the image is not there.
+  std::string EnsureMap() {
+    std::lock_guard lock(map_cache.mu);
+    if (!map_cache.georef.is_null()) return "";
+    if (options.sim_url.empty()) return "fleetd runs without --sim: no map image";
+    const double now = Now();
+    if (now - map_cache.failed_at_s < 5) return map_cache.error;
+    try {
+      http::Client client(options.sim_url, {.request_timeout = std::chrono::seconds(10)});
+      Json georef = client.Get("/sim/map.json").Expect("the simulator's map georeference").JsonBody();
+      for (const char* k : {"north_west", "south_east"}) {
+        body::Number(georef[k], "lat_deg", -90, 90);
+        body::Number(georef[k], "lon_deg", -180, 180);
+      }
+      std::string png = client.Get("/sim/map.png").Expect("the simulator's map image").body;
+      if (png.size() < 8 || png.compare(0, 4, "\x89PNG") != 0) {
+        throw std::runtime_error("/sim/map.png is not a PNG");
+      }
+      map_cache.png = std::move(png);
+      map_cache.georef = std::move(georef);
+      return "";
+    } catch (const std::exception& e) {
+      map_cache.failed_at_s = now;
+      map_cache.error = std::string("the simulator's map cannot be fetched: ") + e.what();
+      spdlog::warn("{}", map_cache.error);
+      return map_cache.error;
+    }
+  }
+
+  Json MapJson() {
+    const std::string why = EnsureMap();
+    Json image = nullptr;
+    if (why.empty()) {
+      std::lock_guard lock(map_cache.mu);
+      const Json& g = map_cache.georef;
+      image = {{"url", "/api/v1/map/image"},
+               {"north_west", g["north_west"]},
+               {"south_east", g["south_east"]},
+               {"width_px", g.value("width_px", 0)},
+               {"height_px", g.value("height_px", 0)},
+               {"m_per_px", g.value("m_per_px", 0.0)}};
+    }
+    return {{"image", image},
+            {"image_error", why.empty() || options.sim_url.empty() ? Json(nullptr) : Json(why)},
+            {"tile_url", options.tile_url.empty() ? Json(nullptr) : Json(options.tile_url)},
+            {"attribution", options.tile_attribution}};
+  }
+
+  Response MapImage() {
+    const std::string why = EnsureMap();
+    if (!why.empty()) return Response::Error(404, why);
+    std::lock_guard lock(map_cache.mu);
+    Response r = Response::Bytes(map_cache.png, "image/png");
+    r.headers["Cache-Control"] = "private, max-age=3600";
+    return r;
   }
 
   // ---- the registry (models and aliases) ----
@@ -1272,6 +1425,30 @@ void Fleetd::Impl::Routes() {
         return Response::MakeJson(arr);
       });
 
+  // The map's base layer.
+  add("GET", "/api/v1/map", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        return Response::MakeJson(MapJson());
+      });
+  add("GET", "/api/v1/map/image", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) { return MapImage(); });
+
+  // Evaluation reports.
+  add("GET", "/api/v1/eval", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        return Response::MakeJson(EvalRuns());
+      });
+  add("GET", "/api/v1/eval/{run}", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) {
+        const auto r = EvalRun(p.at("run"));
+        if (!r) return Response::Error(404, "no evaluation run '" + p.at("run") + "'");
+        return Response::MakeJson(*r);
+      });
+  add("GET", "/api/v1/eval/{run}/plots/{file}", Role::kViewer,
+      [this](const Request& req, const Caller&, const PathParams& p) {
+        return EvalPlot(p.at("run"), p.at("file"), req);
+      });
+
   // Models and aliases (the registry's).
   add("GET", "/api/v1/models", Role::kViewer,
       [this](const Request&, const Caller&, const PathParams&) {
@@ -1349,6 +1526,19 @@ Fleetd::Fleetd(FleetdOptions options) {
   if (!options.web_dir.empty() && !std::filesystem::is_directory(options.web_dir)) {
     throw std::invalid_argument("fleetd: --web " + options.web_dir.string() +
                                 " is not a folder");
+  }
+  if (!options.sim_url.empty() && options.sim_url.rfind("http://", 0) != 0) {
+    throw std::invalid_argument("fleetd: --sim must be an http:// URL, got '" + options.sim_url +
+                                "'");
+  }
+  if (!options.tile_url.empty() &&
+      (options.tile_url.rfind("https://", 0) != 0 && options.tile_url.rfind("http://", 0) != 0 ||
+       options.tile_url.find("{z}") == std::string::npos ||
+       options.tile_url.find("{x}") == std::string::npos ||
+       options.tile_url.find("{y}") == std::string::npos)) {
+    throw std::invalid_argument(
+        "fleetd: --tile-url must be an http(s) URL with {z}, {x} and {y}, got '" +
+        options.tile_url + "'");
   }
   if (!options.registry_url.empty() && options.registry_url.rfind("http://", 0) != 0) {
     throw std::invalid_argument("fleetd: --registry must be an http:// URL, got '" +

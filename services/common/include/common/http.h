@@ -21,6 +21,18 @@
 // run on the loop, one at a time per connection; on_close runs exactly once per opened
 // connection, also for those Stop() ends. A plain request to a WebSocket path answers 426.
 // WebSocketClient is a small blocking client for tests and tools, one per thread.
+//
+// TLS (OpenSSL through Boost.Asio's ssl::stream), only when configured. A server with
+// ServerOptions::tls speaks HTTPS and WSS only: every connection starts with a TLS handshake
+// (bounded by read_timeout), and a plain HTTP request to it fails the handshake and is never
+// served. Everything above works the same over TLS; file responses are then read from disk in
+// 64 KiB chunks and encrypted (sendfile(2) cannot encrypt), still never held whole in memory. A
+// connection the server ends after an answer (Connection: close, 413, 400) gets a TLS
+// close_notify first; Stop() and timeouts drop connections without one. TLS 1.2 is the oldest
+// version either side speaks. The clients take "https://" (Client) or WebSocketClientOptions::tls
+// and always verify the server: its certificate must chain to ClientOptions::ca_file (or to the
+// system's trust store) and name the host they connected to (a DNS name, also sent as SNI, or an
+// IP address); there is no way to turn that off. A TLS failure throws TlsError.
 #pragma once
 
 #include <chrono>
@@ -67,10 +79,10 @@ struct Request {
 };
 
 struct Response {
-  // A body sent from disk: `length` bytes of `path` from `offset`, with sendfile(2), so a large
-  // file is never held in memory. The file is opened when the reply is sent; a file that cannot
-  // be opened or is shorter than offset + length by then answers 500 (before any header went
-  // out) or closes the connection (after).
+  // A body sent from disk: `length` bytes of `path` from `offset`, with sendfile(2) (over TLS in
+  // 64 KiB pieces), so a large file is never held in memory. The file is opened when the reply
+  // is sent; a file that cannot be opened or is shorter than offset + length by then answers 500
+  // (before any header went out) or closes the connection (after).
   struct FileRange {
     std::filesystem::path path;
     std::uint64_t offset = 0;
@@ -225,10 +237,20 @@ struct WebSocketOptions {
 using WebSocketAccept = std::function<std::variant<Response, WebSocketHandlers>(const Request&)>;
 
 struct ServerOptions {
+  // The files of a TLS server, both PEM: the server's certificate first, then the intermediate
+  // certificates up to (not including) the root; and its private key (unencrypted).
+  struct Tls {
+    std::filesystem::path cert_file;
+    std::filesystem::path key_file;
+  };
+
   std::string address = "127.0.0.1";
   uint16_t port = 0;  // 0 picks a free port; see Server::port()
   std::size_t max_body_bytes = 1 << 20;
-  std::chrono::milliseconds read_timeout{30'000};  // per request, including idle keep-alive
+  // Per request, including idle keep-alive, and for the TLS handshake of a new connection.
+  std::chrono::milliseconds read_timeout{30'000};
+  // Set: HTTPS and WSS only (see the file comment). Unset: plain HTTP and WS.
+  std::optional<Tls> tls;
   // Runs before routing; returning a response answers with it (e.g. 401) and skips the handler.
   std::function<std::optional<Response>(const Request&)> before;
 };
@@ -249,7 +271,9 @@ struct RouteOptions {
 
 class Server {
  public:
-  // The server runs on `loop`, which must outlive it.
+  // The server runs on `loop`, which must outlive it. With options.tls, loads the certificate
+  // chain and the key; throws std::invalid_argument naming the file when one cannot be read or
+  // parsed, or when the key does not belong to the certificate.
   Server(EventLoop& loop, ServerOptions options);
   ~Server();  // stops accepting and closes open connections
   Server(const Server&) = delete;
@@ -292,6 +316,11 @@ class Server {
 //   TransportError   could not resolve, connect, write or read (the peer is away or hung up), or
 //                    the answer was too large or malformed HTTP;
 //   TimeoutError     a TransportError: the connect or the request ran past its timeout;
+//   TlsError         a TransportError: the TLS handshake failed (the server's certificate is not
+//                    trusted or does not name the host, the peer does not speak TLS, no common
+//                    protocol version) or the TLS layer failed later; the message says "TLS" and
+//                    OpenSSL's reason, with the certificate verification result when there is
+//                    one ("certificate verify failed (self-signed certificate)");
 //   StatusError      the peer answered with an unexpected status (ClientResponse::Expect), with
 //                    the status and the start of the body;
 //   BadBodyError     the answer's body is not what was expected (ClientResponse::JsonBody: not
@@ -305,6 +334,10 @@ class TransportError : public ClientError {
   using ClientError::ClientError;
 };
 class TimeoutError : public TransportError {
+ public:
+  using TransportError::TransportError;
+};
+class TlsError : public TransportError {
  public:
   using TransportError::TransportError;
 };
@@ -329,6 +362,9 @@ struct ClientOptions {
   std::chrono::milliseconds request_timeout{10'000};
   std::size_t max_body_bytes = 32 << 20;
   std::map<std::string, std::string> default_headers;  // e.g. {"Authorization", "Bearer ..."}
+  // For https:// only: the PEM certificates (CA or self-signed server certificates) the server's
+  // certificate must chain to, instead of the system's default trust store (when empty).
+  std::filesystem::path ca_file;
 };
 
 struct ClientResponse {
@@ -343,14 +379,18 @@ struct ClientResponse {
 
 class Client {
  public:
-  // `base_url` like "http://127.0.0.1:8000" (http only). Throws std::invalid_argument otherwise.
+  // `base_url` like "http://127.0.0.1:8000" or "https://fleet.example:8443" (port default 80 or
+  // 443), optionally with a path that prefixes every target. Throws std::invalid_argument for
+  // another scheme or a bad host or port, and for an https:// URL whose options.ca_file cannot be
+  // loaded (naming the file). Connects on the first call.
   explicit Client(const std::string& base_url, ClientOptions options = {});
   ~Client();
   Client(Client&&) noexcept;
   Client& operator=(Client&&) noexcept;
 
-  // Throw TransportError on connection failure, TimeoutError on a timeout (message names host,
-  // port, target); any status is returned (ClientResponse::Expect checks it).
+  // Throw TransportError on connection failure, TimeoutError on a timeout, TlsError when the
+  // TLS handshake fails (message names host, port, target); any status is returned
+  // (ClientResponse::Expect checks it).
   ClientResponse Get(const std::string& target,
                      const std::map<std::string, std::string>& headers = {});
   ClientResponse Post(const std::string& target, const Json& body,
@@ -372,9 +412,13 @@ class Client {
 // ---- WebSocket client ----
 
 struct WebSocketClientOptions {
-  std::chrono::milliseconds connect_timeout{3'000};  // TCP connect plus the upgrade handshake
-  std::chrono::milliseconds write_timeout{10'000};   // each send, and the closing handshake
-  std::size_t max_message_bytes = 32 << 20;          // a larger incoming message fails Read
+  // TCP connect, the TLS handshake and the upgrade handshake together.
+  std::chrono::milliseconds connect_timeout{3'000};
+  std::chrono::milliseconds write_timeout{10'000};  // each send, and the closing handshake
+  std::size_t max_message_bytes = 32 << 20;         // a larger incoming message fails Read
+  bool tls = false;  // wss://: TLS with the server's certificate verified (see the file comment)
+  // With tls: as ClientOptions::ca_file (empty: the system's default trust store).
+  std::filesystem::path ca_file;
 };
 
 struct WebSocketMessage {
@@ -397,19 +441,22 @@ class WebSocketClosed : public TransportError {
   std::string reason_;
 };
 
-// A blocking WebSocket client (ws:// only). Not thread-safe: one client per thread. Pings are
-// answered while Read runs.
+// A blocking WebSocket client (ws://, or wss:// with WebSocketClientOptions::tls). Not
+// thread-safe: one client per thread. Pings are answered while Read runs.
 class WebSocketClient {
  public:
+  // Throws std::invalid_argument naming options.ca_file when options.tls is set and the file
+  // cannot be loaded.
   explicit WebSocketClient(WebSocketClientOptions options = {});
   ~WebSocketClient();  // drops an open connection without a closing handshake
   WebSocketClient(WebSocketClient&&) noexcept;
   WebSocketClient& operator=(WebSocketClient&&) noexcept;
 
   // Connects to host:port and upgrades at `target` (path and query), sending `headers` with the
-  // upgrade request; drops a connection that was open. Throws TimeoutError (connect_timeout),
-  // TransportError (cannot resolve or connect, or a bad handshake answer), or StatusError with
-  // the status and body of a refusal (e.g. 401).
+  // upgrade request; drops a connection that was open. With options.tls, `host` is what the
+  // server's certificate must name. Throws TimeoutError (connect_timeout), TlsError (the TLS
+  // handshake failed), TransportError (cannot resolve or connect, or a bad handshake answer), or
+  // StatusError with the status and body of a refusal (e.g. 401).
   void Connect(const std::string& host, std::uint16_t port, const std::string& target,
                const std::map<std::string, std::string>& headers = {});
   // Send one message, within write_timeout. Throw WebSocketClosed when the connection has ended

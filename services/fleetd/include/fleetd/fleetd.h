@@ -56,6 +56,16 @@ struct FleetdOptions {
   std::string registry_token;
   // A folder served at / (the web dashboard); "" serves nothing outside /api/.
   std::filesystem::path web_dir;
+  // The map's base layer: the simulator's sim-only API ("http://host:port", its /sim/map.png
+  // and /sim/map.json), and for real fleets a tile URL template with {z}, {x}, {y} for the
+  // browser (and its attribution). Either, both or neither.
+  std::string sim_url;
+  std::string tile_url;
+  std::string tile_attribution;
+  // Both set: HTTPS and WSS only (PEM certificate chain and unencrypted private key, see
+  // http::ServerOptions::Tls); both empty: plain HTTP. One without the other is refused.
+  std::filesystem::path tls_cert_file;
+  std::filesystem::path tls_key_file;
 };
 
 class Fleetd {
