@@ -375,6 +375,18 @@ TEST_F(FleetdTest, ModelsAndAliasesGoThroughTheRegistry) {
   EXPECT_NE(log.dump().find("by olga"), std::string::npos) << log.dump();
   EXPECT_EQ(client_->Get("/api/v1/models/" + version, Bearer(vic)).status, 200);
   EXPECT_TRUE(ApiAuditActions(ann).count("alias.set"));
+  // The registry announces the alias on DDS (ModelRelease); fleetd hears it as the agents do.
+  Json releases;
+  const auto until = std::chrono::steady_clock::now() + 10s;
+  do {
+    releases = Json::parse(client_->Get("/api/v1/releases", Bearer(vic)).body);
+    if (!releases.empty()) break;
+    std::this_thread::sleep_for(50ms);
+  } while (std::chrono::steady_clock::now() < until);
+  ASSERT_EQ(releases.size(), 1u) << releases.dump();
+  EXPECT_EQ(releases[0]["version"], version);
+  EXPECT_EQ(releases[0]["channel"], "stable");
+  EXPECT_DOUBLE_EQ(releases[0]["rollout_percent"].get<double>(), 25);
 #else
   // Without libtorch there is no model to point at: the registry's refusal is passed on.
   const auto r =

@@ -197,6 +197,7 @@ struct Fleetd::Impl {
         teleop_commands(participant),
         game_commands(participant),
         game_statuses(participant),
+        model_releases(participant),
         teleop(TeleopOptions{.deadman_s = options.teleop_deadman_s,
                              .max_session_s = options.teleop_max_session_s}),
         router([this](const std::string& token) { return authn.Authenticate(token); }),
@@ -233,6 +234,9 @@ struct Fleetd::Impl {
   dds::Writer<erz_fleet_TeleopCommand> teleop_commands;
   dds::Writer<erz_fleet_GameCommand> game_commands;
   dds::Reader<erz_fleet_GameStatus> game_statuses;
+  dds::Reader<erz_fleet_ModelRelease> model_releases;
+  // The latest ModelRelease per (robot, model, channel): the rollout as the agents hear it.
+  std::map<std::string, Json> releases;  // under mu
   std::condition_variable game_cv;  // a GameStatus was recorded: game_updates moved (with mu)
   std::uint64_t game_updates = 0;
 
@@ -1176,6 +1180,10 @@ struct Fleetd::Impl {
           any = true;
           OnGameStatus(*g);
         }
+        for (auto& r : model_releases.Take()) {
+          any = true;
+          OnModelRelease(*r);
+        }
         if (!any) robot_states.WaitForData(std::chrono::milliseconds(20));
       } catch (const std::exception& e) {
         spdlog::warn("DDS readers: {}", e.what());
@@ -1183,6 +1191,22 @@ struct Fleetd::Impl {
         run_cv.wait_for(lock, std::chrono::seconds(1), [&] { return !running; });
       }
     }
+  }
+
+  void OnModelRelease(const erz_fleet_ModelRelease& r) {
+    Json j = {{"robot_id", dds::View(r.robot_id)},
+              {"model_name", dds::View(r.model_name)},
+              {"channel", dds::View(r.channel)},
+              {"version", dds::View(r.version)},
+              {"sha256", dds::View(r.sha256)},
+              {"size_bytes", r.size_bytes},
+              {"rollout_percent", r.rollout_percent},
+              {"heard_unix_s", clock->UnixS()}};
+    const std::string key = j["robot_id"].get<std::string>() + "\n" +
+                            j["model_name"].get<std::string>() + "\n" +
+                            j["channel"].get<std::string>();
+    std::lock_guard lock(mu);
+    releases[key] = std::move(j);
   }
 
   void OnMissionStatus(const erz_fleet_MissionStatus& m) {
@@ -1447,6 +1471,15 @@ void Fleetd::Impl::Routes() {
   add("GET", "/api/v1/eval/{run}/plots/{file}", Role::kViewer,
       [this](const Request& req, const Caller&, const PathParams& p) {
         return EvalPlot(p.at("run"), p.at("file"), req);
+      });
+
+  // The model releases heard on DDS (what the agents are told to install).
+  add("GET", "/api/v1/releases", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams&) {
+        Json out = Json::array();
+        std::lock_guard lock(mu);
+        for (const auto& [key, r] : releases) out.push_back(r);
+        return Response::MakeJson(out);
       });
 
   // Models and aliases (the registry's).
