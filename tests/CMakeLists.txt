@@ -26,3 +26,23 @@ endif()
 add_test(NAME edge_agent_carries_no_fleet_code
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/edge_agent_symbols.sh $<TARGET_FILE:edge-agent>)
 set_tests_properties(edge_agent_carries_no_fleet_code PROPERTIES LABELS link)
+
+# --- web dashboard (web/, issue 15): the browser tests (tests/web/, node:test + playwright-core
+# driving Debian's headless Chromium) against a real fleet that the test starts. Needs node, the
+# web app built into <build>/web by scripts/build, web/node_modules and /usr/bin/chromium.
+find_program(ERZ_NODE node)
+if(ERZ_NODE)
+  add_test(NAME web_dashboard_browser
+           COMMAND ${ERZ_NODE} --test --test-reporter=spec
+                   ${CMAKE_CURRENT_SOURCE_DIR}/web/dashboard.test.mjs
+           WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  set_tests_properties(web_dashboard_browser PROPERTIES
+    LABELS browser
+    TIMEOUT 300
+    # A real fleet plus a browser: it takes the whole of a small machine.
+    PROCESSORS 2
+    ENVIRONMENT "ERZ_BIN_DIR=${CMAKE_RUNTIME_OUTPUT_DIRECTORY};ERZ_WEB_DIR=${CMAKE_BINARY_DIR}/web;ERZ_WEB_SHOTS=${CMAKE_BINARY_DIR}/web-test")
+else()
+  message(STATUS "node not found: the web dashboard's browser tests are left out")
+endif()
+# --- end web dashboard ---
