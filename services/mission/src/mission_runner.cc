@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <deque>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -21,6 +22,11 @@ std::string Fixed1(double v) {
   std::snprintf(buf, sizeof buf, "%.1f", v);
   return buf;
 }
+std::string Fixed2(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.2f", v);
+  return buf;
+}
 
 void CheckOptions(const MissionOptions& o) {
   const auto positive = [](double v, const char* name) {
@@ -34,6 +40,18 @@ void CheckOptions(const MissionOptions& o) {
   positive(o.camera_stale_s, "camera_stale_s");
   positive(o.max_hold_s, "max_hold_s");
   positive(o.pursuit_lookahead_m, "pursuit_lookahead_m");
+  positive(o.deadline_factor, "deadline_factor");
+  positive(o.deadline_min_s, "deadline_min_s");
+  positive(o.nominal_speed_mps, "nominal_speed_mps");
+  if (!(o.stuck_window_s >= 0) || !std::isfinite(o.stuck_window_s)) {
+    throw std::invalid_argument("MissionOptions: stuck_window_s must be >= 0");
+  }
+  if (!(o.stuck_min_progress_m >= 0) || !std::isfinite(o.stuck_min_progress_m)) {
+    throw std::invalid_argument("MissionOptions: stuck_min_progress_m must be >= 0");
+  }
+  if (!(o.deadline_s >= 0) || !std::isfinite(o.deadline_s)) {
+    throw std::invalid_argument("MissionOptions: deadline_s must be >= 0");
+  }
   if (!(o.subgoal_switch_m >= 0) || !std::isfinite(o.subgoal_switch_m)) {
     throw std::invalid_argument("MissionOptions: subgoal_switch_m must be >= 0");
   }
@@ -76,6 +94,14 @@ struct MissionRunner::State {
   double hold_since_s = 0;
   std::optional<double> paused_at_s;  // set between Pause and Resume
   int stop_ticks_left = -1;  // >= 0 once the last waypoint is reached
+  double deadline_at_s = 0;  // started_s + deadline, moved on by pauses
+  // The stuck watchdog: time spent commanding motion, and (that time, the smoothed
+  // distance_left then) for the last stuck_window_s of it.
+  double moving_s = 0;
+  double last_moving_tick_s = 0;
+  std::deque<std::pair<double, double>> left_history;
+  std::deque<std::pair<double, double>> recent;  // (driving time, distance_left) of kSmoothS
+  double recent_sum_m = 0;
 };
 
 MissionRunner::MissionRunner(std::string mission_id, std::vector<MissionWaypoint> waypoints,
@@ -140,6 +166,7 @@ void MissionRunner::Resume(double now_s) {
   const double paused_s = std::max(0.0, now_s - *st.paused_at_s);
   st.paused_at_s.reset();
   st.hold_since_s += paused_s;
+  st.deadline_at_s += paused_s;
   if (std::isfinite(st.next_run_s)) st.next_run_s += paused_s;
 }
 
@@ -179,6 +206,12 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
     progress_.phase = MissionPhase::kUnderway;
     progress_.started_s = now;
     st.total_m = Dist(pos, st.wp[0]) + st.rest_m[0];
+    progress_.deadline_s =
+        options_.deadline_s > 0
+            ? options_.deadline_s
+            : std::max(options_.deadline_min_s,
+                       options_.deadline_factor * st.total_m / options_.nominal_speed_mps);
+    st.deadline_at_s = now + progress_.deadline_s;
   }
 
   // Final stop: 0/0 for stop_ticks ticks, then completed (nothing else matters while stopped).
@@ -190,6 +223,15 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
 
   if (fix && !options_.geofence.Contains(*sensors.gps)) {
     return finish(MissionPhase::kFailed, "geofence breach");
+  }
+  if (now >= st.deadline_at_s) {
+    return finish(MissionPhase::kFailed,
+                  "deadline passed: " + Fixed1(progress_.deadline_s) + " s" +
+                      (options_.deadline_s > 0
+                           ? std::string(" (the mission's own)")
+                           : " (" + Fixed1(options_.deadline_factor) + "x the " +
+                                 Fixed1(st.total_m) + " m route at " +
+                                 Fixed2(options_.nominal_speed_mps) + " m/s)"));
   }
 
   // Safety holds, decided on this tick's sensors.
@@ -273,7 +315,8 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
     const double ly = gy * lookahead / d;
     const double curvature = 2 * ly / (lookahead * lookahead);
     const double v = options_.pursuit_linear;
-    return internal::ShapeCommand(v, std::clamp(v * curvature, -c.max_angular, c.max_angular), c);
+    return Watch(now, internal::ShapeCommand(
+                          v, std::clamp(v * curvature, -c.max_angular, c.max_angular), c));
   }
 
   if (now >= st.next_run_s - 1e-9) {
@@ -315,7 +358,44 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
   }
   const nav::Waypoint2& target =
       st.prediction[static_cast<std::size_t>(options_.controller.waypoint_index)];
-  return WaypointToCommand(target.x_m, target.y_m, options_.controller);
+  return Watch(now, WaypointToCommand(target.x_m, target.y_m, options_.controller));
+}
+
+DriveCommand MissionRunner::Watch(double now_s, DriveCommand command) {
+  State& st = *state_;
+  if (options_.stuck_window_s <= 0 || command.stop()) return command;
+  // This tick counts the time since the last counted tick as driving, unless that is more than
+  // kMaxDrivingGapS (a hold, a pause or 0/0 ticks came between: not driving).
+  constexpr double kMaxDrivingGapS = 0.5;
+  const double gap = now_s - st.last_moving_tick_s;
+  const double dt = !st.left_history.empty() && gap > 0 && gap <= kMaxDrivingGapS ? gap : 0.0;
+  st.last_moving_tick_s = now_s;
+  st.moving_s += dt;
+  // The distance left, averaged over the last kSmoothS of driving (1 Hz GPS: about 5 fixes),
+  // so that it follows the rover rather than the noise.
+  constexpr double kSmoothS = 5;
+  st.recent.emplace_back(st.moving_s, progress_.distance_left_m);
+  st.recent_sum_m += progress_.distance_left_m;
+  while (st.recent.front().first < st.moving_s - kSmoothS) {
+    st.recent_sum_m -= st.recent.front().second;
+    st.recent.pop_front();
+  }
+  const double left_m = st.recent_sum_m / static_cast<double>(st.recent.size());
+  st.left_history.emplace_back(st.moving_s, left_m);
+  const double window = options_.stuck_window_s;
+  // The reference: the newest sample at or before moving_s - window.
+  while (st.left_history.size() >= 2 && st.left_history[1].first <= st.moving_s - window + 1e-9) {
+    st.left_history.pop_front();
+  }
+  if (st.moving_s - st.left_history.front().first < window - 1e-9) return command;
+  const double gained = st.left_history.front().second - left_m;
+  if (gained >= options_.stuck_min_progress_m) return command;
+  progress_.phase = MissionPhase::kFailed;
+  progress_.message = "stuck: " + Fixed1(std::max(0.0, gained)) + " m of progress in the last " +
+                      Fixed1(window) + " s of driving";
+  progress_.holding = false;
+  progress_.finished_s = now_s;
+  return {};
 }
 
 }  // namespace erz::mission

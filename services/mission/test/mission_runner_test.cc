@@ -72,8 +72,9 @@ class World {
     if (!frames_frozen) frames.Add(t_, nav::Frame96Pixels{});
     return s;
   }
+  // `blocked`: against an obstacle, the robot does not move whatever it is told.
   void Apply(const DriveCommand& c) {
-    truth = IntegrateUnicycle(truth, c.linear, c.angular, kTickS);
+    if (!blocked) truth = IntegrateUnicycle(truth, c.linear, c.angular, kTickS);
     t_ = ++ticks_ * kTickS;
   }
   double t() const { return t_; }
@@ -83,6 +84,7 @@ class World {
   Pose2 truth;
   FrameHistory frames;
   bool frames_frozen = false;
+  bool blocked = false;
 
  private:
   geo::LocalFrame frame_{geo::LatLon{48.8566, 2.3522, 0}};
@@ -525,6 +527,102 @@ TEST(MissionRunnerTest, RejectsBadMissions) {
   opt = {};
   opt.controller.waypoint_index = 9;
   EXPECT_THROW(MissionRunner("m", {w.Wp(1, 1)}, opt, nullptr), std::invalid_argument);
+}
+
+// Against an obstacle (GPS noise 2 m around a rover that does not move) the mission fails
+// "stuck" once 30 s of commanded driving gained less than 1 m, and stops; a rover that drives
+// on through the same noise is never called stuck.
+TEST(MissionRunnerTest, StuckAgainstAnObstacleFailsWithinTheWindowAndStops) {
+  World w(/*gps_noise_m=*/2.0, 5);
+  PreRoll(w);
+  FakePolicy policy;
+  MissionRunner m("m", {w.Wp(200, 0)}, {}, &policy);
+  Drive(w, m, 50);  // 5 s of driving: 1.5 m on
+  w.blocked = true;
+  DriveCommand last;
+  while (!m.finished() && w.t() < 120) last = Drive(w, m, 1);
+  ASSERT_EQ(m.progress().phase, MissionPhase::kFailed);
+  EXPECT_NE(m.progress().message.find("stuck: "), std::string::npos) << m.progress().message;
+  EXPECT_NE(m.progress().message.find("in the last 30.0 s"), std::string::npos);
+  // Blocked at 5 s after 1.5 m: the first full window (30 s of driving) may already show
+  // less than 1 m (noise), the one ending at 35 s shows none.
+  EXPECT_GE(m.progress().finished_s, 30);
+  EXPECT_LT(m.progress().finished_s, 41) << m.progress().message;
+  EXPECT_TRUE(last.stop()) << "the tick that calls it stuck sends 0/0";
+  EXPECT_TRUE(Drive(w, m, 1).stop());
+
+  World free(/*gps_noise_m=*/2.0, 5);
+  PreRoll(free);
+  MissionRunner moving("m", {free.Wp(200, 0)}, {}, &policy);
+  Drive(free, moving, 1200);  // 120 s at 0.3 m/s
+  EXPECT_EQ(moving.progress().phase, MissionPhase::kUnderway) << moving.progress().message;
+}
+
+// Safety holds and operator pauses are not driving: a blocked rover holding on a stale GPS for
+// 50 s, then paused for 100 s, is not stuck; the window fills only with driving ticks.
+TEST(MissionRunnerTest, HoldsAndPausesDoNotCountAsStuck) {
+  World w(/*gps_noise_m=*/0.5, 7);
+  PreRoll(w);
+  FakePolicy policy;
+  MissionOptions opt;
+  opt.deadline_s = 1000;
+  MissionRunner m("m", {w.Wp(200, 0)}, opt, &policy);
+  Drive(w, m, 10);
+  w.blocked = true;
+  Drive(w, m, 100);  // 10 s of driving against the obstacle
+  w.FreezeGps(true);
+  Drive(w, m, 500);  // holding ("GPS stale") for most of 50 s
+  EXPECT_TRUE(m.progress().holding);
+  EXPECT_EQ(m.progress().phase, MissionPhase::kUnderway);
+  w.FreezeGps(false);
+  m.Pause(w.t());
+  for (int i = 0; i < 1000; ++i) w.Apply({});
+  m.Resume(w.t());
+  Drive(w, m, 150);  // 15 s more of driving: 25 s in all
+  EXPECT_EQ(m.progress().phase, MissionPhase::kUnderway) << m.progress().message;
+  while (!m.finished() && w.t() < 400) Drive(w, m, 1);
+  ASSERT_EQ(m.progress().phase, MissionPhase::kFailed);
+  EXPECT_NE(m.progress().message.find("stuck"), std::string::npos) << m.progress().message;
+}
+
+// Every mission has a deadline: its own (deadline_s), or 3x the route at the nominal speed
+// (at least 60 s); reached, the mission fails and stops. Pauses move it on; holds do not.
+TEST(MissionRunnerTest, TheDeadlineFailsTheMissionAndStops) {
+  World w;
+  PreRoll(w);
+  FakePolicy policy;
+  MissionOptions opt;
+  opt.deadline_s = 20;
+  MissionRunner m("m", {w.Wp(200, 0)}, opt, &policy);
+  Drive(w, m, 50);
+  EXPECT_DOUBLE_EQ(m.progress().deadline_s, 20);
+  m.Pause(w.t());
+  for (int i = 0; i < 100; ++i) w.Apply({});  // 10 s paused
+  m.Resume(w.t());
+  DriveCommand last;
+  while (!m.finished() && w.t() < 100) last = Drive(w, m, 1);
+  ASSERT_EQ(m.progress().phase, MissionPhase::kFailed);
+  EXPECT_EQ(m.progress().message, "deadline passed: 20.0 s (the mission's own)");
+  EXPECT_NEAR(m.progress().finished_s, 30, 0.11) << "20 s after the start, plus 10 s paused";
+  EXPECT_TRUE(last.stop());
+
+  // The default: 3 x 200 m at 0.24 m/s = 2500 s; a short route gets the 60 s floor.
+  World w2;
+  PreRoll(w2);
+  MissionRunner long_route("m", {w2.Wp(200, 0)}, {}, &policy);
+  Drive(w2, long_route, 1);
+  EXPECT_NEAR(long_route.progress().deadline_s, 3 * 200 / 0.24, 1);
+  World w3;
+  PreRoll(w3);
+  MissionRunner short_route("m", {w3.Wp(3, 0)}, {}, &policy);
+  Drive(w3, short_route, 1);
+  EXPECT_DOUBLE_EQ(short_route.progress().deadline_s, 60);
+  MissionOptions bad;
+  bad.stuck_window_s = -1;
+  EXPECT_THROW(MissionRunner("m", {w3.Wp(3, 0)}, bad, &policy), std::invalid_argument);
+  bad = {};
+  bad.nominal_speed_mps = 0;
+  EXPECT_THROW(MissionRunner("m", {w3.Wp(3, 0)}, bad, &policy), std::invalid_argument);
 }
 
 }  // namespace

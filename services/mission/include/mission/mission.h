@@ -39,6 +39,18 @@
 // breach (the latest valid GPS fix outside the polygon) fails it at once ("geofence breach");
 // an e-stop cancels it ("e-stop"); Abort cancels it. A policy that throws, returns fewer than
 // controller.waypoint_index + 1 waypoints or non-finite ones fails it ("model failed: ...").
+// Watchdogs (so that every mission ends, shared/design/EVALUATION.md's rules):
+//  - stuck: counted only on ticks the runner commands motion (not 0/0, not holding, not paused),
+//    the GPS distance_left, averaged over the last 5 s of such ticks (about 5 fixes, so that
+//    noise is not taken for progress), must shrink by stuck_min_progress_m (1 m) over every
+//    stuck_window_s (30 s) of them; else the mission fails ("stuck: 0.3 m of progress in the
+//    last 30.0 s of driving") with a 0/0. Standing, pushing against an obstacle, circling or
+//    driving back and forth are stuck; a waypoint passed is progress (distance_left is along
+//    the route);
+//  - deadline: deadline_s after the mission started (operator pauses not counted; safety
+//    holds counted), or when 0, deadline_factor x the route length from the start fix at
+//    nominal_speed_mps, at least deadline_min_s; reached, the mission fails ("deadline passed:
+//    ...") with a 0/0. progress.deadline_s says which.
 // Thread safety: none; one runner per mission, driven by one thread.
 #pragma once
 
@@ -125,6 +137,13 @@ struct MissionOptions {
   double gps_stale_s = 3;     // 1 Hz GPS: three missed fixes
   double camera_stale_s = 1;  // the newest frame older than this
   double max_hold_s = 60;     // a safety hold longer than this fails the mission
+  // The watchdogs (see above). stuck_window_s 0: no stuck watchdog.
+  double stuck_window_s = 30, stuck_min_progress_m = 1;
+  double deadline_s = 0;  // > 0: this mission's deadline; 0: from the route as below
+  double deadline_factor = 3, deadline_min_s = 60;
+  // The embodiment's speed at controller.max_command (the ERZ: 0.3 of its 0.8 m/s full scale),
+  // what the default deadline plans with and what the mission's status tells the operator.
+  double nominal_speed_mps = 0.24;
   int stop_ticks = 5;         // 0/0 ticks sent after the last waypoint before "completed"
   // GPS pure pursuit (the fallback without a model): lookahead and speed (normalized).
   double pursuit_lookahead_m = 3, pursuit_linear = 0.3;
@@ -156,6 +175,7 @@ struct MissionProgress {
   int holds = 0;               // safety holds so far
   int policy_runs = 0;
   double started_s = -1, finished_s = -1;
+  double deadline_s = -1;  // the mission's deadline after its start (set when it starts)
 };
 
 class MissionRunner {
@@ -187,6 +207,8 @@ class MissionRunner {
 
  private:
   struct State;
+  // The stuck watchdog on a tick's command (see above): the command, or 0/0 and failed.
+  DriveCommand Watch(double now_s, DriveCommand command);
   std::string id_;
   std::vector<MissionWaypoint> waypoints_;
   MissionOptions options_;
