@@ -6,11 +6,11 @@
 //     times (p50, p99, max); and the page's idle frame rate for reference;
 //   - camera age: on the Drive page, each frame's age when it is on screen (decoded):
 //     browser wall clock minus the frame's capture time, p50 / p99 / max, and frames per second.
-// Usage: ERZ_BIN_DIR=build/bin node web/bench/perf.mjs [--seconds S] [--rovers N] [--json FILE]
+// Usage: ERZ_BIN_DIR=build/bin ERZ_WEB_DIR=build/web node bench/web_perf.mjs [--seconds S] [--rovers N] [--json FILE]
 import { writeFileSync } from 'node:fs';
 import { createRequire } from 'node:module';
 import { join } from 'node:path';
-import { Stack, password, repo } from '../../tests/web/stack.mjs';
+import { Stack, password, repo } from '../tests/web/stack.mjs';
 
 const { chromium } = createRequire(join(repo, 'web', 'package.json'))('playwright-core');
 const arg = (name, fallback) => {
