@@ -25,10 +25,16 @@ namespace erz::testing {
 using erz::ChildOptions;
 using erz::ChildProcess;
 
-// A path as one single-quoted shell word.
+// One shell word, whatever it holds (an embedded ' becomes '\'').
 inline std::string ShellQuote(const std::filesystem::path& p) {
-  std::string q = p.string();  // built in place: GCC 12's -Wrestrict misfires on "'" + s + "'"
-  q.insert(q.begin(), '\'');
+  std::string q = "'";  // built in place: GCC 12's -Wrestrict misfires on "'" + s + "'"
+  for (const char c : p.string()) {
+    if (c == '\'') {
+      q.append("'\\''");
+    } else {
+      q.push_back(c);
+    }
+  }
   q.push_back('\'');
   return q;
 }

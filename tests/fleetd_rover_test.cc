@@ -185,7 +185,7 @@ TEST_F(FleetdRoverIt, AnOperatorDispatchesAMissionAndSeesItComplete) {
   ASSERT_EQ(png.status, 200);
   EXPECT_EQ(png.body, sim_api_->Get("/sim/map.png").body) << "the simulator's own image";
   EXPECT_EQ(api_->Get("/api/v1/map/image").status, 401);
-  const Json body = {{"robot", "rover-0"}, {"waypoints", Route(6, 2)}};
+  const Json body = {{"robot", "rover-0"}, {"waypoints", Route(6, 2)}, {"deadline_s", 300}};
   EXPECT_EQ(api_->Post("/api/v1/missions", body, Bearer(gus)).status, 403) << "gamers may not";
   const auto r = api_->Post("/api/v1/missions", body, Bearer(olga));
   ASSERT_EQ(r.status, 201) << r.body;
@@ -202,6 +202,12 @@ TEST_F(FleetdRoverIt, AnOperatorDispatchesAMissionAndSeesItComplete) {
   EXPECT_EQ(m["dispatched_by"], "olga");
   EXPECT_DOUBLE_EQ(m["progress"].get<double>(), 1.0);
   EXPECT_EQ(m["policy"], "gps-fallback");
+  // The robot's watchdog numbers: the deadline sent with the mission, the time it took, the
+  // agent's speed cap (its --max-command 1.0 x the ERZ's 0.8 m/s).
+  EXPECT_DOUBLE_EQ(m["deadline_s"].get<double>(), 300) << m.dump();
+  EXPECT_GT(m["elapsed_s"].get<double>(), 0) << m.dump();
+  EXPECT_LT(m["elapsed_s"].get<double>(), 300) << m.dump();
+  EXPECT_DOUBLE_EQ(m["speed_cap_mps"].get<double>(), 0.8) << m.dump();
   std::vector<std::string> events;
   for (const Json& e : m["history"]) events.push_back(e["event"]);
   ASSERT_GE(events.size(), 3u) << m.dump();
@@ -397,6 +403,20 @@ TEST_F(FleetdRoverIt, AGamerDrivesOverTheWebSocketAndTheSessionBecomesAnEpisode)
   EXPECT_EQ(g["player"], "gus");
   EXPECT_EQ(api_->Post("/api/v1/games", {{"robot", "rover-0"}}, Bearer(gus)).status, 409)
       << "one game per rover";
+  // The player's "Checkpoint reached": the agent claims now and the SDK's 15 m rule decides
+  // (the rover is far from checkpoint 1: refused, and the game says so); others may not claim.
+  const std::string claim = "/api/v1/games/" + game["id"].get<std::string>() + "/claim";
+  EXPECT_EQ(api_->Post(claim, Json::object(), Bearer(ida)).status, 403);
+  const auto claimed = api_->Post(claim, Json::object(), Bearer(gus));
+  EXPECT_EQ(claimed.status, 202) << claimed.body;
+  EXPECT_TRUE(WaitFor([&] { return (g = Get("/api/v1/games/" + game["id"].get<std::string>(),
+                                            gus))["message"].get<std::string>().find(
+                                     "not within") != std::string::npos; },
+                      5s))
+      << g.dump();
+  // The latest command the SDK accepted is in the robot's state (commands vs applied).
+  const Json command = Get("/api/v1/robots/rover-0", gus)["state"]["command"];
+  EXPECT_TRUE(command.is_object() && command["linear"].is_number()) << command.dump();
 
   // Closing the socket mid-drive stops the rover (and ends the game).
   const double t0 = Truth()["t_s"];

@@ -280,6 +280,8 @@ TEST_F(FleetdTest, BadBodiesAreRefusedAndChangeNothing) {
       {Json{{"robot", "r"}, {"waypoints", {{{"lat", 1}, {"lon", 2}, {"alt", 3}}}}}.dump(),
        "unknown field 'alt'"},
       {Json{{"robot", "r"}, {"waypoints", Json::array({wp, 3})}}.dump(), "waypoints[1]"},
+      {Json{{"robot", "r"}, {"waypoints", {wp}}, {"deadline_s", 0}}.dump(), "'deadline_s'"},
+      {Json{{"robot", "r"}, {"waypoints", {wp}}, {"deadline_s", "60"}}.dump(), "'deadline_s'"},
   };
   for (const auto& [body, why] : missions) {
     const auto r = client_->Send("POST", "/api/v1/missions", body, "application/json",

@@ -6,6 +6,9 @@
 // which no part of the pipeline reads.
 //   - a route from `erz-sim route`, driven to its end with the GPS fallback through
 //     `fleetctl mission start --wait --json`: completed, and the rover stopped near the end;
+//     progress lines on stderr at least every 5 s, with the robot's speed cap in m/s;
+//   - a mission's own deadline (--deadline-s 3 on a long route): failed "deadline passed",
+//     stopped;
 //   - safety holds (camera stall, GPS off, SDK errors): 0/0 reached the rover within the
 //     threshold plus 1 s of the fault, and the mission drove on once it cleared;
 //   - e-stop and abort: 0/0 within 1 s, canceled, the e-stop latched until cleared;
@@ -24,6 +27,7 @@
 #include <iostream>
 #include <optional>
 #include <random>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -248,12 +252,44 @@ TEST_F(MissionIt, DrivesARouteToItsEndThroughFleetctlAndStops) {
   Json route;
   const std::string waypoints = Route(10, 2, &route);
   const Json start = Truth();
-  const auto r = RunShell(fleetctl("mission start --robot rover-0 --waypoints '" + waypoints +
-                                   "' --wait --json --timeout-s 60 --id it-route"),
-                          dir_ / "fleetctl.log");
-  ASSERT_EQ(r.rc, 0) << r.out << erz::testing::ReadFileText(dir_ / "fleetctl.log") << agent_->Log();
+  // fleetctl's stderr, each line stamped with the time bash read it (pipefail: fleetctl's exit
+  // status is the pipeline's).
+  const fs::path progress_log = dir_ / "progress.log";
+  const std::string cmd =
+      "set -o pipefail; { " +
+      fleetctl("mission start --robot rover-0 --waypoints '" + waypoints +
+               "' --wait --json --timeout-s 60 --id it-route") +
+      " 2>&1 1>&3 3>&- | while IFS= read -r l; do echo \"$EPOCHREALTIME $l\"; done > " +
+      ShellQuote(progress_log) + "; } 3>&1";
+  const double wall0 = UnixNow();
+  const auto r = RunShell("bash -c " + ShellQuote(cmd), dir_ / "fleetctl.log");
+  const double wall1 = UnixNow();
+  const std::string progress = erz::testing::ReadFileText(progress_log);
+  ASSERT_EQ(r.rc, 0) << r.out << progress << erz::testing::ReadFileText(dir_ / "fleetctl.log")
+                     << agent_->Log();
   const Json status = Json::parse(r.out);
   EXPECT_EQ(status["state"], "completed");
+  // The speed cap in m/s: --max-command 1.0 x the ERZ's 0.8 m/s at full scale.
+  EXPECT_DOUBLE_EQ(status["speed_cap_mps"].get<double>(), 0.8);
+  EXPECT_GE(status["deadline_s"].get<double>(), 60) << "the default, at least 60 s";
+  EXPECT_GT(status["elapsed_s"].get<double>(), 0);
+  EXPECT_LT(status["elapsed_s"].get<double>(), wall1 - wall0);
+  // Progress on stderr: a line at least every 5 s from the first to the end, each with the
+  // waypoint i/n and the cap.
+  std::vector<double> line_t;
+  std::istringstream lines(progress);
+  for (std::string line; std::getline(lines, line);) {
+    if (line.find(" mission it-route ") == std::string::npos) continue;
+    line_t.push_back(std::stod(line.substr(0, line.find(' '))));
+    EXPECT_NE(line.find("/2,"), std::string::npos) << line;
+    EXPECT_NE(line.find("cap 0.80 m/s"), std::string::npos) << line;
+  }
+  ASSERT_GE(line_t.size(), 2u) << progress;
+  EXPECT_LT(line_t.front() - wall0, 5.5) << progress;
+  for (std::size_t i = 1; i < line_t.size(); ++i) {
+    EXPECT_LT(line_t[i] - line_t[i - 1], 5.5) << progress;
+  }
+  std::cout << "progress: " << line_t.size() << " lines in " << wall1 - wall0 << " s\n";
   EXPECT_EQ(status["mission_id"], "it-route");
   EXPECT_EQ(status["robot_id"], "rover-0");
   EXPECT_EQ(status["waypoint_index"], 1);
@@ -358,6 +394,32 @@ TEST_F(MissionIt, EStopAndAbortStopTheRoverAtOnce) {
   const auto latch = RunShell(fleetctl("estop --robot rover-0 --json"));
   ASSERT_EQ(latch.rc, 0) << latch.out;
   EXPECT_EQ(Json::parse(latch.out)["estop"], true);
+}
+
+// Every mission has a deadline; --deadline-s gives it its own: reached, the robot fails the
+// mission and stops, whatever the route still needs.
+TEST_F(MissionIt, AMissionsOwnDeadlineFailsItAndStopsTheRover) {
+  StartSim();
+  StartAgent({});
+  const std::string waypoints = Route(60, 2);
+  const double t0 = Truth()["t_s"];
+  const auto r = RunShell(fleetctl("mission start --robot rover-0 --waypoints '" + waypoints +
+                                   "' --deadline-s 3 --wait --json --timeout-s 20 --id it-late"),
+                          dir_ / "fleetctl.log");
+  const std::string log = erz::testing::ReadFileText(dir_ / "fleetctl.log");
+  ASSERT_EQ(r.rc, 1) << r.out << log << agent_->Log();
+  const Json status = Json::parse(r.out);
+  EXPECT_EQ(status["state"], "failed");
+  EXPECT_EQ(status["message"], "deadline passed: 3.0 s (the mission's own)");
+  EXPECT_DOUBLE_EQ(status["deadline_s"].get<double>(), 3);
+  EXPECT_NEAR(status["elapsed_s"].get<double>(), 3, 0.25);
+  EXPECT_DOUBLE_EQ(status["speed_cap_mps"].get<double>(), 0.24) << "0.3 x 0.8 m/s";
+  EXPECT_LT(status["progress"].get<double>(), 0.5);
+  EXPECT_NE(log.find("underway"), std::string::npos) << "it drove first\n" << log;
+  // The 0/0 went out with the failed status: the rover's last command is a stop, and stays.
+  const auto stop = WaitCommand(Stopped, t0, 2s);
+  ASSERT_TRUE(stop.has_value()) << agent_->Log();
+  EXPECT_TRUE(StaysStopped(1.0));
 }
 
 TEST_F(MissionIt, AGeofenceThatExcludesThePathFailsTheMissionAndStops) {

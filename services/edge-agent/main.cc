@@ -3,7 +3,8 @@
 // waypoint missions with safety stops and an operator e-stop, model sync from the registry).
 //
 //   edge-agent --robot-id rover-0 --sdk-url http://127.0.0.1:8000 --spool /var/lib/erz/spool
-//              [--geofence "lat,lon;lat,lon;lat,lon"] [--max-command 0.3] [--gps-stale-s 3]
+//              [--geofence "lat,lon;lat,lon;lat,lon"] [--max-command 0.3]
+//              [--full-speed-mps 0.8] [--gps-stale-s 3]
 //              [--camera-stale-s 1] [--max-hold-s 60] [--subgoal-switch-m 5]
 //              [--mission-frame-hz 10]
 //              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
@@ -68,6 +69,9 @@ int main(int argc, char** argv) {
   // Missions.
   std::string geofence, registry_key_file, models_dir;
   double max_command = o.mission.controller.max_command;
+  // The ERZ's speed at SDK linear 1.0; another embodiment states its own, so that the mission
+  // speed cap (max_command x this) is known in m/s: what deadlines plan with and statuses say.
+  double full_speed_mps = 0.8;
   app.add_option(
       "--geofence", geofence,
       "missions fail when the GPS leaves this polygon: \"lat,lon;lat,lon;lat,lon[;...]\"");
@@ -86,6 +90,11 @@ int main(int argc, char** argv) {
                  "cap on the normalized |linear| and |angular| a mission sends (the GPS fallback "
                  "drives at it)")
       ->check(CLI::Range(0.01, 1.0))
+      ->capture_default_str();
+  app.add_option("--full-speed-mps", full_speed_mps,
+                 "the robot's speed in m/s at SDK linear 1.0 (the ERZ: 0.8); the mission speed "
+                 "cap is --max-command times this")
+      ->check(CLI::Range(0.05, 20.0))
       ->capture_default_str();
   app.add_option("--mission-frame-hz", o.mission_frame_hz,
                  "front frames fetched for the policy while a mission runs")
@@ -137,6 +146,7 @@ int main(int argc, char** argv) {
     o.mission.controller.max_command = max_command;
     o.mission.controller.max_linear = std::max(o.mission.controller.max_linear, max_command);
     o.mission.pursuit_linear = max_command;
+    o.mission.nominal_speed_mps = max_command * full_speed_mps;
     if (!models_dir.empty()) o.model_sync.models_dir = models_dir;
     if (!o.model_sync.registry_url.empty() && registry_key_file.empty()) {
       throw erz::config::ConfigError("--registry needs --registry-key PUBKEY_PEM_FILE");
@@ -156,9 +166,11 @@ int main(int argc, char** argv) {
 
     erz::edge::Agent agent(o);
     agent.Start();
-    spdlog::info("robot {} on {}, spool {}, model {}", o.robot_id, o.sdk_url, spool_dir,
+    spdlog::info("robot {} on {}, spool {}, model {}, mission speed cap {:.2f} m/s ({} x {} m/s)",
+                 o.robot_id, o.sdk_url, spool_dir,
                  agent.model_sync().active_version().empty() ? "none (GPS fallback)"
-                                                             : agent.model_sync().active_version());
+                                                             : agent.model_sync().active_version(),
+                 o.mission.nominal_speed_mps, max_command, full_speed_mps);
     std::printf("edge-agent ready\n");
     std::fflush(stdout);
     const int sig = stop_signals.Wait();

@@ -13,6 +13,7 @@ export interface Robot {
     heading_rad: number | null; battery_pct: number | null; speed_mps: number | null;
     mode: string; mission_id: string; model_version: string; issues: string[];
     teleop_latency_s: number | null;
+    command?: { linear: number; angular: number };
   };
   last_seen_unix_s: number | null;
   mission: any;

@@ -469,7 +469,7 @@ void Validate(const erz_fleet_GameCommand& s) {
   constexpr std::string_view t = "GameCommand";
   RequireId(t, "robot_id", s.robot_id);
   RequireId(t, "game_id", s.game_id);
-  RequireEnum(t, "op", s.op, erz_fleet_GAME_END);
+  RequireEnum(t, "op", s.op, erz_fleet_GAME_CLAIM);
   RequireFinite(t, "sent_unix_s", s.sent_unix_s);
 }
 
@@ -615,7 +615,7 @@ std::string ToString(erz_fleet_MissionState v) {
   return EnumName(v, kNames);
 }
 std::string ToString(erz_fleet_GameOp v) {
-  static constexpr std::string_view kNames[] = {"start", "end"};
+  static constexpr std::string_view kNames[] = {"start", "end", "claim"};
   return EnumName(v, kNames);
 }
 std::string ToString(erz_fleet_GameState v) {

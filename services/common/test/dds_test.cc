@@ -722,7 +722,7 @@ TEST_F(DdsTest, WriteRejectsBadSamples) {
     Assign(c->game_id, "");
     ExpectInvalid(w, *c, "GameCommand.game_id");
     Fill(*c, 1);
-    SetRaw(c->op, 2);
+    SetRaw(c->op, 3);  // past GAME_CLAIM
     ExpectInvalid(w, *c, "GameCommand.op");
     Fill(*c, 1);
     c->sent_unix_s = std::nan("");

@@ -436,7 +436,9 @@ struct Agent::Impl final : MissionSupervisor::Host {
       }
       GameCommandValue v;
       v.game_id = std::string(dds::View(c->game_id));
-      v.op = c->op == erz_fleet_GAME_END ? GameOp::kEnd : GameOp::kStart;
+      v.op = c->op == erz_fleet_GAME_END     ? GameOp::kEnd
+             : c->op == erz_fleet_GAME_CLAIM ? GameOp::kClaim
+                                             : GameOp::kStart;
       v.player = std::string(dds::View(c->player));
       v.sent_unix_s = c->sent_unix_s;
       const MissionLedger::Key key{v.game_id, static_cast<int>(c->op), v.sent_unix_s};
@@ -457,7 +459,10 @@ struct Agent::Impl final : MissionSupervisor::Host {
           spdlog::info("game '{}' runs already: START ignored", v.game_id);
           break;
         case GameRunner::Verdict::kNotRunning:
-          spdlog::info("game '{}' does not run: END ignored", v.game_id);
+          spdlog::info("game '{}' does not run: {} ignored", v.game_id, dds::ToString(c->op));
+          break;
+        case GameRunner::Verdict::kClaimed:
+          spdlog::info("game '{}': the player claims the next checkpoint", v.game_id);
           break;
         case GameRunner::Verdict::kTooOld:
           spdlog::warn("game command {} '{}' sent {:.0f} s ago: ignored", dds::ToString(c->op),
@@ -569,6 +574,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
     const double speed = NumberOr(data, "speed", 0);
     s->speed_mps = std::isfinite(speed) ? speed : 0.0;
     s->teleop_latency_s = NowS() - teleop_latency_at_s.load() < 10 ? teleop_latency_s.load() : -1;
+    s->cmd_linear = cmd_linear.load();
+    s->cmd_angular = cmd_angular.load();
     MissionView v;
     {
       std::lock_guard<std::mutex> lock(view_mu);
@@ -762,6 +769,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
         teleop_latency_s = applied_unix_s - c.sent_unix_s;
         teleop_latency_at_s = NowS();
       }
+      cmd_linear = c.linear;
+      cmd_angular = c.angular;
       control_error.clear();
       control_ok_s = NowS();
     } catch (const std::exception& e) {
@@ -781,6 +790,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
   std::string latency_session;
   std::atomic<double> teleop_latency_s{-1};
   std::atomic<double> teleop_latency_at_s{-1e9};
+  // The latest command the SDK accepted (control thread writes, telemetry thread reads).
+  std::atomic<double> cmd_linear{0}, cmd_angular{0};
   std::string rejected_session;  // the last over-long teleop session id (logged once)
 
   // What the supervisor's calls need to know of the agent now.
@@ -985,6 +996,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
           MissionStart start;
           start.mission_id = key.mission_id;
           start.sent_unix_s = c->sent_unix_s;
+          start.deadline_s = c->deadline_s;  // 0: the agent's default
           try {
             start.waypoints = WaypointsFromDds(c->waypoints);
           } catch (const std::exception& e) {
@@ -1046,6 +1058,9 @@ struct Agent::Impl final : MissionSupervisor::Host {
     dds::Assign(s->policy, v.policy);
     s->holds = v.holds;
     s->t_unix_s = UnixS();
+    s->deadline_s = v.deadline_s;
+    s->elapsed_s = v.elapsed_s;
+    s->speed_cap_mps = v.speed_cap_mps;
     try {
       status_writer.Write(*s);
       Count(&AgentStats::mission_statuses);

@@ -170,6 +170,14 @@ GameRunner::Verdict GameRunner::Command(const GameCommandValue& command, double 
   RequireNoCall("Command");
   if (command.game_id.empty()) throw std::invalid_argument("GameRunner: a command without game id");
   if (now_unix_s - command.sent_unix_s > options_.max_command_age_s) return Verdict::kTooOld;
+  if (command.op == GameOp::kClaim) {
+    if (!game_ || game_->status.game_id != command.game_id ||
+        game_->status.state != GameState::kPlaying) {
+      return Verdict::kNotRunning;
+    }
+    claim_asked_ = true;
+    return Verdict::kClaimed;
+  }
   if (command.op == GameOp::kEnd) {
     if (!game_ || game_->status.game_id != command.game_id) return Verdict::kNotRunning;
     Finish(GameState::kEnded, "ended by the control plane", now_s);
@@ -190,6 +198,7 @@ GameRunner::Verdict GameRunner::Command(const GameCommandValue& command, double 
   game_ = std::move(g);
   list_needed_ = false;
   next_claim_s_ = -1e18;
+  claim_asked_ = false;
   Changed(now_s);
   return verdict;
 }
@@ -218,13 +227,16 @@ std::optional<GameCall> GameRunner::NextCall(double now_s) {
     return in_flight_;
   }
   const GameCheckpointView* next = NextCheckpoint();
-  if (next == nullptr || !fix_ || now_s - fix_s_ > options_.gps_stale_s || now_s < next_claim_s_) {
-    return std::nullopt;
+  if (next == nullptr || now_s < next_claim_s_) return std::nullopt;
+  // The player's claim goes out as it is; the agent's own needs a fresh fix within reach.
+  if (!claim_asked_) {
+    if (!fix_ || now_s - fix_s_ > options_.gps_stale_s) return std::nullopt;
+    if (geo::GeodesicDistanceM(*fix_, {next->lat_deg, next->lon_deg, 0.0}) >
+        options_.claim_radius_m) {
+      return std::nullopt;
+    }
   }
-  if (geo::GeodesicDistanceM(*fix_, {next->lat_deg, next->lon_deg, 0.0}) >
-      options_.claim_radius_m) {
-    return std::nullopt;
-  }
+  claim_asked_ = false;
   next_claim_s_ = now_s + options_.claim_interval_s;
   in_flight_ = GameCall::kCheckpointReached;
   return in_flight_;

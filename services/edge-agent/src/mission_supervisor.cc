@@ -55,9 +55,17 @@ void MissionSupervisor::Start(const MissionStart& c, double now_s, double now_un
   if (host_->ApplyPendingModel()) host_->Count(Counter::kModelActivation);
   std::shared_ptr<nav::WaypointPolicy> policy = host_->ActivePolicy();
   if (!c.invalid.empty()) return Refuse(id, "refused: invalid mission: " + c.invalid, now_s);
+  if (!(c.deadline_s >= 0) || !std::isfinite(c.deadline_s)) {
+    return Refuse(id,
+                  "refused: invalid mission: deadline_s " + fmt::format("{:g}", c.deadline_s) +
+                      " (must be > 0 seconds, or 0 for the agent's default)",
+                  now_s);
+  }
+  mission::MissionOptions mission_options = options_.mission;
+  if (c.deadline_s > 0) mission_options.deadline_s = c.deadline_s;  // the operator's, this once
   try {
     runner_ =
-        std::make_unique<mission::MissionRunner>(id, c.waypoints, options_.mission, policy.get());
+        std::make_unique<mission::MissionRunner>(id, c.waypoints, mission_options, policy.get());
   } catch (const std::exception& e) {
     return Refuse(id, std::string("refused: invalid mission: ") + e.what(), now_s);
   }
@@ -249,6 +257,9 @@ void MissionSupervisor::PublishRunner(double now_s, const MissionSituation& situ
   s.policy = p.policy.empty() ? (model_.empty() ? std::string("gps-fallback") : "logonav " + model_)
                               : p.policy;
   s.holds = static_cast<std::uint32_t>(std::max(0, p.holds));
+  s.deadline_s = p.deadline_s;
+  s.elapsed_s = r.elapsed_s(now_s);
+  s.speed_cap_mps = options_.mission.nominal_speed_mps;
   Emit(s, now_s);
   published_ = Published{p.phase, p.waypoint_index, p.holding, paused_, p.message};
 }
@@ -264,6 +275,7 @@ void MissionSupervisor::Refuse(const std::string& mission_id, const std::string&
   s.message = reason;
   const std::string model = host_->ActiveModelVersion();
   s.policy = model.empty() ? "gps-fallback" : "logonav " + model;
+  s.speed_cap_mps = options_.mission.nominal_speed_mps;
   Emit(s, now_s);
 }
 

@@ -188,6 +188,32 @@ TEST_F(GameRunnerTest, ClaimsOnlyWithinReachAtMostOncePerSecondWithAFreshFix) {
   ExpectNoCall();
 }
 
+// The player's claim (GAME_CLAIM) goes out at once, however far the robot's own GPS puts it (or
+// without a fix): the SDK's 15 m rule decides; only the playing game's claim counts.
+TEST_F(GameRunnerTest, ThePlayersClaimGoesOutWhateverTheGpsSays) {
+  EXPECT_EQ(runner_.Command({"g1", GameOp::kClaim, "player-1", kUnix0}, now_, unix_()),
+            GameRunner::Verdict::kNotRunning);
+  StartPlaying("g1");
+  EXPECT_EQ(runner_.Command({"g2", GameOp::kClaim, "player-1", kUnix0}, now_, unix_()),
+            GameRunner::Verdict::kNotRunning);
+  ExpectNoCall();  // no fix: the agent claims nothing by itself
+  EXPECT_EQ(runner_.Command({"g1", GameOp::kClaim, "player-1", kUnix0}, now_, unix_()),
+            GameRunner::Verdict::kClaimed);
+  Expect(GameCall::kCheckpointReached, NotWithin(40.2));
+  EXPECT_EQ(Latest().message,
+            "checkpoint 1 of 2 not reached yet: Bot is not within 15 meters from the checkpoint "
+            "(40.2 m from it)");
+  ExpectNoCall();  // one claim per request
+  // Still at most one claim per claim_interval_s.
+  runner_.Fix(North(0), now_);  // 40 m away
+  EXPECT_EQ(runner_.Command({"g1", GameOp::kClaim, "player-1", kUnix0 + 0.5}, now_, unix_()),
+            GameRunner::Verdict::kClaimed);
+  ExpectNoCall();
+  now_ += 1.0;
+  Expect(GameCall::kCheckpointReached, Reached(2, false));
+  EXPECT_EQ(Latest().reached, 1u);
+}
+
 TEST_F(GameRunnerTest, RefusalsAreToleratedHoweverMany) {
   StartPlaying("g1");
   for (int i = 0; i < 3 * runner_.options().max_claim_errors; ++i) {

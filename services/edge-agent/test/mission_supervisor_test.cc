@@ -443,6 +443,70 @@ TEST_F(MissionSupervisorTest, StatusIsPublishedOnChangesAndAtTheStatusRate) {
   EXPECT_FALSE(Stop(host_.last_drive));
 }
 
+// A START's deadline reaches that mission's runner (and only that one's); every status carries
+// the deadline, the time run and the speed cap, so an operator knows what to expect.
+TEST(MissionSupervisorDeadline, AStartsDeadlineReachesTheRunnerAndStatusesSayIt) {
+  FakeHost host;
+  MissionSupervisorOptions options;
+  options.mission.nominal_speed_mps = 0.5;
+  MissionSupervisor sup(options, &host);
+  ManualClock clock(100.0);
+  const auto start_of = [&](const std::string& id, double deadline_s) {
+    MissionStart s;
+    s.mission_id = id;
+    s.sent_unix_s = clock.UnixS();
+    mission::MissionWaypoint w;
+    w.lat_deg = kLat + 200 / kMPerDegLat;  // 200 m north: far more than 3 s of driving
+    w.lon_deg = kLon;
+    s.waypoints = {w};
+    s.deadline_s = deadline_s;
+    return s;
+  };
+  const auto tick = [&] {
+    clock.Advance(kTickS);
+    sup.Step(clock.SteadyS(), {});
+  };
+
+  sup.Start(start_of("m1", 3), clock.SteadyS(), clock.UnixS(), {});
+  ASSERT_EQ(host.Statuses().size(), 1u);
+  EXPECT_LE(host.Statuses()[0].deadline_s, 0) << "queued: no deadline yet";
+  EXPECT_EQ(host.Statuses()[0].elapsed_s, 0);
+  EXPECT_DOUBLE_EQ(host.Statuses()[0].speed_cap_mps, 0.5);
+  tick();
+  EXPECT_EQ(host.Statuses().back().phase, MissionPhase::kUnderway);
+  EXPECT_DOUBLE_EQ(host.Statuses().back().deadline_s, 3);
+  for (int i = 0; i < 8; ++i) tick();  // 1 s
+  EXPECT_NEAR(host.Statuses().back().elapsed_s, 1, 1e-9);
+  EXPECT_DOUBLE_EQ(host.Statuses().back().speed_cap_mps, 0.5);
+  int ticks = 0;
+  while (sup.active() && ticks < 100) {
+    tick();
+    ++ticks;
+  }
+  ASSERT_FALSE(sup.active());
+  const MissionStatusView final = host.Statuses().back();
+  EXPECT_EQ(final.phase, MissionPhase::kFailed);
+  EXPECT_EQ(final.message, "deadline passed: 3.0 s (the mission's own)");
+  EXPECT_NEAR(final.elapsed_s, 3, kTickS + 1e-9);
+  EXPECT_DOUBLE_EQ(final.deadline_s, 3);
+  EXPECT_TRUE(Stop(host.last_drive)) << "the rover is stopped";
+
+  // The next mission without one gets the options' rule: 3 x the route left at 0.5 m/s.
+  sup.Start(start_of("m2", 0), clock.SteadyS(), clock.UnixS(), {});
+  tick();
+  EXPECT_NEAR(host.Statuses().back().deadline_s, 3 * (200 - host.y_m) / 0.5, 2);
+  sup.Cancel("test over", clock.SteadyS(), {});
+
+  // A negative deadline is refused, naming it.
+  host.Clear();
+  sup.Start(start_of("m3", -5), clock.SteadyS(), clock.UnixS(), {});
+  ASSERT_EQ(host.Statuses().size(), 1u);
+  EXPECT_EQ(host.Statuses()[0].phase, MissionPhase::kFailed);
+  EXPECT_NE(host.Statuses()[0].message.find("deadline_s"), std::string::npos)
+      << host.Statuses()[0].message;
+  EXPECT_FALSE(sup.active());
+}
+
 TEST_F(MissionSupervisorTest, TheGpsFallbackDoesNotDriveBlind) {
   host_.camera_ok = false;
   Start(StartOf("m1"));

@@ -60,6 +60,8 @@ class AgentSide {
     mission::MissionOptions m = o.mission;
     if (o.final_stop_m > 0) m.subgoal_switch_m = o.final_stop_m;
     m.geofence.polygon = trial.geofence;
+    // The trial's limit is the mission's own deadline: the robot ends the mission itself.
+    m.deadline_s = trial.time_limit_s;
     return m;
   }
   TelemetrySensors sensors_;
@@ -147,31 +149,6 @@ double PathProgress::Update(const Eigen::Vector2d& p) {
   return best_m_;
 }
 
-StuckDetector::StuckDetector(double window_s, double min_progress_m)
-    : window_s_(window_s), min_progress_m_(min_progress_m) {
-  if (!(window_s > 0) || !(min_progress_m >= 0)) {
-    throw std::invalid_argument("StuckDetector: window_s must be > 0 and min_progress_m >= 0");
-  }
-}
-
-bool StuckDetector::Update(double t_s, double path_progress_m, int waypoint_index,
-                           double waypoint_distance_m) {
-  if (waypoint_index != waypoint_) {  // the first update, or a new waypoint: a new window
-    waypoint_ = waypoint_index;
-    t0_s_ = t_s;
-    closest_m_ = waypoint_distance_m;
-    samples_.clear();
-  }
-  closest_m_ = std::min(closest_m_, waypoint_distance_m);
-  samples_.push_back({t_s, path_progress_m, closest_m_});
-  // Keep the newest sample at or before t - window as the reference.
-  while (samples_.size() >= 2 && samples_[1].t_s <= t_s - window_s_ + 1e-9) samples_.pop_front();
-  if (t_s - t0_s_ < window_s_ - 1e-9) return false;
-  const Sample& ref = samples_.front();
-  return path_progress_m - ref.progress_m < min_progress_m_ &&
-         ref.closest_m - closest_m_ < min_progress_m_;
-}
-
 // ---- sensors -----------------------------------------------------------------------------------
 
 mission::NavSensors TelemetrySensors::Update(const sim::Telemetry& t) {
@@ -212,6 +189,8 @@ nlohmann::json RunnerOptions::ToJson() const {
             {"gps_stale_s", m.gps_stale_s},
             {"camera_stale_s", m.camera_stale_s},
             {"max_hold_s", m.max_hold_s},
+            {"stuck_window_s", m.stuck_window_s},
+            {"stuck_min_progress_m", m.stuck_min_progress_m},
             {"stop_ticks", m.stop_ticks},
             {"pursuit_lookahead_m", m.pursuit_lookahead_m},
             {"pursuit_linear", m.pursuit_linear},
@@ -224,8 +203,8 @@ nlohmann::json RunnerOptions::ToJson() const {
               {"deadband", {c.deadband_v, c.deadband_w_lo, c.deadband_w_hi}}}}}},
           {"reach_radius_m", reach_radius_m},
           {"final_stop_m", final_stop_m},
-          {"stuck_window_s", stuck_window_s},
-          {"stuck_min_progress_m", stuck_min_progress_m},
+          {"deadline", "trial time limit"},
+          {"timeout_backstop_s", timeout_backstop_s},
           {"progress_corridor_m", progress_corridor_m},
           {"progress_window_m", progress_window_m},
           {"preroll_s", preroll_s},
@@ -338,7 +317,6 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
 
   // The judge: truth only.
   PathProgress progress(trial.path, o.progress_corridor_m, o.progress_window_m);
-  StuckDetector stuck(o.stuck_window_s, o.stuck_min_progress_m);
   const Eigen::Vector2d goal = trial.goals.back();
   // The geofence polygon is the world's square shrunk by the trial's margin (trials.h): its
   // first corner gives the half-size, so the judge and the mission use one fence.
@@ -381,16 +359,6 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
   record(truth);
   double next_traj_s = t0_s + o.trajectory_dt_s;
   progress.Update(truth.pose.translation());
-  // The waypoint the mission drives to (the agent's own index; the distance to it is truth).
-  auto waypoint_distance = [&](const Eigen::Vector2d& p) {
-    const int i = std::clamp(agent.runner().progress().waypoint_index, 0,
-                             static_cast<int>(trial.goals.size()) - 1);
-    return std::pair{i, (p - trial.goals[static_cast<std::size_t>(i)]).norm()};
-  };
-  {
-    const auto [i, d] = waypoint_distance(truth.pose.translation());
-    stuck.Update(truth.t_s, progress.best_m(), i, d);
-  }
   const std::size_t collisions_before = rover.collisions().size();
   bool entered_goal_zone = (truth.pose.translation() - goal).norm() <= o.reach_radius_m;
 
@@ -435,22 +403,26 @@ TrialResult RunTrial(const sim::World& world, const Trial& trial, nav::WaypointP
         }
         continue;  // settling: the runner sends 0/0
       }
-      outcome = agent.GpsOutsideFence(fence) ? Outcome::kGeofence : Outcome::kMissionFailed;
+      // The robot's own watchdogs decide stuck and timeout (the evaluation is no second judge).
+      const bool failed = mp.phase == mission::MissionPhase::kFailed;
+      const auto says = [&](const char* prefix) { return mp.message.rfind(prefix, 0) == 0; };
+      if (failed && says("stuck:")) {
+        outcome = Outcome::kStuck;
+      } else if (failed && says("deadline passed")) {
+        outcome = Outcome::kTimeout;
+      } else if (agent.GpsOutsideFence(fence)) {
+        outcome = Outcome::kGeofence;
+      } else {
+        outcome = Outcome::kMissionFailed;
+      }
       r.detail = std::string(mission::MissionPhaseName(mp.phase)) + ": " + mp.message;
       break;
     }
-    const auto [wi, wd] = waypoint_distance(p);
-    if (stuck.Update(truth.t_s, progress.best_m(), wi, wd)) {
+    // A backstop only: the mission's deadline (the trial's limit) should have ended it.
+    if (truth.t_s - t0_s >= trial.time_limit_s + o.timeout_backstop_s - 1e-9) {
       char why[96];
-      std::snprintf(why, sizeof why, "less than %.1f m progress in %.0f s", o.stuck_min_progress_m,
-                    o.stuck_window_s);
-      outcome = Outcome::kStuck;
-      r.detail = why;
-      break;
-    }
-    if (truth.t_s - t0_s >= trial.time_limit_s - 1e-9) {
-      char why[64];
-      std::snprintf(why, sizeof why, "time limit %.0f s", trial.time_limit_s);
+      std::snprintf(why, sizeof why, "time limit %.0f s passed and the mission did not end",
+                    trial.time_limit_s);
       outcome = Outcome::kTimeout;
       r.detail = why;
       break;

@@ -22,11 +22,13 @@ namespace {
 namespace fs = std::filesystem;
 using testing::SmallWorld;
 
-// Predicts fixed waypoints: `step_m` per step straight ahead (0: standing still). Checks that
-// it got a full frame context when it asked for frames.
+// Predicts fixed waypoints: `step_m` per step straight ahead (0: standing still) and `left_m`
+// per step to the left (a point beside the robot: it circles). Checks that it got a full frame
+// context when it asked for frames.
 class StraightPolicy : public nav::WaypointPolicy {
  public:
-  StraightPolicy(double step_m, bool frames) : step_m_(step_m), frames_(frames) {}
+  StraightPolicy(double step_m, bool frames, double left_m = 0)
+      : step_m_(step_m), left_m_(left_m), frames_(frames) {}
   std::string name() const override { return "straight"; }
   std::string version() const override { return "test"; }
   bool needs_frames() const override { return frames_; }
@@ -34,14 +36,14 @@ class StraightPolicy : public nav::WaypointPolicy {
     ++runs;
     for (const auto* f : input.frames) frames_ok = frames_ok && (!frames_ || f != nullptr);
     std::vector<nav::Waypoint2> out;
-    for (int k = 1; k <= 8; ++k) out.push_back({step_m_ * k, 0, 0});
+    for (int k = 1; k <= 8; ++k) out.push_back({step_m_ * k, left_m_ * k, 0});
     return out;
   }
   int runs = 0;
   bool frames_ok = true;
 
  private:
-  double step_m_;
+  double step_m_, left_m_;
   bool frames_;
 };
 
@@ -183,15 +185,32 @@ TEST(ClosedLoopTest, ErzRoverDriftsButTheRunnerStillJudges) {
   EXPECT_NE(o.ToJson()["noise"], CleanRover().ToJson()["noise"]);  // part of the run key
 }
 
-TEST(ClosedLoopTest, APolicyThatNeverMovesIsStuck) {
+// Stuck is the robot's own decision (the runner's watchdog), scored as such: a policy that
+// circles on the spot drives all the time and gets nowhere.
+TEST(ClosedLoopTest, APolicyThatCirclesIsStuck) {
   const std::vector<Trial> trials = MakeTrials(SmallWorld(), ShortGoals());
-  StraightPolicy still(0.0, /*frames=*/false);
-  const TrialResult r = RunTrial(SmallWorld(), trials[0], &still, "still", "", RunnerOptions{});
+  StraightPolicy circling(0.0, /*frames=*/false, /*left_m=*/0.3);
+  const TrialResult r = RunTrial(SmallWorld(), trials[0], &circling, "circling", "", CleanRover());
   EXPECT_EQ(r.outcome, Outcome::kStuck) << OutcomeName(r.outcome) << ": " << r.detail;
-  EXPECT_NEAR(r.time_s, 30, 0.25);
+  EXPECT_NE(r.detail.find("failed: stuck:"), std::string::npos) << r.detail;
+  // 30 s of driving, and up to the 5 s the runner smooths the GPS over.
+  EXPECT_GE(r.time_s, 30 - 0.25);
+  EXPECT_LE(r.time_s, 36);
   EXPECT_LT(r.coverage, 0.1);
   EXPECT_TRUE(r.intervention());
-  EXPECT_GT(still.runs, 80);  // 3 Hz for 30 s
+  EXPECT_GT(circling.runs, 80);  // 3 Hz for 30 s
+}
+
+// A policy that never moves sends 0/0: not "stuck" (the robot commands no motion), but the
+// mission's deadline ends it.
+TEST(ClosedLoopTest, APolicyThatNeverMovesTimesOut) {
+  std::vector<Trial> trials = MakeTrials(SmallWorld(), ShortGoals());
+  trials[0].time_limit_s = 40;
+  StraightPolicy still(0.0, /*frames=*/false);
+  const TrialResult r = RunTrial(SmallWorld(), trials[0], &still, "still", "", CleanRover());
+  EXPECT_EQ(r.outcome, Outcome::kTimeout) << OutcomeName(r.outcome) << ": " << r.detail;
+  EXPECT_NE(r.detail.find("deadline passed"), std::string::npos) << r.detail;
+  EXPECT_NEAR(r.time_s, 40, 0.25);
 }
 
 TEST(ClosedLoopTest, TimeLimit) {
@@ -199,6 +218,7 @@ TEST(ClosedLoopTest, TimeLimit) {
   trials[0].time_limit_s = 8;
   const TrialResult r = RunTrial(SmallWorld(), trials[0], nullptr, "gps", "", RunnerOptions{});
   EXPECT_EQ(r.outcome, Outcome::kTimeout) << OutcomeName(r.outcome) << ": " << r.detail;
+  EXPECT_EQ(r.detail, "failed: deadline passed: 8.0 s (the mission's own)") << "the robot's";
   EXPECT_NEAR(r.time_s, 8, 0.11);
   EXPECT_GT(r.coverage, 0.0);
   EXPECT_LT(r.coverage, 1.0);
@@ -238,9 +258,9 @@ TEST_F(EvaluateTest, RunsEveryPolicyOnTheSameTrialsWritesAndResumes) {
   o.plots_dir = dir_ / "plots";
   std::atomic<int> made{0};
   std::vector<PolicySpec> policies = {{"gps", "", nullptr},
-                                      {"still", "still-1", [&made] {
+                                      {"circling", "circling-1", [&made] {
                                          ++made;
-                                         return std::make_unique<StraightPolicy>(0.0, false);
+                                         return std::make_unique<StraightPolicy>(0.0, false, 0.3);
                                        }}};
   EvalReport report = Evaluate(policies, o);
   ASSERT_EQ(report.trials.size(), 2u);
@@ -255,12 +275,12 @@ TEST_F(EvaluateTest, RunsEveryPolicyOnTheSameTrialsWritesAndResumes) {
   EXPECT_EQ(report.summaries[1].goal_success, 0.0);
   for (const Trial& t : report.trials) {
     EXPECT_TRUE(fs::exists(o.out_dir / "trials" / (t.id + ".gps.json")));
-    EXPECT_TRUE(fs::exists(o.out_dir / "trials" / (t.id + ".still.json")));
+    EXPECT_TRUE(fs::exists(o.out_dir / "trials" / (t.id + ".circling.json")));
     EXPECT_GT(fs::file_size(o.plots_dir / (t.id + ".png")), 1000u);
   }
   const nlohmann::json j = report.ToJson();
   EXPECT_TRUE(j["policies"]["gps"].contains("goal_success"));
-  EXPECT_TRUE(j["policies"]["still"].contains("coverage"));
+  EXPECT_TRUE(j["policies"]["circling"].contains("coverage"));
   EXPECT_EQ(j["trials"].size(), 2u);
   EXPECT_TRUE(j["trials"][0]["results"].contains("gps"));
   EXPECT_EQ(j["seed"], 7);
@@ -270,7 +290,8 @@ TEST_F(EvaluateTest, RunsEveryPolicyOnTheSameTrialsWritesAndResumes) {
 
   // A rerun loads every result; a new policy runs alone.
   made = 0;
-  policies.push_back({"still2", "s2", [] { return std::make_unique<StraightPolicy>(0.0, false); }});
+  policies.push_back(
+      {"circling2", "c2", [] { return std::make_unique<StraightPolicy>(0.0, false, 0.3); }});
   const EvalReport again = Evaluate(policies, o);
   EXPECT_EQ(again.resumed, 4);
   EXPECT_EQ(made.load(), 0);

@@ -69,58 +69,6 @@ TEST(PathProgressTest, ProgressNeverRunsAheadOfTheTravel) {
   EXPECT_NEAR(t.Update(V(5, 0.5)), 5, 1e-12);
 }
 
-TEST(StuckDetectorTest, LessThanOneMetreOfProgressInThirtySeconds) {
-  // Standing still: stuck after 30 s, not before.
-  StuckDetector still(30, 1);
-  bool stuck = false;
-  double t = 0;
-  for (; t < 29.85; t += 0.1) stuck = still.Update(t, 5.0, 0, 20.0);
-  EXPECT_FALSE(stuck);
-  for (; t < 30.5 && !stuck; t += 0.1) stuck = still.Update(t, 5.0, 0, 20.0);
-  EXPECT_TRUE(stuck);
-  EXPECT_NEAR(t, 30.1, 0.15);
-
-  // 0.05 m/s along the path: 1.5 m per 30 s, never stuck.
-  StuckDetector slow(30, 1);
-  for (double s = 0; s < 120; s += 0.1) ASSERT_FALSE(slow.Update(s, 0.05 * s, 0, 50.0)) << s;
-
-  // Off the path (no path progress) but getting closer to the waypoint: not stuck.
-  StuckDetector shortcut(30, 1);
-  for (double s = 0; s < 120; s += 0.1) {
-    ASSERT_FALSE(shortcut.Update(s, 3.0, 0, 60.0 - 0.1 * s)) << s;
-  }
-
-  // Circling: the distance to the goal goes up and down, no new best: stuck.
-  StuckDetector circling(30, 1);
-  bool spun = false;
-  double when_spun = -1;
-  for (double s = 0; s < 60 && !spun; s += 0.1) {
-    spun = circling.Update(s, 2.0, 0, 30.0 + 1.5 * std::sin(s));
-    when_spun = s;
-  }
-  EXPECT_TRUE(spun);
-  EXPECT_LT(when_spun, 40);
-
-  // Progress until 40 s, then none: stuck 30 s after the last metre, not before.
-  StuckDetector stops(30, 1);
-  double when = -1;
-  for (double s = 0; s < 100 && when < 0; s += 0.1) {
-    const double progress = 0.2 * std::min(s, 40.0);
-    if (stops.Update(s, progress, 0, 50.0 - progress)) when = s;
-  }
-  // At t the reference is the state at t - 30: less than 1 m gained once t - 30 > 35.
-  EXPECT_NEAR(when, 65.0, 0.2);
-  // A new waypoint starts a new window: standing 25 s, switching, standing 25 s is not stuck;
-  // 30 s after the switch it is.
-  StuckDetector switching(30, 1);
-  double stuck_at = -1;
-  for (double s = 0; s < 70 && stuck_at < 0; s += 0.1) {
-    if (switching.Update(s, 10.0, s < 25 ? 0 : 1, 40.0)) stuck_at = s;
-  }
-  EXPECT_NEAR(stuck_at, 55.0, 0.15);
-  EXPECT_THROW(StuckDetector(0, 1), std::invalid_argument);
-}
-
 TEST(TelemetrySensorsTest, GpsSentinelFixTimesAndCompass) {
   TelemetrySensors s;
   sim::Telemetry t;

@@ -76,7 +76,11 @@ Json RobotStateJson(const erz_fleet_RobotState& s) {
           // The agent's measure of its latest teleop command: sent -> applied at the SDK.
           {"teleop_latency_s",
            s.teleop_latency_s > 0 && std::isfinite(s.teleop_latency_s) ? Json(s.teleop_latency_s)
-                                                                       : Json(nullptr)}};
+                                                                       : Json(nullptr)},
+          // The latest command the SDK accepted, beside speed_mps (commands vs applied).
+          {"command",
+           {{"linear", std::isfinite(s.cmd_linear) ? s.cmd_linear : 0.0},
+            {"angular", std::isfinite(s.cmd_angular) ? s.cmd_angular : 0.0}}}};
 }
 
 // The Store's name for a MissionStatus state.
@@ -284,13 +288,14 @@ struct Fleetd::Impl {
   // ---- DDS out ----
 
   void SendMission(const std::string& robot, const std::string& mission_id, erz_fleet_MissionOp op,
-                   const std::vector<erz_fleet_Waypoint>& waypoints = {}) {
+                   const std::vector<erz_fleet_Waypoint>& waypoints = {}, double deadline_s = 0) {
     dds::Owned<erz_fleet_MissionCommand> c;
     dds::Assign(c->robot_id, robot);
     dds::Assign(c->mission_id, mission_id);
     c->op = op;
     c->sent_unix_s = clock->UnixS();
     dds::Assign(c->waypoints, waypoints);
+    c->deadline_s = deadline_s;
     mission_commands.Write(*c);
   }
 
@@ -379,9 +384,12 @@ struct Fleetd::Impl {
   }
 
   Response DispatchMission(const Request& req, const auth::Principal& who) {
-    const Json b = body::Object(req, {"robot", "waypoints"});
+    const Json b = body::Object(req, {"robot", "waypoints", "deadline_s"});
     const std::string robot = body::Id(b, "robot");
     const Json& wps = body::Array(b, "waypoints", 1, kMaxWaypoints);
+    // Seconds after the mission starts; absent: the agent's default (3x the route at its
+    // mission speed, at least 60 s).
+    const double deadline_s = body::OptNumber(b, "deadline_s", 1, 86400).value_or(0);
     std::vector<erz_fleet_Waypoint> out;
     Json stored = Json::array();
     for (std::size_t i = 0; i < wps.size(); ++i) {
@@ -420,8 +428,11 @@ struct Fleetd::Impl {
                           .waypoints = stored,
                           .dispatched_by = who.name,
                           .created_unix_s = clock->UnixS()});
-    SendMission(robot, id, erz_fleet_MISSION_START, out);
-    Audit(who, "mission.dispatch", id, {{"robot", robot}, {"waypoints", stored.size()}});
+    SendMission(robot, id, erz_fleet_MISSION_START, out, deadline_s);
+    Audit(who, "mission.dispatch", id,
+          {{"robot", robot},
+           {"waypoints", stored.size()},
+           {"deadline_s", deadline_s > 0 ? Json(deadline_s) : Json(nullptr)}});
     spdlog::info("mission {} to {} ({} waypoints) by {}", id, robot, out.size(), who.name);
     return Response::MakeJson({{"id", id}}, 201);
   }
@@ -650,6 +661,21 @@ struct Fleetd::Impl {
     SendGame(g->robot_id, id, erz_fleet_GAME_END, g->player);
     Audit(who, "game.end", id, {{"robot", g->robot_id}});
     return Response::MakeJson({{"id", id}, {"end", "sent"}}, 202);
+  }
+
+  // The player says the next checkpoint is reached: the agent claims it at once, and the SDK's
+  // 15 m rule decides; its answer comes in the game's next status (message, reached, score).
+  Response ClaimCheckpoint(const std::string& id, const auth::Principal& who) {
+    const auto g = store->GetGame(id);
+    if (!g) return Response::Error(404, "no game '" + id + "'");
+    if (g->player != who.name) {
+      return Response::Error(403, "game " + id + " is " + g->player + "'s; only its player claims");
+    }
+    if (g->state != "playing") {
+      return Response::Error(409, "game " + id + " is " + g->state + ", not playing");
+    }
+    SendGame(g->robot_id, id, erz_fleet_GAME_CLAIM, g->player);
+    return Response::MakeJson({{"id", id}, {"claim", "sent"}, {"reached", g->reached}}, 202);
   }
 
   // A teleop session on `robot` ended: its driver's game there ends with it.
@@ -1228,7 +1254,11 @@ struct Fleetd::Impl {
                    {"message", dds::View(m.message)},
                    {"policy", dds::View(m.policy)},
                    {"holds", m.holds},
-                   {"t_unix_s", Num(m.t_unix_s)}};
+                   {"t_unix_s", Num(m.t_unix_s)},
+                   // <= 0 before the start: no deadline yet.
+                   {"deadline_s", m.deadline_s > 0 ? Num(m.deadline_s) : Json(nullptr)},
+                   {"elapsed_s", Num(m.elapsed_s)},
+                   {"speed_cap_mps", Num(m.speed_cap_mps)}};
       v.mission_active = !Final(state);
       status = v.mission;
     }
@@ -1346,6 +1376,20 @@ void Fleetd::Impl::Routes() {
         const auto m = store->GetMission(p.at("id"));
         if (!m) return Response::Error(404, "no mission '" + p.at("id") + "'");
         Json j = MissionJson(*m);
+        // The watchdog's numbers are the robot's latest status of this mission (the store
+        // keeps progress only): null when fleetd has none (restarted since, or the robot has
+        // run another mission).
+        j["deadline_s"] = j["elapsed_s"] = j["speed_cap_mps"] = nullptr;
+        {
+          std::lock_guard lock(mu);
+          const auto it = robots.find(m->robot_id);
+          if (it != robots.end() && it->second.mission.is_object() &&
+              it->second.mission.value("mission_id", "") == m->id) {
+            for (const char* k : {"deadline_s", "elapsed_s", "speed_cap_mps"}) {
+              j[k] = it->second.mission.value(std::string(k), Json(nullptr));
+            }
+          }
+        }
         Json history = Json::array();
         for (const auto& e : store->ListMissionEvents(m->id)) {
           history.push_back({{"t_unix_s", e.t_unix_s},
@@ -1416,6 +1460,10 @@ void Fleetd::Impl::Routes() {
   add("POST", "/api/v1/games/{id}/end", Role::kGamer,
       [this, who](const Request&, const Caller& c, const PathParams& p) {
         return EndGame(p.at("id"), who(c));
+      });
+  add("POST", "/api/v1/games/{id}/claim", Role::kGamer,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        return ClaimCheckpoint(p.at("id"), who(c));
       });
 
   // The Store's records.

@@ -172,6 +172,16 @@ void MissionRunner::Resume(double now_s) {
 
 bool MissionRunner::paused() const { return state_->paused_at_s.has_value(); }
 
+double MissionRunner::elapsed_s(double now_s) const {
+  if (!(progress_.deadline_s > 0)) return 0;  // not started: the deadline is set at the start
+  const State& st = *state_;
+  double t = finished() ? progress_.finished_s : now_s;
+  if (st.paused_at_s) t = std::min(t, *st.paused_at_s);
+  // deadline_at_s moved on by every pause, so this start is the real one plus the time paused.
+  const double start_s = st.deadline_at_s - progress_.deadline_s;
+  return std::max(0.0, t - start_s);
+}
+
 DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& frames) {
   if (!std::isfinite(sensors.now_s)) {
     throw std::invalid_argument("MissionRunner::Step: non-finite now_s");

@@ -594,16 +594,22 @@ TEST(MissionRunnerTest, TheDeadlineFailsTheMissionAndStops) {
   MissionOptions opt;
   opt.deadline_s = 20;
   MissionRunner m("m", {w.Wp(200, 0)}, opt, &policy);
+  EXPECT_EQ(m.elapsed_s(w.t()), 0) << "not started";
   Drive(w, m, 50);
   EXPECT_DOUBLE_EQ(m.progress().deadline_s, 20);
   m.Pause(w.t());
+  const double before_pause_s = m.elapsed_s(w.t());
+  EXPECT_NEAR(before_pause_s, 5, 0.11);
   for (int i = 0; i < 100; ++i) w.Apply({});  // 10 s paused
+  EXPECT_DOUBLE_EQ(m.elapsed_s(w.t()), before_pause_s) << "a pause stops the mission's time";
   m.Resume(w.t());
+  EXPECT_NEAR(m.elapsed_s(w.t()), before_pause_s, 1e-9);
   DriveCommand last;
   while (!m.finished() && w.t() < 100) last = Drive(w, m, 1);
   ASSERT_EQ(m.progress().phase, MissionPhase::kFailed);
   EXPECT_EQ(m.progress().message, "deadline passed: 20.0 s (the mission's own)");
   EXPECT_NEAR(m.progress().finished_s, 30, 0.11) << "20 s after the start, plus 10 s paused";
+  EXPECT_NEAR(m.elapsed_s(w.t() + 5), 20, 1e-9) << "frozen at the end, pauses excluded";
   EXPECT_TRUE(last.stop());
 
   // The default: 3 x 200 m at 0.24 m/s = 2500 s; a short route gets the 60 s floor.

@@ -145,12 +145,23 @@ export function drivePage(root: HTMLElement, id: string): () => void {
   }
   // The agent claims a checkpoint with the SDK when the rover's GPS is within reach; the button
   // asks for the game's latest state and shows the SDK's answer.
+  // The player's claim: the agent asks the SDK now and its 15 m rule decides; the answer comes
+  // with the game's next status (up to a few seconds), which is then shown.
   async function checkpoint() {
     if (!game) return;
+    const g0 = game;
     try {
-      setGame(await get(`/api/v1/games/${game.id}`));
-      status.textContent = `Checkpoint: ${game!.message || `${game!.reached} of ${game!.total} reached`}` +
-        ` (score ${fmt(game!.score, 0)})`;
+      await post(`/api/v1/games/${g0.id}/claim`);
+      status.textContent = 'Checkpoint: claim sent, the SDK decides…';
+      const until = Date.now() + 5000;
+      let g: Game = await get(`/api/v1/games/${g0.id}`);
+      while (Date.now() < until && g.message === g0.message && g.reached === g0.reached) {
+        await new Promise((r) => setTimeout(r, 250));
+        g = await get(`/api/v1/games/${g0.id}`);
+      }
+      setGame(g);
+      status.textContent = `Checkpoint: ${g.message || `${g.reached} of ${g.total} reached`}` +
+        ` (score ${fmt(g.score, 0)})`;
     } catch (e) { status.textContent = `Checkpoint: ${message(e)}`; }
   }
   async function endGame() {

@@ -21,6 +21,8 @@ export function robotPage(root: HTMLElement, id: string): () => void {
   root.append(h('h1', {}, `Robot ${id}`), buttons, status,
     h('div', { class: 'split' }, cam.el, h('div', { class: 'side' }, info, plots)));
   const speed = new LivePlot(plots.appendChild(h('div')), 'speed (m/s)', ['speed'], 1.5);
+  // What the rover was told (the latest command the SDK accepted) against what it did (speed).
+  const command = new LivePlot(plots.appendChild(h('div')), 'command (normalized, -1..1)', ['linear', 'angular'], 1);
   const latency = new LivePlot(plots.appendChild(h('div')), 'teleop command → applied (s)', ['latency'], 0.05);
   const fix = new LivePlot(plots.appendChild(h('div')), 'GPS fix (0 none … 4 RTK fixed)', ['fix'], 4);
 
@@ -48,11 +50,12 @@ export function robotPage(root: HTMLElement, id: string): () => void {
     ].flat());
     if (s) {
       speed.push(s.t_unix_s, [s.speed_mps]);
+      command.push(s.t_unix_s, [s.command?.linear ?? null, s.command?.angular ?? null]);
       latency.push(s.t_unix_s, [s.teleop_latency_s]);
       fix.push(s.t_unix_s, [kFixRank[s.fix] ?? null]);
     }
   };
   show(feed.lastRobots);
   const off = [feed.subscribe(['robots']), feed.on('robots', (m) => show(m.robots))];
-  return () => { off.forEach((f) => f()); cam.stop(); speed.destroy(); latency.destroy(); fix.destroy(); };
+  return () => { off.forEach((f) => f()); cam.stop(); speed.destroy(); command.destroy(); latency.destroy(); fix.destroy(); };
 }

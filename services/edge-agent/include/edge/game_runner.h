@@ -25,6 +25,10 @@
 //                next_checkpoint_sequence); all reached, or the SDK says mission_completed ->
 //                kWon. 400 "not within": a refusal, the message says so. Any other answer is an
 //                error, retried at the same rate; max_claim_errors in a row -> kFailed.
+//   GAME_CLAIM   (Command) of the playing game: the player says the next checkpoint is reached;
+//                the next NextCall claims it whatever the robot's GPS says (still at most once
+//                per claim_interval_s), and the SDK's answer decides as above. Of another game,
+//                or before the checkpoints are known: ignored.
 //   GAME_END     (Command) of the running game -> kEnded. Of another game: ignored.
 //   End()        the agent stops: kEnded with the reason.
 //   kWon, kEnded, kFailed are final. Once POST /start-mission has gone out (and was not answered
@@ -49,7 +53,7 @@
 
 namespace erz::edge {
 
-enum class GameOp { kStart, kEnd };
+enum class GameOp { kStart, kEnd, kClaim };
 // As erz_fleet_GameState, in the same order.
 enum class GameState { kStarting, kPlaying, kWon, kEnded, kFailed };
 
@@ -114,7 +118,8 @@ class GameRunner {
     kReplaced,    // a START began a game and ended the one that ran
     kEnded,       // an END ended the running game
     kDuplicate,   // a START of the running game: ignored
-    kNotRunning,  // an END of a game that does not run: ignored
+    kNotRunning,  // an END or a CLAIM of a game that does not run (or play): ignored
+    kClaimed,     // a CLAIM of the playing game: the next call claims the next checkpoint
     kTooOld,      // sent more than max_command_age_s ago: ignored
   };
 
@@ -166,6 +171,7 @@ class GameRunner {
   int end_attempts_left_ = 0;
   double next_end_s_ = -1e18;
   double next_claim_s_ = -1e18;
+  bool claim_asked_ = false;  // the player asked to claim the next checkpoint
   std::optional<geo::LatLon> fix_;
   double fix_s_ = -1e18;
   std::optional<GameCall> in_flight_;

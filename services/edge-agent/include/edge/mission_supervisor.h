@@ -10,9 +10,10 @@
 // Life of a mission (see edge/agent.h for the commands as the fleet sees them):
 //   Start()   refused (a MISSION_FAILED status; Count(kFailed)) while the e-stop is latched,
 //             when sent more than max_age_s before now_unix_s, while another mission is queued
-//             or underway ("abort it first"), or with invalid waypoints; the same mission id
-//             again is a duplicate and ignored. Else a prepared model is activated first, then
-//             a runner with the active policy (none: the GPS fallback) is queued behind the
+//             or underway ("abort it first"), or with invalid waypoints or deadline; the same
+//             mission id again is a duplicate and ignored. Else a prepared model is activated
+//             first, then a runner with the active policy (none: the GPS fallback) and the
+//             START's deadline (if it has one) is queued behind the
 //             teleop session, if one is active, or counted started (kStarted) at once.
 //   Step()    every control period: while the e-stop is latched a 0/0 (DriveSource::kEStop)
 //             and nothing else; between missions a prepared model is activated; a queued
@@ -52,6 +53,9 @@ struct MissionStatusView {
   std::string message;
   std::string policy;  // "logonav <version>" or "gps-fallback"
   std::uint32_t holds = 0;
+  double deadline_s = -1;     // the mission's deadline after its start; <= 0 before it started
+  double elapsed_s = 0;       // since the start, operator pauses excluded (MissionRunner)
+  double speed_cap_mps = 0;   // options.mission.nominal_speed_mps: the cap on mission speed
 };
 
 // What RobotState says of the mission.
@@ -69,12 +73,14 @@ struct MissionSituation {
 };
 
 // A START as the fleet sent it. `invalid`: why its waypoints could not be read ("" when they
-// could); such a START is refused.
+// could); such a START is refused. deadline_s > 0 replaces options.mission.deadline_s for this
+// mission (0: the options' rule); negative or non-finite is refused as invalid.
 struct MissionStart {
   std::string mission_id;
   double sent_unix_s = 0;
   std::vector<mission::MissionWaypoint> waypoints;
   std::string invalid;
+  double deadline_s = 0;
 };
 
 class MissionSupervisor {

@@ -27,12 +27,16 @@
 //   missed      the mission completed and the rover stopped, but its true position never came
 //               within reach_radius_m of the goal (GPS error led it to stop short or aside);
 //   collision   the rover's collision count grew (any obstacle, pedestrians included);
-//   stuck       no progress in the last stuck_window_s (30 s): less than stuck_min_progress_m
-//               (1 m) gained along the path and less than 1 m closer (truth) to the waypoint
-//               the mission drives to (StuckDetector), while the mission was underway;
+//   stuck       the mission's own stuck watchdog failed it ("stuck: ..."; mission/mission.h:
+//               less than mission.stuck_min_progress_m (1 m) of GPS progress along the route,
+//               smoothed over 5 s, in mission.stuck_window_s (30 s) of commanded driving; holds
+//               and 0/0 ticks not counted). The robot decides, as it would deployed: a trial is
+//               scored stuck exactly when the robot would call itself stuck;
 //   geofence    the true position left the geofence, or the mission failed on its own (GPS)
 //               geofence check;
-//   timeout     the trial's time limit passed;
+//   timeout     the mission's deadline passed ("deadline passed: ..."): the runner's deadline_s
+//               is the trial's time_limit_s, counted from the mission's start; a backstop ends
+//               the trial timeout_backstop_s (5 s) later should the mission not have ended;
 //   mission_failed  the mission failed otherwise (a safety hold longer than max_hold_s, the
 //               model failed), or was canceled.
 // Interventions: trials an operator would have to rescue because the rover was left underway
@@ -45,7 +49,6 @@
 
 #include <Eigen/Core>
 #include <cstdint>
-#include <deque>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -91,31 +94,6 @@ class PathProgress {
   std::optional<Eigen::Vector2d> last_;
 };
 
-// Stuck: no progress for window_s by either measure: the best path progress (PathProgress)
-// grew by less than min_progress_m, and the closest true distance to the waypoint the mission
-// drives to shrank by less than min_progress_m, over the last window_s. When the mission moves
-// on to another waypoint the window starts again (passing a waypoint is progress). Path progress
-// alone would call a shortcut across grass stuck, and stall near a corner where the projection
-// ran ahead onto the next leg; distance alone would call a detour along the path stuck. A rover
-// that stands, holds, turns in place, circles or drives away from its waypoint is stuck.
-// Update returns true once window_s passed since the first update (or the last waypoint
-// change) and both gains since t - window_s (the newest sample at or before that time) are below
-// min_progress_m. Times must not decrease.
-class StuckDetector {
- public:
-  explicit StuckDetector(double window_s = 30, double min_progress_m = 1);
-  bool Update(double t_s, double path_progress_m, int waypoint_index, double waypoint_distance_m);
-
- private:
-  struct Sample {
-    double t_s, progress_m, closest_m;
-  };
-  double window_s_, min_progress_m_;
-  std::deque<Sample> samples_;  // within the window
-  double t0_s_ = 0, closest_m_ = 0;
-  int waypoint_ = -1;
-};
-
 // The agent's sensors from the SDK's telemetry alone (the GET /data fields): the clock is the
 // SDK timestamp; a GPS fix is the reported latitude/longitude unless it is the no-fix sentinel
 // (1000, 1000; then gps is empty), its time the timestamp at which the reported position last
@@ -138,7 +116,8 @@ struct RunnerOptions {
   // JPEG quality of GET /v2/front (the edge agent's default).
   sim::CameraOptions camera;
   int jpeg_quality = 80;
-  // The mission's options; the geofence is replaced by the trial's.
+  // The mission's options, the stuck watchdog's (stuck_window_s 30 s, stuck_min_progress_m
+  // 1 m) included; the geofence and deadline_s are replaced by the trial's.
   mission::MissionOptions mission;
   double reach_radius_m = 5;
   // The GPS radius at which the mission stops at the final goal (subgoals keep the mission's
@@ -146,7 +125,9 @@ struct RunnerOptions {
   // would leave the rover at 5 m +- the GPS error (a bias of 2-4 m per axis in the simulator)
   // and fail about half of the trials whatever the policy did. 0: subgoal_switch_m.
   double final_stop_m = 2.5;
-  double stuck_window_s = 30, stuck_min_progress_m = 1;
+  // The mission's deadline is the trial's time_limit_s (mission.deadline_s is replaced); the
+  // loop itself ends a trial this long after it only if the mission somehow did not end.
+  double timeout_backstop_s = 5;
   double progress_corridor_m = 15, progress_window_m = 10;
   // Before the mission starts the rover stands this long with its camera running (a deployed
   // agent's frame history is full when a mission comes); trial times count from the end.

@@ -199,6 +199,10 @@ class MissionRunner {
   void Pause(double now_s);
   void Resume(double now_s);
   bool paused() const;
+  // Seconds the mission has run at now_s (the caller's clock): from its start, operator pauses
+  // excluded (safety holds included, as for the deadline), frozen when it finished; 0 before
+  // it started.
+  double elapsed_s(double now_s) const;
   const MissionProgress& progress() const { return progress_; }
   const std::string& id() const { return id_; }
   bool finished() const;  // completed, failed or canceled
