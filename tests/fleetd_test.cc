@@ -143,6 +143,26 @@ TEST_F(FleetdTest, SignInRolesAndTokens) {
   const std::string api = made.out.substr(0, 64);
   EXPECT_EQ(client_->Get("/api/v1/users", Bearer(api)).status, 200);
   EXPECT_EQ(Json::parse(client_->Get("/api/v1/me", Bearer(api)).body)["kind"], "api");
+  // An admin makes, lists and revokes a script's token over the API (the secret shown once).
+  const auto created = client_->Post("/api/v1/tokens", {{"name", "ci-job"}, {"role", "viewer"}},
+                                     Bearer(ann));
+  ASSERT_EQ(created.status, 201) << created.body;
+  const Json c = Json::parse(created.body);
+  const std::string ci = c["token"];
+  EXPECT_EQ(Json::parse(client_->Get("/api/v1/me", Bearer(ci)).body)["role"], "viewer");
+  EXPECT_EQ(client_->Get("/api/v1/users", Bearer(ci)).status, 403);
+  const std::string listed = client_->Get("/api/v1/tokens", Bearer(ann)).body;
+  EXPECT_NE(listed.find(c["id"].get<std::string>()), std::string::npos) << listed;
+  EXPECT_EQ(listed.find(ci), std::string::npos) << "never the secret";
+  EXPECT_EQ(listed.find(ci.substr(0, 20)), std::string::npos);
+  EXPECT_EQ(client_->Post("/api/v1/tokens", {{"name", "x"}, {"role", "root"}}, Bearer(ann)).status,
+            400);
+  EXPECT_EQ(client_->Send("DELETE", "/api/v1/tokens/" + c["id"].get<std::string>(), "", "",
+                          Bearer(ann))
+                .status,
+            200);
+  EXPECT_EQ(client_->Get("/api/v1/me", Bearer(ci)).status, 401) << "revoked";
+  EXPECT_EQ(client_->Send("DELETE", "/api/v1/tokens/abc", "", "", Bearer(ann)).status, 404);
   EXPECT_EQ(client_->Post("/api/v1/logout", Json::object(), Bearer(vic)).status, 200);
   EXPECT_EQ(client_->Get("/api/v1/me", Bearer(vic)).status, 401);
   // A removed user's sessions end with it.

@@ -125,16 +125,7 @@ int TokensList(const fs::path& data, bool json) {
   const auto tokens = store->ListAccessTokens();
   if (json) {
     nlohmann::json arr = nlohmann::json::array();
-    for (const auto& t : tokens) {
-      arr.push_back(
-          {{"id", t.hash.substr(0, 12)},
-           {"kind", t.kind},
-           {"subject", t.subject},
-           {"role", t.role},
-           {"created_unix_s", t.created_unix_s},
-           {"expires_unix_s", std::isnan(t.expires_unix_s) ? nlohmann::json(nullptr)
-                                                           : nlohmann::json(t.expires_unix_s)}});
-    }
+    for (const auto& t : tokens) arr.push_back(auth::AccessTokenJson(t));
     std::cout << arr.dump() << std::endl;
     return 0;
   }

@@ -255,12 +255,26 @@ describe('web dashboard', { timeout: 300000 }, () => {
     await page.context().close();
   });
 
-  test('an admin sees the users and the audit log; the models page answers', async () => {
+  test('an admin sees the users and the audit log, makes and revokes a token; the models page answers', async () => {
     const page = await signedIn('ann');
     await page.getByRole('link', { name: 'Admin' }).click();
     await page.getByRole('table', { name: 'Users' }).getByRole('cell', { name: 'olga', exact: true }).waitFor();
     await page.getByRole('table', { name: 'Audit log' }).getByRole('cell', { name: 'mission.dispatch' }).first().waitFor();
+    // A script's token: made here (shown once), it works with its role, then revoked here.
+    await page.getByLabel('Token name').fill('nightly-eval');
+    await page.getByLabel('Token role').selectOption('viewer');
+    await page.getByRole('button', { name: 'Create token' }).click();
+    const made = page.locator('#token-made').filter({ hasText: /shown once/ });
+    await made.waitFor();
+    const [, id, token] = (await made.textContent()).match(/Token ([0-9a-f]{12}) .*: ([0-9a-f]{64})/);
+    const me = async () => (await fetch(`${stack.url}/api/v1/me`, { headers: { Authorization: `Bearer ${token}` } })).status;
+    assert.equal(await me(), 200);
+    await page.locator(`tr[data-token="${id}"]`).waitFor();
     await shot(page, 'admin');
+    await page.getByRole('button', { name: `Revoke ${id}` }).click();
+    await page.locator(`tr[data-token="${id}"]`).waitFor({ state: 'detached' });
+    assert.equal(await me(), 401, 'the revoked token no longer works');
+    await page.getByRole('table', { name: 'Audit log' }).getByRole('cell', { name: 'token.revoke' }).first().waitFor();
     await page.getByRole('link', { name: 'Models' }).click();
     await page.getByRole('region', { name: 'Aliases' }).getByRole('table').waitFor();
     await shot(page, 'models');

@@ -100,6 +100,16 @@ Role ParseRole(std::string_view name) {
 
 bool RoleAllows(Role have, Role need) { return static_cast<int>(have) <= static_cast<int>(need); }
 
+nlohmann::json AccessTokenJson(const storage::AccessToken& t) {
+  return {{"id", t.hash.substr(0, 12)},
+          {"kind", t.kind},
+          {"subject", t.subject},
+          {"role", t.role},
+          {"created_unix_s", t.created_unix_s},
+          {"expires_unix_s",
+           std::isnan(t.expires_unix_s) ? nlohmann::json(nullptr) : nlohmann::json(t.expires_unix_s)}};
+}
+
 std::string HashPassword(std::string_view password) {
   if (password.size() < kMinPasswordChars) {
     throw std::invalid_argument("a password needs at least " + std::to_string(kMinPasswordChars) +

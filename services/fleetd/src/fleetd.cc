@@ -1561,6 +1561,49 @@ void Fleetd::Impl::Routes() {
         }
         return Response::MakeJson(arr);
       });
+  // API tokens for scripts (and the sessions of people), by their 12-digit id; the secret is
+  // shown once, when it is made.
+  add("GET", "/api/v1/tokens", Role::kAdmin,
+      [this](const Request&, const Caller&, const PathParams&) {
+        Json arr = Json::array();
+        for (const auto& t : store->ListAccessTokens()) arr.push_back(auth::AccessTokenJson(t));
+        return Response::MakeJson(arr);
+      });
+  add("POST", "/api/v1/tokens", Role::kAdmin,
+      [this, who](const Request& req, const Caller& c, const PathParams&) {
+        const Json b = body::Object(req, {"name", "role", "ttl_s"});
+        const std::string name = body::Id(b, "name");
+        auth::Role role;
+        try {
+          role = auth::ParseRole(body::String(b, "role", 16));
+        } catch (const std::invalid_argument& e) {
+          throw http::BadRequest(std::string("role: ") + e.what());
+        }
+        const std::optional<double> ttl = body::OptNumber(b, "ttl_s", 60, 10 * 365 * 86400.0);
+        const std::string token = authn.CreateApiToken(name, role, ttl);
+        const std::string id = auth::TokenHash(token).substr(0, 12);
+        Audit(who(c), "token.create", id, {{"name", name}, {"role", auth::RoleName(role)}});
+        return Response::MakeJson({{"token", token},
+                                   {"id", id},
+                                   {"name", name},
+                                   {"role", auth::RoleName(role)},
+                                   {"expires_unix_s", ttl ? Json(clock->UnixS() + *ttl) : Json()}},
+                                  201);
+      });
+  add("DELETE", "/api/v1/tokens/{id}", Role::kAdmin,
+      [this, who](const Request&, const Caller& c, const PathParams& p) {
+        const std::string& id = p.at("id");
+        std::vector<std::string> match;
+        if (id.size() >= 12) {
+          for (const auto& t : store->ListAccessTokens()) {
+            if (t.hash.rfind(id, 0) == 0) match.push_back(t.hash);
+          }
+        }
+        if (match.size() != 1) return Response::Error(404, "no token '" + id + "'");
+        store->DeleteAccessToken(match[0]);
+        Audit(who(c), "token.revoke", id, Json::object());
+        return Response::MakeJson({{"id", id}, {"revoked", true}});
+      });
   add("GET", "/api/v1/audit", Role::kAdmin,
       [this](const Request& req, const Caller&, const PathParams&) {
         std::int64_t after = 0;

@@ -36,6 +36,9 @@ enum class Role { kAdmin, kOperator, kGamer, kViewer };
 std::string RoleName(Role role);
 // The role named `name`; std::invalid_argument naming it and the four roles otherwise.
 Role ParseRole(std::string_view name);
+// A stored token as people may see it: {"id" (the first 12 hex digits of its SHA-256, never
+// more), "kind", "subject", "role", "created_unix_s", "expires_unix_s" (null: never)}.
+nlohmann::json AccessTokenJson(const storage::AccessToken& token);
 // True when `have` may act where `need` is required (admin >= operator >= gamer >= viewer).
 bool RoleAllows(Role have, Role need);
 
