@@ -176,6 +176,21 @@ describe('web dashboard', { timeout: 300000 }, () => {
     // Its raw GPS track drawn on the map (the tracks are on the map's canvas; the detail names them).
     const detail = page.getByRole('region', { name: 'Episode detail' });
     await detail.filter({ hasText: /gps \([1-9]\d+ points\)/ }).waitFor();
+    // Its quality plots once the worker's smoother has run (reloaded until then, 60 s at most).
+    const plotsFrom = Date.now();
+    for (;;) {
+      const plots = page.getByRole('region', { name: 'Quality plots' });
+      await plots.waitFor();
+      await page.waitForFunction(() => {
+        const r = document.querySelector('[aria-label="Quality plots"]');
+        return r && (r.querySelector('canvas') || r.textContent.includes('Quality plots:'));
+      });
+      if (await plots.locator('canvas').count() >= 3) break;
+      assert.ok(Date.now() - plotsFrom < 60000, `quality plots within 60 s: ${await plots.textContent()}`);
+      await page.waitForTimeout(2000);
+      await page.reload();
+    }
+    await shot(page, 'episode');
     await page.locator('#episode-map canvas').waitFor();
     await page.context().close();
   });

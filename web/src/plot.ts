@@ -28,3 +28,16 @@ export class LivePlot {
   }
   destroy(): void { this.plot.destroy(); }
 }
+
+// A plot of whole series against t (seconds from the first sample), e.g. an episode's figures.
+export function seriesPlot(el: HTMLElement, title: string, t: number[],
+                           series: [string, (number | null)[]][]): uPlot {
+  const t0 = t.length ? t[0] : 0;
+  return new uPlot({
+    title, width: 320, height: 140,
+    legend: { show: series.length > 1 },
+    scales: { x: { time: false } },
+    series: [{ label: 's' }, ...series.map(([label], i) => ({ label, stroke: ['#27d', '#d72', '#1a3'][i % 3], width: 1.5 }))],
+    axes: [{ size: 30 }, { size: 50 }],
+  }, [t.map((x) => x - t0), ...series.map(([, ys]) => ys)] as uPlot.AlignedData, el);
+}

@@ -589,6 +589,53 @@ struct Fleetd::Impl {
     return Response::MakeJson({{"type", "FeatureCollection"}, {"features", features}});
   }
 
+  // The smoother's own quality figures over time, for the episode's plots (no truth: what the
+  // pipeline estimated): speed and turn rate, the position's 1-sigma, the compass and GPS biases
+  // it found; at most kMaxSeriesPoints rows, evenly picked. 404 before the smoother has run.
+  Response EpisodeSeries(const std::string& id) {
+    constexpr std::size_t kMaxSeriesPoints = 2000;
+    if (!store->GetEpisode(id)) return Response::Error(404, "no episode '" + id + "'");
+    const auto tables = pipeline::LoadTables(*store, id, "smooth");
+    if (!tables || tables->count("track") == 0 || !tables->at("track").Has("t")) {
+      return Response::Error(404, "episode '" + id + "' has no smoothed track yet");
+    }
+    const auto& tab = tables->at("track");
+    const auto col = [&](const char* name) -> const std::vector<double>* {
+      return tab.Has(name) ? &tab.Col(name) : nullptr;
+    };
+    const std::vector<double>& t = tab.Col("t");
+    const std::size_t n = t.size();
+    const std::size_t step = std::max<std::size_t>(1, (n + kMaxSeriesPoints - 1) / kMaxSeriesPoints);
+    const auto finite = [](double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); };
+    Json out = {{"episode", id}, {"stage", "smooth"}, {"rows", n}};
+    const auto* vx = col("var_x");
+    const auto* vy = col("var_y");
+    const auto* bias = col("compass_bias_rad");
+    struct Pick {
+      const char* out;
+      const std::vector<double>* in;
+    };
+    const Pick picks[] = {{"v_mps", col("v_mps")},
+                          {"w_rps", col("w_rps")},
+                          {"gps_bias_e_m", col("gps_bias_e_m")},
+                          {"gps_bias_n_m", col("gps_bias_n_m")}};
+    Json ts = Json::array(), sigma = Json::array(), bias_deg = Json::array();
+    std::map<std::string, Json> series;
+    for (std::size_t i = 0; i < n; i += step) {
+      ts.push_back(t[i]);
+      sigma.push_back(vx && vy ? finite(std::sqrt((*vx)[i] + (*vy)[i])) : Json(nullptr));
+      bias_deg.push_back(bias ? finite((*bias)[i] * 180 / M_PI) : Json(nullptr));
+      for (const Pick& p : picks) {
+        if (p.in) series[p.out].push_back(finite((*p.in)[i]));
+      }
+    }
+    out["t"] = std::move(ts);
+    out["sigma_pos_m"] = std::move(sigma);
+    out["compass_bias_deg"] = std::move(bias_deg);
+    for (auto& [k, v] : series) out[k] = std::move(v);
+    return Response::MakeJson(out);
+  }
+
   // ---- checkpoint games ----
 
   void SendGame(const std::string& robot, const std::string& id, erz_fleet_GameOp op,
@@ -1489,6 +1536,8 @@ void Fleetd::Impl::Routes() {
       });
   add("GET", "/api/v1/episodes/{id}/track", Role::kViewer,
       [this](const Request&, const Caller&, const PathParams& p) { return EpisodeTrack(p.at("id")); });
+  add("GET", "/api/v1/episodes/{id}/series", Role::kViewer,
+      [this](const Request&, const Caller&, const PathParams& p) { return EpisodeSeries(p.at("id")); });
   add("GET", "/api/v1/jobs", Role::kViewer,
       [this](const Request& req, const Caller&, const PathParams&) {
         Json arr = Json::array();

@@ -1,8 +1,10 @@
 // Episodes: the recorded episodes with their pipeline stages' states, one episode's raw GPS
-// and smoothed track on the map with its quality figures, and the jobs with their states.
+// and smoothed track on the map with its quality figures and plots (the smoother's own estimates
+// over time: speed, position 1-sigma, compass bias), and the jobs with their states.
 import { get, message } from '../api';
 import { fill, fmt, h, table, time } from '../dom';
 import { fleetMap, L } from '../map';
+import { seriesPlot } from '../plot';
 
 interface Episode {
   id: string; robot_id: string; source: string; status: string; started_unix_s: number;
@@ -66,6 +68,17 @@ export function episodesPage(root: HTMLElement, selected: string): () => void {
           `${ep.n_frames} frames, ${fmt(ep.distance_m)} m; tracks: ` +
           (geo.features ?? []).map((f: any) => `${f.properties?.kind} (${f.properties?.points} points)`).join(', ')),
         quality && h('pre', { 'aria-label': 'Quality' }, JSON.stringify(quality, null, 1)));
+      // The quality plots, once the smoother has run (404 before).
+      const plots = h('div', { class: 'plots', role: 'region', 'aria-label': 'Quality plots' });
+      detailEl.append(plots);
+      try {
+        const s = await get(`/api/v1/episodes/${encodeURIComponent(id)}/series`);
+        seriesPlot(plots.appendChild(h('div')), 'smoothed speed (m/s), turn rate (rad/s)', s.t,
+          [['v', s.v_mps ?? []], ['w', s.w_rps ?? []]]);
+        seriesPlot(plots.appendChild(h('div')), 'position 1-sigma (m)', s.t, [['sigma', s.sigma_pos_m]]);
+        seriesPlot(plots.appendChild(h('div')), 'estimated biases: compass (deg), GPS east/north (m)', s.t,
+          [['compass', s.compass_bias_deg], ['gps e', s.gps_bias_e_m ?? []], ['gps n', s.gps_bias_n_m ?? []]]);
+      } catch (e) { plots.append(h('p', {}, `Quality plots: ${message(e)}`)); }
     } catch (e) { fill(detailEl, h('p', {}, `Episode ${id}: ${message(e)}`)); }
   }
   load();
