@@ -12,6 +12,17 @@ target_link_libraries(erz_common
          spdlog::spdlog Threads::Threads
   PRIVATE Boost::boost Boost::system ${GeographicLib_LIBRARIES} OpenSSL::SSL OpenSSL::Crypto)
 erz_warnings(erz_common)
+# The HTTP, WebSocket and TLS sources are Beast's templates instantiated for a plain and a TLS
+# stream: as one unity batch they were the build's critical path (119 s in the normal build,
+# 374 s under the sanitizers at -O1, on 2 cores, before anything else could link). Each is its
+# own translation unit, so the two cores share them; under the sanitizers they are compiled at
+# -O0 (their tests wait on sockets, not on this code).
+set(ERZ_COMMON_HTTP_SOURCES src/http_client.cc src/http_server.cc src/http_tls.cc
+    src/http_websocket.cc src/http_websocket_client.cc)
+set_source_files_properties(${ERZ_COMMON_HTTP_SOURCES} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+if(ERZ_SANITIZE)
+  set_source_files_properties(${ERZ_COMMON_HTTP_SOURCES} PROPERTIES COMPILE_OPTIONS -O0)
+endif()
 
 add_executable(common_tests test/base64_test.cc test/child_process_test.cc test/config_test.cc
                test/dds_test.cc test/files_test.cc test/geodesy_test.cc test/http_stream_test.cc

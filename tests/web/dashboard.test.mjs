@@ -5,12 +5,15 @@
 //   (it stops), plays the checkpoint game, and finds the session's episode on Episodes; an
 //   operator's "E-stop" stops a rover a gamer drives within 1 s; an operator dispatches a
 //   two-waypoint mission by clicking the map and sees it complete; a gamer cannot dispatch;
-//   with fleetd killed, the page shows that the connection is lost.
+//   an admin sees users and the audit log and makes and revokes a token; an operator sees a
+//   model version, rolls the registry's alias out with the slider and reads an evaluation
+//   report with its plot; with fleetd killed, the page shows that the connection is lost.
 // Each test saves a screenshot in ERZ_WEB_SHOTS (default: the build dir's web-test/).
 //   ERZ_BIN_DIR=build/bin node --test tests/web/dashboard.test.mjs
 import { after, before, describe, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync } from 'node:fs';
+import { execFileSync } from 'node:child_process';
+import { copyFileSync, mkdirSync, writeFileSync } from 'node:fs';
 import { createRequire } from 'node:module';
 import { join } from 'node:path';
 import { Stack, password, repo, waitFor } from './stack.mjs';
@@ -294,6 +297,42 @@ describe('web dashboard', { timeout: 300000 }, () => {
     await page.getByRole('region', { name: 'Aliases' }).getByRole('table').waitFor();
     await shot(page, 'models');
     await page.context().close();
+  });
+
+  test('models: a version, an operator rolls its alias out with the slider, an evaluation report with its plot', async () => {
+    // A LogoNav version in the registry (fleetctl, as an operator ships one) behind "stable" at 10 %.
+    const fleetctl = (...args) => execFileSync(join(stack.bin, 'fleetctl'), args, { env: stack.env, encoding: 'utf8' });
+    const models = join(stack.dir, 'models');
+    const version = JSON.parse(fleetctl('--data', models, 'models', 'init', 'logonav', '--json', '--seed', '1')).model;
+    const reg = ['--registry', stack.registryUrl, '--token-file', join(stack.dir, 'registry-token')];
+    fleetctl('--data', models, 'registry', 'push', version, ...reg);
+    fleetctl('registry', 'alias', 'set', 'stable', version, '--percent', '10', ...reg);
+    // An evaluation run as fleetctl eval leaves it in the data dir: its report and a plot.
+    const run = join(stack.data, 'eval', 'run-web');
+    mkdirSync(join(run, 'plots'), { recursive: true });
+    writeFileSync(join(run, 'report.json'), JSON.stringify({
+      policies: { mbra: { goal_success: 0.8, coverage: 0.9 }, gps: { goal_success: 0.5, coverage: 0.7 } }, trials: [] }));
+    copyFileSync(join(repo, 'web', 'docs', 'fleet.png'), join(run, 'plots', 't0.mbra.png'));
+
+    const page = await signedIn('olga');
+    await page.getByRole('link', { name: 'Models' }).click();
+    await page.getByRole('region', { name: 'Models' }).getByRole('cell', { name: version }).waitFor();
+    await page.getByRole('slider', { name: 'Rollout of stable (%)' }).fill('50');
+    await page.getByRole('button', { name: 'Save rollout of stable' }).click();
+    await page.getByRole('status').filter({ hasText: `stable: ${version} at 50 %` }).waitFor();
+    const aliases = await stack.api('GET', '/api/v1/aliases', await stack.login('olga'));
+    assert.equal(aliases.aliases.find((a) => a.alias === 'stable' || a.name === 'stable').rollout_percent, 50,
+      'the registry holds the new rollout');
+    await page.getByRole('table', { name: 'Results of run-web' }).getByRole('cell', { name: 'mbra' }).waitFor();
+    await page.getByRole('img', { name: 'run-web t0.mbra.png' }).waitFor();
+    await shot(page, 'models-rollout');
+    await page.context().close();
+    // A viewer sees the rollout but no slider.
+    const viewer = await signedIn('vic');
+    await viewer.getByRole('link', { name: 'Models' }).click();
+    await viewer.getByRole('region', { name: 'Aliases' }).getByRole('cell', { name: '50 %' }).waitFor();
+    assert.equal(await viewer.getByRole('slider').count(), 0);
+    await viewer.context().close();
   });
 
   test('a lost API connection shows a visible notice', async () => {

@@ -106,6 +106,8 @@ export class Stack {
     const agents = this.roverUrls.map((url, i) => this.start(`edge-agent#${i}`, ['--robot-id', `rover-${i}`, '--sdk-url', url,
       '--spool', join(this.dir, `spool-${i}`), ...dds, '--max-command', '1.0', '--subgoal-switch-m', '3', '--log-level', 'info']));
     const registryPort = (await registry.line(/registry ready on port (\d+)/))[1];
+    this.registryUrl = `http://127.0.0.1:${registryPort}`;
+    this.data = data;
     this.fleetd = this.start('fleetd', ['--data', data, '--port', '0', ...dds, '--web', this.web, '--sim', this.simUrl,
       '--registry', `http://127.0.0.1:${registryPort}`, '--registry-token-file', join(this.dir, 'registry-token'),
       '--log-level', 'info']);

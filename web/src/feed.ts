@@ -69,6 +69,7 @@ class Feed {
   // Subscribes to `topics` until the returned function is called.
   subscribe(topics: string[]): () => void {
     const fresh = topics.filter((t) => !this.topics.has(t));
+    if (fresh.includes('robots')) this.lastRobotsAt = Math.max(this.lastRobotsAt, performance.now());
     for (const t of topics) this.topics.set(t, (this.topics.get(t) ?? 0) + 1);
     if (fresh.length) this.sendNow({ type: 'subscribe', topics: fresh });
     return () => {
@@ -80,6 +81,9 @@ class Feed {
       if (gone.length) this.sendNow({ type: 'unsubscribe', topics: gone });
     };
   }
+
+  // True while some page wants `topic`.
+  wants(topic: string): boolean { return this.topics.has(topic); }
 
   on(type: string, f: Handler): () => void {
     if (!this.handlers.has(type)) this.handlers.set(type, new Set());

@@ -76,7 +76,8 @@ function updateNotice(): void {
     if (!feed.open) lostSince ??= now; else lostSince = null;
     if (!apiReachable || (lostSince !== null && now - lostSince > 1500)) {
       text = 'Connection to the fleet lost: the fleet service cannot be reached. Retrying…';
-    } else if (feed.open && feed.lastRobots.some((r) => r.online) && feed.lastRobotsAt > 0 &&
+    } else if (feed.open && feed.wants('robots') && feed.lastRobots.some((r) => r.online) &&
+               feed.lastRobotsAt > 0 &&
                now - feed.lastRobotsAt > 5000) {
       text = `The fleet's live feed is stale: no update for ${((now - feed.lastRobotsAt) / 1000).toFixed(0)} s.`;
     }
