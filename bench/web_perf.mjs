@@ -10,7 +10,7 @@
 import { writeFileSync } from 'node:fs';
 import { createRequire } from 'node:module';
 import { join } from 'node:path';
-import { Stack, password, repo } from '../tests/web/stack.mjs';
+import { Stack, repo } from '../tests/web/stack.mjs';
 
 const { chromium } = createRequire(join(repo, 'web', 'package.json'))('playwright-core');
 const arg = (name, fallback) => {
@@ -33,15 +33,7 @@ try {
   await stack.up();
   browser = await chromium.launch({ executablePath: process.env.ERZ_CHROMIUM ?? '/usr/bin/chromium', headless: true,
     args: ['--no-sandbox', '--disable-dev-shm-usage'] });
-  const signIn = async (user) => {
-    const page = await (await browser.newContext({ viewport: { width: 1280, height: 800 } })).newPage();
-    await page.goto(`${stack.url}/#/login`);
-    await page.getByLabel('Username').fill(user);
-    await page.getByLabel('Password').fill(password);
-    await page.getByRole('button', { name: 'Sign in' }).click();
-    await page.getByRole('heading', { name: 'Fleet' }).waitFor();
-    return page;
-  };
+  const signIn = (user) => stack.signedIn(browser, user);
 
   // ---- map updates ----
   const page = await signIn('olga');

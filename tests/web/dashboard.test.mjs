@@ -25,17 +25,7 @@ const stack = new Stack({ rovers: 3 });
 const shots = process.env.ERZ_WEB_SHOTS ?? join(stack.bin, '..', 'web-test');
 let browser;
 
-async function signedIn(user) {
-  const context = await browser.newContext({ viewport: { width: 1280, height: 800 } });
-  const page = await context.newPage();
-  page.on('pageerror', (e) => console.error(`[${user} page error] ${e.stack ?? e}`));
-  await page.goto(`${stack.url}/#/login`);
-  await page.getByLabel('Username').fill(user);
-  await page.getByLabel('Password').fill(password);
-  await page.getByRole('button', { name: 'Sign in' }).click();
-  await page.getByRole('heading', { name: 'Fleet' }).waitFor();
-  return page;
-}
+const signedIn = (user) => stack.signedIn(browser, user);
 const shot = (page, name) => page.screenshot({ path: join(shots, `${name}.png`) });
 const moved = (a, b) => Math.hypot(b.x_m - a.x_m, b.y_m - a.y_m);
 // The rover's last command is 0/0 (what the fleet controls), and the rover is at rest.

@@ -142,6 +142,18 @@ export class Stack {
     if (!r.ok) throw new Error(`${method} ${path}: ${r.status} ${text}`);
     return text ? JSON.parse(text) : null;
   }
+  // A new browser context signed in as `user` on the dashboard, on its Fleet page.
+  async signedIn(browser, user) {
+    const page = await (await browser.newContext({ viewport: { width: 1280, height: 800 } })).newPage();
+    page.on('pageerror', (e) => console.error(`[${user} page error] ${e.stack ?? e}`));
+    await page.goto(`${this.url}/#/login`);
+    await page.getByLabel('Username').fill(user);
+    await page.getByLabel('Password').fill(password);
+    await page.getByRole('button', { name: 'Sign in' }).click();
+    await page.getByRole('heading', { name: 'Fleet' }).waitFor();
+    return page;
+  }
+
   async login(user) {
     return (await this.api('POST', '/api/v1/login', null, { username: user, password })).token;
   }
