@@ -35,6 +35,20 @@ target_link_libraries(common_tests PRIVATE erz_common Boost::boost OpenSSL::Cryp
 erz_warnings(common_tests)
 erz_gtest(common_tests LABEL unit)
 
+# The systemd notification wrapper (common/systemd_notify.h): its own library so that only the
+# services' mains link libsystemd, and nothing else includes its headers.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
+add_library(erz_systemd_notify STATIC src/systemd_notify.cc)
+target_include_directories(erz_systemd_notify PUBLIC include)
+target_link_libraries(erz_systemd_notify PRIVATE PkgConfig::LIBSYSTEMD spdlog::spdlog)
+erz_warnings(erz_systemd_notify)
+
+add_executable(systemd_notify_tests test/systemd_notify_test.cc)
+target_link_libraries(systemd_notify_tests PRIVATE erz_systemd_notify GTest::gtest_main)
+erz_warnings(systemd_notify_tests)
+erz_gtest(systemd_notify_tests LABEL unit)
+
 # dds-probe: publishes/subscribes one fleet topic (used by tests/dds_test.cc).
 add_executable(dds-probe tools/dds_probe.cc)
 target_link_libraries(dds-probe PRIVATE erz_common)
