@@ -46,3 +46,14 @@ else()
   message(STATUS "node not found: the web dashboard's browser tests are left out")
 endif()
 # --- end web dashboard ---
+
+# --- deploy (issue 16): deploy/systemd's units verified and scored by systemd-analyze (their
+# ExecStart pointed at this build's programs), deploy/k8s's manifests checked for structure.
+add_test(NAME deploy_systemd_units
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/deploy/systemd_units_test.sh ${CMAKE_SOURCE_DIR}
+                 ${CMAKE_RUNTIME_OUTPUT_DIRECTORY})
+add_test(NAME deploy_k8s_manifests
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/k8s_manifests_test.py
+                 ${CMAKE_SOURCE_DIR}/deploy/k8s)
+set_tests_properties(deploy_systemd_units deploy_k8s_manifests PROPERTIES LABELS deploy)
+# --- end deploy ---
