@@ -29,7 +29,7 @@ endif()
 erz_warnings(erz_edge_agent)
 
 add_executable(edge-agent main.cc)
-target_link_libraries(edge-agent PRIVATE erz_edge_agent)
+target_link_libraries(edge-agent PRIVATE erz_edge_agent erz_systemd_notify)
 erz_warnings(edge-agent)
 
 # Unit tests, torch-free: model sync runs against an in-process registry with fake policies.

@@ -20,6 +20,7 @@
 #include "common/files.h"
 #include "common/log.h"
 #include "common/signals.h"
+#include "common/systemd_notify.h"
 #include "edge/agent.h"
 #include "edge/spool.h"
 
@@ -164,6 +165,11 @@ int main(int argc, char** argv) {
     // wait for them here.
     const erz::StopSignals stop_signals;
 
+    // systemd's watchdog (WatchdogSec= in deploy/systemd/erz-edge-agent.service) is fed by the
+    // control loop that drives the rover: a wedged loop stops the pings and systemd restarts
+    // the agent (the rover's own 3 s dead-man stops it meanwhile).
+    erz::systemd::Watchdog watchdog;
+    o.on_control_pass = [&watchdog] { watchdog.Ping(); };
     erz::edge::Agent agent(o);
     agent.Start();
     spdlog::info("robot {} on {}, spool {}, model {}, mission speed cap {:.2f} m/s ({} x {} m/s)",
@@ -173,8 +179,10 @@ int main(int argc, char** argv) {
                  o.mission.nominal_speed_mps, max_command, full_speed_mps);
     std::printf("edge-agent ready\n");
     std::fflush(stdout);
+    erz::systemd::NotifyReady("driving " + o.robot_id);
     const int sig = stop_signals.Wait();
     spdlog::info("signal {}: stopping", sig);
+    erz::systemd::NotifyStopping();
     agent.Stop();
     const erz::edge::AgentStats st = agent.stats();
     spdlog::info(

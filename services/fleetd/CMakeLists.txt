@@ -12,7 +12,7 @@ target_link_libraries(erz_fleetd PUBLIC erz_common PRIVATE erz_auth erz_storage 
 erz_warnings(erz_fleetd)
 
 add_executable(fleetd main.cc)
-target_link_libraries(fleetd PRIVATE erz_fleetd erz_common erz_registry_client)
+target_link_libraries(fleetd PRIVATE erz_fleetd erz_common erz_registry_client erz_systemd_notify)
 erz_warnings(fleetd)
 
 add_executable(fleetd_tests test/body_test.cc test/openapi_test.cc test/router_test.cc

@@ -15,6 +15,7 @@
 #include "common/dds.h"
 #include "common/log.h"
 #include "common/signals.h"
+#include "common/systemd_notify.h"
 #include "fleetd/fleetd.h"
 #include "registry/client.h"
 
@@ -90,8 +91,10 @@ int main(int argc, char** argv) {
     spdlog::info("fleetd: serving {} on {}:{}", data_dir, options.address, fleetd.port());
     std::cout << "fleetd ready on port " << fleetd.port()
               << (tls_cert.empty() ? "" : " (https)") << std::endl;
+    erz::systemd::NotifyReady("serving on port " + std::to_string(fleetd.port()));
     const int sig = stop.Wait();
     spdlog::info("signal {}: stopping", sig);
+    erz::systemd::NotifyStopping();
     fleetd.Stop();
     return 0;
   } catch (const std::exception& e) {

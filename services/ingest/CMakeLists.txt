@@ -7,7 +7,7 @@ target_link_libraries(erz_ingest PUBLIC erz_common erz_storage erz_chunk erz_pip
 erz_warnings(erz_ingest)
 
 add_executable(ingest main.cc)
-target_link_libraries(ingest PRIVATE erz_ingest)
+target_link_libraries(ingest PRIVATE erz_ingest erz_systemd_notify)
 erz_warnings(ingest)
 
 set(INGEST_TESTS test/decode_test.cc test/ingestor_test.cc test/server_test.cc)

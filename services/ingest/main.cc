@@ -7,6 +7,7 @@
 // from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
 // SIGINT/SIGTERM stop it cleanly; a kill -9 loses nothing that was acked.
 #include <atomic>
+#include <chrono>
 #include <filesystem>
 #include <iostream>
 
@@ -14,6 +15,7 @@
 #include "common/dds.h"
 #include "common/log.h"
 #include "common/signals.h"
+#include "common/systemd_notify.h"
 #include "ingest/ingestor.h"
 #include "ingest/server.h"
 #include "storage/store.h"
@@ -54,7 +56,11 @@ int main(int argc, char** argv) {
         stop = true;
       });
       spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
-      server.Run(stop);
+      // The store is open and the DDS reader and writer exist: chunks are taken from now on.
+      erz::systemd::NotifyReady("storing chunks");
+      erz::systemd::Watchdog watchdog;  // fed by the DDS loop itself, at least every 100 ms
+      server.Run(stop, std::chrono::milliseconds(100), [&watchdog] { watchdog.Ping(); });
+      erz::systemd::NotifyStopping();
     }
     const auto& s = server.stats();
     spdlog::info(

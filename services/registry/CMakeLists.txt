@@ -14,7 +14,7 @@ target_link_libraries(erz_registry PUBLIC erz_registry_client PRIVATE erz_storag
 erz_warnings(erz_registry)
 
 add_executable(registry main.cc)
-target_link_libraries(registry PRIVATE erz_registry erz_common)
+target_link_libraries(registry PRIVATE erz_registry erz_common erz_systemd_notify)
 erz_warnings(registry)
 
 set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/client_test.cc

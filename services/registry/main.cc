@@ -16,6 +16,7 @@
 #include "common/dds.h"
 #include "common/log.h"
 #include "common/signals.h"
+#include "common/systemd_notify.h"
 #include "registry/client.h"
 #include "registry/registry.h"
 
@@ -71,8 +72,10 @@ int main(int argc, char** argv) {
     spdlog::info("registry: serving {} on {}:{}", std::filesystem::absolute(data_dir).string(),
                  options.address, registry.port());
     std::cout << "registry ready on port " << registry.port() << std::endl;
+    erz::systemd::NotifyReady("serving on port " + std::to_string(registry.port()));
     const int sig = stop.Wait();
     spdlog::info("signal {}: stopping", sig);
+    erz::systemd::NotifyStopping();
     registry.Stop();
     return 0;
   } catch (const std::exception& e) {

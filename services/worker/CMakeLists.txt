@@ -11,7 +11,7 @@ if(WORKER_SOURCES)
   erz_warnings(erz_worker)
 
   add_executable(worker main.cc)
-  target_link_libraries(worker PRIVATE erz_worker)
+  target_link_libraries(worker PRIVATE erz_worker erz_systemd_notify)
   erz_warnings(worker)
 
   set(WORKER_TESTS test/worker_test.cc)

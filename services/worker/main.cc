@@ -19,6 +19,7 @@
 #include "common/config.h"
 #include "common/log.h"
 #include "common/signals.h"
+#include "common/systemd_notify.h"
 #include "pipeline/stages.h"
 #include "storage/store.h"
 #include "worker/worker.h"
@@ -109,6 +110,7 @@ int main(int argc, char** argv) {
       if (created > 0) spdlog::info("scheduled the pipeline of {} episode(s)", created);
     }
     pool->Start();
+    erz::systemd::NotifyReady("running jobs");
   } catch (const std::exception& e) {
     spdlog::critical("{}", e.what());
     return 1;
@@ -120,6 +122,7 @@ int main(int argc, char** argv) {
       if (++signals_seen == 1) {
         spdlog::info("signal {}: stopping (grace {} s; a second signal exits at once)", sig,
                      options.grace_s);
+        erz::systemd::NotifyStopping();
         pool->Stop();
         return;
       }

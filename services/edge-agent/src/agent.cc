@@ -809,6 +809,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
     double next_tick_s = NowS();
     ReportInterruptedMission();
     while (Running()) {
+      if (options.on_control_pass) options.on_control_pass();
       const double wait_s = std::clamp(next_tick_s - NowS(), 0.0, 0.02);
       try {
         teleop_reader.WaitForData(std::chrono::microseconds(static_cast<int64_t>(wait_s * 1e6)));

@@ -19,6 +19,7 @@
 #include <optional>
 #include <random>
 #include <set>
+#include <thread>
 #include <vector>
 
 #include "agent_test_support.h"
@@ -387,6 +388,34 @@ TEST_F(AgentTest, PublishesRobotState) {
   }
   EXPECT_TRUE(seen) << "no state with the no-fix sentinel and teleop mode";
   EXPECT_NEAR((*s)->heading_rad, std::numbers::pi / 2, 1e-9);
+}
+
+// What the main feeds systemd's watchdog from (services/edge-agent/main.cc): the control loop
+// itself calls it, pass after pass, on its one thread.
+TEST_F(AgentTest, CallsOnControlPassFromItsControlLoop) {
+  std::mutex mu;
+  std::set<std::thread::id> threads;
+  int passes = 0;
+  AgentOptions o = Options();
+  o.on_control_pass = [&] {
+    std::lock_guard<std::mutex> lock(mu);
+    threads.insert(std::this_thread::get_id());
+    ++passes;
+  };
+  Agent agent(o);
+  agent.Start();
+  ASSERT_TRUE(ControlLoopRuns(agent));
+  EXPECT_TRUE(WaitUntil(
+      [&] {
+        std::lock_guard<std::mutex> lock(mu);
+        return passes >= 5;
+      },
+      5000ms))
+      << "the control loop did not call on_control_pass on its passes";
+  agent.Stop();
+  std::lock_guard<std::mutex> lock(mu);
+  EXPECT_EQ(threads.size(), 1u) << "called from more than the control thread";
+  EXPECT_EQ(threads.count(std::this_thread::get_id()), 0u);
 }
 
 TEST(FixQuality, FromSdkFields) {

@@ -8,9 +8,11 @@ namespace erz::ingest {
 Server::Server(const dds::Participant& participant, Ingestor& ingestor)
     : ingestor_(ingestor), chunks_(participant), acks_(participant) {}
 
-void Server::Run(const std::atomic<bool>& stop, std::chrono::milliseconds poll) {
+void Server::Run(const std::atomic<bool>& stop, std::chrono::milliseconds poll,
+                 const std::function<void()>& on_pass) {
   while (!stop.load()) {
     if (chunks_.WaitForData(poll)) Poll();
+    if (on_pass) on_pass();
   }
 }
 

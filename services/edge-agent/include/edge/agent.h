@@ -86,6 +86,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -149,6 +150,11 @@ struct AgentOptions {
   // given to model sync (model_sync.clock is set from it). Tests pass an erz::ManualClock and
   // advance it instead of sleeping. Must not be null.
   std::shared_ptr<const Clock> clock = MakeRealClock();
+
+  // Called on the control thread at every pass of its loop (at least every 20 ms while it runs):
+  // proof that the loop that drives the rover still turns. The main feeds systemd's watchdog
+  // from it (common/systemd_notify.h). Must be cheap and must not throw; empty: nothing.
+  std::function<void()> on_control_pass;
 };
 
 // Counters since Start(), and when two threads last ran (on the agent's clock), for tests and

@@ -14,6 +14,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <functional>
 
 #include "common/dds.h"
 #include "ingest/ingestor.h"
@@ -36,9 +37,12 @@ class Server {
 
   // Serves until `stop` is true (checked at least every `poll`). Throws dds::DdsError when
   // taking samples fails; an ack that cannot be written is logged and dropped (the agent
-  // resends the chunk and gets a duplicate ack).
+  // resends the chunk and gets a duplicate ack). `on_pass`, when set, is called on this thread
+  // after every pass of the loop (at least every `poll`; the main feeds systemd's watchdog from
+  // it); it must not throw.
   void Run(const std::atomic<bool>& stop,
-           std::chrono::milliseconds poll = std::chrono::milliseconds(100));
+           std::chrono::milliseconds poll = std::chrono::milliseconds(100),
+           const std::function<void()>& on_pass = {});
   // Handles what is waiting now, without blocking; returns how many chunks it handled.
   int Poll();
 
