@@ -55,5 +55,11 @@ add_test(NAME deploy_systemd_units
 add_test(NAME deploy_k8s_manifests
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/k8s_manifests_test.py
                  ${CMAKE_SOURCE_DIR}/deploy/k8s)
-set_tests_properties(deploy_systemd_units deploy_k8s_manifests PROPERTIES LABELS deploy)
+# The programs speak the notify protocol the Type=notify units expect (READY=1, WATCHDOG=1 where
+# the unit has WatchdogSec=, STOPPING=1) to a NOTIFY_SOCKET the test binds.
+add_test(NAME deploy_systemd_notify
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/notify_test.py
+                 ${CMAKE_SOURCE_DIR} ${CMAKE_RUNTIME_OUTPUT_DIRECTORY})
+set_tests_properties(deploy_systemd_units deploy_k8s_manifests deploy_systemd_notify
+                     PROPERTIES LABELS deploy)
 # --- end deploy ---
