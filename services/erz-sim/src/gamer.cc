@@ -151,7 +151,7 @@ Gamer::Gamer(Fleet& fleet, int rover_index, std::unique_ptr<RoverLink> link, Gam
                                 " is not in the fleet of " + std::to_string(fleet.size()));
   }
   // Start the perception errors from their stationary distribution.
-  offset_m_ = Eigen::Vector2d(Gauss(rng_), Gauss(rng_)) * skill_.perception_offset_m;
+  offset_m_ = Eigen::Vector2d(rnd::GaussPair(rng_).data()) * skill_.perception_offset_m;
   heading_offset_rad_ = Gauss(rng_) * skill_.perception_heading_deg * kPi / 180.0;
   zigzag_phase_ = Uniform(rng_, 0, 2 * kPi);
   // A person takes a moment before starting the first mission.
@@ -179,7 +179,7 @@ Gamer::Perception Gamer::Perceive(double now_s, double dt_s) {
   const double a = std::exp(-dt_s / skill_.perception_tau_s);
   const double b = std::sqrt(std::max(0.0, 1 - a * a));
   offset_m_ =
-      a * offset_m_ + b * skill_.perception_offset_m * Eigen::Vector2d(Gauss(rng_), Gauss(rng_));
+      a * offset_m_ + b * skill_.perception_offset_m * Eigen::Vector2d(rnd::GaussPair(rng_).data());
   heading_offset_rad_ =
       a * heading_offset_rad_ + b * skill_.perception_heading_deg * kPi / 180.0 * Gauss(rng_);
 
@@ -194,7 +194,8 @@ Gamer::Perception Gamer::Perceive(double now_s, double dt_s) {
         now_s >= inattentive_until_s_) {
       state_ = GamerState::kRecovering;
       recover_until_s_ = now_s + Uniform(rng_, 0.8, 2.0);
-      recover_turn_ = (Chance(rng_, 0.5) ? 1 : -1) * Uniform(rng_, 0.3, 0.8);
+      const double side = Chance(rng_, 0.5) ? 1 : -1;  // one draw per statement (common/random.h)
+      recover_turn_ = side * Uniform(rng_, 0.3, 0.8);
       ++stats_.recoveries;
     }
   }
@@ -509,7 +510,8 @@ std::pair<double, double> Gamer::Steer(const Perception& seen, double now_s, dou
   } else if (now_s - progress_anchor_s_ > 4.0) {
     state_ = GamerState::kRecovering;
     recover_until_s_ = now_s + Uniform(rng_, 1.0, 2.0);
-    recover_turn_ = (Chance(rng_, 0.5) ? 1 : -1) * Uniform(rng_, 0.4, 0.9);
+    const double side = Chance(rng_, 0.5) ? 1 : -1;  // one draw per statement (common/random.h)
+    recover_turn_ = side * Uniform(rng_, 0.4, 0.9);
     ++stats_.recoveries;
     progress_anchor_s_ = now_s + 2.0;
   }

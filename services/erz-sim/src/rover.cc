@@ -138,7 +138,8 @@ RoverParams RoverParams::Draw(uint64_t seed, int rover_index, NoiseProfile profi
   p.compass_soft1_phase_rad = Uniform(erz, -kPi, kPi);
   p.compass_soft2_deg = Uniform(erz, 1.0, 6.0);
   p.compass_soft2_phase_rad = Uniform(erz, -kPi, kPi);
-  p.compass_motor_deg = Uniform(erz, 2.0, 8.0) * (Uniform(erz, 0.0, 1.0) < 0.5 ? -1.0 : 1.0);
+  p.compass_motor_deg = Uniform(erz, 2.0, 8.0);  // one draw per statement (common/random.h)
+  if (Uniform(erz, 0.0, 1.0) < 0.5) p.compass_motor_deg = -p.compass_motor_deg;
   p.compass_vibration_deg = Uniform(erz, 2.0, 6.0);
   p.latency_sigma_s = Uniform(erz, 0.08, 0.2);
   p.latency_tau_s = Uniform(erz, 15.0, 60.0);
@@ -366,7 +367,11 @@ std::array<double, 5> Rover::ErzRpm(double unix_s) {
   const double to_rpm = 60.0 / (2.0 * kPi * params_.wheel_radius_m);
   auto rpm = [&](double mps) {
     if (std::abs(mps) < 1e-4) return 0.0;
-    return mps * to_rpm * (1.0 + Gauss(noise_rng_, 0.02)) + Gauss(noise_rng_, 0.5);
+    // One draw per statement: the order of the draws must not depend on the compiler (the
+    // operands of + and a call's arguments are unsequenced). This is the order GCC took.
+    const double gain = Gauss(noise_rng_, 0.02);
+    const double offset = Gauss(noise_rng_, 0.5);
+    return mps * to_rpm * (1.0 + gain) + offset;
   };
   std::array<double, 4> values = {rpm(w->left_mps), rpm(w->right_mps), rpm(w->left_mps),
                                   rpm(w->right_mps)};
@@ -434,7 +439,9 @@ void Rover::StepSensors() {
     const double to_rpm = 60.0 / (2.0 * kPi * params_.wheel_radius_m);
     auto rpm = [&](double mps) {
       if (std::abs(mps) < 1e-4) return 0.0;  // a stopped motor reads exactly zero
-      return mps * to_rpm * (1.0 + Gauss(rng_, 0.02)) + Gauss(rng_, 0.5);
+      const double gain = Gauss(rng_, 0.02);  // one draw per statement, as above
+      const double offset = Gauss(rng_, 0.5);
+      return mps * to_rpm * (1.0 + gain) + offset;
     };
     const std::array<double, 5> rec = {rpm(left_mps), rpm(right_mps), rpm(left_mps), rpm(right_mps),
                                        unix_s};
@@ -451,7 +458,7 @@ void Rover::StepSensors() {
     last_gps_s_ = now_s_;
     const double decay = std::exp(-dt / params_.gps_bias_tau_s);
     const double kick = params_.gps_bias_sigma_m * std::sqrt(1.0 - decay * decay);
-    gps_bias_ = decay * gps_bias_ + Eigen::Vector2d(Gauss(rng_, kick), Gauss(rng_, kick));
+    gps_bias_ = decay * gps_bias_ + Eigen::Vector2d(rnd::GaussPair(rng_, kick).data());
     if (now_s_ >= gps_jump_until_s_ && Fires(rng_, params_.gps_jump_per_s, dt)) {
       const double r = Uniform(rng_, 10.0, 50.0), a = Uniform(rng_, -kPi, kPi);
       gps_jump_ = {r * std::cos(a), r * std::sin(a)};
@@ -465,8 +472,7 @@ void Rover::StepSensors() {
       tel.gps_signal = 0;
     } else {
       Eigen::Vector2d p =
-          pose_.translation() + gps_bias_ +
-          Eigen::Vector2d(Gauss(rng_, params_.gps_noise_m), Gauss(rng_, params_.gps_noise_m));
+          pose_.translation() + gps_bias_ + Eigen::Vector2d(rnd::GaussPair(rng_, params_.gps_noise_m).data());
       if (now_s_ < gps_jump_until_s_) p += gps_jump_;
       const geo::LatLon ll = world_.frame().ToLatLon({p.x(), p.y(), 0.0});
       tel.latitude = ll.lat_deg;

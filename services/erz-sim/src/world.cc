@@ -155,6 +155,15 @@ class Generator {
     return true;
   }
   // A point beside a random path edge (chosen by length): offset_m from the centre line.
+  // A uniform point of the square, at least `margin_m` inside its edge. y is drawn first: the
+  // order GCC gave these two draws when they were a constructor's (unsequenced) arguments, so
+  // worlds stay what they were, now on every compiler (common/random.h).
+  Eigen::Vector2d UniformPoint(double margin_m = 0) {
+    const double y = rng_.Uniform(-half_ + margin_m, half_ - margin_m);
+    const double x = rng_.Uniform(-half_ + margin_m, half_ - margin_m);
+    return {x, y};
+  }
+
   Eigen::Vector2d BesidePath(double offset_m, double* heading_rad, double end_gap_m) {
     if (edge_cum_.empty()) {
       for (const auto& e : edges) {
@@ -270,8 +279,7 @@ void Generator::Buildings() {
   for (int attempt = 0; attempt < 400 * std::max(1, o_.buildings) &&
                         static_cast<int>(buildings.size()) < o_.buildings;
        ++attempt) {
-    const Eigen::Vector2d c(rng_.Uniform(-half_ + 15, half_ - 15),
-                            rng_.Uniform(-half_ + 15, half_ - 15));
+    const Eigen::Vector2d c = UniformPoint(15);
     const double w = rng_.Uniform(10, 32), d = rng_.Uniform(9, 26);
     double angle = rng_.Uniform(0, kPi);
     if (rng_.Chance(0.7)) {  // most buildings line up with the nearest path
@@ -348,7 +356,7 @@ void Generator::Trees() {
     // Most trees line the paths, the rest stand in the grass.
     t.center = rng_.Chance(0.6)
                    ? BesidePath(rng_.Uniform(1.2, 3.5), nullptr, 2.0)
-                   : Eigen::Vector2d(rng_.Uniform(-half_, half_), rng_.Uniform(-half_, half_));
+                   : UniformPoint();
     if (InsetDistance(t.center) < 2.0 || PathExcess(t.center) < t.radius_m + 0.8 ||
         PlazaExcess(t.center) < t.radius_m + 1.0 || BuildingDistance(t.center) < 1.5 ||
         !PropsClear(t.center, t.radius_m, 1.0, 2.5, true)) {

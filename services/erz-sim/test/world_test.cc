@@ -254,7 +254,8 @@ TEST(WorldTest, ClearanceMatchesBruteForce) {
   std::mt19937_64 rng(1);
   std::uniform_real_distribution<double> uni(-100, 100);
   for (int k = 0; k < 200; ++k) {
-    const Eigen::Vector2d p(uni(rng), uni(rng));
+    const double y = uni(rng);  // one draw per statement, y first (common/random.h)
+    const Eigen::Vector2d p(uni(rng), y);
     double best = 100 - std::max(std::abs(p.x()), std::abs(p.y()));
     for (const auto& pr : w.props()) {
       if (pr.kind != PropKind::kBench) best = std::min(best, (p - pr.center).norm() - pr.radius_m);

@@ -63,7 +63,10 @@ class World {
     s.now_s = t_;
     if (!gps_frozen_ && t_ - gps_t_ >= 1.0 - 1e-9) {
       std::normal_distribution<double> n(0, noise_);
-      gps_ = At(truth.x_m + (noise_ > 0 ? n(rng_) : 0), truth.y_m + (noise_ > 0 ? n(rng_) : 0));
+      // One draw per statement, y first (common/random.h).
+      const double noise_y = noise_ > 0 ? n(rng_) : 0;
+      const double noise_x = noise_ > 0 ? n(rng_) : 0;
+      gps_ = At(truth.x_m + noise_x, truth.y_m + noise_y);
       gps_t_ = t_;
     }
     if (gps_t_ > -1e8) s.gps = gps_;

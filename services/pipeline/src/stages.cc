@@ -194,7 +194,11 @@ void CommitStage(storage::Store& store, const StageResult& result, std::int64_t 
   // meanwhile, and then this result is stale (the job fails and runs again on the new input).
   if (const auto it = result.output.params.find("input"); it != result.output.params.end()) {
     const std::vector<storage::StageOutput> now = store.ListStageOutputs(result.output.episode_id);
-    for (const auto& [stage, used] : it->items()) {
+    for (const auto& entry : it->items()) {
+      // Named, not a structured binding: the lambda below captures them (Clang 14, which
+      // builds the sanitizer pass, cannot capture structured bindings).
+      const std::string& stage = entry.key();
+      const nlohmann::json& used = entry.value();
       const auto same = [&](const storage::StageOutput& o) {
         return o.stage == stage && o.version == used.value("version", 0) &&
                o.job_id == used.value("job_id", std::int64_t{-1}) &&

@@ -136,7 +136,7 @@ Scenario SimScenario(std::uint64_t seed, const SimOptions& opt = {}) {
 
   Pose2 pose{Uniform(rover, -50, 50), Uniform(rover, -50, 50), Uniform(rover, -kPi, kPi)};
   double wheel_v = 0, wheel_w = 0, v = 0, w = 0;
-  Eigen::Vector2d bias(Gauss(gps, gps_bias_sigma), Gauss(gps, gps_bias_sigma));
+  Eigen::Vector2d bias(rnd::GaussPair(gps, gps_bias_sigma).data());
   Eigen::Vector2d jump(0, 0);
   double jump_until = -1, dropout_until = -1, last_gps = 0;
   double next_gps = opt.gps_start_s >= 0 ? opt.gps_start_s : Uniform(gps, 0.0, 1.0);
@@ -152,10 +152,11 @@ Scenario SimScenario(std::uint64_t seed, const SimOptions& opt = {}) {
       x << pose.x_m, pose.y_m, pose.theta_rad, v, w, compass_bias, bias.x(), bias.y();
       sc.truth.push_back(x);
       if (opt.wheels) {
-        sc.seg.wheel_v_mps[k] =
-            wheel_v == 0 ? 0 : wheel_v * (1 + Gauss(wheel, 0.01)) + Gauss(wheel, 0.003);
-        sc.seg.wheel_w_rps[k] =
-            wheel_w == 0 ? 0 : wheel_w * (1 + Gauss(wheel, 0.01)) + Gauss(wheel, 0.02);
+        // One draw per statement (common/random.h): gain, then offset.
+        double gain = wheel_v == 0 ? 0 : Gauss(wheel, 0.01);
+        sc.seg.wheel_v_mps[k] = wheel_v == 0 ? 0 : wheel_v * (1 + gain) + Gauss(wheel, 0.003);
+        gain = wheel_w == 0 ? 0 : Gauss(wheel, 0.01);
+        sc.seg.wheel_w_rps[k] = wheel_w == 0 ? 0 : wheel_w * (1 + gain) + Gauss(wheel, 0.02);
       }
     }
     if (t >= next_gps - 1e-9) {
@@ -163,7 +164,7 @@ Scenario SimScenario(std::uint64_t seed, const SimOptions& opt = {}) {
       last_gps = t;
       const double decay = std::exp(-dt / gps_bias_tau);
       const double kick = gps_bias_sigma * std::sqrt(1 - decay * decay);
-      bias = decay * bias + Eigen::Vector2d(Gauss(gps, kick), Gauss(gps, kick));
+      bias = decay * bias + Eigen::Vector2d(rnd::GaussPair(gps, kick).data());
       if (opt.jump_per_s > 0 && t >= jump_until && Chance(jumps, opt.jump_per_s * dt)) {
         const double r = Uniform(jumps, 20, 50), a = Uniform(jumps, -kPi, kPi);
         jump = {r * std::cos(a), r * std::sin(a)};
@@ -172,7 +173,7 @@ Scenario SimScenario(std::uint64_t seed, const SimOptions& opt = {}) {
       if (opt.dropout_per_s > 0 && t >= dropout_until && Chance(jumps, opt.dropout_per_s * dt)) {
         dropout_until = t + Uniform(jumps, 3, 15);
       }
-      const Eigen::Vector2d noise(Gauss(gps, gps_noise), Gauss(gps, gps_noise));
+      const Eigen::Vector2d noise(rnd::GaussPair(gps, gps_noise).data());
       if (t >= dropout_until) {
         Eigen::Vector2d p = pose.translation() + bias + noise;
         const bool jumped = t < jump_until;

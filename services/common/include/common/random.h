@@ -5,6 +5,7 @@
 // one.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <random>
 
@@ -34,6 +35,18 @@ inline bool Chance(std::mt19937_64& rng, double p) { return Uniform(rng, 0.0, 1.
 // A zero-mean normal draw.
 inline double Gauss(std::mt19937_64& rng, double sigma = 1.0) {
   return std::normal_distribution<double>(0.0, sigma)(rng);
+}
+
+// Two independent zero-mean normal draws {x, y}, y drawn first. Why a function: in
+// `Vector2d(Gauss(rng), Gauss(rng))` the order of the draws is the compiler's (a call's
+// arguments, like the operands of + or *, are unsequenced), and the same seed then gives GCC
+// and Clang different rides. y first is the order GCC took, so rides stay what they were.
+// Every expression with two draws in this project is written with one draw per statement or a
+// braced list (evaluated left to right), never as the operands of a call or an operator.
+inline std::array<double, 2> GaussPair(std::mt19937_64& rng, double sigma = 1.0) {
+  const double y = Gauss(rng, sigma);
+  const double x = Gauss(rng, sigma);
+  return {x, y};
 }
 
 }  // namespace erz::rnd
