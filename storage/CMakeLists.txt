@@ -1,18 +1,24 @@
-# storage/: the storage interface and its SQLite implementation, plus the content-addressed blob store.
-set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/records_json.cc src/sqlite_db.cc
-    src/sqlite_store.cc)
+# storage/: the storage interface, its SQLite and PostgreSQL implementations, plus the
+# content-addressed blob store.
+find_package(PostgreSQL REQUIRED)
+set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/pg_db.cc src/pg_store.cc
+    src/records_json.cc src/sqlite_db.cc src/sqlite_store.cc)
 if(STORAGE_SOURCES)
   add_library(erz_storage STATIC ${STORAGE_SOURCES})
   target_include_directories(erz_storage PUBLIC include)
-  target_link_libraries(erz_storage PUBLIC erz_common nlohmann_json::nlohmann_json PRIVATE SQLite::SQLite3 OpenSSL::Crypto)
+  target_link_libraries(erz_storage PUBLIC erz_common nlohmann_json::nlohmann_json
+                        PRIVATE SQLite::SQLite3 PostgreSQL::PostgreSQL OpenSSL::Crypto)
   erz_warnings(erz_storage)
 
+  # job_queue, sqlite_store and stage_output tests run on both backends (test/pg_test_server.h).
   set(STORAGE_TESTS test/blob_store_test.cc test/eval_truth_test.cc test/job_queue_test.cc
-      test/sqlite_store_test.cc test/stage_output_test.cc)
+      test/pg_store_test.cc test/pg_test_server.cc test/sqlite_store_test.cc
+      test/stage_output_test.cc)
   if(STORAGE_TESTS)
     add_executable(storage_tests ${STORAGE_TESTS})
-    # Tests also open the database files directly (to corrupt or inspect them).
-    target_link_libraries(storage_tests PRIVATE erz_storage SQLite::SQLite3 GTest::gtest_main)
+    # Tests also open the databases directly (to corrupt or inspect them).
+    target_link_libraries(storage_tests PRIVATE erz_storage SQLite::SQLite3 PostgreSQL::PostgreSQL
+                          GTest::gtest_main)
     erz_warnings(storage_tests)
     erz_gtest(storage_tests LABEL unit)
   endif()

@@ -27,14 +27,17 @@
 #include <string>
 
 #include "common/sha256.h"
+#include "pg_store.h"
 #include "storage/sqlite_db.h"
 #include "storage/store.h"
+#include "store_checks.h"
 
 namespace erz::storage {
 namespace {
 
 using sqlite::Db;
 using sqlite::WriteScope;
+using namespace internal;  // NOLINT: the shared checks read as part of this file
 
 constexpr std::string_view kMigrations[] = {
     // 1: robots, episodes, chunks, streams, frames, pipeline work.
@@ -236,106 +239,6 @@ CREATE INDEX games_by_score ON games(score);
 )sql",
 };
 
-// ---- Validation at the boundary: std::invalid_argument naming the field. ----
-
-std::string Where(std::string_view op, std::string_view field, std::ptrdiff_t row = -1) {
-  std::string s(op);
-  if (row >= 0) s += ": row " + std::to_string(row);
-  return s + ": " + std::string(field);
-}
-
-void RequireNonEmpty(std::string_view op, std::string_view field, const std::string& v) {
-  if (v.empty()) throw std::invalid_argument(Where(op, field) + " must not be empty");
-}
-
-void RequireFinite(std::string_view op, std::string_view field, double v, std::ptrdiff_t row = -1) {
-  if (!std::isfinite(v)) {
-    throw std::invalid_argument(Where(op, field, row) + " must be finite, got " +
-                                std::to_string(v));
-  }
-}
-
-void RequireNonNegative(std::string_view op, std::string_view field, std::int64_t v,
-                        std::ptrdiff_t row = -1) {
-  if (v < 0) {
-    throw std::invalid_argument(Where(op, field, row) + " must be >= 0, got " + std::to_string(v));
-  }
-}
-
-void RequireOneOf(std::string_view op, std::string_view field, const std::string& v,
-                  std::initializer_list<std::string_view> allowed, std::ptrdiff_t row = -1) {
-  for (auto a : allowed) {
-    if (v == a) return;
-  }
-  std::string list;
-  for (auto a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-  throw std::invalid_argument(Where(op, field, row) + " is '" + v + "'; expected one of " + list);
-}
-
-const std::initializer_list<std::string_view> kSources = {"teleop", "frodobots", "sim"};
-const std::initializer_list<std::string_view> kRoles = {"admin", "operator", "gamer", "viewer"};
-const std::initializer_list<std::string_view> kTokenKinds = {"api", "session"};
-
-void RequireTokenHash(std::string_view op, const std::string& hash) {
-  if (!IsSha256Hex(hash)) {
-    throw std::invalid_argument(Where(op, "hash") + " must be 64 lower-case hex digits");
-  }
-}
-const std::initializer_list<std::string_view> kStatuses = {"receiving", "complete", "failed"};
-const std::initializer_list<std::string_view> kWorkStates = {"queued", "underway", "completed",
-                                                             "failed", "canceled"};
-
-const std::initializer_list<std::string_view> kMissionStates = {
-    "dispatched", "queued", "underway", "completed", "failed", "canceled"};
-
-const std::initializer_list<std::string_view> kGameStates = {"starting", "playing", "won",
-                                                             "ended", "failed"};
-
-// A mission state's place in its life: only later places replace earlier ones.
-int MissionStateRank(std::string_view state) {
-  if (state == "dispatched") return 0;
-  if (state == "queued") return 1;
-  if (state == "underway") return 2;
-  return 3;  // completed, failed, canceled: final
-}
-
-const std::initializer_list<std::string_view> kJobStates = {"queued", "running", "done", "failed",
-                                                            "dead"};
-
-// The longest a failed job waits before its next attempt, whatever its backoff_s.
-constexpr double kMaxBackoffS = 600;
-
-nlohmann::json ParseMeta(const std::string& text, std::string_view op) {
-  try {
-    return nlohmann::json::parse(text);
-  } catch (const nlohmann::json::exception& e) {
-    throw StorageError(std::string(op) + ": stored meta is not JSON: " + e.what());
-  }
-}
-
-// Serializes a caller's JSON; a value that cannot be written (invalid UTF-8 in a string) is a
-// bad argument, not a storage failure.
-std::string DumpJson(std::string_view op, std::string_view field, const nlohmann::json& j) {
-  try {
-    return j.dump();
-  } catch (const nlohmann::json::exception& e) {
-    throw std::invalid_argument(Where(op, field) + " cannot be serialized: " + e.what());
-  }
-}
-
-void RequireObject(std::string_view op, std::string_view field, const nlohmann::json& j) {
-  if (!j.is_object()) {
-    throw std::invalid_argument(Where(op, field) + " must be a JSON object, got " +
-                                std::string(j.type_name()));
-  }
-}
-
-std::string FormatSeconds(double s) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.3f s", s);
-  return buf;
-}
-
 // Binds bytes as a BLOB without copying them (the caller steps before `bytes` goes away). A
 // null pointer would bind NULL, so an empty blob gets a valid one.
 void BindBlob(sqlite::Stmt& s, int i, std::span<const std::uint8_t> bytes) {
@@ -354,8 +257,10 @@ std::vector<std::uint8_t> BlobColumn(sqlite::Stmt& s, int col) {
 
 class SqliteStore final : public Store {
  public:
-  SqliteStore(const std::filesystem::path& dir, const StoreOptions& options)
-      : blobs_(dir / "blobs"), db_(dir / "fleet.db", options.busy_timeout_ms),
+  SqliteStore(const std::filesystem::path& dir, const std::filesystem::path& blob_dir,
+              const StoreOptions& options)
+      : blobs_(blob_dir),
+        db_(dir / "fleet.db", options.busy_timeout_ms),
         clock_(options.clock ? options.clock : std::function<double()>(erz::NowUnixS)) {
     // The job queue claims with UPDATE ... RETURNING (SQLite 3.35).
     if (sqlite3_libversion_number() < 3035000) {
@@ -1355,7 +1260,8 @@ class SqliteStore final : public Store {
         op);
     s->Bind(1, mission_id);
     std::vector<MissionEvent> out;
-    while (s->Step(op)) out.push_back({s->Text(0), s->Double(1), s->Text(2), s->Text(3), s->Text(4)});
+    while (s->Step(op))
+      out.push_back({s->Text(0), s->Double(1), s->Text(2), s->Text(3), s->Text(4)});
     return out;
   }
 
@@ -1708,35 +1614,6 @@ class SqliteStore final : public Store {
     return o;
   }
 
-  static nlohmann::json ParseJson(const std::string& text, std::string_view where,
-                                  std::string_view field) {
-    try {
-      return nlohmann::json::parse(text);
-    } catch (const nlohmann::json::exception& e) {
-      throw StorageError(std::string(where) + ": stored " + std::string(field) +
-                         " is not JSON: " + e.what());
-    }
-  }
-
-  static void RequirePositive(std::string_view op, std::string_view field, double v) {
-    if (!(std::isfinite(v) && v > 0)) {
-      throw std::invalid_argument(Where(op, field) + " must be finite and > 0, got " +
-                                  std::to_string(v));
-    }
-  }
-
-  static void RequireVersion(std::string_view op, int version) {
-    if (version < 1) {
-      throw std::invalid_argument(Where(op, "version") + " must be >= 1, got " +
-                                  std::to_string(version));
-    }
-  }
-
-  static std::string LeaseWhat(std::string_view op, const JobLease& lease) {
-    return std::string(op) + "(job " + std::to_string(lease.job_id) + ", token " +
-           std::to_string(lease.token) + ")";
-  }
-
   // Why `lease` is not held at `now`, or "" when it is. Caller holds the write transaction.
   std::string LeaseProblem(const JobLease& lease, double now, const std::string& what) {
     auto s =
@@ -1822,7 +1699,33 @@ std::unique_ptr<Store> OpenStore(const std::filesystem::path& data_dir,
     throw StorageError("OpenStore: cannot create data directory " + data_dir.string() + ": " +
                        ec.message());
   }
-  return std::make_unique<SqliteStore>(data_dir, options);
+  return std::make_unique<SqliteStore>(data_dir, data_dir / "blobs", options);
+}
+
+bool IsPostgresUri(std::string_view store) {
+  return store.starts_with("postgresql://") || store.starts_with("postgres://");
+}
+
+std::unique_ptr<Store> OpenStore(const StoreLocation& location, const StoreOptions& options) {
+  if (location.store.empty()) {
+    throw std::invalid_argument("OpenStore: store must be a data directory or a PostgreSQL URI");
+  }
+  if (IsPostgresUri(location.store)) {
+    if (location.blobs.empty()) {
+      throw std::invalid_argument(
+          "OpenStore: a PostgreSQL store needs a blob directory (--blobs DIR)");
+    }
+    return pg::OpenPgStore(location.store, location.blobs, options);
+  }
+  if (location.blobs.empty()) return OpenStore(std::filesystem::path(location.store), options);
+  const std::filesystem::path dir(location.store);
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) {
+    throw StorageError("OpenStore: cannot create data directory " + dir.string() + ": " +
+                       ec.message());
+  }
+  return std::make_unique<SqliteStore>(dir, location.blobs, options);
 }
 
 }  // namespace erz::storage

@@ -1,5 +1,5 @@
-// Tests for the job queue of the SQLite Store: enqueue, claims, leases and fencing, failures
-// with backoff, the dead-letter state, retries, and exactly-once claims across threads and
+// Tests for the job queue on both backends (SQLite, PostgreSQL): enqueue, claims, leases and
+// fencing, failures with backoff, the dead-letter state, retries, and exactly-once claims across threads and
 // processes.
 #include <gtest/gtest.h>
 #include <sqlite3.h>
@@ -16,6 +16,7 @@
 #include <thread>
 #include <vector>
 
+#include "pg_test_server.h"
 #include "storage/store.h"
 #include "test_dir.h"
 
@@ -23,18 +24,16 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
-using testing::ExecDirect;
-using testing::TempDir;
-
-
+using testing::Backend;
+using testing::StoreHarness;
 
 JobLease LeaseOf(const Job& job) { return {job.id, job.lease_token}; }
 
-class JobQueueTest : public ::testing::Test {
+class JobQueueTest : public ::testing::TestWithParam<Backend> {
  protected:
   void SetUp() override {
     // The store's clock is this test's: leases expire and backoffs pass when the test says so.
-    store_ = OpenStore(dir_.path(), Options());
+    store_ = db_.Open(Options());
     store_->UpsertRobot({.id = "erz-1"});
     Episode e;
     e.id = "ride_1";
@@ -58,7 +57,7 @@ class JobQueueTest : public ::testing::Test {
     return job.value_or(Job{});
   }
 
-  fs::path db_file() const { return dir_.path() / "fleet.db"; }
+  bool sqlite() const { return GetParam() == Backend::kSqlite; }
   // Every store of a test shares its clock.
   StoreOptions Options() {
     return {.clock = [this] { return now_s_.load(); }};
@@ -67,13 +66,17 @@ class JobQueueTest : public ::testing::Test {
 
   std::atomic<double> now_s_{1.75e9};
 
-  TempDir dir_;
+  StoreHarness db_{GetParam()};
   std::unique_ptr<Store> store_;
 };
 
+INSTANTIATE_TEST_SUITE_P(Backends, JobQueueTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         testing::BackendName);
+
 // ---- Enqueue ----
 
-TEST_F(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
+TEST_P(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
   auto r = store_->EnqueueJob({.kind = "filter",
                                .payload = {{"episode", "ride_1"}, {"n", 3}},
                                .priority = 7,
@@ -92,7 +95,7 @@ TEST_F(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
   EXPECT_EQ(job->attempts, 0);
   EXPECT_EQ(job->max_attempts, 5);
   EXPECT_EQ(job->backoff_s, 0.5);
-  EXPECT_EQ(job->created_unix_s, now_s_.load());  // the store's clock
+  EXPECT_EQ(job->created_unix_s, now_s_.load());          // the store's clock
   EXPECT_EQ(job->run_after_unix_s, job->created_unix_s);  // 0 means now
   EXPECT_EQ(job->worker, "");
   EXPECT_EQ(job->lease_token, 0);
@@ -120,7 +123,7 @@ TEST_F(JobQueueTest, EnqueueStoresEveryFieldAndDedupes) {
   EXPECT_FALSE(store_->GetJob(9999));
 }
 
-TEST_F(JobQueueTest, EnqueueAndClaimValidateArguments) {
+TEST_P(JobQueueTest, EnqueueAndClaimValidateArguments) {
   auto expect_invalid = [](auto fn, const std::string& field) {
     try {
       fn();
@@ -161,7 +164,7 @@ TEST_F(JobQueueTest, EnqueueAndClaimValidateArguments) {
 
 // ---- Claim order ----
 
-TEST_F(JobQueueTest, ClaimsByPriorityThenOldestAndHonoursRunAfterAndKinds) {
+TEST_P(JobQueueTest, ClaimsByPriorityThenOldestAndHonoursRunAfterAndKinds) {
   const std::int64_t low = Enqueue("a", 0);
   const std::int64_t high1 = Enqueue("a", 5);
   const std::int64_t mid = Enqueue("b", 2);
@@ -183,10 +186,28 @@ TEST_F(JobQueueTest, ClaimsByPriorityThenOldestAndHonoursRunAfterAndKinds) {
   EXPECT_EQ(store_->CountJobs().running, 5);
 }
 
-TEST_F(JobQueueTest, ClaimQueryUsesTheIndex) {
+TEST_P(JobQueueTest, ClaimQueryUsesTheIndex) {
   // The claim's inner SELECT must not scan the whole table (done jobs pile up over time).
+  if (!sqlite()) {
+    // The partial index holds only claimable states; with seq scans priced out (the table is
+    // tiny) the planner must be able to serve the claim from it.
+    const std::string plan = db_.QueryLines(
+        "SET enable_seqscan = off; EXPLAIN (COSTS OFF) SELECT id FROM jobs WHERE "
+        "((state IN ('queued', 'failed') AND run_after_unix_s <= 5) "
+        "OR (state = 'running' AND lease_until_unix_s < 5)) "
+        "ORDER BY priority DESC, run_after_unix_s, id FOR UPDATE SKIP LOCKED LIMIT 1");
+    EXPECT_NE(plan.find("jobs_claimable"), std::string::npos) << plan;
+    EXPECT_EQ(plan.find("Seq Scan"), std::string::npos) << plan;
+    // Done and dead jobs are not in it.
+    EXPECT_NE(db_.Query("SELECT pg_get_indexdef('jobs_claimable'::regclass)")
+                  .find("WHERE (state = ANY (ARRAY['queued'::text, 'failed'::text, "
+                        "'running'::text]))"),
+              std::string::npos);
+    return;
+  }
   sqlite3* db = nullptr;
-  ASSERT_EQ(sqlite3_open_v2(db_file().c_str(), &db, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
+  ASSERT_EQ(sqlite3_open_v2((db_.dir() / "fleet.db").c_str(), &db, SQLITE_OPEN_READONLY, nullptr),
+            SQLITE_OK);
   sqlite3_stmt* s = nullptr;
   ASSERT_EQ(sqlite3_prepare_v2(db,
                                "EXPLAIN QUERY PLAN SELECT id FROM jobs WHERE "
@@ -208,7 +229,7 @@ TEST_F(JobQueueTest, ClaimQueryUsesTheIndex) {
 
 // ---- Leases ----
 
-TEST_F(JobQueueTest, ClaimHeartbeatCompleteWithCommit) {
+TEST_P(JobQueueTest, ClaimHeartbeatCompleteWithCommit) {
   const std::int64_t id = Enqueue("filter");
   Job job = Claim(30);
   EXPECT_EQ(job.id, id);
@@ -257,7 +278,7 @@ TEST_F(JobQueueTest, ClaimHeartbeatCompleteWithCommit) {
   EXPECT_THROW(store_->CompleteJob({9999, 1}, {}), LeaseLostError);
 }
 
-TEST_F(JobQueueTest, ExpiredLeaseIsReclaimedAndTheOldHolderIsFenced) {
+TEST_P(JobQueueTest, ExpiredLeaseIsReclaimedAndTheOldHolderIsFenced) {
   const std::int64_t id = Enqueue("filter");
   Job first = Claim(30);
   // Shorten the lease through a heartbeat, then let it pass.
@@ -310,9 +331,9 @@ TEST_F(JobQueueTest, ExpiredLeaseIsReclaimedAndTheOldHolderIsFenced) {
   EXPECT_EQ(store_->GetJob(id)->result, (nlohmann::json{{"from", "new"}}));
 }
 
-TEST_F(JobQueueTest, TokensIncreaseAcrossJobsAndStores) {
+TEST_P(JobQueueTest, TokensIncreaseAcrossJobsAndStores) {
   for (int i = 0; i < 3; ++i) Enqueue("k");
-  auto other = OpenStore(dir_.path(), Options());
+  auto other = db_.Open(Options());
   std::int64_t last = 0;
   for (int i = 0; i < 3; ++i) {
     Store& s = i % 2 ? *other : *store_;
@@ -328,7 +349,7 @@ TEST_F(JobQueueTest, TokensIncreaseAcrossJobsAndStores) {
   EXPECT_GT(again->lease_token, last);
 }
 
-TEST_F(JobQueueTest, CommitThatThrowsRollsBackEverythingAndJobStaysRunning) {
+TEST_P(JobQueueTest, CommitThatThrowsRollsBackEverythingAndJobStaysRunning) {
   const std::int64_t id = Enqueue("filter");
   Job job = Claim(30);
   EXPECT_THROW(
@@ -360,7 +381,7 @@ TEST_F(JobQueueTest, CommitThatThrowsRollsBackEverythingAndJobStaysRunning) {
   EXPECT_EQ(store_->GetJob(id)->state, "done");
 }
 
-TEST_F(JobQueueTest, CompleteInsideAnOuterTransactionRollsBackWithIt) {
+TEST_P(JobQueueTest, CompleteInsideAnOuterTransactionRollsBackWithIt) {
   const std::int64_t id = Enqueue("filter");
   Job job = Claim(30);
   EXPECT_THROW(store_->WithTransaction([&] {
@@ -375,7 +396,7 @@ TEST_F(JobQueueTest, CompleteInsideAnOuterTransactionRollsBackWithIt) {
 
 // ---- Failures, backoff, dead letters ----
 
-TEST_F(JobQueueTest, FailBacksOffExponentiallyThenGoesDead) {
+TEST_P(JobQueueTest, FailBacksOffExponentiallyThenGoesDead) {
   auto r = store_->EnqueueJob({.kind = "k", .max_attempts = 4, .backoff_s = 0.05});
   auto job = store_->ClaimJob({.worker = "w"});
   for (int attempt = 1; attempt <= 3; ++attempt) {
@@ -405,15 +426,14 @@ TEST_F(JobQueueTest, FailBacksOffExponentiallyThenGoesDead) {
   EXPECT_EQ(store_->CountJobs().dead, 1);
 }
 
-TEST_F(JobQueueTest, BackoffIsCappedAndPermanentFailureIsDead) {
+TEST_P(JobQueueTest, BackoffIsCappedAndPermanentFailureIsDead) {
   auto r = store_->EnqueueJob({.kind = "k", .max_attempts = 5, .backoff_s = 400});
   auto job = store_->ClaimJob({.worker = "w"});
   auto failed = store_->FailJob(LeaseOf(*job), "e1");
   EXPECT_NEAR(failed->run_after_unix_s - failed->updated_unix_s, 400, 1e-6);
   // Skip the wait by moving run_after into the past.
-  ASSERT_EQ(ExecDirect(db_file(),
-                       "UPDATE jobs SET run_after_unix_s = 0 WHERE id = " + std::to_string(r.id)),
-            SQLITE_OK);
+  ASSERT_EQ(db_.Exec("UPDATE jobs SET run_after_unix_s = 0 WHERE id = " + std::to_string(r.id)),
+            "");
   job = store_->ClaimJob({.worker = "w"});
   ASSERT_TRUE(job);
   failed = store_->FailJob(LeaseOf(*job), "e2");
@@ -427,7 +447,7 @@ TEST_F(JobQueueTest, BackoffIsCappedAndPermanentFailureIsDead) {
   EXPECT_EQ(dead->attempts, 1);
 }
 
-TEST_F(JobQueueTest, ExpiredLeasesCountAsAttemptsUntilDead) {
+TEST_P(JobQueueTest, ExpiredLeasesCountAsAttemptsUntilDead) {
   auto r = store_->EnqueueJob({.kind = "k", .max_attempts = 2});
   for (int attempt = 1; attempt <= 2; ++attempt) {
     auto job = store_->ClaimJob({.worker = "crashy", .lease_s = 0.02});
@@ -444,7 +464,7 @@ TEST_F(JobQueueTest, ExpiredLeasesCountAsAttemptsUntilDead) {
   EXPECT_EQ(store_->CountJobs().dead, 1);
 }
 
-TEST_F(JobQueueTest, ReleaseDoesNotCountAnAttempt) {
+TEST_P(JobQueueTest, ReleaseDoesNotCountAnAttempt) {
   auto r = store_->EnqueueJob({.kind = "k", .max_attempts = 1});
   for (int i = 0; i < 3; ++i) {
     Job job = Claim(30);
@@ -462,7 +482,7 @@ TEST_F(JobQueueTest, ReleaseDoesNotCountAnAttempt) {
   EXPECT_EQ(store_->GetJob(r.id)->result, "ok");
 }
 
-TEST_F(JobQueueTest, RetryRequeuesFinishedJobsOnly) {
+TEST_P(JobQueueTest, RetryRequeuesFinishedJobsOnly) {
   const std::int64_t id = Enqueue("k");
   EXPECT_THROW(store_->RetryJob(id), std::invalid_argument);  // queued
   Job job = Claim(30);
@@ -502,7 +522,7 @@ TEST_F(JobQueueTest, RetryRequeuesFinishedJobsOnly) {
 
 // ---- Listing ----
 
-TEST_F(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
+TEST_P(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
   const std::int64_t a1 = Enqueue("a");
   const std::int64_t b1 = Enqueue("b");
   const std::int64_t a2 = Enqueue("a");
@@ -540,12 +560,10 @@ TEST_F(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
   EXPECT_EQ(c.dead, 2);
 }
 
-TEST_F(JobQueueTest, UnreadableRowIsAStorageErrorAndDoesNotBlockClaims) {
+TEST_P(JobQueueTest, UnreadableRowIsAStorageErrorAndDoesNotBlockClaims) {
   const std::int64_t bad = Enqueue("k", 9);
   const std::int64_t good = Enqueue("k", 1);
-  ASSERT_EQ(ExecDirect(db_file(),
-                       "UPDATE jobs SET payload = 'not json' WHERE id = " + std::to_string(bad)),
-            SQLITE_OK);
+  ASSERT_EQ(db_.Exec("UPDATE jobs SET payload = 'not json' WHERE id = " + std::to_string(bad)), "");
   EXPECT_THROW(store_->GetJob(bad), StorageError);
   EXPECT_THROW(store_->ListJobs(), StorageError);
   auto claimed = store_->ClaimJob({.worker = "w"});
@@ -564,7 +582,7 @@ struct ClaimLog {
   std::vector<std::string> problems;
 };
 
-TEST_F(JobQueueTest, ThreadsWithTheirOwnStoresClaimEachJobExactlyOnce) {
+TEST_P(JobQueueTest, ThreadsWithTheirOwnStoresClaimEachJobExactlyOnce) {
   constexpr int kJobs = 200;
   constexpr int kThreads = 4;
   std::set<std::int64_t> all;
@@ -573,7 +591,7 @@ TEST_F(JobQueueTest, ThreadsWithTheirOwnStoresClaimEachJobExactlyOnce) {
   });
   ClaimLog log;
   auto worker = [&](int w) {
-    auto store = OpenStore(dir_.path(), Options());
+    auto store = db_.Open(Options());
     const std::string name = "t" + std::to_string(w);
     while (auto job = store->ClaimJob({.worker = name, .kinds = {"work"}, .lease_s = 30})) {
       {
@@ -619,7 +637,7 @@ TEST_F(JobQueueTest, ThreadsWithTheirOwnStoresClaimEachJobExactlyOnce) {
             static_cast<std::size_t>(kJobs));
 }
 
-TEST_F(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
+TEST_P(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
   constexpr int kJobs = 120;
   constexpr int kChildren = 3;
   store_->WithTransaction([&] {
@@ -640,7 +658,7 @@ TEST_F(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
       ::close(go[1]);
       int code = 0;
       try {
-        auto store = OpenStore(dir_.path(), Options());
+        auto store = db_.Open(Options());
         char byte = 0;
         if (::read(go[0], &byte, 1) != 0) code = 5;  // EOF once the parent closes its end
         const std::string name = "p" + std::to_string(c);
@@ -674,7 +692,7 @@ TEST_F(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
     EXPECT_EQ(WEXITSTATUS(status), 0);
   }
 
-  store_ = OpenStore(dir_.path(), Options());
+  store_ = db_.Open(Options());
   EXPECT_EQ(claimed.size(), static_cast<std::size_t>(kJobs));
   for (auto [job_id, n] : claimed) EXPECT_EQ(n, 1) << "job " << job_id;
   auto work = store_->ListJobs({.kind = "work"});

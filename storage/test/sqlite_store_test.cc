@@ -1,4 +1,5 @@
-// Tests for the SQLite Store: migrations, CRUD, chunks, streams, transactions, crashes, threads.
+// Tests for the Store on both backends (SQLite, PostgreSQL): migrations, CRUD, chunks, streams,
+// transactions, threads; crashes and the WAL on SQLite only.
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sqlite3.h>
@@ -10,6 +11,7 @@
 #include <thread>
 #include <vector>
 
+#include "pg_test_server.h"
 #include "storage/store.h"
 #include "test_dir.h"
 
@@ -17,7 +19,9 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
+using testing::Backend;
 using testing::ExecDirect;
+using testing::StoreHarness;
 using testing::TempDir;
 
 // Runs one query on the database file directly (not through the Store) and returns the first
@@ -63,17 +67,23 @@ std::vector<ControlSample> MakeControl(std::size_t n, double t0 = 1700000000.0) 
   return v;
 }
 
-class StoreTest : public ::testing::Test {
+// The store's contract, run against each backend (SQLite in a temporary data directory,
+// PostgreSQL in a schema of its own on the test binary's server).
+class StoreTest : public ::testing::TestWithParam<Backend> {
  protected:
   void SetUp() override {
-    store_ = OpenStore(dir_.path());
+    store_ = db_.Open();
     store_->UpsertRobot({.id = "erz-1", .created_unix_s = 1690000000.0, .meta = {{"city", "x"}}});
   }
-  fs::path db_file() const { return dir_.path() / "fleet.db"; }
+  bool sqlite() const { return GetParam() == Backend::kSqlite; }
 
-  TempDir dir_;
+  StoreHarness db_{GetParam()};
   std::unique_ptr<Store> store_;
 };
+
+INSTANTIATE_TEST_SUITE_P(Backends, StoreTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         testing::BackendName);
 
 // ---- Migrations ----
 
@@ -124,7 +134,7 @@ TEST(StoreOpenTest, NotADatabaseIsAStorageError) {
 
 // ---- Robots and episodes ----
 
-TEST_F(StoreTest, RobotUpsertKeepsCreatedTimeAndReplacesMeta) {
+TEST_P(StoreTest, RobotUpsertKeepsCreatedTimeAndReplacesMeta) {
   store_->UpsertRobot({.id = "erz-1", .created_unix_s = 5.0, .meta = {{"city", "y"}}});
   auto r = store_->GetRobot("erz-1");
   ASSERT_TRUE(r);
@@ -141,7 +151,7 @@ TEST_F(StoreTest, RobotUpsertKeepsCreatedTimeAndReplacesMeta) {
                std::invalid_argument);
 }
 
-TEST_F(StoreTest, EpisodeCreateGetRoundTripsEveryField) {
+TEST_P(StoreTest, EpisodeCreateGetRoundTripsEveryField) {
   Episode e = MakeEpisode("ride_1");
   e.source = "sim";
   e.status = "complete";
@@ -171,7 +181,7 @@ TEST_F(StoreTest, EpisodeCreateGetRoundTripsEveryField) {
   EXPECT_TRUE(std::isnan(store_->GetEpisode("ride_open")->ended_unix_s));
 }
 
-TEST_F(StoreTest, CreateEpisodeFailsClearly) {
+TEST_P(StoreTest, CreateEpisodeFailsClearly) {
   store_->CreateEpisode(MakeEpisode("dup"));
   try {
     store_->CreateEpisode(MakeEpisode("dup"));
@@ -209,7 +219,7 @@ TEST_F(StoreTest, CreateEpisodeFailsClearly) {
   EXPECT_EQ(store_->ListEpisodes().size(), 1u);
 }
 
-TEST_F(StoreTest, ListEpisodesFiltersNewestFirstWithLimit) {
+TEST_P(StoreTest, ListEpisodesFiltersNewestFirstWithLimit) {
   store_->UpsertRobot({.id = "erz-2"});
   for (int i = 0; i < 6; ++i) {
     Episode e = MakeEpisode("ep" + std::to_string(i), i % 2 ? "erz-2" : "erz-1", 1000.0 + i);
@@ -235,7 +245,7 @@ TEST_F(StoreTest, ListEpisodesFiltersNewestFirstWithLimit) {
   EXPECT_THROW(store_->ListEpisodes({.status = "nope"}), std::invalid_argument);
 }
 
-TEST_F(StoreTest, UpdateEpisodeChangesOnlyGivenFields) {
+TEST_P(StoreTest, UpdateEpisodeChangesOnlyGivenFields) {
   Episode e = MakeEpisode("ep");
   e.meta = {{"a", 1}};
   store_->CreateEpisode(e);
@@ -265,7 +275,7 @@ TEST_F(StoreTest, UpdateEpisodeChangesOnlyGivenFields) {
 
 // ---- Chunks ----
 
-TEST_F(StoreTest, PutChunkIsIdempotentAndDetectsConflicts) {
+TEST_P(StoreTest, PutChunkIsIdempotentAndDetectsConflicts) {
   store_->CreateEpisode(MakeEpisode("ep"));
   std::string a = store_->blobs().Put(std::string_view("chunk 0"));
   std::string b = store_->blobs().Put(std::string_view("chunk 0, resent differently"));
@@ -302,7 +312,7 @@ TEST_F(StoreTest, PutChunkIsIdempotentAndDetectsConflicts) {
 
 // ---- Streams ----
 
-TEST_F(StoreTest, StreamsRoundTripEveryFieldSortedByTime) {
+TEST_P(StoreTest, StreamsRoundTripEveryFieldSortedByTime) {
   store_->CreateEpisode(MakeEpisode("ep"));
   std::vector<ControlSample> control(3);
   control[0] = {1700000000.2, 0.5, -0.25, {1, 2, 3, 4}, 1700000000.15, 1700000000.25};
@@ -389,7 +399,7 @@ TEST_F(StoreTest, StreamsRoundTripEveryFieldSortedByTime) {
   EXPECT_TRUE(store_->ReadFrames("other").empty());
 }
 
-TEST_F(StoreTest, BadRowRejectsWholeBatch) {
+TEST_P(StoreTest, BadRowRejectsWholeBatch) {
   store_->CreateEpisode(MakeEpisode("ep"));
   auto control = MakeControl(10);
   control[5].t_unix_s = std::nan("");
@@ -426,7 +436,7 @@ TEST_F(StoreTest, BadRowRejectsWholeBatch) {
 
 // ---- Transactions ----
 
-TEST_F(StoreTest, TransactionRollbackLeavesNothing) {
+TEST_P(StoreTest, TransactionRollbackLeavesNothing) {
   EXPECT_THROW(store_->WithTransaction([&] {
     store_->CreateEpisode(MakeEpisode("half"));
     store_->AppendControl("half", MakeControl(1000));
@@ -435,8 +445,8 @@ TEST_F(StoreTest, TransactionRollbackLeavesNothing) {
   }),
                std::runtime_error);
   EXPECT_FALSE(store_->GetEpisode("half"));
-  EXPECT_EQ(Count(db_file(), "control_samples"), 0);
-  EXPECT_EQ(Count(db_file(), "gps_samples"), 0);
+  EXPECT_EQ(db_.Count("control_samples"), 0);
+  EXPECT_EQ(db_.Count("gps_samples"), 0);
 
   store_->WithTransaction([&] {
     store_->CreateEpisode(MakeEpisode("whole"));
@@ -445,7 +455,7 @@ TEST_F(StoreTest, TransactionRollbackLeavesNothing) {
   EXPECT_EQ(store_->ReadControl("whole").size(), 100u);
 }
 
-TEST_F(StoreTest, NestedTransactionRollsBackAlone) {
+TEST_P(StoreTest, NestedTransactionRollsBackAlone) {
   store_->WithTransaction([&] {
     store_->CreateEpisode(MakeEpisode("outer"));
     EXPECT_THROW(store_->WithTransaction([&] {
@@ -464,19 +474,20 @@ TEST_F(StoreTest, NestedTransactionRollsBackAlone) {
 
 // ---- Foreign keys and cascades ----
 
-TEST_F(StoreTest, ForeignKeysEnforcedInSchema) {
+TEST_P(StoreTest, ForeignKeysEnforcedInSchema) {
   store_->CreateEpisode(MakeEpisode("ep"));
   EXPECT_THROW(store_->AppendControl("ghost", MakeControl(1)), NotFoundError);
   EXPECT_THROW(store_->RecordPipelineWork({"ghost", "filter", "queued", 1.0}), NotFoundError);
   // Even writers that bypass the Store cannot orphan rows or delete a robot with episodes.
-  EXPECT_NE(ExecDirect(db_file(), "INSERT INTO control_samples(episode, t_unix_s) VALUES(999, 1)"),
-            SQLITE_OK);
-  EXPECT_NE(ExecDirect(db_file(), "DELETE FROM robots WHERE id = 'erz-1'"), SQLITE_OK);
-  EXPECT_EQ(QueryText(db_file(), "PRAGMA foreign_key_check"), "");
+  EXPECT_NE(db_.Exec("INSERT INTO control_samples(episode, t_unix_s) VALUES(999, 1)"), "");
+  EXPECT_NE(db_.Exec("DELETE FROM robots WHERE id = 'erz-1'"), "");
+  if (sqlite()) {
+    EXPECT_EQ(db_.Query("PRAGMA foreign_key_check"), "");
+  }
   EXPECT_TRUE(store_->GetRobot("erz-1"));
 }
 
-TEST_F(StoreTest, DeleteEpisodeCascades) {
+TEST_P(StoreTest, DeleteEpisodeCascades) {
   for (std::string id : {"gone", "kept"}) {
     store_->CreateEpisode(MakeEpisode(id));
     std::string sha = store_->blobs().Put("payload of " + id);
@@ -490,12 +501,12 @@ TEST_F(StoreTest, DeleteEpisodeCascades) {
   EXPECT_TRUE(store_->DeleteEpisode("gone"));
   EXPECT_FALSE(store_->DeleteEpisode("gone"));
   EXPECT_FALSE(store_->GetEpisode("gone"));
-  EXPECT_EQ(Count(db_file(), "chunks"), 1);
-  EXPECT_EQ(Count(db_file(), "control_samples"), 20);
-  EXPECT_EQ(Count(db_file(), "gps_samples"), 4);
-  EXPECT_EQ(Count(db_file(), "imu_samples"), 6);
-  EXPECT_EQ(Count(db_file(), "frames"), 1);
-  EXPECT_EQ(Count(db_file(), "pipeline_work"), 1);
+  EXPECT_EQ(db_.Count("chunks"), 1);
+  EXPECT_EQ(db_.Count("control_samples"), 20);
+  EXPECT_EQ(db_.Count("gps_samples"), 4);
+  EXPECT_EQ(db_.Count("imu_samples"), 6);
+  EXPECT_EQ(db_.Count("frames"), 1);
+  EXPECT_EQ(db_.Count("pipeline_work"), 1);
   EXPECT_EQ(store_->ReadControl("kept").size(), 20u);
   // Blobs are content-addressed and may be shared: they stay.
   EXPECT_TRUE(store_->blobs().Has(Sha256Hex(std::string_view("payload of gone"))));
@@ -506,7 +517,7 @@ TEST_F(StoreTest, DeleteEpisodeCascades) {
 
 // ---- Pipeline work ----
 
-TEST_F(StoreTest, PipelineWorkRecordUpdateList) {
+TEST_P(StoreTest, PipelineWorkRecordUpdateList) {
   store_->CreateEpisode(MakeEpisode("a"));
   store_->CreateEpisode(MakeEpisode("b"));
   store_->RecordPipelineWork({"b", "filter", "queued", 20.0});
@@ -532,8 +543,8 @@ TEST_F(StoreTest, PipelineWorkRecordUpdateList) {
 
 // ---- Concurrency ----
 
-TEST_F(StoreTest, ConcurrentWritersOnOneStoreAndOnTwoStores) {
-  auto second = OpenStore(dir_.path());  // another connection to the same files
+TEST_P(StoreTest, ConcurrentWritersOnOneStoreAndOnTwoStores) {
+  auto second = db_.Open();  // another connection to the same database
   constexpr int kBatches = 50;
   constexpr std::size_t kRows = 40;
   auto writer = [&](Store* s, const std::string& id) {
@@ -560,7 +571,9 @@ TEST_F(StoreTest, ConcurrentWritersOnOneStoreAndOnTwoStores) {
     EXPECT_EQ(second->ReadControl(id).size(), kBatches * kRows) << id;
   }
   EXPECT_EQ(store_->ListChunks("t2").size(), static_cast<std::size_t>(kBatches));
-  EXPECT_EQ(QueryText(db_file(), "PRAGMA integrity_check"), "ok");
+  if (sqlite()) {
+    EXPECT_EQ(db_.Query("PRAGMA integrity_check"), "ok");
+  }
 }
 
 // ---- Crashes ----
@@ -629,7 +642,7 @@ TEST(StoreCrashTest, ProcessKilledMidTransactionLeavesDbConsistent) {
 
 // ---- Users and access tokens ----
 
-TEST_F(StoreTest, UsersRoundTripAndRefuseDuplicatesAndBadFields) {
+TEST_P(StoreTest, UsersRoundTripAndRefuseDuplicatesAndBadFields) {
   store_->CreateUser({.name = "olga",
                       .role = "operator",
                       .password_hash = "scrypt$h1",
@@ -655,7 +668,7 @@ TEST_F(StoreTest, UsersRoundTripAndRefuseDuplicatesAndBadFields) {
   EXPECT_FALSE(store_->GetUser("eve"));
 }
 
-TEST_F(StoreTest, AccessTokensByHashExpiryAndTheUsersSessions) {
+TEST_P(StoreTest, AccessTokensByHashExpiryAndTheUsersSessions) {
   const std::string h1(64, 'a'), h2(64, 'b'), h3(64, 'c');
   store_->CreateUser({.name = "olga", .role = "operator", .password_hash = "x"});
   store_->CreateAccessToken({.hash = h1,
@@ -705,10 +718,9 @@ TEST_F(StoreTest, AccessTokensByHashExpiryAndTheUsersSessions) {
   EXPECT_FALSE(store_->DeleteAccessToken(h2));
 }
 
-
 // ---- Missions and the audit log ----
 
-TEST_F(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
+TEST_P(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
   const nlohmann::json wps = nlohmann::json::array({{{"lat", 37.1}, {"lon", -122.2}}});
   store_->CreateMission({.id = "m-1",
                          .robot_id = "rover-0",
@@ -720,9 +732,9 @@ TEST_F(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
                          .waypoints = wps,
                          .dispatched_by = "olga",
                          .created_unix_s = 200});
-  EXPECT_THROW(store_->CreateMission(
-                   {.id = "m-1", .robot_id = "r", .waypoints = wps, .dispatched_by = "o"}),
-               AlreadyExistsError);
+  EXPECT_THROW(
+      store_->CreateMission({.id = "m-1", .robot_id = "r", .waypoints = wps, .dispatched_by = "o"}),
+      AlreadyExistsError);
   EXPECT_THROW(store_->CreateMission({.id = "m-3",
                                       .robot_id = "r",
                                       .waypoints = nlohmann::json::array(),
@@ -751,8 +763,8 @@ TEST_F(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
   EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "queued", .t_unix_s = 112}));
   EXPECT_TRUE(store_->AppendMissionEvent(
       {.mission_id = "m-1", .t_unix_s = 113, .event = "abort requested", .actor = "olga"}));
-  EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "canceled", .message = "aborted",
-                                            .progress = 0.6, .t_unix_s = 114}));
+  EXPECT_TRUE(store_->UpdateMission(
+      "m-1", {.state = "canceled", .message = "aborted", .progress = 0.6, .t_unix_s = 114}));
   EXPECT_TRUE(store_->UpdateMission("m-1", {.state = "underway", .progress = 0.9, .t_unix_s = 115}))
       << "known mission, report ignored";
   EXPECT_FALSE(store_->UpdateMission("nope", {.state = "underway"}));
@@ -773,14 +785,14 @@ TEST_F(StoreTest, MissionsKeepTheirHistoryAndOnlyMoveForward) {
   const auto events = store_->ListMissionEvents("m-1");
   std::vector<std::string> names;
   for (const auto& e : events) names.push_back(e.event);
-  EXPECT_EQ(names, (std::vector<std::string>{"dispatched", "underway", "abort requested",
-                                             "canceled"}));
+  EXPECT_EQ(names,
+            (std::vector<std::string>{"dispatched", "underway", "abort requested", "canceled"}));
   EXPECT_EQ(events[0].actor, "olga");
   EXPECT_EQ(events[1].actor, "rover-0") << "the robot reported it";
   EXPECT_DOUBLE_EQ(events[3].t_unix_s, 114);
 }
 
-TEST_F(StoreTest, TheAuditLogIsAppendOnly) {
+TEST_P(StoreTest, TheAuditLogIsAppendOnly) {
   const auto a = store_->AppendAudit({.actor = "olga",
                                       .action = "mission.dispatch",
                                       .target = "m-1",
@@ -799,20 +811,13 @@ TEST_F(StoreTest, TheAuditLogIsAppendOnly) {
   EXPECT_EQ(store_->ListAudit(a, 0).size(), 1u);
   EXPECT_EQ(store_->ListAudit(0, 1).size(), 1u);
   // Not even SQL can change it.
-  sqlite3* db = nullptr;
-  ASSERT_EQ(sqlite3_open((dir_.path() / "fleet.db").c_str(), &db), SQLITE_OK);
-  char* err = nullptr;
-  EXPECT_NE(sqlite3_exec(db, "UPDATE audit SET actor = 'mallory'", nullptr, nullptr, &err),
-            SQLITE_OK);
-  sqlite3_free(err);
-  EXPECT_NE(sqlite3_exec(db, "DELETE FROM audit", nullptr, nullptr, &err), SQLITE_OK);
-  sqlite3_free(err);
-  sqlite3_close(db);
+  EXPECT_NE(db_.Exec("UPDATE audit SET actor = 'mallory'"), "");
+  EXPECT_NE(db_.Exec("DELETE FROM audit"), "");
   EXPECT_EQ(store_->ListAudit(0, 0)[0].actor, "olga");
   EXPECT_EQ(store_->ListAudit(0, 0).size(), 2u);
 }
 
-TEST_F(StoreTest, GamesKeepTheirScoreAndTheLeaderboardRanksThem) {
+TEST_P(StoreTest, GamesKeepTheirScoreAndTheLeaderboardRanksThem) {
   store_->CreateGame({.id = "g-1", .robot_id = "rover-0", .player = "gus", .created_unix_s = 10});
   store_->CreateGame({.id = "g-2", .robot_id = "rover-1", .player = "ida", .created_unix_s = 20});
   store_->CreateGame({.id = "g-3", .robot_id = "rover-0", .player = "joe", .created_unix_s = 30});
@@ -821,10 +826,14 @@ TEST_F(StoreTest, GamesKeepTheirScoreAndTheLeaderboardRanksThem) {
   EXPECT_THROW(store_->CreateGame({.id = "g-9", .robot_id = "r", .player = ""}),
                std::invalid_argument);
   const nlohmann::json cps = nlohmann::json::array({{{"seq", 1}, {"reached", true}}});
-  EXPECT_TRUE(store_->UpdateGame("g-1", {.state = "playing", .checkpoints = cps, .total = 3,
-                                         .reached = 1, .duration_s = 40, .score = 100}));
-  EXPECT_TRUE(store_->UpdateGame("g-1", {.state = "starting", .total = 3, .reached = 1,
-                                         .duration_s = 41, .score = 100}));
+  EXPECT_TRUE(store_->UpdateGame("g-1", {.state = "playing",
+                                         .checkpoints = cps,
+                                         .total = 3,
+                                         .reached = 1,
+                                         .duration_s = 40,
+                                         .score = 100}));
+  EXPECT_TRUE(store_->UpdateGame(
+      "g-1", {.state = "starting", .total = 3, .reached = 1, .duration_s = 41, .score = 100}));
   EXPECT_EQ(store_->GetGame("g-1")->state, "playing") << "never back to starting";
   EXPECT_TRUE(store_->UpdateGame(
       "g-2", {.state = "won", .total = 2, .reached = 2, .duration_s = 100, .score = 700}));

@@ -1,12 +1,12 @@
-// Tests for stage outputs in the SQLite Store, and the schema migration that added them (and
+// Tests for stage outputs on both backends (SQLite, PostgreSQL), and the schema migration that added them (and
 // the job queue) to a version 1 database.
 #include <gtest/gtest.h>
-#include <sqlite3.h>
 
 #include <cstdint>
 #include <string>
 #include <vector>
 
+#include "pg_test_server.h"
 #include "storage/store.h"
 #include "test_dir.h"
 
@@ -14,23 +14,8 @@ namespace erz::storage {
 namespace {
 
 namespace fs = std::filesystem;
-using testing::ExecDirect;
-using testing::TempDir;
-
-std::int64_t CountRows(const fs::path& db_file, const std::string& table) {
-  sqlite3* db = nullptr;
-  sqlite3_open_v2(db_file.c_str(), &db, SQLITE_OPEN_READONLY, nullptr);
-  sqlite3_stmt* s = nullptr;
-  std::int64_t n = -1;
-  if (sqlite3_prepare_v2(db, ("SELECT COUNT(*) FROM " + table).c_str(), -1, &s, nullptr) ==
-          SQLITE_OK &&
-      sqlite3_step(s) == SQLITE_ROW) {
-    n = sqlite3_column_int64(s, 0);
-  }
-  sqlite3_finalize(s);
-  sqlite3_close(db);
-  return n;
-}
+using testing::Backend;
+using testing::StoreHarness;
 
 // A finished simulator episode.
 Episode SimEpisode(const std::string& id) {
@@ -50,20 +35,22 @@ std::vector<std::uint8_t> AllBytes(std::size_t n) {
   return v;
 }
 
-class StageOutputTest : public ::testing::Test {
+class StageOutputTest : public ::testing::TestWithParam<Backend> {
  protected:
   void SetUp() override {
-    store_ = OpenStore(dir_.path());
+    store_ = db_.Open();
     store_->UpsertRobot({.id = "erz-1"});
     store_->CreateEpisode(SimEpisode("ride_1"));
   }
-  fs::path db_file() const { return dir_.path() / "fleet.db"; }
-
-  TempDir dir_;
+  StoreHarness db_{GetParam()};
   std::unique_ptr<Store> store_;
 };
 
-TEST_F(StageOutputTest, RoundTripsEveryFieldAndTheBytes) {
+INSTANTIATE_TEST_SUITE_P(Backends, StageOutputTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         testing::BackendName);
+
+TEST_P(StageOutputTest, RoundTripsEveryFieldAndTheBytes) {
   StageOutput o;
   o.episode_id = "ride_1";
   o.stage = "filter";
@@ -96,7 +83,7 @@ TEST_F(StageOutputTest, RoundTripsEveryFieldAndTheBytes) {
   EXPECT_EQ(empty->job_id, 0);
 }
 
-TEST_F(StageOutputTest, VersionsLiveSideBySideAndTheSameVersionIsReplaced) {
+TEST_P(StageOutputTest, VersionsLiveSideBySideAndTheSameVersionIsReplaced) {
   store_->PutStageOutput({.episode_id = "ride_1", .stage = "filter", .version = 1, .data = {1}});
   store_->PutStageOutput({.episode_id = "ride_1", .stage = "filter", .version = 3, .data = {3}});
   store_->PutStageOutput({.episode_id = "ride_1", .stage = "filter", .version = 2, .data = {2}});
@@ -119,7 +106,7 @@ TEST_F(StageOutputTest, VersionsLiveSideBySideAndTheSameVersionIsReplaced) {
   EXPECT_EQ(v2->data, (std::vector<std::uint8_t>{2, 2}));
   EXPECT_EQ(v2->summary, (nlohmann::json{{"rerun", true}}));
   EXPECT_EQ(v2->job_id, 5);
-  EXPECT_EQ(CountRows(db_file(), "stage_outputs"), 4);
+  EXPECT_EQ(db_.Count("stage_outputs"), 4);
 
   auto list = store_->ListStageOutputs("ride_1");
   ASSERT_EQ(list.size(), 4u);
@@ -134,7 +121,7 @@ TEST_F(StageOutputTest, VersionsLiveSideBySideAndTheSameVersionIsReplaced) {
   EXPECT_EQ(list[1].summary, (nlohmann::json{{"rerun", true}}));
 }
 
-TEST_F(StageOutputTest, UnknownEpisodeAndBadArguments) {
+TEST_P(StageOutputTest, UnknownEpisodeAndBadArguments) {
   EXPECT_THROW(store_->PutStageOutput({.episode_id = "ghost", .stage = "filter"}), NotFoundError);
   EXPECT_FALSE(store_->GetStageOutput("ghost", "filter"));
   EXPECT_TRUE(store_->ListStageOutputs("ghost").empty());
@@ -156,19 +143,19 @@ TEST_F(StageOutputTest, UnknownEpisodeAndBadArguments) {
   expect_invalid({.episode_id = "ride_1", .stage = "f", .created_unix_s = NAN}, "created_unix_s");
   expect_invalid({.episode_id = "ride_1", .stage = "f", .job_id = -1}, "job_id");
   EXPECT_THROW(store_->GetStageOutput("ride_1", "f", 0), std::invalid_argument);
-  EXPECT_EQ(CountRows(db_file(), "stage_outputs"), 0);
+  EXPECT_EQ(db_.Count("stage_outputs"), 0);
 }
 
-TEST_F(StageOutputTest, DeleteEpisodeRemovesItsOutputs) {
+TEST_P(StageOutputTest, DeleteEpisodeRemovesItsOutputs) {
   store_->CreateEpisode(SimEpisode("ride_2"));
   for (std::string id : {"ride_1", "ride_2"}) {
     store_->PutStageOutput({.episode_id = id, .stage = "filter", .data = AllBytes(10)});
     store_->PutStageOutput({.episode_id = id, .stage = "filter", .version = 2});
     store_->PutStageOutput({.episode_id = id, .stage = "smooth"});
   }
-  ASSERT_EQ(CountRows(db_file(), "stage_outputs"), 6);
+  ASSERT_EQ(db_.Count("stage_outputs"), 6);
   EXPECT_TRUE(store_->DeleteEpisode("ride_1"));
-  EXPECT_EQ(CountRows(db_file(), "stage_outputs"), 3);
+  EXPECT_EQ(db_.Count("stage_outputs"), 3);
   EXPECT_TRUE(store_->ListStageOutputs("ride_1").empty());
   EXPECT_EQ(store_->ListStageOutputs("ride_2").size(), 3u);
   // A new episode with the same id starts with nothing.
@@ -176,7 +163,7 @@ TEST_F(StageOutputTest, DeleteEpisodeRemovesItsOutputs) {
   EXPECT_FALSE(store_->GetStageOutput("ride_1", "filter"));
 }
 
-TEST_F(StageOutputTest, WritesInsideATransactionRollBackTogether) {
+TEST_P(StageOutputTest, WritesInsideATransactionRollBackTogether) {
   EXPECT_THROW(store_->WithTransaction([&] {
     store_->PutStageOutput({.episode_id = "ride_1", .stage = "filter"});
     store_->EnqueueJob({.kind = "smooth"});
@@ -189,11 +176,18 @@ TEST_F(StageOutputTest, WritesInsideATransactionRollBackTogether) {
 
 // ---- Migration ----
 
-TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
-  TempDir dir;
-  const fs::path db = dir.path() / "fleet.db";
+class StoreMigrationTest : public ::testing::TestWithParam<Backend> {
+ protected:
+  StoreHarness db_{GetParam()};
+};
+
+INSTANTIATE_TEST_SUITE_P(Backends, StoreMigrationTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         testing::BackendName);
+
+TEST_P(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   {
-    auto store = OpenStore(dir.path());
+    auto store = db_.Open();
     store->UpsertRobot({.id = "erz-1", .meta = {{"city", "x"}}});
     store->CreateEpisode(SimEpisode("old"));
     ControlSample c;
@@ -202,18 +196,23 @@ TEST(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
     store->RecordPipelineWork({"old", "filter", "queued", 1.0});
   }
   // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 5, version 1.
-  ASSERT_EQ(ExecDirect(db,
-                       "DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
-                       "DROP TABLE missions; "
-                       "DROP TABLE access_tokens; DROP TABLE users; "
-                       "DROP TABLE stage_outputs; DROP TABLE job_tokens; DROP TABLE jobs; "
-                       "DELETE FROM schema_version WHERE version >= 2"),
-            SQLITE_OK);
-  ASSERT_EQ(CountRows(db, "jobs"), -1);  // really gone
+  const std::string job_tokens =
+      GetParam() == Backend::kSqlite
+          ? "DROP TABLE job_tokens; "
+          : "DROP SEQUENCE job_tokens; DROP FUNCTION audit_is_append_only; ";
+  ASSERT_EQ(db_.Exec("DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
+                     "DROP TABLE missions; "
+                     "DROP TABLE access_tokens; DROP TABLE users; "
+                     "DROP TABLE stage_outputs; " +
+                     job_tokens +
+                     "DROP TABLE jobs; "
+                     "DELETE FROM schema_version WHERE version >= 2"),
+            "");
+  ASSERT_NE(db_.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
 
-  auto store = OpenStore(dir.path());
+  auto store = db_.Open();
   EXPECT_EQ(store->schema_version(), 5);
-  EXPECT_EQ(CountRows(db, "schema_version"), 5);
+  EXPECT_EQ(db_.Count("schema_version"), 5);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));

@@ -6,8 +6,9 @@
 //   DIR/fleet.db       SQLite (WAL journal, foreign keys on, schema migrated on open)
 //   DIR/blobs/         the content-addressed BlobStore
 //   DIR/eval_truth.db  simulator ground truth, only through EvalTruthStore (eval_truth.h)
-// Nothing in this header depends on SQLite: a PostgreSQL implementation can come behind the
-// same interface (OpenStore would then accept a "postgres://" URL).
+// The scale-out alternative is PostgreSQL (a libpq URI, `--store postgresql://...`) with the
+// blobs in a directory of their own (`--blobs DIR`): StoreLocation and storage/README.md. Both
+// backends keep the same contract below; nothing in this header depends on either.
 //
 //   auto store = erz::storage::OpenStore(data_dir);
 //   store->UpsertRobot({.id = "erz-1"});
@@ -22,10 +23,12 @@
 // changes nothing: each write is one transaction (or a savepoint inside WithTransaction).
 //
 // Thread safety: a Store may be shared by any number of threads; its operations are
-// serialized by one lock per Store. WithTransaction holds that lock until `fn` returns, so
-// other threads' calls on the same Store wait for the whole transaction. Several processes (or
-// several Stores) may open the same DIR: writers then take turns, waiting up to
-// StoreOptions::busy_timeout_ms for each other before a StorageError ("database is locked").
+// serialized by one lock per Store (one database connection each). WithTransaction holds that lock
+// until `fn` returns, so other threads' calls on the same Store wait for the whole transaction.
+// Several processes (or several Stores) may open the same DIR: writers then take turns, waiting up
+// to StoreOptions::busy_timeout_ms for each other before a StorageError ("database is locked"). On
+// PostgreSQL writers only wait for the rows they both touch (lock_timeout is busy_timeout_ms), and
+// job claims skip rows other claims hold (FOR UPDATE SKIP LOCKED).
 #pragma once
 
 #include <cstdint>
@@ -35,6 +38,7 @@
 #include <optional>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "storage/blob_store.h"
@@ -44,7 +48,8 @@
 namespace erz::storage {
 
 struct StoreOptions {
-  // How long a write waits for another process's write transaction before failing.
+  // How long a write waits for another process's write transaction (PostgreSQL: a row lock)
+  // before failing.
   int busy_timeout_ms = 10000;
   // The store's clock (unix seconds) for every time it stamps: job leases, heartbeats, backoff,
   // created/updated times. Empty: the wall clock (erz::NowUnixS). Tests pass one they advance
@@ -289,5 +294,26 @@ class Store {
 // database was written by a newer build, StorageError when it cannot be opened or migrated.
 std::unique_ptr<Store> OpenStore(const std::filesystem::path& data_dir,
                                  const StoreOptions& options = {});
+
+// Where a store lives: a data directory (SQLite, as above) or a PostgreSQL database.
+struct StoreLocation {
+  // A data directory, or a libpq connection URI starting with "postgresql://" or "postgres://",
+  // e.g. "postgresql:///fleet?host=/run/postgresql&user=fleet".
+  std::string store;
+  // The BlobStore's directory. Empty: DIR/blobs for a data directory; required with a URI
+  // (every process sharing the database must see the same blob directory).
+  std::filesystem::path blobs;
+};
+
+// True when `store` is a PostgreSQL connection URI (see StoreLocation::store).
+bool IsPostgresUri(std::string_view store);
+
+// Opens the store at `location`: OpenStore(data_dir) for a directory; for a URI, connects,
+// creates the blob directory when missing and migrates the database's schema (the same
+// versions as SQLite's). Throws std::invalid_argument when `store` is empty or a URI comes
+// without a blob directory, SchemaTooNewError when the database is newer than this build,
+// StorageError when the URI is malformed, the server cannot be reached ("cannot connect:
+// ...", the password masked) or the schema cannot be migrated.
+std::unique_ptr<Store> OpenStore(const StoreLocation& location, const StoreOptions& options = {});
 
 }  // namespace erz::storage
