@@ -1,6 +1,6 @@
 // Tests for the job queue on both backends (SQLite, PostgreSQL): enqueue, claims, leases and
-// fencing, failures with backoff, the dead-letter state, retries, and exactly-once claims across threads and
-// processes.
+// fencing, failures with backoff, the dead-letter state, retries, and exactly-once claims across
+// threads and processes.
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 #include <sys/wait.h>

@@ -24,7 +24,7 @@ using testing::Backend;
 using testing::StoreHarness;
 using testing::TempDir;
 
-TEST(PgStoreOpenTest, MigratesAndReopenIsIdempotent) {
+TEST(PgStoreTest, MigratesAndReopenIsIdempotent) {
   StoreHarness db(Backend::kPostgres);
   ASSERT_FALSE(fs::exists(db.location().blobs));
   {
@@ -43,7 +43,7 @@ TEST(PgStoreOpenTest, MigratesAndReopenIsIdempotent) {
   EXPECT_EQ(db.Count("schema_version"), 5);
 }
 
-TEST(PgStoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
+TEST(PgStoreTest, RefusesNewerSchemaWithoutChangingIt) {
   StoreHarness db(Backend::kPostgres);
   db.Open();
   ASSERT_EQ(db.Exec("INSERT INTO schema_version(version, applied_unix_s) VALUES(7, 0)"), "");
@@ -71,7 +71,7 @@ std::string ErrorOf(Open open) {
   return {};
 }
 
-TEST(PgStoreOpenTest, BadLocationsFailClearly) {
+TEST(PgStoreTest, BadLocationsFailClearly) {
   TempDir dir;
   const fs::path blobs = dir.path() / "blobs";
   // Not a URI libpq can parse.
@@ -96,7 +96,7 @@ TEST(PgStoreOpenTest, BadLocationsFailClearly) {
   EXPECT_FALSE(IsPostgresUri("/var/lib/erz"));
 }
 
-TEST(PgStoreOpenTest, ADataDirectoryWithItsOwnBlobDirectoryIsSqlite) {
+TEST(PgStoreTest, ADataDirectoryWithItsOwnBlobDirectoryIsSqlite) {
   TempDir dir;
   auto store = OpenStore(StoreLocation{(dir.path() / "data").string(), dir.path() / "elsewhere"});
   const std::string sha = store->blobs().Put("x");
@@ -118,7 +118,7 @@ struct Report {
 // hangs would) before it tries to complete them. Those completions must be refused and the
 // jobs rerun by someone; every job ends done exactly once, with exactly one committed side
 // effect (an audit entry written in CompleteJob's commit).
-TEST(PgStoreQueueTest, ProcessesWithExpiringLeasesDoEachJobExactlyOnce) {
+TEST(PgStoreTest, ProcessesWithExpiringLeasesDoEachJobExactlyOnce) {
   constexpr int kJobs = 60;
   constexpr int kChildren = 4;
   constexpr int kStallsPerChild = 2;

@@ -6,9 +6,9 @@
 // listening on a Unix socket in that folder only (listen_addresses=''), with fsync off. It is
 // stopped (pg_ctl stop -m immediate) and its folder removed when the test program ends (a gtest
 // Environment). Each test gets a schema of its own (search_path in the URI), so tests stay
-// independent and cost a CREATE SCHEMA, not a CREATE DATABASE. A missing PostgreSQL binary or a
-// server that does not start throws std::runtime_error saying so: the test fails, it is never
-// skipped (scripts/setup installs postgresql-15).
+// independent and cost a CREATE SCHEMA and the migrations, not a CREATE DATABASE. A missing
+// PostgreSQL binary or a server that does not start throws std::runtime_error saying so: the test
+// fails, it is never skipped (scripts/setup installs postgresql-15).
 #pragma once
 
 #include <gtest/gtest.h>

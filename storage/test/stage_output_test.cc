@@ -1,5 +1,5 @@
-// Tests for stage outputs on both backends (SQLite, PostgreSQL), and the schema migration that added them (and
-// the job queue) to a version 1 database.
+// Tests for stage outputs on both backends (SQLite, PostgreSQL), and the schema migration that
+// added them (and the job queue) to a version 1 database.
 #include <gtest/gtest.h>
 
 #include <cstdint>
@@ -176,18 +176,12 @@ TEST_P(StageOutputTest, WritesInsideATransactionRollBackTogether) {
 
 // ---- Migration ----
 
-class StoreMigrationTest : public ::testing::TestWithParam<Backend> {
- protected:
-  StoreHarness db_{GetParam()};
-};
-
-INSTANTIATE_TEST_SUITE_P(Backends, StoreMigrationTest,
-                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
-                         testing::BackendName);
-
-TEST_P(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
+// In StageOutputTest's suite (not a suite of its own) so the PostgreSQL server it needs is the
+// one that suite's process starts anyway; it uses a location of its own, not the fixture's.
+TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
+  StoreHarness old(GetParam());
   {
-    auto store = db_.Open();
+    auto store = old.Open();
     store->UpsertRobot({.id = "erz-1", .meta = {{"city", "x"}}});
     store->CreateEpisode(SimEpisode("old"));
     ControlSample c;
@@ -200,7 +194,7 @@ TEST_P(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
       GetParam() == Backend::kSqlite
           ? "DROP TABLE job_tokens; "
           : "DROP SEQUENCE job_tokens; DROP FUNCTION audit_is_append_only; ";
-  ASSERT_EQ(db_.Exec("DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
+  ASSERT_EQ(old.Exec("DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
                      "DROP TABLE missions; "
                      "DROP TABLE access_tokens; DROP TABLE users; "
                      "DROP TABLE stage_outputs; " +
@@ -208,11 +202,11 @@ TEST_P(StoreMigrationTest, Version1DatabaseMigratesToLatestKeepingItsData) {
                      "DROP TABLE jobs; "
                      "DELETE FROM schema_version WHERE version >= 2"),
             "");
-  ASSERT_NE(db_.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
+  ASSERT_NE(old.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
 
-  auto store = db_.Open();
+  auto store = old.Open();
   EXPECT_EQ(store->schema_version(), 5);
-  EXPECT_EQ(db_.Count("schema_version"), 5);
+  EXPECT_EQ(old.Count("schema_version"), 5);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));
