@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <string>
+#include <utility>
 
 #include "storage/errors.h"
 
@@ -127,7 +128,8 @@ std::vector<std::uint8_t> Result::Bytes(int row, int col) const {
 
 // ---- Conn ----
 
-Conn::Conn(const std::string& uri) : uri_(MaskPassword(uri)) {
+Conn::Conn(const std::string& uri, std::string session_sql)
+    : uri_(MaskPassword(uri)), session_sql_(std::move(session_sql)) {
   char* err = nullptr;
   PQconninfoOption* parsed = PQconninfoParse(uri.c_str(), &err);
   if (!parsed) {
@@ -151,7 +153,7 @@ Conn::Conn(const std::string& uri) : uri_(MaskPassword(uri)) {
   try {
     // Text in the schema is UTF-8 (like SQLite's); READ COMMITTED is the default and what the
     // queue's SKIP LOCKED claims are written for.
-    ExecScript("SET client_encoding = 'UTF8'", "open " + uri_);
+    ExecScript("SET client_encoding = 'UTF8'; " + session_sql_, "open " + uri_);
   } catch (...) {
     PQfinish(conn_);
     conn_ = nullptr;
@@ -187,7 +189,24 @@ void Conn::Throw(pg_result* r, std::string_view op) {
   throw StorageError(msg);
 }
 
+void Conn::EnsureConnected(std::string_view op) {
+  if (PQstatus(conn_) == CONNECTION_OK) return;
+  if (depth > 0) {
+    throw StorageError(std::string(op) + ": connection to " + uri_ +
+                       " lost inside a transaction (rolled back by the server)");
+  }
+  PQreset(conn_);
+  if (PQstatus(conn_) != CONNECTION_OK) {
+    std::string msg =
+        std::string(op) + ": cannot reconnect to " + uri_ + ": " + PQerrorMessage(conn_);
+    while (!msg.empty() && (msg.back() == '\n' || msg.back() == ' ')) msg.pop_back();
+    throw StorageError(msg);
+  }
+  ExecScript("SET client_encoding = 'UTF8'; " + session_sql_, op);
+}
+
 Result Conn::Exec(std::string_view sql, const Params& params, std::string_view op) {
+  EnsureConnected(op);
   const std::string text(sql);
   pg_result* r = PQexecParams(conn_, text.c_str(), params.size(), nullptr, params.values(),
                               params.lengths(), params.formats(), 0);
@@ -197,6 +216,7 @@ Result Conn::Exec(std::string_view sql, const Params& params, std::string_view o
 }
 
 void Conn::ExecScript(std::string_view sql, std::string_view op) {
+  if (PQstatus(conn_) != CONNECTION_OK) EnsureConnected(op);
   const std::string text(sql);
   pg_result* r = PQexec(conn_, text.c_str());
   const auto status = r ? PQresultStatus(r) : PGRES_FATAL_ERROR;

@@ -84,13 +84,16 @@ class Result {
 // One connection. Opening checks the server is reachable and speaks UTF-8.
 class Conn {
  public:
+  // Connects and runs `session_sql` (settings such as lock_timeout; again after a reconnect).
   // Throws StorageError naming the (masked) URI when it does not parse or cannot connect.
-  explicit Conn(const std::string& uri);
+  Conn(const std::string& uri, std::string session_sql);
   ~Conn();
   Conn(const Conn&) = delete;
   Conn& operator=(const Conn&) = delete;
 
-  // Runs one statement with parameters; throws on error (op names it in the message).
+  // Runs one statement with parameters; throws on error (op names it in the message). A
+  // connection found lost is a StorageError; the next call outside a transaction reconnects
+  // (a lost transaction is never replayed: its outcome is the caller's to find out).
   Result Exec(std::string_view sql, const Params& params, std::string_view op);
   Result Exec(std::string_view sql, std::string_view op) { return Exec(sql, Params{}, op); }
   // Runs one or more statements without parameters (DDL, migrations).
@@ -109,8 +112,12 @@ class Conn {
 
  private:
   [[noreturn]] void Throw(pg_result* r, std::string_view op);
+  // Reconnects a lost connection when no transaction is open; throws StorageError when it
+  // cannot.
+  void EnsureConnected(std::string_view op);
   pg_conn* conn_ = nullptr;
   std::string uri_;  // masked
+  std::string session_sql_;
 };
 
 // A transaction scope: the outermost one is BEGIN ... COMMIT, nested ones are savepoints.

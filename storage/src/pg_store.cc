@@ -259,12 +259,10 @@ class PgStore final : public Store {
   PgStore(const std::string& uri, const std::filesystem::path& blob_dir,
           const StoreOptions& options)
       : blobs_(blob_dir),
-        conn_(uri),
+        // A row lock another writer holds is waited for as long as SQLite waits for its lock.
+        conn_(uri, "SET lock_timeout = " + std::to_string(std::max(0, options.busy_timeout_ms))),
         clock_(options.clock ? options.clock : std::function<double()>(erz::NowUnixS)) {
-    const std::string what = "open " + MaskPassword(uri);
-    conn_.Exec("SELECT set_config('lock_timeout', $1, false)",
-               Params().Add(std::to_string(options.busy_timeout_ms)), what);
-    version_ = conn_.Migrate(kPgMigrations, what, erz::NowUnixS());
+    version_ = conn_.Migrate(kPgMigrations, "open " + MaskPassword(uri), erz::NowUnixS());
   }
 
   BlobStore& blobs() override { return blobs_; }

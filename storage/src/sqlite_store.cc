@@ -27,6 +27,7 @@
 #include <string>
 
 #include "common/sha256.h"
+#include "pg_db.h"
 #include "pg_store.h"
 #include "storage/sqlite_db.h"
 #include "storage/store.h"
@@ -1704,6 +1705,25 @@ std::unique_ptr<Store> OpenStore(const std::filesystem::path& data_dir,
 
 bool IsPostgresUri(std::string_view store) {
   return store.starts_with("postgresql://") || store.starts_with("postgres://");
+}
+
+StoreLocation StoreLocationFromFlags(const std::string& data_dir, const std::string& store,
+                                     const std::string& blobs) {
+  if (!data_dir.empty() && !store.empty()) {
+    throw std::invalid_argument("--data and --store name the same thing: give one of them");
+  }
+  if (data_dir.empty() && store.empty()) {
+    throw std::invalid_argument("the store is missing: give --data DIR or --store URI --blobs DIR");
+  }
+  if (!data_dir.empty()) {
+    if (!blobs.empty()) throw std::invalid_argument("--blobs goes with --store, not --data");
+    return {.store = data_dir, .blobs = {}};
+  }
+  if (IsPostgresUri(store) && blobs.empty()) {
+    throw std::invalid_argument("--store " + pg::MaskPassword(store) +
+                                " is a PostgreSQL URI: --blobs DIR must say where the blobs are");
+  }
+  return {.store = store, .blobs = blobs};
 }
 
 std::unique_ptr<Store> OpenStore(const StoreLocation& location, const StoreOptions& options) {

@@ -96,6 +96,22 @@ TEST(PgStoreTest, BadLocationsFailClearly) {
   EXPECT_FALSE(IsPostgresUri("/var/lib/erz"));
 }
 
+TEST(PgStoreTest, ALostConnectionFailsClearlyAndTheNextCallReconnects) {
+  StoreHarness db(Backend::kPostgres);
+  auto store = db.Open();
+  store->UpsertRobot({.id = "r"});
+  // End the store's server process from outside, as a server restart would.
+  ASSERT_GE(
+      std::stoi(db.Query("SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity "
+                         "WHERE pid != pg_backend_pid() AND backend_type = 'client backend'")),
+      1);
+  const std::string msg = ErrorOf<StorageError>([&] { store->GetRobot("r"); });
+  EXPECT_NE(msg.find("lost"), std::string::npos) << msg;
+  EXPECT_TRUE(store->GetRobot("r"));
+  store->UpsertRobot({.id = "s"});
+  EXPECT_EQ(store->ListRobots().size(), 2u);
+}
+
 TEST(PgStoreTest, ADataDirectoryWithItsOwnBlobDirectoryIsSqlite) {
   TempDir dir;
   auto store = OpenStore(StoreLocation{(dir.path() / "data").string(), dir.path() / "elsewhere"});
@@ -104,6 +120,26 @@ TEST(PgStoreTest, ADataDirectoryWithItsOwnBlobDirectoryIsSqlite) {
   EXPECT_TRUE(fs::is_directory(dir.path() / "elsewhere"));
   EXPECT_FALSE(fs::exists(dir.path() / "data" / "blobs"));
   EXPECT_TRUE(store->blobs().Has(sha));
+}
+
+TEST(StoreLocationTest, FlagsNameExactlyOneStore) {
+  auto loc = StoreLocationFromFlags("var", "", "");
+  EXPECT_EQ(loc.store, "var");
+  EXPECT_TRUE(loc.blobs.empty());
+  loc = StoreLocationFromFlags("", "postgresql:///fleet", "/srv/blobs");
+  EXPECT_EQ(loc.store, "postgresql:///fleet");
+  EXPECT_EQ(loc.blobs, "/srv/blobs");
+  loc = StoreLocationFromFlags("", "var", "/srv/blobs");  // a directory with its blobs elsewhere
+  EXPECT_EQ(loc.blobs, "/srv/blobs");
+  auto error = [](const std::string& data, const std::string& store, const std::string& blobs) {
+    return ErrorOf<std::invalid_argument>([&] { StoreLocationFromFlags(data, store, blobs); });
+  };
+  EXPECT_NE(error("var", "postgresql:///fleet", "b").find("give one of them"), std::string::npos);
+  EXPECT_NE(error("", "", "").find("--data DIR or --store URI"), std::string::npos);
+  EXPECT_NE(error("var", "", "b").find("--blobs goes with --store"), std::string::npos);
+  const std::string no_blobs = error("", "postgresql://u:pw@h/fleet", "");
+  EXPECT_NE(no_blobs.find("--blobs DIR"), std::string::npos) << no_blobs;
+  EXPECT_EQ(no_blobs.find("pw@"), std::string::npos) << no_blobs;
 }
 
 // What a child reports for a job through the pipe.
