@@ -2,6 +2,7 @@
 // answers a ChunkAck for each (see include/ingest/ingestor.h for what is checked and stored).
 //
 //   ingest --data DIR [--config FILE] [--dds-config FILE] [--log-level LEVEL]
+//   ingest --store postgresql://... --blobs DIR [...]   (the PostgreSQL store, storage/README.md)
 //
 // --dds-config names a Cyclone XML file (e.g. deploy/dds/loopback.xml); the discovery Tag comes
 // from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
@@ -22,14 +23,21 @@ int main(int argc, char** argv) {
   CLI::App app{"ingest: receives, verifies and stores episode chunks from the robots"};
   erz::config::CommonOptions common;
   std::string data_dir;
+  std::string store_arg;
+  std::string blobs_dir;
   std::string dds_config;
-  app.add_option("--data", data_dir, "data directory (fleet.db, blobs/)")->required();
+  app.add_option("--data", data_dir, "data directory (fleet.db, blobs/)");
+  app.add_option("--store", store_arg,
+                 "instead of --data: a data directory or a PostgreSQL URI (postgresql://...)");
+  app.add_option("--blobs", blobs_dir, "blob directory (required with a PostgreSQL --store)");
   app.add_option("--dds-config", dds_config,
                  "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "
                  "(default: CYCLONEDDS_URI)");
   erz::config::AddCommonOptions(app, common);
+  erz::storage::StoreLocation location;
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    location = erz::storage::StoreLocationFromFlags(data_dir, store_arg, blobs_dir);
     erz::log::SetupLogging("ingest", common.log_level);
   } catch (const std::exception& e) {
     std::cerr << "ingest: " << e.what() << "\n";
@@ -40,7 +48,7 @@ int main(int argc, char** argv) {
   const erz::StopSignals signals;
 
   try {
-    auto store = erz::storage::OpenStore(data_dir);
+    auto store = erz::storage::OpenStore(location);
     erz::ingest::Ingestor ingestor(*store);
     erz::dds::ParticipantOptions popts;
     if (!dds_config.empty()) popts.config = erz::dds::CycloneUri(dds_config);
@@ -53,7 +61,12 @@ int main(int argc, char** argv) {
         spdlog::info("signal {}: stopping", sig);
         stop = true;
       });
-      spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
+      // Not the URI itself: it may carry a password.
+      spdlog::info(
+          "ingest: storing chunks in {}",
+          erz::storage::IsPostgresUri(location.store)
+              ? "PostgreSQL, blobs in " + std::filesystem::absolute(location.blobs).string()
+              : std::filesystem::absolute(location.store).string());
       server.Run(stop);
     }
     const auto& s = server.stats();
