@@ -6,6 +6,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
+#include <stdexcept>
 #include <string>
 #include <utility>
 
@@ -46,6 +47,11 @@ std::string MaskPassword(std::string_view uri) {
 // ---- Params ----
 
 Params& Params::Add(std::string_view v) {
+  // Text goes as a C string: a NUL would silently cut it short (and PostgreSQL's text cannot
+  // hold one), so it is refused before anything is sent.
+  if (v.find('\0') != std::string_view::npos) {
+    throw std::invalid_argument("a text value contains a NUL byte, which PostgreSQL cannot store");
+  }
   values_.emplace_back(std::string(v));
   lengths_.push_back(static_cast<int>(v.size()));
   formats_.push_back(0);

@@ -28,6 +28,7 @@ namespace erz::storage::pg {
 std::string MaskPassword(std::string_view uri);
 
 // Query parameters, $1 first. A NaN double and an empty optional are NULL; bytes go as binary.
+// Text with a NUL byte is std::invalid_argument (it would be cut short).
 class Params {
  public:
   Params& Add(std::string_view v);

@@ -112,6 +112,19 @@ TEST(PgStoreTest, ALostConnectionFailsClearlyAndTheNextCallReconnects) {
   EXPECT_EQ(store->ListRobots().size(), 2u);
 }
 
+TEST(PgStoreTest, TextThatPostgresCannotHoldIsRefusedNotCut) {
+  StoreHarness db(Backend::kPostgres);
+  auto store = db.Open();
+  // A NUL would end the text early: "erz\0evil" must not become robot "erz".
+  EXPECT_THROW(store->UpsertRobot({.id = std::string("erz\0evil", 8)}), std::invalid_argument);
+  EXPECT_TRUE(store->ListRobots().empty());
+  // Not UTF-8: the server refuses it; nothing is stored.
+  EXPECT_THROW(store->UpsertRobot({.id = "erz\xff"}), StorageError);
+  EXPECT_TRUE(store->ListRobots().empty());
+  store->UpsertRobot({.id = "erz-\u00e9"});
+  EXPECT_EQ(store->ListRobots().at(0).id, "erz-\u00e9");
+}
+
 TEST(PgStoreTest, ADataDirectoryWithItsOwnBlobDirectoryIsSqlite) {
   TempDir dir;
   auto store = OpenStore(StoreLocation{(dir.path() / "data").string(), dir.path() / "elsewhere"});
