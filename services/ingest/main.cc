@@ -28,7 +28,8 @@ int main(int argc, char** argv) {
   std::string dds_config;
   app.add_option("--data", data_dir, "data directory (fleet.db, blobs/)");
   app.add_option("--store", store_arg,
-                 "instead of --data: a data directory or a PostgreSQL URI (postgresql://...)");
+                 "the store instead of --data's: a data directory or a PostgreSQL URI "
+                 "(postgresql://...)");
   app.add_option("--blobs", blobs_dir, "blob directory (required with a PostgreSQL --store)");
   app.add_option("--dds-config", dds_config,
                  "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "

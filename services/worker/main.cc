@@ -57,9 +57,13 @@ int main(int argc, char** argv) {
       "pool's leases, crashes and shutdown)"};
   erz::config::CommonOptions common;
   erz::worker::PoolOptions options;
-  std::string data_dir, kinds;
+  std::string data_dir, kinds, store_arg, blobs_dir;
   bool no_schedule = false;
   app.add_option("--data", data_dir, "data directory (the store)")->required();
+  app.add_option("--store", store_arg,
+                 "the store instead of --data's: a PostgreSQL URI (postgresql://...) or a "
+                 "directory; --data still holds models/");
+  app.add_option("--blobs", blobs_dir, "blob directory (required with a PostgreSQL --store)");
   app.add_option("--concurrency", options.concurrency, "worker threads")
       ->check(CLI::Range(1, 256))
       ->capture_default_str();
@@ -84,6 +88,8 @@ int main(int argc, char** argv) {
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    const auto location = erz::storage::StoreLocationFromFlags(data_dir, store_arg, blobs_dir);
+    if (!store_arg.empty()) options.store_location = location;
     erz::log::SetupLogging("worker", common.log_level);
   } catch (const std::exception& e) {
     std::cerr << "worker: " << e.what() << "\n";
@@ -104,7 +110,9 @@ int main(int argc, char** argv) {
   }
   try {
     if (!no_schedule) {
-      auto store = erz::storage::OpenStore(data_dir);
+      auto store = options.store_location.store.empty()
+                       ? erz::storage::OpenStore(data_dir)
+                       : erz::storage::OpenStore(options.store_location);
       const int created = ScheduleAll(*store);
       if (created > 0) spdlog::info("scheduled the pipeline of {} episode(s)", created);
     }

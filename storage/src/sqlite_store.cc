@@ -1709,14 +1709,11 @@ bool IsPostgresUri(std::string_view store) {
 
 StoreLocation StoreLocationFromFlags(const std::string& data_dir, const std::string& store,
                                      const std::string& blobs) {
-  if (!data_dir.empty() && !store.empty()) {
-    throw std::invalid_argument("--data and --store name the same thing: give one of them");
-  }
   if (data_dir.empty() && store.empty()) {
     throw std::invalid_argument("the store is missing: give --data DIR or --store URI --blobs DIR");
   }
-  if (!data_dir.empty()) {
-    if (!blobs.empty()) throw std::invalid_argument("--blobs goes with --store, not --data");
+  if (store.empty()) {
+    if (!blobs.empty()) throw std::invalid_argument("--blobs goes with --store, not --data alone");
     return {.store = data_dir, .blobs = {}};
   }
   if (IsPostgresUri(store) && blobs.empty()) {

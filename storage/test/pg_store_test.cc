@@ -147,7 +147,8 @@ TEST(StoreLocationTest, FlagsNameExactlyOneStore) {
   auto error = [](const std::string& data, const std::string& store, const std::string& blobs) {
     return ErrorOf<std::invalid_argument>([&] { StoreLocationFromFlags(data, store, blobs); });
   };
-  EXPECT_NE(error("var", "postgresql:///fleet", "b").find("give one of them"), std::string::npos);
+  loc = StoreLocationFromFlags("var", "postgresql:///fleet", "b");  // --store wins
+  EXPECT_EQ(loc.store, "postgresql:///fleet");
   EXPECT_NE(error("", "", "").find("--data DIR or --store URI"), std::string::npos);
   EXPECT_NE(error("var", "", "b").find("--blobs goes with --store"), std::string::npos);
   const std::string no_blobs = error("", "postgresql://u:pw@h/fleet", "");

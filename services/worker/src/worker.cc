@@ -107,7 +107,9 @@ void WorkerPool::Start() {
   if (started_.exchange(true)) throw std::logic_error("WorkerPool::Start called twice");
   // All stores first: a directory that cannot be opened fails here, before any thread runs.
   for (int i = 0; i <= options_.concurrency; ++i) {
-    stores_.push_back(storage::OpenStore(options_.data_dir, options_.store_options));
+    stores_.push_back(options_.store_location.store.empty()
+                          ? storage::OpenStore(options_.data_dir, options_.store_options)
+                          : storage::OpenStore(options_.store_location, options_.store_options));
   }
   std::string kinds;
   for (const std::string& k : kinds_) kinds += (kinds.empty() ? "" : ",") + k;

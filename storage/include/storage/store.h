@@ -316,10 +316,11 @@ bool IsPostgresUri(std::string_view store);
 // ...", the password masked) or the schema cannot be migrated.
 std::unique_ptr<Store> OpenStore(const StoreLocation& location, const StoreOptions& options = {});
 
-// The location a service's flags name: `--data DIR` alone, or `--store DIR|URI` with `--blobs
-// DIR` (required with a URI; with a directory it moves the blobs out of DIR/blobs). Throws
-// std::invalid_argument naming the flags when both or neither of --data and --store are given,
-// or --blobs comes with --data, or a URI comes without --blobs.
+// The location a service's flags name: `--data DIR` (the store in DIR), or `--store DIR|URI`
+// with `--blobs DIR` (required with a URI; with a directory it moves the blobs out of
+// DIR/blobs). --store wins over --data, which services that keep other files in DIR (models,
+// evaluations) still take beside it. Throws std::invalid_argument naming the flags when neither
+// --data nor --store is given, --blobs comes without --store, or a URI without --blobs.
 StoreLocation StoreLocationFromFlags(const std::string& data_dir, const std::string& store,
                                      const std::string& blobs);
 

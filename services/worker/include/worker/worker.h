@@ -137,7 +137,10 @@ bool AddLearningHandlers(HandlerRegistry& r);
 JobHandler SleepHandler();
 
 struct PoolOptions {
-  std::filesystem::path data_dir;  // every thread opens its own Store here
+  std::filesystem::path data_dir;  // every thread opens its own Store here (models/ too)
+  // The Store elsewhere than data_dir (--store, --blobs: a PostgreSQL URI with its blob
+  // directory); empty .store: data_dir's.
+  storage::StoreLocation store_location;
   int concurrency = 1;             // worker threads, >= 1
   double lease_s = 30;             // > 0
   double heartbeat_s = 0;          // 0: lease_s / 3
