@@ -8,6 +8,8 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
+#include <csignal>
 #include <cstdlib>
 #include <fstream>
 #include <mutex>
@@ -151,6 +153,45 @@ PgTestServer::PgTestServer() {
     throw std::runtime_error("PgTestServer: pg_ctl start failed:\n" + out);
   }
   running_ = true;
+  StartWatchdog();
+}
+
+void PgTestServer::StartWatchdog() {
+  int fds[2];
+  if (::pipe2(fds, O_CLOEXEC) != 0) return;  // then only Stop() cleans up
+  const pid_t pid = ::fork();
+  if (pid < 0) {
+    ::close(fds[0]);
+    ::close(fds[1]);
+    return;
+  }
+  if (pid == 0) {
+    // Outlive a Ctrl-C of the test run, wait for the pipe's EOF (every writer gone: the tests
+    // ended, however), then stop the server and remove its folder.
+    for (int sig : {SIGINT, SIGTERM, SIGHUP}) ::signal(sig, SIG_IGN);
+    ::close(fds[1]);
+    char byte = 0;
+    for (;;) {
+      const ssize_t n = ::read(fds[0], &byte, 1);
+      if (n == 0 || (n < 0 && errno != EINTR)) break;
+    }
+    StopNow();
+    ::_exit(0);
+  }
+  ::close(fds[0]);
+  watchdog_fd_ = fds[1];
+  watchdog_pid_ = pid;
+}
+
+void PgTestServer::StopNow() {
+  if (running_) {
+    Run({(kPgBin / "pg_ctl").string(), "-D", (dir_ / "data").string(), "-m", "immediate", "-w",
+         "stop"},
+        "/dev/null");
+    running_ = false;
+  }
+  std::error_code ec;
+  fs::remove_all(dir_, ec);
 }
 
 std::string PgTestServer::uri() const {
@@ -167,14 +208,13 @@ std::string PgTestServer::NewSchemaUri() {
 
 void PgTestServer::Stop() {
   if (dir_.empty()) return;
-  if (running_) {
-    Run({(kPgBin / "pg_ctl").string(), "-D", (dir_ / "data").string(), "-m", "immediate", "-w",
-         "stop"},
-        "/dev/null");
-    running_ = false;
+  if (watchdog_pid_ > 0) {
+    ::close(watchdog_fd_);  // the watchdog's cue
+    ::waitpid(watchdog_pid_, nullptr, 0);
+    watchdog_pid_ = -1;
+  } else {
+    StopNow();
   }
-  std::error_code ec;
-  fs::remove_all(dir_, ec);
   dir_.clear();
 }
 

@@ -5,13 +5,15 @@
 // `postgres` user through runuser when the tests run as root) in a fresh temporary folder,
 // listening on a Unix socket in that folder only (listen_addresses=''), with fsync off. It is
 // stopped (pg_ctl stop -m immediate) and its folder removed when the test program ends (a gtest
-// Environment). Each test gets a schema of its own (search_path in the URI), so tests stay
-// independent and cost a CREATE SCHEMA and the migrations, not a CREATE DATABASE. A missing
-// PostgreSQL binary or a server that does not start throws std::runtime_error saying so: the test
-// fails, it is never skipped (scripts/setup installs postgresql-15).
+// Environment), or, when it crashes or is killed, by a watchdog process waiting for that. Each test
+// gets a schema of its own (search_path in the URI), so tests stay independent and cost a CREATE
+// SCHEMA and the migrations, not a CREATE DATABASE. A missing PostgreSQL binary or a server that
+// does not start throws std::runtime_error saying so: the test fails, it is never skipped
+// (scripts/setup installs postgresql-15).
 #pragma once
 
 #include <gtest/gtest.h>
+#include <sys/types.h>
 
 #include <filesystem>
 #include <memory>
@@ -39,7 +41,13 @@ class PgTestServer {
 
  private:
   PgTestServer();
+  // Forks the process that stops the server once this one is gone (EOF on watchdog_fd_).
+  void StartWatchdog();
+  // Stops the server and removes the folder, from here or the watchdog.
+  void StopNow();
   std::filesystem::path dir_;
+  int watchdog_fd_ = -1;
+  pid_t watchdog_pid_ = -1;
   bool running_ = false;
   int schemas_ = 0;
 };
