@@ -26,6 +26,11 @@ int main(int argc, char** argv) {
   int port = 8700;
   app.add_option("--data", data_dir, "data directory (the Store: users, tokens, episodes, jobs)")
       ->required();
+  app.add_option("--store", options.store,
+                 "the Store instead of --data's: a PostgreSQL URI (postgresql://...) or a "
+                 "directory; --data still holds eval/");
+  app.add_option("--blobs", options.blobs_dir,
+                 "blob directory (required with a PostgreSQL --store)");
   app.add_option("--port", port, "HTTP port (0 picks a free one)")
       ->check(CLI::Range(0, 65535))
       ->capture_default_str();
@@ -87,7 +92,9 @@ int main(int argc, char** argv) {
   try {
     erz::fleetd::Fleetd fleetd(options);
     fleetd.Start();
-    spdlog::info("fleetd: serving {} on {}:{}", data_dir, options.address, fleetd.port());
+    spdlog::info("fleetd: serving {}{} on {}:{}", data_dir,
+                 options.store.empty() ? "" : " (the Store given by --store)", options.address,
+                 fleetd.port());
     std::cout << "fleetd ready on port " << fleetd.port()
               << (tls_cert.empty() ? "" : " (https)") << std::endl;
     const int sig = stop.Wait();

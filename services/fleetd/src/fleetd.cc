@@ -191,7 +191,8 @@ struct Fleetd::Impl {
   explicit Impl(FleetdOptions o)
       : options(std::move(o)),
         clock(options.clock ? options.clock : MakeRealClock()),
-        store(storage::OpenStore(options.data_dir)),
+        store(storage::OpenStore(storage::StoreLocationFromFlags(
+            options.data_dir.string(), options.store, options.blobs_dir.string()))),
         authn(*store, auth::AuthenticatorOptions{.session_ttl_s = options.session_ttl_s}),
         participant(dds::ParticipantOptions{0, options.dds_config}),
         robot_states(participant),

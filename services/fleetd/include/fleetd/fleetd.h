@@ -39,7 +39,11 @@
 namespace erz::fleetd {
 
 struct FleetdOptions {
-  std::filesystem::path data_dir;  // the Store (users, tokens, episodes, jobs)
+  std::filesystem::path data_dir;  // the Store (users, tokens, episodes, jobs), eval/
+  // The Store elsewhere than data_dir (--store, --blobs; storage::StoreLocationFromFlags): a
+  // PostgreSQL URI with its blob directory. Empty: data_dir's.
+  std::string store;
+  std::filesystem::path blobs_dir;
   std::string address = "127.0.0.1";
   std::uint16_t port = 0;  // 0: the OS picks (see Fleetd::port)
   // A CYCLONEDDS_URI value for fleetd's domain; "" joins the process's domain as configured.
@@ -48,7 +52,7 @@ struct FleetdOptions {
   int http_threads = 2;
   // fleetd's teleop dead-man: a session silent this long gets a stop (the agent has its own).
   double teleop_deadman_s = 0.5;
-  double teleop_max_session_s = 600;  // a teleop session ends after this long
+  double teleop_max_session_s = 600;   // a teleop session ends after this long
   std::shared_ptr<const Clock> clock;  // null: the real clock
   // The model registry ("http://host:port", "" for none: the model routes answer 503) and the
   // token fleetd uses for alias changes (the browser never sees it).
