@@ -57,6 +57,7 @@ struct Client::Impl {
   std::string base_path;  // prefix for every target, without a trailing '/'
   ClientOptions options;
   std::optional<net::ssl::context> tls_context;  // set for https://
+  bool must_close = false;  // the last exchange's write failed: its connection is done
 
   net::io_context io;
   // One of them is engaged while a connection is kept: `stream` for http, `tls_stream` for https.
@@ -167,7 +168,15 @@ struct Client::Impl {
     beast::get_lowest_layer(s).expires_after(options.request_timeout);
     bhttp::async_write(s, req, [&ec](beast::error_code e, std::size_t) { ec = e; });
     RunIo();
-    if (ec) return ec;
+    // A server may answer before it has read the whole body (a refusal after the header: 401,
+    // 413) and hang up; the write then fails, but its answer may be waiting: read it.
+    const beast::error_code write_ec = ec;
+    const bool peer_hung_up = write_ec == net::error::broken_pipe ||
+                              write_ec == net::error::connection_reset ||
+                              write_ec == net::ssl::error::stream_truncated;
+    if (write_ec && !peer_hung_up) return write_ec;
+    must_close = static_cast<bool>(write_ec);
+    ec = {};
     parser.emplace();
     parser->body_limit(options.max_body_bytes);
     if (head) parser->skip(true);  // a HEAD answer has Content-Length but no body
@@ -176,6 +185,7 @@ struct Client::Impl {
     bhttp::async_read_header(s, buffer, *parser,
                              [&ec](beast::error_code e, std::size_t) { ec = e; });
     RunIo();
+    if (ec && write_ec) return write_ec;  // no answer either: the write's failure is the cause
     if (ec || parser->is_done()) return ec;
     bhttp::async_read(s, buffer, *parser, [&ec](beast::error_code e, std::size_t) { ec = e; });
     RunIo();
@@ -220,7 +230,7 @@ struct Client::Impl {
       if (!inserted) it->second += ", " + std::string(field.value());
     }
     out.body = std::move(msg.body());
-    if (!msg.keep_alive()) d.Disconnect();
+    if (!msg.keep_alive() || d.must_close) d.Disconnect();
     return out;
   }
 };
