@@ -41,6 +41,8 @@ find_package(Boost 1.74 REQUIRED COMPONENTS system)
 find_package(nlohmann_json REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(spdlog REQUIRED)
+# prometheus-cpp-dev: the metrics registry and text exposition of common/metrics.h
+find_package(prometheus-cpp CONFIG REQUIRED)
 find_package(GeographicLib REQUIRED)
 find_package(Threads REQUIRED)
 find_package(OpenSSL REQUIRED COMPONENTS Crypto SSL)

@@ -1,15 +1,16 @@
-# services/common: geodesy, SE(2), config, logging, HTTP and WebSocket (Beast; HTTPS and WSS on
+# services/common: geodesy, SE(2), config, logging (text or JSON lines), metrics and the ops
+# endpoints (on prometheus-cpp), HTTP and WebSocket (Beast; HTTPS and WSS on
 # OpenSSL), DDS wrappers, and the small shared pieces (base64, sha256 on OpenSSL, whole-file read
 # and durable atomic write, stop signals for mains, child processes).
 add_library(erz_common STATIC src/base64.cc src/child_process.cc src/config.cc src/dds.cc
             src/files.cc src/geodesy.cc
             src/http.cc src/http_client.cc src/http_server.cc src/http_tls.cc
-            src/http_websocket.cc src/http_websocket_client.cc src/log.cc src/sha256.cc
+            src/http_websocket.cc src/http_websocket_client.cc src/log.cc src/metrics.cc src/sha256.cc
             src/signals.cc)
 target_include_directories(erz_common PUBLIC include ${GeographicLib_INCLUDE_DIRS})
 target_link_libraries(erz_common
   PUBLIC erz_proto CycloneDDS::ddsc Eigen3::Eigen nlohmann_json::nlohmann_json CLI11::CLI11
-         spdlog::spdlog Threads::Threads
+         spdlog::spdlog Threads::Threads prometheus-cpp::core
   PRIVATE Boost::boost Boost::system ${GeographicLib_LIBRARIES} OpenSSL::SSL OpenSSL::Crypto)
 erz_warnings(erz_common)
 # The HTTP, WebSocket and TLS sources are Beast's templates instantiated for a plain and a TLS
@@ -26,7 +27,7 @@ endif()
 
 add_executable(common_tests test/base64_test.cc test/child_process_test.cc test/config_test.cc
                test/dds_test.cc test/files_test.cc test/geodesy_test.cc test/http_stream_test.cc
-               test/http_test.cc test/json_number_test.cc test/log_test.cc test/se2_test.cc
+               test/http_test.cc test/json_number_test.cc test/log_test.cc test/metrics_test.cc test/se2_test.cc
                test/sha256_test.cc test/signals_test.cc test/tls_test.cc test/websocket_test.cc)
 # websocket_test.cc also tests the server's internal OutgoingQueue (src/http_websocket.h);
 # tls_test.cc makes its certificates with OpenSSL.

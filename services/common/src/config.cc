@@ -53,6 +53,20 @@ void AddCommonOptions(CLI::App& app, CommonOptions& options) {
                  "trace, debug, info, warn, error, critical or off")
       ->check(level_check)
       ->capture_default_str();
+  const CLI::Validator format_check(
+      [](std::string& value) -> std::string {
+        try {
+          log::ParseFormat(value);
+          return {};
+        } catch (const std::invalid_argument& e) {
+          return e.what();
+        }
+      },
+      "FORMAT", "log format");
+  app.add_option("--log-format", options.log_format,
+                 "text, or json: one JSON object per line (time, level, logger, message)")
+      ->check(format_check)
+      ->capture_default_str();
 
   app.allow_config_extras(CLI::config_extras_mode::error);
 }

@@ -180,16 +180,22 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
   }
 
   // The routes of `path`: its exact route, else its longest matching prefix; null when none.
-  const MethodMap* FindPath(const std::string& path) const {
-    if (auto it = routes.find(path); it != routes.end()) return &it->second;
+  // With `pattern`, also says which: the path, "PREFIX*", or "unmatched".
+  const MethodMap* FindPath(const std::string& path, std::string* pattern = nullptr) const {
+    if (auto it = routes.find(path); it != routes.end()) {
+      if (pattern != nullptr) *pattern = it->first;
+      return &it->second;
+    }
     const MethodMap* best = nullptr;
-    std::size_t best_length = 0;
+    const std::string* best_prefix = nullptr;
     for (const auto& [prefix, methods] : prefixes) {
-      if (path.starts_with(prefix) && (best == nullptr || prefix.size() > best_length)) {
+      if (path.starts_with(prefix) &&
+          (best == nullptr || prefix.size() > best_prefix->size())) {
         best = &methods;
-        best_length = prefix.size();
+        best_prefix = &prefix;
       }
     }
+    if (pattern != nullptr) *pattern = best_prefix ? *best_prefix + "*" : "unmatched";
     return best;
   }
 
@@ -293,11 +299,13 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
 
   // Runs the `before` hook and the route for one whole request; nullopt once stopped.
   std::optional<Response> Handle(const Request& req) {
-    return RunUser(req.method, req.target, [&]() -> Response {
+    const auto start = std::chrono::steady_clock::now();
+    std::string pattern = "unmatched";
+    std::optional<Response> answer = RunUser(req.method, req.target, [&]() -> Response {
       if (options.before) {
         if (auto early = options.before(req)) return std::move(*early);
       }
-      const MethodMap* methods = FindPath(req.path);
+      const MethodMap* methods = FindPath(req.path, &pattern);
       if (methods == nullptr) return Response::Error(404, "Not Found");
       auto method_it = methods->find(req.method);
       if (method_it == methods->end()) {
@@ -309,6 +317,14 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
       }
       return method_it->second.handler(req);
     });
+    if (answer && options.observe) {
+      try {
+        options.observe(req, pattern, answer->status, std::chrono::steady_clock::now() - start);
+      } catch (const std::exception& e) {
+        spdlog::error("http: observe hook for {} threw: {}", req.path, e.what());
+      }
+    }
+    return answer;
   }
 
   void DoAccept() {

@@ -1,10 +1,14 @@
-// Tests for common/log.h: level names and the default logger.
+// Tests for common/log.h: level and format names, the default logger, JSON lines.
 #include "common/log.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <spdlog/sinks/ostream_sink.h>
 
+#include <nlohmann/json.hpp>
+#include <sstream>
 #include <stdexcept>
+#include <vector>
 
 namespace erz::log {
 namespace {
@@ -68,6 +72,54 @@ TEST_F(SetupLoggingTest, UnknownLevelThrowsAndChangesNothing) {
   auto before = spdlog::default_logger();
   EXPECT_THROW(SetupLogging("erz-test", "chatty"), std::invalid_argument);
   EXPECT_EQ(spdlog::default_logger(), before);
+}
+
+TEST(ParseFormat, KnownAndUnknownNames) {
+  EXPECT_EQ(ParseFormat("text"), Format::kText);
+  EXPECT_EQ(ParseFormat("JSON"), Format::kJson);
+  try {
+    ParseFormat("yaml");
+    FAIL() << "no throw";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("'yaml'"));
+  }
+}
+
+TEST(JsonFormatter, HostileMessagesStayOneValidJsonObjectPerLine) {
+  std::ostringstream out;
+  auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(out);
+  spdlog::logger logger("svc \"q\"", sink);
+  logger.set_formatter(std::make_unique<JsonFormatter>());
+  const std::vector<std::string> messages = {
+      "plain",
+      "quotes \" and \\ backslash",
+      "two\nlines\r\n and a tab\t",
+      std::string("control \x01\x1f and NUL ") + '\0' + " inside",
+      "invalid UTF-8 \xff\xfe end",
+      "{\"looks\": \"like json\"}",
+  };
+  for (const std::string& m : messages) logger.warn("{}", m);
+
+  std::istringstream lines(out.str());
+  std::size_t n = 0;
+  for (std::string line; std::getline(lines, line); ++n) {
+    ASSERT_LT(n, messages.size()) << "more lines than messages: " << out.str();
+    const nlohmann::json j = nlohmann::json::parse(line);  // throws on invalid JSON
+    ASSERT_TRUE(j.is_object()) << line;
+    EXPECT_EQ(j.size(), 4u) << line;
+    EXPECT_EQ(j.at("level"), "warning");
+    EXPECT_EQ(j.at("logger"), "svc \"q\"");
+    const std::string t = j.at("time");
+    // RFC 3339 in UTC with milliseconds: 2026-12-24T21:00:00.123Z
+    EXPECT_THAT(t, ::testing::MatchesRegex(
+                       "[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}\\.[0-9]{3}Z"));
+    if (n == 4) {
+      EXPECT_EQ(j.at("message"), "invalid UTF-8 \xEF\xBF\xBD\xEF\xBF\xBD end");  // U+FFFD
+    } else {
+      EXPECT_EQ(j.at("message"), messages[n]);
+    }
+  }
+  EXPECT_EQ(n, messages.size());
 }
 
 }  // namespace

@@ -8,7 +8,7 @@
 //   app.add_option("--port", port, "HTTP port");
 //   erz::config::AddCommonOptions(app, common);
 //   if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;  // --help was printed
-//   erz::log::SetupLogging("erz-sim", common.log_level);
+//   erz::log::SetupLogging("erz-sim", common.log_level, common.log_format);
 //
 // A config file sets options by their long name without dashes (`port = 8001`, `log-level =
 // "debug"`); options of a subcommand go in a [subcommand] section. A flag given on the command
@@ -33,12 +33,14 @@ class ConfigError : public std::runtime_error {
 struct CommonOptions {
   std::string config_file;         // path given with --config; "" when none
   std::string log_level = "info";  // a name erz::log::ParseLevel accepts
+  std::string log_format = "text";  // a name erz::log::ParseFormat accepts
 };
 
 // Adds to `app`:
 //   --config FILE      read option values from FILE: INI when FILE ends in ".ini" (comments
 //                      start with ';'), otherwise TOML (comments start with '#')
 //   --log-level LEVEL  trace, debug, info, warn, error, critical or off (default: info)
+//   --log-format F     text or json (one JSON object per line; default: text)
 // and makes keys in the config file that match no option an error (typos otherwise go
 // unnoticed). `options` must outlive the parse. Call once per app, before ParseCommandLine.
 void AddCommonOptions(CLI::App& app, CommonOptions& options);

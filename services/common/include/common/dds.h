@@ -18,11 +18,14 @@
 
 #include <dds/dds.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
+#include <map>
 #include <memory>
+#include <mutex>
 #include <new>
 #include <optional>
 #include <span>
@@ -150,6 +153,43 @@ struct ParticipantOptions {
   std::string config;
 };
 
+// Samples the readers and writers of one participant moved, per topic (for metrics). Counting
+// is one relaxed atomic add per sample; For() takes a lock (once per Reader or Writer).
+// Thread-safe.
+class TopicTraffic {
+ public:
+  struct Counts {
+    std::atomic<std::uint64_t> taken{0};    // samples with data Reader::Take returned
+    std::atomic<std::uint64_t> written{0};  // samples Writer::Write published
+  };
+  struct Snapshot {
+    std::uint64_t taken = 0;
+    std::uint64_t written = 0;
+  };
+
+  // The counts of `topic`, made on first use; the reference stays valid as long as this does.
+  Counts& For(const std::string& topic) {
+    std::lock_guard lock(mu_);
+    std::unique_ptr<Counts>& c = counts_[topic];
+    if (!c) c = std::make_unique<Counts>();
+    return *c;
+  }
+  // Every topic a reader or writer was made for, with its counts now.
+  std::map<std::string, Snapshot> Read() const {
+    std::lock_guard lock(mu_);
+    std::map<std::string, Snapshot> out;
+    for (const auto& [topic, c] : counts_) {
+      out[topic] = {c->taken.load(std::memory_order_relaxed),
+                    c->written.load(std::memory_order_relaxed)};
+    }
+    return out;
+  }
+
+ private:
+  mutable std::mutex mu_;
+  std::map<std::string, std::unique_ptr<Counts>> counts_;  // guarded by mu_
+};
+
 // A domain participant. With a config it also creates (and on destruction deletes) the domain
 // itself; that throws DdsError(dds_create_domain: DDS_RETCODE_PRECONDITION_NOT_MET) when this
 // process already has that domain: make the other participants of the domain without a config.
@@ -163,8 +203,11 @@ class Participant {
 
   dds_entity_t handle() const { return participant_; }
   dds_domainid_t domain_id() const { return domain_id_; }
+  // What this participant's readers and writers moved (see TopicTraffic).
+  TopicTraffic& traffic() const { return traffic_; }
 
  private:
+  mutable TopicTraffic traffic_;
   dds_domainid_t domain_id_;
   dds_entity_t domain_ = 0;  // > 0 only when this participant created the domain
   dds_entity_t participant_ = 0;
@@ -299,7 +342,8 @@ class Writer {
   // QoS from `preset` (default: the type's own); topic name as in Topic<T>.
   explicit Writer(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
                   std::string topic_name = {})
-      : topic_(participant, std::move(topic_name)) {
+      : topic_(participant, std::move(topic_name)),
+        counts_(&participant.traffic().For(topic_.name())) {
     QosPtr qos = MakeQos(preset);
     writer_ = Check(dds_create_writer(participant.handle(), topic_.handle(), qos.get(), nullptr),
                     "dds_create_writer(" + topic_.name() + ")");
@@ -314,6 +358,7 @@ class Writer {
   void Write(const T& sample) {
     TopicTraits<T>::Validate(sample);
     Check(dds_write(writer_, &sample), "dds_write(" + topic_.name() + ")");
+    counts_->written.fetch_add(1, std::memory_order_relaxed);
   }
 
   // Readers currently matched (discovered, QoS compatible).
@@ -335,6 +380,7 @@ class Writer {
 
  private:
   Topic<T> topic_;
+  TopicTraffic::Counts* counts_;  // the participant's, for topic_
   dds_entity_t writer_ = 0;
 };
 
@@ -343,7 +389,8 @@ class Reader {
  public:
   explicit Reader(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
                   std::string topic_name = {})
-      : topic_(participant, std::move(topic_name)) {
+      : topic_(participant, std::move(topic_name)),
+        counts_(&participant.traffic().For(topic_.name())) {
     QosPtr qos = MakeQos(preset);
     reader_ = Check(dds_create_reader(participant.handle(), topic_.handle(), qos.get(), nullptr),
                     "dds_create_reader(" + topic_.name() + ")");
@@ -375,6 +422,7 @@ class Reader {
       if (!info.valid_data) continue;  // `buffer` frees whatever key fields were filled in
       out.push_back(Sample<T>{std::move(buffer), info});
     }
+    if (!out.empty()) counts_->taken.fetch_add(out.size(), std::memory_order_relaxed);
     return out;
   }
 
@@ -402,6 +450,7 @@ class Reader {
 
  private:
   Topic<T> topic_;
+  TopicTraffic::Counts* counts_;  // the participant's, for topic_
   dds_entity_t reader_ = 0;
   dds_entity_t condition_ = 0;
   dds_entity_t waitset_ = 0;

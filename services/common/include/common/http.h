@@ -253,6 +253,13 @@ struct ServerOptions {
   std::optional<Tls> tls;
   // Runs before routing; returning a response answers with it (e.g. 401) and skips the handler.
   std::function<std::optional<Response>(const Request&)> before;
+  // Runs after each answered request that reached routing (so not for a malformed request, a
+  // refused body or a WebSocket path), on the loop thread, with its route pattern: the route's
+  // path, a prefix route's "PREFIX*", or "unmatched"; the status; and the time from the whole
+  // request to its answer. For metrics: keep it cheap and thread-safe.
+  std::function<void(const Request&, std::string_view route, int status,
+                     std::chrono::nanoseconds elapsed)>
+      observe;
 };
 
 // Per-route settings (Server::Route / RoutePrefix).

@@ -1,6 +1,7 @@
 // Logging setup: every service logs through spdlog's default logger, named after the service.
 #pragma once
 
+#include <spdlog/formatter.h>
 #include <spdlog/spdlog.h>
 
 #include <memory>
@@ -13,10 +14,29 @@ namespace erz::log {
 // Throws std::invalid_argument naming `name` and the accepted names when it is none of them.
 spdlog::level::level_enum ParseLevel(const std::string& name);
 
-// Makes a logger named `service` that writes to stderr as
-// "2026-01-01 12:00:00.123 [service] [info] message", installs it as spdlog's default logger
-// (replacing any earlier one; safe to call again) and returns it. Throws std::invalid_argument,
-// before changing anything, when `level` is not a name ParseLevel accepts.
-std::shared_ptr<spdlog::logger> SetupLogging(const std::string& service, const std::string& level);
+// How log lines look (--log-format):
+//   kText  "2026-01-01 12:00:00.123 [service] [info] message" (local time)
+//   kJson  one JSON object per line, for log collectors:
+//          {"time":"2026-01-01T12:00:00.123Z","level":"info","logger":"service","message":"..."}
+//          (time in RFC 3339, UTC; every string escaped as JSON, invalid UTF-8 replaced by
+//          U+FFFD, so a message with quotes, newlines or control characters stays one line).
+enum class Format { kText, kJson };
+
+// "text" or "json" (case-insensitive). Throws std::invalid_argument naming `name` otherwise.
+Format ParseFormat(const std::string& name);
+
+// The formatter of Format::kJson, for any spdlog sink.
+class JsonFormatter : public spdlog::formatter {
+ public:
+  void format(const spdlog::details::log_msg& msg, spdlog::memory_buf_t& dest) override;
+  std::unique_ptr<spdlog::formatter> clone() const override;
+};
+
+// Makes a logger named `service` that writes to stderr in `format`, installs it as spdlog's
+// default logger (replacing any earlier one; safe to call again) and returns it. Throws
+// std::invalid_argument, before changing anything, when `level` is not a name ParseLevel
+// accepts or `format` not one ParseFormat accepts.
+std::shared_ptr<spdlog::logger> SetupLogging(const std::string& service, const std::string& level,
+                                             const std::string& format = "text");
 
 }  // namespace erz::log
