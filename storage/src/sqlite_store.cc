@@ -1083,16 +1083,25 @@ class SqliteStore final : public Store {
     Lock lock(mu_);
     auto s = db_.Prepare("SELECT state, COUNT(*) FROM jobs GROUP BY state", op);
     JobCounts c;
-    while (s->Step(op)) {
-      const std::string state = s->Text(0);
-      const std::int64_t n = s->Int64(1);
-      if (state == "queued") c.queued = n;
-      if (state == "running") c.running = n;
-      if (state == "done") c.done = n;
-      if (state == "failed") c.failed = n;
-      if (state == "dead") c.dead = n;
-    }
+    while (s->Step(op)) AddJobCount(c, s->Text(0), s->Int64(1));
     return c;
+  }
+
+  std::map<std::string, JobCounts> CountJobsByKind() override {
+    constexpr std::string_view op = "CountJobsByKind";
+    Lock lock(mu_);
+    auto s = db_.Prepare("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state", op);
+    std::map<std::string, JobCounts> by_kind;
+    while (s->Step(op)) AddJobCount(by_kind[s->Text(0)], s->Text(1), s->Int64(2));
+    return by_kind;
+  }
+
+  static void AddJobCount(JobCounts& c, const std::string& state, std::int64_t n) {
+    if (state == "queued") c.queued = n;
+    if (state == "running") c.running = n;
+    if (state == "done") c.done = n;
+    if (state == "failed") c.failed = n;
+    if (state == "dead") c.dead = n;
   }
 
   // ---- Users and access tokens ----

@@ -538,6 +538,15 @@ TEST_F(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
   EXPECT_EQ(c.done, 1);
   EXPECT_EQ(c.failed, 0);
   EXPECT_EQ(c.dead, 2);
+
+  const std::map<std::string, JobCounts> by_kind = store_->CountJobsByKind();
+  ASSERT_EQ(by_kind.size(), 2u);
+  EXPECT_EQ(by_kind.at("a").queued, 1);
+  EXPECT_EQ(by_kind.at("a").running, 1);
+  EXPECT_EQ(by_kind.at("a").done, 0);
+  EXPECT_EQ(by_kind.at("a").dead, 2);
+  EXPECT_EQ(by_kind.at("b").done, 1);
+  EXPECT_EQ(by_kind.at("b").queued + by_kind.at("b").running + by_kind.at("b").dead, 0);
 }
 
 TEST_F(JobQueueTest, UnreadableRowIsAStorageErrorAndDoesNotBlockClaims) {

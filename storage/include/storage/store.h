@@ -31,6 +31,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <memory>
 #include <optional>
 #include <span>
@@ -197,6 +198,8 @@ class Store {
   // a negative limit.
   virtual std::vector<Job> ListJobs(const JobFilter& filter = {}) = 0;
   virtual JobCounts CountJobs() = 0;
+  // Jobs per state for each kind that has any job, by kind (one GROUP BY, for metrics).
+  virtual std::map<std::string, JobCounts> CountJobsByKind() = 0;
 
   // ---- Users and access tokens (records.h) ----
 
