@@ -9,21 +9,81 @@
 //              [--mission-frame-hz 10]
 //              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
 //               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]]
+//              [--metrics-port P [--metrics-address A]] [--log-format text|json]
 //   edge-agent --spool DIR status [--json]     the spool's counters, without the robot
 #include <algorithm>
+#include <atomic>
 #include <cstdio>
 #include <iostream>
 #include <string>
+#include <vector>
 
 #include "common/config.h"
 #include "common/dds.h"
 #include "common/files.h"
 #include "common/log.h"
+#include "common/metrics.h"
 #include "common/signals.h"
 #include "edge/agent.h"
 #include "edge/spool.h"
 
 namespace {
+
+// The agent's figures at a scrape: its counters, the missions by outcome, the model sync state
+// and the DDS traffic.
+std::vector<prometheus::MetricFamily> AgentFamilies(const erz::edge::Agent& agent) {
+  namespace m = erz::metrics;
+  const erz::edge::AgentStats st = agent.stats();
+  auto counter = [](const char* name, const char* help, std::int64_t v) {
+    auto f = m::CounterFamily(name, help);
+    m::AddSample(f, {}, static_cast<double>(v));
+    return f;
+  };
+  std::vector<prometheus::MetricFamily> out;
+  out.push_back(counter("erz_agent_controls_sent_total", "Drive and stop commands sent to the SDK.",
+                        st.controls_sent));
+  out.push_back(counter("erz_agent_deadman_stops_total", "Teleop dead-man stops.",
+                        st.deadman_stops));
+  out.push_back(counter("erz_agent_episodes_started_total", "Episodes recorded.",
+                        st.episodes_started));
+  auto chunks = m::CounterFamily("erz_agent_chunks_total",
+                                 "Episode chunks: sent (resends included), acked, rejected.");
+  m::AddSample(chunks, {{"event", "sent"}}, static_cast<double>(st.chunks_sent));
+  m::AddSample(chunks, {{"event", "acked"}}, static_cast<double>(st.chunks_acked));
+  m::AddSample(chunks, {{"event", "rejected"}}, static_cast<double>(st.chunks_rejected));
+  out.push_back(chunks);
+  auto missions = m::CounterFamily("erz_agent_missions_total",
+                                   "Missions by what happened: started, completed, failed, canceled.");
+  m::AddSample(missions, {{"state", "started"}}, static_cast<double>(st.missions_started));
+  m::AddSample(missions, {{"state", "completed"}}, static_cast<double>(st.missions_completed));
+  m::AddSample(missions, {{"state", "failed"}}, static_cast<double>(st.missions_failed));
+  m::AddSample(missions, {{"state", "canceled"}}, static_cast<double>(st.missions_canceled));
+  out.push_back(missions);
+  out.push_back(counter("erz_agent_estops_total", "Operator e-stops acted on.", st.estops));
+
+  const erz::edge::ModelSyncStatus ms = agent.model_sync().status();
+  auto model = m::GaugeFamily("erz_agent_model_sync_state",
+                              "Model sync: 1 for each state that holds (active: a model drives; "
+                              "pending: one waits to be applied; issue: the latest sync failed).");
+  m::AddSample(model, {{"state", "active"}}, ms.active.empty() ? 0 : 1);
+  m::AddSample(model, {{"state", "pending"}}, ms.pending.empty() ? 0 : 1);
+  m::AddSample(model, {{"state", "issue"}}, ms.issue.empty() ? 0 : 1);
+  out.push_back(model);
+  auto bad = m::GaugeFamily("erz_agent_model_bad_versions", "Model versions marked bad.");
+  m::AddSample(bad, {}, static_cast<double>(ms.bad.size()));
+  out.push_back(bad);
+  auto sync = m::CounterFamily("erz_agent_model_sync_events_total",
+                               "Model sync events: polls, downloads, refused, activations, "
+                               "rollbacks.");
+  m::AddSample(sync, {{"event", "poll"}}, static_cast<double>(ms.polls));
+  m::AddSample(sync, {{"event", "download"}}, static_cast<double>(ms.downloads));
+  m::AddSample(sync, {{"event", "refused"}}, static_cast<double>(ms.refused));
+  m::AddSample(sync, {{"event", "activation"}}, static_cast<double>(ms.activations));
+  m::AddSample(sync, {{"event", "rollback"}}, static_cast<double>(ms.rollbacks));
+  out.push_back(sync);
+  out.push_back(m::DdsTraffic(agent.participant()));
+  return out;
+}
 
 void ParseFrameSize(const std::string& text, int* width, int* height) {
   const auto x = text.find('x');
@@ -115,10 +175,12 @@ int main(int argc, char** argv) {
   bool status_json = false;
   CLI::App* status = app.add_subcommand("status", "print the spool's status and exit");
   status->add_flag("--json", status_json, "as JSON");
+  erz::metrics::OpsServerOptions ops;
+  erz::metrics::AddOpsOptions(app, ops);
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    erz::log::SetupLogging("edge-agent", common.log_level);
+    erz::log::SetupLogging("edge-agent", common.log_level, common.log_format);
     if (status->parsed()) {
       const erz::edge::SpoolStatus s = erz::edge::Spool::ReadStatus(spool_dir);
       if (status_json) {
@@ -165,7 +227,19 @@ int main(int argc, char** argv) {
     const erz::StopSignals stop_signals;
 
     erz::edge::Agent agent(o);
+    erz::metrics::Metrics metrics;
+    metrics.AddCollector([&agent] { return AgentFamilies(agent); });
+    std::atomic<bool> started{false};
+    const bool syncs = !o.model_sync.registry_url.empty();
+    erz::metrics::OpsServer ops_server(ops, metrics, [&]() -> std::string {
+      if (!started) return "agent not started";
+      // Model sync needs the registry: ready once it has answered.
+      if (syncs && agent.model_sync().status().polls == 0) return "registry not reached yet";
+      return "";
+    });
+    ops_server.Start();
     agent.Start();
+    started = true;
     spdlog::info("robot {} on {}, spool {}, model {}, mission speed cap {:.2f} m/s ({} x {} m/s)",
                  o.robot_id, o.sdk_url, spool_dir,
                  agent.model_sync().active_version().empty() ? "none (GPS fallback)"
@@ -175,6 +249,7 @@ int main(int argc, char** argv) {
     std::fflush(stdout);
     const int sig = stop_signals.Wait();
     spdlog::info("signal {}: stopping", sig);
+    ops_server.Stop();
     agent.Stop();
     const erz::edge::AgentStats st = agent.stats();
     spdlog::info(

@@ -327,7 +327,7 @@ int main(int argc, char** argv) {
 
   try {
     if (!config::ParseCommandLine(app, argc, argv)) return 0;
-    log::SetupLogging("erz-sim", common.log_level);
+    log::SetupLogging("erz-sim", common.log_level, common.log_format);
     if (generate->parsed()) {
       std::tie(gen.front_width_px, gen.front_height_px) = ParseSize("--front-size", gen_front);
       std::tie(gen.rear_width_px, gen.rear_height_px) = ParseSize("--rear-size", gen_rear);

@@ -268,7 +268,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   try {
-    erz::log::SetupLogging("fleetctl", common.log_level);
+    erz::log::SetupLogging("fleetctl", common.log_level, common.log_format);
     if (*frodobots) return Import(data, ride_args, import_json, truth_dir, replace);
     if (*list) return EpisodesList(data, list_json);
     if (*show) return EpisodesShow(data, show_id, show_json);

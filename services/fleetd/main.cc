@@ -67,7 +67,7 @@ int main(int argc, char** argv) {
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    erz::log::SetupLogging("fleetd", common.log_level);
+    erz::log::SetupLogging("fleetd", common.log_level, common.log_format);
     options.data_dir = data_dir;
     options.web_dir = web_dir;
     options.tls_cert_file = tls_cert;

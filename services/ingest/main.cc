@@ -2,6 +2,7 @@
 // answers a ChunkAck for each (see include/ingest/ingestor.h for what is checked and stored).
 //
 //   ingest --data DIR [--config FILE] [--dds-config FILE] [--log-level LEVEL]
+//          [--log-format text|json] [--metrics-port P [--metrics-address A]]
 //
 // --dds-config names a Cyclone XML file (e.g. deploy/dds/loopback.xml); the discovery Tag comes
 // from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
@@ -13,6 +14,7 @@
 #include "common/config.h"
 #include "common/dds.h"
 #include "common/log.h"
+#include "common/metrics.h"
 #include "common/signals.h"
 #include "ingest/ingestor.h"
 #include "ingest/server.h"
@@ -27,10 +29,12 @@ int main(int argc, char** argv) {
   app.add_option("--dds-config", dds_config,
                  "Cyclone DDS XML file; the discovery Tag comes from ERZ_DDS_TAG "
                  "(default: CYCLONEDDS_URI)");
+  erz::metrics::OpsServerOptions ops;
+  erz::metrics::AddOpsOptions(app, ops);
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    erz::log::SetupLogging("ingest", common.log_level);
+    erz::log::SetupLogging("ingest", common.log_level, common.log_format);
   } catch (const std::exception& e) {
     std::cerr << "ingest: " << e.what() << "\n";
     return 2;
@@ -40,12 +44,42 @@ int main(int argc, char** argv) {
   const erz::StopSignals signals;
 
   try {
+    // The ops endpoints answer from the start; /readyz says 503 until the store is open and
+    // the DDS participant is up.
+    erz::metrics::Metrics metrics;
+    std::atomic<const char*> not_ready{"store not open"};
+    erz::metrics::OpsServer ops_server(ops, metrics, [&] { return std::string(not_ready.load()); });
+    ops_server.Start();
+
     auto store = erz::storage::OpenStore(data_dir);
     erz::ingest::Ingestor ingestor(*store);
+    not_ready = "DDS participant not up";
     erz::dds::ParticipantOptions popts;
     if (!dds_config.empty()) popts.config = erz::dds::CycloneUri(dds_config);
     erz::dds::Participant participant(popts);
     erz::ingest::Server server(participant, ingestor);
+    metrics.AddCollector([&] {
+      const erz::ingest::ServerStats s = server.stats();
+      auto chunks = erz::metrics::CounterFamily(
+          "erz_ingest_chunks_total", "Episode chunks received, by what became of them.");
+      erz::metrics::AddSample(chunks, {{"result", "accepted"}}, static_cast<double>(s.accepted));
+      erz::metrics::AddSample(chunks, {{"result", "duplicate"}}, static_cast<double>(s.duplicate));
+      erz::metrics::AddSample(chunks, {{"result", "rejected"}}, static_cast<double>(s.rejected));
+      erz::metrics::AddSample(chunks, {{"result", "failed"}}, static_cast<double>(s.failed));
+      auto bytes = erz::metrics::CounterFamily("erz_ingest_bytes_total",
+                                               "Payload bytes of the accepted chunks.");
+      erz::metrics::AddSample(bytes, {}, static_cast<double>(s.payload_bytes));
+      auto episodes = erz::metrics::CounterFamily("erz_ingest_episodes_completed_total",
+                                                  "Episodes whose last chunk arrived.");
+      erz::metrics::AddSample(episodes, {}, static_cast<double>(s.episodes_completed));
+      return std::vector{chunks, bytes, episodes, erz::metrics::DdsTraffic(participant)};
+    });
+    not_ready = "";
+    // The collector reads `server`: the ops server stops before it goes, also on a throw.
+    const struct StopFirst {
+      erz::metrics::OpsServer& to_stop;
+      ~StopFirst() { to_stop.Stop(); }
+    } stop_ops_first{ops_server};
 
     std::atomic<bool> stop{false};
     {
@@ -56,7 +90,8 @@ int main(int argc, char** argv) {
       spdlog::info("ingest: storing chunks in {}", std::filesystem::absolute(data_dir).string());
       server.Run(stop);
     }
-    const auto& s = server.stats();
+    ops_server.Stop();
+    const erz::ingest::ServerStats s = server.stats();
     spdlog::info(
         "stopped: {} accepted, {} duplicate, {} rejected, {} failed, {} episodes completed",
         s.accepted, s.duplicate, s.rejected, s.failed, s.episodes_completed);

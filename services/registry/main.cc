@@ -49,7 +49,7 @@ int main(int argc, char** argv) {
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    erz::log::SetupLogging("registry", common.log_level);
+    erz::log::SetupLogging("registry", common.log_level, common.log_format);
     options.data_dir = data_dir;
     options.port = static_cast<std::uint16_t>(port);
     options.announce = !no_announce;

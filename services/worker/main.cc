@@ -2,15 +2,19 @@
 //
 //   worker --data DIR [--concurrency K] [--lease-s S] [--poll-s S] [--kinds filter,smooth]
 //          [--exit-when-idle] [--no-schedule] [--grace-s S] [--name NAME] [--log-level L]
+//          [--log-format text|json] [--metrics-port P [--metrics-address A]]
 //
 // At startup it schedules every complete episode's pipeline (pipeline::ScheduleEpisode; jobs
 // that exist already are left alone) unless --no-schedule. SIGINT/SIGTERM: stop claiming, let
 // the running jobs finish for --grace-s, then give back (release) what is still held, and exit
 // 0. A kill -9 loses nothing either: the jobs it held are claimed again when their leases run
 // out. Exit status: 0 ok, 1 the store could not be opened or used, 2 a bad command line.
+#include <atomic>
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <map>
+#include <mutex>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -18,6 +22,7 @@
 
 #include "common/config.h"
 #include "common/log.h"
+#include "common/metrics.h"
 #include "common/signals.h"
 #include "pipeline/stages.h"
 #include "storage/store.h"
@@ -81,16 +86,60 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.0, 86400.0))
       ->capture_default_str();
   app.add_option("--name", options.name, "worker name in the jobs' records (default host:pid)");
+  erz::metrics::OpsServerOptions ops;
+  erz::metrics::AddOpsOptions(app, ops);
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    erz::log::SetupLogging("worker", common.log_level);
+    erz::log::SetupLogging("worker", common.log_level, common.log_format);
   } catch (const std::exception& e) {
     std::cerr << "worker: " << e.what() << "\n";
     return 2;
   }
   options.data_dir = data_dir;
   options.kinds = SplitCommas(kinds);
+
+  // Job durations as they finish; the queue's depth read from the store at each scrape.
+  erz::metrics::Metrics metrics;
+  auto& durations = prometheus::BuildHistogram()
+                        .Name("erz_job_duration_seconds")
+                        .Help("How long job attempts ran, by kind and outcome.")
+                        .Register(metrics.registry());
+  std::mutex durations_mu;  // Family::Add is thread-safe; the map of handles is not
+  std::map<std::pair<std::string, std::string>, prometheus::Histogram*> by_kind;
+  options.on_finished = [&](const std::string& kind, const char* outcome, double seconds) {
+    prometheus::Histogram* h;
+    {
+      std::lock_guard lock(durations_mu);
+      auto& slot = by_kind[{kind, outcome}];
+      if (slot == nullptr) {
+        slot = &durations.Add({{"kind", kind}, {"outcome", outcome}},
+                              erz::metrics::JobBuckets());
+      }
+      h = slot;
+    }
+    h->Observe(seconds);
+  };
+  std::unique_ptr<erz::storage::Store> metrics_store;  // set once, then store_open
+  std::atomic<bool> store_open{false}, pool_started{false};
+  metrics.AddCollector([&] {
+    auto jobs = erz::metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
+    if (!store_open) return std::vector{jobs};
+    for (const auto& [kind, c] : metrics_store->CountJobsByKind()) {
+      const std::pair<const char*, std::int64_t> states[] = {
+          {"queued", c.queued}, {"running", c.running}, {"done", c.done},
+          {"failed", c.failed}, {"dead", c.dead}};
+      for (const auto& [state, n] : states) {
+        erz::metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
+      }
+    }
+    return std::vector{jobs};
+  });
+  erz::metrics::OpsServer ops_server(ops, metrics, [&]() -> std::string {
+    if (!store_open) return "store not open";
+    if (!pool_started) return "worker threads not started";
+    return "";
+  });
 
   // Signals go to the waiting thread below only (the pool's threads inherit this mask).
   const erz::StopSignals signals;
@@ -103,12 +152,16 @@ int main(int argc, char** argv) {
     return 2;
   }
   try {
+    ops_server.Start();
+    metrics_store = erz::storage::OpenStore(data_dir);
+    store_open = true;
     if (!no_schedule) {
       auto store = erz::storage::OpenStore(data_dir);
       const int created = ScheduleAll(*store);
       if (created > 0) spdlog::info("scheduled the pipeline of {} episode(s)", created);
     }
     pool->Start();
+    pool_started = true;
   } catch (const std::exception& e) {
     spdlog::critical("{}", e.what());
     return 1;
@@ -129,6 +182,7 @@ int main(int argc, char** argv) {
     });
     pool->Wait();
   }
+  ops_server.Stop();
   const erz::worker::PoolStats s = pool->stats();
   spdlog::info("stopped{}: {} claimed, {} done, {} failed, {} dead, {} released, {} leases lost",
                pool->stopped_idle() ? " (idle)" : "", s.claimed, s.completed, s.failed, s.dead,

@@ -1311,6 +1311,8 @@ void Agent::Stop() {
 
 const ModelSync& Agent::model_sync() const { return impl_->model_sync; }
 
+const dds::Participant& Agent::participant() const { return impl_->participant; }
+
 AgentStats Agent::stats() const {
   std::lock_guard<std::mutex> lock(impl_->stats_mu);
   return impl_->stats;

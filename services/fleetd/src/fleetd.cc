@@ -27,6 +27,7 @@
 #include "common/dds.h"
 #include "common/files.h"
 #include "common/http.h"
+#include "common/metrics.h"
 #include "openapi.h"
 #include "pipeline/stages.h"
 #include "router.h"
@@ -212,7 +213,81 @@ struct Fleetd::Impl {
                                          .tls = TlsOf(options),
                                          .before = [this](const Request& req) {
                                            return SocketAuth(req);
+                                         },
+                                         .observe = [this](const Request& req,
+                                                           std::string_view route, int status,
+                                                           std::chrono::nanoseconds elapsed) {
+                                           http_metrics.Observe(req, RoutePattern(req, route),
+                                                                status, elapsed);
                                          }}) {}
+
+  // The API's own template for a request the "/api/v1/*" prefix route took ("unmatched" when
+  // none fits), so that ids never become label values; other patterns as the server saw them.
+  std::string RoutePattern(const Request& req, std::string_view route) const {
+    if (route != "/api/v1/*") return std::string(route);
+    const ApiRoute* any_method = nullptr;
+    for (const ApiRoute& r : router.routes()) {
+      if (!ApiRouter::Match(r.path, req.path, nullptr)) continue;
+      if (r.method == req.method) return r.path;
+      if (any_method == nullptr) any_method = &r;
+    }
+    return any_method ? any_method->path : "unmatched";
+  }
+
+  // /readyz: the store answers, and the registry does when fleetd is to use one.
+  std::string NotReadyReason() {
+    try {
+      store->CountJobs();
+    } catch (const std::exception& e) {
+      return std::string("store: ") + e.what();
+    }
+    if (!options.registry_url.empty()) {
+      try {
+        http::Client client(options.registry_url,
+                            http::ClientOptions{.connect_timeout = std::chrono::milliseconds(500),
+                                                .request_timeout = std::chrono::milliseconds(1000)});
+        client.Get("/healthz").Expect("registry /healthz");
+      } catch (const std::exception&) {
+        return "registry unreachable";
+      }
+    }
+    return "";
+  }
+
+  // What fleetd knows at a scrape: the job queue and the missions from the store, the robots
+  // heard, the WebSocket clients, and its DDS traffic.
+  std::vector<prometheus::MetricFamily> Collect() {
+    auto jobs = metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
+    for (const auto& [kind, c] : store->CountJobsByKind()) {
+      const std::pair<const char*, std::int64_t> states[] = {
+          {"queued", c.queued}, {"running", c.running}, {"done", c.done},
+          {"failed", c.failed}, {"dead", c.dead}};
+      for (const auto& [state, n] : states) {
+        metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
+      }
+    }
+    std::map<std::string, int> by_state;
+    for (const char* st : {"dispatched", "queued", "underway", "completed", "failed", "canceled"}) {
+      by_state[st] = 0;
+    }
+    for (const storage::Mission& m : store->ListMissions(std::nullopt, 0)) ++by_state[m.state];
+    auto missions = metrics::GaugeFamily("erz_missions", "Missions in the store, by state.");
+    for (const auto& [st, n] : by_state) {
+      metrics::AddSample(missions, {{"state", st}}, n);
+    }
+    auto robots_heard = metrics::GaugeFamily("erz_fleetd_robots", "Robots fleetd has heard from.");
+    {
+      std::lock_guard lock(mu);
+      metrics::AddSample(robots_heard, {}, static_cast<double>(robots.size()));
+    }
+    auto clients = metrics::GaugeFamily("erz_fleetd_websocket_clients",
+                                        "Open WebSocket connections to /api/v1/ws.");
+    {
+      std::lock_guard lock(ws_mu);
+      metrics::AddSample(clients, {}, static_cast<double>(sockets.size()));
+    }
+    return {jobs, missions, robots_heard, clients, metrics::DdsTraffic(participant)};
+  }
 
   // The latest of what a robot published.
   struct RobotView {
@@ -262,6 +337,8 @@ struct Fleetd::Impl {
   std::uint64_t robots_sent = 0;     // the version last broadcast (tick thread)
 
   ApiRouter router;
+  metrics::Metrics ops_metrics;
+  metrics::HttpMetrics http_metrics{ops_metrics};
   http::EventLoop loop;
   http::Server server;
 
@@ -1681,6 +1758,9 @@ void Fleetd::Impl::Routes() {
   socket.max_message_bytes = 4096;  // subscribe, teleop and ping are small
   server.WebSocketRoute(
       std::string(kSocketPath), [this](const Request& req) { return AcceptSocket(req); }, socket);
+
+  ops_metrics.AddCollector([this] { return Collect(); });
+  metrics::AddOpsRoutes(server, ops_metrics, [this] { return NotReadyReason(); });
 
   // Every API path goes through the router (its 404 and 405 included).
   for (const std::string& m : router.methods()) {

@@ -30,6 +30,7 @@ int Server::Poll() {
     const IngestResult r = ingestor_.Handle(in);
     ++handled;
     erz_fleet_ChunkStatus status = erz_fleet_CHUNK_REJECTED;
+    std::unique_lock stats_lock(stats_mu_);
     switch (r.status) {
       case IngestStatus::kAccepted:
         ++stats_.accepted;
@@ -52,6 +53,7 @@ int Server::Poll() {
         continue;
     }
     if (r.episode_completed) ++stats_.episodes_completed;
+    stats_lock.unlock();
     // An empty robot_id cannot be acked (the ack is keyed by it); such a chunk only comes from
     // a writer that skipped validation, and nobody could read the ack anyway.
     if (in.robot_id.empty() || in.episode_id.empty()) continue;

@@ -26,6 +26,7 @@
 #include "common/dds.h"
 #include "common/files.h"
 #include "common/http.h"
+#include "common/metrics.h"
 #include "common/sha256.h"
 #include "nav/model_store.h"
 #include "registry/alias_db.h"
@@ -583,6 +584,8 @@ struct Registry::Impl {
   std::string public_url;
   std::unique_ptr<dds::Participant> participant;
   std::unique_ptr<dds::Writer<erz_fleet_ModelRelease>> writer;
+  metrics::Metrics ops_metrics;
+  metrics::HttpMetrics http_metrics{ops_metrics};
   std::unique_ptr<http::EventLoop> loop;
   std::unique_ptr<http::Server> server;
   bool started = false;
@@ -609,8 +612,35 @@ void Registry::Start() {
   // bound port" (PublicUrl()).
   d.public_url = d.options.public_url;
   while (!d.public_url.empty() && d.public_url.back() == '/') d.public_url.pop_back();
+  so.observe = [&d](const http::Request& req, std::string_view route, int status,
+                    std::chrono::nanoseconds elapsed) {
+    d.http_metrics.Observe(req, route, status, elapsed);
+  };
   d.server = std::make_unique<http::Server>(*d.loop, so);
   d.Routes();
+  d.ops_metrics.AddCollector([&d] {
+    std::size_t aliases = 0;
+    {
+      std::lock_guard lock(d.db_mu);
+      aliases = d.db.List().size();
+    }
+    auto family = metrics::GaugeFamily("erz_registry_aliases", "Aliases (channels) defined.");
+    metrics::AddSample(family, {}, static_cast<double>(aliases));
+    std::vector<prometheus::MetricFamily> out{family};
+    if (d.participant) out.push_back(metrics::DdsTraffic(*d.participant));
+    return out;
+  });
+  // Ready when the alias database answers (and, announcing, the DDS writer exists).
+  metrics::AddOpsRoutes(*d.server, d.ops_metrics, [&d]() -> std::string {
+    if (d.options.announce && !d.writer) return "DDS participant not up";
+    try {
+      std::lock_guard lock(d.db_mu);
+      d.db.List();
+    } catch (const std::exception& e) {
+      return std::string("alias database: ") + e.what();
+    }
+    return "";
+  });
   d.server->Start();
   // Late joiners get these from the writer's transient-local history.
   for (const AliasRow& a : d.AllAliases()) d.Announce(a);

@@ -218,13 +218,16 @@ void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storag
   spdlog::info("{}: claimed {}, attempt {}/{}", worker, what, job.attempts, job.max_attempts);
   const auto t0 = Clock::now();
   const JobHandler& handler = handlers_.at(job.kind);
+  const char* finished_as = "failed";
   try {
     JobContext ctx(store, held->job, held->lost, cancel_, options_.data_dir);
     JobOutcome outcome = handler.run(ctx);
     store.CompleteJob(held->lease, outcome.result, outcome.commit);
+    finished_as = "done";
     ++completed_;
     spdlog::info("{}: {} done in {:.0f} ms", worker, what, MsSince(t0));
   } catch (const storage::LeaseLostError&) {
+    finished_as = held->released ? "released" : "lost";
     if (held->released) {
       spdlog::info("{}: {} finished after it was released at shutdown; result dropped", worker,
                    what);
@@ -234,6 +237,7 @@ void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storag
                    MsSince(t0));
     }
   } catch (const JobCancelled& e) {
+    if (held->lost || cancel_) finished_as = held->lost ? "lost" : "released";
     if (held->lost) {
       ++lost_;
       spdlog::warn("{}: {} gave up: lease lost", worker, what);
@@ -254,6 +258,9 @@ void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storag
     Fail(store, held->job, "unknown exception", false);
   }
   held->finished = true;
+  if (options_.on_finished) {
+    options_.on_finished(job.kind, finished_as, MsSince(t0) / 1000.0);
+  }
   std::lock_guard lk(mu_);
   // Only our own entry: after a lost lease another thread of this pool may hold the job now.
   if (auto it = held_.find(job.id); it != held_.end() && it->second == held) held_.erase(it);

@@ -199,6 +199,8 @@ class Agent {
   AgentStats stats() const;
   // The model sync (its status: active version, pending, bad). Valid for the agent's lifetime.
   const ModelSync& model_sync() const;
+  // The agent's DDS participant (its TopicTraffic, for metrics). Valid for the agent's lifetime.
+  const dds::Participant& participant() const;
 
  private:
   struct Impl;

@@ -14,6 +14,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <mutex>
 
 #include "common/dds.h"
 #include "ingest/ingestor.h"
@@ -42,13 +43,18 @@ class Server {
   // Handles what is waiting now, without blocking; returns how many chunks it handled.
   int Poll();
 
-  const ServerStats& stats() const { return stats_; }
+  // A copy of the counts so far; thread-safe (metrics read it while Run serves).
+  ServerStats stats() const {
+    std::lock_guard lock(stats_mu_);
+    return stats_;
+  }
 
  private:
   Ingestor& ingestor_;
   dds::Reader<erz_fleet_EpisodeChunk> chunks_;
   dds::Writer<erz_fleet_ChunkAck> acks_;
-  ServerStats stats_;
+  mutable std::mutex stats_mu_;
+  ServerStats stats_;  // guarded by stats_mu_
 };
 
 }  // namespace erz::ingest

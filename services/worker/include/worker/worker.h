@@ -152,6 +152,9 @@ struct PoolOptions {
   bool exit_when_idle = false;
   double grace_s = 10;  // >= 0: how long Stop lets running jobs finish before cancelling them
   storage::StoreOptions store_options;
+  // Called on the worker thread after each attempt with the job's kind, what became of it
+  // ("done", "failed", "released" or "lost") and how long it ran (metrics). May be empty.
+  std::function<void(const std::string& kind, const char* outcome, double seconds)> on_finished;
 };
 
 struct PoolStats {
