@@ -1,7 +1,7 @@
 # tests/: integration and end-to-end tests that start real processes on loopback.
 set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.cc fleetctl_test.cc
     fleetd_rover_test.cc fleetd_test.cc game_dds_test.cc ingest_test.cc learning_pipeline_test.cc
-    mission_test.cc teleop_dds_test.cc worker_pipeline_test.cc)
+    metrics_test.cc mission_test.cc teleop_dds_test.cc worker_pipeline_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
   target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_ingest erz_pipeline
