@@ -118,8 +118,10 @@ TEST_F(MetricsTest, RegistryAndFleetdServeThemOnTheirApiPortAndFleetdNeedsItsReg
   const std::string second = ScrapeChecked(reg);
   EXPECT_EQ(Value(second, scrapes), 1.0) << second;
   EXPECT_EQ(Value(ScrapeChecked(reg), scrapes), 2.0);
-  EXPECT_EQ(Value(second, R"(erz_http_requests_total{method="GET",route="/v1/models/*",status_class="4xx"})"),
-            1.0)
+  EXPECT_EQ(
+      Value(second,
+            R"(erz_http_requests_total{method="GET",route="/v1/models/*",status_class="4xx"})"),
+      1.0)
       << second;
   EXPECT_EQ(second.find("no-such-version"), std::string::npos) << "a raw path became a label";
   EXPECT_EQ(Value(second, "erz_registry_aliases"), 0.0) << second;
@@ -141,8 +143,10 @@ TEST_F(MetricsTest, RegistryAndFleetdServeThemOnTheirApiPortAndFleetdNeedsItsReg
     EXPECT_EQ(api.Get("/readyz").status, 200) << api.Get("/readyz").body;
     EXPECT_EQ(api.Get("/api/v1/robots").status, 401);  // no token
     const std::string text = ScrapeChecked(api);
-    EXPECT_EQ(Value(text, R"(erz_http_requests_total{method="GET",route="/api/v1/robots",status_class="4xx"})"),
-              1.0)
+    EXPECT_EQ(
+        Value(text,
+              R"(erz_http_requests_total{method="GET",route="/api/v1/robots",status_class="4xx"})"),
+        1.0)
         << text;
     EXPECT_NE(text.find("erz_missions{state=\"underway\"} 0"), std::string::npos) << text;
     EXPECT_NE(text.find("# TYPE erz_dds_samples_total counter"), std::string::npos) << text;
@@ -176,8 +180,7 @@ TEST_F(MetricsTest, WorkerAndIngestServeThemOnTheirMetricsPort) {
   ASSERT_NE(worker_port, 0);
   http::Client w("http://127.0.0.1:" + std::to_string(worker_port));
   EXPECT_EQ(w.Get("/healthz").status, 200);
-  const std::string done_count =
-      R"(erz_job_duration_seconds_count{kind="sleep",outcome="done"})";
+  const std::string done_count = R"(erz_job_duration_seconds_count{kind="sleep",outcome="done"})";
   std::string text;
   for (const auto deadline = std::chrono::steady_clock::now() + 20s;
        std::chrono::steady_clock::now() < deadline;) {
@@ -235,9 +238,9 @@ TEST_F(MetricsTest, EdgeAgentServesThemOnItsMetricsPort) {
   std::string out;
   ASSERT_TRUE(sim.WaitForLine("erz-sim ready", 30s, &out)) << out;
   const erz::testing::SimPorts ports = erz::testing::ParseSimPorts(out);
-  ChildProcess agent({kBin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url",
-                      ports.RoverUrl(0), "--spool", (dir_ / "spool").string(), "--dds-config",
-                      kLoopback.string(), "--metrics-port", "0", "--log-level", "info"},
+  ChildProcess agent({kBin + "/edge-agent", "--robot-id", "rover-0", "--sdk-url", ports.RoverUrl(0),
+                      "--spool", (dir_ / "spool").string(), "--dds-config", kLoopback.string(),
+                      "--metrics-port", "0", "--log-level", "info"},
                      Options(true));
   const int port = PortAfter(agent, "metrics on http://127.0.0.1:");
   ASSERT_NE(port, 0);

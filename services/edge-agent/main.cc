@@ -42,18 +42,19 @@ std::vector<prometheus::MetricFamily> AgentFamilies(const erz::edge::Agent& agen
   std::vector<prometheus::MetricFamily> out;
   out.push_back(counter("erz_agent_controls_sent_total", "Drive and stop commands sent to the SDK.",
                         st.controls_sent));
-  out.push_back(counter("erz_agent_deadman_stops_total", "Teleop dead-man stops.",
-                        st.deadman_stops));
-  out.push_back(counter("erz_agent_episodes_started_total", "Episodes recorded.",
-                        st.episodes_started));
+  out.push_back(
+      counter("erz_agent_deadman_stops_total", "Teleop dead-man stops.", st.deadman_stops));
+  out.push_back(
+      counter("erz_agent_episodes_started_total", "Episodes recorded.", st.episodes_started));
   auto chunks = m::CounterFamily("erz_agent_chunks_total",
                                  "Episode chunks: sent (resends included), acked, rejected.");
   m::AddSample(chunks, {{"event", "sent"}}, static_cast<double>(st.chunks_sent));
   m::AddSample(chunks, {{"event", "acked"}}, static_cast<double>(st.chunks_acked));
   m::AddSample(chunks, {{"event", "rejected"}}, static_cast<double>(st.chunks_rejected));
   out.push_back(chunks);
-  auto missions = m::CounterFamily("erz_agent_missions_total",
-                                   "Missions by what happened: started, completed, failed, canceled.");
+  auto missions =
+      m::CounterFamily("erz_agent_missions_total",
+                       "Missions by what happened: started, completed, failed, canceled.");
   m::AddSample(missions, {{"state", "started"}}, static_cast<double>(st.missions_started));
   m::AddSample(missions, {{"state", "completed"}}, static_cast<double>(st.missions_completed));
   m::AddSample(missions, {{"state", "failed"}}, static_cast<double>(st.missions_failed));

@@ -60,8 +60,8 @@ int main(int argc, char** argv) {
     erz::ingest::Server server(participant, ingestor);
     metrics.AddCollector([&] {
       const erz::ingest::ServerStats s = server.stats();
-      auto chunks = erz::metrics::CounterFamily(
-          "erz_ingest_chunks_total", "Episode chunks received, by what became of them.");
+      auto chunks = erz::metrics::CounterFamily("erz_ingest_chunks_total",
+                                                "Episode chunks received, by what became of them.");
       erz::metrics::AddSample(chunks, {{"result", "accepted"}}, static_cast<double>(s.accepted));
       erz::metrics::AddSample(chunks, {{"result", "duplicate"}}, static_cast<double>(s.duplicate));
       erz::metrics::AddSample(chunks, {{"result", "rejected"}}, static_cast<double>(s.rejected));

@@ -113,8 +113,7 @@ int main(int argc, char** argv) {
       std::lock_guard lock(durations_mu);
       auto& slot = by_kind[{kind, outcome}];
       if (slot == nullptr) {
-        slot = &durations.Add({{"kind", kind}, {"outcome", outcome}},
-                              erz::metrics::JobBuckets());
+        slot = &durations.Add({{"kind", kind}, {"outcome", outcome}}, erz::metrics::JobBuckets());
       }
       h = slot;
     }
@@ -123,12 +122,15 @@ int main(int argc, char** argv) {
   std::unique_ptr<erz::storage::Store> metrics_store;  // set once, then store_open
   std::atomic<bool> store_open{false}, pool_started{false};
   metrics.AddCollector([&] {
-    auto jobs = erz::metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
+    auto jobs =
+        erz::metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
     if (!store_open) return std::vector{jobs};
     for (const auto& [kind, c] : metrics_store->CountJobsByKind()) {
-      const std::pair<const char*, std::int64_t> states[] = {
-          {"queued", c.queued}, {"running", c.running}, {"done", c.done},
-          {"failed", c.failed}, {"dead", c.dead}};
+      const std::pair<const char*, std::int64_t> states[] = {{"queued", c.queued},
+                                                             {"running", c.running},
+                                                             {"done", c.done},
+                                                             {"failed", c.failed},
+                                                             {"dead", c.dead}};
       for (const auto& [state, n] : states) {
         erz::metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
       }

@@ -189,8 +189,7 @@ struct Server::Impl : std::enable_shared_from_this<Server::Impl>, internal::WebS
     const MethodMap* best = nullptr;
     const std::string* best_prefix = nullptr;
     for (const auto& [prefix, methods] : prefixes) {
-      if (path.starts_with(prefix) &&
-          (best == nullptr || prefix.size() > best_prefix->size())) {
+      if (path.starts_with(prefix) && (best == nullptr || prefix.size() > best_prefix->size())) {
         best = &methods;
         best_prefix = &prefix;
       }

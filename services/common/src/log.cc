@@ -63,9 +63,8 @@ void JsonFormatter::format(const spdlog::details::log_msg& msg, spdlog::memory_b
   std::tm tm{};
   gmtime_r(&t, &tm);
   char time_buf[80];
-  std::snprintf(time_buf, sizeof time_buf, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ",
-                tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec,
-                static_cast<int>(ms));
+  std::snprintf(time_buf, sizeof time_buf, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
+                tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec, static_cast<int>(ms));
   Append("{\"time\":\"", dest);
   Append(time_buf, dest);
   Append("\",\"level\":", dest);

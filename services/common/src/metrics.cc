@@ -58,8 +58,8 @@ prometheus::MetricFamily GaugeFamily(std::string name, std::string help) {
   return Family(std::move(name), std::move(help), prometheus::MetricType::Gauge);
 }
 
-void AddSample(prometheus::MetricFamily& family,
-               const std::map<std::string, std::string>& labels, double value) {
+void AddSample(prometheus::MetricFamily& family, const std::map<std::string, std::string>& labels,
+               double value) {
   prometheus::ClientMetric m;
   for (const auto& [name, v] : labels) m.label.push_back({name, v});
   if (family.type == prometheus::MetricType::Counter) {
@@ -106,12 +106,11 @@ void HttpMetrics::Observe(const http::Request& request, std::string_view route, 
       Route r;
       const std::string route_label(route);
       for (std::size_t i = 0; i < kClasses.size(); ++i) {
-        r.by_class[i] = &requests_.Add({{"method", request.method},
-                                        {"route", route_label},
-                                        {"status_class", kClasses[i]}});
+        r.by_class[i] = &requests_.Add(
+            {{"method", request.method}, {"route", route_label}, {"status_class", kClasses[i]}});
       }
-      r.latency = &latency_.Add({{"method", request.method}, {"route", route_label}},
-                                HttpBuckets());
+      r.latency =
+          &latency_.Add({{"method", request.method}, {"route", route_label}}, HttpBuckets());
       it = routes_.emplace(std::move(key), r).first;
     }
     counter = it->second.by_class[static_cast<std::size_t>(cls)];
@@ -150,8 +149,7 @@ void AddOpsOptions(CLI::App& app, OpsServerOptions& options) {
                  "serve /metrics, /healthz and /readyz on this port (0 picks a free one and "
                  "logs it; default: off)")
       ->check(CLI::Range(0, 65535));
-  app.add_option("--metrics-address", options.address,
-                 "address for --metrics-port")
+  app.add_option("--metrics-address", options.address, "address for --metrics-port")
       ->capture_default_str();
 }
 

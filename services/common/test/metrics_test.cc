@@ -37,8 +37,7 @@ class MetricsTest : public ::testing::Test {
       return reason_;
     });
     server_->Start();
-    client_ = std::make_unique<http::Client>("http://127.0.0.1:" +
-                                             std::to_string(server_->port()));
+    client_ = std::make_unique<http::Client>("http://127.0.0.1:" + std::to_string(server_->port()));
   }
   void TearDown() override {
     client_.reset();
@@ -70,22 +69,27 @@ TEST_F(MetricsTest, RequestsAreCountedByRoutePatternAndStatusClassNeverByRawPath
   client_->Get("/no/such/path");
   const std::string text = Scrape();
   EXPECT_THAT(text, HasSubstr("# TYPE erz_http_requests_total counter"));
-  EXPECT_THAT(text, HasSubstr(
-                        R"(erz_http_requests_total{method="GET",route="/exact",status_class="2xx"} 2)"));
-  EXPECT_THAT(text, HasSubstr(
-                        R"(erz_http_requests_total{method="GET",route="/items/*",status_class="2xx"} 1)"));
-  EXPECT_THAT(text, HasSubstr(
-                        R"(erz_http_requests_total{method="GET",route="/items/*",status_class="4xx"} 1)"));
-  EXPECT_THAT(text, HasSubstr(
-                        R"(erz_http_requests_total{method="GET",route="unmatched",status_class="4xx"} 1)"));
-  EXPECT_THAT(text, HasSubstr(
-                        R"(erz_http_request_duration_seconds_count{method="GET",route="/exact"} 2)"));
+  EXPECT_THAT(
+      text,
+      HasSubstr(R"(erz_http_requests_total{method="GET",route="/exact",status_class="2xx"} 2)"));
+  EXPECT_THAT(
+      text,
+      HasSubstr(R"(erz_http_requests_total{method="GET",route="/items/*",status_class="2xx"} 1)"));
+  EXPECT_THAT(
+      text,
+      HasSubstr(R"(erz_http_requests_total{method="GET",route="/items/*",status_class="4xx"} 1)"));
+  EXPECT_THAT(
+      text,
+      HasSubstr(R"(erz_http_requests_total{method="GET",route="unmatched",status_class="4xx"} 1)"));
+  EXPECT_THAT(
+      text, HasSubstr(R"(erz_http_request_duration_seconds_count{method="GET",route="/exact"} 2)"));
   EXPECT_THAT(text, HasSubstr(R"(route="/exact",le="+Inf"} 2)"));
   EXPECT_THAT(text, Not(HasSubstr("a1b2")));
   EXPECT_THAT(text, Not(HasSubstr("/no/such/path")));
   // The scrape before this one is counted too.
-  EXPECT_THAT(Scrape(), HasSubstr(
-                            R"(erz_http_requests_total{method="GET",route="/metrics",status_class="2xx"} 1)"));
+  EXPECT_THAT(
+      Scrape(),
+      HasSubstr(R"(erz_http_requests_total{method="GET",route="/metrics",status_class="2xx"} 1)"));
 }
 
 TEST_F(MetricsTest, HealthzIsAlways200AndReadyzSays503WithTheReason) {

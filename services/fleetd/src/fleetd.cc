@@ -207,19 +207,17 @@ struct Fleetd::Impl {
                              .max_session_s = options.teleop_max_session_s}),
         router([this](const std::string& token) { return authn.Authenticate(token); }),
         loop(options.http_threads),
-        server(loop, http::ServerOptions{.address = options.address,
-                                         .port = options.port,
-                                         .max_body_bytes = 16 * 1024,
-                                         .tls = TlsOf(options),
-                                         .before = [this](const Request& req) {
-                                           return SocketAuth(req);
-                                         },
-                                         .observe = [this](const Request& req,
-                                                           std::string_view route, int status,
-                                                           std::chrono::nanoseconds elapsed) {
-                                           http_metrics.Observe(req, RoutePattern(req, route),
-                                                                status, elapsed);
-                                         }}) {}
+        server(loop, http::ServerOptions{
+                         .address = options.address,
+                         .port = options.port,
+                         .max_body_bytes = 16 * 1024,
+                         .tls = TlsOf(options),
+                         .before = [this](const Request& req) { return SocketAuth(req); },
+                         .observe =
+                             [this](const Request& req, std::string_view route, int status,
+                                    std::chrono::nanoseconds elapsed) {
+                               http_metrics.Observe(req, RoutePattern(req, route), status, elapsed);
+                             }}) {}
 
   // The API's own template for a request the "/api/v1/*" prefix route took ("unmatched" when
   // none fits), so that ids never become label values; other patterns as the server saw them.
@@ -243,9 +241,10 @@ struct Fleetd::Impl {
     }
     if (!options.registry_url.empty()) {
       try {
-        http::Client client(options.registry_url,
-                            http::ClientOptions{.connect_timeout = std::chrono::milliseconds(500),
-                                                .request_timeout = std::chrono::milliseconds(1000)});
+        http::Client client(
+            options.registry_url,
+            http::ClientOptions{.connect_timeout = std::chrono::milliseconds(500),
+                                .request_timeout = std::chrono::milliseconds(1000)});
         client.Get("/healthz").Expect("registry /healthz");
       } catch (const std::exception&) {
         return "registry unreachable";
@@ -259,9 +258,11 @@ struct Fleetd::Impl {
   std::vector<prometheus::MetricFamily> Collect() {
     auto jobs = metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
     for (const auto& [kind, c] : store->CountJobsByKind()) {
-      const std::pair<const char*, std::int64_t> states[] = {
-          {"queued", c.queued}, {"running", c.running}, {"done", c.done},
-          {"failed", c.failed}, {"dead", c.dead}};
+      const std::pair<const char*, std::int64_t> states[] = {{"queued", c.queued},
+                                                             {"running", c.running},
+                                                             {"done", c.done},
+                                                             {"failed", c.failed},
+                                                             {"dead", c.dead}};
       for (const auto& [state, n] : states) {
         metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
       }

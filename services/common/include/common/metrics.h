@@ -17,14 +17,13 @@
 // label holds a user's or robot's id or a secret: the endpoints are open.
 #pragma once
 
+#include <prometheus/counter.h>
 #include <prometheus/family.h>
 #include <prometheus/histogram.h>
-#include <prometheus/counter.h>
 #include <prometheus/metric_family.h>
 #include <prometheus/registry.h>
 
 #include <CLI/CLI.hpp>
-
 #include <array>
 #include <chrono>
 #include <cstdint>
@@ -75,8 +74,8 @@ class Metrics {
 // Builders for a collector's families. Label values are escaped by the serializer.
 prometheus::MetricFamily CounterFamily(std::string name, std::string help);
 prometheus::MetricFamily GaugeFamily(std::string name, std::string help);
-void AddSample(prometheus::MetricFamily& family,
-               const std::map<std::string, std::string>& labels, double value);
+void AddSample(prometheus::MetricFamily& family, const std::map<std::string, std::string>& labels,
+               double value);
 
 // erz_dds_samples_total{topic, direction="in"|"out"}: the samples the participant's readers
 // took and its writers wrote, per topic.
