@@ -911,16 +911,17 @@ class PgStore final : public Store {
     Lock lock(mu_);
     auto r = conn_.Exec("SELECT state, COUNT(*) FROM jobs GROUP BY state", op);
     JobCounts c;
-    for (int i = 0; i < r.rows(); ++i) {
-      const std::string state = r.Text(i, 0);
-      const std::int64_t n = r.Int64(i, 1);
-      if (state == "queued") c.queued = n;
-      if (state == "running") c.running = n;
-      if (state == "done") c.done = n;
-      if (state == "failed") c.failed = n;
-      if (state == "dead") c.dead = n;
-    }
+    for (int i = 0; i < r.rows(); ++i) AddJobCount(c, r.Text(i, 0), r.Int64(i, 1));
     return c;
+  }
+
+  std::map<std::string, JobCounts> CountJobsByKind() override {
+    constexpr std::string_view op = "CountJobsByKind";
+    Lock lock(mu_);
+    auto r = conn_.Exec("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state", op);
+    std::map<std::string, JobCounts> by_kind;
+    for (int i = 0; i < r.rows(); ++i) AddJobCount(by_kind[r.Text(i, 0)], r.Text(i, 1), r.Int64(i, 2));
+    return by_kind;
   }
 
   // ---- Users and access tokens ----
