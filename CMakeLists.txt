@@ -68,6 +68,19 @@ if(ERZ_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# Fuzz build (scripts/fuzz, build-fuzz/): Clang only. Everything compiled with libFuzzer's
+# coverage instrumentation plus ASan and UBSan; tests/fuzz builds the <parser>_fuzz executables
+# (linked with -fsanitize=fuzzer) instead of their replay tests.
+option(ERZ_FUZZ "Build the libFuzzer targets of tests/fuzz (Clang)" OFF)
+if(ERZ_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "ERZ_FUZZ=ON needs Clang (configure with CC=clang CXX=clang++)")
+  endif()
+  add_compile_options(-O1 -g1 -fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 enable_testing()
 include(GoogleTest)
 

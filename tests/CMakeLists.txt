@@ -1,4 +1,6 @@
 # tests/: integration and end-to-end tests that start real processes on loopback.
+# The fuzz targets (ERZ_FUZZ=ON) or, in every other build, their replay unit tests.
+add_subdirectory(fuzz)
 set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.cc fleetctl_test.cc
     fleetd_rover_test.cc fleetd_test.cc game_dds_test.cc ingest_test.cc learning_pipeline_test.cc
     mission_test.cc teleop_dds_test.cc worker_pipeline_test.cc)

@@ -1,0 +1,76 @@
+# tests/fuzz: one libFuzzer target per parser of outside input (tests/fuzz/README.md).
+#
+# erz_fuzz_target(<name> LIBS <libs> [SOURCES <parser sources>] [FUZZ_LIBS <libs>]):
+#   with ERZ_FUZZ=ON (Clang, scripts/fuzz's build-fuzz/): the executable <name>_fuzz, the
+#     harness <name>_fuzz.cc linked with libFuzzer. It compiles the parser's own SOURCES (paths
+#     under services/) and links FUZZ_LIBS instead of the project's libraries, so that a fuzz build
+#     compiles only the parsers, not the services around them (erz_common alone is minutes);
+#   otherwise: the executable <name>_fuzz_replay_tests, the same harness linked with LIBS and
+#     replay_main.cc, registered as the unit test fuzz_replay.<name>: it runs every input under
+#     corpus/<name>/ and regressions/<name>/ once (the sanitizer pass of scripts/test runs it under
+#     ASan and UBSan).
+find_package(ZLIB REQUIRED)
+set(ERZ_FUZZ_DIR ${CMAKE_CURRENT_SOURCE_DIR})
+set(ERZ_FUZZ_INCLUDES ${PROJECT_SOURCE_DIR}/services/common/include
+    ${PROJECT_SOURCE_DIR}/services/edge-agent/include ${PROJECT_SOURCE_DIR}/services/ingest/include
+    ${PROJECT_SOURCE_DIR}/services/frodobots/include ${PROJECT_SOURCE_DIR}/services/frodobots/src
+    ${PROJECT_SOURCE_DIR}/services/fleetd/src ${PROJECT_SOURCE_DIR}/services/mission/include
+    ${PROJECT_SOURCE_DIR}/services/mission/src ${PROJECT_SOURCE_DIR}/services/nav/include
+    ${PROJECT_SOURCE_DIR}/storage/include ${GeographicLib_INCLUDE_DIRS})
+function(erz_fuzz_target name)
+  cmake_parse_arguments(arg "" "" "LIBS;SOURCES;FUZZ_LIBS" ${ARGN})
+  if(ERZ_FUZZ)
+    set(exe ${name}_fuzz)
+    list(TRANSFORM arg_SOURCES PREPEND ${PROJECT_SOURCE_DIR}/)
+    add_executable(${exe} ${name}_fuzz.cc ${arg_SOURCES})
+    target_link_libraries(${exe} PRIVATE nlohmann_json::nlohmann_json ${arg_FUZZ_LIBS})
+    target_link_options(${exe} PRIVATE -fsanitize=fuzzer)
+    # The parsers' sources compiled here are each their own translation unit, as in their library.
+    set_target_properties(${exe} PROPERTIES UNITY_BUILD OFF)
+  else()
+    set(exe ${name}_fuzz_replay_tests)
+    add_executable(${exe} ${name}_fuzz.cc replay_main.cc)
+    target_link_libraries(${exe} PRIVATE ${arg_LIBS})
+    add_test(NAME fuzz_replay.${name}
+             COMMAND ${exe} ${ERZ_FUZZ_DIR}/corpus/${name} ${ERZ_FUZZ_DIR}/regressions/${name})
+    set_tests_properties(fuzz_replay.${name} PROPERTIES LABELS unit)
+  endif()
+  target_include_directories(${exe} PRIVATE ${ERZ_FUZZ_DIR} ${ERZ_FUZZ_INCLUDES})
+  erz_warnings(${exe})
+endfunction()
+
+# Episode chunks as the spool writes them and ingest receives them (edge/chunk.h).
+erz_fuzz_target(chunk LIBS erz_chunk SOURCES services/edge-agent/src/chunk.cc FUZZ_LIBS ZLIB::ZLIB)
+
+# Ingest's decoding of a chunk's records into store rows (ingest/decode.h).
+erz_fuzz_target(ingest_decode LIBS erz_ingest
+                SOURCES services/ingest/src/decode.cc services/edge-agent/src/chunk.cc
+                FUZZ_LIBS ZLIB::ZLIB)
+
+# The FrodoBots-2K ride CSVs' lines and cells (frodobots/ride_reader.h, src/csv.h).
+erz_fuzz_target(frodobots_csv LIBS erz_frodobots SOURCES services/frodobots/src/csv.cc)
+
+# The FrodoBots-2K HLS playlists and MPEG-TS segments (frodobots/ride_reader.h).
+erz_fuzz_target(frodobots_hls LIBS erz_frodobots
+                SOURCES services/frodobots/src/hls_index.cc services/frodobots/src/csv.cc)
+
+# The Earth Rovers SDK's JSON answers to the checkpoint game's calls (edge/game_runner.h).
+erz_fuzz_target(sdk_game LIBS erz_edge_agent
+                SOURCES services/edge-agent/src/game_runner.cc services/common/src/geodesy.cc
+                FUZZ_LIBS ${GeographicLib_LIBRARIES} Eigen3::Eigen)
+
+# fleetd's request bodies and WebSocket messages (services/fleetd/src/body.h).
+erz_fuzz_target(fleetd_body LIBS erz_fleetd
+                SOURCES services/fleetd/src/body.cc services/common/src/http.cc
+                FUZZ_LIBS Boost::boost Boost::system)
+
+# Model manifests as the registry stores and serves them (nav/model_store.h).
+erz_fuzz_target(registry_manifest LIBS erz_nav_core
+                SOURCES services/nav/src/model_store.cc services/common/src/files.cc
+                        services/common/src/sha256.cc
+                FUZZ_LIBS spdlog::spdlog OpenSSL::Crypto)
+
+# Operators' waypoint lists for a mission (mission/mission.h).
+erz_fuzz_target(mission_waypoints LIBS erz_mission
+                SOURCES services/mission/src/mission.cc services/common/src/geodesy.cc
+                FUZZ_LIBS ${GeographicLib_LIBRARIES} Eigen3::Eigen ${OpenCV_LIBS})
