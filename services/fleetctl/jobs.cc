@@ -169,7 +169,7 @@ int Enqueue(const std::filesystem::path& data, const std::string& kind,
   nlohmann::json payload;
   try {
     payload = nlohmann::json::parse(payload_text);
-  } catch (const nlohmann::json::parse_error& e) {
+  } catch (const nlohmann::json::exception& e) {  // parse_error, or out_of_range (1e400)
     std::cerr << "fleetctl jobs enqueue: --payload is not JSON: " << e.what() << "\n";
     return 1;
   }

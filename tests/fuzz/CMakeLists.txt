@@ -74,3 +74,11 @@ erz_fuzz_target(registry_manifest LIBS erz_nav_core
 erz_fuzz_target(mission_waypoints LIBS erz_mission
                 SOURCES services/mission/src/mission.cc services/common/src/geodesy.cc
                 FUZZ_LIBS ${GeographicLib_LIBRARIES} Eigen3::Eigen ${OpenCV_LIBS})
+
+# The dictionaries scripts/fuzz gives each target (tests/fuzz/dict/), read by scripts/fuzz.
+set(ERZ_FUZZ_DICTS "chunk=" "ingest_decode=json" "frodobots_csv=csv" "frodobots_hls=hls"
+    "sdk_game=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints")
+if(ERZ_FUZZ)
+  list(JOIN ERZ_FUZZ_DICTS "\n" dict_lines)
+  file(WRITE ${CMAKE_BINARY_DIR}/fuzz_targets.txt "${dict_lines}\n")
+endif()

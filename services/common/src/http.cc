@@ -23,7 +23,7 @@ std::string Request::Header(const std::string& name) const {
 Json Request::JsonBody() const {
   try {
     return Json::parse(body);
-  } catch (const Json::parse_error& e) {
+  } catch (const Json::exception& e) {  // parse_error, and out_of_range for a number like 1e400
     throw BadRequest(std::string("invalid JSON body: ") + e.what());
   }
 }
@@ -181,7 +181,7 @@ Response ServeFile(const Request& req, const std::filesystem::path& path, const 
 Json ClientResponse::JsonBody() const {
   try {
     return Json::parse(body);
-  } catch (const Json::parse_error& e) {
+  } catch (const Json::exception& e) {  // parse_error, and out_of_range for a number like 1e400
     throw BadBodyError("response body (status " + std::to_string(status) + ") is not JSON: " +
                        e.what());
   }

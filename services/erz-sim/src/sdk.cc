@@ -190,7 +190,7 @@ Response SdkService::Impl::Control(const Request& req) {
   Json body;
   try {
     body = Json::parse(req.body);
-  } catch (const Json::parse_error&) {
+  } catch (const Json::exception&) {  // parse_error, or out_of_range for a number like 1e400
     throw http::BadRequest(
         "body is not JSON; expected {\"command\": {\"linear\": L, \"angular\": A}}");
   }

@@ -126,7 +126,7 @@ struct SimServer::Impl {
       Json body;
       try {
         body = Json::parse(req.body);
-      } catch (const Json::parse_error&) {
+      } catch (const Json::exception&) {  // parse_error, or out_of_range (1e400)
         throw http::BadRequest("body is not JSON; expected {\"camera_stall\": bool, ...}");
       }
       if (!body.is_object()) throw http::BadRequest("body must be a JSON object");

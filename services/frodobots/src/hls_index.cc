@@ -13,6 +13,10 @@ namespace erz::frodobots::internal {
 namespace fs = std::filesystem;
 
 std::optional<int> CountTsFrames(const fs::path& ts_file) {
+  // Only a regular file: a playlist may name anything, and reading a directory throws from the
+  // stream buffer, a device such as /dev/zero never ends, a FIFO blocks.
+  std::error_code ec;
+  if (!fs::is_regular_file(ts_file, ec)) return std::nullopt;
   std::ifstream in(ts_file, std::ios::binary);
   if (!in) return std::nullopt;
   std::vector<unsigned char> data((std::istreambuf_iterator<char>(in)),
