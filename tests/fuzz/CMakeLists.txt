@@ -77,8 +77,15 @@ erz_fuzz_target(mission_waypoints LIBS erz_mission
 
 # The dictionaries scripts/fuzz gives each target (tests/fuzz/dict/), read by scripts/fuzz.
 set(ERZ_FUZZ_DICTS "chunk=" "ingest_decode=json" "frodobots_csv=csv" "frodobots_hls=hls"
-    "sdk_game=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints")
+    "sdk_game=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints"
+    "spool=json")
 if(ERZ_FUZZ)
   list(JOIN ERZ_FUZZ_DICTS "\n" dict_lines)
   file(WRITE ${CMAKE_BINARY_DIR}/fuzz_targets.txt "${dict_lines}\n")
 endif()
+
+# The edge agent's spool as recovery finds it after a crash (edge/spool.h).
+erz_fuzz_target(spool LIBS erz_edge
+                SOURCES services/edge-agent/src/spool.cc services/edge-agent/src/chunk.cc
+                        services/common/src/files.cc
+                FUZZ_LIBS ZLIB::ZLIB spdlog::spdlog)

@@ -116,11 +116,26 @@ fs::path ChunkPath(const fs::path& dir, const std::string& episode, uint32_t seq
 nlohmann::json ReadState(const fs::path& dir) {
   const fs::path path = dir / "state.json";
   if (!fs::exists(path)) return nlohmann::json::object();
+  nlohmann::json state;
   try {
-    return nlohmann::json::parse(ReadFile(path));
+    state = nlohmann::json::parse(ReadFile(path));
   } catch (const nlohmann::json::exception& e) {
     throw std::runtime_error("spool: corrupt state file '" + path.string() + "': " + e.what());
   }
+  // The shape its readers rely on (json::value throws type_error for any other).
+  const auto corrupt = [&](const std::string& what) {
+    return std::runtime_error("spool: corrupt state file '" + path.string() + "': " + what);
+  };
+  if (!state.is_object()) throw corrupt(std::string("not a JSON object but ") + state.type_name());
+  for (const char* key : {"episodes_recorded", "samples_sealed", "frames_sealed"}) {
+    if (state.contains(key) && !state[key].is_number_integer()) {
+      throw corrupt(std::string("'") + key + "' is not an integer");
+    }
+  }
+  if (state.contains("episodes") && !state["episodes"].is_array()) {
+    throw corrupt("'episodes' is not an array");
+  }
+  return state;
 }
 
 }  // namespace
