@@ -1,4 +1,4 @@
-# tests/fuzz: one libFuzzer target per parser of outside input (tests/fuzz/README.md).
+# tests/fuzz: one libFuzzer target per parser of outside input (docs/ARCHITECTURE.md, Tests).
 #
 # erz_fuzz_target(<name> LIBS <libs> [SOURCES <parser sources>] [FUZZ_LIBS <libs>]):
 #   with ERZ_FUZZ=ON (Clang, scripts/fuzz's build-fuzz/): the executable <name>_fuzz, the

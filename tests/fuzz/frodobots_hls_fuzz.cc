@@ -1,7 +1,7 @@
 // Fuzzes the FrodoBots-2K video indexing (frodobots/ride_reader.h's internal ReadPlaylist and
 // CountTsFrames): the input is cut at each "|TS|"; the first piece is written as an HLS playlist
 // (video.m3u8), piece i >= 1 as the MPEG-TS segment seg<i-1>.ts beside it, in a scratch folder
-// emptied before each input. Invariants: frame counts are never negative; a segment the playlist
+// holding nothing else. Invariants: frame counts are never negative; a segment the playlist
 // names is missing exactly when CountTsFrames gives nothing for it.
 #include <unistd.h>
 
@@ -40,7 +40,9 @@ void Write(const fs::path& path, std::string_view bytes) {
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const fs::path& dir = Scratch();
-  for (const auto& e : fs::directory_iterator(dir)) fs::remove(e.path());
+  // What the previous input wrote is removed (only those names: cheaper than listing the folder).
+  static int written = 0;
+  for (int i = 0; i < written; ++i) fs::remove(dir / ("seg" + std::to_string(i) + ".ts"));
   std::string_view input = erz::fuzz::AsText(data, size);
   int piece = 0;
   while (true) {
@@ -55,6 +57,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       FUZZ_CHECK(!frames || *frames >= 0);
     }
     ++piece;
+    written = piece - 1;
     if (cut == std::string_view::npos) break;
     input.remove_prefix(cut + 4);
   }
