@@ -125,6 +125,13 @@ std::vector<MissionWaypoint> ParseWaypoints(const std::string& text) {
   const std::vector<std::string_view> entries = Split(text, ';');
   for (std::size_t i = 0; i < entries.size(); ++i) {
     const std::vector<double> v = ParseFields(entries[i], i + 1, "waypoint", 3);
+    // Compass degrees in [0, 360], as fleetd's POST /missions takes them: 1e308 degrees would
+    // otherwise become a NaN heading in ENU radians.
+    if (v.size() == 3 && !(v[2] >= 0 && v[2] <= 360)) {
+      throw std::invalid_argument("waypoint " + std::to_string(i + 1) + " '" +
+                                  std::string(Trim(entries[i])) + "': heading " +
+                                  std::to_string(v[2]) + " is not within [0, 360] degrees");
+    }
     MissionWaypoint wp;
     wp.lat_deg = v[0];
     wp.lon_deg = v[1];

@@ -48,6 +48,9 @@ TEST(ParseWaypointsTest, RejectsBadInputNamingTheWaypoint) {
   EXPECT_NE(message("1000,1000").find("waypoint 1"), std::string::npos);
   EXPECT_NE(message("48.8,2.3,90,5").find("4 field"), std::string::npos);
   EXPECT_NE(message("48.8,2.3,nan").find("field 3"), std::string::npos);
+  // Found by tests/fuzz (mission_waypoints): a finite heading too large for radians.
+  EXPECT_NE(message("48.8,2.3,1e308").find("heading"), std::string::npos);
+  EXPECT_NE(message("48.8,2.3;48.9,2.4,-1").find("waypoint 2"), std::string::npos);
   EXPECT_NE(message("48.8,2.3x").find("field 2"), std::string::npos);
 }
 

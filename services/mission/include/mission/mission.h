@@ -72,7 +72,8 @@ struct MissionWaypoint {
 };
 
 // Parses "lat,lon[,heading_deg];lat,lon;..." (heading in compass degrees, clockwise from
-// north, as operators give it). Throws std::invalid_argument naming the bad waypoint.
+// north, as operators give it, in [0, 360]). Throws std::invalid_argument naming the bad
+// waypoint.
 std::vector<MissionWaypoint> ParseWaypoints(const std::string& text);
 
 // An SDK command: normalized linear, angular in [-1, 1] (POST /control).
