@@ -173,12 +173,14 @@ TEST(PgStoreTest, ProcessesWithExpiringLeasesDoEachJobExactlyOnce) {
   constexpr int kChildren = 4;
   constexpr int kStallsPerChild = 2;
   constexpr double kLeaseS = 10;
-  // One clock for every process (an atomic double in shared memory is lock-free on x86-64).
+  // One clock for every process: an atomic double in shared memory, which works across
+  // processes only when it is lock-free (checked when compiling: asking at run time needs
+  // libatomic under Clang).
+  static_assert(std::atomic<double>::is_always_lock_free);
   void* shared = ::mmap(nullptr, sizeof(std::atomic<double>), PROT_READ | PROT_WRITE,
                         MAP_SHARED | MAP_ANONYMOUS, -1, 0);
   ASSERT_NE(shared, MAP_FAILED);
   auto* clock = new (shared) std::atomic<double>(1.75e9);
-  ASSERT_TRUE(clock->is_lock_free());
   const StoreOptions options{.clock = [clock] { return clock->load(); }};
 
   StoreHarness db(Backend::kPostgres);
