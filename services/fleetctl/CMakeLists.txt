@@ -1,6 +1,7 @@
 # fleetctl: the operator's command-line tool.
-set(FLEETCTL_SOURCES main.cc diagnose_commands.cc eval_commands.cc jobs.cc learning_commands.cc
-    mission_commands.cc pipeline_commands.cc registry_commands.cc users_commands.cc)
+set(FLEETCTL_SOURCES main.cc data_location.cc diagnose_commands.cc eval_commands.cc jobs.cc
+    learning_commands.cc mission_commands.cc pipeline_commands.cc registry_commands.cc
+    users_commands.cc)
 if(FLEETCTL_SOURCES)
   add_executable(fleetctl ${FLEETCTL_SOURCES})
   target_link_libraries(fleetctl PRIVATE erz_frodobots erz_pipeline erz_nav_core erz_storage

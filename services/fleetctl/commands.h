@@ -1,5 +1,8 @@
 // fleetctl's command groups, one file each: jobs.cc (the job queue), pipeline_commands.cc
-// (stage status, tracks, quality), learning_commands.cc (training, relabeling, models). main.cc wires them into the command line.
+// (stage status, tracks, quality), learning_commands.cc (training, relabeling, models). main.cc
+// wires them into the command line. Every group opens the store through the DataLocation it is
+// given (data_location.h: --data, --store, --blobs) and asks it for the data directory where it
+// needs files beside the store.
 //
 // Each group adds its subcommands to the app and returns a runner that, after parsing, runs the
 // subcommand that was given (returning its exit status: 0 ok, 1 an error) or returns nullopt
@@ -14,12 +17,14 @@
 #include <optional>
 #include <string>
 
+#include "data_location.h"
 #include "storage/records_json.h"
 #include "storage/store.h"
 
 namespace erz::fleetctl {
 
-using Runner = std::function<std::optional<int>(const std::filesystem::path& data)>;
+// `data` names the store and the data directory (data_location.h).
+using Runner = std::function<std::optional<int>(const DataLocation& data)>;
 
 // jobs list | show | retry | wait | enqueue
 Runner AddJobsCommands(CLI::App& app);

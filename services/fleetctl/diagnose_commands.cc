@@ -127,7 +127,7 @@ void PrintRow(const EpisodeRow& r) {
               Fixed(frac, 3).c_str(), Fixed(r.seconds, 1).c_str());
 }
 
-int GoalFit(const fs::path& data, const GoalFitArgs& args) {
+int GoalFit(const DataLocation& location, const GoalFitArgs& args) {
   if (args.ids.empty() == !args.all) {
     std::cerr << "fleetctl diagnose goal-fit: name episodes or give --all (not both)\n";
     return 2;
@@ -149,7 +149,8 @@ int GoalFit(const fs::path& data, const GoalFitArgs& args) {
     return 2;
   }
 
-  auto store = storage::OpenStore(data);
+  const fs::path data = location.DataDir("diagnose goal-fit", "eval_truth.db and cache/");
+  auto store = location.OpenStore();
   storage::EvalTruthStore truth_store(data);
   const std::vector<std::string> episodes = args.all ? truth_store.ListTruthEpisodes() : args.ids;
   const fs::path cache_dir = data / "cache" / "frames96";
@@ -278,7 +279,7 @@ int GoalFit(const fs::path& data, const GoalFitArgs& args) {
 
 #else
 
-int GoalFit(const fs::path&, const GoalFitArgs&) {
+int GoalFit(const DataLocation&, const GoalFitArgs&) {
   std::cerr << "fleetctl diagnose goal-fit: this fleetctl was built without libtorch\n";
   return 1;
 }
@@ -316,7 +317,7 @@ Runner AddDiagnoseCommands(CLI::App& app) {
       ->check(CLI::IsMember({"jmbl", "endpoint"}))
       ->capture_default_str();
   gf->add_flag("--json", args->json, "print JSON {episodes, overall: {fit, raw, ekf, residual}}");
-  return [=](const fs::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (*gf) return GoalFit(data, *args);
     return std::nullopt;
   };

@@ -158,7 +158,8 @@ void PrintTable(const eval::EvalReport& report) {
   }
 }
 
-int RunEval(const fs::path& data, const EvalArgs& a) {
+int RunEval(const DataLocation& location, const EvalArgs& a) {
+  const fs::path data = location.DataDir("eval", "models/, eval/ and eval_truth.db");
   const std::vector<std::string> names = SplitList(a.policies);
   if (names.empty()) {
     std::cerr << "fleetctl eval: --policies names no policy\n";
@@ -257,7 +258,7 @@ int RunEval(const fs::path& data, const EvalArgs& a) {
       m = *newest;
     }
     spec.model_id = m.id;
-    if (!store) store = storage::OpenStore(data);
+    if (!store) store = location.OpenStore();
     // Opened only when it exists: evaluation must not create the truth store.
     if (!truth && fs::exists(data / "eval_truth.db")) {
       truth = std::make_unique<storage::EvalTruthStore>(data);
@@ -396,7 +397,7 @@ Runner AddEvalCommands(CLI::App& app) {
   e->add_option("--route-length-m", args->route_length_m)->group("");
   e->add_option("--subgoal-spacing-m", args->subgoal_spacing_m)->group("");
   e->add_option("--world-size-m", args->world_size_m)->group("");
-  return [=](const fs::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (!*e) return std::nullopt;
     return RunEval(data, *args);
   };

@@ -1,4 +1,5 @@
-// fleetctl jobs: list, show, retry, wait for and enqueue jobs of the store's queue.
+// fleetctl jobs: list, show, retry, wait for and enqueue jobs of the store's queue (the store of
+// --data DIR, or of --store DIR|URI --blobs DIR: data_location.h).
 //
 //   fleetctl --data DIR jobs list [--json] [--state S] [--kind K]
 //   fleetctl --data DIR jobs show ID [--json]
@@ -45,9 +46,8 @@ std::optional<std::int64_t> ParseId(const std::string& s) {
   return std::nullopt;
 }
 
-int List(const std::filesystem::path& data, bool json, const std::string& state,
-         const std::string& kind) {
-  auto store = storage::OpenStore(data);
+int List(const DataLocation& data, bool json, const std::string& state, const std::string& kind) {
+  auto store = data.OpenStore();
   storage::JobFilter filter;
   if (!state.empty()) filter.state = state;
   if (!kind.empty()) filter.kind = kind;
@@ -72,13 +72,13 @@ int List(const std::filesystem::path& data, bool json, const std::string& state,
   return 0;
 }
 
-int Show(const std::filesystem::path& data, const std::string& id_text, bool json) {
+int Show(const DataLocation& data, const std::string& id_text, bool json) {
   const auto id = ParseId(id_text);
   if (!id) {
     std::cerr << "fleetctl jobs show: '" << id_text << "' is not a job id\n";
     return 1;
   }
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   const std::optional<Job> j = store->GetJob(*id);
   if (!j) {
     std::cerr << "fleetctl jobs show: no job " << *id << "\n";
@@ -95,13 +95,13 @@ int Show(const std::filesystem::path& data, const std::string& id_text, bool jso
   return 0;
 }
 
-int Retry(const std::filesystem::path& data, const std::string& id_text) {
+int Retry(const DataLocation& data, const std::string& id_text) {
   const auto id = ParseId(id_text);
   if (!id) {
     std::cerr << "fleetctl jobs retry: '" << id_text << "' is not a job id\n";
     return 1;
   }
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   try {
     if (!store->RetryJob(*id)) {
       std::cerr << "fleetctl jobs retry: no job " << *id << "\n";
@@ -131,8 +131,8 @@ int Retry(const std::filesystem::path& data, const std::string& id_text) {
   return 0;
 }
 
-int Wait(const std::filesystem::path& data, double timeout_s, double poll_s) {
-  auto store = storage::OpenStore(data);
+int Wait(const DataLocation& data, double timeout_s, double poll_s) {
+  auto store = data.OpenStore();
   using Clock = std::chrono::steady_clock;
   const auto start = Clock::now();
   auto last_progress = start;
@@ -163,9 +163,8 @@ int Wait(const std::filesystem::path& data, double timeout_s, double poll_s) {
   }
 }
 
-int Enqueue(const std::filesystem::path& data, const std::string& kind,
-            const std::string& payload_text, int priority, const std::string& dedupe_key,
-            int max_attempts, bool json) {
+int Enqueue(const DataLocation& data, const std::string& kind, const std::string& payload_text,
+            int priority, const std::string& dedupe_key, int max_attempts, bool json) {
   nlohmann::json payload;
   try {
     payload = nlohmann::json::parse(payload_text);
@@ -173,7 +172,7 @@ int Enqueue(const std::filesystem::path& data, const std::string& kind,
     std::cerr << "fleetctl jobs enqueue: --payload is not JSON: " << e.what() << "\n";
     return 1;
   }
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   storage::EnqueueResult r;
   try {
     r = store->EnqueueJob({.kind = kind,
@@ -242,7 +241,7 @@ Runner AddJobsCommands(CLI::App& app) {
       ->capture_default_str();
   enqueue->add_flag("--json", o->json, "print {\"id\", \"created\"}");
 
-  return [=](const std::filesystem::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (*list) return List(data, o->json, o->state, o->kind);
     if (*show) return Show(data, o->id, o->json);
     if (*retry) return Retry(data, o->id);

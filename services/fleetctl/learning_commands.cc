@@ -101,8 +101,10 @@ std::vector<std::string> RelabelEpisodes(storage::Store& store, const RelabelArg
   return ids;
 }
 
-int Train(const fs::path& data, const TrainArgs& a) {
-  auto store = storage::OpenStore(data);
+int Train(const DataLocation& data, const TrainArgs& a) {
+  // A queued job trains on its worker's --data; training here writes models/ into ours.
+  const fs::path data_dir = a.enqueue ? fs::path() : data.DataDir("train", "models/");
+  auto store = data.OpenStore();
   const nlohmann::json request = RequestJson(a);
   // Checked here (torch-free) so that a bad request is refused now, not queued.
   const nav::TrainRequest checked = nav::TrainRequest::FromJson(request);
@@ -131,9 +133,9 @@ int Train(const fs::path& data, const TrainArgs& a) {
     if (p.validation_loss >= 0) std::fprintf(stderr, " val %.4f", p.validation_loss);
     std::fprintf(stderr, " %.1f samples/s %.0f s\n", p.samples_per_s, p.elapsed_s);
   };
-  const nav::TrainResult r = nav::Train(*store, data, req, progress, {}, [](const fs::path& dir) {
-    return nav::SimulatorDepth(dir);
-  });
+  const nav::TrainResult r =
+      nav::Train(*store, data_dir, req, progress, {},
+                 [](const fs::path& dir) { return nav::SimulatorDepth(dir); });
   if (a.json) {
     std::cout << nlohmann::json{{"model", r.model_id},
                                 {"model_dir", r.model_dir.string()},
@@ -154,25 +156,27 @@ int Train(const fs::path& data, const TrainArgs& a) {
   return 0;
 #else
   (void)checked;
+  (void)data_dir;
   std::cerr << "fleetctl train: this build has no libtorch; use --enqueue for a worker built "
                "with it\n";
   return 1;
 #endif
 }
 
-int Relabel(const fs::path& data, const RelabelArgs& a) {
+int Relabel(const DataLocation& data, const RelabelArgs& a) {
   if (a.all == !a.episodes.empty()) {
     std::cerr << "fleetctl relabel: give either --all or episode ids\n";
     return 2;
   }
-  nav::ModelStore models(data);
+  const fs::path data_dir = data.DataDir("relabel", "models/");
+  nav::ModelStore models(data_dir);
   const nav::ModelManifest manifest = models.Read(a.model);  // fails early on a bad id
   if (manifest.kind != "mbra") {
     std::cerr << "fleetctl relabel: model " << a.model << " is a " << manifest.kind
               << " model; relabeling needs an MBRA model\n";
     return 1;
   }
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   const std::vector<std::string> ids = RelabelEpisodes(*store, a);
   if (ids.empty()) {
     std::cerr << "fleetctl relabel: no episode with labels (run a worker first)\n";
@@ -197,7 +201,7 @@ int Relabel(const fs::path& data, const RelabelArgs& a) {
   const double start = NowUnixS();
   for (std::size_t i = 0; i < ids.size(); ++i) {
     try {
-      nav::RelabelResult r = nav::Relabel(*store, data, a.model, ids[i], a.device);
+      nav::RelabelResult r = nav::Relabel(*store, data_dir, a.model, ids[i], a.device);
       r.output.created_unix_s = NowUnixS();
       pipeline::CommitStage(*store, {.output = r.output}, 0);
       total += r.labels;
@@ -426,12 +430,12 @@ Runner AddLearningCommands(CLI::App& app) {
   mi->add_flag("--nan", init->nan, "fill the weights with NaN (a model that must be refused)");
   mi->add_flag("--json", init->json, "print JSON ({\"model\": ID, ...})");
 
-  return [=](const fs::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (*t) return Train(data, *train);
     if (*r) return Relabel(data, *relabel);
-    if (*ml) return ModelsList(data, *models_json);
-    if (*ms) return ModelsShow(data, *show_id);
-    if (*mi) return ModelsInit(data, *init);
+    if (*ml) return ModelsList(data.DataDir("models list", "models/"), *models_json);
+    if (*ms) return ModelsShow(data.DataDir("models show", "models/"), *show_id);
+    if (*mi) return ModelsInit(data.DataDir("models init", "models/"), *init);
     return std::nullopt;
   };
 }

@@ -1,4 +1,7 @@
 // fleetctl: the operator's command-line tool over a data directory (the store of storage/).
+// The store may live elsewhere: `--store DIR|postgresql://... --blobs DIR` instead of (or beside)
+// `--data DIR`, as the services take them (data_location.h); the commands that use the data
+// directory's other files (models, evaluations, ground truth) still need --data then.
 //
 //   fleetctl --data DIR import frodobots RIDE_DIR... [--json] [--ground-truth DIR] [--replace]
 //   fleetctl --data DIR episodes list [--json]
@@ -21,6 +24,7 @@
 #include <filesystem>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -90,9 +94,9 @@ void PrintCounts(const char* title, const std::map<std::string, int64_t>& m) {
   for (const auto& [k, v] : m) std::cout << "  " << k << ": " << v << "\n";
 }
 
-int Import(const fs::path& data, const std::vector<std::string>& args, bool json,
+int Import(const erz::fleetctl::DataLocation& data, const std::vector<std::string>& args, bool json,
            const std::string& truth_dir, bool replace) {
-  auto store = erz::storage::OpenStore(data);
+  auto store = data.OpenStore();
   std::unique_ptr<erz::storage::EvalTruthStore> truth;
   erz::frodobots::ImportOptions options;
   if (!truth_dir.empty()) {
@@ -100,7 +104,8 @@ int Import(const fs::path& data, const std::vector<std::string>& args, bool json
       std::cerr << "fleetctl import: --ground-truth " << truth_dir << " is not a directory\n";
       return 1;
     }
-    truth = std::make_unique<erz::storage::EvalTruthStore>(data);
+    truth = std::make_unique<erz::storage::EvalTruthStore>(
+        data.DataDir("import --ground-truth", "eval_truth.db"));
     options.ground_truth_dir = truth_dir;
   }
   if (replace) options.on_existing = erz::frodobots::ImportOptions::OnExisting::kReplace;
@@ -142,8 +147,8 @@ int Import(const fs::path& data, const std::vector<std::string>& args, bool json
   return s.report.errors.empty() ? 0 : 1;
 }
 
-int EpisodesList(const fs::path& data, bool json) {
-  auto store = erz::storage::OpenStore(data);
+int EpisodesList(const erz::fleetctl::DataLocation& data, bool json) {
+  auto store = data.OpenStore();
   const auto episodes = store->ListEpisodes();
   if (json) {
     nlohmann::json arr = nlohmann::json::array();
@@ -167,8 +172,8 @@ int EpisodesList(const fs::path& data, bool json) {
   return 0;
 }
 
-int EpisodesShow(const fs::path& data, const std::string& id, bool json) {
-  auto store = erz::storage::OpenStore(data);
+int EpisodesShow(const erz::fleetctl::DataLocation& data, const std::string& id, bool json) {
+  auto store = data.OpenStore();
   const auto e = store->GetEpisode(id);
   if (!e) {
     std::cerr << "fleetctl episodes show: no episode '" << id << "'\n";
@@ -196,8 +201,8 @@ int EpisodesShow(const fs::path& data, const std::string& id, bool json) {
   return 0;
 }
 
-int Export(const fs::path& data, const std::string& id, const fs::path& out) {
-  auto store = erz::storage::OpenStore(data);
+int Export(const erz::fleetctl::DataLocation& data, const std::string& id, const fs::path& out) {
+  auto store = data.OpenStore();
   if (!store->GetEpisode(id)) {
     std::cerr << "fleetctl export: no episode '" << id << "'\n";
     return 1;
@@ -217,8 +222,8 @@ int Export(const fs::path& data, const std::string& id, const fs::path& out) {
 int main(int argc, char** argv) {
   CLI::App app{"fleetctl: operate the ERZ fleet's data"};
   erz::config::CommonOptions common;
-  std::string data = "var";
-  app.add_option("--data", data, "data directory (the store)")->capture_default_str();
+  erz::fleetctl::StoreFlags store_flags;
+  erz::fleetctl::AddStoreFlags(app, store_flags);
   erz::config::AddCommonOptions(app, common);
   app.require_subcommand(1);
 
@@ -260,13 +265,20 @@ int main(int argc, char** argv) {
   const erz::fleetctl::Runner diagnose = erz::fleetctl::AddDiagnoseCommands(app);
   const erz::fleetctl::Runner users = erz::fleetctl::AddUsersCommands(app);
 
+  std::optional<erz::fleetctl::DataLocation> location;
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
+    location.emplace(store_flags);
   } catch (const erz::config::ConfigError& e) {
     std::cerr << "fleetctl: " << e.what() << "\n"
               << "run 'fleetctl --help' for usage\n";
     return 2;
+  } catch (const erz::fleetctl::StoreFlagsError& e) {
+    std::cerr << "fleetctl: " << e.what() << "\n"
+              << "run 'fleetctl --help' for usage\n";
+    return 2;
   }
+  const erz::fleetctl::DataLocation& data = *location;
   try {
     erz::log::SetupLogging("fleetctl", common.log_level, common.log_format);
     if (*frodobots) return Import(data, ride_args, import_json, truth_dir, replace);
@@ -281,6 +293,9 @@ int main(int argc, char** argv) {
     if (const auto rc = eval(data)) return *rc;
     if (const auto rc = diagnose(data)) return *rc;
     if (const auto rc = users(data)) return *rc;
+  } catch (const erz::fleetctl::StoreFlagsError& e) {  // a command that needs --data
+    std::cerr << "fleetctl: " << e.what() << "\n";
+    return 2;
   } catch (const std::exception& e) {
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 1;

@@ -517,7 +517,7 @@ Runner AddMissionCommands(CLI::App& app) {
   AddCommon(e, *estop, "wait this long for the robot to confirm (default 5 s)");
   e->add_flag("--clear", estop->clear, "release the e-stop");
 
-  return [=](const std::filesystem::path&) -> std::optional<int> {
+  return [=](const DataLocation&) -> std::optional<int> {
     if (*s) return Start(*start);
     if (*w) return Watch(*watch);
     if (*ab) return Abort(*abort);

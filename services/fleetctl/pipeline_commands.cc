@@ -73,9 +73,9 @@ std::string FormatValue(const std::string& column, double v) {
   return buf;
 }
 
-int Track(const fs::path& data, const std::string& id, const std::string& stage,
+int Track(const DataLocation& data, const std::string& id, const std::string& stage,
           const std::string& format) {
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   if (!store->GetEpisode(id)) {
     std::cerr << "fleetctl track: no episode '" << id << "'\n";
     return 1;
@@ -250,10 +250,10 @@ std::vector<eval::NamedLabeling> StageLabelings(const std::vector<pipeline::Labe
   return out;
 }
 
-int Quality(const fs::path& data, const std::vector<std::string>& ids, bool json,
-            const std::string& plot_dir, bool plot,
-            const std::string& mbra_model) {
-  auto store = storage::OpenStore(data);
+int Quality(const DataLocation& location, const std::vector<std::string>& ids, bool json,
+            const std::string& plot_dir, bool plot, const std::string& mbra_model) {
+  const fs::path data = location.DataDir("quality", "eval_truth.db and plots/");
+  auto store = location.OpenStore();
   storage::EvalTruthStore truth_store(data);
   const bool named = !ids.empty();
   const std::vector<std::string> episodes = named ? ids : truth_store.ListTruthEpisodes();
@@ -467,7 +467,7 @@ Runner AddPipelineCommands(CLI::App& app) {
   quality->add_option("--mbra-model", o->mbra_model,
                       "score this MBRA model's labels (default: each episode's newest)");
 
-  return [=](const fs::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (*track) return Track(data, o->track_id, o->stage, o->format);
     if (*quality) return Quality(data, o->ids, o->json, o->plot_dir, !o->no_plot, o->mbra_model);
     return std::nullopt;

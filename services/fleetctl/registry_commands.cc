@@ -179,8 +179,8 @@ Runner AddRegistryCommands(CLI::App& app) {
   CLI::App* versions = reg->add_subcommand("versions", "list the registry's versions");
   AddConnection(versions, *a, false, true);
 
-  return [=](const fs::path& data) -> std::optional<int> {
-    if (*push) return Push(data, *a);
+  return [=](const DataLocation& data) -> std::optional<int> {
+    if (*push) return Push(data.DataDir("registry push", "models/"), *a);
     if (*set) return AliasSet(*a);
     if (*list) return AliasList(*a);
     if (*log) return AliasLog(*a);

@@ -43,7 +43,7 @@ std::string ReadPassword(const std::string& file) {
   return p;
 }
 
-int UsersAdd(const fs::path& data, const UsersArgs& a) {
+int UsersAdd(const DataLocation& data, const UsersArgs& a) {
   const auth::Role role = auth::ParseRole(a.role);
   std::string hash;
   try {
@@ -51,7 +51,7 @@ int UsersAdd(const fs::path& data, const UsersArgs& a) {
   } catch (const std::invalid_argument& e) {
     throw std::invalid_argument("users add: the password in " + a.password_file + ": " + e.what());
   }
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   try {
     store->WithTransaction([&] {
       store->CreateUser({.name = a.name, .role = auth::RoleName(role), .password_hash = hash});
@@ -67,8 +67,8 @@ int UsersAdd(const fs::path& data, const UsersArgs& a) {
   return 0;
 }
 
-int UsersList(const fs::path& data, bool json) {
-  auto store = storage::OpenStore(data);
+int UsersList(const DataLocation& data, bool json) {
+  auto store = data.OpenStore();
   const auto users = store->ListUsers();
   if (json) {
     nlohmann::json arr = nlohmann::json::array();
@@ -87,8 +87,8 @@ int UsersList(const fs::path& data, bool json) {
   return 0;
 }
 
-int UsersRemove(const fs::path& data, const std::string& name) {
-  auto store = storage::OpenStore(data);
+int UsersRemove(const DataLocation& data, const std::string& name) {
+  auto store = data.OpenStore();
   bool removed = false;
   store->WithTransaction([&] {
     removed = store->DeleteUser(name);
@@ -102,9 +102,9 @@ int UsersRemove(const fs::path& data, const std::string& name) {
   return 0;
 }
 
-int TokensCreate(const fs::path& data, const UsersArgs& a) {
+int TokensCreate(const DataLocation& data, const UsersArgs& a) {
   const auth::Role role = auth::ParseRole(a.role);
-  auto store = storage::OpenStore(data);
+  auto store = data.OpenStore();
   auth::Authenticator authn(*store);
   const std::string token = authn.CreateApiToken(
       a.name, role, a.ttl_s > 0 ? std::optional<double>(a.ttl_s) : std::nullopt);
@@ -120,8 +120,8 @@ int TokensCreate(const fs::path& data, const UsersArgs& a) {
   return 0;
 }
 
-int TokensList(const fs::path& data, bool json) {
-  auto store = storage::OpenStore(data);
+int TokensList(const DataLocation& data, bool json) {
+  auto store = data.OpenStore();
   const auto tokens = store->ListAccessTokens();
   if (json) {
     nlohmann::json arr = nlohmann::json::array();
@@ -170,7 +170,7 @@ Runner AddUsersCommands(CLI::App& app) {
   CLI::App* tlist = tokens->add_subcommand("list", "list API tokens and sessions");
   tlist->add_flag("--json", a->json, "print JSON");
 
-  return [=](const fs::path& data) -> std::optional<int> {
+  return [=](const DataLocation& data) -> std::optional<int> {
     if (*add) return UsersAdd(data, *a);
     if (*list) return UsersList(data, a->json);
     if (*remove) return UsersRemove(data, a->name);
