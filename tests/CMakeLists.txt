@@ -6,8 +6,9 @@ set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.c
     metrics_test.cc mission_test.cc teleop_dds_test.cc worker_pipeline_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
-  target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_ingest erz_pipeline
-                        GTest::gtest_main)
+  # erz_storage_testing: the private PostgreSQL server (storage/test/pg_test_server.h).
+  target_link_libraries(integration_tests PRIVATE erz_sim erz_edge erz_storage erz_storage_testing
+                        erz_ingest erz_pipeline GTest::gtest_main)
   target_compile_definitions(integration_tests PRIVATE
     ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
     ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -1,19 +1,26 @@
 // Integration test of the fleetctl binary: imports two generated FrodoBots-2K rides with
 // `import frodobots --json`, lists and shows the episodes with --json, exports one, and checks
-// the exit codes of a bad command line and of an unknown episode.
+// the exit codes of a bad command line and of an unknown episode; runs the job commands on a
+// PostgreSQL store (`--store URI --blobs DIR`, a private server: storage/test/pg_test_server.h)
+// and checks the errors of --store/--blobs/--data given wrongly.
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <random>
 #include <string>
 
 #include "child_process.h"
+#include "pg_test_server.h"
 #include "sim/generate.h"
+#include "storage/store.h"
 
 namespace erz::it::fleetctl_test {
 namespace {
@@ -25,9 +32,12 @@ struct Result {
   std::string out;
 };
 
-// Runs fleetctl with `args` (already shell-quoted), stdout captured, stderr discarded.
-Result Fleetctl(const std::string& args) {
-  const std::string cmd = std::string("'") + ERZ_BIN_DIR + "/fleetctl' " + args + " 2>/dev/null";
+// Runs fleetctl with `args` (already shell-quoted) in `cwd` (when not empty), stdout captured;
+// stderr too when `keep_stderr`, else discarded.
+Result RunFleetctl(const std::string& args, const fs::path& cwd, bool keep_stderr) {
+  const std::string cd = cwd.empty() ? "" : "cd '" + cwd.string() + "' && ";
+  const std::string cmd =
+      cd + "'" + ERZ_BIN_DIR + "/fleetctl' " + args + (keep_stderr ? " 2>&1" : " 2>/dev/null");
   Result r;
   FILE* p = popen(cmd.c_str(), "r");
   if (!p) return r;
@@ -37,6 +47,8 @@ Result Fleetctl(const std::string& args) {
   r.rc = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
   return r;
 }
+
+Result Fleetctl(const std::string& args) { return RunFleetctl(args, {}, false); }
 
 class FleetctlTest : public ::testing::Test {
  protected:
@@ -181,6 +193,60 @@ TEST(FleetctlUsersTest, UsersAndTokensAreStoredHashedAndBadInputIsRefused) {
   EXPECT_EQ(nlohmann::json::parse(Fleetctl(data + "users list --json").out).size(), 1u);
   std::error_code ec;
   fs::remove_all(dir, ec);
+}
+
+// The store in PostgreSQL, named by --store and --blobs alone: fleetctl reads the jobs the
+// database has and writes its own there, and creates no data directory (no `var`).
+TEST(FleetctlStoreTest, JobCommandsUseAPostgresStoreWithoutData) {
+  const storage::testing::TempDir dir;
+  const storage::StoreLocation location{
+      .store = storage::testing::PgTestServer::Get().NewSchemaUri(), .blobs = dir.path() / "blobs"};
+  const fs::path cwd = dir.path() / "cwd";
+  fs::create_directories(cwd);
+  const std::string store =
+      "--store '" + location.store + "' --blobs '" + location.blobs.string() + "' ";
+  const std::int64_t queued =
+      storage::OpenStore(location)->EnqueueJob({.kind = "sleep", .payload = {{"seconds", 1}}}).id;
+
+  const Result enqueue = RunFleetctl(
+      store + "jobs enqueue filter --payload '{\"episode\": \"ride_1\"}' --json", cwd, false);
+  ASSERT_EQ(enqueue.rc, 0) << enqueue.out;
+  const std::int64_t added = nlohmann::json::parse(enqueue.out)["id"].get<std::int64_t>();
+  const Result list = RunFleetctl(store + "jobs list --json", cwd, false);
+  ASSERT_EQ(list.rc, 0) << list.out;
+  const auto jobs = nlohmann::json::parse(list.out);
+  ASSERT_EQ(jobs.size(), 2u) << list.out;
+  std::map<std::int64_t, std::string> kinds;
+  for (const auto& j : jobs) kinds[j["id"].get<std::int64_t>()] = j["kind"].get<std::string>();
+  EXPECT_EQ(kinds[queued], "sleep") << list.out;
+  EXPECT_EQ(kinds[added], "filter") << list.out;
+  const std::optional<storage::Job> stored = storage::OpenStore(location)->GetJob(added);
+  ASSERT_TRUE(stored.has_value()) << "fleetctl's job is in the database";
+  EXPECT_EQ(stored->payload["episode"], "ride_1");
+  EXPECT_TRUE(fs::is_empty(cwd)) << "no data directory when --store names the store";
+}
+
+// --store, --blobs and --data given wrongly: exit status 2 and a message naming the flag that is
+// missing, before anything is opened or created.
+TEST(FleetctlStoreTest, StoreFlagsGivenWronglyAreRefusedByName) {
+  const storage::testing::TempDir cwd;
+  const Result no_blobs =
+      RunFleetctl("--store 'postgresql:///fleet?host=/nonexistent' jobs list", cwd.path(), true);
+  EXPECT_EQ(no_blobs.rc, 2) << no_blobs.out;
+  EXPECT_NE(no_blobs.out.find("is a PostgreSQL URI: --blobs DIR must say where the blobs are"),
+            std::string::npos)
+      << no_blobs.out;
+  const Result blobs_alone = RunFleetctl("--blobs b jobs list", cwd.path(), true);
+  EXPECT_EQ(blobs_alone.rc, 2) << blobs_alone.out;
+  EXPECT_NE(blobs_alone.out.find("--blobs goes with --store"), std::string::npos)
+      << blobs_alone.out;
+  // models/ lives in the data directory, which --store does not name.
+  const Result no_data = RunFleetctl(
+      "--store 'postgresql:///fleet?host=/nonexistent' --blobs b models list", cwd.path(), true);
+  EXPECT_EQ(no_data.rc, 2) << no_data.out;
+  EXPECT_NE(no_data.out.find("models list needs --data DIR for models/"), std::string::npos)
+      << no_data.out;
+  EXPECT_TRUE(fs::is_empty(cwd.path())) << "nothing created";
 }
 
 }  // namespace
