@@ -94,9 +94,10 @@ int main(int argc, char** argv) {
   erz::metrics::OpsServerOptions ops;
   erz::metrics::AddOpsOptions(app, ops);
   erz::config::AddCommonOptions(app, common);
+  erz::storage::StoreLocation location;  // the store: --data's, or --store's (and --blobs)
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
-    const auto location = erz::storage::StoreLocationFromFlags(data_dir, store_arg, blobs_dir);
+    location = erz::storage::StoreLocationFromFlags(data_dir, store_arg, blobs_dir);
     if (!store_arg.empty()) options.store_location = location;
     erz::log::SetupLogging("worker", common.log_level, common.log_format);
   } catch (const std::exception& e) {
@@ -162,12 +163,10 @@ int main(int argc, char** argv) {
   }
   try {
     ops_server.Start();
-    metrics_store = erz::storage::OpenStore(data_dir);
+    metrics_store = erz::storage::OpenStore(location);
     store_open = true;
     if (!no_schedule) {
-      auto store = options.store_location.store.empty()
-                       ? erz::storage::OpenStore(data_dir)
-                       : erz::storage::OpenStore(options.store_location);
+      auto store = erz::storage::OpenStore(location);
       const int created = ScheduleAll(*store);
       if (created > 0) spdlog::info("scheduled the pipeline of {} episode(s)", created);
     }

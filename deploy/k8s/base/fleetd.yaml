@@ -32,6 +32,9 @@ spec:
           image: erz/fleet:latest
           command: ["/opt/erz/bin/fleetd"]
           args:
+            # Its own files beside the store (worker: the jobs' scratch and model files; fleetd:
+            # models/ and eval/): a pod-local folder, the store itself is PostgreSQL's.
+            - --data=/var/lib/erz
             - --store=$(ERZ_STORE_URI)
             - --blobs=$(ERZ_BLOBS_DIR)
             - --address=0.0.0.0
@@ -79,6 +82,7 @@ spec:
             - {name: tls, mountPath: /run/secrets/erz/tls, readOnly: true}
             - {name: dds, mountPath: /etc/erz/dds, readOnly: true}
             - {name: tmp, mountPath: /tmp}
+            - {name: data, mountPath: /var/lib/erz}
       volumes:
         - name: blobs
           persistentVolumeClaim:
@@ -95,6 +99,8 @@ spec:
           configMap:
             name: erz-dds
         - name: tmp
+          emptyDir: {}
+        - name: data
           emptyDir: {}
 ---
 apiVersion: v1

@@ -30,6 +30,9 @@ spec:
           image: erz/fleet:latest
           command: ["/opt/erz/bin/worker"]
           args:
+            # Its own files beside the store (worker: the jobs' scratch and model files; fleetd:
+            # models/ and eval/): a pod-local folder, the store itself is PostgreSQL's.
+            - --data=/var/lib/erz
             - --store=$(ERZ_STORE_URI)
             - --blobs=$(ERZ_BLOBS_DIR)
             - --name=$(POD_NAME)
@@ -71,9 +74,12 @@ spec:
           volumeMounts:
             - {name: blobs, mountPath: /blobs}
             - {name: tmp, mountPath: /tmp}
+            - {name: data, mountPath: /var/lib/erz}
       volumes:
         - name: blobs
           persistentVolumeClaim:
             claimName: erz-blobs
         - name: tmp
+          emptyDir: {}
+        - name: data
           emptyDir: {}
