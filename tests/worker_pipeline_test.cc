@@ -280,7 +280,9 @@ TEST_F(WorkerPipelineTest, ImportRunPipelineShowTrackAndQuality) {
 // kill -9 of a worker holding a job: the next worker takes the job over once its lease has run
 // out and completes it, as the job's second attempt.
 TEST_F(WorkerPipelineTest, Kill9MidJobIsRecoveredByTheNextWorker) {
-  const std::int64_t id = EnqueueSleep(1.5);
+  // Long enough that it is still running when the kill comes: seeing "running" takes a fleetctl
+  // run, which on a loaded machine took longer than the 1.5 s job this test had before.
+  const std::int64_t id = EnqueueSleep(5.0);
   {
     ChildProcess first(WorkerArgs({"--lease-s", "2", "--poll-s", "0.1", "--no-schedule"}),
                        LogTo(dir_ / "first.log"));
