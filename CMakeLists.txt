@@ -35,6 +35,31 @@ if(ERZ_HAVE_LLD)
   add_link_options(-fuse-ld=lld)
 endif()
 
+# Disk footprint (a CI run once ran out of disk in the sanitizer build: two build trees of about
+# 4 and 5.5 GB). Each function and datum in its own section, so the linker drops what no program
+# reaches (one use of an HTTP type no longer pulls all of http_server.cc into every test binary);
+# debug sections compressed (zlib) in objects and binaries: the line tables and, above all,
+# .debug_str of the template-heavy code (fleetd: 204 MB of its 236 MB) shrink about 6x;
+# static libraries as thin archives, which name their objects instead of copying them.
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-gz ERZ_HAVE_GZ)
+check_linker_flag(CXX "-Wl,--compress-debug-sections=zlib" ERZ_HAVE_LINK_GZ)
+check_linker_flag(CXX "-Wl,--gc-sections" ERZ_HAVE_GC_SECTIONS)
+if(ERZ_HAVE_GZ)
+  add_compile_options(-gz)
+endif()
+if(ERZ_HAVE_LINK_GZ)
+  add_link_options(-Wl,--compress-debug-sections=zlib)
+endif()
+if(ERZ_HAVE_GC_SECTIONS)
+  add_compile_options(-ffunction-sections -fdata-sections)
+  add_link_options(-Wl,--gc-sections)
+endif()
+foreach(lang C CXX)
+  set(CMAKE_${lang}_ARCHIVE_CREATE "<CMAKE_AR> qc --thin <TARGET> <LINK_FLAGS> <OBJECTS>")
+  set(CMAKE_${lang}_ARCHIVE_APPEND "<CMAKE_AR> q --thin <TARGET> <LINK_FLAGS> <OBJECTS>")
+endforeach()
+
 # Every binary lands in build/bin (or <builddir>/bin for other build trees).
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
