@@ -1,11 +1,15 @@
 // The libpq layer (pg_db.h): connection, parameters, results, transactions and migrations.
-#include "pg_db.h"
+#include "storage/pg_db.h"
 
 #include <libpq-fe.h>
+#include <poll.h>
 
+#include <algorithm>
+#include <cerrno>
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -230,13 +234,20 @@ void Conn::ExecScript(std::string_view sql, std::string_view op) {
   PQclear(r);
 }
 
-int Conn::Migrate(std::span<const std::string_view> steps, std::string_view what,
-                  double now_unix_s) {
+int Conn::Migrate(std::span<const std::string_view> steps, std::string_view what, double now_unix_s,
+                  std::string_view version_table) {
+  const std::string table(version_table);
+  if (table.empty() || !std::all_of(table.begin(), table.end(), [](char c) {
+        return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_';
+      })) {
+    throw std::invalid_argument("Migrate: version table '" + table +
+                                "' is not a plain identifier ([a-z0-9_]+)");
+  }
   const int latest = static_cast<int>(steps.size());
   auto read_version = [&]() -> int {
-    auto exists = Exec("SELECT to_regclass('schema_version') IS NOT NULL", what);
+    auto exists = Exec("SELECT to_regclass($1) IS NOT NULL", Params().Add(table), what);
     if (exists.Text(0, 0) != "t") return 0;
-    auto v = Exec("SELECT COALESCE(MAX(version), 0) FROM schema_version", what);
+    auto v = Exec("SELECT COALESCE(MAX(version), 0) FROM " + table, what);
     return static_cast<int>(v.Int64(0, 0));
   };
   auto refuse_newer = [&](int v) {
@@ -251,22 +262,63 @@ int Conn::Migrate(std::span<const std::string_view> steps, std::string_view what
   while (version < latest) {
     Transaction tx(*this, what);
     Exec("SELECT pg_advisory_xact_lock($1)", Params().Add(kMigrationLockKey), what);
-    ExecScript(
-        "CREATE TABLE IF NOT EXISTS schema_version("
-        "version INTEGER PRIMARY KEY, applied_unix_s DOUBLE PRECISION NOT NULL)",
-        what);
+    ExecScript("CREATE TABLE IF NOT EXISTS " + table +
+                   "(version INTEGER PRIMARY KEY, applied_unix_s DOUBLE PRECISION NOT NULL)",
+               what);
     version = read_version();  // another process may have migrated meanwhile
     refuse_newer(version);
     if (version < latest) {
       const std::string op = std::string(what) + " migration " + std::to_string(version + 1);
       ExecScript(steps[static_cast<std::size_t>(version)], op);
-      Exec("INSERT INTO schema_version(version, applied_unix_s) VALUES($1, $2)",
+      Exec("INSERT INTO " + table + "(version, applied_unix_s) VALUES($1, $2)",
            Params().Add(version + 1).Add(now_unix_s), op);
       ++version;
     }
     tx.Commit();
   }
   return version;
+}
+
+// ---- Listener ----
+
+Listener::Listener(const std::string& uri, std::string_view channel)
+    : conn_(uri, "LISTEN " + std::string(channel)) {
+  if (channel.empty() || !std::all_of(channel.begin(), channel.end(), [](char c) {
+        return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_';
+      })) {
+    throw std::invalid_argument("Listener: channel '" + std::string(channel) +
+                                "' is not a plain identifier ([a-z0-9_]+)");
+  }
+}
+
+Listener::Woken Listener::Wait(std::chrono::steady_clock::time_point deadline, int wake_fd,
+                               const std::function<bool(std::string_view payload)>& accept) {
+  pg_conn* c = conn_.handle();
+  auto lost = [c](std::string_view why) {
+    std::string msg = "LISTEN: " + std::string(why) + ": " + PQerrorMessage(c);
+    while (!msg.empty() && (msg.back() == '\n' || msg.back() == ' ')) msg.pop_back();
+    return StorageError(msg);
+  };
+  while (true) {
+    if (PQconsumeInput(c) == 0) throw lost("connection lost");
+    bool accepted = false;
+    while (PGnotify* n = PQnotifies(c)) {
+      if (accept(n->extra ? std::string_view(n->extra) : std::string_view())) accepted = true;
+      PQfreemem(n);
+    }
+    if (accepted) return Woken::kNotified;
+    const auto now = std::chrono::steady_clock::now();
+    if (now >= deadline) return Woken::kTimedOut;
+    const auto ms = std::chrono::ceil<std::chrono::milliseconds>(deadline - now).count();
+    const int timeout_ms = static_cast<int>(std::min<std::int64_t>(ms, 1 << 30));
+    pollfd fds[2] = {{PQsocket(c), POLLIN, 0}, {wake_fd, POLLIN, 0}};
+    if (fds[0].fd < 0) throw lost("no socket");
+    const int n = ::poll(fds, wake_fd >= 0 ? 2 : 1, timeout_ms);
+    if (n < 0 && errno != EINTR)
+      throw StorageError(std::string("LISTEN: poll: ") + std::strerror(errno));
+    if (n > 0 && wake_fd >= 0 && (fds[1].revents & POLLIN)) return Woken::kWakeFd;
+    // The socket is readable (or broken, which PQconsumeInput reports), or the time is up.
+  }
 }
 
 // ---- Transaction ----

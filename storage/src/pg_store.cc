@@ -18,14 +18,20 @@
 // the sequence job_tokens (strictly increasing, never reused). The claim index is partial:
 // `jobs_claimable` holds only queued, failed and running jobs, so done and dead jobs piling up
 // neither grow it nor slow claims down. Enqueue, release, retry and a retryable failure send
-// NOTIFY erz_jobs (payload: the kind) at commit, for workers that LISTEN; the Store interface
-// itself has no wait, so polling stays the way workers find work.
+// NOTIFY erz_jobs (payload: the kind) at commit; WaitForJobs LISTENs for them on a connection of
+// its own (pg::Listener), so a waiting worker wakes when work arrives instead of polling.
 //
 // Time: every stamped time is StoreOptions::clock's, never the server's now().
 #include "pg_store.h"
 
+#include <sys/eventfd.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
+#include <chrono>
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <mutex>
 #include <set>
@@ -34,7 +40,7 @@
 #include <string>
 
 #include "common/clock.h"
-#include "pg_db.h"
+#include "storage/pg_db.h"
 #include "store_checks.h"
 
 namespace erz::storage::pg {
@@ -258,12 +264,19 @@ class PgStore final : public Store {
  public:
   PgStore(const std::string& uri, const std::filesystem::path& blob_dir,
           const StoreOptions& options)
-      : blobs_(blob_dir),
+      : uri_(uri),
+        blobs_(blob_dir),
         // A row lock another writer holds is waited for as long as SQLite waits for its lock.
         conn_(uri, "SET lock_timeout = " + std::to_string(std::max(0, options.busy_timeout_ms))),
         clock_(options.clock ? options.clock : std::function<double()>(erz::NowUnixS)) {
     version_ = conn_.Migrate(kPgMigrations, "open " + MaskPassword(uri), erz::NowUnixS());
+    wake_fd_ = ::eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK);
+    if (wake_fd_ < 0) {
+      throw StorageError("open " + MaskPassword(uri) + ": eventfd: " + std::strerror(errno));
+    }
   }
+
+  ~PgStore() override { ::close(wake_fd_); }
 
   BlobStore& blobs() override { return blobs_; }
 
@@ -920,8 +933,42 @@ class PgStore final : public Store {
     Lock lock(mu_);
     auto r = conn_.Exec("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state", op);
     std::map<std::string, JobCounts> by_kind;
-    for (int i = 0; i < r.rows(); ++i) AddJobCount(by_kind[r.Text(i, 0)], r.Text(i, 1), r.Int64(i, 2));
+    for (int i = 0; i < r.rows(); ++i)
+      AddJobCount(by_kind[r.Text(i, 0)], r.Text(i, 1), r.Int64(i, 2));
     return by_kind;
+  }
+
+  // ---- Waiting for work ----
+
+  JobWait WaitForJobs(std::span<const std::string> kinds, double timeout_s) override {
+    RequireWaitTimeout(timeout_s);
+    const auto deadline = std::chrono::steady_clock::now() + WaitDuration(timeout_s);
+    std::unique_lock lock(listen_mu_, std::defer_lock);
+    if (!lock.try_lock_until(deadline)) return JobWait::kTimedOut;
+    if (TakeInterrupt()) return JobWait::kInterrupted;
+    if (!listener_) {
+      listener_ = std::make_unique<Listener>(uri_, "erz_jobs");
+      return JobWait::kNotified;  // what came before it listened went unheard
+    }
+    const std::set<std::string, std::less<>> wanted(kinds.begin(), kinds.end());
+    try {
+      const auto woken = listener_->Wait(deadline, wake_fd_, [&](std::string_view kind) {
+        return wanted.empty() || wanted.contains(kind);
+      });
+      if (woken == Listener::Woken::kNotified) return JobWait::kNotified;
+      if (woken == Listener::Woken::kTimedOut) return JobWait::kTimedOut;
+      TakeInterrupt();
+      return JobWait::kInterrupted;
+    } catch (const StorageError&) {
+      listener_.reset();  // the next call listens again; meanwhile a job may have come unheard
+      return JobWait::kNotified;
+    }
+  }
+
+  void InterruptWaitForJobs() override {
+    const std::uint64_t one = 1;
+    // Only a counter at its maximum could refuse the write, and then a wake is pending anyway.
+    [[maybe_unused]] const ssize_t n = ::write(wake_fd_, &one, sizeof one);
   }
 
   // ---- Users and access tokens ----
@@ -1570,12 +1617,22 @@ class PgStore final : public Store {
     return out;
   }
 
+  // Consumes a pending InterruptWaitForJobs; true when there was one.
+  bool TakeInterrupt() {
+    std::uint64_t count = 0;
+    return ::read(wake_fd_, &count, sizeof count) == static_cast<ssize_t>(sizeof count);
+  }
+
   std::recursive_mutex mu_;
+  std::string uri_;
   BlobStore blobs_;
   Conn conn_;
   int version_ = 0;
   std::function<double()> clock_;  // StoreOptions::clock or the wall clock
   double Now() const { return clock_(); }
+  std::timed_mutex listen_mu_;          // WaitForJobs's, apart from mu_
+  std::unique_ptr<Listener> listener_;  // guarded by listen_mu_; opened by the first wait
+  int wake_fd_ = -1;                    // an eventfd: InterruptWaitForJobs writes, waits read
 };
 
 }  // namespace

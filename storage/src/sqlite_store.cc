@@ -18,6 +18,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <condition_variable>
 #include <cstdio>
 #include <functional>
 #include <mutex>
@@ -27,8 +28,8 @@
 #include <string>
 
 #include "common/sha256.h"
-#include "pg_db.h"
 #include "pg_store.h"
+#include "storage/pg_db.h"
 #include "storage/sqlite_db.h"
 #include "storage/store.h"
 #include "store_checks.h"
@@ -1002,6 +1003,27 @@ class SqliteStore final : public Store {
     return by_kind;
   }
 
+  // ---- Waiting for work ----
+
+  // No notification crosses SQLite processes: this waits out the timeout unless interrupted.
+  JobWait WaitForJobs(std::span<const std::string> /*kinds*/, double timeout_s) override {
+    RequireWaitTimeout(timeout_s);
+    std::unique_lock lk(wait_mu_);
+    if (!wait_cv_.wait_for(lk, WaitDuration(timeout_s), [this] { return wait_interrupted_; })) {
+      return JobWait::kTimedOut;
+    }
+    wait_interrupted_ = false;
+    return JobWait::kInterrupted;
+  }
+
+  void InterruptWaitForJobs() override {
+    {
+      std::lock_guard lk(wait_mu_);
+      wait_interrupted_ = true;
+    }
+    wait_cv_.notify_all();
+  }
+
   // ---- Users and access tokens ----
 
   void CreateUser(const User& u) override {
@@ -1684,6 +1706,9 @@ class SqliteStore final : public Store {
   }
 
   std::recursive_mutex mu_;
+  std::mutex wait_mu_;  // WaitForJobs's, apart from mu_ so a waiter blocks no other call
+  std::condition_variable wait_cv_;
+  bool wait_interrupted_ = false;  // guarded by wait_mu_
   BlobStore blobs_;
   Db db_;
   int version_ = 0;

@@ -2,6 +2,8 @@
 // pg_store.cc), so both refuse the same bad input with the same messages.
 #pragma once
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -35,6 +37,20 @@ inline void RequireFinite(std::string_view op, std::string_view field, double v,
     throw std::invalid_argument(Where(op, field, row) + " must be finite, got " +
                                 std::to_string(v));
   }
+}
+
+// WaitForJobs's timeout: finite and >= 0 (0 only looks for what has arrived).
+inline void RequireWaitTimeout(double timeout_s) {
+  if (!std::isfinite(timeout_s) || timeout_s < 0) {
+    throw std::invalid_argument("WaitForJobs: timeout_s must be finite and >= 0, got " +
+                                std::to_string(timeout_s));
+  }
+}
+
+// A timeout in seconds as a steady-clock duration (at most a year, so the cast stays defined).
+inline std::chrono::steady_clock::duration WaitDuration(double timeout_s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(std::min(timeout_s, 86400.0 * 365)));
 }
 
 inline void RequireNonNegative(std::string_view op, std::string_view field, std::int64_t v,

@@ -714,5 +714,55 @@ TEST_P(JobQueueTest, ProcessesClaimEachJobExactlyOnce) {
   EXPECT_EQ(store_->ListJobs({.kind = "after"}).size(), static_cast<std::size_t>(kJobs));
 }
 
+// ---- Waiting for work ----
+
+// PostgreSQL: an enqueue through another Store (another connection, as another process would)
+// wakes the waiter long before its timeout; only the kinds it waits for do. SQLite: the wait
+// runs out (polling stays). The timeouts are generous: a wait that did not wake would end as
+// kTimedOut after them, which the test refuses.
+TEST_P(JobQueueTest, WaitForJobsWakesOnAnEnqueueOfItsKinds) {
+  using JobWait = Store::JobWait;
+  auto waiter = db_.Open(Options());
+  const std::vector<std::string> kinds = {"filter"};
+  if (sqlite()) {
+    Enqueue("filter");
+    EXPECT_EQ(waiter->WaitForJobs(kinds, 0.05), JobWait::kTimedOut);
+    return;
+  }
+  // The first wait starts listening and answers at once: jobs from before went unheard.
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 0), JobWait::kNotified);
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 0), JobWait::kTimedOut);
+  Enqueue("smooth");  // not a kind it waits for
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 0.2), JobWait::kTimedOut);
+  std::atomic<bool> woke{false};
+  std::thread t([&] { woke = waiter->WaitForJobs(kinds, 60) == JobWait::kNotified; });
+  Enqueue("filter");
+  t.join();
+  EXPECT_TRUE(woke);
+  // Sent while nobody waited: queued on the listening connection, seen by the next wait.
+  Enqueue("filter");
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 60), JobWait::kNotified);
+  // Any kind when none is named.
+  Enqueue("smooth");
+  EXPECT_EQ(waiter->WaitForJobs({}, 60), JobWait::kNotified);
+}
+
+TEST_P(JobQueueTest, InterruptWaitForJobsEndsTheWaitOrTheNextOne) {
+  using JobWait = Store::JobWait;
+  const std::vector<std::string> kinds = {"filter"};
+  if (!sqlite()) store_->WaitForJobs(kinds, 0);  // listening
+  store_->InterruptWaitForJobs();                // before the wait: not lost
+  EXPECT_EQ(store_->WaitForJobs(kinds, 60), JobWait::kInterrupted);
+  EXPECT_EQ(store_->WaitForJobs(kinds, 0), JobWait::kTimedOut);  // consumed
+  std::atomic<int> result{-1};
+  std::thread t([&] { result = static_cast<int>(store_->WaitForJobs(kinds, 60)); });
+  // Whether it lands before the thread waits or during the wait, it ends that wait.
+  store_->InterruptWaitForJobs();
+  t.join();
+  EXPECT_EQ(result, static_cast<int>(JobWait::kInterrupted));
+  EXPECT_THROW(store_->WaitForJobs(kinds, -1), std::invalid_argument);
+  EXPECT_THROW(store_->WaitForJobs(kinds, std::nan("")), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace erz::storage

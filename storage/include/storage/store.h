@@ -206,6 +206,35 @@ class Store {
   // Jobs per state for each kind that has any job, by kind (one GROUP BY, for metrics).
   virtual std::map<std::string, JobCounts> CountJobsByKind() = 0;
 
+  // ---- Waiting for work ----
+
+  enum class JobWait {
+    kNotified,     // a job of one of the kinds may have become claimable: claim again
+    kTimedOut,     // timeout_s passed without a sign of one
+    kInterrupted,  // InterruptWaitForJobs() was called
+  };
+  // Blocks until a job of one of `kinds` (any kind when empty) may have become claimable, for
+  // at most timeout_s, or until InterruptWaitForJobs(). kNotified is a hint, never a promise:
+  // the caller claims, and another worker may have been first.
+  //   PostgreSQL: a dedicated connection of this Store LISTENs on erz_jobs, which every
+  //     enqueue, release, retry and retryable failure NOTIFYs at commit (payload: the kind).
+  //     The first call opens it and answers kNotified at once (what was enqueued before it
+  //     listened went unheard); after that a notification is never lost between calls (the
+  //     server queues them on the connection). A lost connection also answers kNotified (the
+  //     next call reconnects). Jobs that become claimable by time alone (a retry's backoff, a
+  //     passed lease) send nothing: timeout_s is the bound on those.
+  //   SQLite: no notification crosses processes, so this waits out timeout_s: polling stays
+  //     the way SQLite workers find work.
+  // One caller at a time per Store (it does not take the Store's lock, so other threads keep
+  // using the Store meanwhile); a second caller waits its turn within its own timeout. Throws
+  // std::invalid_argument when timeout_s is negative or not finite, StorageError when the
+  // listening connection cannot be opened.
+  virtual JobWait WaitForJobs(std::span<const std::string> kinds, double timeout_s) = 0;
+  // Makes the current WaitForJobs return kInterrupted, or the next one when none is waiting
+  // (so a stop cannot slip in between a caller's check and its wait). Thread-safe, never
+  // blocks, never throws.
+  virtual void InterruptWaitForJobs() = 0;
+
   // ---- Users and access tokens (records.h) ----
 
   // Inserts a user. Throws AlreadyExistsError when the name is taken, std::invalid_argument on

@@ -9,9 +9,14 @@
 // its password masked.
 //
 // Not thread-safe: one Conn is used by one thread at a time; owners lock.
+//
+// Used by the PostgreSQL Store (pg_store.cc) and by services that keep tables of their own in
+// the same database (the registry's aliases). No libpq header is needed to include this one.
 #pragma once
 
+#include <chrono>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <span>
@@ -101,10 +106,12 @@ class Conn {
   void ExecScript(std::string_view sql, std::string_view op);
 
   // Brings the schema to version steps.size() like sqlite::Db::Migrate: step i moves version
-  // i to i + 1, each in one transaction recorded in `schema_version`; concurrent openers take
-  // turns on an advisory lock. Throws SchemaTooNewError when the database is newer than the
-  // steps, before changing anything. Returns the resulting version.
-  int Migrate(std::span<const std::string_view> steps, std::string_view what, double now_unix_s);
+  // i to i + 1, each in one transaction recorded in `version_table` (a plain identifier; the
+  // store's is `schema_version`, another schema living in the same database names its own);
+  // concurrent openers take turns on an advisory lock. Throws SchemaTooNewError when the
+  // database is newer than the steps, before changing anything. Returns the resulting version.
+  int Migrate(std::span<const std::string_view> steps, std::string_view what, double now_unix_s,
+              std::string_view version_table = "schema_version");
 
   // Nesting transaction depth (0: none open). Used by Transaction.
   int depth = 0;
@@ -119,6 +126,26 @@ class Conn {
   pg_conn* conn_ = nullptr;
   std::string uri_;  // masked
   std::string session_sql_;
+};
+
+// A connection of its own that LISTENs on one channel, so waiting for NOTIFY holds neither the
+// connection queries use nor its lock. Notifications sent while nobody waits are queued by the
+// server on this connection and seen by the next Wait.
+class Listener {
+ public:
+  // Connects and LISTENs on `channel` (a plain identifier). Throws StorageError like Conn.
+  Listener(const std::string& uri, std::string_view channel);
+
+  enum class Woken { kNotified, kTimedOut, kWakeFd };
+  // Waits until a notification whose payload `accept` takes has arrived (kNotified; those it
+  // refuses are dropped), `deadline` passes (kTimedOut) or `wake_fd` (-1: none) is readable
+  // (kWakeFd; it is not read here). Throws StorageError when the connection is lost: this
+  // Listener is then done with, and a new one listens again.
+  Woken Wait(std::chrono::steady_clock::time_point deadline, int wake_fd,
+             const std::function<bool(std::string_view payload)>& accept);
+
+ private:
+  Conn conn_;
 };
 
 // A transaction scope: the outermost one is BEGIN ... COMMIT, nested ones are savepoints.
