@@ -7,8 +7,9 @@ target_link_libraries(erz_registry_client PUBLIC erz_nav_core erz_common nlohman
                       PRIVATE OpenSSL::Crypto)
 erz_warnings(erz_registry_client)
 
-# The alias database is on erz_storage's SQLite layer (storage/sqlite_db.h), which links SQLite.
-add_library(erz_registry STATIC src/alias_db.cc src/registry.cc)
+# The alias database is on erz_storage's SQLite layer (storage/sqlite_db.h) or its libpq layer
+# (storage/pg_db.h); erz_storage links SQLite and libpq. The client above links neither.
+add_library(erz_registry STATIC src/alias_db.cc src/pg_alias_db.cc src/registry.cc)
 target_include_directories(erz_registry PUBLIC include)
 target_link_libraries(erz_registry PUBLIC erz_registry_client PRIVATE erz_storage OpenSSL::Crypto)
 erz_warnings(erz_registry)
@@ -20,9 +21,10 @@ erz_warnings(registry)
 set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/client_test.cc
     test/registry_test.cc test/signing_test.cc)
 add_executable(registry_tests ${REGISTRY_TESTS})
-# alias_db_test writes database files the way older registries did, with SQLite itself.
-target_link_libraries(registry_tests PRIVATE erz_registry erz_storage SQLite::SQLite3
-                      GTest::gtest_main)
+# alias_db_test writes database files the way older registries did, with SQLite itself; the
+# alias tests also run on a private PostgreSQL server (erz_storage_testing).
+target_link_libraries(registry_tests PRIVATE erz_registry erz_storage erz_storage_testing
+                      SQLite::SQLite3 GTest::gtest_main)
 target_compile_definitions(registry_tests PRIVATE ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 erz_warnings(registry_tests)
 erz_gtest(registry_tests LABEL unit)

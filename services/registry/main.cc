@@ -1,8 +1,12 @@
 // registry: serves model versions (signed manifests, resumable downloads), aliases with staged
 // rollout, and announces alias changes over DDS (see include/registry/registry.h for the API).
 //
-//   registry --data DIR --port P [--address 127.0.0.1] [--token-file F] [--dds-config FILE]
-//            [--no-announce] [--public-url URL] [--max-upload-mb N] [--threads N]
+//   registry --data DIR --port P [--store postgresql://...] [--address 127.0.0.1]
+//            [--token-file F] [--dds-config FILE] [--no-announce] [--public-url URL]
+//            [--max-upload-mb N] [--threads N]
+//
+// --store keeps the aliases and their log in that PostgreSQL database instead of
+// DIR/registry.db; model files, uploads and the signing key stay under --data either way.
 //
 // The token for uploads and alias changes comes from --token-file or ERZ_REGISTRY_TOKEN;
 // without one the registry is read-only. --dds-config names a Cyclone XML file (e.g.
@@ -29,6 +33,9 @@ int main(int argc, char** argv) {
   bool no_announce = false;
   std::uint64_t max_upload_mb = options.max_upload_bytes >> 20;
   app.add_option("--data", data_dir, "data directory (models/, registry.db, keys/)")->required();
+  app.add_option("--store", options.store,
+                 "PostgreSQL URI for the aliases and their log (default: DIR/registry.db); "
+                 "model files stay under --data");
   app.add_option("--port", port, "HTTP port (0 picks a free one)")
       ->check(CLI::Range(0, 65535))
       ->capture_default_str();

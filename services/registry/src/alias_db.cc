@@ -1,10 +1,13 @@
-// AliasDb (registry/alias_db.h): the aliases and their log on storage's SQLite layer.
+// AliasDb (registry/alias_db.h): the aliases and their log on storage's SQLite layer, and what
+// both backends share (the base rule, the choice of backend). PostgreSQL: pg_alias_db.cc.
 #include "registry/alias_db.h"
 
+#include <stdexcept>
 #include <string_view>
 
 #include "storage/errors.h"
 #include "storage/sqlite_db.h"
+#include "storage/store.h"
 
 namespace erz::registry {
 namespace {
@@ -60,9 +63,20 @@ AliasRow ReadRow(const Stmt& s) {
   return a;
 }
 
-}  // namespace
+class SqliteAliasDb final : public AliasDb {
+ public:
+  explicit SqliteAliasDb(const std::filesystem::path& file);
+  std::optional<AliasRow> Find(const std::string& alias) override;
+  std::vector<AliasRow> List() override;
+  SetResult Set(const std::string& alias, const std::string& version, double rollout_percent,
+                const std::string& note, double now_unix_s) override;
+  std::vector<AliasLogEntry> Log(const std::string& alias) override;
 
-AliasDb::AliasDb(const std::filesystem::path& file)
+ private:
+  std::unique_ptr<Db> db_;
+};
+
+SqliteAliasDb::SqliteAliasDb(const std::filesystem::path& file)
     : db_(std::make_unique<Db>(file, kBusyTimeoutMs)) {
   const std::string what = "registry database " + file.string();
   // An alias change an operator saw acknowledged survives a power loss (storage's default,
@@ -71,55 +85,32 @@ AliasDb::AliasDb(const std::filesystem::path& file)
   db_->Migrate(kMigrations, what);
 }
 
-AliasDb::~AliasDb() = default;
-
-std::optional<AliasRow> AliasDb::Find(const std::string& alias) {
+std::optional<AliasRow> SqliteAliasDb::Find(const std::string& alias) {
   auto s = db_->Prepare(kSelectAlias + " WHERE alias = ?1", "read alias " + alias);
   s->Bind(1, alias);
   if (!s->Step("read alias " + alias)) return std::nullopt;
   return ReadRow(*s);
 }
 
-AliasRow AliasDb::Get(const std::string& alias) {
-  std::optional<AliasRow> row = Find(alias);
-  if (!row) throw storage::NotFoundError("no alias " + alias);
-  return *std::move(row);
-}
-
-std::vector<AliasRow> AliasDb::List() {
+std::vector<AliasRow> SqliteAliasDb::List() {
   auto s = db_->Prepare(kSelectAlias + " ORDER BY alias", "list aliases");
   std::vector<AliasRow> out;
   while (s->Step("list aliases")) out.push_back(ReadRow(*s));
   return out;
 }
 
-AliasDb::SetResult AliasDb::Set(const std::string& alias, const std::string& version,
-                                double rollout_percent, const std::string& note,
-                                double now_unix_s) {
+AliasDb::SetResult SqliteAliasDb::Set(const std::string& alias, const std::string& version,
+                                      double rollout_percent, const std::string& note,
+                                      double now_unix_s) {
   const std::string what = "set alias " + alias;
   WriteScope tx(*db_, what);
   const std::optional<AliasRow> current = Find(alias);
-  SetResult result;
-  if (current && current->version == version && current->rollout_percent == rollout_percent) {
-    result.row = *current;  // the same state again: nothing to log or announce
-    tx.Commit();
+  SetResult result = Plan(current, alias, version, rollout_percent, note, now_unix_s);
+  if (!result.changed) {
+    tx.Commit();  // the same state again: nothing to log or announce
     return result;
   }
-  AliasRow& row = result.row;
-  row.alias = alias;
-  row.version = version;
-  row.rollout_percent = rollout_percent;
-  row.note = note;
-  row.updated_unix_s = now_unix_s;
-  if (!current) {
-    row.base_version = "";
-  } else if (current->version == version) {
-    row.base_version = current->base_version;
-  } else if (current->rollout_percent >= 100) {
-    row.base_version = current->version;
-  } else {
-    row.base_version = current->base_version;
-  }
+  const AliasRow& row = result.row;
   {
     auto up = db_->Prepare(
         "INSERT OR REPLACE INTO aliases(alias, version, rollout_percent, base_version, note, "
@@ -153,11 +144,10 @@ AliasDb::SetResult AliasDb::Set(const std::string& alias, const std::string& ver
     log->Run(what);
   }
   tx.Commit();
-  result.changed = true;
   return result;
 }
 
-std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
+std::vector<AliasLogEntry> SqliteAliasDb::Log(const std::string& alias) {
   const std::string what = "read the log of alias " + alias;
   std::vector<AliasLogEntry> out;
   {
@@ -181,6 +171,53 @@ std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
   }
   if (out.empty() && !Find(alias)) throw storage::NotFoundError("no alias " + alias);
   return out;
+}
+
+}  // namespace
+
+AliasRow AliasDb::Get(const std::string& alias) {
+  std::optional<AliasRow> row = Find(alias);
+  if (!row) throw storage::NotFoundError("no alias " + alias);
+  return *std::move(row);
+}
+
+AliasDb::SetResult AliasDb::Plan(const std::optional<AliasRow>& current, const std::string& alias,
+                                 const std::string& version, double rollout_percent,
+                                 const std::string& note, double now_unix_s) {
+  SetResult result;
+  if (current && current->version == version && current->rollout_percent == rollout_percent) {
+    result.row = *current;
+    return result;
+  }
+  AliasRow& row = result.row;
+  row.alias = alias;
+  row.version = version;
+  row.rollout_percent = rollout_percent;
+  row.note = note;
+  row.updated_unix_s = now_unix_s;
+  if (!current) {
+    row.base_version = "";
+  } else if (current->version == version) {
+    row.base_version = current->base_version;
+  } else if (current->rollout_percent >= 100) {
+    row.base_version = current->version;
+  } else {
+    row.base_version = current->base_version;
+  }
+  result.changed = true;
+  return result;
+}
+
+std::unique_ptr<AliasDb> OpenSqliteAliasDb(const std::filesystem::path& file) {
+  return std::make_unique<SqliteAliasDb>(file);
+}
+
+std::unique_ptr<AliasDb> OpenAliasDb(const std::filesystem::path& file, const std::string& store) {
+  if (store.empty()) return OpenSqliteAliasDb(file);
+  if (storage::IsPostgresUri(store)) return OpenPostgresAliasDb(store);
+  throw std::invalid_argument("registry: --store '" + store +
+                              "' is not a PostgreSQL URI (postgresql://...); without --store "
+                              "the aliases are in DIR/registry.db");
 }
 
 }  // namespace erz::registry

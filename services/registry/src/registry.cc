@@ -1,5 +1,5 @@
 // The registry server (registry/registry.h): HTTP handlers over the model store, the aliases and
-// their log (registry/alias_db.h, on storage's SQLite layer), Ed25519 signatures, DDS
+// their log (registry/alias_db.h: SQLite DIR/registry.db or PostgreSQL), Ed25519 signatures, DDS
 // announcements. Database errors answer by their type: NotFoundError 404, AlreadyExistsError 409,
 // any other StorageError 500 (WithStorageErrors).
 //
@@ -107,7 +107,10 @@ struct VersionInfo {
 
 struct Registry::Impl {
   explicit Impl(RegistryOptions o)
-      : options(std::move(o)), store(options.data_dir), db(PrepareDir(options.data_dir)) {
+      : options(std::move(o)),
+        store(options.data_dir),
+        db_owner(OpenAliasDb(PrepareDir(options.data_dir), options.store)),
+        db(*db_owner) {
     keys = LoadOrCreateKeyPair(options.data_dir / "keys");
     token_digest = options.token.empty() ? "" : Sha256Hex(options.token);
     // Bodies of uploads interrupted by a crash or a stop.
@@ -574,7 +577,8 @@ struct Registry::Impl {
 
   RegistryOptions options;
   nav::ModelStore store;
-  AliasDb db;
+  std::unique_ptr<AliasDb> db_owner;  // SQLite DIR/registry.db or PostgreSQL (options.store)
+  AliasDb& db;
   std::mutex db_mu;
   std::mutex publish_mu;
   std::mutex cache_mu;

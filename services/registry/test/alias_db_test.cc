@@ -1,12 +1,17 @@
-// The registry's alias database (registry/alias_db.h): a file written before the registry used
-// storage's migrations still opens with its data, a newer schema is refused, and its typed
-// errors answer over HTTP by type (NotFoundError 404, other StorageError 500 "internal error").
+// The registry's alias database (registry/alias_db.h): on both backends (SQLite, PostgreSQL) the
+// base rule, the log and its append-only rule enforced by the database itself, reopening, and a
+// newer schema refused; on SQLite a file written before the registry used storage's migrations
+// still opens with its data; typed errors answer over HTTP by type (NotFoundError 404, other
+// StorageError 500 "internal error").
 #include "registry/alias_db.h"
 
 #include <gmock/gmock.h>
 #include <sqlite3.h>
 
+#include "pg_test_server.h"
 #include "storage/errors.h"
+#include "storage/pg_db.h"
+#include "storage/store.h"
 #include "test_registry.h"
 
 namespace erz::registry::testing {
@@ -90,24 +95,24 @@ class AliasDbTest : public RegistryTest {
 TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
   WriteOldStyleDatabase(db_file());
   {
-    AliasDb db(db_file());
-    const std::optional<AliasRow> row = db.Find("stable");
+    const std::unique_ptr<AliasDb> db = OpenSqliteAliasDb(db_file());
+    const std::optional<AliasRow> row = db->Find("stable");
     ASSERT_TRUE(row);
     EXPECT_EQ(row->version, "v-b");
     EXPECT_EQ(row->rollout_percent, 10);
     EXPECT_EQ(row->base_version, "v-a");
     EXPECT_EQ(row->note, "canary");
-    const std::vector<AliasLogEntry> log = db.Log("stable");
+    const std::vector<AliasLogEntry> log = db->Log("stable");
     ASSERT_EQ(log.size(), 2u);
     EXPECT_EQ(log[0].version, "v-a");
     EXPECT_EQ(log[0].previous_version, "");
     EXPECT_EQ(log[1].previous_version, "v-a");
     EXPECT_EQ(log[1].previous_percent, 100);
     // Still the same rules: raising the canary to 100 % keeps the base, and logs it.
-    const AliasDb::SetResult set = db.Set("stable", "v-b", 100, "all", 1700000200);
+    const AliasDb::SetResult set = db->Set("stable", "v-b", 100, "all", 1700000200);
     EXPECT_TRUE(set.changed);
     EXPECT_EQ(set.row.base_version, "v-a");
-    EXPECT_EQ(db.Log("stable").size(), 3u);
+    EXPECT_EQ(db->Log("stable").size(), 3u);
   }
   // Adopted by the migration runner, and the log is still append-only.
   EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 1);
@@ -117,8 +122,7 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
   sqlite3_close(raw);
   EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM alias_log"), 3);
   // Opening it again changes nothing.
-  AliasDb again(db_file());
-  EXPECT_EQ(again.Get("stable").rollout_percent, 100);
+  EXPECT_EQ(OpenSqliteAliasDb(db_file())->Get("stable").rollout_percent, 100);
   EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 1);
 }
 
@@ -138,9 +142,9 @@ TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
 }
 
 TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
-  { AliasDb db(db_file()); }
+  OpenSqliteAliasDb(db_file());
   RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(2, 0)");
-  EXPECT_THROW(AliasDb{db_file()}, storage::SchemaTooNewError);
+  EXPECT_THROW(OpenSqliteAliasDb(db_file()), storage::SchemaTooNewError);
   RegistryOptions o;
   o.data_dir = registry_dir();
   o.announce = false;
@@ -150,14 +154,6 @@ TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
   } catch (const storage::SchemaTooNewError& e) {
     EXPECT_THAT(e.what(), HasSubstr("registry.db"));
   }
-}
-
-TEST_F(AliasDbTest, AMissingAliasIsNotFound) {
-  AliasDb db(db_file());
-  EXPECT_FALSE(db.Find("nope"));
-  EXPECT_THROW(db.Get("nope"), storage::NotFoundError);
-  EXPECT_THROW(db.Log("nope"), storage::NotFoundError);
-  EXPECT_TRUE(db.List().empty());
 }
 
 TEST_F(AliasDbTest, NotFoundAnswers404WithItsMessage) {
@@ -195,6 +191,151 @@ TEST_F(AliasDbTest, ADatabaseFailureAnswers500InternalError) {
                    {{"Authorization", "Bearer " + kToken}})
                 .status,
             200);
+}
+
+// ---- Both backends ----
+
+using storage::testing::Backend;
+
+class AliasDbBackendTest : public AliasDbTest, public ::testing::WithParamInterface<Backend> {
+ protected:
+  void SetUp() override {
+    AliasDbTest::SetUp();
+    if (postgres()) uri_ = storage::testing::PgTestServer::Get().NewSchemaUri();
+  }
+  bool postgres() const { return GetParam() == Backend::kPostgres; }
+  std::unique_ptr<AliasDb> Open() const {
+    return postgres() ? OpenPostgresAliasDb(uri_) : OpenSqliteAliasDb(db_file());
+  }
+  // Runs `sql` behind the AliasDb's back: "" on success, else the database's message.
+  std::string Raw(const std::string& sql) const {
+    if (!postgres()) {
+      sqlite3* db = nullptr;
+      EXPECT_EQ(sqlite3_open(db_file().c_str(), &db), SQLITE_OK);
+      char* err = nullptr;
+      const int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err);
+      std::string msg = rc == SQLITE_OK ? "" : (err ? err : "error");
+      sqlite3_free(err);
+      sqlite3_close(db);
+      return msg;
+    }
+    try {
+      storage::pg::Conn conn(uri_, "");
+      conn.ExecScript(sql, "test");
+      return "";
+    } catch (const storage::StorageError& e) {
+      return e.what();
+    }
+  }
+  std::int64_t Count(const std::string& sql) const {
+    if (!postgres()) return RawInt(db_file(), sql);
+    storage::pg::Conn conn(uri_, "");
+    return conn.Exec(sql, "test").Int64(0, 0);
+  }
+  std::string version_table() const {
+    return postgres() ? "registry_schema_version" : "schema_version";
+  }
+
+  std::string uri_;
+};
+
+INSTANTIATE_TEST_SUITE_P(Backends, AliasDbBackendTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         storage::testing::BackendName);
+
+TEST_P(AliasDbBackendTest, SetFollowsTheBaseRuleAndLogsEveryChange) {
+  const std::unique_ptr<AliasDb> db = Open();
+  EXPECT_TRUE(db->Set("stable", "v-a", 100, "first", 1000).changed);
+  EXPECT_EQ(db->Get("stable").base_version, "");
+  EXPECT_EQ(db->Set("stable", "v-b", 10, "canary", 1001).row.base_version, "v-a");
+  // A replaced partial rollout never became anybody's fallback.
+  EXPECT_EQ(db->Set("stable", "v-c", 20, "other canary", 1002).row.base_version, "v-a");
+  EXPECT_EQ(db->Set("stable", "v-c", 100, "all", 1003).row.base_version, "v-a");
+  const AliasDb::SetResult same = db->Set("stable", "v-c", 100, "again", 1004);
+  EXPECT_FALSE(same.changed);
+  EXPECT_EQ(same.row.note, "all");
+  EXPECT_EQ(db->Set("stable", "v-d", 5, "next", 1005).row.base_version, "v-c");
+  db->Set("beta", "v-a", 50, "", 1006);
+
+  const std::vector<AliasLogEntry> log = db->Log("stable");
+  ASSERT_EQ(log.size(), 5u);
+  EXPECT_EQ(log[0].previous_version, "");
+  EXPECT_EQ(log[1].previous_version, "v-a");
+  EXPECT_EQ(log[1].previous_percent, 100);
+  EXPECT_EQ(log[2].version, "v-c");
+  EXPECT_EQ(log[2].previous_version, "v-b");
+  EXPECT_EQ(log[2].previous_percent, 10);
+  EXPECT_EQ(log[3].rollout_percent, 100);
+  EXPECT_EQ(log[4].base_version, "v-c");
+  EXPECT_EQ(log[4].note, "next");
+  EXPECT_EQ(log[4].changed_unix_s, 1005);
+  for (std::size_t i = 1; i < log.size(); ++i) EXPECT_LT(log[i - 1].seq, log[i].seq);
+  const std::vector<AliasRow> all = db->List();
+  ASSERT_EQ(all.size(), 2u);
+  EXPECT_EQ(all[0].alias, "beta");
+  EXPECT_EQ(all[1].alias, "stable");
+  EXPECT_EQ(all[1].version, "v-d");
+  EXPECT_EQ(all[1].updated_unix_s, 1005);
+
+  EXPECT_FALSE(db->Find("nope"));
+  EXPECT_THROW(db->Get("nope"), storage::NotFoundError);
+  EXPECT_THROW(db->Log("nope"), storage::NotFoundError);
+}
+
+TEST_P(AliasDbBackendTest, TheDatabaseRefusesToRewriteTheLog) {
+  {
+    const std::unique_ptr<AliasDb> db = Open();
+    db->Set("stable", "v-a", 100, "first", 1000);
+    db->Set("stable", "v-b", 10, "canary", 1001);
+  }
+  EXPECT_THAT(Raw("UPDATE alias_log SET version = 'evil'"), HasSubstr("append-only"));
+  EXPECT_THAT(Raw("DELETE FROM alias_log"), HasSubstr("append-only"));
+  if (postgres()) {
+    EXPECT_THAT(Raw("TRUNCATE alias_log"), HasSubstr("append-only"));
+  }
+  EXPECT_EQ(Count("SELECT COUNT(*) FROM alias_log"), 2);
+  const std::vector<AliasLogEntry> log = Open()->Log("stable");
+  ASSERT_EQ(log.size(), 2u);
+  EXPECT_EQ(log[0].version, "v-a");
+}
+
+TEST_P(AliasDbBackendTest, ReopensWithItsDataAndRefusesANewerSchema) {
+  Open()->Set("stable", "v-a", 40, "staged", 1000);
+  EXPECT_EQ(Open()->Get("stable").rollout_percent, 40);
+  EXPECT_EQ(Count("SELECT COUNT(*) FROM " + version_table()), 1);  // migrated once
+  EXPECT_EQ(Raw("INSERT INTO " + version_table() + "(version, applied_unix_s) VALUES(2, 0)"), "");
+  try {
+    Open();
+    ADD_FAILURE() << "a newer schema was opened";
+  } catch (const storage::SchemaTooNewError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("registry database"));
+  }
+}
+
+// On PostgreSQL the registry's tables may live beside the fleet store's, in one schema.
+TEST_F(AliasDbTest, SharesAPostgresSchemaWithTheFleetStore) {
+  const std::string uri = storage::testing::PgTestServer::Get().NewSchemaUri();
+  auto store = storage::OpenStore({.store = uri, .blobs = registry_dir() / "blobs"});
+  const std::unique_ptr<AliasDb> db = OpenPostgresAliasDb(uri);
+  db->Set("stable", "v-a", 100, "", 1000);
+  store->UpsertRobot({.id = "erz-1"});
+  // Opened the other way round, both still find what they wrote.
+  auto again = storage::OpenStore({.store = uri, .blobs = registry_dir() / "blobs"});
+  EXPECT_EQ(again->ListRobots().size(), 1u);
+  EXPECT_EQ(OpenPostgresAliasDb(uri)->Get("stable").version, "v-a");
+}
+
+TEST_F(AliasDbTest, TheRegistryRefusesAStoreThatIsNotAPostgresUri) {
+  RegistryOptions o;
+  o.data_dir = registry_dir();
+  o.store = "/var/lib/erz";
+  o.announce = false;
+  try {
+    Registry r(o);
+    ADD_FAILURE() << "a directory was taken for a PostgreSQL URI";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("is not a PostgreSQL URI"));
+  }
 }
 
 }  // namespace

@@ -1,12 +1,13 @@
 // Aliases: staged rollout (stable buckets, raising the percent only adds robots, the base
-// version for the others), the append-only log, validation, persistence across a restart, and
-// the DDS announcements.
+// version for the others), the append-only log, validation, persistence across a restart (on
+// both alias databases: SQLite and PostgreSQL), and the DDS announcements.
 #include <gmock/gmock.h>
 
 #include <set>
 #include <thread>
 
 #include "common/dds.h"
+#include "pg_test_server.h"
 #include "test_registry.h"
 
 namespace erz::registry::testing {
@@ -14,6 +15,7 @@ namespace {
 
 using ::testing::HasSubstr;
 using namespace std::chrono_literals;
+using storage::testing::Backend;
 
 std::vector<std::string> Robots(int n) {
   std::vector<std::string> ids;
@@ -21,10 +23,13 @@ std::vector<std::string> Robots(int n) {
   return ids;
 }
 
-class AliasTest : public RegistryTest {
+class AliasTest : public RegistryTest, public ::testing::WithParamInterface<Backend> {
  protected:
   void SetUp() override {
     RegistryTest::SetUp();
+    if (GetParam() == Backend::kPostgres) {
+      store_ = storage::testing::PgTestServer::Get().NewSchemaUri();
+    }
     StartRegistry();
     v1_ = MakeModel(20 << 10, 21);
     v2_ = MakeModel(20 << 10, 22);
@@ -47,6 +52,15 @@ class AliasTest : public RegistryTest {
   LocalModel v1_, v2_;
 };
 
+INSTANTIATE_TEST_SUITE_P(Backends, AliasTest,
+                         ::testing::Values(Backend::kSqlite, Backend::kPostgres),
+                         storage::testing::BackendName);
+
+// The announcements do not depend on where the aliases are kept: one backend is enough.
+class AliasAnnounceTest : public AliasTest {};
+INSTANTIATE_TEST_SUITE_P(Sqlite, AliasAnnounceTest, ::testing::Values(Backend::kSqlite),
+                         storage::testing::BackendName);
+
 TEST(RolloutBucketTest, IsStableAndSpread) {
   EXPECT_EQ(RolloutBucket("stable", "rover-1"), RolloutBucket("stable", "rover-1"));
   int below_half = 0;
@@ -61,7 +75,7 @@ TEST(RolloutBucketTest, IsStableAndSpread) {
   EXPECT_NE(RolloutBucket("stable", "rover-1"), RolloutBucket("canary", "rover-1"));
 }
 
-TEST_F(AliasTest, StagedRolloutOnlyAddsRobotsAndKeepsTheBaseForTheRest) {
+TEST_P(AliasTest, StagedRolloutOnlyAddsRobotsAndKeepsTheBaseForTheRest) {
   RegistryClient c = Client();
   c.SetAlias("stable", v1_.id, 100, "first");
   EXPECT_EQ(On(c, "stable", v1_.id).size(), 200u);
@@ -100,7 +114,7 @@ TEST_F(AliasTest, StagedRolloutOnlyAddsRobotsAndKeepsTheBaseForTheRest) {
   EXPECT_FALSE(c.GetAssignment("rover-1", "stable")->canary);
 }
 
-TEST_F(AliasTest, ANewAliasInPartialRolloutHasNoBase) {
+TEST_P(AliasTest, ANewAliasInPartialRolloutHasNoBase) {
   RegistryClient c = Client();
   c.SetAlias("canary", v1_.id, 30);
   int with = 0, without = 0;
@@ -116,7 +130,7 @@ TEST_F(AliasTest, ANewAliasInPartialRolloutHasNoBase) {
   EXPECT_FALSE(c.GetAssignment("rover-1", "no-such-alias"));
 }
 
-TEST_F(AliasTest, TheLogIsAppendOnlyAndOldestFirst) {
+TEST_P(AliasTest, TheLogIsAppendOnlyAndOldestFirst) {
   RegistryClient c = Client();
   c.SetAlias("stable", v1_.id, 100, "one");
   c.SetAlias("stable", v2_.id, 25, "two");
@@ -142,7 +156,7 @@ TEST_F(AliasTest, TheLogIsAppendOnlyAndOldestFirst) {
   EXPECT_EQ(c.Get("/v1/aliases/stable")["rollout_percent"], 100);
 }
 
-TEST_F(AliasTest, ChangesAreValidated) {
+TEST_P(AliasTest, ChangesAreValidated) {
   http::Client h(Url());
   const auto put = [&](const std::string& alias, const json& body,
                        const std::string& token = kToken) {
@@ -170,7 +184,7 @@ TEST_F(AliasTest, ChangesAreValidated) {
   EXPECT_EQ(Client().Get("/v1/aliases/stable/log")["entries"].size(), 1u);
 }
 
-TEST_F(AliasTest, SurvivesARestart) {
+TEST_P(AliasTest, SurvivesARestart) {
   RegistryClient c = Client();
   c.SetAlias("stable", v1_.id, 100);
   c.SetAlias("stable", v2_.id, 40, "staged");
@@ -192,7 +206,7 @@ TEST_F(AliasTest, SurvivesARestart) {
   EXPECT_EQ(again.Get("/v1/aliases/stable/log")["entries"].size(), 3u);
 }
 
-TEST_F(AliasTest, AnnouncesReleasesOverDds) {
+TEST_P(AliasAnnounceTest, AnnouncesReleasesOverDds) {
   registry_.reset();
   std::random_device rd;
   const std::string tag =

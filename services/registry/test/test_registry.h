@@ -1,5 +1,6 @@
-// Shared test fixture: a registry on 127.0.0.1:0 in a temp dir (no DDS unless asked), and model
-// directories with small fake weights and a valid manifest.
+// Shared test fixture: a registry on 127.0.0.1:0 in a temp dir (no DDS unless asked; its aliases
+// in DIR/registry.db unless store_ names a PostgreSQL schema), and model directories with small
+// fake weights and a valid manifest.
 #pragma once
 
 #include <gtest/gtest.h>
@@ -63,6 +64,7 @@ class RegistryTest : public ::testing::Test {
     registry_.reset();
     RegistryOptions o;
     o.data_dir = registry_dir();
+    o.store = store_;
     o.token = kToken;
     o.announce = announce;
     o.dds_config = dds_config;
@@ -108,6 +110,7 @@ class RegistryTest : public ::testing::Test {
   }
 
   fs::path dir_;
+  std::string store_;  // RegistryOptions::store for StartRegistry: "" (SQLite) or a URI
   std::unique_ptr<Registry> registry_;
 };
 

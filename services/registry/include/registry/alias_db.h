@@ -1,19 +1,27 @@
-// The registry's own database, DIR/registry.db: the aliases and their append-only change log,
-// kept on storage's SQLite layer (storage/sqlite_db.h: WAL, busy timeout, synchronous=FULL here,
-// migrations recorded in `schema_version`).
+// The registry's own database: the aliases and their append-only change log, behind one
+// interface with two implementations:
+//   SQLite (the default): DIR/registry.db on storage's SQLite layer (storage/sqlite_db.h: WAL,
+//     busy timeout, synchronous=FULL here, migrations recorded in `schema_version`).
+//   PostgreSQL (`registry --store postgresql://...`): the same tables in that database's
+//     current schema (search_path) on storage's libpq layer (storage/pg_db.h), migrations
+//     recorded in `registry_schema_version`, so it may share a database and schema with the
+//     fleet store (no name is used by both). Several registries may share it: a change of an
+//     alias holds a lock on that alias for its transaction.
+// Model files stay under the registry's --data on either (registry/registry.h).
 //
-// Schema (version 1):
+// Schema (version 1, the same on both; PostgreSQL spells REAL as DOUBLE PRECISION and the
+// AUTOINCREMENT seq as an identity column):
 //   aliases(alias PRIMARY KEY, version, rollout_percent, base_version ("" when none), note,
 //           updated_unix_s)
 //   alias_log(seq AUTOINCREMENT, alias, version, rollout_percent, base_version,
 //             previous_version ("" when none), previous_percent (NULL when none), note,
-//             changed_unix_s); triggers refuse UPDATE and DELETE, so the history cannot be
-//             rewritten through SQL either.
-// Files written before the registry used storage's migrations (PRAGMA user_version = 1, no
-// `schema_version` table) hold exactly this schema; migration 1 accepts them as they are.
+//             changed_unix_s); triggers refuse UPDATE and DELETE (PostgreSQL: and TRUNCATE), so
+//             the history cannot be rewritten through SQL either.
+// SQLite files written before the registry used storage's migrations (PRAGMA user_version = 1,
+// no `schema_version` table) hold exactly this schema; migration 1 accepts them as they are.
 //
 // Errors: the StorageError family (storage/errors.h): NotFoundError for an alias that does not
-// exist, SchemaTooNewError for a file from a newer registry, StorageError for the rest.
+// exist, SchemaTooNewError for a database from a newer registry, StorageError for the rest.
 // Not thread-safe: the registry serialises calls.
 #pragma once
 
@@ -23,10 +31,6 @@
 #include <optional>
 #include <string>
 #include <vector>
-
-namespace erz::storage::sqlite {
-class Db;
-}
 
 namespace erz::registry {
 
@@ -54,20 +58,16 @@ struct AliasLogEntry {
 
 class AliasDb {
  public:
-  // Opens (creating) `file` and brings its schema to the latest version. Throws
-  // SchemaTooNewError when the file comes from a newer registry (nothing is changed), and
-  // StorageError naming the file when it cannot be opened or migrated.
-  explicit AliasDb(const std::filesystem::path& file);
-  ~AliasDb();
+  virtual ~AliasDb() = default;
   AliasDb(const AliasDb&) = delete;
   AliasDb& operator=(const AliasDb&) = delete;
 
   // The alias, or nullopt when it does not exist.
-  std::optional<AliasRow> Find(const std::string& alias);
+  virtual std::optional<AliasRow> Find(const std::string& alias) = 0;
   // The alias; throws NotFoundError("no alias ALIAS") when it does not exist.
   AliasRow Get(const std::string& alias);
   // All aliases, ordered by name.
-  std::vector<AliasRow> List();
+  virtual std::vector<AliasRow> List() = 0;
 
   struct SetResult {
     AliasRow row;          // the alias after the call
@@ -78,15 +78,33 @@ class AliasDb {
   // version once it reached 100 %, else the previous base (a replaced partial rollout never
   // became anybody's fallback). Setting the same version and percent again changes nothing.
   // The caller has checked the arguments (the version exists, the percent is in [0, 100]).
-  SetResult Set(const std::string& alias, const std::string& version, double rollout_percent,
-                const std::string& note, double now_unix_s);
+  virtual SetResult Set(const std::string& alias, const std::string& version,
+                        double rollout_percent, const std::string& note, double now_unix_s) = 0;
 
   // The alias's changes, oldest first. Throws NotFoundError("no alias ALIAS") when the alias
   // neither exists nor has a history.
-  std::vector<AliasLogEntry> Log(const std::string& alias);
+  virtual std::vector<AliasLogEntry> Log(const std::string& alias) = 0;
 
- private:
-  std::unique_ptr<storage::sqlite::Db> db_;
+ protected:
+  AliasDb() = default;
+  // What Set makes of `current` (nullopt: a new alias): the row to store, and whether it
+  // differs from `current` at all (when not, nothing is written). Both backends use this.
+  static SetResult Plan(const std::optional<AliasRow>& current, const std::string& alias,
+                        const std::string& version, double rollout_percent, const std::string& note,
+                        double now_unix_s);
 };
+
+// Opens (creating) the SQLite database `file` and brings its schema to the latest version.
+// Throws SchemaTooNewError when the file comes from a newer registry (nothing is changed), and
+// StorageError naming the file when it cannot be opened or migrated.
+std::unique_ptr<AliasDb> OpenSqliteAliasDb(const std::filesystem::path& file);
+// Connects to the PostgreSQL database at `uri` (a libpq URI, storage::IsPostgresUri) and brings
+// the registry's tables there to the latest version. Throws SchemaTooNewError when they come
+// from a newer registry (nothing is changed), StorageError naming the URI (password masked)
+// when it cannot connect or migrate.
+std::unique_ptr<AliasDb> OpenPostgresAliasDb(const std::string& uri);
+// The registry's choice: `store` empty, `file` (SQLite); a PostgreSQL URI, that database.
+// Throws std::invalid_argument when `store` is neither.
+std::unique_ptr<AliasDb> OpenAliasDb(const std::filesystem::path& file, const std::string& store);
 
 }  // namespace erz::registry

@@ -7,7 +7,10 @@
 //   DIR/uploads/<sha256>         verified uploads waiting for their manifest (.body-* files are
 //                                uploads in flight, removed at start)
 //   DIR/registry.db              SQLite: aliases and the append-only alias change log
-//                                (registry/alias_db.h)
+//                                (registry/alias_db.h); with a PostgreSQL `store` they are in
+//                                that database instead, and DIR keeps the rest (model files,
+//                                uploads, the key), so registries sharing the database need
+//                                DIR on one shared file system too
 //   DIR/keys/registry-ed25519.pem, .pub.pem   the signing key (created on first start)
 //
 // HTTP API (JSON unless stated; errors {"detail": ...}; mutating calls need
@@ -86,6 +89,9 @@ namespace erz::registry {
 
 struct RegistryOptions {
   std::filesystem::path data_dir;
+  // Where the aliases and their log live: "" for DIR/registry.db (SQLite), or a PostgreSQL URI
+  // ("postgresql://...", storage::IsPostgresUri); anything else is std::invalid_argument.
+  std::string store;
   std::string address = "127.0.0.1";
   std::uint16_t port = 0;  // 0 picks a free port
   std::string token;       // required for uploads and alias changes; "" refuses them
@@ -100,7 +106,8 @@ struct RegistryOptions {
 class Registry {
  public:
   // Opens (creating) the data directory, the database (registry/alias_db.h) and the key.
-  // Throws storage::SchemaTooNewError when registry.db comes from a newer registry, another
+  // Throws std::invalid_argument when options.store is neither empty nor a PostgreSQL URI,
+  // storage::SchemaTooNewError when the database comes from a newer registry, another
   // storage::StorageError when it cannot be opened or migrated, and std::runtime_error naming
   // the path or the DDS call that failed otherwise.
   explicit Registry(RegistryOptions options);
