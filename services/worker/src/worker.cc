@@ -138,6 +138,8 @@ void WorkerPool::StopInternal(bool idle) {
     stopping_ = true;
   }
   cv_.notify_all();
+  // Idle workers wait in their stores (stores_ is filled before any thread starts).
+  for (const auto& store : stores_) store->InterruptWaitForJobs();
 }
 
 void WorkerPool::Wait() {
@@ -198,8 +200,16 @@ void WorkerPool::WorkerLoop(int index, storage::Store& store) {
         spdlog::warn("{}: checking for work failed: {}", worker, e.what());
       }
     }
-    std::unique_lock lk(mu_);
-    cv_.wait_for(lk, Seconds(options_.poll_s), [this] { return stopping_.load(); });
+    if (stopping_) break;
+    try {
+      // Returns early on a notification (PostgreSQL) or a Stop; poll_s bounds the rest.
+      store.WaitForJobs(kinds_, options_.poll_s);
+    } catch (const std::exception& e) {
+      ++errors_;
+      spdlog::warn("{}: waiting for work failed: {}", worker, e.what());
+      std::unique_lock lk(mu_);
+      cv_.wait_for(lk, Seconds(options_.poll_s), [this] { return stopping_.load(); });
+    }
   }
   {
     std::lock_guard lk(mu_);

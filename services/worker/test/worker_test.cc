@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "common/clock.h"
+#include "pg_test_server.h"
 #include "storage/store.h"
 
 namespace erz::worker {
@@ -240,8 +241,8 @@ TEST_F(WorkerPoolTest, HeartbeatFlagsALostLease) {
 TEST_F(WorkerPoolTest, HeartbeatKeepsTheLease) {
   const std::int64_t id = Enqueue("sleep", {{"seconds", 2.5}});
   PoolOptions oa = Options();
-  oa.lease_s = 1.0;            // the job outlives two leases...
-  oa.heartbeat_s = 0.2;        // ...renewed often, so slow sanitizer runs keep 0.8 s of slack
+  oa.lease_s = 1.0;      // the job outlives two leases...
+  oa.heartbeat_s = 0.2;  // ...renewed often, so slow sanitizer runs keep 0.8 s of slack
   WorkerPool a(oa, {{"sleep", SleepHandler()}});
   a.Start();
   ASSERT_TRUE(WaitUntil([&] { return State(id) == "running"; }, 5));
@@ -379,6 +380,38 @@ TEST_F(WorkerPoolTest, BadOptions) {
   EXPECT_THROW(WorkerPool(o, handlers), std::invalid_argument);
   const HandlerRegistry all = DefaultHandlers();
   for (const char* kind : {"filter", "smooth", "labels", "sleep"}) EXPECT_EQ(all.count(kind), 1u);
+}
+
+// On PostgreSQL an idle worker wakes on the enqueue's NOTIFY: with a poll interval of 120 s the
+// job is still done within the (generous) 60 s deadline, and a Stop ends the wait at once
+// (InterruptWaitForJobs), not after the poll interval.
+TEST(WorkerPoolPostgresTest, AnEnqueueWakesAnIdleWorkerLongBeforeThePollInterval) {
+  spdlog::set_level(spdlog::level::warn);
+  const storage::testing::StoreHarness db(storage::testing::Backend::kPostgres);
+  auto store = db.Open();
+  PoolOptions o;
+  o.data_dir = db.dir() / "worker";
+  o.store_location = db.location();
+  o.poll_s = 120;
+  o.lease_s = 30;
+  o.name = "test";
+  o.concurrency = 2;
+  WorkerPool pool(o, {{"sleep", SleepHandler()}});
+  pool.Start();
+  // The first job may meet a thread's first claim; the next ones come while both threads
+  // wait (one that finishes a job claims again, finds nothing and waits).
+  const auto t0 = Clock::now();
+  for (int i = 0; i < 3; ++i) {
+    const std::int64_t id = store->EnqueueJob({.kind = "sleep", .payload = {{"seconds", 0}}}).id;
+    ASSERT_TRUE(WaitUntil([&] { return store->GetJob(id)->state == "done"; }, 60))
+        << "job " << id << " was not picked up: is the worker still waiting out poll_s?";
+  }
+  const double woke_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  EXPECT_LT(woke_s, o.poll_s / 2);
+  pool.Stop();
+  pool.Wait();
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - t0).count(), o.poll_s / 2);
+  EXPECT_EQ(pool.stats().completed, 3);
 }
 
 }  // namespace

@@ -141,11 +141,15 @@ struct PoolOptions {
   // The Store elsewhere than data_dir (--store, --blobs: a PostgreSQL URI with its blob
   // directory); empty .store: data_dir's.
   storage::StoreLocation store_location;
-  int concurrency = 1;             // worker threads, >= 1
-  double lease_s = 30;             // > 0
-  double heartbeat_s = 0;          // 0: lease_s / 3
-  bool heartbeat = true;           // false: never renew (tests losing leases on purpose)
-  double poll_s = 0.5;             // > 0: how long an idle thread waits before claiming again
+  int concurrency = 1;     // worker threads, >= 1
+  double lease_s = 30;     // > 0
+  double heartbeat_s = 0;  // 0: lease_s / 3
+  bool heartbeat = true;   // false: never renew (tests losing leases on purpose)
+  // > 0: the longest an idle thread waits before claiming again. It waits in
+  // Store::WaitForJobs, so on PostgreSQL an enqueue (NOTIFY) wakes it at once and poll_s only
+  // bounds what sends no notification (a retry's backoff running out, an expired lease); on
+  // SQLite it is the polling interval.
+  double poll_s = 0.5;
   std::vector<std::string> kinds;  // kinds to claim (empty: every kind with a handler); each
                                    // must have a handler
   std::string name;                // worker name; empty: "<hostname>:<pid>". Threads claim as
@@ -222,8 +226,8 @@ class WorkerPool {
   std::vector<std::thread> threads_;
 
   mutable std::mutex mu_;
-  std::mutex wait_mu_;  // serializes Wait()
-  std::condition_variable cv_;  // wakes idle workers and the heartbeat on Stop
+  std::mutex wait_mu_;          // serializes Wait()
+  std::condition_variable cv_;  // wakes the heartbeat on Stop (idle workers: InterruptWaitForJobs)
   std::map<std::int64_t, std::shared_ptr<Held>> held_;  // by job id
   int live_workers_ = 0;                                // worker threads not yet ended
 
