@@ -24,3 +24,9 @@ target_link_libraries(registry_bench PRIVATE erz_registry_client CLI11::CLI11)
 target_link_libraries(fleetd_bench PRIVATE erz_fleetd erz_auth erz_storage CLI11::CLI11)
 target_compile_definitions(fleetd_bench PRIVATE ERZ_BIN_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}"
                            ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+# The job queue and the worker pipeline on SQLite and PostgreSQL (scripts/bench queue): it runs
+# the worker binary, and starts its PostgreSQL server with storage's test server.
+add_executable(queue_bench queue_bench.cc)
+target_link_libraries(queue_bench PRIVATE erz_pipeline erz_storage erz_storage_testing CLI11::CLI11)
+erz_warnings(queue_bench)
