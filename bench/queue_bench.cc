@@ -15,6 +15,10 @@
 //                 accelerometer 50 Hz, gyro and compass 10 Hz, front frames 3 Hz) through
 //                 filter -> smooth -> labels by K `worker` processes: stage jobs/s and
 //                 episodes/s, the real smallest pipeline jobs.
+//   ingest rows/s while those episodes are stored, by this one process, each episode's rows in
+//                 one transaction as ingest and the importer write them (the store's side of
+//                 ingest; not the DDS path, which ingest_bench measures). The worker count
+//                 does not apply: it is the same measurement again on a fresh store.
 // and per backend once: wake-up, the time from an enqueue to its job being done by one idle
 // `worker` polling every --poll-s (the median of --wake-samples): PostgreSQL wakes on NOTIFY,
 // SQLite finds it at its next poll.
@@ -227,9 +231,10 @@ double RunWorkers(const std::string& worker_bin, const Place& place, int workers
   return SecondsSince(t0);
 }
 
-// A rover driving loops of 20 m radius at 1 m/s near San Francisco for `seconds`.
-void AddEpisode(erz::storage::Store& store, const std::string& id, double seconds,
-                const std::string& blob) {
+// A rover driving loops of 20 m radius at 1 m/s near San Francisco for `seconds`, stored as
+// ingest stores an episode (its rows in one transaction) and scheduled; returns the rows written.
+std::int64_t AddEpisode(erz::storage::Store& store, const std::string& id, double seconds,
+                        const std::string& blob) {
   const double t0 = 1.75e9;
   erz::storage::Episode e;
   e.id = id;
@@ -293,6 +298,7 @@ void AddEpisode(erz::storage::Store& store, const std::string& id, double second
     store.AppendFrames(id, frames);
   });
   erz::pipeline::ScheduleEpisode(store, id);
+  return static_cast<std::int64_t>(control.size() + gps.size() + imu.size() + frames.size());
 }
 
 // The enqueue-to-done time of a 0 s job for one idle `worker` polling every poll_s; the median
@@ -401,8 +407,8 @@ int main(int argc, char** argv) {
         "%u cores; PostgreSQL fsync on, synchronous_commit %s\n",
         claim_jobs, sleep_jobs, episodes, episode_s, std::thread::hardware_concurrency(),
         sync_commit.c_str());
-    std::printf("%-11s %7s %10s %13s %15s %11s\n", "backend", "workers", "claims/s", "sleep jobs/s",
-                "stage jobs/s", "episodes/s");
+    std::printf("%-11s %7s %10s %13s %15s %11s %14s\n", "backend", "workers", "claims/s",
+                "sleep jobs/s", "stage jobs/s", "episodes/s", "ingest rows/s");
     std::vector<std::pair<std::string, double>> wakes;
     for (const std::string& backend : backends) {
       for (int k : counts) {
@@ -418,24 +424,27 @@ int main(int argc, char** argv) {
           RequireAllDone(*erz::storage::OpenStore(p.location), sleep_jobs, "sleep jobs");
           sleeps = sleep_jobs / s;
         }
-        double stage_rate = std::nan(""), episode_rate = std::nan("");
+        double stage_rate = std::nan(""), episode_rate = std::nan(""), row_rate = std::nan("");
         if (episodes > 0) {
           const Place p = places.Fresh(backend);
           {
             auto store = erz::storage::OpenStore(p.location);
             store->UpsertRobot({.id = "bench-rover"});
             const std::string blob = store->blobs().Put(std::string_view("\xff\xd8 not a jpeg"));
+            std::int64_t rows = 0;
+            const auto t0 = Clock::now();
             for (int i = 0; i < episodes; ++i) {
-              AddEpisode(*store, "bench_" + std::to_string(i), episode_s, blob);
+              rows += AddEpisode(*store, "bench_" + std::to_string(i), episode_s, blob);
             }
+            row_rate = static_cast<double>(rows) / SecondsSince(t0);
           }
           const double s = RunWorkers(worker_bin, p, k, {"--no-schedule"}, log);
           RequireAllDone(*erz::storage::OpenStore(p.location), 3 * episodes, "pipeline");
           stage_rate = 3 * episodes / s;
           episode_rate = episodes / s;
         }
-        std::printf("%-11s %7d %10.0f %13.1f %15.2f %11.2f\n", backend.c_str(), k, claims, sleeps,
-                    stage_rate, episode_rate);
+        std::printf("%-11s %7d %10.0f %13.1f %15.2f %11.2f %14.0f\n", backend.c_str(), k, claims,
+                    sleeps, stage_rate, episode_rate, row_rate);
         std::fflush(stdout);
       }
       if (wake_samples > 0) {
