@@ -764,5 +764,26 @@ TEST_P(JobQueueTest, InterruptWaitForJobsEndsTheWaitOrTheNextOne) {
   EXPECT_THROW(store_->WaitForJobs(kinds, std::nan("")), std::invalid_argument);
 }
 
+// PostgreSQL only: what has no SQLite counterpart.
+class PgJobQueueTest : public JobQueueTest {};
+INSTANTIATE_TEST_SUITE_P(Postgres, PgJobQueueTest, ::testing::Values(Backend::kPostgres),
+                         testing::BackendName);
+
+// A listening connection the server drops (a restart, a failover) ends the wait as kNotified,
+// not as a silent wait until the timeout, and the next wait listens again.
+TEST_P(PgJobQueueTest, WaitForJobsListensAgainAfterLosingItsConnection) {
+  using JobWait = Store::JobWait;
+  const std::vector<std::string> kinds = {"filter"};
+  auto waiter = db_.Open(Options());
+  ASSERT_EQ(waiter->WaitForJobs(kinds, 0), JobWait::kNotified);  // listening now
+  ASSERT_EQ(db_.Query("SELECT COUNT(pg_terminate_backend(pid)) FROM pg_stat_activity "
+                      "WHERE query LIKE '%LISTEN erz_jobs%' AND pid != pg_backend_pid()"),
+            "1");
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 60), JobWait::kNotified);  // lost: may have missed one
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 0), JobWait::kNotified);   // listening again
+  Enqueue("filter");
+  EXPECT_EQ(waiter->WaitForJobs(kinds, 60), JobWait::kNotified);
+}
+
 }  // namespace
 }  // namespace erz::storage
