@@ -8,6 +8,8 @@
 #include <gmock/gmock.h>
 #include <sqlite3.h>
 
+#include <thread>
+
 #include "pg_test_server.h"
 #include "storage/errors.h"
 #include "storage/pg_db.h"
@@ -310,6 +312,31 @@ TEST_P(AliasDbBackendTest, ReopensWithItsDataAndRefusesANewerSchema) {
   } catch (const storage::SchemaTooNewError& e) {
     EXPECT_THAT(e.what(), HasSubstr("registry database"));
   }
+}
+
+// Two registries changing one alias at once (two connections) take turns: every log entry's
+// previous state is the entry before it, none is lost.
+TEST_P(AliasDbBackendTest, ConcurrentChangesOfOneAliasTakeTurns) {
+  const std::unique_ptr<AliasDb> first = Open();
+  first->Set("stable", "v-0", 100, "", 1000);
+  constexpr int kChanges = 20;
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 2; ++t) {
+    threads.emplace_back([&, t] {
+      const std::unique_ptr<AliasDb> db = Open();
+      for (int i = 0; i < kChanges; ++i) {
+        db->Set("stable", "v-" + std::to_string(t) + "-" + std::to_string(i), 100, "", 1001 + i);
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  const std::vector<AliasLogEntry> log = first->Log("stable");
+  ASSERT_EQ(log.size(), 1u + 2 * kChanges);
+  for (std::size_t i = 1; i < log.size(); ++i) {
+    EXPECT_EQ(log[i].previous_version, log[i - 1].version) << "entry " << i;
+    EXPECT_EQ(log[i].base_version, log[i - 1].version) << "entry " << i;
+  }
+  EXPECT_EQ(first->Get("stable").version, log.back().version);
 }
 
 // On PostgreSQL the registry's tables may live beside the fleet store's, in one schema.
