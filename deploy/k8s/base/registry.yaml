@@ -1,6 +1,6 @@
-# The model registry: model versions and their signed manifests, aliases and staged rollout, in
-# its own volume (registry.db, models/, its signing key in keys/); announces alias changes on
-# DDS. One replica on a ReadWriteOnce volume, Recreate.
+# The model registry: model versions and their signed manifests in its own volume (models/,
+# uploads/, its signing key in keys/), aliases and their log in the PostgreSQL store's database
+# (--store); announces alias changes on DDS. One replica on a ReadWriteOnce volume, Recreate.
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
@@ -42,6 +42,7 @@ spec:
           command: ["/opt/erz/bin/registry"]
           args:
             - --data=/data
+            - --store=$(ERZ_STORE_URI)
             - --address=0.0.0.0
             - --port=8600
             - --token-file=/run/secrets/erz/registry-token/token
@@ -51,6 +52,11 @@ spec:
             - configMapRef:
                 name: erz-config
           env:
+            - name: PGPASSWORD
+              valueFrom:
+                secretKeyRef:
+                  name: erz-db
+                  key: password
             - name: CYCLONEDDS_URI
               value: file:///etc/erz/dds/dds.xml
           ports:
