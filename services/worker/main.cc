@@ -77,7 +77,9 @@ int main(int argc, char** argv) {
                  "lease of a claimed job, seconds (renewed every third of it)")
       ->check(CLI::Range(0.1, 86400.0))
       ->capture_default_str();
-  app.add_option("--poll-s", options.poll_s, "how often an idle thread looks for work, seconds")
+  app.add_option("--poll-s", options.poll_s,
+                 "the longest an idle thread waits before looking for work again, seconds (on "
+                 "PostgreSQL an enqueue wakes it at once: NOTIFY)")
       ->check(CLI::Range(0.01, 3600.0))
       ->capture_default_str();
   app.add_option("--kinds", kinds,
