@@ -16,7 +16,8 @@ using storage::sqlite::Db;
 using storage::sqlite::Stmt;
 using storage::sqlite::WriteScope;
 
-// Ordered schema steps (Db::Migrate): never edit a released step, append a new one.
+// Ordered schema steps (Db::Migrate): never edit a released step, append a new one, and its
+// PostgreSQL twin to pg_alias_db.cc's list (both backends keep the same version numbers).
 // Step 1 is the schema the registry created before it used these migrations (marked then with
 // PRAGMA user_version = 1 only), hence IF NOT EXISTS throughout: on such a file it changes
 // nothing and only records version 1.

@@ -339,6 +339,17 @@ TEST_P(AliasDbBackendTest, ConcurrentChangesOfOneAliasTakeTurns) {
   EXPECT_EQ(first->Get("stable").version, log.back().version);
 }
 
+// A migration appended to one backend's list and not the other's would give one version two
+// meanings: both must end at the same version.
+TEST_F(AliasDbTest, BothBackendsMigrateToTheSameVersion) {
+  OpenSqliteAliasDb(db_file());
+  const std::string uri = storage::testing::PgTestServer::Get().NewSchemaUri();
+  OpenPostgresAliasDb(uri);
+  storage::pg::Conn conn(uri, "");
+  EXPECT_EQ(conn.Exec("SELECT MAX(version) FROM registry_schema_version", "test").Int64(0, 0),
+            RawInt(db_file(), "SELECT MAX(version) FROM schema_version"));
+}
+
 // On PostgreSQL the registry's tables may live beside the fleet store's, in one schema.
 TEST_F(AliasDbTest, SharesAPostgresSchemaWithTheFleetStore) {
   const std::string uri = storage::testing::PgTestServer::Get().NewSchemaUri();
