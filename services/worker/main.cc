@@ -134,12 +134,7 @@ int main(int argc, char** argv) {
         erz::metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
     if (!store_open) return std::vector{jobs};
     for (const auto& [kind, c] : metrics_store->CountJobsByKind()) {
-      const std::pair<const char*, std::int64_t> states[] = {{"queued", c.queued},
-                                                             {"running", c.running},
-                                                             {"done", c.done},
-                                                             {"failed", c.failed},
-                                                             {"dead", c.dead}};
-      for (const auto& [state, n] : states) {
+      for (const auto& [state, n] : c.ByState()) {
         erz::metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
       }
     }

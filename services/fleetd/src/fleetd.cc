@@ -259,12 +259,7 @@ struct Fleetd::Impl {
   std::vector<prometheus::MetricFamily> Collect() {
     auto jobs = metrics::GaugeFamily("erz_jobs", "Jobs in the store's queue, by kind and state.");
     for (const auto& [kind, c] : store->CountJobsByKind()) {
-      const std::pair<const char*, std::int64_t> states[] = {{"queued", c.queued},
-                                                             {"running", c.running},
-                                                             {"done", c.done},
-                                                             {"failed", c.failed},
-                                                             {"dead", c.dead}};
-      for (const auto& [state, n] : states) {
+      for (const auto& [state, n] : c.ByState()) {
         metrics::AddSample(jobs, {{"kind", kind}, {"state", state}}, static_cast<double>(n));
       }
     }

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace erz::storage {
@@ -198,6 +199,12 @@ struct JobFilter {
 // Jobs per state (all kinds).
 struct JobCounts {
   std::int64_t queued = 0, running = 0, done = 0, failed = 0, dead = 0;
+
+  // The counts with their states' names, in the order above (metrics label each by state).
+  std::array<std::pair<const char*, std::int64_t>, 5> ByState() const {
+    return {{{"queued", queued}, {"running", running}, {"done", done}, {"failed", failed},
+             {"dead", dead}}};
+  }
 };
 
 // ---- Stage outputs ----
