@@ -1,7 +1,7 @@
 # registry: model versions, signatures, aliases, rollout (owned by the registry work).
 # erz_registry_client is what robots link (verified, resumable downloads); erz_registry is the
 # server.
-add_library(erz_registry_client STATIC src/signing.cc src/client.cc)
+add_library(erz_registry_client STATIC src/signing.cc src/assignment.cc src/client.cc)
 target_include_directories(erz_registry_client PUBLIC include)
 target_link_libraries(erz_registry_client PUBLIC erz_nav_core erz_common nlohmann_json::nlohmann_json
                       PRIVATE OpenSSL::Crypto)
@@ -17,7 +17,7 @@ add_executable(registry main.cc)
 target_link_libraries(registry PRIVATE erz_registry erz_common erz_systemd_notify)
 erz_warnings(registry)
 
-set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/client_test.cc
+set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/assignment_test.cc test/client_test.cc
     test/registry_test.cc test/signing_test.cc)
 add_executable(registry_tests ${REGISTRY_TESTS})
 # alias_db_test writes database files the way older registries did, with SQLite itself.

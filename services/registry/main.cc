@@ -3,6 +3,7 @@
 //
 //   registry --data DIR --port P [--address 127.0.0.1] [--token-file F] [--dds-config FILE]
 //            [--no-announce] [--public-url URL] [--max-upload-mb N] [--threads N]
+//            [--assignment-ttl-s S]
 //
 // The token for uploads and alias changes comes from --token-file or ERZ_REGISTRY_TOKEN;
 // without one the registry is read-only. --dds-config names a Cyclone XML file (e.g.
@@ -46,6 +47,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--threads", options.threads, "HTTP threads")
       ->check(CLI::Range(1, 64))
+      ->capture_default_str();
+  app.add_option("--assignment-ttl-s", options.assignment_ttl_s,
+                 "how long a signed assignment is valid (robots refuse it after)")
+      ->check(CLI::Range(1.0, 7.0 * 86400))
       ->capture_default_str();
   erz::config::AddCommonOptions(app, common);
   try {

@@ -42,12 +42,18 @@ CREATE TRIGGER IF NOT EXISTS alias_log_no_update BEFORE UPDATE ON alias_log
 CREATE TRIGGER IF NOT EXISTS alias_log_no_delete BEFORE DELETE ON alias_log
   BEGIN SELECT RAISE(ABORT, 'alias_log is append-only'); END;
 )sql",
+    // 2: the channel's minimum version (signed assignments, issue 17 item 3).
+    R"sql(
+ALTER TABLE aliases ADD COLUMN min_version TEXT NOT NULL DEFAULT '';
+ALTER TABLE alias_log ADD COLUMN min_version TEXT NOT NULL DEFAULT '';
+)sql",
 };
 
 constexpr int kBusyTimeoutMs = 5000;
 
 const std::string kSelectAlias =
-    "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s FROM aliases";
+    "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s, min_version "
+    "FROM aliases";
 
 AliasRow ReadRow(const Stmt& s) {
   AliasRow a;
@@ -57,7 +63,47 @@ AliasRow ReadRow(const Stmt& s) {
   a.base_version = s.Text(3);
   a.note = s.Text(4);
   a.updated_unix_s = s.Double(5);
+  a.min_version = s.Text(6);
   return a;
+}
+
+// Writes `row` and its log entry (`current` is the row before; nullopt for a new alias). Caller
+// holds a WriteScope.
+void WriteChange(Db& db, const AliasRow& row, const std::optional<AliasRow>& current,
+                 const std::string& what) {
+  {
+    auto up = db.Prepare(
+        "INSERT OR REPLACE INTO aliases(alias, version, rollout_percent, base_version, note, "
+        "updated_unix_s, min_version) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        what);
+    up->Bind(1, row.alias);
+    up->Bind(2, row.version);
+    up->Bind(3, row.rollout_percent);
+    up->Bind(4, row.base_version);
+    up->Bind(5, row.note);
+    up->Bind(6, row.updated_unix_s);
+    up->Bind(7, row.min_version);
+    up->Run(what);
+  }
+  auto log = db.Prepare(
+      "INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version, "
+      "previous_percent, note, changed_unix_s, min_version) "
+      "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+      what);
+  log->Bind(1, row.alias);
+  log->Bind(2, row.version);
+  log->Bind(3, row.rollout_percent);
+  log->Bind(4, row.base_version);
+  log->Bind(5, current ? current->version : std::string());
+  if (current) {
+    log->Bind(6, current->rollout_percent);
+  } else {
+    log->BindNull(6);
+  }
+  log->Bind(7, row.note);
+  log->Bind(8, row.updated_unix_s);
+  log->Bind(9, row.min_version);
+  log->Run(what);
 }
 
 }  // namespace
@@ -111,6 +157,7 @@ AliasDb::SetResult AliasDb::Set(const std::string& alias, const std::string& ver
   row.rollout_percent = rollout_percent;
   row.note = note;
   row.updated_unix_s = now_unix_s;
+  row.min_version = current ? current->min_version : std::string();
   if (!current) {
     row.base_version = "";
   } else if (current->version == version) {
@@ -120,41 +167,48 @@ AliasDb::SetResult AliasDb::Set(const std::string& alias, const std::string& ver
   } else {
     row.base_version = current->base_version;
   }
-  {
-    auto up = db_->Prepare(
-        "INSERT OR REPLACE INTO aliases(alias, version, rollout_percent, base_version, note, "
-        "updated_unix_s) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-        what);
-    up->Bind(1, row.alias);
-    up->Bind(2, row.version);
-    up->Bind(3, row.rollout_percent);
-    up->Bind(4, row.base_version);
-    up->Bind(5, row.note);
-    up->Bind(6, row.updated_unix_s);
-    up->Run(what);
-  }
-  {
-    auto log = db_->Prepare(
-        "INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version, "
-        "previous_percent, note, changed_unix_s) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-        what);
-    log->Bind(1, row.alias);
-    log->Bind(2, row.version);
-    log->Bind(3, row.rollout_percent);
-    log->Bind(4, row.base_version);
-    log->Bind(5, current ? current->version : std::string());
-    if (current) {
-      log->Bind(6, current->rollout_percent);
-    } else {
-      log->BindNull(6);
-    }
-    log->Bind(7, row.note);
-    log->Bind(8, row.updated_unix_s);
-    log->Run(what);
-  }
+  WriteChange(*db_, row, current, what);
   tx.Commit();
   result.changed = true;
   return result;
+}
+
+AliasDb::SetResult AliasDb::SetMinVersion(const std::string& alias, const std::string& min_version,
+                                          const std::string& note, double now_unix_s) {
+  const std::string what = "set the minimum version of alias " + alias;
+  WriteScope tx(*db_, what);
+  const AliasRow current = Get(alias);
+  SetResult result;
+  result.row = current;
+  if (current.min_version == min_version) {
+    tx.Commit();
+    return result;
+  }
+  result.row.min_version = min_version;
+  result.row.note = note;
+  result.row.updated_unix_s = now_unix_s;
+  WriteChange(*db_, result.row, current, what);
+  tx.Commit();
+  result.changed = true;
+  return result;
+}
+
+std::int64_t AliasDb::LatestSeq(const std::string& alias) {
+  const std::string what = "read the latest seq of alias " + alias;
+  auto s = db_->Prepare("SELECT MAX(seq) FROM alias_log WHERE alias = ?1", what);
+  s->Bind(1, alias);
+  if (!s->Step(what) || s->IsNull(0)) return 0;
+  return s->Int64(0);
+}
+
+std::optional<std::int64_t> AliasDb::FirstSeq(const std::string& alias,
+                                              const std::string& version) {
+  const std::string what = "read when alias " + alias + " first held " + version;
+  auto s = db_->Prepare("SELECT MIN(seq) FROM alias_log WHERE alias = ?1 AND version = ?2", what);
+  s->Bind(1, alias);
+  s->Bind(2, version);
+  if (!s->Step(what) || s->IsNull(0)) return std::nullopt;
+  return s->Int64(0);
 }
 
 std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
@@ -163,7 +217,7 @@ std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
   {
     auto s = db_->Prepare(
         "SELECT seq, version, rollout_percent, base_version, previous_version, previous_percent, "
-        "note, changed_unix_s FROM alias_log WHERE alias = ?1 ORDER BY seq",
+        "note, changed_unix_s, min_version FROM alias_log WHERE alias = ?1 ORDER BY seq",
         what);
     s->Bind(1, alias);
     while (s->Step(what)) {
@@ -176,6 +230,7 @@ std::vector<AliasLogEntry> AliasDb::Log(const std::string& alias) {
       e.previous_percent = s->IsNull(5) ? 0 : s->Double(5);
       e.note = s->Text(6);
       e.changed_unix_s = s->Double(7);
+      e.min_version = s->Text(8);
       out.push_back(std::move(e));
     }
   }

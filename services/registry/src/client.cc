@@ -24,6 +24,7 @@
 #include "common/http.h"
 #include "common/sha256.h"
 #include "nav/model_store.h"
+#include "registry/assignment.h"
 #include "registry/signing.h"
 
 namespace erz::registry {
@@ -343,15 +344,9 @@ std::optional<Assignment> RegistryClient::GetAssignment(const std::string& robot
   if (!Ok(r)) Fail("registry GET " + impl_->Where(target), r);
   try {
     const json j = json::parse(r.body);
-    Assignment a;
-    a.channel = j.at("channel").get<std::string>();
-    a.version = j.at("version").get<std::string>();
-    a.model_name = j.at("model_name").get<std::string>();
-    a.sha256 = j.at("sha256").get<std::string>();
-    a.size_bytes = j.at("size_bytes").get<std::uint64_t>();
-    a.rollout_percent = j.at("rollout_percent").get<double>();
-    a.bucket = j.at("bucket").get<double>();
-    a.canary = j.at("canary").get<bool>();
+    const std::string statement = j.at("statement").get<std::string>();
+    Assignment a = ParseAssignmentStatement(statement);
+    a.signature = j.at("signature").get<std::string>();
     return a;
   } catch (const std::exception& e) {
     throw http::BadBodyError("registry GET " + impl_->Where(target) +
@@ -489,6 +484,17 @@ json RegistryClient::SetAlias(const std::string& alias, const std::string& versi
                               double rollout_percent, const std::string& note) {
   const std::string target = "/v1/aliases/" + QueryEscape(alias);
   json body = {{"version", version}, {"rollout_percent", rollout_percent}};
+  if (!note.empty()) body["note"] = note;
+  const http::ClientResponse r =
+      impl_->http.Send("PUT", target, body.dump(), "application/json", impl_->Auth());
+  if (!Ok(r)) Fail("registry PUT " + impl_->Where(target), r);
+  return r.JsonBody();
+}
+
+json RegistryClient::SetMinVersion(const std::string& alias, const std::string& version,
+                                   const std::string& note) {
+  const std::string target = "/v1/aliases/" + QueryEscape(alias) + "/min-version";
+  json body = {{"version", version}};
   if (!note.empty()) body["note"] = note;
   const http::ClientResponse r =
       impl_->http.Send("PUT", target, body.dump(), "application/json", impl_->Auth());

@@ -21,6 +21,7 @@
 #include <mutex>
 #include <optional>
 #include <sstream>
+#include <vector>
 
 #include "common/clock.h"
 #include "common/dds.h"
@@ -30,6 +31,7 @@
 #include "common/sha256.h"
 #include "nav/model_store.h"
 #include "registry/alias_db.h"
+#include "registry/assignment.h"
 #include "registry/signing.h"
 #include "storage/errors.h"
 
@@ -74,7 +76,8 @@ json AliasJson(const AliasRow& a) {
           {"rollout_percent", a.rollout_percent},
           {"base_version", a.base_version.empty() ? json(nullptr) : json(a.base_version)},
           {"note", a.note},
-          {"updated_unix_s", a.updated_unix_s}};
+          {"updated_unix_s", a.updated_unix_s},
+          {"min_version", a.min_version.empty() ? json(nullptr) : json(a.min_version)}};
 }
 
 // Answers the database's typed errors from `handler`: what is missing 404, a key in use 409
@@ -388,8 +391,13 @@ struct Registry::Impl {
 
   Response PutAlias(const Request& req) {
     if (auto denied = RequireAuth(req)) return *denied;
-    const std::string alias =
-        AliasFromPath(req.path.substr(std::string_view("/v1/aliases/").size()));
+    std::string rest = req.path.substr(std::string_view("/v1/aliases/").size());
+    constexpr std::string_view kMin = "/min-version";
+    if (rest.size() > kMin.size() && rest.ends_with(kMin)) {
+      rest.resize(rest.size() - kMin.size());
+      return PutMinVersion(AliasFromPath(rest), req);
+    }
+    const std::string alias = AliasFromPath(rest);
     const json j = req.JsonBody();
     if (!j.is_object()) throw BadRequest("alias: body must be a JSON object");
     for (const auto& [key, value] : j.items()) {
@@ -426,6 +434,7 @@ struct Registry::Impl {
     AliasDb::SetResult set;
     {
       std::lock_guard lock(db_mu);
+      RefuseBelowMinimum(alias, version);
       set = db.Set(alias, version, percent, note, NowUnixS());
     }
     const AliasRow& row = set.row;
@@ -437,6 +446,78 @@ struct Registry::Impl {
     }
     json out = AliasJson(row);
     out["changed"] = changed;
+    return Response::MakeJson(out);
+  }
+
+  // Throws BadRequest when `alias` has a minimum version and `version` held the alias before
+  // it (a version new to the alias is above every minimum). Caller holds db_mu.
+  void RefuseBelowMinimum(const std::string& alias, const std::string& version) {
+    const std::optional<AliasRow> row = db.Find(alias);
+    if (!row || row->min_version.empty()) return;
+    const std::optional<std::int64_t> min_seq = db.FirstSeq(alias, row->min_version);
+    const std::optional<std::int64_t> seq = db.FirstSeq(alias, version);
+    if (min_seq && seq && *seq < *min_seq) {
+      throw BadRequest("alias: version " + version + " is below the minimum version " +
+                       row->min_version + " of " + alias +
+                       " (it held the alias before); lower the minimum first");
+    }
+  }
+
+  // PUT /v1/aliases/<alias>/min-version {"version", "note"?}: "" clears the minimum. The
+  // version must have held the alias, and must not be above what the alias assigns now (its
+  // version and, during a partial rollout, its base), so that every robot keeps a version it
+  // may run.
+  Response PutMinVersion(const std::string& alias, const Request& req) {
+    const json j = req.JsonBody();
+    if (!j.is_object()) throw BadRequest("min-version: body must be a JSON object");
+    for (const auto& [key, value] : j.items()) {
+      if (key != "version" && key != "note") {
+        throw BadRequest("min-version: unknown field '" + key + "'");
+      }
+    }
+    if (!j.contains("version") || !j["version"].is_string()) {
+      throw BadRequest("min-version: field 'version' (a string; \"\" clears it) is required");
+    }
+    const std::string version = j["version"].get<std::string>();
+    std::string note;
+    if (j.contains("note")) {
+      if (!j["note"].is_string()) throw BadRequest("min-version: field 'note' must be a string");
+      note = j["note"].get<std::string>();
+      if (note.size() > kMaxNoteChars) {
+        throw BadRequest("min-version: field 'note' is longer than " +
+                         std::to_string(kMaxNoteChars));
+      }
+    }
+    AliasDb::SetResult set;
+    {
+      std::lock_guard lock(db_mu);
+      const AliasRow row = db.Get(alias);  // NotFoundError: 404
+      if (!version.empty()) {
+        const std::optional<std::int64_t> min_seq = db.FirstSeq(alias, version);
+        if (!min_seq) {
+          throw BadRequest("min-version: version '" + version + "' never was on " + alias);
+        }
+        std::vector<std::string> assigned{row.version};
+        if (row.rollout_percent < 100 && !row.base_version.empty()) {
+          assigned.push_back(row.base_version);
+        }
+        for (const std::string& v : assigned) {
+          if (db.FirstSeq(alias, v).value_or(0) < *min_seq) {
+            throw BadRequest("min-version: " + version + " is above " + v + ", which " + alias +
+                             " still assigns" +
+                             (v == row.version ? "" : " to robots outside its rollout") +
+                             "; move the alias first");
+          }
+        }
+      }
+      set = db.SetMinVersion(alias, version, note, NowUnixS());
+    }
+    if (set.changed) {
+      spdlog::info("registry: alias {} minimum version {}", alias,
+                   version.empty() ? "cleared" : version);
+    }
+    json out = AliasJson(set.row);
+    out["changed"] = set.changed;
     return Response::MakeJson(out);
   }
 
@@ -461,7 +542,8 @@ struct Registry::Impl {
            {"previous_version", first ? json(nullptr) : json(e.previous_version)},
            {"previous_percent", first ? json(nullptr) : json(e.previous_percent)},
            {"note", e.note},
-           {"changed_unix_s", e.changed_unix_s}});
+           {"changed_unix_s", e.changed_unix_s},
+           {"min_version", e.min_version.empty() ? json(nullptr) : json(e.min_version)}});
     }
     return Response::MakeJson({{"alias", alias}, {"entries", entries}});
   }
@@ -478,29 +560,49 @@ struct Registry::Impl {
     const std::string& robot = robot_it->second;
     const std::string& channel = channel_it->second;
     std::optional<AliasRow> row;
+    std::int64_t sequence = 0;
+    std::optional<std::int64_t> version_seq, min_version_seq;
+    const double bucket = RolloutBucket(channel, robot);
+    std::string version;
     {
       std::lock_guard lock(db_mu);
       row = db.Get(channel);  // NotFoundError: 404 "no alias CHANNEL"
+      version = bucket < row->rollout_percent ? row->version : row->base_version;
+      sequence = db.LatestSeq(channel);
+      if (!version.empty()) version_seq = db.FirstSeq(channel, version);
+      if (!row->min_version.empty()) min_version_seq = db.FirstSeq(channel, row->min_version);
     }
-    const double bucket = RolloutBucket(channel, robot);
     const bool inside = bucket < row->rollout_percent;
-    const std::string version = inside ? row->version : row->base_version;
     if (version.empty()) {
       return Response::Error(404, "robot " + robot + " is outside the rollout of " + channel +
                                       " and the alias has no base version");
     }
     const std::optional<VersionInfo> v = LoadVersion(version);
     if (!v) throw std::runtime_error("alias " + channel + " names missing version " + version);
-    return Response::MakeJson({{"channel", channel},
-                               {"robot", robot},
-                               {"version", version},
-                               {"model_name", v->kind},
-                               {"sha256", v->sha256},
-                               {"size_bytes", v->size_bytes},
-                               {"url", WeightsUrl(version)},
-                               {"rollout_percent", row->rollout_percent},
-                               {"bucket", bucket},
-                               {"canary", inside && row->rollout_percent < 100}});
+    if (!version_seq) throw std::runtime_error("alias " + channel + " has no log of " + version);
+    Assignment a;
+    a.robot = robot;
+    a.channel = channel;
+    a.version = version;
+    a.model_name = v->kind;
+    a.sha256 = v->sha256;
+    a.size_bytes = v->size_bytes;
+    a.manifest_sha256 = Sha256Hex(v->manifest_bytes);
+    a.rollout_percent = row->rollout_percent;
+    a.bucket = bucket;
+    a.canary = inside && row->rollout_percent < 100;
+    a.sequence = sequence;
+    a.version_seq = *version_seq;
+    a.min_version = row->min_version;
+    a.min_version_seq = min_version_seq.value_or(0);
+    a.issued_at_unix_s = NowUnixS();
+    a.expires_at_unix_s = a.issued_at_unix_s + options.assignment_ttl_s;
+    const SignedAssignment signed_assignment = SignAssignment(keys.private_pem, a);
+    json out = json::parse(signed_assignment.statement);
+    out["url"] = WeightsUrl(version);
+    out["statement"] = signed_assignment.statement;
+    out["signature"] = signed_assignment.signature;
+    return Response::MakeJson(out);
   }
 
   // ---- DDS ----
@@ -601,6 +703,9 @@ void Registry::Start() {
   if (d.started) throw std::logic_error("Registry::Start() called twice");
   d.started = true;
   if (d.options.threads < 1) throw std::invalid_argument("Registry: threads must be >= 1");
+  if (!(d.options.assignment_ttl_s > 0) || !std::isfinite(d.options.assignment_ttl_s)) {
+    throw std::invalid_argument("Registry: --assignment-ttl-s must be a positive number");
+  }
   d.loop = std::make_unique<http::EventLoop>(d.options.threads);
   http::ServerOptions so;
   so.address = d.options.address;

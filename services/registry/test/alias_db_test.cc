@@ -109,8 +109,9 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
     EXPECT_EQ(set.row.base_version, "v-a");
     EXPECT_EQ(db.Log("stable").size(), 3u);
   }
-  // Adopted by the migration runner, and the log is still append-only.
-  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 1);
+  // Adopted by the migration runner (and brought to version 2, the minimum version), and the
+  // log is still append-only.
+  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 2);
   sqlite3* raw = nullptr;
   ASSERT_EQ(sqlite3_open(db_file().c_str(), &raw), SQLITE_OK);
   EXPECT_NE(sqlite3_exec(raw, "DELETE FROM alias_log", nullptr, nullptr, nullptr), SQLITE_OK);
@@ -119,7 +120,7 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
   // Opening it again changes nothing.
   AliasDb again(db_file());
   EXPECT_EQ(again.Get("stable").rollout_percent, 100);
-  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 1);
+  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 2);
 }
 
 TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
@@ -139,7 +140,7 @@ TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
 
 TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
   { AliasDb db(db_file()); }
-  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(2, 0)");
+  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(3, 0)");
   EXPECT_THROW(AliasDb{db_file()}, storage::SchemaTooNewError);
   RegistryOptions o;
   o.data_dir = registry_dir();

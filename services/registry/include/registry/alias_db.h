@@ -9,6 +9,9 @@
 //             previous_version ("" when none), previous_percent (NULL when none), note,
 //             changed_unix_s); triggers refuse UPDATE and DELETE, so the history cannot be
 //             rewritten through SQL either.
+// Version 2 adds min_version TEXT ("" when none) to both: the channel's minimum version, carried
+// over by every alias change and logged when it changes (the signed assignment names it,
+// registry/assignment.h).
 // Files written before the registry used storage's migrations (PRAGMA user_version = 1, no
 // `schema_version` table) hold exactly this schema; migration 1 accepts them as they are.
 //
@@ -38,6 +41,7 @@ struct AliasRow {
   std::string base_version;  // what robots outside the rollout get; "" when none
   std::string note;
   double updated_unix_s = 0;
+  std::string min_version;  // the channel's minimum version; "" when none
 };
 
 // One change of an alias, as logged.
@@ -50,6 +54,7 @@ struct AliasLogEntry {
   double previous_percent = 0;   // meaningful only with a previous_version
   std::string note;
   double changed_unix_s = 0;
+  std::string min_version;  // the minimum as of this entry; "" when none
 };
 
 class AliasDb {
@@ -80,6 +85,19 @@ class AliasDb {
   // The caller has checked the arguments (the version exists, the percent is in [0, 100]).
   SetResult Set(const std::string& alias, const std::string& version, double rollout_percent,
                 const std::string& note, double now_unix_s);
+
+  // Sets the alias's minimum version, logged like an alias change (the same version, percent
+  // and base; previous_version and previous_percent are what they were), so the alias's latest
+  // seq grows. Setting the same minimum again changes nothing. Throws NotFoundError("no alias
+  // ALIAS") when the alias does not exist. The caller has checked the version (FirstSeq).
+  SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
+                          const std::string& note, double now_unix_s);
+
+  // The seq of the alias's latest log entry, 0 when it has none.
+  std::int64_t LatestSeq(const std::string& alias);
+  // The seq of the first log entry of `alias` that names `version`, nullopt when the alias
+  // never held it: the order of versions on a channel.
+  std::optional<std::int64_t> FirstSeq(const std::string& alias, const std::string& version);
 
   // The alias's changes, oldest first. Throws NotFoundError("no alias ALIAS") when the alias
   // neither exists nor has a history.

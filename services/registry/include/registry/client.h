@@ -37,16 +37,27 @@ class VerificationError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// What GET /v1/assignment answers: the version of `channel` this robot should run.
+// What GET /v1/assignment answers: the version of `channel` this robot should run, as a signed,
+// expiring statement (registry/assignment.h says what is signed and how a robot checks it).
 struct Assignment {
+  std::string robot;
   std::string channel;
   std::string version;     // model id, e.g. "logonav-small-0123456789ab"
   std::string model_name;  // the manifest's kind, e.g. "logonav"
   std::string sha256;      // of the weights
   std::uint64_t size_bytes = 0;
+  std::string manifest_sha256;  // of the exact signed manifest bytes
   double rollout_percent = 100;
-  double bucket = 0;    // this robot's bucket in [0, 100)
-  bool canary = false;  // true when the robot is inside a partial rollout
+  double bucket = 0;                 // this robot's bucket in [0, 100)
+  bool canary = false;               // true when the robot is inside a partial rollout
+  std::int64_t sequence = 0;         // the alias's latest alias-log seq (only grows)
+  std::int64_t version_seq = 0;      // seq at which `version` first appeared on the channel
+  std::string min_version;           // the channel's minimum version, "" when none
+  std::int64_t min_version_seq = 0;  // seq at which min_version first appeared (0: none)
+  double issued_at_unix_s = 0;
+  double expires_at_unix_s = 0;
+  std::string statement;  // the signed bytes the fields above were parsed from
+  std::string signature;  // base64 Ed25519 (registry/assignment.h)
 };
 
 // Deterministic bucket of a robot within an alias, in [0, 100): the first 8 bytes of
@@ -79,9 +90,12 @@ class RegistryClient {
   RegistryClient(RegistryClient&&) noexcept;
   RegistryClient& operator=(RegistryClient&&) noexcept;
 
-  // nullopt when the channel has no version for this robot (404). Throws TransportError /
+  // nullopt when the channel has no version for this robot (404). The fields are parsed from
+  // the answer's statement but NOT verified: a robot passes {statement, signature} to
+  // VerifyAssignment (registry/assignment.h) before acting on it. Throws TransportError /
   // TimeoutError when the registry is away, StatusError for another status than 200 or 404,
-  // BadBodyError when the answer is not an assignment.
+  // BadBodyError when the answer is not an assignment (no statement or signature, or a
+  // statement that does not parse).
   std::optional<Assignment> GetAssignment(const std::string& robot_id, const std::string& channel);
 
   // Downloads version `version` into the model store under `data_dir` (nav/model_store.h:
@@ -120,6 +134,12 @@ class RegistryClient {
   // TransportError / TimeoutError / BadBodyError as above.
   nlohmann::json SetAlias(const std::string& alias, const std::string& version,
                           double rollout_percent, const std::string& note = "");
+  // Sets the channel's minimum version (PUT /v1/aliases/<alias>/min-version, see registry.h)
+  // and returns the registry's answer. Throws StatusError for a non-2xx answer (401; 400 when
+  // the version never was on the channel or is above what it assigns now; 404 unknown alias),
+  // TransportError / TimeoutError / BadBodyError as above.
+  nlohmann::json SetMinVersion(const std::string& alias, const std::string& version,
+                               const std::string& note = "");
   // Any GET with a JSON answer. Throws StatusError for a non-2xx answer (404 for an unknown
   // alias or version), TransportError / TimeoutError, BadBodyError when the body is not JSON.
   nlohmann::json Get(const std::string& target);

@@ -41,21 +41,36 @@
 //                                           tag answers 200 in full)
 //   GET  /v1/aliases                        {"aliases": [{"alias", "version", "rollout_percent",
 //                                           "base_version" (null when none), "note",
-//                                           "updated_unix_s"}]}
+//                                           "updated_unix_s", "min_version" (null when none)}]}
 //   PUT  /v1/aliases/<alias>                {"version", "rollout_percent"? (default 100, in
 //                                           [0, 100]), "note"?}; alias [a-z0-9-]{1,64}; the
 //                                           version must exist. Answers the alias plus
 //                                           "changed" (false, and nothing logged or announced,
 //                                           when version and percent are what they were)
+//                                           A version that held the alias before its minimum
+//                                           version is refused (400)
+//   PUT  /v1/aliases/<alias>/min-version    {"version" ("" clears it), "note"?}: the channel's
+//                                           minimum version, logged like an alias change. 400
+//                                           when the version never held the alias or is above
+//                                           what it assigns now (its version, or the base
+//                                           during a partial rollout); 404 unknown alias
 //   GET  /v1/aliases/<alias>                one alias (404 when absent)
 //   GET  /v1/aliases/<alias>/log            {"alias", "entries": [{"seq", "version",
 //                                           "rollout_percent", "base_version",
 //                                           "previous_version", "previous_percent", "note",
-//                                           "changed_unix_s"}]} oldest first; append-only (the
-//                                           table refuses UPDATE and DELETE)
-//   GET  /v1/assignment?robot=ID&channel=A  registry/client.h's Assignment as JSON (plus
-//                                           "robot", "url"); 404 when the alias does not exist
-//                                           or the robot is outside a rollout with no base
+//                                           "changed_unix_s", "min_version"}]} oldest first;
+//                                           append-only (the table refuses UPDATE and DELETE)
+//   GET  /v1/assignment?robot=ID&channel=A  the signed, expiring assignment
+//                                           (registry/assignment.h): {"statement" (the signed
+//                                           bytes), "signature"}, and for readers the
+//                                           statement's fields plus "url" (unsigned: robots
+//                                           use the statement alone). Valid for
+//                                           assignment_ttl_s from issue; "sequence" is the
+//                                           alias's latest log seq. 404 when the alias does
+//                                           not exist or the robot is outside a rollout with
+//                                           no base
+// Versions on a channel are ordered by the seq at which each first held it; the minimum
+// version refuses older ones. Moving the alias or its minimum raises the alias's sequence.
 // Staged rollout: an alias holds `version` for robots whose bucket (RolloutBucket) is below
 // rollout_percent and `base_version` for the others, so raising the percent only adds robots.
 // The base is the version the alias last held at 100 %: moving to a new version from 100 %
@@ -95,6 +110,10 @@ struct RegistryOptions {
   std::string dds_config;  // CYCLONEDDS_URI value; "": join this process's domain 0, or
                            // configure it from the environment
   std::string public_url;  // base URL put into announcements; default from port
+  // How long a signed assignment is valid from its issue (> 0). Agents poll every 30 s by
+  // default, so 10 minutes outlasts many missed polls, and bounds how long a captured
+  // assignment can be replayed to a robot that has not seen a newer one.
+  double assignment_ttl_s = 600;
 };
 
 class Registry {
