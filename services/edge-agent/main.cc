@@ -83,6 +83,14 @@ std::vector<prometheus::MetricFamily> AgentFamilies(const erz::edge::Agent& agen
   m::AddSample(sync, {{"event", "activation"}}, static_cast<double>(ms.activations));
   m::AddSample(sync, {{"event", "rollback"}}, static_cast<double>(ms.rollbacks));
   out.push_back(sync);
+  auto refusals = m::CounterFamily(
+      "erz_agent_assignment_refusals_total",
+      "Signed assignments the agent refused, by reason (bad_signature, malformed, wrong_robot, "
+      "wrong_channel, expired, not_yet_valid, replay, below_minimum); it keeps its model.");
+  for (const auto& [reason, n] : ms.assignment_refusals) {
+    m::AddSample(refusals, {{"reason", reason}}, static_cast<double>(n));
+  }
+  out.push_back(refusals);
   out.push_back(m::DdsTraffic(agent.participant()));
   return out;
 }

@@ -17,7 +17,9 @@
 #include <utility>
 
 #include "common/files.h"
+#include "common/sha256.h"
 #include "nav/model_store.h"
+#include "registry/assignment.h"
 #include "registry/client.h"
 #include "registry/signing.h"
 
@@ -82,7 +84,11 @@ std::string SmokeTest(nav::WaypointPolicy& policy) {
 
 struct ModelSync::Impl {
   Impl(ModelSyncOptions o, PolicyLoader l)
-      : options(std::move(o)), loader(std::move(l)), store(options.models_dir) {}
+      : options(std::move(o)), loader(std::move(l)), store(options.models_dir) {
+    for (const registry::AssignmentRefusal r : registry::kAllAssignmentRefusals) {
+      stats.assignment_refusals[registry::AssignmentRefusalName(r)] = 0;
+    }
+  }
 
   ModelSyncOptions options;
   PolicyLoader loader;
@@ -110,6 +116,92 @@ struct ModelSync::Impl {
   std::unique_ptr<registry::RegistryClient> client;  // sync thread (or SyncOnce caller) only
 
   fs::path ActiveJson() const { return options.models_dir / "active.json"; }
+  fs::path AssignmentJson() const { return options.models_dir / "assignment.json"; }
+
+  // assignment.json as read at Restore() and updated by Poll() (sync thread only, after
+  // Restore): the highest accepted sequence per channel, with the version it named.
+  Json accepted = Json::object();
+
+  // The highest sequence accepted on our channel (0: none yet).
+  std::int64_t AcceptedSequence() const {
+    const Json& c = accepted.value("channels", Json::object());
+    if (!c.contains(options.channel)) return 0;
+    return c[options.channel].value("sequence", std::int64_t{0});
+  }
+
+  void ReadAccepted() {
+    if (!fs::exists(AssignmentJson())) return;
+    try {
+      Json j = Json::parse(ReadFile(AssignmentJson()));
+      if (!j.is_object() || !j.value("channels", Json::object()).is_object()) {
+        throw std::runtime_error("not {\"channels\": {...}}");
+      }
+      for (const auto& [channel, entry] : j["channels"].items()) {
+        if (!entry.is_object() || !entry.contains("sequence") ||
+            !entry["sequence"].is_number_integer()) {
+          throw std::runtime_error("channel '" + channel + "' has no integer sequence");
+        }
+      }
+      accepted = std::move(j);
+    } catch (const std::exception& e) {
+      // Written atomically, so only a damaged disk or a hand edit gets here. Starting from 0
+      // reopens replays only until the next genuine assignment is accepted; refusing every
+      // assignment would strand the robot on its model for good.
+      const std::string why = "assignment.json is unreadable (" + std::string(e.what()) +
+                              "); the replay protection starts again from sequence 0";
+      SetIssue(why);
+      spdlog::error("model sync: {}", why);
+    }
+    std::lock_guard<std::mutex> lock(mu);
+    stats.assignment_sequence = AcceptedSequence();
+  }
+
+  // Records `a` as the highest accepted assignment on its channel; false (and the issue set)
+  // when the file cannot be written, and then the assignment is not acted on.
+  bool PersistAccepted(const registry::Assignment& a) {
+    if (a.sequence <= AcceptedSequence()) return true;
+    Json next = accepted;
+    if (!next.contains("channels")) next["channels"] = Json::object();
+    next["channels"][a.channel] = {{"sequence", a.sequence}, {"version", a.version}};
+    try {
+      WriteFileAtomic(AssignmentJson(), next.dump(2) + "\n");
+    } catch (const std::exception& e) {
+      SetIssue(std::string("cannot write assignment.json, not acting on the assignment: ") +
+               e.what());
+      spdlog::error("model sync: cannot write assignment.json: {}", e.what());
+      return false;
+    }
+    accepted = std::move(next);
+    std::lock_guard<std::mutex> lock(mu);
+    stats.assignment_sequence = a.sequence;
+    return true;
+  }
+
+  // The assignment when VerifyAssignment accepts it (and its sequence is persisted); nullopt,
+  // counted and logged, when it is refused.
+  std::optional<registry::Assignment> Accept(const registry::Assignment& received) {
+    registry::AssignmentExpectation expect;
+    expect.public_key_pem = options.public_key_pem;
+    expect.robot_id = options.robot_id;
+    expect.channel = options.channel;
+    expect.now_unix_s = options.clock->UnixS();
+    expect.max_clock_skew_s = options.max_clock_skew_s;
+    expect.min_sequence = AcceptedSequence();
+    registry::Assignment a;
+    try {
+      a = registry::VerifyAssignment({received.statement, received.signature}, expect);
+    } catch (const registry::AssignmentRefusedError& e) {
+      std::lock_guard<std::mutex> lock(mu);
+      ++stats.assignment_refusals[registry::AssignmentRefusalName(e.reason())];
+      issue = std::string(e.what()) + "; keeping " + (active.empty() ? "no model" : active);
+      spdlog::error("model sync: registry {}: {}", options.registry_url, issue);
+      return std::nullopt;
+    }
+    if (!PersistAccepted(a)) return std::nullopt;
+    std::lock_guard<std::mutex> lock(mu);
+    if (issue.starts_with("assignment refused")) issue.clear();  // a genuine one came since
+    return a;
+  }
 
   // Caller holds mu.
   void WriteState() {
@@ -216,6 +308,7 @@ struct ModelSync::Impl {
   }
 
   void Restore() {
+    ReadAccepted();
     std::string file_active, file_previous;
     std::vector<std::string> file_bad;
     if (fs::exists(ActiveJson())) {
@@ -314,6 +407,8 @@ struct ModelSync::Impl {
       spdlog::warn("model sync: {}", e.what());
       return;
     }
+    if (!a) return;
+    a = Accept(*a);
     if (!a || a->version.empty()) return;
     const std::string v = a->version;
     {
@@ -350,12 +445,25 @@ struct ModelSync::Impl {
       std::lock_guard<std::mutex> lock(mu);
       ++stats.downloads;
     }
-    const std::string why = VerifyOnDisk(v);
+    std::string why = VerifyOnDisk(v);
+    if (why.empty()) {
+      try {
+        const std::string manifest = ReadFile(store.ModelDir(v) / "manifest.json");
+        if (Sha256Hex(manifest) != a->manifest_sha256) {
+          why = "its manifest is not the one the signed assignment names (sha256 " +
+                Sha256Hex(manifest) + ", assigned " + a->manifest_sha256 + ")";
+        }
+      } catch (const std::exception& e) {
+        why = e.what();
+      }
+    }
     if (!why.empty()) {
       std::lock_guard<std::mutex> lock(mu);
       refused[v] = why;
       ++stats.refused;
       issue = "refused model " + v + ": " + why;
+      spdlog::error("model sync: {}", issue);
+      RemoveFiles(v);
       return;
     }
     Loaded l = Load(v);
@@ -420,6 +528,9 @@ ModelSync::ModelSync(ModelSyncOptions options, PolicyLoader loader) {
     throw std::invalid_argument("model sync: --sync-interval-s must be positive");
   }
   if (!options.clock) throw std::invalid_argument("model sync: the clock is null");
+  if (!(options.max_clock_skew_s >= 0) || !std::isfinite(options.max_clock_skew_s)) {
+    throw std::invalid_argument("model sync: the clock skew tolerance must be >= 0");
+  }
   if (!(options.registry_timeout_s > 0)) {
     throw std::invalid_argument("model sync: the registry timeout must be positive");
   }

@@ -2,7 +2,8 @@
 // DDS) with a fake policy loader: a "model" is a weights file whose first bytes say how its fake
 // policy behaves ("good" or "nan"), so no libtorch is needed. Downloads, signature refusal,
 // activation only through ApplyPending, smoke-test failure, bad versions never activated again,
-// rollback after a failure in use, and active.json restored after a restart; the sync thread's
+// rollback after a failure in use, active.json restored after a restart, signed assignments (each
+// attack refused, the accepted sequence persisted); the sync thread's
 // poll interval on a ManualClock (no sleeps: waits are for conditions, with a deadline).
 #include "edge/model_sync.h"
 
@@ -14,13 +15,16 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <mutex>
 #include <random>
 #include <sstream>
 #include <string>
 
 #include "common/clock.h"
+#include "common/http.h"
 #include "common/sha256.h"
 #include "nav/model_store.h"
+#include "registry/assignment.h"
 #include "registry/client.h"
 #include "registry/registry.h"
 #include "registry/signing.h"
@@ -207,8 +211,18 @@ TEST_F(ModelSyncTest, DownloadsAVerifiedVersionAndActivatesItOnlyWhenAsked) {
 TEST_F(ModelSyncTest, RefusesAVersionWhoseSignatureDoesNotVerify) {
   const std::string a = Upload("good", 1);
   Assign(a);
-  // The robot trusts another key than the one the registry signs with.
-  ModelSync sync(Options(registry::GenerateEd25519KeyPair().public_pem), loader_);
+  // The registry's copy of the manifest signature is damaged (the assignment, signed afresh on
+  // each request, still verifies): the download is refused.
+  registry_.reset();
+  const fs::path keys = dir_ / "registry" / "keys";
+  WriteAll(dir_ / "registry" / "models" / a / "signature",
+           registry::SignEd25519(registry::LoadOrCreateKeyPair(keys).private_pem, "other bytes"));
+  registry::RegistryOptions ro;
+  ro.data_dir = dir_ / "registry";
+  ro.announce = false;
+  registry_ = std::make_unique<registry::Registry>(ro);
+  registry_->Start();
+  ModelSync sync(Options(), loader_);
   sync.Restore();
   sync.SyncOnce();
   ModelSyncStatus st = sync.status();
@@ -222,6 +236,20 @@ TEST_F(ModelSyncTest, RefusesAVersionWhoseSignatureDoesNotVerify) {
   // Not retried in this run.
   sync.SyncOnce();
   EXPECT_EQ(sync.status().refused, 1);
+}
+
+TEST_F(ModelSyncTest, TrustingAnotherKeyRefusesTheAssignmentItself) {
+  const std::string a = Upload("good", 1);
+  Assign(a);
+  ModelSync sync(Options(registry::GenerateEd25519KeyPair().public_pem), loader_);
+  sync.Restore();
+  sync.SyncOnce();
+  const ModelSyncStatus st = sync.status();
+  EXPECT_EQ(st.assignment_refusals.at("bad_signature"), 1);
+  EXPECT_EQ(st.refused, 0) << "refused before any download";
+  EXPECT_EQ(st.active, "");
+  EXPECT_FALSE(HasFiles(a));
+  EXPECT_FALSE(fs::exists(dir_ / "robot" / "assignment.json")) << "nothing accepted";
 }
 
 TEST_F(ModelSyncTest, SmokeFailureMarksTheVersionBadAndItIsNeverActivated) {
@@ -431,6 +459,134 @@ TEST_F(ModelSyncTest, ThreadPollsAndWakesEarly) {
   EXPECT_TRUE(WaitUntil([&] { return sync.status().polls == 3; }, 2000ms))
       << "no poll once the interval passed";
   sync.Stop();
+}
+
+// A man in the middle between the robot and the registry: it answers GET /v1/assignment with
+// whatever body the test sets (recorded from the real registry, or altered), nothing else.
+class AssignmentMitm {
+ public:
+  AssignmentMitm() : loop_(1), server_(loop_, http::ServerOptions{}) {
+    server_.Route("GET", "/v1/assignment", [this](const http::Request&) {
+      std::lock_guard<std::mutex> lock(mu_);
+      return http::Response::Bytes(body_, "application/json");
+    });
+    server_.Start();
+  }
+  ~AssignmentMitm() {
+    server_.Stop();
+    loop_.Stop();
+  }
+  std::string url() const { return "http://127.0.0.1:" + std::to_string(server_.port()); }
+  void Serve(std::string body) {
+    std::lock_guard<std::mutex> lock(mu_);
+    body_ = std::move(body);
+  }
+
+ private:
+  http::EventLoop loop_;
+  http::Server server_;
+  std::mutex mu_;
+  std::string body_;
+};
+
+// The normal path and each attack through ModelSync: a replayed older assignment (after a
+// restart: the accepted sequence is persisted), a tampered one, another robot's, an expired one
+// and one below the channel's minimum are refused, logged, counted by reason, and the robot
+// keeps its model; a genuine one is accepted again afterwards.
+TEST_F(ModelSyncTest, RefusesReplayedTamperedForeignExpiredAndBelowMinimumAssignments) {
+  const std::string a = Upload("good", 1);
+  const std::string b = Upload("good", 2);
+  http::Client raw(Url());
+  const std::string target = "/v1/assignment?robot=rover-3&channel=stable";
+  Assign(a);
+  const std::string old_a = raw.Get(target).Expect("assignment").body;  // genuine, still valid
+  Assign(b);
+  {
+    ModelSync sync(Options(), loader_);
+    sync.Restore();
+    sync.SyncOnce();
+    ASSERT_TRUE(sync.ApplyPending()) << sync.status().issue;
+    ASSERT_EQ(sync.active_version(), b);
+  }
+  const Json persisted = Json::parse(ReadAll(dir_ / "robot" / "assignment.json"));
+  const std::int64_t seq_b = persisted["channels"]["stable"]["sequence"].get<std::int64_t>();
+  EXPECT_EQ(persisted["channels"]["stable"]["version"], b);
+
+  // The robot restarts behind the man in the middle, on a clock the test moves.
+  AssignmentMitm mitm;
+  const auto clock = std::make_shared<ManualClock>();
+  ModelSyncOptions o = Options();
+  o.registry_url = mitm.url();
+  o.clock = clock;
+  ModelSync sync(o, loader_);
+  sync.Restore();
+  ASSERT_EQ(sync.active_version(), b);
+  EXPECT_EQ(sync.status().assignment_sequence, seq_b) << "read back from assignment.json";
+  const auto refused = [&](const std::string& reason) {
+    const ModelSyncStatus st = sync.status();
+    EXPECT_EQ(st.active, b) << reason << ": the robot keeps its model";
+    EXPECT_EQ(st.pending, "") << reason;
+    EXPECT_NE(st.issue.find("assignment refused (" + reason + ")"), std::string::npos) << st.issue;
+    return st.assignment_refusals.at(reason);
+  };
+
+  // Replay: a's genuine, unexpired assignment, older than what the robot accepted.
+  mitm.Serve(old_a);
+  sync.SyncOnce();
+  EXPECT_EQ(refused("replay"), 1);
+  EXPECT_FALSE(HasFiles(a)) << "nothing of the replayed version is fetched";
+
+  // Tampered: the current statement rewritten to name a.
+  Json fresh = Json::parse(raw.Get(target).Expect("assignment").body);
+  Json tampered = fresh;
+  std::string statement = tampered["statement"].get<std::string>();
+  for (std::size_t at; (at = statement.find(b)) != std::string::npos;) {
+    statement.replace(at, b.size(), a);
+  }
+  tampered["statement"] = statement;
+  mitm.Serve(tampered.dump());
+  sync.SyncOnce();
+  EXPECT_EQ(refused("bad_signature"), 1);
+
+  // Another robot's genuine assignment.
+  mitm.Serve(raw.Get("/v1/assignment?robot=rover-9&channel=stable").Expect("assignment").body);
+  sync.SyncOnce();
+  EXPECT_EQ(refused("wrong_robot"), 1);
+
+  // Expired: the genuine current assignment, kept past its TTL and the skew tolerance.
+  mitm.Serve(fresh.dump());
+  clock->SetUnixS(fresh["expires_at_unix_s"].get<double>() + o.max_clock_skew_s + 1);
+  sync.SyncOnce();
+  EXPECT_EQ(refused("expired"), 1);
+  clock->SetUnixS(NowUnixS());
+
+  // Below the minimum: a statement with the registry's own key (as a registry bug or a stolen
+  // statement of a lowered minimum would carry it) naming a version older than the minimum.
+  registry::Assignment low =
+      registry::ParseAssignmentStatement(fresh["statement"].get<std::string>());
+  low.version = a;
+  low.sequence = seq_b + 10;
+  low.version_seq = 1;
+  low.min_version = b;
+  low.min_version_seq = 2;
+  const registry::SignedAssignment signed_low = registry::SignAssignment(
+      registry::LoadOrCreateKeyPair(dir_ / "registry" / "keys").private_pem, low);
+  mitm.Serve(Json{{"statement", signed_low.statement}, {"signature", signed_low.signature}}.dump());
+  sync.SyncOnce();
+  EXPECT_EQ(refused("below_minimum"), 1);
+  EXPECT_EQ(sync.status().assignment_sequence, seq_b) << "refused ones are not recorded";
+  EXPECT_FALSE(HasFiles(a));
+
+  // The genuine current assignment passes again and clears the issue.
+  mitm.Serve(raw.Get(target).Expect("assignment").body);
+  sync.SyncOnce();
+  const ModelSyncStatus st = sync.status();
+  EXPECT_EQ(st.active, b);
+  EXPECT_EQ(st.issue, "");
+  EXPECT_EQ(st.assignment_sequence, seq_b);
+  std::int64_t total = 0;
+  for (const auto& [reason, n] : st.assignment_refusals) total += n;
+  EXPECT_EQ(total, 5);
 }
 
 TEST(ModelSyncOptionsCheck, RejectsBadOptions) {

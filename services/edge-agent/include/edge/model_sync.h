@@ -7,13 +7,24 @@
 //   DIR/active.json         {"active": V|"", "previous": V|"", "bad": [V, ...]}, written with
 //                           WriteFileAtomic (common/files.h), so a crash leaves the old file
 //                           or the new one
+//   DIR/assignment.json     {"channels": {CHANNEL: {"sequence": N, "version": V}}}: the highest
+//                           assignment sequence accepted per channel (WriteFileAtomic), so a
+//                           restart does not reopen the door to an old, replayed assignment
 //
 // Life of a version:
 //   1. The sync thread asks the registry for this robot's assignment on `channel` every
 //      sync_interval_s (on options.clock), and at once after Wake() (the agent calls it on a
-//      ModelRelease sample for "*" or this robot). An assigned version that is not active, not bad
-//      and not already prepared is downloaded with FetchVersion; a download the client refuses
-//      (signature, sha256) is not retried until the agent restarts and nothing of it is kept.
+//      ModelRelease sample for "*" or this robot). The assignment is a signed, expiring
+//      statement (registry/assignment.h); it is acted on only when VerifyAssignment accepts it:
+//      the registry's signature, this robot and channel, not expired (clock skew tolerance
+//      max_clock_skew_s), a sequence not below the highest accepted on this channel (persisted
+//      in assignment.json before anything is done), and a version not below the channel's
+//      minimum. A refused assignment is logged, counted (status().assignment_refusals, by
+//      reason) and reported as the issue; the robot keeps what it runs. An assigned version
+//      that is not active, not bad and not already prepared is downloaded with FetchVersion,
+//      and its manifest must hash to the assignment's manifest_sha256; a download the client
+//      refuses (signature, sha256) is not retried until the agent restarts and nothing of it
+//      is kept.
 //   2. Prepared: loaded with the PolicyLoader and smoke-tested (SmokeTest) in the sync thread.
 //      A load error or a failed smoke test marks the version bad: it is never activated again
 //      (also after a restart: "bad" in active.json), and its files are removed.
@@ -38,6 +49,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -56,6 +68,9 @@ struct ModelSyncOptions {
   std::filesystem::path models_dir;  // required (DIR above)
   double sync_interval_s = 30;       // between assignment polls (on `clock`)
   double registry_timeout_s = 30;    // per registry HTTP request
+  // Tolerated difference between this robot's wall clock and the registry's when checking an
+  // assignment's issued_at and expires_at (>= 0; registry/assignment.h says why a minute).
+  double max_clock_skew_s = 60;
   // The time the poll interval is measured on (the thread checks it at least every 50 ms of
   // real time); tests pass an erz::ManualClock. Must not be null.
   std::shared_ptr<const Clock> clock = MakeRealClock();
@@ -88,6 +103,10 @@ struct ModelSyncStatus {
   int64_t refused = 0;      // downloads refused (signature, sha256)
   int64_t activations = 0;  // ApplyPending swaps (rollbacks included)
   int64_t rollbacks = 0;    // ReportFailure calls and restore fallbacks that demoted a version
+  // Assignments refused, by registry::AssignmentRefusalName ("replay", "expired", ...); every
+  // reason is present, 0 until it happens.
+  std::map<std::string, int64_t> assignment_refusals;
+  int64_t assignment_sequence = 0;  // the highest sequence accepted on the channel
 };
 
 class ModelSync {
