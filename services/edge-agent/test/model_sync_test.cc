@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <mutex>
 #include <random>
 #include <sstream>
@@ -462,13 +463,28 @@ TEST_F(ModelSyncTest, ThreadPollsAndWakesEarly) {
 }
 
 // A man in the middle between the robot and the registry: it answers GET /v1/assignment with
-// whatever body the test sets (recorded from the real registry, or altered), nothing else.
+// whatever body the test sets (recorded from the real registry, or altered), and passes every
+// other GET (versions, weights with their Range headers) through to the registry at `upstream`.
 class AssignmentMitm {
  public:
-  AssignmentMitm() : loop_(1), server_(loop_, http::ServerOptions{}) {
+  explicit AssignmentMitm(std::string upstream)
+      : upstream_(std::move(upstream)), loop_(1), server_(loop_, http::ServerOptions{}) {
     server_.Route("GET", "/v1/assignment", [this](const http::Request&) {
       std::lock_guard<std::mutex> lock(mu_);
       return http::Response::Bytes(body_, "application/json");
+    });
+    server_.RoutePrefix("GET", "/", [this](const http::Request& req) {
+      std::map<std::string, std::string> headers;
+      for (const char* h : {"range", "if-range", "if-none-match"}) {
+        if (!req.Header(h).empty()) headers[h] = req.Header(h);
+      }
+      http::ClientResponse r = http::Client(upstream_).Get(req.target, headers);
+      http::Response out =
+          http::Response::Bytes(std::move(r.body), r.headers["content-type"], r.status);
+      for (const char* h : {"etag", "content-range", "accept-ranges"}) {
+        if (r.headers.count(h) != 0) out.headers[h] = r.headers[h];
+      }
+      return out;
     });
     server_.Start();
   }
@@ -483,6 +499,7 @@ class AssignmentMitm {
   }
 
  private:
+  std::string upstream_;
   http::EventLoop loop_;
   http::Server server_;
   std::mutex mu_;
@@ -513,7 +530,7 @@ TEST_F(ModelSyncTest, RefusesReplayedTamperedForeignExpiredAndBelowMinimumAssign
   EXPECT_EQ(persisted["channels"]["stable"]["version"], b);
 
   // The robot restarts behind the man in the middle, on a clock the test moves.
-  AssignmentMitm mitm;
+  AssignmentMitm mitm(Url());
   const auto clock = std::make_shared<ManualClock>();
   ModelSyncOptions o = Options();
   o.registry_url = mitm.url();
@@ -587,6 +604,38 @@ TEST_F(ModelSyncTest, RefusesReplayedTamperedForeignExpiredAndBelowMinimumAssign
   std::int64_t total = 0;
   for (const auto& [reason, n] : st.assignment_refusals) total += n;
   EXPECT_EQ(total, 5);
+}
+
+// A genuinely signed assignment binds the manifest: a version whose manifest is not the one it
+// names is refused after the download and removed (the robot keeps its model).
+TEST_F(ModelSyncTest, RefusesAVersionWhoseManifestIsNotTheAssignedOne) {
+  const std::string a = Upload("good", 1);
+  const std::string c = Upload("good", 3);
+  Assign(a);
+  AssignmentMitm mitm(Url());
+  ModelSyncOptions o = Options();
+  o.registry_url = mitm.url();
+  ModelSync sync(o, loader_);
+  sync.Restore();
+  const std::string genuine =
+      http::Client(Url()).Get("/v1/assignment?robot=rover-3&channel=stable").Expect("a").body;
+  mitm.Serve(genuine);
+  sync.SyncOnce();
+  ASSERT_TRUE(sync.ApplyPending()) << sync.status().issue << " (through the proxy)";
+  registry::Assignment other =
+      registry::ParseAssignmentStatement(Json::parse(genuine)["statement"].get<std::string>());
+  other.version = c;  // c's weights and size, but a's manifest hash
+  const registry::SignedAssignment s = registry::SignAssignment(
+      registry::LoadOrCreateKeyPair(dir_ / "registry" / "keys").private_pem, other);
+  mitm.Serve(Json{{"statement", s.statement}, {"signature", s.signature}}.dump());
+  sync.SyncOnce();
+  const ModelSyncStatus st = sync.status();
+  EXPECT_EQ(st.refused, 1);
+  EXPECT_NE(st.issue.find("not the one the signed assignment names"), std::string::npos)
+      << st.issue;
+  EXPECT_EQ(st.active, a);
+  EXPECT_EQ(st.pending, "");
+  EXPECT_FALSE(HasFiles(c));
 }
 
 TEST(ModelSyncOptionsCheck, RejectsBadOptions) {
