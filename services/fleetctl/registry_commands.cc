@@ -4,12 +4,16 @@
 //   fleetctl --data DIR registry push MODEL_ID --registry URL [--token-file F]
 //   fleetctl registry alias set ALIAS VERSION [--percent P] [--note T] --registry URL
 //            [--token-file F]
+//   fleetctl registry alias min-version ALIAS VERSION [--note T] --registry URL [--token-file F]
 //   fleetctl registry alias list --registry URL [--json]
 //   fleetctl registry alias log ALIAS --registry URL [--json]
 //   fleetctl registry versions --registry URL [--json]
 //
-// The token (push, alias set) comes from --token-file or ERZ_REGISTRY_TOKEN. push uploads
-// DIR/models/MODEL_ID (weights streamed from disk; skipped when the registry has them).
+// min-version sets the channel's minimum version ("" clears it): robots refuse an assignment of
+// a version that held the alias before it (registry/assignment.h).
+// The token (push, alias set, alias min-version) comes from --token-file or ERZ_REGISTRY_TOKEN.
+// push uploads DIR/models/MODEL_ID (weights streamed from disk; skipped when the registry has
+// them).
 #include <cctype>
 #include <cstdio>
 #include <cstdlib>
@@ -79,6 +83,18 @@ int AliasSet(const RegistryArgs& a) {
   } else {
     std::printf("%s -> %s at %g%% (others: %s)%s\n", a.alias.c_str(), a.version.c_str(),
                 r["rollout_percent"].get<double>(), OrDash(r["base_version"]).c_str(),
+                r.value("changed", true) ? "" : " (unchanged)");
+  }
+  return 0;
+}
+
+int AliasMinVersion(const RegistryArgs& a) {
+  registry::RegistryClient client = Connect(a, true);
+  const json r = client.SetMinVersion(a.alias, a.version, a.note);
+  if (a.json) {
+    std::cout << r.dump() << std::endl;
+  } else {
+    std::printf("%s minimum version: %s%s\n", a.alias.c_str(), OrDash(r["min_version"]).c_str(),
                 r.value("changed", true) ? "" : " (unchanged)");
   }
   return 0;
@@ -170,6 +186,12 @@ Runner AddRegistryCommands(CLI::App& app) {
       ->capture_default_str();
   set->add_option("--note", a->note, "why (kept in the alias log)");
   AddConnection(set, *a, true, true);
+  CLI::App* min = alias->add_subcommand(
+      "min-version", "the lowest version robots on the alias may run (\"\" clears it)");
+  min->add_option("ALIAS", a->alias, "alias name")->required();
+  min->add_option("VERSION", a->version, "version id that held the alias, or \"\"")->required();
+  min->add_option("--note", a->note, "why (kept in the alias log)");
+  AddConnection(min, *a, true, true);
   CLI::App* list = alias->add_subcommand("list", "list aliases");
   AddConnection(list, *a, false, true);
   CLI::App* log = alias->add_subcommand("log", "an alias's change log, oldest first");
@@ -182,6 +204,7 @@ Runner AddRegistryCommands(CLI::App& app) {
   return [=](const DataLocation& data) -> std::optional<int> {
     if (*push) return Push(data.DataDir("registry push", "models/"), *a);
     if (*set) return AliasSet(*a);
+    if (*min) return AliasMinVersion(*a);
     if (*list) return AliasList(*a);
     if (*log) return AliasLog(*a);
     if (*versions) return Versions(*a);
