@@ -161,6 +161,40 @@ TEST_F(AliasDbTest, AMissingAliasIsNotFound) {
   EXPECT_TRUE(db.List().empty());
 }
 
+// The channel minimum (migration 2): logged like a change (the alias's latest seq grows), carried
+// over by later changes, unchanged when set again; FirstSeq orders versions on the channel.
+TEST_F(AliasDbTest, MinimumVersionIsLoggedAndCarriedOver) {
+  AliasDb db(db_file());
+  EXPECT_THROW(db.SetMinVersion("nope", "v-a", "", 1), storage::NotFoundError);
+  EXPECT_EQ(db.LatestSeq("stable"), 0);
+  db.Set("stable", "v-a", 100, "", 1);
+  db.Set("other", "v-x", 100, "", 2);
+  db.Set("stable", "v-b", 100, "", 3);
+  const std::int64_t a = *db.FirstSeq("stable", "v-a");
+  const std::int64_t b = *db.FirstSeq("stable", "v-b");
+  EXPECT_LT(a, b);
+  EXPECT_FALSE(db.FirstSeq("stable", "v-x")) << "held another alias only";
+  EXPECT_EQ(db.LatestSeq("stable"), b);
+
+  const AliasDb::SetResult set = db.SetMinVersion("stable", "v-b", "floor", 4);
+  EXPECT_TRUE(set.changed);
+  EXPECT_EQ(set.row.min_version, "v-b");
+  EXPECT_EQ(set.row.version, "v-b");
+  EXPECT_GT(db.LatestSeq("stable"), b);
+  EXPECT_EQ(db.FirstSeq("stable", "v-b"), b) << "the version keeps its place";
+  EXPECT_FALSE(db.SetMinVersion("stable", "v-b", "again", 5).changed);
+  const std::vector<AliasLogEntry> log = db.Log("stable");
+  ASSERT_EQ(log.size(), 3u);
+  EXPECT_EQ(log.back().min_version, "v-b");
+  EXPECT_EQ(log.back().previous_version, "v-b");
+  EXPECT_EQ(log.front().min_version, "");
+
+  db.Set("stable", "v-c", 10, "canary", 6);
+  EXPECT_EQ(db.Get("stable").min_version, "v-b") << "carried over by an alias change";
+  EXPECT_EQ(db.Log("stable").back().min_version, "v-b");
+  EXPECT_EQ(db.Get("other").min_version, "");
+}
+
 TEST_F(AliasDbTest, NotFoundAnswers404WithItsMessage) {
   StartRegistry();
   http::Client c(Url());
