@@ -8,7 +8,8 @@
 //              [--camera-stale-s 1] [--max-hold-s 60] [--subgoal-switch-m 5]
 //              [--mission-frame-hz 10]
 //              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
-//               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]]
+//               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]
+//               [--assignment-skew-s 60]]
 //              [--metrics-port P [--metrics-address A]] [--log-format text|json]
 //   edge-agent --spool DIR status [--json]     the spool's counters, without the robot
 #include <algorithm>
@@ -181,6 +182,11 @@ int main(int argc, char** argv) {
   app.add_option("--models", models_dir, "local model store (default: <spool>/../models)");
   app.add_option("--sync-interval-s", o.model_sync.sync_interval_s,
                  "seconds between registry polls (a ModelRelease announcement polls at once)")
+      ->capture_default_str();
+  app.add_option("--assignment-skew-s", o.model_sync.max_clock_skew_s,
+                 "clock difference to the registry tolerated when checking a signed "
+                 "assignment's issue and expiry times")
+      ->check(CLI::Range(0.0, 3600.0))
       ->capture_default_str();
   bool status_json = false;
   CLI::App* status = app.add_subcommand("status", "print the spool's status and exit");
