@@ -109,8 +109,9 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
     EXPECT_EQ(set.row.base_version, "v-a");
     EXPECT_EQ(db.Log("stable").size(), 3u);
   }
-  // Adopted by the migration runner, and the log is still append-only.
-  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 1);
+  // Adopted by the migration runner (and brought to version 2, the minimum version), and the
+  // log is still append-only.
+  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 2);
   sqlite3* raw = nullptr;
   ASSERT_EQ(sqlite3_open(db_file().c_str(), &raw), SQLITE_OK);
   EXPECT_NE(sqlite3_exec(raw, "DELETE FROM alias_log", nullptr, nullptr, nullptr), SQLITE_OK);
@@ -119,7 +120,7 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
   // Opening it again changes nothing.
   AliasDb again(db_file());
   EXPECT_EQ(again.Get("stable").rollout_percent, 100);
-  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 1);
+  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 2);
 }
 
 TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
@@ -139,7 +140,7 @@ TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
 
 TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
   { AliasDb db(db_file()); }
-  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(2, 0)");
+  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(3, 0)");
   EXPECT_THROW(AliasDb{db_file()}, storage::SchemaTooNewError);
   RegistryOptions o;
   o.data_dir = registry_dir();
@@ -158,6 +159,40 @@ TEST_F(AliasDbTest, AMissingAliasIsNotFound) {
   EXPECT_THROW(db.Get("nope"), storage::NotFoundError);
   EXPECT_THROW(db.Log("nope"), storage::NotFoundError);
   EXPECT_TRUE(db.List().empty());
+}
+
+// The channel minimum (migration 2): logged like a change (the alias's latest seq grows), carried
+// over by later changes, unchanged when set again; FirstSeq orders versions on the channel.
+TEST_F(AliasDbTest, MinimumVersionIsLoggedAndCarriedOver) {
+  AliasDb db(db_file());
+  EXPECT_THROW(db.SetMinVersion("nope", "v-a", "", 1), storage::NotFoundError);
+  EXPECT_EQ(db.LatestSeq("stable"), 0);
+  db.Set("stable", "v-a", 100, "", 1);
+  db.Set("other", "v-x", 100, "", 2);
+  db.Set("stable", "v-b", 100, "", 3);
+  const std::int64_t a = *db.FirstSeq("stable", "v-a");
+  const std::int64_t b = *db.FirstSeq("stable", "v-b");
+  EXPECT_LT(a, b);
+  EXPECT_FALSE(db.FirstSeq("stable", "v-x")) << "held another alias only";
+  EXPECT_EQ(db.LatestSeq("stable"), b);
+
+  const AliasDb::SetResult set = db.SetMinVersion("stable", "v-b", "floor", 4);
+  EXPECT_TRUE(set.changed);
+  EXPECT_EQ(set.row.min_version, "v-b");
+  EXPECT_EQ(set.row.version, "v-b");
+  EXPECT_GT(db.LatestSeq("stable"), b);
+  EXPECT_EQ(db.FirstSeq("stable", "v-b"), b) << "the version keeps its place";
+  EXPECT_FALSE(db.SetMinVersion("stable", "v-b", "again", 5).changed);
+  const std::vector<AliasLogEntry> log = db.Log("stable");
+  ASSERT_EQ(log.size(), 3u);
+  EXPECT_EQ(log.back().min_version, "v-b");
+  EXPECT_EQ(log.back().previous_version, "v-b");
+  EXPECT_EQ(log.front().min_version, "");
+
+  db.Set("stable", "v-c", 10, "canary", 6);
+  EXPECT_EQ(db.Get("stable").min_version, "v-b") << "carried over by an alias change";
+  EXPECT_EQ(db.Log("stable").back().min_version, "v-b");
+  EXPECT_EQ(db.Get("other").min_version, "");
 }
 
 TEST_F(AliasDbTest, NotFoundAnswers404WithItsMessage) {
