@@ -3,6 +3,7 @@
 //   dds-probe pub --topic robot_state --count 5 --robot-id r1 [--interval-ms 20]
 //                 [--wait-readers 1] [--settle-ms 200] [--linger-s 0] [--payload-bytes 1024]
 //   dds-probe sub --topic robot_state --count 5 --robot-id r1 [--timeout-s 10]
+//   dds-probe pub --topic teleop_command --count 30 --robot-id r1 --session-id s2
 //
 // Both use CYCLONEDDS_URI as Cyclone does, or --config FILE plus the discovery tag in
 // ERZ_DDS_TAG. pub writes samples numbered 1..count (the number goes into a natural field of
@@ -40,6 +41,7 @@ struct Options {
   std::string mode;
   std::string topic;
   std::string robot_id = "probe-robot";
+  std::string session_id = "probe-session";  // teleop_command: a new id makes a new episode
   std::string config;
   int count = 1;
   double timeout_s = 10.0;
@@ -89,7 +91,7 @@ void Fill(erz_fleet_CameraFrame& s, const Options& o, uint32_t n) {
 
 void Fill(erz_fleet_TeleopCommand& s, const Options& o, uint32_t n) {
   Assign(s.robot_id, o.robot_id);
-  Assign(s.session_id, "probe-session");
+  Assign(s.session_id, o.session_id);
   s.seq = n;
   s.sent_unix_s = NowUnixS();
   s.linear = 0.5;
@@ -409,6 +411,7 @@ int main(int argc, char** argv) {
   app.add_option("--count", o.count, "samples to publish / to receive before exiting 0")
       ->check(CLI::PositiveNumber);
   app.add_option("--robot-id", o.robot_id, "robot_id to publish / to accept");
+  app.add_option("--session-id", o.session_id, "pub teleop_command: the teleop session's id");
   app.add_option("--timeout-s", o.timeout_s, "sub: give up after this; pub: matching and acks");
   app.add_option("--config", o.config,
                  "Cyclone XML file (plus ERZ_DDS_TAG) instead of CYCLONEDDS_URI");
