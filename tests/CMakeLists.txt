@@ -66,3 +66,13 @@ add_test(NAME deploy_systemd_notify
 set_tests_properties(deploy_systemd_units deploy_k8s_manifests deploy_systemd_notify
                      PROPERTIES LABELS deploy)
 # --- end deploy ---
+
+# --- netns (issue 16 item 4): the fleet on eight hosts, each a network namespace of its own on
+# one bridge (tests/netns/fleet_netns_test.sh): PostgreSQL, ingest, two workers, the registry and
+# three robots; a worker host killed and a robot's link down for 60 s. Needs root (ip netns).
+add_test(NAME netns_fleet
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/netns/fleet_netns_test.sh ${CMAKE_SOURCE_DIR}
+                 ${CMAKE_RUNTIME_OUTPUT_DIRECTORY})
+# About 100 s, 60 of them the link-down wait, mostly idle: one processor's worth.
+set_tests_properties(netns_fleet PROPERTIES LABELS netns TIMEOUT 240 PROCESSORS 1)
+# --- end netns ---
