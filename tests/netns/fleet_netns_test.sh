@@ -103,8 +103,9 @@ on_exit() {
   if [[ $rc -ne 0 ]]; then
     for log in "$RUN"/logs/*.log "$RUN"/pg/server.log; do
       [[ -f "$log" ]] || continue
-      echo "--- last lines of $log" >&2
-      tail -n 25 "$log" >&2
+      # Without Cyclone's line per datagram it could not send while a link was down.
+      echo "--- last lines of $log (Cyclone's failed sends left out)" >&2
+      grep -v 'ddsi_udp_conn_write' "$log" | tail -n 25 >&2
     done
   fi
   [[ -n "$WATCHDOG_PID" ]] && kill "$WATCHDOG_PID" 2>/dev/null
@@ -283,7 +284,7 @@ fi
 fleetctl_op() { in_host db "$BIN/fleetctl" "$@" 2>>"$RUN/logs/fleetctl.log"; }
 fleetctl_op --data "$MODELS" registry push "$MODEL" --registry "$REGISTRY" --token-file "$TOKEN" \
   >/dev/null || fail "fleetctl registry push $MODEL failed: $(tail -5 "$RUN/logs/fleetctl.log")"
-T_PUSH=$(now)
+T_RELEASE=$(now)
 fleetctl_op registry alias set stable "$MODEL" --percent 100 --registry "$REGISTRY" \
   --token-file "$TOKEN" >/dev/null || fail "fleetctl registry alias set failed"
 # On the robot: models/<version>/ is published by rename once downloaded and verified
@@ -299,8 +300,8 @@ all_robots_have_model() {
   for r in "${ROBOTS[@]}"; do robot_has_model "$r" || return 1; done
 }
 wait_for 30 "model $MODEL did not reach every robot" all_robots_have_model
-MODEL_S=$(elapsed "$T_PUSH" "$(now)")
-echo "netns: model $MODEL reached all 3 robots ${MODEL_S} s after it was pushed"
+MODEL_S=$(elapsed "$T_RELEASE" "$(now)")
+echo "netns: model $MODEL reached all 3 robots ${MODEL_S} s after the alias stable named it"
 
 # --- 2. episodes recorded on the robots are stored once ---
 
@@ -413,6 +414,9 @@ check() {  # check WHAT GOT EXPECTED
   fi
 }
 for r in "${ROBOTS[@]}"; do
+  # Not vacuous: each robot recorded something to lose.
+  (($(robot_status "$r" samples_recorded) > 40 && $(robot_status "$r" frames_recorded) > 20)) ||
+    check "$r recorded samples and frames" "$(robot_status "$r" samples_recorded)" "more than 40"
   check "$r: episodes stored" "$(sql "SELECT COUNT(*) FROM episodes WHERE robot_id = '$r'")" 2
   check "$r: episodes not complete" \
     "$(sql "SELECT COUNT(*) FROM episodes WHERE robot_id = '$r' AND status <> 'complete'")" 0
