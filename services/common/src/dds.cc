@@ -6,6 +6,10 @@
 #include <cmath>
 #include <cstdlib>
 #include <limits>
+#include <spdlog/spdlog.h>
+#include <string>
+
+#include "common/log.h"
 
 namespace erz::dds {
 namespace {
@@ -209,7 +213,35 @@ void AssignPlain(Seq& seq, std::span<const E> items) {
   seq._release = true;
 }
 
+spdlog::level::level_enum CycloneLevel(uint32_t priority) {
+  if ((priority & DDS_LC_FATAL) != 0) return spdlog::level::critical;
+  if ((priority & DDS_LC_ERROR) != 0) return spdlog::level::err;
+  if ((priority & DDS_LC_WARNING) != 0) return spdlog::level::warn;
+  return spdlog::level::info;
+}
+
+// Cyclone's log sink: called from Cyclone's threads, one call per message.
+void CycloneLogSink(void* /*userdata*/, const dds_log_data_t* data) {
+  static log::RepeatLimiter limiter(5, std::chrono::seconds(10));
+  std::string_view text(data->message, data->size);
+  while (!text.empty() && (text.back() == '\n' || text.back() == '\r')) text.remove_suffix(1);
+  if (text.empty()) return;
+  const std::string site = std::string(data->file == nullptr ? "?" : data->file) + ":" +
+                           std::to_string(data->line);
+  const auto d = limiter.Admit(site, log::RepeatLimiter::Clock::now());
+  if (!d.write) return;
+  const auto level = CycloneLevel(data->priority);
+  if (d.suppressed_before > 0) {
+    spdlog::log(level, "cyclone: {} ({} more like it left out before this one)", text,
+                d.suppressed_before);
+  } else {
+    spdlog::log(level, "cyclone: {}", text);
+  }
+}
+
 }  // namespace
+
+void RouteCycloneLogsToSpdlog() { dds_set_log_sink(&CycloneLogSink, nullptr); }
 
 // ---------------------------------------------------------------------------------------------
 
@@ -294,6 +326,7 @@ std::string CycloneUri(const std::filesystem::path& config_file, std::optional<s
 // ---------------------------------------------------------------------------------------------
 
 Participant::Participant(const ParticipantOptions& options) : domain_id_(options.domain_id) {
+  RouteCycloneLogsToSpdlog();
   if (!options.config.empty()) {
     domain_ = Check(dds_create_domain(domain_id_, options.config.c_str()),
                     "dds_create_domain(" + std::to_string(domain_id_) + ")");

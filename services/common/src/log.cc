@@ -100,4 +100,28 @@ std::shared_ptr<spdlog::logger> SetupLogging(const std::string& service, const s
   return logger;
 }
 
+RepeatLimiter::RepeatLimiter(int burst, Clock::duration window) : burst_(burst), window_(window) {
+  if (burst < 1) throw std::invalid_argument("RepeatLimiter: burst must be at least 1");
+  if (window <= Clock::duration::zero()) {
+    throw std::invalid_argument("RepeatLimiter: window must be positive");
+  }
+}
+
+RepeatLimiter::Decision RepeatLimiter::Admit(const std::string& key, Clock::time_point now) {
+  std::lock_guard lock(mu_);
+  Site& site = sites_[key];
+  if (site.written == 0 || now - site.window_start >= window_) {
+    site.window_start = now;
+    site.written = 0;
+  }
+  if (site.written >= burst_) {
+    ++site.suppressed;
+    return {};
+  }
+  ++site.written;
+  const Decision d{.write = true, .suppressed_before = site.suppressed};
+  site.suppressed = 0;
+  return d;
+}
+
 }  // namespace erz::log

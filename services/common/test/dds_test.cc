@@ -14,6 +14,9 @@
 #include <map>
 #include <random>
 #include <set>
+#include <spdlog/sinks/ostream_sink.h>
+#include <spdlog/spdlog.h>
+#include <sstream>
 #include <thread>
 
 #include "common/sha256.h"
@@ -763,6 +766,16 @@ TEST_F(DdsTest, SecondParticipantWithConfigOnTheSameDomainThrows) {
 }
 
 TEST(DdsConfigTest, BadConfigThrowsNamingTheCall) {
+  // Cyclone's own complaint reaches spdlog's default logger (RouteCycloneLogsToSpdlog), not raw
+  // stderr.
+  std::ostringstream logged;
+  const auto previous = spdlog::default_logger();
+  spdlog::set_default_logger(std::make_shared<spdlog::logger>(
+      "dds-test", std::make_shared<spdlog::sinks::ostream_sink_mt>(logged)));
+  struct Restore {
+    std::shared_ptr<spdlog::logger> logger;
+    ~Restore() { spdlog::set_default_logger(logger); }
+  } restore{previous};
   try {
     Participant p(ParticipantOptions{
         .domain_id = 3, .config = "<CycloneDDS><Domain><NoSuchElement/></Domain></CycloneDDS>"});
@@ -771,6 +784,8 @@ TEST(DdsConfigTest, BadConfigThrowsNamingTheCall) {
     EXPECT_NE(std::string(e.what()).find("dds_create_domain(3)"), std::string::npos) << e.what();
     EXPECT_LT(e.code(), 0);
   }
+  EXPECT_NE(logged.str().find("cyclone: "), std::string::npos) << logged.str();
+  EXPECT_NE(logged.str().find("NoSuchElement"), std::string::npos) << logged.str();
 }
 
 TEST(DdsConfigTest, CheckThrowsWithRetcodeText) {

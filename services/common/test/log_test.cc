@@ -122,5 +122,26 @@ TEST(JsonFormatter, HostileMessagesStayOneValidJsonObjectPerLine) {
   EXPECT_EQ(n, messages.size());
 }
 
+TEST(RepeatLimiter, WritesABurstPerWindowThenCountsWhatItLeftOut) {
+  using std::chrono::seconds;
+  RepeatLimiter limiter(2, seconds(10));
+  const RepeatLimiter::Clock::time_point t0{};
+  EXPECT_TRUE(limiter.Admit("a.c:1", t0).write);
+  EXPECT_TRUE(limiter.Admit("a.c:1", t0 + seconds(1)).write);
+  for (int i = 0; i < 3; ++i) EXPECT_FALSE(limiter.Admit("a.c:1", t0 + seconds(2)).write);
+  // Another site has its own budget.
+  EXPECT_TRUE(limiter.Admit("b.c:7", t0 + seconds(2)).write);
+  // The window that began with the first line has passed: written again, with the count.
+  const auto next = limiter.Admit("a.c:1", t0 + seconds(10));
+  EXPECT_TRUE(next.write);
+  EXPECT_EQ(next.suppressed_before, 3);
+  EXPECT_EQ(limiter.Admit("a.c:1", t0 + seconds(11)).suppressed_before, 0);
+}
+
+TEST(RepeatLimiter, RefusesABadBurstOrWindow) {
+  EXPECT_THROW(RepeatLimiter(0, std::chrono::seconds(1)), std::invalid_argument);
+  EXPECT_THROW(RepeatLimiter(1, std::chrono::seconds(0)), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace erz::log

@@ -56,6 +56,12 @@ class DdsError : public std::runtime_error {
 // Returns rc when it is >= 0 (a count or an entity handle); throws DdsError(call, rc) otherwise.
 dds_return_t Check(dds_return_t rc, std::string_view call);
 
+// Routes Cyclone's own log (fatal, error, warning and info messages) into spdlog's default
+// logger at the matching level, through a log::RepeatLimiter (at most 5 lines per source
+// location per 10 s, then one saying how many were left out), instead of Cyclone writing it
+// raw to stderr. Every Participant calls it; calling it again changes nothing.
+void RouteCycloneLogsToSpdlog();
+
 // ---------------------------------------------------------------------------------------------
 // Limits of the data model (enforced by Writer<T>::Write through Validate below)
 

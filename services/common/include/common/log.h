@@ -4,7 +4,11 @@
 #include <spdlog/formatter.h>
 #include <spdlog/spdlog.h>
 
+#include <chrono>
+#include <cstdint>
+#include <map>
 #include <memory>
+#include <mutex>
 #include <string>
 
 namespace erz::log {
@@ -38,5 +42,32 @@ class JsonFormatter : public spdlog::formatter {
 // accepts or `format` not one ParseFormat accepts.
 std::shared_ptr<spdlog::logger> SetupLogging(const std::string& service, const std::string& level,
                                              const std::string& format = "text");
+
+// Keeps a message that repeats from flooding the log: of the messages with the same key (a
+// source location, say), at most `burst` per `window` are written; the rest are counted, and the
+// first one written after them says how many were left out. Cyclone DDS, for one, logs every
+// failed UDP send, about 50 lines a second per robot while a link is down. Thread-safe.
+class RepeatLimiter {
+ public:
+  using Clock = std::chrono::steady_clock;
+  RepeatLimiter(int burst, Clock::duration window);
+
+  struct Decision {
+    bool write = false;
+    std::int64_t suppressed_before = 0;  // left out since the last one written (when write)
+  };
+  Decision Admit(const std::string& key, Clock::time_point now);
+
+ private:
+  struct Site {
+    Clock::time_point window_start{};
+    int written = 0;
+    std::int64_t suppressed = 0;
+  };
+  const int burst_;
+  const Clock::duration window_;
+  std::mutex mu_;
+  std::map<std::string, Site> sites_;
+};
 
 }  // namespace erz::log
