@@ -1,9 +1,11 @@
 // AliasDb on PostgreSQL (registry/alias_db.h): the aliases and their log in a PostgreSQL
 // database, on storage's libpq layer (storage/pg_db.h).
 //
-// Several registries may share the database: Set locks its alias (a transaction-scoped
-// advisory lock, taken before reading it), so two changes of one alias take turns and each
-// logs the state the other left; readers never wait.
+// Several registries may share the database: Set and SetMinVersion lock their alias (a
+// transaction-scoped advisory lock, taken before reading it), so two changes of one alias take
+// turns and each logs the state the other left; readers never wait. The log's seq is an
+// identity column: it only grows, and one alias's entries get theirs in the order of their
+// (locked) transactions, so LatestSeq and FirstSeq mean what they mean on SQLite.
 #include <string_view>
 
 #include "common/clock.h"
@@ -49,6 +51,12 @@ CREATE TRIGGER alias_log_no_change BEFORE UPDATE OR DELETE ON alias_log
 CREATE TRIGGER alias_log_no_truncate BEFORE TRUNCATE ON alias_log
   FOR EACH STATEMENT EXECUTE FUNCTION alias_log_is_append_only();
 )sql",
+    // 2: the channel's minimum version (signed assignments), SQLite's step 2. Adding a column
+    // fires no row trigger, so the append-only log takes it.
+    R"sql(
+ALTER TABLE aliases ADD COLUMN min_version TEXT NOT NULL DEFAULT '';
+ALTER TABLE alias_log ADD COLUMN min_version TEXT NOT NULL DEFAULT '';
+)sql",
 };
 
 constexpr std::string_view kVersionTable = "registry_schema_version";
@@ -59,7 +67,8 @@ constexpr std::string_view kSessionSql = "SET lock_timeout = 5000";
 constexpr int kAliasLockSpace = 0x45525a41;  // "ERZA"
 
 constexpr std::string_view kPgSelectAlias =
-    "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s FROM aliases";
+    "SELECT alias, version, rollout_percent, base_version, note, updated_unix_s, min_version "
+    "FROM aliases";
 
 AliasRow ReadPgRow(const Result& r, int i) {
   AliasRow a;
@@ -69,6 +78,7 @@ AliasRow ReadPgRow(const Result& r, int i) {
   a.base_version = r.Text(i, 3);
   a.note = r.Text(i, 4);
   a.updated_unix_s = r.Double(i, 5);
+  a.min_version = r.Text(i, 6);
   return a;
 }
 
@@ -97,51 +107,51 @@ class PgAliasDb final : public AliasDb {
                 const std::string& note, double now_unix_s) override {
     const std::string what = "set alias " + alias;
     Transaction tx(conn_, what);
-    conn_.Exec("SELECT pg_advisory_xact_lock($1, hashtext($2))",
-               Params().Add(kAliasLockSpace).Add(alias), what);
+    LockAlias(alias, what);
     const std::optional<AliasRow> current = Find(alias);
     SetResult result = Plan(current, alias, version, rollout_percent, note, now_unix_s);
     if (!result.changed) {
       tx.Commit();  // the same state again: nothing to log or announce
       return result;
     }
-    const AliasRow& row = result.row;
-    conn_.Exec(
-        "INSERT INTO aliases(alias, version, rollout_percent, base_version, note, "
-        "updated_unix_s) VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT(alias) DO UPDATE SET "
-        "version = excluded.version, rollout_percent = excluded.rollout_percent, "
-        "base_version = excluded.base_version, note = excluded.note, "
-        "updated_unix_s = excluded.updated_unix_s",
-        Params()
-            .Add(row.alias)
-            .Add(row.version)
-            .Add(row.rollout_percent)
-            .Add(row.base_version)
-            .Add(row.note)
-            .Add(row.updated_unix_s),
-        what);
-    Params log;
-    log.Add(row.alias).Add(row.version).Add(row.rollout_percent).Add(row.base_version);
-    log.Add(current ? current->version : std::string());
-    if (current) {
-      log.Add(current->rollout_percent);
-    } else {
-      log.AddNull();
-    }
-    log.Add(row.note).Add(row.updated_unix_s);
-    conn_.Exec(
-        "INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version, "
-        "previous_percent, note, changed_unix_s) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
-        log, what);
+    WriteChange(result.row, current, what);
     tx.Commit();
     return result;
+  }
+
+  SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
+                          const std::string& note, double now_unix_s) override {
+    const std::string what = "set the minimum version of alias " + alias;
+    Transaction tx(conn_, what);
+    LockAlias(alias, what);
+    const AliasRow current = Get(alias);
+    const SetResult result = PlanMinVersion(current, min_version, note, now_unix_s);
+    if (result.changed) WriteChange(result.row, current, what);
+    tx.Commit();
+    return result;
+  }
+
+  std::int64_t LatestSeq(const std::string& alias) override {
+    const Result r = conn_.Exec("SELECT MAX(seq) FROM alias_log WHERE alias = $1",
+                                Params().Add(alias), "read the latest seq of alias " + alias);
+    return r.IsNull(0, 0) ? 0 : r.Int64(0, 0);
+  }
+
+  std::optional<std::int64_t> FirstSeq(const std::string& alias,
+                                       const std::string& version) override {
+    const Result r =
+        conn_.Exec("SELECT MIN(seq) FROM alias_log WHERE alias = $1 AND version = $2",
+                   Params().Add(alias).Add(version),
+                   "read when alias " + alias + " first held " + version);
+    if (r.IsNull(0, 0)) return std::nullopt;
+    return r.Int64(0, 0);
   }
 
   std::vector<AliasLogEntry> Log(const std::string& alias) override {
     const std::string what = "read the log of alias " + alias;
     const Result r = conn_.Exec(
         "SELECT seq, version, rollout_percent, base_version, previous_version, previous_percent, "
-        "note, changed_unix_s FROM alias_log WHERE alias = $1 ORDER BY seq",
+        "note, changed_unix_s, min_version FROM alias_log WHERE alias = $1 ORDER BY seq",
         Params().Add(alias), what);
     std::vector<AliasLogEntry> out;
     for (int i = 0; i < r.rows(); ++i) {
@@ -154,6 +164,7 @@ class PgAliasDb final : public AliasDb {
       e.previous_percent = r.IsNull(i, 5) ? 0 : r.Double(i, 5);
       e.note = r.Text(i, 6);
       e.changed_unix_s = r.Double(i, 7);
+      e.min_version = r.Text(i, 8);
       out.push_back(std::move(e));
     }
     if (out.empty() && !Find(alias)) throw storage::NotFoundError("no alias " + alias);
@@ -161,6 +172,48 @@ class PgAliasDb final : public AliasDb {
   }
 
  private:
+  // Takes the alias's lock until the open transaction ends.
+  void LockAlias(const std::string& alias, const std::string& what) {
+    conn_.Exec("SELECT pg_advisory_xact_lock($1, hashtext($2))",
+               Params().Add(kAliasLockSpace).Add(alias), what);
+  }
+
+  // Writes `row` and its log entry (`current` is the row before; nullopt for a new alias), in
+  // the caller's transaction.
+  void WriteChange(const AliasRow& row, const std::optional<AliasRow>& current,
+                   const std::string& what) {
+    conn_.Exec(
+        "INSERT INTO aliases(alias, version, rollout_percent, base_version, note, "
+        "updated_unix_s, min_version) VALUES ($1, $2, $3, $4, $5, $6, $7) "
+        "ON CONFLICT(alias) DO UPDATE SET version = excluded.version, "
+        "rollout_percent = excluded.rollout_percent, base_version = excluded.base_version, "
+        "note = excluded.note, updated_unix_s = excluded.updated_unix_s, "
+        "min_version = excluded.min_version",
+        Params()
+            .Add(row.alias)
+            .Add(row.version)
+            .Add(row.rollout_percent)
+            .Add(row.base_version)
+            .Add(row.note)
+            .Add(row.updated_unix_s)
+            .Add(row.min_version),
+        what);
+    Params log;
+    log.Add(row.alias).Add(row.version).Add(row.rollout_percent).Add(row.base_version);
+    log.Add(current ? current->version : std::string());
+    if (current) {
+      log.Add(current->rollout_percent);
+    } else {
+      log.AddNull();
+    }
+    log.Add(row.note).Add(row.updated_unix_s).Add(row.min_version);
+    conn_.Exec(
+        "INSERT INTO alias_log(alias, version, rollout_percent, base_version, previous_version, "
+        "previous_percent, note, changed_unix_s, min_version) "
+        "VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+        log, what);
+  }
+
   Conn conn_;
 };
 

@@ -1,8 +1,9 @@
 // The registry's alias database (registry/alias_db.h): on both backends (SQLite, PostgreSQL) the
-// base rule, the log and its append-only rule enforced by the database itself, reopening, and a
-// newer schema refused; on SQLite a file written before the registry used storage's migrations
-// still opens with its data; typed errors answer over HTTP by type (NotFoundError 404, other
-// StorageError 500 "internal error").
+// base rule, the log and its append-only rule enforced by the database itself, the channel's
+// minimum version and the seq order of versions, reopening, and a newer schema refused; on
+// SQLite a file written before the registry used storage's migrations still opens with its
+// data; typed errors answer over HTTP by type (NotFoundError 404, other StorageError 500
+// "internal error").
 #include "registry/alias_db.h"
 
 #include <gmock/gmock.h>
@@ -116,8 +117,9 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
     EXPECT_EQ(set.row.base_version, "v-a");
     EXPECT_EQ(db->Log("stable").size(), 3u);
   }
-  // Adopted by the migration runner, and the log is still append-only.
-  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 1);
+  // Adopted by the migration runner (and brought to version 2, the minimum version), and the
+  // log is still append-only.
+  EXPECT_EQ(RawInt(db_file(), "SELECT MAX(version) FROM schema_version"), 2);
   sqlite3* raw = nullptr;
   ASSERT_EQ(sqlite3_open(db_file().c_str(), &raw), SQLITE_OK);
   EXPECT_NE(sqlite3_exec(raw, "DELETE FROM alias_log", nullptr, nullptr, nullptr), SQLITE_OK);
@@ -125,7 +127,7 @@ TEST_F(AliasDbTest, OpensADatabaseWrittenBeforeMigrationsWithItsData) {
   EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM alias_log"), 3);
   // Opening it again changes nothing.
   EXPECT_EQ(OpenSqliteAliasDb(db_file())->Get("stable").rollout_percent, 100);
-  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 1);
+  EXPECT_EQ(RawInt(db_file(), "SELECT COUNT(*) FROM schema_version"), 2);
 }
 
 TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
@@ -145,7 +147,7 @@ TEST_F(AliasDbTest, TheRegistryServesAnOldDatabase) {
 
 TEST_F(AliasDbTest, RefusesADatabaseFromANewerRegistry) {
   OpenSqliteAliasDb(db_file());
-  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(2, 0)");
+  RawExec(db_file(), "INSERT INTO schema_version(version, applied_unix_s) VALUES(3, 0)");
   EXPECT_THROW(OpenSqliteAliasDb(db_file()), storage::SchemaTooNewError);
   RegistryOptions o;
   o.data_dir = registry_dir();
@@ -304,14 +306,50 @@ TEST_P(AliasDbBackendTest, TheDatabaseRefusesToRewriteTheLog) {
 TEST_P(AliasDbBackendTest, ReopensWithItsDataAndRefusesANewerSchema) {
   Open()->Set("stable", "v-a", 40, "staged", 1000);
   EXPECT_EQ(Open()->Get("stable").rollout_percent, 40);
-  EXPECT_EQ(Count("SELECT COUNT(*) FROM " + version_table()), 1);  // migrated once
-  EXPECT_EQ(Raw("INSERT INTO " + version_table() + "(version, applied_unix_s) VALUES(2, 0)"), "");
+  // Each step recorded once (reopening ran none again), up to version 2 (the minimum version).
+  EXPECT_EQ(Count("SELECT COUNT(*) FROM " + version_table()), 2);
+  EXPECT_EQ(Count("SELECT MAX(version) FROM " + version_table()), 2);
+  EXPECT_EQ(Raw("INSERT INTO " + version_table() + "(version, applied_unix_s) VALUES(3, 0)"), "");
   try {
     Open();
     ADD_FAILURE() << "a newer schema was opened";
   } catch (const storage::SchemaTooNewError& e) {
     EXPECT_THAT(e.what(), HasSubstr("registry database"));
   }
+}
+
+// The channel minimum (migration 2): logged like a change (the alias's latest seq grows), carried
+// over by later changes, unchanged when set again; FirstSeq orders versions on the channel.
+TEST_P(AliasDbBackendTest, MinimumVersionIsLoggedAndCarriedOver) {
+  const std::unique_ptr<AliasDb> db = Open();
+  EXPECT_THROW(db->SetMinVersion("nope", "v-a", "", 1), storage::NotFoundError);
+  EXPECT_EQ(db->LatestSeq("stable"), 0);
+  db->Set("stable", "v-a", 100, "", 1);
+  db->Set("other", "v-x", 100, "", 2);
+  db->Set("stable", "v-b", 100, "", 3);
+  const std::int64_t a = *db->FirstSeq("stable", "v-a");
+  const std::int64_t b = *db->FirstSeq("stable", "v-b");
+  EXPECT_LT(a, b);
+  EXPECT_FALSE(db->FirstSeq("stable", "v-x")) << "held another alias only";
+  EXPECT_EQ(db->LatestSeq("stable"), b);
+
+  const AliasDb::SetResult set = db->SetMinVersion("stable", "v-b", "floor", 4);
+  EXPECT_TRUE(set.changed);
+  EXPECT_EQ(set.row.min_version, "v-b");
+  EXPECT_EQ(set.row.version, "v-b");
+  EXPECT_GT(db->LatestSeq("stable"), b);
+  EXPECT_EQ(db->FirstSeq("stable", "v-b"), b) << "the version keeps its place";
+  EXPECT_FALSE(db->SetMinVersion("stable", "v-b", "again", 5).changed);
+  const std::vector<AliasLogEntry> log = db->Log("stable");
+  ASSERT_EQ(log.size(), 3u);
+  EXPECT_EQ(log.back().min_version, "v-b");
+  EXPECT_EQ(log.back().previous_version, "v-b");
+  EXPECT_EQ(log.front().min_version, "");
+
+  db->Set("stable", "v-c", 10, "canary", 6);
+  EXPECT_EQ(db->Get("stable").min_version, "v-b") << "carried over by an alias change";
+  EXPECT_EQ(db->Log("stable").back().min_version, "v-b");
+  EXPECT_EQ(db->Get("other").min_version, "");
 }
 
 // Two registries changing one alias at once (two connections) take turns: every log entry's

@@ -17,8 +17,12 @@
 //             previous_version ("" when none), previous_percent (NULL when none), note,
 //             changed_unix_s); triggers refuse UPDATE and DELETE (PostgreSQL: and TRUNCATE), so
 //             the history cannot be rewritten through SQL either.
+// Version 2 (on both) adds min_version TEXT ("" when none) to both tables: the channel's
+// minimum version, carried over by every alias change and logged when it changes (the signed
+// assignment names it, registry/assignment.h).
 // SQLite files written before the registry used storage's migrations (PRAGMA user_version = 1,
-// no `schema_version` table) hold exactly this schema; migration 1 accepts them as they are.
+// no `schema_version` table) hold exactly version 1's schema; migration 1 accepts them as they
+// are.
 //
 // Errors: the StorageError family (storage/errors.h): NotFoundError for an alias that does not
 // exist, SchemaTooNewError for a database from a newer registry, StorageError for the rest.
@@ -42,6 +46,7 @@ struct AliasRow {
   std::string base_version;  // what robots outside the rollout get; "" when none
   std::string note;
   double updated_unix_s = 0;
+  std::string min_version;  // the channel's minimum version; "" when none
 };
 
 // One change of an alias, as logged.
@@ -54,6 +59,7 @@ struct AliasLogEntry {
   double previous_percent = 0;   // meaningful only with a previous_version
   std::string note;
   double changed_unix_s = 0;
+  std::string min_version;  // the minimum as of this entry; "" when none
 };
 
 class AliasDb {
@@ -81,6 +87,20 @@ class AliasDb {
   virtual SetResult Set(const std::string& alias, const std::string& version,
                         double rollout_percent, const std::string& note, double now_unix_s) = 0;
 
+  // Sets the alias's minimum version, logged like an alias change (the same version, percent
+  // and base; previous_version and previous_percent are what they were), so the alias's latest
+  // seq grows. Setting the same minimum again changes nothing. Throws NotFoundError("no alias
+  // ALIAS") when the alias does not exist. The caller has checked the version (FirstSeq).
+  virtual SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
+                                  const std::string& note, double now_unix_s) = 0;
+
+  // The seq of the alias's latest log entry, 0 when it has none.
+  virtual std::int64_t LatestSeq(const std::string& alias) = 0;
+  // The seq of the first log entry of `alias` that names `version`, nullopt when the alias
+  // never held it: the order of versions on a channel.
+  virtual std::optional<std::int64_t> FirstSeq(const std::string& alias,
+                                               const std::string& version) = 0;
+
   // The alias's changes, oldest first. Throws NotFoundError("no alias ALIAS") when the alias
   // neither exists nor has a history.
   virtual std::vector<AliasLogEntry> Log(const std::string& alias) = 0;
@@ -89,9 +109,14 @@ class AliasDb {
   AliasDb() = default;
   // What Set makes of `current` (nullopt: a new alias): the row to store, and whether it
   // differs from `current` at all (when not, nothing is written). Both backends use this.
+  // The minimum version is carried over from `current`.
   static SetResult Plan(const std::optional<AliasRow>& current, const std::string& alias,
                         const std::string& version, double rollout_percent, const std::string& note,
                         double now_unix_s);
+  // What SetMinVersion makes of the alias `current`: the same, but for min_version, note and
+  // updated_unix_s; unchanged when the minimum is what it was. Both backends use this.
+  static SetResult PlanMinVersion(const AliasRow& current, const std::string& min_version,
+                                  const std::string& note, double now_unix_s);
 };
 
 // Opens (creating) the SQLite database `file` and brings its schema to the latest version.
