@@ -260,8 +260,7 @@ AliasDb::SetResult AliasDb::Plan(const std::optional<AliasRow>& current, const s
   return result;
 }
 
-AliasDb::SetResult AliasDb::PlanMinVersion(const AliasRow& current,
-                                           const std::string& min_version,
+AliasDb::SetResult AliasDb::PlanMinVersion(const AliasRow& current, const std::string& min_version,
                                            const std::string& note, double now_unix_s) {
   SetResult result;
   result.row = current;

@@ -139,10 +139,9 @@ class PgAliasDb final : public AliasDb {
 
   std::optional<std::int64_t> FirstSeq(const std::string& alias,
                                        const std::string& version) override {
-    const Result r =
-        conn_.Exec("SELECT MIN(seq) FROM alias_log WHERE alias = $1 AND version = $2",
-                   Params().Add(alias).Add(version),
-                   "read when alias " + alias + " first held " + version);
+    const Result r = conn_.Exec("SELECT MIN(seq) FROM alias_log WHERE alias = $1 AND version = $2",
+                                Params().Add(alias).Add(version),
+                                "read when alias " + alias + " first held " + version);
     if (r.IsNull(0, 0)) return std::nullopt;
     return r.Int64(0, 0);
   }

@@ -377,6 +377,36 @@ TEST_P(AliasDbBackendTest, ConcurrentChangesOfOneAliasTakeTurns) {
   EXPECT_EQ(first->Get("stable").version, log.back().version);
 }
 
+// A change of the minimum and a change of the version at once take turns too: neither writes
+// back the other's old value (a lost minimum would let a robot be sent below it).
+TEST_P(AliasDbBackendTest, ConcurrentMinimumAndVersionChangesLoseNeither) {
+  const std::unique_ptr<AliasDb> first = Open();
+  first->Set("stable", "v-0", 100, "", 1000);
+  constexpr int kChanges = 20;
+  std::thread versions([&] {
+    const std::unique_ptr<AliasDb> db = Open();
+    for (int i = 0; i < kChanges; ++i) db->Set("stable", "v-" + std::to_string(i + 1), 100, "", 1);
+  });
+  std::thread minimums([&] {
+    const std::unique_ptr<AliasDb> db = Open();
+    for (int i = 0; i < kChanges; ++i) db->SetMinVersion("stable", "m-" + std::to_string(i), "", 1);
+  });
+  versions.join();
+  minimums.join();
+  const std::vector<AliasLogEntry> log = first->Log("stable");
+  ASSERT_EQ(log.size(), 1u + 2 * kChanges);
+  for (std::size_t i = 1; i < log.size(); ++i) {
+    EXPECT_EQ(log[i].previous_version, log[i - 1].version) << "entry " << i;
+    // Each entry changes one thing: the minimum or the version, the other carried over.
+    EXPECT_TRUE(log[i].min_version == log[i - 1].min_version ||
+                log[i].version == log[i - 1].version)
+        << "entry " << i << " changed both";
+  }
+  const AliasRow now = first->Get("stable");
+  EXPECT_EQ(now.version, "v-" + std::to_string(kChanges));
+  EXPECT_EQ(now.min_version, "m-" + std::to_string(kChanges - 1));
+}
+
 // A migration appended to one backend's list and not the other's would give one version two
 // meanings: both must end at the same version.
 TEST_F(AliasDbTest, BothBackendsMigrateToTheSameVersion) {

@@ -18,8 +18,8 @@
 namespace erz::registry::testing {
 namespace {
 
-using ::testing::HasSubstr;
 using storage::testing::Backend;
+using ::testing::HasSubstr;
 
 // A statement as the registry would sign it, valid from now for ten minutes.
 Assignment SampleAssignment(double now_unix_s) {
