@@ -91,7 +91,9 @@ if(ERZ_SANITIZE)
   # -O1: what the sanitizer documentation recommends; the tests run 2-3x faster than at -O0 and
   # the reports keep usable stacks. -g1 (line tables): the reports keep file:line, and each
   # translation unit compiles in about half the time of -g (http_server.cc: 67 s vs 130 s).
-  add_compile_options(-O1 -g1 -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  set(ERZ_SANITIZE_OPT "-O1" CACHE STRING "Optimization level of the sanitizer build")
+  add_compile_options(${ERZ_SANITIZE_OPT} -g1 -fsanitize=address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
