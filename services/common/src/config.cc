@@ -104,4 +104,32 @@ bool ParseCommandLine(CLI::App& app, int argc, const char* const* argv, std::ost
   }
 }
 
+void AddTlsServerOptions(CLI::App& app, std::string& cert_file, std::string& key_file,
+                         const std::string& what) {
+  auto* cert = app.add_option("--tls-cert", cert_file,
+                              "PEM certificate chain: the " + what +
+                                  " port speaks HTTPS only (with --tls-key)")
+                   ->check(CLI::ExistingFile);
+  auto* key = app.add_option("--tls-key", key_file, "PEM private key of --tls-cert (unencrypted)")
+                  ->check(CLI::ExistingFile);
+  cert->needs(key);
+  key->needs(cert);
+}
+
+void AddTlsCaOption(CLI::App& app, std::string& ca_file) {
+  app.add_option("--tls-ca", ca_file,
+                 "PEM CA certificate (the fleet's DIR/pki/ca.pem) that https:// servers must "
+                 "chain to; the system's trust store is not used")
+      ->check(CLI::ExistingFile);
+}
+
+void RequireTlsCaForHttps(const std::string& url_flag, const std::string& url,
+                          const std::string& ca_file) {
+  if (url.rfind("https://", 0) == 0 && ca_file.empty()) {
+    throw ConfigError(url_flag + " " + url +
+                      ": needs --tls-ca FILE, the fleet CA's certificate (DIR/pki/ca.pem) to "
+                      "verify the server against; the system's trust store is not used");
+  }
+}
+
 }  // namespace erz::config

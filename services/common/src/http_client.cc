@@ -215,7 +215,13 @@ struct Client::Impl {
         throw TransportError(what + ": response body exceeds " +
                              std::to_string(d.options.max_body_bytes) + " bytes");
       }
-      const std::string text = what + ": " + why;
+      std::string text = what + ": " + why;
+      // A TLS server drops a plain request without a word (nothing it could send is HTTP).
+      if (!d.tls_context && !reused &&
+          (ec == bhttp::error::end_of_stream || ec == net::error::connection_reset ||
+           ec == net::error::eof)) {
+        text += " (the server hung up without answering: if it serves HTTPS only, use https://)";
+      }
       if (ec == beast::error::timeout) throw TimeoutError(text);
       if (IsTlsError(ec)) throw TlsError(text);
       throw TransportError(text);

@@ -7,6 +7,8 @@
 #include <stdexcept>
 #include <utility>
 
+#include "common/config.h"
+
 namespace erz::metrics {
 
 prometheus::Histogram::BucketBoundaries HttpBuckets() {
@@ -151,6 +153,7 @@ void AddOpsOptions(CLI::App& app, OpsServerOptions& options) {
       ->check(CLI::Range(0, 65535));
   app.add_option("--metrics-address", options.address, "address for --metrics-port")
       ->capture_default_str();
+  config::AddTlsServerOptions(app, options.tls_cert_file, options.tls_key_file, "metrics");
 }
 
 OpsServer::OpsServer(OpsServerOptions options, Metrics& metrics, ReadyCheck ready)
@@ -166,6 +169,9 @@ void OpsServer::Start() {
   so.address = options_.address;
   so.port = static_cast<std::uint16_t>(options_.port);
   so.max_body_bytes = 4096;
+  if (!options_.tls_cert_file.empty() || !options_.tls_key_file.empty()) {
+    so.tls = http::ServerOptions::Tls{options_.tls_cert_file, options_.tls_key_file};
+  }
   so.observe = [m = http_metrics_.get()](const http::Request& req, std::string_view route,
                                          int status, std::chrono::nanoseconds elapsed) {
     m->Observe(req, route, status, elapsed);
@@ -173,7 +179,8 @@ void OpsServer::Start() {
   server_ = std::make_unique<http::Server>(*loop_, so);
   AddOpsRoutes(*server_, metrics_, ready_);
   server_->Start();
-  spdlog::info("metrics on http://{}:{}/metrics", options_.address, server_->port());
+  spdlog::info("metrics on {}://{}:{}/metrics", so.tls ? "https" : "http", options_.address,
+               server_->port());
 }
 
 void OpsServer::Stop() {

@@ -312,7 +312,8 @@ TEST_F(TlsTest, PlainHttpToTheTlsPortIsNotServed) {
   try {
     const ClientResponse r = plain.Get("/hello");
     ADD_FAILURE() << "a plain request was answered " << r.status;
-  } catch (const TransportError&) {
+  } catch (const TransportError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("if it serves HTTPS only, use https://"));
   }
   // Below the client: nothing that comes back is an HTTP answer, and the server hangs up.
   RawSocket raw(server.port());

@@ -52,4 +52,18 @@ void AddCommonOptions(CLI::App& app, CommonOptions& options);
 bool ParseCommandLine(CLI::App& app, int argc, const char* const* argv,
                       std::ostream& out = std::cout);
 
+// The TLS flags every HTTP server and client takes (certificates from `fleetctl pki`):
+//   --tls-cert F, --tls-key F  the server's PEM certificate chain and its unencrypted key: the
+//                              port then speaks HTTPS only. Both or neither; each must exist.
+// `what` names the port in the help text ("HTTP", "metrics"). The strings must outlive the parse.
+void AddTlsServerOptions(CLI::App& app, std::string& cert_file, std::string& key_file,
+                         const std::string& what);
+//   --tls-ca F                 the PEM CA certificate (DIR/pki/ca.pem) that HTTPS servers this
+//                              process calls must chain to; their host name is checked too.
+void AddTlsCaOption(CLI::App& app, std::string& ca_file);
+// The system's trust store is never used for the fleet's own services: throws ConfigError
+// "<url_flag> https://...: needs --tls-ca ..." when `url` is https:// and `ca_file` is empty.
+void RequireTlsCaForHttps(const std::string& url_flag, const std::string& url,
+                          const std::string& ca_file);
+
 }  // namespace erz::config

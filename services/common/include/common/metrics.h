@@ -112,10 +112,13 @@ using ReadyCheck = std::function<std::string()>;
 // `server`, before its Start(). `metrics` must outlive the server.
 void AddOpsRoutes(http::Server& server, Metrics& metrics, ReadyCheck ready);
 
-// --metrics-port and --metrics-address, for services without an HTTP API of their own.
+// --metrics-port and --metrics-address, for services without an HTTP API of their own, and
+// --tls-cert / --tls-key (config.h's AddTlsServerOptions): the port then speaks HTTPS only.
 struct OpsServerOptions {
   std::string address = "127.0.0.1";
-  int port = -1;  // -1: off; 0: a free port (logged); else that port
+  int port = -1;              // -1: off; 0: a free port (logged); else that port
+  std::string tls_cert_file;  // both set: HTTPS (http::ServerOptions::tls); both "": plain HTTP
+  std::string tls_key_file;
 };
 void AddOpsOptions(CLI::App& app, OpsServerOptions& options);
 
@@ -125,8 +128,9 @@ class OpsServer {
  public:
   OpsServer(OpsServerOptions options, Metrics& metrics, ReadyCheck ready);
   ~OpsServer();
-  // Binds and serves (logs "metrics on http://ADDRESS:PORT/metrics"); does nothing when off.
-  // Throws std::runtime_error naming the address when it cannot bind.
+  // Binds and serves (logs "metrics on http[s]://ADDRESS:PORT/metrics"); does nothing when off.
+  // Throws std::runtime_error naming the address when it cannot bind, std::invalid_argument
+  // naming the file when the TLS certificate or key cannot be used.
   void Start();
   void Stop();
   bool enabled() const { return options_.port >= 0; }
