@@ -138,7 +138,7 @@ endif()
 include(ErzLinkCheck)
 erz_forbid_links(TARGET edge-agent
                  FORBIDDEN erz_sim erz_pipeline erz_storage erz_nav_train erz_sim_depth erz_eval
-                           erz_ingest erz_worker erz_registry SQLite::SQLite3)
+                           erz_ingest erz_worker erz_registry erz_pki SQLite::SQLite3)
 
 # Test groups, so that scripts/test builds each test once:
 #   unit_tests   every unit-test executable (the *_tests targets other than integration_tests) that

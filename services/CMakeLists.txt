@@ -1,5 +1,6 @@
 add_subdirectory(common)
 add_subdirectory(auth)
+add_subdirectory(pki)
 add_subdirectory(erz-sim)
 add_subdirectory(pipeline)
 add_subdirectory(frodobots)

@@ -1,0 +1,447 @@
+// The fleet CA of pki/pki.h on OpenSSL 3's X.509 API: key generation, certificate building and
+// signing, and the checks of List. This file chooses the contents; OpenSSL does the cryptography.
+#include "pki/pki.h"
+
+#include <arpa/inet.h>
+#include <openssl/bn.h>
+#include <openssl/err.h>
+#include <openssl/evp.h>
+#include <openssl/pem.h>
+#include <openssl/rand.h>
+#include <openssl/x509.h>
+#include <openssl/x509v3.h>
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <cctype>
+#include <ctime>
+#include <memory>
+#include <system_error>
+
+#include "common/files.h"
+
+namespace erz::pki {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr const char* kOrganization = "ERZ fleet";
+constexpr int kMaxDays = 36500;
+constexpr long kBackdateS = 60;  // notBefore lies this far before the issue (clock skew)
+
+template <typename T, void (*Free)(T*)>
+struct Deleter {
+  void operator()(T* p) const { Free(p); }
+};
+using KeyPtr = std::unique_ptr<EVP_PKEY, Deleter<EVP_PKEY, EVP_PKEY_free>>;
+using CertPtr = std::unique_ptr<X509, Deleter<X509, X509_free>>;
+using BioPtr = std::unique_ptr<BIO, Deleter<BIO, BIO_free_all>>;
+using BnPtr = std::unique_ptr<BIGNUM, Deleter<BIGNUM, BN_free>>;
+
+// The reason of OpenSSL's latest error (and clears the queue), or "unknown reason".
+std::string OpenSslReason() {
+  const unsigned long code = ERR_peek_last_error();
+  const char* reason = code != 0 ? ERR_reason_error_string(code) : nullptr;
+  ERR_clear_error();
+  return reason != nullptr ? reason : "unknown reason";
+}
+
+// Throws std::runtime_error "pki: <what> failed: <OpenSSL's reason>" unless `ok`: these steps
+// fail only when OpenSSL itself cannot work (out of memory, no randomness).
+void Check(bool ok, const std::string& what) {
+  if (!ok) throw std::runtime_error("pki: " + what + " failed: " + OpenSslReason());
+}
+
+void CheckDays(int days) {
+  if (days < 1 || days > kMaxDays) {
+    throw PkiError("validity of " + std::to_string(days) + " days: must be 1.." +
+                   std::to_string(kMaxDays));
+  }
+}
+
+void CheckName(const std::string& name) {
+  const auto ok_char = [](char c) {
+    return (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '.' || c == '_' || c == '-';
+  };
+  const bool ok = !name.empty() && name.size() <= 64 &&
+                  std::isalnum(static_cast<unsigned char>(name.front())) &&
+                  std::all_of(name.begin(), name.end(), ok_char);
+  if (!ok) {
+    throw PkiError("certificate name '" + name +
+                   "': use 1 to 64 of a-z 0-9 . _ -, starting with a letter or a digit");
+  }
+  if (name == "ca") throw PkiError("certificate name 'ca' is the CA's own");
+}
+
+bool IsIpAddress(const std::string& s) {
+  unsigned char buf[16];
+  return inet_pton(AF_INET, s.c_str(), buf) == 1 || inet_pton(AF_INET6, s.c_str(), buf) == 1;
+}
+
+// A DNS name as RFC 1123 allows it: dot-separated labels of 1..63 letters, digits and hyphens,
+// not starting or ending with a hyphen, at most 253 characters. No wildcards.
+bool IsDnsName(const std::string& s) {
+  if (s.empty() || s.size() > 253) return false;
+  std::size_t start = 0;
+  while (start <= s.size()) {
+    const std::size_t dot = std::min(s.find('.', start), s.size());
+    const std::string_view label(s.data() + start, dot - start);
+    if (label.empty() || label.size() > 63 || label.front() == '-' || label.back() == '-')
+      return false;
+    for (char c : label) {
+      if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-') return false;
+    }
+    start = dot + 1;
+  }
+  return true;
+}
+
+KeyPtr NewKey() {
+  KeyPtr key(EVP_PKEY_Q_keygen(nullptr, nullptr, "EC", "P-256"));
+  Check(key != nullptr, "P-256 key generation");
+  return key;
+}
+
+// A positive 16-octet serial with 126 random bits (RFC 5280 4.1.2.2: at most 20 octets,
+// positive; CA/Browser Forum practice: at least 64 random bits).
+void SetRandomSerial(X509* cert) {
+  unsigned char bytes[16];
+  Check(RAND_bytes(bytes, sizeof bytes) == 1, "random serial");
+  bytes[0] &= 0x7f;
+  bytes[0] |= 0x40;  // never shorter than 16 octets, never negative
+  BnPtr bn(BN_bin2bn(bytes, sizeof bytes, nullptr));
+  Check(bn != nullptr, "serial number");
+  Check(BN_to_ASN1_INTEGER(bn.get(), X509_get_serialNumber(cert)) != nullptr, "serial number");
+}
+
+void AddNameEntry(X509_NAME* name, const char* field, const std::string& value) {
+  Check(X509_NAME_add_entry_by_txt(name, field, MBSTRING_UTF8,
+                                   reinterpret_cast<const unsigned char*>(value.c_str()), -1, -1,
+                                   0) == 1,
+        std::string("subject ") + field);
+}
+
+// Adds `value` (OpenSSL's extension syntax) as extension `nid`, with `issuer` as the signer for
+// the authority key identifier.
+void AddExtension(X509* cert, X509* issuer, int nid, const std::string& value) {
+  X509V3_CTX ctx;
+  X509V3_set_ctx_nodb(&ctx);
+  X509V3_set_ctx(&ctx, issuer, cert, nullptr, nullptr, 0);
+  X509_EXTENSION* ext = X509V3_EXT_conf_nid(nullptr, &ctx, nid, value.c_str());
+  Check(ext != nullptr, "extension " + value);
+  const int added = X509_add_ext(cert, ext, -1);
+  X509_EXTENSION_free(ext);
+  Check(added == 1, "adding extension " + value);
+}
+
+// A certificate for `key` with the fields every one of ours has: version 3, a random serial,
+// the validity, the subject.
+CertPtr NewCertificate(EVP_PKEY* key, int days, const std::optional<Role>& role,
+                       const std::string& common_name) {
+  CertPtr cert(X509_new());
+  Check(cert != nullptr, "X509_new");
+  Check(X509_set_version(cert.get(), X509_VERSION_3) == 1, "X509_set_version");
+  SetRandomSerial(cert.get());
+  Check(X509_gmtime_adj(X509_getm_notBefore(cert.get()), -kBackdateS) != nullptr, "notBefore");
+  Check(X509_time_adj_ex(X509_getm_notAfter(cert.get()), days, 0, nullptr) != nullptr, "notAfter");
+  Check(X509_set_pubkey(cert.get(), key) == 1, "X509_set_pubkey");
+  X509_NAME* subject = X509_get_subject_name(cert.get());
+  AddNameEntry(subject, "O", kOrganization);
+  if (role) AddNameEntry(subject, "OU", std::string(RoleName(*role)));
+  AddNameEntry(subject, "CN", common_name);
+  return cert;
+}
+
+std::string PemOf(X509* cert) {
+  BioPtr out(BIO_new(BIO_s_mem()));
+  Check(out != nullptr && PEM_write_bio_X509(out.get(), cert) == 1, "writing the certificate");
+  char* data = nullptr;
+  const long n = BIO_get_mem_data(out.get(), &data);
+  return std::string(data, static_cast<std::size_t>(n));
+}
+
+std::string PemOf(EVP_PKEY* key) {
+  BioPtr out(BIO_new(BIO_s_mem()));
+  Check(out != nullptr &&
+            PEM_write_bio_PrivateKey(out.get(), key, nullptr, nullptr, 0, nullptr, nullptr) == 1,
+        "writing the private key");
+  char* data = nullptr;
+  const long n = BIO_get_mem_data(out.get(), &data);
+  return std::string(data, static_cast<std::size_t>(n));
+}
+
+CertPtr LoadCertificate(const fs::path& path) {
+  const std::string pem = ReadFile(path);  // throws "cannot read PATH: REASON"
+  BioPtr in(BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size())));
+  Check(in != nullptr, "BIO_new_mem_buf");
+  CertPtr cert(PEM_read_bio_X509(in.get(), nullptr, nullptr, nullptr));
+  if (!cert) {
+    throw PkiError("'" + path.string() + "' holds no PEM certificate: " + OpenSslReason());
+  }
+  return cert;
+}
+
+KeyPtr LoadKey(const fs::path& path) {
+  const std::string pem = ReadFile(path);
+  BioPtr in(BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size())));
+  Check(in != nullptr, "BIO_new_mem_buf");
+  KeyPtr key(PEM_read_bio_PrivateKey(in.get(), nullptr, nullptr, nullptr));
+  if (!key) throw PkiError("'" + path.string() + "' holds no PEM private key: " + OpenSslReason());
+  return key;
+}
+
+std::int64_t UnixTime(const ASN1_TIME* t) {
+  std::tm tm{};
+  Check(ASN1_TIME_to_tm(t, &tm) == 1, "reading a certificate's time");
+  return static_cast<std::int64_t>(timegm(&tm));
+}
+
+std::string SerialHex(const X509* cert) {
+  BnPtr bn(ASN1_INTEGER_to_BN(X509_get0_serialNumber(cert), nullptr));
+  Check(bn != nullptr, "reading the serial number");
+  char* hex = BN_bn2hex(bn.get());
+  Check(hex != nullptr, "BN_bn2hex");
+  std::string out(hex);
+  OPENSSL_free(hex);
+  return out;
+}
+
+// The UTF-8 text of the subject's entry `nid`, "" when absent.
+std::string SubjectEntry(const X509* cert, int nid) {
+  const X509_NAME* subject = X509_get_subject_name(cert);
+  const int index = X509_NAME_get_index_by_NID(subject, nid, -1);
+  if (index < 0) return "";
+  const ASN1_STRING* data = X509_NAME_ENTRY_get_data(X509_NAME_get_entry(subject, index));
+  unsigned char* utf8 = nullptr;
+  const int n = ASN1_STRING_to_UTF8(&utf8, data);
+  if (n < 0) return "";
+  std::string out(reinterpret_cast<const char*>(utf8), static_cast<std::size_t>(n));
+  OPENSSL_free(utf8);
+  return out;
+}
+
+std::vector<std::string> AltNames(const X509* cert) {
+  std::vector<std::string> out;
+  auto* names =
+      static_cast<GENERAL_NAMES*>(X509_get_ext_d2i(cert, NID_subject_alt_name, nullptr, nullptr));
+  if (names == nullptr) return out;
+  for (int i = 0; i < sk_GENERAL_NAME_num(names); ++i) {
+    const GENERAL_NAME* name = sk_GENERAL_NAME_value(names, i);
+    if (name->type == GEN_DNS) {
+      const ASN1_IA5STRING* s = name->d.dNSName;
+      out.emplace_back(reinterpret_cast<const char*>(ASN1_STRING_get0_data(s)),
+                       static_cast<std::size_t>(ASN1_STRING_length(s)));
+    } else if (name->type == GEN_IPADD) {
+      const ASN1_OCTET_STRING* ip = name->d.iPAddress;
+      const int family = ASN1_STRING_length(ip) == 4 ? AF_INET : AF_INET6;
+      char text[INET6_ADDRSTRLEN] = {};
+      if (inet_ntop(family, ASN1_STRING_get0_data(ip), text, sizeof text) != nullptr) {
+        out.emplace_back(text);
+      }
+    }
+  }
+  GENERAL_NAMES_free(names);
+  return out;
+}
+
+CertificateInfo Describe(const X509* cert, const fs::path& cert_file, const fs::path& key_file) {
+  CertificateInfo info;
+  info.common_name = SubjectEntry(cert, NID_commonName);
+  info.role = RoleOf(cert);
+  info.names = AltNames(cert);
+  info.serial_hex = SerialHex(cert);
+  info.not_before_unix_s = UnixTime(X509_get0_notBefore(cert));
+  info.not_after_unix_s = UnixTime(X509_get0_notAfter(cert));
+  info.is_ca = X509_check_ca(const_cast<X509*>(cert)) == 1;
+  info.cert_file = cert_file;
+  std::error_code ec;
+  if (!key_file.empty() && fs::exists(key_file, ec)) info.key_file = key_file;
+  return info;
+}
+
+// Creates DIR/pki with mode 0700 when missing.
+fs::path EnsurePkiDir(const fs::path& data_dir) {
+  const fs::path dir = PkiDir(data_dir);
+  std::error_code ec;
+  if (fs::is_directory(dir, ec)) return dir;
+  fs::create_directories(dir, ec);
+  if (ec) throw std::runtime_error("cannot create " + dir.string() + ": " + ec.message());
+  if (::chmod(dir.c_str(), 0700) != 0) {
+    throw std::runtime_error("cannot restrict " + dir.string() + " to mode 0700");
+  }
+  return dir;
+}
+
+// Writes the key (0600), then the certificate (0644): see the file comment of pki.h.
+void WritePair(EVP_PKEY* key, X509* cert, const fs::path& key_file, const fs::path& cert_file) {
+  WriteFileAtomic(key_file, PemOf(key), 0600);
+  WriteFileAtomic(cert_file, PemOf(cert), 0644);
+}
+
+}  // namespace
+
+std::string_view RoleName(Role role) {
+  switch (role) {
+    case Role::kRobot:
+      return "robot";
+    case Role::kService:
+      return "service";
+  }
+  return "unknown";
+}
+
+Role ParseRole(std::string_view name) {
+  if (name == "robot") return Role::kRobot;
+  if (name == "service") return Role::kService;
+  throw PkiError("unknown role '" + std::string(name) + "' (robot or service)");
+}
+
+fs::path PkiDir(const fs::path& data_dir) { return data_dir / "pki"; }
+fs::path CaCertFile(const fs::path& data_dir) { return PkiDir(data_dir) / "ca.pem"; }
+fs::path CaKeyFile(const fs::path& data_dir) { return PkiDir(data_dir) / "ca.key"; }
+
+CertificateInfo InitCa(const fs::path& data_dir, const CaOptions& options) {
+  CheckDays(options.days);
+  if (options.common_name.empty() || options.common_name.size() > 64) {
+    throw PkiError("CA name '" + options.common_name + "': must be 1 to 64 characters");
+  }
+  std::error_code ec;
+  if (fs::exists(CaCertFile(data_dir), ec)) {
+    throw AlreadyExistsError("a CA exists already: " + CaCertFile(data_dir).string() + " (remove " +
+                             PkiDir(data_dir).string() + " to start a new fleet CA)");
+  }
+  EnsurePkiDir(data_dir);
+  KeyPtr key = NewKey();
+  CertPtr cert = NewCertificate(key.get(), options.days, std::nullopt, options.common_name);
+  Check(X509_set_issuer_name(cert.get(), X509_get_subject_name(cert.get())) == 1, "issuer");
+  AddExtension(cert.get(), cert.get(), NID_basic_constraints, "critical,CA:TRUE,pathlen:0");
+  AddExtension(cert.get(), cert.get(), NID_key_usage, "critical,keyCertSign,cRLSign");
+  AddExtension(cert.get(), cert.get(), NID_subject_key_identifier, "hash");
+  AddExtension(cert.get(), cert.get(), NID_authority_key_identifier, "keyid:always");
+  Check(X509_sign(cert.get(), key.get(), EVP_sha256()) > 0, "signing the CA certificate");
+  WritePair(key.get(), cert.get(), CaKeyFile(data_dir), CaCertFile(data_dir));
+  return Describe(cert.get(), CaCertFile(data_dir), CaKeyFile(data_dir));
+}
+
+CertificateInfo Issue(const fs::path& data_dir, const IssueOptions& options) {
+  CheckName(options.name);
+  CheckDays(options.days);
+  std::string alt_names;
+  for (const std::string& n : options.names) {
+    std::string entry;
+    if (IsIpAddress(n)) {
+      entry = "IP:" + n;
+    } else if (IsDnsName(n)) {
+      entry = "DNS:" + n;
+    } else {
+      throw PkiError("'" + n + "' is neither an IP address nor a DNS name");
+    }
+    alt_names += (alt_names.empty() ? "" : ",") + entry;
+  }
+  if (options.role == Role::kService && options.names.empty()) {
+    throw PkiError(
+        "a service certificate needs a host name or address (--dns): clients check "
+        "the host they connect to against it");
+  }
+  const fs::path ca_cert_file = CaCertFile(data_dir);
+  std::error_code ec;
+  if (!fs::exists(ca_cert_file, ec)) {
+    throw NoCaError("no fleet CA: " + ca_cert_file.string() +
+                    " is missing (make one with `fleetctl --data DIR pki init`)");
+  }
+  const fs::path cert_file = PkiDir(data_dir) / (options.name + ".pem");
+  const fs::path key_file = PkiDir(data_dir) / (options.name + ".key");
+  if (fs::exists(cert_file, ec)) {
+    throw AlreadyExistsError("'" + options.name +
+                             "' has a certificate already: " + cert_file.string());
+  }
+  CertPtr ca = LoadCertificate(ca_cert_file);
+  KeyPtr ca_key = LoadKey(CaKeyFile(data_dir));
+  if (X509_check_private_key(ca.get(), ca_key.get()) != 1) {
+    ERR_clear_error();
+    throw PkiError(CaKeyFile(data_dir).string() + " is not the key of " + ca_cert_file.string());
+  }
+  if (X509_check_ca(ca.get()) != 1) {
+    throw PkiError(ca_cert_file.string() + " is not a CA certificate");
+  }
+
+  KeyPtr key = NewKey();
+  CertPtr cert = NewCertificate(key.get(), options.days, options.role, options.name);
+  Check(X509_set_issuer_name(cert.get(), X509_get_subject_name(ca.get())) == 1, "issuer");
+  AddExtension(cert.get(), ca.get(), NID_basic_constraints, "critical,CA:FALSE");
+  AddExtension(cert.get(), ca.get(), NID_key_usage, "critical,digitalSignature");
+  AddExtension(cert.get(), ca.get(), NID_ext_key_usage,
+               alt_names.empty() ? "clientAuth" : "serverAuth,clientAuth");
+  if (!alt_names.empty()) AddExtension(cert.get(), ca.get(), NID_subject_alt_name, alt_names);
+  AddExtension(cert.get(), ca.get(), NID_subject_key_identifier, "hash");
+  AddExtension(cert.get(), ca.get(), NID_authority_key_identifier, "keyid:always");
+  // A leaf that outlives its CA would be refused from that day on: say so rather than issue it.
+  if (ASN1_TIME_compare(X509_get0_notAfter(ca.get()), X509_get0_notAfter(cert.get())) < 0) {
+    throw PkiError("a validity of " + std::to_string(options.days) +
+                   " days reaches beyond the CA's own (" + ca_cert_file.string() + ")");
+  }
+  Check(X509_sign(cert.get(), ca_key.get(), EVP_sha256()) > 0, "signing the certificate");
+  WritePair(key.get(), cert.get(), key_file, cert_file);
+  return Describe(cert.get(), cert_file, key_file);
+}
+
+std::vector<ListedCertificate> List(const fs::path& data_dir) {
+  const fs::path ca_cert_file = CaCertFile(data_dir);
+  std::error_code ec;
+  if (!fs::exists(ca_cert_file, ec)) {
+    throw NoCaError("no fleet CA: " + ca_cert_file.string() + " is missing");
+  }
+  CertPtr ca = LoadCertificate(ca_cert_file);
+  std::unique_ptr<X509_STORE, Deleter<X509_STORE, X509_STORE_free>> store(X509_STORE_new());
+  Check(store != nullptr && X509_STORE_add_cert(store.get(), ca.get()) == 1, "X509_STORE");
+
+  std::vector<fs::path> files;
+  for (fs::directory_iterator it(PkiDir(data_dir), ec), end; !ec && it != end; it.increment(ec)) {
+    const fs::path& p = it->path();
+    if (p.extension() == ".pem" && p != ca_cert_file && !IsAtomicWriteTemp(p)) files.push_back(p);
+  }
+  if (ec)
+    throw std::runtime_error("cannot list " + PkiDir(data_dir).string() + ": " + ec.message());
+  std::sort(files.begin(), files.end());
+
+  std::vector<ListedCertificate> out;
+  const auto verify = [&](X509* cert) -> std::string {
+    std::unique_ptr<X509_STORE_CTX, Deleter<X509_STORE_CTX, X509_STORE_CTX_free>> ctx(
+        X509_STORE_CTX_new());
+    Check(ctx != nullptr && X509_STORE_CTX_init(ctx.get(), store.get(), cert, nullptr) == 1,
+          "X509_STORE_CTX");
+    if (X509_verify_cert(ctx.get()) == 1) return "ok";
+    ERR_clear_error();
+    return X509_verify_cert_error_string(X509_STORE_CTX_get_error(ctx.get()));
+  };
+  out.push_back({Describe(ca.get(), ca_cert_file, CaKeyFile(data_dir)), verify(ca.get())});
+  for (const fs::path& file : files) {
+    CertPtr cert = LoadCertificate(file);
+    fs::path key_file = file;
+    key_file.replace_extension(".key");
+    out.push_back({Describe(cert.get(), file, key_file), verify(cert.get())});
+  }
+  return out;
+}
+
+CertificateInfo ReadCertificate(const fs::path& cert_file) {
+  try {
+    CertPtr cert = LoadCertificate(cert_file);
+    return Describe(cert.get(), cert_file, {});
+  } catch (const PkiError&) {
+    throw;
+  } catch (const std::runtime_error& e) {
+    throw PkiError(e.what());
+  }
+}
+
+std::optional<Role> RoleOf(const X509* cert) {
+  if (cert == nullptr) return std::nullopt;
+  const std::string ou = SubjectEntry(cert, NID_organizationalUnitName);
+  if (ou == "robot") return Role::kRobot;
+  if (ou == "service") return Role::kService;
+  return std::nullopt;
+}
+
+}  // namespace erz::pki
