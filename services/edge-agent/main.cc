@@ -8,8 +8,10 @@
 //              [--camera-stale-s 1] [--max-hold-s 60] [--subgoal-switch-m 5]
 //              [--mission-frame-hz 10]
 //              [--registry URL --registry-key PUBKEY_PEM_FILE [--channel stable]
+//               [--tls-ca CA_PEM (required for an https:// registry)]
 //               [--models DIR (default <spool>/../models)] [--sync-interval-s 30]]
-//              [--metrics-port P [--metrics-address A]] [--log-format text|json]
+//              [--metrics-port P [--metrics-address A] [--tls-cert F --tls-key F]]
+//              [--log-format text|json]
 //   edge-agent --spool DIR status [--json]     the spool's counters, without the robot
 #include <algorithm>
 #include <atomic>
@@ -170,6 +172,8 @@ int main(int argc, char** argv) {
   app.add_option("--registry-key", registry_key_file, "the registry's public key (PEM file)");
   app.add_option("--channel", o.model_sync.channel, "registry channel (alias) to follow")
       ->capture_default_str();
+  std::string registry_ca_file;
+  erz::config::AddTlsCaOption(app, registry_ca_file);
   app.add_option("--models", models_dir, "local model store (default: <spool>/../models)");
   app.add_option("--sync-interval-s", o.model_sync.sync_interval_s,
                  "seconds between registry polls (a ModelRelease announcement polls at once)")
@@ -215,6 +219,8 @@ int main(int argc, char** argv) {
     if (!o.model_sync.registry_url.empty() && registry_key_file.empty()) {
       throw erz::config::ConfigError("--registry needs --registry-key PUBKEY_PEM_FILE");
     }
+    erz::config::RequireTlsCaForHttps("--registry", o.model_sync.registry_url, registry_ca_file);
+    o.model_sync.registry_ca_file = registry_ca_file;
     if (!registry_key_file.empty()) {
       try {
         o.model_sync.public_key_pem = erz::ReadFile(registry_key_file);

@@ -3,7 +3,7 @@
 //   fleetd --data DIR [--port P] [--address 127.0.0.1] [--dds-config FILE]
 //          [--registry URL --registry-token-file F] [--web DIR]
 //          [--sim URL] [--tile-url TEMPLATE [--tile-attribution TEXT]]
-//          [--tls-cert F --tls-key F] [--session-ttl-s S] [--teleop-max-session-s S] [--threads N]
+//          [--tls-cert F --tls-key F] [--tls-ca CA_PEM] [--session-ttl-s S] [--teleop-max-session-s S] [--threads N]
 //
 // Users and API tokens come from `fleetctl --data DIR users add | tokens create`. Prints
 // "fleetd ready on port N" once listening (HTTPS and WSS only with the TLS options); SIGINT/SIGTERM stop it.
@@ -60,6 +60,8 @@ int main(int argc, char** argv) {
                   ->check(CLI::ExistingFile);
   cert->needs(key);
   key->needs(cert);
+  std::string tls_ca;
+  erz::config::AddTlsCaOption(app, tls_ca);
   app.add_option("--teleop-max-session-s", options.teleop_max_session_s,
                  "how long a teleop session may last")
       ->check(CLI::PositiveNumber)
@@ -78,6 +80,9 @@ int main(int argc, char** argv) {
     options.web_dir = web_dir;
     options.tls_cert_file = tls_cert;
     options.tls_key_file = tls_key;
+    erz::config::RequireTlsCaForHttps("--registry", options.registry_url, tls_ca);
+    erz::config::RequireTlsCaForHttps("--sim", options.sim_url, tls_ca);
+    options.tls_ca_file = tls_ca;
     if (!options.registry_url.empty()) {
       options.registry_token = erz::registry::ReadRegistryToken(registry_token_file);
     }

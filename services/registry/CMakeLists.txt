@@ -21,7 +21,8 @@ set(REGISTRY_TESTS test/alias_db_test.cc test/alias_test.cc test/client_test.cc
     test/registry_test.cc test/signing_test.cc)
 add_executable(registry_tests ${REGISTRY_TESTS})
 # alias_db_test writes database files the way older registries did, with SQLite itself.
-target_link_libraries(registry_tests PRIVATE erz_registry erz_storage SQLite::SQLite3
+# erz_pki: the HTTPS case makes its certificates with the fleet CA.
+target_link_libraries(registry_tests PRIVATE erz_registry erz_storage erz_pki SQLite::SQLite3
                       GTest::gtest_main)
 target_compile_definitions(registry_tests PRIVATE ERZ_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 erz_warnings(registry_tests)

@@ -3,11 +3,13 @@
 //
 //   registry --data DIR --port P [--address 127.0.0.1] [--token-file F] [--dds-config FILE]
 //            [--no-announce] [--public-url URL] [--max-upload-mb N] [--threads N]
+//            [--tls-cert F --tls-key F]
 //
 // The token for uploads and alias changes comes from --token-file or ERZ_REGISTRY_TOKEN;
 // without one the registry is read-only. --dds-config names a Cyclone XML file (e.g.
-// deploy/dds/loopback.xml); the discovery Tag comes from ERZ_DDS_TAG. Prints
-// "registry ready on port N" once listening; SIGINT/SIGTERM stop it.
+// deploy/dds/loopback.xml); the discovery Tag comes from ERZ_DDS_TAG. With --tls-cert/--tls-key
+// (e.g. from `fleetctl pki issue registry --role service --dns HOST`) it serves HTTPS only.
+// Prints "registry ready on port N" once listening; SIGINT/SIGTERM stop it.
 
 #include <filesystem>
 #include <iostream>
@@ -24,7 +26,7 @@ int main(int argc, char** argv) {
   CLI::App app{"registry: model versions, signed manifests, aliases and staged rollout"};
   erz::config::CommonOptions common;
   erz::registry::RegistryOptions options;
-  std::string data_dir, token_file, dds_config;
+  std::string data_dir, token_file, dds_config, tls_cert, tls_key;
   int port = 8600;
   bool no_announce = false;
   std::uint64_t max_upload_mb = options.max_upload_bytes >> 20;
@@ -47,6 +49,7 @@ int main(int argc, char** argv) {
   app.add_option("--threads", options.threads, "HTTP threads")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
+  erz::config::AddTlsServerOptions(app, tls_cert, tls_key, "HTTP");
   erz::config::AddCommonOptions(app, common);
   try {
     if (!erz::config::ParseCommandLine(app, argc, argv)) return 0;
@@ -56,6 +59,7 @@ int main(int argc, char** argv) {
     options.announce = !no_announce;
     options.max_upload_bytes = max_upload_mb << 20;
     options.token = erz::registry::ReadRegistryToken(token_file);
+    if (!tls_cert.empty()) options.tls = erz::http::ServerOptions::Tls{tls_cert, tls_key};
     if (!dds_config.empty()) options.dds_config = erz::dds::CycloneUri(dds_config);
   } catch (const std::exception& e) {
     std::cerr << "registry: " << e.what() << "\n";
@@ -71,7 +75,8 @@ int main(int argc, char** argv) {
     registry.Start();
     spdlog::info("registry: serving {} on {}:{}", std::filesystem::absolute(data_dir).string(),
                  options.address, registry.port());
-    std::cout << "registry ready on port " << registry.port() << std::endl;
+    std::cout << "registry ready on port " << registry.port() << (options.tls ? " (https)" : "")
+              << std::endl;
     erz::systemd::NotifyReady("serving on port " + std::to_string(registry.port()));
     const int sig = stop.Wait();
     spdlog::info("signal {}: stopping", sig);

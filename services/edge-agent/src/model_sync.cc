@@ -303,6 +303,7 @@ struct ModelSync::Impl {
       if (!client) {
         registry::ClientOptions co;
         co.base_url = options.registry_url;
+        co.ca_file = options.registry_ca_file;
         co.timeout_s = options.registry_timeout_s;
         client = std::make_unique<registry::RegistryClient>(co);
       }

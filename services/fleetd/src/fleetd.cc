@@ -245,7 +245,8 @@ struct Fleetd::Impl {
         http::Client client(
             options.registry_url,
             http::ClientOptions{.connect_timeout = std::chrono::milliseconds(500),
-                                .request_timeout = std::chrono::milliseconds(1000)});
+                                .request_timeout = std::chrono::milliseconds(1000),
+                                .ca_file = options.tls_ca_file});
         client.Get("/healthz").Expect("registry /healthz");
       } catch (const std::exception&) {
         return "registry unreachable";
@@ -940,7 +941,8 @@ struct Fleetd::Impl {
     const double now = Now();
     if (now - map_cache.failed_at_s < 5) return map_cache.error;
     try {
-      http::Client client(options.sim_url, {.request_timeout = std::chrono::seconds(10)});
+      http::Client client(options.sim_url, {.request_timeout = std::chrono::seconds(10),
+                                            .ca_file = options.tls_ca_file});
       Json georef = client.Get("/sim/map.json").Expect("the simulator's map georeference").JsonBody();
       for (const char* k : {"north_west", "south_east"}) {
         body::Number(georef[k], "lat_deg", -90, 90);
@@ -999,7 +1001,7 @@ struct Fleetd::Impl {
       return Response::Error(503, "fleetd runs without --registry: no model information");
     }
     try {
-      http::Client client(options.registry_url);
+      http::Client client(options.registry_url, {.ca_file = options.tls_ca_file});
       std::map<std::string, std::string> headers;
       if (method != "GET") headers["Authorization"] = "Bearer " + options.registry_token;
       const auto r = method == "GET" ? client.Get(target)

@@ -206,7 +206,13 @@ struct RegistryClient::Impl {
     if (o.max_download_bytes == 0) {
       throw std::invalid_argument("RegistryClient: max_download_bytes must be >= 1");
     }
+    if (o.base_url.rfind("https://", 0) == 0 && o.ca_file.empty()) {
+      throw std::invalid_argument("RegistryClient: " + o.base_url +
+                                  " needs ca_file (--tls-ca, the fleet CA's certificate): the "
+                                  "system's trust store is not used");
+    }
     http::ClientOptions h;
+    h.ca_file = o.ca_file;
     const double timeout_s = o.timeout_s + static_cast<double>(upload_bytes) / 1e6;
     h.request_timeout = std::chrono::milliseconds(static_cast<std::int64_t>(timeout_s * 1000));
     h.connect_timeout = std::min(h.request_timeout, std::chrono::milliseconds(5000));

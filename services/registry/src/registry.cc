@@ -214,7 +214,8 @@ struct Registry::Impl {
   // server starts and never changed after, and the port is atomic, so handlers may call this.
   std::string PublicUrl() const {
     if (!public_url.empty()) return public_url;
-    return "http://" + options.address + ":" + std::to_string(server ? server->port() : 0);
+    return (options.tls ? "https://" : "http://") + options.address + ":" +
+           std::to_string(server ? server->port() : 0);
   }
 
   std::string WeightsUrl(const std::string& version) const {
@@ -606,6 +607,7 @@ void Registry::Start() {
   so.address = d.options.address;
   so.port = d.options.port;
   so.max_body_bytes = kMaxJsonBodyBytes;
+  so.tls = d.options.tls;
   // A 300 MB download to a slow robot takes long, but each write must make progress in this.
   so.read_timeout = std::chrono::seconds(60);
   // Fixed before the first request can be handled (handlers read it); empty means "from the

@@ -5,6 +5,7 @@
 
 #include <gmock/gmock.h>
 
+#include "pki/pki.h"
 #include "registry/signing.h"
 #include "test_registry.h"
 
@@ -336,6 +337,58 @@ TEST_F(RegistryTest, ARegistryThatIsAwayThrowsTransportError) {
     ADD_FAILURE() << "a refused connection is not a timeout";
   } catch (const http::TransportError& e) {
     EXPECT_THAT(e.what(), HasSubstr(url.substr(std::string_view("http://").size())));
+  }
+}
+
+// The registry over HTTPS with certificates of the fleet CA (pki/pki.h): a client with that CA
+// uploads and fetches (the announced weights URL is https:// too); another fleet's CA, no CA
+// and plain HTTP are refused with messages that say why.
+class TlsRegistryTest : public RegistryTest {
+ protected:
+  void SetUp() override {
+    RegistryTest::SetUp();
+    pki::InitCa(dir_ / "fleet");
+    const pki::CertificateInfo cert = pki::Issue(
+        dir_ / "fleet", {.name = "registry", .role = pki::Role::kService, .names = {"127.0.0.1"}});
+    tls_ = http::ServerOptions::Tls{cert.cert_file, cert.key_file};
+    ca_file_ = pki::CaCertFile(dir_ / "fleet");
+    StartRegistry();
+  }
+};
+
+TEST_F(TlsRegistryTest, TheFleetCaTalksAndOthersAreRefused) {
+  const LocalModel model = MakeModel(64 << 10, 21);
+  RegistryClient client = Client();
+  EXPECT_EQ(client.Upload(model.dir), model.id);
+  EXPECT_THAT(client.Get("/v1/models/" + model.id)["url"].get<std::string>(),
+              ::testing::StartsWith("https://127.0.0.1:"));
+  const fs::path dir = client.FetchVersion(model.id, dir_ / "robot", registry_->public_key_pem());
+  EXPECT_EQ(ReadAll(dir / "weights.pt"), model.weights);
+
+  pki::InitCa(dir_ / "other");
+  ca_file_ = pki::CaCertFile(dir_ / "other");
+  try {
+    Client().Get("/v1/models");
+    ADD_FAILURE() << "a registry that another CA vouches for was trusted";
+  } catch (const http::TlsError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("certificate verify failed"));
+  }
+
+  ca_file_.clear();
+  try {
+    Client();
+    ADD_FAILURE() << "https:// without a CA was accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_THAT(e.what(), HasSubstr("needs ca_file"));
+  }
+
+  ClientOptions plain;
+  plain.base_url = "http://127.0.0.1:" + std::to_string(registry_->port());
+  try {
+    RegistryClient(plain).Get("/v1/models");
+    ADD_FAILURE() << "plain HTTP to the HTTPS registry was answered";
+  } catch (const http::TransportError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("use https://"));
   }
 }
 

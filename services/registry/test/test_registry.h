@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <random>
 #include <sstream>
 #include <string>
@@ -66,11 +67,14 @@ class RegistryTest : public ::testing::Test {
     o.token = kToken;
     o.announce = announce;
     o.dds_config = dds_config;
+    o.tls = tls_;
     registry_ = std::make_unique<Registry>(o);
     registry_->Start();
   }
 
-  std::string Url() const { return "http://127.0.0.1:" + std::to_string(registry_->port()); }
+  std::string Url() const {
+    return (tls_ ? "https://127.0.0.1:" : "http://127.0.0.1:") + std::to_string(registry_->port());
+  }
 
   RegistryClient Client(const std::string& token = kToken, std::uint64_t chunk = 8u << 20) {
     ClientOptions o;
@@ -78,6 +82,7 @@ class RegistryTest : public ::testing::Test {
     o.token = token;
     o.download_chunk_bytes = chunk;
     o.timeout_s = 10;
+    o.ca_file = ca_file_;
     return RegistryClient(o);
   }
 
@@ -109,6 +114,9 @@ class RegistryTest : public ::testing::Test {
 
   fs::path dir_;
   std::unique_ptr<Registry> registry_;
+  // Set before StartRegistry: it serves HTTPS with these files, and Client() trusts ca_file_.
+  std::optional<http::ServerOptions::Tls> tls_;
+  fs::path ca_file_;
 };
 
 }  // namespace erz::registry::testing

@@ -52,6 +52,9 @@ struct ModelSyncOptions {
   std::string registry_url;    // "" : no registry; only what active.json names is used
   std::string public_key_pem;  // the registry's Ed25519 public key (PEM text); required with
                                // registry_url
+  // The PEM CA certificate an https:// registry_url's certificate must chain to (required
+  // then; RegistryClient refuses https:// without it).
+  std::filesystem::path registry_ca_file;
   std::string channel = "stable";
   std::filesystem::path models_dir;  // required (DIR above)
   double sync_interval_s = 30;       // between assignment polls (on `clock`)

@@ -58,6 +58,9 @@ struct FleetdOptions {
   // token fleetd uses for alias changes (the browser never sees it).
   std::string registry_url;
   std::string registry_token;
+  // The PEM CA certificate that the https:// servers fleetd calls (registry_url, sim_url) must
+  // chain to (the fleet's DIR/pki/ca.pem); "" for plain http:// ones.
+  std::filesystem::path tls_ca_file;
   // A folder served at / (the web dashboard); "" serves nothing outside /api/.
   std::filesystem::path web_dir;
   // The map's base layer: the simulator's sim-only API ("http://host:port", its /sim/map.png

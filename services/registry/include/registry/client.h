@@ -10,6 +10,9 @@
 // (common/http.h; all are std::runtime_error, messages name the registry URL and the target):
 //   http::TransportError  the registry cannot be reached, or hung up (retry later);
 //   http::TimeoutError    a TransportError: it did not answer within timeout_s;
+//   http::TlsError        a TransportError: over https://, the TLS handshake failed (the
+//                         registry's certificate does not chain to ca_file or does not name
+//                         the host: the message says "certificate verify failed (...)");
 //   http::StatusError     it answered with a status the call does not expect: status() is
 //                         it (401 bad token, 404 unknown version, 409 conflict, 5xx), the
 //                         message carries the registry's {"detail"}, body() the whole body;
@@ -62,7 +65,11 @@ double RolloutBucket(const std::string& alias, const std::string& robot_id);
 std::string ReadRegistryToken(const std::string& token_file);
 
 struct ClientOptions {
-  std::string base_url;                           // "http://127.0.0.1:8600"
+  std::string base_url;  // "http://127.0.0.1:8600" or https://
+  // For an https:// base_url, required: the PEM CA certificate (the fleet's DIR/pki/ca.pem) the
+  // registry's certificate must chain to; its host name is checked too. The system's trust
+  // store is never used: an https:// URL without it is refused (std::invalid_argument).
+  std::filesystem::path ca_file;
   std::string token;                              // for uploads and alias changes
   std::uint64_t download_chunk_bytes = 8u << 20;  // one Range request per chunk (>= 1)
   double timeout_s = 30;  // per request; an upload gets an extra second per MB of weights

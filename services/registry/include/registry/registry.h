@@ -78,6 +78,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "registry/client.h"  // RolloutBucket, Assignment
@@ -95,6 +96,9 @@ struct RegistryOptions {
   std::string dds_config;  // CYCLONEDDS_URI value; "": join this process's domain 0, or
                            // configure it from the environment
   std::string public_url;  // base URL put into announcements; default from port
+  // Set: HTTPS only (http::ServerOptions::tls; certificates from `fleetctl pki issue NAME --role
+  // service --dns HOST`), and the default public_url is https://.
+  std::optional<http::ServerOptions::Tls> tls;
 };
 
 class Registry {
