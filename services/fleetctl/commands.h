@@ -41,6 +41,8 @@ Runner AddMissionCommands(CLI::App& app);
 Runner AddEvalCommands(CLI::App& app);
 // users add | list | remove, tokens create | list (users_commands.cc): fleetd's sign-in
 Runner AddUsersCommands(CLI::App& app);
+// pki init | issue | list (pki_commands.cc): the fleet CA and its certificates in DATA/pki
+Runner AddPkiCommands(CLI::App& app);
 // diagnose goal-fit (diagnose_commands.cc): labels fitted to J_mbl's EKF goals, scored vs truth
 Runner AddDiagnoseCommands(CLI::App& app);
 

@@ -11,6 +11,7 @@
 //   fleetctl --data DIR track ID [--stage smooth|filter] [--format csv|json]
 //   fleetctl --data DIR quality [ID...] [--json] [--plot DIR]        (pipeline_commands.cc)
 //   fleetctl --data DIR diagnose goal-fit [ID...|--all] [--json]     (diagnose_commands.cc)
+//   fleetctl --data DIR pki init | issue NAME --role R | list        (pki_commands.cc)
 //
 // An import schedules the pipeline (filter -> smooth -> labels) of every episode it imported;
 // a worker (`worker --data DIR`) runs it.
@@ -264,6 +265,7 @@ int main(int argc, char** argv) {
   const erz::fleetctl::Runner eval = erz::fleetctl::AddEvalCommands(app);
   const erz::fleetctl::Runner diagnose = erz::fleetctl::AddDiagnoseCommands(app);
   const erz::fleetctl::Runner users = erz::fleetctl::AddUsersCommands(app);
+  const erz::fleetctl::Runner pki = erz::fleetctl::AddPkiCommands(app);
 
   std::optional<erz::fleetctl::DataLocation> location;
   try {
@@ -293,6 +295,7 @@ int main(int argc, char** argv) {
     if (const auto rc = eval(data)) return *rc;
     if (const auto rc = diagnose(data)) return *rc;
     if (const auto rc = users(data)) return *rc;
+    if (const auto rc = pki(data)) return *rc;
   } catch (const erz::fleetctl::StoreFlagsError& e) {  // a command that needs --data
     std::cerr << "fleetctl: " << e.what() << "\n";
     return 2;

@@ -8,6 +8,8 @@
 //   fleetctl registry alias log ALIAS --registry URL [--json]
 //   fleetctl registry versions --registry URL [--json]
 //
+// Every command takes --tls-ca CA_PEM (the fleet's DIR/pki/ca.pem), which an https:// --registry
+// needs: the registry's certificate must chain to it and name the host.
 // The token (push, alias set) comes from --token-file or ERZ_REGISTRY_TOKEN. push uploads
 // DIR/models/MODEL_ID (weights streamed from disk; skipped when the registry has them).
 #include <cctype>
@@ -19,6 +21,7 @@
 #include <sstream>
 
 #include "commands.h"
+#include "common/config.h"
 #include "nav/model_store.h"
 #include "registry/client.h"
 
@@ -29,7 +32,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 struct RegistryArgs {
-  std::string url, token_file;
+  std::string url, token_file, tls_ca;
   bool json = false;
   std::string model, alias, version, note;
   double percent = 100;
@@ -37,7 +40,9 @@ struct RegistryArgs {
 
 registry::RegistryClient Connect(const RegistryArgs& a, bool needs_token) {
   registry::ClientOptions o;
+  config::RequireTlsCaForHttps("--registry", a.url, a.tls_ca);
   o.base_url = a.url;
+  o.ca_file = a.tls_ca;
   if (needs_token) {
     o.token = registry::ReadRegistryToken(a.token_file);
     if (o.token.empty()) {
@@ -140,6 +145,7 @@ int Versions(const RegistryArgs& a) {
 // they can follow the command's own arguments.
 void AddConnection(CLI::App* cmd, RegistryArgs& a, bool token, bool json_flag) {
   cmd->add_option("--registry", a.url, "registry base URL, e.g. http://127.0.0.1:8600")->required();
+  config::AddTlsCaOption(*cmd, a.tls_ca);
   if (token) {
     cmd->add_option("--token-file", a.token_file,
                     "file holding the registry token (default: ERZ_REGISTRY_TOKEN)");
