@@ -3,7 +3,7 @@
 add_subdirectory(fuzz)
 set(INTEGRATION_TESTS dds_test.cc edge_agent_test.cc erz_sim_test.cc eval_test.cc fleetctl_test.cc
     fleetd_rover_test.cc fleetd_test.cc game_dds_test.cc ingest_test.cc learning_pipeline_test.cc
-    metrics_test.cc mission_test.cc teleop_dds_test.cc worker_pipeline_test.cc)
+    metrics_test.cc mission_test.cc pki_tls_test.cc teleop_dds_test.cc worker_pipeline_test.cc)
 if(INTEGRATION_TESTS)
   add_executable(integration_tests ${INTEGRATION_TESTS})
   # erz_storage_testing: the private PostgreSQL server (storage/test/pg_test_server.h).

@@ -378,8 +378,13 @@ CertificateInfo Issue(const fs::path& data_dir, const IssueOptions& options) {
   AddExtension(cert.get(), ca.get(), NID_authority_key_identifier, "keyid:always");
   // A leaf that outlives its CA would be refused from that day on: say so rather than issue it.
   if (ASN1_TIME_compare(X509_get0_notAfter(ca.get()), X509_get0_notAfter(cert.get())) < 0) {
+    const std::int64_t left_days =
+        (UnixTime(X509_get0_notAfter(ca.get())) - static_cast<std::int64_t>(std::time(nullptr))) /
+        86400;
     throw PkiError("a validity of " + std::to_string(options.days) +
-                   " days reaches beyond the CA's own (" + ca_cert_file.string() + ")");
+                   " days reaches beyond the CA's own (" + ca_cert_file.string() + " has " +
+                   std::to_string(left_days) + " days left: give --days " +
+                   std::to_string(left_days) + " or fewer)");
   }
   Check(X509_sign(cert.get(), ca_key.get(), EVP_sha256()) > 0, "signing the certificate");
   WritePair(key.get(), cert.get(), key_file, cert_file);

@@ -155,8 +155,10 @@ TEST_F(PkiTest, BadRequestsAreRefusedNamingTheProblem) {
                 Issue(data_, {.name = "s", .role = Role::kService, .names = {"*.fleet"}});
               }),
               HasSubstr("'*.fleet' is neither"));
+  // 9 days left, or 10 within the second of the CA's making.
   EXPECT_THAT(MessageOf<PkiError>([&] { Issue(data_, {.name = "r", .days = 11}); }),
-              HasSubstr("beyond the CA's own"));
+              ::testing::ContainsRegex("beyond the CA's own \\(.*ca.pem has (9|10) days left: "
+                                       "give --days (9|10) or fewer\\)"));
   // Nothing of the refused requests is left behind, and an existing name is never replaced.
   EXPECT_EQ(List(data_).size(), 1u);
   Issue(data_, {.name = "rover-1", .days = 5});
