@@ -3,6 +3,8 @@
 // and `fleetctl registry versions` talks to it with the fleet's CA (--tls-ca) while another
 // fleet's CA and no CA fail with messages that say why. The refusals of `pki` and plain HTTP to
 // a TLS port are pki_tests' and registry_tests' (each fleetctl run here costs a process start).
+// Then DDS Security with the same CA (deploy/dds/secure.xml, dds-probe as robot, service and a
+// stranger without a certificate).
 #include <gtest/gtest.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -119,6 +121,66 @@ TEST_F(PkiTlsTest, FleetctlMakesTheCertificatesTheRegistryServesAndTheClientsChe
 
   EXPECT_EQ(Fleetctl("registry versions" + https).rc, 1);
   EXPECT_NE(Err().find("needs --tls-ca"), std::string::npos) << Err();
+}
+
+// DDS Security with deploy/dds/secure.xml and `fleetctl pki dds`: a robot and a service with the
+// fleet's certificates exchange robot_state; a participant without a certificate, joining while
+// the robot's last sample is still offered to late joiners, gets nothing; and the robot may not
+// write a topic its permissions leave out.
+TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesAndTheirTopics) {
+  const fs::path fleet = dir_ / "fleet";
+  const std::string data = "--data " + ShellQuote(fleet);
+  ASSERT_EQ(Fleetctl(data + " pki init").rc, 0) << Err();
+  ASSERT_EQ(Fleetctl(data + " pki issue rover-1 --role robot").rc, 0) << Err();
+  ASSERT_EQ(Fleetctl(data + " pki issue fleetd --role service --dns 127.0.0.1").rc, 0) << Err();
+  ASSERT_EQ(Fleetctl(data + " pki dds rover-1 fleetd").rc, 0) << Err();
+
+  const std::string tag = "<CycloneDDS><Domain><Discovery><Tag>" + erz::testing::UniqueTag("pki") +
+                          "</Tag></Discovery></Domain></CycloneDDS>";
+  const std::string loopback = "file://" + erz::testing::kLoopback.string();
+  const std::string secure =
+      "file://" + (fs::path(ERZ_SOURCE_DIR) / "deploy" / "dds" / "secure.xml").string();
+  const auto options = [&](const std::string& identity) {
+    ChildOptions o;
+    o.capture_stdout = true;
+    o.capture_stderr = true;
+    o.unset_env = {"ERZ_DDS_TAG"};
+    if (identity.empty()) {
+      o.env = {{"CYCLONEDDS_URI", loopback + "," + tag}};
+    } else {
+      o.env = {{"CYCLONEDDS_URI", loopback + "," + secure + "," + tag},
+               {"ERZ_PKI_DIR", (fleet / "pki").string()},
+               {"ERZ_DDS_IDENTITY", identity}};
+    }
+    return o;
+  };
+  const std::string probe = kBin + "/dds-probe";
+
+  ChildProcess service({probe, "sub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                        "rover-1", "--timeout-s", "20"},
+                       options("fleetd"));
+  ChildProcess robot({probe, "pub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                      "rover-1", "--wait-readers", "1", "--linger-s", "10"},
+                     options("rover-1"));
+  EXPECT_EQ(service.WaitExit(30s), 0) << service.Output();
+  EXPECT_NE(service.Output().find(R"("robot_id":"rover-1")"), std::string::npos)
+      << service.Output();
+
+  // robot_state is transient local: any participant that matched would get the sample at once.
+  ChildProcess stranger({probe, "sub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                         "rover-1", "--timeout-s", "2"},
+                        options(""));
+  EXPECT_EQ(stranger.WaitExit(10s), 3) << stranger.Output();  // 3: nothing within the timeout
+  EXPECT_EQ(stranger.Output().find("rover-1"), std::string::npos) << stranger.Output();
+  EXPECT_TRUE(robot.running());
+  robot.Terminate(5s);
+
+  ChildProcess forbidden({probe, "pub", "--topic", "mission_command", "--count", "1", "--robot-id",
+                          "rover-1", "--wait-readers", "0"},
+                         options("rover-1"));
+  EXPECT_EQ(forbidden.WaitExit(10s), 2);
+  EXPECT_NE(forbidden.Output().find("Not Allowed By Security"), std::string::npos)
+      << forbidden.Output();
 }
 
 }  // namespace

@@ -4,11 +4,13 @@
 //   fleetctl --data DIR pki init [--days 3650] [--name "ERZ fleet CA"]
 //   fleetctl --data DIR pki issue NAME --role robot|service [--dns HOST_OR_IP]... [--days 365]
 //   fleetctl --data DIR pki list [--json]
+//   fleetctl --data DIR pki dds NAME...     DDS Security: governance and NAME's permissions
 //
 // init writes DIR/pki/ca.pem (what clients take as --tls-ca) and DIR/pki/ca.key (mode 0600);
 // issue writes DIR/pki/NAME.pem and NAME.key (mode 0600): a service's pair is what it takes as
 // --tls-cert and --tls-key. Neither replaces what exists. list shows every certificate with its
-// role, names, expiry and whether the CA vouches for it.
+// role, names, expiry and whether the CA vouches for it. dds writes DIR/pki/dds/governance.p7s
+// and NAME.permissions.p7s for each NAME (pki/dds_security.h), what deploy/dds/secure.xml loads.
 #include <cstdio>
 #include <iostream>
 #include <memory>
@@ -16,6 +18,7 @@
 #include <vector>
 
 #include "commands.h"
+#include "pki/dds_security.h"
 #include "pki/pki.h"
 
 namespace erz::fleetctl {
@@ -31,6 +34,7 @@ struct PkiArgs {
   std::vector<std::string> names;
   int days = pki::IssueOptions{}.days;
   bool json = false;
+  std::vector<std::string> dds_names;
 };
 
 std::string PkiRoleText(const pki::CertificateInfo& info) {
@@ -99,6 +103,15 @@ int PkiList(const fs::path& data, const PkiArgs& a) {
   return 0;
 }
 
+int PkiDds(const fs::path& data, const PkiArgs& a) {
+  std::cout << "governance: " << pki::WriteDdsGovernance(data).string() << "\n";
+  for (const std::string& name : a.dds_names) {
+    std::cout << "permissions of '" << name
+              << "': " << pki::WriteDdsPermissions(data, name).string() << "\n";
+  }
+  return 0;
+}
+
 }  // namespace
 
 Runner AddPkiCommands(CLI::App& app) {
@@ -131,10 +144,15 @@ Runner AddPkiCommands(CLI::App& app) {
   CLI::App* list = pki_cmd->add_subcommand("list", "list the certificates and check them");
   list->add_flag("--json", a->json, "print JSON");
 
+  CLI::App* dds = pki_cmd->add_subcommand(
+      "dds", "DDS Security: sign the governance and the permissions of certificates NAME...");
+  dds->add_option("NAME", a->dds_names, "certificate names (robots and services)")->required();
+
   return [=](const DataLocation& data) -> std::optional<int> {
     if (*init) return PkiInit(data.DataDir("pki init", "pki/"), *a);
     if (*issue) return PkiIssue(data.DataDir("pki issue", "pki/"), *a);
     if (*list) return PkiList(data.DataDir("pki list", "pki/"), *a);
+    if (*dds) return PkiDds(data.DataDir("pki dds", "pki/"), *a);
     return std::nullopt;
   };
 }

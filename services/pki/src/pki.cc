@@ -7,6 +7,7 @@
 #include <openssl/err.h>
 #include <openssl/evp.h>
 #include <openssl/pem.h>
+#include <openssl/pkcs7.h>
 #include <openssl/rand.h>
 #include <openssl/x509.h>
 #include <openssl/x509v3.h>
@@ -17,8 +18,10 @@
 #include <ctime>
 #include <memory>
 #include <system_error>
+#include <utility>
 
 #include "common/files.h"
+#include "pki/dds_security.h"
 
 namespace erz::pki {
 
@@ -260,6 +263,27 @@ CertificateInfo Describe(const X509* cert, const fs::path& cert_file, const fs::
   return info;
 }
 
+// The CA's certificate and key, checked to belong together. Throws NoCaError when ca.pem is
+// missing, PkiError when the files are unusable.
+std::pair<CertPtr, KeyPtr> LoadCa(const fs::path& data_dir) {
+  const fs::path ca_cert_file = CaCertFile(data_dir);
+  std::error_code ec;
+  if (!fs::exists(ca_cert_file, ec)) {
+    throw NoCaError("no fleet CA: " + ca_cert_file.string() +
+                    " is missing (make one with `fleetctl --data DIR pki init`)");
+  }
+  CertPtr ca = LoadCertificate(ca_cert_file);
+  KeyPtr ca_key = LoadKey(CaKeyFile(data_dir));
+  if (X509_check_private_key(ca.get(), ca_key.get()) != 1) {
+    ERR_clear_error();
+    throw PkiError(CaKeyFile(data_dir).string() + " is not the key of " + ca_cert_file.string());
+  }
+  if (X509_check_ca(ca.get()) != 1) {
+    throw PkiError(ca_cert_file.string() + " is not a CA certificate");
+  }
+  return {std::move(ca), std::move(ca_key)};
+}
+
 // Creates DIR/pki with mode 0700 when missing.
 fs::path EnsurePkiDir(const fs::path& data_dir) {
   const fs::path dir = PkiDir(data_dir);
@@ -316,7 +340,9 @@ CertificateInfo InitCa(const fs::path& data_dir, const CaOptions& options) {
   CertPtr cert = NewCertificate(key.get(), options.days, std::nullopt, options.common_name);
   Check(X509_set_issuer_name(cert.get(), X509_get_subject_name(cert.get())) == 1, "issuer");
   AddExtension(cert.get(), cert.get(), NID_basic_constraints, "critical,CA:TRUE,pathlen:0");
-  AddExtension(cert.get(), cert.get(), NID_key_usage, "critical,keyCertSign,cRLSign");
+  // digitalSignature: it also signs the DDS Security documents (S/MIME, pki/dds_security.h).
+  AddExtension(cert.get(), cert.get(), NID_key_usage,
+               "critical,digitalSignature,keyCertSign,cRLSign");
   AddExtension(cert.get(), cert.get(), NID_subject_key_identifier, "hash");
   AddExtension(cert.get(), cert.get(), NID_authority_key_identifier, "keyid:always");
   Check(X509_sign(cert.get(), key.get(), EVP_sha256()) > 0, "signing the CA certificate");
@@ -356,15 +382,7 @@ CertificateInfo Issue(const fs::path& data_dir, const IssueOptions& options) {
     throw AlreadyExistsError("'" + options.name +
                              "' has a certificate already: " + cert_file.string());
   }
-  CertPtr ca = LoadCertificate(ca_cert_file);
-  KeyPtr ca_key = LoadKey(CaKeyFile(data_dir));
-  if (X509_check_private_key(ca.get(), ca_key.get()) != 1) {
-    ERR_clear_error();
-    throw PkiError(CaKeyFile(data_dir).string() + " is not the key of " + ca_cert_file.string());
-  }
-  if (X509_check_ca(ca.get()) != 1) {
-    throw PkiError(ca_cert_file.string() + " is not a CA certificate");
-  }
+  auto [ca, ca_key] = LoadCa(data_dir);
 
   KeyPtr key = NewKey();
   CertPtr cert = NewCertificate(key.get(), options.days, options.role, options.name);
@@ -447,6 +465,167 @@ std::optional<Role> RoleOf(const X509* cert) {
   if (ou == "robot") return Role::kRobot;
   if (ou == "service") return Role::kService;
   return std::nullopt;
+}
+
+// ---- DDS Security documents (pki/dds_security.h) ----
+
+namespace {
+
+constexpr const char* kDomainRange =
+    "<domains><id_range><min>0</min><max>230</max></id_range></domains>";
+
+// The topics of pki/dds_security.h's robot role, by direction.
+constexpr const char* kRobotPublishes[] = {"robot_state", "camera_frame", "episode_chunk",
+                                           "mission_status", "game_status"};
+constexpr const char* kRobotSubscribes[] = {"teleop_command", "mission_command", "game_command",
+                                            "model_release", "chunk_ack"};
+
+std::string GovernanceXml() {
+  return std::string(R"(<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
+     xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_governance.xsd">
+  <domain_access_rules>
+    <domain_rule>
+      )") +
+         kDomainRange + R"(
+      <allow_unauthenticated_participants>false</allow_unauthenticated_participants>
+      <enable_join_access_control>true</enable_join_access_control>
+      <discovery_protection_kind>ENCRYPT</discovery_protection_kind>
+      <liveliness_protection_kind>ENCRYPT</liveliness_protection_kind>
+      <rtps_protection_kind>NONE</rtps_protection_kind>
+      <topic_access_rules>
+        <topic_rule>
+          <topic_expression>*</topic_expression>
+          <enable_discovery_protection>true</enable_discovery_protection>
+          <enable_liveliness_protection>true</enable_liveliness_protection>
+          <enable_read_access_control>true</enable_read_access_control>
+          <enable_write_access_control>true</enable_write_access_control>
+          <metadata_protection_kind>ENCRYPT</metadata_protection_kind>
+          <data_protection_kind>ENCRYPT</data_protection_kind>
+        </topic_rule>
+      </topic_access_rules>
+    </domain_rule>
+  </domain_access_rules>
+</dds>
+)";
+}
+
+std::string Rfc2253Subject(const X509* cert) {
+  BioPtr out(BIO_new(BIO_s_mem()));
+  Check(out != nullptr &&
+            X509_NAME_print_ex(out.get(), X509_get_subject_name(cert), 0, XN_FLAG_RFC2253) >= 0,
+        "printing the subject");
+  char* data = nullptr;
+  const long n = BIO_get_mem_data(out.get(), &data);
+  return std::string(data, static_cast<std::size_t>(n));
+}
+
+// "2026-12-25T01:02:03" (UTC), as the permissions document's validity takes it.
+std::string XmlTime(std::int64_t unix_s) {
+  const std::time_t t = static_cast<std::time_t>(unix_s);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%S", &tm);
+  return buf;
+}
+
+std::string TopicList(const char* const* names, std::size_t n) {
+  std::string out = "<topics>";
+  for (std::size_t i = 0; i < n; ++i)
+    out += std::string("<topic>erz/fleet/") + names[i] + "</topic>";
+  return out + "</topics>";
+}
+
+std::string PermissionsXml(const std::string& name, const std::string& subject, Role role,
+                           std::int64_t not_before, std::int64_t not_after) {
+  std::string publish, subscribe;
+  if (role == Role::kRobot) {
+    publish = TopicList(kRobotPublishes, std::size(kRobotPublishes));
+    subscribe = TopicList(kRobotSubscribes, std::size(kRobotSubscribes));
+  } else {
+    publish = subscribe = "<topics><topic>*</topic></topics>";
+  }
+  return std::string(R"(<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
+     xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_permissions.xsd">
+  <permissions>
+    <grant name=")") +
+         name + R"(">
+      <subject_name>)" +
+         subject + R"(</subject_name>
+      <validity><not_before>)" +
+         XmlTime(not_before) + "</not_before><not_after>" + XmlTime(not_after) +
+         R"(</not_after></validity>
+      <allow_rule>
+        )" +
+         kDomainRange + R"(
+        <publish>)" +
+         publish + R"(</publish>
+        <subscribe>)" +
+         subscribe + R"(</subscribe>
+      </allow_rule>
+      <default>DENY</default>
+    </grant>
+  </permissions>
+</dds>
+)";
+}
+
+// S/MIME over `text` signed by the CA: PKCS#7, detached, text/plain (openssl smime -sign -text).
+std::string SignSmime(const std::string& text, X509* ca, EVP_PKEY* ca_key) {
+  constexpr int kFlags = PKCS7_DETACHED | PKCS7_TEXT | PKCS7_STREAM;
+  BioPtr in(BIO_new_mem_buf(text.data(), static_cast<int>(text.size())));
+  Check(in != nullptr, "BIO_new_mem_buf");
+  std::unique_ptr<PKCS7, Deleter<PKCS7, PKCS7_free>> p7(
+      PKCS7_sign(ca, ca_key, nullptr, in.get(), kFlags));
+  Check(p7 != nullptr, "PKCS7_sign");
+  BioPtr out(BIO_new(BIO_s_mem()));
+  Check(out != nullptr && SMIME_write_PKCS7(out.get(), p7.get(), in.get(), kFlags) == 1,
+        "SMIME_write_PKCS7");
+  char* data = nullptr;
+  const long n = BIO_get_mem_data(out.get(), &data);
+  return std::string(data, static_cast<std::size_t>(n));
+}
+
+fs::path DdsDir(const fs::path& data_dir) {
+  const fs::path dir = EnsurePkiDir(data_dir) / "dds";
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) throw std::runtime_error("cannot create " + dir.string() + ": " + ec.message());
+  return dir;
+}
+
+}  // namespace
+
+fs::path WriteDdsGovernance(const fs::path& data_dir) {
+  auto [ca, ca_key] = LoadCa(data_dir);
+  const std::string xml = GovernanceXml();
+  const fs::path dir = DdsDir(data_dir);
+  WriteFileAtomic(dir / "governance.xml", xml, 0644);
+  WriteFileAtomic(dir / "governance.p7s", SignSmime(xml, ca.get(), ca_key.get()), 0644);
+  return dir / "governance.p7s";
+}
+
+fs::path WriteDdsPermissions(const fs::path& data_dir, const std::string& name) {
+  CheckName(name);
+  auto [ca, ca_key] = LoadCa(data_dir);
+  const fs::path cert_file = PkiDir(data_dir) / (name + ".pem");
+  std::error_code ec;
+  if (!fs::exists(cert_file, ec)) {
+    throw PkiError("'" + name + "' has no certificate (" + cert_file.string() +
+                   "): issue one first with `fleetctl pki issue`");
+  }
+  CertPtr cert = LoadCertificate(cert_file);
+  const std::optional<Role> role = RoleOf(cert.get());
+  if (!role) throw PkiError(cert_file.string() + " names no role (OU robot or service)");
+  const std::string xml = PermissionsXml(name, Rfc2253Subject(cert.get()), *role,
+                                         UnixTime(X509_get0_notBefore(cert.get())),
+                                         UnixTime(X509_get0_notAfter(cert.get())));
+  const fs::path dir = DdsDir(data_dir);
+  WriteFileAtomic(dir / (name + ".permissions.xml"), xml, 0644);
+  WriteFileAtomic(dir / (name + ".permissions.p7s"), SignSmime(xml, ca.get(), ca_key.get()), 0644);
+  return dir / (name + ".permissions.p7s");
 }
 
 }  // namespace erz::pki

@@ -5,7 +5,9 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <openssl/err.h>
 #include <openssl/pem.h>
+#include <openssl/pkcs7.h>
 #include <openssl/x509.h>
 #include <openssl/x509v3.h>
 #include <sys/stat.h>
@@ -21,6 +23,7 @@
 #include "common/files.h"
 #include "common/http.h"
 #include "common/metrics.h"
+#include "pki/dds_security.h"
 
 namespace erz::pki {
 namespace {
@@ -262,6 +265,57 @@ TEST_F(PkiTest, TheOpsPortServesHttpsWithTheTlsFlags) {
   http::Client plain("http://127.0.0.1:" + port);
   EXPECT_THROW(plain.Get("/healthz"), http::TransportError);
   server.Stop();
+}
+
+// The DDS Security documents verify as S/MIME signed by this fleet's CA (as Cyclone checks
+// them), not by another's; a robot's permissions name its subject and only its topics.
+TEST_F(PkiTest, DdsDocumentsAreSignedByTheCaAndGrantARobotItsTopics) {
+  InitCa(data_);
+  InitCa(dir_.path() / "other");
+  Issue(data_, {.name = "rover-1", .role = Role::kRobot});
+  const fs::path governance = WriteDdsGovernance(data_);
+  const fs::path permissions = WriteDdsPermissions(data_, "rover-1");
+  EXPECT_EQ(permissions, data_ / "pki" / "dds" / "rover-1.permissions.p7s");
+
+  const auto verify = [](const fs::path& p7s, const fs::path& ca_file) -> std::string {
+    const std::string smime = ReadFile(p7s);
+    std::unique_ptr<BIO, decltype(&BIO_free)> in(BIO_new_mem_buf(smime.data(), int(smime.size())),
+                                                 &BIO_free);
+    BIO* content = nullptr;
+    std::unique_ptr<PKCS7, decltype(&PKCS7_free)> p7(SMIME_read_PKCS7(in.get(), &content),
+                                                     &PKCS7_free);
+    std::unique_ptr<BIO, decltype(&BIO_free)> content_owner(content, &BIO_free);
+    if (!p7) return "unreadable";
+    std::unique_ptr<X509_STORE, decltype(&X509_STORE_free)> store(X509_STORE_new(),
+                                                                  &X509_STORE_free);
+    auto ca = Load(ca_file);
+    X509_STORE_add_cert(store.get(), ca.get());
+    std::unique_ptr<BIO, decltype(&BIO_free)> out(BIO_new(BIO_s_mem()), &BIO_free);
+    if (PKCS7_verify(p7.get(), nullptr, store.get(), content, out.get(), PKCS7_TEXT) != 1) {
+      ERR_clear_error();
+      return "refused";
+    }
+    char* data = nullptr;
+    const long n = BIO_get_mem_data(out.get(), &data);
+    return std::string(data, static_cast<std::size_t>(n));
+  };
+  std::string granted = verify(permissions, CaCertFile(data_));
+  std::erase(granted, '\r');  // S/MIME's text form ends lines with CRLF
+  EXPECT_EQ(granted, ReadFile(data_ / "pki" / "dds" / "rover-1.permissions.xml"));
+  EXPECT_THAT(granted, HasSubstr("<subject_name>CN=rover-1,OU=robot,O=ERZ fleet</subject_name>"));
+  const std::size_t from = granted.find("<publish>"), to = granted.find("</publish>");
+  ASSERT_LT(from, to);
+  const std::string publishes = granted.substr(from, to - from);
+  EXPECT_THAT(publishes, HasSubstr("<topic>erz/fleet/robot_state</topic>"));
+  EXPECT_THAT(publishes, HasSubstr("<topic>erz/fleet/episode_chunk</topic>"));
+  for (const char* command : {"mission_command", "teleop_command", "*"}) {
+    EXPECT_THAT(publishes, ::testing::Not(HasSubstr(std::string("/") + command + "<")));
+    EXPECT_THAT(publishes, ::testing::Not(HasSubstr(std::string(">") + command + "<")));
+  }
+  EXPECT_THAT(verify(governance, CaCertFile(data_)),
+              HasSubstr("<allow_unauthenticated_participants>false<"));
+  EXPECT_EQ(verify(governance, CaCertFile(dir_.path() / "other")), "refused");
+  EXPECT_THROW(WriteDdsPermissions(data_, "nobody"), PkiError);
 }
 
 }  // namespace

@@ -18,7 +18,8 @@
 // bits, notBefore one minute before the issue so that a peer's slightly late clock accepts it):
 //   keys       ECDSA on P-256: what TLS and Cyclone DDS Security's plugins both take.
 //   CA         subject "O=ERZ fleet, CN=<CaOptions::common_name>"; basicConstraints critical
-//              CA:TRUE, pathlen:0 (it signs leaves only); keyUsage critical keyCertSign, cRLSign.
+//              CA:TRUE, pathlen:0 (it signs leaves only); keyUsage critical keyCertSign, cRLSign,
+//              digitalSignature (it signs the DDS Security documents, pki/dds_security.h).
 //   a leaf     subject "O=ERZ fleet, OU=<role>, CN=<name>": the OU names the role ("robot",
 //              "service") so that a service can check a peer's role (RoleOf); basicConstraints
 //              critical CA:FALSE; keyUsage critical digitalSignature; extendedKeyUsage
