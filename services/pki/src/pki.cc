@@ -520,6 +520,33 @@ std::string Rfc2253Subject(const X509* cert) {
   return std::string(data, static_cast<std::size_t>(n));
 }
 
+// `text` with XML's five special characters escaped (a subject may hold any of them).
+std::string XmlEscape(const std::string& text) {
+  std::string out;
+  for (const char c : text) {
+    switch (c) {
+      case '&':
+        out += "&amp;";
+        break;
+      case '<':
+        out += "&lt;";
+        break;
+      case '>':
+        out += "&gt;";
+        break;
+      case '"':
+        out += "&quot;";
+        break;
+      case '\'':
+        out += "&apos;";
+        break;
+      default:
+        out += c;
+    }
+  }
+  return out;
+}
+
 // "2026-12-25T01:02:03" (UTC), as the permissions document's validity takes it.
 std::string XmlTime(std::int64_t unix_s) {
   const std::time_t t = static_cast<std::time_t>(unix_s);
@@ -619,7 +646,7 @@ fs::path WriteDdsPermissions(const fs::path& data_dir, const std::string& name) 
   CertPtr cert = LoadCertificate(cert_file);
   const std::optional<Role> role = RoleOf(cert.get());
   if (!role) throw PkiError(cert_file.string() + " names no role (OU robot or service)");
-  const std::string xml = PermissionsXml(name, Rfc2253Subject(cert.get()), *role,
+  const std::string xml = PermissionsXml(name, XmlEscape(Rfc2253Subject(cert.get())), *role,
                                          UnixTime(X509_get0_notBefore(cert.get())),
                                          UnixTime(X509_get0_notAfter(cert.get())));
   const fs::path dir = DdsDir(data_dir);
