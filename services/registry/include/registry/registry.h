@@ -93,6 +93,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "registry/client.h"  // RolloutBucket, Assignment
@@ -114,6 +115,9 @@ struct RegistryOptions {
   // default, so 10 minutes outlasts many missed polls, and bounds how long a captured
   // assignment can be replayed to a robot that has not seen a newer one.
   double assignment_ttl_s = 600;
+  // Set: HTTPS only (http::ServerOptions::tls; certificates from `fleetctl pki issue NAME --role
+  // service --dns HOST`), and the default public_url is https://.
+  std::optional<http::ServerOptions::Tls> tls;
 };
 
 class Registry {
