@@ -97,6 +97,19 @@ if(ERZ_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# The project's libraries: static, except in the sanitizer build, where they are shared. There
+# each of some 25 test executables would otherwise carry its own copy of the instrumented
+# HTTP/TLS code and its UBSan type descriptors (150-300 MB per executable, 2.6 GB in all, the
+# tree that ran a CI machine out of disk); as shared libraries that code is on disk and linked
+# once. Every library is one kind, so no code is both in an executable and in a library (ASan's
+# ODR check would refuse such a duplicate global).
+if(ERZ_SANITIZE)
+  set(ERZ_LIBRARY_KIND SHARED)
+  set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+else()
+  set(ERZ_LIBRARY_KIND STATIC)
+endif()
+
 # Fuzz build (scripts/fuzz, build-fuzz/): Clang only. Everything compiled with libFuzzer's
 # coverage instrumentation plus ASan and UBSan; tests/fuzz builds the <parser>_fuzz executables
 # (linked with -fsanitize=fuzzer) instead of their replay tests.

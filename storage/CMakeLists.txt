@@ -4,7 +4,7 @@ find_package(PostgreSQL REQUIRED)
 set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/pg_db.cc src/pg_store.cc
     src/records_json.cc src/sqlite_db.cc src/sqlite_store.cc)
 if(STORAGE_SOURCES)
-  add_library(erz_storage STATIC ${STORAGE_SOURCES})
+  add_library(erz_storage ${ERZ_LIBRARY_KIND} ${STORAGE_SOURCES})
   target_include_directories(erz_storage PUBLIC include)
   target_link_libraries(erz_storage PUBLIC erz_common nlohmann_json::nlohmann_json
                         PRIVATE SQLite::SQLite3 PostgreSQL::PostgreSQL OpenSSL::Crypto)
@@ -12,7 +12,7 @@ if(STORAGE_SOURCES)
 
   # The tests' private PostgreSQL server and per-test store locations (test/pg_test_server.h),
   # for storage's tests and the integration tests in tests/.
-  add_library(erz_storage_testing STATIC test/pg_test_server.cc)
+  add_library(erz_storage_testing ${ERZ_LIBRARY_KIND} test/pg_test_server.cc)
   target_include_directories(erz_storage_testing PUBLIC test)
   target_link_libraries(erz_storage_testing PUBLIC erz_storage GTest::gtest
                         PRIVATE SQLite::SQLite3 PostgreSQL::PostgreSQL)

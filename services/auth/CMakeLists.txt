@@ -1,6 +1,6 @@
 # auth: roles, scrypt password hashes, bearer tokens and rate-limited sign-in over the Store's
 # users and access tokens (for fleetd and fleetctl's users/tokens commands).
-add_library(erz_auth STATIC src/auth.cc)
+add_library(erz_auth ${ERZ_LIBRARY_KIND} src/auth.cc)
 target_include_directories(erz_auth PUBLIC include)
 target_link_libraries(erz_auth PUBLIC erz_storage erz_common PRIVATE OpenSSL::Crypto)
 erz_warnings(erz_auth)

@@ -2,7 +2,7 @@
 # endpoints (on prometheus-cpp), HTTP and WebSocket (Beast; HTTPS and WSS on
 # OpenSSL), DDS wrappers, and the small shared pieces (base64, sha256 on OpenSSL, whole-file read
 # and durable atomic write, stop signals for mains, child processes).
-add_library(erz_common STATIC src/base64.cc src/child_process.cc src/config.cc src/dds.cc
+add_library(erz_common ${ERZ_LIBRARY_KIND} src/base64.cc src/child_process.cc src/config.cc src/dds.cc
             src/files.cc src/geodesy.cc
             src/http.cc src/http_client.cc src/http_server.cc src/http_tls.cc
             src/http_websocket.cc src/http_websocket_client.cc src/log.cc src/metrics.cc src/sha256.cc
@@ -40,7 +40,7 @@ erz_gtest(common_tests LABEL unit)
 # services' mains link libsystemd, and nothing else includes its headers.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBSYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
-add_library(erz_systemd_notify STATIC src/systemd_notify.cc)
+add_library(erz_systemd_notify ${ERZ_LIBRARY_KIND} src/systemd_notify.cc)
 target_include_directories(erz_systemd_notify PUBLIC include)
 target_link_libraries(erz_systemd_notify PRIVATE PkgConfig::LIBSYSTEMD spdlog::spdlog)
 erz_warnings(erz_systemd_notify)

@@ -1,13 +1,13 @@
 # edge-agent: the on-robot agent (telemetry, teleop relay, episode recording and delivery).
 find_package(ZLIB REQUIRED)
 # The episode chunk format (edge/chunk.h): the agent's spool writes it, ingest parses it.
-add_library(erz_chunk STATIC src/chunk.cc)
+add_library(erz_chunk ${ERZ_LIBRARY_KIND} src/chunk.cc)
 target_include_directories(erz_chunk PUBLIC include)
 target_link_libraries(erz_chunk PRIVATE ZLIB::ZLIB)
 erz_warnings(erz_chunk)
 
 # The durable spool (edge/spool.h).
-add_library(erz_edge STATIC src/spool.cc)
+add_library(erz_edge ${ERZ_LIBRARY_KIND} src/spool.cc)
 target_include_directories(erz_edge PUBLIC include)
 target_link_libraries(erz_edge PUBLIC erz_chunk erz_common nlohmann_json::nlohmann_json)
 erz_warnings(erz_edge)
@@ -17,7 +17,7 @@ erz_warnings(erz_edge)
 # nav, defines ERZ_HAVE_TORCH), elsewhere missions use the GPS fallback. The robot's binary links
 # no simulator, pipeline, storage or database code: cmake/ErzLinkCheck.cmake fails the configure
 # when it would, and the test edge_agent_carries_no_fleet_code checks the binary's symbols.
-add_library(erz_edge_agent STATIC src/agent.cc src/chunk_uploader.cc src/game_runner.cc
+add_library(erz_edge_agent ${ERZ_LIBRARY_KIND} src/agent.cc src/chunk_uploader.cc src/game_runner.cc
             src/mission_ledger.cc src/mission_supervisor.cc src/model_sync.cc src/teleop_relay.cc)
 target_include_directories(erz_edge_agent PUBLIC include)
 target_include_directories(erz_edge_agent SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

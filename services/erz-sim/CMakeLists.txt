@@ -2,7 +2,7 @@
 set(SIM_SOURCES src/camera.cc src/fleet.cc src/gamer.cc src/gamer_pool.cc src/generate.cc
     src/hls_writer.cc src/path_graph.cc src/rover.cc src/rover_links.cc src/route.cc src/sdk.cc
     src/sim_server.cc src/world.cc src/world_index.cc src/world_io.cc src/world_raster.cc)
-add_library(erz_sim STATIC ${SIM_SOURCES})
+add_library(erz_sim ${ERZ_LIBRARY_KIND} ${SIM_SOURCES})
 target_include_directories(erz_sim PUBLIC include)
 # The ride CSVs that generate writes come from erz_frodobots_csv (services/frodobots), the one
 # owner of the FrodoBots-2K layout; it has no dependencies, so the simulator links no store.

@@ -5,7 +5,7 @@
 #    (the worlds, rovers and cameras of the trials) and on the missions (what the rover runs).
 #  - track and label quality of stored episodes against their truth, with plots
 #    (eval/quality.h, `fleetctl quality`).
-add_library(erz_eval STATIC src/closed_loop.cc src/evaluate.cc src/plot.cc src/plot_parts.cc
+add_library(erz_eval ${ERZ_LIBRARY_KIND} src/closed_loop.cc src/evaluate.cc src/plot.cc src/plot_parts.cc
             src/trials.cc src/quality.cc)
 target_include_directories(erz_eval PUBLIC include)
 target_link_libraries(erz_eval PUBLIC erz_mission erz_sim erz_nav_core erz_pipeline erz_storage

@@ -5,7 +5,7 @@ set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${openapi_json})
 file(READ ${openapi_json} ERZ_OPENAPI_JSON)
 configure_file(src/openapi.cc.in ${CMAKE_CURRENT_BINARY_DIR}/openapi.cc @ONLY)
 
-add_library(erz_fleetd STATIC src/body.cc src/fleetd.cc src/router.cc src/teleop_book.cc
+add_library(erz_fleetd ${ERZ_LIBRARY_KIND} src/body.cc src/fleetd.cc src/router.cc src/teleop_book.cc
             ${CMAKE_CURRENT_BINARY_DIR}/openapi.cc)
 target_include_directories(erz_fleetd PUBLIC include PRIVATE src)
 target_link_libraries(erz_fleetd PUBLIC erz_common PRIVATE erz_auth erz_storage erz_pipeline)

@@ -2,14 +2,14 @@
 
 # The ride CSV layout (frodobots/ride_csv.h), alone and without dependencies: erz-sim's generator
 # writes its rides with it too.
-add_library(erz_frodobots_csv STATIC src/ride_csv.cc)
+add_library(erz_frodobots_csv ${ERZ_LIBRARY_KIND} src/ride_csv.cc)
 target_include_directories(erz_frodobots_csv PUBLIC include)
 erz_warnings(erz_frodobots_csv)
 
 set(FRODOBOTS_SOURCES src/csv.cc src/hls_index.cc src/importer.cc src/ride_reader.cc
     src/ride_writer.cc)
 if(FRODOBOTS_SOURCES)
-  add_library(erz_frodobots STATIC ${FRODOBOTS_SOURCES})
+  add_library(erz_frodobots ${ERZ_LIBRARY_KIND} ${FRODOBOTS_SOURCES})
   target_include_directories(erz_frodobots PUBLIC include)
   target_include_directories(erz_frodobots SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(erz_frodobots PUBLIC erz_common erz_storage ${OpenCV_LIBS}

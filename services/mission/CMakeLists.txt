@@ -1,7 +1,7 @@
 # mission: missions without I/O (mission/mission.h): waypoints, geofence, the controller and the
 # mission state machine. The edge agent runs them on the robot; eval and fleetctl run the very
 # same code against simulated rovers.
-add_library(erz_mission STATIC src/mission.cc src/mission_runner.cc)
+add_library(erz_mission ${ERZ_LIBRARY_KIND} src/mission.cc src/mission_runner.cc)
 target_include_directories(erz_mission PUBLIC include)
 target_include_directories(erz_mission SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_mission PUBLIC erz_nav_core erz_common ${OpenCV_LIBS})

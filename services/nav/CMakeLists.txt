@@ -9,7 +9,7 @@
 #                  supervision), injected by the worker and fleetctl (nav::Train's sim_depth).
 # The libtorch targets exist only where libtorch was found; erz_nav_infer defines ERZ_HAVE_TORCH
 # for the targets that link it.
-add_library(erz_nav_core STATIC src/model_store.cc src/frame96.cc src/train_request.cc)
+add_library(erz_nav_core ${ERZ_LIBRARY_KIND} src/model_store.cc src/frame96.cc src/train_request.cc)
 target_include_directories(erz_nav_core PUBLIC include)
 target_include_directories(erz_nav_core SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_nav_core PUBLIC erz_common nlohmann_json::nlohmann_json ${OpenCV_LIBS})
@@ -21,7 +21,7 @@ erz_warnings(nav_core_tests)
 erz_gtest(nav_core_tests LABEL unit)
 
 if(TORCH_FOUND)
-  add_library(erz_nav_infer STATIC src/networks.cc src/state_dict.cc src/checkpoint.cc
+  add_library(erz_nav_infer ${ERZ_LIBRARY_KIND} src/networks.cc src/state_dict.cc src/checkpoint.cc
               src/logonav_policy.cc)
   target_include_directories(erz_nav_infer PUBLIC include)
   # libtorch's headers are third-party: SYSTEM keeps our warning flags off them.
@@ -34,14 +34,14 @@ if(TORCH_FOUND)
   target_precompile_headers(erz_nav_infer PRIVATE <torch/torch.h>)
   erz_warnings(erz_nav_infer)
 
-  add_library(erz_nav_train STATIC src/dataset.cc src/frames.cc src/unicycle.cc src/depth.cc
+  add_library(erz_nav_train ${ERZ_LIBRARY_KIND} src/dataset.cc src/frames.cc src/unicycle.cc src/depth.cc
               src/training.cc src/relabel.cc src/curves.cc src/goal_fit.cc)
   target_link_libraries(erz_nav_train PUBLIC erz_nav_infer erz_pipeline erz_storage
                         PRIVATE ${OpenCV_LIBS})
   target_precompile_headers(erz_nav_train REUSE_FROM erz_nav_infer)
   erz_warnings(erz_nav_train)
 
-  add_library(erz_sim_depth STATIC src/sim_depth.cc)
+  add_library(erz_sim_depth ${ERZ_LIBRARY_KIND} src/sim_depth.cc)
   target_link_libraries(erz_sim_depth PUBLIC erz_nav_train PRIVATE erz_sim erz_storage)
   target_precompile_headers(erz_sim_depth REUSE_FROM erz_nav_infer)
   erz_warnings(erz_sim_depth)

@@ -1,7 +1,7 @@
 # pipeline: the per-episode stages (filter, EKF/RTS smoother, labels) and their stored
 # encodings. No simulator truth and no images here: scoring against truth is eval's
 # (eval/quality.h).
-add_library(erz_pipeline STATIC src/filter.cc src/smoother.cc src/labels.cc src/stages.cc
+add_library(erz_pipeline ${ERZ_LIBRARY_KIND} src/filter.cc src/smoother.cc src/labels.cc src/stages.cc
             src/table.cc)
 target_include_directories(erz_pipeline PUBLIC include)
 target_link_libraries(erz_pipeline PUBLIC erz_common erz_storage Eigen3::Eigen

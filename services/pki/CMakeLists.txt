@@ -1,7 +1,7 @@
 # pki: the fleet's certificate authority (pki/pki.h): a CA, and certificates per robot and per
 # service, for TLS (--tls-cert, --tls-key, --tls-ca) and later DDS Security. fleetctl's
 # `pki init | issue | list` drive it; the services only read its files, so no service links it.
-add_library(erz_pki STATIC src/pki.cc)
+add_library(erz_pki ${ERZ_LIBRARY_KIND} src/pki.cc)
 target_include_directories(erz_pki PUBLIC include)
 target_link_libraries(erz_pki PUBLIC OpenSSL::Crypto PRIVATE erz_common)
 erz_warnings(erz_pki)

@@ -1,14 +1,14 @@
 # registry: model versions, signatures, aliases, rollout (owned by the registry work).
 # erz_registry_client is what robots link (verified, resumable downloads); erz_registry is the
 # server.
-add_library(erz_registry_client STATIC src/signing.cc src/assignment.cc src/client.cc)
+add_library(erz_registry_client ${ERZ_LIBRARY_KIND} src/signing.cc src/assignment.cc src/client.cc)
 target_include_directories(erz_registry_client PUBLIC include)
 target_link_libraries(erz_registry_client PUBLIC erz_nav_core erz_common nlohmann_json::nlohmann_json
                       PRIVATE OpenSSL::Crypto)
 erz_warnings(erz_registry_client)
 
 # The alias database is on erz_storage's SQLite layer (storage/sqlite_db.h), which links SQLite.
-add_library(erz_registry STATIC src/alias_db.cc src/registry.cc)
+add_library(erz_registry ${ERZ_LIBRARY_KIND} src/alias_db.cc src/registry.cc)
 target_include_directories(erz_registry PUBLIC include)
 target_link_libraries(erz_registry PUBLIC erz_registry_client PRIVATE erz_storage OpenSSL::Crypto)
 erz_warnings(erz_registry)

@@ -1,7 +1,7 @@
 # worker: the pool of job runners over the store's queue: pipeline stages, training, relabeling.
 set(WORKER_SOURCES src/handlers.cc src/learning_handlers.cc src/worker.cc)
 if(WORKER_SOURCES)
-  add_library(erz_worker STATIC ${WORKER_SOURCES})
+  add_library(erz_worker ${ERZ_LIBRARY_KIND} ${WORKER_SOURCES})
   target_include_directories(erz_worker PUBLIC include)
   target_link_libraries(erz_worker PUBLIC erz_pipeline erz_storage erz_common)
   # The learning jobs (train-mbra, train-logonav, relabel) where libtorch exists.
