@@ -221,8 +221,9 @@ wait_for 30 "ingest did not start" log_has ingest "storing chunks in"
 TOKEN="$RUN/registry.token"
 echo "netns-registry-token-$RANDOM$RANDOM" >"$TOKEN"
 REGISTRY="http://${ADDR[registry]}:8600"
-start registry registry "$BIN/registry" --data "$RUN/registry" --address "${ADDR[registry]}" \
-  --port 8600 --token-file "$TOKEN" --dds-config "$DDS"
+# Its aliases and their log in the fleet's PostgreSQL (model files under its own --data).
+start registry registry "$BIN/registry" --data "$RUN/registry" --store "$STORE" \
+  --address "${ADDR[registry]}" --port 8600 --token-file "$TOKEN" --dds-config "$DDS"
 wait_for 30 "the registry did not start" log_has registry "registry ready on port"
 
 start_worker() {  # start_worker N LOGNAME
