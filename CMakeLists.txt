@@ -88,10 +88,15 @@ if(ERZ_WITH_TORCH)
 endif()
 
 if(ERZ_SANITIZE)
-  # -O1: what the sanitizer documentation recommends; the tests run 2-3x faster than at -O0 and
-  # the reports keep usable stacks. -g1 (line tables): the reports keep file:line, and each
-  # translation unit compiles in about half the time of -g (http_server.cc: 67 s vs 130 s).
-  set(ERZ_SANITIZE_OPT "-O1" CACHE STRING "Optimization level of the sanitizer build")
+  # -O0 by default, and -O1 for the libraries whose tests compute rather than wait (below):
+  # measured on 2 cores, the whole sanitizer build took 289 s at -O0 and 453 s at -O1, its tests
+  # 219 s and 127 s, the difference almost all in sim_tests, frodobots_tests and pipeline_tests
+  # (RideReader 37 s vs 10 s, GamerTest 26 s vs 10 s); with those four libraries at -O1 the
+  # tests took 160 s after a 63 s rebuild of them. -g1 (line tables): the reports keep
+  # file:line, and each translation unit compiles in about half the time of -g.
+  set(ERZ_SANITIZE_OPT "-O0" CACHE STRING "Optimization level of the sanitizer build")
+  set(ERZ_SANITIZE_HOT_OPT "-O1" CACHE STRING
+      "Optimization level of the compute-heavy libraries in the sanitizer build")
   add_compile_options(${ERZ_SANITIZE_OPT} -g1 -fsanitize=address,undefined -fno-omit-frame-pointer
                       -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
@@ -147,6 +152,14 @@ endforeach()
 # fleetctl reuses the precompiled libtorch header (its training commands), which is built -g0.
 if(TARGET erz_nav_infer)
   target_compile_options(fleetctl PRIVATE -g0)
+endif()
+
+if(ERZ_SANITIZE)
+  foreach(hot erz_sim erz_frodobots erz_frodobots_csv erz_pipeline)
+    if(TARGET ${hot})
+      target_compile_options(${hot} PRIVATE ${ERZ_SANITIZE_HOT_OPT})
+    endif()
+  endforeach()
 endif()
 
 # The robot's binary carries no simulator, pipeline, storage, training or database code.
