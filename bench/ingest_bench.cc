@@ -7,7 +7,12 @@
 // unacknowledged per robot, to build/bin/ingest on loopback. scripts/bench prints ddsperf at the
 // same payload size and the disk's fdatasync bandwidth beside it.
 //
+// --backend postgresql stores into a private PostgreSQL server (storage/test/pg_test_server.h,
+// with fsync and synchronous_commit on, as a deployment has them) through `ingest --store URI
+// --blobs DIR` instead of the embedded SQLite store under `--data`.
+//
 // Usage: ingest_bench [--ingest PATH] [--robots 4] [--seconds 120] [--source-dir DIR]
+//                     [--backend sqlite|postgresql]
 #include <fcntl.h>
 #include <signal.h>
 #include <spawn.h>
@@ -31,6 +36,7 @@
 #include "sim/fleet.h"
 #include "sim/sdk.h"
 #include "sim/world.h"
+#include "pg_test_server.h"
 #include "storage/blob_store.h"
 
 extern char** environ;
@@ -124,16 +130,22 @@ int main(int argc, char** argv) {
   std::string source_dir = ".";
   int robots = 4;
   double seconds = 120;
+  std::string backend = "sqlite";
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string flag = argv[i], value = argv[i + 1];
     if (flag == "--ingest") ingest = value;
     else if (flag == "--robots") robots = std::stoi(value);
     else if (flag == "--seconds") seconds = std::stod(value);
     else if (flag == "--source-dir") source_dir = value;
+    else if (flag == "--backend") backend = value;
     else {
       std::cerr << "unknown flag " << flag << "\n";
       return 2;
     }
+  }
+  if (backend != "sqlite" && backend != "postgresql") {
+    std::cerr << "--backend must be sqlite or postgresql, got " << backend << "\n";
+    return 2;
   }
   const fs::path dir = fs::temp_directory_path() / ("erz_ingest_bench_" + std::to_string(::getpid()));
   fs::create_directories(dir);
@@ -153,7 +165,17 @@ int main(int argc, char** argv) {
   const std::string tag = "erz-bench-" + std::to_string(::getpid());
   const std::string config = (fs::path(source_dir) / "deploy/dds/loopback.xml").string();
   ::setenv("ERZ_DDS_TAG", tag.c_str(), 1);
-  const pid_t pid = Spawn({ingest, "--data", (dir / "data").string(), "--dds-config", config, "--log-level", "warn"});
+  std::vector<std::string> store_args = {"--data", (dir / "data").string()};
+  if (backend == "postgresql") {
+    auto& server = erz::storage::testing::PgTestServer::Get();
+    server.MakeDurable();
+    store_args = {"--store", server.NewSchemaUri(), "--blobs", (dir / "blobs").string()};
+  }
+  std::vector<std::string> ingest_args = {ingest};
+  ingest_args.insert(ingest_args.end(), store_args.begin(), store_args.end());
+  for (const char* a : {"--dds-config", config.c_str(), "--log-level", "warn"}) ingest_args.push_back(a);
+  std::printf("backend: %s\n", backend.c_str());
+  const pid_t pid = Spawn(ingest_args);
 
   int rc = 0;
   {

@@ -390,16 +390,7 @@ int main(int argc, char** argv) {
     }
     if (std::find(backends.begin(), backends.end(), "postgresql") != backends.end()) {
       // Durable commits (the test server turns them off).
-      erz::storage::testing::StoreHarness probe(erz::storage::testing::Backend::kPostgres);
-      for (const std::string& sql : {std::string("ALTER SYSTEM SET fsync = on"),
-                                     std::string("ALTER SYSTEM SET full_page_writes = on"),
-                                     "ALTER SYSTEM SET synchronous_commit = " + sync_commit,
-                                     std::string("SELECT pg_reload_conf()")}) {
-        if (std::string e = probe.Exec(sql); !e.empty()) {
-          throw std::runtime_error(sql + ": " + e);
-        }
-      }
-      if (probe.Query("SHOW fsync") != "on") throw std::runtime_error("fsync is still off");
+      erz::storage::testing::PgTestServer::Get().MakeDurable(sync_commit);
     }
     Places places(root);
     std::printf(

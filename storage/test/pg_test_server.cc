@@ -287,4 +287,15 @@ std::string StoreHarness::Query(const std::string& sql) const {
   return out;
 }
 
+void PgTestServer::MakeDurable(const std::string& synchronous_commit) {
+  const StoreHarness probe(Backend::kPostgres);
+  for (const std::string& sql : {std::string("ALTER SYSTEM SET fsync = on"),
+                                 std::string("ALTER SYSTEM SET full_page_writes = on"),
+                                 "ALTER SYSTEM SET synchronous_commit = " + synchronous_commit,
+                                 std::string("SELECT pg_reload_conf()")}) {
+    if (std::string e = probe.Exec(sql); !e.empty()) throw std::runtime_error(sql + ": " + e);
+  }
+  if (probe.Query("SHOW fsync") != "on") throw std::runtime_error("fsync is still off");
+}
+
 }  // namespace erz::storage::testing

@@ -36,6 +36,10 @@ class PgTestServer {
   std::string uri() const;
   // Stops the server and removes its folder (idempotent).
   void Stop();
+  // Turns fsync and full_page_writes back on (tests run without them) and sets
+  // synchronous_commit ("on", PostgreSQL's default, or "off"): what a benchmark of a deployment
+  // measures. Throws std::runtime_error naming the setting that could not be made.
+  void MakeDurable(const std::string& synchronous_commit = "on");
 
   ~PgTestServer() { Stop(); }
 
