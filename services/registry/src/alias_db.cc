@@ -116,9 +116,11 @@ class SqliteAliasDb final : public AliasDb {
   std::optional<AliasRow> Find(const std::string& alias) override;
   std::vector<AliasRow> List() override;
   SetResult Set(const std::string& alias, const std::string& version, double rollout_percent,
-                const std::string& note, double now_unix_s) override;
+                const std::string& note, double now_unix_s,
+                const Precondition& precondition) override;
   SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
-                          const std::string& note, double now_unix_s) override;
+                          const std::string& note, double now_unix_s,
+                          const Precondition& precondition) override;
   std::int64_t LatestSeq(const std::string& alias) override;
   std::optional<std::int64_t> FirstSeq(const std::string& alias,
                                        const std::string& version) override;
@@ -153,10 +155,11 @@ std::vector<AliasRow> SqliteAliasDb::List() {
 
 AliasDb::SetResult SqliteAliasDb::Set(const std::string& alias, const std::string& version,
                                       double rollout_percent, const std::string& note,
-                                      double now_unix_s) {
+                                      double now_unix_s, const Precondition& precondition) {
   const std::string what = "set alias " + alias;
   WriteScope tx(*db_, what);
   const std::optional<AliasRow> current = Find(alias);
+  if (precondition) precondition(current);
   SetResult result = Plan(current, alias, version, rollout_percent, note, now_unix_s);
   if (!result.changed) {
     tx.Commit();  // the same state again: nothing to log or announce
@@ -169,10 +172,12 @@ AliasDb::SetResult SqliteAliasDb::Set(const std::string& alias, const std::strin
 
 AliasDb::SetResult SqliteAliasDb::SetMinVersion(const std::string& alias,
                                                 const std::string& min_version,
-                                                const std::string& note, double now_unix_s) {
+                                                const std::string& note, double now_unix_s,
+                                                const Precondition& precondition) {
   const std::string what = "set the minimum version of alias " + alias;
   WriteScope tx(*db_, what);
   const AliasRow current = Get(alias);
+  if (precondition) precondition(current);
   const SetResult result = PlanMinVersion(current, min_version, note, now_unix_s);
   if (result.changed) WriteChange(*db_, result.row, current, what);
   tx.Commit();

@@ -104,11 +104,13 @@ class PgAliasDb final : public AliasDb {
   }
 
   SetResult Set(const std::string& alias, const std::string& version, double rollout_percent,
-                const std::string& note, double now_unix_s) override {
+                const std::string& note, double now_unix_s,
+                const Precondition& precondition) override {
     const std::string what = "set alias " + alias;
     Transaction tx(conn_, what);
     LockAlias(alias, what);
     const std::optional<AliasRow> current = Find(alias);
+    if (precondition) precondition(current);
     SetResult result = Plan(current, alias, version, rollout_percent, note, now_unix_s);
     if (!result.changed) {
       tx.Commit();  // the same state again: nothing to log or announce
@@ -120,11 +122,13 @@ class PgAliasDb final : public AliasDb {
   }
 
   SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
-                          const std::string& note, double now_unix_s) override {
+                          const std::string& note, double now_unix_s,
+                          const Precondition& precondition) override {
     const std::string what = "set the minimum version of alias " + alias;
     Transaction tx(conn_, what);
     LockAlias(alias, what);
     const AliasRow current = Get(alias);
+    if (precondition) precondition(current);
     const SetResult result = PlanMinVersion(current, min_version, note, now_unix_s);
     if (result.changed) WriteChange(result.row, current, what);
     tx.Commit();

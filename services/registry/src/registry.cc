@@ -438,8 +438,10 @@ struct Registry::Impl {
     AliasDb::SetResult set;
     {
       std::lock_guard lock(db_mu);
-      RefuseBelowMinimum(alias, version);
-      set = db.Set(alias, version, percent, note, NowUnixS());
+      set = db.Set(alias, version, percent, note, NowUnixS(),
+                   [&](const std::optional<AliasRow>& current) {
+                     RefuseBelowMinimum(current, alias, version);
+                   });
     }
     const AliasRow& row = set.row;
     const bool changed = set.changed;
@@ -453,10 +455,11 @@ struct Registry::Impl {
     return Response::MakeJson(out);
   }
 
-  // Throws BadRequest when `alias` has a minimum version and `version` held the alias before
-  // it (a version new to the alias is above every minimum). Caller holds db_mu.
-  void RefuseBelowMinimum(const std::string& alias, const std::string& version) {
-    const std::optional<AliasRow> row = db.Find(alias);
+  // Throws BadRequest when `alias` (`row`, nullopt when new) has a minimum version and
+  // `version` held the alias before it (a version new to the alias is above every minimum).
+  // AliasDb::Set's precondition: runs with the alias locked.
+  void RefuseBelowMinimum(const std::optional<AliasRow>& row, const std::string& alias,
+                          const std::string& version) {
     if (!row || row->min_version.empty()) return;
     const std::optional<std::int64_t> min_seq = db.FirstSeq(alias, row->min_version);
     const std::optional<std::int64_t> seq = db.FirstSeq(alias, version);
@@ -495,26 +498,29 @@ struct Registry::Impl {
     AliasDb::SetResult set;
     {
       std::lock_guard lock(db_mu);
-      const AliasRow row = db.Get(alias);  // NotFoundError: 404
-      if (!version.empty()) {
-        const std::optional<std::int64_t> min_seq = db.FirstSeq(alias, version);
-        if (!min_seq) {
-          throw BadRequest("min-version: version '" + version + "' never was on " + alias);
-        }
-        std::vector<std::string> assigned{row.version};
-        if (row.rollout_percent < 100 && !row.base_version.empty()) {
-          assigned.push_back(row.base_version);
-        }
-        for (const std::string& v : assigned) {
-          if (db.FirstSeq(alias, v).value_or(0) < *min_seq) {
-            throw BadRequest("min-version: " + version + " is above " + v + ", which " + alias +
-                             " still assigns" +
-                             (v == row.version ? "" : " to robots outside its rollout") +
-                             "; move the alias first");
-          }
-        }
-      }
-      set = db.SetMinVersion(alias, version, note, NowUnixS());
+      // Checked with the alias locked (AliasDb::Precondition); NotFoundError (404) when none.
+      set = db.SetMinVersion(
+          alias, version, note, NowUnixS(), [&](const std::optional<AliasRow>& current) {
+            const AliasRow& row = *current;
+            if (!version.empty()) {
+              const std::optional<std::int64_t> min_seq = db.FirstSeq(alias, version);
+              if (!min_seq) {
+                throw BadRequest("min-version: version '" + version + "' never was on " + alias);
+              }
+              std::vector<std::string> assigned{row.version};
+              if (row.rollout_percent < 100 && !row.base_version.empty()) {
+                assigned.push_back(row.base_version);
+              }
+              for (const std::string& v : assigned) {
+                if (db.FirstSeq(alias, v).value_or(0) < *min_seq) {
+                  throw BadRequest("min-version: " + version + " is above " + v + ", which " +
+                                   alias + " still assigns" +
+                                   (v == row.version ? "" : " to robots outside its rollout") +
+                                   "; move the alias first");
+                }
+              }
+            }
+          });
     }
     if (set.changed) {
       spdlog::info("registry: alias {} minimum version {}", alias,

@@ -352,6 +352,35 @@ TEST_P(AliasDbBackendTest, MinimumVersionIsLoggedAndCarriedOver) {
   EXPECT_EQ(db->Get("other").min_version, "");
 }
 
+// A precondition sees the alias as the locked transaction does, may read the database, and a
+// refusal writes nothing: the registry's minimum-version checks run there, so no other
+// registry on the same database can come between a check and its write.
+TEST_P(AliasDbBackendTest, APreconditionSeesTheLockedAliasAndARefusalWritesNothing) {
+  const std::unique_ptr<AliasDb> db = Open();
+  std::optional<AliasRow> seen = AliasRow{};
+  db->Set("stable", "v-a", 100, "", 1, [&](const std::optional<AliasRow>& current) {
+    seen = current;
+  });
+  EXPECT_FALSE(seen) << "a new alias";
+  db->Set("stable", "v-a", 100, "again", 2, [&](const std::optional<AliasRow>& current) {
+    seen = current;
+    EXPECT_TRUE(db->FirstSeq("stable", "v-a")) << "the database is readable from inside";
+  });
+  ASSERT_TRUE(seen);
+  EXPECT_EQ(seen->version, "v-a");
+  const std::size_t entries = db->Log("stable").size();
+
+  const auto refuse = [](const std::optional<AliasRow>&) { throw std::runtime_error("refused"); };
+  EXPECT_THROW(db->Set("stable", "v-b", 100, "", 3, refuse), std::runtime_error);
+  EXPECT_THROW(db->SetMinVersion("stable", "v-a", "", 4, refuse), std::runtime_error);
+  const AliasRow after = db->Get("stable");
+  EXPECT_EQ(after.version, "v-a");
+  EXPECT_EQ(after.min_version, "");
+  EXPECT_EQ(db->Log("stable").size(), entries);
+  // The alias is not left locked: the next change goes through.
+  EXPECT_TRUE(db->Set("stable", "v-b", 100, "", 5).changed);
+}
+
 // Two registries changing one alias at once (two connections) take turns: every log entry's
 // previous state is the entry before it, none is lost.
 TEST_P(AliasDbBackendTest, ConcurrentChangesOfOneAliasTakeTurns) {

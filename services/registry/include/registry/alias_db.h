@@ -31,6 +31,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -84,15 +85,24 @@ class AliasDb {
   // version once it reached 100 %, else the previous base (a replaced partial rollout never
   // became anybody's fallback). Setting the same version and percent again changes nothing.
   // The caller has checked the arguments (the version exists, the percent is in [0, 100]).
+  //
+  // `precondition`, when given, runs inside the transaction after the alias is locked against
+  // every other writer (other registries on the same database included) and before anything is
+  // written, with the alias as it is then (nullopt: new); it may read this AliasDb (FirstSeq)
+  // and throws to refuse the change, which then writes nothing. Checks that depend on the
+  // alias's state belong there, so no other writer can come between a check and its write.
+  using Precondition = std::function<void(const std::optional<AliasRow>& current)>;
   virtual SetResult Set(const std::string& alias, const std::string& version,
-                        double rollout_percent, const std::string& note, double now_unix_s) = 0;
+                        double rollout_percent, const std::string& note, double now_unix_s,
+                        const Precondition& precondition = {}) = 0;
 
   // Sets the alias's minimum version, logged like an alias change (the same version, percent
   // and base; previous_version and previous_percent are what they were), so the alias's latest
   // seq grows. Setting the same minimum again changes nothing. Throws NotFoundError("no alias
-  // ALIAS") when the alias does not exist. The caller has checked the version (FirstSeq).
+  // ALIAS") when the alias does not exist. `precondition` as for Set (the alias exists).
   virtual SetResult SetMinVersion(const std::string& alias, const std::string& min_version,
-                                  const std::string& note, double now_unix_s) = 0;
+                                  const std::string& note, double now_unix_s,
+                                  const Precondition& precondition = {}) = 0;
 
   // The seq of the alias's latest log entry, 0 when it has none.
   virtual std::int64_t LatestSeq(const std::string& alias) = 0;
