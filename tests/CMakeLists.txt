@@ -42,8 +42,10 @@ if(ERZ_NODE)
   set_tests_properties(web_dashboard_browser PROPERTIES
     LABELS browser
     TIMEOUT 300
-    # A real fleet plus a browser: it takes the whole of a small machine.
-    PROCESSORS 2
+    # A real fleet plus a browser, mostly waiting on real time (the rovers drive at their own
+    # speed): 25 s user + 10 s system CPU over 97 s of wall time measured alone, so one
+    # processor's worth; with PROCESSORS 2 it had kept the second core idle for its 100-130 s.
+    PROCESSORS 1
     ENVIRONMENT "ERZ_BIN_DIR=${CMAKE_RUNTIME_OUTPUT_DIRECTORY};ERZ_WEB_DIR=${CMAKE_BINARY_DIR}/web;ERZ_WEB_SHOTS=${CMAKE_BINARY_DIR}/web-test")
 else()
   message(STATUS "node not found: the web dashboard's browser tests are left out")
