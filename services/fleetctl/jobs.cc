@@ -194,13 +194,25 @@ int Enqueue(const DataLocation& data, const std::string& kind, const std::string
   return 0;
 }
 
+int Archive(const DataLocation& data, double older_than_s, bool json) {
+  auto store = data.OpenStore();
+  const std::int64_t n = store->ArchiveJobs(erz::NowUnixS() - older_than_s);
+  if (json) {
+    std::cout << nlohmann::json{{"archived", n}}.dump() << std::endl;
+  } else {
+    std::cout << "archived " << n << " done jobs finished more than " << older_than_s
+              << " s ago\n";
+  }
+  return 0;
+}
+
 }  // namespace
 
 Runner AddJobsCommands(CLI::App& app) {
   struct Options {
     bool json = false;
     std::string state, kind, id, payload = "{}", dedupe_key;
-    double timeout_s = 0, poll_s = 0.5;
+    double timeout_s = 0, poll_s = 0.5, older_than_s = 86400;
     int priority = 0, max_attempts = 3;
   };
   auto o = std::make_shared<Options>();
@@ -220,6 +232,15 @@ Runner AddJobsCommands(CLI::App& app) {
   CLI::App* retry =
       jobs->add_subcommand("retry", "queue a failed, dead or done job again (attempts reset)");
   retry->add_option("ID", o->id, "job id")->required();
+
+  CLI::App* archive = jobs->add_subcommand(
+      "archive", "move done jobs out of the live queue into the archive (workers do it too: "
+                 "worker --archive-after-s); archived jobs are still listed and counted");
+  archive->add_option("--older-than-s", o->older_than_s,
+                      "only jobs finished at least this long ago, seconds")
+      ->check(CLI::Range(0.0, 1e9))
+      ->capture_default_str();
+  archive->add_flag("--json", o->json, "print {\"archived\": N}");
 
   CLI::App* wait = jobs->add_subcommand(
       "wait", "wait until no job is queued or running and none awaits a retry");
@@ -246,6 +267,7 @@ Runner AddJobsCommands(CLI::App& app) {
     if (*show) return Show(data, o->id, o->json);
     if (*retry) return Retry(data, o->id);
     if (*wait) return Wait(data, o->timeout_s, o->poll_s);
+    if (*archive) return Archive(data, o->older_than_s, o->json);
     if (*enqueue) {
       return Enqueue(data, o->kind, o->payload, o->priority, o->dedupe_key, o->max_attempts,
                      o->json);

@@ -82,6 +82,11 @@ int main(int argc, char** argv) {
                  "PostgreSQL an enqueue wakes it at once: NOTIFY)")
       ->check(CLI::Range(0.01, 3600.0))
       ->capture_default_str();
+  app.add_option("--archive-after-s", options.archive_after_s,
+                 "move done jobs finished this long ago out of the live queue into the archive "
+                 "(still listed and counted), seconds; 0: never")
+      ->check(CLI::Range(0.0, 1e9))
+      ->capture_default_str();
   app.add_option("--kinds", kinds,
                  "comma-separated job kinds to run (default: filter,labels,sleep,smooth)");
   app.add_flag("--exit-when-idle", options.exit_when_idle,

@@ -17,9 +17,12 @@
 // acting on it (CompleteJob holds it across the caller's `commit`). Fencing tokens come from
 // the sequence job_tokens (strictly increasing, never reused). The claim index is partial:
 // `jobs_claimable` holds only queued, failed and running jobs, so done and dead jobs piling up
-// neither grow it nor slow claims down. Enqueue, release, retry and a retryable failure send
-// NOTIFY erz_jobs (payload: the kind) at commit; WaitForJobs LISTENs for them on a connection of
-// its own (pg::Listener), so a waiting worker wakes when work arrives instead of polling.
+// neither grow it nor slow claims down; ArchiveJobs moves done ones out of `jobs` altogether
+// (jobs_archive, with counts per kind), under an advisory lock that dedupe-keyed enqueues take
+// shared, so a key's job is always in one table or the other when an enqueue looks. Enqueue,
+// release, retry and a retryable failure send NOTIFY erz_jobs (payload: the kind) at commit;
+// WaitForJobs LISTENs for them on a connection of its own (pg::Listener), so a waiting worker
+// wakes when work arrives instead of polling.
 //
 // Time: every stamped time is StoreOptions::clock's, never the server's now().
 #include "pg_store.h"
@@ -248,6 +251,36 @@ CREATE TABLE games(
 );
 CREATE INDEX games_by_time ON games(created_unix_s);
 CREATE INDEX games_by_score ON games(score);
+)sql",
+    // 6: the job archive (Store::ArchiveJobs), as SQLite's migration 6, and the index that
+    // finds what to archive (done jobs by age; outside the claim index).
+    R"sql(
+CREATE TABLE jobs_archive(
+  id BIGINT PRIMARY KEY,
+  kind TEXT NOT NULL CHECK(kind != ''),
+  payload TEXT NOT NULL DEFAULT '{}',
+  priority INTEGER NOT NULL DEFAULT 0,
+  dedupe_key TEXT NOT NULL DEFAULT '',
+  state TEXT NOT NULL CHECK(state = 'done'),
+  attempts INTEGER NOT NULL DEFAULT 0 CHECK(attempts >= 0),
+  max_attempts INTEGER NOT NULL CHECK(max_attempts >= 1),
+  backoff_s DOUBLE PRECISION NOT NULL CHECK(backoff_s >= 0),
+  created_unix_s DOUBLE PRECISION NOT NULL,
+  updated_unix_s DOUBLE PRECISION NOT NULL,
+  run_after_unix_s DOUBLE PRECISION NOT NULL,
+  worker TEXT NOT NULL DEFAULT '',
+  lease_token BIGINT NOT NULL DEFAULT 0,
+  lease_until_unix_s DOUBLE PRECISION,
+  heartbeat_unix_s DOUBLE PRECISION,
+  error TEXT NOT NULL DEFAULT '',
+  result TEXT
+);
+CREATE UNIQUE INDEX jobs_archive_by_dedupe_key ON jobs_archive(dedupe_key) WHERE dedupe_key != '';
+CREATE TABLE jobs_archive_counts(
+  kind TEXT PRIMARY KEY,
+  n BIGINT NOT NULL CHECK(n >= 0)
+);
+CREATE INDEX jobs_done_by_age ON jobs(updated_unix_s, id) WHERE state = 'done';
 )sql",
 };
 
@@ -701,6 +734,14 @@ class PgStore final : public Store {
                              (spec.dedupe_key.empty() ? "" : ", " + spec.dedupe_key) + ")";
     Lock lock(mu_);
     Transaction tx(conn_, what);
+    if (!spec.dedupe_key.empty()) {
+      // The archive lock, shared: no ArchiveJobs can move the key's job between this look at
+      // the archive and the insert below.
+      conn_.Exec("SELECT pg_advisory_xact_lock_shared($1)", Params().Add(kArchiveLock), what);
+      auto archived = conn_.Exec("SELECT id FROM jobs_archive WHERE dedupe_key = $1",
+                                 Params().Add(spec.dedupe_key), what);
+      if (archived.rows() > 0) return {archived.Int64(0, 0), false};
+    }
     const double now = Now();
     // ON CONFLICT waits for a concurrent insert of the same key and then adds nothing, so the
     // key's existing job is found below whoever inserted it.
@@ -875,10 +916,25 @@ class PgStore final : public Store {
     const std::string what = "RetryJob(" + std::to_string(id) + ")";
     Lock lock(mu_);
     Transaction tx(conn_, what);
-    auto q =
-        conn_.Exec("SELECT state, kind FROM jobs WHERE id = $1 FOR UPDATE", Params().Add(id), what);
-    if (q.rows() == 0) return false;
-    const std::string state = q.Text(0, 0);
+    std::string state, kind;
+    {
+      auto q = conn_.Exec("SELECT state, kind FROM jobs WHERE id = $1 FOR UPDATE",
+                          Params().Add(id), what);
+      if (q.rows() > 0) state = q.Text(0, 0), kind = q.Text(0, 1);
+    }
+    if (state.empty()) {
+      // An archived job moves back into the queue, under the archive lock.
+      conn_.Exec("SELECT pg_advisory_xact_lock($1)", Params().Add(kArchiveLock), what);
+      const std::string cols(kJobColumns);
+      auto back = conn_.Exec(
+          "WITH back AS (DELETE FROM jobs_archive WHERE id = $1 RETURNING " + cols +
+              "), live AS (INSERT INTO jobs(" + cols + ") SELECT " + cols +
+              " FROM back RETURNING state, kind), counted AS (UPDATE jobs_archive_counts "
+              "SET n = n - 1 WHERE kind IN (SELECT kind FROM live)) SELECT state, kind FROM live",
+          Params().Add(id), what);
+      if (back.rows() == 0) return false;
+      state = back.Text(0, 0), kind = back.Text(0, 1);
+    }
     if (state == "queued" || state == "running") {
       throw std::invalid_argument(what + ": job is " + state +
                                   "; only failed, dead or done jobs can be retried");
@@ -888,7 +944,7 @@ class PgStore final : public Store {
         "lease_until_unix_s = NULL, heartbeat_unix_s = NULL, run_after_unix_s = $2, "
         "updated_unix_s = $2 WHERE id = $1",
         Params().Add(id).Add(Now()), what);
-    Notify(q.Text(0, 1), what);
+    Notify(kind, what);
     tx.Commit();
     return true;
   }
@@ -896,7 +952,9 @@ class PgStore final : public Store {
   std::optional<Job> GetJob(std::int64_t id) override {
     const std::string what = "GetJob(" + std::to_string(id) + ")";
     Lock lock(mu_);
-    auto r = conn_.Exec("SELECT " + std::string(kJobColumns) + " FROM jobs WHERE id = $1",
+    auto r = conn_.Exec("SELECT " + std::string(kJobColumns) + " FROM jobs WHERE id = $1 " +
+                            "UNION ALL SELECT " + std::string(kJobColumns) +
+                            " FROM jobs_archive WHERE id = $1",
                         Params().Add(id), what);
     if (r.rows() == 0) return std::nullopt;
     return JobRow(r, 0, what);
@@ -907,12 +965,13 @@ class PgStore final : public Store {
     if (f.state) RequireOneOf(op, "state", *f.state, kJobStates);
     RequireNonNegative(op, "limit", f.limit);
     Lock lock(mu_);
+    const std::string where =
+        " WHERE ($1::text IS NULL OR state = $1) AND ($2::text IS NULL OR kind = $2) "
+        "AND ($4::text IS NULL OR dedupe_key = $4)";
     auto r = conn_.Exec(
-        "SELECT " + std::string(kJobColumns) +
-            " FROM jobs WHERE ($1::text IS NULL OR state = $1) "
-            "AND ($2::text IS NULL OR kind = $2) "
-            "AND ($4::text IS NULL OR dedupe_key = $4) "
-            "ORDER BY id LIMIT $3::bigint",
+        "SELECT " + std::string(kJobColumns) + " FROM jobs" + where + " UNION ALL SELECT " +
+            std::string(kJobColumns) + " FROM jobs_archive" + where +
+            " ORDER BY id LIMIT $3::bigint",
         Params().Add(f.state).Add(f.kind).Add(LimitOrAll(f.limit)).Add(f.dedupe_key), op);
     std::vector<Job> out;
     for (int i = 0; i < r.rows(); ++i) out.push_back(JobRow(r, i, op));
@@ -922,7 +981,10 @@ class PgStore final : public Store {
   JobCounts CountJobs() override {
     constexpr std::string_view op = "CountJobs";
     Lock lock(mu_);
-    auto r = conn_.Exec("SELECT state, COUNT(*) FROM jobs GROUP BY state", op);
+    auto r = conn_.Exec(
+        "SELECT state, COUNT(*) FROM jobs GROUP BY state "
+        "UNION ALL SELECT 'done', COALESCE(SUM(n), 0) FROM jobs_archive_counts",
+        op);
     JobCounts c;
     for (int i = 0; i < r.rows(); ++i) AddJobCount(c, r.Text(i, 0), r.Int64(i, 1));
     return c;
@@ -931,11 +993,36 @@ class PgStore final : public Store {
   std::map<std::string, JobCounts> CountJobsByKind() override {
     constexpr std::string_view op = "CountJobsByKind";
     Lock lock(mu_);
-    auto r = conn_.Exec("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state", op);
+    auto r = conn_.Exec(
+        "SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state "
+        "UNION ALL SELECT kind, 'done', n FROM jobs_archive_counts WHERE n > 0",
+        op);
     std::map<std::string, JobCounts> by_kind;
     for (int i = 0; i < r.rows(); ++i)
       AddJobCount(by_kind[r.Text(i, 0)], r.Text(i, 1), r.Int64(i, 2));
     return by_kind;
+  }
+
+  std::int64_t ArchiveJobs(double finished_before_unix_s, std::int64_t limit) override {
+    constexpr std::string_view op = "ArchiveJobs";
+    RequireFinite(op, "finished_before_unix_s", finished_before_unix_s);
+    RequireNonNegative(op, "limit", limit);
+    Lock lock(mu_);
+    Transaction tx(conn_, op);
+    // Exclusive: an enqueue's dedupe check (shared) sees a job in one table or the other.
+    conn_.Exec("SELECT pg_advisory_xact_lock($1)", Params().Add(kArchiveLock), op);
+    const std::string cols(kJobColumns);
+    auto r = conn_.Exec(
+        "WITH moved AS (DELETE FROM jobs WHERE id IN (SELECT id FROM jobs WHERE state = 'done' "
+        "AND updated_unix_s < $1 ORDER BY id LIMIT $2::bigint FOR UPDATE SKIP LOCKED) "
+        "RETURNING " + cols + "), kept AS (INSERT INTO jobs_archive(" + cols + ") SELECT " + cols +
+            " FROM moved RETURNING kind), counted AS (INSERT INTO jobs_archive_counts(kind, n) "
+            "SELECT kind, COUNT(*) FROM kept GROUP BY kind ON CONFLICT(kind) DO UPDATE "
+            "SET n = jobs_archive_counts.n + excluded.n) SELECT COUNT(*) FROM kept",
+        Params().Add(finished_before_unix_s).Add(LimitOrAll(limit)), op);
+    const std::int64_t moved = r.Int64(0, 0);
+    tx.Commit();
+    return moved;
   }
 
   // ---- Waiting for work ----
@@ -1406,6 +1493,8 @@ class PgStore final : public Store {
       "id, kind, payload, priority, dedupe_key, state, attempts, max_attempts, backoff_s, "
       "created_unix_s, updated_unix_s, run_after_unix_s, worker, lease_token, "
       "lease_until_unix_s, heartbeat_unix_s, error, result";
+  // The advisory lock between ArchiveJobs (exclusive) and dedupe-keyed enqueues (shared).
+  static constexpr std::int64_t kArchiveLock = 0x65727a'6a6f6273;  // "erzjobs"
 
   // The lease ($1 job id, $2 token) is held at time $3.
   static constexpr std::string_view kLeaseHeld =

@@ -239,6 +239,35 @@ CREATE TABLE games(
 CREATE INDEX games_by_time ON games(created_unix_s);
 CREATE INDEX games_by_score ON games(score);
 )sql",
+    // 6: the job archive (Store::ArchiveJobs): done jobs moved out of the live table, every
+    // field kept, and their number per kind (so counting does not scan the archive).
+    R"sql(
+CREATE TABLE jobs_archive(
+  id INTEGER PRIMARY KEY,
+  kind TEXT NOT NULL CHECK(kind != ''),
+  payload TEXT NOT NULL DEFAULT '{}',
+  priority INTEGER NOT NULL DEFAULT 0,
+  dedupe_key TEXT NOT NULL DEFAULT '',
+  state TEXT NOT NULL CHECK(state = 'done'),
+  attempts INTEGER NOT NULL DEFAULT 0 CHECK(attempts >= 0),
+  max_attempts INTEGER NOT NULL CHECK(max_attempts >= 1),
+  backoff_s REAL NOT NULL CHECK(backoff_s >= 0),
+  created_unix_s REAL NOT NULL,
+  updated_unix_s REAL NOT NULL,
+  run_after_unix_s REAL NOT NULL,
+  worker TEXT NOT NULL DEFAULT '',
+  lease_token INTEGER NOT NULL DEFAULT 0,
+  lease_until_unix_s REAL,
+  heartbeat_unix_s REAL,
+  error TEXT NOT NULL DEFAULT '',
+  result TEXT
+);
+CREATE UNIQUE INDEX jobs_archive_by_dedupe_key ON jobs_archive(dedupe_key) WHERE dedupe_key != '';
+CREATE TABLE jobs_archive_counts(
+  kind TEXT PRIMARY KEY,
+  n INTEGER NOT NULL CHECK(n >= 0)
+);
+)sql",
 };
 
 // Binds bytes as a BLOB without copying them (the caller steps before `bytes` goes away). A
@@ -726,16 +755,22 @@ class SqliteStore final : public Store {
     WriteScope tx(db_, what);
     if (!spec.dedupe_key.empty()) {
       // Inside the write transaction, so no other writer can add the key between the check
-      // and the insert (the unique index backs this up).
-      auto s = db_.Prepare("SELECT id FROM jobs WHERE dedupe_key = ?1", what);
+      // and the insert (the unique indexes back this up), nor archive its job in between.
+      auto s = db_.Prepare(
+          "SELECT id FROM jobs WHERE dedupe_key = ?1 "
+          "UNION ALL SELECT id FROM jobs_archive WHERE dedupe_key = ?1",
+          what);
       s->Bind(1, spec.dedupe_key);
       if (s->Step(what)) return {s->Int64(0), false};
     }
     const double now = Now();
+    // The id is past both tables' largest: a rowid of its own would reuse an archived job's.
     auto s = db_.Prepare(
-        "INSERT INTO jobs(kind, payload, priority, dedupe_key, state, max_attempts, backoff_s, "
-        "created_unix_s, updated_unix_s, run_after_unix_s) "
-        "VALUES(?1, ?2, ?3, ?4, 'queued', ?5, ?6, ?7, ?7, ?8) RETURNING id",
+        "INSERT INTO jobs(id, kind, payload, priority, dedupe_key, state, max_attempts, "
+        "backoff_s, created_unix_s, updated_unix_s, run_after_unix_s) "
+        "VALUES((SELECT MAX(COALESCE((SELECT MAX(id) FROM jobs), 0), "
+        "COALESCE((SELECT MAX(id) FROM jobs_archive), 0)) + 1), "
+        "?1, ?2, ?3, ?4, 'queued', ?5, ?6, ?7, ?7, ?8) RETURNING id",
         what);
     s->Bind(1, spec.kind);
     s->Bind(2, payload);
@@ -935,10 +970,11 @@ class SqliteStore final : public Store {
     const std::string what = "RetryJob(" + std::to_string(id) + ")";
     Lock lock(mu_);
     WriteScope tx(db_, what);
+    if (!InLiveTable(id, what) && !Unarchive(id, what)) return false;
     {
       auto s = db_.Prepare("SELECT state FROM jobs WHERE id = ?1", what);
       s->Bind(1, id);
-      if (!s->Step(what)) return false;
+      if (!s->Step(what)) throw StorageError(what + ": job vanished");
       const std::string state = s->Text(0);
       if (state == "queued" || state == "running") {
         throw std::invalid_argument(what + ": job is " + state +
@@ -960,7 +996,10 @@ class SqliteStore final : public Store {
   std::optional<Job> GetJob(std::int64_t id) override {
     const std::string what = "GetJob(" + std::to_string(id) + ")";
     Lock lock(mu_);
-    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) + " FROM jobs WHERE id = ?1", what);
+    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) + " FROM jobs WHERE id = ?1 " +
+                             "UNION ALL SELECT " + std::string(kJobColumns) +
+                             " FROM jobs_archive WHERE id = ?1",
+                         what);
     s->Bind(1, id);
     if (!s->Step(what)) return std::nullopt;
     return JobRow(*s, what);
@@ -971,10 +1010,12 @@ class SqliteStore final : public Store {
     if (f.state) RequireOneOf(op, "state", *f.state, kJobStates);
     RequireNonNegative(op, "limit", f.limit);
     Lock lock(mu_);
-    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) +
-                             " FROM jobs WHERE (?1 IS NULL OR state = ?1) "
-                             "AND (?2 IS NULL OR kind = ?2) AND (?4 IS NULL OR dedupe_key = ?4) "
-                             "ORDER BY id LIMIT ?3",
+    const std::string where =
+        " WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR kind = ?2) "
+        "AND (?4 IS NULL OR dedupe_key = ?4)";
+    auto s = db_.Prepare("SELECT " + std::string(kJobColumns) + " FROM jobs" + where +
+                             " UNION ALL SELECT " + std::string(kJobColumns) + " FROM jobs_archive" +
+                             where + " ORDER BY id LIMIT ?3",
                          op);
     if (f.state) s->Bind(1, *f.state);
     if (f.kind) s->Bind(2, *f.kind);
@@ -988,7 +1029,10 @@ class SqliteStore final : public Store {
   JobCounts CountJobs() override {
     constexpr std::string_view op = "CountJobs";
     Lock lock(mu_);
-    auto s = db_.Prepare("SELECT state, COUNT(*) FROM jobs GROUP BY state", op);
+    auto s = db_.Prepare(
+        "SELECT state, COUNT(*) FROM jobs GROUP BY state "
+        "UNION ALL SELECT 'done', COALESCE(SUM(n), 0) FROM jobs_archive_counts",
+        op);
     JobCounts c;
     while (s->Step(op)) AddJobCount(c, s->Text(0), s->Int64(1));
     return c;
@@ -997,10 +1041,47 @@ class SqliteStore final : public Store {
   std::map<std::string, JobCounts> CountJobsByKind() override {
     constexpr std::string_view op = "CountJobsByKind";
     Lock lock(mu_);
-    auto s = db_.Prepare("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state", op);
+    auto s = db_.Prepare(
+        "SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state "
+        "UNION ALL SELECT kind, 'done', n FROM jobs_archive_counts WHERE n > 0",
+        op);
     std::map<std::string, JobCounts> by_kind;
     while (s->Step(op)) AddJobCount(by_kind[s->Text(0)], s->Text(1), s->Int64(2));
     return by_kind;
+  }
+
+  std::int64_t ArchiveJobs(double finished_before_unix_s, std::int64_t limit) override {
+    constexpr std::string_view op = "ArchiveJobs";
+    RequireFinite(op, "finished_before_unix_s", finished_before_unix_s);
+    RequireNonNegative(op, "limit", limit);
+    Lock lock(mu_);
+    WriteScope tx(db_, op);
+    // The same selection three times inside one write transaction, which nothing else can
+    // change in between: count by kind, copy, delete.
+    const std::string chosen =
+        "id IN (SELECT id FROM jobs WHERE state = 'done' AND updated_unix_s < ?1 "
+        "ORDER BY id LIMIT ?2)";
+    auto bind = [&](sqlite::Stmt& s) {
+      s.Bind(1, finished_before_unix_s);
+      s.Bind(2, limit == 0 ? std::int64_t{-1} : limit);
+    };
+    auto count = db_.Prepare(
+        "INSERT INTO jobs_archive_counts(kind, n) SELECT kind, COUNT(*) FROM jobs WHERE " + chosen +
+            " GROUP BY kind ON CONFLICT(kind) DO UPDATE SET n = n + excluded.n",
+        op);
+    bind(*count);
+    count->Run(op);
+    auto copy = db_.Prepare("INSERT INTO jobs_archive(" + std::string(kJobColumns) + ") SELECT " +
+                                std::string(kJobColumns) + " FROM jobs WHERE " + chosen,
+                            op);
+    bind(*copy);
+    copy->Run(op);
+    auto remove = db_.Prepare("DELETE FROM jobs WHERE " + chosen, op);
+    bind(*remove);
+    remove->Run(op);
+    const std::int64_t moved = sqlite3_changes64(db_.handle());
+    tx.Commit();
+    return moved;
   }
 
   // ---- Waiting for work ----
@@ -1596,6 +1677,34 @@ class SqliteStore final : public Store {
       "id, kind, payload, priority, dedupe_key, state, attempts, max_attempts, backoff_s, "
       "created_unix_s, updated_unix_s, run_after_unix_s, worker, lease_token, "
       "lease_until_unix_s, heartbeat_unix_s, error, result";
+
+  bool InLiveTable(std::int64_t id, const std::string& what) {
+    auto s = db_.Prepare("SELECT 1 FROM jobs WHERE id = ?1", what);
+    s->Bind(1, id);
+    return s->Step(what);
+  }
+
+  // Moves an archived job back into the live table (RetryJob); false when it is not archived.
+  // Inside the caller's write transaction.
+  bool Unarchive(std::int64_t id, const std::string& what) {
+    auto kind = db_.Prepare("SELECT kind FROM jobs_archive WHERE id = ?1", what);
+    kind->Bind(1, id);
+    if (!kind->Step(what)) return false;
+    const std::string k = kind->Text(0);
+    kind->Reset();
+    auto copy = db_.Prepare("INSERT INTO jobs(" + std::string(kJobColumns) + ") SELECT " +
+                                std::string(kJobColumns) + " FROM jobs_archive WHERE id = ?1",
+                            what);
+    copy->Bind(1, id);
+    copy->Run(what);
+    auto remove = db_.Prepare("DELETE FROM jobs_archive WHERE id = ?1", what);
+    remove->Bind(1, id);
+    remove->Run(what);
+    auto count = db_.Prepare("UPDATE jobs_archive_counts SET n = n - 1 WHERE kind = ?1", what);
+    count->Bind(1, k);
+    count->Run(what);
+    return true;
+  }
 
   // The lease (?1 job id, ?2 token) is held at time ?4.
   static constexpr std::string_view kLeaseHeld =

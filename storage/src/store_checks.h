@@ -168,11 +168,11 @@ inline std::string LeaseWhat(std::string_view op, const JobLease& lease) {
 // ---- Job counts: a (state, count) row of `GROUP BY state` added to its field. ----
 
 inline void AddJobCount(JobCounts& c, std::string_view state, std::int64_t n) {
-  if (state == "queued") c.queued = n;
-  if (state == "running") c.running = n;
-  if (state == "done") c.done = n;
-  if (state == "failed") c.failed = n;
-  if (state == "dead") c.dead = n;
+  if (state == "queued") c.queued += n;
+  if (state == "running") c.running += n;
+  if (state == "done") c.done += n;  // live and archived rows both
+  if (state == "failed") c.failed += n;
+  if (state == "dead") c.dead += n;
 }
 
 }  // namespace erz::storage::internal

@@ -569,6 +569,85 @@ TEST_P(JobQueueTest, ListJobsFiltersAndCountJobsCounts) {
   EXPECT_EQ(by_kind.at("b").queued + by_kind.at("b").running + by_kind.at("b").dead, 0);
 }
 
+// ---- Archive ----
+
+TEST_P(JobQueueTest, ArchivedJobsLeaveTheLiveTableAndStayAnswerable) {
+  auto finish = [&](const std::string& kind, const std::string& key) {
+    const std::int64_t id = Enqueue(kind, 0, key);
+    Job job = Claim(30, {kind});
+    EXPECT_EQ(job.id, id);
+    store_->CompleteJob(LeaseOf(job), {{"out", id}});
+    return id;
+  };
+  const std::int64_t a = finish("filter", "filter:ep-1");
+  const std::int64_t b = finish("smooth", "");
+  const std::int64_t dead = Enqueue("filter");
+  store_->FailJob(LeaseOf(Claim(30)), "broken", /*permanent=*/true);
+  const std::int64_t queued = Enqueue("smooth");
+  SleepS(100);
+  const std::int64_t recent = finish("filter", "filter:ep-2");
+  const Job a_before = *store_->GetJob(a);
+
+  // Done jobs finished before the cutoff go; the recent one, the dead and the queued stay.
+  EXPECT_EQ(store_->ArchiveJobs(now_s_.load() - 50), 2);
+  EXPECT_EQ(db_.Count("jobs"), 3);
+  EXPECT_EQ(db_.Count("jobs_archive"), 2);
+  EXPECT_EQ(store_->ArchiveJobs(now_s_.load() - 50), 0);  // rerun: nothing more
+
+  // Still answerable, every field kept.
+  const Job a_after = *store_->GetJob(a);
+  EXPECT_EQ(a_after.state, "done");
+  EXPECT_EQ(a_after.result, a_before.result);
+  EXPECT_EQ(a_after.dedupe_key, "filter:ep-1");
+  EXPECT_EQ(a_after.attempts, a_before.attempts);
+  EXPECT_EQ(a_after.lease_token, a_before.lease_token);
+  EXPECT_DOUBLE_EQ(a_after.updated_unix_s, a_before.updated_unix_s);
+  auto ids = [](const std::vector<Job>& jobs) {
+    std::vector<std::int64_t> out;
+    for (const Job& job : jobs) out.push_back(job.id);
+    return out;
+  };
+  EXPECT_EQ(ids(store_->ListJobs()), (std::vector<std::int64_t>{a, b, dead, queued, recent}));
+  EXPECT_EQ(ids(store_->ListJobs({.state = "done", .kind = "filter"})),
+            (std::vector<std::int64_t>{a, recent}));
+  EXPECT_EQ(ids(store_->ListJobs({.limit = 2})), (std::vector<std::int64_t>{a, b}));
+  EXPECT_EQ(ids(store_->ListJobs({.dedupe_key = "filter:ep-1"})), std::vector<std::int64_t>{a});
+  const JobCounts c = store_->CountJobs();
+  EXPECT_EQ(c.done, 3);
+  EXPECT_EQ(c.dead, 1);
+  EXPECT_EQ(c.queued, 1);
+  const auto by_kind = store_->CountJobsByKind();
+  EXPECT_EQ(by_kind.at("filter").done, 2);
+  EXPECT_EQ(by_kind.at("filter").dead, 1);
+  EXPECT_EQ(by_kind.at("smooth").done, 1);
+  EXPECT_EQ(by_kind.at("smooth").queued, 1);
+
+  // An archived job's dedupe key still dedupes.
+  const EnqueueResult again = store_->EnqueueJob({.kind = "filter", .dedupe_key = "filter:ep-1"});
+  EXPECT_FALSE(again.created);
+  EXPECT_EQ(again.id, a);
+
+  // With the largest id archived too, a new job's id is past it (never an archived job's).
+  EXPECT_EQ(store_->ArchiveJobs(now_s_.load() + 1, /*limit=*/1), 1);  // `recent`, the newest id
+  EXPECT_EQ(db_.Count("jobs_archive"), 3);
+  EXPECT_EQ(store_->ArchiveJobs(now_s_.load() + 1), 0);
+  EXPECT_EQ(store_->GetJob(recent)->state, "done");
+  const std::int64_t fresh = Enqueue("smooth");
+  EXPECT_GT(fresh, recent);
+
+  // A retry moves an archived job back into the queue.
+  ASSERT_TRUE(store_->RetryJob(a));
+  EXPECT_EQ(db_.Count("jobs_archive"), 2);
+  const Job back = *store_->GetJob(a);
+  EXPECT_EQ(back.state, "queued");
+  EXPECT_EQ(back.dedupe_key, "filter:ep-1");
+  EXPECT_EQ(store_->CountJobs().done, 2);
+  EXPECT_EQ(Claim(30, {"filter"}).id, a);
+
+  EXPECT_THROW(store_->ArchiveJobs(std::nan("")), std::invalid_argument);
+  EXPECT_THROW(store_->ArchiveJobs(0, -1), std::invalid_argument);
+}
+
 TEST_P(JobQueueTest, UnreadableRowIsAStorageErrorAndDoesNotBlockClaims) {
   const std::int64_t bad = Enqueue("k", 9);
   const std::int64_t good = Enqueue("k", 1);

@@ -29,18 +29,18 @@ TEST(PgStoreTest, MigratesAndReopenIsIdempotent) {
   ASSERT_FALSE(fs::exists(db.location().blobs));
   {
     auto store = db.Open();
-    EXPECT_EQ(store->schema_version(), 5);
+    EXPECT_EQ(store->schema_version(), 6);
     store->UpsertRobot({.id = "r"});
     store->blobs().Put("bytes");
   }
   EXPECT_TRUE(fs::is_directory(db.location().blobs));
-  EXPECT_EQ(db.Count("schema_version"), 5);
+  EXPECT_EQ(db.Count("schema_version"), 6);
   for (int i = 0; i < 2; ++i) {
     auto store = db.Open();
-    EXPECT_EQ(store->schema_version(), 5);
+    EXPECT_EQ(store->schema_version(), 6);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(db.Count("schema_version"), 5);
+  EXPECT_EQ(db.Count("schema_version"), 6);
 }
 
 TEST(PgStoreTest, RefusesNewerSchemaWithoutChangingIt) {

@@ -92,19 +92,19 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 5);
+    EXPECT_EQ(store->schema_version(), 6);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 5);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 6);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 5);
+    EXPECT_EQ(store->schema_version(), 6);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 5);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 6);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {

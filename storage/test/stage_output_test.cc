@@ -194,7 +194,8 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
       GetParam() == Backend::kSqlite
           ? "DROP TABLE job_tokens; "
           : "DROP SEQUENCE job_tokens; DROP FUNCTION audit_is_append_only; ";
-  ASSERT_EQ(old.Exec("DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
+  ASSERT_EQ(old.Exec("DROP TABLE jobs_archive_counts; DROP TABLE jobs_archive; "
+                     "DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
                      "DROP TABLE missions; "
                      "DROP TABLE access_tokens; DROP TABLE users; "
                      "DROP TABLE stage_outputs; " +
@@ -205,8 +206,8 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   ASSERT_NE(old.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
 
   auto store = old.Open();
-  EXPECT_EQ(store->schema_version(), 5);
-  EXPECT_EQ(old.Count("schema_version"), 5);
+  EXPECT_EQ(store->schema_version(), 6);
+  EXPECT_EQ(old.Count("schema_version"), 6);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));

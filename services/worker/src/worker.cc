@@ -5,8 +5,11 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <set>
+
+#include "common/clock.h"
 
 namespace erz::worker {
 
@@ -69,6 +72,10 @@ WorkerPool::WorkerPool(PoolOptions options, HandlerRegistry handlers)
   }
   if (!std::isfinite(options_.poll_s) || options_.poll_s <= 0) {
     throw std::invalid_argument("worker: poll_s must be positive");
+  }
+  if (!std::isfinite(options_.archive_after_s) || options_.archive_after_s < 0 ||
+      !std::isfinite(options_.archive_every_s) || options_.archive_every_s <= 0) {
+    throw std::invalid_argument("worker: archive_after_s must be >= 0, archive_every_s > 0");
   }
   if (!std::isfinite(options_.grace_s) || options_.grace_s < 0) {
     throw std::invalid_argument("worker: grace_s must be >= 0");
@@ -201,6 +208,7 @@ void WorkerPool::WorkerLoop(int index, storage::Store& store) {
       }
     }
     if (stopping_) break;
+    ArchiveIfDue(store, worker);
     try {
       // Returns early on a notification (PostgreSQL) or a Stop; poll_s bounds the rest.
       store.WaitForJobs(kinds_, options_.poll_s);
@@ -216,6 +224,26 @@ void WorkerPool::WorkerLoop(int index, storage::Store& store) {
     --live_workers_;
   }
   cv_.notify_all();
+}
+
+void WorkerPool::ArchiveIfDue(storage::Store& store, const std::string& worker) {
+  if (options_.archive_after_s == 0) return;
+  const double now = std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
+  double last = last_archive_s_.load();
+  // One thread of the pool wins the turn; the others go on waiting for work.
+  if ((last != 0 && now - last < options_.archive_every_s) ||
+      !last_archive_s_.compare_exchange_strong(last, now)) {
+    return;
+  }
+  const auto& clock = options_.store_options.clock;
+  const double store_now = clock ? clock() : erz::NowUnixS();
+  try {
+    const std::int64_t n = store.ArchiveJobs(store_now - options_.archive_after_s, 10000);
+    if (n > 0) spdlog::info("{}: archived {} done jobs", worker, n);
+  } catch (const std::exception& e) {
+    ++errors_;
+    spdlog::warn("{}: archiving done jobs failed: {}", worker, e.what());
+  }
 }
 
 void WorkerPool::RunJob(storage::Store& store, const std::string& worker, storage::Job job) {

@@ -364,6 +364,29 @@ TEST_F(WorkerPoolTest, ExitWhenIdleWaitsForAJobAwaitingRetry) {
   EXPECT_EQ(calls, 2);
 }
 
+// Idle threads archive done jobs once they are archive_after_s old; the jobs stay answerable.
+TEST_F(WorkerPoolTest, IdleWorkersArchiveDoneJobs) {
+  std::vector<std::int64_t> ids;
+  for (int i = 0; i < 3; ++i) ids.push_back(Enqueue("sleep", {{"seconds", 0}}));
+  HandlerRegistry handlers{{"sleep", SleepHandler()}};
+  PoolOptions o = Options(2);
+  o.archive_after_s = 0.05;
+  o.archive_every_s = 0.05;
+  WorkerPool pool(o, handlers);
+  pool.Start();
+  // Archived: out of the live table, in the archive, still done and listed.
+  const fs::path db = dir_ / "fleet.db";
+  ASSERT_TRUE(WaitUntil(
+      [&] { return storage::testing::CountRowsDirect(db, "jobs_archive") == 3; }, 10));
+  EXPECT_EQ(storage::testing::CountRowsDirect(db, "jobs"), 0);
+  EXPECT_EQ(store_->CountJobs().done, 3);
+  EXPECT_EQ(store_->ListJobs({.state = "done"}).size(), ids.size());
+  for (std::int64_t id : ids) EXPECT_EQ(State(id), "done");
+  pool.Stop();
+  o.archive_every_s = 0;
+  EXPECT_THROW(WorkerPool(o, handlers), std::invalid_argument);
+}
+
 TEST_F(WorkerPoolTest, BadOptions) {
   HandlerRegistry handlers{{"sleep", SleepHandler()}};
   PoolOptions o = Options(0);

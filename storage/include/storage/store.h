@@ -205,6 +205,15 @@ class Store {
   virtual JobCounts CountJobs() = 0;
   // Jobs per state for each kind that has any job, by kind (one GROUP BY, for metrics).
   virtual std::map<std::string, JobCounts> CountJobsByKind() = 0;
+  // Moves "done" jobs last updated before `finished_before_unix_s` (at most `limit` of them,
+  // oldest first; 0: all) from the live jobs table into the archive (jobs_archive), so the
+  // queue's table and indexes hold the work in flight and recent history only, however long
+  // the fleet runs. Archived jobs keep every field and stay answerable: GetJob and ListJobs
+  // return them, CountJobs and CountJobsByKind count them as done (the archive keeps counts per
+  // kind, so counting does not scan it), EnqueueJob with an archived job's dedupe key returns
+  // that job (created = false), and RetryJob moves one back into the queue. Returns the number
+  // moved. Throws std::invalid_argument on a non-finite time or a negative limit.
+  virtual std::int64_t ArchiveJobs(double finished_before_unix_s, std::int64_t limit = 0) = 0;
 
   // ---- Waiting for work ----
 

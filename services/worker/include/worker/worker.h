@@ -150,6 +150,11 @@ struct PoolOptions {
   // bounds what sends no notification (a retry's backoff running out, an expired lease); on
   // SQLite it is the polling interval.
   double poll_s = 0.5;
+  // Archiving (Store::ArchiveJobs): an idle thread, at most once per archive_every_s across the
+  // pool, moves done jobs finished more than archive_after_s ago out of the live queue, up to
+  // 10000 at a time. archive_after_s 0: never.
+  double archive_after_s = 86400;
+  double archive_every_s = 300;
   std::vector<std::string> kinds;  // kinds to claim (empty: every kind with a handler); each
                                    // must have a handler
   std::string name;                // worker name; empty: "<hostname>:<pid>". Threads claim as
@@ -204,6 +209,9 @@ class WorkerPool {
   struct Held;  // a job a worker thread holds, shared with the heartbeat thread
   void WorkerLoop(int index, storage::Store& store);
   void HeartbeatLoop(storage::Store& store);
+  // Store::ArchiveJobs when archiving is on and no thread of the pool did it within
+  // archive_every_s (PoolOptions).
+  void ArchiveIfDue(storage::Store& store, const std::string& worker);
   void RunJob(storage::Store& store, const std::string& worker, storage::Job job);
   bool Idle(storage::Store& store);
   void StopInternal(bool idle);
@@ -219,6 +227,7 @@ class WorkerPool {
   std::atomic<bool> stopping_{false};  // no more claims
   std::atomic<bool> cancel_{false};    // grace is over: handlers are cancelled
   std::atomic<bool> stopped_idle_{false};
+  std::atomic<double> last_archive_s_{0};  // steady seconds of the last ArchiveJobs
   std::chrono::steady_clock::time_point grace_deadline_{};
   bool graceful_ = false;  // a Stop (with a deadline), not an idle stop
 
