@@ -217,6 +217,7 @@ nlohmann::json ImportSummary::ToJson() const {
           {"errors", errors},
           {"warnings", report.warnings},
           {"truth_samples", truth_samples},
+          {"stage_s", report.stage_s},
           {"ride_s", ride_s},
           {"wall_s", wall_s}};
 }
@@ -311,13 +312,22 @@ ImportSummary ImportRides(storage::Store& store, storage::BlobStore& blobs,
         continue;
       }
       tell("storing");
+      auto stage_from = std::chrono::steady_clock::now();
+      auto stage_done = [&](const char* stage) {
+        const auto now = std::chrono::steady_clock::now();
+        ride_report.stage_s[stage] += std::chrono::duration<double>(now - stage_from).count();
+        stage_from = now;
+      };
       const double duration = StoreRide(store, blobs, *ride, ride_report, replace);
+      stage_done("store");
       summary.report.Merge(ride_report);
       summary.imported.push_back(ride->name);
       summary.episodes.push_back(ride->name);
       summary.ride_s += duration;
       if (truth && !options.ground_truth_dir.empty()) {
         StoreGroundTruth(*truth, options.ground_truth_dir, ride->name, name, summary);
+        summary.report.stage_s["truth"] +=
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - stage_from).count();
       }
       tell("done");
     } catch (const std::exception& e) {

@@ -4,6 +4,7 @@
 #include "frodobots/ride_reader.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <opencv2/videoio.hpp>
 #include <set>
@@ -597,6 +598,12 @@ std::optional<RideData> ReadRideUnsafe(const fs::path& dir, ImportReport* report
     }
   }
   std::string error;
+  auto stage_from = std::chrono::steady_clock::now();
+  auto stage_done = [&](const char* stage) {
+    const auto now = std::chrono::steady_clock::now();
+    report->stage_s[stage] += std::chrono::duration<double>(now - stage_from).count();
+    stage_from = now;
+  };
   if (!ReadControl(control, &ride, report, &error)) return fail(error);
   ride.start_ns = ride.control.front().t_ns;
   ride.end_ns = ride.control.back().t_ns;
@@ -615,6 +622,7 @@ std::optional<RideData> ReadRideUnsafe(const fs::path& dir, ImportReport* report
   } else {
     report->warnings.push_back(ride.name + ": no IMU file");
   }
+  stage_done("csv");
   if (ride.layout == RideLayout::kNew) {
     for (const auto& [camera, uid] : {std::pair{"front", "1000"}, std::pair{"rear", "1001"}}) {
       const fs::path ts =
@@ -626,6 +634,7 @@ std::optional<RideData> ReadRideUnsafe(const fs::path& dir, ImportReport* report
   } else if (!mp4.empty()) {
     if (auto cam = ReadMp4Camera(mp4, dir, ride, report)) ride.cameras.push_back(std::move(*cam));
   }
+  stage_done("video_index");
   return ride;
 }
 
@@ -645,6 +654,7 @@ void ImportReport::Merge(const ImportReport& o) {
   for (const auto& [k, v] : o.rows_rejected) rows_rejected[k] += v;
   for (const auto& [k, v] : o.rows_repaired) rows_repaired[k] += v;
   for (const auto& [k, v] : o.rejected_by_stream) rejected_by_stream[k] += v;
+  for (const auto& [k, v] : o.stage_s) stage_s[k] += v;
   errors.insert(errors.end(), o.errors.begin(), o.errors.end());
   warnings.insert(warnings.end(), o.warnings.begin(), o.warnings.end());
 }

@@ -121,6 +121,10 @@ struct ImportReport {
   };
   std::vector<RideError> errors;      // rides that could not be read (and were skipped)
   std::vector<std::string> warnings;  // per-ride problems that did not stop the ride
+  // Wall seconds per stage, summed over the rides (the import's speed per stage): "csv"
+  // (control, GPS and IMU files read and checked), "video_index" (camera timestamps and the
+  // HLS/MP4 frame index); ImportRides adds "store" (the Store's writes) and "truth".
+  std::map<std::string, double> stage_s;
 
   void Reject(const std::string& stream, const std::string& reason, int64_t n = 1);
   void Repair(const std::string& reason, int64_t n = 1);
