@@ -1792,8 +1792,9 @@ Fleetd::Fleetd(FleetdOptions options) {
         "fleetd: --tile-url must be an http(s) URL with {z}, {x} and {y}, got '" +
         options.tile_url + "'");
   }
-  if (!options.registry_url.empty() && options.registry_url.rfind("http://", 0) != 0) {
-    throw std::invalid_argument("fleetd: --registry must be an http:// URL, got '" +
+  if (!options.registry_url.empty() && options.registry_url.rfind("http://", 0) != 0 &&
+      options.registry_url.rfind("https://", 0) != 0) {
+    throw std::invalid_argument("fleetd: --registry must be an http:// or https:// URL, got '" +
                                 options.registry_url + "'");
   }
   if (!(options.teleop_deadman_s > 0) || !(options.teleop_max_session_s > 0)) {
