@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <ctime>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <random>
@@ -125,8 +126,8 @@ TEST_F(PkiTlsTest, FleetctlMakesTheCertificatesTheRegistryServesAndTheClientsChe
 
 // DDS Security with deploy/dds/secure.xml and `fleetctl pki dds`: a robot and a service with the
 // fleet's certificates exchange robot_state; a participant without a certificate, joining while
-// the robot's last sample is still offered to late joiners, gets nothing; and the robot may not
-// write a topic its permissions leave out.
+// the robot's last sample is still offered to late joiners, gets nothing; the robot may not
+// write a topic its permissions leave out; and a robot whose certificate expired cannot join.
 TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesAndTheirTopics) {
   const fs::path fleet = dir_ / "fleet";
   const std::string data = "--data " + ShellQuote(fleet);
@@ -181,6 +182,28 @@ TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesAndTheirTopics) {
   EXPECT_EQ(forbidden.WaitExit(10s), 2);
   EXPECT_NE(forbidden.Output().find("Not Allowed By Security"), std::string::npos)
       << forbidden.Output();
+
+  // A certificate (and its permissions) that expired yesterday: the participant is refused,
+  // and the service hears nothing from it.
+  const std::int64_t three_days_ago = static_cast<std::int64_t>(std::time(nullptr)) - 3 * 86400;
+  ASSERT_EQ(Fleetctl(data + " pki issue rover-2 --role robot --days 2 --not-before " +
+                     std::to_string(three_days_ago))
+                .rc,
+            0)
+      << Err();
+  ASSERT_EQ(Fleetctl(data + " pki dds rover-2").rc, 0) << Err();
+  ChildProcess listener({probe, "sub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                         "rover-2", "--timeout-s", "4"},
+                        options("fleetd"));
+  ChildProcess expired({probe, "pub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                        "rover-2", "--wait-readers", "1", "--linger-s", "3"},
+                       options("rover-2"));
+  EXPECT_NE(expired.WaitExit(30s), 0) << expired.Output();
+  EXPECT_NE(expired.Output().find("certificate has expired"), std::string::npos)
+      << expired.Output();
+  EXPECT_EQ(listener.WaitExit(30s), 3) << listener.Output();  // nothing within the timeout
+  EXPECT_EQ(listener.Output().find(R"("robot_id":"rover-2")"), std::string::npos)
+      << listener.Output();
 }
 
 }  // namespace

@@ -3,6 +3,7 @@
 //
 //   fleetctl --data DIR pki init [--days 3650] [--name "ERZ fleet CA"]
 //   fleetctl --data DIR pki issue NAME --role robot|service [--dns HOST_OR_IP]... [--days 365]
+//                                [--not-before UNIX_S]
 //   fleetctl --data DIR pki list [--json]
 //   fleetctl --data DIR pki dds NAME...     DDS Security: governance and NAME's permissions
 //
@@ -33,6 +34,7 @@ struct PkiArgs {
   std::string name, role;
   std::vector<std::string> names;
   int days = pki::IssueOptions{}.days;
+  std::int64_t not_before = 0;
   bool json = false;
   std::vector<std::string> dds_names;
 };
@@ -69,7 +71,11 @@ int PkiInit(const fs::path& data, const PkiArgs& a) {
 
 int PkiIssue(const fs::path& data, const PkiArgs& a) {
   const pki::CertificateInfo c = pki::Issue(
-      data, {.name = a.name, .role = pki::ParseRole(a.role), .names = a.names, .days = a.days});
+      data, {.name = a.name,
+             .role = pki::ParseRole(a.role),
+             .names = a.names,
+             .days = a.days,
+             .not_before_unix_s = a.not_before});
   if (a.json) {
     std::cout << PkiInfoJson(c).dump() << std::endl;
     return 0;
@@ -139,6 +145,9 @@ Runner AddPkiCommands(CLI::App& app) {
   issue->add_option("--days", a->days, "validity in days")
       ->check(CLI::Range(1, 36500))
       ->capture_default_str();
+  issue->add_option("--not-before", a->not_before,
+                    "valid from this time, Unix seconds (default: now): later for a replacement "
+                    "issued ahead, earlier to backdate");
   issue->add_flag("--json", a->json, "print JSON");
 
   CLI::App* list = pki_cmd->add_subcommand("list", "list the certificates and check them");

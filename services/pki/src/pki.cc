@@ -15,6 +15,7 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cstdlib>
 #include <ctime>
 #include <memory>
 #include <system_error>
@@ -141,13 +142,20 @@ void AddExtension(X509* cert, X509* issuer, int nid, const std::string& value) {
 // A certificate for `key` with the fields every one of ours has: version 3, a random serial,
 // the validity, the subject.
 CertPtr NewCertificate(EVP_PKEY* key, int days, const std::optional<Role>& role,
-                       const std::string& common_name) {
+                       const std::string& common_name, std::int64_t not_before_unix_s = 0) {
   CertPtr cert(X509_new());
   Check(cert != nullptr, "X509_new");
   Check(X509_set_version(cert.get(), X509_VERSION_3) == 1, "X509_set_version");
   SetRandomSerial(cert.get());
-  Check(X509_gmtime_adj(X509_getm_notBefore(cert.get()), -kBackdateS) != nullptr, "notBefore");
-  Check(X509_time_adj_ex(X509_getm_notAfter(cert.get()), days, 0, nullptr) != nullptr, "notAfter");
+  if (not_before_unix_s == 0) {
+    Check(X509_gmtime_adj(X509_getm_notBefore(cert.get()), -kBackdateS) != nullptr, "notBefore");
+    Check(X509_time_adj_ex(X509_getm_notAfter(cert.get()), days, 0, nullptr) != nullptr,
+          "notAfter");
+  } else {
+    const auto from = static_cast<std::time_t>(not_before_unix_s);
+    Check(ASN1_TIME_set(X509_getm_notBefore(cert.get()), from) != nullptr, "notBefore");
+    Check(ASN1_TIME_adj(X509_getm_notAfter(cert.get()), from, days, 0) != nullptr, "notAfter");
+  }
   Check(X509_set_pubkey(cert.get(), key) == 1, "X509_set_pubkey");
   X509_NAME* subject = X509_get_subject_name(cert.get());
   AddNameEntry(subject, "O", kOrganization);
@@ -353,6 +361,13 @@ CertificateInfo InitCa(const fs::path& data_dir, const CaOptions& options) {
 CertificateInfo Issue(const fs::path& data_dir, const IssueOptions& options) {
   CheckName(options.name);
   CheckDays(options.days);
+  const std::int64_t now = static_cast<std::int64_t>(std::time(nullptr));
+  if (options.not_before_unix_s != 0 &&
+      std::abs(options.not_before_unix_s - now) > std::int64_t{kMaxDays} * 86400) {
+    throw PkiError("a validity starting at " + std::to_string(options.not_before_unix_s) +
+                   " (Unix seconds) is more than " + std::to_string(kMaxDays) +
+                   " days from now");
+  }
   std::string alt_names;
   for (const std::string& n : options.names) {
     std::string entry;
@@ -385,7 +400,8 @@ CertificateInfo Issue(const fs::path& data_dir, const IssueOptions& options) {
   auto [ca, ca_key] = LoadCa(data_dir);
 
   KeyPtr key = NewKey();
-  CertPtr cert = NewCertificate(key.get(), options.days, options.role, options.name);
+  CertPtr cert =
+      NewCertificate(key.get(), options.days, options.role, options.name, options.not_before_unix_s);
   Check(X509_set_issuer_name(cert.get(), X509_get_subject_name(ca.get())) == 1, "issuer");
   AddExtension(cert.get(), ca.get(), NID_basic_constraints, "critical,CA:FALSE");
   AddExtension(cert.get(), ca.get(), NID_key_usage, "critical,digitalSignature");

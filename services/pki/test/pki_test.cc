@@ -162,6 +162,12 @@ TEST_F(PkiTest, BadRequestsAreRefusedNamingTheProblem) {
   EXPECT_THAT(MessageOf<PkiError>([&] { Issue(data_, {.name = "r", .days = 11}); }),
               ::testing::ContainsRegex("beyond the CA's own \\(.*ca.pem has (9|10) days left: "
                                        "give --days (9|10) or fewer\\)"));
+  EXPECT_THAT(MessageOf<PkiError>([&] {
+                const std::int64_t far = static_cast<std::int64_t>(std::time(nullptr)) +
+                                         std::int64_t{40000} * 86400;
+                Issue(data_, {.name = "r", .not_before_unix_s = far});
+              }),
+              HasSubstr("more than 36500 days from now"));
   // Nothing of the refused requests is left behind, and an existing name is never replaced.
   EXPECT_EQ(List(data_).size(), 1u);
   Issue(data_, {.name = "rover-1", .days = 5});

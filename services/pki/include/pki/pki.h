@@ -82,6 +82,11 @@ struct IssueOptions {
   // one (it is a server); a robot may have some (its own ops port over TLS).
   std::vector<std::string> names;
   int days = 365;  // validity, 1..36500
+  // Valid from this time (Unix seconds) for `days`; 0: from now (less a few minutes, for clocks
+  // a little behind). A later start issues a replacement ahead of an expiry; an earlier one
+  // backdates (a test of expiry: --not-before three days ago with --days 1). Must be within
+  // 36500 days of now.
+  std::int64_t not_before_unix_s = 0;
 };
 
 // What a certificate file holds, as List and ReadCertificate report it.
