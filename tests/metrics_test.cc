@@ -276,6 +276,9 @@ TEST_F(MetricsTest, EdgeAgentServesThemOnItsMetricsPort) {
   EXPECT_EQ(Value(text, R"(erz_agent_model_sync_state{state="active"})"), 0.0) << text;
   EXPECT_EQ(Value(text, R"(erz_agent_missions_total{state="started"})"), 0.0) << text;
   EXPECT_TRUE(Value(text, "erz_agent_controls_sent_total")) << text;
+  // No chunk uploaded yet: an empty histogram, its +Inf bucket equal to its count.
+  EXPECT_EQ(Value(text, R"(erz_agent_chunk_upload_seconds_bucket{le="+Inf"})"), 0.0) << text;
+  EXPECT_EQ(Value(text, "erz_agent_chunk_upload_seconds_count"), 0.0) << text;
   EXPECT_EQ(agent.Terminate(10s), 0);
 }
 

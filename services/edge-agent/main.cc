@@ -18,6 +18,7 @@
 #include <atomic>
 #include <cstdio>
 #include <iostream>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -48,6 +49,25 @@ std::vector<prometheus::MetricFamily> AgentFamilies(const erz::edge::Agent& agen
                         st.controls_sent));
   out.push_back(
       counter("erz_agent_deadman_stops_total", "Teleop dead-man stops.", st.deadman_stops));
+  {
+    prometheus::MetricFamily upload{
+        "erz_agent_chunk_upload_seconds",
+        "Acknowledged chunks' upload time, from the first send to ingest's ack (resends and "
+        "backoffs included).",
+        prometheus::MetricType::Histogram,
+        {}};
+    prometheus::ClientMetric h;
+    h.histogram.sample_count = static_cast<std::uint64_t>(st.chunk_upload_count);
+    h.histogram.sample_sum = st.chunk_upload_seconds_sum;
+    for (std::size_t i = 0; i < erz::edge::kChunkUploadBucketsS.size(); ++i) {
+      h.histogram.bucket.push_back({static_cast<std::uint64_t>(st.chunk_upload_le[i]),
+                                    erz::edge::kChunkUploadBucketsS[i]});
+    }
+    h.histogram.bucket.push_back({h.histogram.sample_count,
+                                  std::numeric_limits<double>::infinity()});
+    upload.metric.push_back(std::move(h));
+    out.push_back(std::move(upload));
+  }
   out.push_back(
       counter("erz_agent_episodes_started_total", "Episodes recorded.", st.episodes_started));
   auto chunks = m::CounterFamily("erz_agent_chunks_total",

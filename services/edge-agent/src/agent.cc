@@ -284,6 +284,15 @@ struct Agent::Impl final : MissionSupervisor::Host {
     stats.*field += n;
   }
 
+  void ObserveUpload(double seconds) {
+    std::lock_guard<std::mutex> lock(stats_mu);
+    for (std::size_t i = 0; i < kChunkUploadBucketsS.size(); ++i) {
+      if (seconds <= kChunkUploadBucketsS[i]) ++stats.chunk_upload_le[i];
+    }
+    ++stats.chunk_upload_count;
+    stats.chunk_upload_seconds_sum += seconds;
+  }
+
   // Sleeps until `deadline` (LoopNowS() seconds); false when the agent is stopping.
   bool SleepUntil(double deadline_s) {
     std::unique_lock<std::mutex> lock(run_mu);
@@ -1161,7 +1170,9 @@ struct Agent::Impl final : MissionSupervisor::Host {
       const std::string episode(dds::View(a->episode_id));
       const bool accepted =
           a->status == erz_fleet_CHUNK_ACCEPTED || a->status == erz_fleet_CHUNK_DUPLICATE;
-      const double backoff_s = uploader.OnAck(episode, a->seq, accepted, NowS());
+      const double now_s = NowS();
+      const std::optional<double> took_s = uploader.UploadSeconds(episode, a->seq, now_s);
+      const double backoff_s = uploader.OnAck(episode, a->seq, accepted, now_s);
       if (accepted) {
         bool deleted = false;
         {
@@ -1170,6 +1181,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
         }
         if (deleted) {
           Count(&AgentStats::chunks_acked);
+          if (took_s) ObserveUpload(*took_s);
           spdlog::debug("chunk {}#{} acknowledged ({})", episode, a->seq, dds::ToString(a->status));
         }
       } else {

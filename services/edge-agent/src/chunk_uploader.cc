@@ -62,6 +62,14 @@ std::vector<ChunkUploader::Due> ChunkUploader::DueNow(const std::vector<SealedCh
 void ChunkUploader::Sent(const SealedChunk& chunk, double now_s) {
   Tracked& t = tracked_[{chunk.episode_id, chunk.seq}];
   t.sent_s = now_s;
+  if (t.first_sent_s < 0) t.first_sent_s = now_s;
+}
+
+std::optional<double> ChunkUploader::UploadSeconds(const std::string& episode_id,
+                                                   std::uint32_t seq, double now_s) const {
+  const auto it = tracked_.find({episode_id, seq});
+  if (it == tracked_.end() || it->second.first_sent_s < 0) return std::nullopt;
+  return now_s - it->second.first_sent_s;
 }
 
 double ChunkUploader::OnAck(const std::string& episode_id, std::uint32_t seq, bool accepted,

@@ -53,6 +53,19 @@ TEST(ChunkUploader, ALostAckSendsAgainAfterTheTimeout) {
   EXPECT_EQ(u.in_flight(10.0), 0);
 }
 
+// The upload time runs from the first send, across a lost ack's resend, to the ack.
+TEST(ChunkUploader, UploadSecondsRunFromTheFirstSendAcrossResends) {
+  ChunkUploader u(Options());
+  const std::vector<SealedChunk> pending = {Chunk("a", 0)};
+  EXPECT_FALSE(u.UploadSeconds("a", 0, 0));  // not sent yet
+  u.Sent(u.DueNow(pending, true, 2).at(0).chunk, 2);
+  u.Sent(u.DueNow(pending, true, 12).at(0).chunk, 12);  // the first ack was lost
+  ASSERT_TRUE(u.UploadSeconds("a", 0, 12.5));
+  EXPECT_DOUBLE_EQ(*u.UploadSeconds("a", 0, 12.5), 10.5);
+  u.OnAck("a", 0, true, 12.5);
+  EXPECT_FALSE(u.UploadSeconds("a", 0, 13));  // forgotten with its ack
+}
+
 // A rejection keeps the chunk and backs off 1, 2, 4, 4 s (doubling, capped).
 TEST(ChunkUploader, RejectionsBackOffDoublingUpToTheCap) {
   ChunkUploader u(Options());

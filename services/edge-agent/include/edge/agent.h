@@ -84,6 +84,7 @@
 // mutex.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <filesystem>
 #include <functional>
@@ -185,7 +186,14 @@ struct AgentStats {
   int64_t game_statuses = 0;      // GameStatus samples published
   int64_t checkpoint_claims = 0;  // POST /checkpoint-reached calls (refused ones included)
   int64_t checkpoints_reached = 0;
+  // Upload times of acknowledged chunks (first send to ack, ChunkUploader::UploadSeconds), as
+  // a histogram: chunk_upload_le[i] counts those within kChunkUploadBucketsS[i] seconds.
+  std::array<int64_t, 10> chunk_upload_le{};
+  int64_t chunk_upload_count = 0;
+  double chunk_upload_seconds_sum = 0;
 };
+inline constexpr std::array<double, 10> kChunkUploadBucketsS = {0.05, 0.1, 0.25, 0.5, 1,
+                                                                2.5,  5,   10,   30,  120};
 
 class Agent {
  public:

@@ -11,6 +11,7 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
@@ -47,12 +48,17 @@ class ChunkUploader {
   // Ingest's answer for (episode, seq). accepted: true for accepted and duplicate. Returns the
   // backoff before the next try of a rejected chunk (0 for an accepted one).
   double OnAck(const std::string& episode_id, std::uint32_t seq, bool accepted, double now_s);
+  // Seconds from the chunk's first send to now_s (its upload time when asked at its ack, resends
+  // and backoffs included); nullopt for a chunk not sent since it was last forgotten.
+  std::optional<double> UploadSeconds(const std::string& episode_id, std::uint32_t seq,
+                                      double now_s) const;
 
   int in_flight(double now_s) const;  // chunks sent and neither acked nor timed out
 
  private:
   struct Tracked {
-    double sent_s = -1;  // when last sent; < 0: not in flight
+    double sent_s = -1;        // when last sent; < 0: not in flight
+    double first_sent_s = -1;  // when first sent; < 0: never
     double retry_at_s = 0;
     double backoff_s = 0;
   };
