@@ -1,6 +1,6 @@
 # tests/fuzz: one libFuzzer target per parser of outside input (docs/ARCHITECTURE.md, Tests).
 #
-# erz_fuzz_target(<name> LIBS <libs> [SOURCES <parser sources>] [FUZZ_LIBS <libs>]):
+# erz_fuzz_target(<name> LIBS <libs> [SOURCES <parser sources>] [FUZZ_LIBS <libs>] [LABEL l]):
 #   with ERZ_FUZZ=ON (Clang, scripts/fuzz's build-fuzz/): the executable <name>_fuzz, the
 #     harness <name>_fuzz.cc linked with libFuzzer. It compiles the parser's own SOURCES (paths
 #     under services/) and links FUZZ_LIBS instead of the project's libraries, so that a fuzz build
@@ -8,7 +8,7 @@
 #   otherwise: the executable <name>_fuzz_replay_tests, the same harness linked with LIBS and
 #     replay_main.cc, registered as the unit test fuzz_replay.<name>: it runs every input under
 #     corpus/<name>/ and regressions/<name>/ once (the sanitizer pass of scripts/test runs it under
-#     ASan and UBSan).
+#     ASan and UBSan; LABEL torch for a libtorch parser: the normal build replays it).
 find_package(ZLIB REQUIRED)
 set(ERZ_FUZZ_DIR ${CMAKE_CURRENT_SOURCE_DIR})
 set(ERZ_FUZZ_INCLUDES ${PROJECT_SOURCE_DIR}/services/common/include
@@ -18,7 +18,10 @@ set(ERZ_FUZZ_INCLUDES ${PROJECT_SOURCE_DIR}/services/common/include
     ${PROJECT_SOURCE_DIR}/services/mission/src ${PROJECT_SOURCE_DIR}/services/nav/include
     ${PROJECT_SOURCE_DIR}/storage/include ${GeographicLib_INCLUDE_DIRS})
 function(erz_fuzz_target name)
-  cmake_parse_arguments(arg "" "" "LIBS;SOURCES;FUZZ_LIBS" ${ARGN})
+  cmake_parse_arguments(arg "" "LABEL" "LIBS;SOURCES;FUZZ_LIBS" ${ARGN})
+  if(NOT arg_LABEL)
+    set(arg_LABEL unit)
+  endif()
   if(ERZ_FUZZ)
     set(exe ${name}_fuzz)
     list(TRANSFORM arg_SOURCES PREPEND ${PROJECT_SOURCE_DIR}/)
@@ -33,7 +36,7 @@ function(erz_fuzz_target name)
     target_link_libraries(${exe} PRIVATE ${arg_LIBS})
     add_test(NAME fuzz_replay.${name}
              COMMAND ${exe} ${ERZ_FUZZ_DIR}/corpus/${name} ${ERZ_FUZZ_DIR}/regressions/${name})
-    set_tests_properties(fuzz_replay.${name} PROPERTIES LABELS unit)
+    set_tests_properties(fuzz_replay.${name} PROPERTIES LABELS ${arg_LABEL})
   endif()
   target_include_directories(${exe} PRIVATE ${ERZ_FUZZ_DIR} ${ERZ_FUZZ_INCLUDES})
   erz_warnings(${exe})
@@ -75,10 +78,33 @@ erz_fuzz_target(mission_waypoints LIBS erz_mission
                 SOURCES services/mission/src/mission.cc services/common/src/geodesy.cc
                 FUZZ_LIBS ${GeographicLib_LIBRARIES} Eigen3::Eigen ${OpenCV_LIBS})
 
+# Teleop and mission commands from DDS, as the edge agent checks and relays them
+# (edge/dds_commands.h, edge/teleop_relay.h).
+erz_fuzz_target(dds_commands LIBS erz_edge_agent
+                SOURCES services/edge-agent/src/dds_commands.cc
+                        services/edge-agent/src/teleop_relay.cc
+                FUZZ_LIBS erz_proto Eigen3::Eigen ${OpenCV_LIBS})
+
+# State dicts as torch.save writes them (nav/state_dict.h): the project's own unpickler. Only
+# where libtorch is (scripts/fuzz configures with it; the replay runs in the normal build).
+set(ERZ_FUZZ_TORCH_TARGETS)
+if(TORCH_FOUND)
+  erz_fuzz_target(state_dict LIBS erz_nav_infer LABEL torch
+                  SOURCES services/nav/src/state_dict.cc services/common/src/files.cc
+                  FUZZ_LIBS ${TORCH_LIBRARIES} spdlog::spdlog)
+  if(ERZ_FUZZ)
+    target_include_directories(state_dict_fuzz SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+    # libtorch 1.13's headers keep std::vector<c10::IValue> of an incomplete IValue, which
+    # Clang 14 with libstdc++ 12 refuses in C++20 (constexpr vector); the parser is C++17.
+    set_target_properties(state_dict_fuzz PROPERTIES CXX_STANDARD 17)
+  endif()
+  set(ERZ_FUZZ_TORCH_TARGETS "state_dict=pickle")
+endif()
+
 # The dictionaries scripts/fuzz gives each target (tests/fuzz/dict/), read by scripts/fuzz.
 set(ERZ_FUZZ_DICTS "chunk=" "ingest_decode=json" "frodobots_csv=csv" "frodobots_hls=hls"
     "sdk_game=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints"
-    "spool=json")
+    "spool=json" "dds_commands=" ${ERZ_FUZZ_TORCH_TARGETS})
 if(ERZ_FUZZ)
   list(JOIN ERZ_FUZZ_DICTS "\n" dict_lines)
   file(WRITE ${CMAKE_BINARY_DIR}/fuzz_targets.txt "${dict_lines}\n")

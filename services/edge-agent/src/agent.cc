@@ -28,6 +28,7 @@
 #include "common/json_number.h"
 #include "common/sha256.h"
 #include "edge/chunk_uploader.h"
+#include "edge/dds_commands.h"
 #include "edge/game_runner.h"
 #include "edge/mission_ledger.h"
 #include "edge/mission_supervisor.h"
@@ -64,7 +65,6 @@ std::string NewEpisodeId(const std::string& robot_id, double now_unix_s) {
 // /data not answered for this long counts as an SDK error for a running mission.
 constexpr double kSdkSilenceS = 1.0;
 // Longer teleop session ids are ignored (they go into the episode's metadata).
-constexpr std::size_t kMaxSessionIdChars = 128;
 // SDK calls of the game per GET /data at most (an end, a start and its list go out together).
 constexpr int kMaxGameCallsPerPoll = 4;
 static_assert(kMaxGameCheckpoints == dds::kMaxGameCheckpoints,
@@ -100,29 +100,6 @@ erz_fleet_MissionState ToDdsState(mission::MissionPhase phase) {
       return erz_fleet_MISSION_CANCELED;
   }
   return erz_fleet_MISSION_FAILED;
-}
-
-std::vector<mission::MissionWaypoint> WaypointsFromDds(const dds_sequence_erz_fleet_Waypoint& seq) {
-  std::vector<mission::MissionWaypoint> out;
-  for (const erz_fleet_Waypoint& w : dds::View(seq)) {
-    mission::MissionWaypoint m;
-    m.lat_deg = w.lat_deg;
-    m.lon_deg = w.lon_deg;
-    if (w.has_heading) {
-      if (!std::isfinite(w.heading_rad)) {
-        throw std::invalid_argument("waypoint " + std::to_string(out.size() + 1) +
-                                    ": heading is not finite");
-      }
-      m.heading_rad = w.heading_rad;
-    }
-    if (!(w.radius_m >= 0) || !std::isfinite(w.radius_m)) {
-      throw std::invalid_argument("waypoint " + std::to_string(out.size() + 1) +
-                                  ": radius_m must be >= 0");
-    }
-    m.radius_m = w.radius_m;
-    out.push_back(m);
-  }
-  return out;
 }
 
 }  // namespace
@@ -829,23 +806,18 @@ struct Agent::Impl final : MissionSupervisor::Host {
       bool send_now = TakeMissionCommands(sdk);
       for (auto& s : teleop_reader.Take()) {
         if (dds::View(s->robot_id) != options.robot_id) continue;
-        TeleopValue v;
-        v.session_id = std::string(dds::View(s->session_id));
-        v.seq = s->seq;
-        v.sent_unix_s = s->sent_unix_s;
-        v.linear = std::isfinite(s->linear) ? std::clamp(s->linear, -1.0, 1.0) : 0.0;
-        v.angular = std::isfinite(s->angular) ? std::clamp(s->angular, -1.0, 1.0) : 0.0;
-        v.lamp = s->lamp;
-        if (v.session_id.empty()) continue;
-        if (v.session_id.size() > kMaxSessionIdChars) {
-          // Too long for the episode's metadata; never a session.
-          if (v.session_id != rejected_session) {
-            rejected_session = v.session_id;
-            spdlog::warn("teleop: ignored session id of {} characters (at most {})",
-                         v.session_id.size(), kMaxSessionIdChars);
+        std::string why;
+        const std::optional<TeleopValue> value = TeleopFromSample(*s, &why);
+        if (!value) {
+          // Never a session; said once per distinct id.
+          const std::string id(dds::View(s->session_id));
+          if (!id.empty() && id != rejected_session) {
+            rejected_session = id;
+            spdlog::warn("teleop: ignored {}", why);
           }
           continue;
         }
+        const TeleopValue& v = *value;
         if (estop.load()) continue;  // latched: teleop is ignored until ESTOP_CLEAR
         const std::string previous = relay.active() ? relay.session_id() : "";
         switch (relay.Offer(v, NowS())) {
