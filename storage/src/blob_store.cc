@@ -1,4 +1,5 @@
-// The file-system blob store: SHA-256 from common/sha256.h, durable writes by temp file + rename.
+// The file-system blob store: SHA-256 from common/sha256.h, durable writes by temp file + rename,
+// one by one (BlobStore::Put) or as a group commit (BlobBatch).
 #include "storage/blob_store.h"
 
 #include <fcntl.h>
@@ -259,6 +260,63 @@ bool BlobStore::Verify(std::string_view sha) const {
   CheckHash(sha, "BlobStore::Verify");
   if (!Has(sha)) return false;
   return Sha256HexOfFile(Path(sha)) == sha;
+}
+
+BlobBatch::BlobBatch(BlobStore& store) : store_(store) {
+  root_fd_ = ::open(store_.root().c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (root_fd_ < 0) {
+    throw StorageError("BlobBatch: open " + store_.root().string() + ": " + ErrnoText());
+  }
+}
+
+BlobBatch::~BlobBatch() {
+  std::error_code ec;
+  for (const auto& [sha, tmp] : temps_) fs::remove(tmp, ec);
+  ::close(root_fd_);
+}
+
+std::string BlobBatch::Add(std::string_view bytes) {
+  if (committed_) throw std::logic_error("BlobBatch::Add after Commit");
+  std::string sha = Sha256Hex(bytes);
+  if (temps_.count(sha) != 0) return sha;
+  // As in Put: a stored blob of the wrong size is damaged, and the batch replaces it.
+  std::error_code ec;
+  const bool present = store_.Has(sha);
+  if (present && fs::file_size(store_.Path(sha), ec) == bytes.size() && !ec) return sha;
+  const std::string what = "BlobBatch::Add(" + sha + ")";
+  const fs::path tmp = TempPath(store_.root());
+  Fd fd(::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644));
+  if (fd.get() < 0) throw StorageError(what + ": create " + tmp.string() + ": " + ErrnoText());
+  try {
+    WriteAll(fd.get(), bytes.data(), bytes.size(), what);
+    if (fd.Close() != 0) throw StorageError(what + ": close: " + ErrnoText());
+  } catch (...) {
+    fs::remove(tmp, ec);
+    throw;
+  }
+  temps_.emplace(sha, tmp);
+  if (!present) sizes_.emplace(sha, bytes.size());
+  return sha;
+}
+
+void BlobBatch::Commit() {
+  if (committed_) throw std::logic_error("BlobBatch::Commit twice");
+  committed_ = true;
+  if (temps_.empty()) return;
+  const std::string what = "BlobBatch::Commit(" + std::to_string(temps_.size()) + " blobs in " +
+                           store_.root().string() + ")";
+  // The bytes first, then the names: a blob is at its address only with its bytes on the disk.
+  if (::syncfs(root_fd_) != 0) throw StorageError(what + ": syncfs: " + ErrnoText());
+  for (auto it = temps_.begin(); it != temps_.end(); it = temps_.erase(it)) {
+    const fs::path dest = store_.Path(it->first);
+    std::error_code ec;
+    fs::create_directories(dest.parent_path(), ec);
+    if (ec) throw StorageError(what + ": mkdir " + dest.parent_path().string() + ": " + ec.message());
+    if (::rename(it->second.c_str(), dest.c_str()) != 0) {
+      throw StorageError(what + ": rename into " + dest.string() + ": " + ErrnoText());
+    }
+  }
+  if (::syncfs(root_fd_) != 0) throw StorageError(what + ": syncfs: " + ErrnoText());
 }
 
 bool BlobStore::Remove(std::string_view sha) {

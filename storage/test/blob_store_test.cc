@@ -124,6 +124,54 @@ TEST(BlobStoreTest, CorruptionDetectedAndRepairedByPut) {
   EXPECT_TRUE(blobs.Verify(sha));
 }
 
+TEST(BlobBatchTest, BlobsAppearWholeOnlyAtCommit) {
+  testing::TempDir dir;
+  BlobStore blobs(dir.path() / "blobs");
+  const std::string old_sha = blobs.Put(std::string_view("stored before"));
+  BlobBatch batch(blobs);
+  std::vector<std::string> shas;
+  for (int i = 0; i < 20; ++i) shas.push_back(batch.Add("frame " + std::to_string(i)));
+  EXPECT_EQ(batch.Add(std::string_view("frame 3")), shas[3]);  // added twice, written once
+  EXPECT_EQ(batch.Add(std::string_view("stored before")), old_sha);
+  for (const std::string& sha : shas) EXPECT_FALSE(blobs.Has(sha)) << "visible before Commit";
+  ASSERT_EQ(batch.written().size(), 20u);
+  EXPECT_EQ(batch.written().count(old_sha), 0u);
+  EXPECT_EQ(batch.written().at(shas[12]), std::string("frame 12").size());
+  batch.Commit();
+  for (int i = 0; i < 20; ++i) {
+    const std::vector<std::uint8_t> got = blobs.Get(shas[static_cast<std::size_t>(i)]);
+    EXPECT_EQ(std::string(got.begin(), got.end()), "frame " + std::to_string(i));
+  }
+  EXPECT_TRUE(fs::is_empty(dir.path() / "blobs" / "tmp"));
+  EXPECT_THROW(batch.Add(std::string_view("late")), std::logic_error);
+}
+
+TEST(BlobBatchTest, WithoutCommitNothingIsStoredAndNoTempFileStays) {
+  testing::TempDir dir;
+  BlobStore blobs(dir.path() / "blobs");
+  std::string sha;
+  {
+    BlobBatch batch(blobs);
+    sha = batch.Add(std::string_view("abandoned"));
+    EXPECT_FALSE(fs::is_empty(dir.path() / "blobs" / "tmp"));
+  }
+  EXPECT_FALSE(blobs.Has(sha));
+  EXPECT_TRUE(fs::is_empty(dir.path() / "blobs" / "tmp"));
+}
+
+TEST(BlobBatchTest, ReplacesADamagedBlobOfTheWrongSize) {
+  testing::TempDir dir;
+  BlobStore blobs(dir.path() / "blobs");
+  const std::string bytes = "the real bytes";
+  const std::string sha = blobs.Put(bytes);
+  std::ofstream(blobs.Path(sha), std::ios::trunc) << "torn";
+  BlobBatch batch(blobs);
+  EXPECT_EQ(batch.Add(bytes), sha);
+  EXPECT_TRUE(batch.written().empty());  // a repair, not a new blob: never to be removed again
+  batch.Commit();
+  EXPECT_TRUE(blobs.Verify(sha));
+}
+
 TEST(BlobStoreTest, RemoveDeletes) {
   testing::TempDir dir;
   BlobStore blobs(dir.path());

@@ -10,12 +10,16 @@
 //   std::string sha = blobs.Put(jpeg_bytes);
 //   std::vector<std::uint8_t> again = blobs.Get(sha);
 //
+// Many blobs at once (a received chunk and its frames, several chunks together): BlobBatch below,
+// which makes them durable with two file-system syncs in all instead of two fsyncs per blob.
+//
 // Thread safety: all methods may be called from any number of threads and processes at once
 // (a Put racing another Put of the same bytes is fine: both return the same hash).
 #pragma once
 
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <span>
 #include <string>
 #include <string_view>
@@ -76,6 +80,56 @@ class BlobStore {
 
  private:
   std::filesystem::path root_;
+};
+
+// A group commit of blobs. Add() writes each new blob to a temporary file in ROOT/tmp without
+// syncing it; Commit() syncs the file system that holds ROOT (syncfs: every temporary file's
+// bytes reach the disk), renames each temporary file into its content address, and syncs the
+// file system once more (the renames and any new ab/cd directories). A blob is never at its
+// address before its bytes are on the disk, so a crash or power loss at any point leaves each
+// blob whole or absent (at worst a stray temporary file), as with BlobStore::Put. The cost is
+// two syncs per batch whatever its size, where Put pays an fsync of the blob and one of its
+// directory per blob; the price is that syncfs flushes everything dirty on that file system,
+// other writers' data included (keep the blob directory on a file system of its own when they
+// write a lot).
+//
+//   erz::storage::BlobBatch batch(store.blobs());
+//   std::string sha = batch.Add(frame_jpeg);  // not yet at blobs.Path(sha)
+//   batch.Commit();                           // now durable: rows may refer to it
+//
+// Thread safety: one thread uses a BlobBatch; batches and Puts may run at once on one store.
+class BlobBatch {
+ public:
+  // `store` must outlive the batch. Opens ROOT, so that Commit reports write-back errors of
+  // everything written from now on. Throws StorageError when it cannot be opened.
+  explicit BlobBatch(BlobStore& store);
+  // Without Commit (an exception on the way): removes the temporary files; stores nothing.
+  ~BlobBatch();
+  BlobBatch(const BlobBatch&) = delete;
+  BlobBatch& operator=(const BlobBatch&) = delete;
+
+  // Returns the SHA-256 hex of `bytes` and, unless the blob is stored already (with its size)
+  // or added to this batch before, writes them to a temporary file. The blob is at its address
+  // only once Commit returns. Throws StorageError on an I/O failure (nothing is left of this
+  // blob then), std::logic_error after Commit.
+  std::string Add(std::string_view bytes);
+
+  // Makes every added blob durable at its address (see the class comment); nothing to do when
+  // none was new. Throws StorageError when a sync or rename fails: the blobs renamed before the
+  // failure are whole (their bytes were synced), the rest are not stored. Once only.
+  void Commit();
+
+  // The new blobs this batch writes (those Add found neither stored, damaged or whole, nor added
+  // before), by hash, with their sizes: what a caller may Remove again when nothing it committed
+  // refers to one after all.
+  const std::map<std::string, std::size_t>& written() const { return sizes_; }
+
+ private:
+  BlobStore& store_;
+  int root_fd_ = -1;
+  bool committed_ = false;
+  std::map<std::string, std::filesystem::path> temps_;  // hash -> its temporary file
+  std::map<std::string, std::size_t> sizes_;            // written(): new blobs -> bytes
 };
 
 }  // namespace erz::storage
