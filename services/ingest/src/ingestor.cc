@@ -50,28 +50,13 @@ double RobustGpsDistanceM(const std::vector<storage::GpsSample>& gps) {
   return geo::GpsPathLengthM(std::move(fixes));
 }
 
-}  // namespace
-
-std::string ToString(IngestStatus status) {
-  switch (status) {
-    case IngestStatus::kAccepted:
-      return "accepted";
-    case IngestStatus::kDuplicate:
-      return "duplicate";
-    case IngestStatus::kRejected:
-      return "rejected";
-    case IngestStatus::kFailed:
-      return "failed";
-  }
-  return "unknown";
-}
-
-Ingestor::Ingestor(storage::Store& store, IngestOptions options)
-    : store_(store), options_(std::move(options)) {}
-
-IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
+// Runs `f` (the steps of one chunk, returning its result when it gets through) and turns what
+// it throws into the chunk's result, as ingestor.h says: a bad chunk is rejected, a failure of
+// the store is kFailed.
+template <typename F>
+IngestResult Classify(const IncomingChunk& chunk, F&& f) {
   try {
-    return HandleOrThrow(chunk);
+    return f();
   } catch (const Rejection& e) {
     return {IngestStatus::kRejected, e.what(), false};
   } catch (const CorruptChunkError& e) {
@@ -91,7 +76,115 @@ IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
   }
 }
 
-IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
+}  // namespace
+
+std::string ToString(IngestStatus status) {
+  switch (status) {
+    case IngestStatus::kAccepted:
+      return "accepted";
+    case IngestStatus::kDuplicate:
+      return "duplicate";
+    case IngestStatus::kRejected:
+      return "rejected";
+    case IngestStatus::kFailed:
+      return "failed";
+  }
+  return "unknown";
+}
+
+Ingestor::Ingestor(storage::Store& store, IngestOptions options)
+    : store_(store), options_(std::move(options)) {}
+
+struct Ingestor::Pending {
+  const IncomingChunk* chunk = nullptr;
+  std::size_t index = 0;  // in the batch
+  std::string sha;        // of the payload
+  DecodedChunk decoded;
+  std::vector<std::string> frame_shas;  // of decoded.frames, in order
+};
+
+IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
+  return HandleBatch(std::span(&chunk, 1)).front();
+}
+
+std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> chunks) {
+  std::vector<IngestResult> results(chunks.size());
+  std::vector<Pending> pending;
+  std::optional<storage::BlobBatch> blobs;
+  const auto fail_pending = [&](const std::exception& e) {
+    for (const Pending& p : pending) {
+      results[p.index] = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
+    }
+  };
+  // 1-3 for each chunk, and its blobs staged (content-addressed: harmless if the rest fails).
+  try {
+    blobs.emplace(store_.blobs());
+  } catch (const storage::StorageError& e) {
+    for (IngestResult& r : results) r = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
+    return results;
+  }
+  for (std::size_t i = 0; i < chunks.size(); ++i) {
+    results[i] = Classify(chunks[i], [&] {
+      Pending p = Check(chunks[i]);
+      // 4-5 against what earlier batches stored: a chunk rejected here writes no blob.
+      if (CheckAgainstStore(chunks[i], p.sha, p.decoded).duplicate) {
+        return IngestResult{IngestStatus::kDuplicate, "", false};
+      }
+      p.index = i;
+      blobs->Add(p.chunk->payload);
+      p.frame_shas.reserve(p.decoded.frames.size());
+      for (const DecodedFrame& f : p.decoded.frames) p.frame_shas.push_back(blobs->Add(f.jpeg));
+      pending.push_back(std::move(p));
+      return IngestResult{IngestStatus::kAccepted, "", false};
+    });
+  }
+  if (pending.empty()) return results;
+  try {
+    blobs->Commit();
+  } catch (const storage::StorageError& e) {
+    fail_pending(e);
+    return results;
+  }
+
+  // 4-6 for each, in one transaction; then that commit made durable, once.
+  std::set<std::string> kept;  // blobs the stored chunks refer to
+  try {
+    store_.WithTransaction([&] {
+      for (Pending& p : pending) {
+        results[p.index] = Classify(*p.chunk, [&] { return Store(p); });
+        if (results[p.index].status != IngestStatus::kAccepted) continue;
+        kept.insert(p.sha);
+        kept.insert(p.frame_shas.begin(), p.frame_shas.end());
+      }
+    });
+    if (options_.sync && !kept.empty()) SyncToDisk();
+  } catch (const std::bad_alloc&) {
+    throw;
+  } catch (const std::exception& e) {
+    fail_pending(e);
+    return results;
+  }
+  for (const auto& [sha, size] : blobs->written()) {
+    if (kept.count(sha) != 0) continue;
+    try {
+      store_.blobs().Remove(sha);  // written for rejected chunks only: nothing refers to it
+    } catch (const storage::StorageError& e) {
+      spdlog::warn("blob {} of a rejected chunk not removed: {}", sha, e.what());
+    }
+  }
+  for (const Pending& p : pending) {
+    if (!results[p.index].episode_completed) continue;
+    const auto e = store_.GetEpisode(p.chunk->episode_id);
+    if (!e) continue;
+    spdlog::info(
+        "episode '{}' of robot '{}' complete: {} chunks, {} samples, {} frames, {:.1f} s, {:.1f} m",
+        e->id, e->robot_id, e->meta["ingest"].value("chunks", std::int64_t{0}), e->n_samples,
+        e->n_frames, e->duration_s, e->distance_m);
+  }
+  return results;
+}
+
+Ingestor::Pending Ingestor::Check(const IncomingChunk& c) {
   // 1-3: the chunk on its own.
   if (c.payload.size() > options_.max_payload_bytes) {
     throw Rejection("oversized: payload of " + std::to_string(c.payload.size()) +
@@ -124,16 +217,26 @@ IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
     }
   }
 
+  return Pending{.chunk = &c, .index = 0, .sha = sha, .decoded = std::move(d), .frame_shas = {}};
+}
+
+Ingestor::StoredState Ingestor::CheckAgainstStore(const IncomingChunk& c, const std::string& sha,
+                                                  const DecodedChunk& d) {
   // 4-5: against what is stored.
-  const std::optional<storage::Episode> existing = store_.GetEpisode(c.episode_id);
-  std::vector<storage::Chunk> stored;
-  json meta = json::object();
-  std::optional<std::int64_t> last_seq;
+  StoredState st;
+  st.existing = store_.GetEpisode(c.episode_id);
+  const std::optional<storage::Episode>& existing = st.existing;
+  json& meta = st.meta;
+  std::optional<std::int64_t>& last_seq = st.last_seq;
   if (existing) {
-    stored = store_.ListChunks(c.episode_id);
+    st.stored = store_.ListChunks(c.episode_id);
+    const std::vector<storage::Chunk>& stored = st.stored;
     for (const storage::Chunk& s : stored) {
       if (s.seq != c.seq) continue;
-      if (s.sha256_hex == sha) return {IngestStatus::kDuplicate, "", false};
+      if (s.sha256_hex == sha) {
+        st.duplicate = true;
+        return st;
+      }
       throw Rejection("conflict: seq " + std::to_string(c.seq) + " of episode '" + c.episode_id +
                       "' is stored with sha256 " + s.sha256_hex);
     }
@@ -161,6 +264,20 @@ IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
                       std::to_string(stored.back().seq) + " is stored");
     }
   }
+  return st;
+}
+
+IngestResult Ingestor::Store(Pending& p) {
+  const IncomingChunk& c = *p.chunk;
+  const std::string& sha = p.sha;
+  DecodedChunk& d = p.decoded;
+  // 4-5 again, now with what the batch's earlier chunks stored.
+  StoredState st = CheckAgainstStore(c, sha, d);
+  if (st.duplicate) return {IngestStatus::kDuplicate, "", false};
+  const std::optional<storage::Episode>& existing = st.existing;
+  const std::vector<storage::Chunk>& stored = st.stored;
+  json& meta = st.meta;
+  std::optional<std::int64_t>& last_seq = st.last_seq;
 
   // Remove the IMU records the neighbouring chunks stored already.
   const ImuExtents* previous = nullptr;
@@ -176,8 +293,6 @@ IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
   if (above != nullptr) next = StoredExtents(c.episode_id, above->seq, above->sha256_hex);
   TrimImuOverlap(d, previous, next);
 
-  // 6: store. Blobs first (content-addressed, harmless if the transaction fails).
-  store_.blobs().Put(c.payload);
   std::vector<storage::Frame> frames;
   frames.reserve(d.frames.size());
   for (std::size_t i = 0; i < d.frames.size(); ++i) {
@@ -185,15 +300,16 @@ IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
     frames.push_back({.camera = "front",
                       .seq = std::int64_t{c.seq} * kFrameSeqPerChunk + static_cast<std::int64_t>(i),
                       .t_unix_s = f.t_unix_s,
-                      .blob_sha256 = store_.blobs().Put(f.jpeg),
+                      .blob_sha256 = p.frame_shas[i],
                       .media = "jpeg",
                       .index_in_blob = 0,
                       .width = f.width,
                       .height = f.height});
   }
 
+  // The writes in a savepoint of the batch's transaction: a chunk found stored after all rolls
+  // back alone. (Checks 4-5 above only read.)
   bool completed = false;
-  std::optional<storage::Episode> finished;
   store_.WithTransaction([&] {
     if (!store_.GetRobot(c.robot_id)) {
       json robot_meta = {{"registered_by", "ingest"}, {"first_episode", c.episode_id}};
@@ -255,13 +371,6 @@ IngestResult Ingestor::HandleOrThrow(const IncomingChunk& c) {
   });
   extents_by_sha_.emplace(sha, d.imu_extents);
   if (extents_by_sha_.size() > kMaxCachedExtents) extents_by_sha_.clear();
-  if (options_.sync) SyncToDisk();
-  if (completed) {
-    const auto e = store_.GetEpisode(c.episode_id);
-    spdlog::info(
-        "episode '{}' of robot '{}' complete: {} chunks, {} samples, {} frames, {:.1f} s, {:.1f} m",
-        e->id, e->robot_id, *last_seq + 1, e->n_samples, e->n_frames, e->duration_s, e->distance_m);
-  }
   return {IngestStatus::kAccepted, "", completed};
 }
 

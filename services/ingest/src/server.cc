@@ -3,10 +3,19 @@
 
 #include <spdlog/spdlog.h>
 
+#include <stdexcept>
+#include <string>
+#include <vector>
+
 namespace erz::ingest {
 
-Server::Server(const dds::Participant& participant, Ingestor& ingestor)
-    : ingestor_(ingestor), chunks_(participant), acks_(participant) {}
+Server::Server(const dds::Participant& participant, Ingestor& ingestor, ServerOptions options)
+    : ingestor_(ingestor), options_(options), chunks_(participant), acks_(participant) {
+  if (options_.max_batch < 1) {
+    throw std::invalid_argument("ingest::Server: max_batch must be at least 1, got " +
+                                std::to_string(options_.max_batch));
+  }
+}
 
 void Server::Run(const std::atomic<bool>& stop, std::chrono::milliseconds poll,
                  const std::function<void()>& on_pass) {
@@ -17,26 +26,34 @@ void Server::Run(const std::atomic<bool>& stop, std::chrono::milliseconds poll,
 }
 
 int Server::Poll() {
-  int handled = 0;
-  for (dds::Sample<erz_fleet_EpisodeChunk>& sample : chunks_.Take(8)) {
+  // Whatever is queued, up to max_batch, is one group commit (Ingestor::HandleBatch): the acks
+  // go out once all of it is durable.
+  std::vector<dds::Sample<erz_fleet_EpisodeChunk>> samples = chunks_.Take(options_.max_batch);
+  std::vector<IncomingChunk> batch;
+  batch.reserve(samples.size());
+  for (dds::Sample<erz_fleet_EpisodeChunk>& sample : samples) {
     const erz_fleet_EpisodeChunk& c = *sample;
     const std::span<const uint8_t> bytes = dds::View(c.payload);
-    IncomingChunk in{
-        .robot_id = std::string(dds::View(c.robot_id)),
-        .episode_id = std::string(dds::View(c.episode_id)),
-        .seq = c.seq,
-        .total_chunks = c.total_chunks,
-        .last = c.last,
-        .sha256 = std::string(dds::View(c.sha256)),
-        .payload = std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size())};
-    const IngestResult r = ingestor_.Handle(in);
-    ++handled;
+    batch.push_back(
+        {.robot_id = std::string(dds::View(c.robot_id)),
+         .episode_id = std::string(dds::View(c.episode_id)),
+         .seq = c.seq,
+         .total_chunks = c.total_chunks,
+         .last = c.last,
+         .sha256 = std::string(dds::View(c.sha256)),
+         .payload = std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size())});
+  }
+  if (batch.empty()) return 0;
+  const std::vector<IngestResult> results = ingestor_.HandleBatch(batch);
+  for (std::size_t i = 0; i < batch.size(); ++i) {
+    const IncomingChunk& in = batch[i];
+    const IngestResult& r = results[i];
     erz_fleet_ChunkStatus status = erz_fleet_CHUNK_REJECTED;
     std::unique_lock stats_lock(stats_mu_);
     switch (r.status) {
       case IngestStatus::kAccepted:
         ++stats_.accepted;
-        stats_.payload_bytes += static_cast<std::int64_t>(bytes.size());
+        stats_.payload_bytes += static_cast<std::int64_t>(in.payload.size());
         status = erz_fleet_CHUNK_ACCEPTED;
         break;
       case IngestStatus::kDuplicate:
@@ -72,7 +89,7 @@ int Server::Poll() {
                    in.seq, in.episode_id, e.what());
     }
   }
-  return handled;
+  return static_cast<int>(batch.size());
 }
 
 }  // namespace erz::ingest

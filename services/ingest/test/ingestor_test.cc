@@ -5,7 +5,13 @@
 
 #include <gtest/gtest.h>
 
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <chrono>
+#include <cstdio>
 #include <random>
 
 #include "storage/store.h"
@@ -329,6 +335,130 @@ TEST_F(IngestorTest, TwoEpisodesOfTwoRobotsInterleaved) {
   EXPECT_EQ(e2->robot_id, "erz-2");
   EXPECT_EQ(e2->n_samples, ex_b.control + ex_b.telemetry);
   EXPECT_EQ(store_->ListRobots().size(), 2u);
+}
+
+TEST_F(IngestorTest, ABatchAnswersAsChunksOneByOneWould) {
+  const auto chunks = Record({});
+  EpisodeSpec other;
+  other.variant = 1;
+  Expected ignored;
+  const auto rival = RecordEpisode(dir_.path() / "spool-2", other, &ignored);
+  // Shuffled, the last chunk early, one chunk twice, a corrupt copy and a rival of chunk 2 (same
+  // seq, other bytes) after chunk 2: all in one group commit.
+  std::vector<IncomingChunk> batch;
+  for (const auto& [c, bytes] : chunks) batch.push_back(ToIncoming(c, bytes, "erz-1"));
+  std::mt19937 rng(5);
+  std::shuffle(batch.begin(), batch.end(), rng);
+  const auto at_2 = std::find_if(batch.begin(), batch.end(), [](const auto& c) { return c.seq == 2; });
+  batch.insert(at_2 + 1, ToIncoming(rival[2].first, rival[2].second, "erz-1"));
+  const IncomingChunk again = batch[0];  // never the rival, which follows seq 2
+  batch.push_back(again);
+  std::string flipped = chunks[4].second;
+  flipped[flipped.size() / 2] ^= 0x20;
+  batch.push_back(ToIncoming(chunks[4].first, flipped, "erz-1"));
+
+  Ingestor ingestor(*store_);
+  const std::vector<IngestResult> results = ingestor.HandleBatch(batch);
+  ASSERT_EQ(results.size(), batch.size());
+  int completed = 0;
+  for (std::size_t i = 0; i < batch.size(); ++i) {
+    const bool rival_chunk = batch[i].payload.data() == rival[2].second.data();
+    const IngestStatus want = rival_chunk || i + 1 == batch.size() ? IngestStatus::kRejected
+                              : i + 2 == batch.size()             ? IngestStatus::kDuplicate
+                                                                  : IngestStatus::kAccepted;
+    EXPECT_EQ(results[i].status, want) << "chunk " << i << " (seq " << batch[i].seq
+                                       << "): " << results[i].reason;
+    if (rival_chunk) {
+      EXPECT_EQ(results[i].reason.rfind("conflict:", 0), 0u) << results[i].reason;
+    }
+    completed += results[i].episode_completed ? 1 : 0;
+  }
+  EXPECT_EQ(completed, 1);
+  ExpectComplete("ep-1", chunks.size());
+  // The rival's blobs were written before the transaction found the conflict; they are gone.
+  EXPECT_FALSE(store_->blobs().Has(storage::Sha256Hex(rival[2].second)));
+  // Everything again, as one batch: all duplicates.
+  for (const IngestResult& r : ingestor.HandleBatch(std::span(batch).first(chunks.size() + 1))) {
+    EXPECT_TRUE(r.status == IngestStatus::kDuplicate || r.status == IngestStatus::kRejected)
+        << ToString(r.status);
+  }
+  EXPECT_EQ(store_->ListPipelineWork("ep-1").size(), 1u);
+}
+
+// A child process ingests batches and reports each acknowledged seq on a pipe the moment its
+// batch returns; it is killed with SIGKILL as soon as the parent has read a few. Everything
+// reported must then be stored and intact: the chunk row, its payload blob and each of its
+// frames. (SIGKILL loses what is only in the process; the syncs that guard against power loss
+// as well are BlobBatch's and the WAL's, which this test cannot cut the power under.)
+TEST_F(IngestorTest, AnAcknowledgedBatchSurvivesKillNine) {
+  EpisodeSpec spec;
+  spec.ticks = 600;
+  spec.frame_filler_bytes = 3000;
+  const auto chunks = Record(spec);
+  ASSERT_GT(chunks.size(), 40u);
+  const std::filesystem::path data = dir_.path() / "killed";
+  int fds[2];
+  ASSERT_EQ(::pipe(fds), 0);
+  const pid_t child = ::fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {
+    ::close(fds[0]);
+    auto store = storage::OpenStore(data);
+    Ingestor ingestor(*store);
+    std::vector<IncomingChunk> all;
+    for (const auto& [c, bytes] : chunks) all.push_back(ToIncoming(c, bytes, "erz-1"));
+    for (std::size_t at = 0; at < all.size(); at += 5) {
+      const auto batch = std::span(all).subspan(at, std::min<std::size_t>(5, all.size() - at));
+      const auto results = ingestor.HandleBatch(batch);
+      for (std::size_t i = 0; i < batch.size(); ++i) {
+        if (results[i].status != IngestStatus::kAccepted) ::_exit(3);
+        const std::uint32_t seq = batch[i].seq;
+        if (::write(fds[1], &seq, sizeof seq) != sizeof seq) ::_exit(4);
+      }
+    }
+    ::_exit(0);
+  }
+  ::close(fds[1]);
+  std::set<std::uint32_t> acked;
+  std::uint32_t seq = 0;
+  while (acked.size() < 12 && ::read(fds[0], &seq, sizeof seq) == sizeof seq) acked.insert(seq);
+  ::kill(child, SIGKILL);
+  int status = 0;
+  ASSERT_EQ(::waitpid(child, &status, 0), child);
+  ::close(fds[0]);
+  ASSERT_EQ(acked.size(), 12u) << "the child stopped early, status " << status;
+  ASSERT_TRUE(WIFSIGNALED(status)) << "the child finished before the kill: nothing was tested";
+
+  auto store = storage::OpenStore(data);
+  std::set<std::int64_t> stored;
+  for (const storage::Chunk& c : store->ListChunks("ep-1")) {
+    stored.insert(c.seq);
+    if (acked.count(static_cast<std::uint32_t>(c.seq)) != 0) {
+      EXPECT_TRUE(store->blobs().Verify(c.sha256_hex)) << "chunk " << c.seq;
+    }
+  }
+  std::map<std::int64_t, int> frames_of;
+  for (const storage::Frame& f : store->ReadFrames("ep-1")) {
+    const std::int64_t chunk_seq = f.seq / kFrameSeqPerChunk;
+    if (acked.count(static_cast<std::uint32_t>(chunk_seq)) == 0) continue;
+    ++frames_of[chunk_seq];
+    EXPECT_TRUE(store->blobs().Verify(f.blob_sha256)) << "frame " << f.seq;
+  }
+  for (const auto& [c, bytes] : chunks) {
+    if (acked.count(c.seq) == 0) continue;
+    EXPECT_TRUE(stored.count(c.seq)) << "acked chunk " << c.seq << " is not stored";
+    EXPECT_EQ(frames_of[c.seq], static_cast<int>(DecodeChunk(bytes).frames.size()))
+        << "acked chunk " << c.seq << " lacks frames";
+  }
+  // The agent sends the rest (and, not knowing, some acked ones again): the episode completes.
+  Ingestor restarted(*store);
+  for (const auto& [c, bytes] : chunks) {
+    const IngestResult r = restarted.Handle(ToIncoming(c, bytes, "erz-1"));
+    EXPECT_EQ(r.status, stored.count(c.seq) ? IngestStatus::kDuplicate : IngestStatus::kAccepted)
+        << "chunk " << c.seq << ": " << r.reason;
+  }
+  EXPECT_EQ(store->GetEpisode("ep-1")->status, "complete");
+  EXPECT_EQ(static_cast<std::int64_t>(store->ReadFrames("ep-1").size()), expected_.frames);
 }
 
 }  // namespace

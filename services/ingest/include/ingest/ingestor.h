@@ -26,6 +26,15 @@
 // A failure of the store itself (disk full, database locked) is not the chunk's fault: Handle
 // returns kFailed and nothing should be acked, so the agent sends the chunk again later.
 //
+// HandleBatch does the same for several chunks as one group commit (what the DDS loop has
+// queued): checks 1-3 for each, then every new blob of them all (payloads and frames) written
+// as one storage::BlobBatch (two file-system syncs), then one transaction holding each chunk's
+// steps 4-6 in a savepoint of its own (a rejected chunk rolls back alone, and a later chunk of
+// the batch sees what an earlier one stored), then one sync of that commit. Each result is as
+// Handle would have answered for the chunks one after another; an ack may follow once it
+// returns. When the blobs or the transaction fail, every chunk that got that far is kFailed.
+// The blobs that only rejected chunks of the batch wrote are removed again.
+//
 // Frames get seq = chunk seq * kFrameSeqPerChunk + their index in the chunk: unique and in time
 // order however chunks arrive. When chunks arrive before chunk 0, the episode's started_unix_s
 // is provisional (the first-seen chunk's earliest record) until chunk 0's meta replaces it.
@@ -37,9 +46,12 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 #include <utility>
+#include <vector>
 
 #include "ingest/decode.h"
 #include "storage/store.h"
@@ -50,7 +62,7 @@ inline constexpr std::int64_t kFrameSeqPerChunk = 100000;
 
 struct IngestOptions {
   std::size_t max_payload_bytes = std::size_t{1} << 20;  // the DDS chunk limit
-  // Force each accepted chunk's commit to disk (fdatasync of the SQLite WAL) before the ack.
+  // Force each accepted batch's commit to disk (fdatasync of the SQLite WAL) before the ack.
   bool sync = true;
 };
 
@@ -89,8 +101,28 @@ class Ingestor {
   // only std::bad_alloc.
   IngestResult Handle(const IncomingChunk& chunk);
 
+  // Verifies and stores `chunks` as one group commit (see the file comment); result i is chunk
+  // i's. The same chunk may come twice: the second is a duplicate. Never throws for a bad
+  // chunk; throws only std::bad_alloc.
+  std::vector<IngestResult> HandleBatch(std::span<const IncomingChunk> chunks);
+
  private:
-  IngestResult HandleOrThrow(const IncomingChunk& chunk);
+  struct Pending;  // a chunk that passed checks 1-3, its blobs staged
+  // Checks 1-3 and the decoding; throws Rejection or CorruptChunkError.
+  Pending Check(const IncomingChunk& chunk);
+  // What checks 4-5 found: the episode as stored, its chunks, meta and last seq.
+  struct StoredState {
+    std::optional<storage::Episode> existing;
+    std::vector<storage::Chunk> stored;  // by seq
+    nlohmann::json meta = nlohmann::json::object();
+    std::optional<std::int64_t> last_seq;
+    bool duplicate = false;  // (episode, seq) is stored with this sha256
+  };
+  // Checks 4-5 (reads only); throws Rejection.
+  StoredState CheckAgainstStore(const IncomingChunk& chunk, const std::string& sha,
+                                const DecodedChunk& decoded);
+  // Checks 4-5 and step 6 for one chunk, its writes in a savepoint of the caller's transaction.
+  IngestResult Store(Pending& pending);
   // The IMU extents of a stored chunk, from a cache or by re-reading its blob.
   const ImuExtents* StoredExtents(const std::string& episode_id, std::int64_t seq,
                                   const std::string& sha256);

@@ -1,6 +1,7 @@
-// The DDS side of ingest: takes EpisodeChunk samples, hands each to an Ingestor and publishes a
-// ChunkAck for every one that was accepted, a duplicate or rejected (none for kFailed: the store
-// failed and the agent will resend).
+// The DDS side of ingest: takes EpisodeChunk samples, hands what is queued (up to
+// ServerOptions::max_batch) to an Ingestor as one group commit (Ingestor::HandleBatch) and then
+// publishes a ChunkAck for every chunk that was accepted, a duplicate or rejected (none for
+// kFailed: the store failed and the agent will resend).
 //
 //   erz::dds::Participant participant({.config = erz::dds::CycloneUri(file, tag)});
 //   erz::ingest::Ingestor ingestor(*store);
@@ -31,10 +32,17 @@ struct ServerStats {
   std::int64_t payload_bytes = 0;  // of accepted chunks
 };
 
+struct ServerOptions {
+  // The most chunks one group commit takes (each up to 1 MiB, all in memory at once). More
+  // waiting chunks make bigger batches, up to this, so the syncs per chunk fall with the load.
+  std::size_t max_batch = 32;
+};
+
 class Server {
  public:
-  // Creates the chunk reader and the ack writer on `participant`. Throws dds::DdsError.
-  Server(const dds::Participant& participant, Ingestor& ingestor);
+  // Creates the chunk reader and the ack writer on `participant`. Throws dds::DdsError, and
+  // std::invalid_argument when options.max_batch is 0.
+  Server(const dds::Participant& participant, Ingestor& ingestor, ServerOptions options = {});
 
   // Serves until `stop` is true (checked at least every `poll`). Throws dds::DdsError when
   // taking samples fails; an ack that cannot be written is logged and dropped (the agent
@@ -55,6 +63,7 @@ class Server {
 
  private:
   Ingestor& ingestor_;
+  ServerOptions options_;
   dds::Reader<erz_fleet_EpisodeChunk> chunks_;
   dds::Writer<erz_fleet_ChunkAck> acks_;
   mutable std::mutex stats_mu_;
