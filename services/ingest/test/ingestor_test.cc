@@ -394,8 +394,9 @@ TEST_F(IngestorTest, AnAcknowledgedBatchSurvivesKillNine) {
   EpisodeSpec spec;
   spec.ticks = 600;
   spec.frame_filler_bytes = 3000;
+  spec.max_chunk_bytes = 32 * 1024;
   const auto chunks = Record(spec);
-  ASSERT_GT(chunks.size(), 40u);
+  ASSERT_GT(chunks.size(), 30u);
   const std::filesystem::path data = dir_.path() / "killed";
   int fds[2];
   ASSERT_EQ(::pipe(fds), 0);
@@ -407,8 +408,8 @@ TEST_F(IngestorTest, AnAcknowledgedBatchSurvivesKillNine) {
     Ingestor ingestor(*store);
     std::vector<IncomingChunk> all;
     for (const auto& [c, bytes] : chunks) all.push_back(ToIncoming(c, bytes, "erz-1"));
-    for (std::size_t at = 0; at < all.size(); at += 5) {
-      const auto batch = std::span(all).subspan(at, std::min<std::size_t>(5, all.size() - at));
+    for (std::size_t at = 0; at < all.size(); at += 4) {
+      const auto batch = std::span(all).subspan(at, std::min<std::size_t>(4, all.size() - at));
       const auto results = ingestor.HandleBatch(batch);
       for (std::size_t i = 0; i < batch.size(); ++i) {
         if (results[i].status != IngestStatus::kAccepted) ::_exit(3);
@@ -452,10 +453,13 @@ TEST_F(IngestorTest, AnAcknowledgedBatchSurvivesKillNine) {
   }
   // The agent sends the rest (and, not knowing, some acked ones again): the episode completes.
   Ingestor restarted(*store);
-  for (const auto& [c, bytes] : chunks) {
-    const IngestResult r = restarted.Handle(ToIncoming(c, bytes, "erz-1"));
-    EXPECT_EQ(r.status, stored.count(c.seq) ? IngestStatus::kDuplicate : IngestStatus::kAccepted)
-        << "chunk " << c.seq << ": " << r.reason;
+  std::vector<IncomingChunk> resent;
+  for (const auto& [c, bytes] : chunks) resent.push_back(ToIncoming(c, bytes, "erz-1"));
+  const std::vector<IngestResult> results = restarted.HandleBatch(resent);
+  for (std::size_t i = 0; i < resent.size(); ++i) {
+    EXPECT_EQ(results[i].status,
+              stored.count(resent[i].seq) ? IngestStatus::kDuplicate : IngestStatus::kAccepted)
+        << "chunk " << resent[i].seq << ": " << results[i].reason;
   }
   EXPECT_EQ(store->GetEpisode("ep-1")->status, "complete");
   EXPECT_EQ(static_cast<std::int64_t>(store->ReadFrames("ep-1").size()), expected_.frames);
