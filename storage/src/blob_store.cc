@@ -311,7 +311,8 @@ void BlobBatch::Commit() {
     const fs::path dest = store_.Path(it->first);
     std::error_code ec;
     fs::create_directories(dest.parent_path(), ec);
-    if (ec) throw StorageError(what + ": mkdir " + dest.parent_path().string() + ": " + ec.message());
+    if (ec)
+      throw StorageError(what + ": mkdir " + dest.parent_path().string() + ": " + ec.message());
     if (::rename(it->second.c_str(), dest.c_str()) != 0) {
       throw StorageError(what + ": rename into " + dest.string() + ": " + ErrnoText());
     }

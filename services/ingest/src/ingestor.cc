@@ -120,7 +120,8 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
   try {
     blobs.emplace(store_.blobs());
   } catch (const storage::StorageError& e) {
-    for (IngestResult& r : results) r = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
+    for (IngestResult& r : results)
+      r = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
     return results;
   }
   for (std::size_t i = 0; i < chunks.size(); ++i) {

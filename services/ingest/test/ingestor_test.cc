@@ -4,7 +4,6 @@
 #include "ingest/ingestor.h"
 
 #include <gtest/gtest.h>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -349,7 +348,8 @@ TEST_F(IngestorTest, ABatchAnswersAsChunksOneByOneWould) {
   for (const auto& [c, bytes] : chunks) batch.push_back(ToIncoming(c, bytes, "erz-1"));
   std::mt19937 rng(5);
   std::shuffle(batch.begin(), batch.end(), rng);
-  const auto at_2 = std::find_if(batch.begin(), batch.end(), [](const auto& c) { return c.seq == 2; });
+  const auto at_2 =
+      std::find_if(batch.begin(), batch.end(), [](const auto& c) { return c.seq == 2; });
   batch.insert(at_2 + 1, ToIncoming(rival[2].first, rival[2].second, "erz-1"));
   const IncomingChunk again = batch[0];  // never the rival, which follows seq 2
   batch.push_back(again);
@@ -364,10 +364,10 @@ TEST_F(IngestorTest, ABatchAnswersAsChunksOneByOneWould) {
   for (std::size_t i = 0; i < batch.size(); ++i) {
     const bool rival_chunk = batch[i].payload.data() == rival[2].second.data();
     const IngestStatus want = rival_chunk || i + 1 == batch.size() ? IngestStatus::kRejected
-                              : i + 2 == batch.size()             ? IngestStatus::kDuplicate
-                                                                  : IngestStatus::kAccepted;
-    EXPECT_EQ(results[i].status, want) << "chunk " << i << " (seq " << batch[i].seq
-                                       << "): " << results[i].reason;
+                              : i + 2 == batch.size()              ? IngestStatus::kDuplicate
+                                                                   : IngestStatus::kAccepted;
+    EXPECT_EQ(results[i].status, want)
+        << "chunk " << i << " (seq " << batch[i].seq << "): " << results[i].reason;
     if (rival_chunk) {
       EXPECT_EQ(results[i].reason.rfind("conflict:", 0), 0u) << results[i].reason;
     }

@@ -27,8 +27,9 @@
 // returns kFailed and nothing should be acked, so the agent sends the chunk again later.
 //
 // HandleBatch does the same for several chunks as one group commit (what the DDS loop has
-// queued): checks 1-3 for each, then every new blob of them all (payloads and frames) written
-// as one storage::BlobBatch (two file-system syncs), then one transaction holding each chunk's
+// queued): checks 1-5 for each against what earlier batches stored (a chunk rejected here writes
+// nothing), then every new blob of the rest (payloads and frames) written as one
+// storage::BlobBatch (two file-system syncs), then one transaction holding each chunk's
 // steps 4-6 in a savepoint of its own (a rejected chunk rolls back alone, and a later chunk of
 // the batch sees what an earlier one stored), then one sync of that commit. Each result is as
 // Handle would have answered for the chunks one after another; an ack may follow once it
