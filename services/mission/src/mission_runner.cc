@@ -138,6 +138,7 @@ MissionRunner::MissionRunner(std::string mission_id, std::vector<MissionWaypoint
                          ? policy_->name() + (policy_->version().empty() ? std::string()
                                                                          : " " + policy_->version())
                          : "gps-fallback";
+  if (policy_) policy_->Reset();  // a new mission: nothing carried over from the last one
   progress_.message = "queued";
 }
 
@@ -327,6 +328,17 @@ DriveCommand MissionRunner::Step(const NavSensors& sensors, const FrameHistory& 
     const double v = options_.pursuit_linear;
     return Watch(now, internal::ShapeCommand(
                           v, std::clamp(v * curvature, -c.max_angular, c.max_angular), c));
+  }
+
+  if (context) {
+    // The newest frame's per-frame work on every tick: steps 0.3 or 0.4 s apart take their
+    // frames from earlier ticks, not only from earlier steps, so a step finds them encoded.
+    try {
+      policy_->Prefetch(*(*context)[nav::kContextFrameCount - 1]);
+    } catch (const std::exception& e) {
+      model_failed_ = true;
+      return finish(MissionPhase::kFailed, std::string("model failed: ") + e.what());
+    }
   }
 
   if (now >= st.next_run_s - 1e-9) {

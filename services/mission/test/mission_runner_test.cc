@@ -40,8 +40,15 @@ class FakePolicy : public nav::WaypointPolicy {
     }
     return out;
   }
+  void Prefetch(const nav::Frame96Pixels& frame) override {
+    prefetched.push_back(frame[0]);
+    if (!prefetch_throw_message.empty()) throw std::runtime_error(prefetch_throw_message);
+  }
+  void Reset() override { ++resets; }
   bool needs_frames_ = true;
-  std::string throw_message;
+  std::string throw_message, prefetch_throw_message;
+  std::vector<std::uint8_t> prefetched;  // first byte of each prefetched frame
+  int resets = 0;
   std::vector<nav::Waypoint2> fixed;
   std::vector<nav::PolicyInput> inputs;
   bool frames_ok = true;
@@ -237,6 +244,58 @@ TEST(MissionRunnerTest, PolicyRunsAt3HzWithTheGoalRecomputedEachRun) {
     EXPECT_LE(run_t[k] - run_t[k - 1], 0.4 + 1e-9);
   }
   EXPECT_EQ(m.progress().policy_runs, 9);
+}
+
+// The per-frame cache's hooks: a new mission resets the policy; every driving tick hands it the
+// newest frame (so that a step 0.4 s after the last finds its frames encoded), holds do not, and
+// a policy that fails there fails the mission like a failed Predict.
+TEST(MissionRunnerTest, ResetsThePolicyAndPrefetchesTheNewestFrameEachTick) {
+  World w;
+  FakePolicy policy;
+  const auto frame = [](int i) {
+    nav::Frame96Pixels f{};
+    f[0] = static_cast<std::uint8_t>(i);
+    return f;
+  };
+  for (int i = -20; i < 0; ++i) w.frames.Add(i * kTickS, frame(i + 20));
+  MissionRunner m("m", {w.Wp(25, 0)}, {}, &policy);
+  EXPECT_EQ(policy.resets, 1);
+  NavSensors s;
+  s.gps = w.At(0, 0);
+  for (int i = 0; i < 10; ++i) {
+    s.now_s = i * kTickS;
+    s.gps_t_s = s.now_s;
+    w.frames.Add(s.now_s, frame(20 + i));
+    m.Step(s, w.frames);
+  }
+  ASSERT_EQ(policy.prefetched.size(), 10u);
+  for (int i = 0; i < 10; ++i) EXPECT_EQ(policy.prefetched[i], 20 + i) << "tick " << i;
+  // The camera stalls: the newest frame is handed on until the runner holds, then nothing.
+  int i = 10;
+  for (; i < 30 && !m.progress().holding; ++i) {
+    s.now_s = i * kTickS;
+    s.gps_t_s = s.now_s;
+    m.Step(s, w.frames);
+  }
+  ASSERT_TRUE(m.progress().holding);
+  const std::size_t at_hold = policy.prefetched.size();
+  for (std::size_t k = 10; k < at_hold; ++k) EXPECT_EQ(policy.prefetched[k], 29);
+  for (int k = 0; k < 3; ++k, ++i) {
+    s.now_s = i * kTickS;
+    s.gps_t_s = s.now_s;
+    m.Step(s, w.frames);
+  }
+  EXPECT_EQ(policy.prefetched.size(), at_hold);
+  MissionRunner next("n", {w.Wp(25, 0)}, {}, &policy);
+  EXPECT_EQ(policy.resets, 2);
+  policy.prefetch_throw_message = "encoder broke";
+  s.now_s = (i + 30) * kTickS;  // the camera is back, with a full context
+  s.gps_t_s = s.now_s;
+  for (int k = 20; k >= 0; --k) w.frames.Add(s.now_s - k * kTickS, frame(k));
+  next.Step(s, w.frames);
+  EXPECT_EQ(next.progress().phase, MissionPhase::kFailed);
+  EXPECT_NE(next.progress().message.find("encoder broke"), std::string::npos);
+  EXPECT_TRUE(next.model_failed());
 }
 
 TEST(MissionRunnerTest, GpsFallbackReachesTheGoal) {

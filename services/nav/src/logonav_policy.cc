@@ -1,8 +1,13 @@
 // LogoNav as the edge agent's driving policy (nav/policy.h): the inputs built exactly as the
-// LogoNav data set builds them (dataset.h), one forward pass on the CPU, the outputs in metres.
+// LogoNav data set builds them (dataset.h), on the CPU in inference mode, the outputs in metres.
+// With the per-frame cache (the default) a step encodes only the frames it has not seen (at 3 Hz
+// with 0.3 s spacing, the newest) and runs the decoder on the cached tokens.
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <deque>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -57,15 +62,17 @@ void CheckNormalization(const ModelManifest& m) {
 
 class LogoNavPolicy : public WaypointPolicy {
  public:
-  LogoNavPolicy(LogoNavNet net, const ModelManifest& manifest, int threads)
+  LogoNavPolicy(LogoNavNet net, const ModelManifest& manifest, const LogoNavPolicyOptions& options)
       : net_(std::move(net)),
         id_(manifest.id),
-        threads_(threads),
+        options_(options),
         goal_unit_m_(NumberOr(manifest.normalization, "goal_unit_m", kGoalUnitM)),
         label_unit_m_(NumberOr(manifest.normalization, "label_unit_m", kLabelUnitM)),
         obs_(torch::empty({1, 3 * kContextFrames, kImageSize, kImageSize}, torch::kFloat32)),
-        goal_(torch::empty({1, 4}, torch::kFloat32)) {
+        goal_(torch::empty({1, 4}, torch::kFloat32)),
+        obs_tokens_(torch::empty({1, kContextFrames, net_->config().d_model}, torch::kFloat32)) {
     SetThreads();
+    if (options_.warm_up) WarmUp();
   }
 
   std::string name() const override { return "logonav"; }
@@ -84,17 +91,6 @@ class LogoNavPolicy : public WaypointPolicy {
       throw std::invalid_argument("LogoNav policy: non-finite goal");
     }
     SetThreads();
-    // Frames oldest first on the channels, each CHW RGB normalized (dataset.cc's PutContext).
-    float* obs = obs_.data_ptr<float>();
-    for (int j = 0; j < kContextFrames; ++j) {
-      const std::uint8_t* src = input.frames[static_cast<std::size_t>(j)]->data();
-      for (int c = 0; c < 3; ++c) {
-        const float* lut = norm_.value[c];
-        const std::uint8_t* s = src + c * kPlane;
-        float* d = obs + (j * 3 + c) * kPlane;
-        for (std::int64_t i = 0; i < kPlane; ++i) d[i] = lut[s[i]];
-      }
-    }
     float* goal = goal_.data_ptr<float>();
     goal[0] = static_cast<float>(input.goal_x_m / goal_unit_m_);
     goal[1] = static_cast<float>(input.goal_y_m / goal_unit_m_);
@@ -102,8 +98,18 @@ class LogoNavPolicy : public WaypointPolicy {
     goal[3] = static_cast<float>(std::sin(input.goal_heading_rad));
     torch::Tensor out;
     {
-      torch::NoGradGuard no_grad;
-      out = net_->forward(obs_, goal_).contiguous();
+      c10::InferenceMode inference;
+      if (options_.cache_frames) {
+        out = LogoNavActionsFromRaw(net_->RawActionsFromTokens(CachedTokens(input), goal_));
+      } else {
+        // Frames oldest first on the channels, each CHW RGB normalized (dataset.cc's PutContext).
+        for (int j = 0; j < kContextFrames; ++j) {
+          Normalize(*input.frames[static_cast<std::size_t>(j)],
+                    obs_.data_ptr<float>() + j * 3 * kPlane);
+        }
+        out = net_->forward(obs_, goal_);
+      }
+      out = out.contiguous();
     }
     if (out.dim() != 3 || out.size(0) != 1 || out.size(1) != kActionSteps || out.size(2) != 4) {
       throw std::runtime_error("LogoNav policy: unexpected output shape");
@@ -122,26 +128,160 @@ class LogoNavPolicy : public WaypointPolicy {
     return waypoints;
   }
 
+  void Prefetch(const Frame96Pixels& frame) override {
+    if (!options_.cache_frames) return;
+    SetThreads();
+    c10::InferenceMode inference;
+    Entry& e = FindOrAdd(frame);
+    if (!e.token(Role::kContext, net_->RolesDiffer()).defined()) {
+      Encode({&e}, Role::kContext);
+    } else {
+      ++stats_.reused;
+    }
+    Evict();
+  }
+
+  void Reset() override { cache_.clear(); }
+
+  FrameCacheStats cache_stats() const override {
+    FrameCacheStats s = stats_;
+    s.entries = cache_.size();
+    return s;
+  }
+
  private:
+  using Role = FrameRole;
+
+  // One frame seen before: its pixels (the key) and its tokens [d] per role (undefined until
+  // computed). Without RolesDiffer both roles are the one token `context`.
+  struct Entry {
+    Frame96Pixels pixels;
+    torch::Tensor context, newest;
+    torch::Tensor& token(Role role, bool roles_differ) {
+      return role == Role::kNewest && roles_differ ? newest : context;
+    }
+  };
+
   void SetThreads() const {
-    if (threads_ > 0 && at::get_num_threads() != threads_) at::set_num_threads(threads_);
+    if (options_.threads > 0 && at::get_num_threads() != options_.threads) {
+      at::set_num_threads(options_.threads);
+    }
+  }
+
+  void Normalize(const Frame96Pixels& frame, float* out) const {
+    for (int c = 0; c < 3; ++c) {
+      const float* lut = norm_.value[c];
+      const std::uint8_t* s = frame.data() + c * kPlane;
+      float* d = out + c * kPlane;
+      for (std::int64_t i = 0; i < kPlane; ++i) d[i] = lut[s[i]];
+    }
+  }
+
+  Entry& FindOrAdd(const Frame96Pixels& frame) {
+    // Newest first: a context's frames are the recent ones.
+    for (auto it = cache_.rbegin(); it != cache_.rend(); ++it) {
+      if (std::memcmp((*it)->pixels.data(), frame.data(), frame.size()) == 0) return **it;
+    }
+    cache_.push_back(std::make_unique<Entry>());
+    cache_.back()->pixels = frame;
+    return *cache_.back();
+  }
+
+  // Encodes the entries' frames in `role` as one batch and stores the tokens.
+  void Encode(const std::vector<Entry*>& entries, Role role) {
+    if (entries.empty()) return;
+    const auto n = static_cast<std::int64_t>(entries.size());
+    torch::Tensor batch = torch::empty({n, 3, kImageSize, kImageSize}, torch::kFloat32);
+    for (std::int64_t i = 0; i < n; ++i) {
+      Normalize(entries[static_cast<std::size_t>(i)]->pixels,
+                batch.data_ptr<float>() + i * 3 * kPlane);
+    }
+    const torch::Tensor tokens = net_->FrameTokens(batch, role);
+    const bool differ = net_->RolesDiffer();
+    for (std::int64_t i = 0; i < n; ++i) {
+      entries[static_cast<std::size_t>(i)]->token(role, differ) = tokens[i];
+    }
+    stats_.encoded += static_cast<std::uint64_t>(n);
+  }
+
+  // The six tokens [1, 6, d], encoding only the frames (per role) not seen before: the misses
+  // of each role in one batch, as LogoNavNet::forward batches them.
+  torch::Tensor CachedTokens(const PolicyInput& input) {
+    const bool differ = net_->RolesDiffer();
+    std::array<Entry*, kContextFrames> slots{};
+    std::vector<Entry*> missing_context, missing_newest;
+    for (int k = 0; k < kContextFrames; ++k) {
+      Entry& e = FindOrAdd(*input.frames[static_cast<std::size_t>(k)]);
+      slots[static_cast<std::size_t>(k)] = &e;
+      const Role role = k == kContextFrames - 1 ? Role::kNewest : Role::kContext;
+      std::vector<Entry*>& missing =
+          role == Role::kNewest && differ ? missing_newest : missing_context;
+      if (e.token(role, differ).defined() ||
+          std::find(missing.begin(), missing.end(), &e) != missing.end()) {
+        ++stats_.reused;
+      } else {
+        missing.push_back(&e);
+      }
+    }
+    Encode(missing_context, Role::kContext);
+    Encode(missing_newest, Role::kNewest);
+    for (int k = 0; k < kContextFrames; ++k) {
+      const Role role = k == kContextFrames - 1 ? Role::kNewest : Role::kContext;
+      obs_tokens_[0][k].copy_(slots[static_cast<std::size_t>(k)]->token(role, differ));
+    }
+    Evict();
+    return obs_tokens_;
+  }
+
+  void Evict() {
+    while (cache_.size() > kFrameCacheEntries) cache_.pop_front();
+  }
+
+  // A step on zero inputs through the path Predict takes: libtorch's first-call allocations
+  // and kernel choices happen here, not in the first control step.
+  void WarmUp() {
+    c10::InferenceMode inference;
+    obs_.zero_();
+    goal_.zero_();
+    if (options_.cache_frames) {
+      const torch::Tensor frames = torch::zeros({kContextFrames, 3, kImageSize, kImageSize});
+      const torch::Tensor older = net_->FrameTokens(frames.slice(0, 0, kContextFrames - 1),
+                                                    Role::kContext);
+      const torch::Tensor newest = net_->FrameTokens(frames.slice(0, 0, 1), Role::kNewest);
+      net_->FrameTokens(frames.slice(0, 0, 1), Role::kContext);
+      obs_tokens_[0].slice(0, 0, kContextFrames - 1).copy_(older);
+      obs_tokens_[0][kContextFrames - 1].copy_(newest[0]);
+      net_->RawActionsFromTokens(obs_tokens_, goal_);
+    } else {
+      net_->forward(obs_, goal_);
+    }
   }
 
   LogoNavNet net_;
   std::string id_;
-  int threads_;
+  LogoNavPolicyOptions options_;
   double goal_unit_m_, label_unit_m_;
   NormTable norm_;
-  torch::Tensor obs_, goal_;  // reused input buffers
+  torch::Tensor obs_, goal_, obs_tokens_;  // reused input buffers
+  std::deque<std::unique_ptr<Entry>> cache_;  // oldest first
+  FrameCacheStats stats_;
 };
 
 }  // namespace
 
 std::unique_ptr<WaypointPolicy> LoadLogoNavPolicy(const std::string& model_store_data_dir,
                                                   const std::string& model_id, int threads) {
-  if (threads < 0) {
+  LogoNavPolicyOptions options;
+  options.threads = threads;
+  return LoadLogoNavPolicy(model_store_data_dir, model_id, options);
+}
+
+std::unique_ptr<WaypointPolicy> LoadLogoNavPolicy(const std::string& model_store_data_dir,
+                                                  const std::string& model_id,
+                                                  const LogoNavPolicyOptions& options) {
+  if (options.threads < 0) {
     throw std::invalid_argument("LoadLogoNavPolicy: threads must be >= 0, got " +
-                                std::to_string(threads));
+                                std::to_string(options.threads));
   }
   const ModelStore models(model_store_data_dir);
   const ModelManifest manifest = models.Read(model_id);  // out_of_range / invalid_argument
@@ -151,7 +291,7 @@ std::unique_ptr<WaypointPolicy> LoadLogoNavPolicy(const std::string& model_store
   }
   CheckNormalization(manifest);
   LogoNavNet net = LoadLogoNav(models, model_id, torch::kCPU);  // eval mode, sha256 checked
-  return std::make_unique<LogoNavPolicy>(std::move(net), manifest, threads);
+  return std::make_unique<LogoNavPolicy>(std::move(net), manifest, options);
 }
 
 }  // namespace erz::nav

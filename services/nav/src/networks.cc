@@ -592,7 +592,7 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
   CheckInput(robot_size, "robot_size", "[B, 1, 1]", {-1, 1, 1}, net);
   CheckInput(delay, "delay", "[B, 1, 1]", {-1, 1, 1}, net);
   CheckInput(vel_past, "vel_past", "[B, 12, 1]", {-1, 2 * kPastCommands, 1}, net);
-  const int64_t b = obs.size(0), d = config_.d_model;
+  const int64_t b = obs.size(0);
   CheckBatch(goal_img, "goal_img", b, net);
   CheckBatch(robot_size, "robot_size", b, net);
   CheckBatch(delay, "delay", b, net);
@@ -602,7 +602,51 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
   Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
   const int64_t newest = 3 * (kContextFrames - 1);
   Tensor goal_in = torch::cat({obs.slice(1, newest, newest + 3), goal_img}, 1);
-  Tensor goal_token = p.compress_goal_enc(p.goal_encoder->Features(goal_in)).unsqueeze(1);
+  return Decode(obs_tokens, p.compress_goal_enc(p.goal_encoder->Features(goal_in)), robot_size,
+                delay, vel_past);
+}
+
+Tensor MbraNetImpl::ObsTokens(const Tensor& frames, FrameRole role) {
+  CheckInput(frames, "frames", "[N, 3, 96, 96]", {-1, 3, kImageSize, kImageSize},
+             "MbraNet::ObsTokens");
+  Parts& p = *parts_;
+  return p.compress_obs_enc(p.obs_encoder->Features(
+      role == FrameRole::kContext && config_.half_res_context
+          ? F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))
+          : frames));
+}
+
+Tensor MbraNetImpl::GoalTokens(const Tensor& newest_and_goal) {
+  CheckInput(newest_and_goal, "newest_and_goal", "[N, 6, 96, 96]", {-1, 6, kImageSize, kImageSize},
+             "MbraNet::GoalTokens");
+  Parts& p = *parts_;
+  return p.compress_goal_enc(p.goal_encoder->Features(newest_and_goal));
+}
+
+MbraOutput MbraNetImpl::ForwardFromTokens(const Tensor& obs_tokens, const Tensor& goal_tokens,
+                                          const Tensor& robot_size, const Tensor& delay,
+                                          const Tensor& vel_past) {
+  const char* net = "MbraNet::ForwardFromTokens";
+  const int64_t d = config_.d_model;
+  CheckInput(obs_tokens, "obs_tokens", "[B, 6, d_model]", {-1, kContextFrames, d}, net);
+  CheckInput(goal_tokens, "goal_tokens", "[B, d_model]", {-1, d}, net);
+  CheckInput(robot_size, "robot_size", "[B, 1, 1]", {-1, 1, 1}, net);
+  CheckInput(delay, "delay", "[B, 1, 1]", {-1, 1, 1}, net);
+  CheckInput(vel_past, "vel_past", "[B, 12, 1]", {-1, 2 * kPastCommands, 1}, net);
+  const int64_t b = obs_tokens.size(0);
+  CheckBatch(goal_tokens, "goal_tokens", b, net);
+  CheckBatch(robot_size, "robot_size", b, net);
+  CheckBatch(delay, "delay", b, net);
+  CheckBatch(vel_past, "vel_past", b, net);
+  return Decode(obs_tokens, goal_tokens, robot_size, delay, vel_past);
+}
+
+MbraOutput MbraNetImpl::Decode(const Tensor& obs_tokens, const Tensor& goal_tokens,
+                               const Tensor& robot_size, const Tensor& delay,
+                               const Tensor& vel_past) {
+  Parts& p = *parts_;
+  const int64_t b = obs_tokens.size(0), d = config_.d_model;
+  const Tensor goal_token = goal_tokens.unsqueeze(1);
   Tensor tokens;
   if (config_.packed_scalars) {
     Tensor scalars = torch::cat({robot_size.reshape({b, 1}), delay.reshape({b, 1}),
@@ -649,9 +693,31 @@ Tensor LogoNavNetImpl::raw_actions(const Tensor& obs, const Tensor& goal_pose) {
   CheckBatch(goal_pose, "goal_pose", obs.size(0), net);
   Parts& p = *parts_;
   Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
+  return RawActionsFromTokens(obs_tokens, goal_pose);
+}
+
+Tensor LogoNavNetImpl::FrameTokens(const Tensor& frames, FrameRole role) {
+  CheckInput(frames, "frames", "[N, 3, 96, 96]", {-1, 3, kImageSize, kImageSize},
+             "LogoNavNet::FrameTokens");
+  Parts& p = *parts_;
+  // EncodeFrames's two paths, one role at a time.
+  if (role == FrameRole::kContext && config_.half_res_context) {
+    return p.compress_obs_enc(
+        p.obs_encoder->Features(F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))));
+  }
+  return p.compress_obs_enc(p.obs_encoder->Features(frames));
+}
+
+Tensor LogoNavNetImpl::RawActionsFromTokens(const Tensor& obs_tokens, const Tensor& goal_pose) {
+  const char* net = "LogoNavNet::RawActionsFromTokens";
+  const int64_t d = config_.d_model;
+  CheckInput(obs_tokens, "obs_tokens", "[B, 6, d_model]", {-1, kContextFrames, d}, net);
+  CheckInput(goal_pose, "goal_pose", "[B, 4]", {-1, 4}, net);
+  CheckBatch(goal_pose, "goal_pose", obs_tokens.size(0), net);
+  Parts& p = *parts_;
   Tensor goal_token = p.local_goal->forward(goal_pose).unsqueeze(1);
   Tensor h = p.decoder(torch::cat({obs_tokens, goal_token}, 1));
-  return p.action_predictor->forward(h).reshape({obs.size(0), kActionSteps, 4});
+  return p.action_predictor->forward(h).reshape({obs_tokens.size(0), kActionSteps, 4});
 }
 
 Tensor LogoNavNetImpl::forward(const Tensor& obs, const Tensor& goal_pose) {

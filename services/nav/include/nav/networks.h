@@ -124,6 +124,11 @@ inline constexpr int kSpatialChannels = 32;
 // or a non-floating dtype.
 torch::Tensor NormalizeImages(const torch::Tensor& images01);
 
+// Which encoding a context frame gets (the split forwards below): with
+// NetConfig::half_res_context the context frames (all but the newest) are encoded at half
+// resolution; otherwise both roles are the same encoding.
+enum class FrameRole { kContext, kNewest };
+
 struct MbraOutput {
   torch::Tensor v;     // [B, 8] m/s in [0, max_linear_mps]
   torch::Tensor w;     // [B, 8] rad/s in [-max_angular_rps, max_angular_rps]
@@ -141,10 +146,29 @@ class MbraNetImpl : public torch::nn::Module {
   MbraOutput forward(const torch::Tensor& obs, const torch::Tensor& goal_img,
                      const torch::Tensor& robot_size, const torch::Tensor& delay,
                      const torch::Tensor& vel_past);
+
+  // forward split in three for callers that see each frame in several samples (relabeling an
+  // episode): the same operations, so forward(obs, goal_img, ...) ==
+  // ForwardFromTokens(tokens, GoalTokens(cat(newest frame of obs, goal_img)), ...) where
+  // tokens[:, k] = ObsTokens(frame k of obs, k == 5 ? kNewest : kContext), up to float
+  // rounding of batching. Throw std::invalid_argument on wrong shapes.
+  bool RolesDiffer() const { return config_.half_res_context; }
+  // frames [N, 3, 96, 96] normalized -> [N, d_model] (after compress_obs_enc).
+  torch::Tensor ObsTokens(const torch::Tensor& frames, FrameRole role);
+  // newest_and_goal [N, 6, 96, 96] (the newest obs frame, then the goal image) -> [N, d_model].
+  torch::Tensor GoalTokens(const torch::Tensor& newest_and_goal);
+  // obs_tokens [B, 6, d_model] (oldest first), goal_tokens [B, d_model], the rest as forward.
+  MbraOutput ForwardFromTokens(const torch::Tensor& obs_tokens, const torch::Tensor& goal_tokens,
+                               const torch::Tensor& robot_size, const torch::Tensor& delay,
+                               const torch::Tensor& vel_past);
   const NetConfig& config() const { return config_; }
 
  private:
   NetConfig config_;
+  // tokens -> outputs, inputs checked by the caller
+  MbraOutput Decode(const torch::Tensor& obs_tokens, const torch::Tensor& goal_tokens,
+                    const torch::Tensor& robot_size, const torch::Tensor& delay,
+                    const torch::Tensor& vel_past);
   // submodules registered under the release's names (obs_encoder, goal_encoder,
   // compress_obs_enc, compress_goal_enc, decoder, action_predictor, dist_predictor)
   struct Parts;
@@ -164,6 +188,20 @@ class LogoNavNetImpl : public torch::nn::Module {
   // The head's output before the cumulative sum and the normalization, [B, 8, 4]:
   // forward(o, g) == LogoNavActionsFromRaw(raw_actions(o, g)) (for debugging and tests).
   torch::Tensor raw_actions(const torch::Tensor& obs, const torch::Tensor& goal_pose);
+
+  // forward split in two for callers that see each frame in several steps (the driving
+  // policy's per-frame cache): the same operations as forward, so
+  //   forward(obs, g) == LogoNavActionsFromRaw(RawActionsFromTokens(tokens, g))
+  // where tokens[:, k] = FrameTokens(frame k of obs, k == 5 ? kNewest : kContext), up to float
+  // rounding of batching (equal within 1e-5 in the tests).
+  bool RolesDiffer() const { return config_.half_res_context; }
+  // frames [N, 3, 96, 96] normalized -> tokens [N, d_model] (after compress_obs_enc). Throws
+  // std::invalid_argument on another shape.
+  torch::Tensor FrameTokens(const torch::Tensor& frames, FrameRole role);
+  // obs_tokens [B, 6, d_model] (oldest first), goal_pose [B, 4] -> raw [B, 8, 4] as
+  // raw_actions. Throws std::invalid_argument on wrong shapes.
+  torch::Tensor RawActionsFromTokens(const torch::Tensor& obs_tokens,
+                                     const torch::Tensor& goal_pose);
   const NetConfig& config() const { return config_; }
 
  private:
