@@ -6,6 +6,11 @@
 //   nav_bench [--threads N] [--batch B] [--iterations K] [--sizes small,paper] [--json]
 //   nav_bench --train [--sizes small-v1,small] ...   training samples/s (forward, loss,
 //             backward, AdamW; no data loading), with the ratio of each size to the first
+//   nav_bench --relabel [--sizes small,paper] [--episode-s 60] ...   MBRA relabel labels/s of a
+//             synthetic episode (nav::RunMbraOnEpisode; 10 Hz frames, one label per frame),
+//             each frame encoded once for all the labels that use it, and every label's own
+//             forward pass (the code before), in the same run
+// With $ERZ_BENCH_REPORT set (scripts/bench), the relabel figures are rows of the report.
 #include <cstdio>
 #include <iostream>
 #include <map>
@@ -18,12 +23,14 @@
 #include <torch/torch.h>
 
 #include "nav/learning.h"
+#include "report.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"nav_bench: MBRA / LogoNav inference frames per second"};
   int threads = 1, batch = 16, iterations = 5;
   std::string sizes = "small,paper";
-  bool json = false, train = false;
+  bool json = false, train = false, relabel = false;
+  double episode_s = 60;
   app.add_option("--threads", threads, "torch intra-op threads")->check(CLI::Range(1, 256));
   app.add_option("--batch", batch, "frames per forward pass")->check(CLI::Range(1, 1024));
   app.add_option("--iterations", iterations, "timed batches")->check(CLI::Range(1, 10000));
@@ -32,8 +39,42 @@ int main(int argc, char** argv) {
   app.add_flag("--train", train,
                "training samples/s instead of inference (small-v1: the small design before "
                "issue 12, the baseline)");
+  app.add_flag("--relabel", relabel, "MBRA relabel labels/s, frames reused and not");
+  app.add_option("--episode-s", episode_s, "relabel: synthetic episode length")
+      ->check(CLI::Range(1.0, 3600.0));
   CLI11_PARSE(app, argc, argv);
   torch::set_num_threads(threads);
+  if (relabel) {
+    std::string command = "nav_bench";
+    for (int i = 1; i < argc; ++i) command += std::string(" ") + argv[i];
+    nlohmann::json rows = nlohmann::json::array();
+    std::stringstream relabel_sizes(sizes);
+    for (std::string size; std::getline(relabel_sizes, size, ',');) {
+      const double before = erz::nav::RelabelFramesPerSecond(size, "cpu", batch, false, episode_s);
+      const double after = erz::nav::RelabelFramesPerSecond(size, "cpu", batch, true, episode_s);
+      rows.push_back({{"size", size}, {"batch", batch}, {"threads", threads},
+                      {"episode_s", episode_s}, {"per_label_frames_per_s", before},
+                      {"reused_frames_per_s", after}});
+      if (!json) {
+        std::printf("relabel  %-8s cpu   batch %4d threads %2d: %9.1f frames/s, frames encoded "
+                    "once (%.1f every label's own, x%.2f)\n",
+                    size.c_str(), batch, threads, after, before, after / before);
+        std::fflush(stdout);
+      }
+      const std::string target = size == "paper" ? ">= 1.0x PyTorch eager, CPU"
+                                                 : ">= 2000 frames/s/core";
+      const std::string per = threads == 1 ? "/core" : " (" + std::to_string(threads) + " threads)";
+      erz::bench::AddReportRow({.path = "`" + size + "` MBRA relabel, frames encoded once: frames/s" + per,
+                                .value = after,
+                                .unit = "frames/s",
+                                .anchor = "every label's own forward pass, same run",
+                                .anchor_value = before,
+                                .target = target,
+                                .command = command});
+    }
+    if (json) std::cout << rows.dump() << std::endl;
+    return 0;
+  }
   std::vector<std::string> devices = {"cpu"};
   if (torch::cuda::is_available()) devices.push_back("cuda");
   nlohmann::json out = nlohmann::json::array();

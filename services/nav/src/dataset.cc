@@ -399,21 +399,41 @@ int GoalFrame(const EpisodeData& e, int label, int k) {
 }
 
 std::optional<RelabelInput> MakeRelabelInput(const EpisodeData& e, int label) {
+  const std::optional<RelabelFrames> frames = RelabelFramesOf(e, label);
+  if (!frames) return std::nullopt;
+  RelabelInput in;
+  in.obs = torch::empty({3 * kContextFrames, kImageSize, kImageSize}, torch::kFloat32);
+  in.goal_img = torch::empty({3, kImageSize, kImageSize}, torch::kFloat32);
+  PutContext(e, frames->context, in.obs.data_ptr<float>());
+  PutFrame(e, frames->goal, in.goal_img.data_ptr<float>());
+  return in;
+}
+
+void PutNormalizedFrame(const EpisodeData& e, int frame, float* out) {
+  CheckFrames(e);
+  if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
+    throw std::invalid_argument("PutNormalizedFrame: frame " + std::to_string(frame) +
+                                " out of range for episode " + e.episode_id);
+  }
+  PutFrame(e, frame, out);
+}
+
+std::optional<RelabelFrames> RelabelFramesOf(const EpisodeData& e, int label) {
   if (label < 0 || label >= static_cast<int>(e.labels.size()) ||
       e.label_frame.size() != e.labels.size()) {
-    throw std::invalid_argument("MakeRelabelInput: label " + std::to_string(label) +
+    throw std::invalid_argument("RelabelFramesOf: label " + std::to_string(label) +
                                 " out of range for episode " + e.episode_id);
   }
   CheckFrames(e);
   const int f = e.label_frame[label];
   if (f < -1 || f >= static_cast<int>(e.frame_t.size())) {
-    throw std::invalid_argument("MakeRelabelInput: label_frame " + std::to_string(f) +
+    throw std::invalid_argument("RelabelFramesOf: label_frame " + std::to_string(f) +
                                 " out of range for episode " + e.episode_id);
   }
   if (f < 0) return std::nullopt;
   const int s = e.labels[label].segment;
   if (s < 0 || s >= static_cast<int>(e.commands.size())) {
-    throw std::invalid_argument("MakeRelabelInput: label " + std::to_string(label) +
+    throw std::invalid_argument("RelabelFramesOf: label " + std::to_string(label) +
                                 " has segment " + std::to_string(s) + " of " +
                                 std::to_string(e.commands.size()));
   }
@@ -421,12 +441,7 @@ std::optional<RelabelInput> MakeRelabelInput(const EpisodeData& e, int label) {
   if (!context) return std::nullopt;
   const int g = GoalFrameImpl(e, label, kActionSteps, false);
   if (g < 0) return std::nullopt;
-  RelabelInput in;
-  in.obs = torch::empty({3 * kContextFrames, kImageSize, kImageSize}, torch::kFloat32);
-  in.goal_img = torch::empty({3, kImageSize, kImageSize}, torch::kFloat32);
-  PutContext(e, *context, in.obs.data_ptr<float>());
-  PutFrame(e, g, in.goal_img.data_ptr<float>());
-  return in;
+  return RelabelFrames{*context, g};
 }
 
 // ---- Splits ----

@@ -2,7 +2,9 @@
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -61,7 +63,131 @@ pipeline::ActionLabel Integrate(const float* v, const float* w) {
   return a;
 }
 
+// Relabeling's fixed inputs for n labels.
+struct RelabelScalars {
+  torch::Tensor radius, delay, vel_past;
+  RelabelScalars(std::int64_t n, torch::Device device) {
+    vel_past = torch::zeros({n, 2 * kPastCommands, 1});
+    vel_past.slice(1, 0, kPastCommands).fill_(kRelabelPastV);
+    vel_past.slice(1, kPastCommands, 2 * kPastCommands).fill_(kRelabelPastW);
+    vel_past = vel_past.to(device);
+    radius = torch::full({n, 1, 1}, kRelabelRadiusM).to(device);
+    delay = torch::full({n, 1, 1}, kRelabelDelaySteps).to(device);
+  }
+};
+
+constexpr std::int64_t kFramePixels = 3 * static_cast<std::int64_t>(kImageSize) * kImageSize;
+
+// [n, 3, 96, 96] normalized frames `frames` of the episode, on `device`.
+torch::Tensor FrameBatch(const EpisodeData& e, const std::vector<int>& frames,
+                         torch::Device device) {
+  torch::Tensor batch = torch::empty(
+      {static_cast<std::int64_t>(frames.size()), 3, kImageSize, kImageSize}, torch::kFloat32);
+  float* out = batch.data_ptr<float>();
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    PutNormalizedFrame(e, frames[i], out + static_cast<std::int64_t>(i) * kFramePixels);
+  }
+  return batch.to(device);
+}
+
 }  // namespace
+
+MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& e, torch::Device device,
+                             int batch_size, bool reuse_frames) {
+  if (batch_size < 1) throw std::invalid_argument("RunMbraOnEpisode: batch_size must be >= 1");
+  c10::InferenceMode inference;
+  net.eval();
+  MbraActions out;
+  std::vector<RelabelFrames> inputs;
+  for (int i = 0; i < static_cast<int>(e.labels.size()); ++i) {
+    if (std::optional<RelabelFrames> f = RelabelFramesOf(e, i)) {
+      out.labels.push_back(i);
+      inputs.push_back(*f);
+    }
+  }
+  const auto n = static_cast<std::int64_t>(inputs.size());
+  std::vector<torch::Tensor> v_parts, w_parts;
+  if (!reuse_frames) {
+    for (std::int64_t first = 0; first < n; first += batch_size) {
+      const std::int64_t count = std::min<std::int64_t>(batch_size, n - first);
+      torch::Tensor obs = torch::empty({count, 3 * kContextFrames, kImageSize, kImageSize});
+      torch::Tensor goal = torch::empty({count, 3, kImageSize, kImageSize});
+      for (std::int64_t i = 0; i < count; ++i) {
+        const RelabelFrames& f = inputs[static_cast<std::size_t>(first + i)];
+        for (int k = 0; k < kContextFrames; ++k) {
+          PutNormalizedFrame(e, f.context[static_cast<std::size_t>(k)],
+                             obs.data_ptr<float>() + (i * kContextFrames + k) * kFramePixels);
+        }
+        PutNormalizedFrame(e, f.goal, goal.data_ptr<float>() + i * kFramePixels);
+      }
+      const RelabelScalars s(count, device);
+      const MbraOutput o =
+          net.forward(obs.to(device), goal.to(device), s.radius, s.delay, s.vel_past);
+      v_parts.push_back(o.v.to(torch::kCPU, torch::kFloat));
+      w_parts.push_back(o.w.to(torch::kCPU, torch::kFloat));
+    }
+  } else {
+    // Each frame's token per role, once: rows of `table` (context-role tokens first, then
+    // newest-role ones where the roles differ).
+    const bool differ = net.RolesDiffer();
+    const auto frames = static_cast<std::size_t>(e.frames.defined() ? e.frames.size(0) : 0);
+    std::vector<std::int64_t> context_row(frames, -1), newest_row(frames, -1);
+    std::vector<int> context_frames, newest_frames;
+    for (const RelabelFrames& f : inputs) {
+      for (int k = 0; k < kContextFrames; ++k) {
+        const int frame = f.context[static_cast<std::size_t>(k)];
+        const bool newest = k == kContextFrames - 1 && differ;
+        std::vector<std::int64_t>& row = newest ? newest_row : context_row;
+        std::vector<int>& list = newest ? newest_frames : context_frames;
+        if (row[static_cast<std::size_t>(frame)] < 0) {
+          row[static_cast<std::size_t>(frame)] = static_cast<std::int64_t>(list.size());
+          list.push_back(frame);
+        }
+      }
+    }
+    std::vector<torch::Tensor> tokens;
+    for (const auto& [list, role] :
+         {std::pair<const std::vector<int>*, FrameRole>{&context_frames, FrameRole::kContext},
+          std::pair<const std::vector<int>*, FrameRole>{&newest_frames, FrameRole::kNewest}}) {
+      for (std::size_t first = 0; first < list->size(); first += static_cast<std::size_t>(batch_size)) {
+        const std::size_t end = std::min(list->size(), first + static_cast<std::size_t>(batch_size));
+        const std::vector<int> chunk(list->begin() + static_cast<std::ptrdiff_t>(first),
+                                     list->begin() + static_cast<std::ptrdiff_t>(end));
+        tokens.push_back(net.ObsTokens(FrameBatch(e, chunk, device), role));
+      }
+    }
+    const torch::Tensor table = tokens.empty() ? torch::Tensor() : torch::cat(tokens, 0);
+    const auto newest_offset = static_cast<std::int64_t>(context_frames.size());
+    for (std::int64_t first = 0; first < n; first += batch_size) {
+      const std::int64_t count = std::min<std::int64_t>(batch_size, n - first);
+      torch::Tensor rows = torch::empty({count * kContextFrames}, torch::kLong);
+      std::int64_t* row = rows.data_ptr<std::int64_t>();
+      torch::Tensor pairs = torch::empty({count, 6, kImageSize, kImageSize});
+      for (std::int64_t i = 0; i < count; ++i) {
+        const RelabelFrames& f = inputs[static_cast<std::size_t>(first + i)];
+        for (int k = 0; k < kContextFrames; ++k) {
+          const auto frame = static_cast<std::size_t>(f.context[static_cast<std::size_t>(k)]);
+          row[i * kContextFrames + k] = k == kContextFrames - 1 && differ
+                                            ? newest_offset + newest_row[frame]
+                                            : context_row[frame];
+        }
+        float* pair = pairs.data_ptr<float>() + i * 2 * kFramePixels;
+        PutNormalizedFrame(e, f.context[kContextFrames - 1], pair);
+        PutNormalizedFrame(e, f.goal, pair + kFramePixels);
+      }
+      const torch::Tensor obs_tokens =
+          table.index_select(0, rows.to(device)).view({count, kContextFrames, table.size(1)});
+      const RelabelScalars s(count, device);
+      const MbraOutput o = net.ForwardFromTokens(obs_tokens, net.GoalTokens(pairs.to(device)),
+                                                 s.radius, s.delay, s.vel_past);
+      v_parts.push_back(o.v.to(torch::kCPU, torch::kFloat));
+      w_parts.push_back(o.w.to(torch::kCPU, torch::kFloat));
+    }
+  }
+  out.v = v_parts.empty() ? torch::zeros({0, kActionSteps}) : torch::cat(v_parts, 0).contiguous();
+  out.w = w_parts.empty() ? torch::zeros({0, kActionSteps}) : torch::cat(w_parts, 0).contiguous();
+  return out;
+}
 
 RelabelResult Relabel(storage::Store& store, const fs::path& data_dir, const std::string& model_id,
                       const std::string& episode_id, const std::string& device_name,
@@ -93,52 +219,23 @@ RelabelResult Relabel(storage::Store& store, const fs::path& data_dir, const std
   const EpisodeData data =
       LoadEpisodeData(store, episode_id, {.cache_dir = data_dir / "cache" / "frames96"});
 
-  std::vector<pipeline::LabelingRow> rows;
-  std::int64_t skipped = 0;
-  std::vector<int> pending;
-  std::vector<torch::Tensor> obs, goal;
-  const auto flush = [&] {
-    if (pending.empty()) return;
-    const auto n = static_cast<std::int64_t>(pending.size());
-    torch::Tensor vel_past = torch::zeros({n, 2 * kPastCommands, 1});
-    vel_past.slice(1, 0, kPastCommands).fill_(kRelabelPastV);
-    vel_past.slice(1, kPastCommands, 2 * kPastCommands).fill_(kRelabelPastW);
-    MbraOutput out;
-    {
-      std::lock_guard<std::mutex> lock(model->mu);
-      torch::NoGradGuard no_grad;
-      model->net->eval();
-      out = model->net->forward(torch::stack(obs).to(device), torch::stack(goal).to(device),
-                                torch::full({n, 1, 1}, kRelabelRadiusM).to(device),
-                                torch::full({n, 1, 1}, kRelabelDelaySteps).to(device),
-                                vel_past.to(device));
-    }
-    const torch::Tensor v = out.v.to(torch::kCPU, torch::kFloat).contiguous();
-    const torch::Tensor w = out.w.to(torch::kCPU, torch::kFloat).contiguous();
-    for (std::int64_t i = 0; i < n; ++i) {
-      const pipeline::Label& l = data.labels[pending[i]];
-      rows.push_back({.t_unix_s = l.t_unix_s,
-                      .frame_seq = l.frame_seq,
-                      .segment = l.segment,
-                      .action = Integrate(v.data_ptr<float>() + i * kActionSteps,
-                                          w.data_ptr<float>() + i * kActionSteps)});
-    }
-    pending.clear();
-    obs.clear();
-    goal.clear();
-  };
-  for (int i = 0; i < static_cast<int>(data.labels.size()); ++i) {
-    std::optional<RelabelInput> in = MakeRelabelInput(data, i);
-    if (!in) {
-      ++skipped;
-      continue;
-    }
-    pending.push_back(i);
-    obs.push_back(std::move(in->obs));
-    goal.push_back(std::move(in->goal_img));
-    if (static_cast<int>(pending.size()) == batch_size) flush();
+  MbraActions actions;
+  {
+    std::lock_guard<std::mutex> lock(model->mu);
+    actions = RunMbraOnEpisode(*model->net, data, device, batch_size);
   }
-  flush();
+  std::vector<pipeline::LabelingRow> rows;
+  rows.reserve(actions.labels.size());
+  for (std::size_t i = 0; i < actions.labels.size(); ++i) {
+    const pipeline::Label& l = data.labels[static_cast<std::size_t>(actions.labels[i])];
+    const auto at = static_cast<std::int64_t>(i) * kActionSteps;
+    rows.push_back({.t_unix_s = l.t_unix_s,
+                    .frame_seq = l.frame_seq,
+                    .segment = l.segment,
+                    .action = Integrate(actions.v.data_ptr<float>() + at,
+                                        actions.w.data_ptr<float>() + at)});
+  }
+  const auto skipped = static_cast<std::int64_t>(data.labels.size() - actions.labels.size());
 
   RelabelResult r;
   r.episode_id = episode_id;
@@ -283,6 +380,55 @@ double InferenceFramesPerSecond(const std::string& kind, const std::string& size
   acc.item<double>();
   const double s = std::chrono::duration<double>(Clock::now() - t0).count();
   return static_cast<double>(batch) * iterations / std::max(s, 1e-9);
+}
+
+namespace {
+
+// A synthetic episode for the relabel benchmark: `seconds` of 10 Hz frames of random pixels in
+// one segment, one label per frame, commands on the 10 Hz grid.
+EpisodeData SyntheticEpisode(double seconds, std::uint64_t seed) {
+  EpisodeData e;
+  e.episode_id = "bench";
+  const int n = std::max(1, static_cast<int>(std::lround(seconds * 10)));
+  torch::manual_seed(seed);
+  e.frames = torch::randint(0, 256, {n, 3, kImageSize, kImageSize}, torch::kUInt8);
+  e.commands.resize(1);
+  for (int i = 0; i < n; ++i) {
+    const double t = 1000 + 0.1 * i;
+    e.frame_t.push_back(t);
+    e.frame_segment.push_back(0);
+    e.frame_pose.push_back(Pose2{0.05 * i, 0, 0});
+    e.commands[0].t.push_back(t);
+    e.commands[0].v.push_back(0.3);
+    e.commands[0].w.push_back(0.0);
+    pipeline::Label l;
+    l.t_unix_s = t;
+    l.frame_seq = i;
+    l.segment = 0;
+    e.labels.push_back(l);
+    e.label_frame.push_back(i);
+  }
+  return e;
+}
+
+}  // namespace
+
+double RelabelFramesPerSecond(const std::string& size, const std::string& device_name, int batch,
+                              bool reuse_frames, double seconds) {
+  CheckBenchArgs("RelabelFramesPerSecond", "mbra", batch, 1);
+  if (!(seconds > 0 && seconds <= 36000)) {
+    throw std::invalid_argument("RelabelFramesPerSecond: seconds must be in (0, 36000]");
+  }
+  const torch::Device device = ResolveDevice(device_name);
+  torch::manual_seed(0);
+  MbraNet net(BenchConfig(size));
+  net->to(device);
+  RunMbraOnEpisode(*net, SyntheticEpisode(5, 2), device, batch, reuse_frames);  // warm-up
+  const EpisodeData e = SyntheticEpisode(seconds, 3);
+  const auto t0 = Clock::now();
+  const MbraActions a = RunMbraOnEpisode(*net, e, device, batch, reuse_frames);
+  const double s = std::chrono::duration<double>(Clock::now() - t0).count();
+  return static_cast<double>(a.labels.size()) / std::max(s, 1e-9);
 }
 
 }  // namespace erz::nav

@@ -465,6 +465,50 @@ TEST_F(TrainingTest, RelabelGivesOneRowPerLabeledFrameAndFeedsLogoNav) {
   EXPECT_THROW(Relabel(*store_, dir_, m.id, "ride-a", "cpu"), std::invalid_argument);  // LogoNav
 }
 
+// Relabeling encodes each frame once for all the labels whose context holds it: the same actions
+// as every label's own forward pass (the reference), and those differ from label to label (so a
+// token taken from the wrong frame would show).
+TEST_F(TrainingTest, RelabelReusingFrameEncodingsEqualsTheForwardOfEachLabel) {
+  ModelStore models(dir_);
+  const ModelManifest mbra = PublishUntrained<MbraNet>(models, "mbra").first;
+  MbraNet net = LoadMbra(models, mbra.id, torch::kCPU);
+  {
+    // Untrained, the output MLP shrinks its input about 2x per layer and the actions hardly
+    // depend on the images; doubled weights keep the differences, so a wrong frame would show.
+    torch::NoGradGuard no_grad;
+    for (auto& p : net->named_parameters()) {
+      if ((p.key().find("output_layers") != std::string::npos ||
+           p.key().find("action_predictor") != std::string::npos) &&
+          p.key().find("weight") != std::string::npos) {
+        p.value().mul_(2.0);
+      }
+    }
+  }
+  const EpisodeData data = LoadEpisodeData(*store_, "ride-a", {});
+  const MbraActions reused = RunMbraOnEpisode(*net, data, torch::kCPU, 16, true);
+  const MbraActions reference = RunMbraOnEpisode(*net, data, torch::kCPU, 7, false);
+  ASSERT_EQ(reused.labels, reference.labels);
+  ASSERT_GT(reused.labels.size(), 20u);
+  EXPECT_LE((reused.v - reference.v).abs().max().item<double>(), 1e-5);
+  EXPECT_LE((reused.w - reference.w).abs().max().item<double>(), 1e-5);
+  EXPECT_GT((reference.v - reference.v[0]).abs().max().item<double>(), 1e-4);
+  // The reference is the network on MakeRelabelInput's tensors.
+  const int label = reference.labels[reference.labels.size() / 2];
+  const std::optional<RelabelInput> in = MakeRelabelInput(data, label);
+  ASSERT_TRUE(in);
+  c10::InferenceMode inference;
+  const MbraOutput one = net->forward(in->obs.unsqueeze(0), in->goal_img.unsqueeze(0),
+                                      torch::full({1, 1, 1}, kRelabelRadiusM),
+                                      torch::full({1, 1, 1}, kRelabelDelaySteps),
+                                      torch::cat({torch::full({1, 6, 1}, kRelabelPastV),
+                                                  torch::full({1, 6, 1}, kRelabelPastW)},
+                                                 1));
+  const auto row = static_cast<std::int64_t>(reference.labels.size() / 2);
+  EXPECT_LE((one.v[0] - reference.v[row]).abs().max().item<double>(), 1e-5);
+  EXPECT_LE((one.w[0] - reference.w[row]).abs().max().item<double>(), 1e-5);
+  EXPECT_THROW(RunMbraOnEpisode(*net, data, torch::kCPU, 0), std::invalid_argument);
+}
+
 TEST_F(TrainingTest, LogoNavOnEkfLabelsPublishesWithItsLineage) {
   TrainRequest r = Small("logonav", 6, 4);
   r.labels = "ekf";

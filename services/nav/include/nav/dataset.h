@@ -236,6 +236,16 @@ struct RelabelInput {
   torch::Tensor goal_img;  // [3, 96, 96] normalized
 };
 std::optional<RelabelInput> MakeRelabelInput(const EpisodeData& episode, int label);
+// The frames MakeRelabelInput reads for label `label`: its context (frame indices, oldest
+// first) and its goal frame; nullopt where MakeRelabelInput gives nullopt. Throws as it.
+struct RelabelFrames {
+  std::array<int, 6> context{};
+  int goal = -1;
+};
+std::optional<RelabelFrames> RelabelFramesOf(const EpisodeData& episode, int label);
+// Frame `frame` of the episode normalized (as the samples are) into out[3 * 96 * 96].
+// Throws std::invalid_argument for a frame index out of range.
+void PutNormalizedFrame(const EpisodeData& episode, int frame, float* out);
 
 // The obs tensor [18, 96, 96] (normalized) for the context ending at frame index `frame`, or
 // nullopt when a context slot has no frame. Used by datasets, relabeling and the edge agent.

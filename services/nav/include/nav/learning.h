@@ -39,6 +39,7 @@
 #include <string>
 #include <vector>
 
+#include "nav/dataset.h"
 #include "nav/depth.h"
 #include "nav/train_request.h"
 #include "storage/store.h"
@@ -112,6 +113,28 @@ RelabelResult Relabel(storage::Store& store, const std::filesystem::path& data_d
                       const std::string& model_id, const std::string& episode_id,
                       const std::string& device = "auto", int batch_size = 32);
 
+
+// MBRA's actions for every label of an episode that has relabel inputs (RelabelFramesOf), in
+// label order, with the relabel inputs (radius 0.3 m, delay 0, past commands v 0.5 w 0), on
+// `device`, the network in eval mode, no autograd. With reuse_frames, each frame is encoded
+// once per role (MbraNetImpl::ObsTokens, batches of batch_size frames) for all the labels whose
+// context holds it, then the goal pairs and the decoder run batch_size labels at a time;
+// without, each batch of labels goes through forward (six frames per label, the reference).
+// Both give the same actions up to float rounding of batching. Throws std::invalid_argument for
+// batch_size < 1 or an inconsistent episode.
+struct MbraActions {
+  std::vector<int> labels;  // label indices with inputs, ascending
+  torch::Tensor v, w;       // [labels.size(), 8] float on the CPU (m/s, rad/s)
+};
+MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& episode, torch::Device device,
+                             int batch_size, bool reuse_frames = true);
+
+// Relabel throughput (benchmarks): labels per second of RunMbraOnEpisode on a synthetic episode
+// of `seconds` of 10 Hz frames (random pixels, one label per frame, one segment) with a fresh
+// network of `size`, after a warm-up pass over a short episode. Throws std::invalid_argument as
+// InferenceFramesPerSecond.
+double RelabelFramesPerSecond(const std::string& size, const std::string& device, int batch,
+                              bool reuse_frames, double seconds);
 
 // Frames per second of inference (benchmarks): runs `iterations` batches of `batch` random
 // inputs through a fresh network of `kind`/`size` on `device` (eval mode, no grad), after one
