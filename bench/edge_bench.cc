@@ -8,7 +8,9 @@
 // controller. Two policies of the same model run on the same frames, one with the per-frame
 // cache (nav::LogoNavPolicyOptions::cache_frames) and one without (every step encodes its six
 // frames, the code before the cache), each timed alone; their waypoints are compared (the
-// largest difference, metres / radians, must stay within 1e-5). The weights are random
+// largest difference, metres / radians, must stay within 1e-5). Besides the wall time, each
+// step's CPU time (this thread's), which the other processes of a shared machine do not
+// inflate. The weights are random
 // (written with nav::WriteCheckpoint into a temporary model store and loaded back as the agent
 // loads them): latency does not depend on their values.
 //
@@ -16,6 +18,7 @@
 //              [--json]
 // With $ERZ_BENCH_REPORT set (scripts/bench), each figure is also a row of the report.
 #include <sched.h>
+#include <time.h>
 #include <torch/torch.h>
 #include <unistd.h>
 
@@ -70,6 +73,14 @@ double Ms(Clock::time_point a, Clock::time_point b) {
   return std::chrono::duration<double, std::milli>(b - a).count();
 }
 
+// This thread's CPU time (ms): on a shared machine the wall time of a step also counts the time
+// other processes had the core; the CPU time does not.
+double ThreadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) * 1e-6;
+}
+
 // A 320x180 JPEG with texture (noise over gradients), as the agent receives from /v2/front; each
 // seed a different image.
 std::vector<std::uint8_t> TestJpeg(int width, int height, std::uint32_t seed) {
@@ -92,7 +103,7 @@ std::vector<std::uint8_t> TestJpeg(int width, int height, std::uint32_t seed) {
 // Per tick of one policy: its own work (prefetch, and on policy ticks context + predict +
 // controller) plus the shared frame decode.
 struct Series {
-  std::vector<double> step_ms, tick_ms, predict_ms;
+  std::vector<double> step_ms, tick_ms, predict_ms, step_cpu_ms;
   double sink = 0;
 };
 
@@ -172,9 +183,11 @@ int main(int argc, char** argv) {
       for (int tick = 0; tick < ticks && step < warmup + steps; ++tick) {
         const double t_s = 0.1 * tick;
         const auto a = Clock::now();
+        const double a_cpu = ThreadCpuMs();
         const cv::Mat bgr = cv::imdecode(jpegs[static_cast<std::size_t>(tick)], cv::IMREAD_COLOR);
         history.Add(t_s, bgr);  // Frame96 + copy into the history
         const double decode_ms = Ms(a, Clock::now());
+        const double decode_cpu_ms = ThreadCpuMs() - a_cpu;
         if (!history.Context()) continue;  // the runner holds until the context is complete
         const bool policy_tick = tick >= kPreRollTicks && tick + 1e-9 >= next_run_tick;
         if (policy_tick) next_run_tick += 10.0 / 3;
@@ -184,6 +197,7 @@ int main(int argc, char** argv) {
         for (auto* policy : {cached.get(), uncached.get()}) {
           Series& series = which == 0 ? with_cache : without_cache;
           const auto b = Clock::now();
+          const double b_cpu = ThreadCpuMs();
           const auto context = history.Context();
           if (!context) throw std::runtime_error("no context at tick " + std::to_string(tick));
           policy->Prefetch(*(*context)[5]);
@@ -203,9 +217,13 @@ int main(int argc, char** argv) {
             series.sink += cmd.linear + cmd.angular;
           }
           const double own_ms = Ms(b, Clock::now());
+          const double own_cpu_ms = ThreadCpuMs() - b_cpu;
           if (timed) {
             (policy_tick ? series.step_ms : series.tick_ms).push_back(decode_ms + own_ms);
-            if (policy_tick) series.predict_ms.push_back(predict_ms);
+            if (policy_tick) {
+              series.predict_ms.push_back(predict_ms);
+              series.step_cpu_ms.push_back(decode_cpu_ms + own_cpu_ms);
+            }
           }
           ++which;
         }
@@ -226,20 +244,23 @@ int main(int argc, char** argv) {
            {std::pair<const char*, const Series*>{"cached", &with_cache},
             std::pair<const char*, const Series*>{"uncached", &without_cache}}) {
         const Stats st = Summarize(series->step_ms), tk = Summarize(series->tick_ms);
-        const Stats pr = Summarize(series->predict_ms);
+        const Stats pr = Summarize(series->predict_ms), cpu = Summarize(series->step_cpu_ms);
         row[name] = {{"step_ms", {{"p50", st.p50}, {"p99", st.p99}, {"max", st.max}, {"mean", st.mean}}},
                      {"other_tick_ms", {{"p50", tk.p50}, {"p99", tk.p99}, {"max", tk.max}}},
                      {"predict_ms", {{"p50", pr.p50}, {"p99", pr.p99}, {"max", pr.max}}},
+                     {"step_cpu_ms", {{"p50", cpu.p50}, {"p99", cpu.p99}, {"max", cpu.max}}},
                      {"sink", series->sink}};
         if (!json) {
           std::printf(
               "logonav %-5s %-8s threads %d, %d steps\n"
               "  whole step (JPEG decode + Frame96 + policy + controller)  p50 %8.2f  p99 %8.2f"
               "  max %8.2f ms (predict alone p50 %.2f)\n"
+              "  the same steps' CPU time (this thread)                    p50 %8.2f  p99 %8.2f"
+              "  max %8.2f ms\n"
               "  other ticks (JPEG decode + Frame96 + prefetch)             p50 %8.2f  p99 %8.2f"
               "  max %8.2f ms\n",
-              size.c_str(), name, threads, steps, st.p50, st.p99, st.max, pr.p50, tk.p50, tk.p99,
-              tk.max);
+              size.c_str(), name, threads, steps, st.p50, st.p99, st.max, pr.p50, cpu.p50,
+              cpu.p99, cpu.max, tk.p50, tk.p99, tk.max);
         }
         const std::string what = "edge LogoNav " + size + " whole step on 1 core, " + name;
         const std::string target = size == "paper" ? "p99 <= 30 ms" : "-";
@@ -254,6 +275,13 @@ int main(int argc, char** argv) {
                                     .target = target,
                                     .command = command});
         }
+        erz::bench::AddReportRow({.path = what + ", CPU time: p99",
+                                  .value = cpu.p99,
+                                  .unit = "ms",
+                                  .anchor = "the 333 ms tick at 3 Hz",
+                                  .anchor_value = kBudgetMs,
+                                  .target = target,
+                                  .command = command});
       }
       erz::bench::AddReportRow({.path = "edge LogoNav " + size + ": max |cached - uncached|",
                                 .value = max_diff,

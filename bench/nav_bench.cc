@@ -45,6 +45,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   torch::set_num_threads(threads);
   if (relabel) {
+    erz::nav::ReuseLargeAllocations();
     std::string command = "nav_bench";
     for (int i = 1; i < argc; ++i) command += std::string(" ") + argv[i];
     nlohmann::json rows = nlohmann::json::array();
@@ -56,8 +57,8 @@ int main(int argc, char** argv) {
                       {"episode_s", episode_s}, {"per_label_frames_per_s", before},
                       {"reused_frames_per_s", after}});
       if (!json) {
-        std::printf("relabel  %-8s cpu   batch %4d threads %2d: %9.1f frames/s, frames encoded "
-                    "once (%.1f every label's own, x%.2f)\n",
+        std::printf("relabel  %-8s cpu   batch %4d threads %2d: %9.1f frames per CPU-second, "
+                    "frames encoded once (%.1f every label's own, x%.2f)\n",
                     size.c_str(), batch, threads, after, before, after / before);
         std::fflush(stdout);
       }
