@@ -283,7 +283,7 @@ int main(int argc, char** argv) {
                                   .target = target,
                                   .command = command});
       }
-      erz::bench::AddReportRow({.path = "edge LogoNav " + size + ": max |cached - uncached|",
+      erz::bench::AddReportRow({.path = "edge LogoNav " + size + ": largest cached vs uncached waypoint difference",
                                 .value = max_diff,
                                 .unit = "m or rad",
                                 .target = "<= 1e-5",

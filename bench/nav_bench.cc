@@ -11,6 +11,8 @@
 //             each frame encoded once for all the labels that use it, and every label's own
 //             forward pass (the code before), in the same run
 // With $ERZ_BENCH_REPORT set (scripts/bench), the relabel figures are rows of the report.
+#include <sched.h>
+
 #include <cstdio>
 #include <iostream>
 #include <map>
@@ -46,7 +48,15 @@ int main(int argc, char** argv) {
   torch::set_num_threads(threads);
   if (relabel) {
     erz::nav::ReuseLargeAllocations();
-    std::string command = "nav_bench";
+    // The command as run, with the CPU pinning in effect (scripts/bench runs it under taskset).
+    std::string command;
+    cpu_set_t set;
+    if (sched_getaffinity(0, sizeof set, &set) == 0 && CPU_COUNT(&set) == 1) {
+      for (int c = 0; c < CPU_SETSIZE; ++c) {
+        if (CPU_ISSET(c, &set)) command = "taskset -c " + std::to_string(c) + " ";
+      }
+    }
+    command += "nav_bench";
     for (int i = 1; i < argc; ++i) command += std::string(" ") + argv[i];
     nlohmann::json rows = nlohmann::json::array();
     std::stringstream relabel_sizes(sizes);
