@@ -40,7 +40,9 @@ double CleanCommand(double c) { return std::isfinite(c) ? std::clamp(c, -1.0, 1.
 
 // Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Plain loops rather
 // than Eigen expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression
-// templates 5-50x slower than these loops; optimized builds run both about as fast.
+// templates 5-50x slower than these loops; optimized builds run both about as fast. Wherever the
+// math allows, the inner loop runs down a contiguous column (8 doubles), which the compiler
+// vectorizes.
 constexpr int kN = kStateDim;
 
 void Symmetrize(StateCov& P) {
@@ -51,17 +53,13 @@ void Symmetrize(StateCov& P) {
   }
 }
 
-void TransposeInPlace(StateCov& A) {
-  double* a = A.data();
-  for (int j = 0; j < kN; ++j) {
-    for (int i = 0; i < j; ++i) std::swap(a[i + kN * j], a[j + kN * i]);
-  }
-}
-
 // The entries of a process Jacobian that differ from the identity (ProcessStep sets no others):
 // 11 numbers instead of 64, so the RTS pass keeps one per step cheaply.
 struct StepJacobian {
-  double x_th, x_v, x_w, y_th, y_v, y_w, th_w, v_v, w_w, be, bn;
+  double x_th = 0, x_v = 0, x_w = 0, y_th = 0, y_v = 0, y_w = 0, th_w = 0;
+  double v_v = 1, w_w = 1, be = 1, bn = 1;
+
+  StepJacobian() = default;
   explicit StepJacobian(const StateCov& F)
       : x_th(F(kX, kTheta)),
         x_v(F(kX, kV)),
@@ -74,6 +72,22 @@ struct StepJacobian {
         w_w(F(kOmega, kOmega)),
         be(F(kGpsBiasE, kGpsBiasE)),
         bn(F(kGpsBiasN, kGpsBiasN)) {}
+
+  StateCov Matrix() const {
+    StateCov F = StateCov::Identity();
+    F(kX, kTheta) = x_th;
+    F(kX, kV) = x_v;
+    F(kX, kOmega) = x_w;
+    F(kY, kTheta) = y_th;
+    F(kY, kV) = y_v;
+    F(kY, kOmega) = y_w;
+    F(kTheta, kOmega) = th_w;
+    F(kV, kV) = v_v;
+    F(kOmega, kOmega) = w_w;
+    F(kGpsBiasE, kGpsBiasE) = be;
+    F(kGpsBiasN, kGpsBiasN) = bn;
+    return F;
+  }
 };
 
 // A <- F A by row operations: a tenth of the work of a dense product.
@@ -89,6 +103,40 @@ void LeftMultiplyJacobian(const StepJacobian& F, StateCov& A) {
     a[kGpsBiasE] *= F.be;
     a[kGpsBiasN] *= F.bn;
   }
+}
+
+// out = A F' (out distinct from A) by column operations: column c of out is sum_j A(:, j) F(c, j).
+// For a symmetric A this is (F A)' entry for entry, bit for bit: the same products summed in the
+// same order as LeftMultiplyJacobian's.
+void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
+  const double* a = A.data();
+  const double *ax = a + kN * kX, *ay = a + kN * kY, *ath = a + kN * kTheta, *av = a + kN * kV,
+               *aw = a + kN * kOmega, *acb = a + kN * kCompassBias, *abe = a + kN * kGpsBiasE,
+               *abn = a + kN * kGpsBiasN;
+  double* o = out.data();
+  for (int i = 0; i < kN; ++i) {
+    o[i + kN * kX] = ax[i] + (F.x_th * ath[i] + F.x_v * av[i] + F.x_w * aw[i]);
+    o[i + kN * kY] = ay[i] + (F.y_th * ath[i] + F.y_v * av[i] + F.y_w * aw[i]);
+    o[i + kN * kTheta] = ath[i] + F.th_w * aw[i];
+    o[i + kN * kV] = av[i] * F.v_v;
+    o[i + kN * kOmega] = aw[i] * F.w_w;
+    o[i + kN * kCompassBias] = acb[i];
+    o[i + kN * kGpsBiasE] = abe[i] * F.be;
+    o[i + kN * kGpsBiasN] = abn[i] * F.bn;
+  }
+}
+
+// The prediction of one step, P_pred = F P F' + Q (Q diagonal, q its diagonal; symmetrized), for
+// a symmetric P, and the product P F' it is made from. The forward pass and the RTS pass both
+// call this, so the RTS pass recomputes the forward pass's prediction bit for bit instead of
+// storing it (512 bytes per sample less to write and read back), and gets P F' for its gain.
+void Predict(const StepJacobian& F, const State& q, const StateCov& P, StateCov& PFt,
+             StateCov& P_pred) {
+  RightMultiplyJacobianTransposed(P, F, PFt);
+  P_pred = PFt;
+  LeftMultiplyJacobian(F, P_pred);
+  for (int i = 0; i < kN; ++i) P_pred(i, i) += q[i];
+  Symmetrize(P_pred);
 }
 
 // out = A B (out distinct from A and B). Column by column, out(:, j) = sum_k A(:, k) B(k, j):
@@ -131,12 +179,13 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// Solves A X = B (A symmetric positive definite) in place of B by Cholesky, A = L L'. A state
-// whose row and column of A are exactly 0 (pinned, known exactly) is left out: its row of X is 0,
-// the others solve the rest of the system (the pseudo-inverse solution, what the RTS gain of a
-// filter without that state is). Returns false, with B unspecified, when the rest of A is not
-// numerically positive definite.
-bool CholeskySolve(const StateCov& A, StateCov& B) {
+// Solves X A = B (A symmetric positive definite) for X in place of B by Cholesky, A = L L': first
+// Y L' = B, then X L = Y, each a sweep over the columns of B in which every step is an update of a
+// whole contiguous column. A state whose row and column of A are exactly 0 (pinned, known
+// exactly) is left out: its column of X is 0, the others solve the rest of the system (the
+// pseudo-inverse solution, what the RTS gain of a filter without that state is). Returns false,
+// with B unspecified, when the rest of A is not numerically positive definite.
+bool CholeskySolveRight(const StateCov& A, StateCov& B) {
   double l[kN * kN] = {};  // lower triangle, column-major
   double inv_diag[kN];
   const double* a = A.data();
@@ -144,7 +193,7 @@ bool CholeskySolve(const StateCov& A, StateCov& B) {
     double d = a[j + kN * j];
     for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
     if (d == 0.0 && Pinned(a, j)) {
-      inv_diag[j] = 0.0;  // column j of L stays 0: x_j = 0, and no other row sees it
+      inv_diag[j] = 0.0;  // column j of L stays 0: column j of X is 0, and no other sees it
       continue;
     }
     if (!(d > 1e-300)) return false;
@@ -158,45 +207,54 @@ bool CholeskySolve(const StateCov& A, StateCov& B) {
     }
   }
   double* b = B.data();
-  for (int c = 0; c < kN; ++c) {
-    double* col = b + kN * c;
-    for (int i = 0; i < kN; ++i) {  // L y = b
-      double v = col[i];
-      for (int k = 0; k < i; ++k) v -= l[i + kN * k] * col[k];
-      col[i] = v * inv_diag[i];
+  for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
+    double* bc = b + kN * c;
+    for (int k = 0; k < c; ++k) {
+      const double lck = l[c + kN * k];
+      const double* bk = b + kN * k;
+      for (int i = 0; i < kN; ++i) bc[i] -= bk[i] * lck;
     }
-    for (int i = kN - 1; i >= 0; --i) {  // L' x = y
-      double v = col[i];
-      for (int k = i + 1; k < kN; ++k) v -= l[k + kN * i] * col[k];
-      col[i] = v * inv_diag[i];
+    for (int i = 0; i < kN; ++i) bc[i] *= inv_diag[c];
+  }
+  for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
+    double* bc = b + kN * c;
+    for (int k = c + 1; k < kN; ++k) {
+      const double lkc = l[k + kN * c];
+      const double* bk = b + kN * k;
+      for (int i = 0; i < kN; ++i) bc[i] -= bk[i] * lkc;
     }
+    for (int i = 0; i < kN; ++i) bc[i] *= inv_diag[c];
   }
   return true;
 }
 
 // A scalar measurement z = x[i] (+ x[j] when j >= 0) + noise of variance r, applied with
 // residual y = z - h(x). Joseph form, P <- (I - k h) P (I - k h)' + r k k', computed as two
-// rank-one corrections: P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k'. Sequential
-// scalar updates equal the joint update here: every measurement is linear in x and its noise
-// components are independent. Returns false (x, P untouched) when the innovation variance is
-// not positive.
+// rank-one corrections, P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k', in one sweep:
+// P1 h' is formed from P first. Sequential scalar updates equal the joint update here: every
+// measurement is linear in x and its noise components are independent. P must be symmetric
+// (h P is then P h', a contiguous column). Returns false (x, P untouched) when the innovation
+// variance is not positive.
 bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
+  static constexpr double kZeroColumn[kN] = {};
   double* p = P.data();
-  double hp[kN], k[kN], p1h[kN];
-  for (int c = 0; c < kN; ++c) hp[c] = p[i + kN * c] + (j >= 0 ? p[j + kN * c] : 0.0);
-  const double s = hp[i] + (j >= 0 ? hp[j] : 0.0) + r;
+  const double* pi = p + kN * i;
+  const double* pj = j >= 0 ? p + kN * j : kZeroColumn;
+  double hp[kN], k[kN], e[kN];
+  for (int c = 0; c < kN; ++c) hp[c] = pi[c] + pj[c];
+  const double hp_j = j >= 0 ? hp[j] : 0.0;
+  const double s = hp[i] + hp_j + r;
   if (!(s > 0) || !std::isfinite(s)) return false;
-  for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;  // P h' = (h P)' for a symmetric P
+  for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;
   for (int c = 0; c < kN; ++c) x[c] += k[c] * y;
   x[kTheta] = WrapAngle(x[kTheta]);
-  for (int c = 0; c < kN; ++c) {
-    for (int row = 0; row < kN; ++row) p[row + kN * c] -= k[row] * hp[c];
-  }
+  // e = r k - P1 h', with P1 h' = (P - k (h P)) h' from P's columns i and j.
   for (int row = 0; row < kN; ++row) {
-    p1h[row] = p[row + kN * i] + (j >= 0 ? p[row + kN * j] : 0.0);
+    e[row] = r * k[row] - ((pi[row] - k[row] * hp[i]) + (pj[row] - k[row] * hp_j));
   }
   for (int c = 0; c < kN; ++c) {
-    for (int row = 0; row < kN; ++row) p[row + kN * c] += (r * k[row] - p1h[row]) * k[c];
+    double* pc = p + kN * c;
+    for (int row = 0; row < kN; ++row) pc[row] = (pc[row] - k[row] * hp[c]) + e[row] * k[c];
   }
   Symmetrize(P);
   return true;
@@ -267,20 +325,102 @@ void ValidateSegment(const FilteredSegment& s) {
   }
 }
 
-// Everything the forward pass produces: the filtered track, and for the RTS pass the predicted
-// means and covariances and the step Jacobians.
+// The constants of a process step of dt_s: the factors of the lag toward the command and of the
+// GPS bias decay, and the diagonal of the process noise. Made once per step length (a segment has
+// a few: its times are unix seconds, so a 10 Hz step differs in its last bits), not once per step.
+struct StepModel {
+  double dt_s = 0, lag = 0, decay = 1;
+  State q = State::Zero();
+
+  StepModel() = default;
+  StepModel(double dt, const SmootherParams& p)
+      : dt_s(dt),
+        lag(-std::expm1(-dt / p.tau_s)),
+        decay(std::exp(-dt / p.gps_bias_tau_s)),
+        q(internal::ProcessNoise(dt, p).diagonal()) {}
+};
+
+// The step models of the last few step lengths seen (a fixed array, no allocation).
+class StepModels {
+ public:
+  explicit StepModels(const SmootherParams& p) : p_(p) {}
+  const StepModel& For(double dt_s) {
+    for (const StepModel& m : models_) {
+      if (m.dt_s == dt_s) return m;
+    }
+    StepModel& m = models_[next_];
+    next_ = (next_ + 1) % kSize;
+    m = StepModel(dt_s, p_);
+    return m;
+  }
+
+ private:
+  static constexpr int kSize = 4;
+  const SmootherParams& p_;
+  StepModel models_[kSize];  // dt_s 0 (no step has it) until used
+  int next_ = 0;
+};
+
+// One process-model step with the constants of `m`: the predicted mean (theta wrapped) and, when
+// J is given, the Jacobian's entries (internal::ProcessStep's math).
+State Step(const State& x, double linear, double angular, const StepModel& m,
+           const SmootherParams& params, StepJacobian* J) {
+  const double dt_s = m.dt_s;
+  const double v = x[kV], w = x[kOmega], theta = x[kTheta];
+  const double half = 0.5 * w * dt_s;
+  const SincValue sinc = Sinc(half);
+  const double d = v * dt_s * sinc.value;  // chord length
+  const double c = std::cos(theta + half), s = std::sin(theta + half);
+  const double u_v = linear * params.max_linear_mps, u_w = angular * params.max_angular_rps;
+
+  State next = x;
+  next[kX] += d * c;
+  next[kY] += d * s;
+  next[kTheta] = WrapAngle(theta + w * dt_s);
+  next[kV] += m.lag * (u_v - v);
+  next[kOmega] += m.lag * (u_w - w);
+  next[kGpsBiasE] *= m.decay;
+  next[kGpsBiasN] *= m.decay;
+
+  if (J) {
+    J->x_th = -d * s;
+    J->y_th = d * c;
+    const double dd_dv = dt_s * sinc.value;
+    J->x_v = dd_dv * c;
+    J->y_v = dd_dv * s;
+    // d depends on omega through sinc(omega dt / 2), the direction through theta + omega dt / 2.
+    const double dd_dw = v * dt_s * sinc.derivative * 0.5 * dt_s;
+    J->x_w = dd_dw * c - d * s * 0.5 * dt_s;
+    J->y_w = dd_dw * s + d * c * 0.5 * dt_s;
+    J->th_w = dt_s;
+    J->v_v = 1.0 - m.lag;
+    J->w_w = 1.0 - m.lag;
+    J->be = m.decay;
+    J->bn = m.decay;
+  }
+  return next;
+}
+
+// What the RTS pass needs of the step k -> k+1 besides the filtered estimate at k (which the
+// track holds): the predicted mean x_{k+1|k} and the Jacobian; 152 bytes.
+struct ForwardStep {
+  State x_pred;
+  StepJacobian F;
+};
+
+// Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
+// every step k -> k+1.
 struct ForwardPass {
-  Track track;                // filtered estimates
-  std::vector<State> x_pred;  // x_pred[k] = x_{k|k-1}; x_pred[0] is the prior
-  std::vector<StateCov> P_pred;
-  std::vector<StepJacobian> F;  // F[k]: Jacobian of the step k -> k+1
+  Track track;  // filtered estimates
+  std::vector<ForwardStep> steps;
 };
 
 class Forward {
  public:
   Forward(const FilteredSegment& seg, const SmootherParams& p) : seg_(seg), p_(p) {}
 
-  ForwardPass Run(bool keep_for_smoother);
+  // With keep_steps, also what the RTS pass needs (ForwardPass::steps).
+  ForwardPass Run(bool keep_steps);
 
  private:
   double UV(std::size_t k) const { return CleanCommand(seg_.linear[k]) * p_.max_linear_mps; }
@@ -452,7 +592,7 @@ void Forward::ApplyCompass(const Reading& reading, State& x, StateCov& P, Smooth
   compass_gated_run_ = 0;
 }
 
-ForwardPass Forward::Run(bool keep_for_smoother) {
+ForwardPass Forward::Run(bool keep_steps) {
   ForwardPass out;
   SmootherStats& stats = out.track.stats;
   const std::vector<Reading> readings = PlaceReadings(stats);
@@ -462,29 +602,21 @@ ForwardPass Forward::Run(bool keep_for_smoother) {
       std::find_if(readings.begin(), readings.end(), [](const Reading& r) { return !r.is_gps; });
   if (first_gps == readings.end() || first_heading == readings.end()) return out;
 
+  // Every buffer is sized once here; the loop below allocates nothing.
   const std::size_t n = seg_.t_unix_s.size();
   std::vector<TrackSample>& samples = out.track.samples;
-  samples.resize(n);
-  if (keep_for_smoother) {
-    out.x_pred.resize(n);
-    out.P_pred.resize(n);
-    out.F.reserve(n > 0 ? n - 1 : 0);
-  }
+  samples.reserve(n);
+  if (keep_steps) out.steps.reserve(n > 0 ? n - 1 : 0);
 
   State x;
-  StateCov P;
+  StateCov P, PFt, P_next;
   Initialize(*first_gps, *first_heading, x, P);
   ++stats.gps_used;
   ++stats.compass_used;
 
-  double Q_dt = 0.1;
-  StateCov Q = internal::ProcessNoise(Q_dt, p_);
+  StepModels models(p_);
   std::size_t next = 0;
   for (std::size_t k = 0; k < n; ++k) {
-    if (keep_for_smoother) {
-      out.x_pred[k] = x;
-      out.P_pred[k] = P;
-    }
     ApplyWheel(k, x, P, stats);
     for (; next < readings.size() && readings[next].sample == static_cast<int>(k); ++next) {
       const auto it = readings.begin() + static_cast<std::ptrdiff_t>(next);
@@ -495,23 +627,15 @@ ForwardPass Forward::Run(bool keep_for_smoother) {
         ApplyCompass(readings[next], x, P, stats);
       }
     }
-    samples[k].t_unix_s = seg_.t_unix_s[k];
-    samples[k].x = x;
-    samples[k].P = P;
+    samples.push_back(TrackSample{seg_.t_unix_s[k], x, P});
     if (k + 1 == n) break;
 
-    const double dt = seg_.t_unix_s[k + 1] - seg_.t_unix_s[k];
-    if (dt != Q_dt) {
-      Q_dt = dt;
-      Q = internal::ProcessNoise(dt, p_);
-    }
-    StateCov F;
-    x = internal::ProcessStep(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), dt,
-                              p_, &F);
-    if (keep_for_smoother) out.F.emplace_back(F);
-    P = internal::PropagateCovariance(F, P);
-    for (int i = 0; i < kN; ++i) P(i, i) += Q(i, i);  // Q is diagonal
-    Symmetrize(P);
+    const StepModel& model = models.For(seg_.t_unix_s[k + 1] - seg_.t_unix_s[k]);
+    StepJacobian F;
+    x = Step(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), model, p_, &F);
+    if (keep_steps) out.steps.push_back(ForwardStep{x, F});
+    Predict(F, model.q, P, PFt, P_next);
+    P = P_next;
   }
   return out;
 }
@@ -541,50 +665,17 @@ namespace internal {
 
 State ProcessStep(const State& x, double linear, double angular, double dt_s,
                   const SmootherParams& params, StateCov* F) {
-  const double v = x[kV], w = x[kOmega], theta = x[kTheta];
-  const double half = 0.5 * w * dt_s;
-  const SincValue sinc = Sinc(half);
-  const double d = v * dt_s * sinc.value;  // chord length
-  const double c = std::cos(theta + half), s = std::sin(theta + half);
-  const double lag = -std::expm1(-dt_s / params.tau_s);
-  const double decay = std::exp(-dt_s / params.gps_bias_tau_s);
-  const double u_v = linear * params.max_linear_mps, u_w = angular * params.max_angular_rps;
-
-  State next = x;
-  next[kX] += d * c;
-  next[kY] += d * s;
-  next[kTheta] = WrapAngle(theta + w * dt_s);
-  next[kV] += lag * (u_v - v);
-  next[kOmega] += lag * (u_w - w);
-  next[kGpsBiasE] *= decay;
-  next[kGpsBiasN] *= decay;
-
-  if (F) {
-    F->setIdentity();
-    (*F)(kX, kTheta) = -d * s;
-    (*F)(kY, kTheta) = d * c;
-    const double dd_dv = dt_s * sinc.value;
-    (*F)(kX, kV) = dd_dv * c;
-    (*F)(kY, kV) = dd_dv * s;
-    // d depends on omega through sinc(omega dt / 2), the direction through theta + omega dt / 2.
-    const double dd_dw = v * dt_s * sinc.derivative * 0.5 * dt_s;
-    (*F)(kX, kOmega) = dd_dw * c - d * s * 0.5 * dt_s;
-    (*F)(kY, kOmega) = dd_dw * s + d * c * 0.5 * dt_s;
-    (*F)(kTheta, kOmega) = dt_s;
-    (*F)(kV, kV) = 1.0 - lag;
-    (*F)(kOmega, kOmega) = 1.0 - lag;
-    (*F)(kGpsBiasE, kGpsBiasE) = decay;
-    (*F)(kGpsBiasN, kGpsBiasN) = decay;
-  }
+  StepJacobian J;
+  const State next = Step(x, linear, angular, StepModel(dt_s, params), params, F ? &J : nullptr);
+  if (F) *F = J.Matrix();
   return next;
 }
 
 StateCov PropagateCovariance(const StateCov& F, const StateCov& P) {
-  // F P F' = F (F P)' for a symmetric P.
+  // F P F' = F (P F') for a symmetric P.
   const StepJacobian J(F);
-  StateCov A = P;
-  LeftMultiplyJacobian(J, A);
-  TransposeInPlace(A);
+  StateCov A;
+  RightMultiplyJacobianTransposed(P, J, A);
   LeftMultiplyJacobian(J, A);
   return A;
 }
@@ -690,27 +781,30 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   if (n == 0) return std::move(pass.track);
 
   // RTS, in place (sample k still holds the filtered estimate when step k reads it):
-  //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k' = P_k+1|k^-1 (F_k P_k|k);
+  //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k P_k+1|k = P_k|k F_k';
   //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
-  StateCov Ct, C, D, CD;
+  // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict).
+  StepModels models(params);
+  StateCov PFt, P_pred, C, D, CD;
   for (std::size_t k = n - 1; k-- > 0;) {
-    const StateCov& P_pred = pass.P_pred[k + 1];
-    Ct = s[k].P;
-    LeftMultiplyJacobian(pass.F[k], Ct);
-    if (!CholeskySolve(P_pred, Ct)) {
+    const ForwardStep& step = pass.steps[k];
+    Predict(step.F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q, s[k].P, PFt,
+            P_pred);
+    C = PFt;
+    if (!CholeskySolveRight(P_pred, C)) {
       // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
       const Eigen::LDLT<StateCov> ldlt(P_pred);
-      StateCov FP = s[k].P;
-      LeftMultiplyJacobian(pass.F[k], FP);
-      Ct = ldlt.solve(FP);
-      if (ldlt.info() != Eigen::Success || !Ct.allFinite()) Ct.setZero();  // keep the filtered
+      const StateCov Ct = ldlt.solve(PFt.transpose());  // C' = P_pred^-1 (F P)
+      C = Ct.transpose();
+      if (ldlt.info() != Eigen::Success || !C.allFinite()) C.setZero();  // keep the filtered
     }
-    C = Ct;
-    TransposeInPlace(C);
-    State dx = s[k + 1].x - pass.x_pred[k + 1];
+    State dx = s[k + 1].x - step.x_pred;
     dx[kTheta] = WrapAngle(dx[kTheta]);
-    s[k].x += C * dx;
-    s[k].x[kTheta] = WrapAngle(s[k].x[kTheta]);
+    State& x = s[k].x;
+    for (int c = 0; c < kN; ++c) {
+      for (int i = 0; i < kN; ++i) x[i] += C(i, c) * dx[c];
+    }
+    x[kTheta] = WrapAngle(x[kTheta]);
     D = s[k + 1].P - P_pred;
     Multiply(C, D, CD);
     AddMultiplyTransposed(CD, C, s[k].P);
