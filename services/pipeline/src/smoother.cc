@@ -38,6 +38,11 @@ SincValue Sinc(double h) {
 
 double CleanCommand(double c) { return std::isfinite(c) ? std::clamp(c, -1.0, 1.0) : 0.0; }
 
+// WrapAngle, with the common case of an angle already in (-pi, pi] returned as it is (what
+// std::remainder gives it, bit for bit) without the call, which costs as much as a scalar
+// update's arithmetic.
+double Wrap(double a_rad) { return a_rad > -kPi && a_rad <= kPi ? a_rad : WrapAngle(a_rad); }
+
 // Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Plain loops rather
 // than Eigen expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression
 // templates 5-50x slower than these loops; optimized builds run both about as fast. Wherever the
@@ -139,38 +144,6 @@ void Predict(const StepJacobian& F, const State& q, const StateCov& P, StateCov&
   Symmetrize(P_pred);
 }
 
-// out = A B (out distinct from A and B). Column by column, out(:, j) = sum_k A(:, k) B(k, j):
-// the inner loop runs down contiguous columns.
-void Multiply(const StateCov& A, const StateCov& B, StateCov& out) {
-  const double* a = A.data();
-  const double* b = B.data();
-  double* o = out.data();
-  for (int j = 0; j < kN; ++j) {
-    double* oj = o + kN * j;
-    for (int i = 0; i < kN; ++i) oj[i] = 0;
-    for (int k = 0; k < kN; ++k) {
-      const double bkj = b[k + kN * j];
-      const double* ak = a + kN * k;
-      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bkj;
-    }
-  }
-}
-
-// out += A B' (out distinct from A and B): out(:, j) += sum_k A(:, k) B(j, k).
-void AddMultiplyTransposed(const StateCov& A, const StateCov& B, StateCov& out) {
-  const double* a = A.data();
-  const double* b = B.data();
-  double* o = out.data();
-  for (int j = 0; j < kN; ++j) {
-    double* oj = o + kN * j;
-    for (int k = 0; k < kN; ++k) {
-      const double bjk = b[j + kN * k];
-      const double* ak = a + kN * k;
-      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bjk;
-    }
-  }
-}
-
 // Whether state j is pinned in A: its row and column exactly 0 (the paper variant's biases).
 bool Pinned(const double* a, int j) {
   for (int i = 0; i < kN; ++i) {
@@ -179,53 +152,68 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// Solves X A = B (A symmetric positive definite) for X in place of B by Cholesky, A = L L': first
-// Y L' = B, then X L = Y, each a sweep over the columns of B in which every step is an update of a
-// whole contiguous column. A state whose row and column of A are exactly 0 (pinned, known
-// exactly) is left out: its column of X is 0, the others solve the rest of the system (the
-// pseudo-inverse solution, what the RTS gain of a filter without that state is). Returns false,
-// with B unspecified, when the rest of A is not numerically positive definite.
-bool CholeskySolveRight(const StateCov& A, StateCov& B) {
-  double l[kN * kN] = {};  // lower triangle, column-major
-  double inv_diag[kN];
-  const double* a = A.data();
+// The RTS gains are solved kLanes steps at a time: each is a chain of dependent square roots,
+// divisions and substitutions that leaves the processor waiting (measured: 8 square roots and
+// divisions in a chain cost as much as a whole forward step), and kLanes independent ones run
+// side by side. Every matrix entry is an Eigen::Array of kLanes values, one per system, so each
+// operation of the plain one-system algorithm runs on all of them as one vector operation; within
+// a lane the operations and their order are the plain algorithm's.
+constexpr int kLanes = 4;
+using Lanes = Eigen::Array<double, kLanes, 1>;
+using LaneMatrix = Lanes[kN * kN];  // column-major, like StateCov
+
+// Solves X A = B (A symmetric positive definite) for X in place of B, for kLanes independent
+// systems at once, by Cholesky, A = L L': first Y L' = B, then X L = Y, each a sweep over the
+// columns of B. A state whose row and column of A are exactly 0 (pinned, known exactly) is left
+// out: its column of X is 0, the others solve the rest of the system (the pseudo-inverse
+// solution, what the RTS gain of a filter without that state is). ok[m] is false, with B[m]
+// unspecified, where the rest of A[m] is not numerically positive definite.
+void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLanes],
+                        bool ok[kLanes]) {
+  LaneMatrix a, l, b;
+  for (int m = 0; m < kLanes; ++m) {
+    ok[m] = true;
+    const double* am = A[m]->data();
+    const double* bm = B[m]->data();
+    for (int i = 0; i < kN * kN; ++i) a[i][m] = am[i], b[i][m] = bm[i];
+  }
+  Lanes inv_diag[kN];
   for (int j = 0; j < kN; ++j) {
-    double d = a[j + kN * j];
+    Lanes d = a[j + kN * j];
     for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
-    if (d == 0.0 && Pinned(a, j)) {
-      inv_diag[j] = 0.0;  // column j of L stays 0: column j of X is 0, and no other sees it
-      continue;
+    l[j + kN * j] = d.sqrt();
+    inv_diag[j] = l[j + kN * j].inverse();
+    for (int m = 0; m < kLanes; ++m) {
+      if (d[m] == 0.0 && Pinned(A[m]->data(), j)) {
+        // Column j of L is 0: column j of X is 0, and no other sees it.
+        l[j + kN * j][m] = inv_diag[j][m] = 0.0;
+      } else if (!(d[m] > 1e-300)) {
+        ok[m] = false;
+        l[j + kN * j][m] = inv_diag[j][m] = 0.0;  // keeps the lane finite; its result is unused
+      }
     }
-    if (!(d > 1e-300)) return false;
-    const double ljj = std::sqrt(d);
-    l[j + kN * j] = ljj;
-    inv_diag[j] = 1.0 / ljj;
     for (int i = j + 1; i < kN; ++i) {
-      double v = a[i + kN * j];
+      Lanes v = a[i + kN * j];
       for (int k = 0; k < j; ++k) v -= l[i + kN * k] * l[j + kN * k];
       l[i + kN * j] = v * inv_diag[j];
     }
   }
-  double* b = B.data();
   for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
-    double* bc = b + kN * c;
     for (int k = 0; k < c; ++k) {
-      const double lck = l[c + kN * k];
-      const double* bk = b + kN * k;
-      for (int i = 0; i < kN; ++i) bc[i] -= bk[i] * lck;
+      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[c + kN * k];
     }
-    for (int i = 0; i < kN; ++i) bc[i] *= inv_diag[c];
+    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
   }
   for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
-    double* bc = b + kN * c;
     for (int k = c + 1; k < kN; ++k) {
-      const double lkc = l[k + kN * c];
-      const double* bk = b + kN * k;
-      for (int i = 0; i < kN; ++i) bc[i] -= bk[i] * lkc;
+      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[k + kN * c];
     }
-    for (int i = 0; i < kN; ++i) bc[i] *= inv_diag[c];
+    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
   }
-  return true;
+  for (int m = 0; m < kLanes; ++m) {
+    double* bm = B[m]->data();
+    for (int i = 0; i < kN * kN; ++i) bm[i] = b[i][m];
+  }
 }
 
 // A scalar measurement z = x[i] (+ x[j] when j >= 0) + noise of variance r, applied with
@@ -247,7 +235,7 @@ bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
   if (!(s > 0) || !std::isfinite(s)) return false;
   for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;
   for (int c = 0; c < kN; ++c) x[c] += k[c] * y;
-  x[kTheta] = WrapAngle(x[kTheta]);
+  x[kTheta] = Wrap(x[kTheta]);
   // e = r k - P1 h', with P1 h' = (P - k (h P)) h' from P's columns i and j.
   for (int row = 0; row < kN; ++row) {
     e[row] = r * k[row] - ((pi[row] - k[row] * hp[i]) + (pj[row] - k[row] * hp_j));
@@ -376,7 +364,7 @@ State Step(const State& x, double linear, double angular, const StepModel& m,
   State next = x;
   next[kX] += d * c;
   next[kY] += d * s;
-  next[kTheta] = WrapAngle(theta + w * dt_s);
+  next[kTheta] = Wrap(theta + w * dt_s);
   next[kV] += m.lag * (u_v - v);
   next[kOmega] += m.lag * (u_w - w);
   next[kGpsBiasE] *= m.decay;
@@ -406,6 +394,11 @@ State Step(const State& x, double linear, double angular, const StepModel& m,
 struct ForwardStep {
   State x_pred;
   StepJacobian F;
+};
+
+// The RTS gain of one step and the prediction it inverts.
+struct StepGain {
+  StateCov C, P_pred;
 };
 
 // Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
@@ -460,7 +453,7 @@ std::vector<Reading> Forward::PlaceReadings(SmootherStats& stats) const {
       ++stats.skipped;
       continue;
     }
-    out.push_back({k, h.t_unix_s, false, {WrapAngle(h.heading_rad), 0.0}});
+    out.push_back({k, h.t_unix_s, false, {Wrap(h.heading_rad), 0.0}});
   }
   // By sample, then time; stable so that equal times keep GPS before heading and input order.
   std::stable_sort(out.begin(), out.end(), [](const Reading& a, const Reading& b) {
@@ -490,7 +483,7 @@ void Forward::Initialize(const Reading& gps, const Reading& heading, State& x, S
     turn += std::abs(w) * dt;
     path += std::abs(v) * dt;
   }
-  const double theta0 = WrapAngle(heading.value.x() - theta_at_heading);
+  const double theta0 = Wrap(heading.value.x() - theta_at_heading);
   const Vec2 offset = Pose2{0, 0, theta0}.Apply(rel_at_gps.translation());
   const Vec2 p0 = gps.value - offset;
 
@@ -571,7 +564,7 @@ void Forward::ApplyGps(const Reading& reading, State& x, StateCov& P, SmootherSt
 
 void Forward::ApplyCompass(const Reading& reading, State& x, StateCov& P, SmootherStats& stats) {
   const double r = p_.sigma_compass_rad * p_.sigma_compass_rad;
-  const double y = WrapAngle(reading.value.x() - x[kTheta] - x[kCompassBias]);
+  const double y = Wrap(reading.value.x() - x[kTheta] - x[kCompassBias]);
   const double s = HPHt(P, kTheta, kCompassBias, kTheta, kCompassBias) + r;
   const double d2 = y * y / s;
   if (!std::isfinite(d2)) {
@@ -783,32 +776,56 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   // RTS, in place (sample k still holds the filtered estimate when step k reads it):
   //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k P_k+1|k = P_k|k F_k';
   //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
-  // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict).
+  // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict). The gain
+  // of step k depends on the forward pass alone, not on the smoothed samples after k, so the
+  // gains of kLanes steps are solved together (CholeskySolveRight), then those steps smoothed.
   StepModels models(params);
-  StateCov PFt, P_pred, C, D, CD;
-  for (std::size_t k = n - 1; k-- > 0;) {
-    const ForwardStep& step = pass.steps[k];
-    Predict(step.F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q, s[k].P, PFt,
-            P_pred);
-    C = PFt;
-    if (!CholeskySolveRight(P_pred, C)) {
-      // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
-      const Eigen::LDLT<StateCov> ldlt(P_pred);
-      const StateCov Ct = ldlt.solve(PFt.transpose());  // C' = P_pred^-1 (F P)
-      C = Ct.transpose();
-      if (ldlt.info() != Eigen::Success || !C.allFinite()) C.setZero();  // keep the filtered
+  StateCov PFt, D, CD;
+  StepGain gains[kLanes];
+  const StateCov* P_preds[kLanes];
+  StateCov* Cs[kLanes];
+  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, Cs[m] = &gains[m].C;
+  for (std::size_t end = n - 1; end > 0;) {  // steps end - 1, end - 2, ... still to smooth
+    const int lanes = static_cast<int>(std::min<std::size_t>(kLanes, end));
+    const auto predict = [&](std::size_t k, StepGain& g) {
+      Predict(pass.steps[k].F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q,
+              s[k].P, PFt, g.P_pred);
+      g.C = PFt;
+    };
+    for (int m = 0; m < kLanes; ++m) {
+      if (m < lanes) {
+        predict(end - 1 - static_cast<std::size_t>(m), gains[m]);
+      } else {  // an idle lane: any positive definite system
+        gains[m].P_pred.setIdentity();
+        gains[m].C.setZero();
+      }
     }
-    State dx = s[k + 1].x - step.x_pred;
-    dx[kTheta] = WrapAngle(dx[kTheta]);
-    State& x = s[k].x;
-    for (int c = 0; c < kN; ++c) {
-      for (int i = 0; i < kN; ++i) x[i] += C(i, c) * dx[c];
+    bool ok[kLanes];
+    CholeskySolveRight(P_preds, Cs, ok);
+    for (int m = 0; m < lanes; ++m) {
+      const std::size_t k = end - 1 - static_cast<std::size_t>(m);
+      StepGain& g = gains[m];
+      if (!ok[m]) {
+        // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
+        predict(k, g);
+        const Eigen::LDLT<StateCov> ldlt(g.P_pred);
+        const StateCov Ct = ldlt.solve(g.C.transpose());  // C' = P_pred^-1 (F P)
+        g.C = Ct.transpose();
+        if (ldlt.info() != Eigen::Success || !g.C.allFinite()) g.C.setZero();  // keep the filtered
+      }
+      State dx = s[k + 1].x - pass.steps[k].x_pred;
+      dx[kTheta] = Wrap(dx[kTheta]);
+      State& x = s[k].x;
+      for (int c = 0; c < kN; ++c) {
+        for (int i = 0; i < kN; ++i) x[i] += g.C(i, c) * dx[c];
+      }
+      x[kTheta] = Wrap(x[kTheta]);
+      D = s[k + 1].P - g.P_pred;
+      CD.noalias() = g.C.lazyProduct(D);
+      s[k].P.noalias() += CD.lazyProduct(g.C.transpose());
+      Symmetrize(s[k].P);
     }
-    x[kTheta] = WrapAngle(x[kTheta]);
-    D = s[k + 1].P - P_pred;
-    Multiply(C, D, CD);
-    AddMultiplyTransposed(CD, C, s[k].P);
-    Symmetrize(s[k].P);
+    end -= static_cast<std::size_t>(lanes);
   }
   return std::move(pass.track);
 }
