@@ -54,6 +54,9 @@
 // Units are SI throughout. Covariances are kept symmetric positive semi-definite: Joseph-form
 // updates, symmetrized after every step; the RTS gain comes from a Cholesky solve (LDLT where
 // the prediction is not numerically positive definite), not an inverse.
+// Cost: the per-step code uses fixed-size storage and allocates nothing (each call allocates its
+// track and, for SmoothSegment, 152 bytes a step that the RTS pass reads back: the prediction's
+// mean and Jacobian; the predicted covariance is recomputed, bit for bit, not stored).
 #pragma once
 
 #include <string>
