@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <memory>
 #include <numbers>
 #include <random>
 #include <string>
@@ -102,9 +103,16 @@ void BM_ForwardFilter(benchmark::State& state) {
 // mean, 140). Issue 18 estimated about 500.
 constexpr double kFlopPerSmoothedSample = 5200;
 
-// Keeps the fastest rate of each benchmark over its repetitions, and prints as usual.
-class BestRateReporter : public benchmark::ConsoleReporter {
+// Keeps the fastest rate of each benchmark over its repetitions, and hands every report on to the
+// display reporter that --benchmark_format chose.
+class BestRateReporter : public benchmark::BenchmarkReporter {
  public:
+  explicit BestRateReporter(benchmark::BenchmarkReporter* display) : display_(display) {}
+  bool ReportContext(const Context& context) override {
+    display_->SetOutputStream(&GetOutputStream());
+    display_->SetErrorStream(&GetErrorStream());
+    return display_->ReportContext(context);
+  }
   void ReportRuns(const std::vector<Run>& runs) override {
     for (const Run& run : runs) {
       if (run.run_type != Run::RT_Iteration) continue;
@@ -113,14 +121,16 @@ class BestRateReporter : public benchmark::ConsoleReporter {
       double& best = best_[run.run_name.function_name];
       best = std::max(best, it->second.value);
     }
-    ConsoleReporter::ReportRuns(runs);
+    display_->ReportRuns(runs);
   }
+  void Finalize() override { display_->Finalize(); }
   double Best(const std::string& name) const {
     const auto it = best_.find(name);
     return it == best_.end() ? 0.0 : it->second;
   }
 
  private:
+  std::unique_ptr<benchmark::BenchmarkReporter> display_;
   std::map<std::string, double> best_;
 };
 
@@ -141,7 +151,7 @@ int main(int argc, char** argv) {
   }
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
-  BestRateReporter reporter;
+  BestRateReporter reporter(benchmark::CreateDefaultDisplayReporter());
   benchmark::RunSpecifiedBenchmarks(&reporter);
   benchmark::Shutdown();
 

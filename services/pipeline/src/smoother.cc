@@ -114,21 +114,14 @@ void LeftMultiplyJacobian(const StepJacobian& F, StateCov& A) {
 // For a symmetric A this is (F A)' entry for entry, bit for bit: the same products summed in the
 // same order as LeftMultiplyJacobian's.
 void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
-  const double* a = A.data();
-  const double *ax = a + kN * kX, *ay = a + kN * kY, *ath = a + kN * kTheta, *av = a + kN * kV,
-               *aw = a + kN * kOmega, *acb = a + kN * kCompassBias, *abe = a + kN * kGpsBiasE,
-               *abn = a + kN * kGpsBiasN;
-  double* o = out.data();
-  for (int i = 0; i < kN; ++i) {
-    o[i + kN * kX] = ax[i] + (F.x_th * ath[i] + F.x_v * av[i] + F.x_w * aw[i]);
-    o[i + kN * kY] = ay[i] + (F.y_th * ath[i] + F.y_v * av[i] + F.y_w * aw[i]);
-    o[i + kN * kTheta] = ath[i] + F.th_w * aw[i];
-    o[i + kN * kV] = av[i] * F.v_v;
-    o[i + kN * kOmega] = aw[i] * F.w_w;
-    o[i + kN * kCompassBias] = acb[i];
-    o[i + kN * kGpsBiasE] = abe[i] * F.be;
-    o[i + kN * kGpsBiasN] = abn[i] * F.bn;
-  }
+  out.col(kX) = A.col(kX) + (F.x_th * A.col(kTheta) + F.x_v * A.col(kV) + F.x_w * A.col(kOmega));
+  out.col(kY) = A.col(kY) + (F.y_th * A.col(kTheta) + F.y_v * A.col(kV) + F.y_w * A.col(kOmega));
+  out.col(kTheta) = A.col(kTheta) + F.th_w * A.col(kOmega);
+  out.col(kV) = A.col(kV) * F.v_v;
+  out.col(kOmega) = A.col(kOmega) * F.w_w;
+  out.col(kCompassBias) = A.col(kCompassBias);
+  out.col(kGpsBiasE) = A.col(kGpsBiasE) * F.be;
+  out.col(kGpsBiasN) = A.col(kGpsBiasN) * F.bn;
 }
 
 // The prediction of one step, P_pred = F P F' + Q (Q diagonal, q its diagonal; symmetrized), for
@@ -224,26 +217,19 @@ void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLane
 // (h P is then P h', a contiguous column). Returns false (x, P untouched) when the innovation
 // variance is not positive.
 bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
-  static constexpr double kZeroColumn[kN] = {};
-  double* p = P.data();
-  const double* pi = p + kN * i;
-  const double* pj = j >= 0 ? p + kN * j : kZeroColumn;
-  double hp[kN], k[kN], e[kN];
-  for (int c = 0; c < kN; ++c) hp[c] = pi[c] + pj[c];
+  const State hp = j >= 0 ? State(P.col(i) + P.col(j)) : State(P.col(i));
   const double hp_j = j >= 0 ? hp[j] : 0.0;
   const double s = hp[i] + hp_j + r;
   if (!(s > 0) || !std::isfinite(s)) return false;
-  for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;
-  for (int c = 0; c < kN; ++c) x[c] += k[c] * y;
+  const State k = hp / s;
+  x += k * y;
   x[kTheta] = Wrap(x[kTheta]);
   // e = r k - P1 h', with P1 h' = (P - k (h P)) h' from P's columns i and j.
-  for (int row = 0; row < kN; ++row) {
-    e[row] = r * k[row] - ((pi[row] - k[row] * hp[i]) + (pj[row] - k[row] * hp_j));
-  }
-  for (int c = 0; c < kN; ++c) {
-    double* pc = p + kN * c;
-    for (int row = 0; row < kN; ++row) pc[row] = (pc[row] - k[row] * hp[c]) + e[row] * k[c];
-  }
+  const State p1h = j >= 0 ? State((P.col(i) - k * hp[i]) + (P.col(j) - k * hp_j))
+                           : State(P.col(i) - k * hp[i]);
+  const State e = r * k - p1h;
+  P.noalias() -= k * hp.transpose();
+  P.noalias() += e * k.transpose();
   Symmetrize(P);
   return true;
 }
