@@ -38,9 +38,16 @@ SincValue Sinc(double h) {
 
 double CleanCommand(double c) { return std::isfinite(c) ? std::clamp(c, -1.0, 1.0) : 0.0; }
 
+// WrapAngle, with the common case of an angle already in (-pi, pi] returned as it is (what
+// std::remainder gives it, bit for bit) without the call, which costs as much as a scalar
+// update's arithmetic.
+double Wrap(double a_rad) { return a_rad > -kPi && a_rad <= kPi ? a_rad : WrapAngle(a_rad); }
+
 // Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Plain loops rather
 // than Eigen expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression
-// templates 5-50x slower than these loops; optimized builds run both about as fast.
+// templates 5-50x slower than these loops; optimized builds run both about as fast. Wherever the
+// math allows, the inner loop runs down a contiguous column (8 doubles), which the compiler
+// vectorizes.
 constexpr int kN = kStateDim;
 
 void Symmetrize(StateCov& P) {
@@ -51,17 +58,13 @@ void Symmetrize(StateCov& P) {
   }
 }
 
-void TransposeInPlace(StateCov& A) {
-  double* a = A.data();
-  for (int j = 0; j < kN; ++j) {
-    for (int i = 0; i < j; ++i) std::swap(a[i + kN * j], a[j + kN * i]);
-  }
-}
-
 // The entries of a process Jacobian that differ from the identity (ProcessStep sets no others):
 // 11 numbers instead of 64, so the RTS pass keeps one per step cheaply.
 struct StepJacobian {
-  double x_th, x_v, x_w, y_th, y_v, y_w, th_w, v_v, w_w, be, bn;
+  double x_th = 0, x_v = 0, x_w = 0, y_th = 0, y_v = 0, y_w = 0, th_w = 0;
+  double v_v = 1, w_w = 1, be = 1, bn = 1;
+
+  StepJacobian() = default;
   explicit StepJacobian(const StateCov& F)
       : x_th(F(kX, kTheta)),
         x_v(F(kX, kV)),
@@ -74,6 +77,22 @@ struct StepJacobian {
         w_w(F(kOmega, kOmega)),
         be(F(kGpsBiasE, kGpsBiasE)),
         bn(F(kGpsBiasN, kGpsBiasN)) {}
+
+  StateCov Matrix() const {
+    StateCov F = StateCov::Identity();
+    F(kX, kTheta) = x_th;
+    F(kX, kV) = x_v;
+    F(kX, kOmega) = x_w;
+    F(kY, kTheta) = y_th;
+    F(kY, kV) = y_v;
+    F(kY, kOmega) = y_w;
+    F(kTheta, kOmega) = th_w;
+    F(kV, kV) = v_v;
+    F(kOmega, kOmega) = w_w;
+    F(kGpsBiasE, kGpsBiasE) = be;
+    F(kGpsBiasN, kGpsBiasN) = bn;
+    return F;
+  }
 };
 
 // A <- F A by row operations: a tenth of the work of a dense product.
@@ -91,36 +110,31 @@ void LeftMultiplyJacobian(const StepJacobian& F, StateCov& A) {
   }
 }
 
-// out = A B (out distinct from A and B). Column by column, out(:, j) = sum_k A(:, k) B(k, j):
-// the inner loop runs down contiguous columns.
-void Multiply(const StateCov& A, const StateCov& B, StateCov& out) {
-  const double* a = A.data();
-  const double* b = B.data();
-  double* o = out.data();
-  for (int j = 0; j < kN; ++j) {
-    double* oj = o + kN * j;
-    for (int i = 0; i < kN; ++i) oj[i] = 0;
-    for (int k = 0; k < kN; ++k) {
-      const double bkj = b[k + kN * j];
-      const double* ak = a + kN * k;
-      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bkj;
-    }
-  }
+// out = A F' (out distinct from A) by column operations: column c of out is sum_j A(:, j) F(c, j).
+// For a symmetric A this is (F A)' entry for entry, bit for bit: the same products summed in the
+// same order as LeftMultiplyJacobian's.
+void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
+  out.col(kX) = A.col(kX) + (F.x_th * A.col(kTheta) + F.x_v * A.col(kV) + F.x_w * A.col(kOmega));
+  out.col(kY) = A.col(kY) + (F.y_th * A.col(kTheta) + F.y_v * A.col(kV) + F.y_w * A.col(kOmega));
+  out.col(kTheta) = A.col(kTheta) + F.th_w * A.col(kOmega);
+  out.col(kV) = A.col(kV) * F.v_v;
+  out.col(kOmega) = A.col(kOmega) * F.w_w;
+  out.col(kCompassBias) = A.col(kCompassBias);
+  out.col(kGpsBiasE) = A.col(kGpsBiasE) * F.be;
+  out.col(kGpsBiasN) = A.col(kGpsBiasN) * F.bn;
 }
 
-// out += A B' (out distinct from A and B): out(:, j) += sum_k A(:, k) B(j, k).
-void AddMultiplyTransposed(const StateCov& A, const StateCov& B, StateCov& out) {
-  const double* a = A.data();
-  const double* b = B.data();
-  double* o = out.data();
-  for (int j = 0; j < kN; ++j) {
-    double* oj = o + kN * j;
-    for (int k = 0; k < kN; ++k) {
-      const double bjk = b[j + kN * k];
-      const double* ak = a + kN * k;
-      for (int i = 0; i < kN; ++i) oj[i] += ak[i] * bjk;
-    }
-  }
+// The prediction of one step, P_pred = F P F' + Q (Q diagonal, q its diagonal; symmetrized), for
+// a symmetric P, and the product P F' it is made from. The forward pass and the RTS pass both
+// call this, so the RTS pass recomputes the forward pass's prediction bit for bit instead of
+// storing it (512 bytes per sample less to write and read back), and gets P F' for its gain.
+void Predict(const StepJacobian& F, const State& q, const StateCov& P, StateCov& PFt,
+             StateCov& P_pred) {
+  RightMultiplyJacobianTransposed(P, F, PFt);
+  P_pred = PFt;
+  LeftMultiplyJacobian(F, P_pred);
+  for (int i = 0; i < kN; ++i) P_pred(i, i) += q[i];
+  Symmetrize(P_pred);
 }
 
 // Whether state j is pinned in A: its row and column exactly 0 (the paper variant's biases).
@@ -131,73 +145,91 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// Solves A X = B (A symmetric positive definite) in place of B by Cholesky, A = L L'. A state
-// whose row and column of A are exactly 0 (pinned, known exactly) is left out: its row of X is 0,
-// the others solve the rest of the system (the pseudo-inverse solution, what the RTS gain of a
-// filter without that state is). Returns false, with B unspecified, when the rest of A is not
-// numerically positive definite.
-bool CholeskySolve(const StateCov& A, StateCov& B) {
-  double l[kN * kN] = {};  // lower triangle, column-major
-  double inv_diag[kN];
-  const double* a = A.data();
+// The RTS gains are solved kLanes steps at a time: each is a chain of dependent square roots,
+// divisions and substitutions that leaves the processor waiting (measured: 8 square roots and
+// divisions in a chain cost as much as a whole forward step), and kLanes independent ones run
+// side by side. Every matrix entry is an Eigen::Array of kLanes values, one per system, so each
+// operation of the plain one-system algorithm runs on all of them as one vector operation; within
+// a lane the operations and their order are the plain algorithm's.
+constexpr int kLanes = 4;
+using Lanes = Eigen::Array<double, kLanes, 1>;
+using LaneMatrix = Lanes[kN * kN];  // column-major, like StateCov
+
+// Solves X A = B (A symmetric positive definite) for X in place of B, for kLanes independent
+// systems at once, by Cholesky, A = L L': first Y L' = B, then X L = Y, each a sweep over the
+// columns of B. A state whose row and column of A are exactly 0 (pinned, known exactly) is left
+// out: its column of X is 0, the others solve the rest of the system (the pseudo-inverse
+// solution, what the RTS gain of a filter without that state is). ok[m] is false, with B[m]
+// unspecified, where the rest of A[m] is not numerically positive definite.
+void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLanes],
+                        bool ok[kLanes]) {
+  LaneMatrix a, l, b;
+  for (int m = 0; m < kLanes; ++m) {
+    ok[m] = true;
+    const double* am = A[m]->data();
+    const double* bm = B[m]->data();
+    for (int i = 0; i < kN * kN; ++i) a[i][m] = am[i], b[i][m] = bm[i];
+  }
+  Lanes inv_diag[kN];
   for (int j = 0; j < kN; ++j) {
-    double d = a[j + kN * j];
+    Lanes d = a[j + kN * j];
     for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
-    if (d == 0.0 && Pinned(a, j)) {
-      inv_diag[j] = 0.0;  // column j of L stays 0: x_j = 0, and no other row sees it
-      continue;
+    l[j + kN * j] = d.sqrt();
+    inv_diag[j] = l[j + kN * j].inverse();
+    for (int m = 0; m < kLanes; ++m) {
+      if (d[m] == 0.0 && Pinned(A[m]->data(), j)) {
+        // Column j of L is 0: column j of X is 0, and no other sees it.
+        l[j + kN * j][m] = inv_diag[j][m] = 0.0;
+      } else if (!(d[m] > 1e-300)) {
+        ok[m] = false;
+        l[j + kN * j][m] = inv_diag[j][m] = 0.0;  // keeps the lane finite; its result is unused
+      }
     }
-    if (!(d > 1e-300)) return false;
-    const double ljj = std::sqrt(d);
-    l[j + kN * j] = ljj;
-    inv_diag[j] = 1.0 / ljj;
     for (int i = j + 1; i < kN; ++i) {
-      double v = a[i + kN * j];
+      Lanes v = a[i + kN * j];
       for (int k = 0; k < j; ++k) v -= l[i + kN * k] * l[j + kN * k];
       l[i + kN * j] = v * inv_diag[j];
     }
   }
-  double* b = B.data();
-  for (int c = 0; c < kN; ++c) {
-    double* col = b + kN * c;
-    for (int i = 0; i < kN; ++i) {  // L y = b
-      double v = col[i];
-      for (int k = 0; k < i; ++k) v -= l[i + kN * k] * col[k];
-      col[i] = v * inv_diag[i];
+  for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
+    for (int k = 0; k < c; ++k) {
+      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[c + kN * k];
     }
-    for (int i = kN - 1; i >= 0; --i) {  // L' x = y
-      double v = col[i];
-      for (int k = i + 1; k < kN; ++k) v -= l[k + kN * i] * col[k];
-      col[i] = v * inv_diag[i];
-    }
+    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
   }
-  return true;
+  for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
+    for (int k = c + 1; k < kN; ++k) {
+      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[k + kN * c];
+    }
+    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
+  }
+  for (int m = 0; m < kLanes; ++m) {
+    double* bm = B[m]->data();
+    for (int i = 0; i < kN * kN; ++i) bm[i] = b[i][m];
+  }
 }
 
 // A scalar measurement z = x[i] (+ x[j] when j >= 0) + noise of variance r, applied with
 // residual y = z - h(x). Joseph form, P <- (I - k h) P (I - k h)' + r k k', computed as two
-// rank-one corrections: P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k'. Sequential
-// scalar updates equal the joint update here: every measurement is linear in x and its noise
-// components are independent. Returns false (x, P untouched) when the innovation variance is
-// not positive.
+// rank-one corrections, P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k', in one sweep:
+// P1 h' is formed from P first. Sequential scalar updates equal the joint update here: every
+// measurement is linear in x and its noise components are independent. P must be symmetric
+// (h P is then P h', a contiguous column). Returns false (x, P untouched) when the innovation
+// variance is not positive.
 bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
-  double* p = P.data();
-  double hp[kN], k[kN], p1h[kN];
-  for (int c = 0; c < kN; ++c) hp[c] = p[i + kN * c] + (j >= 0 ? p[j + kN * c] : 0.0);
-  const double s = hp[i] + (j >= 0 ? hp[j] : 0.0) + r;
+  const State hp = j >= 0 ? State(P.col(i) + P.col(j)) : State(P.col(i));
+  const double hp_j = j >= 0 ? hp[j] : 0.0;
+  const double s = hp[i] + hp_j + r;
   if (!(s > 0) || !std::isfinite(s)) return false;
-  for (int c = 0; c < kN; ++c) k[c] = hp[c] / s;  // P h' = (h P)' for a symmetric P
-  for (int c = 0; c < kN; ++c) x[c] += k[c] * y;
-  x[kTheta] = WrapAngle(x[kTheta]);
-  for (int c = 0; c < kN; ++c) {
-    for (int row = 0; row < kN; ++row) p[row + kN * c] -= k[row] * hp[c];
-  }
-  for (int row = 0; row < kN; ++row) {
-    p1h[row] = p[row + kN * i] + (j >= 0 ? p[row + kN * j] : 0.0);
-  }
-  for (int c = 0; c < kN; ++c) {
-    for (int row = 0; row < kN; ++row) p[row + kN * c] += (r * k[row] - p1h[row]) * k[c];
-  }
+  const State k = hp / s;
+  x += k * y;
+  x[kTheta] = Wrap(x[kTheta]);
+  // e = r k - P1 h', with P1 h' = (P - k (h P)) h' from P's columns i and j.
+  const State p1h = j >= 0 ? State((P.col(i) - k * hp[i]) + (P.col(j) - k * hp_j))
+                           : State(P.col(i) - k * hp[i]);
+  const State e = r * k - p1h;
+  P.noalias() -= k * hp.transpose();
+  P.noalias() += e * k.transpose();
   Symmetrize(P);
   return true;
 }
@@ -267,20 +299,107 @@ void ValidateSegment(const FilteredSegment& s) {
   }
 }
 
-// Everything the forward pass produces: the filtered track, and for the RTS pass the predicted
-// means and covariances and the step Jacobians.
+// The constants of a process step of dt_s: the factors of the lag toward the command and of the
+// GPS bias decay, and the diagonal of the process noise. Made once per step length (a segment has
+// a few: its times are unix seconds, so a 10 Hz step differs in its last bits), not once per step.
+struct StepModel {
+  double dt_s = 0, lag = 0, decay = 1;
+  State q = State::Zero();
+
+  StepModel() = default;
+  StepModel(double dt, const SmootherParams& p)
+      : dt_s(dt),
+        lag(-std::expm1(-dt / p.tau_s)),
+        decay(std::exp(-dt / p.gps_bias_tau_s)),
+        q(internal::ProcessNoise(dt, p).diagonal()) {}
+};
+
+// The step models of the last few step lengths seen (a fixed array, no allocation).
+class StepModels {
+ public:
+  explicit StepModels(const SmootherParams& p) : p_(p) {}
+  const StepModel& For(double dt_s) {
+    for (const StepModel& m : models_) {
+      if (m.dt_s == dt_s) return m;
+    }
+    StepModel& m = models_[next_];
+    next_ = (next_ + 1) % kSize;
+    m = StepModel(dt_s, p_);
+    return m;
+  }
+
+ private:
+  static constexpr int kSize = 4;
+  const SmootherParams& p_;
+  StepModel models_[kSize];  // dt_s 0 (no step has it) until used
+  int next_ = 0;
+};
+
+// One process-model step with the constants of `m`: the predicted mean (theta wrapped) and, when
+// J is given, the Jacobian's entries (internal::ProcessStep's math).
+State Step(const State& x, double linear, double angular, const StepModel& m,
+           const SmootherParams& params, StepJacobian* J) {
+  const double dt_s = m.dt_s;
+  const double v = x[kV], w = x[kOmega], theta = x[kTheta];
+  const double half = 0.5 * w * dt_s;
+  const SincValue sinc = Sinc(half);
+  const double d = v * dt_s * sinc.value;  // chord length
+  const double c = std::cos(theta + half), s = std::sin(theta + half);
+  const double u_v = linear * params.max_linear_mps, u_w = angular * params.max_angular_rps;
+
+  State next = x;
+  next[kX] += d * c;
+  next[kY] += d * s;
+  next[kTheta] = Wrap(theta + w * dt_s);
+  next[kV] += m.lag * (u_v - v);
+  next[kOmega] += m.lag * (u_w - w);
+  next[kGpsBiasE] *= m.decay;
+  next[kGpsBiasN] *= m.decay;
+
+  if (J) {
+    J->x_th = -d * s;
+    J->y_th = d * c;
+    const double dd_dv = dt_s * sinc.value;
+    J->x_v = dd_dv * c;
+    J->y_v = dd_dv * s;
+    // d depends on omega through sinc(omega dt / 2), the direction through theta + omega dt / 2.
+    const double dd_dw = v * dt_s * sinc.derivative * 0.5 * dt_s;
+    J->x_w = dd_dw * c - d * s * 0.5 * dt_s;
+    J->y_w = dd_dw * s + d * c * 0.5 * dt_s;
+    J->th_w = dt_s;
+    J->v_v = 1.0 - m.lag;
+    J->w_w = 1.0 - m.lag;
+    J->be = m.decay;
+    J->bn = m.decay;
+  }
+  return next;
+}
+
+// What the RTS pass needs of the step k -> k+1 besides the filtered estimate at k (which the
+// track holds): the predicted mean x_{k+1|k} and the Jacobian; 152 bytes.
+struct ForwardStep {
+  State x_pred;
+  StepJacobian F;
+};
+
+// The RTS gain of one step and the prediction it inverts.
+struct StepGain {
+  StateCov C, P_pred;
+};
+
+// Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
+// every step k -> k+1.
 struct ForwardPass {
-  Track track;                // filtered estimates
-  std::vector<State> x_pred;  // x_pred[k] = x_{k|k-1}; x_pred[0] is the prior
-  std::vector<StateCov> P_pred;
-  std::vector<StepJacobian> F;  // F[k]: Jacobian of the step k -> k+1
+  Track track;  // filtered estimates
+  std::vector<ForwardStep> steps;
 };
 
 class Forward {
  public:
   Forward(const FilteredSegment& seg, const SmootherParams& p) : seg_(seg), p_(p) {}
 
-  ForwardPass Run(bool keep_for_smoother);
+  // With keep_steps, also what the RTS pass needs (ForwardPass::steps).
+  ForwardPass Run(bool keep_steps);
 
  private:
   double UV(std::size_t k) const { return CleanCommand(seg_.linear[k]) * p_.max_linear_mps; }
@@ -320,7 +439,7 @@ std::vector<Reading> Forward::PlaceReadings(SmootherStats& stats) const {
       ++stats.skipped;
       continue;
     }
-    out.push_back({k, h.t_unix_s, false, {WrapAngle(h.heading_rad), 0.0}});
+    out.push_back({k, h.t_unix_s, false, {Wrap(h.heading_rad), 0.0}});
   }
   // By sample, then time; stable so that equal times keep GPS before heading and input order.
   std::stable_sort(out.begin(), out.end(), [](const Reading& a, const Reading& b) {
@@ -350,7 +469,7 @@ void Forward::Initialize(const Reading& gps, const Reading& heading, State& x, S
     turn += std::abs(w) * dt;
     path += std::abs(v) * dt;
   }
-  const double theta0 = WrapAngle(heading.value.x() - theta_at_heading);
+  const double theta0 = Wrap(heading.value.x() - theta_at_heading);
   const Vec2 offset = Pose2{0, 0, theta0}.Apply(rel_at_gps.translation());
   const Vec2 p0 = gps.value - offset;
 
@@ -431,7 +550,7 @@ void Forward::ApplyGps(const Reading& reading, State& x, StateCov& P, SmootherSt
 
 void Forward::ApplyCompass(const Reading& reading, State& x, StateCov& P, SmootherStats& stats) {
   const double r = p_.sigma_compass_rad * p_.sigma_compass_rad;
-  const double y = WrapAngle(reading.value.x() - x[kTheta] - x[kCompassBias]);
+  const double y = Wrap(reading.value.x() - x[kTheta] - x[kCompassBias]);
   const double s = HPHt(P, kTheta, kCompassBias, kTheta, kCompassBias) + r;
   const double d2 = y * y / s;
   if (!std::isfinite(d2)) {
@@ -452,7 +571,7 @@ void Forward::ApplyCompass(const Reading& reading, State& x, StateCov& P, Smooth
   compass_gated_run_ = 0;
 }
 
-ForwardPass Forward::Run(bool keep_for_smoother) {
+ForwardPass Forward::Run(bool keep_steps) {
   ForwardPass out;
   SmootherStats& stats = out.track.stats;
   const std::vector<Reading> readings = PlaceReadings(stats);
@@ -462,29 +581,21 @@ ForwardPass Forward::Run(bool keep_for_smoother) {
       std::find_if(readings.begin(), readings.end(), [](const Reading& r) { return !r.is_gps; });
   if (first_gps == readings.end() || first_heading == readings.end()) return out;
 
+  // Every buffer is sized once here; the loop below allocates nothing.
   const std::size_t n = seg_.t_unix_s.size();
   std::vector<TrackSample>& samples = out.track.samples;
-  samples.resize(n);
-  if (keep_for_smoother) {
-    out.x_pred.resize(n);
-    out.P_pred.resize(n);
-    out.F.reserve(n > 0 ? n - 1 : 0);
-  }
+  samples.reserve(n);
+  if (keep_steps) out.steps.reserve(n > 0 ? n - 1 : 0);
 
   State x;
-  StateCov P;
+  StateCov P, PFt, P_next;
   Initialize(*first_gps, *first_heading, x, P);
   ++stats.gps_used;
   ++stats.compass_used;
 
-  double Q_dt = 0.1;
-  StateCov Q = internal::ProcessNoise(Q_dt, p_);
+  StepModels models(p_);
   std::size_t next = 0;
   for (std::size_t k = 0; k < n; ++k) {
-    if (keep_for_smoother) {
-      out.x_pred[k] = x;
-      out.P_pred[k] = P;
-    }
     ApplyWheel(k, x, P, stats);
     for (; next < readings.size() && readings[next].sample == static_cast<int>(k); ++next) {
       const auto it = readings.begin() + static_cast<std::ptrdiff_t>(next);
@@ -495,23 +606,15 @@ ForwardPass Forward::Run(bool keep_for_smoother) {
         ApplyCompass(readings[next], x, P, stats);
       }
     }
-    samples[k].t_unix_s = seg_.t_unix_s[k];
-    samples[k].x = x;
-    samples[k].P = P;
+    samples.push_back(TrackSample{seg_.t_unix_s[k], x, P});
     if (k + 1 == n) break;
 
-    const double dt = seg_.t_unix_s[k + 1] - seg_.t_unix_s[k];
-    if (dt != Q_dt) {
-      Q_dt = dt;
-      Q = internal::ProcessNoise(dt, p_);
-    }
-    StateCov F;
-    x = internal::ProcessStep(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), dt,
-                              p_, &F);
-    if (keep_for_smoother) out.F.emplace_back(F);
-    P = internal::PropagateCovariance(F, P);
-    for (int i = 0; i < kN; ++i) P(i, i) += Q(i, i);  // Q is diagonal
-    Symmetrize(P);
+    const StepModel& model = models.For(seg_.t_unix_s[k + 1] - seg_.t_unix_s[k]);
+    StepJacobian F;
+    x = Step(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), model, p_, &F);
+    if (keep_steps) out.steps.push_back(ForwardStep{x, F});
+    Predict(F, model.q, P, PFt, P_next);
+    P = P_next;
   }
   return out;
 }
@@ -541,50 +644,17 @@ namespace internal {
 
 State ProcessStep(const State& x, double linear, double angular, double dt_s,
                   const SmootherParams& params, StateCov* F) {
-  const double v = x[kV], w = x[kOmega], theta = x[kTheta];
-  const double half = 0.5 * w * dt_s;
-  const SincValue sinc = Sinc(half);
-  const double d = v * dt_s * sinc.value;  // chord length
-  const double c = std::cos(theta + half), s = std::sin(theta + half);
-  const double lag = -std::expm1(-dt_s / params.tau_s);
-  const double decay = std::exp(-dt_s / params.gps_bias_tau_s);
-  const double u_v = linear * params.max_linear_mps, u_w = angular * params.max_angular_rps;
-
-  State next = x;
-  next[kX] += d * c;
-  next[kY] += d * s;
-  next[kTheta] = WrapAngle(theta + w * dt_s);
-  next[kV] += lag * (u_v - v);
-  next[kOmega] += lag * (u_w - w);
-  next[kGpsBiasE] *= decay;
-  next[kGpsBiasN] *= decay;
-
-  if (F) {
-    F->setIdentity();
-    (*F)(kX, kTheta) = -d * s;
-    (*F)(kY, kTheta) = d * c;
-    const double dd_dv = dt_s * sinc.value;
-    (*F)(kX, kV) = dd_dv * c;
-    (*F)(kY, kV) = dd_dv * s;
-    // d depends on omega through sinc(omega dt / 2), the direction through theta + omega dt / 2.
-    const double dd_dw = v * dt_s * sinc.derivative * 0.5 * dt_s;
-    (*F)(kX, kOmega) = dd_dw * c - d * s * 0.5 * dt_s;
-    (*F)(kY, kOmega) = dd_dw * s + d * c * 0.5 * dt_s;
-    (*F)(kTheta, kOmega) = dt_s;
-    (*F)(kV, kV) = 1.0 - lag;
-    (*F)(kOmega, kOmega) = 1.0 - lag;
-    (*F)(kGpsBiasE, kGpsBiasE) = decay;
-    (*F)(kGpsBiasN, kGpsBiasN) = decay;
-  }
+  StepJacobian J;
+  const State next = Step(x, linear, angular, StepModel(dt_s, params), params, F ? &J : nullptr);
+  if (F) *F = J.Matrix();
   return next;
 }
 
 StateCov PropagateCovariance(const StateCov& F, const StateCov& P) {
-  // F P F' = F (F P)' for a symmetric P.
+  // F P F' = F (P F') for a symmetric P.
   const StepJacobian J(F);
-  StateCov A = P;
-  LeftMultiplyJacobian(J, A);
-  TransposeInPlace(A);
+  StateCov A;
+  RightMultiplyJacobianTransposed(P, J, A);
   LeftMultiplyJacobian(J, A);
   return A;
 }
@@ -690,31 +760,58 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   if (n == 0) return std::move(pass.track);
 
   // RTS, in place (sample k still holds the filtered estimate when step k reads it):
-  //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k' = P_k+1|k^-1 (F_k P_k|k);
+  //   C_k = P_k|k F_k' P_k+1|k^-1, from a solve: C_k P_k+1|k = P_k|k F_k';
   //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
-  StateCov Ct, C, D, CD;
-  for (std::size_t k = n - 1; k-- > 0;) {
-    const StateCov& P_pred = pass.P_pred[k + 1];
-    Ct = s[k].P;
-    LeftMultiplyJacobian(pass.F[k], Ct);
-    if (!CholeskySolve(P_pred, Ct)) {
-      // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
-      const Eigen::LDLT<StateCov> ldlt(P_pred);
-      StateCov FP = s[k].P;
-      LeftMultiplyJacobian(pass.F[k], FP);
-      Ct = ldlt.solve(FP);
-      if (ldlt.info() != Eigen::Success || !Ct.allFinite()) Ct.setZero();  // keep the filtered
+  // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict). The gain
+  // of step k depends on the forward pass alone, not on the smoothed samples after k, so the
+  // gains of kLanes steps are solved together (CholeskySolveRight), then those steps smoothed.
+  StepModels models(params);
+  StateCov PFt, D, CD;
+  StepGain gains[kLanes];
+  const StateCov* P_preds[kLanes];
+  StateCov* Cs[kLanes];
+  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, Cs[m] = &gains[m].C;
+  for (std::size_t end = n - 1; end > 0;) {  // steps end - 1, end - 2, ... still to smooth
+    const int lanes = static_cast<int>(std::min<std::size_t>(kLanes, end));
+    const auto predict = [&](std::size_t k, StepGain& g) {
+      Predict(pass.steps[k].F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q,
+              s[k].P, PFt, g.P_pred);
+      g.C = PFt;
+    };
+    for (int m = 0; m < kLanes; ++m) {
+      if (m < lanes) {
+        predict(end - 1 - static_cast<std::size_t>(m), gains[m]);
+      } else {  // an idle lane: any positive definite system
+        gains[m].P_pred.setIdentity();
+        gains[m].C.setZero();
+      }
     }
-    C = Ct;
-    TransposeInPlace(C);
-    State dx = s[k + 1].x - pass.x_pred[k + 1];
-    dx[kTheta] = WrapAngle(dx[kTheta]);
-    s[k].x += C * dx;
-    s[k].x[kTheta] = WrapAngle(s[k].x[kTheta]);
-    D = s[k + 1].P - P_pred;
-    Multiply(C, D, CD);
-    AddMultiplyTransposed(CD, C, s[k].P);
-    Symmetrize(s[k].P);
+    bool ok[kLanes];
+    CholeskySolveRight(P_preds, Cs, ok);
+    for (int m = 0; m < lanes; ++m) {
+      const std::size_t k = end - 1 - static_cast<std::size_t>(m);
+      StepGain& g = gains[m];
+      if (!ok[m]) {
+        // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
+        predict(k, g);
+        const Eigen::LDLT<StateCov> ldlt(g.P_pred);
+        const StateCov Ct = ldlt.solve(g.C.transpose());  // C' = P_pred^-1 (F P)
+        g.C = Ct.transpose();
+        if (ldlt.info() != Eigen::Success || !g.C.allFinite()) g.C.setZero();  // keep the filtered
+      }
+      State dx = s[k + 1].x - pass.steps[k].x_pred;
+      dx[kTheta] = Wrap(dx[kTheta]);
+      State& x = s[k].x;
+      for (int c = 0; c < kN; ++c) {
+        for (int i = 0; i < kN; ++i) x[i] += g.C(i, c) * dx[c];
+      }
+      x[kTheta] = Wrap(x[kTheta]);
+      D = s[k + 1].P - g.P_pred;
+      CD.noalias() = g.C.lazyProduct(D);
+      s[k].P.noalias() += CD.lazyProduct(g.C.transpose());
+      Symmetrize(s[k].P);
+    }
+    end -= static_cast<std::size_t>(lanes);
   }
   return std::move(pass.track);
 }
