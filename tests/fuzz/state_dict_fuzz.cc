@@ -49,6 +49,9 @@ void WriteArchive(const uint8_t* pkl, size_t size) {
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   static const bool once = [] {
     torch::set_num_threads(1);
+    // The path first: the exit handler runs before the path's destructor only if the path was
+    // made before the handler was registered.
+    (void)ArchivePath();
     std::atexit([] { std::filesystem::remove(ArchivePath()); });
     return true;
   }();

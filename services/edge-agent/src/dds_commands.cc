@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <stdexcept>
 
 #include "common/dds.h"
@@ -33,7 +34,8 @@ std::optional<TeleopValue> TeleopFromSample(const erz_fleet_TeleopCommand& s, st
 
 std::vector<mission::MissionWaypoint> WaypointsFromDds(const dds_sequence_erz_fleet_Waypoint& seq) {
   std::vector<mission::MissionWaypoint> out;
-  for (const erz_fleet_Waypoint& w : dds::View(seq)) {
+  for (std::uint32_t i = 0; i < seq._length; ++i) {
+    const erz_fleet_Waypoint& w = seq._buffer[i];
     mission::MissionWaypoint m;
     m.lat_deg = w.lat_deg;
     m.lon_deg = w.lon_deg;
