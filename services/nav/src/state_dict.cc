@@ -173,7 +173,8 @@ class Unpickler {
         case 't': Push(Tuple(PopToMark())); break;
         case 0x85: case 0x86: case 0x87: {  // TUPLE1..3
           const std::size_t n = op - 0x84;
-          if (stack_.size() < n) Fail("stack underflow");
+          // The n items must lie above the latest MARK, as Pop's do.
+          if (stack_.size() < n + (marks_.empty() ? 0 : marks_.back())) Fail("stack underflow");
           std::vector<ValuePtr> items(stack_.end() - n, stack_.end());
           stack_.resize(stack_.size() - n);
           Push(Tuple(std::move(items)));
@@ -315,6 +316,7 @@ class Unpickler {
     if (marks_.empty()) Fail("no MARK");
     const std::size_t mark = marks_.back();
     marks_.pop_back();
+    if (mark > stack_.size()) Fail("stack underflow below MARK");
     std::vector<ValuePtr> items(stack_.begin() + static_cast<std::ptrdiff_t>(mark), stack_.end());
     stack_.resize(mark);
     return items;
