@@ -38,33 +38,13 @@
 # ERZ_NETNS_KEEP=1 keeps the run's folder (logs) for a look after a failure.
 set -uo pipefail
 
-# --- cleanup (also the watchdog's entry point: fleet_netns_test.sh --cleanup RUN PREFIX) ---
+LOG_PREFIX=netns
+# shellcheck source=tests/netns/lib.sh source-path=SCRIPTDIR
+source "$(dirname "$(realpath "$0")")/lib.sh"
 
-PG_BIN=/usr/lib/postgresql/15/bin
-
-cleanup_run() {
-  local run="$1" prefix="$2" ns pids
-  if [[ -f "$run/pg/data/postmaster.pid" ]]; then
-    runuser -u postgres -- "$PG_BIN/pg_ctl" -D "$run/pg/data" -m immediate -w stop \
-      >/dev/null 2>&1
-  fi
-  for ns in $(ip netns list 2>/dev/null | awk '{print $1}' | grep -F -- "$prefix-"); do
-    pids=$(ip netns pids "$ns" 2>/dev/null)
-    # shellcheck disable=SC2086  # one word per pid
-    [[ -n "$pids" ]] && kill -9 $pids 2>/dev/null
-  done
-  for ns in $(ip netns list 2>/dev/null | awk '{print $1}' | grep -F -- "$prefix-"); do
-    ip netns del "$ns" 2>/dev/null
-  done
-  if [[ "${ERZ_NETNS_KEEP:-0}" == 1 ]]; then
-    echo "netns: kept $run"
-  else
-    rm -rf "$run"
-  fi
-}
-
+# The watchdog's entry point: fleet_netns_test.sh --cleanup RUN PREFIX.
 if [[ "${1:-}" == --cleanup ]]; then
-  cleanup_run "$2" "$3"
+  netns_cleanup_run "$2" "$3"
   exit 0
 fi
 
@@ -74,146 +54,27 @@ if [[ $# -ne 2 ]]; then
 fi
 SRC=$(realpath "$1")
 BIN=$(realpath "$2")
-
-fail() {
-  echo "netns: FAILED: $*" >&2
-  exit 1
-}
-
-[[ $(id -u) -eq 0 ]] || fail "this test needs root (ip netns, veth, a bridge); run it as root"
-for tool in ip runuser psql sha256sum python3; do
-  command -v "$tool" >/dev/null || fail "'$tool' is missing (iproute2, util-linux, postgresql-client)"
-done
-for tool in initdb pg_ctl postgres; do
-  [[ -x "$PG_BIN/$tool" ]] || fail "$PG_BIN/$tool is missing: install postgresql-15 (scripts/setup)"
-done
-for prog in erz-sim edge-agent ingest worker registry fleetctl dds-probe; do
-  [[ -x "$BIN/$prog" ]] || fail "$BIN/$prog is not built"
-done
-id postgres >/dev/null 2>&1 || fail "the 'postgres' user is missing (installed with postgresql-15)"
-
-PREFIX="erz-$$-$RANDOM"
-RUN=$(mktemp -d /tmp/erz-netns.XXXXXX) || fail "mktemp"
-chmod 755 "$RUN"  # PostgreSQL runs as postgres below it
-WATCHDOG_PID=""
-
-on_exit() {
-  local rc=$?
-  trap - EXIT INT TERM
-  if [[ $rc -ne 0 ]]; then
-    for log in "$RUN"/logs/*.log "$RUN"/pg/server.log; do
-      [[ -f "$log" ]] || continue
-      # Without Cyclone's line per datagram it could not send while a link was down.
-      echo "--- last lines of $log (Cyclone's failed sends left out)" >&2
-      grep -v 'ddsi_udp_conn_write' "$log" | tail -n 25 >&2
-    done
-  fi
-  [[ -n "$WATCHDOG_PID" ]] && kill "$WATCHDOG_PID" 2>/dev/null
-  cleanup_run "$RUN" "$PREFIX"
-  exit "$rc"
-}
-trap on_exit EXIT
-trap 'exit 130' INT
-trap 'exit 143' TERM
-# A SIGKILL (ctest's timeout) runs no trap: the watchdog, in a session of its own, cleans up
-# once this script is gone.
-# shellcheck disable=SC2016  # $1..$4 are the watchdog's own arguments
-setsid bash -c 'while kill -0 "$1" 2>/dev/null; do sleep 1; done; exec "$2" --cleanup "$3" "$4"' \
-  watchdog $$ "$(realpath "$0")" "$RUN" "$PREFIX" </dev/null >/dev/null 2>&1 &
-WATCHDOG_PID=$!
-
-mkdir -p "$RUN/logs" "$RUN/blobs"
-T_START=$(date +%s.%N)
-now() { date +%s.%N; }
-elapsed() { python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$2"; }
-
-# wait_for SECONDS WHAT COMMAND...: runs COMMAND every 0.2 s until it succeeds; fails naming
-# WHAT when SECONDS pass first.
-wait_for() {
-  local timeout_s="$1" what="$2"
-  shift 2
-  local deadline=$(($(date +%s%N) + timeout_s * 1000000000))
-  until "$@"; do
-    (($(date +%s%N) < deadline)) || fail "$what (not within $timeout_s s)"
-    sleep 0.2
-  done
-}
+netns_require sha256sum
+netns_begin_run "$0"
 
 # --- the network ---
 
-SUBNET=10.77.0
 declare -A ADDR=([db]=$SUBNET.10 [ingest]=$SUBNET.11 [worker1]=$SUBNET.21 [worker2]=$SUBNET.22
                  [registry]=$SUBNET.30 [robot1]=$SUBNET.41 [robot2]=$SUBNET.42
                  [robot3]=$SUBNET.43)
 HOSTS=(db ingest worker1 worker2 registry robot1 robot2 robot3)
 ROBOTS=(robot1 robot2 robot3)
-SW="$PREFIX-switch"
-ns() { echo "$PREFIX-$1"; }
-
-ip netns add "$SW" || fail "ip netns add $SW"
-ip -n "$SW" link add br0 type bridge || fail "cannot create a bridge in $SW"
-ip -n "$SW" link set br0 up
-for h in "${HOSTS[@]}"; do
-  ip netns add "$(ns "$h")" || fail "ip netns add $(ns "$h")"
-  # Both ends are made inside the namespaces: nothing of this run ever appears in the root one.
-  ip -n "$SW" link add "p-$h" type veth peer name eth0 netns "$(ns "$h")" ||
-    fail "cannot create the veth pair of $h"
-  ip -n "$SW" link set "p-$h" master br0 up
-  ip -n "$(ns "$h")" addr add "${ADDR[$h]}/24" dev eth0
-  ip -n "$(ns "$h")" link set eth0 up
-  ip -n "$(ns "$h")" link set lo up
-done
-
-# in HOST PROG ARGS...: runs a program on a host, without the caller's CYCLONEDDS_URI and with
-# this run's DDS discovery tag (it_env.h's rule: every run its own Tag).
-TAG="netns-$$-$RANDOM"
-in_host() {
-  local h="$1"
-  shift
-  ip netns exec "$(ns "$h")" env -u CYCLONEDDS_URI ERZ_DDS_TAG="$TAG" "$@"
-}
+netns_make_network
 
 # --- DDS: deploy/dds/lan.xml, unicast only, the DDS hosts as peers ---
 
-DDS="$RUN/dds.xml"
-PEERS=""
-for h in ingest registry "${ROBOTS[@]}"; do PEERS+="<Peer Address=\"${ADDR[$h]}\"/>"; done
-sed -e 's|<AllowMulticast>spdp</AllowMulticast>|<AllowMulticast>false</AllowMulticast>|' \
-    -e "s|<Discovery>|<Discovery><Peers>$PEERS</Peers>|" "$SRC/deploy/dds/lan.xml" >"$DDS"
-grep -q '<AllowMulticast>false' "$DDS" && grep -q '<Peers>' "$DDS" ||
-  fail "deploy/dds/lan.xml no longer has <AllowMulticast>spdp and <Discovery> to edit"
+netns_dds_config ingest registry "${ROBOTS[@]}"
 
 # --- db host: PostgreSQL on 10.77.0.10 ---
 
-install -d -o postgres -g postgres -m 700 "$RUN/pg"
-runuser -u postgres -- "$PG_BIN/initdb" -D "$RUN/pg/data" -U erz -A trust -E UTF8 --locale=C \
-  --no-sync >"$RUN/logs/initdb.log" 2>&1 || fail "initdb: $(cat "$RUN/logs/initdb.log")"
-cat >>"$RUN/pg/data/postgresql.conf" <<EOF
-listen_addresses = '${ADDR[db]}'
-unix_socket_directories = '$RUN/pg'
-port = 5432
-fsync = off
-synchronous_commit = off
-full_page_writes = off
-max_connections = 100
-EOF
-echo "host all erz $SUBNET.0/24 trust" >>"$RUN/pg/data/pg_hba.conf"
-ip netns exec "$(ns db)" runuser -u postgres -- "$PG_BIN/pg_ctl" -D "$RUN/pg/data" \
-  -l "$RUN/pg/server.log" -w -t 30 start >"$RUN/logs/pg_ctl.log" 2>&1 ||
-  fail "PostgreSQL did not start: $(cat "$RUN/logs/pg_ctl.log" "$RUN/pg/server.log")"
-STORE="postgresql://erz@${ADDR[db]}:5432/postgres"
-# The test's own view of the database: the Unix socket, no network.
-sql() { psql -X -q -t -A -v ON_ERROR_STOP=1 "host=$RUN/pg port=5432 user=erz dbname=postgres" -c "$1"; }
+netns_start_postgres
 
 # --- services ---
-
-# start HOST NAME PROG ARGS...: a program in the background on HOST, its output in logs/NAME.log.
-start() {
-  local h="$1" name="$2"
-  shift 2
-  in_host "$h" "$@" >>"$RUN/logs/$name.log" 2>&1 &
-}
-log_has() { grep -q -- "$2" "$RUN/logs/$1.log" 2>/dev/null; }
 
 start ingest ingest "$BIN/ingest" --store "$STORE" --blobs "$RUN/blobs" --dds-config "$DDS"
 wait_for 30 "ingest did not start" log_has ingest "storing chunks in"
@@ -260,81 +121,22 @@ echo "netns: 8 hosts up in $(elapsed "$T_START" "$(now)") s"
 
 # --- 1. a model pushed to the registry reaches every robot ---
 
-# A LogoNav version as training would leave it (nav/model_store.h); robots without libtorch
-# download and verify it but cannot run it, so in libtorch builds it is a real (random-init)
-# network, which they also load and smoke-test.
 MODELS="$RUN/operator"
-if in_host db "$BIN/fleetctl" --data "$MODELS" models init logonav --json --seed 1 \
-    >"$RUN/model.json" 2>"$RUN/logs/models-init.log"; then
-  MODEL=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["model"])' "$RUN/model.json")
-else
-  grep -qi torch "$RUN/logs/models-init.log" ||
-    fail "fleetctl models init failed: $(cat "$RUN/logs/models-init.log")"
-  head -c 65536 /dev/urandom >"$RUN/weights.pt"
-  sha=$(sha256sum "$RUN/weights.pt" | cut -d' ' -f1)
-  MODEL="logonav-small-${sha:0:12}"
-  mkdir -p "$MODELS/models/$MODEL"
-  mv "$RUN/weights.pt" "$MODELS/models/$MODEL/weights.pt"
-  cat >"$MODELS/models/$MODEL/manifest.json" <<EOF
-{"format": 1, "id": "$MODEL", "kind": "logonav", "size": "small", "architecture": {},
- "normalization": {}, "training": {}, "lineage": {"note": "netns test"}, "metrics": {},
- "weights_file": "weights.pt", "weights_sha256": "$sha", "created_unix_s": $(date +%s)}
-EOF
-fi
-[[ -n "$MODEL" ]] || fail "no model to push"
-fleetctl_op() { in_host db "$BIN/fleetctl" "$@" 2>>"$RUN/logs/fleetctl.log"; }
+netns_make_model "$MODELS"
 fleetctl_op --data "$MODELS" registry push "$MODEL" --registry "$REGISTRY" --token-file "$TOKEN" \
   >/dev/null || fail "fleetctl registry push $MODEL failed: $(tail -5 "$RUN/logs/fleetctl.log")"
 T_RELEASE=$(now)
 fleetctl_op registry alias set stable "$MODEL" --percent 100 --registry "$REGISTRY" \
   --token-file "$TOKEN" >/dev/null || fail "fleetctl registry alias set failed"
-# On the robot: models/<version>/ is published by rename once downloaded and verified
-# (RegistryClient::FetchVersion), with the registry's signature beside the manifest.
-robot_has_model() {
-  local d="$RUN/$1/models/models/$MODEL"
-  [[ -f "$d/signature" && -f "$d/manifest.json" ]] &&
-    [[ "$(sha256sum <"$d/weights.pt" | cut -d' ' -f1)" == \
-       "$(sha256sum <"$MODELS/models/$MODEL/weights.pt" | cut -d' ' -f1)" ]]
-}
 all_robots_have_model() {
   local r
-  for r in "${ROBOTS[@]}"; do robot_has_model "$r" || return 1; done
+  for r in "${ROBOTS[@]}"; do robot_has_model "$r" "$MODELS" || return 1; done
 }
 wait_for 30 "model $MODEL did not reach every robot" all_robots_have_model
 MODEL_S=$(elapsed "$T_RELEASE" "$(now)")
 echo "netns: model $MODEL reached all 3 robots ${MODEL_S} s after the alias stable named it"
 
 # --- 2. episodes recorded on the robots are stored once ---
-
-# drive ROBOT SESSION COMMANDS: a teleop session of COMMANDS commands at 10 Hz, published on
-# the robot's host (as a nearby gamer would); the episode ends 1 s after the last one.
-drive() {
-  in_host "$1" "$BIN/dds-probe" pub --topic teleop_command --robot-id "$1" --session-id "$2" \
-    --count "$3" --interval-ms 100 --config "$DDS" --timeout-s 20 \
-    >>"$RUN/logs/$1-drive.log" 2>&1
-}
-# The robot's own account of what it recorded and still has to deliver (its spool).
-robot_status() {
-  "$BIN/edge-agent" --spool "$RUN/$1/spool" status --json 2>/dev/null |
-    python3 -c 'import json,sys; print(json.load(sys.stdin).get(sys.argv[1], -1))' "$2"
-}
-stored_complete() {  # stored_complete ROBOT N: N complete episodes of ROBOT in the database
-  [[ "$(sql "SELECT COUNT(*) FROM episodes WHERE robot_id = '$1' AND status = 'complete'")" \
-     == "$2" ]]
-}
-delivered() {  # delivered ROBOT N: N episodes recorded, all stored, nothing pending
-  [[ "$(robot_status "$1" episodes_recorded)" == "$2" && "$(robot_status "$1" chunks_pending)" == 0 ]] &&
-    stored_complete "$1" "$2"
-}
-# Every job done, and per stored episode one job per stage (none missing: each episode's
-# filter schedules its smooth, which schedules its labels).
-pipeline_done() {
-  local n_episodes
-  n_episodes=$(sql "SELECT COUNT(*) FROM episodes WHERE status = 'complete'")
-  [[ "$(sql "SELECT COUNT(*) FROM jobs WHERE state <> 'done'")" == 0 ]] &&
-    [[ "$(sql "SELECT COUNT(*) FROM jobs WHERE kind IN ('filter', 'smooth', 'labels')")" \
-       == $((3 * n_episodes)) ]]
-}
 
 pids=()
 for r in "${ROBOTS[@]}"; do
@@ -361,12 +163,7 @@ drive robot1 s2 20 & d1=$!
 drive robot2 s2 20 & d2=$!
 
 # Two 4 s jobs, so that each worker holds one; worker1's host is killed while it does.
-enqueue_sleep() {
-  fleetctl_op --store "$STORE" --blobs "$RUN/blobs" jobs enqueue sleep \
-    --payload '{"seconds": 4}' --json |
-    python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
-}
-S1=$(enqueue_sleep) && S2=$(enqueue_sleep) || fail "fleetctl jobs enqueue sleep failed"
+S1=$(enqueue_sleep 4) && S2=$(enqueue_sleep 4) || fail "fleetctl jobs enqueue sleep failed"
 worker1_holds_one() {
   KILLED_JOB=$(sql "SELECT id FROM jobs WHERE kind = 'sleep' AND state = 'running'
                     AND worker LIKE 'worker1%' ORDER BY id LIMIT 1")
@@ -395,8 +192,7 @@ wait_for 30 "the jobs did not finish during robot3's outage" pipeline_done
   fail "robot3's second episode arrived although its link was down"
 
 # The 60 s outage: a duration the test sets, not a condition to wait for.
-sleep "$(python3 -c "import sys; print(max(0.0, 60 - (float(sys.argv[2]) - float(sys.argv[1]))))" \
-  "$T_DOWN" "$(now)")"
+sleep_until_after "$T_DOWN" 60
 ip -n "$(ns robot3)" link set eth0 up || fail "cannot bring robot3's link up"
 T_UP=$(now)
 echo "netns: robot3's link is up again after $(elapsed "$T_DOWN" "$T_UP") s"
@@ -467,7 +263,7 @@ for w in worker1 worker2; do
   by_host+=" $w $n"
 done
 # The model: still every robot's after the outage.
-for r in "${ROBOTS[@]}"; do robot_has_model "$r" || check "$r has model $MODEL" no yes; done
+for r in "${ROBOTS[@]}"; do robot_has_model "$r" "$MODELS" || check "$r has model $MODEL" no yes; done
 ((errors == 0)) || fail "$errors check(s) failed"
 
 echo "netns: jobs done by host:$by_host; killed job $KILLED_JOB done on its 2nd attempt"
