@@ -77,4 +77,12 @@ add_test(NAME netns_fleet
                  ${CMAKE_RUNTIME_OUTPUT_DIRECTORY})
 # About 100 s, 60 of them the link-down wait, mostly idle: one processor's worth.
 set_tests_properties(netns_fleet PROPERTIES LABELS netns TIMEOUT 240 PROCESSORS 1)
+# --- faults (issue 17 item 5): the live path on namespace hosts with its disks filled, a robot's
+# link impaired and partitioned for 120 s, ingest, the worker and the registry killed with
+# SIGKILL every 12 s, a robot's clock 5 minutes behind; nothing lost (tests/netns/faults_test.sh).
+add_test(NAME netns_faults
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/netns/faults_test.sh ${CMAKE_SOURCE_DIR}
+                 ${CMAKE_RUNTIME_OUTPUT_DIRECTORY})
+# About 200 s, 120 of them the partition, mostly idle: one processor's worth.
+set_tests_properties(netns_faults PROPERTIES LABELS netns TIMEOUT 360 PROCESSORS 1)
 # --- end netns ---
