@@ -310,7 +310,8 @@ struct Agent::Impl final : MissionSupervisor::Host {
   // Appends to the open episode, if any; returns whether it did.
   bool AppendIfRecording(RecordType type, double t_unix_s, std::string_view payload) {
     std::lock_guard<std::mutex> lock(spool_mu);
-    if (spool.open_episode().empty()) return false;
+    // Not after its session ended: an episode whose sealing failed waits for RetrySeal whole.
+    if (!recording.load() || spool.open_episode().empty()) return false;
     spool.Append(type, t_unix_s, payload);
     return true;
   }
@@ -723,21 +724,50 @@ struct Agent::Impl final : MissionSupervisor::Host {
     try {
       std::lock_guard<std::mutex> lock(spool_mu);
       id = spool.open_episode();
-      if (id.empty()) return;
+      if (id.empty()) {
+        unsealed.reset();
+        return;
+      }
       spool.EndEpisode({{"reason", reason},
                         {"session_id", session_id},
                         {"commands", episode_commands},
                         {"ended_unix_s", UnixS()}});
     } catch (const std::exception& e) {
-      // A disk error must not stop the control thread (nor the e-stop that may be calling).
+      // A disk error must not stop the control thread (nor the e-stop that may be calling);
+      // RetrySeal tries again until the disk has room.
       recording = false;
-      spdlog::error("teleop session '{}': sealing episode {} failed: {}", session_id, id,
-                    e.what());
+      {
+        std::lock_guard<std::mutex> lock(spool_mu);
+        unsealed = {reason, session_id};
+      }
+      spdlog::error("teleop session '{}': sealing episode {} failed (retried every {:.0f} s): {}",
+                    session_id, id, kSealRetryS, e.what());
       SetIssue("spool", std::string("sealing an episode failed: ") + e.what());
       return;
     }
+    {
+      std::lock_guard<std::mutex> lock(spool_mu);
+      unsealed.reset();
+    }
     recording = false;
     spdlog::info("teleop session '{}' ended ({}): episode {} sealed", session_id, reason, id);
+  }
+
+  // Seals the episode whose sealing failed (a full spool disk), at most every kSealRetryS, once
+  // no session records; a new session seals it first anyway (EndEpisode("new_session")).
+  static constexpr double kSealRetryS = 1.0;
+  std::optional<std::pair<std::string, std::string>> unsealed;  // reason, session; spool_mu
+  double next_seal_retry_s = 0;
+  void RetrySeal(double now_s) {
+    if (session_active.load() || now_s < next_seal_retry_s) return;
+    std::optional<std::pair<std::string, std::string>> pending;
+    {
+      std::lock_guard<std::mutex> lock(spool_mu);
+      pending = unsealed;
+    }
+    if (!pending) return;
+    next_seal_retry_s = now_s + kSealRetryS;
+    EndEpisode(pending->first, pending->second);
   }
 
   // POST /control; records a kControl when it succeeded.
@@ -876,6 +906,7 @@ struct Agent::Impl final : MissionSupervisor::Host {
         session_active = false;
         EndEpisode("silence", step.command.session_id);
       }
+      RetrySeal(now_s);
       supervisor.Step(now_s, Situation());
       {
         std::lock_guard<std::mutex> lock(stats_mu);

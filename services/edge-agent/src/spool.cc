@@ -215,17 +215,36 @@ void Spool::BeginEpisode(const std::string& episode_id, const nlohmann::json& me
   open_episode_ = episode_id;
   open_meta_ = meta;
   seq_ = 0;
+  part_bytes_ = 0;
   ++episodes_recorded_;
-  OpenPart();
-  SaveState();
+  try {
+    EnsurePart();
+    SaveState();
+  } catch (...) {
+    // Not begun (a full disk, most likely): nothing of it stays, so the next BeginEpisode
+    // starts clean instead of finding this one still open.
+    const fs::path part = PartPath(dir_, open_episode_, seq_);
+    if (part_fd_ >= 0) ::close(part_fd_);
+    part_fd_ = -1;
+    std::error_code ec;
+    fs::remove(part, ec);
+    open_episode_.clear();
+    open_meta_ = nullptr;
+    --episodes_recorded_;
+    throw;
+  }
 }
 
-void Spool::OpenPart() {
+void Spool::EnsurePart() {
+  if (part_bytes_ > 0) return;  // it has its header
   const fs::path path = PartPath(dir_, open_episode_, seq_);
-  part_fd_ = ::open(path.c_str(), O_CREAT | O_EXCL | O_WRONLY | O_APPEND | O_CLOEXEC, 0644);
-  if (part_fd_ < 0) ThrowErrno("create", path);
-  FsyncDirectory(path.parent_path());
-  part_bytes_ = 0;
+  if (part_fd_ < 0) {
+    // O_TRUNC, not O_EXCL: a part of this (episode, seq) can only be this spool's own, left
+    // empty by an earlier try that failed.
+    part_fd_ = ::open(path.c_str(), O_CREAT | O_TRUNC | O_WRONLY | O_APPEND | O_CLOEXEC, 0644);
+    if (part_fd_ < 0) ThrowErrno("create", path);
+    FsyncDirectory(path.parent_path());
+  }
   nlohmann::json header = {{"episode_id", open_episode_}, {"seq", seq_}};
   if (seq_ == 0) header["meta"] = open_meta_;
   const std::string payload = header.dump();
@@ -238,8 +257,17 @@ void Spool::OpenPart() {
 void Spool::WriteRecord(RecordType type, double t_unix_s, std::string_view payload) {
   const std::string frame = EncodeRecord(type, t_unix_s, payload);
   const fs::path path = PartPath(dir_, open_episode_, seq_);
-  WriteAll(part_fd_, frame.data(), frame.size(), path);
-  if (options_.sync && ::fdatasync(part_fd_) != 0) ThrowErrno("fdatasync", path);
+  try {
+    WriteAll(part_fd_, frame.data(), frame.size(), path);
+    if (options_.sync && ::fdatasync(part_fd_) != 0) ThrowErrno("fdatasync", path);
+  } catch (...) {
+    // A write cut short (no space left) leaves part of a record: cut it off, so that the part
+    // holds whole records only and the next append follows the last good one.
+    if (::ftruncate(part_fd_, static_cast<off_t>(part_bytes_)) != 0) {
+      ThrowErrno("ftruncate after a failed write to", path);
+    }
+    throw;
+  }
   part_bytes_ += frame.size();
 }
 
@@ -252,11 +280,8 @@ void Spool::Append(RecordType type, double t_unix_s, std::string_view payload) {
                                 " bytes does not fit in a chunk of " +
                                 std::to_string(options_.max_chunk_bytes) + " bytes");
   }
-  if (part_bytes_ + size > options_.max_chunk_bytes) {
-    Seal(false);
-    ++seq_;
-    OpenPart();
-  }
+  if (part_bytes_ > 0 && part_bytes_ + size > options_.max_chunk_bytes) Seal(false);
+  EnsurePart();
   WriteRecord(type, t_unix_s, payload);
   Counts added;
   added.Add(type);
@@ -267,24 +292,32 @@ void Spool::Append(RecordType type, double t_unix_s, std::string_view payload) {
 void Spool::EndEpisode(const nlohmann::json& summary) {
   if (open_episode_.empty()) return;
   const std::string payload = summary.is_null() ? "{}" : summary.dump();
-  if (part_bytes_ + kFrameHeaderBytes + kBodyHeaderBytes + payload.size() > options_.max_chunk_bytes) {
+  if (part_bytes_ > 0 &&
+      part_bytes_ + kFrameHeaderBytes + kBodyHeaderBytes + payload.size() > options_.max_chunk_bytes) {
     Seal(false);
-    ++seq_;
-    OpenPart();
   }
+  EnsurePart();
   WriteRecord(RecordType::kEpisodeEnd, NowUnix(), payload);
   Seal(true);
-  open_episode_.clear();
-  open_meta_ = nullptr;
   SaveState();
 }
 
 void Spool::Seal(bool last) {
+  // Each step may fail (a full disk) and Seal be called again: what is done stays done.
   const fs::path part = PartPath(dir_, open_episode_, seq_);
-  if (::fdatasync(part_fd_) != 0) ThrowErrno("fdatasync", part);
-  ::close(part_fd_);
-  part_fd_ = -1;
+  if (part_fd_ >= 0) {
+    if (::fdatasync(part_fd_) != 0) ThrowErrno("fdatasync", part);
+    ::close(part_fd_);
+    part_fd_ = -1;
+  }
   fs::rename(part, ChunkPath(dir_, open_episode_, seq_, last));
+  // Sealed: the next record goes to the next part, and a sealed last chunk ends the episode.
+  part_bytes_ = 0;
+  ++seq_;
+  if (last) {
+    open_episode_.clear();
+    open_meta_ = nullptr;
+  }
   FsyncDirectory(dir_ / "outbox");
   FsyncDirectory(dir_ / "open");
   SaveState();

@@ -3,6 +3,7 @@
 #include "edge/spool.h"
 
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -207,6 +208,87 @@ TEST_F(SpoolTest, TornTailIsCutAtTheLastWholeRecord) {
   ASSERT_EQ(samples.size(), 3u);
   EXPECT_EQ(samples[2].payload, "r2");
   for (const auto& c : recovered.Pending()) EXPECT_NO_THROW(ParseChunk(recovered.ReadChunk(c)));
+}
+
+// A file size limit (RLIMIT_FSIZE) makes a write stop part way and then fail, as a full disk does
+// (EFBIG instead of ENOSPC; SIGXFSZ ignored), without the root a small mount would need.
+class FileSizeLimit {
+ public:
+  explicit FileSizeLimit(rlim_t bytes) : old_handler_(::signal(SIGXFSZ, SIG_IGN)) {
+    ::getrlimit(RLIMIT_FSIZE, &old_);
+    rlimit limit = old_;
+    limit.rlim_cur = bytes;
+    EXPECT_EQ(::setrlimit(RLIMIT_FSIZE, &limit), 0);
+  }
+  ~FileSizeLimit() {
+    ::setrlimit(RLIMIT_FSIZE, &old_);
+    ::signal(SIGXFSZ, old_handler_);
+  }
+  FileSizeLimit(const FileSizeLimit&) = delete;
+  FileSizeLimit& operator=(const FileSizeLimit&) = delete;
+
+ private:
+  rlimit old_{};
+  sighandler_t old_handler_;
+};
+
+std::uintmax_t OpenPartBytes(const fs::path& dir) {
+  for (const auto& e : fs::directory_iterator(dir / "open")) return fs::file_size(e.path());
+  return 0;
+}
+
+TEST_F(SpoolTest, DiskFullRefusesTheWriteKeepsWholeRecordsAndGoesOnWhenSpaceReturns) {
+  SpoolOptions o;
+  o.max_chunk_bytes = 8 * 1024;  // the 1 kB records below rotate parts every few appends
+  Spool spool(dir_, o);
+  {
+    FileSizeLimit full(10);  // not even the episode's header fits
+    EXPECT_THROW(spool.BeginEpisode("ep-full", {{"robot_id", "rover-0"}}), std::runtime_error);
+  }
+  // Not begun, and nothing of it left to block the next one.
+  EXPECT_EQ(spool.open_episode(), "");
+  EXPECT_TRUE(fs::is_empty(dir_ / "open"));
+  EXPECT_EQ(spool.Status().episodes_recorded, 0);
+
+  spool.BeginEpisode("ep-1", {{"robot_id", "rover-0"}});
+  const std::string record(1000, 'r');
+  std::vector<double> appended;
+  for (int i = 0; i < 40; ++i) {
+    if (i % 3 == 1) {
+      // Room for part of the record only; when it starts a new part (the chunk is full), room
+      // for that part's header and part of the record.
+      const bool rotates = OpenPartBytes(dir_) + record.size() + 100 > o.max_chunk_bytes;
+      FileSizeLimit full(rotates ? 150 : OpenPartBytes(dir_) + 100);
+      EXPECT_THROW(spool.Append(RecordType::kFrame, i, record), std::runtime_error) << i;
+    } else {
+      spool.Append(RecordType::kFrame, i, record);
+      appended.push_back(i);
+    }
+  }
+  {
+    FileSizeLimit full(1);
+    EXPECT_THROW(spool.EndEpisode({{"reason", "done"}}), std::runtime_error);
+  }
+  EXPECT_EQ(spool.open_episode(), "ep-1");
+  spool.EndEpisode({{"reason", "done"}});
+  EXPECT_EQ(spool.open_episode(), "");
+
+  // Every chunk parses; every appended record is there once, in order; none of the refused.
+  std::vector<double> stored;
+  for (const Record& r : Samples(spool, "ep-1")) stored.push_back(r.t_unix_s);
+  EXPECT_EQ(stored, appended);
+  const auto pending = spool.Pending();
+  ASSERT_GE(pending.size(), 3u);
+  for (std::size_t i = 0; i < pending.size(); ++i) {
+    EXPECT_EQ(pending[i].seq, i);
+    EXPECT_EQ(pending[i].last, i + 1 == pending.size());
+  }
+  const SpoolStatus status = Spool::ReadStatus(dir_);
+  EXPECT_EQ(status.episodes_recorded, 1);
+  EXPECT_EQ(status.frames_recorded, static_cast<int64_t>(appended.size()));
+  EXPECT_EQ(status.chunks_pending, static_cast<int64_t>(pending.size()));
+  spool.BeginEpisode("ep-2");
+  EXPECT_EQ(spool.open_episode(), "ep-2");
 }
 
 TEST(SpoolChunk, CorruptChunkBytesAreRejected) {

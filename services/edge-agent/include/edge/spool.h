@@ -14,6 +14,11 @@
 // corrupt record, then sealed as the last chunk of its episode with a kEpisodeEnd record saying
 // the episode was interrupted. Nothing an Append() call returned from is lost when sync is on.
 //
+// A full disk (any write error): the call throws std::runtime_error naming the path and the
+// error, and the spool is as if it had not been made: a write cut short is cut off the part (it
+// holds whole records only), BeginEpisode leaves no episode open, and a failed Append,
+// EndEpisode or chunk rotation may simply be called again once there is room.
+//
 // Not thread-safe: one owner (the agent's recorder thread) calls it; ReadStatus() may be called
 // from another process at any time.
 #pragma once
@@ -93,7 +98,8 @@ class Spool {
 
  private:
   void Recover();
-  void OpenPart();
+  // Creates the open episode's part for seq_ and writes its header, unless it has one.
+  void EnsurePart();
   void Seal(bool last);
   void WriteRecord(RecordType type, double t_unix_s, std::string_view payload);
   void SaveState() const;
