@@ -26,7 +26,7 @@
 #   4. runs robot3 (agent and simulator) with its clock 5 minutes behind (faketime);
 # and then checks every sample every robot recorded (its spool's own count) against the store:
 # none lost, none stored twice; every job done, once per the worker's logs; one stage output
-# per episode and stage; the model on every robot. It prints a table: fault, times injected,
+# per episode and stage; the model on robots 1 and 2 (robot3 refuses it: see below). It prints a table: fault, times injected,
 # samples recorded, stored, lost, duplicated.
 #
 # Usage: faults_test.sh SOURCE_DIR BIN_DIR   (as root; ctest runs it, label netns)
@@ -259,11 +259,13 @@ echo "faults: robot1's partition ended after $(elapsed "$T_PART" "$T_HEAL") s"
 wait_for 90 "not everything was delivered after the partition and the kills" all_delivered
 HEAL_S=$(elapsed "$T_HEAL" "$(now)")
 wait_for 60 "the pipeline did not finish after the kills" pipeline_done
-all_robots_have_model() {
-  local r
-  for r in "${ROBOTS[@]}"; do robot_has_model "$r" "$MODELS" || return 1; done
-}
-wait_for 30 "model $MODEL did not reach every robot" all_robots_have_model
+# The model: robots 1 and 2 have it. robot3 refuses every assignment as issued in its future
+# (beyond the 60 s clock skew the signed assignment allows: issue 17 item 3), so it keeps none:
+# what a robot 5 minutes behind does today, checked so that a change to it is seen.
+robots_1_2_have_model() { robot_has_model robot1 "$MODELS" && robot_has_model robot2 "$MODELS"; }
+wait_for 30 "model $MODEL did not reach robots 1 and 2" robots_1_2_have_model
+log_has robot3-agent "assignment refused (not_yet_valid)" && [[ ! -e "$RUN/robot3/models/models/$MODEL" ]] ||
+  fail "robot3, 5 minutes behind, did not refuse the assignment as not yet valid"
 
 # --- 4. every sample recorded is stored once; every job done once ---
 
@@ -274,32 +276,36 @@ check() {  # check WHAT GOT EXPECTED
     errors=$((errors + 1))
   fi
 }
-# samples_of ROBOT: stored rows, distinct rows (control + GPS), frames stored.
+# samples_of ROBOT: sample rows stored (control + GPS), rows beyond each episode's own count
+# (n_samples, which ingest takes from the episode's chunks, not from the rows: a chunk's rows
+# inserted twice show here, per episode, so no loss elsewhere can hide them), frames stored.
+# (Not DISTINCT rows: a robot may record two identical telemetry samples itself.)
 samples_of() {
-  sql "SELECT (SELECT COUNT(*) FROM control_samples c JOIN episodes e ON c.episode = e.pk
-               WHERE e.robot_id = '$1') + (SELECT COUNT(*) FROM gps_samples g
-               JOIN episodes e ON g.episode = e.pk WHERE e.robot_id = '$1'),
-              (SELECT COUNT(*) FROM (SELECT DISTINCT c.episode, t_unix_s, sent_unix_s,
-               applied_unix_s, linear, angular FROM control_samples c JOIN episodes e
-               ON c.episode = e.pk WHERE e.robot_id = '$1') d)
-            + (SELECT COUNT(*) FROM (SELECT DISTINCT g.episode, t_unix_s FROM gps_samples g
-               JOIN episodes e ON g.episode = e.pk WHERE e.robot_id = '$1') d),
+  sql "WITH per_episode AS (
+         SELECT e.n_samples,
+                (SELECT COUNT(*) FROM control_samples c WHERE c.episode = e.pk)
+              + (SELECT COUNT(*) FROM gps_samples g WHERE g.episode = e.pk) AS rows_stored
+         FROM episodes e WHERE e.robot_id = '$1')
+       SELECT COALESCE(SUM(rows_stored), 0), COALESCE(SUM(GREATEST(rows_stored - n_samples, 0)), 0),
               (SELECT COUNT(*) FROM frames f JOIN episodes e ON f.episode = e.pk
-               WHERE e.robot_id = '$1')" | tr '|' ' '
+               WHERE e.robot_id = '$1')
+       FROM per_episode" | tr '|' ' '
 }
-declare -A REC STORED DISTINCT
+declare -A REC STORED DUP
 for r in "${ROBOTS[@]}"; do
   REC[$r]=$(robot_status "$r" samples_recorded)
-  read -r stored distinct frames <<<"$(samples_of "$r")"
+  read -r stored dup frames <<<"$(samples_of "$r")"
   STORED[$r]=$stored
-  DISTINCT[$r]=$distinct
+  DUP[$r]=$dup
+  (($(robot_status "$r" frames_recorded) > 10 * EPISODES[$r])) ||
+    check "$r recorded frames" "$(robot_status "$r" frames_recorded)" "more than $((10 * EPISODES[$r]))"
   ((REC[$r] > 20 * EPISODES[$r])) || check "$r recorded samples" "${REC[$r]}" "more than $((20 * EPISODES[$r]))"
   check "$r: episodes stored" "$(sql "SELECT COUNT(*) FROM episodes WHERE robot_id = '$r'")" \
     "${EPISODES[$r]}"
   check "$r: episodes not complete" \
     "$(sql "SELECT COUNT(*) FROM episodes WHERE robot_id = '$r' AND status <> 'complete'")" 0
   check "$r: samples stored vs recorded" "$stored" "${REC[$r]}"
-  check "$r: samples stored twice" "$((stored - distinct))" 0
+  check "$r: samples stored twice" "$dup" 0
   check "$r: n_samples vs recorded" \
     "$(sql "SELECT SUM(n_samples) FROM episodes WHERE robot_id = '$r'")" "${REC[$r]}"
   check "$r: frames stored vs recorded" "$frames" "$(robot_status "$r" frames_recorded)"
@@ -308,9 +314,13 @@ check "episodes without a chunk 0..last" \
   "$(sql "SELECT COUNT(*) FROM episodes e WHERE (SELECT COUNT(*) FROM chunks c
           WHERE c.episode = e.pk) <> (SELECT MAX(seq) + 1 FROM chunks c WHERE c.episode = e.pk)")" 0
 # robot3's samples carry its own (skewed) clock: stored as recorded, 5 minutes behind.
-check "robot3's samples 5 minutes behind" \
-  "$(sql "SELECT COUNT(*) FROM gps_samples g JOIN episodes e ON g.episode = e.pk
-          WHERE e.robot_id = 'robot3' AND g.t_unix_s > EXTRACT(EPOCH FROM now()) - 240")" 0
+# (Any GPS samples, and those of the last 240 s: robot3 has some, none recent; robot2 recent ones.)
+recent() {
+  sql "SELECT COUNT(*) > 0, COUNT(*) FILTER (WHERE g.t_unix_s > EXTRACT(EPOCH FROM now()) - 240) > 0
+       FROM gps_samples g JOIN episodes e ON g.episode = e.pk WHERE e.robot_id = '$1'"
+}
+check "robot3's GPS samples: any, any of the last 4 minutes" "$(recent robot3)" "t|f"
+check "robot2's GPS samples: any, any of the last 4 minutes" "$(recent robot2)" "t|t"
 n_episodes=$(sql "SELECT COUNT(*) FROM episodes")
 check "jobs not done" "$(sql "SELECT COUNT(*) FROM jobs WHERE state <> 'done'")" 0
 check "stage jobs" "$(sql "SELECT COUNT(*) FROM jobs WHERE kind IN ('filter','smooth','labels')")" \
@@ -334,18 +344,18 @@ done
 # --- the figures ---
 
 row() {  # row FAULT INJECTED ROBOTS...: samples of ROBOTS
-  local fault="$1" n="$2" r rec=0 st=0 di=0
+  local fault="$1" n="$2" r rec=0 st=0 dup=0
   shift 2
   for r in "$@"; do
-    rec=$((rec + REC[$r])) st=$((st + STORED[$r])) di=$((di + DISTINCT[$r]))
+    rec=$((rec + REC[$r])) st=$((st + STORED[$r])) dup=$((dup + DUP[$r]))
   done
-  printf 'faults: %-44s %8s %9s %7s %5s %11s\n' "$fault" "$n" "$rec" "$st" \
-    "$((rec - di))" "$((st - di))"
+  printf 'faults: %-50s %8s %9s %7s %5s %11s\n' "$fault" "$n" "$rec" "$st" \
+    "$((rec - (st - dup)))" "$dup"
 }
-printf 'faults: %-44s %8s %9s %7s %5s %11s\n' fault injected recorded stored lost duplicated
+printf 'faults: %-50s %8s %9s %7s %5s %11s\n' fault injected recorded stored lost duplicated
 row "disk full: ingest's blobs (all robots)" 1 "${ROBOTS[@]}"
 row "disk full: robot2's spool" 1 robot2
-row "link impaired: ${IMPAIRMENT%% (*} (robot1)" 1 robot1
+row "link impaired (robot1): ${IMPAIRMENT%% (*}" 1 robot1
 row "partition ${PARTITION_S} s (robot1)" 1 robot1
 row "SIGKILL ingest (all robots)" "${KILLS[ingest]}" "${ROBOTS[@]}"
 row "SIGKILL worker1 (all robots)" "${KILLS[worker1]}" "${ROBOTS[@]}"
