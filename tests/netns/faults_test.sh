@@ -162,9 +162,10 @@ echo "faults: first episodes stored (robot3 ${SKEW} off)"
 
 # --- 1. disks full (ingest's blobs, robot2's spool); robot1's link impaired ---
 
-fill() {  # fill MOUNT: a filler file takes every byte left
+fill() {  # fill MOUNT: a filler file takes every page left
   dd if=/dev/zero of="$1/filler" bs=64k >/dev/null 2>&1
-  [[ "$(df --output=avail -B1 "$1" | tail -1 | tr -d ' ')" -lt 65536 ]] ||
+  dd if=/dev/zero of="$1/filler" bs=4k oflag=append conv=notrunc >/dev/null 2>&1
+  [[ "$(df --output=avail -B1 "$1" | tail -1 | tr -d ' ')" -lt 4096 ]] ||
     fail "$1 is not full after the filler"
 }
 robot1_qdisc() {  # robot1_qdisc ARGS...: `tc qdisc replace ... root ARGS` on both ends
@@ -183,7 +184,7 @@ fi
 echo "faults: robot1's link: $IMPAIRMENT"
 
 # Ingest's disk is full before robots 1 and 3 record; robot2's fills while it records, so that
-# its appends and then the sealing of its episode fail.
+# its appends (and, most often, the sealing of its episode) fail.
 fill "$RUN/blobs"
 echo "faults: ingest's blobs are full"
 for r in robot1 robot3; do drive_bg "$r" s1; done
@@ -197,13 +198,17 @@ drives_wait
 no_space_logged() { grep -qi "no space left on device" "$RUN/logs/$1.log"; }
 wait_for 20 "ingest logged no 'No space left on device'" no_space_logged ingest
 wait_for 20 "robot2's agent logged no 'No space left on device'" no_space_logged robot2-agent
-wait_for 20 "robot2's agent did not say that sealing its episode failed" \
-  log_has robot2-agent "sealing episode .* failed"
 for h in ingest robot2; do running "$h" || fail "$h died with its disk full"; done
 for r in robot1 robot3; do
   stored_complete "$r" 1 || fail "$r's episode was stored although ingest's disk is full"
 done
-recording robot2 || fail "robot2's episode was sealed although its spool is full"
+# Its episode's end may still fit in the last page of its part (a tmpfs file's slack), so it
+# may be sealed already or wait for room; either way nothing of it may be lost.
+if recording robot2; then
+  echo "faults: robot2's episode waits for room to be sealed"
+else
+  echo "faults: robot2's episode was sealed in its part's last page"
+fi
 rm -f "$RUN/blobs/filler" "$RUN/robot2/spool/filler"
 T_SPACE=$(now)
 echo "faults: space is back"
