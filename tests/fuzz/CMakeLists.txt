@@ -34,6 +34,12 @@ function(erz_fuzz_target name)
     set(exe ${name}_fuzz_replay_tests)
     add_executable(${exe} ${name}_fuzz.cc replay_main.cc)
     target_link_libraries(${exe} PRIVATE ${arg_LIBS})
+    if(arg_LABEL STREQUAL "torch")
+      # Built and run with the libtorch unit tests (torch_tests, the normal build), not with the
+      # sanitizer pass's unit_tests.
+      set_target_properties(${exe} PROPERTIES ERZ_TORCH_TEST ON)
+      set_property(GLOBAL APPEND PROPERTY ERZ_TORCH_TESTS ${exe})
+    endif()
     add_test(NAME fuzz_replay.${name}
              COMMAND ${exe} ${ERZ_FUZZ_DIR}/corpus/${name} ${ERZ_FUZZ_DIR}/regressions/${name})
     set_tests_properties(fuzz_replay.${name} PROPERTIES LABELS ${arg_LABEL})
