@@ -10,9 +10,12 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
 endif()
 # RelWithDebInfo with line tables only (-g1): stack traces and profiles keep file:line, and the
-# build no longer pays for full type information in every object (scripts/test's time).
-set(CMAKE_C_FLAGS_RELWITHDEBINFO "-O2 -g1 -DNDEBUG" CACHE STRING "" FORCE)
-set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g1 -DNDEBUG" CACHE STRING "" FORCE)
+# build no longer pays for full type information in every object (scripts/test's time). Its
+# optimization is ERZ_RELWITHDEBINFO_OPT: -O2, and -O1 in scripts/test's build, which is
+# CPU-bound on 2 cores and compiles at -O1 in about three quarters of the time.
+set(ERZ_RELWITHDEBINFO_OPT "-O2" CACHE STRING "Optimization level of RelWithDebInfo builds")
+set(CMAKE_C_FLAGS_RELWITHDEBINFO "${ERZ_RELWITHDEBINFO_OPT} -g1 -DNDEBUG" CACHE STRING "" FORCE)
+set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "${ERZ_RELWITHDEBINFO_OPT} -g1 -DNDEBUG" CACHE STRING "" FORCE)
 
 option(ERZ_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(ERZ_WITH_TORCH "Find libtorch (needed by the learning targets)" ON)
