@@ -14,8 +14,9 @@ if(STORAGE_SOURCES)
   # for storage's tests and the integration tests in tests/.
   add_library(erz_storage_testing ${ERZ_LIBRARY_KIND} test/pg_test_server.cc)
   target_include_directories(erz_storage_testing PUBLIC test)
-  target_link_libraries(erz_storage_testing PUBLIC erz_storage GTest::gtest
-                        PRIVATE SQLite::SQLite3 PostgreSQL::PostgreSQL)
+  # SQLite is public: test_dir.h's inline helpers (ExecDirect, CountRowsDirect) call it.
+  target_link_libraries(erz_storage_testing PUBLIC erz_storage GTest::gtest SQLite::SQLite3
+                        PRIVATE PostgreSQL::PostgreSQL)
   erz_warnings(erz_storage_testing)
 
   # job_queue, sqlite_store and stage_output tests run on both backends (test/pg_test_server.h).
