@@ -36,6 +36,7 @@
 #include <map>
 #include <random>
 #include <sstream>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -186,7 +187,11 @@ Run Measure(const std::string& ingest, const std::string& source_dir, const std:
     erz::dds::Participant participant({.config = erz::dds::CycloneUri(config, tag)});
     erz::dds::Writer<erz_fleet_EpisodeChunk> writer(participant);
     erz::dds::Reader<erz_fleet_ChunkAck> acks(participant);
-    if (!writer.WaitForReaders(1, std::chrono::seconds(20))) {
+    // A DDS writer per robot (its partition, as each robot's agent has one), all matched first.
+    std::set<std::string> robots;
+    for (const auto& e : episodes) robots.insert(e.robot_id);
+    for (const std::string& robot : robots) writer.AddRobot(robot);
+    if (!writer.WaitForReaders(static_cast<uint32_t>(robots.size()), std::chrono::seconds(20))) {
       std::fprintf(stderr, "ingest did not come up\n");
     } else {
       // Every robot sends with up to 16 chunks in flight, as the edge agent does.

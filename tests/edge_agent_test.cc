@@ -82,9 +82,9 @@ class EdgeAgentIntegration : public ::testing::Test {
     ASSERT_TRUE(sim_->WaitForLine("erz-sim ready", 30s, &out)) << out;
     ports_ = erz::testing::ParseSimPorts(out);
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
-    teleop_.emplace(*participant_);
+    teleop_.emplace(*participant_, dds::ForRobot{"rover-0"});
     chunks_.emplace(*participant_);
-    acks_.emplace(*participant_);
+    acks_.emplace(*participant_, dds::ForRobot{"rover-0"});
   }
   void TearDown() override {
     agent_.reset();

@@ -63,9 +63,9 @@ class GameDdsIt : public ::testing::Test {
     dir_ = fs::temp_directory_path() / tag_;
     fs::create_directories(dir_);
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
-    commands_.emplace(*participant_);
+    commands_.emplace(*participant_, dds::ForRobot{"rover-0"});
     statuses_.emplace(*participant_);
-    teleop_.emplace(*participant_);
+    teleop_.emplace(*participant_, dds::ForRobot{"rover-0"});
   }
   void TearDown() override {
     if (agent_) {

@@ -83,10 +83,10 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   StartIngest(ingest, data, config_file, tag);
   erz::dds::Participant participant(
       {.domain_id = 0, .config = erz::dds::CycloneUri(config_file, tag)});
-  erz::dds::Writer<erz_fleet_EpisodeChunk> writer(participant);
+  erz::dds::Writer<erz_fleet_EpisodeChunk> writer(participant, erz::dds::ForRobot{spec.robot_id});
   erz::dds::Reader<erz_fleet_ChunkAck> acks(participant);
   ASSERT_TRUE(writer.WaitForReaders(1, 10s)) << "ingest did not subscribe";
-  ASSERT_TRUE(acks.WaitForWriters(1, 10s));
+  // ingest makes its ack writer for this robot (in its partition) with the first ack.
 
   std::set<std::uint32_t> acked;  // seqs acked (accepted or duplicate)
   std::map<erz_fleet_ChunkStatus, int> statuses;
@@ -120,7 +120,7 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   StartIngest(ingest, data, config_file, tag);
   std::this_thread::sleep_for(1500ms);
   ASSERT_TRUE(writer.WaitForReaders(1, 10s));
-  ASSERT_TRUE(acks.WaitForWriters(1, 10s));
+  // ingest makes its ack writer for this robot (in its partition) with the first ack.
   statuses.clear();
   int resent_acked = 0;
   for (std::uint32_t s : acked_before_kill) {

@@ -75,7 +75,7 @@ class MissionIt : public ::testing::Test {
     dir_ = fs::temp_directory_path() / tag_;
     fs::create_directories(dir_);
     participant_.emplace(dds::ParticipantOptions{0, dds::CycloneUri(kLoopback, tag_)});
-    commands_.emplace(*participant_);
+    commands_.emplace(*participant_, dds::ForRobot{"rover-0"});
     statuses_.emplace(*participant_);
     states_.emplace(*participant_);
   }

@@ -128,7 +128,7 @@ TEST_F(PkiTlsTest, FleetctlMakesTheCertificatesTheRegistryServesAndTheClientsChe
 // fleet's certificates exchange robot_state; a participant without a certificate, joining while
 // the robot's last sample is still offered to late joiners, gets nothing; the robot may not
 // write a topic its permissions leave out; and a robot whose certificate expired cannot join.
-TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesAndTheirTopics) {
+TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesTheirTopicsAndOwnPartitions) {
   const fs::path fleet = dir_ / "fleet";
   const std::string data = "--data " + ShellQuote(fleet);
   ASSERT_EQ(Fleetctl(data + " pki init").rc, 0) << Err();
@@ -176,12 +176,47 @@ TEST_F(PkiTlsTest, DdsSecurityAdmitsOnlyTheFleetsCertificatesAndTheirTopics) {
   EXPECT_TRUE(robot.running());
   robot.Terminate(5s);
 
-  ChildProcess forbidden({probe, "pub", "--topic", "mission_command", "--count", "1", "--robot-id",
-                          "rover-1", "--wait-readers", "0"},
-                         options("rover-1"));
-  EXPECT_EQ(forbidden.WaitExit(10s), 2);
-  EXPECT_NE(forbidden.Output().find("Not Allowed By Security"), std::string::npos)
-      << forbidden.Output();
+  // Per robot: rover-1 may write only in its own partition and read only its own commands.
+  // Run side by side: a command from the service that rover-1 reads, a state that rover-1 writes
+  // about rover-2 in its own partition (DDS lets it; the service's fleet-wide reader drops it),
+  // and the writers and readers DDS Security refuses to make at all.
+  ChildProcess own_commands({probe, "sub", "--topic", "teleop_command", "--count", "1",
+                             "--robot-id", "rover-1", "--partition-robot", "rover-1",
+                             "--timeout-s", "20"},
+                            options("rover-1"));
+  ChildProcess commander({probe, "pub", "--topic", "teleop_command", "--count", "20", "--robot-id",
+                          "rover-1", "--interval-ms", "200", "--wait-readers", "1"},
+                         options("fleetd"));
+  ChildProcess victim_listener({probe, "sub", "--topic", "robot_state", "--count", "1",
+                                "--robot-id", "rover-2", "--timeout-s", "10"},
+                               options("fleetd"));
+  ChildProcess impostor({probe, "pub", "--topic", "robot_state", "--count", "1", "--robot-id",
+                         "rover-2", "--partition-robot", "rover-1", "--wait-readers", "1",
+                         "--linger-s", "10"},
+                        options("rover-1"));
+  const auto refused = [&](std::vector<std::string> args) {
+    ChildProcess p(std::move(args), options("rover-1"));
+    EXPECT_EQ(p.WaitExit(10s), 2) << p.Output();
+    EXPECT_NE(p.Output().find("Not Allowed By Security"), std::string::npos) << p.Output();
+  };
+  refused({probe, "pub", "--topic", "mission_command", "--count", "1", "--robot-id", "rover-1",
+           "--wait-readers", "0"});  // a command topic: robots do not write them
+  refused({probe, "pub", "--topic", "robot_state", "--count", "1", "--robot-id", "rover-2",
+           "--wait-readers", "0"});  // in rover-2's partition
+  refused({probe, "sub", "--topic", "teleop_command", "--count", "1", "--robot-id", "rover-2",
+           "--partition-robot", "rover-2", "--timeout-s", "1"});  // rover-2's commands
+  refused({probe, "sub", "--topic", "teleop_command", "--count", "1", "--robot-id", "rover-2",
+           "--timeout-s", "1"});  // every robot's commands
+  EXPECT_EQ(own_commands.WaitExit(30s), 0) << own_commands.Output();
+  EXPECT_NE(own_commands.Output().find(R"("robot_id":"rover-1")"), std::string::npos);
+  EXPECT_EQ(victim_listener.WaitExit(30s), 3) << victim_listener.Output();
+  EXPECT_EQ(victim_listener.Output().find(R"("robot_id":"rover-2")"), std::string::npos)
+      << victim_listener.Output();
+  EXPECT_NE(victim_listener.Output().find("(1 refused as not their writer's robot's)"),
+            std::string::npos)
+      << victim_listener.Output();
+  EXPECT_EQ(impostor.WaitExit(30s), 0) << impostor.Output();  // DDS itself let it write
+  commander.Terminate(5s);
 
   // A certificate (and its permissions) that expired yesterday: the participant is refused,
   // and the service hears nothing from it.

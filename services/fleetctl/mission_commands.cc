@@ -262,8 +262,8 @@ int Start(const StartArgs& a) {
   const auto deadline = Clock::now() + Seconds(timeout_s);
 
   dds::Participant participant(ParticipantFor(a));
-  dds::Writer<erz_fleet_MissionCommand> writer(participant);
-  dds::Reader<erz_fleet_MissionStatus> statuses(participant);
+  dds::Writer<erz_fleet_MissionCommand> writer(participant, dds::ForRobot{a.robot});
+  dds::Reader<erz_fleet_MissionStatus> statuses(participant, dds::ForRobot{a.robot});
   if (!writer.WaitForReaders(1, Seconds(std::min(timeout_s, 10.0)))) {
     std::cerr << "fleetctl mission start: no edge agent is listening for missions (check the "
                  "DDS configuration and ERZ_DDS_TAG)\n";
@@ -333,7 +333,7 @@ int Watch(const WatchArgs& a) {
   const double timeout_s = a.timeout_s > 0 ? a.timeout_s : 3600.0;
   const auto deadline = Clock::now() + Seconds(timeout_s);
   dds::Participant participant(ParticipantFor(a));
-  dds::Reader<erz_fleet_MissionStatus> statuses(participant);
+  dds::Reader<erz_fleet_MissionStatus> statuses(participant, dds::ForRobot{a.robot});
   // A mission that runs has a status at least every 0.5 s; history brings the latest at once.
   const auto first_by = std::min(deadline, Clock::now() + 10s);
   std::optional<Status> last;
@@ -369,8 +369,8 @@ int Watch(const WatchArgs& a) {
 int Abort(const AbortArgs& a) {
   const double timeout_s = a.timeout_s > 0 ? a.timeout_s : 10.0;
   dds::Participant participant(ParticipantFor(a));
-  dds::Writer<erz_fleet_MissionCommand> writer(participant);
-  dds::Reader<erz_fleet_MissionStatus> statuses(participant);
+  dds::Writer<erz_fleet_MissionCommand> writer(participant, dds::ForRobot{a.robot});
+  dds::Reader<erz_fleet_MissionStatus> statuses(participant, dds::ForRobot{a.robot});
   std::string id = a.id;
   if (id.empty()) {
     const std::optional<Status> latest = LatestStatus(statuses, a.robot, std::min(timeout_s, 5.0));
@@ -410,7 +410,7 @@ int Abort(const AbortArgs& a) {
 
 int MissionStatus(const CommonArgs& a) {
   dds::Participant participant(ParticipantFor(a));
-  dds::Reader<erz_fleet_MissionStatus> statuses(participant);
+  dds::Reader<erz_fleet_MissionStatus> statuses(participant, dds::ForRobot{a.robot});
   const std::optional<Status> latest =
       LatestStatus(statuses, a.robot, a.timeout_s > 0 ? a.timeout_s : 3.0);
   if (!latest) {
@@ -431,8 +431,8 @@ bool EstopLatched(const erz_fleet_RobotState& s) {
 int Estop(const EstopArgs& a) {
   const double timeout_s = a.timeout_s > 0 ? a.timeout_s : 5.0;
   dds::Participant participant(ParticipantFor(a));
-  dds::Writer<erz_fleet_MissionCommand> writer(participant);
-  dds::Reader<erz_fleet_RobotState> states(participant);
+  dds::Writer<erz_fleet_MissionCommand> writer(participant, dds::ForRobot{a.robot});
+  dds::Reader<erz_fleet_RobotState> states(participant, dds::ForRobot{a.robot});
   if (!writer.WaitForReaders(1, Seconds(timeout_s))) {
     std::cerr << "fleetctl estop: no edge agent is listening (the command was not sent)\n";
     return 1;

@@ -388,7 +388,88 @@ bool WaitForMatched(dds_entity_t entity, bool writer, uint32_t at_least,
   }
 }
 
+
+dds_entity_t CreateWriter(dds_entity_t participant, dds_entity_t topic, const std::string& name,
+                          QosPreset preset, const std::string& partition) {
+  QosPtr qos = MakeQos(preset);
+  if (!partition.empty()) dds_qset_partition1(qos.get(), partition.c_str());
+  return Check(dds_create_writer(participant, topic, qos.get(), nullptr),
+               "dds_create_writer(" + name + (partition.empty() ? "" : " in " + partition) + ")");
+}
+
+dds_entity_t CreateReader(dds_entity_t participant, dds_entity_t topic, const std::string& name,
+                          QosPreset preset, const std::string& partition) {
+  QosPtr qos = MakeQos(preset);
+  if (!partition.empty()) dds_qset_partition1(qos.get(), partition.c_str());
+  return Check(dds_create_reader(participant, topic, qos.get(), nullptr),
+               "dds_create_reader(" + name + (partition.empty() ? "" : " in " + partition) + ")");
+}
+
+std::optional<std::string> WriterRobot(dds_entity_t reader, dds_instance_handle_t writer) {
+  dds_builtintopic_endpoint_t* endpoint = dds_get_matched_publication_data(reader, writer);
+  if (endpoint == nullptr) return std::nullopt;
+  std::optional<std::string> robot;
+  uint32_t n = 0;
+  char** names = nullptr;
+  if (endpoint->qos != nullptr && dds_qget_partition(endpoint->qos, &n, &names)) {
+    // A writer in several partitions speaks for none: one robot partition or nothing.
+    if (n == 1) robot = RobotOfPartition(names[0]);
+    for (uint32_t i = 0; i < n; ++i) dds_free(names[i]);
+    dds_free(names);
+  }
+  dds_builtintopic_free_endpoint(endpoint);
+  return robot;
+}
+
+void LogRefused(const std::string& topic, std::string_view claimed,
+                const std::string& writer_robot) {
+  static log::RepeatLimiter limiter(5, std::chrono::seconds(10));
+  const log::RepeatLimiter::Decision d = limiter.Admit(topic, log::RepeatLimiter::Clock::now());
+  if (!d.write) return;
+  spdlog::warn("dds: dropped a {} sample about robot '{}' from a writer {}{}", topic, claimed,
+               writer_robot.empty() ? std::string("no longer matched or outside every robot partition")
+                                    : "in robot '" + writer_robot + "''s partition",
+               d.suppressed_before > 0
+                   ? fmt::format(" ({} more left out before)", d.suppressed_before)
+                   : std::string());
+}
+
 }  // namespace internal
+
+// ---------------------------------------------------------------------------------------------
+// Robot partitions
+
+namespace {
+constexpr std::string_view kRobotPrefix = "robot/";
+
+// Why `robot_id` cannot name a partition, or "" when it can.
+std::string PartitionProblem(std::string_view robot_id) {
+  if (robot_id.empty()) return "is empty";
+  for (const char c : robot_id) {
+    if (c == '*' || c == '?' || c == '[' || c == ']' || c == '\\' || c == '/' ||
+        static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+      return "holds '" + std::string(1, c) + "', which DDS partition matching reads as a pattern, "
+             "separator or control character";
+    }
+  }
+  return "";
+}
+}  // namespace
+
+std::string RobotPartition(std::string_view robot_id) {
+  const std::string problem = PartitionProblem(robot_id);
+  if (!problem.empty()) {
+    throw std::invalid_argument("robot id '" + std::string(robot_id) + "' " + problem);
+  }
+  return std::string(kRobotPrefix) + std::string(robot_id);
+}
+
+std::optional<std::string> RobotOfPartition(std::string_view partition) {
+  if (!partition.starts_with(kRobotPrefix)) return std::nullopt;
+  const std::string_view id = partition.substr(kRobotPrefix.size());
+  if (!PartitionProblem(id).empty()) return std::nullopt;
+  return std::string(id);
+}
 
 // ---------------------------------------------------------------------------------------------
 // Input checks

@@ -74,10 +74,13 @@ void AddSample(prometheus::MetricFamily& family, const std::map<std::string, std
 
 prometheus::MetricFamily DdsTraffic(const dds::Participant& participant) {
   prometheus::MetricFamily f = CounterFamily(
-      "erz_dds_samples_total", "DDS samples this process took (in) and wrote (out), per topic.");
+      "erz_dds_samples_total",
+      "DDS samples this process took (in), wrote (out) and dropped as claiming another robot "
+      "than their writer's partition's (refused), per topic.");
   for (const auto& [topic, c] : participant.traffic().Read()) {
     AddSample(f, {{"topic", topic}, {"direction", "in"}}, static_cast<double>(c.taken));
     AddSample(f, {{"topic", topic}, {"direction", "out"}}, static_cast<double>(c.written));
+    AddSample(f, {{"topic", topic}, {"direction", "refused"}}, static_cast<double>(c.refused));
   }
   return f;
 }

@@ -71,6 +71,17 @@ class DdsTest : public ::testing::Test {
   std::unique_ptr<Participant> participant_;
 };
 
+// Robot r1's writer (the robot Fill's samples are about) of a robot-scoped topic; the one writer
+// of model_release.
+template <typename T>
+std::unique_ptr<Writer<T>> R1Writer(const Participant& participant) {
+  if constexpr (TopicTraits<T>::kRobotScoped) {
+    return std::make_unique<Writer<T>>(participant, ForRobot{"r1"});
+  } else {
+    return std::make_unique<Writer<T>>(participant);
+  }
+}
+
 // --- one sample of each type, numbered n, and a check that a received one matches ---
 
 const std::string kSha(64, 'e');
@@ -319,7 +330,8 @@ TYPED_TEST_SUITE(DdsTypedTest, FleetTypes);
 TYPED_TEST(DdsTypedTest, RoundTripsInProcess) {
   using T = TypeParam;
   Reader<T> reader(*this->participant_);
-  Writer<T> writer(*this->participant_);
+  const std::unique_ptr<Writer<T>> owned_writer = R1Writer<T>(*this->participant_);
+  Writer<T>& writer = *owned_writer;
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   EXPECT_EQ(writer.MatchedReaders(), 1u);
   EXPECT_EQ(reader.MatchedWriters(), 1u);
@@ -339,7 +351,8 @@ TYPED_TEST(DdsTypedTest, HistoryKeepsWhatThePresetSays) {
   using T = TypeParam;
   const QosSpec& spec = Spec(TopicTraits<T>::kPreset);
   Reader<T> reader(*this->participant_);
-  Writer<T> writer(*this->participant_);
+  const std::unique_ptr<Writer<T>> owned_writer = R1Writer<T>(*this->participant_);
+  Writer<T>& writer = *owned_writer;
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   constexpr uint32_t kN = 3;
   for (uint32_t i = 1; i <= kN; ++i) {
@@ -357,7 +370,8 @@ TYPED_TEST(DdsTypedTest, HistoryKeepsWhatThePresetSays) {
 TYPED_TEST(DdsTypedTest, EntitiesCarryTheirPresetQos) {
   using T = TypeParam;
   const QosSpec& spec = Spec(TopicTraits<T>::kPreset);
-  Writer<T> writer(*this->participant_);
+  const std::unique_ptr<Writer<T>> owned_writer = R1Writer<T>(*this->participant_);
+  Writer<T>& writer = *owned_writer;
   Reader<T> reader(*this->participant_);
   for (dds_entity_t e : {writer.handle(), reader.handle()}) {
     QosPtr qos(dds_create_qos());
@@ -466,7 +480,7 @@ TEST(QosPresetTest, MakeQosSetsDurabilityServiceDepthForLateJoiners) {
 
 TEST_F(DdsTest, ChunkOf1MiBRoundTripsWithShaIntact) {
   Reader<erz_fleet_EpisodeChunk> reader(*participant_);
-  Writer<erz_fleet_EpisodeChunk> writer(*participant_);
+  Writer<erz_fleet_EpisodeChunk> writer(*participant_, ForRobot{"r1"});
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   std::vector<uint8_t> payload(kMaxChunkPayloadBytes);
   std::mt19937 rng(7);
@@ -497,7 +511,7 @@ TEST_F(DdsTest, ChunkOf1MiBRoundTripsWithShaIntact) {
 
 TEST_F(DdsTest, KeepAllDeliversEverySampleInOrder) {
   Reader<erz_fleet_ChunkAck> reader(*participant_);
-  Writer<erz_fleet_ChunkAck> writer(*participant_);
+  Writer<erz_fleet_ChunkAck> writer(*participant_, ForRobot{"r1"});
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   constexpr uint32_t kN = 200;
   for (uint32_t i = 0; i < kN; ++i) {
@@ -512,8 +526,8 @@ TEST_F(DdsTest, KeepAllDeliversEverySampleInOrder) {
 
 TEST_F(DdsTest, KeepLastOneKeepsOnlyTheNewestPerRobot) {
   Reader<erz_fleet_CameraFrame> reader(*participant_);
-  Writer<erz_fleet_CameraFrame> writer(*participant_);
-  ASSERT_TRUE(writer.WaitForReaders(1, 2s));
+  Writer<erz_fleet_CameraFrame> writer(*participant_);  // fleet-wide: a DDS writer per robot
+  // In one participant a new writer matches the reader as it is made, on the first write.
   for (uint32_t i = 1; i <= 5; ++i) {
     Owned<erz_fleet_CameraFrame> frame;
     Fill(*frame, i);
@@ -523,6 +537,7 @@ TEST_F(DdsTest, KeepLastOneKeepsOnlyTheNewestPerRobot) {
   Fill(*other, 100);
   Assign(other->robot_id, "r2");  // another instance keeps its own newest frame
   writer.Write(*other);
+  EXPECT_EQ(writer.MatchedReaders(), 2u) << "r1's and r2's writers each matched the reader";
   std::this_thread::sleep_for(100ms);
   std::vector<Sample<erz_fleet_CameraFrame>> got = reader.Take();
   ASSERT_EQ(got.size(), 2u);
@@ -534,7 +549,7 @@ TEST_F(DdsTest, KeepLastOneKeepsOnlyTheNewestPerRobot) {
 
 TEST_F(DdsTest, TakeHonoursMaxSamples) {
   Reader<erz_fleet_ChunkAck> reader(*participant_);
-  Writer<erz_fleet_ChunkAck> writer(*participant_);
+  Writer<erz_fleet_ChunkAck> writer(*participant_, ForRobot{"r1"});
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   for (uint32_t i = 0; i < 5; ++i) {
     Owned<erz_fleet_ChunkAck> ack;
@@ -582,7 +597,7 @@ TEST_F(DdsTest, VolatileTopicsDoNotReplayToLateReaders) {
 
 TEST_F(DdsTest, TeleopReaderSeesMissedDeadline) {
   Reader<erz_fleet_TeleopCommand> reader(*participant_);
-  Writer<erz_fleet_TeleopCommand> writer(*participant_);
+  Writer<erz_fleet_TeleopCommand> writer(*participant_, ForRobot{"r1"});
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   Owned<erz_fleet_TeleopCommand> cmd;
   Fill(*cmd, 1);
@@ -604,7 +619,7 @@ TEST_F(DdsTest, WaitForTimesOutWithoutData) {
 TEST_F(DdsTest, SecondParticipantJoinsTheDomainWithoutConfig) {
   Participant second;  // no config: joins the domain the fixture created
   Reader<erz_fleet_MissionCommand> reader(second);
-  Writer<erz_fleet_MissionCommand> writer(*participant_);
+  Writer<erz_fleet_MissionCommand> writer(*participant_, ForRobot{"r1"});
   ASSERT_TRUE(writer.WaitForReaders(1, 2s));
   Owned<erz_fleet_MissionCommand> cmd;
   Fill(*cmd, 3);
@@ -612,6 +627,79 @@ TEST_F(DdsTest, SecondParticipantJoinsTheDomainWithoutConfig) {
   std::vector<Sample<erz_fleet_MissionCommand>> got = TakeSome(reader, 1);
   ASSERT_EQ(got.size(), 1u);
   Expect(*got[0], 3);
+}
+
+// --- robot partitions ---
+
+TEST(RobotPartitionTest, NamesOneRobotAndRefusesPatterns) {
+  EXPECT_EQ(RobotPartition("rover-3"), "robot/rover-3");
+  EXPECT_EQ(RobotOfPartition("robot/rover-3"), "rover-3");
+  for (const char* bad : {"", "a*", "a?", "[a]", "a/b", "a\\b", "a\nb"}) {
+    EXPECT_THROW(RobotPartition(bad), std::invalid_argument) << bad;
+    EXPECT_EQ(RobotOfPartition(std::string("robot/") + bad), std::nullopt) << bad;
+  }
+  EXPECT_EQ(RobotOfPartition("rover-3"), std::nullopt);
+  EXPECT_EQ(RobotOfPartition(""), std::nullopt);
+  try {
+    RobotPartition("r*");
+    ADD_FAILURE();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("'*'"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(DdsTest, OneRobotsEntitiesStayInItsPartition) {
+  Reader<erz_fleet_TeleopCommand> r1(*participant_, ForRobot{"r1"});
+  Reader<erz_fleet_TeleopCommand> r2(*participant_, ForRobot{"r2"});
+  Writer<erz_fleet_TeleopCommand> to_r1(*participant_, ForRobot{"r1"});
+  EXPECT_EQ(to_r1.MatchedReaders(), 1u) << "r1's reader only";
+  Owned<erz_fleet_TeleopCommand> cmd;
+  Fill(*cmd, 1);
+  to_r1.Write(*cmd);
+  Assign(cmd->robot_id, "r2");
+  EXPECT_THROW(to_r1.Write(*cmd), std::invalid_argument) << "r1's writer speaks for r1 only";
+  ASSERT_EQ(TakeSome(r1, 1).size(), 1u);
+  EXPECT_FALSE(WaitFor(r2, 100ms));
+
+  // A fleet-wide writer knows its robots only by writing to them.
+  Writer<erz_fleet_TeleopCommand> fleet(*participant_);
+  EXPECT_THROW(fleet.WaitForReaders(1, 1s), std::logic_error);
+  EXPECT_THROW(fleet.handle(), std::logic_error);
+  fleet.Write(*cmd);  // about r2
+  ASSERT_EQ(TakeSome(r2, 1).size(), 1u);
+  EXPECT_FALSE(WaitFor(r1, 100ms)) << "r2's command reached r1";
+  EXPECT_TRUE(fleet.WaitForReaders(1, 1s));
+  Assign(cmd->robot_id, "r*");
+  EXPECT_THROW(fleet.Write(*cmd), std::invalid_argument);
+  EXPECT_THROW((Writer<erz_fleet_ModelRelease>(*participant_, ForRobot{"r1"})),
+               std::invalid_argument);
+}
+
+TEST_F(DdsTest, FleetWideReaderDropsWhatAWriterSaysAboutAnotherRobot) {
+  Reader<erz_fleet_RobotState> reader(*participant_);
+  // What a robot that speaks for another would do: write samples about r2 in r1's partition
+  // (the project's Writer refuses to; DDS Security lets robot r1 write only in r1's partition).
+  Topic<erz_fleet_RobotState> topic(*participant_);
+  const dds_entity_t r1 = internal::CreateWriter(participant_->handle(), topic.handle(),
+                                                 topic.name(), QosPreset::kRobotState,
+                                                 RobotPartition("r1"));
+  const dds_entity_t outside = internal::CreateWriter(
+      participant_->handle(), topic.handle(), topic.name(), QosPreset::kRobotState, "");
+  Owned<erz_fleet_RobotState> s;
+  Fill(*s, 1);
+  Assign(s->robot_id, "r2");
+  ASSERT_EQ(dds_write(r1, s.get()), DDS_RETCODE_OK);
+  Fill(*s, 2);  // about r1
+  ASSERT_EQ(dds_write(r1, s.get()), DDS_RETCODE_OK);
+  ASSERT_EQ(dds_write(outside, s.get()), DDS_RETCODE_OK);  // the default partition: not matched
+  EXPECT_EQ(reader.MatchedWriters(), 1u);
+  std::vector<Sample<erz_fleet_RobotState>> got = TakeSome(reader, 2);
+  ASSERT_EQ(got.size(), 1u);
+  Expect(*got[0], 2);
+  EXPECT_EQ(reader.Refused(), 1u);
+  EXPECT_EQ(participant_->traffic().Read()[topic.name()].refused, 1u);
+  internal::DeleteEntity(r1);
+  internal::DeleteEntity(outside);
 }
 
 // --- bad input ---

@@ -4,6 +4,14 @@
 //                 [--wait-readers 1] [--settle-ms 200] [--linger-s 0] [--payload-bytes 1024]
 //   dds-probe sub --topic robot_state --count 5 --robot-id r1 [--timeout-s 10]
 //   dds-probe pub --topic teleop_command --count 30 --robot-id r1 --session-id s2
+//   dds-probe pub --topic robot_state --robot-id r2 --partition-robot r1   (r1 speaking as r2)
+//   dds-probe sub --topic teleop_command --robot-id r1 --partition-robot r1  (as robot r1 does)
+//
+// Robot-scoped topics (common/dds.h): pub writes in the partition of --partition-robot (default
+// --robot-id); when that is another robot than --robot-id it writes with a bare Cyclone writer,
+// as a robot speaking for another would (the project's Writer refuses to). sub reads every
+// robot's partition, dropping what a writer says about another robot than its partition's, or
+// with --partition-robot only that robot's partition.
 //
 // Both use CYCLONEDDS_URI as Cyclone does, or --config FILE plus the discovery tag in
 // ERZ_DDS_TAG. pub writes samples numbered 1..count (the number goes into a natural field of
@@ -17,6 +25,7 @@
 #include <cmath>
 #include <cstdio>
 #include <iostream>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <thread>
@@ -41,6 +50,7 @@ struct Options {
   std::string mode;
   std::string topic;
   std::string robot_id = "probe-robot";
+  std::string partition_robot;  // robot-scoped topics: the partition's robot ("" = robot_id)
   std::string session_id = "probe-session";  // teleop_command: a new id makes a new episode
   std::string config;
   int count = 1;
@@ -308,13 +318,46 @@ json ToJson(const erz_fleet_GameStatus& s) {
 
 // --- pub and sub ---
 
+// pub's writer: the project's Writer in its robot's partition, or a bare Cyclone writer in
+// another robot's partition than the samples name (see the top of this file).
+template <typename T>
+class ProbeWriter {
+ public:
+  ProbeWriter(const erz::dds::Participant& participant, QosPreset preset, const Options& o)
+      : topic_(participant) {
+    const std::string& robot = o.partition_robot.empty() ? o.robot_id : o.partition_robot;
+    if (!erz::dds::TopicTraits<T>::kRobotScoped) {
+      writer_ = std::make_unique<erz::dds::Writer<T>>(participant, preset);
+    } else if (robot == o.robot_id) {
+      writer_ = std::make_unique<erz::dds::Writer<T>>(participant, erz::dds::ForRobot{robot}, preset);
+    } else {
+      bare_ = erz::dds::internal::CreateWriter(participant.handle(), topic_.handle(),
+                                               topic_.name(), preset,
+                                               erz::dds::RobotPartition(robot));
+    }
+  }
+  ~ProbeWriter() { erz::dds::internal::DeleteEntity(bare_); }
+  dds_entity_t handle() const { return writer_ ? writer_->handle() : bare_; }
+  void Write(const T& sample) {
+    if (writer_) return writer_->Write(sample);
+    erz::dds::TopicTraits<T>::Validate(sample);
+    erz::dds::Check(dds_write(bare_, &sample), "dds_write(" + topic_.name() + ")");
+  }
+
+ private:
+  erz::dds::Topic<T> topic_;
+  std::unique_ptr<erz::dds::Writer<T>> writer_;
+  dds_entity_t bare_ = 0;
+};
+
 template <typename T>
 int Pub(const erz::dds::Participant& participant, QosPreset preset, const Options& o) {
-  erz::dds::Writer<T> writer(participant, preset);
+  ProbeWriter<T> writer(participant, preset, o);
   const auto timeout = std::chrono::duration_cast<std::chrono::nanoseconds>(
       std::chrono::duration<double>(o.timeout_s));
   if (o.wait_readers > 0) {
-    if (!writer.WaitForReaders(static_cast<uint32_t>(o.wait_readers), timeout)) {
+    if (!erz::dds::internal::WaitForMatched(writer.handle(), true,
+                                            static_cast<uint32_t>(o.wait_readers), timeout)) {
       std::cerr << "dds-probe pub: no " << o.wait_readers << " reader(s) matched within "
                 << o.timeout_s << " s\n";
       return 3;
@@ -331,7 +374,8 @@ int Pub(const erz::dds::Participant& participant, QosPreset preset, const Option
       std::this_thread::sleep_for(std::chrono::milliseconds(o.interval_ms));
     }
   }
-  if (erz::dds::Spec(preset).reliable && !writer.WaitForAcks(timeout)) {
+  if (erz::dds::Spec(preset).reliable &&
+      dds_wait_for_acks(writer.handle(), erz::dds::internal::ToDuration(timeout)) != DDS_RETCODE_OK) {
     std::cerr << "dds-probe pub: not all samples acknowledged within " << o.timeout_s << " s\n";
     return 3;
   }
@@ -343,7 +387,14 @@ int Pub(const erz::dds::Participant& participant, QosPreset preset, const Option
 
 template <typename T>
 int Sub(const erz::dds::Participant& participant, QosPreset preset, const Options& o) {
-  erz::dds::Reader<T> reader(participant, preset);
+  std::unique_ptr<erz::dds::Reader<T>> owned;
+  if (erz::dds::TopicTraits<T>::kRobotScoped && !o.partition_robot.empty()) {
+    owned = std::make_unique<erz::dds::Reader<T>>(participant,
+                                                  erz::dds::ForRobot{o.partition_robot}, preset);
+  } else {
+    owned = std::make_unique<erz::dds::Reader<T>>(participant, preset);
+  }
+  erz::dds::Reader<T>& reader = *owned;
   const auto deadline =
       std::chrono::steady_clock::now() + std::chrono::duration_cast<std::chrono::nanoseconds>(
                                              std::chrono::duration<double>(o.timeout_s));
@@ -360,7 +411,8 @@ int Sub(const erz::dds::Participant& participant, QosPreset preset, const Option
   }
   if (got < o.count) {
     std::cerr << "dds-probe sub: got " << got << " of " << o.count << " samples within "
-              << o.timeout_s << " s\n";
+              << o.timeout_s << " s (" << reader.Refused()
+              << " refused as not their writer's robot's)\n";
     return 3;
   }
   return 0;
@@ -411,6 +463,9 @@ int main(int argc, char** argv) {
   app.add_option("--count", o.count, "samples to publish / to receive before exiting 0")
       ->check(CLI::PositiveNumber);
   app.add_option("--robot-id", o.robot_id, "robot_id to publish / to accept");
+  app.add_option("--partition-robot", o.partition_robot,
+                 "robot-scoped topics: the robot whose partition to write in (default "
+                 "--robot-id) / to read only");
   app.add_option("--session-id", o.session_id, "pub teleop_command: the teleop session's id");
   app.add_option("--timeout-s", o.timeout_s, "sub: give up after this; pub: matching and acks");
   app.add_option("--config", o.config,

@@ -104,7 +104,7 @@ class AgentGameTest : public ::testing::Test {
   fs::path dir_;
   FakeSdk sdk_;
   FleetSide fleet_;  // owns the DDS domain: declared before (destroyed after) any Agent
-  dds::Writer<erz_fleet_GameCommand> commands_{fleet_.participant};
+  dds::Writer<erz_fleet_GameCommand> commands_{fleet_.participant, dds::ForRobot{"rover-7"}};
   dds::Reader<erz_fleet_GameStatus> statuses_{fleet_.participant};
   std::vector<Status> seen_;
 };

@@ -295,7 +295,13 @@ struct FleetSide {
         acks(participant),
         states(participant),
         missions(participant),
-        statuses(participant) {}
+        statuses(participant) {
+    // Fleet-wide writers, as a service's; the agents under test are robot kRobot.
+    teleop.AddRobot(kRobot);
+    acks.AddRobot(kRobot);
+    missions.AddRobot(kRobot);
+  }
+  static constexpr const char* kRobot = "rover-7";
 
   void Teleop(const std::string& robot, const std::string& session, uint32_t seq, double linear,
               double angular) {

@@ -107,6 +107,7 @@ DdsTeleopLink::DdsTeleopLink(std::shared_ptr<TeleopWriter> writer, std::string r
     throw std::invalid_argument("DdsTeleopLink: session_prefix must not be empty");
   }
   if (!sdk_) throw std::invalid_argument("DdsTeleopLink: the SDK link must not be null");
+  writer_->AddRobot(robot_id_);  // this robot's DDS writer from now on, matching its agent early
 }
 
 http::ClientResponse DdsTeleopLink::Call(const std::string& method, const std::string& target,

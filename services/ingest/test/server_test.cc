@@ -48,10 +48,10 @@ TEST(ServerTest, AcksEveryChunkOverDdsAndStoresTheEpisode) {
   std::atomic<bool> stop{false};
   std::thread serving([&] { server.Run(stop, 20ms); });
 
-  dds::Writer<erz_fleet_EpisodeChunk> writer(participant);
+  dds::Writer<erz_fleet_EpisodeChunk> writer(participant, dds::ForRobot{"erz-1"});
   dds::Reader<erz_fleet_ChunkAck> acks(participant);
   ASSERT_TRUE(writer.WaitForReaders(1, 5s));
-  ASSERT_TRUE(acks.WaitForWriters(1, 5s));
+  // ingest makes its ack writer for erz-1 (in erz-1's partition) with the first ack.
   for (const auto& [c, bytes] : chunks)
     writer.Write(*ToSample(testing::ToIncoming(c, bytes, "erz-1")));
   // One chunk again: its second ack says duplicate.

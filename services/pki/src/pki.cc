@@ -494,7 +494,8 @@ constexpr const char* kDomainRange =
 constexpr const char* kRobotPublishes[] = {"robot_state", "camera_frame", "episode_chunk",
                                            "mission_status", "game_status"};
 constexpr const char* kRobotSubscribes[] = {"teleop_command", "mission_command", "game_command",
-                                            "model_release", "chunk_ack"};
+                                            "chunk_ack"};
+// ... and, in the default partition, model_release.
 
 std::string GovernanceXml() {
   return std::string(R"(<?xml version="1.0" encoding="UTF-8"?>
@@ -580,14 +581,30 @@ std::string TopicList(const char* const* names, std::size_t n) {
   return out + "</topics>";
 }
 
+// <partitions> naming one partition; DDS Security reads a rule without one as the default
+// partition's only.
+std::string Partitions(const std::string& partition) {
+  return "<partitions><partition>" + partition + "</partition></partitions>";
+}
+
 std::string PermissionsXml(const std::string& name, const std::string& subject, Role role,
                            std::int64_t not_before, std::int64_t not_after) {
-  std::string publish, subscribe;
+  // The rules of an allow_rule, between its domains and its end.
+  std::string rules;
   if (role == Role::kRobot) {
-    publish = TopicList(kRobotPublishes, std::size(kRobotPublishes));
-    subscribe = TopicList(kRobotSubscribes, std::size(kRobotSubscribes));
+    // Only in its own partition "robot/NAME" (common/dds.h's RobotPartition): a robot writes
+    // only its own samples and reads only its own commands.
+    const std::string own = Partitions("robot/" + XmlEscape(name));
+    rules = "<publish>" + TopicList(kRobotPublishes, std::size(kRobotPublishes)) + own +
+            "</publish>\n        <subscribe>" +
+            TopicList(kRobotSubscribes, std::size(kRobotSubscribes)) + own +
+            "</subscribe>\n        <subscribe><topics><topic>erz/fleet/model_release</topic>"
+            "</topics></subscribe>";
   } else {
-    publish = subscribe = "<topics><topic>*</topic></topics>";
+    const std::string all = "<topics><topic>*</topic></topics>";
+    rules = "<publish>" + all + Partitions("*") + "</publish>\n        <publish>" + all +
+            "</publish>\n        <subscribe>" + all + Partitions("*") +
+            "</subscribe>\n        <subscribe>" + all + "</subscribe>";
   }
   return std::string(R"(<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
@@ -603,10 +620,8 @@ std::string PermissionsXml(const std::string& name, const std::string& subject, 
       <allow_rule>
         )" +
          kDomainRange + R"(
-        <publish>)" +
-         publish + R"(</publish>
-        <subscribe>)" +
-         subscribe + R"(</subscribe>
+        )" +
+         rules + R"(
       </allow_rule>
       <default>DENY</default>
     </grant>

@@ -13,6 +13,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <ctime>
 #include <filesystem>
@@ -318,6 +319,17 @@ TEST_F(PkiTest, DdsDocumentsAreSignedByTheCaAndGrantARobotItsTopics) {
     EXPECT_THAT(publishes, ::testing::Not(HasSubstr(std::string("/") + command + "<")));
     EXPECT_THAT(publishes, ::testing::Not(HasSubstr(std::string(">") + command + "<")));
   }
+  // Only in its own partition: no other robot's, no pattern, not the default one.
+  EXPECT_THAT(publishes, HasSubstr("<partitions><partition>robot/rover-1</partition></partitions>"));
+  EXPECT_EQ(std::count(granted.begin(), granted.end(), '*'), 0) << granted;
+  const std::size_t sub = granted.find("<subscribe>");
+  ASSERT_NE(sub, std::string::npos);
+  const std::string subscribes = granted.substr(sub, granted.find("</subscribe>", sub) - sub);
+  EXPECT_THAT(subscribes, HasSubstr("<topic>erz/fleet/teleop_command</topic>"));
+  EXPECT_THAT(subscribes, HasSubstr("<partition>robot/rover-1</partition>"));
+  EXPECT_THAT(subscribes, ::testing::Not(HasSubstr("model_release")));
+  EXPECT_THAT(granted, HasSubstr("<subscribe><topics><topic>erz/fleet/model_release</topic>"
+                                 "</topics></subscribe>"));
   EXPECT_THAT(verify(governance, CaCertFile(data_)),
               HasSubstr("<allow_unauthenticated_participants>false<"));
   EXPECT_EQ(verify(governance, CaCertFile(dir_.path() / "other")), "refused");

@@ -8,6 +8,13 @@
 //     that fill those fields from std::string / std::vector without leaking the old contents.
 //   - Reader<T>::Take returns owning Sample<T>s; WaitFor(reader, timeout) blocks on a waitset.
 //   - CycloneUri: a CYCLONEDDS_URI value from a config file plus a discovery Tag.
+//   - Robot partitions: every topic but model_release is robot-scoped. A sample about robot R
+//     travels in the DDS partition "robot/R" (RobotPartition), so that DDS Security's
+//     permissions (pki/dds_security.h) can let a robot's certificate write only its own
+//     partition and read only its own commands. A robot's own entities are made ForRobot{R};
+//     a service's writer makes one DDS writer per robot it writes to, and a service's reader
+//     reads every robot's partition and drops a sample whose robot_id is not the robot of the
+//     partition its writer wrote in (so, under DDS Security, a robot cannot speak for another).
 //
 // Errors: a failing Cyclone call throws DdsError naming the call and dds_strretcode(rc);
 // a sample or argument that breaks a documented limit throws std::invalid_argument naming the
@@ -18,6 +25,7 @@
 
 #include <dds/dds.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -32,6 +40,7 @@
 #include <stdexcept>
 #include <string>
 #include <string_view>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -167,10 +176,13 @@ class TopicTraffic {
   struct Counts {
     std::atomic<std::uint64_t> taken{0};    // samples with data Reader::Take returned
     std::atomic<std::uint64_t> written{0};  // samples Writer::Write published
+    // samples a reader dropped because their robot_id was not their writer's partition's robot
+    std::atomic<std::uint64_t> refused{0};
   };
   struct Snapshot {
     std::uint64_t taken = 0;
     std::uint64_t written = 0;
+    std::uint64_t refused = 0;
   };
 
   // The counts of `topic`, made on first use; the reference stays valid as long as this does.
@@ -186,7 +198,8 @@ class TopicTraffic {
     std::map<std::string, Snapshot> out;
     for (const auto& [topic, c] : counts_) {
       out[topic] = {c->taken.load(std::memory_order_relaxed),
-                    c->written.load(std::memory_order_relaxed)};
+                    c->written.load(std::memory_order_relaxed),
+                    c->refused.load(std::memory_order_relaxed)};
     }
     return out;
   }
@@ -242,26 +255,52 @@ void Validate(const erz_fleet_ModelRelease& s);
 void Validate(const erz_fleet_GameCommand& s);
 void Validate(const erz_fleet_GameStatus& s);
 
-#define ERZ_DDS_TOPIC(CType, preset)                                            \
+// kRobotScoped: the topic's samples travel in their robot's partition (see the top of this
+// file); false only for model_release, whose robot_id may be "*" (the whole fleet) and which
+// every robot reads in the default partition.
+#define ERZ_DDS_TOPIC(CType, preset, robot_scoped)                              \
   template <>                                                                   \
   struct TopicTraits<CType> {                                                   \
     static const dds_topic_descriptor_t* descriptor() { return &CType##_desc; } \
     static constexpr QosPreset kPreset = QosPreset::preset;                     \
+    static constexpr bool kRobotScoped = robot_scoped;                          \
     static void Validate(const CType& sample) { ::erz::dds::Validate(sample); } \
   };
 
 // The single place that ties each type to its topic.
-ERZ_DDS_TOPIC(erz_fleet_RobotState, kRobotState)
-ERZ_DDS_TOPIC(erz_fleet_CameraFrame, kCameraFrame)
-ERZ_DDS_TOPIC(erz_fleet_TeleopCommand, kTeleopCommand)
-ERZ_DDS_TOPIC(erz_fleet_EpisodeChunk, kEpisodeChunk)
-ERZ_DDS_TOPIC(erz_fleet_ChunkAck, kChunkAck)
-ERZ_DDS_TOPIC(erz_fleet_MissionCommand, kMissionCommand)
-ERZ_DDS_TOPIC(erz_fleet_MissionStatus, kMissionStatus)
-ERZ_DDS_TOPIC(erz_fleet_ModelRelease, kModelRelease)
-ERZ_DDS_TOPIC(erz_fleet_GameCommand, kGameCommand)
-ERZ_DDS_TOPIC(erz_fleet_GameStatus, kGameStatus)
+ERZ_DDS_TOPIC(erz_fleet_RobotState, kRobotState, true)
+ERZ_DDS_TOPIC(erz_fleet_CameraFrame, kCameraFrame, true)
+ERZ_DDS_TOPIC(erz_fleet_TeleopCommand, kTeleopCommand, true)
+ERZ_DDS_TOPIC(erz_fleet_EpisodeChunk, kEpisodeChunk, true)
+ERZ_DDS_TOPIC(erz_fleet_ChunkAck, kChunkAck, true)
+ERZ_DDS_TOPIC(erz_fleet_MissionCommand, kMissionCommand, true)
+ERZ_DDS_TOPIC(erz_fleet_MissionStatus, kMissionStatus, true)
+ERZ_DDS_TOPIC(erz_fleet_ModelRelease, kModelRelease, false)
+ERZ_DDS_TOPIC(erz_fleet_GameCommand, kGameCommand, true)
+ERZ_DDS_TOPIC(erz_fleet_GameStatus, kGameStatus, true)
 #undef ERZ_DDS_TOPIC
+
+// A sample's string field; a null string reads as "".
+inline std::string_view View(const char* s) { return s == nullptr ? std::string_view{} : s; }
+
+// ---------------------------------------------------------------------------------------------
+// Robot partitions
+
+// "robot/" + robot_id. Throws std::invalid_argument for an empty id or one holding a character
+// that DDS partition matching reads as a pattern or separator (* ? [ ] \ /) or a control
+// character, naming it.
+std::string RobotPartition(std::string_view robot_id);
+// The robot of partition "robot/<id>" (a valid id as above), or nullopt for any other name.
+std::optional<std::string> RobotOfPartition(std::string_view partition);
+// Every robot's partition, as a reader's partition pattern.
+inline constexpr const char* kEveryRobotPartition = "robot/*";
+// The most DDS writers a fleet-wide Writer makes (one per robot written to) before Write throws.
+inline constexpr std::size_t kMaxRobotsPerWriter = 4096;
+
+// Makes a Writer or Reader of a robot-scoped topic one robot's: in that robot's partition only.
+struct ForRobot {
+  std::string robot_id;
+};
 
 namespace internal {
 // Deletes a Cyclone entity, ignoring the error of an already deleted one (the participant
@@ -272,6 +311,19 @@ bool WaitForMatched(dds_entity_t entity, bool writer, uint32_t at_least,
                     std::chrono::nanoseconds timeout);
 uint32_t MatchedCount(dds_entity_t entity, bool writer);
 dds_duration_t ToDuration(std::chrono::nanoseconds d);
+// dds_create_writer / dds_create_reader with the preset's QoS, in `partition` when non-empty
+// (else the default partition). Throw DdsError naming the topic (and partition).
+dds_entity_t CreateWriter(dds_entity_t participant, dds_entity_t topic, const std::string& name,
+                          QosPreset preset, const std::string& partition);
+dds_entity_t CreateReader(dds_entity_t participant, dds_entity_t topic, const std::string& name,
+                          QosPreset preset, const std::string& partition);
+// The robot of the partition that publication `writer` (a sample's publication_handle) of
+// `reader` writes in, or nullopt when it is no longer matched or writes in no robot partition.
+std::optional<std::string> WriterRobot(dds_entity_t reader, dds_instance_handle_t writer);
+// Logs (rate-limited) that a reader dropped a sample claiming robot `claimed` from a writer in
+// the partition of `writer_robot` ("" when unknown).
+void LogRefused(const std::string& topic, std::string_view claimed,
+                const std::string& writer_robot);
 }  // namespace internal
 
 // A topic of type T, by default named TopicName(TopicTraits<T>::kPreset).
@@ -342,69 +394,176 @@ struct Sample {
   const T* operator->() const { return data.get(); }
 };
 
+// Publishes samples of T. For a robot-scoped topic (TopicTraits<T>::kRobotScoped) a writer is
+// either one robot's (made ForRobot{R}: one DDS writer in R's partition, and Write refuses a
+// sample about another robot) or fleet-wide (made without: one DDS writer per robot written to,
+// made on that robot's first sample, at most kMaxRobotsPerWriter). A topic that is not
+// robot-scoped has one DDS writer in the default partition.
 template <typename T>
 class Writer {
  public:
   // QoS from `preset` (default: the type's own); topic name as in Topic<T>.
   explicit Writer(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
                   std::string topic_name = {})
-      : topic_(participant, std::move(topic_name)),
-        counts_(&participant.traffic().For(topic_.name())) {
-    QosPtr qos = MakeQos(preset);
-    writer_ = Check(dds_create_writer(participant.handle(), topic_.handle(), qos.get(), nullptr),
-                    "dds_create_writer(" + topic_.name() + ")");
+      : Writer(participant, std::nullopt, preset, std::move(topic_name)) {}
+  // One robot's writer of a robot-scoped topic. Throws std::invalid_argument for an id that
+  // RobotPartition refuses.
+  Writer(const Participant& participant, ForRobot robot,
+         QosPreset preset = TopicTraits<T>::kPreset, std::string topic_name = {})
+      : Writer(participant, std::optional<std::string>(std::move(robot.robot_id)), preset,
+               std::move(topic_name)) {}
+  ~Writer() {
+    internal::DeleteEntity(writer_);
+    for (const auto& [robot, writer] : per_robot_) internal::DeleteEntity(writer);
   }
-  ~Writer() { internal::DeleteEntity(writer_); }
   Writer(const Writer&) = delete;
   Writer& operator=(const Writer&) = delete;
 
-  // Checks the sample (Validate; std::invalid_argument) and publishes it. A reliable writer
-  // whose history is full blocks up to the preset's max_blocking_time, then throws DdsError
-  // (DDS_RETCODE_TIMEOUT). The sample stays owned by the caller.
+  // Checks the sample (Validate; std::invalid_argument, also for a one-robot writer given a
+  // sample about another robot or a fleet-wide writer past kMaxRobotsPerWriter robots) and
+  // publishes it. A reliable writer whose history is full blocks up to the preset's
+  // max_blocking_time, then throws DdsError (DDS_RETCODE_TIMEOUT). The sample stays owned by the
+  // caller.
   void Write(const T& sample) {
     TopicTraits<T>::Validate(sample);
-    Check(dds_write(writer_, &sample), "dds_write(" + topic_.name() + ")");
+    Check(dds_write(EntityFor(sample), &sample), "dds_write(" + topic_.name() + ")");
     counts_->written.fetch_add(1, std::memory_order_relaxed);
   }
 
-  // Readers currently matched (discovered, QoS compatible).
-  uint32_t MatchedReaders() const { return internal::MatchedCount(writer_, true); }
-  // True once at least `n` readers are matched; false after `timeout`.
+  // A fleet-wide writer: makes robot_id's DDS writer now, before its first sample (so that
+  // WaitForReaders can wait for that robot's readers), and returns it; returns the existing one
+  // when there is one. Throws std::invalid_argument for an id RobotPartition refuses or past
+  // kMaxRobotsPerWriter robots, std::logic_error for a one-robot writer or a topic that is not
+  // robot-scoped.
+  dds_entity_t AddRobot(std::string_view robot_id) {
+    if (writer_ != 0) {
+      throw std::logic_error("Writer(" + topic_.name() + "): AddRobot needs a fleet-wide writer");
+    }
+    std::lock_guard lock(mu_);
+    auto it = per_robot_.find(robot_id);
+    if (it != per_robot_.end()) return it->second;
+    if (per_robot_.size() >= kMaxRobotsPerWriter) {
+      throw std::invalid_argument(topic_.name() + ": more than " +
+                                  std::to_string(kMaxRobotsPerWriter) + " robots written to");
+    }
+    const std::string partition = RobotPartition(robot_id);
+    const dds_entity_t e =
+        internal::CreateWriter(participant_, topic_.handle(), topic_.name(), preset_, partition);
+    per_robot_.emplace(std::string(robot_id), e);
+    return e;
+  }
+
+  // Readers currently matched (discovered, QoS compatible); for a fleet-wide writer, summed over
+  // its robots' writers.
+  uint32_t MatchedReaders() const {
+    uint32_t n = 0;
+    for (dds_entity_t e : Entities()) n += internal::MatchedCount(e, true);
+    return n;
+  }
+  // True once at least `n` readers are matched; false after `timeout`. A fleet-wide writer that
+  // has not written yet has no DDS writer to wait on: it throws std::logic_error (make it
+  // ForRobot to wait for one robot's readers before writing).
   bool WaitForReaders(uint32_t n, std::chrono::nanoseconds timeout) {
-    return internal::WaitForMatched(writer_, true, n, timeout);
+    if (writer_ != 0) return internal::WaitForMatched(writer_, true, n, timeout);
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    if (Entities().empty()) {
+      throw std::logic_error("Writer(" + topic_.name() +
+                             "): a fleet-wide writer has no readers before it writes; make it "
+                             "ForRobot, or AddRobot first, to wait for one robot's");
+    }
+    while (MatchedReaders() < n) {
+      if (std::chrono::steady_clock::now() >= deadline) return false;
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    return true;
   }
   // True when every matched reliable reader acknowledged everything written; false on timeout.
   bool WaitForAcks(std::chrono::nanoseconds timeout) {
-    dds_return_t rc = dds_wait_for_acks(writer_, internal::ToDuration(timeout));
-    if (rc == DDS_RETCODE_TIMEOUT) return false;
-    Check(rc, "dds_wait_for_acks(" + topic_.name() + ")");
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    for (dds_entity_t e : Entities()) {
+      const auto left = std::max(std::chrono::nanoseconds::zero(),
+                                 std::chrono::nanoseconds(deadline - std::chrono::steady_clock::now()));
+      dds_return_t rc = dds_wait_for_acks(e, internal::ToDuration(left));
+      if (rc == DDS_RETCODE_TIMEOUT) return false;
+      Check(rc, "dds_wait_for_acks(" + topic_.name() + ")");
+    }
     return true;
   }
 
-  dds_entity_t handle() const { return writer_; }
+  // The DDS writer of a one-robot writer or of a topic that is not robot-scoped; a fleet-wide
+  // writer has one per robot and throws std::logic_error.
+  dds_entity_t handle() const {
+    if (writer_ == 0) throw std::logic_error("Writer(" + topic_.name() + "): fleet-wide, no one handle");
+    return writer_;
+  }
   const std::string& topic_name() const { return topic_.name(); }
 
  private:
+  Writer(const Participant& participant, std::optional<std::string> robot, QosPreset preset,
+         std::string topic_name)
+      : topic_(participant, std::move(topic_name)),
+        counts_(&participant.traffic().For(topic_.name())),
+        participant_(participant.handle()),
+        preset_(preset),
+        robot_(std::move(robot)) {
+    if (robot_ && !TopicTraits<T>::kRobotScoped) {
+      throw std::invalid_argument("Writer(" + topic_.name() + "): not a robot-scoped topic");
+    }
+    if (!TopicTraits<T>::kRobotScoped || robot_) {
+      writer_ = internal::CreateWriter(participant_, topic_.handle(), topic_.name(), preset_,
+                                       robot_ ? RobotPartition(*robot_) : std::string());
+    }
+  }
+
+  dds_entity_t EntityFor(const T& sample) {
+    if constexpr (!TopicTraits<T>::kRobotScoped) {
+      return writer_;
+    } else {
+      const std::string_view robot = View(sample.robot_id);
+      if (robot_) {
+        if (robot != *robot_) {
+          throw std::invalid_argument(topic_.name() + ": this writer is robot " + *robot_ +
+                                      "'s, not " + std::string(robot) + "'s");
+        }
+        return writer_;
+      }
+      return AddRobot(robot);
+    }
+  }
+  std::vector<dds_entity_t> Entities() const {
+    if (writer_ != 0) return {writer_};
+    std::lock_guard lock(mu_);
+    std::vector<dds_entity_t> out;
+    for (const auto& [robot, e] : per_robot_) out.push_back(e);
+    return out;
+  }
+
   Topic<T> topic_;
   TopicTraffic::Counts* counts_;  // the participant's, for topic_
-  dds_entity_t writer_ = 0;
+  dds_entity_t participant_;
+  QosPreset preset_;
+  std::optional<std::string> robot_;  // a one-robot writer's robot
+  dds_entity_t writer_ = 0;           // 0 only for a fleet-wide writer
+  mutable std::mutex mu_;
+  std::map<std::string, dds_entity_t, std::less<>> per_robot_;  // fleet-wide; guarded by mu_
 };
 
+// Takes samples of T. For a robot-scoped topic a reader is either one robot's (ForRobot{R}: it
+// reads R's partition only and drops a sample about another robot) or fleet-wide (every robot's
+// partition, kEveryRobotPartition; it drops a sample whose robot_id is not the robot of the
+// partition its writer writes in, or whose writer it can no longer look up). Dropped samples
+// count as `refused` in the participant's traffic and are logged (rate-limited). A topic that
+// is not robot-scoped is read in the default partition.
 template <typename T>
 class Reader {
  public:
   explicit Reader(const Participant& participant, QosPreset preset = TopicTraits<T>::kPreset,
                   std::string topic_name = {})
-      : topic_(participant, std::move(topic_name)),
-        counts_(&participant.traffic().For(topic_.name())) {
-    QosPtr qos = MakeQos(preset);
-    reader_ = Check(dds_create_reader(participant.handle(), topic_.handle(), qos.get(), nullptr),
-                    "dds_create_reader(" + topic_.name() + ")");
-    condition_ =
-        Check(dds_create_readcondition(reader_, DDS_ANY_STATE), "dds_create_readcondition");
-    waitset_ = Check(dds_create_waitset(participant.handle()), "dds_create_waitset");
-    Check(dds_waitset_attach(waitset_, condition_, 0), "dds_waitset_attach");
-  }
+      : Reader(participant, std::nullopt, preset, std::move(topic_name)) {}
+  Reader(const Participant& participant, ForRobot robot,
+         QosPreset preset = TopicTraits<T>::kPreset, std::string topic_name = {})
+      : Reader(participant, std::optional<std::string>(std::move(robot.robot_id)), preset,
+               std::move(topic_name)) {}
   ~Reader() {
     internal::DeleteEntity(waitset_);
     internal::DeleteEntity(reader_);  // also deletes the read condition
@@ -413,9 +572,10 @@ class Reader {
   Reader& operator=(const Reader&) = delete;
 
   // Removes and returns up to `max_samples` samples with data, oldest first per instance.
-  // Dispose/unregister notifications (no data) are consumed and skipped. Each returned Sample
-  // owns its memory: Cyclone deserializes into a buffer we allocated (no loan is held), and the
-  // buffer is freed with the Sample. Throws DdsError if dds_take fails.
+  // Dispose/unregister notifications (no data) are consumed and skipped, and so are samples this
+  // reader refuses (see the class comment). Each returned Sample owns its memory: Cyclone
+  // deserializes into a buffer we allocated (no loan is held), and the buffer is freed with the
+  // Sample. Throws DdsError if dds_take fails.
   std::vector<Sample<T>> Take(std::size_t max_samples = 64) {
     std::vector<Sample<T>> out;
     while (out.size() < max_samples) {
@@ -426,6 +586,7 @@ class Reader {
           Check(dds_take(reader_, &ptr, &info, 1, 1), "dds_take(" + topic_.name() + ")");
       if (n == 0) break;
       if (!info.valid_data) continue;  // `buffer` frees whatever key fields were filled in
+      if (!Admits(*buffer, info)) continue;
       out.push_back(Sample<T>{std::move(buffer), info});
     }
     if (!out.empty()) counts_->taken.fetch_add(out.size(), std::memory_order_relaxed);
@@ -450,16 +611,69 @@ class Reader {
           "dds_get_requested_deadline_missed_status");
     return status.total_count;
   }
+  // Samples this reader dropped as not their writer's robot's.
+  std::uint64_t Refused() const { return refused_.load(std::memory_order_relaxed); }
 
   dds_entity_t handle() const { return reader_; }
   const std::string& topic_name() const { return topic_.name(); }
 
  private:
+  Reader(const Participant& participant, std::optional<std::string> robot, QosPreset preset,
+         std::string topic_name)
+      : topic_(participant, std::move(topic_name)),
+        counts_(&participant.traffic().For(topic_.name())),
+        robot_(std::move(robot)) {
+    if (robot_ && !TopicTraits<T>::kRobotScoped) {
+      throw std::invalid_argument("Reader(" + topic_.name() + "): not a robot-scoped topic");
+    }
+    std::string partition;
+    if (TopicTraits<T>::kRobotScoped) partition = robot_ ? RobotPartition(*robot_) : kEveryRobotPartition;
+    reader_ = internal::CreateReader(participant.handle(), topic_.handle(), topic_.name(), preset,
+                                     partition);
+    condition_ =
+        Check(dds_create_readcondition(reader_, DDS_ANY_STATE), "dds_create_readcondition");
+    waitset_ = Check(dds_create_waitset(participant.handle()), "dds_create_waitset");
+    Check(dds_waitset_attach(waitset_, condition_, 0), "dds_waitset_attach");
+  }
+
+  bool Admits(const T& sample, const dds_sample_info_t& info) {
+    if constexpr (!TopicTraits<T>::kRobotScoped) {
+      return true;
+    } else {
+      const std::string_view claimed = View(sample.robot_id);
+      std::string writer_robot;  // "" while unknown: the writer is not matched any more
+      if (robot_) {
+        writer_robot = *robot_;  // Cyclone matched only writers in this robot's partition
+      } else {
+        std::lock_guard lock(mu_);
+        auto it = writer_robots_.find(info.publication_handle);
+        if (it != writer_robots_.end()) {
+          writer_robot = it->second;
+        } else if (std::optional<std::string> found =
+                       internal::WriterRobot(reader_, info.publication_handle)) {
+          if (writer_robots_.size() >= kMaxRobotsPerWriter) writer_robots_.clear();
+          writer_robot = *found;
+          writer_robots_.emplace(info.publication_handle, std::move(*found));
+        }
+      }
+      if (!writer_robot.empty() && claimed == writer_robot) return true;
+      refused_.fetch_add(1, std::memory_order_relaxed);
+      counts_->refused.fetch_add(1, std::memory_order_relaxed);
+      internal::LogRefused(topic_.name(), claimed, writer_robot);
+      return false;
+    }
+  }
+
   Topic<T> topic_;
   TopicTraffic::Counts* counts_;  // the participant's, for topic_
+  std::optional<std::string> robot_;  // a one-robot reader's robot
   dds_entity_t reader_ = 0;
   dds_entity_t condition_ = 0;
   dds_entity_t waitset_ = 0;
+  std::atomic<std::uint64_t> refused_{0};
+  std::mutex mu_;
+  // fleet-wide: each writer's partition's robot, by publication handle; guarded by mu_
+  std::map<dds_instance_handle_t, std::string> writer_robots_;
 };
 
 // Blocks until `reader` has data or `timeout` passes; returns whether it has data.
@@ -481,8 +695,7 @@ void Assign(dds_sequence_erz_fleet_Waypoint& field, std::span<const erz_fleet_Wa
 void Assign(dds_sequence_erz_fleet_GameCheckpoint& field,
             std::span<const erz_fleet_GameCheckpoint> checkpoints);
 
-// Read-side views and copies; a null string reads as "".
-inline std::string_view View(const char* s) { return s == nullptr ? std::string_view{} : s; }
+// Read-side views and copies; a null string reads as "" (View(const char*) is above).
 std::span<const uint8_t> View(const dds_sequence_octet& seq);
 std::vector<uint8_t> ToBytes(const dds_sequence_octet& seq);
 std::vector<std::string> ToStrings(const dds_sequence_string& seq);

@@ -77,8 +77,9 @@ prometheus::MetricFamily GaugeFamily(std::string name, std::string help);
 void AddSample(prometheus::MetricFamily& family, const std::map<std::string, std::string>& labels,
                double value);
 
-// erz_dds_samples_total{topic, direction="in"|"out"}: the samples the participant's readers
-// took and its writers wrote, per topic.
+// erz_dds_samples_total{topic, direction="in"|"out"|"refused"}: the samples the participant's
+// readers took, its writers wrote, and its readers dropped as claiming another robot than their
+// writer's partition's (common/dds.h), per topic.
 prometheus::MetricFamily DdsTraffic(const dds::Participant& participant);
 
 // HTTP requests answered, by method, route pattern (a route's path, a prefix route as

@@ -110,9 +110,10 @@ class DirectRoverLink final : public RoverLink {
 class DdsTeleopLink final : public RoverLink {
  public:
   using TeleopWriter = dds::Writer<erz_fleet_TeleopCommand>;
-  // `writer` (shared by the links of one process; Cyclone writers are thread-safe) must be
-  // non-null, `robot_id` and `session_prefix` non-empty, `sdk` non-null; throws
-  // std::invalid_argument otherwise. The writer's Participant must outlive the link.
+  // `writer` (fleet-wide, shared by the links of one process; Cyclone writers are thread-safe)
+  // must be non-null, `robot_id` and `session_prefix` non-empty, `sdk` non-null; throws
+  // std::invalid_argument otherwise. Makes robot_id's DDS writer in `writer` (AddRobot). The
+  // writer's Participant must outlive the link.
   DdsTeleopLink(std::shared_ptr<TeleopWriter> writer, std::string robot_id,
                 std::string session_prefix, std::unique_ptr<RoverLink> sdk);
   http::ClientResponse Call(const std::string& method, const std::string& target,

@@ -13,13 +13,15 @@
 // is kept beside each (.xml) for people to read.
 //
 // What a role may do (topics "erz/fleet/<preset>", common/dds.h):
-//   robot    publish robot_state, camera_frame, episode_chunk, mission_status, game_status;
-//            subscribe to teleop_command, mission_command, game_command, model_release,
-//            chunk_ack. Per topic, not per robot id: the fleet's topics carry every robot's
-//            samples keyed by robot_id in one default partition, and DDS Security grants by topic
-//            and partition, so that a robot may write only its own key needs per-robot
-//            partitions first (not done yet).
-//   service  publish and subscribe to every topic.
+//   robot    publish robot_state, camera_frame, episode_chunk, mission_status, game_status,
+//            and subscribe to teleop_command, mission_command, game_command, chunk_ack, only
+//            in its own partition "robot/NAME" (common/dds.h: every robot-scoped sample travels
+//            in its robot's partition), so it can neither create a writer for another robot's
+//            partition nor read another robot's commands; a fleet-wide reader of a service drops
+//            a sample whose robot_id is not its writer's partition's robot (common/dds.h
+//            Reader), so robot NAME cannot speak for another robot. It subscribes to
+//            model_release in the default partition.
+//   service  publish and subscribe to every topic, in every partition and the default one.
 #pragma once
 
 #include <filesystem>
