@@ -86,7 +86,9 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   erz::dds::Writer<erz_fleet_EpisodeChunk> writer(participant, erz::dds::ForRobot{spec.robot_id});
   erz::dds::Reader<erz_fleet_ChunkAck> acks(participant);
   ASSERT_TRUE(writer.WaitForReaders(1, 10s)) << "ingest did not subscribe";
-  // ingest makes its ack writer for this robot (in its partition) with the first ack.
+  // ingest makes its ack writer for a robot (in its partition) once the robot's chunk writer
+  // matched, before any chunk.
+  ASSERT_TRUE(acks.WaitForWriters(1, 10s));
 
   std::set<std::uint32_t> acked;  // seqs acked (accepted or duplicate)
   std::map<erz_fleet_ChunkStatus, int> statuses;
@@ -120,7 +122,9 @@ TEST(IngestProcessTest, SurvivesKillNineMidStreamWithoutLossOrDuplicates) {
   StartIngest(ingest, data, config_file, tag);
   std::this_thread::sleep_for(1500ms);
   ASSERT_TRUE(writer.WaitForReaders(1, 10s));
-  // ingest makes its ack writer for this robot (in its partition) with the first ack.
+  // ingest makes its ack writer for a robot (in its partition) once the robot's chunk writer
+  // matched, before any chunk.
+  ASSERT_TRUE(acks.WaitForWriters(1, 10s));
   statuses.clear();
   int resent_acked = 0;
   for (std::uint32_t s : acked_before_kill) {

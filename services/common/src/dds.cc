@@ -421,6 +421,26 @@ std::optional<std::string> WriterRobot(dds_entity_t reader, dds_instance_handle_
   return robot;
 }
 
+std::vector<std::string> MatchedWriterRobots(dds_entity_t reader) {
+  std::vector<dds_instance_handle_t> handles(16);
+  while (true) {
+    const dds_return_t n = Check(dds_get_matched_publications(reader, handles.data(), handles.size()),
+                                 "dds_get_matched_publications");
+    if (static_cast<std::size_t>(n) <= handles.size()) {
+      handles.resize(static_cast<std::size_t>(n));
+      break;
+    }
+    handles.resize(static_cast<std::size_t>(n));  // more matched than room: ask again
+  }
+  std::vector<std::string> robots;
+  for (const dds_instance_handle_t h : handles) {
+    if (std::optional<std::string> robot = WriterRobot(reader, h)) robots.push_back(std::move(*robot));
+  }
+  std::sort(robots.begin(), robots.end());
+  robots.erase(std::unique(robots.begin(), robots.end()), robots.end());
+  return robots;
+}
+
 void LogRefused(const std::string& topic, std::string_view claimed,
                 const std::string& writer_robot) {
   static log::RepeatLimiter limiter(5, std::chrono::seconds(10));

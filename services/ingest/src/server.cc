@@ -20,12 +20,23 @@ Server::Server(const dds::Participant& participant, Ingestor& ingestor, ServerOp
 void Server::Run(const std::atomic<bool>& stop, std::chrono::milliseconds poll,
                  const std::function<void()>& on_pass) {
   while (!stop.load()) {
-    if (chunks_.WaitForData(poll)) Poll();
+    chunks_.WaitForData(poll);
+    Poll();
     if (on_pass) on_pass();
   }
 }
 
 int Server::Poll() {
+  if (const uint32_t writers = chunks_.MatchedWriters(); writers != chunk_writers_seen_) {
+    chunk_writers_seen_ = writers;
+    for (const std::string& robot : chunks_.WriterRobots()) {
+      try {
+        acks_.AddRobot(robot);
+      } catch (const std::invalid_argument& e) {  // past kMaxRobotsPerWriter: made on its ack
+        spdlog::warn("no ack writer for robot '{}' ahead: {}", robot, e.what());
+      }
+    }
+  }
   // Whatever is queued, up to max_batch, is one group commit (Ingestor::HandleBatch): the acks
   // go out once all of it is durable.
   std::vector<dds::Sample<erz_fleet_EpisodeChunk>> samples = chunks_.Take(options_.max_batch);

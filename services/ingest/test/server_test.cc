@@ -51,7 +51,9 @@ TEST(ServerTest, AcksEveryChunkOverDdsAndStoresTheEpisode) {
   dds::Writer<erz_fleet_EpisodeChunk> writer(participant, dds::ForRobot{"erz-1"});
   dds::Reader<erz_fleet_ChunkAck> acks(participant);
   ASSERT_TRUE(writer.WaitForReaders(1, 5s));
-  // ingest makes its ack writer for erz-1 (in erz-1's partition) with the first ack.
+  // ingest makes its ack writer for a robot (in its partition) once the robot's chunk writer
+  // matched, before any chunk.
+  ASSERT_TRUE(acks.WaitForWriters(1, 5s));
   for (const auto& [c, bytes] : chunks)
     writer.Write(*ToSample(testing::ToIncoming(c, bytes, "erz-1")));
   // One chunk again: its second ack says duplicate.

@@ -320,6 +320,8 @@ dds_entity_t CreateReader(dds_entity_t participant, dds_entity_t topic, const st
 // The robot of the partition that publication `writer` (a sample's publication_handle) of
 // `reader` writes in, or nullopt when it is no longer matched or writes in no robot partition.
 std::optional<std::string> WriterRobot(dds_entity_t reader, dds_instance_handle_t writer);
+// The robots of the partitions the writers matched with `reader` write in, sorted, each once.
+std::vector<std::string> MatchedWriterRobots(dds_entity_t reader);
 // Logs (rate-limited) that a reader dropped a sample claiming robot `claimed` from a writer in
 // the partition of `writer_robot` ("" when unknown).
 void LogRefused(const std::string& topic, std::string_view claimed,
@@ -613,6 +615,10 @@ class Reader {
   }
   // Samples this reader dropped as not their writer's robot's.
   std::uint64_t Refused() const { return refused_.load(std::memory_order_relaxed); }
+  // The robots whose partition a matched writer writes in (sorted, each once): who can be
+  // answered. A service makes its writers of replies for them ahead (Writer::AddRobot), so that a
+  // robot has discovered the reply writer before the first reply.
+  std::vector<std::string> WriterRobots() const { return internal::MatchedWriterRobots(reader_); }
 
   dds_entity_t handle() const { return reader_; }
   const std::string& topic_name() const { return topic_.name(); }

@@ -52,7 +52,10 @@ class Server {
   void Run(const std::atomic<bool>& stop,
            std::chrono::milliseconds poll = std::chrono::milliseconds(100),
            const std::function<void()>& on_pass = {});
-  // Handles what is waiting now, without blocking; returns how many chunks it handled.
+  // Handles what is waiting now, without blocking; returns how many chunks it handled. First,
+  // when the robots' chunk writers changed, makes the ack writer of every robot that has one
+  // (so that an agent discovers its ack writer before the first ack instead of missing it and
+  // resending the chunk).
   int Poll();
 
   // A copy of the counts so far; thread-safe (metrics read it while Run serves).
@@ -65,7 +68,8 @@ class Server {
   Ingestor& ingestor_;
   ServerOptions options_;
   dds::Reader<erz_fleet_EpisodeChunk> chunks_;
-  dds::Writer<erz_fleet_ChunkAck> acks_;
+  dds::Writer<erz_fleet_ChunkAck> acks_;  // fleet-wide: a DDS writer per robot's partition
+  uint32_t chunk_writers_seen_ = 0;       // chunks_.MatchedWriters() when acks_ last caught up
   mutable std::mutex stats_mu_;
   ServerStats stats_;  // guarded by stats_mu_
 };
