@@ -389,20 +389,31 @@ bool WaitForMatched(dds_entity_t entity, bool writer, uint32_t at_least,
 }
 
 
-dds_entity_t CreateWriter(dds_entity_t participant, dds_entity_t topic, const std::string& name,
-                          QosPreset preset, const std::string& partition) {
+namespace {
+// dds_create_writer or dds_create_reader (`create`, named `call`) with the preset's QoS in
+// `partition`.
+dds_entity_t CreateEndpoint(dds_entity_t (*create)(dds_entity_t, dds_entity_t, const dds_qos_t*,
+                                                   const dds_listener_t*),
+                            const char* call, dds_entity_t participant, dds_entity_t topic,
+                            const std::string& name, QosPreset preset,
+                            const std::string& partition) {
   QosPtr qos = MakeQos(preset);
   if (!partition.empty()) dds_qset_partition1(qos.get(), partition.c_str());
-  return Check(dds_create_writer(participant, topic, qos.get(), nullptr),
-               "dds_create_writer(" + name + (partition.empty() ? "" : " in " + partition) + ")");
+  return Check(create(participant, topic, qos.get(), nullptr),
+               std::string(call) + "(" + name + (partition.empty() ? "" : " in " + partition) + ")");
+}
+}  // namespace
+
+dds_entity_t CreateWriter(dds_entity_t participant, dds_entity_t topic, const std::string& name,
+                          QosPreset preset, const std::string& partition) {
+  return CreateEndpoint(dds_create_writer, "dds_create_writer", participant, topic, name, preset,
+                        partition);
 }
 
 dds_entity_t CreateReader(dds_entity_t participant, dds_entity_t topic, const std::string& name,
                           QosPreset preset, const std::string& partition) {
-  QosPtr qos = MakeQos(preset);
-  if (!partition.empty()) dds_qset_partition1(qos.get(), partition.c_str());
-  return Check(dds_create_reader(participant, topic, qos.get(), nullptr),
-               "dds_create_reader(" + name + (partition.empty() ? "" : " in " + partition) + ")");
+  return CreateEndpoint(dds_create_reader, "dds_create_reader", participant, topic, name, preset,
+                        partition);
 }
 
 std::optional<std::string> WriterRobot(dds_entity_t reader, dds_instance_handle_t writer) {
