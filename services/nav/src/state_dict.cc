@@ -143,6 +143,17 @@ class Unpickler {
   using StorageLoader =
       std::function<Tensor(const std::string& key, c10::ScalarType dtype, std::int64_t numel)>;
   Unpickler(const std::string& data, StorageLoader load) : data_(data), load_(std::move(load)) {}
+  // A pickle can make a list or dict hold itself (APPEND / SETITEM of its own memo entry), a
+  // cycle of shared_ptrs that would outlive everything: the mutable containers are emptied here,
+  // so the values Run returned are usable only while the Unpickler lives.
+  ~Unpickler() {
+    for (const ValuePtr& c : containers_) {
+      c->items.clear();
+      c->dict.clear();
+    }
+  }
+  Unpickler(const Unpickler&) = delete;
+  Unpickler& operator=(const Unpickler&) = delete;
 
   ValuePtr Run() {
     // The opcode table reads best one case a line.
@@ -180,7 +191,7 @@ class Unpickler {
           Push(Tuple(std::move(items)));
           break;
         }
-        case ']': Push(Make(Value::Kind::kList)); break;
+        case ']': Push(Container(Value::Kind::kList)); break;
         case 'a': { ValuePtr v = Pop(); List(Top()).items.push_back(v); break; }
         case 'e': {
           auto items = PopToMark();
@@ -188,7 +199,7 @@ class Unpickler {
           list.insert(list.end(), items.begin(), items.end());
           break;
         }
-        case '}': Push(Make(Value::Kind::kDict)); break;
+        case '}': Push(Container(Value::Kind::kDict)); break;
         case 's': {
           ValuePtr v = Pop(), k = Pop();
           Dict(Top()).dict.emplace_back(k, v);
@@ -351,6 +362,13 @@ class Unpickler {
     return out;
   }
 
+  // A list or dict: mutable after it is made, so kept to be emptied at the end (~Unpickler).
+  ValuePtr Container(Value::Kind kind) {
+    ValuePtr v = Make(kind);
+    containers_.push_back(v);
+    return v;
+  }
+
   ValuePtr Call(const Value& callable, const Value& args) {
     if (callable.kind != Value::Kind::kGlobal) Fail("REDUCE on a non-global");
     if (args.kind != Value::Kind::kTuple) Fail("REDUCE without an argument tuple");
@@ -358,7 +376,7 @@ class Unpickler {
     const auto& a = args.items;
     if (name == "collections.OrderedDict") {
       if (!a.empty()) Fail("OrderedDict with arguments");
-      return Make(Value::Kind::kDict);
+      return Container(Value::Kind::kDict);
     }
     if (name == "torch._utils._rebuild_tensor_v2" || name == "torch._utils._rebuild_tensor") {
       if (a.size() < 4 || a[0]->kind != Value::Kind::kStorage || a[1]->kind != Value::Kind::kInt) {
@@ -417,6 +435,7 @@ class Unpickler {
   StorageLoader load_;
   std::size_t pos_ = 0;
   std::vector<ValuePtr> stack_;
+  std::vector<ValuePtr> containers_;  // every list and dict made (see ~Unpickler)
   std::vector<std::size_t> marks_;
   std::unordered_map<std::uint64_t, ValuePtr> memo_;
   std::unordered_map<std::string, Tensor> storages_;
