@@ -4,9 +4,11 @@
 #include "nav/networks.h"
 
 #include <cmath>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 #include <utility>
+#include <vector>
 
 namespace erz::nav {
 namespace {
@@ -46,7 +48,20 @@ void CheckBatch(const Tensor& t, const char* what, int64_t batch, const char* ne
   }
 }
 
-Tensor Swish(const Tensor& x) { return x * torch::sigmoid(x); }
+// One fused kernel (x * sigmoid(x) as two ops and a temporary cost PyTorch eager's F.silu 20 %).
+Tensor Swish(const Tensor& x) { return torch::silu(x); }
+
+// Whether a forward pass may take the inference-only shortcuts below (folded batch norm, the
+// fused encoder layer): the module is in eval mode and no gradient is being recorded for
+// `params` (the condition of PyTorch's own TransformerEncoderLayer fast path).
+bool InferenceOnly(const torch::nn::Module& module, std::initializer_list<const Tensor*> params) {
+  if (module.is_training()) return false;
+  if (!torch::GradMode::is_enabled()) return true;
+  for (const Tensor* p : params) {
+    if (p->requires_grad()) return false;
+  }
+  return true;
+}
 
 // TF "same" padding of one conv: total = max((ceil(n / s) - 1) * s + k - n, 0), split with the
 // smaller half first (efficientnet_pytorch's Conv2dStaticSamePadding).
@@ -87,6 +102,66 @@ torch::nn::Conv2d Conv(int in, int out, int kernel, int stride, bool bias, int g
                                .bias(bias));
 }
 
+// A convolution and the batch norm after it. In inference (InferenceOnly) the batch norm is an
+// affine map per channel, (conv(x) - mean) * a + beta with a = gamma / sqrt(var + eps), folded
+// into the convolution: conv(x; w * a, beta + (b - mean) * a), one kernel and no pass over the
+// activations (batch norm was 15 % of PyTorch eager's EfficientNet time). The folded weights are
+// kept, and recomputed when a source tensor was replaced or written in place (its version
+// counter: loading a state dict, an optimizer step). Outputs equal the unfused ones up to float
+// rounding. Not a module: `conv` and `bn` stay registered under their names in the owner.
+class ConvBn {
+ public:
+  ConvBn() = default;
+  ConvBn(torch::nn::Conv2d conv, torch::nn::BatchNorm2d bn)
+      : conv_(std::move(conv)), bn_(std::move(bn)) {}
+
+  Tensor operator()(const Tensor& x) {
+    if (!InferenceOnly(*bn_, {&conv_->weight, &bn_->weight, &bn_->bias})) return bn_(conv_(x));
+    const std::vector<Tensor> sources = Sources();
+    // Inference tensors (parameters made under c10::InferenceMode) keep no version counter,
+    // so a cached fold of them could go stale unseen.
+    for (const Tensor& t : sources) {
+      if (t.is_inference()) return bn_(conv_(x));
+    }
+    if (!FoldIsCurrent(sources)) Fold(sources);
+    const auto& o = conv_->options;
+    return torch::conv2d(x, weight_, bias_, o.stride(),
+                         c10::get<torch::ExpandingArray<2>>(o.padding()), o.dilation(),
+                         o.groups());
+  }
+
+ private:
+  std::vector<Tensor> Sources() const {
+    std::vector<Tensor> s = {conv_->weight, bn_->weight, bn_->bias, bn_->running_mean,
+                             bn_->running_var};
+    if (conv_->bias.defined()) s.push_back(conv_->bias);
+    return s;
+  }
+  bool FoldIsCurrent(const std::vector<Tensor>& sources) const {
+    if (sources.size() != sources_.size()) return false;
+    for (size_t i = 0; i < sources.size(); ++i) {
+      if (!sources[i].is_same(sources_[i]) || sources[i]._version() != versions_[i]) return false;
+    }
+    return true;
+  }
+  void Fold(const std::vector<Tensor>& sources) {
+    torch::NoGradGuard no_grad;
+    const Tensor a = bn_->weight / torch::sqrt(bn_->running_var + bn_->options.eps());
+    weight_ = (conv_->weight * a.reshape({-1, 1, 1, 1})).contiguous();
+    const Tensor b = conv_->bias.defined() ? conv_->bias - bn_->running_mean : -bn_->running_mean;
+    bias_ = bn_->bias + b * a;
+    sources_ = sources;
+    versions_.clear();
+    for (const Tensor& t : sources) versions_.push_back(t._version());
+  }
+
+  torch::nn::Conv2d conv_{nullptr};
+  torch::nn::BatchNorm2d bn_{nullptr};
+  std::vector<Tensor> sources_;  // held: the same tensors, not just equal addresses
+  std::vector<int64_t> versions_;
+  Tensor weight_, bias_;
+};
+
 // An image encoder: [N, C, 96, 96] -> pooled features [N, F] (after the encoder's own dropout).
 class ImageEncoderImpl : public torch::nn::Module {
  public:
@@ -98,14 +173,18 @@ class MBConvBlockImpl : public torch::nn::Module {
  public:
   MBConvBlockImpl(int in, int out, int kernel, int stride, int expand, std::array<int, 4> pad,
                   double drop_connect)
-      : in_(in), out_(out), stride_(stride), pad_(pad), drop_connect_(drop_connect) {
+      : in_(in), out_(out), stride_(stride), drop_connect_(drop_connect) {
     const int mid = in * expand;
     if (expand != 1) {
       expand_conv_ = register_module("_expand_conv", Conv(in, mid, 1, 1, false));
       bn0_ = register_module("_bn0", B0BatchNorm(mid));
     }
-    depthwise_conv_ =
-        register_module("_depthwise_conv", Conv(mid, mid, kernel, stride, false, mid));
+    // A symmetric "same" padding is the convolution's own (no padded copy of the activations);
+    // an asymmetric one (the stride-2 blocks) is a zero pad first.
+    const bool symmetric = pad[0] == pad[1] && pad[2] == pad[3] && pad[0] == pad[2];
+    if (!symmetric) explicit_pad_ = pad;
+    depthwise_conv_ = register_module(
+        "_depthwise_conv", Conv(mid, mid, kernel, stride, false, mid, symmetric ? pad[0] : 0));
     bn1_ = register_module("_bn1", B0BatchNorm(mid));
     // The squeeze width is relative to the block's input filters, not the expanded ones.
     const int squeezed = std::max(1, static_cast<int>(in * kB0SeRatio));
@@ -113,16 +192,22 @@ class MBConvBlockImpl : public torch::nn::Module {
     se_expand_ = register_module("_se_expand", Conv(squeezed, mid, 1, 1, true));
     project_conv_ = register_module("_project_conv", Conv(mid, out, 1, 1, false));
     bn2_ = register_module("_bn2", B0BatchNorm(out));
+    if (expand_conv_) expand_ = ConvBn(expand_conv_, bn0_);
+    depthwise_ = ConvBn(depthwise_conv_, bn1_);
+    project_ = ConvBn(project_conv_, bn2_);
   }
 
   Tensor forward(const Tensor& inputs) {
     Tensor x = inputs;
-    if (expand_conv_) x = Swish(bn0_(expand_conv_(x)));
-    x = F::pad(x, F::PadFuncOptions({pad_[0], pad_[1], pad_[2], pad_[3]}));
-    x = Swish(bn1_(depthwise_conv_(x)));
+    if (expand_conv_) x = Swish(expand_(x));
+    if (explicit_pad_) {
+      const auto& p = *explicit_pad_;
+      x = F::pad(x, F::PadFuncOptions({p[0], p[1], p[2], p[3]}));
+    }
+    x = Swish(depthwise_(x));
     Tensor squeezed = se_expand_(Swish(se_reduce_(x.mean({2, 3}, /*keepdim=*/true))));
     x = torch::sigmoid(squeezed) * x;
-    x = bn2_(project_conv_(x));
+    x = project_(x);
     if (stride_ == 1 && in_ == out_) {
       if (is_training() && drop_connect_ > 0) {
         // Per-sample stochastic depth: keep with probability 1 - p, rescaled.
@@ -137,11 +222,12 @@ class MBConvBlockImpl : public torch::nn::Module {
 
  private:
   int in_, out_, stride_;
-  std::array<int, 4> pad_;
+  std::optional<std::array<int, 4>> explicit_pad_;  // (left, right, top, bottom)
   double drop_connect_;
   torch::nn::Conv2d expand_conv_{nullptr}, depthwise_conv_{nullptr}, se_reduce_{nullptr},
       se_expand_{nullptr}, project_conv_{nullptr};
   torch::nn::BatchNorm2d bn0_{nullptr}, bn1_{nullptr}, bn2_{nullptr};
+  ConvBn expand_, depthwise_, project_;
 };
 TORCH_MODULE(MBConvBlock);
 
@@ -167,14 +253,16 @@ class EfficientNetB0Impl : public ImageEncoderImpl {
     conv_head_ = register_module("_conv_head", Conv(320, kB0HeadChannels, 1, 1, false));
     bn1_ = register_module("_bn1", B0BatchNorm(kB0HeadChannels));
     fc_ = register_module("_fc", torch::nn::Linear(kB0HeadChannels, 1000));
+    stem_ = ConvBn(conv_stem_, bn0_);
+    head_ = ConvBn(conv_head_, bn1_);
   }
 
   Tensor Features(const Tensor& images) override {
     Tensor x =
         F::pad(images, F::PadFuncOptions({stem_pad_[0], stem_pad_[1], stem_pad_[2], stem_pad_[3]}));
-    x = Swish(bn0_(conv_stem_(x)));
+    x = Swish(stem_(x));
     for (const auto& block : block_refs_) x = block->forward(x);
-    x = Swish(bn1_(conv_head_(x)));
+    x = Swish(head_(x));
     x = x.mean({2, 3});
     return F::dropout(x, F::DropoutFuncOptions().p(kB0Dropout).training(is_training()));
   }
@@ -186,6 +274,7 @@ class EfficientNetB0Impl : public ImageEncoderImpl {
   torch::nn::ModuleList blocks_{nullptr};
   std::vector<std::shared_ptr<MBConvBlockImpl>> block_refs_;
   torch::nn::Linear fc_{nullptr};
+  ConvBn stem_, head_;
 };
 
 // The small size's encoder: 4 strided conv + BN + ReLU layers, then a global average pool or
@@ -201,19 +290,21 @@ class SmallCnnImpl : public ImageEncoderImpl {
           register_module("conv" + std::to_string(i),
                           Conv(in, widths[i], kernels[i], 2, false, 1, kernels[i] / 2)));
       bns_.push_back(register_module("bn" + std::to_string(i), torch::nn::BatchNorm2d(widths[i])));
+      layers_.emplace_back(convs_.back(), bns_.back());
       in = widths[i];
     }
     if (spatial) {
       reduce_ = register_module("reduce", Conv(features, kSpatialChannels, 1, 1, false));
       bn_reduce_ = register_module("bn_reduce", torch::nn::BatchNorm2d(kSpatialChannels));
+      reduce_layer_ = ConvBn(reduce_, bn_reduce_);
     }
   }
 
   Tensor Features(const Tensor& images) override {
     Tensor x = images;
-    for (size_t i = 0; i < convs_.size(); ++i) x = torch::relu(bns_[i](convs_[i](x)));
+    for (ConvBn& layer : layers_) x = torch::relu(layer(x));
     if (!reduce_) return x.mean({2, 3});
-    x = torch::relu(bn_reduce_(reduce_(x)));
+    x = torch::relu(reduce_layer_(x));
     return F::adaptive_avg_pool2d(x, F::AdaptiveAvgPool2dFuncOptions({3, 3})).flatten(1);
   }
 
@@ -222,6 +313,8 @@ class SmallCnnImpl : public ImageEncoderImpl {
   std::vector<torch::nn::BatchNorm2d> bns_;
   torch::nn::Conv2d reduce_{nullptr};
   torch::nn::BatchNorm2d bn_reduce_{nullptr};
+  std::vector<ConvBn> layers_;
+  ConvBn reduce_layer_;
 };
 
 std::shared_ptr<ImageEncoderImpl> MakeEncoder(const NetConfig& config, int in_channels) {
@@ -253,6 +346,11 @@ class SelfAttentionImpl : public torch::nn::Module {
     return out_proj_(out);
   }
 
+  int64_t heads() const { return heads_; }
+  const Tensor& in_proj_weight() const { return in_proj_weight_; }
+  const Tensor& in_proj_bias() const { return in_proj_bias_; }
+  const torch::nn::Linear& out_proj() const { return out_proj_; }
+
  private:
   int64_t heads_;
   double dropout_;
@@ -261,29 +359,51 @@ class SelfAttentionImpl : public torch::nn::Module {
 };
 TORCH_MODULE(SelfAttention);
 
-// torch's TransformerEncoderLayer(norm_first=True, activation=gelu, batch_first=True).
+// torch's TransformerEncoderLayer(norm_first=True, activation=gelu, batch_first=True). In
+// inference it takes PyTorch's own fast path, the fused kernel of the whole layer that
+// nn.TransformerEncoderLayer calls in eval mode without gradients (attention in one
+// multi-head kernel, linear + GELU fused); otherwise it runs op by op, dropout included.
 class EncoderLayerImpl : public torch::nn::Module {
  public:
-  explicit EncoderLayerImpl(const NetConfig& c) : dropout_(c.dropout) {
+  explicit EncoderLayerImpl(const NetConfig& c) : d_model_(c.d_model), dropout_(c.dropout) {
     self_attn_ = register_module("self_attn", SelfAttention(c.d_model, c.heads, c.dropout));
     linear1_ = register_module("linear1", torch::nn::Linear(c.d_model, c.feed_forward));
     linear2_ = register_module("linear2", torch::nn::Linear(c.feed_forward, c.d_model));
     auto norm = [&] {
-      return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.d_model}).eps(1e-5));
+      return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.d_model}).eps(kLayerNormEps));
     };
     norm1_ = register_module("norm1", norm());
     norm2_ = register_module("norm2", norm());
   }
 
   Tensor forward(Tensor x) {
+    if (UseFusedKernel(x)) {
+      const SelfAttentionImpl& a = *self_attn_;
+      return at::_transformer_encoder_layer_fwd(
+          x, d_model_, a.heads(), a.in_proj_weight(), a.in_proj_bias(), a.out_proj()->weight,
+          a.out_proj()->bias, /*use_gelu=*/true, /*norm_first=*/true, kLayerNormEps,
+          norm1_->weight, norm1_->bias, norm2_->weight, norm2_->bias, linear1_->weight,
+          linear1_->bias, linear2_->weight, linear2_->bias);
+    }
     x = x + Drop(self_attn_(norm1_(x)));
     return x + Drop(linear2_(Drop(torch::gelu(linear1_(norm2_(x))))));
   }
 
  private:
+  static constexpr double kLayerNormEps = 1e-5;
+  // PyTorch's conditions for its fast path that can fail here: inference, a batched input and
+  // an even number of heads (the fused kernel's requirement).
+  bool UseFusedKernel(const Tensor& x) const {
+    const SelfAttentionImpl& a = *self_attn_;
+    return x.dim() == 3 && a.heads() % 2 == 0 &&
+           InferenceOnly(*this, {&a.in_proj_weight(), &a.in_proj_bias(), &a.out_proj()->weight,
+                                 &linear1_->weight, &linear2_->weight, &norm1_->weight,
+                                 &norm2_->weight});
+  }
   Tensor Drop(const Tensor& x) {
     return F::dropout(x, F::DropoutFuncOptions().p(dropout_).training(is_training()));
   }
+  int64_t d_model_;
   double dropout_;
   SelfAttention self_attn_{nullptr};
   torch::nn::Linear linear1_{nullptr}, linear2_{nullptr};

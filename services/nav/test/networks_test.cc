@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <fstream>
+#include <functional>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <regex>
@@ -143,6 +144,57 @@ TEST(NetworksTest, EfficientNetPaddingsMatchRelease) {
   EXPECT_EQ(internal::EfficientNetB0Paddings(96), pads);
 }
 
+// The ATen operators that `run` calls on this thread (libtorch's RecordFunction observer), to
+// tell which path a forward pass took.
+std::set<std::string> OpsRun(const std::function<void()>& run) {
+  static thread_local std::set<std::string>* sink = nullptr;
+  std::set<std::string> names;
+  sink = &names;
+  const at::CallbackHandle handle = at::addThreadLocalCallback(
+      at::RecordFunctionCallback([](const at::RecordFunction& fn) -> std::unique_ptr<at::ObserverContext> {
+        if (sink != nullptr) sink->insert(fn.name());
+        return nullptr;
+      }).scopes({at::RecordScope::FUNCTION}));
+  run();
+  at::removeCallback(handle);
+  sink = nullptr;
+  return names;
+}
+
+// Running statistics and affine parameters away from their initial values, so that eval-mode
+// batch norm is not the identity and folding it into the convolutions does work.
+void RandomizeBatchNorms(torch::nn::Module& net) {
+  torch::NoGradGuard no_grad;
+  for (auto& b : net.named_buffers()) {
+    if (b.key().ends_with("running_mean")) b.value().uniform_(-0.2, 0.2);
+    if (b.key().ends_with("running_var")) b.value().uniform_(0.5, 1.5);
+  }
+  for (auto& p : net.named_parameters()) {
+    const std::string& name = p.key();
+    const bool norm = name.find("bn") != std::string::npos;
+    if (norm && name.ends_with(".weight")) p.value().uniform_(0.8, 1.2);
+    if (norm && name.ends_with(".bias")) p.value().uniform_(-0.1, 0.1);
+  }
+}
+
+// Inference (eval mode, no gradients) takes the shortcuts: batch norm folded into the
+// convolutions, the encoder layers as PyTorch's fused kernel. Eval mode with gradients recorded
+// runs op by op; both give the same outputs within 1e-5.
+void ExpectShortcutsEqualOpByOp(const std::function<torch::Tensor()>& forward) {
+  torch::Tensor reference;
+  const std::set<std::string> op_by_op = OpsRun([&] { reference = forward().detach(); });
+  EXPECT_TRUE(op_by_op.count("aten::batch_norm"));
+  EXPECT_FALSE(op_by_op.count("aten::_transformer_encoder_layer_fwd"));
+  torch::Tensor fast;
+  const std::set<std::string> shortcuts = OpsRun([&] {
+    c10::InferenceMode inference;
+    fast = forward();
+  });
+  EXPECT_FALSE(shortcuts.count("aten::batch_norm"));
+  EXPECT_TRUE(shortcuts.count("aten::_transformer_encoder_layer_fwd"));
+  EXPECT_LT((fast - reference).abs().max().item<double>(), 1e-5);
+}
+
 class PaperNetworksTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() { release_ = new nlohmann::json(Release()); }
@@ -161,16 +213,20 @@ TEST_F(PaperNetworksTest, MbraStateDictIsTheRelease) {
   ExpectMatchesRelease(*net, (*release_)["mbra"]);
 }
 
-TEST_F(PaperNetworksTest, LogoNavStateDictIsTheReleaseAndRunsAtBatchOne) {
+TEST_F(PaperNetworksTest, LogoNavStateDictIsTheReleaseAndRunsAtBatchOneFusedAsOpByOp) {
   torch::manual_seed(1);
   LogoNavNet net(NetConfig::For(NetSize::kPaper));
   EXPECT_EQ(CountParameters(*net), 77234276);
   ExpectMatchesRelease(*net, (*release_)["logonav"]);
 
   net->eval();
-  torch::NoGradGuard no_grad;
+  RandomizeBatchNorms(*net);
   torch::Tensor obs = NormalizeImages(torch::rand({1, 18, 96, 96}));
-  torch::Tensor out = net->forward(obs, torch::tensor({{8.0f, -4.0f, 0.6f, 0.8f}}));
+  const torch::Tensor goal = torch::tensor({{8.0f, -4.0f, 0.6f, 0.8f}});
+  // EfficientNet-B0's folded batch norms, "same" paddings and strides as the unfused layers.
+  ExpectShortcutsEqualOpByOp([&] { return net->raw_actions(obs, goal); });
+  torch::NoGradGuard no_grad;
+  torch::Tensor out = net->forward(obs, goal);
   ASSERT_EQ(out.sizes().vec(), (std::vector<int64_t>{1, 8, 4}));
   EXPECT_TRUE(torch::isfinite(out).all().item<bool>());
   torch::Tensor norm2 = out.select(2, 2).square() + out.select(2, 3).square();
@@ -244,6 +300,43 @@ TEST(SmallNetworksTest, LogoNavShapesNormalizedHeadingsAndCumulativeSums) {
   torch::Tensor want = torch::tensor({1.f, 0.f, .6f, .8f, 1.f, 2.f, 0.f, -1.f}).view({1, 2, 4});
   EXPECT_TRUE(torch::allclose(LogoNavActionsFromRaw(hand), want));
   EXPECT_THROW(LogoNavActionsFromRaw(torch::zeros({1, 8, 3})), std::invalid_argument);
+}
+
+TEST(SmallNetworksTest, InferenceShortcutsEqualOpByOpAndFollowNewWeights) {
+  torch::manual_seed(8);
+  MbraNet mbra(NetConfig::For(NetSize::kSmall));
+  LogoNavNet logonav(NetConfig::For(NetSize::kSmall));
+  RandomizeBatchNorms(*mbra);
+  RandomizeBatchNorms(*logonav);
+  mbra->eval();
+  logonav->eval();
+  const SmallInputs in = RandomInputs(3);
+  auto mbra_out = [&] {
+    const MbraOutput o = mbra->forward(in.obs, in.goal_img, in.robot_size, in.delay, in.vel_past);
+    return torch::cat({o.v, o.w, o.dist}, 1);
+  };
+  ExpectShortcutsEqualOpByOp(mbra_out);
+  ExpectShortcutsEqualOpByOp([&] { return logonav->raw_actions(in.obs, in.goal_pose); });
+  // The folded weights follow in-place writes (a state dict loaded, an optimizer step): no
+  // stale fold.
+  {
+    torch::NoGradGuard no_grad;
+    for (auto& b : mbra->named_buffers()) {
+      if (b.key().ends_with("running_var")) b.value().mul_(2.0);
+    }
+    for (auto& p : mbra->named_parameters()) {
+      if (p.key().ends_with("conv0.weight")) p.value().neg_();
+    }
+  }
+  ExpectShortcutsEqualOpByOp(mbra_out);
+  // Training mode never takes them (batch statistics, dropout).
+  mbra->train();
+  const std::set<std::string> training = OpsRun([&] {
+    torch::NoGradGuard no_grad;
+    mbra_out();
+  });
+  EXPECT_TRUE(training.count("aten::batch_norm"));
+  EXPECT_FALSE(training.count("aten::_transformer_encoder_layer_fwd"));
 }
 
 // Every parameter the forward pass uses gets a gradient; the release's unused template layer
