@@ -15,6 +15,7 @@ architecture in services/nav/include/nav/networks.h; it uses torch's own Transfo
 so the attention and layer norms are checked against PyTorch's implementation, not ours.
 """
 import argparse
+import ctypes
 import json
 import math
 import os
@@ -148,11 +149,19 @@ class MultiLayerDecoder(nn.Module):
         return x
 
 
-def encode_frames(encoder, compress, obs):
+def frame_major(obs):
+    """obs [B, 18, H, W] -> the context frames as one batch [6B, 3, H, W], frame-major."""
     b = obs.size(0)
     frames = obs.reshape(b, CONTEXT, 3, obs.size(2), obs.size(3)).transpose(0, 1)
-    tokens = compress(encoder(frames.reshape(CONTEXT * b, 3, obs.size(2), obs.size(3))))
+    return frames.reshape(CONTEXT * b, 3, obs.size(2), obs.size(3))
+
+
+def sample_major(tokens, b):
     return tokens.reshape(CONTEXT, b, -1).transpose(0, 1)
+
+
+def encode_frames(encoder, compress, obs):
+    return sample_major(compress(encoder(frame_major(obs))), obs.size(0))
 
 
 class MBRA(nn.Module):
@@ -172,9 +181,19 @@ class MBRA(nn.Module):
         self.d_model = d_model
 
     def forward(self, obs, goal_img, robot_size, delay, vel_past):
-        b, d = obs.size(0), self.d_model
         obs_tokens = encode_frames(self.obs_encoder, self.compress_obs_enc, obs)
-        goal = self.compress_goal_enc(self.goal_encoder(torch.cat([obs[:, 15:18], goal_img], 1)))
+        goal = self.goal_tokens(torch.cat([obs[:, 15:18], goal_img], 1))
+        return self.from_tokens(obs_tokens, goal, robot_size, delay, vel_past)
+
+    # The parts that torch_parity.cc times on their own (MbraNet's split forwards).
+    def obs_tokens(self, frames):
+        return self.compress_obs_enc(self.obs_encoder(frames))
+
+    def goal_tokens(self, newest_and_goal):
+        return self.compress_goal_enc(self.goal_encoder(newest_and_goal))
+
+    def from_tokens(self, obs_tokens, goal, robot_size, delay, vel_past):
+        b, d = obs_tokens.size(0), self.d_model
         tokens = torch.cat([obs_tokens, goal.unsqueeze(1), robot_size.expand(b, 1, d), delay.expand(b, 1, d),
                             vel_past.expand(b, 2 * PAST, d)], 1)
         h = self.decoder(tokens)
@@ -195,10 +214,24 @@ class LogoNav(nn.Module):
         self.local_goal = nn.Sequential(nn.Linear(4, d_model))
 
     def forward(self, obs, goal_pose):
-        obs_tokens = encode_frames(self.obs_encoder, self.compress_obs_enc, obs)
+        return self.from_tokens(encode_frames(self.obs_encoder, self.compress_obs_enc, obs), goal_pose)
+
+    def obs_tokens(self, frames):
+        return self.compress_obs_enc(self.obs_encoder(frames))
+
+    def from_tokens(self, obs_tokens, goal_pose):
         h = self.decoder(torch.cat([obs_tokens, self.local_goal(goal_pose).unsqueeze(1)], 1))
-        raw = self.action_predictor(h).reshape(obs.size(0), STEPS, 4)
+        raw = self.action_predictor(h).reshape(obs_tokens.size(0), STEPS, 4)
         return torch.cat([torch.cumsum(raw[..., :2], 1), F.normalize(raw[..., 2:], dim=-1)], 2)
+
+
+def reuse_large_allocations():
+    """What torch_parity --malloc reuse did to its own process (nav::ReuseLargeAllocations):
+    glibc's allocator keeps large freed blocks for reuse instead of unmapping them."""
+    M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
+    libc = ctypes.CDLL("libc.so.6")
+    if not (libc.mallopt(M_MMAP_MAX, 0) and libc.mallopt(M_TRIM_THRESHOLD, 1 << 30)):
+        sys.exit("torch_parity.py: mallopt failed")
 
 
 def timed(iterations, fn):
@@ -210,6 +243,22 @@ def timed(iterations, fn):
         s.append(time.perf_counter() - t0)
     s.sort()
     return s[len(s) // 2]
+
+
+def time_parts(iterations, net, model, inputs):
+    """The median seconds of each part of the forward pass, as torch_parity.cc times them."""
+    obs, b = inputs[0], inputs[0].size(0)
+    frames = frame_major(obs)
+    tokens = sample_major(model.obs_tokens(frames), b)
+    parts = {"obs_encoder": timed(iterations, lambda: model.obs_tokens(frames))}
+    if net == "mbra":
+        pair = torch.cat([obs[:, 15:18], inputs[1]], 1)
+        goal = model.goal_tokens(pair)
+        parts["goal_encoder"] = timed(iterations, lambda: model.goal_tokens(pair))
+        parts["decoder"] = timed(iterations, lambda: model.from_tokens(tokens, goal, *inputs[2:]))
+    else:
+        parts["decoder"] = timed(iterations, lambda: model.from_tokens(tokens, inputs[1]))
+    return parts
 
 
 def report(args, **row):
@@ -233,6 +282,8 @@ def main():
         if cpp["size"] != "paper":
             sys.exit(f"torch_parity.py: {d}: only the paper networks are transcribed, not {cpp['size']}")
         torch.set_num_threads(cpp["threads"])
+        if cpp.get("malloc") == "reuse":
+            reuse_large_allocations()
         model = MBRA() if net == "mbra" else LogoNav()
         state = torch.load(os.path.join(d, "weights.pt"), map_location="cpu", weights_only=True)
         model.load_state_dict(state, strict=True)
@@ -250,11 +301,17 @@ def main():
             diff = max((g - e).abs().max().item() for g, e in zip(got, expected))
             scale = max(e.abs().max().item() for e in expected)
             py_s = timed(args.iterations, lambda: model(*inputs))
+            py_parts = time_parts(args.iterations, net, model, inputs)
         worst = max(worst, diff)
         ratio = py_s / cpp["median_s"]
         what = f"paper {'MBRA' if net == 'mbra' else 'LogoNav'} forward, batch {cpp['batch']}, {cpp['threads']} thread(s)"
+        if cpp.get("malloc", "default") != "reuse":
+            what += ", default malloc"
         print(f"{what}: largest |C++ - PyTorch| {diff:.3g} (outputs up to {scale:.3g}); "
               f"PyTorch eager {py_s * 1e3:.1f} ms, C++ {cpp['median_s'] * 1e3:.1f} ms: ours {ratio:.2f}x PyTorch's speed")
+        for part, cpp_s in cpp.get("parts", {}).items():
+            print(f"  {part}: PyTorch eager {py_parts[part] * 1e3:.1f} ms, C++ {cpp_s * 1e3:.1f} ms: "
+                  f"ours {py_parts[part] / cpp_s:.2f}x")
         command = f"scripts/bench parity (torch_parity --batch {cpp['batch']} --threads {cpp['threads']} + bench/torch_parity.py)"
         report(args, path=f"{what}: largest output difference from PyTorch", value=f"{diff:.6g}", unit="",
                target="<= 1e-4 (float32)", command=command)
