@@ -147,7 +147,7 @@ class ConvBn {
   void Fold(const std::vector<Tensor>& sources) {
     torch::NoGradGuard no_grad;
     const Tensor a = bn_->weight / torch::sqrt(bn_->running_var + bn_->options.eps());
-    weight_ = (conv_->weight * a.reshape({-1, 1, 1, 1})).contiguous();
+    weight_ = (conv_->weight * a.reshape({-1, 1, 1, 1})).contiguous(torch::MemoryFormat::ChannelsLast);
     const Tensor b = conv_->bias.defined() ? conv_->bias - bn_->running_mean : -bn_->running_mean;
     bias_ = bn_->bias + b * a;
     sources_ = sources;
@@ -260,6 +260,12 @@ class EfficientNetB0Impl : public ImageEncoderImpl {
   Tensor Features(const Tensor& images) override {
     Tensor x =
         F::pad(images, F::PadFuncOptions({stem_pad_[0], stem_pad_[1], stem_pad_[2], stem_pad_[3]}));
+    // In inference the activations are channels-last (NHWC), oneDNN's native layout: its
+    // convolutions then skip the reorder of every input and output (24 frames on one core: 61
+    // -> 50 ms); every later op keeps the layout, and the folded weights are channels-last too.
+    if (InferenceOnly(*this, {&conv_stem_->weight})) {
+      x = x.contiguous(torch::MemoryFormat::ChannelsLast);
+    }
     x = Swish(stem_(x));
     for (const auto& block : block_refs_) x = block->forward(x);
     x = Swish(head_(x));

@@ -40,7 +40,12 @@
 // the steps, (c, s) L2-normalized (eps 1e-12).
 //
 // Modes: the standard torch ones, net->train() / net->eval(). Training mode enables dropout,
-// drop-connect (paper) and BatchNorm batch statistics; use eval() for inference.
+// drop-connect (paper) and BatchNorm batch statistics; use eval() for inference. Eval mode
+// without gradients (c10::InferenceMode or torch::NoGradGuard) also takes inference-only
+// shortcuts, with the same outputs within float rounding (1e-5 in the tests): batch norm folded
+// into the convolution before it, EfficientNet's activations channels-last, and each encoder
+// layer as PyTorch's fused kernel (at::_transformer_encoder_layer_fwd, nn.TransformerEncoderLayer's
+// own fast path). Eval mode with gradients runs op by op.
 //
 // Thread safety: a module is used by one thread at a time (torch's rule).
 #pragma once
