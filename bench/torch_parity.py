@@ -6,7 +6,11 @@ of the authors' release's classes (MBRA's ExAug_dist_delay and LogoNav's IL_gps:
 EfficientNet-B0 with static "same" padding, ViNT's MultiLayerDecoder on torch.nn.TransformerEncoder),
 strictly by name, runs the inputs of io.pt through it in eval mode under torch.inference_mode at the
 same batch and threads, and reports the largest difference from the C++ outputs and the ratio of
-PyTorch eager's time per forward pass to ours (> 1: ours is faster).
+PyTorch eager's time per forward pass to ours (> 1: ours is faster), then the same ratio for each
+part of the pass (cpp.json's parts: the obs encoder, MBRA's goal encoder, the decoder from the
+tokens on), to tell where a difference comes from. When cpp.json's malloc is "reuse" this process
+sets glibc's allocator up as the C++ side did (mallopt, nav::ReuseLargeAllocations), so that both
+run on the same allocator setup.
 
   bench/torch_parity.py DIR [--iterations 5]
 
