@@ -316,7 +316,8 @@ def main():
         for part, cpp_s in cpp.get("parts", {}).items():
             print(f"  {part}: PyTorch eager {py_parts[part] * 1e3:.1f} ms, C++ {cpp_s * 1e3:.1f} ms: "
                   f"ours {py_parts[part] / cpp_s:.2f}x")
-        command = f"scripts/bench parity (torch_parity --batch {cpp['batch']} --threads {cpp['threads']} + bench/torch_parity.py)"
+        command = (f"scripts/bench parity (torch_parity --batch {cpp['batch']} --threads {cpp['threads']} "
+                   f"--malloc {cpp.get('malloc', 'default')} + bench/torch_parity.py)")
         report(args, path=f"{what}: largest output difference from PyTorch", value=f"{diff:.6g}", unit="",
                target="<= 1e-4 (float32)", command=command)
         report(args, path=f"{what}: C++ ms per pass", value=f"{cpp['median_s'] * 1e3:.3f}", unit="ms",
