@@ -193,18 +193,25 @@ int main(int argc, char** argv) {
           model->forward(obs, goal);
         }
         const torch::Tensor tokens = SampleMajor(model->FrameTokens(frames, newest), b);
-        parts["obs_encoder"] = Time(iterations, [&] { model->FrameTokens(frames, newest); }).median_s;
-        parts["decoder"] = Time(iterations, [&] {
-                             erz::nav::LogoNavActionsFromRaw(model->RawActionsFromTokens(tokens, goal));
-                           }).median_s;
+        parts["obs_encoder"] =
+            Time(iterations, [&] { model->FrameTokens(frames, newest); }).median_s;
+        parts["decoder"] =
+            Time(iterations, [&] {
+              erz::nav::LogoNavActionsFromRaw(model->RawActionsFromTokens(tokens, goal));
+            }).median_s;
       } else {
         throw std::invalid_argument("unknown net '" + net + "' (expected mbra or logonav)");
       }
       erz::nav::SaveStateDict(*io, dir / "io.pt");
-      WriteJson(dir / "cpp.json", {{"net", net}, {"size", size}, {"batch", batch},
-                                   {"threads", threads}, {"iterations", iterations},
-                                   {"median_s", timing.median_s}, {"best_s", timing.best_s},
-                                   {"parts", parts}, {"malloc", malloc_mode}});
+      WriteJson(dir / "cpp.json", {{"net", net},
+                                   {"size", size},
+                                   {"batch", batch},
+                                   {"threads", threads},
+                                   {"iterations", iterations},
+                                   {"median_s", timing.median_s},
+                                   {"best_s", timing.best_s},
+                                   {"parts", parts},
+                                   {"malloc", malloc_mode}});
       std::printf("%s %s: batch %d, %d threads: C++ %.1f ms per forward pass (median of %d)\n",
                   net.c_str(), size.c_str(), batch, threads, timing.median_s * 1e3, iterations);
       std::fflush(stdout);

@@ -123,11 +123,11 @@ class ConvBn {
     for (const Tensor& t : sources) {
       if (t.is_inference()) return bn_(conv_(x));
     }
-    if (!FoldIsCurrent(sources)) Fold(sources);
+    const auto format = x.suggest_memory_format();
+    if (!FoldIsCurrent(sources, format)) Fold(sources, format);
     const auto& o = conv_->options;
     return torch::conv2d(x, weight_, bias_, o.stride(),
-                         c10::get<torch::ExpandingArray<2>>(o.padding()), o.dilation(),
-                         o.groups());
+                         c10::get<torch::ExpandingArray<2>>(o.padding()), o.dilation(), o.groups());
   }
 
  private:
@@ -137,20 +137,23 @@ class ConvBn {
     if (conv_->bias.defined()) s.push_back(conv_->bias);
     return s;
   }
-  bool FoldIsCurrent(const std::vector<Tensor>& sources) const {
-    if (sources.size() != sources_.size()) return false;
+  bool FoldIsCurrent(const std::vector<Tensor>& sources, torch::MemoryFormat format) const {
+    if (sources.size() != sources_.size() || format != format_) return false;
     for (size_t i = 0; i < sources.size(); ++i) {
       if (!sources[i].is_same(sources_[i]) || sources[i]._version() != versions_[i]) return false;
     }
     return true;
   }
-  void Fold(const std::vector<Tensor>& sources) {
+  // The folded weight in the layout of the activations (channels-last ones, EfficientNet's in
+  // inference, want channels-last weights: no reorder per call).
+  void Fold(const std::vector<Tensor>& sources, torch::MemoryFormat format) {
     torch::NoGradGuard no_grad;
     const Tensor a = bn_->weight / torch::sqrt(bn_->running_var + bn_->options.eps());
-    weight_ = (conv_->weight * a.reshape({-1, 1, 1, 1})).contiguous(torch::MemoryFormat::ChannelsLast);
+    weight_ = (conv_->weight * a.reshape({-1, 1, 1, 1})).contiguous(format);
     const Tensor b = conv_->bias.defined() ? conv_->bias - bn_->running_mean : -bn_->running_mean;
     bias_ = bn_->bias + b * a;
     sources_ = sources;
+    format_ = format;
     versions_.clear();
     for (const Tensor& t : sources) versions_.push_back(t._version());
   }
@@ -159,6 +162,7 @@ class ConvBn {
   torch::nn::BatchNorm2d bn_{nullptr};
   std::vector<Tensor> sources_;  // held: the same tensors, not just equal addresses
   std::vector<int64_t> versions_;
+  torch::MemoryFormat format_ = torch::MemoryFormat::Contiguous;
   Tensor weight_, bias_;
 };
 
@@ -262,7 +266,7 @@ class EfficientNetB0Impl : public ImageEncoderImpl {
         F::pad(images, F::PadFuncOptions({stem_pad_[0], stem_pad_[1], stem_pad_[2], stem_pad_[3]}));
     // In inference the activations are channels-last (NHWC), oneDNN's native layout: its
     // convolutions then skip the reorder of every input and output (24 frames on one core: 61
-    // -> 50 ms); every later op keeps the layout, and the folded weights are channels-last too.
+    // -> 50 ms); every later op keeps the layout, and ConvBn folds the weights channels-last.
     if (InferenceOnly(*this, {&conv_stem_->weight})) {
       x = x.contiguous(torch::MemoryFormat::ChannelsLast);
     }
@@ -387,9 +391,9 @@ class EncoderLayerImpl : public torch::nn::Module {
       const SelfAttentionImpl& a = *self_attn_;
       return at::_transformer_encoder_layer_fwd(
           x, d_model_, a.heads(), a.in_proj_weight(), a.in_proj_bias(), a.out_proj()->weight,
-          a.out_proj()->bias, /*use_gelu=*/true, /*norm_first=*/true, kLayerNormEps,
-          norm1_->weight, norm1_->bias, norm2_->weight, norm2_->bias, linear1_->weight,
-          linear1_->bias, linear2_->weight, linear2_->bias);
+          a.out_proj()->bias, /*use_gelu=*/true, /*norm_first=*/true, kLayerNormEps, norm1_->weight,
+          norm1_->bias, norm2_->weight, norm2_->bias, linear1_->weight, linear1_->bias,
+          linear2_->weight, linear2_->bias);
     }
     x = x + Drop(self_attn_(norm1_(x)));
     return x + Drop(linear2_(Drop(torch::gelu(linear1_(norm2_(x))))));
@@ -402,9 +406,9 @@ class EncoderLayerImpl : public torch::nn::Module {
   bool UseFusedKernel(const Tensor& x) const {
     const SelfAttentionImpl& a = *self_attn_;
     return x.dim() == 3 && a.heads() % 2 == 0 &&
-           InferenceOnly(*this, {&a.in_proj_weight(), &a.in_proj_bias(), &a.out_proj()->weight,
-                                 &linear1_->weight, &linear2_->weight, &norm1_->weight,
-                                 &norm2_->weight});
+           InferenceOnly(*this,
+                         {&a.in_proj_weight(), &a.in_proj_bias(), &a.out_proj()->weight,
+                          &linear1_->weight, &linear2_->weight, &norm1_->weight, &norm2_->weight});
   }
   Tensor Drop(const Tensor& x) {
     return F::dropout(x, F::DropoutFuncOptions().p(dropout_).training(is_training()));

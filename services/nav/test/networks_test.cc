@@ -151,7 +151,8 @@ std::set<std::string> OpsRun(const std::function<void()>& run) {
   std::set<std::string> names;
   sink = &names;
   const at::CallbackHandle handle = at::addThreadLocalCallback(
-      at::RecordFunctionCallback([](const at::RecordFunction& fn) -> std::unique_ptr<at::ObserverContext> {
+      at::RecordFunctionCallback([](const at::RecordFunction& fn)
+                                     -> std::unique_ptr<at::ObserverContext> {
         if (sink != nullptr) sink->insert(fn.name());
         return nullptr;
       }).scopes({at::RecordScope::FUNCTION}));
