@@ -72,7 +72,6 @@ class LogoNavPolicy : public WaypointPolicy {
         goal_(torch::empty({1, 4}, torch::kFloat32)),
         obs_tokens_(torch::empty({1, kContextFrames, net_->config().d_model}, torch::kFloat32)) {
     SetThreads();
-    if (options_.reuse_allocations) ReuseLargeAllocations();
     if (options_.warm_up) WarmUp();
   }
 

@@ -3,8 +3,6 @@
 // that state_dict names, shapes and order are theirs.
 #include "nav/networks.h"
 
-#include <malloc.h>
-
 #include <cmath>
 #include <optional>
 #include <sstream>
@@ -13,11 +11,6 @@
 #include <vector>
 
 namespace erz::nav {
-
-void ReuseLargeAllocations() {
-  mallopt(M_MMAP_MAX, 0);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
-}
 namespace {
 
 namespace F = torch::nn::functional;

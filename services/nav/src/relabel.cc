@@ -1,4 +1,5 @@
 // MBRA relabeling of stored episodes, and the inference benchmark (learning.h).
+#include <malloc.h>
 #include <time.h>
 #include <spdlog/spdlog.h>
 #include <torch/torch.h>
@@ -92,6 +93,11 @@ torch::Tensor FrameBatch(const EpisodeData& e, const std::vector<int>& frames,
 }
 
 }  // namespace
+
+void ReuseLargeAllocations() {
+  mallopt(M_MMAP_MAX, 0);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+}
 
 MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& e, torch::Device device,
                              int batch_size, bool reuse_frames) {

@@ -114,6 +114,13 @@ RelabelResult Relabel(storage::Store& store, const std::filesystem::path& data_d
                       const std::string& device = "auto", int batch_size = 32);
 
 
+// Process setup for batch inference and training (call from main, or before the first batch):
+// glibc's allocator keeps freed memory for reuse (no mmap for large blocks, no trimming below
+// 1 GiB) instead of mapping and unmapping each large activation tensor per batch, a page fault
+// per 4 KiB touched. On the 2-core VM that was most of relabel's time (MBRA small, every label's
+// own forward, batch 32: 88 -> 225 labels/s). Freed memory then stays with the process.
+// Idempotent; Relabel calls it.
+void ReuseLargeAllocations();
 
 // MBRA's actions for every label of an episode that has relabel inputs (RelabelFramesOf), in
 // label order, with the relabel inputs (radius 0.3 m, delay 0, past commands v 0.5 w 0), on

@@ -62,14 +62,6 @@
 
 namespace erz::nav {
 
-// Process setup for inference and training (relabel and training call it, and a LogoNav policy
-// at load): glibc's allocator keeps freed memory for reuse (no mmap for large blocks, no
-// trimming below 1 GiB) instead of mapping and unmapping each large activation tensor per
-// batch, a page fault per 4 KiB touched. On the 2-core VM that was most of relabel's time (MBRA
-// small, every label's own forward, batch 32: 88 -> 225 labels/s). Freed memory then stays with
-// the process. Process-wide and idempotent.
-void ReuseLargeAllocations();
-
 inline constexpr int kContextFrames = 6;  // current + 5 earlier
 inline constexpr int kImageSize = 96;
 inline constexpr int kActionSteps = 8;   // N, at 3 Hz

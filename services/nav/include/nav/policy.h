@@ -84,10 +84,6 @@ struct LogoNavPolicyOptions {
   // One pass on zero inputs at load (first-call allocations and kernel selection), not counted
   // in cache_stats.
   bool warm_up = true;
-  // At load, ReuseLargeAllocations (nav/networks.h; process-wide, as the thread count): glibc
-  // keeps freed activation memory for the next step instead of unmapping it and faulting it in
-  // again, page by page, every step.
-  bool reuse_allocations = true;
 };
 inline constexpr std::size_t kFrameCacheEntries = 24;  // 2.4 s at 10 Hz; a context spans 1.5 s
 
