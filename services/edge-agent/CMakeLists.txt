@@ -19,7 +19,7 @@ erz_warnings(erz_edge)
 # when it would, and the test edge_agent_carries_no_fleet_code checks the binary's symbols.
 add_library(erz_edge_agent ${ERZ_LIBRARY_KIND} src/agent.cc src/chunk_uploader.cc src/dds_commands.cc
             src/game_runner.cc src/mission_ledger.cc src/mission_supervisor.cc src/model_sync.cc
-            src/teleop_relay.cc)
+            src/sdk_data.cc src/teleop_relay.cc)
 target_include_directories(erz_edge_agent PUBLIC include)
 target_include_directories(erz_edge_agent SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(erz_edge_agent PUBLIC erz_edge erz_mission erz_common

@@ -68,6 +68,11 @@ erz_fuzz_target(sdk_game LIBS erz_edge_agent
                 SOURCES services/edge-agent/src/game_runner.cc services/common/src/geodesy.cc
                 FUZZ_LIBS ${GeographicLib_LIBRARIES} Eigen3::Eigen)
 
+# The Earth Rovers SDK's GET /data answers, as the edge agent reads them (edge/sdk_data.h).
+erz_fuzz_target(sdk_data LIBS erz_edge_agent
+                SOURCES services/edge-agent/src/sdk_data.cc services/common/src/geodesy.cc
+                FUZZ_LIBS erz_proto ${GeographicLib_LIBRARIES} Eigen3::Eigen)
+
 # fleetd's request bodies and WebSocket messages (services/fleetd/src/body.h).
 erz_fuzz_target(fleetd_body LIBS erz_fleetd
                 SOURCES services/fleetd/src/body.cc services/common/src/http.cc
@@ -109,7 +114,7 @@ endif()
 
 # The dictionaries scripts/fuzz gives each target (tests/fuzz/dict/), read by scripts/fuzz.
 set(ERZ_FUZZ_DICTS "chunk=" "ingest_decode=json" "frodobots_csv=csv" "frodobots_hls=hls"
-    "sdk_game=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints"
+    "sdk_game=json" "sdk_data=json" "fleetd_body=json" "registry_manifest=json" "mission_waypoints=waypoints"
     "spool=json" "dds_commands=" ${ERZ_FUZZ_TORCH_TARGETS})
 if(ERZ_FUZZ)
   list(JOIN ERZ_FUZZ_DICTS "\n" dict_lines)

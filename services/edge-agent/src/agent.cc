@@ -32,6 +32,7 @@
 #include "edge/game_runner.h"
 #include "edge/mission_ledger.h"
 #include "edge/mission_supervisor.h"
+#include "edge/sdk_data.h"
 #include "edge/teleop_relay.h"
 #include "nav/model_store.h"
 
@@ -103,12 +104,6 @@ erz_fleet_MissionState ToDdsState(mission::MissionPhase phase) {
 }
 
 }  // namespace
-
-erz_fleet_FixQuality FixQualityFromSdk(double lat_deg, double lon_deg, double gps_signal) {
-  if (!geo::IsValidLatLon(lat_deg, lon_deg)) return erz_fleet_FIX_NONE;  // includes 1000/1000
-  if (!(gps_signal > 0)) return erz_fleet_FIX_NONE;
-  return erz_fleet_FIX_GPS;
-}
 
 // The agent's I/O for the mission supervisor is Impl's: it is the supervisor's Host.
 struct Agent::Impl final : MissionSupervisor::Host {
@@ -527,22 +522,20 @@ struct Agent::Impl final : MissionSupervisor::Host {
   // the time it gave the answer.
   double UpdateSensors(const Json& data) {
     const double now_s = NowS();
-    const double lat = NumberOr(data, "latitude", 1000);
-    const double lon = NumberOr(data, "longitude", 1000);
-    const double compass_deg = NumberOr(data, "orientation", NAN);
+    const SdkReading r = ReadSdkData(data);
     std::lock_guard<std::mutex> lock(sensors_mu);
     sensors.data_ok_s = now_s;
-    if (FixQualityFromSdk(lat, lon, NumberOr(data, "gps_signal", 0)) == erz_fleet_FIX_NONE) {
+    if (r.fix == erz_fleet_FIX_NONE) {
       sensors.gps.reset();
     } else {
-      if (lat != sensors.last_lat || lon != sensors.last_lon || !sensors.gps) {
+      if (r.lat_deg != sensors.last_lat || r.lon_deg != sensors.last_lon || !sensors.gps) {
         sensors.gps_t_s = now_s;
-        sensors.last_lat = lat;
-        sensors.last_lon = lon;
+        sensors.last_lat = r.lat_deg;
+        sensors.last_lon = r.lon_deg;
       }
-      sensors.gps = geo::LatLon{lat, lon, 0.0};
+      sensors.gps = geo::LatLon{r.lat_deg, r.lon_deg, 0.0};
     }
-    sensors.heading_rad = std::isfinite(compass_deg) ? geo::CompassDegToEnuRad(compass_deg) : NAN;
+    sensors.heading_rad = r.heading_rad;
     return now_s;
   }
 
@@ -550,18 +543,13 @@ struct Agent::Impl final : MissionSupervisor::Host {
     dds::Owned<erz_fleet_RobotState> s;
     dds::Assign(s->robot_id, options.robot_id);
     s->t_unix_s = UnixS();
-    const double lat = NumberOr(data, "latitude", 1000);
-    const double lon = NumberOr(data, "longitude", 1000);
-    s->fix = FixQualityFromSdk(lat, lon, NumberOr(data, "gps_signal", 0));
-    if (s->fix != erz_fleet_FIX_NONE) {
-      s->lat_deg = lat;
-      s->lon_deg = lon;
-    }
-    const double compass_deg = NumberOr(data, "orientation", NAN);
-    s->heading_rad = std::isfinite(compass_deg) ? geo::CompassDegToEnuRad(compass_deg) : 0.0;
-    s->battery_pct = std::clamp(NumberOr(data, "battery", 0), 0.0, 100.0);
-    const double speed = NumberOr(data, "speed", 0);
-    s->speed_mps = std::isfinite(speed) ? speed : 0.0;
+    const SdkReading r = ReadSdkData(data);
+    s->fix = r.fix;
+    s->lat_deg = r.lat_deg;
+    s->lon_deg = r.lon_deg;
+    s->heading_rad = std::isfinite(r.heading_rad) ? r.heading_rad : 0.0;
+    s->battery_pct = r.battery_pct;
+    s->speed_mps = r.speed_mps;
     s->teleop_latency_s = NowS() - teleop_latency_at_s.load() < 10 ? teleop_latency_s.load() : -1;
     s->cmd_linear = cmd_linear.load();
     s->cmd_angular = cmd_angular.load();
@@ -1122,10 +1110,12 @@ struct Agent::Impl final : MissionSupervisor::Host {
       n->heading_rad = data_fresh ? sensors.heading_rad : NAN;
       if (sensors.data_fail_s > sensors.data_ok_s) {
         errors.push_back("GET /data: " + sensors.data_error);
+      } else if (sensors.data_ok_s < 0) {
+        errors.push_back("GET /data: no answer yet");
       } else if (now_s - sensors.data_ok_s > kSdkSilenceS) {
+        // (an int of the milliseconds overflowed, undefined behaviour, before the first answer)
         errors.push_back("GET /data: no answer for " +
-                         std::to_string(static_cast<int>((now_s - sensors.data_ok_s) * 1000)) +
-                         " ms");
+                         std::to_string(std::llround((now_s - sensors.data_ok_s) * 1000)) + " ms");
       }
       if (sensors.front_fail_s > sensors.front_ok_s) {
         errors.push_back("GET /v2/front: " + sensors.front_error);

@@ -196,7 +196,7 @@ mission::NavSensors MissionSupervisor::Sensors(double now_s, bool estop,
     if (age_s > options_.mission.camera_stale_s) {
       const std::string error = newest
                                     ? "front camera: newest frame " +
-                                          std::to_string(static_cast<int>(age_s * 1000)) + " ms old"
+                                          std::to_string(std::llround(std::min(age_s, 1e9) * 1000)) + " ms old"
                                     : "front camera: no frame yet";
       n.sdk_error += (n.sdk_error.empty() ? "" : "; ") + error;
     }

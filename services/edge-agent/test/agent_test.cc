@@ -4,6 +4,7 @@
 // checks run the agent (and the fake SDK) on a ManualClock that the test advances; every other
 // wait is for a condition, with a deadline.
 #include "edge/agent.h"
+#include "edge/sdk_data.h"
 
 #include <gtest/gtest.h>
 #include <spdlog/spdlog.h>
@@ -423,6 +424,31 @@ TEST(FixQuality, FromSdkFields) {
   EXPECT_EQ(FixQualityFromSdk(48.1, 11.5, 0), erz_fleet_FIX_NONE);
   EXPECT_EQ(FixQualityFromSdk(NAN, 11.5, 80), erz_fleet_FIX_NONE);
   EXPECT_EQ(FixQualityFromSdk(48.1, 11.5, 80), erz_fleet_FIX_GPS);
+}
+
+TEST(SdkData, ReadsNumbersAndNumericStringsAndSanitizesTheRest) {
+  const SdkReading moving = ReadSdkData(nlohmann::json::parse(
+      R"({"battery": 87, "orientation": 90, "speed": 0.4, "gps_signal": 31,
+          "latitude": "37.7749", "longitude": -122.4194})"));
+  EXPECT_EQ(moving.fix, erz_fleet_FIX_GPS);
+  EXPECT_DOUBLE_EQ(moving.lat_deg, 37.7749);
+  EXPECT_NEAR(moving.heading_rad, 0.0, 1e-12);  // compass east is ENU 0
+  EXPECT_EQ(moving.battery_pct, 87);
+  EXPECT_EQ(moving.speed_mps, 0.4);
+  // A battery of "nan" used to go out in RobotState as NaN (std::clamp keeps NaN); the no-fix
+  // sentinel, nonsense types, a non-object.
+  const SdkReading odd = ReadSdkData(nlohmann::json::parse(
+      R"({"battery": "nan", "orientation": "north", "speed": "inf", "gps_signal": 50,
+          "latitude": 1000, "longitude": 1000})"));
+  EXPECT_EQ(odd.fix, erz_fleet_FIX_NONE);
+  EXPECT_EQ(odd.lat_deg, 0);
+  EXPECT_TRUE(std::isnan(odd.heading_rad));
+  EXPECT_EQ(odd.battery_pct, 0);
+  EXPECT_EQ(odd.speed_mps, 0);
+  EXPECT_EQ(ReadSdkData(nlohmann::json::parse(R"({"battery": 250})")).battery_pct, 100);
+  const SdkReading none = ReadSdkData(nlohmann::json::parse("[1, 2]"));
+  EXPECT_EQ(none.fix, erz_fleet_FIX_NONE);
+  EXPECT_EQ(none.battery_pct, 0);
 }
 
 TEST(AgentOptionsCheck, RejectsMissingRequiredOptions) {

@@ -221,8 +221,4 @@ class Agent {
   std::unique_ptr<Impl> impl_;
 };
 
-// Fix quality from a /data answer: none for the no-fix sentinel, invalid coordinates or
-// gps_signal <= 0; otherwise an autonomous GPS fix.
-erz_fleet_FixQuality FixQualityFromSdk(double lat_deg, double lon_deg, double gps_signal);
-
 }  // namespace erz::edge
