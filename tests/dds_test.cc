@@ -100,7 +100,10 @@ TEST_P(DdsPresetTest, LiveSubscriberReceives) {
   const bool all = spec.reliable && HistoryKeeps(preset, kBurst) == kBurst;
   const int pub_count = all ? kBurst : 20;
   const int sub_count = all ? kBurst : 1;
-  std::vector<std::string> pub_extra = {"--timeout-s", "10"};
+  // The publisher stays a while after its last sample: a fleet-wide reader checks each sample's
+  // writer's partition when it takes the sample, and drops one whose writer it can no longer
+  // look up (common/dds.h).
+  std::vector<std::string> pub_extra = {"--timeout-s", "10", "--linger-s", "3"};
   if (!all) pub_extra.insert(pub_extra.end(), {"--interval-ms", "20"});
   if (preset == QosPreset::kEpisodeChunk) {
     pub_extra.insert(pub_extra.end(),
