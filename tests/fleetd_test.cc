@@ -235,6 +235,22 @@ TEST_F(FleetdTest, RobotsHeardOnDdsAreListed) {
   EXPECT_TRUE(robot["state"].contains("battery_pct"));
   const auto all = Json::parse(client_->Get("/api/v1/robots", Bearer(token)).body);
   ASSERT_EQ(all.size(), 1u) << all.dump();
+  // Its command writers were made when it was first heard (not at its first command: an e-stop
+  // would then wait out discovery), and an e-stop reaches rover-7's own mission reader.
+  const std::string metrics = client_->Get("/metrics").body;
+  EXPECT_NE(metrics.find("\nerz_fleetd_commandable_robots 1\n"), std::string::npos) << metrics;
+  ChildOptions so = o;
+  so.capture_stdout = true;
+  ChildProcess rover(
+      {kBin + "/dds-probe", "sub", "--topic", "mission_command", "--count", "1", "--robot-id",
+       "rover-7", "--partition-robot", "rover-7", "--timeout-s", "20", "--config",
+       kLoopback.string()},
+      so);
+  const auto estop = client_->Post("/api/v1/robots/rover-7/estop", Json::object(),
+                                   Bearer(Login("olga")));
+  EXPECT_EQ(estop.status, 202) << estop.body;
+  EXPECT_EQ(rover.WaitExit(30s), 0) << "rover-7 never got the e-stop: " << rover.Output();
+  EXPECT_NE(rover.Output().find("\"op\":\"estop\""), std::string::npos) << rover.Output();
   probe.Kill9();
 }
 

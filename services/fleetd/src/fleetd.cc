@@ -284,7 +284,13 @@ struct Fleetd::Impl {
       std::lock_guard lock(ws_mu);
       metrics::AddSample(clients, {}, static_cast<double>(sockets.size()));
     }
-    return {jobs, missions, robots_heard, clients, metrics::DdsTraffic(participant)};
+    auto commandable_now = metrics::GaugeFamily(
+        "erz_fleetd_commandable_robots",
+        "Robots whose command writers fleetd has made (on the first RobotState heard from one).");
+    metrics::AddSample(commandable_now, {},
+                       static_cast<double>(command_writers_made.load(std::memory_order_relaxed)));
+    return {jobs,    missions, robots_heard, clients, commandable_now,
+            metrics::DdsTraffic(participant)};
   }
 
   // The latest of what a robot published.
@@ -316,6 +322,11 @@ struct Fleetd::Impl {
   std::map<std::string, Json> releases;  // under mu
   std::condition_variable game_cv;  // a GameStatus was recorded: game_updates moved (with mu)
   std::uint64_t game_updates = 0;
+  // Robots whose command writers (mission, teleop, game) are made: on the first RobotState
+  // heard from a robot, so that its agent has matched them before the first command, an e-stop
+  // above all (a writer made at the e-stop waits out discovery: seconds under load).
+  std::atomic<std::size_t> command_writers_made{0};
+  std::set<std::string> commandable;  // DDS thread only
 
   std::mutex mu;  // robots, teleop
   std::map<std::string, RobotView> robots;  // by id
@@ -1289,6 +1300,19 @@ struct Fleetd::Impl {
     return running;
   }
 
+  // Makes robot `id`'s command writers ahead of its first command (see command_writers_made).
+  void MakeCommandWriters(const std::string& id) {
+    try {
+      mission_commands.AddRobot(id);
+      teleop_commands.AddRobot(id);
+      game_commands.AddRobot(id);
+    } catch (const std::invalid_argument& e) {  // past kMaxRobotsPerWriter: made on first write
+      spdlog::warn("no command writers for robot '{}' ahead: {}", id, e.what());
+    }
+    commandable.insert(id);
+    command_writers_made.store(commandable.size(), std::memory_order_relaxed);
+  }
+
   // The DDS thread: the latest RobotState, camera frame and MissionStatus per robot; mission
   // reports go to the Store.
   void DdsLoop() {
@@ -1299,6 +1323,7 @@ struct Fleetd::Impl {
           const std::string id(dds::View(s->robot_id));
           if (id.empty()) continue;
           any = true;
+          if (!commandable.contains(id)) MakeCommandWriters(id);
           std::lock_guard lock(mu);
           RobotView& v = robots[id];
           v.state = RobotStateJson(*s);
