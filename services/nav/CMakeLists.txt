@@ -37,7 +37,7 @@ if(TORCH_FOUND)
   add_library(erz_nav_train ${ERZ_LIBRARY_KIND} src/dataset.cc src/frames.cc src/unicycle.cc src/depth.cc
               src/training.cc src/relabel.cc src/curves.cc src/goal_fit.cc)
   target_link_libraries(erz_nav_train PUBLIC erz_nav_infer erz_pipeline erz_storage
-                        PRIVATE ${OpenCV_LIBS})
+                        PRIVATE erz_chunk ${OpenCV_LIBS})
   target_precompile_headers(erz_nav_train REUSE_FROM erz_nav_infer)
   erz_warnings(erz_nav_train)
 
@@ -49,7 +49,8 @@ if(TORCH_FOUND)
   add_executable(nav_tests test/dataset_test.cc test/depth_test.cc test/goal_fit_test.cc
                  test/logonav_policy_test.cc test/networks_test.cc test/sim_depth_test.cc
                  test/state_dict_test.cc test/training_test.cc test/unicycle_test.cc)
-  target_link_libraries(nav_tests PRIVATE erz_nav_train erz_sim_depth erz_sim GTest::gtest_main)
+  target_link_libraries(nav_tests PRIVATE erz_nav_train erz_sim_depth erz_sim erz_chunk
+                        GTest::gtest_main)
   target_compile_definitions(nav_tests PRIVATE
                              ERZ_NAV_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/test/data")
   target_precompile_headers(nav_tests REUSE_FROM erz_nav_infer)

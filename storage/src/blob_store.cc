@@ -275,9 +275,11 @@ BlobBatch::~BlobBatch() {
   ::close(root_fd_);
 }
 
-std::string BlobBatch::Add(std::string_view bytes) {
+std::string BlobBatch::Add(std::string_view bytes) { return AddHashed(bytes, Sha256Hex(bytes)); }
+
+std::string BlobBatch::AddHashed(std::string_view bytes, const std::string& sha) {
   if (committed_) throw std::logic_error("BlobBatch::Add after Commit");
-  std::string sha = Sha256Hex(bytes);
+  CheckHash(sha, "BlobBatch::AddHashed");
   if (temps_.count(sha) != 0) return sha;
   // As in Put: a stored blob of the wrong size is damaged, and the batch replaces it.
   std::error_code ec;

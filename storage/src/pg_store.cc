@@ -282,6 +282,12 @@ CREATE TABLE jobs_archive_counts(
 );
 CREATE INDEX jobs_done_by_age ON jobs(updated_unix_s, id) WHERE state = 'done';
 )sql",
+    // 7: frames of media "chunk" (the JPEG inside an episode chunk blob), as SQLite's 7.
+    R"sql(
+ALTER TABLE frames DROP CONSTRAINT frames_media_check;
+ALTER TABLE frames ADD CONSTRAINT frames_media_check
+  CHECK(media IN ('jpeg', 'hls-segment', 'chunk'));
+)sql",
 };
 
 // LIMIT n, where 0 means "all" (LIMIT NULL).
@@ -591,7 +597,7 @@ class PgStore final : public Store {
         throw std::invalid_argument(Where(op, "blob_sha256", row) + " is '" + f.blob_sha256 +
                                     "'; expected 64 lowercase hex digits");
       }
-      RequireOneOf(op, "media", f.media, {"jpeg", "hls-segment"}, row);
+      RequireOneOf(op, "media", f.media, {"jpeg", "hls-segment", "chunk"}, row);
       RequireNonNegative(op, "index_in_blob", f.index_in_blob, row);
       RequireNonNegative(op, "width", f.width, row);
       RequireNonNegative(op, "height", f.height, row);

@@ -268,6 +268,29 @@ CREATE TABLE jobs_archive_counts(
   n INTEGER NOT NULL CHECK(n >= 0)
 );
 )sql",
+    // 7: frames of media "chunk" (the JPEG inside an episode chunk blob, what ingest stores
+    // since): SQLite cannot alter a CHECK, so the table is rebuilt with the same rows.
+    R"sql(
+CREATE TABLE frames_v7(
+  episode INTEGER NOT NULL REFERENCES episodes(pk) ON DELETE CASCADE,
+  camera TEXT NOT NULL CHECK(camera IN ('front', 'rear')),
+  seq INTEGER NOT NULL,
+  t_unix_s REAL NOT NULL,
+  blob_sha256 TEXT NOT NULL,
+  media TEXT NOT NULL CHECK(media IN ('jpeg', 'hls-segment', 'chunk')),
+  index_in_blob INTEGER NOT NULL CHECK(index_in_blob >= 0),
+  width INTEGER NOT NULL,
+  height INTEGER NOT NULL,
+  PRIMARY KEY(episode, camera, seq)
+);
+INSERT INTO frames_v7(episode, camera, seq, t_unix_s, blob_sha256, media, index_in_blob, width,
+                      height)
+  SELECT episode, camera, seq, t_unix_s, blob_sha256, media, index_in_blob, width, height
+  FROM frames;
+DROP TABLE frames;
+ALTER TABLE frames_v7 RENAME TO frames;
+CREATE INDEX frames_by_time ON frames(episode, t_unix_s);
+)sql",
 };
 
 // Binds bytes as a BLOB without copying them (the caller steps before `bytes` goes away). A
@@ -606,7 +629,7 @@ class SqliteStore final : public Store {
         throw std::invalid_argument(Where(op, "blob_sha256", row) + " is '" + f.blob_sha256 +
                                     "'; expected 64 lowercase hex digits");
       }
-      RequireOneOf(op, "media", f.media, {"jpeg", "hls-segment"}, row);
+      RequireOneOf(op, "media", f.media, {"jpeg", "hls-segment", "chunk"}, row);
       RequireNonNegative(op, "index_in_blob", f.index_in_blob, row);
       RequireNonNegative(op, "width", f.width, row);
       RequireNonNegative(op, "height", f.height, row);

@@ -92,34 +92,34 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 6);
+    EXPECT_EQ(store->schema_version(), 7);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 6);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 7);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 6);
+    EXPECT_EQ(store->schema_version(), 7);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 6);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 7);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
   TempDir dir;
   OpenStore(dir.path());
   ASSERT_EQ(ExecDirect(dir.path() / "fleet.db",
-                       "INSERT INTO schema_version(version, applied_unix_s) VALUES(7, 0)"),
+                       "INSERT INTO schema_version(version, applied_unix_s) VALUES(8, 0)"),
             SQLITE_OK);
   try {
     OpenStore(dir.path());
     FAIL() << "expected SchemaTooNewError";
   } catch (const SchemaTooNewError& e) {
-    EXPECT_NE(std::string(e.what()).find("version 7"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("version 8"), std::string::npos) << e.what();
   }
-  EXPECT_EQ(QueryText(dir.path() / "fleet.db", "SELECT MAX(version) FROM schema_version"), "7");
+  EXPECT_EQ(QueryText(dir.path() / "fleet.db", "SELECT MAX(version) FROM schema_version"), "8");
 }
 
 TEST(StoreOpenTest, NotADatabaseIsAStorageError) {
@@ -397,6 +397,15 @@ TEST_P(StoreTest, StreamsRoundTripEveryFieldSortedByTime) {
   EXPECT_EQ(f[2].width, 540);
   EXPECT_EQ(f[2].height, 360);
   EXPECT_TRUE(store_->ReadFrames("other").empty());
+  // A frame inside an episode chunk blob (what ingest stores).
+  std::string chunk = store_->blobs().Put(std::string_view("chunk bytes"));
+  store_->AppendFrames("ep", std::vector<Frame>{{"front", 8, 1700000001.0, chunk, "chunk", 5,
+                                                 320, 180}});
+  f = store_->ReadFrames("ep");
+  ASSERT_EQ(f.size(), 4u);
+  EXPECT_EQ(f[3].media, "chunk");
+  EXPECT_EQ(f[3].blob_sha256, chunk);
+  EXPECT_EQ(f[3].index_in_blob, 5);
 }
 
 TEST_P(StoreTest, BadRowRejectsWholeBatch) {

@@ -188,6 +188,9 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
     c.t_unix_s = 1700000000.5;
     store->AppendControl("old", std::vector<ControlSample>{c});
     store->RecordPipelineWork({"old", "filter", "queued", 1.0});
+    const std::string jpeg = store->blobs().Put(std::string_view("jpeg bytes"));
+    store->AppendFrames("old", std::vector<Frame>{{"front", 3, 1700000000.6, jpeg, "jpeg", 0,
+                                                   320, 180}});
   }
   // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 5, version 1.
   const std::string job_tokens =
@@ -206,14 +209,24 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   ASSERT_NE(old.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
 
   auto store = old.Open();
-  EXPECT_EQ(store->schema_version(), 6);
-  EXPECT_EQ(old.Count("schema_version"), 6);
+  EXPECT_EQ(store->schema_version(), 7);
+  EXPECT_EQ(old.Count("schema_version"), 7);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));
   ASSERT_TRUE(store->GetEpisode("old"));
   EXPECT_EQ(store->ReadControl("old").size(), 1u);
   EXPECT_EQ(store->ListPipelineWork("old").size(), 1u);
+  // Migration 7 rebuilt (SQLite) or re-constrained (PostgreSQL) frames: the old row is kept,
+  // and a frame inside a chunk blob is accepted.
+  std::vector<Frame> frames = store->ReadFrames("old");
+  ASSERT_EQ(frames.size(), 1u);
+  EXPECT_EQ(frames[0].seq, 3);
+  EXPECT_EQ(frames[0].media, "jpeg");
+  EXPECT_EQ(frames[0].width, 320);
+  store->AppendFrames("old", std::vector<Frame>{{"front", 4, 1700000000.7, frames[0].blob_sha256,
+                                                 "chunk", 1, 320, 180}});
+  EXPECT_EQ(store->ReadFrames("old").size(), 2u);
   // The new tables work on the old data.
   store->PutStageOutput({.episode_id = "old", .stage = "filter", .data = {7}});
   EXPECT_EQ(store->GetStageOutput("old", "filter")->data, std::vector<std::uint8_t>{7});

@@ -100,7 +100,6 @@ struct Ingestor::Pending {
   std::size_t index = 0;  // in the batch
   std::string sha;        // of the payload
   DecodedChunk decoded;
-  std::vector<std::string> frame_shas;  // of decoded.frames, in order
 };
 
 IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
@@ -132,9 +131,7 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
         return IngestResult{IngestStatus::kDuplicate, "", false};
       }
       p.index = i;
-      blobs->Add(p.chunk->payload);
-      p.frame_shas.reserve(p.decoded.frames.size());
-      for (const DecodedFrame& f : p.decoded.frames) p.frame_shas.push_back(blobs->Add(f.jpeg));
+      blobs->AddHashed(p.chunk->payload, p.sha);  // the frames are read from it (media "chunk")
       pending.push_back(std::move(p));
       return IngestResult{IngestStatus::kAccepted, "", false};
     });
@@ -155,7 +152,6 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
         results[p.index] = Classify(*p.chunk, [&] { return Store(p); });
         if (results[p.index].status != IngestStatus::kAccepted) continue;
         kept.insert(p.sha);
-        kept.insert(p.frame_shas.begin(), p.frame_shas.end());
       }
     });
     if (options_.sync && !kept.empty()) SyncToDisk();
@@ -218,7 +214,7 @@ Ingestor::Pending Ingestor::Check(const IncomingChunk& c) {
     }
   }
 
-  return Pending{.chunk = &c, .index = 0, .sha = sha, .decoded = std::move(d), .frame_shas = {}};
+  return Pending{.chunk = &c, .index = 0, .sha = sha, .decoded = std::move(d)};
 }
 
 Ingestor::StoredState Ingestor::CheckAgainstStore(const IncomingChunk& c, const std::string& sha,
@@ -301,9 +297,9 @@ IngestResult Ingestor::Store(Pending& p) {
     frames.push_back({.camera = "front",
                       .seq = std::int64_t{c.seq} * kFrameSeqPerChunk + static_cast<std::int64_t>(i),
                       .t_unix_s = f.t_unix_s,
-                      .blob_sha256 = p.frame_shas[i],
-                      .media = "jpeg",
-                      .index_in_blob = 0,
+                      .blob_sha256 = sha,
+                      .media = "chunk",
+                      .index_in_blob = static_cast<std::int64_t>(i),
                       .width = f.width,
                       .height = f.height});
   }

@@ -11,8 +11,13 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <map>
 #include <random>
+#include <string>
+#include <utility>
+#include <vector>
 
+#include "edge/chunk.h"
 #include "storage/store.h"
 #include "test_episode.h"
 
@@ -83,8 +88,29 @@ class IngestorTest : public ::testing::Test {
     ASSERT_EQ(static_cast<std::int64_t>(frames.size()), expected_.frames);
     EXPECT_EQ(frames.front().width, 1024);
     EXPECT_EQ(frames.front().height, 576);
-    EXPECT_EQ(frames.front().media, "jpeg");
-    EXPECT_TRUE(store_->blobs().Verify(frames.back().blob_sha256));
+    // Each frame is the index_in_blob-th frame record of its chunk's payload blob (media
+    // "chunk"), and that record is the JPEG of the frame's size.
+    std::map<std::string, std::int64_t> seq_of_chunk;  // payload sha -> chunk seq
+    for (const storage::Chunk& c : store_->ListChunks(id)) seq_of_chunk[c.sha256_hex] = c.seq;
+    std::map<std::string, std::vector<std::string>> jpegs_of_chunk;
+    for (const storage::Frame& f : frames) {
+      EXPECT_EQ(f.media, "chunk");
+      ASSERT_TRUE(seq_of_chunk.count(f.blob_sha256)) << "frame " << f.seq << ": not a chunk blob";
+      EXPECT_EQ(f.seq / kFrameSeqPerChunk, seq_of_chunk[f.blob_sha256]);
+      auto [it, fresh] = jpegs_of_chunk.try_emplace(f.blob_sha256);
+      if (fresh) {
+        ASSERT_TRUE(store_->blobs().Verify(f.blob_sha256));
+        const std::vector<std::uint8_t> bytes = store_->blobs().Get(f.blob_sha256);
+        for (edge::Record& r : edge::ParseChunk(std::string_view(
+                 reinterpret_cast<const char*>(bytes.data()), bytes.size()))) {
+          if (r.type == edge::RecordType::kFrame) it->second.push_back(std::move(r.payload));
+        }
+      }
+      ASSERT_LT(f.index_in_blob, static_cast<std::int64_t>(it->second.size())) << f.seq;
+      EXPECT_EQ(JpegSize(it->second[static_cast<std::size_t>(f.index_in_blob)]),
+                std::make_pair(f.width, f.height))
+          << "frame " << f.seq;
+    }
     for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_LT(frames[i - 1].seq, frames[i].seq);
     const auto work = store_->ListPipelineWork(id);
     ASSERT_EQ(work.size(), 1u);

@@ -17,6 +17,7 @@
 #include <stdexcept>
 
 #include "common/files.h"
+#include "edge/chunk.h"
 #include "nav/policy.h"
 
 namespace erz::nav::internal {
@@ -136,6 +137,49 @@ void DecodeSegment(const storage::BlobStore& blobs, const std::string& episode_i
   }
 }
 
+// Decodes the frames `which` (indices into frames, all from one episode chunk blob: media
+// "chunk", index_in_blob the frame record's index among the chunk's frame records) into out.
+void DecodeChunkFrames(const storage::BlobStore& blobs, const std::string& episode_id,
+                       const std::vector<storage::Frame>& frames, const std::vector<int>& which,
+                       std::uint8_t* out, std::int64_t* done,
+                       const std::function<void(std::int64_t, std::int64_t)>& progress) {
+  const storage::Frame& first = frames[which.front()];
+  const std::vector<std::uint8_t> bytes = GetBlob(blobs, episode_id, first);
+  std::vector<edge::Record> records;
+  try {
+    records = edge::ParseChunk(
+        std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
+  } catch (const std::exception& e) {
+    throw std::runtime_error(FrameName(episode_id, first) + " cannot be decoded: " + e.what());
+  }
+  std::vector<const std::string*> jpegs;
+  for (const edge::Record& r : records) {
+    if (r.type == edge::RecordType::kFrame) jpegs.push_back(&r.payload);
+  }
+  for (int i : which) {
+    const storage::Frame& f = frames[i];
+    if (f.index_in_blob >= static_cast<std::int64_t>(jpegs.size())) {
+      throw std::runtime_error(FrameName(episode_id, f) + " cannot be decoded: the chunk has only " +
+                               std::to_string(jpegs.size()) + " frames");
+    }
+    const std::string& jpeg = *jpegs[static_cast<std::size_t>(f.index_in_blob)];
+    cv::Mat image;
+    try {
+      image = cv::imdecode(cv::Mat(1, static_cast<int>(jpeg.size()), CV_8U,
+                                   const_cast<char*>(jpeg.data())),
+                           cv::IMREAD_COLOR);
+    } catch (const cv::Exception&) {
+      image.release();
+    }
+    if (image.empty()) {
+      throw std::runtime_error(FrameName(episode_id, f) + " cannot be decoded: not a readable JPEG");
+    }
+    Store96(image, out + i * kFrameBytes);
+    ++*done;
+    if (progress) progress(*done, static_cast<std::int64_t>(frames.size()));
+  }
+}
+
 }  // namespace
 
 std::uint64_t FrameIndexHash(const std::vector<storage::Frame>& frames) {
@@ -172,9 +216,9 @@ void DecodeFrames(const storage::BlobStore& blobs, const std::string& episode_id
                   const std::function<void(std::int64_t, std::int64_t)>& progress) {
   const auto total = static_cast<std::int64_t>(frames.size());
   std::int64_t done = 0;
-  // Segment blobs in order of their first frame, each decoded once.
-  std::vector<std::string> order;
-  std::map<std::string, std::vector<int>> segments;
+  // Segment and chunk blobs in order of their first frame, each read once.
+  std::vector<std::string> order, chunk_order;
+  std::map<std::string, std::vector<int>> segments, chunks;
   for (int i = 0; i < static_cast<int>(frames.size()); ++i) {
     const storage::Frame& f = frames[i];
     if (f.media == "jpeg") {
@@ -196,9 +240,16 @@ void DecodeFrames(const storage::BlobStore& blobs, const std::string& episode_id
       auto [it, fresh] = segments.try_emplace(f.blob_sha256);
       if (fresh) order.push_back(f.blob_sha256);
       it->second.push_back(i);
+    } else if (f.media == "chunk") {
+      auto [it, fresh] = chunks.try_emplace(f.blob_sha256);
+      if (fresh) chunk_order.push_back(f.blob_sha256);
+      it->second.push_back(i);
     } else {
       throw std::invalid_argument(FrameName(episode_id, f) + ": unknown media '" + f.media + "'");
     }
+  }
+  for (const std::string& sha : chunk_order) {
+    DecodeChunkFrames(blobs, episode_id, frames, chunks[sha], out, &done, progress);
   }
   for (const std::string& sha : order) {
     DecodeSegment(blobs, episode_id, frames, segments[sha], out, &done, progress);

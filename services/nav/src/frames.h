@@ -32,11 +32,12 @@ std::filesystem::path FrameCachePath(const std::filesystem::path& cache_dir,
                                      const std::string& episode_id, std::uint64_t hash);
 
 // Fills out[i * kFrameBytes ...] with frame i (resized with INTER_AREA, BGR -> RGB, CHW).
-// JPEG blobs are decoded with cv::imdecode; each HLS-segment blob is decoded once, sequentially,
-// for all the frames that come from it. `progress` (may be empty) is called with (frames
-// decoded, total). Throws std::runtime_error naming the episode and the frame's seq when a frame
-// cannot be decoded (blob missing, unreadable, corrupt, or a segment shorter than its index),
-// std::invalid_argument for an unknown media.
+// JPEG blobs are decoded with cv::imdecode; each episode chunk blob (media "chunk") is read and
+// parsed once for all its frames, each JPEG then decoded the same way; each HLS-segment blob is
+// decoded once, sequentially, for all the frames that come from it. `progress` (may be empty)
+// is called with (frames decoded, total). Throws std::runtime_error naming the episode and the
+// frame's seq when a frame cannot be decoded (blob missing, unreadable, corrupt, or a segment or
+// chunk shorter than its index), std::invalid_argument for an unknown media.
 void DecodeFrames(const storage::BlobStore& blobs, const std::string& episode_id,
                   const std::vector<storage::Frame>& frames, std::uint8_t* out,
                   const std::function<void(std::int64_t, std::int64_t)>& progress);

@@ -18,6 +18,7 @@
 #include <set>
 
 #include "common/geodesy.h"
+#include "edge/chunk.h"
 #include "nav/networks.h"
 #include "pipeline/stages.h"
 
@@ -60,6 +61,9 @@ struct StoredOptions {
   bool run_labels = true;
   int bad_segment = -1;  // HLS: this segment's blob is not video
   int frame_step = 1;    // JPEG frames: every frame_step-th of the 10 Hz ones (blob writes fsync)
+  bool chunks = false;   // JPEG frames inside episode chunk blobs (media "chunk"), as ingest
+                         // stores them, 40 frames per chunk among other records
+  std::int64_t short_chunk_index = -1;  // chunks: this frame's index lies past its chunk's frames
 };
 
 // 20 s at 10 Hz: 10 s straight (0.9 m/s commanded), then 10 s turning (0.45 m/s, 0.4 rad/s
@@ -135,6 +139,30 @@ class Stored {
                             .blob_sha256 = sha,
                             .media = "hls-segment",
                             .index_in_blob = j,
+                            .width = 32,
+                            .height = 24});
+        }
+      }
+    } else if (o.chunks) {
+      for (int first = 0; first < 200; first += 40) {
+        std::string chunk = edge::EncodeRecord(edge::RecordType::kChunkHeader, kT0,
+                                               R"({"episode_id":"ep","seq":0})");
+        for (int i = first; i < first + 40; ++i) {
+          std::vector<std::uint8_t> jpeg;
+          cv::imencode(".jpg", image(i), jpeg, {cv::IMWRITE_JPEG_QUALITY, 95});
+          chunk += edge::EncodeRecord(edge::RecordType::kTelemetry, kT0 + 0.1 * i, "{}");
+          chunk += edge::EncodeRecord(
+              edge::RecordType::kFrame, kT0 + 0.1 * i + 0.05,
+              std::string_view(reinterpret_cast<const char*>(jpeg.data()), jpeg.size()));
+        }
+        const std::string sha = store_->blobs().Put(chunk);
+        for (int i = first; i < first + 40; ++i) {
+          frames.push_back({.camera = "front",
+                            .seq = i,
+                            .t_unix_s = kT0 + 0.1 * i + 0.05,
+                            .blob_sha256 = sha,
+                            .media = "chunk",
+                            .index_in_blob = i == o.short_chunk_index ? 40 : i - first,
                             .width = 32,
                             .height = 24});
         }
@@ -440,6 +468,34 @@ TEST_F(OwnStoredEpisode, HlsSegmentsDecodeEachFrameOnce) {
   EXPECT_EQ(calls, e.frames.size(0));
   for (std::int64_t j = 0; j < e.frames.size(0); ++j) {
     ASSERT_EQ(FrameNumber(e.frames[j]), StoredSeq(e.frame_t[j])) << "frame " << j;
+  }
+}
+
+TEST_F(OwnStoredEpisode, FramesInsideChunkBlobsDecodeAsTheirOwnJpegs) {
+  ASSERT_TRUE(Make({.chunks = true}));
+  std::int64_t decoded = 0;
+  const EpisodeData e = LoadEpisodeData(
+      *store_, "ep", {.progress = [&](std::int64_t d, std::int64_t) { decoded = d; }});
+  ASSERT_GT(e.frames.size(0), 150);
+  EXPECT_EQ(decoded, e.frames.size(0));
+  for (std::int64_t j = 0; j < e.frames.size(0); ++j) {
+    ASSERT_EQ(FrameNumber(e.frames[j]), StoredSeq(e.frame_t[j])) << "frame " << j;
+  }
+  // The same pixels as the frames stored as JPEG blobs of their own.
+  Stored own;
+  ASSERT_TRUE(own.Make({}));
+  EXPECT_TRUE(torch::equal(LoadEpisodeData(*own.store_, "ep").frames, e.frames));
+}
+
+TEST_F(OwnStoredEpisode, AFrameIndexPastItsChunksFramesIsAnErrorNamingIt) {
+  ASSERT_TRUE(Make({.chunks = true, .short_chunk_index = 57}));
+  try {
+    LoadEpisodeData(*store_, "ep");
+    FAIL() << "no error for a frame index past its chunk's frames";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("seq 57 "), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("the chunk has only 40 frames"), std::string::npos)
+        << e.what();
   }
 }
 

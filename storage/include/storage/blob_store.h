@@ -113,6 +113,9 @@ class BlobBatch {
   // only once Commit returns. Throws StorageError on an I/O failure (nothing is left of this
   // blob then), std::logic_error after Commit.
   std::string Add(std::string_view bytes);
+  // Add, for bytes whose SHA-256 hex the caller computed already (`sha`, which must be exactly
+  // Sha256Hex(bytes): a wrong one would store bytes under another address). Returns sha.
+  std::string AddHashed(std::string_view bytes, const std::string& sha);
 
   // Makes every added blob durable at its address (see the class comment); nothing to do when
   // none was new. Throws StorageError when a sync or rename fails: the blobs renamed before the

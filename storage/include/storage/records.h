@@ -109,13 +109,16 @@ struct ImuSample {
 };
 
 // One camera frame. Its bytes live in the BlobStore: a JPEG blob of its own (media "jpeg",
-// index_in_blob 0), or the index_in_blob-th frame of an HLS segment blob (media "hls-segment").
+// index_in_blob 0), the index_in_blob-th frame of an HLS segment blob (media "hls-segment"), or
+// the JPEG of the index_in_blob-th frame record (0-based, counting frame records only) of an
+// episode chunk blob (media "chunk": edge/chunk.h, what ingest stores; the frames are not
+// written a second time).
 struct Frame {
   std::string camera;              // "front" or "rear"
   std::int64_t seq = 0;            // frame id, unique per (episode, camera)
   double t_unix_s = 0;             // finite
   std::string blob_sha256;         // 64 lowercase hex digits
-  std::string media;               // "jpeg" or "hls-segment"
+  std::string media;               // "jpeg", "hls-segment" or "chunk"
   std::int64_t index_in_blob = 0;  // >= 0
   std::int32_t width = 0;          // pixels, 0 when unknown
   std::int32_t height = 0;

@@ -16,7 +16,8 @@
 //   6. otherwise, in one transaction: the robot is registered if unknown (meta from chunk 0),
 //      the episode created on its first chunk (whichever arrives first: source "teleop", status
 //      "receiving"), the payload stored as a blob, PutChunk, its records appended as rows
-//      (decode.h), frames stored as JPEG blobs; chunk 0's meta and the last chunk's summary go
+//      (decode.h), each frame a row naming the payload blob and its index among the chunk's
+//      frame records (media "chunk": its JPEG is not written again); chunk 0's meta and the last chunk's summary go
 //      into the episode's meta. When the last chunk and every seq before it are stored, the
 //      episode becomes "complete" with duration_s, n_samples (control + telemetry rows),
 //      n_frames and distance_m (geodesic, over valid GPS fixes), and its first pipeline job
@@ -28,7 +29,7 @@
 //
 // HandleBatch does the same for several chunks as one group commit (what the DDS loop has
 // queued): checks 1-5 for each against what earlier batches stored (a chunk rejected here writes
-// nothing), then every new blob of the rest (payloads and frames) written as one
+// nothing), then every new payload blob of the rest written as one
 // storage::BlobBatch (two file-system syncs), then one transaction holding each chunk's
 // steps 4-6 in a savepoint of its own (a rejected chunk rolls back alone, and a later chunk of
 // the batch sees what an earlier one stored), then one sync of that commit. Each result is as
