@@ -570,15 +570,15 @@ class SqliteStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, static_cast<std::ptrdiff_t>(i));
     }
     Append(op, episode_id,
-           "INSERT INTO control_samples(episode, t_unix_s, linear, angular, rpm_1, rpm_2, rpm_3, "
-           "rpm_4, sent_unix_s, applied_unix_s) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-           rows, [](sqlite::Stmt& s, const ControlSample& r) {
-             s.Bind(2, r.t_unix_s);
-             s.Bind(3, r.linear);
-             s.Bind(4, r.angular);
-             for (int k = 0; k < 4; ++k) s.Bind(5 + k, r.rpm[static_cast<std::size_t>(k)]);
-             s.Bind(9, r.sent_unix_s);
-             s.Bind(10, r.applied_unix_s);
+           "control_samples(episode, t_unix_s, linear, angular, rpm_1, rpm_2, rpm_3, rpm_4, "
+           "sent_unix_s, applied_unix_s)",
+           10, rows, [](sqlite::Stmt& s, int o, const ControlSample& r) {
+             s.Bind(o + 2, r.t_unix_s);
+             s.Bind(o + 3, r.linear);
+             s.Bind(o + 4, r.angular);
+             for (int k = 0; k < 4; ++k) s.Bind(o + 5 + k, r.rpm[static_cast<std::size_t>(k)]);
+             s.Bind(o + 9, r.sent_unix_s);
+             s.Bind(o + 10, r.applied_unix_s);
            });
   }
 
@@ -587,14 +587,12 @@ class SqliteStore final : public Store {
     for (std::size_t i = 0; i < rows.size(); ++i) {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, static_cast<std::ptrdiff_t>(i));
     }
-    Append(op, episode_id,
-           "INSERT INTO gps_samples(episode, t_unix_s, lat_deg, lon_deg, signal) "
-           "VALUES(?1, ?2, ?3, ?4, ?5)",
-           rows, [](sqlite::Stmt& s, const GpsSample& r) {
-             s.Bind(2, r.t_unix_s);
-             s.Bind(3, r.lat_deg);
-             s.Bind(4, r.lon_deg);
-             s.Bind(5, r.signal);
+    Append(op, episode_id, "gps_samples(episode, t_unix_s, lat_deg, lon_deg, signal)", 5, rows,
+           [](sqlite::Stmt& s, int o, const GpsSample& r) {
+             s.Bind(o + 2, r.t_unix_s);
+             s.Bind(o + 3, r.lat_deg);
+             s.Bind(o + 4, r.lon_deg);
+             s.Bind(o + 5, r.signal);
            });
   }
 
@@ -605,15 +603,13 @@ class SqliteStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, row);
       RequireOneOf(op, "kind", rows[i].kind, {"accel", "gyro", "mag", "compass"}, row);
     }
-    Append(op, episode_id,
-           "INSERT INTO imu_samples(episode, t_unix_s, kind, x, y, z) "
-           "VALUES(?1, ?2, ?3, ?4, ?5, ?6)",
-           rows, [](sqlite::Stmt& s, const ImuSample& r) {
-             s.Bind(2, r.t_unix_s);
-             s.Bind(3, r.kind);
-             s.Bind(4, r.x);
-             s.Bind(5, r.y);
-             s.Bind(6, r.z);
+    Append(op, episode_id, "imu_samples(episode, t_unix_s, kind, x, y, z)", 6, rows,
+           [](sqlite::Stmt& s, int o, const ImuSample& r) {
+             s.Bind(o + 2, r.t_unix_s);
+             s.Bind(o + 3, r.kind);
+             s.Bind(o + 4, r.x);
+             s.Bind(o + 5, r.y);
+             s.Bind(o + 6, r.z);
            });
   }
 
@@ -642,17 +638,17 @@ class SqliteStore final : public Store {
       }
     }
     Append(op, episode_id,
-           "INSERT INTO frames(episode, camera, seq, t_unix_s, blob_sha256, media, index_in_blob, "
-           "width, height) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-           rows, [](sqlite::Stmt& s, const Frame& f) {
-             s.Bind(2, f.camera);
-             s.Bind(3, f.seq);
-             s.Bind(4, f.t_unix_s);
-             s.Bind(5, f.blob_sha256);
-             s.Bind(6, f.media);
-             s.Bind(7, f.index_in_blob);
-             s.Bind(8, f.width);
-             s.Bind(9, f.height);
+           "frames(episode, camera, seq, t_unix_s, blob_sha256, media, index_in_blob, width, "
+           "height)",
+           9, rows, [](sqlite::Stmt& s, int o, const Frame& f) {
+             s.Bind(o + 2, f.camera);
+             s.Bind(o + 3, f.seq);
+             s.Bind(o + 4, f.t_unix_s);
+             s.Bind(o + 5, f.blob_sha256);
+             s.Bind(o + 6, f.media);
+             s.Bind(o + 7, f.index_in_blob);
+             s.Bind(o + 8, f.width);
+             s.Bind(o + 9, f.height);
            });
   }
 
@@ -1806,20 +1802,46 @@ class SqliteStore final : public Store {
     return *pk;
   }
 
-  // Inserts all rows in one transaction (or savepoint). Caller has validated them.
+  // INSERT INTO `target` (a table and its `columns` columns, the episode's pk first) of `rows`
+  // rows: VALUES(?1, ..., ?columns), (?columns+1, ...), ...
+  static std::string InsertSql(const std::string& target, int columns, std::size_t rows) {
+    std::string sql = "INSERT INTO " + target + " VALUES";
+    int n = 0;
+    for (std::size_t r = 0; r < rows; ++r) {
+      sql += r == 0 ? "(" : ", (";
+      for (int c = 0; c < columns; ++c) sql += (c == 0 ? "?" : ", ?") + std::to_string(++n);
+      sql += ")";
+    }
+    return sql;
+  }
+
+  // Rows per INSERT when appending samples: a statement step per 64 rows instead of per row
+  // (ingest's IMU rows, 100 a second per robot, spent most of their time in per-row steps).
+  static constexpr std::size_t kRowsPerInsert = 64;
+
+  // Inserts all rows in one transaction (or savepoint), kRowsPerInsert per statement.
+  // bind_row(stmt, o, row) binds the row's columns 2.. at o + 2, ...; the caller has validated
+  // them.
   template <typename Row, typename BindRow>
-  void Append(std::string_view op, const std::string& episode_id, const std::string& sql,
-              std::span<const Row> rows, BindRow bind_row) {
+  void Append(std::string_view op, const std::string& episode_id, const std::string& target,
+              int columns, std::span<const Row> rows, BindRow bind_row) {
     const std::string what = std::string(op) + "(" + episode_id + ")";
     Lock lock(mu_);
     WriteScope tx(db_, what);
     std::int64_t pk = RequireEpisode(episode_id, what);
-    auto s = db_.Prepare(sql, what);
-    for (const Row& r : rows) {
-      s->Bind(1, pk);
-      bind_row(*s, r);
+    const std::string block_sql = InsertSql(target, columns, kRowsPerInsert);
+    const std::string row_sql = InsertSql(target, columns, 1);
+    for (std::size_t first = 0; first < rows.size();) {
+      const std::size_t n = rows.size() - first >= kRowsPerInsert ? kRowsPerInsert : 1;
+      auto s = db_.Prepare(n == 1 ? row_sql : block_sql, what);
+      for (std::size_t j = 0; j < n; ++j) {
+        const int o = static_cast<int>(j) * columns;
+        s->Bind(o + 1, pk);
+        bind_row(*s, o, rows[first + j]);
+      }
       s->Run(what);
       sqlite3_reset(s->raw());
+      first += n;
     }
     tx.Commit();
   }

@@ -6,11 +6,15 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <exception>
 #include <optional>
 #include <set>
+#include <thread>
+#include <vector>
 
 #include "common/clock.h"
 #include "common/geodesy.h"
@@ -76,6 +80,28 @@ IngestResult Classify(const IncomingChunk& chunk, F&& f) {
   }
 }
 
+// IngestOptions::check_threads, resolved.
+unsigned CheckThreads(unsigned wanted) {
+  if (wanted > 0) return wanted;
+  return std::clamp(std::thread::hardware_concurrency(), 1u, 4u);
+}
+
+// Calls f(i) for every i < n, on up to `threads` threads (the caller's among them); returns
+// once all have returned. f must not throw.
+template <typename F>
+void ParallelFor(std::size_t n, unsigned threads, F&& f) {
+  std::atomic<std::size_t> next{0};
+  const auto work = [&] {
+    for (std::size_t i; (i = next.fetch_add(1)) < n;) f(i);
+  };
+  std::vector<std::thread> helpers;
+  const std::size_t extra = std::min<std::size_t>(threads, n) - (n > 0 ? 1 : 0);
+  helpers.reserve(extra);
+  for (std::size_t t = 0; t < extra; ++t) helpers.emplace_back(work);
+  work();
+  for (std::thread& t : helpers) t.join();
+}
+
 }  // namespace
 
 std::string ToString(IngestStatus status) {
@@ -123,9 +149,22 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
       r = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
     return results;
   }
+  // 1-3 for every chunk at once (hashing and decoding: pure, most of the CPU time); what a
+  // chunk's checks threw is rethrown below, in batch order, to be classified as ever.
+  std::vector<std::optional<Pending>> checked(chunks.size());
+  std::vector<std::exception_ptr> check_errors(chunks.size());
+  ParallelFor(chunks.size(), CheckThreads(options_.check_threads), [&](std::size_t i) {
+    try {
+      checked[i] = Check(chunks[i]);
+    } catch (...) {
+      check_errors[i] = std::current_exception();
+    }
+  });
   for (std::size_t i = 0; i < chunks.size(); ++i) {
     results[i] = Classify(chunks[i], [&] {
-      Pending p = Check(chunks[i]);
+      if (check_errors[i]) std::rethrow_exception(check_errors[i]);
+      Pending p = std::move(*checked[i]);
+      checked[i].reset();
       // 4-5 against what earlier batches stored: a chunk rejected here writes no blob.
       if (CheckAgainstStore(chunks[i], p.sha, p.decoded).duplicate) {
         return IngestResult{IngestStatus::kDuplicate, "", false};

@@ -28,7 +28,8 @@
 // returns kFailed and nothing should be acked, so the agent sends the chunk again later.
 //
 // HandleBatch does the same for several chunks as one group commit (what the DDS loop has
-// queued): checks 1-5 for each against what earlier batches stored (a chunk rejected here writes
+// queued): checks 1-3 for all of them side by side (IngestOptions::check_threads), checks 4-5
+// for each against what earlier batches stored (a chunk rejected here writes
 // nothing), then every new payload blob of the rest written as one
 // storage::BlobBatch (two file-system syncs), then one transaction holding each chunk's
 // steps 4-6 in a savepoint of its own (a rejected chunk rolls back alone, and a later chunk of
@@ -66,6 +67,9 @@ struct IngestOptions {
   std::size_t max_payload_bytes = std::size_t{1} << 20;  // the DDS chunk limit
   // Force each accepted batch's commit to disk (fdatasync of the SQLite WAL) before the ack.
   bool sync = true;
+  // Threads that hash and decode a batch's chunks (checks 1-3, most of a chunk's CPU time) side
+  // by side; the store's part stays on the calling thread. 0: one per core, at most 4.
+  unsigned check_threads = 0;
 };
 
 // One chunk as it came off the wire (EpisodeChunk without the DDS types).
