@@ -81,6 +81,7 @@ find_package(spdlog REQUIRED)
 # prometheus-cpp-dev: the metrics registry and text exposition of common/metrics.h
 find_package(prometheus-cpp CONFIG REQUIRED)
 find_package(GeographicLib REQUIRED)
+find_package(simdjson CONFIG REQUIRED)
 find_package(Threads REQUIRED)
 find_package(OpenSSL REQUIRED COMPONENTS Crypto SSL)
 find_package(GTest REQUIRED)

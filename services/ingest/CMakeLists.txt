@@ -3,7 +3,7 @@ set(INGEST_SOURCES src/decode.cc src/ingestor.cc src/server.cc)
 add_library(erz_ingest ${ERZ_LIBRARY_KIND} ${INGEST_SOURCES})
 target_include_directories(erz_ingest PUBLIC include)
 target_link_libraries(erz_ingest PUBLIC erz_common erz_storage erz_chunk erz_pipeline
-                      nlohmann_json::nlohmann_json)
+                      nlohmann_json::nlohmann_json PRIVATE simdjson::simdjson)
 erz_warnings(erz_ingest)
 
 add_executable(ingest main.cc)

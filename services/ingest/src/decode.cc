@@ -4,6 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <exception>
+#include <simdjson.h>
+#include <string>
+#include <string_view>
 
 #include "edge/chunk.h"
 
@@ -41,38 +44,82 @@ json ParseJson(const edge::Record& r, std::size_t index) {
   }
 }
 
-// A number, or a number written as a string (old SDK versions); NaN otherwise.
-double Number(const json& v) {
-  if (v.is_number()) return v.get<double>();
-  if (v.is_string()) {
-    try {
-      std::size_t used = 0;
-      const std::string s = v.get<std::string>();
-      const double d = std::stod(s, &used);
-      return used == s.size() ? d : kNaN;
-    } catch (const std::exception&) {
-      return kNaN;
-    }
-  }
-  return kNaN;
+// The control and telemetry records (ten or more per second of a ride, most of a chunk's
+// decoding time) are read with simdjson's DOM parser, several times faster than building
+// nlohmann::json trees; the header and the episode end (once per chunk, kept as JSON) stay
+// nlohmann::json. A record simdjson refuses but nlohmann::json accepts (an integer beyond 64
+// bits, which nlohmann reads as a double) is normalized through nlohmann::json and read again,
+// so the records accepted are the same as before simdjson.
+namespace sj = simdjson::dom;
+
+// This thread's parser (Ingestor::HandleBatch decodes chunks on several threads). An object it
+// returns lives until its next parse.
+sj::parser& ThreadParser() {
+  thread_local sj::parser parser;
+  return parser;
 }
 
-double Field(const json& obj, const char* key) {
-  const auto it = obj.find(key);
-  return it == obj.end() ? kNaN : Number(*it);
+// Record `index` as a JSON object, valid until the thread's next ParseObject.
+sj::object ParseObject(const edge::Record& r, std::size_t index) {
+  thread_local std::string normalized;
+  sj::element doc;
+  simdjson::error_code error = ThreadParser().parse(r.payload).get(doc);
+  if (error) {
+    json j = ParseJson(r, index);  // throws what the record is not
+    normalized = j.dump();
+    error = ThreadParser().parse(normalized).get(doc);
+  }
+  sj::object obj;
+  if (!error) error = doc.get(obj);
+  if (error) {
+    throw CorruptChunkError("corrupt: record " + std::to_string(index) + " (" + TypeName(r.type) +
+                            ") is not a JSON object: " + simdjson::error_message(error));
+  }
+  return obj;
+}
+
+// A number, or a number written as a string (old SDK versions); NaN otherwise.
+double Number(sj::element v) {
+  if (v.is_number()) {
+    double d = kNaN;
+    return v.get_double().get(d) ? kNaN : d;
+  }
+  std::string_view text;
+  if (v.get_string().get(text)) return kNaN;
+  try {
+    std::size_t used = 0;
+    const std::string s(text);
+    const double d = std::stod(s, &used);
+    return used == s.size() ? d : kNaN;
+  } catch (const std::exception&) {
+    return kNaN;
+  }
+}
+
+double Field(sj::object obj, std::string_view key) {
+  sj::element v;
+  return obj.at_key(key).get(v) ? kNaN : Number(v);
 }
 
 // Calls fn(values, t) for each inner record [v..., t] of obj[key] with a finite t.
 template <typename Fn>
-void ForInner(const json& obj, const char* key, std::size_t n_values, Fn&& fn) {
-  const auto it = obj.find(key);
-  if (it == obj.end() || !it->is_array()) return;
-  for (const json& rec : *it) {
-    if (!rec.is_array() || rec.size() < n_values + 1) continue;
-    const double t = Number(rec[n_values]);
+void ForInner(sj::object obj, std::string_view key, std::size_t n_values, Fn&& fn) {
+  sj::array records;
+  if (obj.at_key(key).get_array().get(records)) return;
+  for (sj::element rec : records) {
+    sj::array items;
+    if (rec.get_array().get(items)) continue;
+    std::array<sj::element, 5> first;  // n_values <= 4, then the time
+    std::size_t n = 0;
+    for (sj::element item : items) {
+      if (n == n_values + 1) break;
+      first[n++] = item;
+    }
+    if (n < n_values + 1) continue;
+    const double t = Number(first[n_values]);
     if (!std::isfinite(t)) continue;
     std::array<double, 4> v{kNaN, kNaN, kNaN, kNaN};
-    for (std::size_t i = 0; i < n_values && i < 4; ++i) v[i] = Number(rec[i]);
+    for (std::size_t i = 0; i < n_values && i < 4; ++i) v[i] = Number(first[i]);
     fn(v, t);
   }
 }
@@ -144,7 +191,7 @@ DecodedChunk DecodeChunk(std::string_view payload) {
         break;
       }
       case RecordType::kControl: {
-        const json j = ParseJson(r, i);
+        const sj::object j = ParseObject(r, i);
         storage::ControlSample c;
         c.t_unix_s = r.t_unix_s;
         c.linear = Field(j, "linear");
@@ -156,7 +203,7 @@ DecodedChunk DecodeChunk(std::string_view payload) {
         break;
       }
       case RecordType::kTelemetry: {
-        const json j = ParseJson(r, i);
+        const sj::object j = ParseObject(r, i);
         ++out.n_telemetry;
         out.gps.push_back({.t_unix_s = r.t_unix_s,
                            .lat_deg = Field(j, "latitude"),
@@ -216,7 +263,7 @@ ImuExtents ImuExtentsOf(std::string_view payload) {
   const char* keys[3] = {"accels", "gyros", "mags"};
   for (std::size_t i = 1; i < records.size(); ++i) {
     if (records[i].type != RecordType::kTelemetry) continue;
-    const json j = ParseJson(records[i], i);
+    const sj::object j = ParseObject(records[i], i);
     for (std::size_t k = 0; k < 3; ++k) {
       ForInner(j, keys[k], 3, [&](const std::array<double, 4>&, double t) { Widen(e, k, t); });
     }
