@@ -1,8 +1,8 @@
 # storage/: the storage interface, its SQLite and PostgreSQL implementations, plus the
 # content-addressed blob store.
 find_package(PostgreSQL REQUIRED)
-set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/pg_db.cc src/pg_store.cc
-    src/records_json.cc src/sqlite_db.cc src/sqlite_store.cc)
+set(STORAGE_SOURCES src/blob_store.cc src/eval_truth.cc src/imu_blocks.cc src/pg_db.cc
+    src/pg_store.cc src/records_json.cc src/sqlite_db.cc src/sqlite_store.cc)
 if(STORAGE_SOURCES)
   add_library(erz_storage ${ERZ_LIBRARY_KIND} ${STORAGE_SOURCES})
   target_include_directories(erz_storage PUBLIC include)

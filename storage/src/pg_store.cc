@@ -43,6 +43,7 @@
 #include <string>
 
 #include "common/clock.h"
+#include "imu_blocks.h"
 #include "storage/pg_db.h"
 #include "store_checks.h"
 
@@ -287,6 +288,17 @@ CREATE INDEX jobs_done_by_age ON jobs(updated_unix_s, id) WHERE state = 'done';
 ALTER TABLE frames DROP CONSTRAINT frames_media_check;
 ALTER TABLE frames ADD CONSTRAINT frames_media_check
   CHECK(media IN ('jpeg', 'hls-segment', 'chunk'));
+)sql",
+    // 8: IMU samples in blocks (imu_blocks.h), as SQLite's 8.
+    R"sql(
+CREATE TABLE imu_blocks(
+  seq BIGINT GENERATED ALWAYS AS IDENTITY,
+  episode BIGINT NOT NULL REFERENCES episodes(pk) ON DELETE CASCADE,
+  first_t_unix_s DOUBLE PRECISION NOT NULL,
+  n INTEGER NOT NULL CHECK(n > 0),
+  data BYTEA NOT NULL
+);
+CREATE INDEX imu_blocks_by_episode ON imu_blocks(episode, seq);
 )sql",
 };
 
@@ -579,10 +591,21 @@ class PgStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, row);
       RequireOneOf(op, "kind", rows[i].kind, {"accel", "gyro", "mag", "compass"}, row);
     }
-    Append(op, episode_id, "INSERT INTO imu_samples(episode, t_unix_s, kind, x, y, z) VALUES", 5,
-           rows, [](Params& p, const ImuSample& r) {
-             p.Add(r.t_unix_s).Add(r.kind).Add(r.x).Add(r.y).Add(r.z);
-           });
+    const std::string what = std::string(op) + "(" + episode_id + ")";
+    Lock lock(mu_);
+    Transaction tx(conn_, what);
+    const std::int64_t pk = RequireEpisode(episode_id, what);
+    for (std::size_t first = 0; first < rows.size(); first += kImuRowsPerBlock) {
+      const auto block = rows.subspan(first, std::min(kImuRowsPerBlock, rows.size() - first));
+      conn_.Exec("INSERT INTO imu_blocks(episode, first_t_unix_s, n, data) VALUES($1, $2, $3, $4)",
+                 Params()
+                     .Add(pk)
+                     .Add(block.front().t_unix_s)
+                     .Add(static_cast<std::int64_t>(block.size()))
+                     .AddBytes(PackImu(block)),
+                 what);
+    }
+    tx.Commit();
   }
 
   void AppendFrames(const std::string& episode_id, std::span<const Frame> rows) override {
@@ -647,13 +670,28 @@ class PgStore final : public Store {
   }
 
   std::vector<ImuSample> ReadImu(const std::string& episode_id) override {
-    return Read<ImuSample>("ReadImu", episode_id,
-                           "SELECT t_unix_s, kind, x, y, z FROM imu_samples WHERE episode = $1 "
-                           "ORDER BY t_unix_s, seq",
-                           [](const Result& r, int i) {
-                             return ImuSample{r.Double(i, 0), r.Text(i, 1), r.Double(i, 2),
-                                              r.Double(i, 3), r.Double(i, 4)};
-                           });
+    constexpr std::string_view op = "ReadImu";
+    Lock lock(mu_);
+    // As SQLite's: the rows stored before migration 8, then the blocks in the order stored, by
+    // time with ties in the order stored.
+    std::vector<ImuSample> out =
+        Read<ImuSample>(op, episode_id,
+                        "SELECT t_unix_s, kind, x, y, z FROM imu_samples WHERE episode = $1 "
+                        "ORDER BY t_unix_s, seq",
+                        [](const Result& r, int i) {
+                          return ImuSample{r.Double(i, 0), r.Text(i, 1), r.Double(i, 2),
+                                           r.Double(i, 3), r.Double(i, 4)};
+                        });
+    const auto pk = EpisodePk(episode_id);
+    if (!pk) return out;
+    const std::string what = std::string(op) + "(" + episode_id + ")";
+    const auto r = conn_.Exec("SELECT data FROM imu_blocks WHERE episode = $1 ORDER BY seq",
+                              Params().Add(*pk), what);
+    for (int i = 0; i < r.rows(); ++i) UnpackImu(r.Bytes(i, 0), what, out);
+    std::stable_sort(out.begin(), out.end(), [](const ImuSample& a, const ImuSample& b) {
+      return a.t_unix_s < b.t_unix_s;
+    });
+    return out;
   }
 
   std::vector<Frame> ReadFrames(const std::string& episode_id) override {

@@ -28,6 +28,7 @@
 #include <string>
 
 #include "common/sha256.h"
+#include "imu_blocks.h"
 #include "pg_store.h"
 #include "storage/pg_db.h"
 #include "storage/sqlite_db.h"
@@ -290,6 +291,17 @@ INSERT INTO frames_v7(episode, camera, seq, t_unix_s, blob_sha256, media, index_
 DROP TABLE frames;
 ALTER TABLE frames_v7 RENAME TO frames;
 CREATE INDEX frames_by_time ON frames(episode, t_unix_s);
+)sql",
+    // 8: IMU samples in blocks of up to 4096, one row each (imu_blocks.h); imu_samples keeps
+    // the rows stored before.
+    R"sql(
+CREATE TABLE imu_blocks(
+  episode INTEGER NOT NULL REFERENCES episodes(pk) ON DELETE CASCADE,
+  first_t_unix_s REAL NOT NULL,
+  n INTEGER NOT NULL CHECK(n > 0),
+  data BLOB NOT NULL
+);
+CREATE INDEX imu_blocks_by_episode ON imu_blocks(episode, first_t_unix_s);
 )sql",
 };
 
@@ -603,14 +615,22 @@ class SqliteStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, row);
       RequireOneOf(op, "kind", rows[i].kind, {"accel", "gyro", "mag", "compass"}, row);
     }
-    Append(op, episode_id, "imu_samples(episode, t_unix_s, kind, x, y, z)", 6, rows,
-           [](sqlite::Stmt& s, int o, const ImuSample& r) {
-             s.Bind(o + 2, r.t_unix_s);
-             s.Bind(o + 3, r.kind);
-             s.Bind(o + 4, r.x);
-             s.Bind(o + 5, r.y);
-             s.Bind(o + 6, r.z);
-           });
+    const std::string what = std::string(op) + "(" + episode_id + ")";
+    Lock lock(mu_);
+    WriteScope tx(db_, what);
+    const std::int64_t pk = RequireEpisode(episode_id, what);
+    for (std::size_t first = 0; first < rows.size(); first += kImuRowsPerBlock) {
+      const auto block = rows.subspan(first, std::min(kImuRowsPerBlock, rows.size() - first));
+      const std::vector<std::uint8_t> data = PackImu(block);
+      auto s = db_.Prepare(
+          "INSERT INTO imu_blocks(episode, first_t_unix_s, n, data) VALUES(?1, ?2, ?3, ?4)", what);
+      s->Bind(1, pk);
+      s->Bind(2, block.front().t_unix_s);
+      s->Bind(3, static_cast<std::int64_t>(block.size()));
+      BindBlob(*s, 4, data);
+      s->Run(what);
+    }
+    tx.Commit();
   }
 
   void AppendFrames(const std::string& episode_id, std::span<const Frame> rows) override {
@@ -680,13 +700,27 @@ class SqliteStore final : public Store {
   }
 
   std::vector<ImuSample> ReadImu(const std::string& episode_id) override {
-    return Read<ImuSample>(
-        "ReadImu", episode_id,
+    constexpr std::string_view op = "ReadImu";
+    Lock lock(mu_);
+    // The rows stored before migration 8, then the blocks in the order they were stored; by
+    // time, ties in the order stored (what ORDER BY t_unix_s, rowid gave).
+    std::vector<ImuSample> out = Read<ImuSample>(
+        op, episode_id,
         "SELECT t_unix_s, kind, x, y, z FROM imu_samples WHERE episode = ?1 "
         "ORDER BY t_unix_s, rowid",
         [](sqlite::Stmt& s) {
           return ImuSample{s.Double(0), s.Text(1), s.Double(2), s.Double(3), s.Double(4)};
         });
+    const auto pk = EpisodePk(episode_id);
+    if (!pk) return out;
+    const std::string what = std::string(op) + "(" + episode_id + ")";
+    auto s = db_.Prepare("SELECT data FROM imu_blocks WHERE episode = ?1 ORDER BY rowid", what);
+    s->Bind(1, *pk);
+    while (s->Step(what)) UnpackImu(BlobColumn(*s, 0), what, out);
+    std::stable_sort(out.begin(), out.end(), [](const ImuSample& a, const ImuSample& b) {
+      return a.t_unix_s < b.t_unix_s;
+    });
+    return out;
   }
 
   std::vector<Frame> ReadFrames(const std::string& episode_id) override {

@@ -29,31 +29,31 @@ TEST(PgStoreTest, MigratesAndReopenIsIdempotent) {
   ASSERT_FALSE(fs::exists(db.location().blobs));
   {
     auto store = db.Open();
-    EXPECT_EQ(store->schema_version(), 7);
+    EXPECT_EQ(store->schema_version(), 8);
     store->UpsertRobot({.id = "r"});
     store->blobs().Put("bytes");
   }
   EXPECT_TRUE(fs::is_directory(db.location().blobs));
-  EXPECT_EQ(db.Count("schema_version"), 7);
+  EXPECT_EQ(db.Count("schema_version"), 8);
   for (int i = 0; i < 2; ++i) {
     auto store = db.Open();
-    EXPECT_EQ(store->schema_version(), 7);
+    EXPECT_EQ(store->schema_version(), 8);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(db.Count("schema_version"), 7);
+  EXPECT_EQ(db.Count("schema_version"), 8);
 }
 
 TEST(PgStoreTest, RefusesNewerSchemaWithoutChangingIt) {
   StoreHarness db(Backend::kPostgres);
   db.Open();
-  ASSERT_EQ(db.Exec("INSERT INTO schema_version(version, applied_unix_s) VALUES(8, 0)"), "");
+  ASSERT_EQ(db.Exec("INSERT INTO schema_version(version, applied_unix_s) VALUES(9, 0)"), "");
   try {
     db.Open();
     FAIL() << "expected SchemaTooNewError";
   } catch (const SchemaTooNewError& e) {
-    EXPECT_NE(std::string(e.what()).find("version 8"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("version 9"), std::string::npos) << e.what();
   }
-  EXPECT_EQ(db.Query("SELECT MAX(version) FROM schema_version"), "8");
+  EXPECT_EQ(db.Query("SELECT MAX(version) FROM schema_version"), "9");
 }
 
 // The message of what `open` throws as E (or a failure naming what was thrown instead).

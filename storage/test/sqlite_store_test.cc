@@ -92,34 +92,34 @@ TEST(StoreOpenTest, MigratesEmptyDirAndReopenIsIdempotent) {
   fs::path data = dir.path() / "new" / "data";  // created with parents
   {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 7);
+    EXPECT_EQ(store->schema_version(), 8);
     store->UpsertRobot({.id = "r"});
   }
   EXPECT_TRUE(fs::is_directory(data / "blobs"));
   EXPECT_TRUE(fs::is_regular_file(data / "fleet.db"));
   EXPECT_EQ(QueryText(data / "fleet.db", "PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 7);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 8);
   for (int i = 0; i < 2; ++i) {
     auto store = OpenStore(data);
-    EXPECT_EQ(store->schema_version(), 7);
+    EXPECT_EQ(store->schema_version(), 8);
     EXPECT_TRUE(store->GetRobot("r").has_value());
   }
-  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 7);
+  EXPECT_EQ(Count(data / "fleet.db", "schema_version"), 8);
 }
 
 TEST(StoreOpenTest, RefusesNewerSchemaWithoutChangingIt) {
   TempDir dir;
   OpenStore(dir.path());
   ASSERT_EQ(ExecDirect(dir.path() / "fleet.db",
-                       "INSERT INTO schema_version(version, applied_unix_s) VALUES(8, 0)"),
+                       "INSERT INTO schema_version(version, applied_unix_s) VALUES(9, 0)"),
             SQLITE_OK);
   try {
     OpenStore(dir.path());
     FAIL() << "expected SchemaTooNewError";
   } catch (const SchemaTooNewError& e) {
-    EXPECT_NE(std::string(e.what()).find("version 8"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("version 9"), std::string::npos) << e.what();
   }
-  EXPECT_EQ(QueryText(dir.path() / "fleet.db", "SELECT MAX(version) FROM schema_version"), "8");
+  EXPECT_EQ(QueryText(dir.path() / "fleet.db", "SELECT MAX(version) FROM schema_version"), "9");
 }
 
 TEST(StoreOpenTest, NotADatabaseIsAStorageError) {
@@ -370,6 +370,22 @@ TEST_P(StoreTest, StreamsRoundTripEveryFieldSortedByTime) {
   EXPECT_EQ(m[2].kind, "accel");
   EXPECT_EQ(m[3].kind, "mag");
   EXPECT_EQ(m[3].z, 45);
+  // More than a block (4096 samples) in one call and ties in time across calls: by time, ties
+  // in the order stored.
+  std::vector<ImuSample> many;
+  for (int i = 0; i < 5000; ++i) {
+    many.push_back({1700000010.0 + 0.01 * (i / 2), i % 2 ? "gyro" : "accel", double(i), 0, 0});
+  }
+  store_->AppendImu("ep", many);
+  store_->AppendImu("ep", std::vector<ImuSample>{{1700000010.0, "mag", -1, 0, 0}});
+  m = store_->ReadImu("ep");
+  ASSERT_EQ(m.size(), 4u + 5000u + 1u);
+  EXPECT_EQ(m[4].x, 0);
+  EXPECT_EQ(m[5].x, 1);
+  EXPECT_EQ(m[6].kind, "mag") << "a tie with the first two, stored after them";
+  for (int i : {2, 1000, 4095, 4096, 4999}) {
+    EXPECT_EQ(m[5 + static_cast<std::size_t>(i)].x, i) << i;
+  }
 
   std::string jpeg = store_->blobs().Put(std::string_view("jpeg bytes"));
   std::string seg = store_->blobs().Put(std::string_view("ts segment bytes"));
@@ -513,7 +529,8 @@ TEST_P(StoreTest, DeleteEpisodeCascades) {
   EXPECT_EQ(db_.Count("chunks"), 1);
   EXPECT_EQ(db_.Count("control_samples"), 20);
   EXPECT_EQ(db_.Count("gps_samples"), 4);
-  EXPECT_EQ(db_.Count("imu_samples"), 6);
+  EXPECT_EQ(db_.Count("imu_blocks"), 1);
+  EXPECT_EQ(store_->ReadImu("kept").size(), 6u);
   EXPECT_EQ(db_.Count("frames"), 1);
   EXPECT_EQ(db_.Count("pipeline_work"), 1);
   EXPECT_EQ(store_->ReadControl("kept").size(), 20u);

@@ -192,12 +192,13 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
     store->AppendFrames("old", std::vector<Frame>{{"front", 3, 1700000000.6, jpeg, "jpeg", 0,
                                                    320, 180}});
   }
-  // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 5, version 1.
+  // Turn it back into what a version 1 build wrote: no tables of migrations 2 to 8, version 1.
   const std::string job_tokens =
       GetParam() == Backend::kSqlite
           ? "DROP TABLE job_tokens; "
           : "DROP SEQUENCE job_tokens; DROP FUNCTION audit_is_append_only; ";
-  ASSERT_EQ(old.Exec("DROP TABLE jobs_archive_counts; DROP TABLE jobs_archive; "
+  ASSERT_EQ(old.Exec("DROP TABLE imu_blocks; "
+                     "DROP TABLE jobs_archive_counts; DROP TABLE jobs_archive; "
                      "DROP TABLE games; DROP TABLE audit; DROP TABLE mission_events; "
                      "DROP TABLE missions; "
                      "DROP TABLE access_tokens; DROP TABLE users; "
@@ -207,10 +208,14 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
                      "DELETE FROM schema_version WHERE version >= 2"),
             "");
   ASSERT_NE(old.Exec("SELECT COUNT(*) FROM jobs"), "");  // really gone
+  // An IMU sample as version 1 stored it, a row of its own.
+  ASSERT_EQ(old.Exec("INSERT INTO imu_samples(episode, t_unix_s, kind, x, y, z) SELECT pk, "
+                     "1700000000.5, 'accel', 1, 2, 3 FROM episodes WHERE id = 'old'"),
+            "");
 
   auto store = old.Open();
-  EXPECT_EQ(store->schema_version(), 7);
-  EXPECT_EQ(old.Count("schema_version"), 7);
+  EXPECT_EQ(store->schema_version(), 8);
+  EXPECT_EQ(old.Count("schema_version"), 8);
   auto robot = store->GetRobot("erz-1");
   ASSERT_TRUE(robot);
   EXPECT_EQ(robot->meta, (nlohmann::json{{"city", "x"}}));
@@ -227,6 +232,15 @@ TEST_P(StageOutputTest, Version1DatabaseMigratesToLatestKeepingItsData) {
   store->AppendFrames("old", std::vector<Frame>{{"front", 4, 1700000000.7, frames[0].blob_sha256,
                                                  "chunk", 1, 320, 180}});
   EXPECT_EQ(store->ReadFrames("old").size(), 2u);
+  // Migration 8: the old IMU row is read beside the blocks stored since, by time.
+  store->AppendImu("old", std::vector<ImuSample>{{1700000000.25, "gyro", 4, 5, 6},
+                                                 {1700000000.75, "mag", 7, 8, 9}});
+  const std::vector<ImuSample> imu = store->ReadImu("old");
+  ASSERT_EQ(imu.size(), 3u);
+  EXPECT_EQ(imu[0].kind, "gyro");
+  EXPECT_EQ(imu[1].kind, "accel");
+  EXPECT_EQ(imu[1].z, 3);
+  EXPECT_EQ(imu[2].kind, "mag");
   // The new tables work on the old data.
   store->PutStageOutput({.episode_id = "old", .stage = "filter", .data = {7}});
   EXPECT_EQ(store->GetStageOutput("old", "filter")->data, std::vector<std::uint8_t>{7});
