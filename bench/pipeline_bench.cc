@@ -3,16 +3,24 @@
 // at every sample, GPS and compass at 1 Hz). One thread; scripts/bench pins it to one core. With
 // $ERZ_BENCH_REPORT set, adds the best (fastest) repetition of each to the benchmark report
 // (bench/report.h), with the issue 18 target as the anchor, and the counted flop per sample.
+// --write_tracks=FILE writes the segment's smoothed and forward tracks (every state and covariance
+// entry, exactly) to FILE and exits; --compare_tracks=FILE prints the largest differences of this
+// build's tracks from FILE's and exits (to check that a change to smoother.cc keeps its results).
 #include <benchmark/benchmark.h>
 #include <sched.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
 #include <map>
 #include <memory>
 #include <numbers>
 #include <random>
 #include <string>
+#include <string_view>
+#include <vector>
 
 #include "report.h"
 
@@ -134,6 +142,67 @@ class BestRateReporter : public benchmark::BenchmarkReporter {
   std::map<std::string, double> best_;
 };
 
+// The smoothed then the forward track of the bench segment, sample by sample: t, x, P.
+std::vector<double> TrackValues() {
+  std::vector<double> out;
+  for (const erz::pipeline::Track& track : {erz::pipeline::SmoothSegment(TenMinuteSegment()),
+                                            erz::pipeline::ForwardFilter(TenMinuteSegment())}) {
+    for (const erz::pipeline::TrackSample& s : track.samples) {
+      out.push_back(s.t_unix_s);
+      out.insert(out.end(), s.x.data(), s.x.data() + s.x.size());
+      out.insert(out.end(), s.P.data(), s.P.data() + s.P.size());
+    }
+  }
+  return out;
+}
+
+int WriteTracks(const std::string& path) {
+  const std::vector<double> values = TrackValues();
+  std::ofstream out(path, std::ios::binary);
+  out.write(reinterpret_cast<const char*>(values.data()),
+            static_cast<std::streamsize>(values.size() * sizeof(double)));
+  if (!out.flush()) {
+    std::cerr << "pipeline_bench: cannot write " << path << "\n";
+    return 1;
+  }
+  std::cout << "wrote " << values.size() << " values to " << path << "\n";
+  return 0;
+}
+
+// Largest absolute difference of a state entry (the heading's wrapped) and of a covariance entry
+// relative to the largest entry of that covariance, over both tracks.
+int CompareTracks(const std::string& path) {
+  const std::vector<double> mine = TrackValues();
+  std::vector<double> theirs(mine.size());
+  std::ifstream in(path, std::ios::binary);
+  in.read(reinterpret_cast<char*>(theirs.data()),
+          static_cast<std::streamsize>(theirs.size() * sizeof(double)));
+  if (!in || in.peek() != std::ifstream::traits_type::eof()) {
+    std::cerr << "pipeline_bench: " << path << " does not hold " << mine.size() << " values\n";
+    return 1;
+  }
+  constexpr std::size_t kN = erz::pipeline::kStateDim, kRecord = 1 + kN + kN * kN;
+  double dt = 0, dx = 0, dP = 0;
+  for (std::size_t r = 0; r < mine.size(); r += kRecord) {
+    dt = std::max(dt, std::abs(mine[r] - theirs[r]));
+    for (std::size_t i = 0; i < kN; ++i) {
+      double e = mine[r + 1 + i] - theirs[r + 1 + i];
+      if (i == erz::pipeline::kTheta) e = erz::WrapAngle(e);
+      dx = std::max(dx, std::abs(e));
+    }
+    double scale = 0, diff = 0;
+    for (std::size_t i = r + 1 + kN; i < r + kRecord; ++i) {
+      scale = std::max(scale, std::abs(theirs[i]));
+      diff = std::max(diff, std::abs(mine[i] - theirs[i]));
+    }
+    dP = std::max(dP, scale > 0 ? diff / scale : diff);
+  }
+  std::printf("against %s: %zu samples, max time difference %g s, max state difference %g, "
+              "max relative covariance difference %g\n",
+              path.c_str(), mine.size() / kRecord, dt, dx, dP);
+  return 0;
+}
+
 }  // namespace
 
 BENCHMARK(BM_SmoothSegment)->Unit(benchmark::kMillisecond);
@@ -148,6 +217,11 @@ int main(int argc, char** argv) {
     for (int c = 0; c < CPU_SETSIZE; ++c) {
       if (CPU_ISSET(c, &cpus)) command = "taskset -c " + std::to_string(c) + " " + command;
     }
+  }
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view arg = argv[i];
+    if (arg.starts_with("--write_tracks=")) return WriteTracks(std::string(arg.substr(15)));
+    if (arg.starts_with("--compare_tracks=")) return CompareTracks(std::string(arg.substr(17)));
   }
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
