@@ -43,23 +43,43 @@ double CleanCommand(double c) { return std::isfinite(c) ? std::clamp(c, -1.0, 1.
 // update's arithmetic.
 double Wrap(double a_rad) { return a_rad > -kPi && a_rad <= kPi ? a_rad : WrapAngle(a_rad); }
 
-// Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Plain loops rather
-// than Eigen expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression
-// templates 5-50x slower than these loops; optimized builds run both about as fast. Wherever the
-// math allows, the inner loop runs down a contiguous column (8 doubles), which the compiler
-// vectorizes.
+// Small dense kernels on the column-major 8x8 storage, A(i, j) = a[i + 8 j]. Not Eigen
+// expressions: an unoptimized build (Debug, the sanitizer CI) runs Eigen's expression templates
+// 5-50x slower. The inner loops run down contiguous columns, as Pairs of entries (below), so
+// they are vector code in every build. Covariances are kept exactly symmetric without averaging
+// the two triangles: a kernel that makes one computes one triangle and mirrors it, or computes
+// entries that equal their mirrors by construction (P - g g').
 constexpr int kN = kStateDim;
 
-void Symmetrize(StateCov& P) {
-  double* p = P.data();
-  for (int j = 0; j < kN; ++j) {
-    for (int i = 0; i < j; ++i)
-      p[i + kN * j] = p[j + kN * i] = 0.5 * (p[i + kN * j] + p[j + kN * i]);
+// Two doubles in one SSE2 (or NEON) register, a GCC vector extension: arithmetic is element-wise
+// (each element rounds as the scalar operation would) and a scalar operand is broadcast. Written
+// out rather than left to the auto-vectorizer, which compiled these loops into shuffles and
+// scalar stores that stall the vector loads after them. May alias doubles, aligned like one, so
+// any column of any double array can be read as kPairs Pairs.
+typedef double Pair __attribute__((vector_size(16), aligned(8), may_alias));
+constexpr int kPairs = kN / 2;
+
+Pair* Col(double* a, int j) { return reinterpret_cast<Pair*>(a + kN * j); }
+const Pair* Col(const double* a, int j) { return reinterpret_cast<const Pair*>(a + kN * j); }
+
+// Copies the lower triangle of A onto its upper triangle.
+void MirrorLower(double* a) {
+  for (int j = 1; j < kN; ++j) {
+    for (int i = 0; i < j; ++i) a[i + kN * j] = a[j + kN * i];
+  }
+}
+
+// Copies the upper triangle of A onto its lower triangle.
+void MirrorUpper(double* a) {
+  for (int j = 1; j < kN; ++j) {
+    for (int i = 0; i < j; ++i) a[j + kN * i] = a[i + kN * j];
   }
 }
 
 // The entries of a process Jacobian that differ from the identity (ProcessStep sets no others):
-// 11 numbers instead of 64, so the RTS pass keeps one per step cheaply.
+// 11 numbers instead of 64, so the RTS pass keeps one per step cheaply. F is upper triangular:
+// only the rows of x, y and theta have entries off the diagonal, in the columns of theta, v and
+// omega.
 struct StepJacobian {
   double x_th = 0, x_v = 0, x_w = 0, y_th = 0, y_v = 0, y_w = 0, th_w = 0;
   double v_v = 1, w_w = 1, be = 1, bn = 1;
@@ -95,46 +115,56 @@ struct StepJacobian {
   }
 };
 
-// A <- F A by row operations: a tenth of the work of a dense product.
-void LeftMultiplyJacobian(const StepJacobian& F, StateCov& A) {
-  double* a = A.data();
-  for (int j = 0; j < kN; ++j, a += kN) {
-    const double th = a[kTheta], v = a[kV], w = a[kOmega];  // before they change
-    a[kX] += F.x_th * th + F.x_v * v + F.x_w * w;
-    a[kY] += F.y_th * th + F.y_v * v + F.y_w * w;
-    a[kTheta] += F.th_w * w;
-    a[kV] *= F.v_v;
-    a[kOmega] *= F.w_w;
-    a[kGpsBiasE] *= F.be;
-    a[kGpsBiasN] *= F.bn;
+// out = A F' (out distinct from A) by column operations: column c of out is sum_j A(:, j) F(c, j),
+// 22 multiplications and 7 additions per row instead of 64 and 56.
+void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
+  const double* a = A.data();
+  double* o = out.data();
+  const Pair *a_x = Col(a, kX), *a_y = Col(a, kY), *a_th = Col(a, kTheta), *a_v = Col(a, kV),
+             *a_w = Col(a, kOmega), *a_bc = Col(a, kCompassBias), *a_be = Col(a, kGpsBiasE),
+             *a_bn = Col(a, kGpsBiasN);
+  Pair *o_x = Col(o, kX), *o_y = Col(o, kY), *o_th = Col(o, kTheta), *o_v = Col(o, kV),
+       *o_w = Col(o, kOmega), *o_bc = Col(o, kCompassBias), *o_be = Col(o, kGpsBiasE),
+       *o_bn = Col(o, kGpsBiasN);
+  for (int h = 0; h < kPairs; ++h) {
+    o_x[h] = a_x[h] + (F.x_th * a_th[h] + F.x_v * a_v[h] + F.x_w * a_w[h]);
+    o_y[h] = a_y[h] + (F.y_th * a_th[h] + F.y_v * a_v[h] + F.y_w * a_w[h]);
+    o_th[h] = a_th[h] + F.th_w * a_w[h];
+    o_v[h] = a_v[h] * F.v_v;
+    o_w[h] = a_w[h] * F.w_w;
+    o_bc[h] = a_bc[h];
+    o_be[h] = a_be[h] * F.be;
+    o_bn[h] = a_bn[h] * F.bn;
   }
 }
 
-// out = A F' (out distinct from A) by column operations: column c of out is sum_j A(:, j) F(c, j).
-// For a symmetric A this is (F A)' entry for entry, bit for bit: the same products summed in the
-// same order as LeftMultiplyJacobian's.
-void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
-  out.col(kX) = A.col(kX) + (F.x_th * A.col(kTheta) + F.x_v * A.col(kV) + F.x_w * A.col(kOmega));
-  out.col(kY) = A.col(kY) + (F.y_th * A.col(kTheta) + F.y_v * A.col(kV) + F.y_w * A.col(kOmega));
-  out.col(kTheta) = A.col(kTheta) + F.th_w * A.col(kOmega);
-  out.col(kV) = A.col(kV) * F.v_v;
-  out.col(kOmega) = A.col(kOmega) * F.w_w;
-  out.col(kCompassBias) = A.col(kCompassBias);
-  out.col(kGpsBiasE) = A.col(kGpsBiasE) * F.be;
-  out.col(kGpsBiasN) = A.col(kGpsBiasN) * F.bn;
-}
-
-// The prediction of one step, P_pred = F P F' + Q (Q diagonal, q its diagonal; symmetrized), for
-// a symmetric P, and the product P F' it is made from. The forward pass and the RTS pass both
-// call this, so the RTS pass recomputes the forward pass's prediction bit for bit instead of
-// storing it (512 bytes per sample less to write and read back), and gets P F' for its gain.
+// The prediction of one step, P_pred = F P F' + Q (Q diagonal, q its diagonal), for a symmetric
+// P, and the product P F' it is made from. F (P F') is symmetric, so only its lower triangle is
+// formed, by row operations down each column of P F' (rows x, y and theta are the only ones that
+// combine entries, and only columns x, y and theta of the lower triangle reach them: 36
+// multiplications instead of 88), then mirrored. P_pred may be P (P is not read after P F' is
+// formed). The forward pass and the RTS pass both call this, so the RTS pass recomputes the
+// forward pass's prediction bit for bit instead of storing it (512 bytes per sample less to
+// write and read back), and gets P F' for its gain.
 void Predict(const StepJacobian& F, const State& q, const StateCov& P, StateCov& PFt,
              StateCov& P_pred) {
   RightMultiplyJacobianTransposed(P, F, PFt);
-  P_pred = PFt;
-  LeftMultiplyJacobian(F, P_pred);
-  for (int i = 0; i < kN; ++i) P_pred(i, i) += q[i];
-  Symmetrize(P_pred);
+  const double* b = PFt.data();
+  double* o = P_pred.data();
+  for (int c = 0; c < kN; ++c, b += kN, o += kN) {  // rows c..7 of column c
+    const double th = b[kTheta], v = b[kV], w = b[kOmega];
+    if (c <= kX) o[kX] = b[kX] + (F.x_th * th + F.x_v * v + F.x_w * w);
+    if (c <= kY) o[kY] = b[kY] + (F.y_th * th + F.y_v * v + F.y_w * w);
+    if (c <= kTheta) o[kTheta] = th + F.th_w * w;
+    if (c <= kV) o[kV] = v * F.v_v;
+    if (c <= kOmega) o[kOmega] = w * F.w_w;
+    if (c <= kCompassBias) o[kCompassBias] = b[kCompassBias];
+    if (c <= kGpsBiasE) o[kGpsBiasE] = b[kGpsBiasE] * F.be;
+    o[kGpsBiasN] = b[kGpsBiasN] * F.bn;
+  }
+  double* p = P_pred.data();
+  for (int i = 0; i < kN; ++i) p[i + kN * i] += q[i];
+  MirrorLower(p);
 }
 
 // Whether state j is pinned in A: its row and column exactly 0 (the paper variant's biases).
@@ -145,30 +175,37 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// The RTS gains are solved kLanes steps at a time: each is a chain of dependent square roots,
-// divisions and substitutions that leaves the processor waiting (measured: 8 square roots and
-// divisions in a chain cost as much as a whole forward step), and kLanes independent ones run
-// side by side. Every matrix entry is an Eigen::Array of kLanes values, one per system, so each
-// operation of the plain one-system algorithm runs on all of them as one vector operation; within
-// a lane the operations and their order are the plain algorithm's.
+// A Cholesky factor A = L L': L's lower triangle (column-major, the upper part unset) and the
+// reciprocals of its diagonal.
+struct Cholesky {
+  double l[kN * kN];
+  double inv_diag[kN];
+};
+
+// The RTS gains' Cholesky factors are computed kLanes steps at a time: each is a chain of
+// dependent square roots, divisions and substitutions that leaves the processor waiting
+// (measured: 8 square roots and divisions in a chain cost as much as a whole forward step), and
+// kLanes independent ones run side by side. Every matrix entry is an Eigen::Array of kLanes
+// values, one per system, so each operation of the plain one-system algorithm runs on all of them
+// as one vector operation; within a lane the operations and their order are the plain
+// algorithm's. The solves that use the factors (SolveRight) are vectorized down the columns
+// instead, one system at a time.
 constexpr int kLanes = 4;
 using Lanes = Eigen::Array<double, kLanes, 1>;
-using LaneMatrix = Lanes[kN * kN];  // column-major, like StateCov
 
-// Solves X A = B (A symmetric positive definite) for X in place of B, for kLanes independent
-// systems at once, by Cholesky, A = L L': first Y L' = B, then X L = Y, each a sweep over the
-// columns of B. A state whose row and column of A are exactly 0 (pinned, known exactly) is left
-// out: its column of X is 0, the others solve the rest of the system (the pseudo-inverse
-// solution, what the RTS gain of a filter without that state is). ok[m] is false, with B[m]
-// unspecified, where the rest of A[m] is not numerically positive definite.
-void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLanes],
-                        bool ok[kLanes]) {
-  LaneMatrix a, l, b;
+// Factors kLanes symmetric matrices A[m] = L L' (only their lower triangles are read). A state
+// whose row and column of A are exactly 0 (pinned, known exactly) is left out: its column of L
+// and its inv_diag are 0, so that SolveRight gives the pseudo-inverse solution (what the RTS gain
+// of a filter without that state is). ok[m] is false, with out[m] unspecified, where the rest of
+// A[m] is not numerically positive definite.
+void CholeskyLanes(const StateCov* const A[kLanes], Cholesky* const out[kLanes], bool ok[kLanes]) {
+  Lanes a[kN * kN], l[kN * kN];  // lower triangles
   for (int m = 0; m < kLanes; ++m) {
     ok[m] = true;
     const double* am = A[m]->data();
-    const double* bm = B[m]->data();
-    for (int i = 0; i < kN * kN; ++i) a[i][m] = am[i], b[i][m] = bm[i];
+    for (int j = 0; j < kN; ++j) {
+      for (int i = j; i < kN; ++i) a[i + kN * j][m] = am[i + kN * j];
+    }
   }
   Lanes inv_diag[kN];
   for (int j = 0; j < kN; ++j) {
@@ -178,7 +215,7 @@ void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLane
     inv_diag[j] = l[j + kN * j].inverse();
     for (int m = 0; m < kLanes; ++m) {
       if (d[m] == 0.0 && Pinned(A[m]->data(), j)) {
-        // Column j of L is 0: column j of X is 0, and no other sees it.
+        // Column j of L is 0: column j of the solution is 0, and no other sees it.
         l[j + kN * j][m] = inv_diag[j][m] = 0.0;
       } else if (!(d[m] > 1e-300)) {
         ok[m] = false;
@@ -191,46 +228,107 @@ void CholeskySolveRight(const StateCov* const A[kLanes], StateCov* const B[kLane
       l[i + kN * j] = v * inv_diag[j];
     }
   }
-  for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
-    for (int k = 0; k < c; ++k) {
-      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[c + kN * k];
-    }
-    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
-  }
-  for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
-    for (int k = c + 1; k < kN; ++k) {
-      for (int i = 0; i < kN; ++i) b[i + kN * c] -= b[i + kN * k] * l[k + kN * c];
-    }
-    for (int i = 0; i < kN; ++i) b[i + kN * c] *= inv_diag[c];
-  }
   for (int m = 0; m < kLanes; ++m) {
-    double* bm = B[m]->data();
-    for (int i = 0; i < kN * kN; ++i) bm[i] = b[i][m];
+    for (int j = 0; j < kN; ++j) {
+      for (int i = j; i < kN; ++i) out[m]->l[i + kN * j] = l[i + kN * j][m];
+      out[m]->inv_diag[j] = inv_diag[j][m];
+    }
   }
 }
 
+// Solves X A = B for X in place of B, with A = L L' from CholeskyLanes: first Y L' = B, then
+// X L = Y, each a sweep over the columns of B.
+void SolveRight(const Cholesky& chol, StateCov& B) {
+  const double* l = chol.l;
+  double* b = B.data();
+  Pair acc[kPairs];  // the column being solved
+  for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
+    Pair* b_c = Col(b, c);
+    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
+    for (int k = 0; k < c; ++k) {
+      const Pair* b_k = Col(b, k);
+      const double l_ck = l[c + kN * k];
+      for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_ck;
+    }
+    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h] * chol.inv_diag[c];
+  }
+  for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
+    Pair* b_c = Col(b, c);
+    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
+    for (int k = c + 1; k < kN; ++k) {
+      const Pair* b_k = Col(b, k);
+      const double l_kc = l[k + kN * c];
+      for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_kc;
+    }
+    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h] * chol.inv_diag[c];
+  }
+}
+
+// P += C D C' for a symmetric D and a symmetric P: E = C D (512 multiply-adds), then the upper
+// triangle of E C' (288, not 512; by Pairs, 320), mirrored.
+void AddSandwich(const StateCov& C, const StateCov& D, StateCov& P) {
+  const double* c = C.data();
+  const double* d = D.data();
+  Pair e[kN * kPairs];  // column-major like the others
+  for (int j = 0; j < kN; ++j) {  // E(:, j) = sum_k C(:, k) D(k, j)
+    Pair* e_j = e + kPairs * j;
+    const Pair* c_0 = Col(c, 0);
+    for (int h = 0; h < kPairs; ++h) e_j[h] = c_0[h] * d[kN * j];
+    for (int k = 1; k < kN; ++k) {
+      const Pair* c_k = Col(c, k);
+      const double d_kj = d[k + kN * j];
+      for (int h = 0; h < kPairs; ++h) e_j[h] += c_k[h] * d_kj;
+    }
+  }
+  double* p = P.data();
+  for (int j = 0; j < kN; ++j) {  // rows 0..j of (E C')(:, j) = sum_k E(:, k) C(j, k)
+    const int pairs = j / 2 + 1;    // row j + 1 too where j is even; the mirror overwrites it
+    Pair acc[kPairs];
+    for (int h = 0; h < pairs; ++h) acc[h] = e[h] * c[j];
+    for (int k = 1; k < kN; ++k) {
+      const Pair* e_k = e + kPairs * k;
+      const double c_jk = c[j + kN * k];
+      for (int h = 0; h < pairs; ++h) acc[h] += e_k[h] * c_jk;
+    }
+    Pair* p_j = Col(p, j);
+    for (int h = 0; h < pairs; ++h) p_j[h] += acc[h];
+  }
+  MirrorUpper(p);
+}
+
 // A scalar measurement z = x[i] (+ x[j] when j >= 0) + noise of variance r, applied with
-// residual y = z - h(x). Joseph form, P <- (I - k h) P (I - k h)' + r k k', computed as two
-// rank-one corrections, P1 = P - k (h P), then P1 (I - k h)' = P1 - (P1 h') k', in one sweep:
-// P1 h' is formed from P first. Sequential scalar updates equal the joint update here: every
-// measurement is linear in x and its noise components are independent. P must be symmetric
-// (h P is then P h', a contiguous column). Returns false (x, P untouched) when the innovation
+// residual y = z - h(x). With P h' (a contiguous column of the symmetric P, or the sum of two)
+// and s = h P h' + r, the gain is k = P h' / s and P <- P - (P h')(P h')' / s, applied as
+// P - g g' with g = P h' / sqrt(s): one multiplication and subtraction per entry, and every entry
+// g_a g_b equals its mirror's, so P stays exactly symmetric. That is the Joseph form's result for
+// this (optimal) gain: (I - k h) P (I - k h)' + r k k' = P - (P h')(P h')' / s exactly, and the
+// Joseph form's extra terms only ever held rounding; P - g g' is positive semi-definite for
+// r > 0. Sequential scalar updates equal the joint update here: every measurement is linear in x
+// and its noise components are independent. Returns false (x, P untouched) when the innovation
 // variance is not positive.
 bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
-  const State hp = j >= 0 ? State(P.col(i) + P.col(j)) : State(P.col(i));
-  const double hp_j = j >= 0 ? hp[j] : 0.0;
-  const double s = hp[i] + hp_j + r;
+  double* p = P.data();
+  const double *p_i = p + kN * i, *p_j = p + kN * (j >= 0 ? j : i);
+  const double s = (j >= 0 ? (p_i[i] + p_j[i]) + (p_i[j] + p_j[j]) : p_i[i]) + r;  // h P h' + r
   if (!(s > 0) || !std::isfinite(s)) return false;
-  const State k = hp / s;
-  x += k * y;
+  const double root = std::sqrt(s);
+  Pair g[kPairs];  // P h' / sqrt(s)
+  const Pair *c_i = Col(p, i), *c_j = Col(p, j >= 0 ? j : i);
+  if (j >= 0) {
+    for (int h = 0; h < kPairs; ++h) g[h] = (c_i[h] + c_j[h]) / root;
+  } else {
+    for (int h = 0; h < kPairs; ++h) g[h] = c_i[h] / root;
+  }
+  const double y_scaled = y / root;  // k y = g y / sqrt(s)
+  Pair* x_pairs = reinterpret_cast<Pair*>(x.data());
+  for (int h = 0; h < kPairs; ++h) x_pairs[h] += g[h] * y_scaled;
   x[kTheta] = Wrap(x[kTheta]);
-  // e = r k - P1 h', with P1 h' = (P - k (h P)) h' from P's columns i and j.
-  const State p1h = j >= 0 ? State((P.col(i) - k * hp[i]) + (P.col(j) - k * hp_j))
-                           : State(P.col(i) - k * hp[i]);
-  const State e = r * k - p1h;
-  P.noalias() -= k * hp.transpose();
-  P.noalias() += e * k.transpose();
-  Symmetrize(P);
+  const double* g_entries = reinterpret_cast<const double*>(g);
+  for (int b = 0; b < kN; ++b) {
+    Pair* p_b = Col(p, b);
+    const double g_b = g_entries[b];
+    for (int h = 0; h < kPairs; ++h) p_b[h] -= g[h] * g_b;
+  }
   return true;
 }
 
@@ -382,9 +480,10 @@ struct ForwardStep {
   StepJacobian F;
 };
 
-// The RTS gain of one step and the prediction it inverts.
+// The RTS gain of one step, the prediction it inverts and that prediction's Cholesky factor.
 struct StepGain {
   StateCov C, P_pred;
+  Cholesky chol;
 };
 
 // Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
@@ -588,7 +687,7 @@ ForwardPass Forward::Run(bool keep_steps) {
   if (keep_steps) out.steps.reserve(n > 0 ? n - 1 : 0);
 
   State x;
-  StateCov P, PFt, P_next;
+  StateCov P, PFt;
   Initialize(*first_gps, *first_heading, x, P);
   ++stats.gps_used;
   ++stats.compass_used;
@@ -606,15 +705,14 @@ ForwardPass Forward::Run(bool keep_steps) {
         ApplyCompass(readings[next], x, P, stats);
       }
     }
-    samples.push_back(TrackSample{seg_.t_unix_s[k], x, P});
+    samples.emplace_back(seg_.t_unix_s[k], x, P);
     if (k + 1 == n) break;
 
     const StepModel& model = models.For(seg_.t_unix_s[k + 1] - seg_.t_unix_s[k]);
     StepJacobian F;
     x = Step(x, CleanCommand(seg_.linear[k]), CleanCommand(seg_.angular[k]), model, p_, &F);
     if (keep_steps) out.steps.push_back(ForwardStep{x, F});
-    Predict(F, model.q, P, PFt, P_next);
-    P = P_next;
+    Predict(F, model.q, P, PFt, P);
   }
   return out;
 }
@@ -651,12 +749,9 @@ State ProcessStep(const State& x, double linear, double angular, double dt_s,
 }
 
 StateCov PropagateCovariance(const StateCov& F, const StateCov& P) {
-  // F P F' = F (P F') for a symmetric P.
-  const StepJacobian J(F);
-  StateCov A;
-  RightMultiplyJacobianTransposed(P, J, A);
-  LeftMultiplyJacobian(J, A);
-  return A;
+  StateCov PFt, FPFt;
+  Predict(StepJacobian(F), State::Zero(), P, PFt, FPFt);
+  return FPFt;
 }
 
 StateCov ProcessNoise(double dt_s, const SmootherParams& p) {
@@ -764,36 +859,35 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
   // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict). The gain
   // of step k depends on the forward pass alone, not on the smoothed samples after k, so the
-  // gains of kLanes steps are solved together (CholeskySolveRight), then those steps smoothed.
+  // predictions of kLanes steps are factored together (CholeskyLanes), then those steps' gains
+  // solved and the steps smoothed.
   StepModels models(params);
-  StateCov PFt, D, CD;
+  StateCov D;
   StepGain gains[kLanes];
   const StateCov* P_preds[kLanes];
-  StateCov* Cs[kLanes];
-  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, Cs[m] = &gains[m].C;
+  Cholesky* chols[kLanes];
+  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, chols[m] = &gains[m].chol;
   for (std::size_t end = n - 1; end > 0;) {  // steps end - 1, end - 2, ... still to smooth
     const int lanes = static_cast<int>(std::min<std::size_t>(kLanes, end));
-    const auto predict = [&](std::size_t k, StepGain& g) {
-      Predict(pass.steps[k].F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q,
-              s[k].P, PFt, g.P_pred);
-      g.C = PFt;
-    };
     for (int m = 0; m < kLanes; ++m) {
-      if (m < lanes) {
-        predict(end - 1 - static_cast<std::size_t>(m), gains[m]);
+      StepGain& g = gains[m];
+      if (m < lanes) {  // C = P F' until SolveRight makes it the gain
+        const std::size_t k = end - 1 - static_cast<std::size_t>(m);
+        Predict(pass.steps[k].F, models.For(segment.t_unix_s[k + 1] - segment.t_unix_s[k]).q,
+                s[k].P, g.C, g.P_pred);
       } else {  // an idle lane: any positive definite system
-        gains[m].P_pred.setIdentity();
-        gains[m].C.setZero();
+        g.P_pred.setIdentity();
       }
     }
     bool ok[kLanes];
-    CholeskySolveRight(P_preds, Cs, ok);
+    CholeskyLanes(P_preds, chols, ok);
     for (int m = 0; m < lanes; ++m) {
       const std::size_t k = end - 1 - static_cast<std::size_t>(m);
       StepGain& g = gains[m];
-      if (!ok[m]) {
+      if (ok[m]) {
+        SolveRight(g.chol, g.C);
+      } else {
         // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
-        predict(k, g);
         const Eigen::LDLT<StateCov> ldlt(g.P_pred);
         const StateCov Ct = ldlt.solve(g.C.transpose());  // C' = P_pred^-1 (F P)
         g.C = Ct.transpose();
@@ -807,9 +901,7 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
       }
       x[kTheta] = Wrap(x[kTheta]);
       D = s[k + 1].P - g.P_pred;
-      CD.noalias() = g.C.lazyProduct(D);
-      s[k].P.noalias() += CD.lazyProduct(g.C.transpose());
-      Symmetrize(s[k].P);
+      AddSandwich(g.C, D, s[k].P);
     }
     end -= static_cast<std::size_t>(lanes);
   }

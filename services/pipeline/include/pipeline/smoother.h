@@ -51,9 +51,12 @@
 // the same filtered input (the filter stage's sentinel and speed-gate repairs come before both),
 // the same initialization from the first fix and heading (dead-reckoned back when late), the same
 // measurement placement. Its track's bias columns are 0 with variance 0.
-// Units are SI throughout. Covariances are kept symmetric positive semi-definite: Joseph-form
-// updates, symmetrized after every step; the RTS gain comes from a Cholesky solve (LDLT where
-// the prediction is not numerically positive definite), not an inverse.
+// Units are SI throughout. Covariances are kept exactly symmetric positive semi-definite: a
+// scalar update is P - (P h')(P h')' / (h P h' + r), applied as P - g g' (the Joseph form's
+// result for the optimal gain, without its terms that hold only rounding), and the prediction
+// and the RTS covariance are computed on one triangle and mirrored; the RTS gain comes from a
+// Cholesky solve (LDLT where the prediction is not numerically positive definite), not an
+// inverse.
 // Cost: the per-step code uses fixed-size storage and allocates nothing (each call allocates its
 // track and, for SmoothSegment, 152 bytes a step that the RTS pass reads back: the prediction's
 // mean and Jacobian; the predicted covariance is recomputed, bit for bit, not stored).
@@ -181,7 +184,7 @@ namespace internal {
 State ProcessStep(const State& x, double linear, double angular, double dt_s,
                   const SmootherParams& params, StateCov* F = nullptr);
 // F P F' for a symmetric P and F from ProcessStep, exploiting F's sparsity (the identity but for
-// the entries ProcessStep sets).
+// the entries ProcessStep sets); exactly symmetric (one triangle computed, then mirrored).
 StateCov PropagateCovariance(const StateCov& F, const StateCov& P);
 // The discrete process noise of one step (diagonal).
 StateCov ProcessNoise(double dt_s, const SmootherParams& params);
