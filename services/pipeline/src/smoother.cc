@@ -22,15 +22,26 @@ using Vec2 = Eigen::Vector2d;
 constexpr double kDeadReckonTurnFrac = 0.3;
 constexpr double kDeadReckonDistFrac = 0.3;
 
-// sinc(h) = sin(h) / h and its derivative; the series near 0 avoids the cancellation in
-// (h cos h - sin h) / h^2 (truncation error below 1e-13 for |h| < 1e-2).
+// sinc(h) = sin(h) / h and its derivative. Below |h| = 0.2 (|omega| < 4 rad/s over a 10 Hz step:
+// nearly every step) by their Taylor series, which spares a sin and a cos and the cancellation in
+// (h cos h - sin h) / h^2; the first terms left out, h^12 / 13! and 14 h^13 / 15!, are below
+// 1e-18 of the values there.
 struct SincValue {
   double value, derivative;
 };
 SincValue Sinc(double h) {
-  if (std::abs(h) < 1e-2) {
+  if (std::abs(h) < 0.2) {
     const double h2 = h * h;
-    return {1.0 - h2 / 6.0 + h2 * h2 / 120.0, h * (-1.0 / 3.0 + h2 / 30.0)};
+    const double value =
+        1.0 +
+        h2 * (-1.0 / 6 +
+              h2 * (1.0 / 120 + h2 * (-1.0 / 5040 + h2 * (1.0 / 362880 + h2 * (-1.0 / 39916800)))));
+    const double derivative =
+        h * (-1.0 / 3 +
+             h2 * (1.0 / 30 +
+                   h2 * (-1.0 / 840 +
+                         h2 * (1.0 / 45360 + h2 * (-1.0 / 3991680 + h2 * (1.0 / 518918400))))));
+    return {value, derivative};
   }
   const double s = std::sin(h), c = std::cos(h);
   return {s / h, (h * c - s) / (h * h)};
@@ -175,30 +186,29 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// A Cholesky factor A = L L': L's lower triangle (column-major, the upper part unset) and the
-// reciprocals of its diagonal.
-struct Cholesky {
+// A factor A = L D L' (L unit lower triangular, D diagonal): L's strict lower triangle
+// (column-major, the rest unset) and the reciprocals of D's diagonal.
+struct Factor {
   double l[kN * kN];
-  double inv_diag[kN];
+  double inv_d[kN];
 };
 
-// The RTS gains' Cholesky factors are computed kLanes steps at a time: each is a chain of
-// dependent square roots, divisions and substitutions that leaves the processor waiting
-// (measured: 8 square roots and divisions in a chain cost as much as a whole forward step), and
-// kLanes independent ones run side by side. Every matrix entry is an Eigen::Array of kLanes
-// values, one per system, so each operation of the plain one-system algorithm runs on all of them
-// as one vector operation; within a lane the operations and their order are the plain
-// algorithm's. The solves that use the factors (SolveRight) are vectorized down the columns
-// instead, one system at a time.
+// The RTS gains' factors are computed kLanes steps at a time: each is a chain of dependent
+// divisions and substitutions that leaves the processor waiting, and kLanes independent ones run
+// side by side. Every matrix entry is an Eigen::Array of kLanes values, one per system, so each
+// operation of the plain one-system algorithm runs on all of them as one vector operation; within
+// a lane the operations and their order are the plain algorithm's. L D L' rather than Cholesky's
+// L L': the same pivots without a square root in the chain. The solves that use the factors
+// (SolveRight) are vectorized down the columns instead, one system at a time.
 constexpr int kLanes = 4;
 using Lanes = Eigen::Array<double, kLanes, 1>;
 
-// Factors kLanes symmetric matrices A[m] = L L' (only their lower triangles are read). A state
+// Factors kLanes symmetric matrices A[m] = L D L' (only their lower triangles are read). A state
 // whose row and column of A are exactly 0 (pinned, known exactly) is left out: its column of L
-// and its inv_diag are 0, so that SolveRight gives the pseudo-inverse solution (what the RTS gain
-// of a filter without that state is). ok[m] is false, with out[m] unspecified, where the rest of
-// A[m] is not numerically positive definite.
-void CholeskyLanes(const StateCov* const A[kLanes], Cholesky* const out[kLanes], bool ok[kLanes]) {
+// and its inv_d are 0, so that SolveRight gives the pseudo-inverse solution (what the RTS gain of
+// a filter without that state is). ok[m] is false, with out[m] unspecified, where the rest of
+// A[m] is not numerically positive definite (a pivot not above 1e-300).
+void FactorLanes(const StateCov* const A[kLanes], Factor* const out[kLanes], bool ok[kLanes]) {
   Lanes a[kN * kN], l[kN * kN];  // lower triangles
   for (int m = 0; m < kLanes; ++m) {
     ok[m] = true;
@@ -207,42 +217,46 @@ void CholeskyLanes(const StateCov* const A[kLanes], Cholesky* const out[kLanes],
       for (int i = j; i < kN; ++i) a[i + kN * j][m] = am[i + kN * j];
     }
   }
-  Lanes inv_diag[kN];
+  Lanes d[kN], inv_d[kN];
   for (int j = 0; j < kN; ++j) {
-    Lanes d = a[j + kN * j];
-    for (int k = 0; k < j; ++k) d -= l[j + kN * k] * l[j + kN * k];
-    l[j + kN * j] = d.sqrt();
-    inv_diag[j] = l[j + kN * j].inverse();
+    Lanes ld[kN];  // L(j, k) D(k, k)
+    Lanes pivot = a[j + kN * j];
+    for (int k = 0; k < j; ++k) {
+      ld[k] = l[j + kN * k] * d[k];
+      pivot -= l[j + kN * k] * ld[k];
+    }
+    d[j] = pivot;
+    inv_d[j] = pivot.inverse();
     for (int m = 0; m < kLanes; ++m) {
-      if (d[m] == 0.0 && Pinned(A[m]->data(), j)) {
+      if (pivot[m] == 0.0 && Pinned(A[m]->data(), j)) {
         // Column j of L is 0: column j of the solution is 0, and no other sees it.
-        l[j + kN * j][m] = inv_diag[j][m] = 0.0;
-      } else if (!(d[m] > 1e-300)) {
+        inv_d[j][m] = 0.0;
+      } else if (!(pivot[m] > 1e-300)) {
         ok[m] = false;
-        l[j + kN * j][m] = inv_diag[j][m] = 0.0;  // keeps the lane finite; its result is unused
+        inv_d[j][m] = 0.0;  // keeps the lane finite; its result is unused
       }
     }
     for (int i = j + 1; i < kN; ++i) {
       Lanes v = a[i + kN * j];
-      for (int k = 0; k < j; ++k) v -= l[i + kN * k] * l[j + kN * k];
-      l[i + kN * j] = v * inv_diag[j];
+      for (int k = 0; k < j; ++k) v -= l[i + kN * k] * ld[k];
+      l[i + kN * j] = v * inv_d[j];
     }
   }
   for (int m = 0; m < kLanes; ++m) {
     for (int j = 0; j < kN; ++j) {
-      for (int i = j; i < kN; ++i) out[m]->l[i + kN * j] = l[i + kN * j][m];
-      out[m]->inv_diag[j] = inv_diag[j][m];
+      for (int i = j + 1; i < kN; ++i) out[m]->l[i + kN * j] = l[i + kN * j][m];
+      out[m]->inv_d[j] = inv_d[j][m];
     }
   }
 }
 
-// Solves X A = B for X in place of B, with A = L L' from CholeskyLanes: first Y L' = B, then
-// X L = Y, each a sweep over the columns of B.
-void SolveRight(const Cholesky& chol, StateCov& B) {
-  const double* l = chol.l;
+// Solves X A = B for X in place of B, with A = L D L' from FactorLanes: first Y L' = B, then
+// X L = Y D^-1, each a sweep over the columns of B (L's unit diagonal needs no division).
+void SolveRight(const Factor& f, StateCov& B) {
+  const double* l = f.l;
   double* b = B.data();
   Pair acc[kPairs];  // the column being solved
-  for (int c = 0; c < kN; ++c) {  // Y L' = B: Y(:, c) = (B(:, c) - sum_k<c Y(:, k) L(c, k)) / L(c, c)
+  for (int c = 1; c < kN; ++c) {  // Y L' = B: Y(:, c) = B(:, c) - sum_k<c Y(:, k) L(c, k)
     Pair* b_c = Col(b, c);
     for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
     for (int k = 0; k < c; ++k) {
@@ -250,17 +264,17 @@ void SolveRight(const Cholesky& chol, StateCov& B) {
       const double l_ck = l[c + kN * k];
       for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_ck;
     }
-    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h] * chol.inv_diag[c];
+    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h];
   }
-  for (int c = kN - 1; c >= 0; --c) {  // X L = Y: X(:, c) = (Y(:, c) - sum_k>c X(:, k) L(k, c)) / L(c, c)
+  for (int c = kN - 1; c >= 0; --c) {  // X L = Y D^-1: X(:, c) = Y(:, c) / D(c) - sum_k>c X(:, k) L(k, c)
     Pair* b_c = Col(b, c);
-    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
+    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h] * f.inv_d[c];
     for (int k = c + 1; k < kN; ++k) {
       const Pair* b_k = Col(b, k);
       const double l_kc = l[k + kN * c];
       for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_kc;
     }
-    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h] * chol.inv_diag[c];
+    for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h];
   }
 }
 
@@ -480,10 +494,10 @@ struct ForwardStep {
   StepJacobian F;
 };
 
-// The RTS gain of one step, the prediction it inverts and that prediction's Cholesky factor.
+// The RTS gain of one step, the prediction it inverts and that prediction's factor.
 struct StepGain {
   StateCov C, P_pred;
-  Cholesky chol;
+  Factor factor;
 };
 
 // Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
@@ -859,14 +873,14 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   //   x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k),  P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k'.
   // P_k+1|k is recomputed from P_k|k exactly as the forward pass computed it (Predict). The gain
   // of step k depends on the forward pass alone, not on the smoothed samples after k, so the
-  // predictions of kLanes steps are factored together (CholeskyLanes), then those steps' gains
+  // predictions of kLanes steps are factored together (FactorLanes), then those steps' gains
   // solved and the steps smoothed.
   StepModels models(params);
   StateCov D;
   StepGain gains[kLanes];
   const StateCov* P_preds[kLanes];
-  Cholesky* chols[kLanes];
-  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, chols[m] = &gains[m].chol;
+  Factor* factors[kLanes];
+  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, factors[m] = &gains[m].factor;
   for (std::size_t end = n - 1; end > 0;) {  // steps end - 1, end - 2, ... still to smooth
     const int lanes = static_cast<int>(std::min<std::size_t>(kLanes, end));
     for (int m = 0; m < kLanes; ++m) {
@@ -880,12 +894,12 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
       }
     }
     bool ok[kLanes];
-    CholeskyLanes(P_preds, chols, ok);
+    FactorLanes(P_preds, factors, ok);
     for (int m = 0; m < lanes; ++m) {
       const std::size_t k = end - 1 - static_cast<std::size_t>(m);
       StepGain& g = gains[m];
       if (ok[m]) {
-        SolveRight(g.chol, g.C);
+        SolveRight(g.factor, g.C);
       } else {
         // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
         const Eigen::LDLT<StateCov> ldlt(g.P_pred);

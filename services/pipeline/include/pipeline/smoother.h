@@ -55,8 +55,8 @@
 // scalar update is P - (P h')(P h')' / (h P h' + r), applied as P - g g' (the Joseph form's
 // result for the optimal gain, without its terms that hold only rounding), and the prediction
 // and the RTS covariance are computed on one triangle and mirrored; the RTS gain comes from a
-// Cholesky solve (LDLT where the prediction is not numerically positive definite), not an
-// inverse.
+// solve with the prediction's L D L' factors (Cholesky's without the square roots; Eigen's
+// pivoting LDLT where the prediction is not numerically positive definite), not an inverse.
 // Cost: the per-step code uses fixed-size storage and allocates nothing (each call allocates its
 // track and, for SmoothSegment, 152 bytes a step that the RTS pass reads back: the prediction's
 // mean and Jacobian; the predicted covariance is recomputed, bit for bit, not stored).
