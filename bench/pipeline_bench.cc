@@ -104,12 +104,14 @@ void BM_ForwardFilter(benchmark::State& state) {
 }
 
 // Floating-point operations per smoothed sample of this segment, counted from smoother.cc: the
-// forward pass about 1300 (2.3 scalar Joseph updates of about 390 each: 2 wheel speeds a sample,
-// a GPS fix (2) and a compass reading every 10; the prediction, F P F' + Q and its
-// symmetrization, about 350), the RTS pass about 3900 (the prediction again, 350; Cholesky and
-// the two substitution sweeps of the gain, about 1200; C (P_k+1|N - P_k+1|k) C', about 2100; the
-// mean, 140). Issue 18 estimated about 500.
-constexpr double kFlopPerSmoothedSample = 5200;
+// forward pass about 630 (2.3 scalar updates, P - g g', of about 155 each: 2 wheel speeds a
+// sample, a GPS fix (2, and its gate) and a compass reading every 10; the prediction, P F' and
+// one triangle of F (P F') + Q, 200; the process step, 70 and a sin and cos), the RTS pass about
+// 3200 (the prediction again, 200; the L D L' factors of the gain, 230, and its two substitution
+// sweeps, 960; C (P_k+1|N - P_k+1|k) C' with one triangle of the outer product, 1600; the mean,
+// 140; the difference, 64). Issue 18 estimated about 500; the RTS's 8x8 products alone (the
+// gain's sweeps and C D C') take about 2600.
+constexpr double kFlopPerSmoothedSample = 3800;
 
 // Keeps the fastest rate of each benchmark over its repetitions, and hands every report on to the
 // display reporter that --benchmark_format chose.

@@ -186,30 +186,31 @@ bool Pinned(const double* a, int j) {
   return true;
 }
 
-// A factor A = L D L' (L unit lower triangular, D diagonal): L's strict lower triangle
-// (column-major, the rest unset) and the reciprocals of D's diagonal.
-struct Factor {
-  double l[kN * kN];
-  double inv_d[kN];
-};
-
-// The RTS gains' factors are computed kLanes steps at a time: each is a chain of dependent
-// divisions and substitutions that leaves the processor waiting, and kLanes independent ones run
-// side by side. Every matrix entry is an Eigen::Array of kLanes values, one per system, so each
-// operation of the plain one-system algorithm runs on all of them as one vector operation; within
-// a lane the operations and their order are the plain algorithm's. L D L' rather than Cholesky's
-// L L': the same pivots without a square root in the chain. The solves that use the factors
-// (SolveRight) are vectorized down the columns instead, one system at a time.
+// The RTS gains' factors, A = L D L' (L unit lower triangular, D diagonal), are computed kLanes
+// steps at a time: each is a chain of dependent divisions and substitutions that leaves the
+// processor waiting, and kLanes independent ones run side by side. Every matrix entry is an
+// Eigen::Array of kLanes values, one per system, so each operation of the plain one-system
+// algorithm runs on all of them as one vector operation; within a lane the operations and their
+// order are the plain algorithm's. L D L' rather than Cholesky's L L': the same pivots without a
+// square root in the chain. The solves that use the factors (SolveRight) are vectorized down the
+// columns instead, one system at a time.
 constexpr int kLanes = 4;
 using Lanes = Eigen::Array<double, kLanes, 1>;
+
+// kLanes factors: L's strict lower triangle (column-major, the rest unset) and the reciprocals
+// of D's diagonal; lane m holds system m.
+struct LaneFactors {
+  Lanes l[kN * kN];
+  Lanes inv_d[kN];
+};
 
 // Factors kLanes symmetric matrices A[m] = L D L' (only their lower triangles are read). A state
 // whose row and column of A are exactly 0 (pinned, known exactly) is left out: its column of L
 // and its inv_d are 0, so that SolveRight gives the pseudo-inverse solution (what the RTS gain of
-// a filter without that state is). ok[m] is false, with out[m] unspecified, where the rest of
-// A[m] is not numerically positive definite (a pivot not above 1e-300).
-void FactorLanes(const StateCov* const A[kLanes], Factor* const out[kLanes], bool ok[kLanes]) {
-  Lanes a[kN * kN], l[kN * kN];  // lower triangles
+// a filter without that state is). ok[m] is false, with lane m of out unspecified, where the rest
+// of A[m] is not numerically positive definite (a pivot not above 1e-300).
+void FactorLanes(const StateCov* const A[kLanes], LaneFactors& out, bool ok[kLanes]) {
+  Lanes a[kN * kN];  // lower triangle
   for (int m = 0; m < kLanes; ++m) {
     ok[m] = true;
     const double* am = A[m]->data();
@@ -217,7 +218,8 @@ void FactorLanes(const StateCov* const A[kLanes], Factor* const out[kLanes], boo
       for (int i = j; i < kN; ++i) a[i + kN * j][m] = am[i + kN * j];
     }
   }
-  Lanes d[kN], inv_d[kN];
+  Lanes* l = out.l;
+  Lanes d[kN];
   for (int j = 0; j < kN; ++j) {
     Lanes ld[kN];  // L(j, k) D(k, k)
     Lanes pivot = a[j + kN * j];
@@ -226,34 +228,30 @@ void FactorLanes(const StateCov* const A[kLanes], Factor* const out[kLanes], boo
       pivot -= l[j + kN * k] * ld[k];
     }
     d[j] = pivot;
-    inv_d[j] = pivot.inverse();
+    Lanes& inv_d = out.inv_d[j];
+    inv_d = pivot.inverse();
     for (int m = 0; m < kLanes; ++m) {
       if (pivot[m] == 0.0 && Pinned(A[m]->data(), j)) {
         // Column j of L is 0: column j of the solution is 0, and no other sees it.
-        inv_d[j][m] = 0.0;
+        inv_d[m] = 0.0;
       } else if (!(pivot[m] > 1e-300)) {
         ok[m] = false;
-        inv_d[j][m] = 0.0;  // keeps the lane finite; its result is unused
+        inv_d[m] = 0.0;  // keeps the lane finite; its result is unused
       }
     }
     for (int i = j + 1; i < kN; ++i) {
       Lanes v = a[i + kN * j];
       for (int k = 0; k < j; ++k) v -= l[i + kN * k] * ld[k];
-      l[i + kN * j] = v * inv_d[j];
-    }
-  }
-  for (int m = 0; m < kLanes; ++m) {
-    for (int j = 0; j < kN; ++j) {
-      for (int i = j + 1; i < kN; ++i) out[m]->l[i + kN * j] = l[i + kN * j][m];
-      out[m]->inv_d[j] = inv_d[j][m];
+      l[i + kN * j] = v * inv_d;
     }
   }
 }
 
-// Solves X A = B for X in place of B, with A = L D L' from FactorLanes: first Y L' = B, then
-// X L = Y D^-1, each a sweep over the columns of B (L's unit diagonal needs no division).
-void SolveRight(const Factor& f, StateCov& B) {
-  const double* l = f.l;
+// Solves X A = B for X in place of B, with A = L D L' in lane m of f (FactorLanes): first
+// Y L' = B, then X L = Y D^-1, each a sweep over the columns of B (L's unit diagonal needs no
+// division).
+void SolveRight(const LaneFactors& f, int m, StateCov& B) {
+  const Lanes* l = f.l;
   double* b = B.data();
   Pair acc[kPairs];  // the column being solved
   for (int c = 1; c < kN; ++c) {  // Y L' = B: Y(:, c) = B(:, c) - sum_k<c Y(:, k) L(c, k)
@@ -261,36 +259,38 @@ void SolveRight(const Factor& f, StateCov& B) {
     for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
     for (int k = 0; k < c; ++k) {
       const Pair* b_k = Col(b, k);
-      const double l_ck = l[c + kN * k];
+      const double l_ck = l[c + kN * k][m];
       for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_ck;
     }
     for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h];
   }
   for (int c = kN - 1; c >= 0; --c) {  // X L = Y D^-1: X(:, c) = Y(:, c) / D(c) - sum_k>c X(:, k) L(k, c)
     Pair* b_c = Col(b, c);
-    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h] * f.inv_d[c];
+    const double inv_d = f.inv_d[c][m];
+    for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h] * inv_d;
     for (int k = c + 1; k < kN; ++k) {
       const Pair* b_k = Col(b, k);
-      const double l_kc = l[k + kN * c];
+      const double l_kc = l[k + kN * c][m];
       for (int h = 0; h < kPairs; ++h) acc[h] -= b_k[h] * l_kc;
     }
     for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h];
   }
 }
 
-// P += C D C' for a symmetric D and a symmetric P: E = C D (512 multiply-adds), then the upper
-// triangle of E C' (288, not 512; by Pairs, 320), mirrored.
-void AddSandwich(const StateCov& C, const StateCov& D, StateCov& P) {
+// P += C D C' with D = S - P_pred (S, P_pred and P symmetric): E = C D (512 multiply-adds), then
+// the upper triangle of E C' (288, not 512; by Pairs, 320), mirrored.
+void AddSandwich(const StateCov& C, const StateCov& S, const StateCov& P_pred, StateCov& P) {
   const double* c = C.data();
-  const double* d = D.data();
+  const double *s = S.data(), *p_pred = P_pred.data();
   Pair e[kN * kPairs];  // column-major like the others
   for (int j = 0; j < kN; ++j) {  // E(:, j) = sum_k C(:, k) D(k, j)
     Pair* e_j = e + kPairs * j;
     const Pair* c_0 = Col(c, 0);
-    for (int h = 0; h < kPairs; ++h) e_j[h] = c_0[h] * d[kN * j];
+    const double d_0j = s[kN * j] - p_pred[kN * j];
+    for (int h = 0; h < kPairs; ++h) e_j[h] = c_0[h] * d_0j;
     for (int k = 1; k < kN; ++k) {
       const Pair* c_k = Col(c, k);
-      const double d_kj = d[k + kN * j];
+      const double d_kj = s[k + kN * j] - p_pred[k + kN * j];
       for (int h = 0; h < kPairs; ++h) e_j[h] += c_k[h] * d_kj;
     }
   }
@@ -494,10 +494,9 @@ struct ForwardStep {
   StepJacobian F;
 };
 
-// The RTS gain of one step, the prediction it inverts and that prediction's factor.
+// The RTS gain of one step and the prediction it inverts.
 struct StepGain {
   StateCov C, P_pred;
-  Factor factor;
 };
 
 // Everything the forward pass produces: the filtered track and, when asked for, steps[k] for
@@ -876,11 +875,10 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
   // predictions of kLanes steps are factored together (FactorLanes), then those steps' gains
   // solved and the steps smoothed.
   StepModels models(params);
-  StateCov D;
   StepGain gains[kLanes];
   const StateCov* P_preds[kLanes];
-  Factor* factors[kLanes];
-  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred, factors[m] = &gains[m].factor;
+  for (int m = 0; m < kLanes; ++m) P_preds[m] = &gains[m].P_pred;
+  LaneFactors factors;
   for (std::size_t end = n - 1; end > 0;) {  // steps end - 1, end - 2, ... still to smooth
     const int lanes = static_cast<int>(std::min<std::size_t>(kLanes, end));
     for (int m = 0; m < kLanes; ++m) {
@@ -899,7 +897,7 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
       const std::size_t k = end - 1 - static_cast<std::size_t>(m);
       StepGain& g = gains[m];
       if (ok[m]) {
-        SolveRight(g.factor, g.C);
+        SolveRight(factors, m, g.C);
       } else {
         // Only a (numerically) singular prediction gets here; LDLT copes with semi-definite ones.
         const Eigen::LDLT<StateCov> ldlt(g.P_pred);
@@ -910,12 +908,13 @@ Track SmoothSegment(const FilteredSegment& segment, const SmootherParams& params
       State dx = s[k + 1].x - pass.steps[k].x_pred;
       dx[kTheta] = Wrap(dx[kTheta]);
       State& x = s[k].x;
+      Pair* x_pairs = reinterpret_cast<Pair*>(x.data());
       for (int c = 0; c < kN; ++c) {
-        for (int i = 0; i < kN; ++i) x[i] += g.C(i, c) * dx[c];
+        const Pair* C_c = Col(g.C.data(), c);
+        for (int h = 0; h < kPairs; ++h) x_pairs[h] += C_c[h] * dx[c];
       }
       x[kTheta] = Wrap(x[kTheta]);
-      D = s[k + 1].P - g.P_pred;
-      AddSandwich(g.C, D, s[k].P);
+      AddSandwich(g.C, s[k + 1].P, g.P_pred, s[k].P);
     }
     end -= static_cast<std::size_t>(lanes);
   }
