@@ -718,7 +718,7 @@ ForwardPass Forward::Run(bool keep_steps) {
         ApplyCompass(readings[next], x, P, stats);
       }
     }
-    samples.emplace_back(seg_.t_unix_s[k], x, P);
+    samples.push_back(TrackSample{seg_.t_unix_s[k], x, P});
     if (k + 1 == n) break;
 
     const StepModel& model = models.For(seg_.t_unix_s[k + 1] - seg_.t_unix_s[k]);
