@@ -199,9 +199,10 @@ int CompareTracks(const std::string& path) {
     }
     dP = std::max(dP, scale > 0 ? diff / scale : diff);
   }
-  std::printf("against %s: %zu samples, max time difference %g s, max state difference %g, "
-              "max relative covariance difference %g\n",
-              path.c_str(), mine.size() / kRecord, dt, dx, dP);
+  std::printf(
+      "against %s: %zu samples, max time difference %g s, max state difference %g, "
+      "max relative covariance difference %g\n",
+      path.c_str(), mine.size() / kRecord, dt, dx, dP);
   return 0;
 }
 

@@ -127,7 +127,7 @@ struct StepJacobian {
 };
 
 // out = A F' (out distinct from A) by column operations: column c of out is sum_j A(:, j) F(c, j),
-// 22 multiplications and 7 additions per row instead of 64 and 56.
+// 11 multiplications and 7 additions per row instead of 64 and 56.
 void RightMultiplyJacobianTransposed(const StateCov& A, const StepJacobian& F, StateCov& out) {
   const double* a = A.data();
   double* o = out.data();
@@ -254,7 +254,8 @@ void SolveRight(const LaneFactors& f, int m, StateCov& B) {
   const Lanes* l = f.l;
   double* b = B.data();
   Pair acc[kPairs];  // the column being solved
-  for (int c = 1; c < kN; ++c) {  // Y L' = B: Y(:, c) = B(:, c) - sum_k<c Y(:, k) L(c, k)
+  // Y L' = B: Y(:, c) = B(:, c) - sum_k<c Y(:, k) L(c, k).
+  for (int c = 1; c < kN; ++c) {
     Pair* b_c = Col(b, c);
     for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h];
     for (int k = 0; k < c; ++k) {
@@ -264,7 +265,8 @@ void SolveRight(const LaneFactors& f, int m, StateCov& B) {
     }
     for (int h = 0; h < kPairs; ++h) b_c[h] = acc[h];
   }
-  for (int c = kN - 1; c >= 0; --c) {  // X L = Y D^-1: X(:, c) = Y(:, c) / D(c) - sum_k>c X(:, k) L(k, c)
+  // X L = Y D^-1: X(:, c) = Y(:, c) / D(c) - sum_k>c X(:, k) L(k, c).
+  for (int c = kN - 1; c >= 0; --c) {
     Pair* b_c = Col(b, c);
     const double inv_d = f.inv_d[c][m];
     for (int h = 0; h < kPairs; ++h) acc[h] = b_c[h] * inv_d;
@@ -282,7 +284,7 @@ void SolveRight(const LaneFactors& f, int m, StateCov& B) {
 void AddSandwich(const StateCov& C, const StateCov& S, const StateCov& P_pred, StateCov& P) {
   const double* c = C.data();
   const double *s = S.data(), *p_pred = P_pred.data();
-  Pair e[kN * kPairs];  // column-major like the others
+  Pair e[kN * kPairs];            // column-major like the others
   for (int j = 0; j < kN; ++j) {  // E(:, j) = sum_k C(:, k) D(k, j)
     Pair* e_j = e + kPairs * j;
     const Pair* c_0 = Col(c, 0);
@@ -296,7 +298,7 @@ void AddSandwich(const StateCov& C, const StateCov& S, const StateCov& P_pred, S
   }
   double* p = P.data();
   for (int j = 0; j < kN; ++j) {  // rows 0..j of (E C')(:, j) = sum_k E(:, k) C(j, k)
-    const int pairs = j / 2 + 1;    // row j + 1 too where j is even; the mirror overwrites it
+    const int pairs = j / 2 + 1;  // row j + 1 too where j is even; the mirror overwrites it
     Pair acc[kPairs];
     for (int h = 0; h < pairs; ++h) acc[h] = e[h] * c[j];
     for (int k = 1; k < kN; ++k) {
@@ -316,10 +318,10 @@ void AddSandwich(const StateCov& C, const StateCov& S, const StateCov& P_pred, S
 // P - g g' with g = P h' / sqrt(s): one multiplication and subtraction per entry, and every entry
 // g_a g_b equals its mirror's, so P stays exactly symmetric. That is the Joseph form's result for
 // this (optimal) gain: (I - k h) P (I - k h)' + r k k' = P - (P h')(P h')' / s exactly, and the
-// Joseph form's extra terms only ever held rounding; P - g g' is positive semi-definite for
-// r > 0. Sequential scalar updates equal the joint update here: every measurement is linear in x
-// and its noise components are independent. Returns false (x, P untouched) when the innovation
-// variance is not positive.
+// Joseph form's extra terms only ever held rounding; P - g g' is positive semi-definite for a
+// positive semi-definite P and r > 0. Sequential scalar updates equal the joint update here:
+// every measurement is linear in x and its noise components are independent. Returns false
+// (x, P untouched) when the innovation variance is not positive.
 bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
   double* p = P.data();
   const double *p_i = p + kN * i, *p_j = p + kN * (j >= 0 ? j : i);
