@@ -327,15 +327,15 @@ bool ScalarUpdate(State& x, StateCov& P, int i, int j, double y, double r) {
   const double *p_i = p + kN * i, *p_j = p + kN * (j >= 0 ? j : i);
   const double s = (j >= 0 ? (p_i[i] + p_j[i]) + (p_i[j] + p_j[j]) : p_i[i]) + r;  // h P h' + r
   if (!(s > 0) || !std::isfinite(s)) return false;
-  const double root = std::sqrt(s);
+  const double inv_root = 1.0 / std::sqrt(s);
   Pair g[kPairs];  // P h' / sqrt(s)
   const Pair *c_i = Col(p, i), *c_j = Col(p, j >= 0 ? j : i);
   if (j >= 0) {
-    for (int h = 0; h < kPairs; ++h) g[h] = (c_i[h] + c_j[h]) / root;
+    for (int h = 0; h < kPairs; ++h) g[h] = (c_i[h] + c_j[h]) * inv_root;
   } else {
-    for (int h = 0; h < kPairs; ++h) g[h] = c_i[h] / root;
+    for (int h = 0; h < kPairs; ++h) g[h] = c_i[h] * inv_root;
   }
-  const double y_scaled = y / root;  // k y = g y / sqrt(s)
+  const double y_scaled = y * inv_root;  // k y = g y / sqrt(s)
   Pair* x_pairs = reinterpret_cast<Pair*>(x.data());
   for (int h = 0; h < kPairs; ++h) x_pairs[h] += g[h] * y_scaled;
   x[kTheta] = Wrap(x[kTheta]);
