@@ -3,16 +3,24 @@
 // at every sample, GPS and compass at 1 Hz). One thread; scripts/bench pins it to one core. With
 // $ERZ_BENCH_REPORT set, adds the best (fastest) repetition of each to the benchmark report
 // (bench/report.h), with the issue 18 target as the anchor, and the counted flop per sample.
+// --write_tracks=FILE writes the segment's smoothed and forward tracks (every state and covariance
+// entry, exactly) to FILE and exits; --compare_tracks=FILE prints the largest differences of this
+// build's tracks from FILE's and exits (to check that a change to smoother.cc keeps its results).
 #include <benchmark/benchmark.h>
 #include <sched.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
 #include <map>
 #include <memory>
 #include <numbers>
 #include <random>
 #include <string>
+#include <string_view>
+#include <vector>
 
 #include "report.h"
 
@@ -96,12 +104,14 @@ void BM_ForwardFilter(benchmark::State& state) {
 }
 
 // Floating-point operations per smoothed sample of this segment, counted from smoother.cc: the
-// forward pass about 1300 (2.3 scalar Joseph updates of about 390 each: 2 wheel speeds a sample,
-// a GPS fix (2) and a compass reading every 10; the prediction, F P F' + Q and its
-// symmetrization, about 350), the RTS pass about 3900 (the prediction again, 350; Cholesky and
-// the two substitution sweeps of the gain, about 1200; C (P_k+1|N - P_k+1|k) C', about 2100; the
-// mean, 140). Issue 18 estimated about 500.
-constexpr double kFlopPerSmoothedSample = 5200;
+// forward pass about 630 (2.3 scalar updates, P - g g', of about 155 each: 2 wheel speeds a
+// sample, a GPS fix (2, and its gate) and a compass reading every 10; the prediction, P F' and
+// one triangle of F (P F') + Q, 200; the process step, 70 and a sin and cos), the RTS pass about
+// 3200 (the prediction again, 200; the L D L' factors of the gain, 230, and its two substitution
+// sweeps, 960; C (P_k+1|N - P_k+1|k) C' with one triangle of the outer product, 1600; the mean,
+// 140; the difference, 64). Issue 18 estimated about 500; the RTS's 8x8 products alone (the
+// gain's sweeps and C D C') take about 2600.
+constexpr double kFlopPerSmoothedSample = 3800;
 
 // Keeps the fastest rate of each benchmark over its repetitions, and hands every report on to the
 // display reporter that --benchmark_format chose.
@@ -134,6 +144,68 @@ class BestRateReporter : public benchmark::BenchmarkReporter {
   std::map<std::string, double> best_;
 };
 
+// The smoothed then the forward track of the bench segment, sample by sample: t, x, P.
+std::vector<double> TrackValues() {
+  std::vector<double> out;
+  for (const erz::pipeline::Track& track : {erz::pipeline::SmoothSegment(TenMinuteSegment()),
+                                            erz::pipeline::ForwardFilter(TenMinuteSegment())}) {
+    for (const erz::pipeline::TrackSample& s : track.samples) {
+      out.push_back(s.t_unix_s);
+      out.insert(out.end(), s.x.data(), s.x.data() + s.x.size());
+      out.insert(out.end(), s.P.data(), s.P.data() + s.P.size());
+    }
+  }
+  return out;
+}
+
+int WriteTracks(const std::string& path) {
+  const std::vector<double> values = TrackValues();
+  std::ofstream out(path, std::ios::binary);
+  out.write(reinterpret_cast<const char*>(values.data()),
+            static_cast<std::streamsize>(values.size() * sizeof(double)));
+  if (!out.flush()) {
+    std::cerr << "pipeline_bench: cannot write " << path << "\n";
+    return 1;
+  }
+  std::cout << "wrote " << values.size() << " values to " << path << "\n";
+  return 0;
+}
+
+// Largest absolute difference of a state entry (the heading's wrapped) and of a covariance entry
+// relative to the largest entry of that covariance, over both tracks.
+int CompareTracks(const std::string& path) {
+  const std::vector<double> mine = TrackValues();
+  std::vector<double> theirs(mine.size());
+  std::ifstream in(path, std::ios::binary);
+  in.read(reinterpret_cast<char*>(theirs.data()),
+          static_cast<std::streamsize>(theirs.size() * sizeof(double)));
+  if (!in || in.peek() != std::ifstream::traits_type::eof()) {
+    std::cerr << "pipeline_bench: " << path << " does not hold " << mine.size() << " values\n";
+    return 1;
+  }
+  constexpr std::size_t kN = erz::pipeline::kStateDim, kRecord = 1 + kN + kN * kN;
+  double dt = 0, dx = 0, dP = 0;
+  for (std::size_t r = 0; r < mine.size(); r += kRecord) {
+    dt = std::max(dt, std::abs(mine[r] - theirs[r]));
+    for (std::size_t i = 0; i < kN; ++i) {
+      double e = mine[r + 1 + i] - theirs[r + 1 + i];
+      if (i == erz::pipeline::kTheta) e = erz::WrapAngle(e);
+      dx = std::max(dx, std::abs(e));
+    }
+    double scale = 0, diff = 0;
+    for (std::size_t i = r + 1 + kN; i < r + kRecord; ++i) {
+      scale = std::max(scale, std::abs(theirs[i]));
+      diff = std::max(diff, std::abs(mine[i] - theirs[i]));
+    }
+    dP = std::max(dP, scale > 0 ? diff / scale : diff);
+  }
+  std::printf(
+      "against %s: %zu samples, max time difference %g s, max state difference %g, "
+      "max relative covariance difference %g\n",
+      path.c_str(), mine.size() / kRecord, dt, dx, dP);
+  return 0;
+}
+
 }  // namespace
 
 BENCHMARK(BM_SmoothSegment)->Unit(benchmark::kMillisecond);
@@ -148,6 +220,11 @@ int main(int argc, char** argv) {
     for (int c = 0; c < CPU_SETSIZE; ++c) {
       if (CPU_ISSET(c, &cpus)) command = "taskset -c " + std::to_string(c) + " " + command;
     }
+  }
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view arg = argv[i];
+    if (arg.starts_with("--write_tracks=")) return WriteTracks(std::string(arg.substr(15)));
+    if (arg.starts_with("--compare_tracks=")) return CompareTracks(std::string(arg.substr(17)));
   }
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
