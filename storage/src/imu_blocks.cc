@@ -1,6 +1,7 @@
 // IMU sample blocks (see imu_blocks.h).
 #include "imu_blocks.h"
 
+#include <algorithm>
 #include <array>
 #include <bit>
 #include <cstring>
@@ -52,6 +53,17 @@ std::vector<std::uint8_t> PackImu(std::span<const ImuSample> samples) {
     Put(at, s.z);
   }
   return out;
+}
+
+std::vector<ImuBlock> PackImuBlocks(std::span<const ImuSample> samples) {
+  std::vector<ImuBlock> blocks;
+  for (std::size_t first = 0; first < samples.size(); first += kImuRowsPerBlock) {
+    const auto block = samples.subspan(first, std::min(kImuRowsPerBlock, samples.size() - first));
+    blocks.push_back({.first_t_unix_s = block.front().t_unix_s,
+                      .n = static_cast<std::int64_t>(block.size()),
+                      .data = PackImu(block)});
+  }
+  return blocks;
 }
 
 void UnpackImu(std::span<const std::uint8_t> block, std::string_view what,

@@ -23,6 +23,16 @@ inline constexpr std::size_t kImuRowsPerBlock = 4096;
 // otherwise).
 std::vector<std::uint8_t> PackImu(std::span<const ImuSample> samples);
 
+// One row of imu_blocks: its first sample's time, its sample count and the packed samples.
+struct ImuBlock {
+  double first_t_unix_s = 0;
+  std::int64_t n = 0;
+  std::vector<std::uint8_t> data;
+};
+
+// `samples` cut into blocks of up to kImuRowsPerBlock, in order, each packed (PackImu).
+std::vector<ImuBlock> PackImuBlocks(std::span<const ImuSample> samples);
+
 // Appends a block's samples to `out`. Throws StorageError naming `what` when the bytes are not a
 // well-formed block (a damaged database).
 void UnpackImu(std::span<const std::uint8_t> block, std::string_view what,

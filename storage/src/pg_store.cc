@@ -591,21 +591,11 @@ class PgStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, row);
       RequireOneOf(op, "kind", rows[i].kind, {"accel", "gyro", "mag", "compass"}, row);
     }
-    const std::string what = std::string(op) + "(" + episode_id + ")";
-    Lock lock(mu_);
-    Transaction tx(conn_, what);
-    const std::int64_t pk = RequireEpisode(episode_id, what);
-    for (std::size_t first = 0; first < rows.size(); first += kImuRowsPerBlock) {
-      const auto block = rows.subspan(first, std::min(kImuRowsPerBlock, rows.size() - first));
-      conn_.Exec("INSERT INTO imu_blocks(episode, first_t_unix_s, n, data) VALUES($1, $2, $3, $4)",
-                 Params()
-                     .Add(pk)
-                     .Add(block.front().t_unix_s)
-                     .Add(static_cast<std::int64_t>(block.size()))
-                     .AddBytes(PackImu(block)),
-                 what);
-    }
-    tx.Commit();
+    const std::vector<ImuBlock> blocks = PackImuBlocks(rows);
+    Append(op, episode_id, "INSERT INTO imu_blocks(episode, first_t_unix_s, n, data) VALUES", 3,
+           std::span<const ImuBlock>(blocks), [](Params& p, const ImuBlock& b) {
+             p.Add(b.first_t_unix_s).Add(b.n).AddBytes(b.data);
+           });
   }
 
   void AppendFrames(const std::string& episode_id, std::span<const Frame> rows) override {

@@ -615,22 +615,13 @@ class SqliteStore final : public Store {
       RequireFinite(op, "t_unix_s", rows[i].t_unix_s, row);
       RequireOneOf(op, "kind", rows[i].kind, {"accel", "gyro", "mag", "compass"}, row);
     }
-    const std::string what = std::string(op) + "(" + episode_id + ")";
-    Lock lock(mu_);
-    WriteScope tx(db_, what);
-    const std::int64_t pk = RequireEpisode(episode_id, what);
-    for (std::size_t first = 0; first < rows.size(); first += kImuRowsPerBlock) {
-      const auto block = rows.subspan(first, std::min(kImuRowsPerBlock, rows.size() - first));
-      const std::vector<std::uint8_t> data = PackImu(block);
-      auto s = db_.Prepare(
-          "INSERT INTO imu_blocks(episode, first_t_unix_s, n, data) VALUES(?1, ?2, ?3, ?4)", what);
-      s->Bind(1, pk);
-      s->Bind(2, block.front().t_unix_s);
-      s->Bind(3, static_cast<std::int64_t>(block.size()));
-      BindBlob(*s, 4, data);
-      s->Run(what);
-    }
-    tx.Commit();
+    const std::vector<ImuBlock> blocks = PackImuBlocks(rows);
+    Append(op, episode_id, "imu_blocks(episode, first_t_unix_s, n, data)", 4,
+           std::span<const ImuBlock>(blocks), [](sqlite::Stmt& s, int o, const ImuBlock& b) {
+             s.Bind(o + 2, b.first_t_unix_s);
+             s.Bind(o + 3, b.n);
+             BindBlob(s, o + 4, b.data);
+           });
   }
 
   void AppendFrames(const std::string& episode_id, std::span<const Frame> rows) override {

@@ -137,6 +137,22 @@ void DecodeSegment(const storage::BlobStore& blobs, const std::string& episode_i
   }
 }
 
+// Decodes frame f's JPEG `bytes` (one row of bytes) into out (Store96); throws naming the frame
+// when they are not a readable JPEG.
+void DecodeJpeg(const std::string& episode_id, const storage::Frame& f, const cv::Mat& bytes,
+                std::uint8_t* out) {
+  cv::Mat image;
+  try {
+    image = cv::imdecode(bytes, cv::IMREAD_COLOR);
+  } catch (const cv::Exception&) {
+    image.release();
+  }
+  if (image.empty()) {
+    throw std::runtime_error(FrameName(episode_id, f) + " cannot be decoded: not a readable JPEG");
+  }
+  Store96(image, out);
+}
+
 // Decodes the frames `which` (indices into frames, all from one episode chunk blob: media
 // "chunk", index_in_blob the frame record's index among the chunk's frame records) into out.
 void DecodeChunkFrames(const storage::BlobStore& blobs, const std::string& episode_id,
@@ -163,18 +179,9 @@ void DecodeChunkFrames(const storage::BlobStore& blobs, const std::string& episo
                                std::to_string(jpegs.size()) + " frames");
     }
     const std::string& jpeg = *jpegs[static_cast<std::size_t>(f.index_in_blob)];
-    cv::Mat image;
-    try {
-      image = cv::imdecode(cv::Mat(1, static_cast<int>(jpeg.size()), CV_8U,
-                                   const_cast<char*>(jpeg.data())),
-                           cv::IMREAD_COLOR);
-    } catch (const cv::Exception&) {
-      image.release();
-    }
-    if (image.empty()) {
-      throw std::runtime_error(FrameName(episode_id, f) + " cannot be decoded: not a readable JPEG");
-    }
-    Store96(image, out + i * kFrameBytes);
+    DecodeJpeg(episode_id, f,
+               cv::Mat(1, static_cast<int>(jpeg.size()), CV_8U, const_cast<char*>(jpeg.data())),
+               out + i * kFrameBytes);
     ++*done;
     if (progress) progress(*done, static_cast<std::int64_t>(frames.size()));
   }
@@ -223,17 +230,7 @@ void DecodeFrames(const storage::BlobStore& blobs, const std::string& episode_id
     const storage::Frame& f = frames[i];
     if (f.media == "jpeg") {
       const std::vector<std::uint8_t> bytes = GetBlob(blobs, episode_id, f);
-      cv::Mat image;
-      try {
-        image = cv::imdecode(bytes, cv::IMREAD_COLOR);
-      } catch (const cv::Exception&) {
-        image.release();
-      }
-      if (image.empty()) {
-        throw std::runtime_error(FrameName(episode_id, f) +
-                                 " cannot be decoded: not a readable JPEG");
-      }
-      Store96(image, out + i * kFrameBytes);
+      DecodeJpeg(episode_id, f, cv::Mat(bytes), out + i * kFrameBytes);
       ++done;
       if (progress) progress(done, total);
     } else if (f.media == "hls-segment") {
