@@ -3,6 +3,8 @@
 // that state_dict names, shapes and order are theirs.
 #include "nav/networks.h"
 
+#include "few_rows_linear.h"
+
 #include <cmath>
 #include <optional>
 #include <sstream>
@@ -347,13 +349,13 @@ class SelfAttentionImpl : public torch::nn::Module {
   // x [B, T, d] -> [B, T, d]
   Tensor forward(const Tensor& x) {
     const int64_t b = x.size(0), t = x.size(1), d = x.size(2), hd = d / heads_;
-    auto qkv = torch::linear(x, in_proj_weight_, in_proj_bias_).chunk(3, -1);
+    auto qkv = internal::Linear(x, in_proj_weight_, in_proj_bias_).chunk(3, -1);
     auto heads = [&](const Tensor& y) { return y.reshape({b, t, heads_, hd}).transpose(1, 2); };
     Tensor q = heads(qkv[0]) * (1.0 / std::sqrt(static_cast<double>(hd)));
     Tensor attn = torch::softmax(torch::matmul(q, heads(qkv[1]).transpose(-2, -1)), -1);
     attn = F::dropout(attn, F::DropoutFuncOptions().p(dropout_).training(is_training()));
     Tensor out = torch::matmul(attn, heads(qkv[2])).transpose(1, 2).reshape({b, t, d});
-    return out_proj_(out);
+    return internal::Linear(out_proj_, out);
   }
 
   int64_t heads() const { return heads_; }
@@ -372,7 +374,10 @@ TORCH_MODULE(SelfAttention);
 // torch's TransformerEncoderLayer(norm_first=True, activation=gelu, batch_first=True). In
 // inference it takes PyTorch's own fast path, the fused kernel of the whole layer that
 // nn.TransformerEncoderLayer calls in eval mode without gradients (attention in one
-// multi-head kernel, linear + GELU fused); otherwise it runs op by op, dropout included.
+// multi-head kernel, linear + GELU fused), except for inputs of at most kFewRows tokens in all
+// (the robot's batch of one): those run op by op with the few-rows linear kernel, which reads
+// the weights at memory speed where the fused kernel's sgemm repacks them. Otherwise (training)
+// it runs op by op, dropout included.
 class EncoderLayerImpl : public torch::nn::Module {
  public:
   explicit EncoderLayerImpl(const NetConfig& c) : d_model_(c.d_model), dropout_(c.dropout) {
@@ -387,7 +392,7 @@ class EncoderLayerImpl : public torch::nn::Module {
   }
 
   Tensor forward(Tensor x) {
-    if (UseFusedKernel(x)) {
+    if (UseFusedKernel(x) && x.numel() / d_model_ > internal::kFewRows) {
       const SelfAttentionImpl& a = *self_attn_;
       return at::_transformer_encoder_layer_fwd(
           x, d_model_, a.heads(), a.in_proj_weight(), a.in_proj_bias(), a.out_proj()->weight,
@@ -396,7 +401,8 @@ class EncoderLayerImpl : public torch::nn::Module {
           linear2_->weight, linear2_->bias);
     }
     x = x + Drop(self_attn_(norm1_(x)));
-    return x + Drop(linear2_(Drop(torch::gelu(linear1_(norm2_(x))))));
+    return x + Drop(internal::Linear(
+                   linear2_, Drop(torch::gelu(internal::Linear(linear1_, norm2_(x))))));
   }
 
  private:
@@ -489,7 +495,7 @@ class DecoderImpl : public torch::nn::Module {
   // [B, T, d] -> [B, 32]
   Tensor forward(Tensor x) {
     x = sa_decoder_(positional_encoding_(x)).flatten(1);
-    for (auto& layer : refs_) x = torch::relu(layer(x));
+    for (auto& layer : refs_) x = torch::relu(internal::Linear(layer, x));
     return x;
   }
 
@@ -516,7 +522,7 @@ Tensor EncodeFrames(ImageEncoderImpl& encoder, torch::nn::Linear& compress, cons
     Tensor frames = obs.reshape({b, kContextFrames, 3, obs.size(2), obs.size(3)})
                         .transpose(0, 1)
                         .reshape({kContextFrames * b, 3, obs.size(2), obs.size(3)});
-    Tensor tokens = compress(encoder.Features(frames));
+    Tensor tokens = internal::Linear(compress, encoder.Features(frames));
     return tokens.reshape({kContextFrames, b, tokens.size(1)}).transpose(0, 1);
   }
   constexpr int64_t kOlder = kContextFrames - 1;
@@ -525,9 +531,10 @@ Tensor EncodeFrames(ImageEncoderImpl& encoder, torch::nn::Linear& compress, cons
                      .transpose(0, 1)
                      .reshape({kOlder * b, 3, obs.size(2), obs.size(3)});
   older = F::avg_pool2d(older, F::AvgPool2dFuncOptions(2));
-  Tensor older_tokens = compress(encoder.Features(older));
+  Tensor older_tokens = internal::Linear(compress, encoder.Features(older));
   older_tokens = older_tokens.reshape({kOlder, b, older_tokens.size(1)}).transpose(0, 1);
-  Tensor newest = compress(encoder.Features(obs.slice(1, 3 * kOlder, 3 * kContextFrames)));
+  Tensor newest =
+      internal::Linear(compress, encoder.Features(obs.slice(1, 3 * kOlder, 3 * kContextFrames)));
   return torch::cat({older_tokens, newest.unsqueeze(1)}, 1);
 }
 
@@ -732,7 +739,7 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
   Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
   const int64_t newest = 3 * (kContextFrames - 1);
   Tensor goal_in = torch::cat({obs.slice(1, newest, newest + 3), goal_img}, 1);
-  return Decode(obs_tokens, p.compress_goal_enc(p.goal_encoder->Features(goal_in)), robot_size,
+  return Decode(obs_tokens, internal::Linear(p.compress_goal_enc, p.goal_encoder->Features(goal_in)), robot_size,
                 delay, vel_past);
 }
 
@@ -740,7 +747,7 @@ Tensor MbraNetImpl::ObsTokens(const Tensor& frames, FrameRole role) {
   CheckInput(frames, "frames", "[N, 3, 96, 96]", {-1, 3, kImageSize, kImageSize},
              "MbraNet::ObsTokens");
   Parts& p = *parts_;
-  return p.compress_obs_enc(p.obs_encoder->Features(
+  return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(
       role == FrameRole::kContext && config_.half_res_context
           ? F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))
           : frames));
@@ -750,7 +757,7 @@ Tensor MbraNetImpl::GoalTokens(const Tensor& newest_and_goal) {
   CheckInput(newest_and_goal, "newest_and_goal", "[N, 6, 96, 96]", {-1, 6, kImageSize, kImageSize},
              "MbraNet::GoalTokens");
   Parts& p = *parts_;
-  return p.compress_goal_enc(p.goal_encoder->Features(newest_and_goal));
+  return internal::Linear(p.compress_goal_enc, p.goal_encoder->Features(newest_and_goal));
 }
 
 MbraOutput MbraNetImpl::ForwardFromTokens(const Tensor& obs_tokens, const Tensor& goal_tokens,
@@ -832,10 +839,10 @@ Tensor LogoNavNetImpl::FrameTokens(const Tensor& frames, FrameRole role) {
   Parts& p = *parts_;
   // EncodeFrames's two paths, one role at a time.
   if (role == FrameRole::kContext && config_.half_res_context) {
-    return p.compress_obs_enc(
+    return internal::Linear(p.compress_obs_enc, 
         p.obs_encoder->Features(F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))));
   }
-  return p.compress_obs_enc(p.obs_encoder->Features(frames));
+  return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(frames));
 }
 
 Tensor LogoNavNetImpl::RawActionsFromTokens(const Tensor& obs_tokens, const Tensor& goal_pose) {

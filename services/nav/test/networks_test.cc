@@ -179,20 +179,25 @@ void RandomizeBatchNorms(torch::nn::Module& net) {
 }
 
 // Inference (eval mode, no gradients) takes the shortcuts: batch norm folded into the
-// convolutions, the encoder layers as PyTorch's fused kernel. Eval mode with gradients recorded
-// runs op by op; both give the same outputs within 1e-5.
-void ExpectShortcutsEqualOpByOp(const std::function<torch::Tensor()>& forward) {
+// convolutions, the encoder layers as PyTorch's fused kernel or, for inputs of a few tokens in
+// all (`few_rows`), op by op with the few-rows linear kernel. Eval mode with gradients recorded
+// runs op by op with torch's linear; all give the same outputs within 1e-5.
+void ExpectShortcutsEqualOpByOp(const std::function<torch::Tensor()>& forward,
+                                bool few_rows = false) {
   torch::Tensor reference;
   const std::set<std::string> op_by_op = OpsRun([&] { reference = forward().detach(); });
   EXPECT_TRUE(op_by_op.count("aten::batch_norm"));
   EXPECT_FALSE(op_by_op.count("aten::_transformer_encoder_layer_fwd"));
+  EXPECT_FALSE(op_by_op.count("erz::few_rows_linear"));
   torch::Tensor fast;
   const std::set<std::string> shortcuts = OpsRun([&] {
     c10::InferenceMode inference;
     fast = forward();
   });
   EXPECT_FALSE(shortcuts.count("aten::batch_norm"));
-  EXPECT_TRUE(shortcuts.count("aten::_transformer_encoder_layer_fwd"));
+  EXPECT_EQ(shortcuts.count("aten::_transformer_encoder_layer_fwd"), few_rows ? 0u : 1u);
+  // (The output layers, a batch's rows, take the few-rows kernel at batches up to 16.)
+  if (few_rows) EXPECT_TRUE(shortcuts.count("erz::few_rows_linear"));
   EXPECT_LT((fast - reference).abs().max().item<double>(), 1e-5);
 }
 
@@ -214,7 +219,7 @@ TEST_F(PaperNetworksTest, MbraStateDictIsTheRelease) {
   ExpectMatchesRelease(*net, (*release_)["mbra"]);
 }
 
-TEST_F(PaperNetworksTest, LogoNavStateDictIsTheReleaseAndRunsAtBatchOneFusedAsOpByOp) {
+TEST_F(PaperNetworksTest, LogoNavStateDictIsTheReleaseAndRunsAtBatchOneShortcutsAsOpByOp) {
   torch::manual_seed(1);
   LogoNavNet net(NetConfig::For(NetSize::kPaper));
   EXPECT_EQ(CountParameters(*net), 77234276);
@@ -224,8 +229,9 @@ TEST_F(PaperNetworksTest, LogoNavStateDictIsTheReleaseAndRunsAtBatchOneFusedAsOp
   RandomizeBatchNorms(*net);
   torch::Tensor obs = NormalizeImages(torch::rand({1, 18, 96, 96}));
   const torch::Tensor goal = torch::tensor({{8.0f, -4.0f, 0.6f, 0.8f}});
-  // EfficientNet-B0's folded batch norms, "same" paddings and strides as the unfused layers.
-  ExpectShortcutsEqualOpByOp([&] { return net->raw_actions(obs, goal); });
+  // EfficientNet-B0's folded batch norms, "same" paddings and strides as the unfused layers; at
+  // batch 1 (7 tokens) the decoder's layers on the few-rows kernel as torch's linear.
+  ExpectShortcutsEqualOpByOp([&] { return net->raw_actions(obs, goal); }, /*few_rows=*/true);
   torch::NoGradGuard no_grad;
   torch::Tensor out = net->forward(obs, goal);
   ASSERT_EQ(out.sizes().vec(), (std::vector<int64_t>{1, 8, 4}));

@@ -1,0 +1,222 @@
+// The few-rows linear kernel (few_rows_linear.h): one body written with GCC vector types,
+// instantiated for 16 lanes (AVX-512), 8 lanes (AVX2 + FMA) and plain C++, picked once by the
+// CPU's features. Built with -ffp-contract=fast (CMakeLists.txt) so that a multiply and add
+// are one FMA where the CPU has it.
+#include "few_rows_linear.h"
+
+#include <ATen/record_function.h>
+
+#include <algorithm>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace erz::nav::internal {
+namespace {
+
+using Vec16 = float __attribute__((vector_size(64)));
+using Vec8 = float __attribute__((vector_size(32)));
+
+template <class V>
+constexpr int kLanes = sizeof(V) / sizeof(float);
+
+// (Vectors by reference, not by value: a vector argument or result would change the ABI of
+// these helpers between the instantiations.)
+template <class V>
+[[gnu::always_inline]] inline void Load(V& v, const float* p) {
+  std::memcpy(&v, p, sizeof v);
+}
+
+template <class V>
+[[gnu::always_inline]] inline float Sum(const V& v) {
+  float s = 0;
+  for (int i = 0; i < kLanes<V>; ++i) s += v[i];
+  return s;
+}
+
+// y[t * ldy + r] += dot(x row t, w row r) for R weight rows and T input rows, k split in
+// vectors and a scalar tail; meanwhile `prefetch_lines` cache lines from `prefetch` are asked
+// into L2, one per vector step.
+template <class V, int R, int T>
+[[gnu::always_inline]] inline void Block(const float* x, std::int64_t k, const float* w,
+                                         float* y, std::int64_t ldy, const char* prefetch,
+                                         std::int64_t prefetch_lines) {
+  constexpr int L = kLanes<V>;
+  V acc[R][T] = {};
+  std::int64_t i = 0;
+  for (; i + L <= k; i += L) {
+    V wv[R];
+    for (int r = 0; r < R; ++r) Load(wv[r], w + r * k + i);
+    for (int t = 0; t < T; ++t) {
+      V xv;
+      Load(xv, x + t * k + i);
+      for (int r = 0; r < R; ++r) acc[r][t] += wv[r] * xv;
+    }
+    if (prefetch_lines > 0) {
+      __builtin_prefetch(prefetch, 0, 2);
+      prefetch += 64;
+      --prefetch_lines;
+    }
+  }
+  for (; prefetch_lines > 0; --prefetch_lines, prefetch += 64) __builtin_prefetch(prefetch, 0, 2);
+  for (int r = 0; r < R; ++r) {
+    for (int t = 0; t < T; ++t) {
+      float s = Sum(acc[r][t]);
+      for (std::int64_t j = i; j < k; ++j) s += w[r * k + j] * x[t * k + j];
+      y[t * ldy + r] += s;
+    }
+  }
+}
+
+// 16 weight rows (64 KB at k = 1024) at a time, each used for every input row while they are
+// in cache; the next 16 rows are prefetched meanwhile, spread over the chunk's blocks.
+template <class V>
+[[gnu::always_inline]] inline void Kernel(const float* x, std::int64_t m, std::int64_t k,
+                                          const float* w, std::int64_t n, const float* bias,
+                                          float* y) {
+  constexpr std::int64_t kChunk = 16;
+  for (std::int64_t t = 0; t < m; ++t) {
+    for (std::int64_t o = 0; o < n; ++o) y[t * n + o] = bias ? bias[o] : 0.0f;
+  }
+  const std::int64_t line_floats = 64 / sizeof(float);
+  for (std::int64_t c = 0; c < n; c += kChunk) {
+    const std::int64_t rows = std::min(kChunk, n - c);
+    const std::int64_t next_rows = std::clamp<std::int64_t>(n - c - rows, 0, kChunk);
+    const char* prefetch = reinterpret_cast<const char*>(w + (c + rows) * k);
+    std::int64_t lines = (next_rows * k + line_floats - 1) / line_floats;
+    const std::int64_t blocks = ((m + 1) / 2) * ((rows + 1) / 2);
+    const std::int64_t per_block = (lines + blocks - 1) / blocks;
+    const auto take = [&] {
+      const std::int64_t l = std::min(per_block, lines);
+      lines -= l;
+      return l;
+    };
+    for (std::int64_t t = 0; t < m; t += 2) {
+      const float* xt = x + t * k;
+      float* yt = y + t * n + c;
+      for (std::int64_t r = 0; r < rows; r += 2) {
+        const float* wr = w + (c + r) * k;
+        const std::int64_t l = take();
+        if (t + 1 < m && r + 1 < rows) {
+          Block<V, 2, 2>(xt, k, wr, yt + r, n, prefetch, l);
+        } else if (r + 1 < rows) {
+          Block<V, 2, 1>(xt, k, wr, yt + r, n, prefetch, l);
+        } else if (t + 1 < m) {
+          Block<V, 1, 2>(xt, k, wr, yt + r, n, prefetch, l);
+        } else {
+          Block<V, 1, 1>(xt, k, wr, yt + r, n, prefetch, l);
+        }
+        prefetch += 64 * l;
+      }
+    }
+  }
+}
+
+__attribute__((target("avx512f"))) void Kernel512(const float* x, std::int64_t m,
+                                                  std::int64_t k, const float* w, std::int64_t n,
+                                                  const float* bias, float* y) {
+  Kernel<Vec16>(x, m, k, w, n, bias, y);
+}
+
+__attribute__((target("avx2,fma"))) void Kernel256(const float* x, std::int64_t m,
+                                                   std::int64_t k, const float* w, std::int64_t n,
+                                                   const float* bias, float* y) {
+  Kernel<Vec8>(x, m, k, w, n, bias, y);
+}
+
+void KernelPlain(const float* x, std::int64_t m, std::int64_t k, const float* w, std::int64_t n,
+                 const float* bias, float* y) {
+  Kernel<Vec8>(x, m, k, w, n, bias, y);
+}
+
+using KernelFn = void (*)(const float*, std::int64_t, std::int64_t, const float*, std::int64_t,
+                          const float*, float*);
+
+KernelFn KernelFor(FewRowsIsa isa) {
+  switch (isa) {
+    case FewRowsIsa::kAvx512:
+      return Kernel512;
+    case FewRowsIsa::kAvx2:
+      return Kernel256;
+    case FewRowsIsa::kPlain:
+      break;
+  }
+  return KernelPlain;
+}
+
+KernelFn PickKernel() {
+  for (FewRowsIsa isa : {FewRowsIsa::kAvx512, FewRowsIsa::kAvx2}) {
+    if (FewRowsIsaSupported(isa)) return KernelFor(isa);
+  }
+  return KernelPlain;
+}
+
+bool Dense(const torch::Tensor& t) {
+  return t.device().is_cpu() && t.scalar_type() == torch::kFloat32 && t.is_contiguous() &&
+         t.layout() == torch::kStrided;
+}
+
+}  // namespace
+
+bool FewRowsIsaSupported(FewRowsIsa isa) {
+  __builtin_cpu_init();
+  switch (isa) {
+    case FewRowsIsa::kAvx512:
+      return __builtin_cpu_supports("avx512f");
+    case FewRowsIsa::kAvx2:
+      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+    case FewRowsIsa::kPlain:
+      break;
+  }
+  return true;
+}
+
+void FewRowsLinearWith(FewRowsIsa isa, const float* x, std::int64_t m, std::int64_t k,
+                       const float* w, std::int64_t n, const float* bias, float* y) {
+  if (!FewRowsIsaSupported(isa)) {
+    throw std::invalid_argument("FewRowsLinearWith: this CPU lacks the instruction set " +
+                                std::to_string(static_cast<int>(isa)));
+  }
+  KernelFor(isa)(x, m, k, w, n, bias, y);
+}
+
+void FewRowsLinear(const float* x, std::int64_t m, std::int64_t k, const float* w, std::int64_t n,
+                   const float* bias, float* y) {
+  static const KernelFn kernel = PickKernel();
+  kernel(x, m, k, w, n, bias, y);
+}
+
+bool FewRowsLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                          const torch::Tensor& bias) {
+  if (torch::GradMode::is_enabled() &&
+      (x.requires_grad() || weight.requires_grad() || (bias.defined() && bias.requires_grad()))) {
+    return false;
+  }
+  if (!x.defined() || !weight.defined() || x.dim() < 1 || weight.dim() != 2) return false;
+  if (!x.device().is_cpu() || x.scalar_type() != torch::kFloat32 || !Dense(weight)) return false;
+  const std::int64_t k = weight.size(1);
+  if (x.size(-1) != k || k == 0 || x.numel() / k > kFewRows) return false;
+  return !bias.defined() || (Dense(bias) && bias.dim() == 1 && bias.size(0) == weight.size(0));
+}
+
+torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                            const torch::Tensor& bias) {
+  RECORD_FUNCTION("erz::few_rows_linear", std::vector<c10::IValue>{});  // seen by profilers
+  const torch::Tensor xc = x.contiguous();
+  const std::int64_t k = weight.size(1), n = weight.size(0), m = xc.numel() / k;
+  std::vector<std::int64_t> shape = x.sizes().vec();
+  shape.back() = n;
+  torch::Tensor y = torch::empty(shape, x.options());
+  FewRowsLinear(xc.data_ptr<float>(), m, k, weight.data_ptr<float>(), n,
+                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>());
+  return y;
+}
+
+torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
+                     const torch::Tensor& bias) {
+  if (FewRowsLinearApplies(x, weight, bias)) return FewRowsLinear(x, weight, bias);
+  return torch::linear(x, weight, bias);
+}
+
+}  // namespace erz::nav::internal

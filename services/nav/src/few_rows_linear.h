@@ -1,0 +1,52 @@
+// A linear layer y = x W' + b for inputs of a few rows: LogoNav's decoder on the robot, one
+// step's 7 tokens through 4 transformer layers of 1024 x 4096 weights. There the time is
+// moving 200 MB of weights from memory: OpenBLAS's sgemm repacks the weight operand on every
+// call (as much time as its kernel) and reaches about 6 GB/s, where one core reads 35 GB/s.
+// This kernel reads W once, in its stored layout, 16 rows at a time while the next 16 rows are
+// prefetched, and keeps the few x rows in cache; the 2 x 2 (weight rows x input rows) register
+// block was the fastest of those measured on AMD EPYC (1 x 1 ... 4 x 7). About 2x OpenBLAS on
+// those shapes with cold weights (bench: edge_bench). Sums are in a different order than
+// OpenBLAS's: results agree to float rounding (relative 1e-6), not bit for bit.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <cstdint>
+
+namespace erz::nav::internal {
+
+// The most rows (the product of x's leading dimensions) the kernel is used for: beyond it the
+// weights are reused enough that sgemm's packing pays for itself.
+inline constexpr std::int64_t kFewRows = 16;
+
+// y[m, n] = x[m, k] * w[n, k]' + bias[n]; bias may be null. All row-major and dense; y must not
+// alias x or w. Uses AVX-512 or AVX2 where the CPU has it (checked once), plain C++ otherwise.
+void FewRowsLinear(const float* x, std::int64_t m, std::int64_t k, const float* w, std::int64_t n,
+                   const float* bias, float* y);
+
+// The instruction sets the kernel is built for; FewRowsLinear uses the best the CPU has.
+enum class FewRowsIsa { kPlain, kAvx2, kAvx512 };
+bool FewRowsIsaSupported(FewRowsIsa isa);
+// FewRowsLinear with a given instruction set (for tests); throws std::invalid_argument if the
+// CPU lacks it.
+void FewRowsLinearWith(FewRowsIsa isa, const float* x, std::int64_t m, std::int64_t k,
+                       const float* w, std::int64_t n, const float* bias, float* y);
+
+// Whether FewRowsLinear(x, weight, bias) applies: no autograd (inference mode or no grad
+// mode), CPU float32 tensors, weight [n, k] dense, x [..., k] with at most kFewRows rows, bias
+// undefined or [n] dense.
+bool FewRowsLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                          const torch::Tensor& bias);
+
+// torch::linear(x, weight, bias) through the kernel; the caller checked FewRowsLinearApplies.
+torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                            const torch::Tensor& bias);
+
+// torch::linear, through FewRowsLinear where it applies.
+torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
+                     const torch::Tensor& bias);
+inline torch::Tensor Linear(const torch::nn::Linear& layer, const torch::Tensor& x) {
+  return Linear(x, layer->weight, layer->bias);
+}
+
+}  // namespace erz::nav::internal

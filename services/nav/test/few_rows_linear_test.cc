@@ -1,0 +1,87 @@
+#include "../src/few_rows_linear.h"
+
+#include <gtest/gtest.h>
+
+#include <string>
+#include <vector>
+
+namespace erz::nav::internal {
+namespace {
+
+std::string IsaName(FewRowsIsa isa) {
+  switch (isa) {
+    case FewRowsIsa::kAvx512:
+      return "avx512";
+    case FewRowsIsa::kAvx2:
+      return "avx2";
+    case FewRowsIsa::kPlain:
+      break;
+  }
+  return "plain";
+}
+
+// Every instruction set this CPU has, on shapes that exercise each remainder: odd and even
+// rows (the 2-row input blocks), odd output counts (the 2-row weight blocks), a k that is not a
+// multiple of the vector width (the scalar tail), several 16-row chunks with a partial last one
+// (the prefetch of the next chunk), with and without a bias. Each against torch::linear in
+// double precision.
+TEST(FewRowsLinearTest, EqualsTorchLinearForEveryInstructionSetAndShape) {
+  torch::manual_seed(3);
+  struct Shape {
+    std::int64_t m, k, n;
+  };
+  const std::vector<Shape> shapes = {{1, 1, 1},    {1, 7, 3},     {2, 16, 2},    {3, 17, 5},
+                                     {7, 1024, 37}, {8, 100, 64}, {16, 33, 49}, {5, 4096, 18}};
+  int isas = 0;
+  for (FewRowsIsa isa : {FewRowsIsa::kPlain, FewRowsIsa::kAvx2, FewRowsIsa::kAvx512}) {
+    if (!FewRowsIsaSupported(isa)) continue;
+    ++isas;
+    for (const Shape& s : shapes) {
+      for (bool with_bias : {true, false}) {
+        SCOPED_TRACE(IsaName(isa) + " m " + std::to_string(s.m) + " k " + std::to_string(s.k) +
+                     " n " + std::to_string(s.n) + (with_bias ? " bias" : " no bias"));
+        const torch::Tensor x = torch::randn({s.m, s.k});
+        const torch::Tensor w = torch::randn({s.n, s.k});
+        const torch::Tensor b = with_bias ? torch::randn({s.n}) : torch::Tensor();
+        torch::Tensor y = torch::full({s.m, s.n}, 1e30f);  // every element must be written
+        FewRowsLinearWith(isa, x.data_ptr<float>(), s.m, s.k, w.data_ptr<float>(), s.n,
+                          with_bias ? b.data_ptr<float>() : nullptr, y.data_ptr<float>());
+        const torch::Tensor want = torch::linear(x.to(torch::kDouble), w.to(torch::kDouble),
+                                                 with_bias ? b.to(torch::kDouble) : b);
+        // float sums of k products of unit normals: error ~ sqrt(k) * 1e-7 relative to sqrt(k)
+        EXPECT_LT((y.to(torch::kDouble) - want).abs().max().item<double>(),
+                  2e-6 * static_cast<double>(s.k));
+      }
+    }
+  }
+  EXPECT_GE(isas, 1);
+}
+
+TEST(FewRowsLinearTest, AppliesOnlyWithoutAutogradToFewDenseFloatRows) {
+  const torch::Tensor w = torch::randn({4, 8}), b = torch::randn({4});
+  {
+    torch::NoGradGuard no_grad;
+    EXPECT_TRUE(FewRowsLinearApplies(torch::randn({2, 7, 8}), w, b));  // 14 rows
+    EXPECT_TRUE(FewRowsLinearApplies(torch::randn({16, 8}), w, torch::Tensor()));
+    EXPECT_FALSE(FewRowsLinearApplies(torch::randn({17, 8}), w, b));
+    EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 9}), w, b));  // k differs
+    EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 8}, torch::kDouble), w, b));
+    EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 8}), w.t().contiguous().t(), b));
+    EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 8}), w, torch::randn({5})));
+    // x need not be dense: it is made contiguous.
+    const torch::Tensor strided = torch::randn({8, 2}).t();
+    ASSERT_TRUE(FewRowsLinearApplies(strided, w, b));
+    EXPECT_TRUE(torch::allclose(FewRowsLinear(strided, w, b), torch::linear(strided, w, b),
+                                1e-5, 1e-5));
+    EXPECT_EQ(FewRowsLinear(torch::randn({2, 3, 8}), w, b).sizes().vec(),
+              (std::vector<std::int64_t>{2, 3, 4}));
+  }
+  // With autograd on parameters that need gradients: torch's linear, which records them.
+  const torch::Tensor trained = torch::randn({4, 8}).requires_grad_();
+  EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 8}), trained, b));
+  const torch::Tensor y = Linear(torch::randn({2, 8}), trained, b);
+  EXPECT_TRUE(y.requires_grad());
+}
+
+}  // namespace
+}  // namespace erz::nav::internal
