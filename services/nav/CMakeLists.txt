@@ -21,12 +21,12 @@ erz_warnings(nav_core_tests)
 erz_gtest(nav_core_tests LABEL unit)
 
 if(TORCH_FOUND)
-  add_library(erz_nav_infer ${ERZ_LIBRARY_KIND} src/networks.cc src/few_rows_linear.cc
+  add_library(erz_nav_infer ${ERZ_LIBRARY_KIND} src/networks.cc src/inference_kernels.cc
               src/state_dict.cc src/checkpoint.cc
               src/logonav_policy.cc)
   target_include_directories(erz_nav_infer PUBLIC include)
   # Its kernel's helpers are file-local names; outside the unity batch they cannot collide.
-  set_source_files_properties(src/few_rows_linear.cc PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON
+  set_source_files_properties(src/inference_kernels.cc PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON
                               COMPILE_OPTIONS "-ffp-contract=fast")
   # libtorch's headers are third-party: SYSTEM keeps our warning flags off them.
   target_include_directories(erz_nav_infer SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
@@ -50,7 +50,7 @@ if(TORCH_FOUND)
   target_precompile_headers(erz_sim_depth REUSE_FROM erz_nav_infer)
   erz_warnings(erz_sim_depth)
 
-  add_executable(nav_tests test/dataset_test.cc test/depth_test.cc test/few_rows_linear_test.cc
+  add_executable(nav_tests test/dataset_test.cc test/depth_test.cc test/inference_kernels_test.cc
                  test/goal_fit_test.cc
                  test/logonav_policy_test.cc test/networks_test.cc test/sim_depth_test.cc
                  test/state_dict_test.cc test/training_test.cc test/unicycle_test.cc)

@@ -179,15 +179,17 @@ void RandomizeBatchNorms(torch::nn::Module& net) {
 }
 
 // Inference (eval mode, no gradients) takes the shortcuts: batch norm folded into the
-// convolutions, the encoder layers as PyTorch's fused kernel or, for inputs of a few tokens in
-// all (`few_rows`), op by op with the few-rows linear kernel. Eval mode with gradients recorded
-// runs op by op with torch's linear; all give the same outputs within 1e-5.
+// convolutions, the encoder layers on our CPU kernels (inference_kernels.h: the attention in one
+// pass, and for inputs of a few tokens in all (`few_rows`) the linear layers too), not
+// PyTorch's fused layer (its GPU path). Eval mode with gradients recorded runs op by op on
+// torch's ops; both give the same outputs within 1e-5.
 void ExpectShortcutsEqualOpByOp(const std::function<torch::Tensor()>& forward,
                                 bool few_rows = false) {
   torch::Tensor reference;
   const std::set<std::string> op_by_op = OpsRun([&] { reference = forward().detach(); });
   EXPECT_TRUE(op_by_op.count("aten::batch_norm"));
   EXPECT_FALSE(op_by_op.count("aten::_transformer_encoder_layer_fwd"));
+  EXPECT_FALSE(op_by_op.count("erz::self_attention"));
   EXPECT_FALSE(op_by_op.count("erz::few_rows_linear"));
   torch::Tensor fast;
   const std::set<std::string> shortcuts = OpsRun([&] {
@@ -195,9 +197,12 @@ void ExpectShortcutsEqualOpByOp(const std::function<torch::Tensor()>& forward,
     fast = forward();
   });
   EXPECT_FALSE(shortcuts.count("aten::batch_norm"));
-  EXPECT_EQ(shortcuts.count("aten::_transformer_encoder_layer_fwd"), few_rows ? 0u : 1u);
+  EXPECT_FALSE(shortcuts.count("aten::_transformer_encoder_layer_fwd"));
+  EXPECT_TRUE(shortcuts.count("erz::self_attention"));
   // (The output layers, a batch's rows, take the few-rows kernel at batches up to 16.)
-  if (few_rows) EXPECT_TRUE(shortcuts.count("erz::few_rows_linear"));
+  if (few_rows) {
+    EXPECT_TRUE(shortcuts.count("erz::few_rows_linear"));
+  }
   EXPECT_LT((fast - reference).abs().max().item<double>(), 1e-5);
 }
 

@@ -1,7 +1,8 @@
-#include "../src/few_rows_linear.h"
+#include "../src/inference_kernels.h"
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -81,6 +82,43 @@ TEST(FewRowsLinearTest, AppliesOnlyWithoutAutogradToFewDenseFloatRows) {
   EXPECT_FALSE(FewRowsLinearApplies(torch::randn({2, 8}), trained, b));
   const torch::Tensor y = Linear(torch::randn({2, 8}), trained, b);
   EXPECT_TRUE(y.requires_grad());
+}
+
+// Against torch's own attention (the op-by-op path of networks.cc's SelfAttention): shapes of
+// MBRA small (8 tokens, 4 heads of 32) and paper (7 tokens, 4 heads of 256), one token, a head
+// dimension that is not a multiple of 8, and large scores (softmax's shift).
+TEST(SelfAttentionTest, EqualsSoftmaxOfScaledDotProducts) {
+  torch::manual_seed(5);
+  struct Shape {
+    std::int64_t b, t, d, heads;
+    double scale;
+  };
+  for (const Shape& s : std::vector<Shape>{{32, 8, 128, 4, 1.0},
+                                           {1, 7, 1024, 4, 1.0},
+                                           {3, 1, 12, 2, 1.0},
+                                           {2, 5, 15, 3, 1.0},
+                                           {2, 6, 64, 4, 30.0}}) {
+    SCOPED_TRACE("b " + std::to_string(s.b) + " t " + std::to_string(s.t) + " d " +
+                 std::to_string(s.d) + " heads " + std::to_string(s.heads));
+    const torch::Tensor qkv = torch::randn({s.b, s.t, 3 * s.d}) * s.scale;
+    const std::int64_t hd = s.d / s.heads;
+    const auto split = [&](int i) {
+      return qkv.to(torch::kDouble)
+          .slice(2, i * s.d, (i + 1) * s.d)
+          .reshape({s.b, s.t, s.heads, hd})
+          .transpose(1, 2);
+    };
+    const torch::Tensor attn =
+        torch::softmax(torch::matmul(split(0), split(1).transpose(-2, -1)) / std::sqrt(hd), -1);
+    const torch::Tensor want =
+        torch::matmul(attn, split(2)).transpose(1, 2).reshape({s.b, s.t, s.d});
+    const torch::Tensor got = SelfAttention(qkv, s.heads);
+    ASSERT_EQ(got.sizes(), want.sizes());
+    EXPECT_LT((got.to(torch::kDouble) - want).abs().max().item<double>(), 1e-5 * s.scale);
+  }
+  EXPECT_THROW(SelfAttention(torch::randn({1, 2, 10}), 2), std::invalid_argument);  // 10 % 3
+  EXPECT_THROW(SelfAttention(torch::randn({1, 2, 12}), 3), std::invalid_argument);  // 4 % 3
+  EXPECT_THROW(SelfAttention(torch::randn({2, 12}), 2), std::invalid_argument);
 }
 
 }  // namespace

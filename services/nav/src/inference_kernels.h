@@ -1,3 +1,6 @@
+// Inference kernels for the networks' transformer layers (networks.cc), where libtorch's own
+// are slow for our shapes.
+//
 // A linear layer y = x W' + b for inputs of a few rows: LogoNav's decoder on the robot, one
 // step's 7 tokens through 4 transformer layers of 1024 x 4096 weights. There the time is
 // moving 200 MB of weights from memory: OpenBLAS's sgemm repacks the weight operand on every
@@ -48,5 +51,18 @@ torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
 inline torch::Tensor Linear(const torch::nn::Linear& layer, const torch::Tensor& x) {
   return Linear(x, layer->weight, layer->bias);
 }
+
+// Multi-head self-attention over short sequences, the part between the in and out
+// projections: out[b, t, h*hd + c] = sum_s softmax_s(q_t . k_s / sqrt(hd)) v_s[c] for each batch
+// b and head h, where q, k, v are the three d-wide thirds of qkv[b, t] (in_proj's output, the
+// heads side by side in each). libtorch runs this as two bmm over batch x heads matrices of
+// tokens x tokens, and its CPU bmm loops over them one small sgemm call (and three select ops)
+// at a time: a third of MBRA small's decoder time at batch 32 for 8 tokens. Here one pass,
+// written straight into the [B, T, d] layout the out projection reads (no transposes).
+// qkv [B, T, 3d] and out [B, T, d] dense and not aliased; d divisible by heads.
+void SelfAttention(const float* qkv, std::int64_t batch, std::int64_t tokens, std::int64_t d,
+                   std::int64_t heads, float* out);
+// The same on tensors: qkv [B, T, 3d] CPU float32 (made contiguous) -> [B, T, d].
+torch::Tensor SelfAttention(const torch::Tensor& qkv, std::int64_t heads);
 
 }  // namespace erz::nav::internal

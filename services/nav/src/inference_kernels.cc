@@ -1,12 +1,14 @@
-// The few-rows linear kernel (few_rows_linear.h): one body written with GCC vector types,
+// The inference kernels (inference_kernels.h). The few-rows linear kernel: one body written
+// with GCC vector types,
 // instantiated for 16 lanes (AVX-512), 8 lanes (AVX2 + FMA) and plain C++, picked once by the
 // CPU's features. Built with -ffp-contract=fast (CMakeLists.txt) so that a multiply and add
 // are one FMA where the CPU has it.
-#include "few_rows_linear.h"
+#include "inference_kernels.h"
 
 #include <ATen/record_function.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <stdexcept>
 #include <string>
@@ -217,6 +219,70 @@ torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
                      const torch::Tensor& bias) {
   if (FewRowsLinearApplies(x, weight, bias)) return FewRowsLinear(x, weight, bias);
   return torch::linear(x, weight, bias);
+}
+
+namespace {
+
+// a . b with 8 partial sums, which the compiler keeps in vector registers (one running sum
+// would be a chain of dependent adds, unvectorized without -ffast-math).
+float Dot(const float* a, const float* b, std::int64_t n) {
+  float acc[8] = {};
+  std::int64_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    for (int l = 0; l < 8; ++l) acc[l] += a[i + l] * b[i + l];
+  }
+  float sum = 0;
+  for (; i < n; ++i) sum += a[i] * b[i];
+  for (float v : acc) sum += v;
+  return sum;
+}
+
+}  // namespace
+
+void SelfAttention(const float* qkv, std::int64_t batch, std::int64_t tokens, std::int64_t d,
+                   std::int64_t heads, float* out) {
+  const std::int64_t hd = d / heads, row = 3 * d;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+  std::vector<float> p(static_cast<std::size_t>(tokens));
+  for (std::int64_t b = 0; b < batch; ++b) {
+    const float* base = qkv + b * tokens * row;
+    for (std::int64_t h = 0; h < heads; ++h) {
+      const float* k0 = base + d + h * hd;
+      const float* v0 = base + 2 * d + h * hd;
+      for (std::int64_t t = 0; t < tokens; ++t) {
+        const float* q = base + t * row + h * hd;
+        float top = -INFINITY;
+        for (std::int64_t s = 0; s < tokens; ++s) {
+          const float score = Dot(q, k0 + s * row, hd) * scale;
+          p[static_cast<std::size_t>(s)] = score;
+          top = std::max(top, score);
+        }
+        float sum = 0;
+        for (float& e : p) sum += (e = std::exp(e - top));
+        float* o = out + (b * tokens + t) * d + h * hd;
+        std::fill(o, o + hd, 0.0f);
+        for (std::int64_t s = 0; s < tokens; ++s) {
+          const float* v = v0 + s * row;
+          const float weight = p[static_cast<std::size_t>(s)] / sum;
+          for (std::int64_t c = 0; c < hd; ++c) o[c] += weight * v[c];
+        }
+      }
+    }
+  }
+}
+
+torch::Tensor SelfAttention(const torch::Tensor& qkv, std::int64_t heads) {
+  RECORD_FUNCTION("erz::self_attention", std::vector<c10::IValue>{});  // seen by profilers
+  if (qkv.dim() != 3 || qkv.size(2) % 3 != 0 || (qkv.size(2) / 3) % heads != 0 ||
+      !qkv.device().is_cpu() || qkv.scalar_type() != torch::kFloat32) {
+    throw std::invalid_argument("SelfAttention: qkv must be CPU float32 [B, T, 3d] with d "
+                                "divisible by the heads");
+  }
+  const torch::Tensor in = qkv.contiguous();
+  const std::int64_t d = qkv.size(2) / 3;
+  torch::Tensor out = torch::empty({qkv.size(0), qkv.size(1), d}, qkv.options());
+  SelfAttention(in.data_ptr<float>(), qkv.size(0), qkv.size(1), d, heads, out.data_ptr<float>());
+  return out;
 }
 
 }  // namespace erz::nav::internal
