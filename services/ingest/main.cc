@@ -8,6 +8,8 @@
 // --dds-config names a Cyclone XML file (e.g. deploy/dds/loopback.xml); the discovery Tag comes
 // from ERZ_DDS_TAG. Without it, Cyclone is configured from CYCLONEDDS_URI as usual.
 // SIGINT/SIGTERM stop it cleanly; a kill -9 loses nothing that was acked.
+#include <malloc.h>
+
 #include <atomic>
 #include <chrono>
 #include <filesystem>
@@ -50,6 +52,12 @@ int main(int argc, char** argv) {
     std::cerr << "ingest: " << e.what() << "\n";
     return 2;
   }
+
+  // Every chunk arrives in buffers of about 1 MiB (Cyclone's sample, our decoded copies), above
+  // glibc's mmap threshold: each would be a fresh mapping, page-faulted in and unmapped again,
+  // which was a fifth of ingest's CPU time. Kept on the heap and reused instead.
+  mallopt(M_MMAP_MAX, 0);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
 
   // Signals go to the waiting thread below only (Cyclone's threads inherit this mask).
   const erz::StopSignals signals;

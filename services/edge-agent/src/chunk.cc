@@ -39,9 +39,7 @@ std::string EncodeRecord(RecordType type, double t_unix_s, std::string_view payl
   return out;
 }
 
-// Decodes records from the front of `bytes`; stops at the first torn or corrupt one and returns
-// how many bytes were valid.
-std::size_t DecodeRecords(std::string_view bytes, std::vector<Record>* records) {
+std::size_t DecodeRecordViews(std::string_view bytes, std::vector<RecordView>* records) {
   std::size_t at = 0;
   while (bytes.size() - at >= kFrameHeaderBytes) {
     const uint32_t len = GetU32(bytes, at);
@@ -50,20 +48,20 @@ std::size_t DecodeRecords(std::string_view bytes, std::vector<Record>* records) 
     const std::string_view body = bytes.substr(at + kFrameHeaderBytes, len);
     if (crc32(0, reinterpret_cast<const Bytef*>(body.data()), static_cast<uInt>(body.size())) != crc) break;
     if (records != nullptr) {
-      Record r;
+      RecordView r;
       r.type = static_cast<RecordType>(static_cast<uint8_t>(body[0]));
       std::memcpy(&r.t_unix_s, body.data() + 1, 8);
-      r.payload.assign(body.substr(kBodyHeaderBytes));
-      records->push_back(std::move(r));
+      r.payload = body.substr(kBodyHeaderBytes);
+      records->push_back(r);
     }
     at += kFrameHeaderBytes + len;
   }
   return at;
 }
 
-std::vector<Record> ParseChunk(std::string_view bytes) {
-  std::vector<Record> records;
-  if (DecodeRecords(bytes, &records) != bytes.size()) {
+std::vector<RecordView> ParseChunkViews(std::string_view bytes) {
+  std::vector<RecordView> records;
+  if (DecodeRecordViews(bytes, &records) != bytes.size()) {
     throw std::runtime_error("chunk is torn or corrupt after " + std::to_string(records.size()) + " records");
   }
   if (records.empty() || records.front().type != RecordType::kChunkHeader) {
@@ -71,5 +69,26 @@ std::vector<Record> ParseChunk(std::string_view bytes) {
   }
   return records;
 }
+
+namespace {
+
+std::vector<Record> Copies(const std::vector<RecordView>& views) {
+  std::vector<Record> records;
+  records.reserve(views.size());
+  for (const RecordView& v : views) records.push_back({v.type, v.t_unix_s, std::string(v.payload)});
+  return records;
+}
+
+}  // namespace
+
+std::size_t DecodeRecords(std::string_view bytes, std::vector<Record>* records) {
+  if (records == nullptr) return DecodeRecordViews(bytes, nullptr);
+  std::vector<RecordView> views;
+  const std::size_t valid = DecodeRecordViews(bytes, &views);
+  for (Record& r : Copies(views)) records->push_back(std::move(r));
+  return valid;
+}
+
+std::vector<Record> ParseChunk(std::string_view bytes) { return Copies(ParseChunkViews(bytes)); }
 
 }  // namespace erz::edge

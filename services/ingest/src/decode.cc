@@ -33,7 +33,7 @@ std::string TypeName(RecordType t) {
   return "type " + std::to_string(static_cast<int>(t));
 }
 
-json ParseJson(const edge::Record& r, std::size_t index) {
+json ParseJson(const edge::RecordView& r, std::size_t index) {
   try {
     json j = json::parse(r.payload);
     if (!j.is_object()) throw CorruptChunkError("not an object");
@@ -60,7 +60,7 @@ sj::parser& ThreadParser() {
 }
 
 // Record `index` as a JSON object, valid until the thread's next ParseObject.
-sj::object ParseObject(const edge::Record& r, std::size_t index) {
+sj::object ParseObject(const edge::RecordView& r, std::size_t index) {
   thread_local std::string normalized;
   sj::element doc;
   simdjson::error_code error = ThreadParser().parse(r.payload).get(doc);
@@ -130,9 +130,9 @@ void Widen(ImuExtents& e, std::size_t kind, double t) {
 }
 
 // Header checks shared by DecodeChunk and ImuExtentsOf.
-std::vector<edge::Record> Parse(std::string_view payload) {
+std::vector<edge::RecordView> Parse(std::string_view payload) {
   try {
-    return edge::ParseChunk(payload);
+    return edge::ParseChunkViews(payload);
   } catch (const std::runtime_error& e) {
     throw CorruptChunkError(std::string("corrupt: ") + e.what());
   }
@@ -141,7 +141,7 @@ std::vector<edge::Record> Parse(std::string_view payload) {
 }  // namespace
 
 DecodedChunk DecodeChunk(std::string_view payload) {
-  std::vector<edge::Record> records = Parse(payload);
+  const std::vector<edge::RecordView> records = Parse(payload);
   DecodedChunk out;
   {
     const json header = ParseJson(records.front(), 0);
@@ -166,7 +166,7 @@ DecodedChunk DecodeChunk(std::string_view payload) {
   std::vector<Rpm> rpms;
   std::array<double, 3> newest{-INFINITY, -INFINITY, -INFINITY};  // per inner IMU kind
   for (std::size_t i = 1; i < records.size(); ++i) {
-    edge::Record& r = records[i];
+    const edge::RecordView& r = records[i];
     if (out.last) {
       throw CorruptChunkError("corrupt: record " + std::to_string(i) + " follows the episode end");
     }
@@ -232,7 +232,7 @@ DecodedChunk DecodeChunk(std::string_view payload) {
         DecodedFrame f;
         f.t_unix_s = r.t_unix_s;
         std::tie(f.width, f.height) = JpegSize(r.payload);
-        f.jpeg = std::move(r.payload);
+        f.jpeg = r.payload;
         out.frames.push_back(f);
         break;
       }
@@ -259,7 +259,7 @@ DecodedChunk DecodeChunk(std::string_view payload) {
 
 ImuExtents ImuExtentsOf(std::string_view payload) {
   ImuExtents e;
-  const std::vector<edge::Record> records = Parse(payload);
+  const std::vector<edge::RecordView> records = Parse(payload);
   const char* keys[3] = {"accels", "gyros", "mags"};
   for (std::size_t i = 1; i < records.size(); ++i) {
     if (records[i].type != RecordType::kTelemetry) continue;

@@ -161,16 +161,16 @@ void DecodeChunkFrames(const storage::BlobStore& blobs, const std::string& episo
                        const std::function<void(std::int64_t, std::int64_t)>& progress) {
   const storage::Frame& first = frames[which.front()];
   const std::vector<std::uint8_t> bytes = GetBlob(blobs, episode_id, first);
-  std::vector<edge::Record> records;
+  std::vector<edge::RecordView> records;
   try {
-    records = edge::ParseChunk(
+    records = edge::ParseChunkViews(
         std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
   } catch (const std::exception& e) {
     throw std::runtime_error(FrameName(episode_id, first) + " cannot be decoded: " + e.what());
   }
-  std::vector<const std::string*> jpegs;
-  for (const edge::Record& r : records) {
-    if (r.type == edge::RecordType::kFrame) jpegs.push_back(&r.payload);
+  std::vector<std::string_view> jpegs;
+  for (const edge::RecordView& r : records) {
+    if (r.type == edge::RecordType::kFrame) jpegs.push_back(r.payload);
   }
   for (int i : which) {
     const storage::Frame& f = frames[i];
@@ -178,7 +178,7 @@ void DecodeChunkFrames(const storage::BlobStore& blobs, const std::string& episo
       throw std::runtime_error(FrameName(episode_id, f) + " cannot be decoded: the chunk has only " +
                                std::to_string(jpegs.size()) + " frames");
     }
-    const std::string& jpeg = *jpegs[static_cast<std::size_t>(f.index_in_blob)];
+    const std::string_view jpeg = jpegs[static_cast<std::size_t>(f.index_in_blob)];
     DecodeJpeg(episode_id, f,
                cv::Mat(1, static_cast<int>(jpeg.size()), CV_8U, const_cast<char*>(jpeg.data())),
                out + i * kFrameBytes);

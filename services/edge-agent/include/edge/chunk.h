@@ -36,6 +36,14 @@ struct Record {
   std::string payload;
 };
 
+// A record read in place: payload views the bytes it was decoded from, which must outlive it
+// (ingest reads a 1 MiB chunk without copying its frames).
+struct RecordView {
+  RecordType type = RecordType::kControl;
+  double t_unix_s = 0;
+  std::string_view payload;
+};
+
 inline constexpr std::size_t kFrameHeaderBytes = 8;  // u32 length + u32 crc
 inline constexpr std::size_t kBodyHeaderBytes = 9;   // u8 type + f64 time
 
@@ -47,5 +55,8 @@ std::size_t DecodeRecords(std::string_view bytes, std::vector<Record>* records);
 // A whole chunk's records. Throws std::runtime_error when it is torn or corrupt (naming how
 // many records were whole) or does not start with a header record.
 std::vector<Record> ParseChunk(std::string_view bytes);
+// DecodeRecords and ParseChunk as views into `bytes` (no copies).
+std::size_t DecodeRecordViews(std::string_view bytes, std::vector<RecordView>* records);
+std::vector<RecordView> ParseChunkViews(std::string_view bytes);
 
 }  // namespace erz::edge

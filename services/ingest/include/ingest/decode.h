@@ -59,7 +59,7 @@ struct ImuExtents {
 
 struct DecodedFrame {
   double t_unix_s = 0;
-  std::string jpeg;
+  std::string_view jpeg;  // inside the payload DecodeChunk read (not copied)
   std::int32_t width = 0;  // from the JPEG's SOF marker; 0 when it has none
   std::int32_t height = 0;
 };
@@ -86,6 +86,7 @@ struct DecodedChunk {
 // Parses `payload` (edge::ParseChunk, edge/chunk.h) and decodes every record. Throws CorruptChunkError when the
 // framing is torn, the header is missing or malformed, a JSON record does not parse, or a
 // kEpisodeEnd is not the last record.
+// The frames' JPEGs are views into `payload`, which must outlive the result.
 DecodedChunk DecodeChunk(std::string_view payload);
 
 // The inner times of one chunk's IMU arrays (cheaper than DecodeChunk when only they matter).
