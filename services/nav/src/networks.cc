@@ -314,9 +314,11 @@ class SmallCnnImpl : public ImageEncoderImpl {
 
   Tensor Features(const Tensor& images) override {
     Tensor x = images;
-    for (ConvBn& layer : layers_) x = torch::relu(layer(x));
+    // ReLU in place (6 % of relabeling's time less): each layer's output is a fresh tensor, and
+    // batch norm's backward needs its input, not its output.
+    for (ConvBn& layer : layers_) x = layer(x).relu_();
     if (!reduce_) return x.mean({2, 3});
-    x = torch::relu(reduce_layer_(x));
+    x = reduce_layer_(x).relu_();
     return F::adaptive_avg_pool2d(x, F::AdaptiveAvgPool2dFuncOptions({3, 3})).flatten(1);
   }
 

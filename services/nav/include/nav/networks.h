@@ -44,8 +44,11 @@
 // without gradients (c10::InferenceMode or torch::NoGradGuard) also takes inference-only
 // shortcuts, with the same outputs within float rounding (1e-5 in the tests): batch norm folded
 // into the convolution before it, EfficientNet's activations channels-last, and each encoder
-// layer as PyTorch's fused kernel (at::_transformer_encoder_layer_fwd, nn.TransformerEncoderLayer's
-// own fast path). Eval mode with gradients runs op by op.
+// layer on the CPU op by op on our kernels (src/inference_kernels.h: the attention in one pass,
+// and linear layers of at most 16 rows, a robot's batch of one, reading the weights once at
+// memory speed); on a GPU as PyTorch's fused kernel (at::_transformer_encoder_layer_fwd,
+// nn.TransformerEncoderLayer's own fast path). Eval mode with gradients runs op by op on
+// torch's ops.
 //
 // Thread safety: a module is used by one thread at a time (torch's rule).
 #pragma once
