@@ -115,6 +115,17 @@ template <class V>
   }
 }
 
+using KernelFn = void (*)(const float*, std::int64_t, std::int64_t, const float*, std::int64_t,
+                          const float*, float*);
+
+void KernelPlain(const float* x, std::int64_t m, std::int64_t k, const float* w, std::int64_t n,
+                 const float* bias, float* y) {
+  Kernel<Vec8>(x, m, k, w, n, bias, y);
+}
+
+// The x86-64 instantiations; elsewhere (an arm64 rover) the plain one, whose 8-lane vectors the
+// compiler maps to the target's own (NEON: two 4-lane registers).
+#if defined(__x86_64__)
 __attribute__((target("avx512f"))) void Kernel512(const float* x, std::int64_t m,
                                                   std::int64_t k, const float* w, std::int64_t n,
                                                   const float* bias, float* y) {
@@ -126,14 +137,9 @@ __attribute__((target("avx2,fma"))) void Kernel256(const float* x, std::int64_t 
                                                    const float* bias, float* y) {
   Kernel<Vec8>(x, m, k, w, n, bias, y);
 }
-
-void KernelPlain(const float* x, std::int64_t m, std::int64_t k, const float* w, std::int64_t n,
-                 const float* bias, float* y) {
-  Kernel<Vec8>(x, m, k, w, n, bias, y);
-}
-
-using KernelFn = void (*)(const float*, std::int64_t, std::int64_t, const float*, std::int64_t,
-                          const float*, float*);
+#else
+constexpr KernelFn Kernel512 = KernelPlain, Kernel256 = KernelPlain;  // never picked
+#endif
 
 KernelFn KernelFor(FewRowsIsa isa) {
   switch (isa) {
@@ -162,16 +168,14 @@ bool Dense(const torch::Tensor& t) {
 }  // namespace
 
 bool FewRowsIsaSupported(FewRowsIsa isa) {
+  if (isa == FewRowsIsa::kPlain) return true;
+#if defined(__x86_64__)
   __builtin_cpu_init();
-  switch (isa) {
-    case FewRowsIsa::kAvx512:
-      return __builtin_cpu_supports("avx512f");
-    case FewRowsIsa::kAvx2:
-      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case FewRowsIsa::kPlain:
-      break;
-  }
-  return true;
+  if (isa == FewRowsIsa::kAvx512) return __builtin_cpu_supports("avx512f");
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+#else
+  return false;
+#endif
 }
 
 void FewRowsLinearWith(FewRowsIsa isa, const float* x, std::int64_t m, std::int64_t k,
