@@ -78,6 +78,7 @@ template <class V>
                                           const float* w, std::int64_t n, const float* bias,
                                           float* y) {
   constexpr std::int64_t kChunk = 16;
+  if (m == 0 || n == 0) return;  // nothing to write (and no blocks to spread prefetches over)
   for (std::int64_t t = 0; t < m; ++t) {
     for (std::int64_t o = 0; o < n; ++o) y[t * n + o] = bias ? bias[o] : 0.0f;
   }

@@ -76,6 +76,8 @@ TEST(FewRowsLinearTest, AppliesOnlyWithoutAutogradToFewDenseFloatRows) {
                                 1e-5, 1e-5));
     EXPECT_EQ(FewRowsLinear(torch::randn({2, 3, 8}), w, b).sizes().vec(),
               (std::vector<std::int64_t>{2, 3, 4}));
+    EXPECT_EQ(FewRowsLinear(torch::randn({0, 8}), w, b).sizes().vec(),  // an empty batch
+              (std::vector<std::int64_t>{0, 4}));
   }
   // With autograd on parameters that need gradients: torch's linear, which records them.
   const torch::Tensor trained = torch::randn({4, 8}).requires_grad_();
