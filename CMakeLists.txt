@@ -89,6 +89,15 @@ find_package(benchmark REQUIRED)
 if(ERZ_WITH_TORCH)
   # Only the learning targets link it; finding it here keeps one place that says where it is.
   find_package(Torch QUIET)
+  if(TORCH_FOUND)
+    # oneDNN, which libtorch runs its CPU convolutions on: the inference kernels call its sgemm
+    # (services/nav/src/inference_kernels.h). Debian's libdnnl-dev (scripts/setup).
+    find_path(DNNL_INCLUDE_DIR oneapi/dnnl/dnnl.h)
+    find_library(DNNL_LIBRARY dnnl)
+    if(NOT DNNL_INCLUDE_DIR OR NOT DNNL_LIBRARY)
+      message(FATAL_ERROR "libtorch was found but oneDNN's headers were not: apt-get install libdnnl-dev")
+    endif()
+  endif()
 endif()
 
 if(ERZ_SANITIZE)

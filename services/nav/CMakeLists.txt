@@ -27,10 +27,12 @@ if(TORCH_FOUND)
   target_include_directories(erz_nav_infer PUBLIC include)
   # Its kernel's helpers are file-local names; outside the unity batch they cannot collide.
   set_source_files_properties(src/inference_kernels.cc PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON
-                              COMPILE_OPTIONS "-ffp-contract=fast")
+                              COMPILE_OPTIONS "-ffp-contract=fast;-O3")
   # libtorch's headers are third-party: SYSTEM keeps our warning flags off them.
   target_include_directories(erz_nav_infer SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
-  target_link_libraries(erz_nav_infer PUBLIC erz_nav_core erz_common ${TORCH_LIBRARIES})
+  target_link_libraries(erz_nav_infer PUBLIC erz_nav_core erz_common ${TORCH_LIBRARIES}
+                        PRIVATE ${DNNL_LIBRARY})
+  target_include_directories(erz_nav_infer SYSTEM PRIVATE ${DNNL_INCLUDE_DIR})
   target_compile_definitions(erz_nav_infer PUBLIC ERZ_HAVE_TORCH=1)
   # <torch/torch.h> costs about 30 s per translation unit to parse; precompiled it costs a few.
   # One precompiled header (about 600 MB, 40 s to build) for every target that includes libtorch:

@@ -418,6 +418,26 @@ void PutNormalizedFrame(const EpisodeData& e, int frame, float* out) {
   PutFrame(e, frame, out);
 }
 
+void PutNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out, int stride) {
+  CheckFrames(e);
+  if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
+    throw std::invalid_argument("PutNormalizedFrameChannelsLast: frame " + std::to_string(frame) +
+                                " out of range for episode " + e.episode_id);
+  }
+  if (stride < 3) {
+    throw std::invalid_argument("PutNormalizedFrameChannelsLast: stride " +
+                                std::to_string(stride) + " < 3");
+  }
+  const NormTable& norm = Norm();
+  const std::uint8_t* src = e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
+  for (std::int64_t i = 0; i < kPlane; ++i) {
+    float* d = out + i * stride;
+    d[0] = norm.value[0][src[i]];
+    d[1] = norm.value[1][src[kPlane + i]];
+    d[2] = norm.value[2][src[2 * kPlane + i]];
+  }
+}
+
 std::optional<RelabelFrames> RelabelFramesOf(const EpisodeData& e, int label) {
   if (label < 0 || label >= static_cast<int>(e.labels.size()) ||
       e.label_frame.size() != e.labels.size()) {

@@ -6,6 +6,7 @@
 #include "inference_kernels.h"
 
 #include <ATen/record_function.h>
+#include <oneapi/dnnl/dnnl.h>
 
 #include <algorithm>
 #include <cmath>
@@ -194,17 +195,67 @@ void FewRowsLinear(const float* x, std::int64_t m, std::int64_t k, const float* 
   kernel(x, m, k, w, n, bias, y);
 }
 
-bool FewRowsLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
-                          const torch::Tensor& bias) {
+namespace {
+
+// No autograd, CPU float32, weight [n, k] dense, x [..., k] with k > 0, bias undefined or [n]
+// dense: what both of our linear kernels need.
+bool OwnLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                      const torch::Tensor& bias) {
   if (torch::GradMode::is_enabled() &&
       (x.requires_grad() || weight.requires_grad() || (bias.defined() && bias.requires_grad()))) {
     return false;
   }
   if (!x.defined() || !weight.defined() || x.dim() < 1 || weight.dim() != 2) return false;
   if (!x.device().is_cpu() || x.scalar_type() != torch::kFloat32 || !Dense(weight)) return false;
+  if (weight.scalar_type() != torch::kFloat32) return false;
   const std::int64_t k = weight.size(1);
-  if (x.size(-1) != k || k == 0 || x.numel() / k > kFewRows) return false;
-  return !bias.defined() || (Dense(bias) && bias.dim() == 1 && bias.size(0) == weight.size(0));
+  if (x.size(-1) != k || k == 0) return false;
+  return !bias.defined() || (Dense(bias) && bias.dim() == 1 && bias.size(0) == weight.size(0) &&
+                             bias.scalar_type() == torch::kFloat32);
+}
+
+torch::Tensor OutputOf(const torch::Tensor& x, std::int64_t n) {
+  std::vector<std::int64_t> shape = x.sizes().vec();
+  shape.back() = n;
+  return torch::empty(shape, x.options());
+}
+
+}  // namespace
+
+bool FewRowsLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                          const torch::Tensor& bias) {
+  return OwnLinearApplies(x, weight, bias) && x.numel() / weight.size(1) <= kFewRows;
+}
+
+bool GemmLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                       const torch::Tensor& bias) {
+  return OwnLinearApplies(x, weight, bias);
+}
+
+torch::Tensor GemmLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                         const torch::Tensor& bias) {
+  RECORD_FUNCTION("erz::gemm_linear", std::vector<c10::IValue>{});  // seen by profilers
+  const torch::Tensor xc = x.contiguous();
+  const std::int64_t k = weight.size(1), n = weight.size(0), m = xc.numel() / k;
+  torch::Tensor y = OutputOf(x, n);
+  if (m == 0 || n == 0) return y;
+  float* out = y.data_ptr<float>();
+  float beta = 0;
+  if (bias.defined()) {
+    // sgemm adds to the bias rows (beta = 1): no second pass over y.
+    const float* b = bias.data_ptr<float>();
+    for (std::int64_t r = 0; r < m; ++r) std::memcpy(out + r * n, b, sizeof(float) * n);
+    beta = 1;
+  }
+  // Row-major y[m, n] = x[m, k] * w[n, k]' (+ y); oneDNN's threads are the OpenMP ones libtorch
+  // sets (at::set_num_threads).
+  const dnnl_status_t status = dnnl_sgemm('N', 'T', m, n, k, 1.0f, xc.data_ptr<float>(), k,
+                                          weight.data_ptr<float>(), k, beta, out, n);
+  if (status != dnnl_success) {
+    throw std::runtime_error("GemmLinear: dnnl_sgemm failed with status " +
+                             std::to_string(static_cast<int>(status)));
+  }
+  return y;
 }
 
 torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
@@ -212,9 +263,7 @@ torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
   RECORD_FUNCTION("erz::few_rows_linear", std::vector<c10::IValue>{});  // seen by profilers
   const torch::Tensor xc = x.contiguous();
   const std::int64_t k = weight.size(1), n = weight.size(0), m = xc.numel() / k;
-  std::vector<std::int64_t> shape = x.sizes().vec();
-  shape.back() = n;
-  torch::Tensor y = torch::empty(shape, x.options());
+  torch::Tensor y = OutputOf(x, n);
   FewRowsLinear(xc.data_ptr<float>(), m, k, weight.data_ptr<float>(), n,
                 bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>());
   return y;
@@ -222,8 +271,9 @@ torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
 
 torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
                      const torch::Tensor& bias) {
-  if (FewRowsLinearApplies(x, weight, bias)) return FewRowsLinear(x, weight, bias);
-  return torch::linear(x, weight, bias);
+  if (!OwnLinearApplies(x, weight, bias)) return torch::linear(x, weight, bias);
+  if (x.numel() / weight.size(1) <= kFewRows) return FewRowsLinear(x, weight, bias);
+  return GemmLinear(x, weight, bias);
 }
 
 namespace {
@@ -288,6 +338,65 @@ torch::Tensor SelfAttention(const torch::Tensor& qkv, std::int64_t heads) {
   torch::Tensor out = torch::empty({qkv.size(0), qkv.size(1), d}, qkv.options());
   SelfAttention(in.data_ptr<float>(), qkv.size(0), qkv.size(1), d, heads, out.data_ptr<float>());
   return out;
+}
+
+bool AvgPool2x2Applies(const torch::Tensor& x) {
+  if (torch::GradMode::is_enabled() && x.requires_grad()) return false;
+  if (!x.defined() || x.dim() != 4 || !x.device().is_cpu() || x.scalar_type() != torch::kFloat32) {
+    return false;
+  }
+  if (x.size(2) % 2 != 0 || x.size(3) % 2 != 0) return false;
+  return x.is_contiguous() || x.is_contiguous(torch::MemoryFormat::ChannelsLast);
+}
+
+torch::Tensor AvgPool2x2(const torch::Tensor& x) {
+  RECORD_FUNCTION("erz::avg_pool_2x2", std::vector<c10::IValue>{});  // seen by profilers
+  if (!AvgPool2x2Applies(x)) {
+    throw std::invalid_argument("AvgPool2x2: x must be CPU float32 [N, C, H, W] with even H and W, "
+                                "contiguous or channels-last contiguous, without autograd");
+  }
+  const std::int64_t n = x.size(0), c = x.size(1), h = x.size(2), w = x.size(3);
+  const std::int64_t oh = h / 2, ow = w / 2;
+  // (a + b + c + d) / 4 in that order, as avg_pool2d sums its window (row by row).
+  const auto mean4 = [](float a, float b, float c, float d) { return (((a + b) + c) + d) / 4.0f; };
+  const float* in = x.data_ptr<float>();
+  if (x.is_contiguous()) {
+    torch::Tensor y = torch::empty({n, c, oh, ow}, x.options());
+    float* out = y.data_ptr<float>();
+    for (std::int64_t plane = 0; plane < n * c; ++plane) {
+      const float* src = in + plane * h * w;
+      float* dst = out + plane * oh * ow;
+      for (std::int64_t r = 0; r < oh; ++r) {
+        const float* top = src + 2 * r * w;
+        const float* bottom = top + w;
+        for (std::int64_t q = 0; q < ow; ++q) {
+          dst[r * ow + q] = mean4(top[2 * q], top[2 * q + 1], bottom[2 * q], bottom[2 * q + 1]);
+        }
+      }
+    }
+    return y;
+  }
+  // Channels last: a pixel's c channels side by side, rows of w * c floats.
+  torch::Tensor y = torch::empty({n, c, oh, ow}, x.options().memory_format(torch::MemoryFormat::ChannelsLast));
+  float* out = y.data_ptr<float>();
+  const std::int64_t row = w * c;
+  for (std::int64_t image = 0; image < n; ++image) {
+    const float* src = in + image * h * row;
+    float* dst = out + image * oh * ow * c;
+    for (std::int64_t r = 0; r < oh; ++r) {
+      const float* top = src + 2 * r * row;
+      const float* bottom = top + row;
+      float* o = dst + r * ow * c;
+      for (std::int64_t q = 0; q < ow; ++q) {
+        const float* t0 = top + 2 * q * c;
+        const float* b0 = bottom + 2 * q * c;
+        for (std::int64_t ch = 0; ch < c; ++ch) {
+          o[q * c + ch] = mean4(t0[ch], t0[c + ch], b0[ch], b0[c + ch]);
+        }
+      }
+    }
+  }
+  return y;
 }
 
 }  // namespace erz::nav::internal

@@ -45,7 +45,17 @@ bool FewRowsLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
 torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
                             const torch::Tensor& bias);
 
-// torch::linear, through FewRowsLinear where it applies.
+// torch::linear(x, weight, bias) for more rows, through oneDNN's sgemm (the library libtorch
+// already runs its convolutions on): with its AVX-512 kernels about 2x the OpenBLAS sgemm
+// libtorch calls (OpenBLAS 0.3.21 takes this Zen 5 for a Haswell) on MBRA small's decoder
+// shapes at batch 32 (256 x 128 by 128 x 128 ... 512: 200 against 85-110 GFLOP/s on one
+// core). Applies where FewRowsLinear does, for any number of rows.
+bool GemmLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
+                       const torch::Tensor& bias);
+torch::Tensor GemmLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                         const torch::Tensor& bias);
+
+// torch::linear, through FewRowsLinear or GemmLinear where they apply.
 torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
                      const torch::Tensor& bias);
 inline torch::Tensor Linear(const torch::nn::Linear& layer, const torch::Tensor& x) {
@@ -64,5 +74,14 @@ void SelfAttention(const float* qkv, std::int64_t batch, std::int64_t tokens, st
                    std::int64_t heads, float* out);
 // The same on tensors: qkv [B, T, 3d] CPU float32 (made contiguous) -> [B, T, d].
 torch::Tensor SelfAttention(const torch::Tensor& qkv, std::int64_t heads);
+
+// A 2 x 2 average pool with stride 2 (avg_pool2d(x, 2)): the half-resolution context frames.
+// libtorch 1.13's CPU kernel runs it at about 3 GB/s, half of MBRA small's context-token time at
+// batch 32. Applies (AvgPool2x2Applies) without autograd to CPU float32 [N, C, H, W] with even H
+// and W, dense in the contiguous or the channels-last layout; the result has x's layout. Sums
+// each window in avg_pool2d's order: equal to it bit for bit. Throws std::invalid_argument where
+// it does not apply.
+bool AvgPool2x2Applies(const torch::Tensor& x);
+torch::Tensor AvgPool2x2(const torch::Tensor& x);
 
 }  // namespace erz::nav::internal

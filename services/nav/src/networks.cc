@@ -524,6 +524,13 @@ torch::nn::Sequential Head(int in, int out) {
   return torch::nn::Sequential(torch::nn::Linear(in, out));
 }
 
+// The half-resolution context frames: avg_pool2d(frames, 2), in inference on the CPU on
+// inference_kernels.h's kernel (equal bit for bit).
+Tensor HalfResolution(const Tensor& frames) {
+  if (internal::AvgPool2x2Applies(frames)) return internal::AvgPool2x2(frames);
+  return F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2));
+}
+
 // obs [B, 18, H, W] -> tokens [B, 6, d]: the frames are encoded as one batch, frame-major.
 // With half_res_context the 5 older frames are one batch at half resolution and the newest
 // another at full resolution.
@@ -542,7 +549,7 @@ Tensor EncodeFrames(ImageEncoderImpl& encoder, torch::nn::Linear& compress, cons
                      .reshape({b, kOlder, 3, obs.size(2), obs.size(3)})
                      .transpose(0, 1)
                      .reshape({kOlder * b, 3, obs.size(2), obs.size(3)});
-  older = F::avg_pool2d(older, F::AvgPool2dFuncOptions(2));
+  older = HalfResolution(older);
   Tensor older_tokens = internal::Linear(compress, encoder.Features(older));
   older_tokens = older_tokens.reshape({kOlder, b, older_tokens.size(1)}).transpose(0, 1);
   Tensor newest =
@@ -761,7 +768,7 @@ Tensor MbraNetImpl::ObsTokens(const Tensor& frames, FrameRole role) {
   Parts& p = *parts_;
   return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(
       role == FrameRole::kContext && config_.half_res_context
-          ? F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))
+          ? HalfResolution(frames)
           : frames));
 }
 
@@ -852,7 +859,7 @@ Tensor LogoNavNetImpl::FrameTokens(const Tensor& frames, FrameRole role) {
   // EncodeFrames's two paths, one role at a time.
   if (role == FrameRole::kContext && config_.half_res_context) {
     return internal::Linear(p.compress_obs_enc, 
-        p.obs_encoder->Features(F::avg_pool2d(frames, F::AvgPool2dFuncOptions(2))));
+        p.obs_encoder->Features(HalfResolution(frames)));
   }
   return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(frames));
 }

@@ -80,14 +80,21 @@ struct RelabelScalars {
 
 constexpr std::int64_t kFramePixels = 3 * static_cast<std::int64_t>(kImageSize) * kImageSize;
 
-// [n, 3, 96, 96] normalized frames `frames` of the episode, on `device`.
+// The encoders' input batches are channels-last (what oneDNN's convolutions want, a pixel's
+// channels side by side): about 15 % faster per newest-role or goal token than the contiguous
+// layout (MBRA small, batch 32, one core), and the same values.
+const auto kChannelsLast =
+    torch::TensorOptions().dtype(torch::kFloat32).memory_format(torch::MemoryFormat::ChannelsLast);
+
+// [n, 3, 96, 96] normalized frames `frames` of the episode (channels-last), on `device`.
 torch::Tensor FrameBatch(const EpisodeData& e, const std::vector<int>& frames,
                          torch::Device device) {
   torch::Tensor batch = torch::empty(
-      {static_cast<std::int64_t>(frames.size()), 3, kImageSize, kImageSize}, torch::kFloat32);
+      {static_cast<std::int64_t>(frames.size()), 3, kImageSize, kImageSize}, kChannelsLast);
   float* out = batch.data_ptr<float>();
   for (std::size_t i = 0; i < frames.size(); ++i) {
-    PutNormalizedFrame(e, frames[i], out + static_cast<std::int64_t>(i) * kFramePixels);
+    PutNormalizedFrameChannelsLast(e, frames[i], out + static_cast<std::int64_t>(i) * kFramePixels,
+                                   3);
   }
   return batch.to(device);
 }
@@ -169,7 +176,7 @@ MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& e, torch::Devi
       const std::int64_t count = std::min<std::int64_t>(batch_size, n - first);
       torch::Tensor rows = torch::empty({count * kContextFrames}, torch::kLong);
       std::int64_t* row = rows.data_ptr<std::int64_t>();
-      torch::Tensor pairs = torch::empty({count, 6, kImageSize, kImageSize});
+      torch::Tensor pairs = torch::empty({count, 6, kImageSize, kImageSize}, kChannelsLast);
       for (std::int64_t i = 0; i < count; ++i) {
         const RelabelFrames& f = inputs[static_cast<std::size_t>(first + i)];
         for (int k = 0; k < kContextFrames; ++k) {
@@ -179,8 +186,8 @@ MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& e, torch::Devi
                                             : context_row[frame];
         }
         float* pair = pairs.data_ptr<float>() + i * 2 * kFramePixels;
-        PutNormalizedFrame(e, f.context[kContextFrames - 1], pair);
-        PutNormalizedFrame(e, f.goal, pair + kFramePixels);
+        PutNormalizedFrameChannelsLast(e, f.context[kContextFrames - 1], pair, 6);
+        PutNormalizedFrameChannelsLast(e, f.goal, pair + 3, 6);
       }
       const torch::Tensor obs_tokens =
           table.index_select(0, rows.to(device)).view({count, kContextFrames, table.size(1)});

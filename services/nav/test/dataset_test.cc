@@ -601,6 +601,33 @@ TEST(Dataset, ContextFramesAtTheRightTimes) {
   EXPECT_THROW(ContextObs(e, 10000), std::invalid_argument);
 }
 
+// The channels-last writer: the same values as PutNormalizedFrame, each pixel's channels side by
+// side at the stride given (3: a frame; 6: the second half of a [newest, goal] pair).
+TEST(Dataset, ChannelsLastFramesHoldTheSameValues) {
+  EpisodeData e;
+  e.episode_id = "cl";
+  e.frames = torch::randint(0, 256, {2, 3, 96, 96}, torch::kUInt8);
+  e.frame_t = {1.0, 1.1};
+  e.frame_segment = {0, 0};
+  e.frame_pose = {Pose2{}, Pose2{}};
+  torch::Tensor planar = torch::empty({1, 3, 96, 96});
+  PutNormalizedFrame(e, 1, planar.data_ptr<float>());
+  torch::Tensor one =
+      torch::empty({1, 3, 96, 96}, torch::TensorOptions().memory_format(torch::MemoryFormat::ChannelsLast));
+  PutNormalizedFrameChannelsLast(e, 1, one.data_ptr<float>(), 3);
+  EXPECT_TRUE(torch::equal(one, planar));
+  torch::Tensor pair = torch::full({1, 6, 96, 96}, 1e30f).contiguous(torch::MemoryFormat::ChannelsLast);
+  PutNormalizedFrameChannelsLast(e, 0, pair.data_ptr<float>(), 6);
+  PutNormalizedFrameChannelsLast(e, 1, pair.data_ptr<float>() + 3, 6);
+  torch::Tensor first = torch::empty({1, 3, 96, 96});
+  PutNormalizedFrame(e, 0, first.data_ptr<float>());
+  EXPECT_TRUE(torch::equal(pair, torch::cat({first, planar}, 1)));
+  EXPECT_THROW(PutNormalizedFrameChannelsLast(e, 2, one.data_ptr<float>(), 3),
+               std::invalid_argument);
+  EXPECT_THROW(PutNormalizedFrameChannelsLast(e, 0, one.data_ptr<float>(), 2),
+               std::invalid_argument);
+}
+
 TEST(Dataset, MbraGoalsMaskPastCommandsAndSegmentEnds) {
   const Synthetic syn;
   const EpisodeData& e = syn.e;

@@ -86,6 +86,80 @@ TEST(FewRowsLinearTest, AppliesOnlyWithoutAutogradToFewDenseFloatRows) {
   EXPECT_TRUE(y.requires_grad());
 }
 
+// oneDNN's sgemm behind GemmLinear, against torch::linear in double: MBRA small's decoder
+// shapes at batch 32, odd sizes, leading batch dimensions, a strided x, no bias, empty batches.
+TEST(GemmLinearTest, EqualsTorchLinear) {
+  torch::manual_seed(4);
+  struct Shape {
+    std::vector<std::int64_t> x;
+    std::int64_t n;
+  };
+  torch::NoGradGuard no_grad;
+  for (const Shape& s : std::vector<Shape>{{{256, 128}, 384},
+                                           {{32, 8, 512}, 128},
+                                           {{17, 3}, 5},
+                                           {{1, 1}, 1},
+                                           {{40, 3456}, 7}}) {
+    for (bool with_bias : {true, false}) {
+      const std::int64_t k = s.x.back();
+      SCOPED_TRACE("rows " + std::to_string(torch::randn(s.x).numel() / k) + " k " +
+                   std::to_string(k) + " n " + std::to_string(s.n) +
+                   (with_bias ? " bias" : " no bias"));
+      const torch::Tensor x = torch::randn(s.x), w = torch::randn({s.n, k});
+      const torch::Tensor b = with_bias ? torch::randn({s.n}) : torch::Tensor();
+      ASSERT_TRUE(GemmLinearApplies(x, w, b));
+      const torch::Tensor got = GemmLinear(x, w, b);
+      const torch::Tensor want = torch::linear(x.to(torch::kDouble), w.to(torch::kDouble),
+                                               with_bias ? b.to(torch::kDouble) : b);
+      ASSERT_EQ(got.sizes(), want.sizes());
+      EXPECT_LT((got.to(torch::kDouble) - want).abs().max().item<double>(),
+                2e-6 * static_cast<double>(k));
+    }
+  }
+  const torch::Tensor w = torch::randn({4, 8}), b = torch::randn({4});
+  const torch::Tensor strided = torch::randn({8, 40}).t();
+  EXPECT_TRUE(torch::allclose(GemmLinear(strided, w, b), torch::linear(strided, w, b), 1e-5, 1e-5));
+  EXPECT_EQ(GemmLinear(torch::randn({0, 3, 8}), w, b).sizes().vec(),
+            (std::vector<std::int64_t>{0, 3, 4}));
+  EXPECT_EQ(GemmLinear(torch::randn({5, 8}), torch::randn({0, 8}), torch::Tensor()).sizes().vec(),
+            (std::vector<std::int64_t>{5, 0}));
+  // Linear takes it beyond kFewRows rows, and keeps torch's linear where autograd records.
+  const torch::Tensor many = torch::randn({kFewRows + 1, 8});
+  EXPECT_TRUE(torch::allclose(Linear(many, w, b), torch::linear(many, w, b), 1e-5, 1e-5));
+  EXPECT_FALSE(GemmLinearApplies(torch::randn({2, 8}, torch::kDouble), w, b));
+  EXPECT_FALSE(GemmLinearApplies(torch::randn({2, 8}), w.t().contiguous().t(), b));
+  torch::GradMode::set_enabled(true);
+  const torch::Tensor trained = torch::randn({4, 8}).requires_grad_();
+  EXPECT_FALSE(GemmLinearApplies(many, trained, b));
+  EXPECT_TRUE(Linear(many, trained, b).requires_grad());
+}
+
+// Bit for bit avg_pool2d(x, 2), in both layouts, keeping the layout.
+TEST(AvgPool2x2Test, EqualsAvgPool2dBitForBit) {
+  torch::manual_seed(6);
+  torch::NoGradGuard no_grad;
+  for (const std::vector<std::int64_t>& shape :
+       std::vector<std::vector<std::int64_t>>{{2, 3, 96, 96}, {1, 6, 4, 10}, {3, 5, 2, 2}}) {
+    for (bool channels_last : {false, true}) {
+      SCOPED_TRACE(std::to_string(shape[1]) + " channels " + std::to_string(shape[2]) + " x " +
+                   std::to_string(shape[3]) + (channels_last ? " channels-last" : ""));
+      torch::Tensor x = torch::randn(shape) * 3;
+      if (channels_last) x = x.contiguous(torch::MemoryFormat::ChannelsLast);
+      ASSERT_TRUE(AvgPool2x2Applies(x));
+      const torch::Tensor got = AvgPool2x2(x);
+      EXPECT_TRUE(torch::equal(got, torch::avg_pool2d(x, 2)));
+      EXPECT_TRUE(got.is_contiguous(channels_last ? torch::MemoryFormat::ChannelsLast
+                                                  : torch::MemoryFormat::Contiguous));
+    }
+  }
+  EXPECT_FALSE(AvgPool2x2Applies(torch::randn({1, 3, 5, 4})));  // odd height
+  EXPECT_FALSE(AvgPool2x2Applies(torch::randn({3, 4, 4})));
+  EXPECT_FALSE(AvgPool2x2Applies(torch::randn({1, 4, 4, 3}).permute({0, 3, 1, 2}).transpose(2, 3)));
+  EXPECT_THROW(AvgPool2x2(torch::randn({1, 3, 5, 4})), std::invalid_argument);
+  torch::GradMode::set_enabled(true);
+  EXPECT_FALSE(AvgPool2x2Applies(torch::randn({1, 3, 4, 4}).requires_grad_()));
+}
+
 // Against torch's own attention (the op-by-op path of networks.cc's SelfAttention): shapes of
 // MBRA small (8 tokens, 4 heads of 32) and paper (7 tokens, 4 heads of 256), one token, a head
 // dimension that is not a multiple of 8, and large scores (softmax's shift).

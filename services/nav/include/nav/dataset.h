@@ -246,6 +246,12 @@ std::optional<RelabelFrames> RelabelFramesOf(const EpisodeData& episode, int lab
 // Frame `frame` of the episode normalized (as the samples are) into out[3 * 96 * 96].
 // Throws std::invalid_argument for a frame index out of range.
 void PutNormalizedFrame(const EpisodeData& episode, int frame, float* out);
+// The same values channels-last: pixel p's three channels at out[p * stride + 0, 1, 2]. stride 3
+// fills one frame of a channels-last [N, 3, 96, 96] batch; 6 with out + 3 for the second frame
+// fills a [N, 6, 96, 96] pair. Throws std::invalid_argument for a frame out of range or a
+// stride < 3.
+void PutNormalizedFrameChannelsLast(const EpisodeData& episode, int frame, float* out,
+                                    int stride);
 
 // The obs tensor [18, 96, 96] (normalized) for the context ending at frame index `frame`, or
 // nullopt when a context slot has no frame. Used by datasets, relabeling and the edge agent.

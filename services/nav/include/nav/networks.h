@@ -45,8 +45,9 @@
 // shortcuts, with the same outputs within float rounding (1e-5 in the tests): batch norm folded
 // into the convolution before it, EfficientNet's activations channels-last, and each encoder
 // layer on the CPU op by op on our kernels (src/inference_kernels.h: the attention in one pass,
-// and linear layers of at most 16 rows, a robot's batch of one, reading the weights once at
-// memory speed); on a GPU as PyTorch's fused kernel (at::_transformer_encoder_layer_fwd,
+// linear layers of at most 16 rows, a robot's batch of one, reading the weights once at memory
+// speed, and of more rows through oneDNN's sgemm), the half-resolution context frames' average
+// pool on our kernel; on a GPU as PyTorch's fused kernel (at::_transformer_encoder_layer_fwd,
 // nn.TransformerEncoderLayer's own fast path). Eval mode with gradients runs op by op on
 // torch's ops.
 //
