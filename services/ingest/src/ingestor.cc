@@ -128,11 +128,53 @@ struct Ingestor::Pending {
   DecodedChunk decoded;
 };
 
+// A chunk after checks 1-3: what passed them, or what they threw (rethrown in StoreBatch, in
+// batch order, to be classified as ever).
+struct Ingestor::Checked::Entry {
+  std::optional<Pending> pending;
+  std::exception_ptr error;
+};
+
+Ingestor::Checked::Checked() = default;
+Ingestor::Checked::~Checked() = default;
+Ingestor::Checked::Checked(Checked&&) noexcept = default;
+Ingestor::Checked& Ingestor::Checked::operator=(Checked&&) noexcept = default;
+std::size_t Ingestor::Checked::size() const { return entries_.size(); }
+
+void Ingestor::Checked::Append(Checked&& more) {
+  entries_.reserve(entries_.size() + more.entries_.size());
+  for (Entry& e : more.entries_) entries_.push_back(std::move(e));
+  more.entries_.clear();
+}
+
 IngestResult Ingestor::Handle(const IncomingChunk& chunk) {
   return HandleBatch(std::span(&chunk, 1)).front();
 }
 
 std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> chunks) {
+  return StoreBatch(chunks, CheckBatch(chunks));
+}
+
+Ingestor::Checked Ingestor::CheckBatch(std::span<const IncomingChunk> chunks) const {
+  // Hashing and decoding: pure, most of the CPU time.
+  Checked checked;
+  checked.entries_.resize(chunks.size());
+  ParallelFor(chunks.size(), CheckThreads(options_.check_threads), [&](std::size_t i) {
+    try {
+      checked.entries_[i].pending = Check(chunks[i]);
+    } catch (...) {
+      checked.entries_[i].error = std::current_exception();
+    }
+  });
+  return checked;
+}
+
+std::vector<IngestResult> Ingestor::StoreBatch(std::span<const IncomingChunk> chunks,
+                                               Checked checked) {
+  if (checked.size() != chunks.size()) {
+    throw std::invalid_argument("Ingestor::StoreBatch: " + std::to_string(checked.size()) +
+                                " checked chunks for " + std::to_string(chunks.size()));
+  }
   std::vector<IngestResult> results(chunks.size());
   std::vector<Pending> pending;
   std::optional<storage::BlobBatch> blobs;
@@ -141,7 +183,8 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
       results[p.index] = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
     }
   };
-  // 1-3 for each chunk, and its blobs staged (content-addressed: harmless if the rest fails).
+  // 4-5 for each checked chunk against earlier batches, and its blob staged (content-addressed:
+  // harmless if the rest fails).
   try {
     blobs.emplace(store_.blobs());
   } catch (const storage::StorageError& e) {
@@ -149,22 +192,13 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
       r = {IngestStatus::kFailed, std::string("store failed: ") + e.what(), false};
     return results;
   }
-  // 1-3 for every chunk at once (hashing and decoding: pure, most of the CPU time); what a
-  // chunk's checks threw is rethrown below, in batch order, to be classified as ever.
-  std::vector<std::optional<Pending>> checked(chunks.size());
-  std::vector<std::exception_ptr> check_errors(chunks.size());
-  ParallelFor(chunks.size(), CheckThreads(options_.check_threads), [&](std::size_t i) {
-    try {
-      checked[i] = Check(chunks[i]);
-    } catch (...) {
-      check_errors[i] = std::current_exception();
-    }
-  });
   for (std::size_t i = 0; i < chunks.size(); ++i) {
     results[i] = Classify(chunks[i], [&] {
-      if (check_errors[i]) std::rethrow_exception(check_errors[i]);
-      Pending p = std::move(*checked[i]);
-      checked[i].reset();
+      Checked::Entry& entry = checked.entries_[i];
+      if (entry.error) std::rethrow_exception(entry.error);
+      Pending p = std::move(*entry.pending);
+      entry.pending.reset();
+      p.chunk = &chunks[i];
       // 4-5 against what earlier batches stored: a chunk rejected here writes no blob.
       if (CheckAgainstStore(chunks[i], p.sha, p.decoded).duplicate) {
         return IngestResult{IngestStatus::kDuplicate, "", false};
@@ -220,7 +254,7 @@ std::vector<IngestResult> Ingestor::HandleBatch(std::span<const IncomingChunk> c
   return results;
 }
 
-Ingestor::Pending Ingestor::Check(const IncomingChunk& c) {
+Ingestor::Pending Ingestor::Check(const IncomingChunk& c) const {
   // 1-3: the chunk on its own.
   if (c.payload.size() > options_.max_payload_bytes) {
     throw Rejection("oversized: payload of " + std::to_string(c.payload.size()) +

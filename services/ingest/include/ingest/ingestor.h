@@ -44,7 +44,9 @@
 // Episode meta: "agent" (chunk 0's meta), "end" (the kEpisodeEnd summary), "ingest" (what this
 // class keeps: last_seq, first/last record times, chunks, completed_unix_s).
 //
-// Thread safety: none; one thread calls Handle. Several Ingestors must not share one store.
+// Thread safety: one thread calls Handle, HandleBatch and StoreBatch; CheckBatch may run on
+// another thread at the same time (it reads only the options). Several Ingestors must not share
+// one store.
 #pragma once
 
 #include <cstdint>
@@ -112,10 +114,35 @@ class Ingestor {
   // chunk; throws only std::bad_alloc.
   std::vector<IngestResult> HandleBatch(std::span<const IncomingChunk> chunks);
 
+  // HandleBatch in two steps, for a caller that checks the next chunks while a batch is stored
+  // (Server::Run): HandleBatch(c) == StoreBatch(c, CheckBatch(c)). CheckBatch does checks 1-3
+  // (hashing and decoding, on IngestOptions::check_threads threads) and touches nothing
+  // StoreBatch does. Batches checked apart may be stored as one group commit: Append the
+  // second's Checked to the first's and pass their chunks as one span, in the same order.
+  class Checked {
+   public:
+    Checked();
+    ~Checked();
+    Checked(Checked&&) noexcept;
+    Checked& operator=(Checked&&) noexcept;
+    std::size_t size() const;
+    void Append(Checked&& more);  // more's chunks after these
+
+   private:
+    friend class Ingestor;
+    struct Entry;
+    std::vector<Entry> entries_;
+  };
+  Checked CheckBatch(std::span<const IncomingChunk> chunks) const;
+  // `chunks` as checked (the same chunks in the same order, each IncomingChunk may be a copy or
+  // have moved: the payload views must still point at the same bytes). Throws
+  // std::invalid_argument when checked.size() != chunks.size(); otherwise as HandleBatch.
+  std::vector<IngestResult> StoreBatch(std::span<const IncomingChunk> chunks, Checked checked);
+
  private:
   struct Pending;  // a chunk that passed checks 1-3, its blobs staged
   // Checks 1-3 and the decoding; throws Rejection or CorruptChunkError.
-  Pending Check(const IncomingChunk& chunk);
+  Pending Check(const IncomingChunk& chunk) const;
   // What checks 4-5 found: the episode as stored, its chunks, meta and last seq.
   struct StoredState {
     std::optional<storage::Episode> existing;

@@ -17,6 +17,8 @@
 #include <cstdint>
 #include <functional>
 #include <mutex>
+#include <span>
+#include <vector>
 
 #include "common/dds.h"
 #include "ingest/ingestor.h"
@@ -44,7 +46,10 @@ class Server {
   // std::invalid_argument when options.max_batch is 0.
   Server(const dds::Participant& participant, Ingestor& ingestor, ServerOptions options = {});
 
-  // Serves until `stop` is true (checked at least every `poll`). Throws dds::DdsError when
+  // Serves until `stop` is true (checked at least every `poll`), on two threads: a second one
+  // takes and checks (hashes and decodes) the chunks that came in while this one makes a batch
+  // durable and acks it, and each batch is everything checked meanwhile (up to max_batch).
+  // Chunks taken before the stop are still stored and acked before it returns. Throws dds::DdsError when
   // taking samples fails; an ack that cannot be written is logged and dropped (the agent
   // resends the chunk and gets a duplicate ack). `on_pass`, when set, is called on this thread
   // after every pass of the loop (at least every `poll`; the main feeds systemd's watchdog from
@@ -69,6 +74,12 @@ class Server {
   ServerOptions options_;
   dds::Reader<erz_fleet_EpisodeChunk> chunks_;
   dds::Writer<erz_fleet_ChunkAck> acks_;  // fleet-wide: a DDS writer per robot's partition
+  struct Checked;
+  // When the robots' chunk writers changed: an ack writer made for every robot that has one.
+  void CatchUpAckWriters();
+  // Counts the results and publishes the acks (none for kFailed).
+  void Acknowledge(std::span<const IncomingChunk> batch, const std::vector<IngestResult>& results);
+
   uint32_t chunk_writers_seen_ = 0;       // chunks_.MatchedWriters() when acks_ last caught up
   mutable std::mutex stats_mu_;
   ServerStats stats_;  // guarded by stats_mu_
