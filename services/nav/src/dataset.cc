@@ -438,6 +438,32 @@ void PutNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out,
   }
 }
 
+void PutHalfResNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out) {
+  CheckFrames(e);
+  if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
+    throw std::invalid_argument("PutHalfResNormalizedFrameChannelsLast: frame " +
+                                std::to_string(frame) + " out of range for episode " +
+                                e.episode_id);
+  }
+  const NormTable& norm = Norm();
+  const std::uint8_t* src = e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
+  constexpr int kHalf = kImageSize / 2;
+  for (int c = 0; c < 3; ++c) {
+    const float* lut = norm.value[c];
+    const std::uint8_t* plane = src + c * kPlane;
+    for (int r = 0; r < kHalf; ++r) {
+      const std::uint8_t* top = plane + 2 * r * kImageSize;
+      const std::uint8_t* bottom = top + kImageSize;
+      float* o = out + r * kHalf * 3 + c;
+      for (int q = 0; q < kHalf; ++q) {
+        o[3 * q] = (((lut[top[2 * q]] + lut[top[2 * q + 1]]) + lut[bottom[2 * q]]) +
+                    lut[bottom[2 * q + 1]]) /
+                   4.0f;
+      }
+    }
+  }
+}
+
 std::optional<RelabelFrames> RelabelFramesOf(const EpisodeData& e, int label) {
   if (label < 0 || label >= static_cast<int>(e.labels.size()) ||
       e.label_frame.size() != e.labels.size()) {

@@ -763,9 +763,15 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
 }
 
 Tensor MbraNetImpl::ObsTokens(const Tensor& frames, FrameRole role) {
+  Parts& p = *parts_;
+  if (role == FrameRole::kContext && config_.half_res_context && frames.dim() == 4 &&
+      frames.size(2) == kImageSize / 2) {
+    CheckInput(frames, "frames", "[N, 3, 48, 48]", {-1, 3, kImageSize / 2, kImageSize / 2},
+               "MbraNet::ObsTokens");
+    return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(frames));
+  }
   CheckInput(frames, "frames", "[N, 3, 96, 96]", {-1, 3, kImageSize, kImageSize},
              "MbraNet::ObsTokens");
-  Parts& p = *parts_;
   return internal::Linear(p.compress_obs_enc, p.obs_encoder->Features(
       role == FrameRole::kContext && config_.half_res_context
           ? HalfResolution(frames)

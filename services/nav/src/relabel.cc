@@ -86,15 +86,21 @@ constexpr std::int64_t kFramePixels = 3 * static_cast<std::int64_t>(kImageSize) 
 const auto kChannelsLast =
     torch::TensorOptions().dtype(torch::kFloat32).memory_format(torch::MemoryFormat::ChannelsLast);
 
-// [n, 3, 96, 96] normalized frames `frames` of the episode (channels-last), on `device`.
+// [n, 3, 96, 96] normalized frames `frames` of the episode (channels-last), on `device`; at
+// half resolution ([n, 3, 48, 48], normalized and pooled in one pass) when `half`.
 torch::Tensor FrameBatch(const EpisodeData& e, const std::vector<int>& frames,
-                         torch::Device device) {
-  torch::Tensor batch = torch::empty(
-      {static_cast<std::int64_t>(frames.size()), 3, kImageSize, kImageSize}, kChannelsLast);
+                         torch::Device device, bool half) {
+  const std::int64_t side = half ? kImageSize / 2 : kImageSize;
+  torch::Tensor batch =
+      torch::empty({static_cast<std::int64_t>(frames.size()), 3, side, side}, kChannelsLast);
   float* out = batch.data_ptr<float>();
   for (std::size_t i = 0; i < frames.size(); ++i) {
-    PutNormalizedFrameChannelsLast(e, frames[i], out + static_cast<std::int64_t>(i) * kFramePixels,
-                                   3);
+    float* frame = out + static_cast<std::int64_t>(i) * 3 * side * side;
+    if (half) {
+      PutHalfResNormalizedFrameChannelsLast(e, frames[i], frame);
+    } else {
+      PutNormalizedFrameChannelsLast(e, frames[i], frame, 3);
+    }
   }
   return batch.to(device);
 }
@@ -167,7 +173,9 @@ MbraActions RunMbraOnEpisode(MbraNetImpl& net, const EpisodeData& e, torch::Devi
         const std::size_t end = std::min(list->size(), first + static_cast<std::size_t>(batch_size));
         const std::vector<int> chunk(list->begin() + static_cast<std::ptrdiff_t>(first),
                                      list->begin() + static_cast<std::ptrdiff_t>(end));
-        tokens.push_back(net.ObsTokens(FrameBatch(e, chunk, device), role));
+        // Context frames at half resolution straight from the bytes (ObsTokens takes them so).
+        const bool half = differ && role == FrameRole::kContext;
+        tokens.push_back(net.ObsTokens(FrameBatch(e, chunk, device, half), role));
       }
     }
     const torch::Tensor table = tokens.empty() ? torch::Tensor() : torch::cat(tokens, 0);

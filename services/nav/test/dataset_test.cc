@@ -622,6 +622,13 @@ TEST(Dataset, ChannelsLastFramesHoldTheSameValues) {
   torch::Tensor first = torch::empty({1, 3, 96, 96});
   PutNormalizedFrame(e, 0, first.data_ptr<float>());
   EXPECT_TRUE(torch::equal(pair, torch::cat({first, planar}, 1)));
+  // Half resolution in one pass: avg_pool2d of the normalized frame, bit for bit.
+  torch::Tensor half =
+      torch::empty({1, 3, 48, 48}, torch::TensorOptions().memory_format(torch::MemoryFormat::ChannelsLast));
+  PutHalfResNormalizedFrameChannelsLast(e, 1, half.data_ptr<float>());
+  EXPECT_TRUE(torch::equal(half, torch::avg_pool2d(planar, 2)));
+  EXPECT_THROW(PutHalfResNormalizedFrameChannelsLast(e, -1, half.data_ptr<float>()),
+               std::invalid_argument);
   EXPECT_THROW(PutNormalizedFrameChannelsLast(e, 2, one.data_ptr<float>(), 3),
                std::invalid_argument);
   EXPECT_THROW(PutNormalizedFrameChannelsLast(e, 0, one.data_ptr<float>(), 2),

@@ -351,6 +351,30 @@ TEST(SmallNetworksTest, InferenceShortcutsEqualOpByOpAndFollowNewWeights) {
   EXPECT_FALSE(training.count("aten::_transformer_encoder_layer_fwd"));
 }
 
+// MBRA small's context frames may come pooled already: the same tokens as from 96 x 96; the
+// newest role and a model without half-resolution context take 96 x 96 only.
+TEST(SmallNetworksTest, ContextTokensFromHalfResolutionFramesEqualThoseFromFullFrames) {
+  torch::manual_seed(9);
+  MbraNet mbra(NetConfig::For(NetSize::kSmall));
+  mbra->eval();
+  c10::InferenceMode inference;
+  const torch::Tensor frames = torch::randn({4, 3, 96, 96});
+  const torch::Tensor half = torch::avg_pool2d(frames, 2);
+  ASSERT_TRUE(mbra->RolesDiffer());
+  EXPECT_LE((mbra->ObsTokens(half, FrameRole::kContext) -
+             mbra->ObsTokens(frames, FrameRole::kContext))
+                .abs()
+                .max()
+                .item<double>(),
+            1e-6);
+  EXPECT_THROW(mbra->ObsTokens(half, FrameRole::kNewest), std::invalid_argument);
+  NetConfig same_roles = NetConfig::For(NetSize::kSmall);
+  same_roles.half_res_context = false;
+  MbraNet full(same_roles);
+  full->eval();
+  EXPECT_THROW(full->ObsTokens(half, FrameRole::kContext), std::invalid_argument);
+}
+
 // Every parameter the forward pass uses gets a gradient; the release's unused template layer
 // decoder.sa_layer gets none.
 template <typename Net, typename Loss>

@@ -252,6 +252,10 @@ void PutNormalizedFrame(const EpisodeData& episode, int frame, float* out);
 // stride < 3.
 void PutNormalizedFrameChannelsLast(const EpisodeData& episode, int frame, float* out,
                                     int stride);
+// The frame at half resolution, channels-last (48 * 48 * 3 floats): each value the mean of a
+// 2 x 2 block of the normalized frame, summed as avg_pool2d does (equal to it bit for bit), in
+// one pass over the bytes. Throws std::invalid_argument for a frame out of range.
+void PutHalfResNormalizedFrameChannelsLast(const EpisodeData& episode, int frame, float* out);
 
 // The obs tensor [18, 96, 96] (normalized) for the context ending at frame index `frame`, or
 // nullopt when a context slot has no frame. Used by datasets, relabeling and the edge agent.

@@ -162,7 +162,9 @@ class MbraNetImpl : public torch::nn::Module {
   // tokens[:, k] = ObsTokens(frame k of obs, k == 5 ? kNewest : kContext), up to float
   // rounding of batching. Throw std::invalid_argument on wrong shapes.
   bool RolesDiffer() const { return config_.half_res_context; }
-  // frames [N, 3, 96, 96] normalized -> [N, d_model] (after compress_obs_enc).
+  // frames [N, 3, 96, 96] normalized -> [N, d_model] (after compress_obs_enc). With
+  // RolesDiffer(), kContext frames may come at half resolution already, [N, 3, 48, 48]: the 2 x 2
+  // average of the normalized frames (what ObsTokens would compute from the 96 x 96 ones).
   torch::Tensor ObsTokens(const torch::Tensor& frames, FrameRole role);
   // newest_and_goal [N, 6, 96, 96] (the newest obs frame, then the goal image) -> [N, d_model].
   torch::Tensor GoalTokens(const torch::Tensor& newest_and_goal);
