@@ -26,8 +26,11 @@ if(TORCH_FOUND)
               src/logonav_policy.cc)
   target_include_directories(erz_nav_infer PUBLIC include)
   # Its kernel's helpers are file-local names; outside the unity batch they cannot collide.
+  # -O3: the attention's loops vectorized (MBRA small's decoder 106 -> 97 us per label).
+  # -fno-ipa-cp: g++ 12 crashes (internal compiler error in IPA constant propagation) on this
+  # file at -O3 after the test build's -O1 -g1; the kernels run as fast without it.
   set_source_files_properties(src/inference_kernels.cc PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON
-                              COMPILE_OPTIONS "-ffp-contract=fast;-O3")
+                              COMPILE_OPTIONS "-ffp-contract=fast;-O3;-fno-ipa-cp")
   # libtorch's headers are third-party: SYSTEM keeps our warning flags off them.
   target_include_directories(erz_nav_infer SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
   target_link_libraries(erz_nav_infer PUBLIC erz_nav_core erz_common ${TORCH_LIBRARIES}

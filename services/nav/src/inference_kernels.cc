@@ -358,7 +358,7 @@ torch::Tensor AvgPool2x2(const torch::Tensor& x) {
   const std::int64_t n = x.size(0), c = x.size(1), h = x.size(2), w = x.size(3);
   const std::int64_t oh = h / 2, ow = w / 2;
   // (a + b + c + d) / 4 in that order, as avg_pool2d sums its window (row by row).
-  const auto mean4 = [](float a, float b, float c, float d) { return (((a + b) + c) + d) / 4.0f; };
+  const auto mean4 = [](float p, float q, float r, float s) { return (((p + q) + r) + s) / 4.0f; };
   const float* in = x.data_ptr<float>();
   if (x.is_contiguous()) {
     torch::Tensor y = torch::empty({n, c, oh, ow}, x.options());
