@@ -7,8 +7,8 @@
 #include <deque>
 #include <exception>
 #include <stdexcept>
-#include <thread>
 #include <string>
+#include <thread>
 #include <vector>
 
 namespace erz::ingest {

@@ -409,27 +409,33 @@ std::optional<RelabelInput> MakeRelabelInput(const EpisodeData& e, int label) {
   return in;
 }
 
-void PutNormalizedFrame(const EpisodeData& e, int frame, float* out) {
+namespace {
+
+// The bytes of frame `frame` (3 planes) once the episode's frames and the index are checked;
+// throws std::invalid_argument naming `who` otherwise.
+const std::uint8_t* CheckedFrameBytes(const EpisodeData& e, int frame, const char* who) {
   CheckFrames(e);
   if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
-    throw std::invalid_argument("PutNormalizedFrame: frame " + std::to_string(frame) +
+    throw std::invalid_argument(std::string(who) + ": frame " + std::to_string(frame) +
                                 " out of range for episode " + e.episode_id);
   }
+  return e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
+}
+
+}  // namespace
+
+void PutNormalizedFrame(const EpisodeData& e, int frame, float* out) {
+  CheckedFrameBytes(e, frame, "PutNormalizedFrame");
   PutFrame(e, frame, out);
 }
 
 void PutNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out, int stride) {
-  CheckFrames(e);
-  if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
-    throw std::invalid_argument("PutNormalizedFrameChannelsLast: frame " + std::to_string(frame) +
-                                " out of range for episode " + e.episode_id);
-  }
+  const std::uint8_t* src = CheckedFrameBytes(e, frame, "PutNormalizedFrameChannelsLast");
   if (stride < 3) {
     throw std::invalid_argument("PutNormalizedFrameChannelsLast: stride " +
                                 std::to_string(stride) + " < 3");
   }
   const NormTable& norm = Norm();
-  const std::uint8_t* src = e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
   for (std::int64_t i = 0; i < kPlane; ++i) {
     float* d = out + i * stride;
     d[0] = norm.value[0][src[i]];
@@ -439,14 +445,8 @@ void PutNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out,
 }
 
 void PutHalfResNormalizedFrameChannelsLast(const EpisodeData& e, int frame, float* out) {
-  CheckFrames(e);
-  if (frame < 0 || frame >= static_cast<int>(e.frame_t.size())) {
-    throw std::invalid_argument("PutHalfResNormalizedFrameChannelsLast: frame " +
-                                std::to_string(frame) + " out of range for episode " +
-                                e.episode_id);
-  }
+  const std::uint8_t* src = CheckedFrameBytes(e, frame, "PutHalfResNormalizedFrameChannelsLast");
   const NormTable& norm = Norm();
-  const std::uint8_t* src = e.frames.data_ptr<std::uint8_t>() + frame * 3 * kPlane;
   constexpr int kHalf = kImageSize / 2;
   for (int c = 0; c < 3; ++c) {
     const float* lut = norm.value[c];

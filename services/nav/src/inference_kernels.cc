@@ -214,11 +214,18 @@ bool OwnLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
                              bias.scalar_type() == torch::kFloat32);
 }
 
-torch::Tensor OutputOf(const torch::Tensor& x, std::int64_t n) {
-  std::vector<std::int64_t> shape = x.sizes().vec();
-  shape.back() = n;
-  return torch::empty(shape, x.options());
-}
+// A linear layer's operands: x made contiguous, as m rows of k, and y [..., n] to fill.
+struct LinearCall {
+  torch::Tensor x, y;
+  std::int64_t m, k, n;
+  LinearCall(const torch::Tensor& input, const torch::Tensor& weight)
+      : x(input.contiguous()), k(weight.size(1)), n(weight.size(0)) {
+    m = x.numel() / k;
+    std::vector<std::int64_t> shape = input.sizes().vec();
+    shape.back() = n;
+    y = torch::empty(shape, input.options());
+  }
+};
 
 }  // namespace
 
@@ -235,11 +242,10 @@ bool GemmLinearApplies(const torch::Tensor& x, const torch::Tensor& weight,
 torch::Tensor GemmLinear(const torch::Tensor& x, const torch::Tensor& weight,
                          const torch::Tensor& bias) {
   RECORD_FUNCTION("erz::gemm_linear", std::vector<c10::IValue>{});  // seen by profilers
-  const torch::Tensor xc = x.contiguous();
-  const std::int64_t k = weight.size(1), n = weight.size(0), m = xc.numel() / k;
-  torch::Tensor y = OutputOf(x, n);
-  if (m == 0 || n == 0) return y;
-  float* out = y.data_ptr<float>();
+  LinearCall c(x, weight);
+  const std::int64_t m = c.m, k = c.k, n = c.n;
+  if (m == 0 || n == 0) return c.y;
+  float* out = c.y.data_ptr<float>();
   float beta = 0;
   if (bias.defined()) {
     // sgemm adds to the bias rows (beta = 1): no second pass over y.
@@ -249,24 +255,22 @@ torch::Tensor GemmLinear(const torch::Tensor& x, const torch::Tensor& weight,
   }
   // Row-major y[m, n] = x[m, k] * w[n, k]' (+ y); oneDNN's threads are the OpenMP ones libtorch
   // sets (at::set_num_threads).
-  const dnnl_status_t status = dnnl_sgemm('N', 'T', m, n, k, 1.0f, xc.data_ptr<float>(), k,
+  const dnnl_status_t status = dnnl_sgemm('N', 'T', m, n, k, 1.0f, c.x.data_ptr<float>(), k,
                                           weight.data_ptr<float>(), k, beta, out, n);
   if (status != dnnl_success) {
     throw std::runtime_error("GemmLinear: dnnl_sgemm failed with status " +
                              std::to_string(static_cast<int>(status)));
   }
-  return y;
+  return c.y;
 }
 
 torch::Tensor FewRowsLinear(const torch::Tensor& x, const torch::Tensor& weight,
                             const torch::Tensor& bias) {
   RECORD_FUNCTION("erz::few_rows_linear", std::vector<c10::IValue>{});  // seen by profilers
-  const torch::Tensor xc = x.contiguous();
-  const std::int64_t k = weight.size(1), n = weight.size(0), m = xc.numel() / k;
-  torch::Tensor y = OutputOf(x, n);
-  FewRowsLinear(xc.data_ptr<float>(), m, k, weight.data_ptr<float>(), n,
-                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>());
-  return y;
+  LinearCall c(x, weight);
+  FewRowsLinear(c.x.data_ptr<float>(), c.m, c.k, weight.data_ptr<float>(), c.n,
+                bias.defined() ? bias.data_ptr<float>() : nullptr, c.y.data_ptr<float>());
+  return c.y;
 }
 
 torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,

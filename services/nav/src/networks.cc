@@ -758,8 +758,8 @@ MbraOutput MbraNetImpl::forward(const Tensor& obs, const Tensor& goal_img, const
   Tensor obs_tokens = EncodeFrames(*p.obs_encoder, p.compress_obs_enc, obs, config_.half_res_context);
   const int64_t newest = 3 * (kContextFrames - 1);
   Tensor goal_in = torch::cat({obs.slice(1, newest, newest + 3), goal_img}, 1);
-  return Decode(obs_tokens, internal::Linear(p.compress_goal_enc, p.goal_encoder->Features(goal_in)), robot_size,
-                delay, vel_past);
+  const Tensor goal_tokens = internal::Linear(p.compress_goal_enc, p.goal_encoder->Features(goal_in));
+  return Decode(obs_tokens, goal_tokens, robot_size, delay, vel_past);
 }
 
 Tensor MbraNetImpl::ObsTokens(const Tensor& frames, FrameRole role) {
